@@ -1,0 +1,36 @@
+# Two commands on a fresh machine: `make demo` and `make test`. Both create .venv when missing and install.
+VENV    ?= .venv
+PYTHON  ?= python3
+PY      := $(VENV)/bin/python
+STAMP   := $(VENV)/.installed
+# The CPU build of torch, installed before the project so no dependency can pull a multi-GB CUDA wheel.
+TORCH_SPEC ?= torch==2.13.0
+
+.PHONY: demo test install bench clean
+
+install: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q "$(TORCH_SPEC)"
+	$(PY) -m pip install -q -e ".[dev]"
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/agentic-diffusion demo --out out/demo
+
+test: $(STAMP)
+	$(VENV)/bin/pytest -q
+
+bench: $(STAMP)
+	$(VENV)/bin/agentic-diffusion bench astar
+	$(VENV)/bin/agentic-diffusion bench render
+	$(VENV)/bin/agentic-diffusion bench planner --limit 200
+	$(VENV)/bin/agentic-diffusion bench nmpc
+	$(VENV)/bin/agentic-diffusion bench link
+	$(VENV)/bin/agentic-diffusion bench detector
+	$(VENV)/bin/agentic-diffusion bench scenarios
+
+clean:
+	rm -rf out .pytest_cache

@@ -1,0 +1,143 @@
+"""Horizon reference from a waypoint path, parameterised by arc length (Appendix Eqs. path … input_ref).
+
+    s_{k+i} = min(s_k + i Δs, L),   i = 0 … N
+    p_ref,i = p_path(s_{k+i}),  ψ_ref,i = atan2(dy/ds, dx/ds),  q_ref,i = quat(0, 0, ψ_ref,i),  u_ref = m g / 4
+
+s_k is the vehicle's progress: the projection of its position onto the path, searched only in a window
+around the previous progress (a lemniscate crosses itself; a global projection would jump across) and never
+allowed to decrease. v_ref is the finite difference of consecutive reference points over the step dt, so it
+tapers to zero where the horizon is clamped at the goal.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from control.quadrotor import quat_from_yaw
+
+
+class PathError(ValueError):
+    """A waypoint array that cannot be turned into a path (wrong shape, NaN)."""
+
+
+class ArcLengthPath:
+    """Piecewise-linear path through waypoints (M, 3) [m], parameterised by arc length s ∈ [0, L]."""
+
+    def __init__(self, waypoints: np.ndarray, *, tangent_window: float = 0.15) -> None:
+        w = np.asarray(waypoints, dtype=float)
+        if w.ndim != 2 or w.shape[1] != 3 or w.shape[0] < 1:
+            raise PathError(f"waypoints must have shape (M, 3) with M >= 1, got {w.shape}; pass world xyz rows")
+        if not np.all(np.isfinite(w)):
+            raise PathError("waypoints contain NaN/inf; check the planner output before sending it")
+        keep = np.ones(len(w), bool)
+        keep[1:] = np.linalg.norm(np.diff(w, axis=0), axis=1) > 1e-9  # drop repeated points
+        self.points = w[keep]
+        seg = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
+        self.s_knots = np.concatenate([[0.0], np.cumsum(seg)])
+        self.length = float(self.s_knots[-1])
+        self.tangent_window = tangent_window
+
+    def position(self, s: np.ndarray | float) -> np.ndarray:
+        """p_ref(s): (3,) for scalar s, (K, 3) for an array; s is clipped to [0, L]."""
+        s_arr = np.clip(np.atleast_1d(np.asarray(s, float)), 0.0, self.length)
+        if len(self.points) == 1:
+            out = np.repeat(self.points, len(s_arr), axis=0)
+        else:
+            out = np.stack([np.interp(s_arr, self.s_knots, self.points[:, k]) for k in range(3)], axis=1)
+        return out[0] if np.ndim(s) == 0 else out
+
+    def yaw(self, s: np.ndarray | float, fallback: float = 0.0) -> np.ndarray:
+        """ψ_ref(s) = atan2(dy/ds, dx/ds) [rad], the derivative taken as a central difference over
+        ±tangent_window (smooths the jumps at corners). Where the path is vertical, ``fallback`` is used."""
+        s_arr = np.atleast_1d(np.asarray(s, float))
+        d = self.position(s_arr + self.tangent_window) - self.position(s_arr - self.tangent_window)
+        d = d.reshape(-1, 3)
+        horizontal = np.hypot(d[:, 0], d[:, 1])
+        psi = np.where(horizontal > 1e-6, np.arctan2(d[:, 1], d[:, 0]), fallback)
+        return psi[0] if np.ndim(s) == 0 else psi
+
+    def project(self, p: np.ndarray, s_lo: float = 0.0, s_hi: float | None = None) -> tuple[float, float]:
+        """Closest point of the path to p (3,), restricted to s ∈ [s_lo, s_hi]; returns (s, distance [m])."""
+        s_hi = self.length if s_hi is None else min(s_hi, self.length)
+        s_lo = max(0.0, min(s_lo, s_hi))
+        if len(self.points) == 1 or self.length == 0.0:
+            return 0.0, float(np.linalg.norm(p - self.points[0]))
+        a, b = self.points[:-1], self.points[1:]
+        ab = b - a
+        seg_len2 = np.einsum("ij,ij->i", ab, ab)
+        t = np.clip(np.einsum("ij,ij->i", p - a, ab) / seg_len2, 0.0, 1.0)
+        s_cand = self.s_knots[:-1] + t * np.sqrt(seg_len2)
+        s_cand = np.clip(s_cand, s_lo, s_hi)  # candidates outside the window snap to its ends
+        dist = np.linalg.norm(self.position(s_cand) - p, axis=1)
+        j = int(np.argmin(dist))
+        return float(s_cand[j]), float(dist[j])
+
+    def distance_to(self, p: np.ndarray) -> float:
+        """Euclidean distance [m] from p (3,) to the whole path (the tracking / contour error)."""
+        return self.project(np.asarray(p, float))[1]
+
+
+class ProgressTracker:
+    """Monotone progress s_k along a path from measured positions.
+
+    Args:
+        path: the path.
+        window_back, window_ahead: search window around the previous progress [m]; ahead should exceed the
+            distance travelled between two updates plus the horizon lag.
+    """
+
+    def __init__(self, path: ArcLengthPath, *, window_back: float = 0.3, window_ahead: float = 1.0) -> None:
+        self.path = path
+        self.window_back = window_back
+        self.window_ahead = window_ahead
+        self.s = 0.0
+
+    def reset(self, p: np.ndarray | None = None) -> float:
+        """Start at the projection of p over the first window_ahead metres (0 if p is None)."""
+        self.s = 0.0 if p is None else self.path.project(np.asarray(p, float), 0.0, self.window_ahead)[0]
+        return self.s
+
+    def update(self, p: np.ndarray) -> float:
+        s_new, _ = self.path.project(np.asarray(p, float), self.s - self.window_back, self.s + self.window_ahead)
+        self.s = max(self.s, s_new)
+        return self.s
+
+
+@dataclass
+class HorizonReference:
+    """Reference over the horizon, N+1 nodes.
+
+    p: (N+1, 3) [m]; v: (N+1, 3) [m/s]; q: (N+1, 4) (w,x,y,z); w: (N+1, 3) [rad/s] (zero);
+    u: (4,) [N] hover thrust per motor; s: (N+1,) arc length [m].
+    """
+
+    p: np.ndarray
+    v: np.ndarray
+    q: np.ndarray
+    w: np.ndarray
+    u: np.ndarray
+    s: np.ndarray
+
+
+def horizon_reference(path: ArcLengthPath, s_k: float, ds: float, n: int, dt: float, hover_thrust: float,
+                      *, yaw_fallback: float = 0.0) -> HorizonReference:
+    """Build the reference for nodes i = 0 … n with s_{k+i} = min(s_k + i Δs, L).
+
+    Args:
+        path: the path; s_k: current progress [m]; ds: Δs [m] per node; n: horizon N; dt: node spacing [s]
+        (for v_ref); hover_thrust: m g / 4 [N]; yaw_fallback: yaw [rad] where the path has no horizontal
+        tangent (vertical segment, single point), usually the vehicle's current yaw.
+    """
+    s = np.minimum(s_k + ds * np.arange(n + 1), path.length)
+    p = path.position(s)
+    v = np.zeros_like(p)
+    v[:-1] = (p[1:] - p[:-1]) / dt
+    v[-1] = v[-2] if s[-1] < path.length else 0.0
+    if path.length > 0:
+        psi = path.yaw(s, fallback=yaw_fallback)
+    else:
+        psi = np.full(n + 1, yaw_fallback)
+    return HorizonReference(p=p, v=v, q=quat_from_yaw(psi), w=np.zeros((n + 1, 3)),
+                            u=np.full(4, hover_thrust), s=s)

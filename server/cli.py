@@ -1,0 +1,58 @@
+"""The one console script, ``agentic-diffusion``.
+
+Each subcommand lives in its own module, imported only when that subcommand runs, so ``--help`` and light
+commands never pay for torch or CasADi start-up. A module serving a subcommand defines
+``add_arguments(parser)`` and ``run(args) -> int``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# (words, module, one-line help). Words are matched longest first: "bench nmpc" before "bench".
+COMMANDS: list[tuple[tuple[str, ...], str, str]] = [
+    (("demo",), "server.demo", "run one whole mission in the simulator and write a report"),
+    (("serve",), "server.app", "REST + MCP (streamable HTTP at /mcp) + dashboard"),
+    (("mcp",), "server.mcp_stdio", "MCP over stdio, for desktop clients"),
+    (("onboard",), "drone_link.onboard", "the onboard node: NMPC loop, watchdog, vehicle adapter"),
+    (("scene", "show"), "sim.show", "render both camera views and the occupancy of a generated scene"),
+    (("dataset", "build"), "planners.dataset", "build a planner dataset (A* labels on generated scenes)"),
+    (("train",), "planners.train", "train a diffusion planner"),
+    (("bench", "planner"), "bench.planner", "diffusion planners vs A*: success, length, latency"),
+    (("bench", "nmpc"), "bench.nmpc", "NMPC: solve time (RTI vs IPOPT), tracking, clutter suite"),
+    (("bench", "link"), "bench.link", "zenoh link: round trip, delivery, loss detection"),
+    (("bench", "detector"), "bench.detector", "offline detector: grounding accuracy and latency"),
+    (("bench", "scenarios"), "bench.scenarios", "the paper's four scenarios end to end"),
+    (("bench", "astar"), "bench.astar", "A* query time on 128 x 128 grids vs scipy Dijkstra"),
+    (("bench", "render"), "bench.render", "renderer throughput for training-image generation"),
+]
+
+
+def _usage() -> str:
+    lines = ["usage: agentic-diffusion COMMAND [options]   (COMMAND --help for its options)", "", "commands:"]
+    for words, _, text in COMMANDS:
+        lines.append(f"  {' '.join(words):<18} {text}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    for words, module_name, text in sorted(COMMANDS, key=lambda c: -len(c[0])):
+        if tuple(argv[: len(words)]) == words:
+            module = importlib.import_module(module_name)
+            parser = argparse.ArgumentParser(prog="agentic-diffusion " + " ".join(words), description=text)
+            module.add_arguments(parser)
+            args = parser.parse_args(argv[len(words):])
+            return int(module.run(args) or 0)
+    if argv and argv[0] not in ("-h", "--help"):
+        print(f"unknown command: {' '.join(argv[:2])!r}\n", file=sys.stderr)
+        print(_usage(), file=sys.stderr)
+        return 2
+    print(_usage())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

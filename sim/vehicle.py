@@ -1,0 +1,224 @@
+"""Simulated quadrotor plant: the controller's rigid-body model (control.quadrotor) made deliberately imperfect.
+
+What differs from the NMPC's prediction model (all set in :class:`PlantConfig`):
+- mass and inertia scaled against the controller's ``QuadrotorParams`` (model mismatch);
+- first-order motor lag: each motor force follows its command with time constant ``motor_tau``;
+- linear aerodynamic drag on the air-relative velocity;
+- seeded wind gusts: an Ornstein-Uhlenbeck wind velocity per axis;
+- motor commands clipped to the thrust limits, and a floor at z = 0.
+
+Integration: RK4 at ``rate_hz`` (≥ 500 Hz) on the 17-dim state [x (13), motor forces (4)], quaternion
+re-normalised after every substep; wind is held over a substep. Collisions: the vehicle is a sphere of radius
+``params.arm_radius`` checked against vertical cylinders (c_x, c_y, r, h) standing on the floor and
+axis-aligned boxes (x_min, y_min, z_min, x_max, y_max, z_max); contacts are recorded, not resolved (the
+vehicle flies on so a benchmark can count every penetration).
+
+    plant = SimulatedQuadrotor(params, PlantConfig(), seed=0, cylinders=[(1, 0, 0.2, 1.5)])
+    plant.reset(hover_state((0, 0, 1)))
+    x = plant.step(u, 0.01)          # hold u [N] for 10 ms; returns the new (13,) state
+    plant.collided, plant.min_clearance
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from control.quadrotor import NX, NUMPY, QuadrotorParams, dynamics_generic
+
+
+class PlantConfig(BaseModel):
+    """How the simulated vehicle differs from the controller's model. Frozen; derive with ``model_copy``."""
+
+    model_config = ConfigDict(frozen=True)
+
+    rate_hz: float = Field(1000.0, ge=500.0, description="integration rate [Hz] (RK4 substeps)")
+    mass_scale: float = Field(1.06, gt=0.0, description="plant mass / controller mass")
+    inertia_scale: tuple[float, float, float] = Field((1.10, 1.08, 1.12), description="plant J / controller J")
+    motor_tau: float = Field(0.025, ge=0.0, description="motor force time constant [s]; 0 = instantaneous")
+    drag: tuple[float, float, float] = Field((0.20, 0.20, 0.30), description="linear drag [N s/m] per axis")
+    wind_std: float = Field(0.25, ge=0.0, description="stationary std of the gust velocity per axis [m/s]")
+    wind_tau: float = Field(1.5, gt=0.0, description="gust correlation time [s]")
+    wind_mean: tuple[float, float, float] = Field((0.0, 0.0, 0.0), description="mean wind [m/s]")
+    floor: bool = Field(True, description="clamp the vehicle at z >= 0")
+
+    @classmethod
+    def ideal(cls) -> "PlantConfig":
+        """The controller's model exactly: no mismatch, lag, drag or wind (for tests)."""
+        return cls(mass_scale=1.0, inertia_scale=(1.0, 1.0, 1.0), motor_tau=0.0, drag=(0.0, 0.0, 0.0),
+                   wind_std=0.0)
+
+
+@dataclass
+class Contact:
+    """A time step at which the vehicle sphere intersected an obstacle. depth [m] > 0 is the overlap."""
+
+    t: float
+    kind: str  # "cylinder" | "box"
+    index: int
+    depth: float
+
+
+@dataclass
+class _Obstacles:
+    cylinders: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    boxes: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
+
+
+def _as_rows(a, width: int, what: str) -> np.ndarray:
+    arr = np.asarray(a if a is not None and len(a) else np.zeros((0, width)), float).reshape(-1, width)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{what} contain NaN/inf")
+    return arr
+
+
+def sphere_clearances(p: np.ndarray, radius: float, cylinders: np.ndarray, boxes: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Signed distance [m] between a sphere (centre p (3,), radius) and each cylinder (n_c,) and box (n_b,);
+    negative = penetration depth."""
+    cyl_d = np.zeros(len(cylinders))
+    if len(cylinders):
+        radial = np.hypot(p[0] - cylinders[:, 0], p[1] - cylinders[:, 1]) - cylinders[:, 2]
+        above = p[2] - cylinders[:, 3]           # > 0: above the top
+        below = -p[2]                            # cylinders stand on the floor
+        vertical = np.maximum(above, below)
+        # distance from a point to a finite solid cylinder
+        outside = np.hypot(np.maximum(radial, 0.0), np.maximum(vertical, 0.0))
+        inside = np.minimum(np.maximum(radial, vertical), 0.0)
+        cyl_d = outside + inside - radius
+    box_d = np.zeros(len(boxes))
+    if len(boxes):
+        lo, hi = boxes[:, :3], boxes[:, 3:]
+        q = np.maximum(lo - p, p - hi)           # per-axis outside distance (negative inside)
+        outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
+        inside = np.minimum(q.max(axis=1), 0.0)
+        box_d = outside + inside - radius
+    return cyl_d, box_d
+
+
+class SimulatedQuadrotor:
+    """The plant. ``params`` are the controller's nominal parameters; the plant applies ``config`` to them.
+
+    Args:
+        params: nominal vehicle parameters (shared with the controller).
+        config: mismatch, lag, drag, wind; default :class:`PlantConfig`.
+        seed: seeds the wind process.
+        cylinders: obstacles (n, 4) rows (c_x, c_y, r, h) [m].
+        boxes: obstacles (n, 6) rows (x_min, y_min, z_min, x_max, y_max, z_max) [m].
+    """
+
+    def __init__(self, params: QuadrotorParams, config: PlantConfig | None = None, seed: int = 0, *,
+                 cylinders=None, boxes=None) -> None:
+        self.params = params
+        self.config = config or PlantConfig()
+        self.seed = seed
+        self.mass = params.mass * self.config.mass_scale
+        self.inertia = tuple(j * s for j, s in zip(params.J, self.config.inertia_scale))
+        self.obstacles = _Obstacles()
+        self.set_obstacles(cylinders, boxes)
+        self.reset()
+
+    # ---- setup -------------------------------------------------------------------------------------------------
+    def set_obstacles(self, cylinders=None, boxes=None) -> None:
+        """Replace the obstacle set (cylinders (n,4), boxes (n,6))."""
+        self.obstacles = _Obstacles(_as_rows(cylinders, 4, "cylinders"), _as_rows(boxes, 6, "boxes"))
+
+    def reset(self, x0: np.ndarray | None = None) -> np.ndarray:
+        """Restart at x0 (13,) (default: on the floor at the origin), motors at hover thrust, fresh wind."""
+        from control.quadrotor import hover_state
+
+        x0 = hover_state((0.0, 0.0, 0.0)) if x0 is None else np.asarray(x0, float)
+        if x0.shape != (NX,) or not np.all(np.isfinite(x0)):
+            raise ValueError(f"x0 must be a finite (13,) state, got shape {x0.shape}")
+        self._x = x0.copy()
+        self._x[6:10] /= np.linalg.norm(self._x[6:10])
+        self._motors = np.full(4, self.mass * self.params.gravity / 4.0)
+        self._rng = np.random.default_rng(self.seed)
+        self._wind = np.array(self.config.wind_mean, float) + self.config.wind_std * self._rng.standard_normal(3)
+        self.t = 0.0
+        self.contacts: list[Contact] = []
+        self.min_clearance = math.inf
+        self._check_collisions()
+        return self.state
+
+    # ---- properties --------------------------------------------------------------------------------------------
+    @property
+    def state(self) -> np.ndarray:
+        """Current state (13,) (a copy)."""
+        return self._x.copy()
+
+    @property
+    def motor_forces(self) -> np.ndarray:
+        """Actual (lagged) motor forces (4,) [N]."""
+        return self._motors.copy()
+
+    @property
+    def wind(self) -> np.ndarray:
+        """Current wind velocity (3,) [m/s]."""
+        return self._wind.copy()
+
+    @property
+    def collided(self) -> bool:
+        """True once the vehicle sphere has intersected any obstacle since reset."""
+        return bool(self.contacts)
+
+    # ---- simulation --------------------------------------------------------------------------------------------
+    def _deriv(self, z: np.ndarray, u_cmd: np.ndarray, wind: np.ndarray) -> np.ndarray:
+        x, f = z[:NX], z[NX:]
+        a_drag = np.asarray(self.config.drag) * (wind - x[3:6]) / self.mass
+        xdot = dynamics_generic(x, f, self.params, NUMPY, mass=self.mass, inertia=self.inertia, a_ext=a_drag)
+        tau = self.config.motor_tau
+        fdot = (u_cmd - f) / tau if tau > 0 else np.zeros(4)
+        return np.concatenate([xdot, fdot])
+
+    def step(self, u: np.ndarray, dt: float) -> np.ndarray:
+        """Hold motor commands u (4,) [N] for dt [s]; returns the new state (13,).
+
+        Non-finite commands are treated as zero thrust (what an ESC does with garbage) rather than raising.
+        """
+        u = np.asarray(u, float).reshape(4)
+        u = np.where(np.isfinite(u), u, 0.0)
+        u = np.clip(u, self.params.u_min, self.params.u_max)
+        n_sub = max(1, int(math.ceil(dt * self.config.rate_hz - 1e-9)))
+        h = dt / n_sub
+        cfg = self.config
+        decay = math.exp(-h / cfg.wind_tau)
+        gust_scale = cfg.wind_std * math.sqrt(1.0 - decay * decay)
+        wind_mean = np.asarray(cfg.wind_mean, float)
+        for _ in range(n_sub):
+            if cfg.motor_tau <= 0:
+                self._motors = u.copy()
+            z = np.concatenate([self._x, self._motors])
+            k1 = self._deriv(z, u, self._wind)
+            k2 = self._deriv(z + 0.5 * h * k1, u, self._wind)
+            k3 = self._deriv(z + 0.5 * h * k2, u, self._wind)
+            k4 = self._deriv(z + h * k3, u, self._wind)
+            z = z + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+            self._x, self._motors = z[:NX], z[NX:]
+            self._x[6:10] /= np.linalg.norm(self._x[6:10])
+            if cfg.floor and self._x[2] < 0.0:
+                self._x[2] = 0.0
+                self._x[3:6] = np.where(np.arange(3) == 2, max(self._x[5], 0.0), self._x[3:6] * 0.5)
+            # exact discretisation of the OU gust process
+            self._wind = wind_mean + decay * (self._wind - wind_mean) + gust_scale * self._rng.standard_normal(3)
+            self.t += h
+        self._check_collisions()
+        return self.state
+
+    def clearance(self) -> float:
+        """Smallest signed distance [m] between the vehicle sphere and any obstacle now (inf if none)."""
+        cyl_d, box_d = sphere_clearances(self._x[:3], self.params.arm_radius, self.obstacles.cylinders,
+                                         self.obstacles.boxes)
+        return float(min(np.min(cyl_d, initial=math.inf), np.min(box_d, initial=math.inf)))
+
+    def _check_collisions(self) -> None:
+        cyl_d, box_d = sphere_clearances(self._x[:3], self.params.arm_radius, self.obstacles.cylinders,
+                                         self.obstacles.boxes)
+        self.min_clearance = min(self.min_clearance, float(np.min(cyl_d, initial=math.inf)),
+                                 float(np.min(box_d, initial=math.inf)))
+        for kind, ds in (("cylinder", cyl_d), ("box", box_d)):
+            for i in np.flatnonzero(ds < 0.0):
+                self.contacts.append(Contact(t=self.t, kind=kind, index=int(i), depth=float(-ds[i])))
