@@ -98,7 +98,8 @@ def fpv_mount_rotation(pitch_down_deg: float) -> np.ndarray:
     """Camera-to-body rotation for a forward camera pitched down by ``pitch_down_deg``."""
     p = math.radians(pitch_down_deg)
     # rotate the camera about its own x axis (right): positive angle tilts the optical axis down.
-    R_pitch = np.array([[1, 0, 0], [0, math.cos(p), -math.sin(p)], [0, math.sin(p), math.cos(p)]])
+    # (camera z -> (0, sin p, cos p): the optical axis gains a +y (image-down) component, i.e. points down.)
+    R_pitch = np.array([[1, 0, 0], [0, math.cos(p), math.sin(p)], [0, -math.sin(p), math.cos(p)]])
     return R_BODY_CAM @ R_pitch
 
 

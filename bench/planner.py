@@ -1,0 +1,290 @@
+"""``agentic-diffusion bench planner``: diffusion planners (DDPM-100 and the fast sampler) vs A*, same queries.
+
+Top view, per query (image, start, goal, inflated occupancy the planner is also given for selection):
+  success  = ends within 2 px of start and goal, no path cell in inflated obstacles, length <= 1.5 x A*
+  raw      = the same test on the first candidate alone (no selection)
+  A*       = sim.astar.astar with the dataset's clearance cost (what the labels were made with), timed alike
+FPV: success in the world (collision-free on the metric grid, ends within 0.2 m of the goal), see planners/fpv.py.
+
+Writes a table, JSON (``--json``, default bench/results/planner_<planner>[_movingai].json) and a PNG grid of
+sample plans next to it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+RESULTS = Path(__file__).resolve().parent / "results"
+END_TOL_PX = 2.0
+MAX_LENGTH_RATIO = 1.5
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--planner", choices=["topview", "fpv"], default="topview")
+    p.add_argument("--split", default="test", choices=["train", "val", "test"])
+    p.add_argument("--data", default="data", help="dataset root (from `dataset build`)")
+    p.add_argument("--weights", default=None, help="weights/checkpoint (default: the committed planners/weights)")
+    p.add_argument("--limit", type=int, default=None, help="first N queries only")
+    p.add_argument("--ddpm-limit", type=int, default=None,
+                   help="run DDPM-100 on only the first N queries (it is ~20x slower); default: all")
+    p.add_argument("--movingai", default=None, metavar="DIR", help="queries on every MovingAI .map file in DIR")
+    p.add_argument("--pairs-per-map", type=int, default=20)
+    p.add_argument("--candidates", type=int, default=None)
+    p.add_argument("--steps", type=int, default=None, help="fast sampler steps (default: the planner's)")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", default=None)
+    p.add_argument("--no-progress", action="store_true")
+
+
+# ---- queries -----------------------------------------------------------------------------------------------
+def dataset_queries(data_root: str, planner: str, split: str, limit: int | None) -> list[dict]:
+    from planners.dataset import load_split
+
+    d = load_split(data_root, planner, split, limit=limit)
+    out = []
+    for i in range(len(d)):
+        q = {"id": f"{split}/{i}", "image": d.images[i], "start": d.start[i], "goal": d.goal[i],
+             "occupancy": d.occupancy[i], "label_path": d.path(i)}
+        if d.depth is not None:
+            q["depth"] = d.depth[i]
+        for k, v in d.extras.items():
+            if len(v) == len(d):
+                q[k] = v[i]
+        if planner == "fpv":
+            q.update(fpv_query_world(d, i))
+        out.append(q)
+    return out
+
+
+def fpv_query_world(d, i: int) -> dict:
+    from planners.fpv import query_world
+
+    return query_world(d, i)
+
+
+def movingai_queries(directory: str, size_px: int, pairs_per_map: int, seed: int) -> list[dict]:
+    from planners.movingai import map_to_scene, read_map
+    from planners.topview import INFLATE_M, Z_FLIGHT_M, sample_start_goal
+    from sim.generators import top_camera_for
+    from sim.occupancy import image_occupancy
+    from sim.render import render_top
+
+    files = sorted(Path(directory).glob("*.map"))
+    if not files:
+        raise FileNotFoundError(f"no .map files in {directory}; MovingAI maps come from movingai.com/benchmarks")
+    out = []
+    for fi, f in enumerate(files):
+        scene = map_to_scene(read_map(f), seed=fi, max_cells=size_px)
+        cam = top_camera_for(scene, size_px=size_px)
+        image = render_top(scene, cam, seed=seed + fi)
+        occ = image_occupancy(scene, cam, z_flight=Z_FLIGHT_M, inflate_m=INFLATE_M)
+        rng = np.random.default_rng([seed, fi])
+        for j in range(pairs_per_map):
+            sg = sample_start_goal(~occ, rng)
+            if sg is None:
+                break
+            out.append({"id": f"{f.name}/{j}", "image": image, "start": np.array(sg[0], float),
+                        "goal": np.array(sg[1], float), "occupancy": occ})
+    return out
+
+
+# ---- metrics -----------------------------------------------------------------------------------------------
+def path_len(p) -> float:
+    p = np.asarray(p, float)
+    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
+
+
+def judge_px(path, q: dict, astar_len: float, clearance: np.ndarray) -> dict:
+    """The issue's success test for a pixel path; returns ok + length ratio + min clearance (px)."""
+    if path is None or len(path) < 2:
+        return {"ok": False, "why": "no path", "ratio": None, "clear": None}
+    p = np.asarray(path, float)
+    h, w = q["occupancy"].shape
+    rc = np.rint(p).astype(int)
+    if (rc < 0).any() or (rc[:, 0] >= h).any() or (rc[:, 1] >= w).any():
+        return {"ok": False, "why": "leaves the image", "ratio": None, "clear": None}
+    ends = np.hypot(*(p[0] - q["start"])) <= END_TOL_PX and np.hypot(*(p[-1] - q["goal"])) <= END_TOL_PX
+    collide = bool(q["occupancy"][rc[:, 0], rc[:, 1]].any())
+    ratio = path_len(p) / max(astar_len, 1e-9)
+    ok = ends and not collide and ratio <= MAX_LENGTH_RATIO
+    why = "" if ok else ("misses an end" if not ends else "collides" if collide else f"too long ({ratio:.2f}x)")
+    return {"ok": bool(ok), "why": why, "ratio": ratio, "clear": float(clearance[rc[:, 0], rc[:, 1]].min())}
+
+
+def summarize(prefix: str, rows: list[dict]) -> dict:
+    if not rows:
+        return {}
+    ok = [r["sel"]["ok"] for r in rows]
+    ratios = [r["sel"]["ratio"] for r in rows if r["sel"]["ok"]]
+    clears = [r["sel"]["clear"] for r in rows if r["sel"]["ok"] and r["sel"]["clear"] is not None]
+    lat = [r["ms"] for r in rows]
+    m = {f"{prefix}_success_rate": float(np.mean(ok)),
+         f"{prefix}_raw_success_rate": float(np.mean([r["raw"]["ok"] for r in rows])),
+         f"{prefix}_length_ratio_median": float(np.median(ratios)) if ratios else None,
+         f"{prefix}_length_ratio_p95": float(np.percentile(ratios, 95)) if ratios else None,
+         f"{prefix}_min_clearance_median": float(np.median(clears)) if clears else None,
+         f"{prefix}_min_clearance_min": float(np.min(clears)) if clears else None,
+         f"{prefix}_latency_ms_median": float(np.median(lat)),
+         f"{prefix}_latency_ms_p95": float(np.percentile(lat, 95)),
+         f"{prefix}_n": len(rows)}
+    return m
+
+
+# ---- the run -----------------------------------------------------------------------------------------------
+def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | None, steps, candidates, seed,
+                progress: bool) -> dict:
+    from sim.astar import astar
+    from sim.occupancy import clearance_px
+    from planners.topview import CLEARANCE_WEIGHT
+
+    fast, ddpm, astar_ms, samples = [], [], [], []
+    n_ddpm = len(queries) if ddpm_limit is None else min(ddpm_limit, len(queries))
+    for qi, q in enumerate(tqdm(queries, desc=f"bench {kind}", disable=not progress, mininterval=5)):
+        clear = clearance_px(q["occupancy"])
+        s, g = tuple(int(v) for v in np.rint(q["start"])), tuple(int(v) for v in np.rint(q["goal"]))
+        t0 = time.perf_counter()
+        ref = astar(~q["occupancy"], s, g, clearance=clear, clearance_weight=CLEARANCE_WEIGHT)
+        astar_ms.append((time.perf_counter() - t0) * 1e3)
+        if ref is None:
+            continue
+        ref_len = path_len(ref)
+        kw = dict(seed=seed + qi, candidates=candidates, occupancy=q["occupancy"])
+        if "depth" in q:
+            kw["depth"] = q["depth"]
+        methods = [("fast", steps, fast)] + ([("ddpm", planner.schedule.T, ddpm)] if qi < n_ddpm else [])
+        for name, st, rows in methods:
+            t0 = time.perf_counter()
+            res = planner.plan(q["image"], q["start"], q["goal"], steps=st, **kw)
+            ms = (time.perf_counter() - t0) * 1e3
+            raw_path = res.candidates[0].path_px
+            if kind == "fpv":
+                from planners.fpv import judge_world
+                sel, raw = judge_world(planner, res.path_px if res.success else None, q), judge_world(planner, raw_path, q)
+            else:
+                sel, raw = judge_px(res.path_px if res.success else None, q, ref_len, clear), judge_px(raw_path, q, ref_len, clear)
+            rows.append({"id": q["id"], "sel": sel, "raw": raw, "ms": ms})
+            if name == "fast" and len(samples) < 16:
+                samples.append({"q": q, "path": res.path_px, "astar": ref, "ok": sel["ok"], "mask": res.masks[0]})
+    return {"fast": fast, "ddpm": ddpm, "astar_ms": astar_ms, "samples": samples}
+
+
+def plot_samples(samples: list[dict], path: Path, title: str) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(samples)
+    cols = 4
+    rows = max(1, int(np.ceil(n / cols)))
+    fig, axes = plt.subplots(rows, cols, figsize=(3 * cols, 3 * rows), squeeze=False)
+    for ax in axes.ravel():
+        ax.axis("off")
+    for ax, s in zip(axes.ravel(), samples):
+        q = s["q"]
+        ax.imshow(q["image"])
+        occ = np.ma.masked_where(~q["occupancy"], q["occupancy"])
+        ax.imshow(occ, cmap="Reds", alpha=0.25, vmin=0, vmax=1)
+        a = np.asarray(s["astar"])
+        ax.plot(a[:, 1], a[:, 0], "-", color="cyan", lw=1.2, label="A*")
+        if len(s["path"]):
+            ax.plot(s["path"][:, 1], s["path"][:, 0], "-", color="magenta", lw=1.5, label="diffusion")
+        ax.plot(q["start"][1], q["start"][0], "o", color="lime", ms=5)
+        ax.plot(q["goal"][1], q["goal"][0], "*", color="yellow", ms=8)
+        ax.set_title(f"{q['id']} {'ok' if s['ok'] else 'FAIL'}", fontsize=8)
+    axes.ravel()[0].legend(fontsize=6, loc="lower left")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run(args: argparse.Namespace) -> int:
+    from planners import load_planner, weights_path
+
+    torch.set_num_threads(max(1, args.threads))
+    wpath = Path(args.weights) if args.weights else weights_path(args.planner)
+    try:
+        planner = load_planner(args.planner, wpath)
+    except FileNotFoundError as e:
+        print(f"error: {e}")
+        return 2
+    try:
+        if args.movingai:
+            if args.planner != "topview":
+                print("error: --movingai maps are top-view maps; use --planner topview")
+                return 2
+            queries = movingai_queries(args.movingai, planner.size, args.pairs_per_map, args.seed)
+            if args.limit:
+                queries = queries[:args.limit]
+        else:
+            queries = dataset_queries(args.data, args.planner, args.split, args.limit)
+    except (FileNotFoundError, ValueError, RuntimeError) as e:
+        print(f"error: {e}")
+        return 2
+    # warm up (first call pays for allocations / numba compilation), not timed
+    q0 = queries[0]
+    planner.plan(q0["image"], q0["start"], q0["goal"], depth=q0.get("depth"))
+    from sim.astar import astar
+    astar(~q0["occupancy"], tuple(int(v) for v in q0["start"]), tuple(int(v) for v in q0["goal"]))
+
+    r = run_queries(planner, queries, kind=args.planner, ddpm_limit=args.ddpm_limit, steps=args.steps,
+                    candidates=args.candidates, seed=args.seed, progress=not args.no_progress)
+    metrics = {**summarize("fast", r["fast"]), **summarize("ddpm", r["ddpm"]),
+               "astar_latency_ms_median": float(np.median(r["astar_ms"])),
+               "astar_latency_ms_p95": float(np.percentile(r["astar_ms"], 95)),
+               "n_queries": len(r["fast"]), "n_queries_without_astar_path": len(queries) - len(r["fast"])}
+    if r["ddpm"]:
+        # same-query comparison: fast on the DDPM subset
+        sub = {x["id"] for x in r["ddpm"]}
+        fs = [x for x in r["fast"] if x["id"] in sub]
+        metrics["fast_success_rate_on_ddpm_subset"] = float(np.mean([x["sel"]["ok"] for x in fs]))
+        metrics["speedup_fast_vs_ddpm"] = metrics["ddpm_latency_ms_median"] / metrics["fast_latency_ms_median"]
+    sc = planner.cfg.sampling
+    config = {"planner": args.planner, "weights": str(wpath), "source": args.movingai or f"{args.data}:{args.split}",
+              "limit": args.limit, "ddpm_limit": args.ddpm_limit,
+              "fast_steps": args.steps or sc.fast_steps, "candidates": args.candidates or sc.candidates,
+              "ddpm_steps": planner.schedule.T, "threads": args.threads, "seed": args.seed,
+              "cpu": platform.processor() or platform.machine(), "torch": torch.__version__,
+              "weights_info": planner.info}
+    stem = f"planner_{args.planner}" + ("_movingai" if args.movingai else "")
+    out = Path(args.json) if args.json else RESULTS / f"{stem}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    failures = [{"id": x["id"], "why": x["sel"]["why"]} for x in r["fast"] if not x["sel"]["ok"]][:50]
+    out.write_text(json.dumps({"metrics": metrics, "config": config, "fast_failures": failures}, indent=1,
+                              default=str))
+    png = out.with_suffix(".png")
+    if r["samples"]:
+        plot_samples(r["samples"], png, f"{args.planner} planner, fast sampler ({config['fast_steps']} steps, "
+                                        f"K={config['candidates']}); cyan A*, magenta diffusion")
+    print(format_table(metrics))
+    print(f"\nwrote {out} and {png}")
+    return 0
+
+
+def format_table(m: dict) -> str:
+    def f(v, pct=False):
+        if v is None:
+            return "-"
+        return f"{100 * v:.1f} %" if pct else f"{v:.3g}" if isinstance(v, float) else str(v)
+
+    lines = [f"{'method':<10} {'success':>9} {'raw (K=1)':>10} {'len ratio med':>14} {'p95':>6} "
+             f"{'min clear':>9} {'lat med ms':>11} {'p95 ms':>8} {'n':>5}"]
+    for p in ("fast", "ddpm"):
+        if f"{p}_n" not in m:
+            continue
+        lines.append(f"{p:<10} {f(m[p + '_success_rate'], True):>9} {f(m[p + '_raw_success_rate'], True):>10} "
+                     f"{f(m[p + '_length_ratio_median']):>14} {f(m[p + '_length_ratio_p95']):>6} "
+                     f"{f(m[p + '_min_clearance_median']):>9} {f(m[p + '_latency_ms_median']):>11} "
+                     f"{f(m[p + '_latency_ms_p95']):>8} {m[p + '_n']:>5}")
+    lines.append(f"{'A*':<10} {'100 %':>9} {'':>10} {'1':>14} {'':>6} {'':>9} "
+                 f"{f(m['astar_latency_ms_median']):>11} {f(m['astar_latency_ms_p95']):>8} {m['n_queries']:>5}")
+    return "\n".join(lines)

@@ -1,0 +1,557 @@
+"""NMPC of the Appendix: RK4 multiple shooting, nonlinear least squares, soft obstacle residuals.
+
+    min  Σ_{i<N} ½‖y_i − y_ref,i‖²_W + ½‖y_N − y_ref,N‖²_{W_N}
+    s.t. x_{i+1} = f_RK4(x_i, u_i),  u_min ≤ u_i ≤ u_max,  x_min ≤ x_i ≤ x_max,  x_0 = x(t)
+
+    y_i = [p, v, e_q, ω, u, h_obs(x_i)],   y_N = [p, v, e_q, ω, h_obs(x_N)],   W = blkdiag(Q_p, Q_v, Q_q, Q_ω,
+    R, w_obs I), W_N the same without R.
+
+Two solvers for the same OCP (``solver=``):
+- ``"rti"``: real-time iteration. One Gauss-Newton SQP step per control step: a CasADi function (compiled to C
+  once and cached, see :mod:`control.codegen`) evaluates the stage-wise linearisation and GN Hessian
+  J̃ᵀJ̃ into a sparse QP, which HPIPM solves with its Riccati-based interior point (the structure
+  [x0 u0 x1 u1 … xN] with dynamics gaps is exactly HPIPM's OCP-QP form). Warm start: the previous solution
+  shifted by the control period.
+- ``"ipopt"``: the full NLP solved to convergence with IPOPT (exact Hessian), warm-started the same way — the
+  baseline the benchmark compares against.
+
+Progress, reference, stall detection and the re-routing escape live in :class:`NMPCController`; see
+docs/control.md for the choices.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from control.deadlock import StallMonitor, plan_detour
+from control.obstacles import PARKED_OBSTACLE, ObstacleCostConfig, casadi_obstacle_residuals, horizontal_clearance
+from control.quadrotor import NU, NX, QuadrotorParams, casadi_dynamics, quat_multiply_generic, yaw_of
+from control.reference import ArcLengthPath, PathError, ProgressTracker, horizon_reference
+
+log = logging.getLogger(__name__)
+
+NZ = NX + NU          # variables per stage (x_i, u_i)
+NP_STAGE = 17          # per-node reference: p(3) v(3) q(4) ω(3) u(4)
+
+
+class NMPCConfig(BaseModel):
+    """Everything the NMPC needs besides the vehicle. Frozen; derive with ``model_copy(update=...)``.
+
+    Weights are diagonals of Q_p, Q_v, Q_q, Q_ω, R (W) and the terminal scale (W_N = terminal_scale · W
+    without R). Units: weights multiply squared SI residuals (m², (m/s)², –, (rad/s)², N², m²).
+    """
+
+    model_config = ConfigDict(frozen=True)
+
+    horizon: int = Field(20, ge=5, description="N, shooting nodes")
+    dt: float = Field(0.05, gt=0.0, description="node spacing [s]; N·dt is the prediction horizon")
+    control_period: float = Field(0.01, gt=0.0, description="period at which step() is called [s] (100 Hz)")
+    speed: float = Field(0.5, gt=0.0, description="reference speed along the path [m/s]; Δs = speed·dt")
+    q_p: tuple[float, float, float] = (150.0, 150.0, 250.0)
+    q_v: tuple[float, float, float] = (12.0, 12.0, 15.0)
+    q_q: tuple[float, float, float] = (20.0, 20.0, 8.0)
+    q_w: tuple[float, float, float] = (0.5, 0.5, 0.5)
+    r_u: float = Field(0.6, gt=0.0, description="R diagonal [1/N²]")
+    w_obs: float = Field(4000.0, ge=0.0, description="obstacle residual weight")
+    terminal_scale: float = Field(3.0, gt=0.0, description="W_N = terminal_scale · W (without R)")
+    max_obstacles: int = Field(8, ge=1, description="n_o obstacle parameter slots (nearest obstacles fill them)")
+    obstacle: ObstacleCostConfig = ObstacleCostConfig()
+    # state bounds (the OCP's x_min/x_max), applied to nodes 1..N
+    geofence_min: tuple[float, float, float] = (-1.9, -1.9, 0.05)
+    geofence_max: tuple[float, float, float] = (1.9, 1.9, 2.6)
+    v_max: float = Field(2.5, gt=0.0, description="|v_i| per axis [m/s]")
+    w_max: tuple[float, float, float] = (6.0, 6.0, 3.0)
+    # solver
+    rti_iterations: int = Field(1, ge=1, description="SQP iterations per step (1 = RTI)")
+    codegen: bool = Field(True, description="compile the QP-data function to C (cached); False = CasADi VM")
+    hessian_reg: float = Field(1e-6, ge=0.0, description="Levenberg term added to the GN Hessian")
+    ipopt_max_iter: int = 100
+    # deadlock
+    stall_window: float = Field(1.2, gt=0.0, description="progress window [s] for stall detection")
+    stall_min_progress: float = Field(0.08, ge=0.0, description="progress [m] below which a window is a stall")
+    goal_tolerance: float = Field(0.15, gt=0.0, description="distance to the path end counted as arrived [m]")
+    detour_margin: float = Field(0.20, ge=0.0, description="extra radius of a detour around r_safe [m]")
+    escape: bool = Field(True, description="re-route around the blocking obstacle when stalled")
+
+
+@dataclass
+class ControlCommand:
+    """What one controller step returns.
+
+    u: (4,) motor thrusts [N] to apply now; ok: the solver produced this command; status: why not (or "ok");
+    solve_ms: wall time of the step's optimisation [ms]; horizon_x: (N+1, 13) predicted states;
+    progress_s, path_length: progress along / length of the active reference path [m] (a re-route replaces
+    the path, so compare ``distance_to_goal`` across re-routes); stalled: progress stalled this step.
+    """
+
+    u: np.ndarray
+    ok: bool
+    status: str
+    solve_ms: float
+    horizon_x: np.ndarray
+    progress_s: float
+    path_length: float
+    stalled: bool
+    distance_to_goal: float = math.nan
+    escapes: int = 0
+
+
+def hover_command(params: QuadrotorParams, x: np.ndarray | None = None) -> np.ndarray:
+    """Safe motor thrusts (4,) [N]: hover thrust, plus a PD attitude-levelling torque (keeps the current yaw)
+    when a finite state x (13,) is given. Used whenever the optimiser cannot be trusted."""
+    u = np.full(4, params.hover_thrust)
+    if x is None or not np.all(np.isfinite(x)):
+        return u
+    q = np.asarray(x[6:10], float)
+    q = q / max(np.linalg.norm(q), 1e-9)
+    psi = yaw_of(q)
+    q_level = np.array([math.cos(psi / 2), 0.0, 0.0, math.sin(psi / 2)])
+    qe = np.array(quat_multiply_generic([q_level[0], -q_level[1], -q_level[2], -q_level[3]], list(q)))
+    if qe[0] < 0:
+        qe = -qe
+    kp, kd = 8.0, 0.6
+    jx, jy, jz = params.J
+    tau = -np.array([jx, jy, jz]) * (kp * 2.0 * qe[1:] * np.array([1.0, 1.0, 0.0]) + kd * np.asarray(x[10:13]))
+    # thrust tilted back to vertical: T = m g / cos(tilt), limited
+    tilt_cos = max(1.0 - 2.0 * (q[1] ** 2 + q[2] ** 2), 0.5)
+    mix = np.vstack([np.ones(4), params.mixing])
+    u = np.linalg.solve(mix, np.concatenate([[params.mass * params.gravity / tilt_cos], tau]))
+    return np.clip(u, params.u_min, params.u_max)
+
+
+# ---- symbolic OCP pieces ----------------------------------------------------------------------------------------
+
+def _attitude_error(q, q_ref, ca):
+    """e_q = vec(q̃_e), q_e = q_ref⁻¹ ⊗ q, hemisphere-mapped with a smooth sign: tanh(q_e0/σ) replaces
+    sign(q_e0), so e_q(q) = e_q(−q) exactly (tanh is odd) and the residual stays differentiable."""
+    qr_inv = [q_ref[0], -q_ref[1], -q_ref[2], -q_ref[3]]
+    qe = quat_multiply_generic(qr_inv, [q[0], q[1], q[2], q[3]])
+    sgn = ca.tanh(qe[0] / 0.05)
+    return ca.vertcat(sgn * qe[1], sgn * qe[2], sgn * qe[3])
+
+
+def attitude_error_numpy(q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
+    """Numeric twin of the attitude residual (3,) (for tests and logging)."""
+    qe = quat_multiply_generic([q_ref[0], -q_ref[1], -q_ref[2], -q_ref[3]], list(q))
+    return math.tanh(qe[0] / 0.05) * np.array(qe[1:])
+
+
+class OCPFunctions:
+    """CasADi functions of one OCP stage, built from control.quadrotor and control.obstacles.
+
+    f_disc(x, u, a_ext) -> x⁺ (RK4 over dt); r_stage(x, u, pref, obs) -> y − y_ref; r_term(x, pref, obs) ->
+    y_N − y_ref,N, with pref (17,) = [p v q ω u] reference of the node and obs (4·n_o,) column-major (c_x, c_y,
+    r, h) per slot.
+    """
+
+    def __init__(self, params: QuadrotorParams, cfg: NMPCConfig) -> None:
+        import casadi as ca
+
+        self.ca = ca
+        n_o = cfg.max_obstacles
+        x = ca.SX.sym("x", NX)
+        u = ca.SX.sym("u", NU)
+        a = ca.SX.sym("a_ext", 3)
+        pref = ca.SX.sym("pref", NP_STAGE)
+        obs = ca.SX.sym("obs", 4 * n_o)
+        obs_m = ca.reshape(obs, 4, n_o)
+        self.n_o = n_o
+        self.n_r = 16 + n_o
+        self.n_rN = 12 + n_o
+
+        f = lambda xx, uu, aa: casadi_dynamics(xx, uu, params, a_ext=aa)  # noqa: E731
+        h = cfg.dt
+        k1 = f(x, u, a)
+        k2 = f(x + 0.5 * h * k1, u, a)
+        k3 = f(x + 0.5 * h * k2, u, a)
+        k4 = f(x + h * k3, u, a)
+        x_next = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        self.f_disc = ca.Function("f_disc", [x, u, a], [x_next])
+
+        h_obs = casadi_obstacle_residuals(x[0:3], obs_m, cfg.obstacle)
+        e_q = _attitude_error(x[6:10], pref[6:10], ca)
+        common = [x[0:3] - pref[0:3], x[3:6] - pref[3:6], e_q, x[10:13] - pref[10:13]]
+        r_stage = ca.vertcat(*common, u - pref[13:17], h_obs)
+        r_term = ca.vertcat(*common, h_obs)
+        self.r_stage = ca.Function("r_stage", [x, u, pref, obs], [r_stage])
+        self.r_term = ca.Function("r_term", [x, pref, obs], [r_term])
+
+        # Gauss-Newton pieces of one stage, z = (x, u)
+        w_st = ca.SX.sym("w_st", self.n_r)
+        w_tm = ca.SX.sym("w_tm", self.n_rN)
+        z = ca.vertcat(x, u)
+        jr = ca.jacobian(r_stage, z)
+        wr = w_st * r_stage
+        H = ca.mtimes(jr.T, ca.diag(w_st)) @ jr + cfg.hessian_reg * ca.SX.eye(NZ)
+        g = ca.mtimes(jr.T, wr)
+        A = ca.jacobian(x_next, x)
+        B = ca.jacobian(x_next, u)
+        self.stage_lin = ca.Function(
+            "stage_lin", [x, u, pref, obs, a, w_st], [x_next, A, B, H, g, 0.5 * ca.dot(r_stage, wr)],
+            ["x", "u", "pref", "obs", "a", "w"], ["xn", "A", "B", "H", "g", "cost"])
+        jN = ca.jacobian(r_term, x)
+        wrN = w_tm * r_term
+        HN = ca.mtimes(jN.T, ca.diag(w_tm)) @ jN + cfg.hessian_reg * ca.SX.eye(NX)
+        self.term_lin = ca.Function(
+            "term_lin", [x, pref, obs, w_tm], [HN, ca.mtimes(jN.T, wrN), 0.5 * ca.dot(r_term, wrN)],
+            ["x", "pref", "obs", "w"], ["H", "g", "cost"])
+
+
+def build_qp_data_function(params: QuadrotorParams, cfg: NMPCConfig, fns: OCPFunctions):
+    """MX function qp_data(w̄, Pref, obs, a_ext, w_st, w_tm) -> (H, g, A, b, cost) of the GN-QP in Δw with
+    w = [x0 u0 … x_{N-1} u_{N-1} x_N]: ½ΔwᵀHΔw + gᵀΔw, A Δw = b (dynamics gaps, HPIPM layout)."""
+    ca = fns.ca
+    N = cfg.horizon
+    nw = N * NZ + NX
+    wbar = ca.MX.sym("w", nw)
+    Pref = ca.MX.sym("Pref", NP_STAGE, N + 1)
+    obs = ca.MX.sym("obs", 4 * fns.n_o)
+    a = ca.MX.sym("a_ext", 3)
+    w_st = ca.MX.sym("w_st", fns.n_r)
+    w_tm = ca.MX.sym("w_tm", fns.n_rN)
+
+    Z = ca.reshape(wbar[: N * NZ], NZ, N)
+    X = Z[:NX, :]
+    U = Z[NX:, :]
+    xN = wbar[N * NZ:]
+    mapped = fns.stage_lin.map(N)
+    xn, Aall, Ball, Hall, gall, cost = mapped(X, U, Pref[:, :N], obs, a, w_st)
+    HN, gN, costN = fns.term_lin(xN, Pref[:, N], obs, w_tm)
+
+    H = ca.diagcat(*ca.horzsplit(Hall, NZ), HN)
+    g = ca.vertcat(ca.vec(gall), gN)
+    A_blocks = ca.horzsplit(Aall, NX)
+    B_blocks = ca.horzsplit(Ball, NU)
+    rows = []
+    minus_i = -ca.MX.eye(NX)
+    for k in range(N):
+        row = []
+        if k > 0:
+            row.append(ca.MX(NX, k * NZ))
+        row += [A_blocks[k], B_blocks[k], minus_i]
+        rest = nw - (k + 1) * NZ - NX
+        if rest > 0:
+            row.append(ca.MX(NX, rest))
+        rows.append(ca.horzcat(*row))
+    A = ca.vertcat(*rows)
+    X_next = ca.horzcat(X[:, 1:], xN)
+    b = -ca.vec(xn - X_next)            # A Δw = −(f(x̄_k, ū_k) − x̄_{k+1})
+    return ca.Function("qp_data", [wbar, Pref, obs, a, w_st, w_tm], [H, g, A, b, ca.sum2(cost) + costN],
+                       ["w", "Pref", "obs", "a", "w_st", "w_tm"], ["H", "g", "A", "b", "cost"])
+
+
+# ---- the controller -------------------------------------------------------------------------------------------
+
+class NMPCController:
+    """Receding-horizon path follower with obstacle residuals.
+
+    Usage::
+
+        ctrl = NMPCController(params, NMPCConfig(speed=0.5))
+        ctrl.set_obstacles([(1.0, 0.0, 0.2, 1.5)])
+        ctrl.set_path(waypoints)              # (M, 3) world [m]
+        cmd = ctrl.step(t, x)                 # x (13,) measured state → cmd.u (4,) [N]
+
+    ``step`` never raises: a failed solve returns a safe command (the previous plan's next input if that
+    plan is still fresh, else :func:`hover_command`) with ``ok=False`` and the reason in ``status``.
+    """
+
+    def __init__(self, params: QuadrotorParams, config: NMPCConfig | None = None, *, solver: str = "rti") -> None:
+        if solver not in ("rti", "ipopt"):
+            raise ValueError(f"unknown solver {solver!r}; use 'rti' (real time) or 'ipopt' (baseline)")
+        self.params = params
+        self.cfg = config or NMPCConfig()
+        self.solver_name = solver
+        N = self.cfg.horizon
+        self.N = N
+        self.nw = N * NZ + NX
+        self._fns = OCPFunctions(params, self.cfg)
+        self._build_bounds()
+        if solver == "rti":
+            self._build_rti()
+        else:
+            self._build_ipopt()
+        self._obstacles = np.zeros((0, 4))
+        self._obs_param = np.tile(np.asarray(PARKED_OBSTACLE, float), self.cfg.max_obstacles)
+        self.a_ext = np.zeros(3)
+        self._w_st = np.concatenate([self.cfg.q_p, self.cfg.q_v, self.cfg.q_q, self.cfg.q_w,
+                                     np.full(4, self.cfg.r_u), np.full(self.cfg.max_obstacles, self.cfg.w_obs)])
+        ts = self.cfg.terminal_scale
+        self._w_tm = np.concatenate([ts * np.asarray(self.cfg.q_p), ts * np.asarray(self.cfg.q_v),
+                                     ts * np.asarray(self.cfg.q_q), ts * np.asarray(self.cfg.q_w),
+                                     np.full(self.cfg.max_obstacles, self.cfg.w_obs)])
+        self._goal_path: ArcLengthPath | None = None
+        self._path: ArcLengthPath | None = None
+        self._tracker: ProgressTracker | None = None
+        self._stall = StallMonitor(self.cfg.stall_window, self.cfg.stall_min_progress)
+        self.escapes = 0
+        self.stall_events = 0
+        self.last_replan_ms = 0.0
+        self._w: np.ndarray | None = None
+        self._lam_x: np.ndarray | None = None
+        self._lam_g: np.ndarray | None = None
+        self._last_t: float | None = None
+        self._last_ok_t: float | None = None
+
+    # ---- setup ---------------------------------------------------------------------------------------------------
+    def _build_bounds(self) -> None:
+        cfg, p = self.cfg, self.params
+        x_lo = np.full(NX, -np.inf)
+        x_hi = np.full(NX, np.inf)
+        x_lo[0:3], x_hi[0:3] = cfg.geofence_min, cfg.geofence_max
+        x_lo[3:6], x_hi[3:6] = -cfg.v_max, cfg.v_max
+        x_lo[6:10], x_hi[6:10] = -1.5, 1.5
+        x_lo[10:13], x_hi[10:13] = -np.asarray(cfg.w_max), cfg.w_max
+        u_lo, u_hi = np.full(NU, p.u_min), np.full(NU, p.u_max)
+        lb = np.concatenate([np.tile(np.concatenate([x_lo, u_lo]), self.N), x_lo])
+        ub = np.concatenate([np.tile(np.concatenate([x_hi, u_hi]), self.N), x_hi])
+        self._lbw, self._ubw = lb, ub
+        self._x_lo, self._x_hi = x_lo, x_hi
+
+    def _build_rti(self) -> None:
+        import casadi as ca
+
+        from control.codegen import compiled
+
+        fn = build_qp_data_function(self.params, self.cfg, self._fns)
+        self._qp_data = compiled(fn) if self.cfg.codegen else fn
+        H_sp = fn.sparsity_out("H")
+        A_sp = fn.sparsity_out("A")
+        N = self.N
+        opts = {
+            "N": N, "nx": [NX] * (N + 1), "nu": [NU] * N + [0], "ng": [0] * (N + 1),
+            "error_on_fail": False, "print_problem": False,
+            "hpipm": {"mode": "speed", "iter_max": 40, "res_g_max": 1e-5, "res_b_max": 1e-7,
+                      "res_d_max": 1e-7, "res_m_max": 1e-7, "warm_start": 0},
+        }
+        self._qp = ca.conic("nmpc_qp", "hpipm", {"h": H_sp, "a": A_sp}, opts)
+
+    def _build_ipopt(self) -> None:
+        import casadi as ca
+
+        N, fns = self.N, self._fns
+        w = ca.SX.sym("w", self.nw)
+        Pref = ca.SX.sym("Pref", NP_STAGE, N + 1)
+        obs = ca.SX.sym("obs", 4 * fns.n_o)
+        a = ca.SX.sym("a", 3)
+        w_st = ca.SX.sym("w_st", fns.n_r)
+        w_tm = ca.SX.sym("w_tm", fns.n_rN)
+        J = 0
+        gaps = []
+        for k in range(N):
+            xk = w[k * NZ: k * NZ + NX]
+            uk = w[k * NZ + NX: (k + 1) * NZ]
+            xk1 = w[(k + 1) * NZ: (k + 1) * NZ + NX]
+            r = fns.r_stage(xk, uk, Pref[:, k], obs)
+            J += 0.5 * ca.dot(r, w_st * r)
+            gaps.append(fns.f_disc(xk, uk, a) - xk1)
+        xN = w[N * NZ:]
+        rN = fns.r_term(xN, Pref[:, N], obs)
+        J += 0.5 * ca.dot(rN, w_tm * rN)
+        p = ca.vertcat(ca.vec(Pref), obs, a, w_st, w_tm)
+        nlp = {"x": w, "p": p, "f": J, "g": ca.vertcat(*gaps)}
+        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                "ipopt.max_iter": self.cfg.ipopt_max_iter, "ipopt.tol": 1e-6,
+                "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-3, "error_on_fail": False}
+        self._nlp = ca.nlpsol("nmpc_ipopt", "ipopt", nlp, opts)
+
+    def set_obstacles(self, cylinders: list[tuple[float, float, float, float]]) -> None:
+        """Vertical cylinders (c_x, c_y, r, h) [m] standing on the floor; more than ``max_obstacles`` is fine
+        (the nearest fill the parameter slots each step)."""
+        arr = np.asarray(cylinders if len(cylinders) else np.zeros((0, 4)), float).reshape(-1, 4)
+        if not np.all(np.isfinite(arr)) or np.any(arr[:, 2:] < 0):
+            raise ValueError("cylinders must be finite rows (c_x, c_y, r >= 0, h >= 0) in metres")
+        self._obstacles = arr
+
+    def set_path(self, waypoints: np.ndarray) -> None:
+        """Follow the path through waypoints (M, 3) [m] (world). Raises PathError for a malformed array."""
+        path = ArcLengthPath(waypoints)
+        self._goal_path = path
+        self._activate_path(path)
+        self.escapes = 0
+        self.stall_events = 0
+
+    def _activate_path(self, path: ArcLengthPath, p_now: np.ndarray | None = None) -> None:
+        self._path = path
+        self._tracker = ProgressTracker(path, window_ahead=max(1.0, 3 * self.cfg.speed * self.cfg.dt * self.N))
+        self._tracker_needs_reset = True
+        if p_now is not None:
+            self._tracker.reset(p_now)
+            self._tracker_needs_reset = False
+        self._stall.reset()
+
+    @property
+    def path(self) -> ArcLengthPath | None:
+        """The active reference path (the set path, or its re-routed version after an escape)."""
+        return self._path
+
+    # ---- one step ------------------------------------------------------------------------------------------------
+    def step(self, t: float, x: np.ndarray) -> ControlCommand:
+        """Compute motor thrusts for measured state x (13,) at time t [s]. Never raises."""
+        t0 = time.perf_counter()
+        try:
+            return self._step(t, np.asarray(x, float).reshape(-1), t0)
+        except Exception as exc:  # the loop must keep flying: report, don't raise
+            log.exception("NMPC step failed")
+            return self._fallback(x, f"exception: {type(exc).__name__}: {exc}", t0)
+
+    def _fallback(self, x, why: str, t0: float) -> ControlCommand:
+        x = np.asarray(x, float).reshape(-1) if np.size(x) == NX else None
+        u = None
+        # the previous plan's next input, if that plan is finite and younger than one node
+        if (self._w is not None and self._last_ok_t is not None and self._last_t is not None
+                and self._last_t - self._last_ok_t < self.cfg.dt and np.all(np.isfinite(self._w))):
+            u_prev = self._w[NX:NZ]
+            u = np.clip(u_prev, self.params.u_min, self.params.u_max)
+        if u is None:
+            u = hover_command(self.params, x)
+        hx = np.full((self.N + 1, NX), np.nan) if self._w is None else self._horizon_x()
+        return ControlCommand(u=u, ok=False, status=why, solve_ms=(time.perf_counter() - t0) * 1e3,
+                              horizon_x=hx, progress_s=self._tracker.s if self._tracker else 0.0,
+                              path_length=self._path.length if self._path else 0.0, stalled=False,
+                              escapes=self.escapes)
+
+    def _horizon_x(self) -> np.ndarray:
+        w = self._w
+        X = np.empty((self.N + 1, NX))
+        X[: self.N] = w[: self.N * NZ].reshape(self.N, NZ)[:, :NX]
+        X[self.N] = w[self.N * NZ:]
+        return X
+
+    def _select_obstacles(self, p: np.ndarray) -> np.ndarray:
+        n_o = self.cfg.max_obstacles
+        slots = np.tile(np.asarray(PARKED_OBSTACLE, float), (n_o, 1))
+        if len(self._obstacles):
+            clear = horizontal_clearance(np.array([p[0], p[1], -1e9]), self._obstacles)  # ignore height here
+            order = np.argsort(clear)[:n_o]
+            slots[: len(order)] = self._obstacles[order]
+        return slots.reshape(-1)  # (c_x, c_y, r, h) per slot, matching reshape(obs, 4, n_o) in CasADi
+
+    def _step(self, t: float, x: np.ndarray, t0: float) -> ControlCommand:
+        if x.shape != (NX,) or not np.all(np.isfinite(x)):
+            self._last_t = t
+            return self._fallback(x, f"invalid state: need 13 finite values, got shape {x.shape}"
+                                     f"{' with NaN/inf' if x.shape == (NX,) else ''}", t0)
+        if self._path is None:
+            # no path: hold the current position
+            self._goal_path = ArcLengthPath(x[None, :3])
+            self._activate_path(self._goal_path)
+        x = x.copy()
+        x[6:10] /= np.linalg.norm(x[6:10])
+        cfg, N = self.cfg, self.N
+        p = x[:3]
+
+        # progress and stall handling
+        if self._tracker_needs_reset:
+            self._tracker.reset(p)
+            self._tracker_needs_reset = False
+        s_k = self._tracker.update(p)
+        goal = self._goal_path.points[-1]
+        dist_goal = float(np.linalg.norm(p - goal))
+        remaining = self._path.length - s_k
+        stalled = self._stall.update(t, s_k) and remaining > cfg.goal_tolerance and dist_goal > cfg.goal_tolerance
+        if stalled:
+            self.stall_events += 1
+            if cfg.escape:
+                t_plan = time.perf_counter()
+                detour = plan_detour(self._path, s_k, x, self._obstacles, cfg)
+                if detour is not None:
+                    self.escapes += 1
+                    self._activate_path(ArcLengthPath(detour), p_now=p)
+                    s_k = self._tracker.s
+                # re-routing is a rare planning event, not part of the solver's per-step time
+                self.last_replan_ms = (time.perf_counter() - t_plan) * 1e3
+                t0 += time.perf_counter() - t_plan
+
+        ref = horizon_reference(self._path, s_k, cfg.speed * cfg.dt, N, cfg.dt, self.params.hover_thrust,
+                                yaw_fallback=yaw_of(x[6:10]))
+        Pref = np.concatenate([ref.p, ref.v, ref.q, ref.w, np.tile(ref.u, (N + 1, 1))], axis=1).T  # (17, N+1)
+        obs = self._select_obstacles(p)
+
+        w0 = self._warm_start(t, x, ref)
+        if self.solver_name == "rti":
+            w, ok, status = self._solve_rti(w0, x, Pref, obs)
+        else:
+            w, ok, status = self._solve_ipopt(w0, x, Pref, obs)
+        self._last_t = t
+        if not ok:
+            return self._fallback(x, status, t0)
+        self._w = w
+        self._last_ok_t = t
+        u = np.clip(w[NX:NZ], self.params.u_min, self.params.u_max)
+        return ControlCommand(u=u, ok=True, status="ok", solve_ms=(time.perf_counter() - t0) * 1e3,
+                              horizon_x=self._horizon_x(), progress_s=s_k, path_length=self._path.length,
+                              stalled=stalled, distance_to_goal=dist_goal, escapes=self.escapes)
+
+    def _warm_start(self, t: float, x: np.ndarray, ref) -> np.ndarray:
+        """Previous solution shifted by the elapsed time (linear interpolation between nodes); on the first
+        step (or after a long gap) a hover trajectory along the reference."""
+        N = self.N
+        if self._w is None or self._last_ok_t is None or not (0 <= t - self._last_ok_t <= 0.5):
+            Z = np.zeros((N, NZ))
+            Z[:, :NX] = x
+            Z[:, NX:] = self.params.hover_thrust
+            w = np.concatenate([Z.reshape(-1), x])
+        else:
+            X = self._horizon_x()
+            U = self._w[: N * NZ].reshape(N, NZ)[:, NX:]
+            shift = (t - self._last_ok_t) / self.cfg.dt
+            grid = np.arange(N + 1) + shift
+            idx = np.clip(np.floor(grid).astype(int), 0, N)
+            frac = (grid - idx)[:, None]
+            idx1 = np.minimum(idx + 1, N)
+            Xs = X[idx] * (1 - frac) + X[idx1] * frac
+            Xs[:, 6:10] /= np.linalg.norm(Xs[:, 6:10], axis=1, keepdims=True)
+            Ue = np.vstack([U, U[-1:]])
+            Us = Ue[idx] * (1 - frac) + Ue[idx1] * frac
+            Z = np.concatenate([Xs[:N], Us[:N]], axis=1)
+            w = np.concatenate([Z.reshape(-1), Xs[N]])
+        w[:NX] = x
+        return w
+
+    def _solve_rti(self, w: np.ndarray, x: np.ndarray, Pref: np.ndarray, obs: np.ndarray):
+        lbx = self._lbw.copy()
+        ubx = self._ubw.copy()
+        lbx[:NX] = ubx[:NX] = x          # x_0 = x(t); node-0 state bounds would make the QP infeasible
+        for _ in range(self.cfg.rti_iterations):
+            H, g, A, b, _cost = self._qp_data(w, Pref, obs, self.a_ext, self._w_st, self._w_tm)
+            # Node bounds relative to the linearisation point, loosened where w̄ already violates them
+            # (a bound the warm start breaks must not make the QP infeasible).
+            dlb = np.minimum(lbx - w, 0.0)
+            dub = np.maximum(ubx - w, 0.0)
+            dlb[:NX] = dub[:NX] = 0.0
+            sol = self._qp(h=H, g=g, a=A, lba=b, uba=b, lbx=dlb, ubx=dub)
+            stats = self._qp.stats()
+            dw = np.asarray(sol["x"]).reshape(-1)
+            if not stats.get("success", False) or not np.all(np.isfinite(dw)):
+                return w, False, f"qp failed: {stats.get('return_status', 'unknown')}"
+            w = w + dw
+        if not np.all(np.isfinite(w)):
+            return w, False, "solution not finite"
+        return w, True, "ok"
+
+    def _solve_ipopt(self, w: np.ndarray, x: np.ndarray, Pref: np.ndarray, obs: np.ndarray):
+        lbx = self._lbw.copy()
+        ubx = self._ubw.copy()
+        lbx[:NX] = ubx[:NX] = x
+        w = np.clip(w, lbx, ubx)
+        p = np.concatenate([Pref.T.reshape(-1), obs, self.a_ext, self._w_st, self._w_tm])
+        args = dict(x0=w, p=p, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+        if self._lam_x is not None:
+            args.update(lam_x0=self._lam_x, lam_g0=self._lam_g)
+        sol = self._nlp(**args)
+        stats = self._nlp.stats()
+        w_new = np.asarray(sol["x"]).reshape(-1)
+        if not stats.get("success", False) or not np.all(np.isfinite(w_new)):
+            status = stats.get("return_status", "unknown")
+            # IPOPT stopping at max_iter still gives a usable, feasible-ish iterate for a baseline; be strict
+            return w, False, f"ipopt: {status}"
+        self._lam_x = np.asarray(sol["lam_x"]).reshape(-1)
+        self._lam_g = np.asarray(sol["lam_g"]).reshape(-1)
+        return w_new, True, "ok"

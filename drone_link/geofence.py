@@ -1,0 +1,55 @@
+"""The onboard geofence: the arena box shrunk by a margin, floor to below the ceiling."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Geofence:
+    """Axis-aligned box [m] the vehicle must stay in (world ENU)."""
+
+    xmin: float
+    xmax: float
+    ymin: float
+    ymax: float
+    zmin: float = 0.0
+    zmax: float = 2.3
+
+    @classmethod
+    def from_arena(cls, arena, margin: float = 0.2, ceiling_margin: float = 0.3) -> "Geofence":
+        """From ``sim.scene.Arena`` (or anything with xmin…ymax, ceiling): shrink by ``margin`` sideways and keep
+        ``ceiling_margin`` below the ceiling."""
+        return cls(arena.xmin + margin, arena.xmax - margin, arena.ymin + margin, arena.ymax - margin, 0.0,
+                   arena.ceiling - ceiling_margin)
+
+    @property
+    def lo(self) -> np.ndarray:
+        return np.array([self.xmin, self.ymin, self.zmin])
+
+    @property
+    def hi(self) -> np.ndarray:
+        return np.array([self.xmax, self.ymax, self.zmax])
+
+    def contains(self, p: np.ndarray, tol: float = 0.0) -> bool:
+        p = np.asarray(p, float)
+        return bool(np.all(p >= self.lo - tol) and np.all(p <= self.hi + tol))
+
+    def first_violation(self, points: np.ndarray) -> str | None:
+        """None if every point (n, 3) is inside, else a sentence naming the first point outside."""
+        pts = np.asarray(points, float).reshape(-1, 3)
+        bad = np.flatnonzero(np.any((pts < self.lo) | (pts > self.hi), axis=1))
+        if not len(bad):
+            return None
+        i = int(bad[0])
+        x, y, z = pts[i]
+        return (f"waypoint {i} ({x:.2f}, {y:.2f}, {z:.2f}) is outside the geofence x∈[{self.xmin:.2f}, "
+                f"{self.xmax:.2f}] y∈[{self.ymin:.2f}, {self.ymax:.2f}] z∈[{self.zmin:.2f}, {self.zmax:.2f}]")
+
+    def clamp(self, p: np.ndarray) -> np.ndarray:
+        return np.clip(np.asarray(p, float), self.lo, self.hi)
+
+    def as_dict(self) -> dict[str, float]:
+        return asdict(self)

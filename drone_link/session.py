@@ -1,0 +1,73 @@
+"""zenoh session configuration shared by the ground and onboard sides.
+
+- peer mode, explicit endpoints (``--listen`` / ``--connect``), multicast scouting OFF by default so tests,
+  benchmarks and other engineers' processes on the same machine never discover each other;
+- link lease ``LEASE_MS`` (≈ 1 s) with 4 keep-alives per lease: a silent peer (frozen, cable cut) is declared
+  gone after about one lease, which drops its liveliness token on the other side;
+- QoS per stream: references are REAL_TIME priority, express (no batching) and DROP on congestion; state and
+  events are INTERACTIVE_HIGH / DATA_HIGH, express, DROP (a newer one follows); commands block (they must
+  arrive).
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+
+import zenoh
+
+LEASE_MS = 1000
+KEEP_ALIVE = 4
+
+
+class LinkConfigError(ValueError):
+    """A zenoh endpoint or configuration that cannot be used."""
+
+
+def free_tcp_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago (for tests and the embedded default)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def loopback_endpoint(port: int | None = None) -> str:
+    return f"tcp/127.0.0.1:{port or free_tcp_port()}"
+
+
+def make_config(*, listen: list[str] | None = None, connect: list[str] | None = None,
+                lease_ms: int = LEASE_MS, multicast_scouting: bool = False) -> zenoh.Config:
+    """A peer-mode zenoh config. Endpoints look like ``tcp/192.168.1.20:7447``."""
+    for ep in (listen or []) + (connect or []):
+        if not isinstance(ep, str) or "/" not in ep:
+            raise LinkConfigError(f"zenoh endpoint {ep!r} is not valid; write it as 'tcp/HOST:PORT'")
+    cfg = zenoh.Config()
+    try:
+        cfg.insert_json5("mode", json.dumps("peer"))
+        cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast_scouting)))
+        cfg.insert_json5("listen/endpoints", json.dumps(list(listen or [])))
+        cfg.insert_json5("connect/endpoints", json.dumps(list(connect or [])))
+        cfg.insert_json5("transport/link/tx/lease", json.dumps(int(lease_ms)))
+        cfg.insert_json5("transport/link/tx/keep_alive", json.dumps(KEEP_ALIVE))
+        # keep trying a peer that is not up yet (the onboard node may start after the ground, or reboot)
+        cfg.insert_json5("connect/timeout_ms", json.dumps(-1))
+        cfg.insert_json5("connect/exit_on_failure", json.dumps(False))
+    except zenoh.ZError as e:  # pragma: no cover - only with an incompatible zenoh
+        raise LinkConfigError(f"zenoh rejected the link configuration: {e}") from e
+    return cfg
+
+
+def open_session(*, listen: list[str] | None = None, connect: list[str] | None = None,
+                 lease_ms: int = LEASE_MS) -> zenoh.Session:
+    try:
+        return zenoh.open(make_config(listen=listen, connect=connect, lease_ms=lease_ms))
+    except zenoh.ZError as e:
+        raise LinkConfigError(f"could not open a zenoh session (listen={listen}, connect={connect}): {e}; "
+                              "check that the port is free and the address is right") from e
+
+
+# QoS of each stream (keyword arguments for declare_publisher).
+REF_QOS = dict(priority=zenoh.Priority.REAL_TIME, express=True, congestion_control=zenoh.CongestionControl.DROP)
+STATE_QOS = dict(priority=zenoh.Priority.INTERACTIVE_HIGH, express=True,
+                 congestion_control=zenoh.CongestionControl.DROP)
+EVENT_QOS = dict(priority=zenoh.Priority.DATA_HIGH, express=True, congestion_control=zenoh.CongestionControl.BLOCK)

@@ -1,0 +1,91 @@
+"""Planner configurations: one dataclass, two instances (top view, FPV). Data, not code paths.
+
+The whole config travels inside each checkpoint (``to_dict``/``from_dict``), so a weights file alone rebuilds
+the network, the schedule, the loss weights and the sampling defaults it was trained with.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+
+from planners.diffusion.unet import UNetConfig
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """L = lambda_path * w_t * MSE(traj) + lambda_endpoint * 1/2 (w_s * MSE(start) + w_g * MSE(goal))."""
+
+    lambda_path: float = 1.0
+    lambda_endpoint: float = 1.0
+    w_t: float = 1.0
+    w_s: float = 1.0
+    w_g: float = 1.0
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = 30
+    batch_size: int = 32
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    ema_decay: float = 0.999
+    augment: str = "dihedral"  # dihedral (8 map symmetries) | hflip | none
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class SamplingConfig:
+    T: int = 100
+    fast_steps: int = 5  # DDIM-style sampler
+    candidates: int = 8  # K, one batched forward pass
+    mask_threshold: float = 0.5  # probability above which a trajectory pixel counts as marked
+    max_gap_px: int = 3  # decode fails if the path crosses more unmarked pixels than this
+    max_length_factor: float = 4.0  # 'absurdly long': > factor * straight line + 10 px
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    name: str
+    size_px: int = 64
+    unet: UNetConfig = field(default_factory=UNetConfig)
+    loss: LossWeights = field(default_factory=LossWeights)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    sampling: SamplingConfig = field(default_factory=SamplingConfig)
+    endpoint_radius_px: float = 1.5  # start / goal discs
+    traj_halfwidth_px: int = 1  # trajectory mask = path cells dilated by this (cross)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "PlannerConfig":
+        d = dict(d)
+        d["unet"] = UNetConfig.from_dict(d["unet"])
+        d["loss"] = LossWeights(**d["loss"])
+        d["train"] = TrainConfig(**d["train"])
+        d["sampling"] = SamplingConfig(**d["sampling"])
+        return cls(**d)
+
+    def replace(self, **kw) -> "PlannerConfig":
+        return replace(self, **kw)
+
+
+TOPVIEW = PlannerConfig(
+    name="topview",
+    unet=UNetConfig(image_channels=3, patch=2, widths=(16, 32, 64, 128), enc_widths=(32, 48, 64, 128)),
+    train=TrainConfig(augment="dihedral"),
+)
+
+FPV = PlannerConfig(
+    name="fpv",
+    unet=UNetConfig(image_channels=4, patch=2, widths=(16, 32, 64, 128), enc_widths=(32, 48, 64, 128)),
+    train=TrainConfig(augment="hflip"),
+)
+
+CONFIGS = {"topview": TOPVIEW, "fpv": FPV}
+
+
+def get_config(name: str) -> PlannerConfig:
+    if name not in CONFIGS:
+        raise ValueError(f"unknown planner {name!r}; choose one of {sorted(CONFIGS)}")
+    return CONFIGS[name]

@@ -1,0 +1,275 @@
+"""One config-driven training loop for both planners (``agentic-diffusion train --planner topview|fpv``).
+
+Per epoch: a tqdm bar over shuffled batches, the validation loss (fixed seeded timesteps and noise, so epochs
+compare), a checkpoint ``last.pt`` (+ ``best.pt`` on a new best validation loss) holding the EMA weights the
+planner samples with, the raw weights, optimiser, EMA and RNG state; ``--resume`` (the default) continues from
+``last.pt``. ``--export`` copies the best EMA weights, slimmed to float16, to ``planners/weights/<planner>.pt``.
+
+The loss is the paper's: ``lambda_path * w_t * MSE(traj) + lambda_endpoint * 1/2 (w_s MSE(start) + w_g MSE(goal))``
+on the network's prediction of the clean masks x0. The start/goal channels of x_t are kept clean during
+training, exactly as the sampler inpaints them at every reverse step ("the forward process ... preserving the
+start and goal conditioning information").
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from planners.config import LossWeights, PlannerConfig, get_config
+from planners.diffusion.schedule import NoiseSchedule
+from planners.diffusion.unet import ConditionalUNet
+from planners.masks import GOAL, START, TRAJ, ImageNormalizer
+
+CHECKPOINT_FORMAT = "agentic-diffusion-planner/1"
+
+
+# ---- loss ----------------------------------------------------------------------------------------------
+def masked_channel_losses(pred: torch.Tensor, x0: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Per-channel MSE over B x H x W (the paper's 1/N sums)."""
+    se = (pred - x0) ** 2
+    return {"start": se[:, START].mean(), "goal": se[:, GOAL].mean(), "traj": se[:, TRAJ].mean()}
+
+
+def planner_loss(parts: dict[str, torch.Tensor], w: LossWeights) -> torch.Tensor:
+    path = w.w_t * parts["traj"]
+    endpoint = 0.5 * (w.w_s * parts["start"] + w.w_g * parts["goal"])
+    return w.lambda_path * path + w.lambda_endpoint * endpoint
+
+
+def noisy_input(schedule: NoiseSchedule, x0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+    """Forward-noise the masks, keeping the start/goal channels clean (they are inpainted when sampling)."""
+    x_t = schedule.add_noise(x0, noise, t)
+    x_t[:, :TRAJ] = x0[:, :TRAJ]
+    return x_t
+
+
+def compute_loss(model: ConditionalUNet, schedule: NoiseSchedule, image: torch.Tensor, x0: torch.Tensor,
+                 weights: LossWeights, generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict]:
+    """image: (B, C, H, W) normalised; x0: (B, 3, H, W) in [-1, 1] -> (scalar loss, per-channel parts)."""
+    b = x0.shape[0]
+    t = torch.randint(0, schedule.T, (b,), generator=generator)
+    noise = torch.randn(x0.shape, generator=generator)
+    pred = model(noisy_input(schedule, x0, t, noise), t, image)
+    parts = masked_channel_losses(pred, x0)
+    return planner_loss(parts, weights), {k: float(v.detach()) for k, v in parts.items()}
+
+
+# ---- augmentation ----------------------------------------------------------------------------------------
+def augment(image: torch.Tensor, x0: torch.Tensor, mode: str, rng: np.random.Generator):
+    """The same random symmetry applied to image and masks. Top view: the 8 dihedral symmetries of a map (a
+    rotated or mirrored floor plan is still a floor plan); FPV: left-right mirror only."""
+    if mode == "none":
+        return image, x0
+    if mode == "hflip":
+        if rng.random() < 0.5:
+            return image.flip(-1), x0.flip(-1)
+        return image, x0
+    if mode != "dihedral":
+        raise ValueError(f"unknown augmentation {mode!r}; use dihedral | hflip | none")
+    k = int(rng.integers(4))
+    if k:
+        image, x0 = torch.rot90(image, k, (-2, -1)), torch.rot90(x0, k, (-2, -1))
+    if rng.random() < 0.5:
+        image, x0 = image.flip(-1), x0.flip(-1)
+    return image, x0
+
+
+# ---- checkpoints -----------------------------------------------------------------------------------------
+def save_checkpoint(path: Path, cfg: PlannerConfig, normalizer: ImageNormalizer, ema: ConditionalUNet,
+                    train_state: dict | None, info: dict) -> None:
+    ckpt = {"format": CHECKPOINT_FORMAT, "config": cfg.to_dict(), "normalizer": normalizer.state_dict(),
+            "model": ema.state_dict(), "info": info}
+    if train_state is not None:
+        ckpt["train_state"] = train_state
+    tmp = path.with_suffix(".tmp")
+    torch.save(ckpt, tmp)
+    tmp.replace(path)  # never leave a half-written checkpoint behind
+
+
+def export_weights(src: Path, dst: Path) -> Path:
+    """Slim a training checkpoint to what inference needs: config, normaliser, EMA weights in float16."""
+    ckpt = torch.load(src, map_location="cpu", weights_only=False)
+    slim = {k: ckpt[k] for k in ("format", "config", "normalizer", "info")}
+    slim["model"] = {k: (v.half() if v.is_floating_point() else v) for k, v in ckpt["model"].items()}
+    slim["info"] = dict(slim["info"], exported_from=str(src))
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(slim, dst)
+    return dst
+
+
+def load_model(path: str | Path) -> tuple[ConditionalUNet, PlannerConfig, ImageNormalizer, dict]:
+    """Rebuild (EMA model in eval mode, config, normaliser, info) from a checkpoint or exported weights."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no planner weights at {path}; train with `agentic-diffusion train --planner ...`"
+                                " --export, or pass the path of a checkpoint")
+    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    if ckpt.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path} is not a planner checkpoint (format {ckpt.get('format')!r}, "
+                         f"expected {CHECKPOINT_FORMAT!r})")
+    cfg = PlannerConfig.from_dict(ckpt["config"])
+    model = ConditionalUNet(cfg.unet)
+    model.load_state_dict({k: v.float() for k, v in ckpt["model"].items()})
+    model.eval()
+    return model, cfg, ImageNormalizer.from_state_dict(ckpt["normalizer"]), ckpt.get("info", {})
+
+
+# ---- the loop --------------------------------------------------------------------------------------------
+@torch.no_grad()
+def _ema_update(ema: ConditionalUNet, model: ConditionalUNet, decay: float) -> None:
+    for pe, pm in zip(ema.parameters(), model.parameters()):
+        pe.mul_(decay).add_(pm.detach(), alpha=1 - decay)
+    for be, bm in zip(ema.buffers(), model.buffers()):
+        be.copy_(bm)
+
+
+@torch.no_grad()
+def validation_loss(model: ConditionalUNet, schedule: NoiseSchedule, data, normalizer: ImageNormalizer,
+                    cfg: PlannerConfig, batch_size: int = 64, seed: int = 1234) -> dict[str, float]:
+    """Mean loss over the whole split with fixed timesteps and noise (seeded), so epochs compare."""
+    model.eval()
+    g = torch.Generator().manual_seed(seed)
+    totals, n = {"loss": 0.0, "start": 0.0, "goal": 0.0, "traj": 0.0}, 0
+    for lo in range(0, len(data), batch_size):
+        idx = np.arange(lo, min(lo + batch_size, len(data)))
+        image, x0 = normalizer(data.image_input(idx)), data.x0(idx, cfg)
+        loss, parts = compute_loss(model, schedule, image, x0, cfg.loss, generator=g)
+        totals["loss"] += float(loss) * len(idx)
+        for k, v in parts.items():
+            totals[k] += v * len(idx)
+        n += len(idx)
+    return {k: v / max(n, 1) for k, v in totals.items()}
+
+
+def train(cfg: PlannerConfig, train_data, val_data, out_dir: str | Path, *, resume: bool = True,
+          export_to: str | Path | None = None, progress: bool = True, log=print) -> dict:
+    """Train (or resume) and return the history {'epochs': [...], 'best_val': float}."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tc = cfg.train
+    torch.manual_seed(tc.seed)
+    schedule = NoiseSchedule(cfg.sampling.T)
+    normalizer = ImageNormalizer.fit(train_data.image_input(np.arange(min(len(train_data), 2000))))
+    model = ConditionalUNet(cfg.unet)
+    ema = copy.deepcopy(model).eval()
+    opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+    steps_per_epoch = math.ceil(len(train_data) / tc.batch_size)
+    total_steps = steps_per_epoch * tc.epochs
+    warmup = min(200, total_steps // 10 + 1)
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: min(1.0, (s + 1) / warmup) * 0.5 * (1 + math.cos(math.pi * min(s, total_steps) / total_steps)))
+    rng = np.random.default_rng(tc.seed)
+    history: dict = {"epochs": [], "best_val": float("inf")}
+    start_epoch, step = 0, 0
+
+    last = out_dir / "last.pt"
+    if resume and last.exists():
+        ck = torch.load(last, map_location="cpu", weights_only=False)
+        if ck["config"] != cfg.to_dict():
+            raise ValueError(f"{last} was trained with a different config; use a new --out or --no-resume")
+        st = ck["train_state"]
+        model.load_state_dict(st["model"])
+        ema.load_state_dict(ck["model"])
+        opt.load_state_dict(st["optimizer"])
+        sched.load_state_dict(st["lr_schedule"])
+        rng.bit_generator.state = st["np_rng"]
+        torch.set_rng_state(st["torch_rng"])
+        normalizer = ImageNormalizer.from_state_dict(ck["normalizer"])
+        history, start_epoch, step = st["history"], st["epoch"], st["step"]
+        log(f"resumed from {last} at epoch {start_epoch} (best val {history['best_val']:.4f})")
+    log(f"{cfg.name}: {model.num_parameters() / 1e6:.2f} M parameters, {len(train_data)} train / "
+        f"{len(val_data)} val samples, {steps_per_epoch} steps per epoch, {tc.epochs} epochs")
+
+    for epoch in range(start_epoch, tc.epochs):
+        model.train()
+        t0 = time.time()
+        perm = rng.permutation(len(train_data))
+        run_loss = 0.0
+        bar = tqdm(range(steps_per_epoch), desc=f"{cfg.name} epoch {epoch + 1}/{tc.epochs}", disable=not progress,
+                   mininterval=5.0, dynamic_ncols=True)
+        for i in bar:
+            idx = np.sort(perm[i * tc.batch_size:(i + 1) * tc.batch_size])
+            image, x0 = augment(normalizer(train_data.image_input(idx)), train_data.x0(idx, cfg), tc.augment, rng)
+            loss, _ = compute_loss(model, schedule, image, x0, cfg.loss)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            opt.step()
+            sched.step()
+            step += 1
+            _ema_update(ema, model, min(tc.ema_decay, (1 + step) / (10 + step)))
+            lv = loss.item()
+            run_loss = 0.98 * run_loss + 0.02 * lv if i else lv
+            bar.set_postfix(loss=f"{run_loss:.4f}")
+        val = validation_loss(ema, schedule, val_data, normalizer, cfg)
+        rec = {"epoch": epoch + 1, "train_loss": run_loss, "val": val, "seconds": time.time() - t0,
+               "lr": sched.get_last_lr()[0]}
+        history["epochs"].append(rec)
+        best = val["loss"] < history["best_val"]
+        if best:
+            history["best_val"] = val["loss"]
+        info = {"epoch": epoch + 1, "val_loss": val["loss"], "n_train": len(train_data),
+                "dataset": getattr(train_data, "meta", {})}
+        train_state = {"model": model.state_dict(), "optimizer": opt.state_dict(), "lr_schedule": sched.state_dict(),
+                       "np_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+                       "history": history, "epoch": epoch + 1, "step": step}
+        save_checkpoint(last, cfg, normalizer, ema, train_state, info)
+        if best:
+            save_checkpoint(out_dir / "best.pt", cfg, normalizer, ema, None, info)
+            if export_to is not None:
+                export_weights(out_dir / "best.pt", Path(export_to))
+        (out_dir / "history.json").write_text(json.dumps(history, indent=1))
+        log(f"epoch {epoch + 1}/{tc.epochs}: train {run_loss:.4f}  val {val['loss']:.4f} (traj {val['traj']:.4f}, "
+            f"start {val['start']:.5f}, goal {val['goal']:.5f})  {rec['seconds']:.0f} s{'  *best' if best else ''}")
+    return history
+
+
+# ---- CLI -------------------------------------------------------------------------------------------------
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--planner", choices=["topview", "fpv"], default="topview")
+    p.add_argument("--data", default="data", help="dataset root (from `dataset build`), default ./data")
+    p.add_argument("--out", default=None, help="checkpoint dir, default DATA/runs/PLANNER")
+    p.add_argument("--epochs", type=int, default=None, help="override the config's epoch count")
+    p.add_argument("--batch-size", type=int, default=None)
+    p.add_argument("--lr", type=float, default=None)
+    p.add_argument("--limit", type=int, default=None, help="use only the first N training samples (smoke runs)")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (the machine is shared)")
+    p.add_argument("--no-resume", action="store_true", help="start over even if OUT/last.pt exists")
+    p.add_argument("--export", action="store_true",
+                   help="after each new best epoch, write slim weights to planners/weights/PLANNER.pt")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from planners.dataset import DatasetError, load_split
+
+    torch.set_num_threads(max(1, args.threads))
+    cfg = get_config(args.planner)
+    tc = cfg.train
+    overrides = {k: v for k, v in (("epochs", args.epochs), ("batch_size", args.batch_size), ("lr", args.lr))
+                 if v is not None}
+    if overrides:
+        cfg = cfg.replace(train=replace(tc, **overrides))
+    try:
+        tr = load_split(args.data, args.planner, "train", limit=args.limit)
+        va = load_split(args.data, args.planner, "val", limit=None if args.limit is None else max(64, args.limit // 5))
+    except DatasetError as e:
+        print(f"error: {e}")
+        return 2
+    out = Path(args.out) if args.out else Path(args.data) / "runs" / args.planner
+    export_to = Path(__file__).resolve().parents[1] / "weights" / f"{args.planner}.pt" if args.export else None
+    hist = train(cfg, tr, va, out, resume=not args.no_resume, export_to=export_to, progress=not args.no_progress)
+    print(f"done: best val loss {hist['best_val']:.4f}; checkpoints in {out}"
+          + (f"; weights exported to {export_to}" if export_to else ""))
+    return 0

@@ -1,0 +1,113 @@
+"""What every agent shares: the MCP tool session it acts through, its outcome, and its event sink.
+
+Both agents (Claude, offline) reach the drone only through MCP tool calls to our ``MCPServer`` over an in-memory
+``mcp.Client``, exactly what an external MCP client would do. Every call and its result becomes an event.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any, Protocol
+
+from mcp import Client
+from mcp_types import CallToolResult, ImageContent, TextContent
+from pydantic import BaseModel, Field
+
+EventSink = Callable[[str, dict[str, Any]], None]
+
+
+def _noop(kind: str, data: dict[str, Any]) -> None:
+    return None
+
+
+class ToolCallRecord(BaseModel):
+    name: str
+    arguments: dict[str, Any]
+    is_error: bool
+    duration_s: float
+    error: str | None = None
+
+
+class Usage(BaseModel):
+    iterations: int = 0
+    input_tokens: int = 0
+    output_tokens: int = 0
+    cache_read_input_tokens: int = 0
+    cache_creation_input_tokens: int = 0
+
+
+class AgentOutcome(BaseModel):
+    """The result of running one instruction."""
+
+    agent: str
+    instruction: str
+    success: bool = Field(description="the mission flew and every leg reached its target")
+    reply: str = Field(description="what the agent tells the user")
+    targets: list[str] = Field(default_factory=list)
+    plan: dict[str, Any] | None = Field(default=None, description="plan_mission's accepted plan")
+    result: dict[str, Any] | None = Field(default=None, description="execute_mission's result")
+    groundings: list[dict[str, Any]] = Field(default_factory=list, description="ground/rank outputs used")
+    trajectories: list[dict[str, Any]] = Field(default_factory=list, description="plan_trajectory previews")
+    observation: dict[str, Any] | None = None
+    tool_calls: list[ToolCallRecord] = Field(default_factory=list)
+    usage: Usage = Field(default_factory=Usage)
+    history: list[Any] = Field(default_factory=list, description="conversation to continue from (chat)")
+    error: str | None = None
+
+
+class ToolCallResult(BaseModel):
+    name: str
+    is_error: bool
+    structured: dict[str, Any] | None
+    text: str
+    images: list[tuple[str, str]] = Field(default_factory=list, description="(mime type, base64 data)")
+
+
+class ToolSession:
+    """Calls MCP tools and records them: one per agent run."""
+
+    def __init__(self, client: Client, on_event: EventSink | None = None) -> None:
+        self.client = client
+        self.on_event = on_event or _noop
+        self.calls: list[ToolCallRecord] = []
+
+    async def list_tools(self):
+        return (await self.client.list_tools()).tools
+
+    async def call(self, name: str, arguments: dict[str, Any]) -> ToolCallResult:
+        self.on_event("tool_call", {"name": name, "arguments": arguments})
+        t0 = time.perf_counter()
+
+        async def progress(done: float, total: float | None, message: str | None) -> None:
+            self.on_event("progress", {"tool": name, "progress": done, "total": total, "message": message})
+
+        result: CallToolResult = await self.client.call_tool(name, arguments, progress_callback=progress)
+        out = convert_result(name, result)
+        dt = time.perf_counter() - t0
+        self.calls.append(ToolCallRecord(name=name, arguments=arguments, is_error=out.is_error, duration_s=dt,
+                                         error=out.text if out.is_error else None))
+        self.on_event("tool_result", {"name": name, "is_error": out.is_error, "duration_s": round(dt, 4),
+                                      "result": out.structured if not out.is_error else None,
+                                      "error": out.text if out.is_error else None,
+                                      "images": [m for m, _ in out.images]})
+        return out
+
+
+def convert_result(name: str, result: CallToolResult) -> ToolCallResult:
+    texts: list[str] = []
+    images: list[tuple[str, str]] = []
+    for block in result.content:
+        if isinstance(block, TextContent):
+            texts.append(block.text)
+        elif isinstance(block, ImageContent):
+            images.append((block.mime_type, block.data))
+    return ToolCallResult(name=name, is_error=bool(result.is_error), structured=result.structured_content,
+                          text="\n".join(texts), images=images)
+
+
+class Agent(Protocol):
+    name: str
+
+    async def run(self, instruction: str, session: ToolSession, *, history: list[Any] | None = None) -> AgentOutcome:
+        ...

@@ -1,0 +1,162 @@
+"""The offline agent: deterministic, no LLM, the same tool calls in the same order as the Claude agent.
+
+    observe -> select_views(targets) -> ground(target, recommended view) per target
+            -> [rank_candidates(landing site, least_cluttered) | rank_candidates(X, nearest_to Y)]
+            -> plan_mission(legs, instruction) -> plan_trajectory(first leg) -> execute_mission(plan_id)
+
+View choice follows ``select_views``' recommendation; a target not found in the recommended view is tried in
+the other view, then reported (the paper: "prompt the user to retry"). Only the first leg is previewed with
+``plan_trajectory``: later legs start where the previous one ends and are planned at execution time from a fresh
+observation.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from server.agents.base import AgentOutcome, ToolCallResult, ToolSession
+from server.agents.parsing import InstructionError, ParsedInstruction, parse_instruction
+
+OTHER_VIEW = {"top": "fpv", "fpv": "top"}
+
+
+class OfflineAgent:
+    name = "offline"
+
+    def __init__(self, *, preview_first_leg: bool = True, execute: bool = True, leg_timeout_s: float = 60.0,
+                 seed: int = 0) -> None:
+        self.preview_first_leg = preview_first_leg
+        self.execute = execute
+        self.leg_timeout_s = leg_timeout_s
+        self.seed = seed
+
+    async def run(self, instruction: str, session: ToolSession, *, history: list[Any] | None = None) -> AgentOutcome:
+        out = await self._run(instruction, session, history)
+        out.tool_calls = list(session.calls)
+        return out
+
+    async def _run(self, instruction: str, session: ToolSession, history: list[Any] | None) -> AgentOutcome:
+        history = list(history or [])
+        history.append({"role": "user", "content": instruction})
+        out = AgentOutcome(agent=self.name, instruction=instruction, success=False, reply="")
+        try:
+            parsed = parse_instruction(instruction)
+        except InstructionError as exc:
+            return self._finish(out, history, reply=str(exc), error=str(exc))
+        out.targets = list(parsed.targets)
+        session.on_event("parsed", parsed.model_dump())
+
+        obs = await session.call("observe", {"refresh": True})
+        if obs.is_error:
+            return self._finish(out, history, reply=f"could not observe: {obs.text}", error=obs.text)
+        out.observation = obs.structured
+
+        legs, missing = await self._ground_targets(parsed, session, out)
+        if not legs:
+            what = ", ".join(missing) or ", ".join(parsed.targets)
+            reply = (f"I could not find {what} in either view. Try another name for it (e.g. a synonym), "
+                     "a lower detection threshold, or move the drone so the FPV camera faces it.")
+            return self._finish(out, history, reply=reply, error="targets not found")
+
+        plan = await session.call("plan_mission", {"targets": legs, "instruction": instruction,
+                                                   "order": "as_given" if parsed.ordered else "auto"})
+        if plan.is_error:
+            return self._finish(out, history, reply=f"planning failed: {plan.text}", error=plan.text)
+        assert plan.structured is not None
+        if not plan.structured.get("accepted") or not plan.structured.get("plan_id"):
+            refusal = plan.structured.get("refusal") or "the plan was refused"
+            return self._finish(out, history, reply=f"The mission plan was refused: {refusal}", error=refusal)
+        out.plan = plan.structured
+        plan_id = plan.structured["plan_id"]
+
+        if self.preview_first_leg:
+            traj = await session.call("plan_trajectory", {"plan_id": plan_id, "leg_index": 0, "seed": self.seed})
+            if not traj.is_error and traj.structured is not None:
+                out.trajectories.append(traj.structured)
+
+        if not self.execute:
+            return self._finish(out, history, reply=self._describe_plan(out.plan, missing) + " (not executed)")
+
+        res = await session.call("execute_mission", {"plan_id": plan_id, "leg_timeout_s": self.leg_timeout_s,
+                                                     "seed": self.seed})
+        if res.is_error:
+            return self._finish(out, history, reply=f"execution failed: {res.text}", error=res.text)
+        out.result = res.structured
+        out.success = bool(res.structured and res.structured.get("success")) and not missing
+        return self._finish(out, history, reply=self._describe_result(out.plan, out.result, missing))
+
+    # ---- steps --------------------------------------------------------------------------------------------
+    async def _ground_targets(self, parsed: ParsedInstruction, session: ToolSession,
+                              out: AgentOutcome) -> tuple[list[dict[str, Any]], list[str]]:
+        """LegRequests for plan_mission, and the targets that were not found."""
+        if parsed.task == "landing_site":
+            ranked = await session.call("rank_candidates", {"target": parsed.targets[0],
+                                                            "criterion": "least_cluttered", "view": "top"})
+            return self._ranked_leg(parsed.targets[0], "top", ranked, out)
+
+        views = await session.call("select_views", {"targets": parsed.targets})
+        recommended: dict[str, str | None] = {}
+        if not views.is_error and views.structured:
+            for tv in views.structured.get("targets", []):
+                recommended[tv["target"]] = tv.get("recommended_view")
+
+        if parsed.task == "nearest_to":
+            view = recommended.get(parsed.targets[0]) or "top"
+            ranked = await session.call("rank_candidates", {"target": parsed.targets[0], "criterion": "nearest_to",
+                                                            "reference": parsed.reference, "view": view})
+            return self._ranked_leg(parsed.targets[0], view, ranked, out)
+
+        legs: list[dict[str, Any]] = []
+        missing: list[str] = []
+        for target in parsed.targets:
+            first = recommended.get(target) or "top"
+            grounded = None
+            for view in (first, OTHER_VIEW[first]):
+                g = await session.call("ground", {"target": target, "view": view})
+                if not g.is_error and g.structured and g.structured.get("candidates"):
+                    grounded = (view, g.structured)
+                    break
+            if grounded is None:
+                missing.append(target)
+                continue
+            view, g = grounded
+            out.groundings.append(g)
+            legs.append({"target": target, "view": view, "grounding_id": g["candidates"][0]["grounding_id"]})
+        return legs, missing
+
+    @staticmethod
+    def _ranked_leg(target: str, view: str, ranked: ToolCallResult,
+                    out: AgentOutcome) -> tuple[list[dict[str, Any]], list[str]]:
+        if ranked.is_error or not ranked.structured or not ranked.structured.get("best_grounding_id"):
+            return [], [target]
+        out.groundings.append(dict(ranked.structured, _view=view))
+        return [{"target": target, "view": view, "grounding_id": ranked.structured["best_grounding_id"]}], []
+
+    # ---- replies ------------------------------------------------------------------------------------------
+    @staticmethod
+    def _describe_plan(plan: dict[str, Any] | None, missing: list[str]) -> str:
+        legs = (plan or {}).get("legs", [])
+        parts = [f"{i + 1}. {leg['target']} ({leg['view']} view, {leg['planner']} planner)" for i, leg in enumerate(legs)]
+        text = "Mission plan: " + "; ".join(parts) + "."
+        if (plan or {}).get("order_reason"):
+            text += f" Order: {plan['order_reason']}."
+        if missing:
+            text += f" Not found: {', '.join(missing)}."
+        return text
+
+    def _describe_result(self, plan, result, missing: list[str]) -> str:
+        text = self._describe_plan(plan, missing)
+        legs = (result or {}).get("legs", [])
+        done = [f"{leg['target']}: {leg['status']}" + (f" ({leg['cause']})" if leg.get("cause") else "")
+                for leg in legs]
+        ok = bool(result and result.get("success"))
+        head = "Mission complete." if ok and not missing else "Mission finished with problems."
+        return f"{head} {text} Legs: {'; '.join(done)}. {(result or {}).get('message', '')}".strip()
+
+    @staticmethod
+    def _finish(out: AgentOutcome, history: list[Any], *, reply: str, error: str | None = None) -> AgentOutcome:
+        out.reply = reply
+        out.error = error
+        history.append({"role": "assistant", "content": reply})
+        out.history = history
+        return out

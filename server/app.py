@@ -1,0 +1,146 @@
+"""The FastAPI application: REST (missions, chat, observations, health) + MCP over streamable HTTP at ``/mcp``.
+
+``create_app`` only builds the app; every part can be injected (tests pass small tool lists, a fake world, a
+mocked Anthropic client). ``agentic-diffusion serve`` runs it under uvicorn.
+
+    agentic-diffusion serve [--host 127.0.0.1] [--port 8000] [--workers 2] [--scenario NAME] [--seed N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import logging
+from collections.abc import Sequence
+from typing import Any
+
+from fastapi import FastAPI
+from mcp.server.streamable_http_manager import StreamableHTTPASGIApp
+from mcp.server.transport_security import TransportSecuritySettings
+from starlette.routing import Route
+
+from server.auth import BearerGuard, BodyLimit
+from server.mcp_server import _version, build_mcp_server
+from server.missions import AgentFactory, MissionService, default_agent_factory
+from server.settings import Settings, check_binding, get_settings, is_loopback
+from server.store import MissionStore
+from server.tool_runtime import ToolRuntime
+from server.world import ContextFactory, WorldSpec, build_context
+
+log = logging.getLogger(__name__)
+
+
+def _transport_security(settings: Settings) -> TransportSecuritySettings:
+    """DNS-rebinding protection for /mcp: loopback names plus the configured ones. Beyond loopback with no
+    configured names the Host check is off; the bearer token (mandatory there) is what keeps strangers out."""
+    if not is_loopback(settings.host) and not settings.allowed_hosts:
+        return TransportSecuritySettings(enable_dns_rebinding_protection=False)
+    hosts = ["127.0.0.1:*", "localhost:*", "[::1]:*", "127.0.0.1", "localhost", *settings.allowed_hosts]
+    origins = ["http://127.0.0.1:*", "http://localhost:*", "http://[::1]:*",
+               *(f"http://{h}" for h in settings.allowed_hosts), *(f"https://{h}" for h in settings.allowed_hosts)]
+    return TransportSecuritySettings(enable_dns_rebinding_protection=True, allowed_hosts=hosts, allowed_origins=origins)
+
+
+def _default_tools() -> Sequence[Any]:
+    from tools.registry import TOOLS
+
+    return TOOLS
+
+
+def create_app(settings: Settings | None = None, *, tools: Sequence[Any] | None = None, context: Any = None,
+               context_factory: ContextFactory | None = None, agent_factory: AgentFactory | None = None,
+               anthropic_client: Any = None, world: WorldSpec | None = None) -> FastAPI:
+    """Build the app.
+
+    tools: ToolSpecs to serve (default ``tools.registry.TOOLS``). context: a ready ToolContext; otherwise
+    ``context_factory(world)`` builds one at start-up (default: the simulated world of ``server.world``).
+    agent_factory: name -> agent (default: offline / Claude from settings; ``anthropic_client`` is handed to
+    the Claude agent, e.g. one whose HTTP transport a test mocks).
+    """
+    settings = settings or get_settings()
+    check_binding(settings)
+    world = world or WorldSpec(scenario=settings.scenario, seed=settings.seed)
+    if context_factory is None and context is None:
+        def context_factory(spec: WorldSpec) -> Any:
+            return build_context(spec, detector_backend=settings.detector_backend,
+                                 detector_model_dir=settings.detector_model_dir,
+                                 allow_downloads=settings.allow_downloads)
+
+    runtime = ToolRuntime(list(tools if tools is not None else _default_tools()), context,
+                          workers=settings.workers, drone_id=settings.drone_id)
+    mcp_server = build_mcp_server(runtime, max_image_bytes=settings.max_image_bytes)
+    # Builds the session manager; we mount its endpoint ourselves so the bearer guard wraps it.
+    mcp_server.streamable_http_app(streamable_http_path="/mcp", max_request_body_size=settings.max_body_bytes,
+                                   transport_security=_transport_security(settings), host=settings.host)
+    session_manager = mcp_server.session_manager
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI):
+        store, n_interrupted = MissionStore.open(settings.db_path)
+        if n_interrupted:
+            log.warning("%d missions were unfinished when the server last stopped; marked interrupted", n_interrupted)
+        if runtime.context is None and context_factory is not None:
+            runtime.context = await asyncio.to_thread(context_factory, world)
+        service = MissionService(settings=settings, store=store, runtime=runtime, mcp_server=mcp_server,
+                                 agent_factory=agent_factory or default_agent_factory(settings, anthropic_client),
+                                 context_factory=context_factory, world=world)
+        app.state.store, app.state.service = store, service
+        try:
+            async with session_manager.run():
+                yield
+        finally:
+            await service.shutdown()
+            runtime.close()
+            close = getattr(runtime.context, "close", None)
+            if callable(close) and context is None:  # we built it, we close it
+                await asyncio.to_thread(close)
+            store.close()
+
+    app = FastAPI(title="AgenticDiffusion", version=_version(), lifespan=lifespan,
+                  description="Language-guided multi-view drone navigation: REST missions and chat, camera "
+                              "views, and the agent's tools over MCP (streamable HTTP at /mcp). Send "
+                              "'Authorization: Bearer <AD_API_TOKEN>' when the server has a token.")
+    app.state.settings = settings
+    app.state.runtime = runtime
+    app.state.mcp_server = mcp_server
+
+    from server.routes import chat, health, missions, observations
+
+    for module in (health, missions, chat, observations):
+        app.include_router(module.router)
+    app.router.routes.append(Route("/mcp", endpoint=BearerGuard(StreamableHTTPASGIApp(session_manager),
+                                                                settings.token())))
+    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    return app
+
+
+# ---- agentic-diffusion serve ----------------------------------------------------------------------------
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--host", help="bind address (default AD_HOST or 127.0.0.1); beyond loopback needs "
+                                       "AD_API_TOKEN")
+    parser.add_argument("--port", type=int, help="port (default AD_PORT or 8000)")
+    parser.add_argument("--workers", type=int, help="threads for heavy tool work (default AD_WORKERS or 2)")
+    parser.add_argument("--scenario", help="scenario the simulated world starts with (name or file)")
+    parser.add_argument("--seed", type=int, help="seed of the simulated world")
+    parser.add_argument("--db", help="SQLite file of missions (default AD_DB_PATH)")
+    parser.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+
+
+def run(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    overrides = {k: v for k, v in {"host": args.host, "port": args.port, "workers": args.workers,
+                                   "scenario": args.scenario, "seed": args.seed, "db_path": args.db}.items()
+                 if v is not None}
+    settings = Settings(**overrides) if overrides else get_settings()
+    try:
+        app = create_app(settings)
+    except ValueError as exc:
+        print(f"error: {exc}")
+        return 2
+    logging.basicConfig(level=args.log_level.upper())
+    print(f"serving on http://{settings.host}:{settings.port}  (REST, docs at /docs, MCP at /mcp)")
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level,
+                limit_concurrency=256, timeout_graceful_shutdown=10)
+    return 0

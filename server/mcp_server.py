@@ -1,0 +1,137 @@
+"""The MCP server: every ``tools.registry.ToolSpec`` as an MCP tool, registered generically.
+
+For each spec the server publishes
+- the input schema of ``spec.input_model`` (its fields become the tool's arguments, with their descriptions),
+- the output schema of ``spec.output_model`` and structured content validated against it, plus the same JSON as
+  text for clients that only read text,
+- ``readOnlyHint`` / ``destructiveHint`` annotations from ``spec.read_only`` / ``spec.destructive``,
+- the PNG of each camera view as MCP image content for tools with ``returns_images`` (``observe``),
+- progress notifications from the tool's ``progress`` callback (``execute_mission`` reports per leg and state),
+- cancellation: a cancelled request stops the tool (see ``server.tool_runtime``).
+
+Errors a caller can cause (``tools.errors.ToolError``, invalid arguments) come back as ``isError`` results whose
+text says what was wrong and what to try, so an LLM can recover; anything else is logged and reported generically.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import logging
+from typing import Annotated, Any
+
+from mcp.server.mcpserver import Context, MCPServer
+from mcp.server.mcpserver.exceptions import ToolError as MCPToolError
+from mcp_types import CallToolResult, ImageContent, TextContent, ToolAnnotations
+from pydantic import BaseModel, ValidationError
+
+from server.images import view_pngs_b64
+from server.tool_runtime import ToolRuntime, ToolSpecLike
+
+log = logging.getLogger(__name__)
+
+SERVER_NAME = "agentic-diffusion"
+
+
+def _format_validation(exc: ValidationError) -> str:
+    parts = []
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err.get("loc", ())) or "(arguments)"
+        parts.append(f"{loc}: {err.get('msg')}")
+    return "invalid arguments: " + "; ".join(parts) + " — check the tool's input schema and call again"
+
+
+def tool_error_text(exc: BaseException) -> str | None:
+    """A message safe and useful to show the caller, or None for an unexpected crash."""
+    from tools.errors import ToolError as DomainError
+
+    if isinstance(exc, DomainError):
+        return f"[{exc.code}] {exc}"
+    if isinstance(exc, ValidationError):
+        return _format_validation(exc)
+    return None
+
+
+def _result_for(spec: ToolSpecLike, out: BaseModel, runtime: ToolRuntime, max_image_bytes: int) -> CallToolResult:
+    structured = out.model_dump(mode="json")
+    content: list[Any] = [TextContent(type="text", text=json.dumps(structured, separators=(",", ":")))]
+    if getattr(spec, "returns_images", False):
+        views = getattr(out, "views", None)
+        names = [v.view for v in views] if isinstance(views, list) and views else ["fpv", "top"]
+        for view_name, b64 in view_pngs_b64(runtime.context, names, max_image_bytes).items():
+            content.append(TextContent(type="text", text=f"image of the {view_name} view follows"))
+            content.append(ImageContent(type="image", data=b64, mime_type="image/png"))
+    return CallToolResult(content=content, structured_content=structured)
+
+
+def _make_tool_function(spec: ToolSpecLike, runtime: ToolRuntime, max_image_bytes: int):
+    """An async function whose signature is the input model's fields (so MCP derives the argument schema)."""
+
+    async def call(ctx: Context, **arguments: Any) -> CallToolResult:
+        async def progress(done: float, total: float | None, message: str | None) -> None:
+            try:
+                await ctx.report_progress(done, total, message)
+            except Exception:  # a client that left must not break the flight
+                log.debug("progress notification for %s not delivered", spec.name, exc_info=True)
+
+        try:
+            inp = spec.input_model.model_validate(
+                {k: (v.model_dump() if isinstance(v, BaseModel) else v) for k, v in arguments.items()})
+            out = await runtime.call(spec.name, inp, progress=progress)
+        except Exception as exc:
+            text = tool_error_text(exc)
+            if text is None:
+                raise  # MCPServer logs it and answers a generic error
+            raise MCPToolError(text) from exc
+        return _result_for(spec, out, runtime, max_image_bytes)
+
+    params = [inspect.Parameter("ctx", inspect.Parameter.KEYWORD_ONLY, annotation=Context)]
+    annotations: dict[str, Any] = {"ctx": Context}
+    for fname, finfo in spec.input_model.model_fields.items():
+        annotation = Annotated[finfo.annotation, finfo]
+        default = inspect.Parameter.empty if finfo.is_required() else finfo.get_default(call_default_factory=True)
+        params.append(inspect.Parameter(fname, inspect.Parameter.KEYWORD_ONLY, annotation=annotation,
+                                        default=default))
+        annotations[fname] = annotation
+    returns = Annotated[CallToolResult, spec.output_model]
+    annotations["return"] = returns
+    call.__signature__ = inspect.Signature(params, return_annotation=returns)  # type: ignore[attr-defined]
+    call.__annotations__ = annotations
+    call.__name__ = spec.name
+    call.__doc__ = spec.description
+    return call
+
+
+def build_mcp_server(runtime: ToolRuntime, *, instructions: str | None = None,
+                     max_image_bytes: int = 8_000_000) -> MCPServer:
+    """An ``MCPServer`` exposing every tool of ``runtime`` (in registry order)."""
+    if instructions is None:
+        from prompts import load_prompt
+
+        instructions = load_prompt("tool_guidance")
+    server = MCPServer(SERVER_NAME, title="AgenticDiffusion drone tools", instructions=instructions,
+                       version=_version())
+    for spec in runtime.tools.values():
+        server.add_tool(
+            _make_tool_function(spec, runtime, max_image_bytes),
+            name=spec.name,
+            description=spec.description,
+            annotations=ToolAnnotations(
+                title=spec.name.replace("_", " "),
+                read_only_hint=spec.read_only,
+                destructive_hint=spec.destructive,
+                idempotent_hint=spec.read_only,
+                open_world_hint=False,
+            ),
+            structured_output=True,
+        )
+    return server
+
+
+def _version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("agentic-diffusion")
+    except Exception:
+        return "0"

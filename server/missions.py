@@ -1,0 +1,264 @@
+"""Missions: run an instruction through an agent in the background, record everything, abort on request.
+
+One ``MissionService`` per server. A submitted mission is stored ``queued``; a background task waits for the
+drone (one mission per drone at a time, in submission order), marks it ``running``, optionally loads the
+requested simulated world, lets the agent act through an in-memory MCP client, writes every tool call / result /
+progress report as an event, then the plan, the result, the reply, token use and the artefact PNGs.
+``POST /chat`` is a mission with a session: the conversation is stored and handed to the next message's agent.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from mcp import Client
+
+from server.agents.base import Agent, AgentOutcome, ToolSession
+from server.models import ChatCreate, ChatPublic, MissionCreate
+from server.settings import Settings
+from server.store import ACTIVE, MissionRecord, MissionStore
+from server.tool_runtime import ToolRuntime
+from server.world import ContextFactory, WorldSpec
+
+log = logging.getLogger(__name__)
+
+AgentFactory = Callable[[str], Agent]
+
+
+class AgentUnavailable(ValueError):
+    pass
+
+
+class MissionNotFound(LookupError):
+    pass
+
+
+class MissionNotActive(ValueError):
+    pass
+
+
+def default_agent_factory(settings: Settings, anthropic_client: Any = None) -> AgentFactory:
+    """'offline' -> OfflineAgent; 'claude' -> ClaudeAgent (needs ANTHROPIC_API_KEY or an injected client)."""
+
+    def make(name: str) -> Agent:
+        if name == "offline":
+            from server.agents.offline import OfflineAgent
+
+            return OfflineAgent()
+        if name == "claude":
+            from prompts import load_prompt
+            from server.agents.claude import ClaudeAgent
+
+            client = anthropic_client
+            if client is None:
+                if not settings.claude_enabled():
+                    raise AgentUnavailable("the Claude agent needs ANTHROPIC_API_KEY; set it or use agent='offline'")
+                import anthropic
+
+                client = anthropic.AsyncAnthropic(api_key=settings.anthropic_api_key.get_secret_value(),
+                                                  base_url=settings.anthropic_base_url)
+            return ClaudeAgent(client, model=settings.model, system_prompt=load_prompt("system"),
+                               max_iterations=settings.max_agent_iterations, max_tokens=settings.max_tokens)
+        raise AgentUnavailable(f"unknown agent {name!r}; use 'claude', 'offline' or 'auto'")
+
+    return make
+
+
+class MissionService:
+    def __init__(self, *, settings: Settings, store: MissionStore, runtime: ToolRuntime, mcp_server: Any,
+                 agent_factory: AgentFactory, context_factory: ContextFactory | None = None,
+                 world: WorldSpec | None = None) -> None:
+        self.settings = settings
+        self.store = store
+        self.runtime = runtime
+        self.mcp_server = mcp_server
+        self.agent_factory = agent_factory
+        self.context_factory = context_factory
+        self.world = world or WorldSpec()
+        self.artifacts_dir = Path(settings.artifacts_dir)
+        self._drone_lock: asyncio.Lock | None = None
+        self._tasks: dict[str, asyncio.Task] = {}
+        self._shutting_down = False
+
+    # ---- helpers --------------------------------------------------------------------------------------
+    def _lock(self) -> asyncio.Lock:
+        if self._drone_lock is None:  # created inside the running loop
+            self._drone_lock = asyncio.Lock()
+        return self._drone_lock
+
+    def artifact_dir(self, mission_id: str) -> Path:
+        return self.artifacts_dir / mission_id
+
+    def artifacts(self, mission_id: str) -> list[str]:
+        d = self.artifact_dir(mission_id)
+        return sorted(p.name for p in d.iterdir() if p.is_file()) if d.is_dir() else []
+
+    def _event(self, mission_id: str) -> Callable[[str, dict], None]:
+        def sink(kind: str, data: dict) -> None:
+            try:
+                self.store.add_event(mission_id, kind, data)
+            except Exception:  # an event that cannot be written must not stop the flight
+                log.exception("could not store event %s of %s", kind, mission_id)
+        return sink
+
+    # ---- missions -------------------------------------------------------------------------------------
+    async def submit(self, req: MissionCreate, *, idempotency_key: str | None = None,
+                     session_id: str | None = None, history: list[Any] | None = None) -> tuple[MissionRecord, bool]:
+        agent = self.settings.resolve_agent(req.agent)
+        self.agent_factory(agent)  # fail now (422) rather than in the background if the agent cannot run
+        drone_id = req.drone_id or self.runtime.drone_id
+        if drone_id != self.runtime.drone_id:
+            raise AgentUnavailable(f"unknown drone {drone_id!r}; this server flies {self.runtime.drone_id!r}")
+        record, created = self.store.create_mission(
+            instruction=req.instruction, agent=agent, drone_id=drone_id, request=req.model_dump(),
+            scenario=req.scenario, seed=req.seed, session_id=session_id, idempotency_key=idempotency_key)
+        if created:
+            self.store.add_event(record.id, "queued", {"agent": agent})
+            self._tasks[record.id] = asyncio.create_task(self._run(record.id, req, agent, history),
+                                                         name=f"mission-{record.id}")
+        return record, created
+
+    async def _run(self, mission_id: str, req: MissionCreate, agent_name: str,
+                   history: list[Any] | None) -> AgentOutcome | None:
+        sink = self._event(mission_id)
+        outcome: AgentOutcome | None = None
+        try:
+            async with self._lock():
+                current = self.store.get_mission(mission_id)
+                if current is None or current.status not in ACTIVE:
+                    return None  # aborted while queued
+                self.store.update_mission(mission_id, status="running")
+                sink("started", {"agent": agent_name})
+                await self._maybe_switch_world(req, sink)
+                agent = self.agent_factory(agent_name)
+                async with Client(self.mcp_server) as client:
+                    outcome = await agent.run(req.instruction, ToolSession(client, sink), history=history)
+                names = await asyncio.to_thread(self._write_artifacts, mission_id, outcome)
+                status = "succeeded" if outcome.success else "failed"
+                self.store.update_mission(mission_id, status=status, plan=outcome.plan, result=outcome.result,
+                                          reply=outcome.reply, error=outcome.error,
+                                          usage=outcome.usage.model_dump(), only_if_active=True)
+                sink("finished", {"status": status, "success": outcome.success, "artifacts": names})
+                return outcome
+        except asyncio.CancelledError:
+            if self._shutting_down:  # the process is stopping: the flight did not finish, nobody aborted it
+                self.store.update_mission(mission_id, status="interrupted", error="the server stopped",
+                                          only_if_active=True)
+                sink("interrupted", {"reason": "server shutdown"})
+            else:
+                self.store.update_mission(mission_id, status="aborted", error="aborted", only_if_active=True)
+                sink("aborted", {})
+            raise
+        except Exception as exc:
+            log.exception("mission %s failed", mission_id)
+            self.store.update_mission(mission_id, status="failed", error=f"{type(exc).__name__}: {exc}",
+                                      only_if_active=True)
+            sink("failed", {"error": f"{type(exc).__name__}: {exc}"})
+            return outcome
+        finally:
+            self._tasks.pop(mission_id, None)
+
+    async def _maybe_switch_world(self, req: MissionCreate, sink: Callable[[str, dict], None]) -> None:
+        wanted = WorldSpec(scenario=req.scenario if req.scenario is not None else self.world.scenario,
+                           seed=req.seed if req.seed is not None else self.world.seed)
+        if wanted == self.world or self.context_factory is None:
+            return
+        new_ctx = await asyncio.to_thread(self.context_factory, wanted)
+        old = self.runtime.context
+        self.runtime.reset(new_ctx)
+        self.world = wanted
+        sink("world", wanted.model_dump())
+        close = getattr(old, "close", None)
+        if callable(close):
+            await asyncio.to_thread(close)
+
+    def _write_artifacts(self, mission_id: str, outcome: AgentOutcome) -> list[str]:
+        from server.report import write_artifacts
+
+        try:
+            events = [e.model_dump() for e in self.store.events(mission_id)]
+            return write_artifacts(outcome.model_dump(), self.runtime.context, self.artifact_dir(mission_id), events)
+        except Exception:  # plots are a convenience; a plotting bug must not fail a flown mission
+            log.exception("could not write artefacts of %s", mission_id)
+            return []
+
+    async def wait(self, mission_id: str, timeout: float | None = None) -> MissionRecord:
+        task = self._tasks.get(mission_id)
+        if task is not None:
+            try:
+                await asyncio.wait_for(asyncio.shield(task), timeout)
+            except asyncio.CancelledError:
+                if not task.cancelled():
+                    raise
+        rec = self.store.get_mission(mission_id)
+        if rec is None:
+            raise MissionNotFound(mission_id)
+        return rec
+
+    async def abort(self, mission_id: str, reason: str = "user request") -> MissionRecord:
+        rec = self.store.get_mission(mission_id)
+        if rec is None:
+            raise MissionNotFound(f"no mission {mission_id!r}")
+        if rec.status not in ACTIVE:
+            raise MissionNotActive(f"mission {mission_id} is already {rec.status}; nothing to abort")
+        self.store.add_event(mission_id, "abort_requested", {"reason": reason})
+        was_running = rec.status == "running"
+        self.store.update_mission(mission_id, status="aborted", error=f"aborted: {reason}", only_if_active=True)
+        if was_running:
+            self.runtime.cancel_all()  # stops the tool thread at its next progress report and the drone now
+            if "abort_mission" in self.runtime.tools:  # and tells the drone link to hover
+                try:
+                    await self.runtime.call("abort_mission", {"reason": reason})
+                except Exception:
+                    log.exception("abort_mission tool failed during REST abort")
+        task = self._tasks.get(mission_id)
+        if task is not None:
+            task.cancel()
+            try:
+                await asyncio.wait_for(asyncio.shield(task), 10.0)
+            except (asyncio.CancelledError, asyncio.TimeoutError, Exception):
+                pass
+        return self.store.get_mission(mission_id)  # type: ignore[return-value]
+
+    # ---- chat -----------------------------------------------------------------------------------------
+    async def chat(self, req: ChatCreate) -> ChatPublic:
+        if req.session_id is not None:
+            session = self.store.get_session(req.session_id)
+            if session is None:
+                raise MissionNotFound(f"no chat session {req.session_id!r}; omit session_id to start one")
+        else:
+            session = self.store.create_session(self.settings.resolve_agent(req.agent))
+        mission_req = MissionCreate(instruction=req.message, agent=session.agent)  # type: ignore[arg-type]
+        record, _ = await self.submit(mission_req, session_id=session.id, history=session.history)
+        task = self._tasks.get(record.id)
+        outcome = None
+        if task is not None:
+            try:
+                outcome = await asyncio.shield(task)
+            except asyncio.CancelledError:
+                if not task.cancelled():
+                    raise
+        rec = self.store.get_mission(record.id)
+        assert rec is not None
+        history = outcome.history if outcome is not None else [*session.history,
+                                                               {"role": "user", "content": req.message}]
+        self.store.save_session_history(session.id, history)
+        turns = sum(1 for m in history if m.get("role") == "user" and isinstance(m.get("content"), str))
+        return ChatPublic(session_id=session.id, mission_id=rec.id, status=rec.status,  # type: ignore[arg-type]
+                          reply=rec.reply or rec.error or "", turns=turns)
+
+    async def shutdown(self) -> None:
+        self._shutting_down = True
+        if self._tasks:
+            self.runtime.cancel_all()
+        for task in list(self._tasks.values()):
+            task.cancel()
+        for task in list(self._tasks.values()):
+            try:
+                await asyncio.wait_for(asyncio.shield(task), 5.0)
+            except (asyncio.CancelledError, asyncio.TimeoutError, Exception):
+                pass

@@ -1,0 +1,85 @@
+"""/missions: submit, list, read, abort, artefacts."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Header, HTTPException, Query, status
+from fastapi.responses import FileResponse, JSONResponse
+
+from server.deps import AuthDep, ServiceDep, StoreDep
+from server.missions import AgentUnavailable, MissionNotActive, MissionNotFound
+from server.models import AbortCreate, EventPublic, MissionCreate, MissionList, MissionPublic, MissionSummary
+from server.report import ARTIFACT_NAME
+from server.store import IdempotencyConflict, MissionRecord
+
+router = APIRouter(prefix="/missions", tags=["missions"], dependencies=[AuthDep])
+
+IdempotencyKey = Annotated[str | None, Header(alias="Idempotency-Key", max_length=200,
+                                              description="repeat a POST safely: the same key returns the same "
+                                                          "mission")]
+
+
+def _public(rec: MissionRecord, service, *, events: bool = True) -> MissionPublic:
+    data = rec.model_dump(exclude={"request", "idempotency_key"})
+    evs = [EventPublic(**e.model_dump()) for e in service.store.events(rec.id)] if events else []
+    return MissionPublic(**data, events=evs, artifacts=service.artifacts(rec.id))
+
+
+@router.post("", status_code=status.HTTP_202_ACCEPTED, response_model=MissionPublic,
+             summary="Submit a mission (runs in the background)")
+async def create_mission(body: MissionCreate, service: ServiceDep, idempotency_key: IdempotencyKey = None):
+    try:
+        rec, created = await service.submit(body, idempotency_key=idempotency_key)
+    except IdempotencyConflict as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
+    except AgentUnavailable as exc:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from None
+    public = _public(rec, service)
+    headers = {"Location": f"/missions/{rec.id}"}
+    # A repeated key answers 200 with the original mission instead of starting another flight.
+    code = status.HTTP_202_ACCEPTED if created else status.HTTP_200_OK
+    return JSONResponse(public.model_dump(mode="json"), status_code=code, headers=headers)
+
+
+@router.get("", response_model=MissionList, summary="List missions, newest first")
+async def list_missions(store: StoreDep, limit: Annotated[int, Query(ge=1, le=500)] = 50,
+                        offset: Annotated[int, Query(ge=0)] = 0, status_: Annotated[str | None, Query(alias="status")] = None):
+    recs = store.list_missions(limit=limit, offset=offset, status=status_)
+    return MissionList(missions=[MissionSummary(**r.model_dump(include=set(MissionSummary.model_fields)))
+                                 for r in recs], total=store.count_missions())
+
+
+@router.get("/{mission_id}", response_model=MissionPublic, summary="A mission: status, plan, events, result")
+async def get_mission(mission_id: str, service: ServiceDep):
+    rec = service.store.get_mission(mission_id)
+    if rec is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no mission {mission_id!r}")
+    return _public(rec, service)
+
+
+@router.post("/{mission_id}/abort", response_model=MissionPublic, summary="Abort a queued or running mission")
+async def abort_mission(mission_id: str, service: ServiceDep, body: AbortCreate | None = None):
+    try:
+        rec = await service.abort(mission_id, (body or AbortCreate()).reason)
+    except MissionNotFound as exc:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, str(exc)) from None
+    except MissionNotActive as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
+    return _public(rec, service)
+
+
+@router.get("/{mission_id}/artifacts/{name}", summary="An artefact of a mission (PNG plots, report, events)",
+            responses={200: {"content": {"image/png": {}}}})
+async def get_artifact(mission_id: str, name: str, service: ServiceDep):
+    if not ARTIFACT_NAME.match(name):
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no artefact {name!r}")
+    if service.store.get_mission(mission_id) is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no mission {mission_id!r}")
+    path = service.artifact_dir(mission_id) / name
+    if not path.is_file():
+        raise HTTPException(status.HTTP_404_NOT_FOUND,
+                            f"mission {mission_id} has no artefact {name!r}; it has {service.artifacts(mission_id)}")
+    media = {"png": "image/png", "md": "text/markdown", "jsonl": "application/x-ndjson",
+             "json": "application/json"}[name.rsplit(".", 1)[1]]
+    return FileResponse(path, media_type=media)

@@ -1,0 +1,100 @@
+"""Server settings: one ``Settings`` from ``AD_*`` environment variables (plus ``ANTHROPIC_API_KEY``).
+
+Built on first use by ``get_settings()`` (cached), never at import time, so every module imports cleanly in tests;
+tests build their own ``Settings(...)`` and pass it in. Safety-relevant flight limits (geofence, failsafe) are not
+here on purpose: they belong to the onboard node's configuration and no tool or REST call can change them.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+from functools import lru_cache
+from pathlib import Path
+from typing import Literal
+
+from pydantic import AliasChoices, Field, SecretStr
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+DEFAULT_MODEL = "claude-sonnet-4-6"  # the paper's Claude Sonnet 4.6
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="AD_", extra="ignore", frozen=True)
+
+    # ---- network ------------------------------------------------------------------------------------------
+    host: str = Field(default="127.0.0.1", description="address `serve` binds to")
+    port: int = Field(default=8000, ge=0, le=65535, description="port `serve` binds to (0 = any free port)")
+    api_token: SecretStr | None = Field(default=None, description="Bearer token required on REST and /mcp; "
+                                                                  "mandatory when binding beyond loopback")
+    allowed_hosts: list[str] = Field(default_factory=list, description="extra Host headers accepted by /mcp "
+                                                                       "(DNS-rebinding protection), e.g. 'drone.lab:*'")
+    workers: int = Field(default=2, ge=1, le=64, description="threads that run heavy tool work (detector, planner)")
+    max_body_bytes: int = Field(default=1_000_000, ge=1024, description="largest accepted request body [bytes]")
+    max_image_bytes: int = Field(default=8_000_000, ge=1024, description="largest image served or attached [bytes]")
+
+    # ---- storage ------------------------------------------------------------------------------------------
+    db_path: Path = Field(default=Path("var/agentic_diffusion.sqlite3"), description="SQLite file of missions")
+    artifacts_dir: Path = Field(default=Path("var/artifacts"), description="PNG plots per mission")
+
+    # ---- agents -------------------------------------------------------------------------------------------
+    anthropic_api_key: SecretStr | None = Field(
+        default=None, validation_alias=AliasChoices("ANTHROPIC_API_KEY", "AD_ANTHROPIC_API_KEY"),
+        description="turns on the Claude agent")
+    anthropic_base_url: str | None = Field(default=None, description="Anthropic API base URL (proxies, tests)")
+    model: str = Field(default=DEFAULT_MODEL, description="Claude model id")
+    max_agent_iterations: int = Field(default=24, ge=1, le=200, description="bound on LLM turns per request")
+    max_tokens: int = Field(default=2048, ge=64, le=64_000, description="max output tokens per LLM turn")
+    default_agent: Literal["auto", "claude", "offline"] = Field(
+        default="auto", description="'auto' = Claude when ANTHROPIC_API_KEY is set, else offline")
+
+    # ---- perception / world -------------------------------------------------------------------------------
+    detector_backend: Literal["offline", "grounding_dino"] = Field(default="offline")
+    detector_model_dir: Path | None = Field(default=None, description="local Grounding DINO checkpoint directory")
+    allow_downloads: bool = Field(default=False, description="let a backend download weights from a model hub")
+    scenario: str | None = Field(default=None, description="scenario the simulated world starts with")
+    seed: int = Field(default=0, description="seed of the simulated world")
+    drone_id: str = Field(default="drone0")
+
+    # ---- safety -------------------------------------------------------------------------------------------
+    fly_real_vehicle: bool = Field(default=False, description="allow commands to reach a real vehicle; off by "
+                                                              "default so nothing flies by accident")
+
+    # ------------------------------------------------------------------------------------------------------
+    def token(self) -> str | None:
+        return self.api_token.get_secret_value() if self.api_token else None
+
+    def claude_enabled(self) -> bool:
+        return self.anthropic_api_key is not None and bool(self.anthropic_api_key.get_secret_value())
+
+    def resolve_agent(self, requested: str | None = None) -> str:
+        """The agent a request runs with: an explicit choice, else the configured default, else by API key."""
+        choice = requested or self.default_agent
+        if choice == "auto":
+            return "claude" if self.claude_enabled() else "offline"
+        return choice
+
+
+def is_loopback(host: str) -> bool:
+    if host in ("localhost", ""):
+        return host == "localhost"
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False  # a hostname other than localhost may resolve anywhere
+
+
+class UnsafeBinding(ValueError):
+    """Binding beyond loopback without a token."""
+
+
+def check_binding(settings: Settings) -> None:
+    """Refuse to serve beyond loopback without a token (anyone on the network could fly the drone)."""
+    if not is_loopback(settings.host) and not settings.token():
+        raise UnsafeBinding(
+            f"refusing to bind {settings.host!r} without an API token: anyone who can reach it could command "
+            "the drone. Set AD_API_TOKEN=<long random string> or bind 127.0.0.1.")
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    return Settings()

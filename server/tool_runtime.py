@@ -1,0 +1,199 @@
+"""Runs the tools of one drone off the event loop.
+
+Every tool is ``spec.func(ctx, inp, progress=None) -> OutputModel`` (``tools.registry.ToolSpec``). They are
+plain blocking functions (detector inference, diffusion sampling, a flight that lasts a minute), so the runtime
+hands them to a pool of worker threads. Threads, not processes: the detector and planner weights live in the
+``ToolContext`` and are loaded once, on first use, then shared by every worker; torch releases the GIL inside its
+kernels. One world per server (one simulated arena, one drone link), so scaling across machines is zenoh's job
+(planner workers as queryables, DESIGN.md), not uvicorn's process workers.
+
+Concurrency rules:
+- destructive tools (those that move the drone) take the drone's execution lock without waiting: a second
+  mission on the same drone is refused with ``tools.errors.Busy`` rather than queued behind a flight;
+- a caller that gives up (MCP cancellation, REST abort) sets the call's cancel event; the next progress report
+  from the worker raises ``ToolCancelled`` inside the tool, and the context's abort hook (if it has one) tells
+  the drone to stop at once.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import threading
+from collections.abc import Awaitable, Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from pydantic import BaseModel
+
+log = logging.getLogger(__name__)
+
+ProgressSink = Callable[[float, float | None, str | None], Awaitable[None]]
+
+
+class ToolSpecLike(Protocol):
+    """What the runtime needs of a ``tools.registry.ToolSpec`` (so tests can define small ones)."""
+
+    name: str
+    func: Callable[..., BaseModel]
+    input_model: type[BaseModel]
+    output_model: type[BaseModel]
+    description: str
+    read_only: bool
+    destructive: bool
+
+
+class ToolCancelled(Exception):
+    """Raised inside a tool (at its next progress report) after its caller cancelled the call."""
+
+
+class UnknownTool(KeyError):
+    pass
+
+
+@dataclass(eq=False)
+class CallHandle:
+    """One running tool call: its cancel event, so the caller can stop it from outside."""
+
+    name: str
+    cancel: threading.Event = field(default_factory=threading.Event)
+
+
+def _abort_hook(ctx: Any) -> Callable[[], Any] | None:
+    """The context's way to stop the drone now, whatever the tools engineer called it."""
+    for attr in ("request_abort", "abort", "cancel"):
+        hook = getattr(ctx, attr, None)
+        if callable(hook):
+            return hook
+    event = getattr(ctx, "abort_event", None)  # tools.context.ToolContext: the flight loop watches this event
+    if isinstance(event, threading.Event):
+        return event.set
+    return None
+
+
+def _collect_orphan(future: "asyncio.Future") -> None:
+    """Retrieve the outcome of a call whose caller left, so nothing is reported as 'never retrieved'."""
+    if future.cancelled():
+        return
+    exc = future.exception()
+    if exc is not None and not isinstance(exc, ToolCancelled):
+        log.warning("a cancelled tool call ended with %r", exc)
+
+
+class ToolRuntime:
+    """The tools of one drone, bound to its ``ToolContext``, executed on worker threads.
+
+    ``context`` may be swapped (``reset``) between missions, e.g. to load another simulated scenario.
+    """
+
+    def __init__(self, tools: Sequence[ToolSpecLike], context: Any, *, workers: int = 2,
+                 drone_id: str = "drone0") -> None:
+        names = [t.name for t in tools]
+        if len(set(names)) != len(names):
+            raise ValueError(f"duplicate tool names: {names}")
+        self.tools: dict[str, ToolSpecLike] = {t.name: t for t in tools}
+        self.context = context
+        self.drone_id = drone_id
+        self.workers = workers
+        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix=f"tools-{drone_id}")
+        self._execution_lock = threading.Lock()  # held while a destructive tool moves the drone
+        self._active: set[CallHandle] = set()
+        self._active_lock = threading.Lock()
+
+    # ---- lifecycle ------------------------------------------------------------------------------------
+    def reset(self, context: Any) -> None:
+        """Swap the world (another scenario / seed). Refused while the drone is executing."""
+        if self._execution_lock.locked():
+            from tools.errors import Busy
+
+            raise Busy("the drone is executing a mission", hint="abort it or wait before changing the scenario")
+        self.context = context
+
+    def close(self) -> None:
+        self.cancel_all()
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+    @property
+    def executing(self) -> bool:
+        return self._execution_lock.locked()
+
+    def cancel_all(self) -> int:
+        """Cancel every running call (REST abort, shutdown). Returns how many were running."""
+        with self._active_lock:
+            handles = list(self._active)
+        for h in handles:
+            h.cancel.set()
+        if handles:
+            self._stop_drone()
+        return len(handles)
+
+    def _stop_drone(self) -> None:
+        hook = _abort_hook(self.context)
+        if hook is not None:
+            try:
+                hook()
+            except Exception:  # the abort path must never raise into a cancellation
+                log.exception("abort hook of the tool context failed")
+
+    # ---- calls ----------------------------------------------------------------------------------------
+    def spec(self, name: str) -> ToolSpecLike:
+        try:
+            return self.tools[name]
+        except KeyError:
+            raise UnknownTool(f"no tool {name!r}; known tools: {sorted(self.tools)}") from None
+
+    async def call(self, name: str, arguments: dict[str, Any] | BaseModel,
+                   progress: ProgressSink | None = None) -> BaseModel:
+        """Validate ``arguments`` against the tool's input model and run it on a worker thread.
+
+        Raises ``pydantic.ValidationError`` for bad arguments, whatever the tool raises (``tools.errors``), or
+        ``asyncio.CancelledError`` when the awaiting task is cancelled (the tool is then told to stop).
+        """
+        spec = self.spec(name)
+        inp = arguments if isinstance(arguments, spec.input_model) else spec.input_model.model_validate(
+            arguments.model_dump() if isinstance(arguments, BaseModel) else arguments)
+        loop = asyncio.get_running_loop()
+        handle = CallHandle(name)
+
+        def report(done: float, total: float | str | None = None, message: str | None = None) -> None:
+            # Called from the worker thread; hops to the event loop without waiting for delivery.
+            if isinstance(total, str):  # progress(done, "message") also accepted
+                total, message = None, total
+            if handle.cancel.is_set():
+                raise ToolCancelled(f"{name} was cancelled by its caller")
+            if progress is not None:
+                asyncio.run_coroutine_threadsafe(progress(float(done), total, message), loop)
+
+        def work() -> BaseModel:
+            if spec.destructive:
+                if not self._execution_lock.acquire(blocking=False):
+                    from tools.errors import Busy
+
+                    raise Busy(f"drone {self.drone_id} is already executing a mission",
+                               hint="wait for it to finish or call abort_mission first")
+                try:
+                    return spec.func(self.context, inp, progress=report)
+                finally:
+                    self._execution_lock.release()
+            return spec.func(self.context, inp, progress=report)
+
+        with self._active_lock:
+            self._active.add(handle)
+        try:
+            future = loop.run_in_executor(self._pool, work)
+            try:
+                # shield: a cancelled caller must not orphan the thread's future; we stop the tool instead.
+                out = await asyncio.shield(future)
+            except asyncio.CancelledError:
+                handle.cancel.set()
+                future.add_done_callback(_collect_orphan)
+                if spec.destructive:
+                    self._stop_drone()
+                raise
+        finally:
+            with self._active_lock:
+                self._active.discard(handle)
+        if not isinstance(out, spec.output_model):
+            out = spec.output_model.model_validate(out)
+        return out

@@ -1,0 +1,186 @@
+"""Motion-capture model (the paper's VICON): noisy, delayed drone poses with dropouts, and tracked-object poses.
+
+The paper's failed trials came from communication loss between VICON and the UAV, so dropouts are first-class:
+scripted windows (``dropouts=[(t0, t1), ...]``) and/or random ones (a Poisson process of rate ``dropout_rate``
+per second, each lasting ``dropout_duration_s``). ``measure`` returns None inside a dropout.
+
+Latency: a sample delivered at time t describes the pose at ``t - latency_s`` (interpolated from the poses the
+caller has fed in so far). Noise is a pure function of (seed, time), so the same seed gives the same samples
+whatever order or rate the caller polls at.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from sim.scene import Scene
+
+
+class MocapSample(BaseModel):
+    """One drone pose sample. ``t`` is when the pose was true (capture), ``t_received`` when it arrived."""
+
+    model_config = ConfigDict(frozen=True)
+
+    t: float
+    t_received: float
+    position: tuple[float, float, float]
+    quaternion: tuple[float, float, float, float] = Field(description="(w, x, y, z), body to world")
+    yaw: float
+
+
+class TrackedObject(BaseModel):
+    """A tracked object's pose: footprint centre (x, y) and the height of its centre z (m), yaw (rad)."""
+
+    model_config = ConfigDict(frozen=True)
+
+    id: str
+    category: str
+    x: float
+    y: float
+    z: float
+    yaw: float = 0.0
+
+
+def pose_from_state(state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position (3,) and quaternion (w, x, y, z) from a 13-state (p, v, q, w), a 7-pose (p, q) or a 4-pose
+    (x, y, z, yaw)."""
+    s = np.asarray(state, float).ravel()
+    if s.size == 13:
+        return s[:3].copy(), _unit(s[6:10])
+    if s.size == 7:
+        return s[:3].copy(), _unit(s[3:7])
+    if s.size == 4:
+        h = s[3] / 2
+        return s[:3].copy(), np.array([math.cos(h), 0.0, 0.0, math.sin(h)])
+    raise ValueError(f"expected a 13-state (p, v, q, w), a 7-pose (p, q) or (x, y, z, yaw); got {s.size} values")
+
+
+def yaw_of(q: np.ndarray) -> float:
+    w, x, y, z = q
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def _unit(q):
+    q = np.asarray(q, float)
+    n = np.linalg.norm(q)
+    if n < 1e-12:
+        raise ValueError("quaternion has zero norm")
+    return q / n
+
+
+def _qmul(a, b):
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+
+
+def _slerp(q0, q1, a):
+    d = float(np.dot(q0, q1))
+    if d < 0:
+        q1, d = -q1, -d
+    if d > 0.9995:
+        return _unit(q0 + a * (q1 - q0))
+    th = math.acos(d)
+    return (math.sin((1 - a) * th) * q0 + math.sin(a * th) * q1) / math.sin(th)
+
+
+class MotionCapture:
+    """Simulated motion capture.
+
+    pos_noise_m: position noise sigma per axis (m); yaw_noise_rad: heading noise sigma (applied as a rotation
+    about world z); latency_s: delivery delay; dropout_rate: random dropouts per second; dropout_duration_s:
+    length of each random dropout; dropouts: scripted (t_start, t_end) windows; object_noise_m: sigma on tracked
+    objects' positions; horizon_s: how far ahead random dropouts are pre-drawn.
+    """
+
+    def __init__(self, seed: int = 0, *, pos_noise_m: float = 0.001, yaw_noise_rad: float = 0.003,
+                 latency_s: float = 0.01, dropout_rate: float = 0.0, dropout_duration_s: float = 0.5,
+                 dropouts: list[tuple[float, float]] | None = None, object_noise_m: float = 0.002,
+                 horizon_s: float = 3600.0, history_s: float = 2.0):
+        if pos_noise_m < 0 or yaw_noise_rad < 0 or latency_s < 0 or dropout_rate < 0 or object_noise_m < 0:
+            raise ValueError("noise, latency and dropout_rate must be >= 0")
+        for a, b in dropouts or []:
+            if b < a:
+                raise ValueError(f"dropout window ({a}, {b}) ends before it starts")
+        self.seed = int(seed)
+        self.pos_noise_m, self.yaw_noise_rad, self.latency_s = pos_noise_m, yaw_noise_rad, latency_s
+        self.object_noise_m = object_noise_m
+        self.history_s = history_s
+        windows = [tuple(map(float, w)) for w in (dropouts or [])]
+        if dropout_rate > 0:
+            rng = np.random.default_rng([self.seed, 99])
+            t = 0.0
+            while True:
+                t += float(rng.exponential(1.0 / dropout_rate))
+                if t > horizon_s:
+                    break
+                windows.append((t, t + dropout_duration_s))
+        self.dropouts: list[tuple[float, float]] = sorted(windows)
+        self._ts: list[float] = []
+        self._poses: list[tuple[np.ndarray, np.ndarray]] = []
+
+    # ---- drone -------------------------------------------------------------------------------------------
+    def in_dropout(self, t: float) -> bool:
+        return any(a <= t < b for a, b in self.dropouts)
+
+    def record(self, t: float, true_pose_or_state: np.ndarray) -> None:
+        """Feed the true pose at time t (called by ``measure``; call it directly to log without sampling)."""
+        p, q = pose_from_state(true_pose_or_state)
+        if self._ts and t < self._ts[-1]:
+            raise ValueError(f"time went backwards: {t} after {self._ts[-1]}")
+        if self._ts and t == self._ts[-1]:
+            self._poses[-1] = (p, q)
+        else:
+            self._ts.append(float(t))
+            self._poses.append((p, q))
+        while len(self._ts) > 2 and self._ts[1] < t - self.history_s:
+            self._ts.pop(0)
+            self._poses.pop(0)
+
+    def measure(self, t: float, true_pose_or_state: np.ndarray) -> MocapSample | None:
+        """Record the true pose at time t and return the sample delivered at t (None during a dropout)."""
+        self.record(t, true_pose_or_state)
+        if self.in_dropout(t):
+            return None
+        tc = t - self.latency_s
+        p, q = self._pose_at(tc)
+        rng = np.random.default_rng([self.seed, 1, int(round(tc * 1e6)) & 0x7FFFFFFFFFFF])
+        p = p + self.pos_noise_m * rng.standard_normal(3)
+        dyaw = self.yaw_noise_rad * float(rng.standard_normal())
+        q = _unit(_qmul(np.array([math.cos(dyaw / 2), 0, 0, math.sin(dyaw / 2)]), q))
+        return MocapSample(t=tc, t_received=float(t), position=tuple(float(v) for v in p),
+                           quaternion=tuple(float(v) for v in q), yaw=yaw_of(q))
+
+    def _pose_at(self, tc: float):
+        ts = self._ts
+        if tc <= ts[0]:
+            return self._poses[0]
+        if tc >= ts[-1]:
+            return self._poses[-1]
+        i = bisect.bisect_right(ts, tc)
+        t0, t1 = ts[i - 1], ts[i]
+        a = (tc - t0) / (t1 - t0)
+        (p0, q0), (p1, q1) = self._poses[i - 1], self._poses[i]
+        return p0 + a * (p1 - p0), _slerp(q0, q1, a)
+
+    # ---- objects ------------------------------------------------------------------------------------------
+    def tracked_objects(self, scene: Scene, t: float) -> list[TrackedObject]:
+        """Noisy poses of the scene's ``tracked=True`` objects at time t.
+
+        Objects keep being reported during drone dropouts: the paper's losses were on the VICON -> UAV link,
+        while the ground station (mission monitoring) kept its view.
+        """
+        rng = np.random.default_rng([self.seed, 2, int(round(t * 1e6)) & 0x7FFFFFFFFFFF])
+        out = []
+        for o in scene.objects:
+            if not o.tracked:
+                continue
+            n = self.object_noise_m * rng.standard_normal(3)
+            out.append(TrackedObject(id=o.id, category=o.category, x=o.x + float(n[0]), y=o.y + float(n[1]),
+                                     z=o.z0 + o.height / 2 + float(n[2]), yaw=o.yaw))
+        return out

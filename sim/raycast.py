@@ -1,0 +1,328 @@
+"""Vectorised ray casting against the scene: oriented boxes, vertical cylinders and the floor plane.
+
+Both cameras are pinholes, so one caster serves the top view and the FPV. Rays come from
+``PinholeCamera.pixel_rays`` (unit depth along the optical axis), so the ray parameter of a hit *is* the depth
+along the optical axis that a depth camera reports.
+
+Pass 1 finds the nearest primitive per ray in float32 over (rays x primitives) arrays; pass 2 recomputes only
+the winners in float64 and returns the hit point, normal, face and primitive-local coordinates the shader needs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.camera import PinholeCamera
+from sim.scene import Scene, SceneObject, Shape
+
+FLOOR_ID = -1  # public id of a floor pixel (no object)
+WALL_ID = -2   # public id of a wall pixel
+NONE_ID = -3   # ray hit nothing (open sky / beyond the scene)
+_EPS = 1e-6
+_CHUNK = 16384  # rays per block: keeps (rays x primitives) arrays small
+
+# face codes
+FACE_PX, FACE_NX, FACE_PY, FACE_NY, FACE_TOP, FACE_BOTTOM, FACE_CYL, FACE_FLOOR, FACE_NONE = range(9)
+
+
+@dataclass(frozen=True)
+class Primitives:
+    """The scene's solids as flat arrays. Prim index p: walls first, then objects, then extras.
+
+    public_id[p]: index into ``scene.objects`` for objects, WALL_ID for walls, ``len(objects) + k`` for extras;
+    an object drawn with several parts (``render_parts``) has several prims with the same public id.
+    """
+
+    objects: tuple[SceneObject, ...]
+    public_id: np.ndarray      # (P,) int
+    is_cyl: np.ndarray         # (P,) bool
+    box_idx: np.ndarray        # (Mb,) prim indices of boxes
+    cyl_idx: np.ndarray        # (Mc,) prim indices of cylinders
+    cx: np.ndarray             # (P,) centre x
+    cy: np.ndarray             # (P,) centre y
+    cos: np.ndarray            # (P,) cos yaw
+    sin: np.ndarray            # (P,) sin yaw
+    half: np.ndarray           # (P, 2) half length, half width (cylinders: radius, radius)
+    z0: np.ndarray             # (P,)
+    z1: np.ndarray             # (P,)
+
+    @property
+    def n(self) -> int:
+        return len(self.objects)
+
+
+def render_parts(obj: SceneObject) -> list[SceneObject]:
+    """The primitives that draw ``obj``: itself, or for tables, chairs, sofas and beds a few boxes (top + legs,
+    seat + back, ...) inside its bounding box. Occupancy and the NMPC keep using the whole bounding box."""
+    L, W, H = obj.size
+    if obj.shape is not Shape.BOX or obj.category not in ("table", "chair", "sofa", "bed"):
+        return [obj]
+    c, s = math.cos(obj.yaw), math.sin(obj.yaw)
+
+    def part(lx, ly, size, z0):
+        return obj.model_copy(update={"x": obj.x + c * lx - s * ly, "y": obj.y + s * lx + c * ly,
+                                      "size": size, "z0": obj.z0 + z0})
+
+    if obj.category in ("table", "chair"):
+        top_t, leg = (0.04, 0.05) if obj.category == "table" else (0.05, 0.04)
+        seat_h = H - top_t if obj.category == "table" else min(0.46, 0.55 * H)
+        legs = [part(sx * (L / 2 - leg), sy * (W / 2 - leg), (leg, leg, seat_h), 0.0)
+                for sx in (-1, 1) for sy in (-1, 1)]
+        out = legs + [part(0, 0, (L, W, top_t), seat_h)]
+        if obj.category == "chair":  # backrest on the -y (back) edge
+            out.append(part(0, -W / 2 + 0.025, (L, 0.05, H - seat_h - top_t), seat_h + top_t))
+        return out
+    if obj.category == "sofa":
+        seat = 0.45
+        return [part(0, 0.1, (L - 0.3, W - 0.2, seat), 0.0), part(0, -W / 2 + 0.1, (L, 0.2, H), 0.0),
+                part(-L / 2 + 0.075, 0.1, (0.15, W - 0.2, 0.62), 0.0), part(L / 2 - 0.075, 0.1, (0.15, W - 0.2, 0.62), 0.0)]
+    # bed: mattress + headboard on the -x end
+    return [part(0.03, 0, (L - 0.06, W, H), 0.0), part(-L / 2 + 0.03, 0, (0.06, W, H + 0.45), 0.0)]
+
+
+def primitives(scene: Scene, extra: tuple[SceneObject, ...] | list[SceneObject] = ()) -> Primitives:
+    walls = [w.as_box() for w in scene.walls]
+    n_o = len(scene.objects)
+    objs, ids = list(walls), [WALL_ID] * len(walls)
+    for i, o in enumerate(list(scene.objects) + list(extra)):
+        parts = render_parts(o)
+        objs += parts
+        ids += [i] * len(parts)
+    pid = np.array(ids, int)
+    is_cyl = np.array([o.shape is Shape.CYLINDER for o in objs], bool)
+    yaw = np.array([0.0 if c else o.yaw for o, c in zip(objs, is_cyl)])
+    half = np.array([[o.size[0] / 2, (o.size[0] if c else o.size[1]) / 2] for o, c in zip(objs, is_cyl)]).reshape(-1, 2)
+    return Primitives(
+        objects=tuple(objs), public_id=pid, is_cyl=is_cyl,
+        box_idx=np.flatnonzero(~is_cyl), cyl_idx=np.flatnonzero(is_cyl),
+        cx=np.array([o.x for o in objs], float), cy=np.array([o.y for o in objs], float),
+        cos=np.cos(yaw), sin=np.sin(yaw), half=half,
+        z0=np.array([o.z0 for o in objs], float), z1=np.array([o.top for o in objs], float),
+    )
+
+
+@dataclass
+class Hits:
+    """Per-ray results (N rays). t is inf where nothing was hit."""
+
+    t: np.ndarray       # (N,) ray parameter (= depth along the optical axis for camera rays)
+    prim: np.ndarray    # (N,) prim index, -1 floor, -2 nothing
+    face: np.ndarray    # (N,) FACE_* code
+    point: np.ndarray   # (N, 3) world hit point
+    normal: np.ndarray  # (N, 3) world unit normal
+    local: np.ndarray   # (N, 3) primitive-local point: (along length, along width, height above base);
+    #                     floor: world (x, y, 0); cylinders: (x - cx, y - cy, z - z0)
+
+
+# ---- pass 1: nearest t per primitive family (float32) -------------------------------------------------------
+def _box_t(O, D, P: Primitives, idx):
+    """(N, M) entry distance into boxes ``idx`` (inf where missed). O: (N, 3) or (1, 3); D: (N, 3)."""
+    f = np.float32
+    cx, cy, c, s = (a[idx].astype(f) for a in (P.cx, P.cy, P.cos, P.sin))
+    hx, hy = P.half[idx, 0].astype(f), P.half[idx, 1].astype(f)
+    z0, z1 = P.z0[idx].astype(f), P.z1[idx].astype(f)
+    O = O.astype(f)
+    D = D.astype(f)
+    ox, oy, oz = O[:, 0:1] - cx, O[:, 1:2] - cy, O[:, 2:3]
+    lox, loy = c * ox + s * oy, -s * ox + c * oy
+    dx, dy, dz = D[:, 0:1], D[:, 1:2], D[:, 2:3]
+    ldx, ldy = c * dx + s * dy, -s * dx + c * dy
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        ix = f(1) / np.where(np.abs(ldx) < 1e-12, f(1e-12), ldx)
+        iy = f(1) / np.where(np.abs(ldy) < 1e-12, f(1e-12), ldy)
+        iz = f(1) / np.where(np.abs(dz) < 1e-12, f(1e-12), dz)
+        a1, a2 = (-hx - lox) * ix, (hx - lox) * ix
+        tn, tf = np.minimum(a1, a2), np.maximum(a1, a2)
+        a1, a2 = (-hy - loy) * iy, (hy - loy) * iy
+        tn, tf = np.maximum(tn, np.minimum(a1, a2)), np.minimum(tf, np.maximum(a1, a2))
+        a1, a2 = (z0 - oz) * iz, (z1 - oz) * iz
+        tn, tf = np.maximum(tn, np.minimum(a1, a2)), np.minimum(tf, np.maximum(a1, a2))
+    return np.where((tn <= tf) & (tn > _EPS), tn, np.inf)
+
+
+def _cyl_t(O, D, P: Primitives, idx):
+    """(N, M) entry distance into vertical cylinders ``idx`` (side or top cap; inf where missed)."""
+    f = np.float32
+    cx, cy, r = P.cx[idx].astype(f), P.cy[idx].astype(f), P.half[idx, 0].astype(f)
+    z0, z1 = P.z0[idx].astype(f), P.z1[idx].astype(f)
+    O = O.astype(f)
+    D = D.astype(f)
+    ox, oy, oz = O[:, 0:1] - cx, O[:, 1:2] - cy, O[:, 2:3]
+    dx, dy, dz = D[:, 0:1], D[:, 1:2], D[:, 2:3]
+    a = np.maximum(dx * dx + dy * dy, f(1e-12))
+    b = dx * ox + dy * oy  # half of the usual b
+    cc = ox * ox + oy * oy - r * r
+    disc = b * b - a * cc
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        ts = (-b - np.sqrt(np.maximum(disc, 0))) / a
+        zs = oz + ts * dz
+        side = (disc >= 0) & (ts > _EPS) & (zs >= z0) & (zs <= z1)
+        t = np.where(side, ts, np.inf)
+        izd = f(1) / np.where(np.abs(dz) < 1e-12, f(1e-12), dz)
+        for zc in (z1, z0):
+            tc = (zc - oz) * izd
+            px, py = ox + tc * dx, oy + tc * dy
+            cap = (tc > _EPS) & (px * px + py * py <= r * r)
+            t = np.minimum(t, np.where(cap, tc, np.inf))
+    return t
+
+
+def _nearest(O, D, P: Primitives, t_floor):
+    """Nearest hit per ray: (t, prim) with prim -1 = floor, -2 = nothing."""
+    N = len(D)
+    best_t = t_floor.astype(np.float64).copy()
+    best_p = np.where(np.isfinite(best_t), -1, -2)
+    for idx, fn in ((P.box_idx, _box_t), (P.cyl_idx, _cyl_t)):
+        if len(idx) == 0:
+            continue
+        tt = fn(O, D, P, idx)
+        k = np.argmin(tt, axis=1)
+        tk = tt[np.arange(N), k].astype(np.float64)
+        better = tk < best_t
+        best_t = np.where(better, tk, best_t)
+        best_p = np.where(better, idx[k], best_p)
+    return best_t, best_p
+
+
+def occluded(O: np.ndarray, D: np.ndarray, P: Primitives, t_max: float = np.inf) -> np.ndarray:
+    """(N,) whether rays O + t D (t in (0, t_max)) hit any primitive (used for shadows)."""
+    hit = np.zeros(len(D), bool)
+    for idx, fn in ((P.box_idx, _box_t), (P.cyl_idx, _cyl_t)):
+        if len(idx):
+            hit |= (fn(O, D, P, idx) < t_max).any(axis=1)
+    return hit
+
+
+# ---- pass 2: details for the winners (float64) ---------------------------------------------------------------
+def cast(O: np.ndarray, D: np.ndarray, P: Primitives, *, floor: bool = True) -> Hits:
+    """Cast rays ``O + t D`` (O: (3,) or (N, 3); D: (N, 3)) against primitives and the floor z = 0."""
+    D = np.asarray(D, float)
+    N = len(D)
+    O = np.asarray(O, float)
+    shared = O.ndim == 1
+    if not shared and O.shape != D.shape:
+        raise ValueError(f"origins {O.shape} must be (3,) or match directions {D.shape}")
+    out = Hits(t=np.full(N, np.inf), prim=np.full(N, -2), face=np.full(N, FACE_NONE, np.int8),
+               point=np.zeros((N, 3)), normal=np.zeros((N, 3)), local=np.zeros((N, 3)))
+    for i in range(0, N, _CHUNK):
+        sl = slice(i, i + _CHUNK)
+        _cast_block(O.reshape(1, 3) if shared else O[sl], D[sl], P, floor, out, sl)
+    return out
+
+
+def _cast_block(O, D, P, floor, out: Hits, sl):
+    n = len(D)
+    Ofull = np.broadcast_to(O, (n, 3))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_floor = np.where(D[:, 2] < -1e-12, -Ofull[:, 2] / D[:, 2], np.inf) if floor else np.full(n, np.inf)
+    t_floor = np.where(t_floor > _EPS, t_floor, np.inf)
+    t, prim = _nearest(O, D, P, t_floor)
+    face = np.full(n, FACE_NONE, np.int8)
+    normal = np.zeros((n, 3))
+    local = np.zeros((n, 3))
+    point = Ofull + D * np.where(np.isfinite(t), t, 0)[:, None]
+
+    fl = prim == -1
+    face[fl] = FACE_FLOOR
+    normal[fl] = (0, 0, 1)
+    local[fl] = point[fl] * (1, 1, 0)
+
+    # boxes: recompute the slab entry in float64 to get t, face and local coordinates
+    bm = (prim >= 0) & ~P.is_cyl[np.maximum(prim, 0)]
+    if bm.any():
+        p = prim[bm]
+        o, d = Ofull[bm], D[bm]
+        c, s = P.cos[p], P.sin[p]
+        ox, oy = o[:, 0] - P.cx[p], o[:, 1] - P.cy[p]
+        lo = np.stack([c * ox + s * oy, -s * ox + c * oy, o[:, 2]], 1)
+        ld = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], 1)
+        lo_b = np.stack([-P.half[p, 0], -P.half[p, 1], P.z0[p]], 1)
+        hi_b = np.stack([P.half[p, 0], P.half[p, 1], P.z1[p]], 1)
+        ldx = np.where(np.abs(ld) < 1e-12, 1e-12, ld)
+        a1, a2 = (lo_b - lo) / ldx, (hi_b - lo) / ldx
+        tn_axis = np.minimum(a1, a2)
+        ax = np.argmax(tn_axis, axis=1)
+        tb = tn_axis[np.arange(len(p)), ax]
+        lp = lo + ld * tb[:, None]
+        sign = -np.sign(ld[np.arange(len(p)), ax])  # the entered face's outward normal
+        f = np.where(ax == 0, np.where(sign > 0, FACE_PX, FACE_NX),
+                     np.where(ax == 1, np.where(sign > 0, FACE_PY, FACE_NY),
+                              np.where(sign > 0, FACE_TOP, FACE_BOTTOM)))
+        ln = np.zeros((len(p), 3))
+        ln[np.arange(len(p)), ax] = sign
+        wn = np.stack([c * ln[:, 0] - s * ln[:, 1], s * ln[:, 0] + c * ln[:, 1], ln[:, 2]], 1)
+        t[bm] = tb
+        face[bm] = f
+        normal[bm] = wn
+        local[bm] = np.stack([lp[:, 0], lp[:, 1], lp[:, 2] - P.z0[p]], 1)
+        point[bm] = o + d * tb[:, None]
+
+    cm = (prim >= 0) & P.is_cyl[np.maximum(prim, 0)]
+    if cm.any():
+        p = prim[cm]
+        o, d = Ofull[cm], D[cm]
+        ox, oy = o[:, 0] - P.cx[p], o[:, 1] - P.cy[p]
+        r, z0, z1 = P.half[p, 0], P.z0[p], P.z1[p]
+        a = np.maximum(d[:, 0] ** 2 + d[:, 1] ** 2, 1e-24)
+        b = d[:, 0] * ox + d[:, 1] * oy
+        disc = b * b - a * (ox * ox + oy * oy - r * r)
+        ts = (-b - np.sqrt(np.maximum(disc, 0))) / a
+        zs = o[:, 2] + ts * d[:, 2]
+        side_ok = (disc >= 0) & (ts > _EPS) & (zs >= z0 - 1e-9) & (zs <= z1 + 1e-9)
+        dz = np.where(np.abs(d[:, 2]) < 1e-12, 1e-12, d[:, 2])
+        tt = (z1 - o[:, 2]) / dz
+        tbt = (z0 - o[:, 2]) / dz
+        top_ok = (tt > _EPS) & ((ox + tt * d[:, 0]) ** 2 + (oy + tt * d[:, 1]) ** 2 <= r * r * (1 + 1e-9))
+        bot_ok = (tbt > _EPS) & ((ox + tbt * d[:, 0]) ** 2 + (oy + tbt * d[:, 1]) ** 2 <= r * r * (1 + 1e-9))
+        cand = np.stack([np.where(side_ok, ts, np.inf), np.where(top_ok, tt, np.inf), np.where(bot_ok, tbt, np.inf)], 1)
+        which = np.argmin(cand, axis=1)
+        tc = cand[np.arange(len(p)), which]
+        # float32 pass-1 said "hit"; if float64 disagrees at a grazing edge, fall back to pass-1's t
+        tc = np.where(np.isfinite(tc), tc, t[cm])
+        hp = o + d * tc[:, None]
+        lx, ly = hp[:, 0] - P.cx[p], hp[:, 1] - P.cy[p]
+        nn = np.stack([lx / r, ly / r, np.zeros_like(lx)], 1)
+        nn[which == 1] = (0, 0, 1)
+        nn[which == 2] = (0, 0, -1)
+        t[cm] = tc
+        face[cm] = np.where(which == 0, FACE_CYL, np.where(which == 1, FACE_TOP, FACE_BOTTOM))
+        normal[cm] = nn
+        local[cm] = np.stack([lx, ly, hp[:, 2] - z0], 1)
+        point[cm] = hp
+
+    out.t[sl], out.prim[sl], out.face[sl] = t, prim, face
+    out.point[sl], out.normal[sl], out.local[sl] = point, normal, local
+
+
+def camera_rays(camera: PinholeCamera) -> np.ndarray:
+    """(H*W, 3) world ray directions (unit optical-axis depth) through every pixel centre, row-major."""
+    return _camera_rays_cached(camera.width, camera.height, camera.fx, camera.fy, camera.cx, camera.cy,
+                               camera.R_wc.tobytes())
+
+
+_RAY_CACHE: dict = {}
+
+
+def _camera_rays_cached(w, h, fx, fy, cx, cy, R_bytes):
+    key = (w, h, fx, fy, cx, cy, R_bytes)
+    hit = _RAY_CACHE.get(key)
+    if hit is None:
+        R = np.frombuffer(R_bytes, float).reshape(3, 3)
+        cc, rr = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+        rc = np.stack([(cc.ravel() - cx) / fx, (rr.ravel() - cy) / fy, np.ones(w * h)], 1)
+        hit = rc @ R.T
+        if len(_RAY_CACHE) > 64:
+            _RAY_CACHE.clear()
+        _RAY_CACHE[key] = hit
+    return hit
+
+
+def scaled_camera(camera: PinholeCamera, k: int) -> PinholeCamera:
+    """The same camera with k x k pixels per original pixel (for supersampling)."""
+    if k == 1:
+        return camera
+    return PinholeCamera(camera.width * k, camera.height * k, camera.fx * k, camera.fy * k,
+                         (camera.cx + 0.5) * k - 0.5, (camera.cy + 0.5) * k - 0.5, camera.R_wc, camera.t_wc)

@@ -1,0 +1,118 @@
+"""NMPC tests. They use the CasADi VM (codegen=False) so a fresh clone needs no compiled artefact, and a
+short horizon where the behaviour does not depend on it."""
+
+import numpy as np
+import pytest
+
+from control.closed_loop import run_closed_loop
+from control.nmpc import NMPCConfig, NMPCController, attitude_error_numpy, hover_command
+from control.quadrotor import QuadrotorParams, dynamics, hover_state, quat_from_yaw, quat_multiply
+from sim.vehicle import PlantConfig, SimulatedQuadrotor
+
+PARAMS = QuadrotorParams()
+CFG = NMPCConfig(codegen=False)
+
+
+def test_attitude_residual_same_for_q_and_minus_q():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        qr = quat_from_yaw(rng.uniform(-np.pi, np.pi))
+        assert np.allclose(attitude_error_numpy(q, qr), attitude_error_numpy(-q, qr), atol=1e-12)
+    # zero at the reference, and ≈ sin(θ/2)·axis for a small rotation
+    qr = quat_from_yaw(0.3)
+    assert np.allclose(attitude_error_numpy(qr, qr), 0.0)
+    dq = np.array([np.cos(0.05), np.sin(0.05), 0, 0])
+    e = attitude_error_numpy(quat_multiply(qr, dq), qr)
+    assert np.allclose(e, [np.sin(0.05), 0, 0], atol=1e-6)
+
+
+def test_symbolic_attitude_residual_matches_numeric():
+    import casadi as ca
+
+    from control.nmpc import _attitude_error
+
+    q = ca.SX.sym("q", 4)
+    qr = ca.SX.sym("qr", 4)
+    f = ca.Function("e", [q, qr], [_attitude_error(q, qr, ca)])
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        a, b = rng.normal(size=4), rng.normal(size=4)
+        a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+        assert np.allclose(np.asarray(f(a, b)).ravel(), attitude_error_numpy(a, b))
+        assert np.allclose(np.asarray(f(-a, b)).ravel(), attitude_error_numpy(a, b))
+
+
+@pytest.mark.parametrize("solver", ["rti", "ipopt"])
+def test_reaches_step_target_within_bounds(solver):
+    cfg = CFG.model_copy(update={"speed": 0.6})
+    ctrl = NMPCController(PARAMS, cfg, solver=solver)
+    target = np.array([0.8, -0.5, 1.3])
+    ctrl.set_path(np.array([[0.0, 0.0, 1.0], target]))
+    plant = SimulatedQuadrotor(PARAMS, PlantConfig(), seed=1)
+    plant.reset(hover_state((0.0, 0.0, 1.0)))
+    t_end = 2.0 if solver == "ipopt" else 5.0
+    res = run_closed_loop(ctrl, plant, period=0.01, t_end=t_end)
+    assert res.ok.all(), res.statuses
+    assert np.all(res.u[:-1] >= PARAMS.u_min - 1e-9) and np.all(res.u[:-1] <= PARAMS.u_max + 1e-9)
+    assert np.all(np.abs(res.x[:, 3:6]) <= cfg.v_max + 0.05)
+    if solver == "rti":
+        assert np.linalg.norm(res.x[-1, :3] - target) < 0.08
+        assert np.linalg.norm(res.x[-1, 3:6]) < 0.1
+    else:  # IPOPT is slow; check it is heading to the target on the same OCP
+        assert np.linalg.norm(res.x[-1, :3] - target) < 0.6 * np.linalg.norm(target - [0, 0, 1.0])
+    # the predicted horizon obeys the geofence
+    cmd = ctrl.step(res.t[-1], res.x[-1])
+    assert cmd.horizon_x.shape == (cfg.horizon + 1, 13)
+    assert np.all(cmd.horizon_x[1:, :3] >= np.asarray(cfg.geofence_min) - 1e-6)
+    assert np.all(cmd.horizon_x[1:, :3] <= np.asarray(cfg.geofence_max) + 1e-6)
+
+
+def test_hover_holds_position_with_ideal_plant():
+    ctrl = NMPCController(PARAMS, CFG)
+    x0 = hover_state((0.2, 0.1, 1.0), yaw=0.0)
+    ctrl.set_path(x0[None, :3])
+    plant = SimulatedQuadrotor(PARAMS, PlantConfig.ideal(), seed=0)
+    plant.reset(x0)
+    res = run_closed_loop(ctrl, plant, period=0.01, t_end=1.0)
+    assert np.max(np.linalg.norm(res.x[:, :3] - x0[:3], axis=1)) < 1e-3
+    assert np.allclose(res.u[:-1], PARAMS.hover_thrust, atol=1e-3)
+
+
+def test_failing_solve_returns_safe_command():
+    ctrl = NMPCController(PARAMS, CFG)
+    ctrl.set_path(np.array([[0, 0, 1.0], [1, 0, 1.0]]))
+    x = hover_state((0, 0, 1.0))
+    x[4] = np.nan
+    cmd = ctrl.step(0.0, x)
+    assert not cmd.ok and "invalid state" in cmd.status
+    assert np.allclose(cmd.u, PARAMS.hover_thrust)
+    # wrong shape: also a typed status, no exception
+    cmd = ctrl.step(0.01, np.zeros(5))
+    assert not cmd.ok and "13" in cmd.status
+    # an exception inside the solver path (broken QP function) is caught and reported
+    good = ctrl.step(0.02, hover_state((0, 0, 1.0)))
+    assert good.ok
+    ctrl._qp_data = None  # simulate a broken solver
+    cmd = ctrl.step(0.03, hover_state((0, 0, 1.0)))
+    assert not cmd.ok and cmd.status.startswith("exception")
+    assert np.all(np.isfinite(cmd.u)) and np.all(cmd.u >= PARAMS.u_min) and np.all(cmd.u <= PARAMS.u_max)
+
+
+def test_hover_command_levels_a_tilted_vehicle():
+    x = hover_state((0, 0, 1.0))
+    x[6:10] = [np.cos(0.15), np.sin(0.15), 0.0, 0.0]  # rolled +0.3 rad
+    u = hover_command(PARAMS, x)
+    wdot = dynamics(x, u, PARAMS)[10:13]
+    assert wdot[0] < 0  # rolls back
+    assert np.sum(u) > 4 * PARAMS.hover_thrust  # compensates the tilt
+    assert np.allclose(hover_command(PARAMS, None), PARAMS.hover_thrust)
+
+
+def test_bad_arguments_raise_typed_errors():
+    with pytest.raises(ValueError, match="solver"):
+        NMPCController(PARAMS, CFG, solver="acados")
+    ctrl = NMPCController(PARAMS, CFG)
+    with pytest.raises(ValueError, match="cylinders"):
+        ctrl.set_obstacles([(0, 0, -1, 1)])

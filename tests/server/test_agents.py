@@ -1,0 +1,191 @@
+"""Both agents over a real in-memory MCP client. The Claude agent talks to the real anthropic SDK whose HTTP
+transport is mocked: a scripted model that reads the tool results it is sent and answers tool_use blocks."""
+
+from __future__ import annotations
+
+import json
+
+import httpx2
+import pytest
+from anthropic import AsyncAnthropic
+from mcp import Client
+
+from server.agents.base import ToolSession
+from server.agents.claude import ClaudeAgent
+from server.agents.offline import OfflineAgent
+
+pytestmark = pytest.mark.anyio
+
+
+async def _run(agent, mcp_server, instruction, history=None):
+    events = []
+    async with Client(mcp_server) as client:
+        session = ToolSession(client, lambda kind, data: events.append((kind, data)))
+        outcome = await agent.run(instruction, session, history=history)
+    return outcome, events
+
+
+def _calls(outcome):
+    return [c.name for c in outcome.tool_calls]
+
+
+# ---- offline agent ------------------------------------------------------------------------------------------
+async def test_offline_scenario1_and_follow_up(mcp_server, fake_ctx):
+    agent = OfflineAgent()
+    out, events = await _run(agent, mcp_server, "find the blue box, fire extinguisher, and the black box.")
+    assert out.success, out.reply
+    assert _calls(out) == ["observe", "select_views", "ground", "ground", "ground", "plan_mission",
+                           "plan_trajectory", "execute_mission"]
+    assert [c.arguments.get("view") for c in out.tool_calls if c.name == "ground"] == ["top", "fpv", "top"]
+    assert [leg["target"] for leg in out.plan["legs"]] == ["fire extinguisher", "blue box", "black box"]
+    assert [leg["status"] for leg in out.result["legs"]] == ["reached"] * 3
+    assert any(k == "progress" for k, _ in events)
+    # the follow-up continues from where the drone is, with the session's history
+    out2, _ = await _run(agent, mcp_server, "find the drawer", history=out.history)
+    assert out2.success and [leg["target"] for leg in out2.plan["legs"]] == ["drawer"]
+    assert out2.plan["legs"][0]["view"] == "fpv"
+    assert [m["role"] for m in out2.history] == ["user", "assistant", "user", "assistant"]
+
+
+@pytest.mark.parametrize("text,targets", [
+    ("find the drawer and the blue box.", ["drawer", "blue box"]),
+    ("find the briefcase, vacuum cleaner, heater, and the water can.",
+     ["briefcase", "heater", "vacuum cleaner", "water can"]),  # FPV legs first, as in the paper
+    ("look for the suitcase and the extinguisher", ["suitcase", "extinguisher"]),
+])
+async def test_offline_paper_instructions(mcp_server, text, targets):
+    out, _ = await _run(OfflineAgent(), mcp_server, text)
+    assert out.success, out.reply
+    assert [leg["target"] for leg in out.plan["legs"]] == targets
+
+
+async def test_offline_landing_site_ranks_least_cluttered(mcp_server):
+    out, _ = await _run(OfflineAgent(), mcp_server, "find the cleanest landing site for the drone.")
+    assert out.success, out.reply
+    rank = [c for c in out.tool_calls if c.name == "rank_candidates"]
+    assert len(rank) == 1 and rank[0].arguments["criterion"] == "least_cluttered"
+    assert out.plan["legs"][0]["goal_world"][:2] == [-0.9, 1.0]  # the clutter-0.05 site, not the 0.35 one
+    assert _calls(out) == ["observe", "rank_candidates", "plan_mission", "plan_trajectory", "execute_mission"]
+
+
+async def test_offline_missing_target_reports_what_to_try(mcp_server):
+    out, _ = await _run(OfflineAgent(), mcp_server, "find the unicorn")
+    assert not out.success
+    assert "unicorn" in out.reply and "threshold" in out.reply
+    assert [c.arguments["view"] for c in out.tool_calls if c.name == "ground"] == ["top", "fpv"]  # tried both views
+    assert "execute_mission" not in _calls(out)
+
+
+async def test_offline_partial_mission_is_not_a_success(mcp_server):
+    out, _ = await _run(OfflineAgent(), mcp_server, "find the drawer and the unicorn")
+    assert out.result is not None and out.result["success"]  # the drawer leg flew
+    assert not out.success and "unicorn" in out.reply
+
+
+# ---- Claude agent, Anthropic API mocked at the HTTP layer ---------------------------------------------------
+def _message(content, stop_reason, n):
+    return {"id": f"msg_{n}", "type": "message", "role": "assistant", "model": "claude-sonnet-4-6",
+            "content": content, "stop_reason": stop_reason, "stop_sequence": None,
+            "usage": {"input_tokens": 1000 + n, "output_tokens": 50 + n}}
+
+
+def _tool_use(n, name, args):
+    return {"type": "tool_use", "id": f"toolu_{n}", "name": name, "input": args}
+
+
+class ScriptedModel:
+    """Plays Claude: a fixed plan of turns; later turns read ids out of the tool results it was sent."""
+
+    def __init__(self):
+        self.requests: list[dict] = []
+
+    @staticmethod
+    def _results(body):
+        last = body["messages"][-1]
+        return [b for b in last["content"] if isinstance(b, dict) and b.get("type") == "tool_result"]
+
+    @staticmethod
+    def _json(result):
+        return json.loads(next(c["text"] for c in result["content"] if c["type"] == "text" and c["text"].startswith("{")))
+
+    def __call__(self, request: httpx2.Request) -> httpx2.Response:
+        assert request.url.path == "/v1/messages"
+        body = json.loads(request.content)
+        self.requests.append(body)
+        n = len(self.requests)
+        if n == 1:
+            msg = _message([{"type": "text", "text": "Let me look."}, _tool_use(1, "observe", {})], "tool_use", n)
+        elif n == 2:
+            msg = _message([_tool_use(2, "select_views", {"targets": ["drawer", "blue box"]})], "tool_use", n)
+        elif n == 3:  # an invalid call: the model gets the error back and must recover
+            msg = _message([_tool_use(3, "ground", {"target": "drawer", "view": "sideways"})], "tool_use", n)
+        elif n == 4:  # two tool calls in one turn
+            msg = _message([_tool_use(4, "ground", {"target": "drawer", "view": "fpv"}),
+                            _tool_use(5, "ground", {"target": "blue box", "view": "top"})], "tool_use", n)
+        elif n == 5:
+            ids = [self._json(r)["candidates"][0]["grounding_id"] for r in self._results(body)]
+            msg = _message([_tool_use(6, "plan_mission", {
+                "targets": [{"target": "drawer", "view": "fpv", "grounding_id": ids[0]},
+                            {"target": "blue box", "view": "top", "grounding_id": ids[1]}],
+                "instruction": "find the drawer and the blue box"})], "tool_use", n)
+        elif n == 6:
+            plan_id = self._json(self._results(body)[0])["plan_id"]
+            msg = _message([_tool_use(7, "execute_mission", {"plan_id": plan_id})], "tool_use", n)
+        else:
+            msg = _message([{"type": "text", "text": "Done: reached the drawer, then the blue box."}], "end_turn", n)
+        return httpx2.Response(200, json=msg)
+
+
+def _claude(handler, **kw):
+    client = AsyncAnthropic(api_key="sk-test", base_url="http://anthropic.test",
+                            http_client=httpx2.AsyncClient(transport=httpx2.MockTransport(handler)), max_retries=0)
+    return ClaudeAgent(client, model="claude-sonnet-4-6", system_prompt="SYSTEM", **kw)
+
+
+async def test_claude_tool_loop_with_recovery(mcp_server):
+    model = ScriptedModel()
+    out, events = await _run(_claude(model), mcp_server, "find the drawer and the blue box")
+    assert out.success, out.reply
+    assert out.reply == "Done: reached the drawer, then the blue box."
+    assert _calls(out) == ["observe", "select_views", "ground", "ground", "ground", "plan_mission", "execute_mission"]
+    # the request carried the tools from MCP, the model from settings and the system prompt
+    first = model.requests[0]
+    assert first["model"] == "claude-sonnet-4-6" and first["system"] == "SYSTEM"
+    assert {t["name"] for t in first["tools"]} >= {"observe", "ground", "execute_mission"}
+    assert first["tools"][0]["input_schema"]["type"] == "object"
+    # both camera images went to the model with the observe result
+    obs_result = ScriptedModel._results(model.requests[1])[0]
+    images = [c for c in obs_result["content"] if c["type"] == "image"]
+    assert len(images) == 2 and images[0]["source"]["media_type"] == "image/png"
+    assert obs_result["is_error"] is False
+    # the invalid call was answered with a tool error naming the bad field, and the loop continued
+    bad = ScriptedModel._results(model.requests[3])[0]
+    assert bad["is_error"] is True and "view" in bad["content"][0]["text"]
+    assert [len(ScriptedModel._results(r)) for r in model.requests[1:]] == [1, 1, 1, 2, 1, 1]
+    # token use summed over the 7 turns
+    assert out.usage.iterations == 7
+    assert out.usage.input_tokens == sum(1000 + n for n in range(1, 8))
+    assert out.usage.output_tokens == sum(50 + n for n in range(1, 8))
+    assert out.plan["plan_id"] and out.result["success"]
+    # the history kept for a follow-up has no images left in it
+    assert "image" not in json.dumps(out.history).replace("image from an earlier", "")
+
+
+async def test_claude_iteration_bound(mcp_server):
+    def forever(request):
+        n = forever.n = getattr(forever, "n", 0) + 1
+        return httpx2.Response(200, json=_message([_tool_use(n, "get_drone_state", {})], "tool_use", n))
+
+    out, _ = await _run(_claude(forever, max_iterations=3), mcp_server, "hover around")
+    assert out.usage.iterations == 3 and forever.n == 3
+    assert not out.success and "3 model turns" in out.error
+
+
+async def test_claude_api_error_surfaces_as_exception(mcp_server):
+    def fail(request):
+        return httpx2.Response(529, json={"type": "error", "error": {"type": "overloaded_error", "message": "busy"}})
+
+    import anthropic
+
+    with pytest.raises(anthropic.APIStatusError):
+        await _run(_claude(fail), mcp_server, "find the drawer")

@@ -1,0 +1,83 @@
+import numpy as np
+import pytest
+
+from control.quadrotor import QuadrotorParams, dynamics, hover_state, rk4_step
+from sim.vehicle import PlantConfig, SimulatedQuadrotor, sphere_clearances
+
+PARAMS = QuadrotorParams()
+
+
+def test_ideal_plant_matches_model_and_holds_hover():
+    plant = SimulatedQuadrotor(PARAMS, PlantConfig.ideal(), seed=0)
+    x0 = hover_state((0, 0, 1.0), yaw=0.3)
+    plant.reset(x0)
+    for _ in range(100):
+        x = plant.step(np.full(4, PARAMS.hover_thrust), 0.01)
+    assert np.allclose(x, x0, atol=1e-9)
+    # a manoeuvre: plant (1 kHz RK4) vs the model integrated with RK4 at 0.5 ms
+    plant.reset(x0)
+    u = np.array([2.2, 2.5, 2.4, 2.3])
+    xm = x0.copy()
+    for _ in range(1000):
+        xm = rk4_step(lambda a, b: dynamics(a, b, PARAMS), xm, u, 0.0005)
+    xp = plant.step(u, 0.5)
+    assert np.max(np.abs(xp - xm)) < 1e-5
+
+
+def test_mismatch_lag_and_wind_change_the_response_deterministically():
+    x0 = hover_state((0, 0, 1.0))
+    a = SimulatedQuadrotor(PARAMS, PlantConfig(), seed=4)
+    b = SimulatedQuadrotor(PARAMS, PlantConfig(), seed=4)
+    c = SimulatedQuadrotor(PARAMS, PlantConfig(), seed=5)
+    for p in (a, b, c):
+        p.reset(x0)
+        for _ in range(50):
+            p.step(np.full(4, PARAMS.hover_thrust), 0.01)
+    assert np.array_equal(a.state, b.state)           # same seed, same flight
+    assert not np.allclose(a.state, c.state)          # other gusts
+    assert a.state[2] < 1.0                            # heavier plant sinks at the model's hover thrust
+    # motor lag: a thrust step is reached with time constant tau
+    p = SimulatedQuadrotor(PARAMS, PlantConfig(wind_std=0.0), seed=0)
+    p.reset(x0)
+    p.step(np.full(4, 4.0), PlantConfig().motor_tau)
+    f0 = PARAMS.hover_thrust * PlantConfig().mass_scale
+    frac = (p.motor_forces[0] - f0) / (4.0 - f0)
+    assert frac == pytest.approx(1 - np.exp(-1), abs=0.01)
+
+
+def test_free_fall_and_floor():
+    p = SimulatedQuadrotor(PARAMS, PlantConfig.ideal(), seed=0)
+    p.reset(hover_state((0, 0, 1.0)))
+    x = p.step(np.zeros(4), 0.3)  # clipped to u_min: almost free fall
+    a = -9.81 + 4 * PARAMS.u_min / PARAMS.mass
+    assert x[2] == pytest.approx(1.0 + 0.5 * a * 0.09, abs=1e-6)
+    x = p.step(np.zeros(4), 1.0)
+    assert x[2] == 0.0 and x[5] >= 0.0
+
+
+def test_collision_detection_cylinders_and_boxes():
+    cyl = [(1.0, 0.0, 0.2, 1.5)]
+    box = [(-1.2, -0.2, 0.0, -0.8, 0.2, 1.0)]
+    p = SimulatedQuadrotor(PARAMS, PlantConfig.ideal(), seed=0, cylinders=cyl, boxes=box)
+    p.reset(hover_state((0.0, 0.0, 1.0)))
+    assert not p.collided and p.min_clearance == pytest.approx(0.8 - 0.18)
+    p.reset(hover_state((0.75, 0.0, 1.0)))  # 0.25 from the axis, 0.05 from the surface
+    assert p.collided and p.contacts[0].kind == "cylinder"
+    assert p.contacts[0].depth == pytest.approx(0.18 - 0.05)
+    p.reset(hover_state((1.0, 0.0, 1.8)))   # above the top by 0.3 > radius
+    assert not p.collided
+    p.reset(hover_state((-0.7, 0.0, 0.5)))  # 0.1 from the box face
+    assert p.collided and p.contacts[0].kind == "box"
+    cd, bd = sphere_clearances(np.array([0.0, 0, 1.0]), 0.18, np.array(cyl, float), np.array(box, float))
+    assert cd[0] == pytest.approx(0.62) and bd[0] == pytest.approx(0.62)
+
+
+def test_bad_state_and_commands_are_handled():
+    p = SimulatedQuadrotor(PARAMS, PlantConfig(), seed=0)
+    with pytest.raises(ValueError, match="13"):
+        p.reset(np.zeros(7))
+    p.reset(hover_state((0, 0, 1.0)))
+    x = p.step(np.array([np.nan, 1, 1, 1]), 0.01)
+    assert np.all(np.isfinite(x))
+    with pytest.raises(ValueError):
+        PlantConfig(rate_hz=100)

@@ -1,0 +1,387 @@
+"""``ToolContext``: the shared resources every tool function receives.
+
+One context per drone. It owns the observation source (cameras + motion capture), the detector and planners
+(each loaded lazily, once, under a lock, because the server calls tools from worker threads), the drone client,
+the arena's obstacle map, the latest observation, the groundings handed out so far and the store of validated
+mission plans. Tools never build these themselves, so tests, MCP and REST share one code path.
+
+    ctx = ToolContext.simulated(scene, seed=0, drone_start=(-1.0, -1.0, 0.0))
+    out = observe(ctx, ObserveInput())            # tools.registry for the full list
+    png = ctx.view_png("top")                    # what the server attaches as MCP image content
+    ctx.close()
+
+The obstacle map (``ctx.obstacle_map``) stands for the arena's surveyed obstacles — the same list the NMPC
+avoids — and is used only to validate goals and measure clutter. Detection reads pixels only.
+"""
+
+from __future__ import annotations
+
+import itertools
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+from typing import Any, Callable, Protocol
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from tools.errors import DependencyUnavailable, InvalidRequest, UnknownId
+from tools.schemas import DroneState, GroundedCandidate, PlanMissionOutput, TrackedObjectInfo
+
+ProgressFn = Callable[[float, str], None]
+
+
+class ToolConfig(BaseModel):
+    """Tunable constants of the tools. Frozen: derive variants with ``model_copy(update=...)``.
+
+    Geofence and failsafe settings are deliberately not reachable through any tool input.
+    """
+
+    model_config = ConfigDict(frozen=True)
+
+    detector: str = Field("offline", description="'offline' (sim-trained, bundled) or 'grounding_dino'")
+    grounding_dino_model: str = Field("IDEA-Research/grounding-dino-tiny",
+                                      description="hub id or local directory of a Grounding DINO checkpoint")
+    offline_weights: str | None = Field(None, description="offline detector weights; None = the bundled file")
+    allow_download: bool = Field(False, description="allow fetching detector weights from a model hub")
+    detection_threshold: float = Field(0.3, ge=0.0, le=1.0, description="box score threshold (the paper: 0.3)")
+    text_threshold: float = Field(0.25, ge=0.0, le=1.0, description="Grounding DINO text-token threshold")
+    association_radius_m: float = Field(0.5, gt=0.0, description="projected target -> tracked object radius [m]")
+    fpv_range_m: float = Field(3.0, gt=0.0, description="FPV planner range: targets farther go to the top view [m]")
+    altitude_m: float = Field(1.0, gt=0.0, description="default flight altitude [m]")
+    geofence_margin_m: float = Field(0.15, ge=0.0, description="goals must be this far inside the arena [m]")
+    obstacle_inflation_m: float = Field(0.25, ge=0.0, description="drone radius + margin around obstacles [m]")
+    standoff_m: float = Field(0.15, ge=0.0, description="extra clearance of a standoff goal beyond inflation [m]")
+    reach_tolerance_m: float = Field(0.25, gt=0.0, description="leg reached: horizontal distance <= this [m]")
+    reach_speed_mps: float = Field(0.25, gt=0.0, description="leg reached: speed <= this [m/s]")
+    stall_window_s: float = Field(4.0, gt=0.0, description="stalled: less than stall_progress_m in this window [s]")
+    stall_progress_m: float = Field(0.05, ge=0.0, description="progress that counts as moving [m]")
+    max_replans: int = Field(2, ge=0, description="replans per leg after stalls")
+    grid_resolution_m: float = Field(0.05, gt=0.0, description="cell size of the validation occupancy grid [m]")
+    top_object_height_m: float = Field(0.0, description="height of the plane the top-view goal pixel is "
+                                                        "projected onto (0 = floor) [m]")
+
+
+class ObservationSource(Protocol):
+    """Cameras + motion capture. ``sim.world.SimWorld`` implements it; a real deployment wraps its drivers."""
+
+    def observe(self, drone_state: Any, t: float) -> Any: ...
+
+    def tracked_objects(self, t: float) -> list[Any]: ...
+
+
+@dataclass
+class GroundingRecord:
+    """A grounded candidate as handed to the agent, plus what it was grounded in."""
+
+    candidate: GroundedCandidate
+    view: str
+    observation_id: str
+    drone_position: tuple[float, float, float]
+
+
+@dataclass
+class StoredPlan:
+    """A validated plan. Only these can be executed."""
+
+    plan: PlanMissionOutput
+    created: float = field(default_factory=time.time)
+    executed: bool = False
+
+
+class MissionStore:
+    """Validated mission plans by id (in memory; the server persists missions in SQLite itself)."""
+
+    def __init__(self) -> None:
+        self._plans: dict[str, StoredPlan] = {}
+        self._lock = threading.Lock()
+
+    def add(self, plan: PlanMissionOutput) -> str:
+        if not plan.accepted:
+            raise InvalidRequest("only accepted plans can be stored", "fix the refusal reason and plan again")
+        plan_id = "plan-" + uuid.uuid4().hex[:10]
+        with self._lock:
+            self._plans[plan_id] = StoredPlan(plan.model_copy(update={"plan_id": plan_id}))
+        return plan_id
+
+    def get(self, plan_id: str) -> StoredPlan:
+        with self._lock:
+            if plan_id not in self._plans:
+                raise UnknownId(f"no validated plan {plan_id!r}", "call plan_mission and use the plan_id it returns")
+            return self._plans[plan_id]
+
+    def __contains__(self, plan_id: str) -> bool:
+        return plan_id in self._plans
+
+
+class ToolContext:
+    """Shared resources of the tools. Build with :meth:`simulated` for the embedded default.
+
+    Args:
+        source: cameras + motion capture (``observe(drone_state, t)``, ``tracked_objects(t)``).
+        drone: client with ``state()``, ``fly_path(waypoints, *, timeout_s, monitor, on_state)``, ``command(name)``.
+        arena: the flyable box (``sim.scene.Arena``); the geofence is it shrunk by ``geofence_margin_m``.
+        obstacle_map: surveyed obstacles as vertical cylinders (cx, cy, r, h) and boxes, see :class:`ObstacleMap`.
+        config: :class:`ToolConfig`.
+        detector: a ready detector (tests inject one); None = build from config on first use.
+        planner_loader: name -> planner; default ``planners.load_planner``.
+    """
+
+    def __init__(self, *, source: ObservationSource, drone: Any, arena: Any, obstacle_map: "ObstacleMap",
+                 config: ToolConfig | None = None, detector: Any = None,
+                 planner_loader: Callable[[str], Any] | None = None, on_close: Callable[[], None] | None = None,
+                 scene: Any = None) -> None:
+        self.source = source
+        self.drone = drone
+        self.arena = arena
+        self.obstacle_map = obstacle_map
+        self.config = config or ToolConfig()
+        self.scene = scene  # kept for reports/plots only; tools never read object truth from it
+        self.missions = MissionStore()
+        self.groundings: dict[str, GroundingRecord] = {}
+        self.abort_event = threading.Event()
+        self.execution_lock = threading.Lock()
+        self._detector = detector
+        self._planner_loader = planner_loader
+        self._planners: dict[str, Any] = {}
+        self._load_lock = threading.Lock()
+        self._obs_lock = threading.Lock()
+        self._observation: Any = None
+        self._observation_id: str | None = None
+        self._obs_counter = itertools.count(1)
+        self._grounding_counter = itertools.count(1)
+        self._on_close = on_close
+        self.detection_cache: dict[tuple, Any] = {}
+
+    # ---- construction ---------------------------------------------------------------------------------------
+    @classmethod
+    def simulated(cls, scene: Any, *, seed: int = 0, drone_start: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                  config: ToolConfig | None = None, detector: Any = None, fly: bool = True,
+                  planner_loader: Callable[[str], Any] | None = None) -> "ToolContext":
+        """The embedded default: ``sim.world.SimWorld`` for cameras + motion capture and a simulated drone
+        behind the real ground link (``drone_link.ground.start_sim_drone``). ``fly=False`` (or a missing
+        drone_link) gives a drone that stands still at ``drone_start`` and refuses to fly — enough for the
+        perception and planning tools."""
+        try:
+            from sim.world import SimWorld
+        except ImportError as exc:  # pragma: no cover - depends on the [world] package landing
+            raise DependencyUnavailable(f"sim.world is not available ({exc})", "install/finish the sim package") from exc
+        world = SimWorld(scene, seed=seed)
+        handle = None
+        drone: Any
+        if fly:
+            try:
+                from drone_link.ground import start_sim_drone
+                handle = start_sim_drone(scene, tuple(drone_start), clock="sim", seed=seed)
+                drone = handle.client
+            except ImportError:
+                drone = StandingDrone(drone_start)
+        else:
+            drone = StandingDrone(drone_start)
+        return cls(source=world, drone=drone, arena=scene.arena, obstacle_map=ObstacleMap.from_scene(scene),
+                   config=config, detector=detector, planner_loader=planner_loader,
+                   on_close=handle.stop if handle is not None else None, scene=scene)
+
+    def close(self) -> None:
+        if self._on_close is not None:
+            self._on_close()
+            self._on_close = None
+
+    def __enter__(self) -> "ToolContext":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ---- lazily loaded heavy parts --------------------------------------------------------------------------
+    @property
+    def detector(self):
+        """The grounding detector (``tools.detection.Detector``), built from config once."""
+        if self._detector is None:
+            with self._load_lock:
+                if self._detector is None:
+                    from tools.detection import make_detector
+                    self._detector = make_detector(self.config)
+        return self._detector
+
+    def planner(self, name: str):
+        """Diffusion planner 'topview' or 'fpv', loaded once."""
+        if name not in ("topview", "fpv"):
+            raise InvalidRequest(f"unknown planner {name!r}", "use 'topview' or 'fpv'")
+        if name not in self._planners:
+            with self._load_lock:
+                if name not in self._planners:
+                    loader = self._planner_loader
+                    if loader is None:
+                        try:
+                            from planners import load_planner as loader
+                        except ImportError as exc:
+                            raise DependencyUnavailable(f"planners.load_planner is not available ({exc})",
+                                                        "finish the planners package or inject planner_loader") from exc
+                    self._planners[name] = loader(name)
+        return self._planners[name]
+
+    # ---- drone ----------------------------------------------------------------------------------------------
+    def drone_state(self) -> DroneState:
+        return to_drone_state(self.drone.state())
+
+    # ---- observations ---------------------------------------------------------------------------------------
+    def observe(self, refresh: bool = True):
+        """Take (or return the latest) observation; returns (observation_id, Observation)."""
+        with self._obs_lock:
+            if refresh or self._observation is None:
+                state = self.drone.state()
+                t = float(to_drone_state(state).t)
+                self._observation = self.source.observe(state_vector(state), t)
+                self._observation_id = f"obs-{next(self._obs_counter)}"
+                self.detection_cache.clear()
+            return self._observation_id, self._observation
+
+    @property
+    def observation(self):
+        """The latest observation, taking one if there is none yet."""
+        return self.observe(refresh=False)[1]
+
+    @property
+    def observation_id(self) -> str:
+        return self.observe(refresh=False)[0]
+
+    def tracked_objects(self, t: float | None = None) -> list[TrackedObjectInfo]:
+        t = self.drone_state().t if t is None else t
+        return [TrackedObjectInfo(id=str(o.id), category=str(o.category),
+                                  position=(float(o.x), float(o.y), float(getattr(o, "z", 0.0))))
+                for o in self.source.tracked_objects(t)]
+
+    def image(self, view: str) -> np.ndarray:
+        """RGB image (H, W, 3) uint8 of ``view`` in the latest observation."""
+        obs = self.observation
+        if view == "top":
+            return obs.top_rgb
+        if view == "fpv":
+            return obs.fpv_rgb
+        raise InvalidRequest(f"unknown view {view!r}", "use 'top' or 'fpv'")
+
+    def camera(self, view: str):
+        obs = self.observation
+        return obs.top_camera if view == "top" else obs.fpv_camera
+
+    def view_png(self, view: str) -> bytes:
+        """PNG bytes of ``view`` ('top' | 'fpv') of the latest observation (the server's MCP image content)."""
+        import cv2
+
+        ok, buf = cv2.imencode(".png", np.ascontiguousarray(self.image(view)[..., ::-1]))
+        if not ok:  # pragma: no cover - cv2 only fails on malformed arrays
+            raise InvalidRequest(f"could not encode the {view} image")
+        return buf.tobytes()
+
+    # ---- groundings -----------------------------------------------------------------------------------------
+    def new_grounding_id(self) -> str:
+        return f"g{next(self._grounding_counter)}"
+
+    def grounding(self, grounding_id: str) -> GroundingRecord:
+        if grounding_id not in self.groundings:
+            raise UnknownId(f"no grounding {grounding_id!r}", "call ground (or rank_candidates) and use its ids")
+        return self.groundings[grounding_id]
+
+
+# ---- helpers ------------------------------------------------------------------------------------------------
+class StandingDrone:
+    """A drone that hovers in place and refuses to fly: for perception/planning tools without a drone link."""
+
+    def __init__(self, position: tuple[float, float, float], yaw: float = 0.0) -> None:
+        self.position = tuple(float(v) for v in position)
+        self.yaw = float(yaw)
+        self.t = 0.0
+
+    def state(self) -> DroneState:
+        return DroneState(t=self.t, position=self.position, yaw=self.yaw, mode="idle")
+
+    def fly_path(self, *args, **kwargs):
+        raise DependencyUnavailable("this context has no flying drone (StandingDrone)",
+                                    "build the context with ToolContext.simulated(..., fly=True) and drone_link")
+
+    def command(self, name: str) -> None:
+        return None
+
+
+def to_drone_state(s: Any) -> DroneState:
+    """Normalise what the drone link reports into :class:`DroneState`: ``drone_link.ground.DroneState`` (t, x
+    (13,) = [p, v, q(w,x,y,z), ω], mode, flags), a (13,) state vector, or a DroneState already."""
+    if isinstance(s, DroneState):
+        return s
+    if s is None:
+        raise DependencyUnavailable("the drone has not reported a state yet", "wait for the link to connect")
+    if isinstance(s, np.ndarray):
+        x, t, mode, link_ok = np.asarray(s, float), 0.0, "unknown", True
+    else:
+        x = np.asarray(getattr(s, "x"), float)
+        t = float(getattr(s, "t", 0.0))
+        mode = str(getattr(s, "mode", "unknown"))
+        link_ok = not bool(getattr(s, "state_stale", False))
+    if x.shape[-1] < 10:
+        raise InvalidRequest(f"drone state vector has {x.shape[-1]} entries, expected 13")
+    p, v, q = x[:3], x[3:6], x[6:10]
+    return DroneState(t=t, position=tuple(map(float, p)), velocity=tuple(map(float, v)), yaw=_yaw_of_quat(q),
+                      speed=float(np.linalg.norm(v)), mode=mode, link_ok=link_ok)
+
+
+def state_vector(s: Any) -> np.ndarray:
+    """What ``SimWorld.observe`` takes: the (13,) state when the link gives one, else the pose (x, y, z, yaw)."""
+    if isinstance(s, DroneState):
+        return np.array([*s.position, s.yaw], float)
+    if isinstance(s, np.ndarray):
+        return s.astype(float)
+    return np.asarray(getattr(s, "x"), float)
+
+
+def _yaw_of_quat(q: np.ndarray) -> float:
+    w, x, y, z = (float(v) for v in q[:4])
+    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+class ObstacleMap:
+    """The arena's surveyed obstacle geometry (walls + obstacle footprints and heights, no names): the same
+    obstacle list the NMPC avoids. Used only to validate goals (inside obstacles -> standoff), check
+    reachability on an occupancy grid and measure clutter; never to detect or name targets.
+
+    Built from a scene by :meth:`from_scene`, which strips categories so nothing downstream can read labels.
+    """
+
+    def __init__(self, scene: Any) -> None:
+        self._scene = scene
+        self._grid_cache: dict[tuple, Any] = {}
+
+    @classmethod
+    def from_scene(cls, scene: Any) -> "ObstacleMap":
+        anon = [o.model_copy(update={"id": f"obstacle_{i}", "category": "obstacle", "aliases": ()})
+                for i, o in enumerate(scene.objects) if o.obstacle]
+        return cls(scene.model_copy(update={"objects": tuple(anon)}))
+
+    @property
+    def arena(self):
+        return self._scene.arena
+
+    def grid(self, z_flight: float, inflate_m: float, resolution_m: float = 0.05):
+        """``sim.occupancy.OccupancyGrid`` at ``z_flight`` (cached)."""
+        from sim.occupancy import occupancy_grid
+
+        key = (round(z_flight, 3), round(inflate_m, 3), round(resolution_m, 3))
+        if key not in self._grid_cache:
+            self._grid_cache[key] = occupancy_grid(self._scene, z_flight=z_flight, inflate_m=inflate_m,
+                                                   resolution_m=resolution_m)
+        return self._grid_cache[key]
+
+    def clearance(self, xy: np.ndarray, z_flight: float) -> np.ndarray:
+        """(N,) distance [m, >= 0] from world points (N, 2) to the nearest flight-band obstacle or the arena edge."""
+        from sim.occupancy import clearance_at
+
+        return clearance_at(self._scene, np.atleast_2d(np.asarray(xy, float)), z_flight=z_flight)
+
+    def obstacle_footprints(self, z_low: float = 0.0, z_high: float = 10.0):
+        """Obstacle objects (anonymous) reaching into [z_low, z_high], for clutter measures."""
+        return [o for o in self._scene.objects if o.top >= z_low and o.z0 <= z_high]
+
+    def scene_for_planning(self):
+        """The anonymous obstacle scene (for occupancy / A* fallbacks)."""
+        return self._scene

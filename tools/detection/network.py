@@ -1,0 +1,59 @@
+"""The offline detector's network: a small CenterNet-style fully convolutional detector (network only).
+
+    image (B, 3, H, W) float, normalised  ->  heat (B, K, H/2, W/2) logits, ltrb (B, 4, H/2, W/2) [px]
+
+``heat[k]`` peaks at the centre of each visible instance of category k; ``ltrb`` at a cell is the distance
+[input pixels] from the cell's centre to the box's top, left, bottom and right edges. The same weights serve
+the top view and the FPV view (any H, W; padded to a multiple of 8 inside). ~90 M multiply-adds on a 128 x 128
+image, so one image takes ~10-20 ms on one CPU thread.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+STRIDE = 2
+
+
+def _cbr(cin: int, cout: int, stride: int = 1, dilation: int = 1) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, padding=dilation, dilation=dilation, bias=False),
+                         nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
+
+
+class CenterDetector(nn.Module):
+    def __init__(self, num_classes: int, width: tuple[int, int, int] = (16, 32, 48)) -> None:
+        super().__init__()
+        c1, c2, c3 = width
+        self.num_classes = num_classes
+        self.stem = nn.Sequential(_cbr(3, c1, 2), _cbr(c1, c1))                        # H/2
+        self.enc2 = nn.Sequential(_cbr(c1, c2, 2), _cbr(c2, c2))                       # H/4
+        self.enc3 = nn.Sequential(_cbr(c2, c3, 2), _cbr(c3, c3, dilation=2), _cbr(c3, c3, dilation=4))  # H/8
+        self.dec2 = _cbr(c3 + c2, c2)
+        self.dec1 = _cbr(c2 + c1, c1)
+        self.heat = nn.Conv2d(c1, num_classes, 1)
+        self.ltrb = nn.Conv2d(c1, 4, 1)
+        nn.init.constant_(self.heat.bias, -4.0)  # CenterNet's prior: almost every cell is background
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h, w = x.shape[-2:]
+        ph, pw = (-h) % 8, (-w) % 8
+        if ph or pw:
+            x = F.pad(x, (0, pw, 0, ph), mode="replicate")
+        s1 = self.stem(x)
+        s2 = self.enc2(s1)
+        s3 = self.enc3(s2)
+        d2 = self.dec2(torch.cat([F.interpolate(s3, size=s2.shape[-2:], mode="nearest"), s2], 1))
+        d1 = self.dec1(torch.cat([F.interpolate(d2, size=s1.shape[-2:], mode="nearest"), s1], 1))
+        oh, ow = (h + STRIDE - 1) // STRIDE, (w + STRIDE - 1) // STRIDE
+        heat = self.heat(d1)[..., :oh, :ow]
+        ltrb = F.softplus(self.ltrb(d1)[..., :oh, :ow]) * 4.0
+        return heat, ltrb
+
+
+def cell_centres(oh: int, ow: int, device=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """(oh, ow) row and col, in input pixels, of each output cell's centre."""
+    r = torch.arange(oh, device=device, dtype=torch.float32) * STRIDE + (STRIDE - 1) / 2
+    c = torch.arange(ow, device=device, dtype=torch.float32) * STRIDE + (STRIDE - 1) / 2
+    return r[:, None].expand(oh, ow), c[None, :].expand(oh, ow)

@@ -1,0 +1,124 @@
+"""The offline default detector: a small CNN trained on simulator renders of both views, plus a sentence-embedding
+text side that maps phrases onto its categories.
+
+It reads pixels only (the network sees the RGB image and nothing else). Text conditioning is by category: the
+phrase is matched to a category (:mod:`tools.detection.text`), and that category's heat map is decoded. A
+phrase that matches no category gives no detections, and :meth:`understand` says why, so the tool can tell the
+user to rephrase.
+
+Weights (``tools/weights/offline_detector.pt``, ~0.5 MB) carry the network, its normaliser, the category list
+and the text vocabulary, so they never travel without what they need. Train with
+``python -m tools.detection.train`` (see docs/tools.md).
+"""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from tools.detection.base import Detection, PhraseInfo, box_iou
+from tools.detection.network import CenterDetector, cell_centres
+from tools.detection.text import PhraseMatcher, normalize_phrase
+from tools.errors import DependencyUnavailable
+
+DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "offline_detector.pt"
+
+
+class OfflineDetector:
+    name = "offline"
+
+    def __init__(self, model: CenterDetector, categories: list[str], matcher: PhraseMatcher,
+                 mean: np.ndarray, std: np.ndarray, info: dict | None = None) -> None:
+        self.model = model.eval()
+        self.categories = list(categories)
+        self.matcher = matcher
+        self.mean = torch.as_tensor(np.asarray(mean, np.float32)).view(1, 3, 1, 1)
+        self.std = torch.as_tensor(np.asarray(std, np.float32)).view(1, 3, 1, 1)
+        self.info = info or {}
+        self._lock = threading.Lock()
+
+    # ---- loading ------------------------------------------------------------------------------------------
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> "OfflineDetector":
+        path = Path(path or DEFAULT_WEIGHTS)
+        if not path.exists():
+            raise DependencyUnavailable(f"offline detector weights not found at {path}",
+                                        "train them with `python -m tools.detection.train` or set "
+                                        "AD_DETECTOR=grounding_dino with a local checkpoint")
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+        model = CenterDetector(len(ckpt["categories"]), tuple(ckpt["width"]))
+        model.load_state_dict(ckpt["state_dict"])
+        emb = ckpt.get("name_embeddings")
+        matcher = PhraseMatcher(ckpt["vocabulary"], name_embeddings=None if emb is None else np.asarray(emb),
+                                **ckpt.get("matcher", {}))
+        return cls(model, ckpt["categories"], matcher, ckpt["mean"], ckpt["std"], ckpt.get("info"))
+
+    # ---- text side ----------------------------------------------------------------------------------------
+    def understand(self, phrase: str) -> PhraseInfo:
+        m = self.matcher.match(phrase)
+        if m.category is not None:
+            how = "exact name" if m.similarity >= 0.999 else f"paraphrase of '{m.matched_name}' (cos {m.similarity:.2f})"
+            return PhraseInfo(phrase, True, m.category, how)
+        if not normalize_phrase(phrase):
+            return PhraseInfo(phrase, False, None, "empty phrase")
+        if m.similarity >= self.matcher.min_similarity:
+            note = (f"ambiguous: '{m.matched_name}' and '{self.matcher.display_name(m.runner_up)}' fit almost equally "
+                    f"(cos {m.similarity:.2f} vs {m.runner_up_similarity:.2f}); be more specific")
+        else:
+            note = (f"matches nothing the offline detector knows (closest: '{m.matched_name}', cos "
+                    f"{m.similarity:.2f}); known: {', '.join(self.matcher.display_name(c) for c in self.categories)}")
+        return PhraseInfo(phrase, False, None, note)
+
+    # ---- pixels -------------------------------------------------------------------------------------------
+    def heatmaps(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(K, h, w) peak probabilities and (4, h, w) ltrb [px] for an (H, W, 3) uint8 image."""
+        if image.ndim != 3 or image.shape[2] != 3:
+            raise ValueError(f"expected an (H, W, 3) RGB image, got shape {image.shape}")
+        x = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None].float() / 255.0
+        x = (x - self.mean) / self.std
+        with self._lock, torch.inference_mode():
+            heat, ltrb = self.model(x)
+            heat = torch.sigmoid(heat)
+            peaks = heat * (F.max_pool2d(heat, 3, 1, 1) == heat)
+        return peaks[0].numpy(), ltrb[0].numpy()
+
+    def detect_categories(self, image: np.ndarray, categories: list[str], *, threshold: float = 0.3,
+                          max_per_category: int = 10) -> dict[str, list[tuple[tuple[float, float, float, float], float]]]:
+        """Category -> [(box, score)] for the given categories, best first (same-category boxes NMS'd at 0.5)."""
+        peaks, ltrb = self.heatmaps(image)
+        H, W = image.shape[:2]
+        rows, cols = (t.numpy() for t in cell_centres(*peaks.shape[1:]))
+        out: dict[str, list] = {}
+        for cat in dict.fromkeys(categories):
+            k = self.categories.index(cat)
+            rr, cc = np.nonzero(peaks[k] >= threshold)
+            order = np.argsort(-peaks[k][rr, cc])
+            kept: list[tuple[tuple[float, float, float, float], float]] = []
+            for i in order:
+                r, c = rr[i], cc[i]
+                t, l, b, rt = ltrb[:, r, c]
+                box = (float(max(0.0, rows[r, c] - t)), float(max(0.0, cols[r, c] - l)),
+                       float(min(H, rows[r, c] + b)), float(min(W, cols[r, c] + rt)))
+                if all(box_iou(box, kb) < 0.5 for kb, _ in kept):
+                    kept.append((box, float(peaks[k][r, c])))
+                if len(kept) >= max_per_category:
+                    break
+            out[cat] = kept
+        return out
+
+    def detect(self, image: np.ndarray, phrases: list[str], *, threshold: float = 0.3) -> list[Detection]:
+        wanted: dict[str, list[str]] = {}
+        for p in phrases:
+            info = self.understand(p)
+            if info.known and info.category is not None:
+                wanted.setdefault(info.category, []).append(p)
+        if not wanted:
+            return []
+        found = self.detect_categories(image, list(wanted), threshold=threshold)
+        dets = [Detection(box, score, phrase, cat) for cat, boxes in found.items() for box, score in boxes
+                for phrase in wanted[cat]]
+        return sorted(dets, key=lambda d: -d.score)

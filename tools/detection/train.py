@@ -1,0 +1,187 @@
+"""Train the offline detector on simulator renders (CPU, one thread, resumable).
+
+    python -m tools.detection.train --data /tmp/ad_det/train.npz --steps 1800 --out tools/weights/offline_detector.pt
+
+Targets at stride 2 (CenterNet): a Gaussian peak per visible instance at its box centre in its category's
+heat map (penalty-reduced focal loss), and the distances from the cell centre to the box edges (ltrb, L1 on
+log scale) at cells near the centre. Each step trains on a top-view batch and an FPV batch. Augmentation: flips
+(top view also 90-degree turns: a map has no up), and for the top view a 2x down-and-up sampling now and then
+so lower-resolution cameras look familiar. Checkpoints every ``--ckpt-every`` steps to ``<out>.ckpt``; a rerun
+resumes from it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from tools.detection.network import STRIDE, CenterDetector, cell_centres
+
+
+def _augment(img: np.ndarray, boxes: np.ndarray, rng: np.random.Generator, top: bool):
+    H, W = img.shape[:2]
+    b = boxes.copy()
+    if rng.random() < 0.5:  # horizontal flip
+        img = img[:, ::-1]
+        b[:, [1, 3]] = W - b[:, [3, 1]]
+    if top:
+        if rng.random() < 0.5:  # vertical flip
+            img = img[::-1]
+            b[:, [0, 2]] = H - b[:, [2, 0]]
+        if rng.random() < 0.5:  # transpose (with the flips: all 8 symmetries of the square)
+            img = img.transpose(1, 0, 2)
+            b = b[:, [1, 0, 3, 2]]
+        if rng.random() < 0.2:
+            s = int(rng.choice([2, 3])) if rng.random() < 0.3 else 2
+            small = cv2.resize(np.ascontiguousarray(img), (W // s, H // s), interpolation=cv2.INTER_AREA)
+            img = cv2.resize(small, (W, H), interpolation=cv2.INTER_LINEAR)
+    return np.ascontiguousarray(img), b
+
+
+def _targets(boxes: np.ndarray, cats: np.ndarray, K: int, H: int, W: int):
+    """heat (K, h, w) in [0, 1] with exact 1 at centres; ltrb (4, h, w); weight (h, w) for the ltrb loss."""
+    h, w = (H + STRIDE - 1) // STRIDE, (W + STRIDE - 1) // STRIDE
+    rows, cols = (t.numpy() for t in cell_centres(h, w))
+    heat = np.zeros((K, h, w), np.float32)
+    ltrb = np.zeros((4, h, w), np.float32)
+    wgt = np.zeros((h, w), np.float32)
+    area_best = np.full((h, w), np.inf, np.float32)
+    for (r0, c0, r1, c1), k in zip(boxes, cats):
+        cr, cc = 0.5 * (r0 + r1), 0.5 * (c0 + c1)
+        bh, bw = r1 - r0, c1 - c0
+        sig = max(0.5, 0.16 * math.sqrt(bh * bw) / STRIDE)
+        g = np.exp(-(((rows - cr) / STRIDE) ** 2 + ((cols - cc) / STRIDE) ** 2) / (2 * sig * sig))
+        pr, pc = int(np.clip((cr - (STRIDE - 1) / 2) / STRIDE + 0.5, 0, h - 1)), \
+            int(np.clip((cc - (STRIDE - 1) / 2) / STRIDE + 0.5, 0, w - 1))
+        g[pr, pc] = 1.0
+        heat[k] = np.maximum(heat[k], g)
+        near = (g > 0.3) & (bh * bw < area_best)
+        area_best[near] = bh * bw
+        ltrb[0][near] = rows[near] - r0
+        ltrb[1][near] = cols[near] - c0
+        ltrb[2][near] = r1 - rows[near]
+        ltrb[3][near] = c1 - cols[near]
+        wgt[near] = np.maximum(wgt[near], g[near])
+    ltrb = np.maximum(ltrb, 0.25)
+    return heat, ltrb, wgt
+
+
+class ViewData:
+    def __init__(self, images: np.ndarray, img_idx: np.ndarray, boxes: np.ndarray, cats: np.ndarray, top: bool):
+        self.images, self.top = images, top
+        order = np.argsort(img_idx, kind="stable")
+        img_idx, boxes, cats = img_idx[order], boxes[order], cats[order]
+        starts = np.searchsorted(img_idx, np.arange(len(images) + 1))
+        self.boxes = [boxes[starts[i]:starts[i + 1]] for i in range(len(images))]
+        self.cats = [cats[starts[i]:starts[i + 1]].astype(int) for i in range(len(images))]
+
+    def batch(self, idx, rng, K, mean, std, augment=True):
+        xs, hs, ls, ws = [], [], [], []
+        for i in idx:
+            img, b = (self.images[i], self.boxes[i])
+            if augment:
+                img, b = _augment(img, b, rng, self.top)
+            H, W = img.shape[:2]
+            heat, ltrb, wgt = _targets(b, self.cats[i], K, H, W)
+            xs.append(img); hs.append(heat); ls.append(ltrb); ws.append(wgt)
+        x = torch.from_numpy(np.stack(xs)).permute(0, 3, 1, 2).float() / 255.0
+        x = (x - mean.view(1, 3, 1, 1)) / std.view(1, 3, 1, 1)
+        return x, torch.from_numpy(np.stack(hs)), torch.from_numpy(np.stack(ls)), torch.from_numpy(np.stack(ws))
+
+
+def focal_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """CenterNet's penalty-reduced focal loss, normalised by the number of peaks."""
+    p = torch.sigmoid(logits).clamp(1e-4, 1 - 1e-4)
+    pos = target.eq(1).float()
+    pos_loss = -torch.log(p) * (1 - p) ** 2 * pos
+    neg_loss = -torch.log(1 - p) * p ** 2 * (1 - target) ** 4 * (1 - pos)
+    return (pos_loss.sum() + neg_loss.sum()) / pos.sum().clamp(min=1.0)
+
+
+def ltrb_loss(pred: torch.Tensor, target: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    l1 = (torch.log(pred + 1.0) - torch.log(target + 1.0)).abs().sum(1)
+    return (l1 * weight).sum() / weight.sum().clamp(min=1.0)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default="/tmp/ad_det/train.npz")
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "weights" / "offline_detector.pt"))
+    ap.add_argument("--steps", type=int, default=1800)
+    ap.add_argument("--batch", type=int, default=16, help="images per view per step")
+    ap.add_argument("--lr", type=float, default=3e-3)
+    ap.add_argument("--ckpt-every", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
+
+    from tools.detection.dataset import vocabulary
+    from tools.detection.text import PhraseMatcher, embed
+
+    d = np.load(args.data)
+    cats = [str(c) for c in d["categories"]]
+    K = len(cats)
+    top = ViewData(d["top_images"], d["top_img"], d["top_box"], d["top_cat"], True)
+    fpv = ViewData(d["fpv_images"], d["fpv_img"], d["fpv_box"], d["fpv_cat"], False)
+    allpix = np.concatenate([d["top_images"][:500].reshape(-1, 3), d["fpv_images"][:500].reshape(-1, 3)]) / 255.0
+    mean = torch.tensor(allpix.mean(0), dtype=torch.float32)
+    std = torch.tensor(allpix.std(0) + 1e-3, dtype=torch.float32)
+    width = (16, 32, 48)
+    model = CenterDetector(K, width)
+    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=args.lr, total_steps=args.steps, pct_start=0.1)
+    ckpt_path = Path(args.out + ".ckpt")
+    step0, history = 0, []
+    if ckpt_path.exists():
+        ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        model.load_state_dict(ck["model"]); opt.load_state_dict(ck["opt"]); sched.load_state_dict(ck["sched"])
+        step0, history = ck["step"], ck["history"]
+        rng = np.random.default_rng([args.seed, step0])
+        print(f"resumed at step {step0}")
+    t0 = time.time()
+    model.train()
+    bar = tqdm(range(step0, args.steps), desc="train detector", initial=step0, total=args.steps, mininterval=10.0)
+    for step in bar:
+        loss_sum = 0.0
+        for vd in (top, fpv):
+            idx = rng.integers(0, len(vd.images), args.batch)
+            x, heat_t, ltrb_t, w_t = vd.batch(idx, rng, K, mean, std)
+            heat, ltrb = model(x)
+            loss = focal_loss(heat, heat_t) + ltrb_loss(ltrb, ltrb_t, w_t)
+            loss.backward()
+            loss_sum += float(loss)
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
+        opt.step(); opt.zero_grad(); sched.step()
+        history.append(loss_sum)
+        if step % 20 == 0:
+            bar.set_postfix(loss=f"{np.mean(history[-20:]):.3f}")
+        if (step + 1) % args.ckpt_every == 0 or step + 1 == args.steps:
+            torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
+                        "step": step + 1, "history": history}, ckpt_path)
+    vocab = vocabulary()
+    matcher = PhraseMatcher(vocab)
+    names = [n for c in vocab for n in dict.fromkeys(matcher.vocabulary[c])]
+    ckpt = {"state_dict": model.state_dict(), "categories": cats, "width": list(width),
+            "mean": mean.numpy(), "std": std.numpy(), "vocabulary": vocab,
+            "name_embeddings": embed(names).astype(np.float16).astype(np.float32),
+            "info": {"steps": args.steps, "batch_per_view": args.batch, "train_images": {
+                "top": len(top.images), "fpv": len(fpv.images)}, "final_loss": float(np.mean(history[-50:])),
+                "train_seconds_this_run": time.time() - t0}}
+    torch.save(ckpt, args.out)
+    print(f"saved {args.out}; final loss {np.mean(history[-50:]):.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
