@@ -136,6 +136,7 @@ def track_lemniscate(params, speed: float, solver: str, seed: int, t_max: float 
                           done=lambda t, x: t > 2.0 and np.linalg.norm(x[:3] - wp[-1]) < 0.1)
     err = np.array([path.distance_to(x[:3]) for x in res.x])
     return {"speed": speed, "solver": solver, "err": err, "xy": res.x[:, :3], "solve_ms": res.solve_ms,
+            "solve_cpu_ms": res.solve_cpu_ms,
             "ok_rate": float(res.ok.mean()), "exit": res.exit, "t_end": float(res.t[-1]), "path": wp,
             "statuses": res.statuses}
 
@@ -159,7 +160,7 @@ def fly_clutter(params, scene: dict, escape: bool, seed: int, speed: float = 0.5
     return {"goal": res.exit == "goal", "t": float(res.t[-1]), "contacts": len(plant.contacts),
             "penetrated": plant.collided, "max_depth": max((c.depth for c in plant.contacts), default=0.0),
             "min_clearance": float(plant.min_clearance), "stalls": ctrl.stall_events, "escapes": ctrl.escapes,
-            "solve_ms": res.solve_ms, "ok_rate": float(res.ok.mean()), "xy": res.x[:, :3],
+            "solve_ms": res.solve_ms, "solve_cpu_ms": res.solve_cpu_ms, "ok_rate": float(res.ok.mean()), "xy": res.x[:, :3],
             "final_path": None if ctrl.path is None else ctrl.path.points}
 
 
@@ -215,6 +216,8 @@ def run(args: argparse.Namespace) -> int:
 
     rt_all = np.concatenate([lem[0.5]["solve_ms"], lem[1.0]["solve_ms"], *[r["solve_ms"] for r in ours]])
     ip = ipopt["solve_ms"]
+    rt_cpu = np.concatenate([lem[0.5]["solve_cpu_ms"], lem[1.0]["solve_cpu_ms"], *[r["solve_cpu_ms"] for r in ours]])
+    ip_cpu = ipopt["solve_cpu_ms"]
 
     def suite(runs):
         return {
@@ -235,6 +238,9 @@ def run(args: argparse.Namespace) -> int:
         "rt_solve_ms_p99": _pct(rt_all, 99), "rt_solve_ms_max": float(rt_all.max()),
         "ipopt_solve_ms_median": _pct(ip, 50), "ipopt_solve_ms_p95": _pct(ip, 95), "ipopt_solve_ms_p99": _pct(ip, 99),
         "rt_speedup_vs_ipopt_median": _pct(ip, 50) / _pct(rt_all, 50),
+        "rt_solve_cpu_ms_median": _pct(rt_cpu, 50), "rt_solve_cpu_ms_p95": _pct(rt_cpu, 95),
+        "rt_solve_cpu_ms_p99": _pct(rt_cpu, 99), "ipopt_solve_cpu_ms_median": _pct(ip_cpu, 50),
+        "ipopt_solve_cpu_ms_p99": _pct(ip_cpu, 99),
         "rt_solve_ms_median_lemniscate_0p5": _pct(lem[0.5]["solve_ms"], 50),
         "ipopt_ok_rate": ipopt["ok_rate"],
         "rt_ok_rate": float(np.mean([lem[0.5]["ok_rate"], lem[1.0]["ok_rate"]] + [r["ok_rate"] for r in ours])),
@@ -258,6 +264,9 @@ def run(args: argparse.Namespace) -> int:
                        "exit": {str(k): v["exit"] for k, v in lem.items()}},
         "plant": "sim.vehicle.PlantConfig() defaults (mass x1.06, J x1.1, motor tau 25 ms, drag, OU wind 0.25 m/s)",
         "clutter_speed_mps": 0.5, "machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
+        "timing": "solve_ms = wall time of one controller step (reference + warm start + QP data + QP); "
+                  "CPU ms = process CPU time of the same step. The machine is shared (2 cores, several jobs), so "
+                  "wall-time tails include preemption; stall re-route planning is excluded from both",
         "tracking_error_definition": "distance from the vehicle to the nearest point of the reference path",
         "penetration_definition": "vehicle sphere (arm_radius 0.18 m) intersects a cylinder, checked at 100 Hz",
     }
@@ -265,9 +274,9 @@ def run(args: argparse.Namespace) -> int:
     _print_table(metrics)
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({"metrics": metrics, "config": config,
-                                     "clutter_runs": [{k: v for k, v in r.items() if k not in ("solve_ms", "xy", "final_path")}
+                                     "clutter_runs": [{k: v for k, v in r.items() if k not in ("solve_ms", "solve_cpu_ms", "xy", "final_path")}
                                                       for r in ours]}, indent=2))
-    _plot(args.png, lem, scenes, ours, paper)
+    _plot(args.png, lem, ip, scenes, ours, paper)
     print(f"wrote {args.json} and {args.png}")
     return 0
 
@@ -277,6 +286,8 @@ def _print_table(m: dict) -> None:
         ("solve ms median", f"{m['rt_solve_ms_median']:.2f}", f"{m['ipopt_solve_ms_median']:.2f}", "RT ≤ 2"),
         ("solve ms p95", f"{m['rt_solve_ms_p95']:.2f}", f"{m['ipopt_solve_ms_p95']:.2f}", ""),
         ("solve ms p99", f"{m['rt_solve_ms_p99']:.2f}", f"{m['ipopt_solve_ms_p99']:.2f}", "RT ≤ 5"),
+        ("CPU ms median", f"{m['rt_solve_cpu_ms_median']:.2f}", f"{m['ipopt_solve_cpu_ms_median']:.2f}", ""),
+        ("CPU ms p99", f"{m['rt_solve_cpu_ms_p99']:.2f}", f"{m['ipopt_solve_cpu_ms_p99']:.2f}", ""),
         ("speed-up (median)", f"{m['rt_speedup_vs_ipopt_median']:.1f}x", "1x", "≥ 10x"),
         ("track err mean 0.5 m/s [m]", f"{m['tracking_error_mean_m_0p5']:.4f}", f"{m['tracking_error_mean_m_ipopt_0p5']:.4f}", "≤ 0.05"),
         ("track err max 0.5 m/s [m]", f"{m['tracking_error_max_m_0p5']:.4f}", "", ""),
@@ -298,7 +309,7 @@ def _print_table(m: dict) -> None:
     print(f"\ncodegen compile (fresh cache): {m['codegen_compile_s']:.1f} s")
 
 
-def _plot(png: Path, lem: dict, scenes: list, ours: list, paper: list) -> None:
+def _plot(png: Path, lem: dict, ipopt_ms: np.ndarray, scenes: list, ours: list, paper: list) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -319,7 +330,10 @@ def _plot(png: Path, lem: dict, scenes: list, ours: list, paper: list) -> None:
     ax = axes[0, 2]
     rt = np.concatenate([lem[0.5]["solve_ms"], lem[1.0]["solve_ms"]])
     bins = np.logspace(-0.5, 3, 60)
-    ax.hist(rt, bins=bins, alpha=0.7, label="RTI + HPIPM")
+    ax.hist(rt, bins=bins, alpha=0.7, label="RTI + HPIPM, wall")
+    rt_c = np.concatenate([lem[0.5]["solve_cpu_ms"], lem[1.0]["solve_cpu_ms"]])
+    ax.hist(rt_c, bins=bins, alpha=0.5, label="RTI + HPIPM, CPU")
+    ax.hist(ipopt_ms, bins=bins, alpha=0.6, label="IPOPT, wall")
     ax.set_xscale("log"); ax.set_xlabel("solve time per step [ms]"); ax.set_title("solve time")
     ax.legend(fontsize=8)
     # the clutter scenes that needed an escape first, then any

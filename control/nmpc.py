@@ -24,7 +24,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -32,7 +32,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from control.deadlock import StallMonitor, plan_detour
 from control.obstacles import PARKED_OBSTACLE, ObstacleCostConfig, casadi_obstacle_residuals, horizontal_clearance
 from control.quadrotor import NU, NX, QuadrotorParams, casadi_dynamics, quat_multiply_generic, yaw_of
-from control.reference import ArcLengthPath, PathError, ProgressTracker, horizon_reference
+from control.reference import ArcLengthPath, ProgressTracker, horizon_reference
 
 log = logging.getLogger(__name__)
 
@@ -87,7 +87,8 @@ class ControlCommand:
     u: (4,) motor thrusts [N] to apply now; ok: the solver produced this command; status: why not (or "ok");
     solve_ms: wall time of the step's optimisation [ms]; horizon_x: (N+1, 13) predicted states;
     progress_s, path_length: progress along / length of the active reference path [m] (a re-route replaces
-    the path, so compare ``distance_to_goal`` across re-routes); stalled: progress stalled this step.
+    the path, so compare ``distance_to_goal`` across re-routes); stalled: progress stalled this step;
+    distance_to_goal [m] to the end of the path given to ``set_path``; escapes: re-routes so far on this path.
     """
 
     u: np.ndarray
@@ -100,6 +101,7 @@ class ControlCommand:
     stalled: bool
     distance_to_goal: float = math.nan
     escapes: int = 0
+    solve_cpu_ms: float = math.nan  # process CPU time of the step [ms]: robust to a loaded machine
 
 
 def hover_command(params: QuadrotorParams, x: np.ndarray | None = None) -> np.ndarray:
@@ -395,11 +397,14 @@ class NMPCController:
     def step(self, t: float, x: np.ndarray) -> ControlCommand:
         """Compute motor thrusts for measured state x (13,) at time t [s]. Never raises."""
         t0 = time.perf_counter()
+        self._cpu0 = time.process_time()
         try:
-            return self._step(t, np.asarray(x, float).reshape(-1), t0)
+            cmd = self._step(t, np.asarray(x, float).reshape(-1), t0)
         except Exception as exc:  # the loop must keep flying: report, don't raise
             log.exception("NMPC step failed")
-            return self._fallback(x, f"exception: {type(exc).__name__}: {exc}", t0)
+            cmd = self._fallback(x, f"exception: {type(exc).__name__}: {exc}", t0)
+        cmd.solve_cpu_ms = (time.process_time() - self._cpu0) * 1e3
+        return cmd
 
     def _fallback(self, x, why: str, t0: float) -> ControlCommand:
         x = np.asarray(x, float).reshape(-1) if np.size(x) == NX else None
@@ -468,6 +473,7 @@ class NMPCController:
                 # re-routing is a rare planning event, not part of the solver's per-step time
                 self.last_replan_ms = (time.perf_counter() - t_plan) * 1e3
                 t0 += time.perf_counter() - t_plan
+                self._cpu0 += self.last_replan_ms * 1e-3  # approximately: planning is single-threaded Python
 
         ref = horizon_reference(self._path, s_k, cfg.speed * cfg.dt, N, cfg.dt, self.params.hover_thrust,
                                 yaw_fallback=yaw_of(x[6:10]))

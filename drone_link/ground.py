@@ -767,9 +767,9 @@ def spawn_onboard(scene, start_xyz, *, drone_id: str, clock: str, seed: int, lis
     repo_root = str(Path(__file__).resolve().parents[1])
     cmd = [sys.executable, "-m", "server.cli", "onboard", "--sim", "--drone-id", drone_id, "--listen", listen,
            "--clock", clock, "--seed", str(seed), "--scene", scene_file,
-           "--start", ",".join(f"{v:.4f}" for v in np.asarray(start_xyz, float).reshape(3))]
+           "--start=" + ",".join(f"{v:.4f}" for v in np.asarray(start_xyz, float).reshape(3))]
     for a, b in mocap_dropouts or []:
-        cmd += ["--mocap-dropout", f"{a}:{b}"]
+        cmd += [f"--mocap-dropout={a}:{b}"]
     cmd += list(extra or [])
     env = dict(os.environ)
     env["PYTHONPATH"] = repo_root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")

@@ -46,7 +46,7 @@ class SamplingConfig:
 @dataclass(frozen=True)
 class PlannerConfig:
     name: str
-    size_px: int = 64
+    image_hw: tuple[int, int] = (64, 64)  # model input (rows, cols); each a multiple of patch * 2^(levels-1)
     unet: UNetConfig = field(default_factory=UNetConfig)
     loss: LossWeights = field(default_factory=LossWeights)
     train: TrainConfig = field(default_factory=TrainConfig)
@@ -64,6 +64,10 @@ class PlannerConfig:
         d["loss"] = LossWeights(**d["loss"])
         d["train"] = TrainConfig(**d["train"])
         d["sampling"] = SamplingConfig(**d["sampling"])
+        if "size_px" in d:  # checkpoints from before rectangular inputs
+            n = d.pop("size_px")
+            d["image_hw"] = (n, n)
+        d["image_hw"] = tuple(d["image_hw"])
         return cls(**d)
 
     def replace(self, **kw) -> "PlannerConfig":
@@ -78,6 +82,7 @@ TOPVIEW = PlannerConfig(
 
 FPV = PlannerConfig(
     name="fpv",
+    image_hw=(48, 64),  # the FPV camera's 87 x 58 deg field of view at 64 px across
     unet=UNetConfig(image_channels=4, patch=2, widths=(16, 32, 64, 128), enc_widths=(32, 48, 64, 128)),
     train=TrainConfig(augment="hflip"),
 )

@@ -83,17 +83,22 @@ class DiffusionPlanner:
         return cls(model, cfg, norm, info)
 
     @property
+    def image_hw(self) -> tuple[int, int]:
+        return self.cfg.image_hw
+
+    @property
     def size(self) -> int:
-        return self.cfg.size_px
+        """Side of a square input (top view); see ``image_hw`` for rectangular ones."""
+        return self.cfg.image_hw[1]
 
     # ---- input handling ----------------------------------------------------------------------------
     def _prepare_image(self, image, depth) -> np.ndarray:
         img = np.asarray(image)
         if img.ndim != 3 or img.shape[2] != 3:
             raise PlannerInputError(f"image must be (H, W, 3) RGB, got shape {img.shape}")
-        if img.shape[:2] != (self.size, self.size):
-            raise PlannerInputError(f"image is {img.shape[0]}x{img.shape[1]} but this planner takes "
-                                    f"{self.size}x{self.size}; render with a camera of that size")
+        if img.shape[:2] != self.image_hw:
+            raise PlannerInputError(f"image is {img.shape[0]}x{img.shape[1]} (rows x cols) but this planner takes "
+                                    f"{self.image_hw[0]}x{self.image_hw[1]}; render with a camera of that size")
         x = img.astype(np.float32)
         want_depth = self.cfg.unet.image_channels == 4
         if want_depth:
@@ -109,8 +114,9 @@ class DiffusionPlanner:
         p = np.asarray(p, float).reshape(-1)
         if p.shape != (2,) or not np.all(np.isfinite(p)):
             raise PlannerInputError(f"{name} must be a (row, col) pixel, got {p!r}")
-        if not (0 <= p[0] <= self.size - 1 and 0 <= p[1] <= self.size - 1):
-            raise PlannerInputError(f"{name} {tuple(p)} lies outside the {self.size}x{self.size} image")
+        h, w = self.image_hw
+        if not (0 <= p[0] <= h - 1 and 0 <= p[1] <= w - 1):
+            raise PlannerInputError(f"{name} {tuple(p)} lies outside the {h}x{w} image")
         return p
 
     # ---- the plan ---------------------------------------------------------------------------------------
@@ -133,14 +139,14 @@ class DiffusionPlanner:
         occ = None
         if occupancy is not None:
             occ = np.asarray(occupancy, bool)
-            if occ.shape != (self.size, self.size):
-                raise PlannerInputError(f"occupancy shape {occ.shape} must match the image ({self.size}, {self.size})")
+            if occ.shape != self.image_hw:
+                raise PlannerInputError(f"occupancy shape {occ.shape} must match the image {self.image_hw}")
         gen = torch.Generator().manual_seed(int(seed))
         with torch.inference_mode():
             t0 = time.perf_counter()
             feats = self.model.encode(self.normalizer(x[None]))
             t1 = time.perf_counter()
-            known = endpoint_masks_torch(torch.tensor([s]), torch.tensor([g]), (self.size, self.size),
+            known = endpoint_masks_torch(torch.tensor([s]), torch.tensor([g]), self.image_hw,
                                          self.cfg.endpoint_radius_px)
             x0 = sample(self.model, self.schedule, feats, known, candidates=k,
                         steps=None if n_steps >= self.schedule.T else n_steps, generator=gen)

@@ -46,7 +46,7 @@ def label_path(free: np.ndarray, clearance: np.ndarray, start, goal) -> np.ndarr
     return astar(free, start, goal, clearance=clearance, clearance_weight=CLEARANCE_WEIGHT)
 
 
-def build_scene_samples(scene_seed: int, rng: np.random.Generator, n: int, *, size_px: int = TOPVIEW.size_px,
+def build_scene_samples(scene_seed: int, rng: np.random.Generator, n: int, *, size_px: int = TOPVIEW.image_hw[0],
                         randomize: bool = True) -> list[dict]:
     """Up to ``n`` dataset samples from one generated house (see planners/dataset.py for the keys)."""
     from sim.generators import generate_house, top_camera_for

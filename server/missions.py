@@ -68,6 +68,13 @@ def default_agent_factory(settings: Settings, anthropic_client: Any = None) -> A
     return make
 
 
+def _root_cause(exc: BaseException) -> BaseException:
+    """The first real error inside (nested) exception groups that anyio task groups wrap errors in."""
+    while isinstance(exc, BaseExceptionGroup) and exc.exceptions:
+        exc = exc.exceptions[0]
+    return exc
+
+
 class MissionService:
     def __init__(self, *, settings: Settings, store: MissionStore, runtime: ToolRuntime, mcp_server: Any,
                  agent_factory: AgentFactory, context_factory: ContextFactory | None = None,
@@ -131,6 +138,7 @@ class MissionService:
                 current = self.store.get_mission(mission_id)
                 if current is None or current.status not in ACTIVE:
                     return None  # aborted while queued
+                await self._wait_drone_idle(sink)
                 self.store.update_mission(mission_id, status="running")
                 sink("started", {"agent": agent_name})
                 await self._maybe_switch_world(req, sink)
@@ -155,12 +163,24 @@ class MissionService:
             raise
         except Exception as exc:
             log.exception("mission %s failed", mission_id)
-            self.store.update_mission(mission_id, status="failed", error=f"{type(exc).__name__}: {exc}",
+            root = _root_cause(exc)
+            self.store.update_mission(mission_id, status="failed", error=f"{type(root).__name__}: {root}",
                                       only_if_active=True)
-            sink("failed", {"error": f"{type(exc).__name__}: {exc}"})
+            sink("failed", {"error": f"{type(root).__name__}: {root}"})
             return outcome
         finally:
             self._tasks.pop(mission_id, None)
+
+    async def _wait_drone_idle(self, sink: Callable[[str, dict], None], timeout_s: float = 60.0) -> None:
+        """A flight whose caller was cancelled (an abort) may still be braking: wait for its tool to return
+        before the next mission takes the drone, rather than failing that mission as busy."""
+        if not self.runtime.executing:
+            return
+        sink("waiting_for_drone", {})
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        while self.runtime.executing and loop.time() < deadline:
+            await asyncio.sleep(0.05)
 
     async def _maybe_switch_world(self, req: MissionCreate, sink: Callable[[str, dict], None]) -> None:
         wanted = WorldSpec(scenario=req.scenario if req.scenario is not None else self.world.scenario,

@@ -231,7 +231,8 @@ def _cast_block(O, D, P, floor, out: Hits, sl):
     local[fl] = point[fl] * (1, 1, 0)
 
     # boxes: recompute the slab entry in float64 to get t, face and local coordinates
-    bm = (prim >= 0) & ~P.is_cyl[np.maximum(prim, 0)]
+    is_cyl = P.is_cyl[np.maximum(prim, 0)] if P.n else np.zeros(n, bool)
+    bm = (prim >= 0) & ~is_cyl
     if bm.any():
         p = prim[bm]
         o, d = Ofull[bm], D[bm]
@@ -260,7 +261,7 @@ def _cast_block(O, D, P, floor, out: Hits, sl):
         local[bm] = np.stack([lp[:, 0], lp[:, 1], lp[:, 2] - P.z0[p]], 1)
         point[bm] = o + d * tb[:, None]
 
-    cm = (prim >= 0) & P.is_cyl[np.maximum(prim, 0)]
+    cm = (prim >= 0) & is_cyl
     if cm.any():
         p = prim[cm]
         o, d = Ofull[cm], D[cm]

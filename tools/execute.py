@@ -1,13 +1,150 @@
-"""execute_mission and abort_mission."""
+"""execute_mission and abort_mission.
+
+execute_mission flies an accepted plan leg by leg. For each leg: take a fresh observation (an FPV leg thus
+plans on the FPV image at the drone's current pose), plan it with the leg's planner (A* fallback when allowed,
+recorded as a planner failure), fly it with ``DroneClient.fly_path`` under a :class:`tools.monitor.LegMonitor`,
+and on a stall replan from where the drone is (up to ``max_replans``). A leg that is not reached ends the
+mission; the remaining legs are 'skipped'. Progress goes to the ``progress`` callback as (fraction, message).
+One mission per drone at a time (``ctx.execution_lock``).
+"""
+
 from __future__ import annotations
 
-from tools.context import ProgressFn, ToolContext
-from tools.schemas import AbortMissionInput, AbortMissionOutput, ExecuteMissionInput, MissionResult
+import math
+import time
+
+import numpy as np
+
+from tools.context import ProgressFn, ToolContext, to_drone_state
+from tools.errors import Busy, DependencyUnavailable, InvalidRequest
+from tools.monitor import LegMonitor
+from tools.schemas import (AbortMissionInput, AbortMissionOutput, ExecuteMissionInput, FlownSummary, LegResult,
+                           MissionResult)
+from tools.trajectory import plan_leg
+
+
+def _summary(states: np.ndarray, t: np.ndarray, goal_xy) -> FlownSummary | None:
+    if len(states) == 0:
+        return None
+    p = states[:, :3]
+    length = float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
+    return FlownSummary(n_states=int(len(states)), duration_s=float(t[-1] - t[0]) if len(t) > 1 else 0.0,
+                        path_length_m=round(length, 3), final_position=tuple(float(v) for v in p[-1]),
+                        final_distance_m=round(float(math.hypot(p[-1, 0] - goal_xy[0], p[-1, 1] - goal_xy[1])), 3),
+                        max_speed_mps=round(float(np.linalg.norm(states[:, 3:6], axis=1).max()), 3))
+
+
+def _target_fn(ctx: ToolContext, leg):
+    if leg.standoff_applied or leg.tracked_object_id is None:
+        return None
+
+    def fn():
+        for o in ctx.tracked_objects():
+            if o.id == leg.tracked_object_id:
+                return o.position[:2]
+        return None
+    return fn
 
 
 def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: ProgressFn | None = None) -> MissionResult:
-    raise NotImplementedError
+    stored = ctx.missions.get(inp.plan_id)  # UnknownId for anything plan_mission did not validate
+    plan = stored.plan
+    if not ctx.execution_lock.acquire(blocking=False):
+        raise Busy("another mission is executing on this drone", "wait for it to finish or call abort_mission")
+    t_wall = time.monotonic()
+    try:
+        ctx.abort_event.clear()
+        stored.executed = True
+        n = len(plan.legs)
+        results: list[LegResult] = []
+        collided = False
+        t_first = None
+        t_last = None
+        stop_cause = None
+        for leg in plan.legs:
+            if stop_cause is not None:
+                results.append(LegResult(index=leg.index, target=leg.target, view=leg.view, planner=leg.planner,
+                                         status="skipped", planner_success=False, planned_path_world=[], replans=0,
+                                         cause=stop_cause))
+                continue
+
+            def report(frac: float, msg: str, _i=leg.index) -> None:
+                if progress is not None:
+                    progress(min(1.0, (_i + frac) / n), msg)
+
+            report(0.0, f"leg {leg.index + 1}/{n}: planning to '{leg.target}' with the {leg.planner} planner")
+            replans, planner_ok_all, fallback, status, cause = 0, True, None, "failed", None
+            first_plan = None
+            all_states, all_t = [], []
+            while True:
+                ctx.observe(refresh=True)
+                traj = plan_leg(ctx, leg.view, leg.goal_world, seed=inp.seed + replans,
+                                allow_fallback=inp.allow_astar_fallback)
+                planner_ok_all &= traj.planner_success
+                fallback = fallback or traj.fallback
+                first_plan = first_plan or traj
+                if not traj.path_world:
+                    status, cause = "failed", f"no path: {traj.message}"
+                    break
+                monitor = LegMonitor(leg.goal_world[:2], ctx.config, abort=ctx.abort_event,
+                                     target_fn=_target_fn(ctx, leg))
+
+                def on_state(st, _leg=leg, _m=monitor):
+                    d = _m.last_distance
+                    if math.isfinite(d) and _m.samples % 25 == 0:
+                        report(0.5, f"leg {_leg.index + 1}/{n} '{_leg.target}': {d:.2f} m to go")
+                report(0.1, f"leg {leg.index + 1}/{n}: flying {traj.length_m:.2f} m"
+                            + (" (A* fallback)" if traj.fallback else ""))
+                try:
+                    res = ctx.drone.fly_path(np.asarray(traj.path_world, float), timeout_s=inp.leg_timeout_s,
+                                             monitor=monitor, on_state=on_state)
+                except DependencyUnavailable:
+                    raise
+                collided |= bool(res.collided)
+                if len(res.t):
+                    all_states.append(res.states); all_t.append(res.t)
+                    t_first = res.t[0] if t_first is None else t_first
+                    t_last = res.t[-1]
+                if res.status == "reached":
+                    status, cause = "reached", None
+                    break
+                if res.status == "stalled" and replans < ctx.config.max_replans and not ctx.abort_event.is_set():
+                    replans += 1
+                    report(0.3, f"leg {leg.index + 1}/{n}: stalled, replanning from the current position "
+                                f"({replans}/{ctx.config.max_replans})")
+                    continue
+                if ctx.abort_event.is_set() or res.status == "aborted":
+                    status, cause = "aborted", "aborted by the operator"
+                elif res.status == "stalled":
+                    status, cause = "stalled", f"stalled after {replans} replans: {res.reason}"
+                else:
+                    status, cause = "failed", f"{res.status}: {res.reason}"
+                break
+            states = np.concatenate(all_states) if all_states else np.zeros((0, 13))
+            ts = np.concatenate(all_t) if all_t else np.zeros(0)
+            results.append(LegResult(index=leg.index, target=leg.target, view=leg.view, planner=leg.planner,
+                                     status=status, planner_success=bool(planner_ok_all), fallback=fallback,
+                                     planned_path_world=first_plan.path_world if first_plan else [],
+                                     flown=_summary(states, ts, leg.goal_world[:2]), replans=replans, cause=cause))
+            report(1.0, f"leg {leg.index + 1}/{n} '{leg.target}': {status}")
+            if status != "reached":
+                stop_cause = f"mission stopped at leg {leg.index}: {cause}"
+        success = all(r.status == "reached" for r in results)
+        duration = float(t_last - t_first) if t_first is not None else time.monotonic() - t_wall
+        msg = (f"all {n} legs reached" if success else
+               f"{sum(r.status == 'reached' for r in results)}/{n} legs reached; {stop_cause}")
+        return MissionResult(plan_id=inp.plan_id, success=success, legs=results, duration_s=round(duration, 3),
+                             collided=collided, message=msg)
+    finally:
+        ctx.execution_lock.release()
 
 
 def abort_mission(ctx: ToolContext, inp: AbortMissionInput, progress: ProgressFn | None = None) -> AbortMissionOutput:
-    raise NotImplementedError
+    running = ctx.execution_lock.locked()
+    ctx.abort_event.set()
+    reply = ctx.drone.command("hold")
+    accepted = getattr(reply, "accepted", True) if reply is not None else True
+    why = getattr(reply, "reason", "") if reply is not None else ""
+    msg = ("the running mission stops after this state; " if running else "no mission was running; ") + \
+        (f"hover commanded ({why})" if accepted else f"hover command not accepted: {why}")
+    return AbortMissionOutput(aborted=running, command_sent="hold", message=msg + f" — reason: {inp.reason}")

@@ -1,9 +1,211 @@
-"""plan_trajectory."""
+"""plan_trajectory: one leg's path from the current observation with that view's diffusion planner.
+
+Top view: the planner runs on the top image resized to its input size, with the camera's intrinsics scaled to
+match, and the known obstacle map as occupancy (candidates crossing it are rejected, as the planner allows);
+its pixel path maps to the world through the floor-plane projection at flight altitude. A start just outside
+the top camera's coverage (the drone's pad is at its edge) is clamped into the image and the real start is
+prepended. FPV: the planner runs on the FPV RGB(-D) image of the drone's current pose; the goal pixel is the
+goal's projection into that camera.
+
+Every planned path is then checked against the obstacle map (clearance along the path, end near the goal).
+If the diffusion planner fails (no valid candidate, goal out of view, path check failed), A* on the obstacle
+map may fly the leg instead: ``fallback='astar'`` and ``planner_success=False`` — never counted as a planner
+success.
+"""
+
 from __future__ import annotations
 
+import math
+import time
+from dataclasses import replace
+
+import numpy as np
+
 from tools.context import ProgressFn, ToolContext
-from tools.schemas import PlanTrajectoryInput, TrajectoryOutput
+from tools.errors import DependencyUnavailable, InvalidRequest, ToolError
+from tools.schemas import PLANNER_OF_VIEW, PlanTrajectoryInput, TrajectoryOutput
+
+CLAMP_MAX_M = 0.6          # start this far outside the top view can still be clamped into it
+GOAL_TOLERANCE_M = 0.3     # the planned path must end this close to the goal
+CLEARANCE_SLACK_M = 0.10   # a path may cut the inflated margin by this much (the NMPC keeps its own margin)
 
 
-def plan_trajectory(ctx: ToolContext, inp: PlanTrajectoryInput, progress: ProgressFn | None = None) -> TrajectoryOutput:
-    raise NotImplementedError
+def resized_camera(cam, width: int, height: int):
+    """The same camera at another resolution (pixel-centre convention: centre of pixel (0, 0) at 0)."""
+    sx, sy = width / cam.width, height / cam.height
+    return replace(cam, width=width, height=height, fx=cam.fx * sx, fy=cam.fy * sy,
+                   cx=(cam.cx + 0.5) * sx - 0.5, cy=(cam.cy + 0.5) * sy - 0.5)
+
+
+def path_length(path: np.ndarray) -> float:
+    p = np.asarray(path, float)
+    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
+
+
+def densify(path: np.ndarray, step: float = 0.05) -> np.ndarray:
+    p = np.asarray(path, float)
+    out = [p[0]]
+    for a, b in zip(p[:-1], p[1:]):
+        n = max(1, int(math.ceil(np.linalg.norm(b - a) / step)))
+        out += [a + (b - a) * (k / n) for k in range(1, n + 1)]
+    return np.array(out)
+
+
+def check_path(ctx: ToolContext, path_world: np.ndarray, goal_xy, altitude: float) -> str | None:
+    """None if the world path is flyable on the obstacle map, else why not."""
+    if len(path_world) < 2:
+        return "empty path"
+    end = float(np.hypot(*(np.asarray(path_world[-1][:2]) - np.asarray(goal_xy))))
+    if end > GOAL_TOLERANCE_M:
+        return f"path ends {end:.2f} m from the goal"
+    dense = densify(path_world)
+    clear = ctx.obstacle_map.clearance(dense[:, :2], altitude)
+    need = ctx.config.obstacle_inflation_m - CLEARANCE_SLACK_M
+    # the first few centimetres may start inside the margin (the drone's own start position)
+    bad = np.flatnonzero(clear[3:] < need)
+    if len(bad):
+        p = dense[3 + bad[0]]
+        return f"path passes {clear[3 + bad[0]]:.2f} m from an obstacle at ({p[0]:.2f}, {p[1]:.2f})"
+    return None
+
+
+def astar_path(ctx: ToolContext, start_xy, goal_xy, altitude: float) -> np.ndarray | None:
+    """A* on the obstacle map -> (K, 3) world waypoints, or None."""
+    from sim.astar import astar
+    from tools.mission import _cell
+    from planners.topview import simplify_polyline
+
+    grid = ctx.obstacle_map.grid(altitude, ctx.config.obstacle_inflation_m, ctx.config.grid_resolution_m)
+    s, g = _cell(grid, start_xy), _cell(grid, goal_xy)
+    free = grid.free.copy()
+    # let the search leave a start that sits on the inflated margin (e.g. the take-off pad beside a wall)
+    if not free[s]:
+        r = 4
+        free[max(0, s[0] - r):s[0] + r + 1, max(0, s[1] - r):s[1] + r + 1] |= grid.clearance_m[
+            max(0, s[0] - r):s[0] + r + 1, max(0, s[1] - r):s[1] + r + 1] > 0.12
+        free[s] = True
+    clearance_cells = grid.clearance_m / grid.resolution_m
+    cells = astar(free, s, g, clearance=clearance_cells, clearance_weight=2.0, clearance_scale=4.0)
+    if cells is None:
+        return None
+    cells = simplify_polyline(cells.astype(float), 0.7)
+    xy = grid.cell_to_world(cells)
+    xy[0], xy[-1] = start_xy, goal_xy
+    return np.column_stack([xy, np.full(len(xy), altitude)])
+
+
+def _plan_top(ctx: ToolContext, obs, start_xy, goal_xy, altitude, seed):
+    planner = ctx.planner("topview")
+    import cv2
+
+    size = int(getattr(planner, "size", obs.top_rgb.shape[0]))
+    cam = resized_camera(obs.top_camera, size, size)
+    img = obs.top_rgb if obs.top_rgb.shape[:2] == (size, size) else cv2.resize(obs.top_rgb, (size, size),
+                                                                               interpolation=cv2.INTER_AREA)
+    px, depth = cam.project(np.array([[*start_xy, 0.0], [*goal_xy, 0.0]], float))
+    prefix = None
+    if not cam.in_image(px[1:], depth[1:]).all():
+        return None, "goal is outside the top camera's view", None
+    if not cam.in_image(px[:1], depth[:1]).all():
+        clamped = np.clip(px[0], 0.0, size - 1.0)
+        cxy = cam.pixel_to_plane(clamped[None], 0.0)[0, :2]
+        if np.hypot(*(cxy - np.asarray(start_xy))) > CLAMP_MAX_M:
+            return None, "start is outside the top camera's view", None
+        px[0] = clamped
+        prefix = np.array([[start_xy[0], start_xy[1], altitude]])
+    from sim.occupancy import image_occupancy
+
+    occ = image_occupancy(ctx.obstacle_map.scene_for_planning(), cam, z_flight=altitude,
+                          inflate_m=ctx.config.obstacle_inflation_m)
+    occ[int(round(px[0][0])), int(round(px[0][1]))] = False
+    occ[int(round(px[1][0])), int(round(px[1][1]))] = False
+    res = planner.plan(img, px[0], px[1], seed=seed, occupancy=occ)
+    if not res.success:
+        reasons = sorted({c.reason for c in res.candidates if c.reason})
+        return res, "diffusion planner found no valid candidate (" + "; ".join(reasons[:3]) + ")", None
+    world = planner.to_world(res.path_px, cam, z_flight=altitude)
+    if prefix is not None:
+        world = np.vstack([prefix, world])
+    return res, None, world
+
+
+def _plan_fpv(ctx: ToolContext, obs, start_xy, goal_xy, altitude, seed):
+    planner = ctx.planner("fpv")
+    cam = obs.fpv_camera
+    if hasattr(planner, "plan_world"):
+        try:
+            out = planner.plan_world(obs.fpv_rgb, cam, tuple(start_xy), tuple(goal_xy), z_flight=altitude,
+                                     seed=seed, depth=obs.fpv_depth)
+        except (ValueError, TypeError) as e:  # PlannerInputError is a ValueError: goal out of view etc.
+            return None, f"FPV planner refused the leg: {e}", None
+        res, world = out
+        if not res.success:
+            reasons = sorted({c.reason for c in getattr(res, "candidates", []) if c.reason})
+            return res, "diffusion planner found no valid candidate (" + "; ".join(reasons[:3]) + ")", None
+        return res, None, np.asarray(world, float)
+    raise DependencyUnavailable("the FPV planner has no plan_world(image, camera, start_xy, goal_xy, ...)",
+                                "update planners.fpv")
+
+
+def plan_leg(ctx: ToolContext, view: str, goal_world, *, start_world=None, seed: int = 0,
+             allow_fallback: bool = True) -> TrajectoryOutput:
+    """Plan one leg from the current observation (take one first with ``ctx.observe``)."""
+    obs = ctx.observation
+    altitude = float(goal_world[2])
+    start = np.asarray(start_world if start_world is not None else ctx.drone_state().position, float)
+    start_xy, goal_xy = start[:2], np.asarray(goal_world[:2], float)
+    t0 = time.perf_counter()
+    res, why, world = None, None, None
+    try:
+        res, why, world = (_plan_top if view == "top" else _plan_fpv)(ctx, obs, start_xy, goal_xy, altitude, seed)
+    except ToolError as e:
+        why = f"{e.message}"
+    except ValueError as e:  # planner input errors
+        why = f"planner input error: {e}"
+    if world is not None:
+        problem = check_path(ctx, world, goal_xy, altitude)
+        if problem:
+            why, world = f"diffusion path rejected: {problem}", None
+    path_px = [] if res is None or not getattr(res, "success", False) else \
+        [(float(r), float(c)) for r, c in np.asarray(res.path_px)]
+    if world is not None:
+        return TrajectoryOutput(view=view, planner=PLANNER_OF_VIEW[view], planner_success=True, path_px=path_px,
+                                path_world=[tuple(map(float, p)) for p in world], length_m=round(path_length(world), 3),
+                                planning_time_s=round(time.perf_counter() - t0, 3), message="diffusion planner path")
+    if not allow_fallback:
+        return TrajectoryOutput(view=view, planner=PLANNER_OF_VIEW[view], planner_success=False, path_px=path_px,
+                                path_world=[], length_m=0.0, planning_time_s=round(time.perf_counter() - t0, 3),
+                                message=why or "planner failed")
+    fb = astar_path(ctx, start_xy, goal_xy, altitude)
+    msg = f"{why}; " if why else ""
+    if fb is None:
+        return TrajectoryOutput(view=view, planner=PLANNER_OF_VIEW[view], planner_success=False, path_px=path_px,
+                                path_world=[], length_m=0.0, planning_time_s=round(time.perf_counter() - t0, 3),
+                                message=msg + "A* fallback found no route either")
+    if np.hypot(*(fb[0, :2] - start_xy)) > 1e-6 or abs(start[2] - altitude) > 0.05:
+        fb = np.vstack([[start_xy[0], start_xy[1], altitude], fb]) if np.hypot(*(fb[0, :2] - start_xy)) > 1e-6 else fb
+    return TrajectoryOutput(view=view, planner=PLANNER_OF_VIEW[view], planner_success=False, fallback="astar",
+                            path_px=path_px, path_world=[tuple(map(float, p)) for p in fb],
+                            length_m=round(path_length(fb), 3), planning_time_s=round(time.perf_counter() - t0, 3),
+                            message=msg + "flying the A* fallback (recorded as a planner failure)")
+
+
+def plan_trajectory(ctx: ToolContext, inp: PlanTrajectoryInput, progress: ProgressFn | None = None
+                    ) -> TrajectoryOutput:
+    if inp.plan_id is not None:
+        stored = ctx.missions.get(inp.plan_id)
+        legs = stored.plan.legs
+        if inp.leg_index is None or not 0 <= inp.leg_index < len(legs):
+            raise InvalidRequest(f"leg_index must be 0..{len(legs) - 1} for plan {inp.plan_id}",
+                                 "pass the index of the leg to preview")
+        leg = legs[inp.leg_index]
+        start = inp.start_world
+        if start is None and inp.leg_index > 0:
+            start = legs[inp.leg_index - 1].goal_world
+        view, goal = leg.view, leg.goal_world
+    else:
+        if inp.view is None or inp.goal_world is None:
+            raise InvalidRequest("without a plan_id, give view and goal_world", "or pass plan_id and leg_index")
+        view, goal, start = inp.view, inp.goal_world, inp.start_world
+    ctx.observe(refresh=False)
+    return plan_leg(ctx, view, goal, start_world=start, seed=inp.seed, allow_fallback=True)

@@ -165,8 +165,9 @@ def train(cfg: PlannerConfig, train_data, val_data, out_dir: str | Path, *, resu
     steps_per_epoch = math.ceil(len(train_data) / tc.batch_size)
     total_steps = steps_per_epoch * tc.epochs
     warmup = min(200, total_steps // 10 + 1)
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda s: min(1.0, (s + 1) / warmup) * 0.5 * (1 + math.cos(math.pi * min(s, total_steps) / total_steps)))
+    # warm-up, then a constant rate: with EMA weights this lets a run stop at any epoch (CPU time is scarce)
+    # and be resumed or extended without a schedule tied to the total length
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: min(1.0, (s + 1) / warmup))
     rng = np.random.default_rng(tc.seed)
     history: dict = {"epochs": [], "best_val": float("inf")}
     start_epoch, step = 0, 0

@@ -68,9 +68,19 @@ class ClaudeAgent:
         usage = Usage()
         reply_parts: list[str] = []
 
+        import anthropic
+
         for _ in range(self.max_iterations):
-            resp = await self.client.messages.create(model=self.model, max_tokens=self.max_tokens,
-                                                     system=self.system_prompt, tools=tools, messages=messages)
+            try:
+                resp = await self.client.messages.create(model=self.model, max_tokens=self.max_tokens,
+                                                         system=self.system_prompt, tools=tools, messages=messages)
+            except anthropic.APIError as exc:  # the API is down / refuses: a clear failure, not a crash
+                status = getattr(exc, "status_code", None)
+                out.error = (f"Anthropic API error{f' {status}' if status else ''}: {exc.message if hasattr(exc, 'message') else exc}"
+                             " — retry later, check ANTHROPIC_API_KEY, or use agent='offline'")
+                session.on_event("llm_error", {"error": out.error})
+                reply_parts = [out.error]
+                break
             usage.iterations += 1
             u = resp.usage
             usage.input_tokens += int(getattr(u, "input_tokens", 0) or 0)

@@ -168,7 +168,10 @@ async def test_claude_tool_loop_with_recovery(mcp_server):
     assert out.usage.output_tokens == sum(50 + n for n in range(1, 8))
     assert out.plan["plan_id"] and out.result["success"]
     # the history kept for a follow-up has no images left in it
-    assert "image" not in json.dumps(out.history).replace("image from an earlier", "")
+    blocks = [c for m in out.history if isinstance(m["content"], list) for b in m["content"]
+              for c in (b.get("content") if isinstance(b.get("content"), list) else [b])]
+    assert not [c for c in blocks if c.get("type") == "image"]
+    assert any("image from an earlier observation omitted" in c.get("text", "") for c in blocks)
 
 
 async def test_claude_iteration_bound(mcp_server):
@@ -181,11 +184,11 @@ async def test_claude_iteration_bound(mcp_server):
     assert not out.success and "3 model turns" in out.error
 
 
-async def test_claude_api_error_surfaces_as_exception(mcp_server):
+async def test_claude_api_error_is_a_clear_failure(mcp_server):
     def fail(request):
         return httpx2.Response(529, json={"type": "error", "error": {"type": "overloaded_error", "message": "busy"}})
 
-    import anthropic
-
-    with pytest.raises(anthropic.APIStatusError):
-        await _run(_claude(fail), mcp_server, "find the drawer")
+    out, events = await _run(_claude(fail), mcp_server, "find the drawer")
+    assert not out.success
+    assert "529" in out.error and "offline" in out.error
+    assert ("llm_error", {"error": out.error}) in events
