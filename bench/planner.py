@@ -149,17 +149,28 @@ def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | No
     fast, ddpm, astar_ms, samples = [], [], [], []
     n_ddpm = len(queries) if ddpm_limit is None else min(ddpm_limit, len(queries))
     for qi, q in enumerate(tqdm(queries, desc=f"bench {kind}", disable=not progress, mininterval=5)):
-        clear = clearance_px(q["occupancy"])
-        s, g = tuple(int(v) for v in np.rint(q["start"])), tuple(int(v) for v in np.rint(q["goal"]))
-        t0 = time.perf_counter()
-        ref = astar(~q["occupancy"], s, g, clearance=clear, clearance_weight=CLEARANCE_WEIGHT)
-        astar_ms.append((time.perf_counter() - t0) * 1e3)
+        if kind == "fpv":  # A* in the world, from the drone to the goal, on the metric grid
+            from planners.fpv import CLEARANCE_SCALE_M, GRID_RES_M, depth_check
+
+            grid = q["grid"]
+            s, g = tuple(grid.world_to_cell(q["position"][:2])), tuple(grid.world_to_cell(q["goal_xy"]))
+            t0 = time.perf_counter()
+            ref = astar(grid.free, s, g, clearance=grid.clearance_m / GRID_RES_M, clearance_weight=CLEARANCE_WEIGHT,
+                        clearance_scale=CLEARANCE_SCALE_M / GRID_RES_M)
+            astar_ms.append((time.perf_counter() - t0) * 1e3)
+            kw = dict(seed=seed + qi, candidates=candidates, depth=q["depth"],
+                      check=depth_check(q["depth"], q["camera"], q["position"]))
+            ref_len = q["astar_world_m"]
+        else:
+            clear = clearance_px(q["occupancy"])
+            s, g = tuple(int(v) for v in np.rint(q["start"])), tuple(int(v) for v in np.rint(q["goal"]))
+            t0 = time.perf_counter()
+            ref = astar(~q["occupancy"], s, g, clearance=clear, clearance_weight=CLEARANCE_WEIGHT)
+            astar_ms.append((time.perf_counter() - t0) * 1e3)
+            kw = dict(seed=seed + qi, candidates=candidates, occupancy=q["occupancy"])
+            ref_len = path_len(ref) if ref is not None else None
         if ref is None:
             continue
-        ref_len = path_len(ref)
-        kw = dict(seed=seed + qi, candidates=candidates, occupancy=q["occupancy"])
-        if "depth" in q:
-            kw["depth"] = q["depth"]
         methods = [("fast", steps, fast)] + ([("ddpm", planner.schedule.T, ddpm)] if qi < n_ddpm else [])
         for name, st, rows in methods:
             t0 = time.perf_counter()
@@ -173,7 +184,8 @@ def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | No
                 sel, raw = judge_px(res.path_px if res.success else None, q, ref_len, clear), judge_px(raw_path, q, ref_len, clear)
             rows.append({"id": q["id"], "sel": sel, "raw": raw, "ms": ms})
             if name == "fast" and len(samples) < 16:
-                samples.append({"q": q, "path": res.path_px, "astar": ref, "ok": sel["ok"], "mask": res.masks[0]})
+                samples.append({"q": q, "path": res.path_px, "astar": q.get("label_path") if kind == "fpv" else ref,
+                                "ok": sel["ok"], "mask": res.masks[0]})
     return {"fast": fast, "ddpm": ddpm, "astar_ms": astar_ms, "samples": samples}
 
 
@@ -193,8 +205,9 @@ def plot_samples(samples: list[dict], path: Path, title: str) -> None:
         ax.imshow(q["image"])
         occ = np.ma.masked_where(~q["occupancy"], q["occupancy"])
         ax.imshow(occ, cmap="Reds", alpha=0.25, vmin=0, vmax=1)
-        a = np.asarray(s["astar"])
-        ax.plot(a[:, 1], a[:, 0], "-", color="cyan", lw=1.2, label="A*")
+        if s["astar"] is not None:
+            a = np.asarray(s["astar"])
+            ax.plot(a[:, 1], a[:, 0], "-", color="cyan", lw=1.2, label="A* (label)")
         if len(s["path"]):
             ax.plot(s["path"][:, 1], s["path"][:, 0], "-", color="magenta", lw=1.5, label="diffusion")
         ax.plot(q["start"][1], q["start"][0], "o", color="lime", ms=5)
@@ -234,7 +247,7 @@ def run(args: argparse.Namespace) -> int:
     q0 = queries[0]
     planner.plan(q0["image"], q0["start"], q0["goal"], depth=q0.get("depth"))
     from sim.astar import astar
-    astar(~q0["occupancy"], tuple(int(v) for v in q0["start"]), tuple(int(v) for v in q0["goal"]))
+    astar(~q0["occupancy"], tuple(int(v) for v in np.rint(q0["start"])), tuple(int(v) for v in np.rint(q0["goal"])))
 
     r = run_queries(planner, queries, kind=args.planner, ddpm_limit=args.ddpm_limit, steps=args.steps,
                     candidates=args.candidates, seed=args.seed, progress=not args.no_progress)

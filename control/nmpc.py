@@ -30,8 +30,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from control.deadlock import StallMonitor, plan_detour
-from control.obstacles import PARKED_OBSTACLE, ObstacleCostConfig, casadi_obstacle_residuals, horizontal_clearance
-from control.quadrotor import NU, NX, QuadrotorParams, casadi_dynamics, quat_multiply_generic, yaw_of
+from control.obstacles import PARKED_OBSTACLE, ObstacleCostConfig, casadi_obstacle_residuals
+from control.quadrotor import NU, NX, QuadrotorParams, casadi_dynamics, dynamics, quat_multiply_generic, yaw_of
 from control.reference import ArcLengthPath, ProgressTracker, horizon_reference
 
 log = logging.getLogger(__name__)
@@ -72,6 +72,10 @@ class NMPCConfig(BaseModel):
     codegen: bool = Field(True, description="compile the QP-data function to C (cached); False = CasADi VM")
     hessian_reg: float = Field(1e-6, ge=0.0, description="Levenberg term added to the GN Hessian")
     ipopt_max_iter: int = 100
+    # offset-free tracking
+    disturbance_observer: bool = Field(True, description="estimate a world-frame acceleration bias a_ext")
+    dob_time_constant: float = Field(0.4, gt=0.0, description="low-pass time constant of the estimate [s]")
+    dob_max: float = Field(3.0, ge=0.0, description="|a_ext| bound per axis [m/s²]")
     # deadlock
     stall_window: float = Field(1.2, gt=0.0, description="progress window [s] for stall detection")
     stall_min_progress: float = Field(0.08, ge=0.0, description="progress [m] below which a window is a stall")
@@ -280,7 +284,6 @@ class NMPCController:
         else:
             self._build_ipopt()
         self._obstacles = np.zeros((0, 4))
-        self._obs_param = np.tile(np.asarray(PARKED_OBSTACLE, float), self.cfg.max_obstacles)
         self.a_ext = np.zeros(3)
         self._w_st = np.concatenate([self.cfg.q_p, self.cfg.q_v, self.cfg.q_q, self.cfg.q_w,
                                      np.full(4, self.cfg.r_u), np.full(self.cfg.max_obstacles, self.cfg.w_obs)])
@@ -300,6 +303,7 @@ class NMPCController:
         self._lam_g: np.ndarray | None = None
         self._last_t: float | None = None
         self._last_ok_t: float | None = None
+        self._prev_meas: tuple[float, np.ndarray, np.ndarray] | None = None  # (t, x, u applied)
 
     # ---- setup ---------------------------------------------------------------------------------------------------
     def _build_bounds(self) -> None:
@@ -314,7 +318,6 @@ class NMPCController:
         lb = np.concatenate([np.tile(np.concatenate([x_lo, u_lo]), self.N), x_lo])
         ub = np.concatenate([np.tile(np.concatenate([x_hi, u_hi]), self.N), x_hi])
         self._lbw, self._ubw = lb, ub
-        self._x_lo, self._x_hi = x_lo, x_hi
 
     def _build_rti(self) -> None:
         import casadi as ca
@@ -329,7 +332,7 @@ class NMPCController:
         opts = {
             "N": N, "nx": [NX] * (N + 1), "nu": [NU] * N + [0], "ng": [0] * (N + 1),
             "error_on_fail": False, "print_problem": False,
-            "hpipm": {"mode": "speed", "iter_max": 40, "res_g_max": 1e-5, "res_b_max": 1e-7,
+            "hpipm": {"mode": "speed_abs", "iter_max": 40, "res_g_max": 1e-5, "res_b_max": 1e-7,
                       "res_d_max": 1e-7, "res_m_max": 1e-7, "warm_start": 0},
         }
         self._qp = ca.conic("nmpc_qp", "hpipm", {"h": H_sp, "a": A_sp}, opts)
@@ -407,6 +410,7 @@ class NMPCController:
         return cmd
 
     def _fallback(self, x, why: str, t0: float) -> ControlCommand:
+        self._prev_meas = None  # the disturbance observer must not see an input it did not predict
         x = np.asarray(x, float).reshape(-1) if np.size(x) == NX else None
         u = None
         # the previous plan's next input, if that plan is finite and younger than one node
@@ -433,7 +437,8 @@ class NMPCController:
         n_o = self.cfg.max_obstacles
         slots = np.tile(np.asarray(PARKED_OBSTACLE, float), (n_o, 1))
         if len(self._obstacles):
-            clear = horizontal_clearance(np.array([p[0], p[1], -1e9]), self._obstacles)  # ignore height here
+            # nearest by horizontal surface distance; height is left to the vertical activation
+            clear = np.hypot(p[0] - self._obstacles[:, 0], p[1] - self._obstacles[:, 1]) - self._obstacles[:, 2]
             order = np.argsort(clear)[:n_o]
             slots[: len(order)] = self._obstacles[order]
         return slots.reshape(-1)  # (c_x, c_y, r, h) per slot, matching reshape(obs, 4, n_o) in CasADi
@@ -447,8 +452,12 @@ class NMPCController:
             # no path: hold the current position
             self._goal_path = ArcLengthPath(x[None, :3])
             self._activate_path(self._goal_path)
+        q_norm = float(np.linalg.norm(x[6:10]))
+        if not 0.5 < q_norm < 1.5:
+            self._last_t = t
+            return self._fallback(x, f"invalid state: quaternion norm {q_norm:.3g}, expected ≈ 1", t0)
         x = x.copy()
-        x[6:10] /= np.linalg.norm(x[6:10])
+        x[6:10] /= q_norm
         cfg, N = self.cfg, self.N
         p = x[:3]
 
@@ -475,6 +484,9 @@ class NMPCController:
                 t0 += time.perf_counter() - t_plan
                 self._cpu0 += self.last_replan_ms * 1e-3  # approximately: planning is single-threaded Python
 
+        if cfg.disturbance_observer:
+            self._update_disturbance(t, x)
+
         ref = horizon_reference(self._path, s_k, cfg.speed * cfg.dt, N, cfg.dt, self.params.hover_thrust,
                                 yaw_fallback=yaw_of(x[6:10]))
         Pref = np.concatenate([ref.p, ref.v, ref.q, ref.w, np.tile(ref.u, (N + 1, 1))], axis=1).T  # (17, N+1)
@@ -491,9 +503,31 @@ class NMPCController:
         self._w = w
         self._last_ok_t = t
         u = np.clip(w[NX:NZ], self.params.u_min, self.params.u_max)
+        self._prev_meas = (t, x, u)
         return ControlCommand(u=u, ok=True, status="ok", solve_ms=(time.perf_counter() - t0) * 1e3,
                               horizon_x=self._horizon_x(), progress_s=s_k, path_length=self._path.length,
                               stalled=stalled, distance_to_goal=dist_goal, escapes=self.escapes)
+
+    def _update_disturbance(self, t: float, x: np.ndarray) -> None:
+        """a_ext ← low-pass of (measured − predicted) acceleration over the last control period.
+
+        The prediction uses the model with the thrust we commanded, so a heavier vehicle, drag, steady wind
+        and thrust loss all show up as a slowly varying world-frame acceleration bias that the OCP then
+        compensates (offset-free tracking). Motor lag makes short transients of the innovation; the
+        low-pass time constant keeps those out of the estimate."""
+        prev = self._prev_meas
+        if prev is None:
+            return
+        t_prev, x_prev, u_prev = prev
+        h = t - t_prev
+        if not 0.0 < h <= 0.1:
+            self._prev_meas = None
+            return
+        a_meas = (x[3:6] - x_prev[3:6]) / h
+        a_model = dynamics(x_prev, u_prev, self.params)[3:6]
+        innovation = a_meas - a_model
+        k = min(1.0, h / self.cfg.dob_time_constant)
+        self.a_ext = np.clip(self.a_ext + k * (innovation - self.a_ext), -self.cfg.dob_max, self.cfg.dob_max)
 
     def _warm_start(self, t: float, x: np.ndarray, ref) -> np.ndarray:
         """Previous solution shifted by the elapsed time (linear interpolation between nodes); on the first
@@ -522,15 +556,14 @@ class NMPCController:
         return w
 
     def _solve_rti(self, w: np.ndarray, x: np.ndarray, Pref: np.ndarray, obs: np.ndarray):
-        lbx = self._lbw.copy()
-        ubx = self._ubw.copy()
-        lbx[:NX] = ubx[:NX] = x          # x_0 = x(t); node-0 state bounds would make the QP infeasible
+        # x_0 = x(t) is imposed by Δx_0 = 0 (w[:13] is the measured state); node-0 state bounds are not
+        # imposed — the vehicle is where it is.
         for _ in range(self.cfg.rti_iterations):
             H, g, A, b, _cost = self._qp_data(w, Pref, obs, self.a_ext, self._w_st, self._w_tm)
             # Node bounds relative to the linearisation point, loosened where w̄ already violates them
             # (a bound the warm start breaks must not make the QP infeasible).
-            dlb = np.minimum(lbx - w, 0.0)
-            dub = np.maximum(ubx - w, 0.0)
+            dlb = np.minimum(self._lbw - w, 0.0)
+            dub = np.maximum(self._ubw - w, 0.0)
             dlb[:NX] = dub[:NX] = 0.0
             sol = self._qp(h=H, g=g, a=A, lba=b, uba=b, lbx=dlb, ubx=dub)
             stats = self._qp.stats()

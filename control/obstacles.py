@@ -85,13 +85,3 @@ def casadi_obstacle_residuals(p, obstacles, cfg: ObstacleCostConfig = ObstacleCo
 
     n_o = obstacles.shape[1]
     return ca.vertcat(*[obstacle_residual_generic(p, obstacles[:, j], cfg, _ca_ops()) for j in range(n_o)])
-
-
-# ---- geometry used for clearance checks and re-routing (physical, not smoothed) ---------------------------------
-
-def horizontal_clearance(p: np.ndarray, cylinders: np.ndarray) -> np.ndarray:
-    """Signed horizontal distance [m] from point p (3,) to each cylinder's surface (n_o,); +inf where the
-    point is above the cylinder top (no lateral contact possible)."""
-    cyl = np.asarray(cylinders, float).reshape(-1, 4)
-    d = np.hypot(p[0] - cyl[:, 0], p[1] - cyl[:, 1]) - cyl[:, 2]
-    return np.where(p[2] <= cyl[:, 3], d, np.inf)

@@ -131,13 +131,14 @@ def horizon_reference(path: ArcLengthPath, s_k: float, ds: float, n: int, dt: fl
         tangent (vertical segment, single point), usually the vehicle's current yaw.
     """
     s = np.minimum(s_k + ds * np.arange(n + 1), path.length)
-    p = path.position(s)
+    # one interpolation for the nodes and the ±window points of the tangent (this runs at 100 Hz)
+    w = path.tangent_window
+    pts = path.position(np.concatenate([s, s + w, s - w]))
+    p, ahead, behind = pts[: n + 1], pts[n + 1: 2 * n + 2], pts[2 * n + 2:]
     v = np.zeros_like(p)
     v[:-1] = (p[1:] - p[:-1]) / dt
     v[-1] = v[-2] if s[-1] < path.length else 0.0
-    if path.length > 0:
-        psi = path.yaw(s, fallback=yaw_fallback)
-    else:
-        psi = np.full(n + 1, yaw_fallback)
+    d = ahead - behind
+    psi = np.where(np.hypot(d[:, 0], d[:, 1]) > 1e-6, np.arctan2(d[:, 1], d[:, 0]), yaw_fallback)
     return HorizonReference(p=p, v=v, q=quat_from_yaw(psi), w=np.zeros((n + 1, 3)),
                             u=np.full(4, hover_thrust), s=s)

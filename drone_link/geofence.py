@@ -34,8 +34,9 @@ class Geofence:
         return np.array([self.xmax, self.ymax, self.zmax])
 
     def contains(self, p: np.ndarray, tol: float = 0.0) -> bool:
-        p = np.asarray(p, float)
-        return bool(np.all(p >= self.lo - tol) and np.all(p <= self.hi + tol))
+        x, y, z = float(p[0]), float(p[1]), float(p[2])  # plain floats: this runs every control step
+        return (self.xmin - tol <= x <= self.xmax + tol and self.ymin - tol <= y <= self.ymax + tol
+                and self.zmin - tol <= z <= self.zmax + tol)
 
     def first_violation(self, points: np.ndarray) -> str | None:
         """None if every point (n, 3) is inside, else a sentence naming the first point outside."""

@@ -225,6 +225,7 @@ class DroneClient:
         self._state_cbs: list[Callable[[DroneState], None]] = []
         self._event_cbs: list[Callable[[LinkEvent], None]] = []
         self._recording: tuple[list[DroneState], list[LinkEvent]] | None = None
+        self._flight_cb: Callable[[DroneState], None] | None = None
         self._path: tuple[int, ArcLengthPath] | None = None
         self._follow = False
         self._busy = 0
@@ -293,7 +294,10 @@ class DroneClient:
             self._cond.notify_all()
         if st.lockstep and self._busy > 0 and not self.observer:
             self._publish_ref()
-        for cb in list(self._state_cbs):
+        cbs = list(self._state_cbs)
+        if self._flight_cb is not None:
+            cbs.append(self._flight_cb)
+        for cb in cbs:
             try:
                 cb(st)
             except Exception:  # noqa: BLE001 - a subscriber's bug must not stop the link
@@ -511,7 +515,8 @@ class DroneClient:
             monitor: ``monitor(state) -> None | 'reached' | 'stalled' | 'failed:<why>'``; when given it alone
                 decides reached/stalled; otherwise reached = within ``goal_tolerance`` of the last waypoint and
                 slower than 0.3 m/s, stalled = < 5 cm progress in ``stall_timeout_s``.
-            on_state: called with each state during the flight.
+            on_state: called with every state of the flight (on the zenoh thread; keep it short). ``monitor`` is
+                called from this thread on the latest state whenever one arrived (it may skip states).
             auto_resume: after a failsafe hold (not an operator's), send ``resume`` once the link and the state
                 are fresh again — the ground "asking to resume" of the watchdog chain.
         Returns:
@@ -527,6 +532,7 @@ class DroneClient:
         def finish(status: str, reason: str) -> FlightResult:
             with self._cond:
                 self._recording = None
+                self._flight_cb = None
             if status in ("reached", "stalled", "timeout", "failed"):
                 self.clear_path()
             escapes = max((s.escapes for s in states if s.leg_id == leg), default=0)
@@ -541,6 +547,7 @@ class DroneClient:
             return finish("failed", str(e))
         with self._cond:
             self._recording = (states, events)
+            self._flight_cb = on_state
         self._busy += 1
         try:
             if not self.wait_connected(min(10.0, timeout_s + 10.0)):
@@ -577,13 +584,6 @@ class DroneClient:
                     seen_seq = st.seq
                     self._cond.release()
                     try:
-                        if not new:
-                            pass
-                        elif on_state is not None:
-                            try:
-                                on_state(st)
-                            except Exception:  # noqa: BLE001
-                                log.exception("on_state failed")
                         verdict = None
                         if monitor is not None and new:
                             try:
@@ -681,8 +681,9 @@ class DroneClient:
 class SimDroneHandle:
     """A simulated drone and a connected :class:`DroneClient`. ``stop()`` ends both."""
 
-    def __init__(self, client: DroneClient, *, node=None, process=None, endpoint: str = "") -> None:
+    def __init__(self, client: DroneClient, *, node=None, process=None, endpoint: str = "", session=None) -> None:
         self.client = client
+        self.session = session
         self.node = node
         self.process = process
         self.endpoint = endpoint
@@ -704,6 +705,11 @@ class SimDroneHandle:
         finally:
             if self.node is not None:
                 self.node.stop()
+            if self.session is not None:
+                try:
+                    self.session.close()
+                except Exception:  # noqa: BLE001
+                    pass
             if self.process is not None:
                 import signal
 
@@ -737,11 +743,16 @@ def start_sim_drone(scene, start_xyz, *, drone_id: str = "sim0", clock: str = "s
     endpoint = loopback_endpoint()
     if in_process:
         from drone_link.onboard import build_sim_node
+        from drone_link.session import open_session
 
+        # One zenoh session for both sides: samples are delivered inside the process, in the publisher's
+        # thread, with no socket and no thread hand-over per step (what makes the sim clock fast). It still
+        # listens on loopback, so other processes (dashboard, observers) can join the link.
+        session = open_session(listen=[endpoint])
         node = build_sim_node(scene, start_xyz, drone_id=drone_id, clock=clock, seed=seed, plant_config=plant_config,
-                              mocap=mocap, listen=[endpoint], mocap_dropouts=mocap_dropouts).start()
-        client = DroneClient(drone_id, connect=[endpoint], faults=faults)
-        handle = SimDroneHandle(client, node=node, endpoint=endpoint)
+                              mocap=mocap, session=session, mocap_dropouts=mocap_dropouts).start()
+        client = DroneClient(drone_id, session=session, faults=faults)
+        handle = SimDroneHandle(client, node=node, endpoint=endpoint, session=session)
     else:
         proc = spawn_onboard(scene, start_xyz, drone_id=drone_id, clock=clock, seed=seed, listen=endpoint,
                              mocap_dropouts=mocap_dropouts)

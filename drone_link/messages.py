@@ -34,8 +34,9 @@ import enum
 import math
 import os
 import struct
+import threading
 import zlib
-from collections import Counter
+from collections import Counter, OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -240,11 +241,13 @@ class Encoder:
     def __init__(self, epoch: int | None = None) -> None:
         self.epoch = new_epoch() if epoch is None else epoch
         self._seq: dict[MsgType, int] = {}
+        self._lock = threading.Lock()  # several threads publish (control loop, zenoh callbacks)
 
     def encode(self, body: Body, stamp: float) -> bytes:
         mtype, raw = encode_body(body)
-        seq = self._seq.get(mtype, 0) + 1
-        self._seq[mtype] = seq
+        with self._lock:
+            seq = self._seq.get(mtype, 0) + 1
+            self._seq[mtype] = seq
         return _pack(mtype, self.epoch, seq, stamp, raw)
 
     def last_seq(self, mtype: MsgType) -> int:
@@ -394,27 +397,31 @@ class RejectCounter:
 
 
 class StreamGuard:
-    """Stale and out-of-order checks for one stream (one key, one sender at a time).
+    """Stale and out-of-order checks for one stream (one key; one or a few senders).
 
-    Sender and receiver clocks need not agree: the guard keeps ``offset`` = the smallest (receive time − stamp)
-    seen in the sender's epoch, i.e. clock offset + the fastest delivery, and calls a message stale when it
-    arrived more than ``max_age`` seconds later than that. A new epoch (the sender restarted) resets the
-    sequence and the offset.
+    Sender and receiver clocks need not agree: per sender epoch the guard keeps ``offset`` = the smallest
+    (receive time − stamp) seen, i.e. clock offset + the fastest delivery, and calls a message stale when it
+    arrived more than ``max_age`` seconds later than that. Sequence numbers are tracked per epoch (the last
+    ``max_senders`` epochs), so a replay of an older session's messages is caught as well, and a restarted
+    sender (new epoch) starts fresh.
     """
 
-    def __init__(self, max_age: float) -> None:
+    def __init__(self, max_age: float, max_senders: int = 8) -> None:
         self.max_age = max_age
-        self.epoch: int | None = None
-        self.last_seq = 0
-        self.offset = math.inf
+        self.max_senders = max_senders
+        self._epochs: OrderedDict[int, list[float]] = OrderedDict()  # epoch -> [last_seq, offset]
 
     def check(self, header: Header, now: float) -> None:
         delay = now - header.stamp
-        if header.epoch != self.epoch:
-            self.epoch, self.last_seq, self.offset = header.epoch, 0, delay
-        if header.seq <= self.last_seq:
-            raise MessageError(Reject.OUT_OF_ORDER, f"seq {header.seq} after {self.last_seq}")
-        self.offset = min(self.offset, delay)
-        if delay - self.offset > self.max_age:
-            raise MessageError(Reject.STALE, f"arrived {delay - self.offset:.3f} s late (max {self.max_age:.3f} s)")
-        self.last_seq = header.seq
+        rec = self._epochs.get(header.epoch)
+        if rec is None:
+            rec = self._epochs[header.epoch] = [0, delay]
+            while len(self._epochs) > self.max_senders:
+                self._epochs.popitem(last=False)
+        self._epochs.move_to_end(header.epoch)
+        if header.seq <= rec[0]:
+            raise MessageError(Reject.OUT_OF_ORDER, f"seq {header.seq} after {int(rec[0])}")
+        rec[1] = min(rec[1], delay)
+        if delay - rec[1] > self.max_age:
+            raise MessageError(Reject.STALE, f"arrived {delay - rec[1]:.3f} s late (max {self.max_age:.3f} s)")
+        rec[0] = header.seq

@@ -123,7 +123,7 @@ class OnboardNode:
         self.enc = Encoder()
         self.counters = {"ref": RejectCounter(), "cmd": RejectCounter(), "path": RejectCounter()}
         self._ref_guard = StreamGuard(max_age=self.cfg.watchdog.coast_after)
-        self._cmd_guard = StreamGuard(max_age=1.0)
+        self._query_guards = {MsgType.CMD: StreamGuard(max_age=1.0), MsgType.PATH: StreamGuard(max_age=1.0)}
         # newest accepted reference: (RefMsg, header, arrival time on the node clock)
         self._ref = None
         self._ref_lock = threading.Lock()
@@ -168,8 +168,12 @@ class OnboardNode:
         if sample.kind == zenoh.SampleKind.PUT:
             self._ground_tokens += 1
             self._ground_seen = True
+            text = "ground liveliness token seen"
         else:
             self._ground_tokens = max(0, self._ground_tokens - 1)
+            text = "ground liveliness lost"
+        m = self.watchdog.mode
+        self._publish_event(EventCode.INFO, m, m, text)
         self._tick.set()  # a sim-clock node must not wait for a ground that just left
 
     @property
@@ -202,8 +206,9 @@ class OnboardNode:
             payload = query.payload.to_bytes() if query.payload is not None else b""
             if len(payload) > MAX_MESSAGE_BYTES:
                 raise MessageError(Reject.OVERSIZED, f"{len(payload)} bytes")
-            msg = decode(payload, MsgType.PATH if name == "path" else MsgType.CMD)
-            self._cmd_guard.check(msg.header, self.clock.now())
+            mtype = MsgType.PATH if name == "path" else MsgType.CMD
+            msg = decode(payload, mtype)
+            self._query_guards[mtype].check(msg.header, self.clock.now())
         except MessageError as e:
             ctr.reject(e)
             self._reply(query, False, f"rejected: {e}")

@@ -2,11 +2,11 @@
 
 - peer mode, explicit endpoints (``--listen`` / ``--connect``), multicast scouting OFF by default so tests,
   benchmarks and other engineers' processes on the same machine never discover each other;
-- link lease ``LEASE_MS`` (≈ 1 s) with 4 keep-alives per lease: a silent peer (frozen, cable cut) is declared
-  gone after about one lease, which drops its liveliness token on the other side;
+- link lease ``LEASE_MS`` (0.9 s ≈ 1 s) with 4 keep-alives per lease: a silent peer (frozen, cable cut) is
+  declared gone after one lease, which drops its liveliness token on the other side;
 - QoS per stream: references are REAL_TIME priority, express (no batching) and DROP on congestion; state and
-  events are INTERACTIVE_HIGH / DATA_HIGH, express, DROP (a newer one follows); commands block (they must
-  arrive).
+  are INTERACTIVE_HIGH, express, DROP (a newer one follows); events are DATA_HIGH, express, BLOCK (each one
+  matters); commands and paths are queries, answered by the node.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import socket
 
 import zenoh
 
-LEASE_MS = 1000
+LEASE_MS = 900  # ≈ 1 s; a little under so that a silent peer is noticed within 1 s
 KEEP_ALIVE = 4
 
 

@@ -149,16 +149,16 @@ class SimVehicleAdapter:
         """Ground truth, for logs and benchmarks only (the node never flies on it)."""
         return self.plant.state
 
-    def _imu(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        dq = np.concatenate([[1.0], 0.5 * self.ATT_STD * self._rng.standard_normal(3)])
+    def _imu(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n = self._rng.standard_normal(9)  # one draw per step: attitude, gyro, accelerometer noise
+        dq = np.array([1.0, *(0.5 * self.ATT_STD * n[:3])])
         q = np.array(quat_multiply_generic(list(x[6:10]), list(dq)))
         q /= np.linalg.norm(q)
-        w = x[10:13] + self.GYRO_STD * self._rng.standard_normal(3)
-        return q, w
+        return q, x[10:13] + self.GYRO_STD * n[3:6], self._acc + self.ACC_STD * n[6:9]
 
     def read(self, t: float) -> VehicleReading:
         x = self.plant.state
-        q_imu, w_imu = self._imu(x)
+        q_imu, w_imu, acc = self._imu(x)
         if self.mocap is None:
             self.estimator.update(x.copy(), t, w_imu)
         else:
@@ -171,7 +171,7 @@ class SimVehicleAdapter:
             state[10:13] = w_imu
         on_ground = bool(x[2] <= 0.02 and abs(x[5]) < 0.05)  # contact switch / landing detector of the FC
         return VehicleReading(t=t, state=state, state_stamp=est.stamp, imu_q=q_imu, imu_w=w_imu,
-                              imu_acc=self._acc + self.ACC_STD * self._rng.standard_normal(3), on_ground=on_ground)
+                              imu_acc=acc, on_ground=on_ground)
 
     def write(self, u: np.ndarray, t: float, dt: float) -> None:
         v0 = self.plant.state[3:6]

@@ -10,6 +10,7 @@ the mapping from image paths to world waypoints through their camera.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -121,12 +122,15 @@ class DiffusionPlanner:
 
     # ---- the plan ---------------------------------------------------------------------------------------
     def plan(self, image, start, goal, *, seed: int = 0, steps: int | None = None, candidates: int | None = None,
-             occupancy: np.ndarray | None = None, depth: np.ndarray | None = None) -> PlanResult:
+             occupancy: np.ndarray | None = None, depth: np.ndarray | None = None,
+             check: Callable[[np.ndarray], str] | None = None) -> PlanResult:
         """Plan from ``start`` to ``goal`` (pixels (row, col)) in ``image``.
 
         steps: None -> the fast sampler (``cfg.sampling.fast_steps`` DDIM steps); T (100) -> full DDPM.
         candidates: K (default ``cfg.sampling.candidates``). occupancy: (H, W) bool of inflated obstacles the
-        system knows (tracked obstacles / map); candidates crossing it are rejected.
+        system knows (tracked obstacles / map); candidates crossing it are rejected. check: an extra test,
+        path_px -> '' if acceptable else the reason to reject it (the FPV planner checks the floor path against
+        its depth-sensed obstacles).
         """
         t_all = time.perf_counter()
         sc = self.cfg.sampling
@@ -146,7 +150,7 @@ class DiffusionPlanner:
             t0 = time.perf_counter()
             feats = self.model.encode(self.normalizer(x[None]))
             t1 = time.perf_counter()
-            known = endpoint_masks_torch(torch.tensor([s]), torch.tensor([g]), self.image_hw,
+            known = endpoint_masks_torch(torch.from_numpy(s[None]), torch.from_numpy(g[None]), self.image_hw,
                                          self.cfg.endpoint_radius_px)
             x0 = sample(self.model, self.schedule, feats, known, candidates=k,
                         steps=None if n_steps >= self.schedule.T else n_steps, generator=gen)
@@ -156,7 +160,8 @@ class DiffusionPlanner:
         if occ is not None:
             clear_map = ndimage.distance_transform_edt(~occ) if occ.any() else np.full(occ.shape, 1e9)
         cands = [self._check_candidate(i, decode_mask(prob[i], s, g, threshold=sc.mask_threshold,
-                                                      max_gap_px=sc.max_gap_px), s, g, clear_map) for i in range(k)]
+                                                      max_gap_px=sc.max_gap_px), s, g, clear_map, check)
+                 for i in range(k)]
         t3 = time.perf_counter()
         ok = [c for c in cands if c.ok]
         best = min(ok, key=lambda c: c.length_px) if ok else None
@@ -166,7 +171,7 @@ class DiffusionPlanner:
                           chosen=best.index if best else -1, candidates=cands, timing=timing,
                           sampler="ddpm-100" if n_steps >= self.schedule.T else f"ddim-{n_steps}", masks=prob)
 
-    def _check_candidate(self, i: int, dec: DecodeResult, s, g, clear_map) -> Candidate:
+    def _check_candidate(self, i: int, dec: DecodeResult, s, g, clear_map, check) -> Candidate:
         if not dec.ok:
             return Candidate(i, False, f"decode: {dec.reason}", None, float("inf"), None)
         path = dec.path_px
@@ -179,4 +184,8 @@ class DiffusionPlanner:
         straight = float(np.hypot(*(g - s)))
         if length > self.cfg.sampling.max_length_factor * straight + 10:
             return Candidate(i, False, f"absurdly long ({length:.0f} px for {straight:.0f} px)", path, length, clear)
+        if check is not None:
+            why = check(path)
+            if why:
+                return Candidate(i, False, why, path, length, clear)
         return Candidate(i, True, "", path, length, clear)

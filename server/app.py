@@ -68,7 +68,8 @@ def create_app(settings: Settings | None = None, *, tools: Sequence[Any] | None 
                                  allow_downloads=settings.allow_downloads)
 
     runtime = ToolRuntime(list(tools if tools is not None else _default_tools()), context,
-                          workers=settings.workers, drone_id=settings.drone_id)
+                          workers=settings.workers, drone_id=settings.drone_id,
+                          allow_real_vehicle=settings.fly_real_vehicle)
     mcp_server = build_mcp_server(runtime, max_image_bytes=settings.max_image_bytes)
     # Builds the session manager; we mount its endpoint ourselves so the bearer guard wraps it.
     mcp_server.streamable_http_app(streamable_http_path="/mcp", max_request_body_size=settings.max_body_bytes,

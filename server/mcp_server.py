@@ -26,7 +26,7 @@ from mcp_types import CallToolResult, ImageContent, TextContent, ToolAnnotations
 from pydantic import BaseModel, ValidationError
 
 from server.images import view_pngs_b64
-from server.tool_runtime import ToolRuntime, ToolSpecLike
+from server.tool_runtime import ToolCancelled, ToolRuntime, ToolSpecLike
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +47,8 @@ def tool_error_text(exc: BaseException) -> str | None:
 
     if isinstance(exc, DomainError):
         return f"[{exc.code}] {exc}"
+    if isinstance(exc, ToolCancelled):
+        return f"[cancelled] {exc}"
     if isinstance(exc, ValidationError):
         return _format_validation(exc)
     return None
@@ -110,7 +112,7 @@ def build_mcp_server(runtime: ToolRuntime, *, instructions: str | None = None,
 
         instructions = load_prompt("tool_guidance")
     server = MCPServer(SERVER_NAME, title="AgenticDiffusion drone tools", instructions=instructions,
-                       version=_version())
+                       version=_version(), log_level="WARNING")
     for spec in runtime.tools.values():
         server.add_tool(
             _make_tool_function(spec, runtime, max_image_bytes),

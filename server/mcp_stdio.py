@@ -33,7 +33,8 @@ def run(args: argparse.Namespace) -> int:
                      seed=args.seed if args.seed is not None else settings.seed)
     ctx = build_context(spec, detector_backend=settings.detector_backend,
                         detector_model_dir=settings.detector_model_dir, allow_downloads=settings.allow_downloads)
-    runtime = ToolRuntime(TOOLS, ctx, workers=args.workers or settings.workers, drone_id=settings.drone_id)
+    runtime = ToolRuntime(TOOLS, ctx, workers=args.workers or settings.workers, drone_id=settings.drone_id,
+                          allow_real_vehicle=settings.fly_real_vehicle)
     server = build_mcp_server(runtime, max_image_bytes=settings.max_image_bytes)
     try:
         anyio.run(server.run_stdio_async)

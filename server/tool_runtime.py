@@ -7,6 +7,9 @@ hands them to a pool of worker threads. Threads, not processes: the detector and
 kernels. One world per server (one simulated arena, one drone link), so scaling across machines is zenoh's job
 (planner workers as queryables, DESIGN.md), not uvicorn's process workers.
 
+Safety: a context whose ``real_vehicle`` attribute is true (a real drone adapter sets it) only runs
+destructive tools when the server was started with ``AD_FLY_REAL_VEHICLE=true``; the simulator is always allowed.
+
 Concurrency rules:
 - destructive tools (those that move the drone) take the drone's execution lock without waiting: a second
   mission on the same drone is refused with ``tools.errors.Busy`` rather than queued behind a flight;
@@ -88,7 +91,7 @@ class ToolRuntime:
     """
 
     def __init__(self, tools: Sequence[ToolSpecLike], context: Any, *, workers: int = 2,
-                 drone_id: str = "drone0") -> None:
+                 drone_id: str = "drone0", allow_real_vehicle: bool = False) -> None:
         names = [t.name for t in tools]
         if len(set(names)) != len(names):
             raise ValueError(f"duplicate tool names: {names}")
@@ -96,6 +99,7 @@ class ToolRuntime:
         self.context = context
         self.drone_id = drone_id
         self.workers = workers
+        self.allow_real_vehicle = allow_real_vehicle
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix=f"tools-{drone_id}")
         self._execution_lock = threading.Lock()  # held while a destructive tool moves the drone
         self._active: set[CallHandle] = set()
@@ -166,6 +170,11 @@ class ToolRuntime:
                 asyncio.run_coroutine_threadsafe(progress(float(done), total, message), loop)
 
         def work() -> BaseModel:
+            if spec.destructive and getattr(self.context, "real_vehicle", False) and not self.allow_real_vehicle:
+                from tools.errors import InvalidRequest
+
+                raise InvalidRequest("this drone is a real vehicle and flying real vehicles is disabled",
+                                     hint="an operator must set AD_FLY_REAL_VEHICLE=true on the server")
             if spec.destructive:
                 if not self._execution_lock.acquire(blocking=False):
                     from tools.errors import Busy

@@ -188,12 +188,86 @@ def _nearest(O, D, P: Primitives, t_floor):
 
 
 def occluded(O: np.ndarray, D: np.ndarray, P: Primitives, t_max: float = np.inf) -> np.ndarray:
-    """(N,) whether rays O + t D (t in (0, t_max)) hit any primitive (used for shadows)."""
-    hit = np.zeros(len(D), bool)
-    for idx, fn in ((P.box_idx, _box_t), (P.cyl_idx, _cyl_t)):
-        if len(idx):
-            hit |= (fn(O, D, P, idx) < t_max).any(axis=1)
+    """(N,) whether rays O + t D (t in (0, t_max)) hit any primitive (used for shadows).
+
+    D: (N, 3) directions, or one (3,) direction shared by all rays (a directional light); then each primitive
+    is only tested against the origins inside the xy box it can shadow (much faster).
+    """
+    O = np.asarray(O, float)
+    D = np.asarray(D, float)
+    hit = np.zeros(len(O), bool)
+    if D.ndim == 2:
+        for idx, fn in ((P.box_idx, _box_t), (P.cyl_idx, _cyl_t)):
+            if len(idx):
+                hit |= (fn(O, D, P, idx) < t_max).any(axis=1)
+        return hit
+    if D[2] <= 1e-6:  # light at or below the horizon: test everything
+        return occluded(O, np.broadcast_to(D, O.shape), P, t_max)
+    corners = _corners(P)
+    Dm = D[None]
+    for p in np.concatenate([P.box_idx, P.cyl_idx]):
+        c = corners[p]
+        sweep = c[:, :2] - (c[:, 2:3] / D[2]) * D[None, :2]  # where the corners' shadows reach z = 0
+        xy = np.concatenate([c[:, :2], sweep])
+        lo, hi = xy.min(0) - 1e-3, xy.max(0) + 1e-3
+        m = (O[:, 0] >= lo[0]) & (O[:, 0] <= hi[0]) & (O[:, 1] >= lo[1]) & (O[:, 1] <= hi[1]) & \
+            (O[:, 2] <= P.z1[p] + 1e-3) & ~hit
+        if not m.any():
+            continue
+        fn = _cyl_t if P.is_cyl[p] else _box_t
+        idx = np.flatnonzero(m)
+        hit[idx] = fn(O[idx], np.broadcast_to(Dm, (len(idx), 3)), P, np.array([p]))[:, 0] < t_max
     return hit
+
+
+def _corners(P: Primitives) -> np.ndarray:
+    """(P, 8, 3) corners of every primitive's bounding box (cylinders: the square around the circle)."""
+    sx = np.array([-1, 1, 1, -1, -1, 1, 1, -1], float)
+    sy = np.array([-1, -1, 1, 1, -1, -1, 1, 1], float)
+    top = np.array([0, 0, 0, 0, 1, 1, 1, 1], bool)
+    lx, ly = P.half[:, :1] * sx, P.half[:, 1:] * sy
+    x = P.cx[:, None] + P.cos[:, None] * lx - P.sin[:, None] * ly
+    y = P.cy[:, None] + P.sin[:, None] * lx + P.cos[:, None] * ly
+    z = np.where(top[None], P.z1[:, None], P.z0[:, None])
+    return np.stack([x, y, z], -1)
+
+
+def cast_camera(camera: PinholeCamera, P: Primitives, *, floor: bool = True) -> Hits:
+    """``cast`` for every pixel centre of a camera, testing each primitive only against the pixels inside its
+    projected bounding box (a primitive partly behind the camera is tested everywhere). Row-major results."""
+    D = camera_rays(camera)
+    O = np.asarray(camera.t_wc, float)
+    N, H, W = len(D), camera.height, camera.width
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(D[:, 2] < -1e-12, -O[2] / D[:, 2], np.inf) if floor else np.full(N, np.inf)
+    t = np.where(t > _EPS, t, np.inf)
+    prim = np.where(np.isfinite(t), -1, -2)
+    if P.n:
+        corners = _corners(P)
+        px, depth = camera.project(corners.reshape(-1, 3))
+        px, depth = px.reshape(P.n, 8, 2), depth.reshape(P.n, 8)
+        flat = np.arange(N).reshape(H, W)
+        O1 = O[None]
+        for p in range(P.n):
+            if (depth[p] <= 1e-6).any():
+                r0, r1, c0, c1 = 0, H, 0, W
+            else:
+                r0 = max(int(np.floor(px[p, :, 0].min())) - 1, 0)
+                r1 = min(int(np.ceil(px[p, :, 0].max())) + 2, H)
+                c0 = max(int(np.floor(px[p, :, 1].min())) - 1, 0)
+                c1 = min(int(np.ceil(px[p, :, 1].max())) + 2, W)
+                if r1 <= r0 or c1 <= c0:
+                    continue
+            idx = flat[r0:r1, c0:c1].ravel()
+            fn = _cyl_t if P.is_cyl[p] else _box_t
+            tt = fn(O1, D[idx], P, np.array([p]))[:, 0].astype(np.float64)
+            better = tt < t[idx]
+            t[idx[better]] = tt[better]
+            prim[idx[better]] = p
+    out = Hits(t=np.full(N, np.inf), prim=np.full(N, -2), face=np.full(N, FACE_NONE, np.int8),
+               point=np.zeros((N, 3)), normal=np.zeros((N, 3)), local=np.zeros((N, 3)))
+    _details(O[None], D, P, t, prim, out, slice(0, N))
+    return out
 
 
 # ---- pass 2: details for the winners (float64) ---------------------------------------------------------------
@@ -220,6 +294,14 @@ def _cast_block(O, D, P, floor, out: Hits, sl):
         t_floor = np.where(D[:, 2] < -1e-12, -Ofull[:, 2] / D[:, 2], np.inf) if floor else np.full(n, np.inf)
     t_floor = np.where(t_floor > _EPS, t_floor, np.inf)
     t, prim = _nearest(O, D, P, t_floor)
+    _details(O, D, P, t, prim, out, sl)
+
+
+def _details(O, D, P, t, prim, out: Hits, sl):
+    """Pass 2: hit point, face, normal and local coordinates of the winning primitive of each ray."""
+    n = len(D)
+    Ofull = np.broadcast_to(O, (n, 3))
+    t = t.copy()
     face = np.full(n, FACE_NONE, np.int8)
     normal = np.zeros((n, 3))
     local = np.zeros((n, 3))

@@ -28,7 +28,7 @@ from scipy import ndimage
 
 from sim.camera import PinholeCamera
 from sim.raycast import (FACE_NX, FACE_PX, FACE_PY, FACE_NY, FACE_TOP, FLOOR_ID, NONE_ID, WALL_ID, Hits,
-                         camera_rays, cast, occluded, primitives, scaled_camera)
+                         cast_camera, occluded, primitives, scaled_camera)
 from sim.scene import Scene, SceneObject
 
 FPV_MAX_DEPTH_M = 10.0  # D435i-like usable range; farther hits read 0 (no depth)
@@ -179,17 +179,19 @@ def _floor_material(name: str, base: np.ndarray, u: np.ndarray, v: np.ndarray) -
     return rgb * np.asarray(g, float)[:, None]
 
 
-def _albedo(tex: str, base: np.ndarray, obj: SceneObject, face: np.ndarray, L: np.ndarray, key: int) -> np.ndarray:
-    """(K, 3) albedo in 0..255 for hits on one object. L: local coords (along length, along width, height)."""
+def _albedo(tex: str, base: np.ndarray, sz: np.ndarray, is_cyl: np.ndarray, key: np.ndarray, cxy: np.ndarray,
+            face: np.ndarray, L: np.ndarray) -> np.ndarray:
+    """(K, 3) albedo in 0..255 for K hits on primitives sharing one texture. Per hit: base colour (K, 3), the
+    primitive's size (K, 3), cylinder flag (K,), a per-primitive key (K,) that decorrelates noise, the
+    primitive's centre (K, 2); face codes (K,) and local coords L (K, 3): (along length, along width, height)."""
     n = len(face)
     lx, ly, lz = L[:, 0], L[:, 1], L[:, 2]
-    h = obj.size[2]
-    rgb = np.broadcast_to(base, (n, 3)).astype(float).copy()
+    h = sz[:, 2]
+    rgb = np.array(base, float)
     side = face != FACE_TOP
     # surface (u, v) for 2-D patterns: along the face horizontally, and height
     u = np.where((face == FACE_PX) | (face == FACE_NX), ly, lx)
-    if obj.shape.value == "cylinder":
-        u = np.arctan2(ly, lx) * obj.size[0] / 2
+    u = np.where(is_cyl, np.arctan2(ly, lx) * sz[:, 0] / 2, u)
     uo, vo = u + 3.1 * key, lz + 1.7 * key  # per-object offset so noise differs between objects
     top_u, top_v = lx + 3.1 * key, ly + 1.7 * key
 
@@ -197,7 +199,7 @@ def _albedo(tex: str, base: np.ndarray, obj: SceneObject, face: np.ndarray, L: n
         g = 1 + 0.07 * np.sin(2 * np.pi * (np.where(side, vo, top_v) * 30 + 2.0 * _noise(uo * 0.2, vo, 0.02)))
         return rgb * (g * (1 + 0.03 * _noise(uo, vo, 0.01)))[:, None]
     if tex.startswith("floor:"):  # a room's floor patch: the material in world-aligned coordinates
-        return _floor_material(tex[6:], base, lx + obj.x, ly + obj.y)
+        return _floor_material(tex[6:], base, lx + cxy[:, 0], ly + cxy[:, 1])
     if tex in ("tiles", "carpet", "concrete", "mat"):
         return _floor_material(tex, base, np.where(side, uo, top_u), np.where(side, vo, top_v))
     if tex == "wall":
@@ -217,7 +219,7 @@ def _albedo(tex: str, base: np.ndarray, obj: SceneObject, face: np.ndarray, L: n
         grill = (face == FACE_TOP) & (_frac(lx / 0.03) < 0.4)
         return rgb * np.where(fins | grill, 0.72, 1.0)[:, None]
     if tex == "checker":  # rug: border + checker
-        hx, hy = obj.size[0] / 2, obj.size[1] / 2
+        hx, hy = sz[:, 0] / 2, sz[:, 1] / 2
         border = (np.abs(lx) > hx - 0.1) | (np.abs(ly) > hy - 0.1)
         chk = ((np.floor(lx / 0.2) + np.floor(ly / 0.2)) % 2) == 0
         g = np.where(border, 0.55, np.where(chk, 1.0, 1.25)) * (1 + 0.06 * _noise(top_u, top_v, 0.004))
@@ -227,15 +229,15 @@ def _albedo(tex: str, base: np.ndarray, obj: SceneObject, face: np.ndarray, L: n
         text = band & (_frac(u / 0.02) < 0.5) & (_frac(lz / 0.025) < 0.45) & (lz > 0.42 * h) & (lz < 0.52 * h)
         rgb[band] = (235, 235, 230)
         rgb[text] = (40, 40, 40)
-        cap = ((face == FACE_TOP) & (np.hypot(lx, ly) < 0.55 * obj.size[0] / 2)) | (side & (lz > 0.93 * h))
+        cap = ((face == FACE_TOP) & (np.hypot(lx, ly) < 0.55 * sz[:, 0] / 2)) | (side & (lz > 0.93 * h))
         rgb[cap] = (25, 25, 25)
         hl = side & ~band & ~cap  # a specular-looking highlight stripe gives the cylinder some gloss
-        return np.where(hl[:, None], rgb * (1 + 0.12 * np.exp(-((u / (obj.size[0] / 2) - 0.3) ** 2) * 8))[:, None], rgb)
+        return np.where(hl[:, None], rgb * (1 + 0.12 * np.exp(-((u / (sz[:, 0] / 2) - 0.3) ** 2) * 8))[:, None], rgb)
     if tex == "drawers":  # front (local +y) has drawer fronts with handles; elsewhere plain wood
         front = face == FACE_PY
-        n_dr = max(2, int(round(h / 0.26)))
+        n_dr = np.maximum(2, np.round(h / 0.26))
         dh = h / n_dr
-        seam = front & ((_frac(lz / dh) < 0.05) | (np.abs(lx) > obj.size[0] / 2 - 0.02))
+        seam = front & ((_frac(lz / dh) < 0.05) | (np.abs(lx) > sz[:, 0] / 2 - 0.02))
         k = np.floor(lz / dh)
         handle = front & (np.abs(lx) < 0.08) & (np.abs(lz - (k + 0.55) * dh) < 0.018)
         g = 1 + 0.05 * np.sin(2 * np.pi * (lx * 25 + 1.5 * _noise(uo * 0.2, vo, 0.02)))
@@ -257,7 +259,7 @@ def _albedo(tex: str, base: np.ndarray, obj: SceneObject, face: np.ndarray, L: n
         out[gap] = rgb[gap] * 0.45
         return out
     if tex == "helipad":  # landing pad: dark square, white ring, white 'H'
-        s = min(obj.size[0], obj.size[1]) / 2
+        s = np.minimum(sz[:, 0], sz[:, 1]) / 2
         rr = np.hypot(lx, ly) / s
         ring = (rr > 0.78) & (rr < 0.9)
         H = ((np.abs(np.abs(lx) - 0.26 * s) < 0.07 * s) & (np.abs(ly) < 0.42 * s)) | \
@@ -270,19 +272,19 @@ def _albedo(tex: str, base: np.ndarray, obj: SceneObject, face: np.ndarray, L: n
         a, b = (u, lz - h / 2)
         a = np.where(face == FACE_TOP, lx, a)
         b = np.where(face == FACE_TOP, ly, b)
-        w = 0.25 * min(obj.size[1], h)
+        w = 0.25 * np.minimum(sz[:, 1], h)
         cross = ((np.abs(a) < w / 3) & (np.abs(b) < w)) | ((np.abs(a) < w) & (np.abs(b) < w / 3))
         rgb[cross] = (245, 245, 245)
         return rgb
     if tex == "person":  # legs, shirt (base colour), skin, hair on top
         legs = side & (lz < 0.47 * h)
         skin = side & (lz > 0.84 * h)
-        hair = (face == FACE_TOP) & (np.hypot(lx, ly) < 0.5 * obj.size[0] / 2) | (side & (lz > 0.95 * h))
+        hair = (face == FACE_TOP) & (np.hypot(lx, ly) < 0.5 * sz[:, 0] / 2) | (side & (lz > 0.95 * h))
         shoulders = (face == FACE_TOP) & ~hair
         rgb[legs] = (45, 55, 90)
         rgb[skin] = (222, 182, 155)
         rgb[hair] = (55, 38, 28)
-        rgb[shoulders] = base
+        rgb[shoulders] = base[shoulders]
         return rgb * (1 + 0.04 * _noise(uo, vo, 0.01))[:, None]
     if tex == "leaves":  # potted plant: terracotta pot, clumpy foliage
         pot = side & (lz < 0.3 * h)
@@ -292,10 +294,10 @@ def _albedo(tex: str, base: np.ndarray, obj: SceneObject, face: np.ndarray, L: n
         return out
     if tex == "fabric":
         g = 1 + 0.08 * _noise(np.where(side, uo, top_u), np.where(side, vo, top_v), 0.003)
-        seam = (face == FACE_TOP) & (np.abs(ly) > obj.size[1] / 2 - 0.04)
+        seam = (face == FACE_TOP) & (np.abs(ly) > sz[:, 1] / 2 - 0.04)
         return rgb * np.where(seam, 0.8 * g, g)[:, None]
     if tex == "drone":  # quadrotor seen from above: dark X frame, light propeller discs
-        s = obj.size[0] / 2
+        s = sz[:, 0] / 2
         arm = (np.abs(np.abs(lx) - np.abs(ly)) < 0.12 * s)
         prop = np.hypot(np.abs(lx) - 0.62 * s, np.abs(ly) - 0.62 * s) < 0.36 * s
         rgb[:] = (35, 35, 38)
@@ -335,13 +337,18 @@ def _shade(scene: Scene, prims, hits: Hits, params: RenderParams, *, shadows: bo
     hit = hits.prim >= 0
     if hit.any():
         pidx = hits.prim[hit]
+        tex_of = np.array(["wall" if prims.public_id[p] == WALL_ID else o.texture for p, o in enumerate(prims.objects)])
+        base = np.clip(np.array([o.color for o in prims.objects], float) * gains, 0, 255)
+        size = np.array([o.size for o in prims.objects], float)
+        centre = np.stack([prims.cx, prims.cy], 1)
+        face, local = hits.face[hit], hits.local[hit]
         sub = np.zeros((len(pidx), 3))
-        for p in np.unique(pidx):
-            m = pidx == p
-            o = prims.objects[p]
-            tex = "wall" if prims.public_id[p] == WALL_ID else o.texture
-            base = np.clip(np.asarray(o.color, float) * gains[p], 0, 255)
-            sub[m] = _albedo(tex, base, o, hits.face[hit][m], hits.local[hit][m], p)
+        ptex = tex_of[pidx]
+        for tex in np.unique(ptex):  # one vectorised texture evaluation per texture, not per object
+            m = ptex == tex
+            q = pidx[m]
+            sub[m] = _albedo(str(tex), base[q], size[q], prims.is_cyl[q], q.astype(float), centre[q], face[m],
+                             local[m])
         albedo[hit] = sub
     albedo = np.clip(albedo, 0, 255) / 255.0
 
@@ -352,8 +359,7 @@ def _shade(scene: Scene, prims, hits: Hits, params: RenderParams, *, shadows: bo
         cand = (hits.prim != -2) & (lam > 0)
         if cand.any():
             O = hits.point[cand] + hits.normal[cand] * 2e-3
-            D = np.broadcast_to(ldir, (int(cand.sum()), 3))
-            sh = occluded(O, D, _shadow_casters(prims))
+            sh = occluded(O, ldir, _shadow_casters(prims))
             lit[cand] = np.where(sh, 0.0, 1.0)
     # shadows are soft-ish indoors: a shadowed surface keeps (1 - strength) of the direct light
     direct = lam * (1 - params.shadow_strength * (1 - lit))
@@ -387,7 +393,7 @@ def _finish(img: np.ndarray, params: RenderParams, k: int, rng: np.random.Genera
 def _render(scene, camera, params, extra, k, shadows):
     cam = scaled_camera(camera, k)
     prims = primitives(scene, extra)
-    hits = cast(cam.t_wc, camera_rays(cam), prims)
+    hits = cast_camera(cam, prims)
     lin = _shade(scene, prims, hits, params, shadows=shadows).reshape(cam.height, cam.width, 3)
     return lin, hits, prims
 
@@ -411,7 +417,7 @@ def render_fpv(scene: Scene, camera: PinholeCamera, *, randomization: Randomizat
     lin, hits, _ = _render(scene, camera, params, extra_objects, supersample, shadows)
     rgb = _finish(lin, params, supersample, np.random.default_rng([params.seed, 2]))
     if supersample > 1:
-        hits = cast(camera.t_wc, camera_rays(camera), primitives(scene, extra_objects))
+        hits = cast_camera(camera, primitives(scene, extra_objects))
     depth = np.where(np.isfinite(hits.t) & (hits.t <= max_depth_m), hits.t, 0.0).reshape(camera.height, camera.width)
     if params.depth_noise > 0 or params.depth_dropout > 0:
         rng = np.random.default_rng([params.seed, 3])
@@ -423,7 +429,7 @@ def render_fpv(scene: Scene, camera: PinholeCamera, *, randomization: Randomizat
 def render_ids(scene: Scene, camera: PinholeCamera, *, extra_objects: tuple[SceneObject, ...] = ()) -> np.ndarray:
     """(H, W) int32 id of the surface seen through each pixel centre (see module docstring for the codes)."""
     prims = primitives(scene, extra_objects)
-    hits = cast(camera.t_wc, camera_rays(camera), prims)
+    hits = cast_camera(camera, prims)
     ids = np.full(len(hits.t), NONE_ID, np.int32)
     ids[hits.prim == -1] = FLOOR_ID
     hit = hits.prim >= 0

@@ -32,6 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fpv-size", type=str, default="384x255", help="FPV WIDTHxHEIGHT (system uses 128x85)")
     parser.add_argument("--randomize", action="store_true", help="apply domain randomisation (lighting, noise)")
     parser.add_argument("--supersample", type=int, default=2, help="rays per pixel per axis (anti-aliasing)")
+    parser.add_argument("--readme-images", type=Path, default=None, metavar="DIR",
+                        help="instead: write DIR/top_view.png and DIR/fpv_view.png of the README's arena scene")
 
 
 def default_drone_pose(scene: Scene) -> np.ndarray:
@@ -61,7 +63,30 @@ def _parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
+README_SCENE = dict(seed=4, n_distractors=2)  # scenario-1 objects: blue/black box on top, extinguisher in FPV
+
+
+def write_readme_images(folder: Path) -> list[Path]:
+    """The README's pictures: the paper's scenario-1 objects in the arena, both cameras, drone at the start."""
+    from sim.generators import generate_arena
+
+    folder.mkdir(parents=True, exist_ok=True)
+    scene = generate_arena(README_SCENE["seed"], n_distractors=README_SCENE["n_distractors"])
+    world = SimWorld(scene, top_size_px=384, fpv_size=(480, 320))
+    pose = default_drone_pose(scene)
+    top = render_top(scene, world.top_camera, extra_objects=(drone_marker(pose[:3], pose[3]),), supersample=2)
+    rgb, _ = render_fpv(scene, world.fpv_camera_at(pose[:3], pose[3]), supersample=2)
+    paths = [folder / "top_view.png", folder / "fpv_view.png"]
+    for path, img in zip(paths, (top, rgb)):
+        cv2.imwrite(str(path), np.ascontiguousarray(img[..., ::-1]))
+    return paths
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.readme_images is not None:
+        for path in write_readme_images(args.readme_images):
+            print(f"wrote {path}")
+        return 0
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     scene = generate(args.kind, args.seed)

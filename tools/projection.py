@@ -6,11 +6,11 @@ top face, so the plane is set at half the category's typical height when the cat
 about object kinds, from the catalogue, not about this scene); at the floor otherwise.
 
 FPV (the paper's depth-assisted projection): pixels inside the box that are not floor (their back-projected
-height is above ``floor_z``) and lie on the nearest depth layer are back-projected to world points with the
+height is above ``floor_z``) and lie on the box's dominant depth layer are back-projected to world points with the
 RGB-D depth and the camera pose (from the drone pose). Their horizontal extent across the line of sight is
 fully visible; along it only the near surface is, so the centre along the line of sight is the near surface
 plus half the visible width (exact for cylinders and square boxes), or the middle of the visible extent when
-the top face shows more.
+the top face shows more. A flat target (landing pad) is the middle of its floor points.
 """
 
 from __future__ import annotations
@@ -53,31 +53,38 @@ class FpvPoints:
     points: np.ndarray        # (N, 3) world points on the target's visible surface
     depth_m: float            # median depth of the target layer [m]
     valid: bool
+    flat: bool = False        # no part of the target stands above the floor (e.g. a landing pad)
 
 
-def target_points_fpv(camera, depth: np.ndarray, box, *, floor_z: float = 0.04, layer_m: float = 0.35,
+def target_points_fpv(camera, depth: np.ndarray, box, *, floor_z: float = 0.04, gap_m: float = 0.12,
                       min_points: int = 4) -> FpvPoints:
-    """Points of the target inside ``box`` (row_min, col_min, row_max, col_max) from the depth image (H, W) [m]."""
+    """Points of the target inside ``box`` (row_min, col_min, row_max, col_max) from the depth image (H, W) [m].
+
+    Non-floor pixels are split into depth layers (gaps > ``gap_m``); the layer with the most pixels is the
+    target (the box is the target's visible extent, so an occluder in front covers only part of it, and the
+    background behind shows only around its edges). A flat target (a landing pad) has no non-floor pixels:
+    then all its box's floor points are used (``flat``)."""
     H, W = depth.shape
     r0, c0 = max(0, int(math.floor(box[0]))), max(0, int(math.floor(box[1])))
     r1, c1 = min(H, int(math.ceil(box[2]))), min(W, int(math.ceil(box[3])))
     if r1 <= r0 or c1 <= c0:
         return FpvPoints(np.zeros((0, 3)), float("nan"), False)
     rr, cc = np.mgrid[r0:r1, c0:c1]
-    d = depth[r0:r1, c0:c1].ravel()
+    d = depth[r0:r1, c0:c1].ravel().astype(float)
     px = np.stack([rr.ravel(), cc.ravel()], 1).astype(float)
     ok = np.isfinite(d) & (d > 0.05)
     if ok.sum() < min_points:
         return FpvPoints(np.zeros((0, 3)), float("nan"), False)
-    pts = camera.backproject(px[ok], d[ok])
+    pts, d = camera.backproject(px[ok], d[ok]), d[ok]
     above = pts[:, 2] > floor_z
-    if above.sum() < min_points:  # a flat thing (landing pad): its points are the floor points in the box
-        above = np.ones(len(pts), bool)
-    pts, d = pts[above], d[ok][above]
-    near = np.quantile(d, 0.1)
-    layer = d <= near + layer_m                      # the nearest depth layer = the target (background is behind)
-    pts, d = pts[layer], d[layer]
-    return FpvPoints(pts, float(np.median(d)), len(pts) >= min_points)
+    if above.sum() < max(min_points, 0.1 * len(pts)):  # a flat thing: its points are the floor points in the box
+        return FpvPoints(pts, float(np.median(d)), True, flat=True)
+    pts, d = pts[above], d[above]
+    order = np.argsort(d)
+    splits = np.flatnonzero(np.diff(d[order]) > gap_m) + 1
+    layers = np.split(order, splits)
+    best = max(layers, key=len)
+    return FpvPoints(pts[best], float(np.median(d[best])), len(best) >= min_points)
 
 
 def project_fpv(camera, depth: np.ndarray, box, **kw) -> np.ndarray:
@@ -96,7 +103,7 @@ def project_fpv(camera, depth: np.ndarray, box, **kw) -> np.ndarray:
     lo_u, hi_u = np.quantile(pu, 0.02), np.quantile(pu, 0.98)
     lo_v, hi_v = np.quantile(pv, 0.02), np.quantile(pv, 0.98)
     cv = 0.5 * (lo_v + hi_v)
-    cu = max(0.5 * (lo_u + hi_u), lo_u + 0.5 * (hi_v - lo_v))
+    cu = 0.5 * (lo_u + hi_u) if tp.flat else max(0.5 * (lo_u + hi_u), lo_u + 0.5 * (hi_v - lo_v))
     xy = cam_xy + cu * u + cv * v
     return np.array([xy[0], xy[1], 0.0])
 

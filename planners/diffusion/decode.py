@@ -98,4 +98,6 @@ def decode_mask(prob: np.ndarray, start_rc, goal_rc, *, threshold: float = 0.5, 
     gap = int((~marked.ravel()[chain[1:-1]]).sum())
     if gap > max_gap_px:
         return DecodeResult(None, False, gap, f"path crosses {gap} unmarked pixels (> {max_gap_px})")
-    return DecodeResult(rc.astype(float), True, gap)
+    path = rc.astype(float)
+    path[0], path[-1] = np.asarray(start_rc, float), np.asarray(goal_rc, float)  # exact (sub-pixel) endpoints
+    return DecodeResult(path, True, gap)

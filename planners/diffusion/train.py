@@ -123,6 +123,10 @@ def load_model(path: str | Path) -> tuple[ConditionalUNet, PlannerConfig, ImageN
     return model, cfg, ImageNormalizer.from_state_dict(ckpt["normalizer"]), ckpt.get("info", {})
 
 
+def _without_epochs(d: dict) -> dict:
+    return {**d, "train": {k: v for k, v in d["train"].items() if k != "epochs"}}
+
+
 # ---- the loop --------------------------------------------------------------------------------------------
 @torch.no_grad()
 def _ema_update(ema: ConditionalUNet, model: ConditionalUNet, decay: float) -> None:
@@ -175,7 +179,7 @@ def train(cfg: PlannerConfig, train_data, val_data, out_dir: str | Path, *, resu
     last = out_dir / "last.pt"
     if resume and last.exists():
         ck = torch.load(last, map_location="cpu", weights_only=False)
-        if ck["config"] != cfg.to_dict():
+        if _without_epochs(ck["config"]) != _without_epochs(cfg.to_dict()):  # more epochs = extending, fine
             raise ValueError(f"{last} was trained with a different config; use a new --out or --no-resume")
         st = ck["train_state"]
         model.load_state_dict(st["model"])

@@ -20,6 +20,14 @@ from server.agents.parsing import InstructionError, ParsedInstruction, parse_ins
 OTHER_VIEW = {"top": "fpv", "fpv": "top"}
 
 
+class ToolFailure(RuntimeError):
+    """A tool failed for a reason other than 'not found' (missing weights, lost link)."""
+
+
+def _is_not_found(text: str) -> bool:
+    return "[target_not_found]" in text or "[unknown_target]" in text
+
+
 class OfflineAgent:
     name = "offline"
 
@@ -51,7 +59,10 @@ class OfflineAgent:
             return self._finish(out, history, reply=f"could not observe: {obs.text}", error=obs.text)
         out.observation = obs.structured
 
-        legs, missing = await self._ground_targets(parsed, session, out)
+        try:
+            legs, missing = await self._ground_targets(parsed, session, out)
+        except ToolFailure as exc:
+            return self._finish(out, history, reply=f"grounding failed: {exc}", error=str(exc))
         if not legs:
             what = ", ".join(missing) or ", ".join(parsed.targets)
             reply = (f"I could not find {what} in either view. Try another name for it (e.g. a synonym), "
@@ -116,6 +127,8 @@ class OfflineAgent:
                 if not g.is_error and g.structured and g.structured.get("candidates"):
                     grounded = (view, g.structured)
                     break
+                if g.is_error and not _is_not_found(g.text):
+                    raise ToolFailure(g.text)  # the detector itself failed: no use trying other targets
             if grounded is None:
                 missing.append(target)
                 continue
@@ -127,6 +140,8 @@ class OfflineAgent:
     @staticmethod
     def _ranked_leg(target: str, view: str, ranked: ToolCallResult,
                     out: AgentOutcome) -> tuple[list[dict[str, Any]], list[str]]:
+        if ranked.is_error and not _is_not_found(ranked.text):
+            raise ToolFailure(ranked.text)
         if ranked.is_error or not ranked.structured or not ranked.structured.get("best_grounding_id"):
             return [], [target]
         out.groundings.append(dict(ranked.structured, _view=view))

@@ -10,6 +10,7 @@ from fastapi.responses import Response
 
 from server.deps import AuthDep, RuntimeDep, SettingsDep
 from server.images import ImageTooLarge, ImageUnavailable, view_png
+from tools.errors import ToolError
 
 router = APIRouter(prefix="/observations", tags=["observations"], dependencies=[AuthDep])
 
@@ -31,6 +32,8 @@ async def observation_png(view: Literal["fpv", "top"], runtime: RuntimeDep, sett
         png = await asyncio.to_thread(grab)
     except ImageUnavailable as exc:
         raise HTTPException(status.HTTP_404_NOT_FOUND, str(exc)) from None
+    except ToolError as exc:  # e.g. the cameras are not reachable
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, str(exc)) from None
     except ImageTooLarge as exc:
         raise HTTPException(status.HTTP_507_INSUFFICIENT_STORAGE, str(exc)) from None
     return Response(png, media_type="image/png", headers={"Cache-Control": "no-store"})

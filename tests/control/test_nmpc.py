@@ -116,3 +116,25 @@ def test_bad_arguments_raise_typed_errors():
     ctrl = NMPCController(PARAMS, CFG)
     with pytest.raises(ValueError, match="cylinders"):
         ctrl.set_obstacles([(0, 0, -1, 1)])
+
+
+def test_controller_contract():
+    """The API other packages code against: signature and the fields of ControlCommand."""
+    import dataclasses
+    import inspect
+
+    from control.nmpc import ControlCommand
+
+    sig = inspect.signature(NMPCController.step)
+    assert list(sig.parameters) == ["self", "t", "x"]
+    fields = {f.name for f in dataclasses.fields(ControlCommand)}
+    assert {"u", "ok", "status", "solve_ms", "horizon_x", "progress_s", "path_length", "stalled"} <= fields
+    ctrl = NMPCController(PARAMS, CFG)
+    ctrl.set_obstacles([(1.0, 1.0, 0.2, 1.5)])
+    ctrl.set_path(np.array([[0.0, 0.0, 1.0], [0.5, 0.0, 1.0]]))
+    cmd = ctrl.step(0.0, hover_state((0.0, 0.0, 1.0)))
+    assert cmd.ok and cmd.status == "ok"
+    assert cmd.u.shape == (4,) and cmd.horizon_x.shape == (CFG.horizon + 1, 13)
+    assert cmd.path_length == pytest.approx(0.5) and 0.0 <= cmd.progress_s <= cmd.path_length
+    assert isinstance(cmd.solve_ms, float) and cmd.solve_ms > 0
+    assert cmd.stalled is False

@@ -174,7 +174,7 @@ def execute_mission(ctx: FakeContext, inp: S.ExecuteMissionInput, progress=None)
                                            cause="aborted"))
                 return S.MissionResult(plan_id=inp.plan_id, success=False, legs=results,
                                        duration_s=time.monotonic() - t0, collided=False, message="aborted")
-            time.sleep(ctx.leg_time_s / steps)
+            ctx.abort_event.wait(ctx.leg_time_s / steps)  # sleeps, but wakes at once on abort
             if progress is not None:
                 progress((len(results) + (k + 1) / steps) / len(plan.legs), f"leg {leg.index + 1}: {leg.target}")
         ctx.position = [leg.goal_world[0], leg.goal_world[1], 1.0]

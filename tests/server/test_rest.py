@@ -257,3 +257,27 @@ def test_restart_keeps_missions_and_marks_in_flight_interrupted(tmp_path):
     assert store.journal_mode == "wal"
     assert store.count_missions() == 4
     store.close()
+
+
+def test_claude_mission_over_rest_records_token_use(tmp_path):
+    import httpx2
+    from anthropic import AsyncAnthropic
+
+    from tests.server.test_agents import ScriptedModel
+
+    model = ScriptedModel()
+    anthropic_client = AsyncAnthropic(api_key="sk-test", base_url="http://anthropic.test", max_retries=0,
+                                      http_client=httpx2.AsyncClient(transport=httpx2.MockTransport(model)))
+    app = create_app(make_settings(tmp_path), tools=FAKE_TOOLS, context=FakeContext(),
+                     anthropic_client=anthropic_client)
+    with RunningServer(app, free_port()) as srv, httpx.Client(base_url=srv.url, headers=AUTH, timeout=30) as c:
+        r = c.post("/missions", json={"instruction": "find the drawer and the blue box", "agent": "claude"})
+        assert r.status_code == 202, r.text
+        m = _wait(c, r.json()["id"])
+    assert m["status"] == "succeeded" and m["agent"] == "claude"
+    assert m["usage"]["iterations"] == 7 and m["usage"]["input_tokens"] == sum(1000 + n for n in range(1, 8))
+    assert m["reply"] == "Done: reached the drawer, then the blue box."
+    errors = [e for e in m["events"] if e["kind"] == "tool_result" and e["data"]["is_error"]]
+    assert len(errors) == 1 and errors[0]["data"]["name"] == "ground"  # the invalid call, recovered from
+    assert model.requests[0]["model"] == "claude-sonnet-4-6"
+    assert "never an" in model.requests[0]["system"]  # prompts/system.md, loaded at run time

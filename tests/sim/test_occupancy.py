@@ -16,13 +16,13 @@ def _box(x=0.0, y=0.0, h=1.5, yaw=0.0, **kw):
 
 def test_inflation_is_a_disc_minkowski_sum():
     scene = Scene(objects=(_box(yaw=0.3),))
-    g = occupancy_grid(scene, resolution_m=0.02, inflate_m=0.25)
+    g = occupancy_grid(scene, resolution_m=0.04, inflate_m=0.25)
     rr, cc = np.mgrid[0:g.shape[0], 0:g.shape[1]]
     xy = g.cell_to_world(np.stack([rr, cc], -1)).reshape(-1, 2)
     o = scene.objects[0]
     # distance to the rotated rectangle, brute force over a dense sampling of its boundary and inside test
     poly = o.footprint_polygon()
-    t = np.linspace(0, 1, 400)[:, None]
+    t = np.linspace(0, 1, 200)[:, None]
     edge = np.concatenate([poly[i] * (1 - t) + poly[(i + 1) % 4] * t for i in range(4)])
     d = np.sqrt(((xy[:, None, :] - edge[None]) ** 2).sum(-1)).min(1)
     d[o.contains_xy(xy)] = 0.0

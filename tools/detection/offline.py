@@ -40,6 +40,7 @@ class OfflineDetector:
         self.std = torch.as_tensor(np.asarray(std, np.float32)).view(1, 3, 1, 1)
         self.info = info or {}
         self._lock = threading.Lock()
+        self._last: tuple | None = None  # (key, peaks, ltrb): one forward per image even for many phrases
 
     # ---- loading ------------------------------------------------------------------------------------------
     @classmethod
@@ -78,13 +79,19 @@ class OfflineDetector:
         """(K, h, w) peak probabilities and (4, h, w) ltrb [px] for an (H, W, 3) uint8 image."""
         if image.ndim != 3 or image.shape[2] != 3:
             raise ValueError(f"expected an (H, W, 3) RGB image, got shape {image.shape}")
+        key = (image.shape, hash(np.ascontiguousarray(image).tobytes()))
+        last = self._last
+        if last is not None and last[0] == key:
+            return last[1], last[2]
         x = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None].float() / 255.0
         x = (x - self.mean) / self.std
         with self._lock, torch.inference_mode():
             heat, ltrb = self.model(x)
             heat = torch.sigmoid(heat)
             peaks = heat * (F.max_pool2d(heat, 3, 1, 1) == heat)
-        return peaks[0].numpy(), ltrb[0].numpy()
+        out = peaks[0].numpy(), ltrb[0].numpy()
+        self._last = (key, *out)
+        return out
 
     def detect_categories(self, image: np.ndarray, categories: list[str], *, threshold: float = 0.3,
                           max_per_category: int = 10) -> dict[str, list[tuple[tuple[float, float, float, float], float]]]:

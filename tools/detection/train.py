@@ -121,6 +121,7 @@ def main(argv=None) -> int:
     ap.add_argument("--ckpt-every", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--export-only", action="store_true", help="write weights from the checkpoint, no training")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
@@ -151,7 +152,7 @@ def main(argv=None) -> int:
         print(f"resumed at step {step0}")
     t0 = time.time()
     model.train()
-    bar = tqdm(range(step0, args.steps), desc="train detector", initial=step0, total=args.steps, mininterval=10.0)
+    bar = tqdm(range(step0, step0 if args.export_only else args.steps), desc="train detector", initial=step0, total=args.steps, mininterval=10.0)
     for step in bar:
         loss_sum = 0.0
         for vd in (top, fpv):
@@ -175,7 +176,7 @@ def main(argv=None) -> int:
     ckpt = {"state_dict": model.state_dict(), "categories": cats, "width": list(width),
             "mean": mean.numpy(), "std": std.numpy(), "vocabulary": vocab,
             "name_embeddings": embed(names).astype(np.float16).astype(np.float32),
-            "info": {"steps": args.steps, "batch_per_view": args.batch, "train_images": {
+            "info": {"steps": len(history), "batch_per_view": args.batch, "train_images": {
                 "top": len(top.images), "fpv": len(fpv.images)}, "final_loss": float(np.mean(history[-50:])),
                 "train_seconds_this_run": time.time() - t0}}
     torch.save(ckpt, args.out)

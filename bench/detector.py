@@ -1,0 +1,189 @@
+"""``agentic-diffusion bench detector``: the offline detector's grounding accuracy and latency.
+
+Held-out renders (scene seeds from 100000, never used in training) of both views. A query is (image, category
+present in it with at least one instance >= 50 % visible and >= 20 px); it succeeds when the detector's best box
+for the phrase has IoU >= 0.5 with an instance of that category ("right object") and score >= 0.3. Run with the
+category's name and, separately, with held-out paraphrases (not in the detector's vocabulary unless marked).
+Side by side, the text side: the sentence-embedding matcher vs exact vocabulary lookup (the baseline).
+Latency: wall time of ``detect(image, [phrase])`` per image on one CPU thread (network + decoding; the phrase
+embedding is cached after its first use and timed separately).
+
+    agentic-diffusion bench detector [--scenes 150] [--json bench/results/detector.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+# Paraphrases a person might type, per paper object. None of these is a vocabulary name unless marked (*).
+PARAPHRASES: dict[str, list[str]] = {
+    "blue_box": ["blue storage box", "the blue carton", "azure box"],
+    "black_box": ["black storage box", "dark crate", "the black carton"],
+    "fire_extinguisher": ["extinguisher*", "fire-extinguisher*", "fire extinguisher bottle", "red fire extinguisher"],
+    "drawer": ["set of drawers", "drawer cabinet", "the dresser*"],
+    "briefcase": ["suitcase*", "business case", "work briefcase"],
+    "vacuum_cleaner": ["hoover*", "vacuum machine", "floor vacuum"],
+    "heater": ["portable heater", "room heater", "radiator heater"],
+    "water_can": ["watering can*", "plastic water can", "garden watering can"],
+    "landing_site": ["landing pad*", "drone landing platform", "landing platform"],
+    "person": ["human*", "standing person", "pedestrian"],
+    "medical_bag": ["first aid kit*", "emergency medical bag", "first-aid box"],
+}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenes", type=int, default=150, help="held-out scenes (1 top + 2 FPV images each)")
+    p.add_argument("--seed0", type=int, default=100000, help="first held-out scene seed")
+    p.add_argument("--weights", default=None, help="detector weights (default: the bundled file)")
+    p.add_argument("--data", default=None, help="a cached .npz from tools.detection.dataset.build (optional)")
+    p.add_argument("--threshold", type=float, default=0.3)
+    p.add_argument("--json", default=str(RESULTS / "detector.json"))
+    p.add_argument("--png", default=str(RESULTS / "detector.png"))
+
+
+def _queries(d: dict, view: str, cats: list[str], min_px: int = 20, min_vis: float = 0.5):
+    """[(image index, category, [gt boxes of that category in the image])] for eligible instances."""
+    out = {}
+    for i, box, c, px, vis in zip(d[f"{view}_img"], d[f"{view}_box"], d[f"{view}_cat"], d[f"{view}_px"],
+                                  d[f"{view}_vis"]):
+        key = (int(i), cats[int(c)])
+        out.setdefault(key, {"boxes": [], "eligible": False})
+        out[key]["boxes"].append(tuple(map(float, box)))
+        if px >= min_px and (vis < 0 or vis >= min_vis):
+            out[key]["eligible"] = True
+    return [(i, c, v["boxes"]) for (i, c), v in sorted(out.items()) if v["eligible"]]
+
+
+def evaluate(det, d: dict, threshold: float, phrase_fn, view: str, only: set[str] | None = None):
+    from tools.detection.base import box_iou
+
+    cats = [str(c) for c in d["categories"]]
+    images = d["top_images"] if view == "top" else d["fpv_images"]
+    per_cat: dict[str, list[int]] = {}
+    lat = []
+    for i, cat, boxes in _queries(d, view, cats):
+        if only is not None and cat not in only:
+            continue
+        for phrase in phrase_fn(cat):
+            det.understand(phrase)  # warm the phrase cache: latency below is per image, not per new phrase
+            t0 = time.perf_counter()
+            dets = det.detect(images[i], [phrase], threshold=threshold)
+            det._last = None  # time the network every query (no per-image cache)
+            lat.append(time.perf_counter() - t0)
+            ok = bool(dets) and max(box_iou(dets[0].box, b) for b in boxes) >= 0.5
+            per_cat.setdefault(cat, []).append(int(ok))
+    n = sum(len(v) for v in per_cat.values())
+    acc = sum(sum(v) for v in per_cat.values()) / max(n, 1)
+    return {"accuracy": round(acc, 4), "queries": n,
+            "per_category": {c: round(float(np.mean(v)), 3) for c, v in sorted(per_cat.items())},
+            "latency_ms_mean": round(1e3 * float(np.mean(lat)), 2) if lat else None,
+            "latency_ms_p95": round(1e3 * float(np.percentile(lat, 95)), 2) if lat else None}
+
+
+def text_side(det) -> dict:
+    """Paraphrase -> category accuracy: the embedding matcher vs exact vocabulary lookup (baseline)."""
+    from tools.detection.text import normalize_phrase
+
+    vocab_names = {n: c for c, names in det.matcher.vocabulary.items() for n in names}
+    rows, emb_ok, exact_ok = [], 0, 0
+    t_new = []
+    for cat, phrases in PARAPHRASES.items():
+        for p in phrases:
+            in_vocab = p.endswith("*")
+            p = p.rstrip("*")
+            t0 = time.perf_counter()
+            got = det.understand(p).category
+            t_new.append(time.perf_counter() - t0)
+            exact = vocab_names.get(normalize_phrase(p))
+            emb_ok += got == cat
+            exact_ok += exact == cat
+            rows.append({"phrase": p, "category": cat, "in_vocabulary": in_vocab, "embedding": got, "exact": exact})
+    unknown = ["spaceship", "the moon", "a banana"]
+    rejected = sum(det.understand(u).category is None for u in unknown)
+    n = len(rows)
+    return {"n": n, "embedding_accuracy": round(emb_ok / n, 4), "exact_lookup_accuracy": round(exact_ok / n, 4),
+            "unknown_rejected": f"{rejected}/{len(unknown)}", "rows": rows,
+            "phrase_embed_ms_median": round(1e3 * float(np.median(t_new)), 2)}
+
+
+def _plot(det, d, path: str, threshold: float) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    fig, axes = plt.subplots(2, 3, figsize=(12, 7))
+    cats = [str(c) for c in d["categories"]]
+    for ax, (view, k) in zip(axes.ravel(), [("top", 0), ("top", 1), ("top", 2), ("fpv", 0), ("fpv", 1), ("fpv", 2)]):
+        img = d["top_images"][k] if view == "top" else d["fpv_images"][k]
+        ax.imshow(img)
+        present = sorted({cats[int(c)] for i, c in zip(d[f"{view}_img"], d[f"{view}_cat"]) if i == k})
+        for cat in present:
+            for det_ in det.detect(img, [det.matcher.display_name(cat)], threshold=threshold)[:1]:
+                r0, c0, r1, c1 = det_.box
+                ax.add_patch(Rectangle((c0 - 0.5, r0 - 0.5), c1 - c0, r1 - r0, fill=False, color="yellow", lw=1.5))
+                ax.text(c0, r0 - 1, f"{cat} {det_.score:.2f}", color="yellow", fontsize=6)
+        ax.set_title(f"{view} #{k}")
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def run(args) -> int:
+    import torch
+
+    torch.set_num_threads(1)
+    from sim.catalogue import PAPER_TARGETS
+    from tools.detection.dataset import build
+    from tools.detection.offline import OfflineDetector
+
+    det = OfflineDetector.load(args.weights)
+    t0 = time.perf_counter()
+    if args.data:
+        d = dict(np.load(args.data))
+    else:
+        d = build(args.scenes, args.seed0, fpv_per_scene=2, with_visibility=True, desc="held-out renders")
+    render_s = time.perf_counter() - t0
+    paper = set(PAPER_TARGETS)
+    name = lambda c: [det.matcher.display_name(c)]  # noqa: E731
+    para = lambda c: [p.rstrip("*") for p in PARAPHRASES.get(c, [])]  # noqa: E731
+    res = {"threshold": args.threshold, "iou": 0.5, "held_out_scene_seeds": [args.seed0, args.seed0 + args.scenes - 1],
+           "images": {"top": int(len(d["top_images"])), "fpv": int(len(d["fpv_images"]))},
+           "torch_threads": 1, "weights_info": det.info}
+    table = []
+    for view in ("top", "fpv"):
+        res[view] = {
+            "paper_objects_names": evaluate(det, d, args.threshold, name, view, paper),
+            "paper_objects_paraphrases": evaluate(det, d, args.threshold, para, view, paper),
+            "all_categories_names": evaluate(det, d, args.threshold, name, view, None),
+        }
+        for k, v in res[view].items():
+            table.append((view, k, v["queries"], v["accuracy"], v["latency_ms_mean"], v["latency_ms_p95"]))
+    res["text"] = text_side(det)
+    res["targets"] = {"accuracy_paper_objects": 0.95, "latency_ms": 50}
+    res["meets_targets"] = all(res[v][k]["accuracy"] >= 0.95 for v in ("top", "fpv")
+                               for k in ("paper_objects_names", "paper_objects_paraphrases")) and \
+        all(res[v]["paper_objects_names"]["latency_ms_mean"] <= 50 for v in ("top", "fpv"))
+    print(f"held-out renders: {res['images']} ({render_s:.0f} s to render)")
+    print(f"{'view':<5} {'query set':<28} {'n':>5} {'acc':>7} {'ms mean':>8} {'ms p95':>8}")
+    for row in table:
+        print(f"{row[0]:<5} {row[1]:<28} {row[2]:>5} {row[3]:>7.3f} {row[4]:>8.2f} {row[5]:>8.2f}")
+    t = res["text"]
+    print(f"text side on {t['n']} paraphrases: embedding {t['embedding_accuracy']:.3f} vs exact lookup "
+          f"{t['exact_lookup_accuracy']:.3f} (baseline); unknown phrases rejected {t['unknown_rejected']}")
+    for view in ("top", "fpv"):
+        print(f"{view} per category (names):", res[view]["paper_objects_names"]["per_category"])
+    print("meets targets:", res["meets_targets"])
+    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.json).write_text(json.dumps(res, indent=1))
+    if args.png:
+        _plot(det, d, args.png, args.threshold)
+    print(f"wrote {args.json}" + (f" and {args.png}" if args.png else ""))
+    return 0

@@ -1,0 +1,376 @@
+"""Benchmark of the zenoh drone link: round trip, delivery, loss detection.
+
+    agentic-diffusion bench link [--json FILE] [--duration S] [--trials N]
+
+1. Round trip. This process plays the ground and streams references at 100 Hz for ``--duration`` s; a peer
+   process plays the onboard side and answers each one at once with a state message that echoes the
+   reference's sequence number and stamp (same wire format, same validation, same QoS as the real node). RTT =
+   arrival of the echo − the stamp (both sides read the same monotonic clock). Delivery = echoes received /
+   references sent. Run twice side by side: the link's QoS (REAL_TIME priority, express, drop) and zenoh's
+   defaults (DATA priority, batching, block) as the baseline.
+2. Loss detection (``--trials`` fresh peers each):
+   - silent loss: the peer is SIGSTOPped. Two detectors, as on the onboard node: the stream watchdog (no message
+     for 0.5 s → hold) and the liveliness token (dropped when the peer's lease expires, ≈ 1 s);
+     ``silent_loss_detect_s`` is the first of the two, as the failsafe acts on whichever fires first;
+   - kill -9: the peer is SIGKILLed (the kernel closes its socket);
+   - clean loss: the peer closes its session (SIGTERM handler) → its liveliness token goes.
+   Times run from the signal to the detection in this process.
+
+Writes JSON (``{"metrics": ..., "baseline": ..., "loss_trials": ...}``) to ``bench/results/link.json`` by
+default and prints a table. The machine's load is recorded with the results: on a shared 2-core box the
+p99 is set by the scheduler, not by the link.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+RESULTS = Path(__file__).resolve().parent / "results" / "link.json"
+REPO = Path(__file__).resolve().parents[1]
+WATCHDOG_S = 0.5
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", type=Path, default=RESULTS, help=f"output JSON (default {RESULTS})")
+    parser.add_argument("--duration", type=float, default=60.0, help="round-trip phase length per QoS [s]")
+    parser.add_argument("--rate", type=float, default=100.0, help="reference rate [Hz]")
+    parser.add_argument("--trials", type=int, default=5, help="loss-detection trials per kind")
+    parser.add_argument("--no-baseline", action="store_true", help="skip the default-QoS baseline run")
+    # internal: the echo peer
+    parser.add_argument("--echo-peer", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--connect", default="", help=argparse.SUPPRESS)
+    parser.add_argument("--drone-id", default="bench", help=argparse.SUPPRESS)
+    parser.add_argument("--qos", default="link", help=argparse.SUPPRESS)
+
+
+# ---- the peer (onboard side) --------------------------------------------------------------------------------------
+
+def _qos(kind: str):
+    from drone_link.session import REF_QOS, STATE_QOS
+
+    if kind == "link":
+        return REF_QOS, STATE_QOS
+    return {}, {}  # zenoh defaults: DATA priority, batching, congestion control DROP... as zenoh decides
+
+
+def run_echo_peer(args) -> int:
+    import zenoh
+
+    from drone_link.keys import Keys
+    from drone_link.messages import Encoder, MessageError, Mode, MsgType, StateFlags, StateMsg, decode
+    from drone_link.session import open_session
+
+    keys = Keys(args.drone_id)
+    session = open_session(connect=[args.connect])
+    _, state_qos = _qos(args.qos)
+    pub = session.declare_publisher(keys.state, **state_qos)
+    enc = Encoder()
+    x = np.zeros(13)
+    x[6] = 1.0
+
+    def on_ref(sample: zenoh.Sample) -> None:
+        try:
+            msg = decode(sample.payload.to_bytes(), MsgType.REF)
+        except MessageError:
+            return
+        body = StateMsg(t=time.monotonic(), x=x, mode=Mode.TRACK, flags=StateFlags.AIRBORNE, leg_id=msg.body.leg_id,
+                        progress=0.0, ref_seq=msg.header.seq, ref_stamp=msg.header.stamp, solve_ms=0.0)
+        pub.put(enc.encode(body, body.t))
+
+    sub = session.declare_subscriber(keys.ref, on_ref)
+    token = session.liveliness().declare_token(keys.alive_onboard)
+    done = threading.Event()
+
+    def _term(signum, frame):
+        done.set()
+
+    signal.signal(signal.SIGTERM, _term)
+    print("ready", flush=True)
+    while not done.wait(0.05):
+        pass
+    token.undeclare()
+    sub.undeclare()
+    session.close()
+    return 0
+
+
+def _spawn_peer(endpoint: str, drone_id: str, qos: str) -> subprocess.Popen:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(REPO) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    cmd = [sys.executable, "-m", "server.cli", "bench", "link", "--echo-peer", "--connect", endpoint,
+           "--drone-id", drone_id, "--qos", qos]
+    return subprocess.Popen(cmd, cwd=str(REPO), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+# ---- the ground side ----------------------------------------------------------------------------------------------
+
+class Ground:
+    """Streams references, collects echoes, watches the peer's liveliness token."""
+
+    def __init__(self, drone_id: str, qos: str) -> None:
+        import zenoh
+
+        from drone_link.keys import Keys
+        from drone_link.messages import Encoder
+        from drone_link.session import loopback_endpoint, open_session
+
+        self.zenoh = zenoh
+        self.keys = Keys(drone_id)
+        self.endpoint = loopback_endpoint()
+        self.session = open_session(listen=[self.endpoint])
+        ref_qos, _ = _qos(qos)
+        self.pub = self.session.declare_publisher(self.keys.ref, **ref_qos)
+        self.enc = Encoder()
+        self.rtts: dict[int, float] = {}
+        self.last_rx = 0.0
+        self.alive = threading.Event()
+        self.gone_at: float | None = None
+        self._gone = threading.Event()
+        self.sub = self.session.declare_subscriber(self.keys.state, self._on_state)
+        self.live = self.session.liveliness().declare_subscriber(self.keys.alive_onboard, self._on_alive, history=True)
+
+    def _on_state(self, sample) -> None:
+        from drone_link.messages import MessageError, MsgType, decode
+
+        now = time.monotonic()
+        try:
+            msg = decode(sample.payload.to_bytes(), MsgType.STATE)
+        except MessageError:
+            return
+        self.last_rx = now
+        self.rtts.setdefault(msg.body.ref_seq, now - msg.body.ref_stamp)
+
+    def _on_alive(self, sample) -> None:
+        if sample.kind == self.zenoh.SampleKind.PUT:
+            self.gone_at = None
+            self._gone.clear()
+            self.alive.set()
+        else:
+            self.gone_at = time.monotonic()
+            self._gone.set()
+            self.alive.clear()
+
+    def send(self, leg_id: int = 1) -> int:
+        from drone_link.messages import RefFlags, RefMsg
+
+        self.pub.put(self.enc.encode(RefMsg(leg_id, 1.0, RefFlags.FOLLOW), time.monotonic()))
+        return self.enc.last_seq(self.enc_type())
+
+    @staticmethod
+    def enc_type():
+        from drone_link.messages import MsgType
+
+        return MsgType.REF
+
+    def wait_gone(self, timeout: float) -> float | None:
+        return self.gone_at if self._gone.wait(timeout) else None
+
+    def close(self) -> None:
+        self.session.close()
+
+
+def _start(drone_id: str, qos: str) -> tuple[Ground, subprocess.Popen]:
+    g = Ground(drone_id, qos)
+    p = _spawn_peer(g.endpoint, drone_id, qos)
+    if not g.alive.wait(30):
+        p.kill()
+        raise RuntimeError(f"echo peer did not come up: {p.stderr.read() if p.poll() is not None else ''}")
+    # wait until echoes flow
+    t_end = time.monotonic() + 10
+    while time.monotonic() < t_end:
+        g.send(0)
+        time.sleep(0.02)
+        if g.rtts:
+            break
+    g.rtts.clear()
+    return g, p
+
+
+def round_trip(duration: float, rate: float, qos: str, drone_id: str) -> dict:
+    from tqdm import tqdm
+
+    g, p = _start(drone_id, qos)
+    try:
+        period = 1.0 / rate
+        n = int(round(duration * rate))
+        sent: list[int] = []
+        t_next = time.monotonic()
+        for _ in tqdm(range(n), desc=f"round trip ({qos} QoS)", unit="ref", mininterval=2.0, leave=False):
+            sent.append(g.send(1))
+            t_next += period
+            d = t_next - time.monotonic()
+            if d > 0:
+                time.sleep(d)
+        time.sleep(0.2)  # last echoes
+        rtt = np.array([g.rtts[s] for s in sent if s in g.rtts]) * 1e3
+        return {"qos": qos, "sent": len(sent), "echoed": int(len(rtt)), "delivery_rate": len(rtt) / len(sent),
+                "rtt_ms_p50": float(np.percentile(rtt, 50)), "rtt_ms_p90": float(np.percentile(rtt, 90)),
+                "rtt_ms_p99": float(np.percentile(rtt, 99)), "rtt_ms_max": float(rtt.max()),
+                "rtt_ms_mean": float(rtt.mean())}
+    finally:
+        _stop(p)
+        g.close()
+
+
+def _stop(p: subprocess.Popen) -> None:
+    if p.poll() is None:
+        try:
+            p.send_signal(signal.SIGCONT)
+        except ProcessLookupError:
+            pass
+        p.kill()
+    p.wait(5)
+
+
+def loss_trial(kind: str, drone_id: str) -> dict:
+    """One loss: 'silent' (SIGSTOP), 'kill9' (SIGKILL) or 'clean' (SIGTERM → session closed)."""
+    g, p = _start(drone_id, "link")
+    stop_stream = threading.Event()
+
+    def stream():  # references keep flowing, as the ground's stream does
+        while not stop_stream.is_set():
+            g.send(1)
+            time.sleep(0.01)
+
+    th = threading.Thread(target=stream, daemon=True)
+    th.start()
+    try:
+        time.sleep(0.5)
+        sig = {"silent": signal.SIGSTOP, "kill9": signal.SIGKILL, "clean": signal.SIGTERM}[kind]
+        t0 = time.monotonic()
+        os.kill(p.pid, sig)
+        watchdog_at = None
+        deadline = t0 + 5.0
+        while time.monotonic() < deadline:
+            now = time.monotonic()
+            if watchdog_at is None and now - g.last_rx > WATCHDOG_S:
+                watchdog_at = g.last_rx + WATCHDOG_S  # when the age crossed the threshold
+            if g.gone_at is not None and (watchdog_at is not None or kind != "silent"):
+                break
+            time.sleep(0.001)
+        gone = g.gone_at
+        out = {"kind": kind, "liveliness_s": None if gone is None else gone - t0,
+               "watchdog_s": None if watchdog_at is None else watchdog_at - t0}
+        dets = [v for v in (out["liveliness_s"], out["watchdog_s"]) if v is not None]
+        out["detect_s"] = min(dets) if dets else math.inf
+        return out
+    finally:
+        stop_stream.set()
+        th.join(1)
+        _stop(p)
+        g.close()
+
+
+def sim_speed(seed: int = 0) -> dict:
+    """A 3 m leg on the simulated clock through the whole link (in-process node, zenoh loopback), against the
+    same NMPC and plant stepped directly (no link, no node): simulated seconds per wall second."""
+    from control.closed_loop import run_closed_loop
+    from control.quadrotor import QuadrotorParams, hover_state
+    from drone_link.ground import start_sim_drone
+    from drone_link.onboard import OnboardConfig, build_controller
+    from sim.scene import Scene
+    from sim.vehicle import PlantConfig, SimulatedQuadrotor
+
+    a, b = np.array([-1.05, -1.05, 1.0]), np.array([1.05, 1.05, 1.0])
+    h = start_sim_drone(Scene(), a, drone_id=f"speed{os.getpid()}", clock="sim", seed=seed)
+    try:
+        res = h.client.fly_path(np.stack([a, b]), timeout_s=30)
+    finally:
+        h.stop()
+    params = QuadrotorParams()
+    ctrl = build_controller(params, OnboardConfig())
+    ctrl.set_path(np.stack([a, b]))
+    plant = SimulatedQuadrotor(params, PlantConfig(rate_hz=500.0), seed)
+    plant.reset(hover_state(tuple(a)))
+    t0 = time.perf_counter()
+    loop = run_closed_loop(ctrl, plant, period=0.01, t_end=res.sim_s,
+                           done=lambda t, x: np.linalg.norm(x[:3] - b) < 0.15 and np.linalg.norm(x[3:6]) < 0.3)
+    wall_direct = time.perf_counter() - t0
+    sim_direct = float(loop.t[-1])
+    return {"leg_m": float(np.linalg.norm(b - a)), "status": res.status, "sim_s": res.sim_s, "wall_s": res.wall_s,
+            "speedup": res.sim_s / res.wall_s, "direct_sim_s": sim_direct, "direct_wall_s": wall_direct,
+            "direct_speedup": sim_direct / wall_direct,
+            "nmpc_solve_ms_median": float(np.median(loop.solve_ms)),
+            "link_overhead_ms_per_step": 1e3 * (res.wall_s / max(len(res.t), 1) - wall_direct / max(len(loop.t), 1))}
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.echo_peer:
+        return run_echo_peer(args)
+    from drone_link.session import KEEP_ALIVE, LEASE_MS
+
+    load0 = os.getloadavg()
+    t0 = time.time()
+    drone_id = f"bench{os.getpid()}"
+    link = round_trip(args.duration, args.rate, "link", drone_id + "a")
+    base = None if args.no_baseline else round_trip(args.duration, args.rate, "default", drone_id + "b")
+    speed = sim_speed()
+    trials: dict[str, list[dict]] = {k: [] for k in ("silent", "kill9", "clean")}
+    for i in range(args.trials):
+        for kind in trials:
+            trials[kind].append(loss_trial(kind, f"{drone_id}l{i}{kind}"))
+
+    def stat(kind: str, key: str, fn) -> float | None:
+        vals = [t[key] for t in trials[kind] if t[key] is not None]
+        return float(fn(vals)) if vals else None
+
+    metrics = {
+        "rtt_ms_p50": link["rtt_ms_p50"], "rtt_ms_p99": link["rtt_ms_p99"], "delivery_rate": link["delivery_rate"],
+        "silent_loss_detect_s": stat("silent", "detect_s", max),
+        "clean_loss_detect_s": stat("clean", "detect_s", max),
+        "silent_loss_lease_detect_s": stat("silent", "liveliness_s", max),
+        "kill9_detect_s": stat("kill9", "detect_s", max),
+        "sim_speedup_3m_leg": speed["speedup"],
+    }
+    out = {
+        "metrics": metrics,
+        "targets": {"rtt_ms_p99": 1.0, "delivery_rate": 1.0, "silent_loss_detect_s": 1.0, "clean_loss_detect_s": 0.05,
+                    "sim_speedup_3m_leg": 5.0},
+        "link": link, "baseline_default_qos": base, "loss_trials": trials, "sim_clock_leg": speed,
+        "config": {"duration_s": args.duration, "rate_hz": args.rate, "trials": args.trials, "lease_ms": LEASE_MS,
+                   "keep_alive": KEEP_ALIVE, "watchdog_s": WATCHDOG_S},
+        "machine": {"cpus": os.cpu_count(), "loadavg_start": load0, "loadavg_end": os.getloadavg()},
+        "started": time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(t0)), "wall_s": time.time() - t0,
+    }
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(out, indent=2))
+
+    def fmt(v, unit=""):
+        return "—" if v is None else f"{v:.3f}{unit}"
+
+    rows = [("rtt p50 [ms]", link["rtt_ms_p50"], base and base["rtt_ms_p50"], "—"),
+            ("rtt p99 [ms]", link["rtt_ms_p99"], base and base["rtt_ms_p99"], "≤ 1"),
+            ("rtt max [ms]", link["rtt_ms_max"], base and base["rtt_ms_max"], "—"),
+            ("delivery", link["delivery_rate"], base and base["delivery_rate"], "1.000"),
+            ("silent loss [s] (first detector)", metrics["silent_loss_detect_s"], None, "≤ 1.0"),
+            ("silent loss, lease [s]", metrics["silent_loss_lease_detect_s"], None, "≈ lease"),
+            ("kill -9 [s]", metrics["kill9_detect_s"], None, "—"),
+            ("clean loss [s]", metrics["clean_loss_detect_s"], None, "≤ 0.05")]
+    print(f"\nzenoh link, {args.duration:.0f} s at {args.rate:.0f} Hz, {args.trials} loss trials each "
+          f"(load {load0[0]:.1f} on {os.cpu_count()} CPUs)")
+    print(f"{'metric':<34}{'link QoS':>12}{'default QoS':>14}{'target':>10}")
+    for name, a, b, tgt in rows:
+        print(f"{name:<34}{fmt(a):>12}{fmt(b):>14}{tgt:>10}")
+    print(f"{'3 m leg, sim clock [x real time]':<34}{speed['speedup']:>12.2f}{'—':>14}{'≥ 5':>10}")
+    print(f"{'  same NMPC+plant, no link/node':<34}{speed['direct_speedup']:>12.2f}{'':>14}{'':>10}")
+    print(f"(loss times are the worst of {args.trials} trials; leg {speed['status']}, NMPC median "
+          f"{speed['nmpc_solve_ms_median']:.2f} ms/step, link+node overhead {speed['link_overhead_ms_per_step']:.2f} "
+          f"ms/step)\nwrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    sys.exit(run(p.parse_args()))

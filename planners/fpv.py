@@ -1,0 +1,296 @@
+"""FPV diffusion planner: the drone's forward RGB-D image -> image-plane path -> floor -> world waypoints.
+
+Same network, schedule, samplers, decoder and training loop as the top view; only the modality differs
+(4-channel RGB-D input at 48 x 64, the FPV camera's 87 x 58 deg field of view).
+
+Masks live in the FPV image plane:
+  start  ``START_PX``: where the drone's ground track enters the image (bottom row, centre). The floor point
+         under it, E, lies ~0.8 m ahead of the drone; the world path is drone -> E (straight) -> ... -> goal.
+  goal   the target's floor-contact pixel.
+  traj   the projection onto the image of the A* floor path from E to the goal (drawn through occluders, since
+         it is a function of floor geometry and the camera pose; back-projection onto the floor inverts it).
+Decoding back-projects the image polyline onto the floor (z = 0) with the camera pose and lifts it to flight
+altitude, starting from the drone's position.
+
+Dataset extras (planners/dataset.py): ``pose`` (N, 4) x, y, z, yaw; ``goal_world`` (N, 3); ``entry_world``
+(N, 3); ``world_path_ragged`` (metres, x y), all from seeded poses in generated houses with goals 0.6-3 m away.
+The planner's own validity check uses only what the drone senses: an obstacle map from its depth image
+(``depth_occupancy``); the benchmark judges paths against the simulator's metric occupancy grid.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from planners.config import FPV
+from planners.masks import trajectory_mask
+from planners.planner import DiffusionPlanner, PlanResult, PlannerInputError
+from sim.camera import PinholeCamera, fpv_camera
+
+FPV_HW = FPV.image_hw  # (rows, cols)
+START_PX = (FPV_HW[0] - 2, FPV_HW[1] // 2)
+SAMPLES_PER_SCENE = 4
+GOAL_RANGE_M = (0.6, 3.0)
+GRID_RES_M = 0.05
+Z_FLIGHT_M = 1.0
+INFLATE_M = 0.25
+BAND_M = 0.3
+CLEARANCE_WEIGHT = 1.0
+CLEARANCE_SCALE_M = 0.3
+GOAL_TOL_M = 0.2
+
+
+def planner_camera(position, yaw: float, **kw) -> PinholeCamera:
+    """The FPV camera at the planner's input size (same field of view as the drone's camera)."""
+    return fpv_camera(np.asarray(position, float), yaw, width=FPV_HW[1], height=FPV_HW[0], **kw)
+
+
+def resize_camera(camera: PinholeCamera, hw: tuple[int, int]) -> PinholeCamera:
+    """The same camera sampled at ``hw`` (rows, cols) pixels (pixel centres stay consistent)."""
+    sy, sx = hw[0] / camera.height, hw[1] / camera.width
+    return PinholeCamera(hw[1], hw[0], camera.fx * sx, camera.fy * sy, (camera.cx + 0.5) * sx - 0.5,
+                         (camera.cy + 0.5) * sy - 0.5, camera.R_wc, camera.t_wc)
+
+
+def floor_to_image(camera: PinholeCamera, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 2) floor points -> ((N, 2) pixels, (N,) bool inside the image and in front of the camera)."""
+    xy = np.atleast_2d(np.asarray(xy, float))
+    px, depth = camera.project(np.concatenate([xy, np.zeros((len(xy), 1))], 1))
+    return px, camera.in_image(px, depth)
+
+
+def image_to_floor(camera: PinholeCamera, px: np.ndarray) -> np.ndarray:
+    """(N, 2) pixels -> (N, 2) floor (x, y) (NaN for pixels above the horizon)."""
+    return camera.pixel_to_plane(np.atleast_2d(np.asarray(px, float)), 0.0)[:, :2]
+
+
+def depth_obstacles(depth: np.ndarray, camera: PinholeCamera, *, z_flight: float = Z_FLIGHT_M,
+                    band: float = BAND_M) -> np.ndarray:
+    """(M, 2) floor (x, y) of every depth pixel whose 3-D point lies in the flight band: the obstacles the drone
+    senses (walls, tall furniture; not the floor, not low things it flies over)."""
+    h, w = depth.shape
+    rr, cc = np.mgrid[0:h, 0:w]
+    px = np.stack([rr.ravel(), cc.ravel()], 1).astype(float)
+    d = np.asarray(depth, float).ravel()
+    ok = d > 0
+    pts = camera.backproject(px[ok], d[ok])
+    return pts[(pts[:, 2] >= z_flight - band) & (pts[:, 2] <= z_flight + band), :2]
+
+
+def depth_occupancy(depth: np.ndarray, camera: PinholeCamera, *, z_flight: float = Z_FLIGHT_M,
+                    band: float = BAND_M, inflate_m: float = INFLATE_M) -> np.ndarray:
+    """(H, W) bool: pixels whose floor point lies within ``inflate_m`` of a depth-sensed obstacle in the flight
+    band, or that see no floor (above the horizon). From the depth image only: what the drone knows."""
+    h, w = depth.shape
+    rr, cc = np.mgrid[0:h, 0:w]
+    px = np.stack([rr.ravel(), cc.ravel()], 1).astype(float)
+    obst = depth_obstacles(depth, camera, z_flight=z_flight, band=band)
+    floor = image_to_floor(camera, px)
+    occ = ~np.isfinite(floor[:, 0])
+    if len(obst):
+        tree = cKDTree(obst)
+        dist, _ = tree.query(np.nan_to_num(floor, nan=1e6), distance_upper_bound=inflate_m)
+        occ |= np.isfinite(dist)
+    return occ.reshape(h, w)
+
+
+def densify(xy: np.ndarray, step_m: float = 0.02) -> np.ndarray:
+    xy = np.asarray(xy, float)
+    seg = [a + (b - a) * np.linspace(0, 1, max(2, int(np.linalg.norm(b - a) / step_m) + 1))[:, None]
+           for a, b in zip(xy[:-1], xy[1:])]
+    return np.concatenate(seg) if seg else xy
+
+
+def depth_check(depth: np.ndarray, camera: PinholeCamera, position, *, inflate_m: float = INFLATE_M):
+    """A candidate test for ``DiffusionPlanner.plan(check=...)``: the world path (drone -> back-projected
+    image path) must keep ``inflate_m`` from every depth-sensed obstacle point."""
+    obst = depth_obstacles(depth, camera)
+    tree = cKDTree(obst) if len(obst) else None
+
+    def check(path_px: np.ndarray) -> str:
+        floor = image_to_floor(camera, path_px)
+        if not np.isfinite(floor).all():
+            return "path runs above the horizon"
+        if tree is None:
+            return ""
+        dense = densify(np.concatenate([np.asarray(position, float)[None, :2], floor]))
+        dist, _ = tree.query(dense, distance_upper_bound=inflate_m)
+        return "passes within the inflation radius of a sensed obstacle" if np.isfinite(dist).any() else ""
+
+    return check
+
+
+# ---- dataset -------------------------------------------------------------------------------------------------
+def _furniture_under(scene, xy) -> bool:
+    return any(o.obstacle and o.contains_xy(np.asarray(xy)[None], 0.15)[0] for o in scene.objects)
+
+
+def build_scene_samples(scene_seed: int, rng: np.random.Generator, n: int, *, randomize: bool = True) -> list[dict]:
+    """Up to ``n`` FPV samples (one drone pose each) from one generated house."""
+    from sim.astar import astar
+    from sim.generators import generate_house
+    from sim.occupancy import occupancy_grid
+    from sim.render import DomainRandomization, render_fpv
+
+    scene = generate_house(scene_seed)
+    grid = occupancy_grid(scene, z_flight=Z_FLIGHT_M, resolution_m=GRID_RES_M, inflate_m=INFLATE_M)
+    clear_cells = grid.clearance_m / GRID_RES_M
+    spots = np.argwhere(grid.clearance_m >= INFLATE_M + 0.1)
+    free_cells = np.argwhere(grid.free)
+    if len(spots) == 0:
+        return []
+    free_xy = grid.cell_to_world(free_cells)
+    dr = DomainRandomization() if randomize else None
+    out = []
+    for _ in range(n * 6):
+        if len(out) == n:
+            break
+        xy = grid.cell_to_world(spots[rng.integers(len(spots))]) + rng.uniform(-0.02, 0.02, 2)
+        if _furniture_under(scene, xy):
+            continue  # hovering over furniture is not a planning situation (and the FPV sees only it)
+        yaw = float(rng.uniform(-math.pi, math.pi))
+        pos = np.array([xy[0], xy[1], Z_FLIGHT_M])
+        cam = planner_camera(pos, yaw)
+        entry = image_to_floor(cam, np.array([START_PX], float))[0]
+        e_cell = grid.world_to_cell(entry)
+        if not (grid.in_bounds(e_cell) and grid.free[e_cell[0], e_cell[1]]):
+            continue
+        lead = grid.world_to_cell(xy + (entry - xy) * np.linspace(0, 1, 20)[:, None])
+        if not (grid.in_bounds(lead).all() and grid.free[lead[:, 0], lead[:, 1]].all()):
+            continue  # the straight lead-in from the drone to the image's bottom edge must be free
+        # goal candidates: free floor cells 0.6-3 m away that the camera sees
+        dist = np.hypot(*(free_xy - xy).T)
+        cand = np.flatnonzero((dist >= GOAL_RANGE_M[0]) & (dist <= GOAL_RANGE_M[1]))
+        if len(cand) == 0:
+            continue
+        gpx, inside = floor_to_image(cam, free_xy[cand])
+        cand, gpx = cand[inside], gpx[inside]
+        if len(cand) == 0:
+            continue
+        rgb, depth = render_fpv(scene, cam, randomization=dr, seed=int(rng.integers(2**31)))
+        if np.median(depth) < 0.3:
+            continue  # something right in front of the lens
+        for _try in range(8):
+            j = int(rng.integers(len(cand)))
+            goal_xy, g_px = free_xy[cand[j]], gpx[j]
+            gr, gc = int(round(g_px[0])), int(round(g_px[1]))
+            expect = cam.world_to_camera(np.array([[*goal_xy, 0.0]]))[0, 2]
+            if abs(depth[gr, gc] - expect) > 0.1 * expect:
+                continue  # the goal's floor point is hidden behind something
+            path = astar(grid.free, tuple(e_cell), tuple(free_cells[cand[j]]), clearance=clear_cells,
+                         clearance_weight=CLEARANCE_WEIGHT, clearance_scale=CLEARANCE_SCALE_M / GRID_RES_M)
+            if path is None:
+                continue
+            world = grid.cell_to_world(path)
+            world[0], world[-1] = entry, goal_xy
+            ppx, ok = floor_to_image(cam, world)
+            if not ok.all():
+                continue  # the path leaves the field of view: not an FPV query
+            traj = trajectory_mask(FPV_HW, ppx, FPV.traj_halfwidth_px)
+            out.append({"image": rgb, "depth": depth, "start": START_PX, "goal": (float(g_px[0]), float(g_px[1])),
+                        "path": np.rint(ppx).astype(int), "traj": traj,
+                        "occupancy": depth_occupancy(depth, cam), "scene_seed": scene_seed,
+                        "extras": {"pose": np.array([*pos, yaw], np.float32),
+                                   "goal_world": np.array([*goal_xy, 0.0], np.float32),
+                                   "entry_world": np.array([*entry, 0.0], np.float32),
+                                   "world_path_ragged": np.concatenate([xy[None], world]).astype(np.float32)}})
+            break
+    return out
+
+
+# ---- the planner -----------------------------------------------------------------------------------------------
+class FPVPlanner(DiffusionPlanner):
+    """``plan(rgb, START_PX, goal_px, depth=...)`` in the FPV image; ``plan_world`` does the whole round trip."""
+
+    start_px = START_PX
+
+    def plan_world(self, rgb, depth, camera: PinholeCamera, goal_xy, *, position=None, z_flight: float = Z_FLIGHT_M,
+                   use_depth_occupancy: bool = True, **kw) -> tuple[PlanResult, np.ndarray]:
+        """Plan from the drone to a floor goal (x, y) it sees.
+
+        rgb (h, w, 3) uint8 and depth (h, w) metres from ``camera`` (any size; resized to the planner's);
+        position: the drone's (x, y, z), default the camera centre. Returns (result, (K, 3) waypoints at
+        ``z_flight`` starting at the drone, empty when planning failed).
+        """
+        import cv2
+
+        rgb, depth = np.asarray(rgb), np.asarray(depth, np.float32)
+        if (rgb.shape[0], rgb.shape[1]) != self.image_hw:
+            rgb = cv2.resize(rgb, self.image_hw[::-1], interpolation=cv2.INTER_AREA)
+            depth = cv2.resize(depth, self.image_hw[::-1], interpolation=cv2.INTER_NEAREST)
+            camera = resize_camera(camera, self.image_hw)
+        gpx, inside = floor_to_image(camera, np.asarray(goal_xy, float)[None, :2])
+        if not inside[0]:
+            raise PlannerInputError(f"goal {tuple(goal_xy)} is not in the FPV camera's view; turn towards it or "
+                                    "use the top-view planner")
+        pos = camera.t_wc if position is None else np.asarray(position, float)
+        check = depth_check(depth, camera, pos) if use_depth_occupancy else None
+        res = self.plan(rgb, self.start_px, gpx[0], depth=depth, check=check, **kw)
+        if not res.success:
+            return res, np.zeros((0, 3))
+        return res, self.to_world(res.path_px, camera, position=pos, z_flight=z_flight)
+
+    @staticmethod
+    def to_world(path_px: np.ndarray, camera: PinholeCamera, *, position, z_flight: float = Z_FLIGHT_M) -> np.ndarray:
+        """(K, 2) image path -> (K + 1, 3) waypoints: the drone's position, then the path on the floor lifted
+        to ``z_flight``."""
+        floor = image_to_floor(camera, path_px)
+        floor = floor[np.isfinite(floor[:, 0])]
+        pts = np.concatenate([np.asarray(position, float)[None, :2], floor])
+        return np.concatenate([pts, np.full((len(pts), 1), z_flight)], 1)
+
+
+# ---- benchmark helpers -------------------------------------------------------------------------------------------
+_GRIDS: dict[int, object] = {}
+
+
+def _grid(scene_seed: int):
+    from sim.generators import generate_house
+    from sim.occupancy import occupancy_grid
+
+    if scene_seed not in _GRIDS:
+        if len(_GRIDS) > 64:
+            _GRIDS.clear()
+        _GRIDS[scene_seed] = occupancy_grid(generate_house(int(scene_seed)), z_flight=Z_FLIGHT_M,
+                                            resolution_m=GRID_RES_M, inflate_m=INFLATE_M)
+    return _GRIDS[scene_seed]
+
+
+def query_world(d, i: int) -> dict:
+    """World facts of dataset sample i for judging: camera, grid, goal, A* length from the drone (m)."""
+    from sim.astar import astar
+
+    pose = d.extras["pose"][i].astype(float)
+    grid = _grid(int(d.scene_seed[i]))
+    goal = d.extras["goal_world"][i][:2].astype(float)
+    s_cell, g_cell = grid.world_to_cell(pose[:2]), grid.world_to_cell(goal)
+    ref = astar(grid.free, tuple(s_cell), tuple(g_cell), clearance=grid.clearance_m / GRID_RES_M,
+                clearance_weight=CLEARANCE_WEIGHT, clearance_scale=CLEARANCE_SCALE_M / GRID_RES_M)
+    ref_len = float("nan") if ref is None else float(np.linalg.norm(np.diff(grid.cell_to_world(ref), axis=0),
+                                                                    axis=1).sum())
+    return {"camera": planner_camera(pose[:3], float(pose[3])), "grid": grid, "goal_xy": goal,
+            "position": pose[:3], "astar_world_m": ref_len}
+
+
+def judge_world(planner, path_px, q: dict) -> dict:
+    """Success in the world: collision-free on the metric grid (inflated) and ending within 0.2 m of the goal."""
+    if path_px is None or len(path_px) < 2:
+        return {"ok": False, "why": "no path", "ratio": None, "clear": None}
+    wp = FPVPlanner.to_world(path_px, q["camera"], position=q["position"])[:, :2]
+    dense = densify(wp)
+    grid = q["grid"]
+    cells = grid.world_to_cell(dense)
+    inb = grid.in_bounds(cells)
+    free = np.zeros(len(dense), bool)
+    free[inb] = grid.free[cells[inb, 0], cells[inb, 1]]
+    clear = np.zeros(len(dense))
+    clear[inb] = grid.clearance_m[cells[inb, 0], cells[inb, 1]]
+    end_err = float(np.hypot(*(wp[-1] - q["goal_xy"])))
+    length = float(np.linalg.norm(np.diff(wp, axis=0), axis=1).sum())
+    ratio = length / q["astar_world_m"] if np.isfinite(q["astar_world_m"]) and q["astar_world_m"] > 0 else None
+    ok = bool(free.all() and end_err <= GOAL_TOL_M)
+    why = "" if ok else ("collides" if not free.all() else f"ends {end_err:.2f} m from the goal")
+    return {"ok": ok, "why": why, "ratio": ratio, "clear": float(clear.min()), "end_err_m": end_err}

@@ -1,0 +1,173 @@
+"""``agentic-diffusion demo [INSTRUCTION ...] [--scenario NAME] [--seed N] [--out DIR] [--agent NAME]``
+
+One whole mission through the stack, in the simulator: agent -> MCP tools (in-memory MCP client) -> view
+selection, grounding, mission planning -> diffusion planners -> zenoh drone link -> onboard NMPC -> simulated
+vehicle. With no instruction the scenario's own requests run in one conversation (scenario 1: "find the blue
+box, fire extinguisher, and the black box", then "find the drawer"). Writes a report under ``--out``: markdown,
+PNGs of both views with detections, planned and flown paths, JSONL events; prints the outcome. Exit status 0
+when every request succeeded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+DEFAULT_SCENARIO = "scenario1"
+FALLBACK_INSTRUCTIONS = ["find the blue box, fire extinguisher, and the black box.", "find the drawer"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("instruction", nargs="*", help="instruction(s), run in one conversation (default: the "
+                                                       "scenario's requests)")
+    parser.add_argument("--scenario", default=None, help=f"scenario name or YAML file (default {DEFAULT_SCENARIO}; "
+                                                         "'arena' = a generated arena with scenario 1's objects)")
+    parser.add_argument("--seed", type=int, default=0, help="trial / scene seed")
+    parser.add_argument("--out", type=Path, default=Path("demo_out"), help="report directory")
+    parser.add_argument("--agent", choices=["auto", "claude", "offline"], default="auto",
+                        help="'auto' = Claude when ANTHROPIC_API_KEY is set, else the offline agent")
+
+
+def _scenario_requests(name: str | None) -> list[str]:
+    if name is None:
+        return FALLBACK_INSTRUCTIONS
+    try:
+        from sim.scenario import load_scenario
+
+        return [r.instruction for r in load_scenario(name).requests]
+    except Exception:
+        return FALLBACK_INSTRUCTIONS
+
+
+class _ProgressBar:
+    """tqdm bar on stderr for execute_mission's progress notifications."""
+
+    def __init__(self) -> None:
+        self.bar = None
+
+    def __call__(self, kind: str, data: dict[str, Any]) -> None:
+        from tqdm import tqdm
+
+        if kind == "tool_call":
+            print(f"  -> {data['name']}({json.dumps(data['arguments'])[:100]})", file=sys.stderr)
+            if data["name"] == "execute_mission":
+                self.bar = tqdm(total=100, desc="flying", unit="%", file=sys.stderr, leave=False)
+        elif kind == "progress" and self.bar is not None:
+            total = data.get("total") or 1.0
+            self.bar.n = min(100, round(100 * data["progress"] / total))
+            self.bar.set_postfix_str((data.get("message") or "")[:40])
+            self.bar.refresh()
+        elif kind == "tool_result":
+            if data["name"] == "execute_mission" and self.bar is not None:
+                self.bar.close()
+                self.bar = None
+            if data["is_error"]:
+                print(f"     error: {str(data['error'])[:200]}", file=sys.stderr)
+
+
+async def run_demo(instructions: list[str], *, scenario: str | None, seed: int, out: Path, agent_name: str,
+                   context: Any = None, tools: Any = None, agent_factory: Any = None) -> list[dict[str, Any]]:
+    """Run ``instructions`` in one conversation; returns one summary dict per instruction."""
+    from mcp import Client
+
+    from server.agents.base import ToolSession
+    from server.mcp_server import build_mcp_server
+    from server.missions import default_agent_factory
+    from server.report import markdown_report, write_artifacts
+    from server.settings import get_settings
+    from server.tool_runtime import ToolRuntime
+    from server.world import WorldSpec, build_context
+
+    settings = get_settings()
+    agent_name = settings.resolve_agent(agent_name)
+    own_context = context is None
+    if own_context:
+        context = await asyncio.to_thread(build_context, WorldSpec(scenario=scenario, seed=seed),
+                                          detector_backend=settings.detector_backend,
+                                          detector_model_dir=settings.detector_model_dir,
+                                          allow_downloads=settings.allow_downloads)
+    if tools is None:
+        from tools.registry import TOOLS as tools
+    runtime = ToolRuntime(tools, context, workers=settings.workers, drone_id=settings.drone_id,
+                          allow_real_vehicle=settings.fly_real_vehicle)
+    server = build_mcp_server(runtime, max_image_bytes=settings.max_image_bytes)
+    agent = (agent_factory or default_agent_factory(settings))(agent_name)
+    out.mkdir(parents=True, exist_ok=True)
+    summaries: list[dict[str, Any]] = []
+    history: list[Any] = []
+    try:
+        async with Client(server) as client:
+            for i, instruction in enumerate(instructions, 1):
+                print(f"[{i}/{len(instructions)}] {agent_name} agent: {instruction!r}", file=sys.stderr)
+                events: list[dict[str, Any]] = []
+                bar = _ProgressBar()
+
+                def sink(kind: str, data: dict[str, Any]) -> None:
+                    events.append({"t": time.time(), "kind": kind, "data": data})
+                    bar(kind, data)
+
+                t0 = time.perf_counter()
+                outcome = await agent.run(instruction, ToolSession(client, sink), history=history)
+                wall = time.perf_counter() - t0
+                history = outcome.history
+                names = await asyncio.to_thread(write_artifacts, outcome.model_dump(), context,
+                                                out / f"request_{i}", events)
+                summaries.append({"instruction": instruction, "success": outcome.success, "reply": outcome.reply,
+                                  "wall_s": round(wall, 2), "dir": f"request_{i}", "artifacts": names,
+                                  "legs": [(leg["target"], leg["view"], leg["status"])
+                                           for leg in (outcome.result or {}).get("legs", [])],
+                                  "usage": outcome.usage.model_dump()})
+    finally:
+        runtime.close()
+        if own_context and callable(getattr(context, "close", None)):
+            await asyncio.to_thread(context.close)
+    _write_index(out, summaries, scenario, seed, agent_name)
+    return summaries
+
+
+def _write_index(out: Path, summaries: list[dict[str, Any]], scenario: str | None, seed: int, agent: str) -> None:
+    lines = ["# AgenticDiffusion demo", "", f"- scenario: `{scenario or 'generated arena'}`, seed {seed}",
+             f"- agent: `{agent}`", "", "| # | instruction | outcome | legs | wall time [s] |", "|---|---|---|---|---|"]
+    for i, s in enumerate(summaries, 1):
+        legs = ", ".join(f"{t} ({v}): {st}" for t, v, st in s["legs"]) or "-"
+        lines.append(f"| {i} | [{s['instruction']}]({s['dir']}/report.md) | "
+                     f"{'success' if s['success'] else 'failed'} | {legs} | {s['wall_s']} |")
+    lines.append("")
+    for i, s in enumerate(summaries, 1):
+        lines += [f"## {i}. {s['instruction']}", "", s["reply"], ""]
+        lines += [f"![{n}]({s['dir']}/{n})" for n in s["artifacts"] if n.endswith(".png")]
+        lines.append("")
+    (out / "report.md").write_text("\n".join(lines), encoding="utf-8")
+    (out / "summary.json").write_text(json.dumps(summaries, indent=2), encoding="utf-8")
+
+
+def run(args: argparse.Namespace) -> int:
+    import logging
+
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
+    scenario = args.scenario or DEFAULT_SCENARIO
+    if scenario == "arena":
+        scenario = None
+    instructions = args.instruction and [" ".join(args.instruction)] or _scenario_requests(scenario)
+    try:
+        summaries = asyncio.run(run_demo(instructions, scenario=scenario, seed=args.seed, out=args.out,
+                                         agent_name=args.agent))
+    except Exception as exc:  # a clear message instead of a traceback for a user's mistake
+        from server.world import UnknownScenario
+
+        if isinstance(exc, (UnknownScenario, ValueError)):
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        raise
+    for i, s in enumerate(summaries, 1):
+        print(f"{i}. {s['instruction']!r}: {'SUCCESS' if s['success'] else 'FAILED'} ({s['wall_s']} s)")
+        for target, view, status in s["legs"]:
+            print(f"     {target:<20} {view:<4} {status}")
+        print(f"     {s['reply']}")
+    print(f"report: {args.out / 'report.md'}")
+    return 0 if summaries and all(s["success"] for s in summaries) else 1

@@ -1,0 +1,80 @@
+"""Ground API against an in-process onboard node on the simulated clock (real zenoh on loopback)."""
+
+import threading
+
+import numpy as np
+import pytest
+
+from drone_link.ground import PathRefused, start_sim_drone
+from sim.scene import Scene
+
+
+@pytest.fixture(scope="module")
+def drone():
+    h = start_sim_drone(Scene(), (-0.8, 0.0, 0.8), drone_id="simtest", clock="sim", seed=3)
+    yield h
+    h.stop()
+
+
+def test_fly_a_leg_on_the_sim_clock(drone):
+    got = []
+    res = drone.client.fly_path(np.array([[-0.8, 0.0, 0.8], [0.2, 0.3, 0.8], [0.8, 0.0, 0.9]]), timeout_s=20,
+                                on_state=got.append)
+    assert res.status == "reached", (res.reason, res.events)
+    assert np.linalg.norm(res.states[-1, :3] - [0.8, 0.0, 0.9]) < 0.15
+    assert not res.collided and not drone.collided
+    # states carry the sim-time stamps, 100 per simulated second
+    dt = np.diff(res.t)
+    assert np.all(dt > 0) and np.median(dt) == pytest.approx(0.01, abs=1e-9)
+    assert len(got) == len(res.t)
+    print(f"leg: {res.sim_s:.2f} s simulated in {res.wall_s:.2f} s wall ({res.sim_s / res.wall_s:.1f}x)")
+    # the node saw every reference as fresh: nothing rejected, never coasted
+    info = drone.client.onboard_info()
+    assert info["counters"]["ref"].get("accepted", 0) > 100 and len(info["counters"]["ref"]) == 1
+    assert not any(e.to_mode in ("coast", "hold") for e in res.events if e.kind == "transition")
+
+
+def test_path_outside_the_geofence_is_refused_with_the_reason(drone):
+    with pytest.raises(PathRefused, match="geofence"):
+        drone.client.send_path(np.array([[0.0, 0.0, 1.0], [5.0, 0.0, 1.0]]), leg_id=99)
+    with pytest.raises(PathRefused, match="shape"):
+        drone.client.send_path(np.zeros((4, 2)))
+    res = drone.client.fly_path(np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 9.0]]), timeout_s=5)
+    assert res.status == "failed" and "geofence" in res.reason
+    assert drone.client.onboard_info()["counters"]["path"]["outside_geofence"] >= 2
+
+
+def test_commands_answer_accepted_or_refused_with_why(drone):
+    c = drone.client
+    r = c.command("takeoff")
+    assert not r.accepted and "airborne" in r.reason
+    r = c.command("hold")
+    assert r.accepted and r.mode == "hold"
+    assert c.wait_for(lambda s: s.mode == "hold", 5)
+    r = c.command("resume")
+    assert r.accepted, r.reason
+    assert c.wait_for(lambda s: s.mode == "hover", 5)
+    assert not c.command("warp").accepted
+    r = c.command("land")
+    assert r.accepted
+    st = c.wait_for(lambda s: s.mode == "landed", 20, sim_timeout_s=10)
+    assert st is not None and st.p[2] < 0.05
+    r = c.command("land")
+    assert not r.accepted and "landed" in r.reason
+    # fly_path takes off by itself from the floor
+    res = c.fly_path(np.array([st.p + [0, 0, 1.0], st.p + [0.5, 0, 1.0]]), timeout_s=20)
+    assert res.status == "reached", res.reason
+    assert any(e.kind == "transition" and e.to_mode == "takeoff" for e in res.events)
+
+
+def test_abort_mid_leg_lands(drone):
+    c = drone.client
+    box = {}
+    th = threading.Thread(target=lambda: box.update(r=c.fly_path(np.array([[0.0, 0.5, 1.0], [-0.8, -0.5, 1.0]]),
+                                                                  timeout_s=20)))
+    th.start()
+    assert c.wait_for(lambda s: s.mode == "track" and s.progress > 0.2, 20)
+    assert c.command("abort").accepted
+    th.join(20)
+    assert box["r"].status == "aborted"
+    assert c.wait_for(lambda s: s.mode == "landed", 20, sim_timeout_s=10) is not None

@@ -1,0 +1,70 @@
+"""The committed weights load and plan simple scenes validly (skipped, with the reason, only if absent)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from planners import load_planner, weights_path
+from sim.scene import Arena, Scene, SceneObject, Wall
+
+
+def _need(name):
+    if not weights_path(name).exists():
+        pytest.skip(f"no committed {name} weights at {weights_path(name)}; train with "
+                    f"`agentic-diffusion train --planner {name} --export`")
+    return load_planner(name)
+
+
+def _two_rooms() -> Scene:
+    """6 x 6 m, split by a wall at x = 0 with a 1.2 m doorway at y in [-0.6, 0.6]."""
+    walls = (Wall(x0=0, y0=-3, x1=0, y1=-0.65), Wall(x0=0, y0=0.65, x1=0, y1=3))
+    box = SceneObject(id="cabinet_0", category="cabinet", x=-1.6, y=1.6, size=(0.8, 0.6, 1.4), color=(120, 90, 60))
+    return Scene(kind="house", arena=Arena(xmin=-3, xmax=3, ymin=-3, ymax=3), walls=walls, objects=(box,),
+                 floor_material="wood", floor_color=(170, 130, 90))
+
+
+def test_topview_weights_plan_through_a_doorway():
+    from sim.generators import top_camera_for
+    from sim.occupancy import image_occupancy
+    from sim.render import render_top
+
+    planner = _need("topview")
+    scene = _two_rooms()
+    cam = top_camera_for(scene, size_px=planner.size)
+    image = render_top(scene, cam)
+    occ = image_occupancy(scene, cam)
+    res, wp = planner.plan_world(image, cam, (-1.8, -1.5), (1.8, 1.5), occupancy=occ)
+    assert res.success, [c.reason for c in res.candidates]
+    p = res.path_px
+    rc = np.rint(p).astype(int)
+    assert not occ[rc[:, 0], rc[:, 1]].any()
+    door_cols = np.abs(cam.pixel_to_plane(p, 0.0)[:, 0]) < 0.1
+    assert door_cols.any()
+    crossing = cam.pixel_to_plane(p[door_cols], 0.0)
+    assert np.all(np.abs(crossing[:, 1]) < 0.6)  # it crosses the wall line through the doorway
+    assert np.hypot(*(wp[0, :2] - (-1.8, -1.5))) < 0.2 and np.hypot(*(wp[-1, :2] - (1.8, 1.5))) < 0.2
+    assert np.allclose(wp[:, 2], 1.0)
+
+
+def test_fpv_weights_plan_to_a_visible_goal():
+    from planners.fpv import planner_camera
+    from sim.occupancy import occupancy_grid
+    from sim.render import render_fpv
+
+    planner = _need("fpv")
+    scene = Scene(kind="house", arena=Arena(xmin=-3, xmax=3, ymin=-3, ymax=3),
+                  objects=(SceneObject(id="box_0", category="cabinet", x=1.4, y=0.0, size=(0.5, 0.5, 1.5),
+                                       color=(40, 60, 160)),), floor_material="wood", floor_color=(170, 130, 90))
+    pos = np.array([-0.5, 0.0, 1.0])
+    cam = planner_camera(pos, 0.0)
+    rgb, depth = render_fpv(scene, cam)
+    goal = np.array([2.2, 0.6])  # behind-left of the box, in view
+    res, wp = planner.plan_world(rgb, depth, cam, goal, position=pos)
+    assert res.success, [c.reason for c in res.candidates]
+    assert np.allclose(wp[0], pos) and np.hypot(*(wp[-1, :2] - goal)) < 0.2
+    grid = occupancy_grid(scene, z_flight=1.0, resolution_m=0.05, inflate_m=0.25)
+    from planners.fpv import densify
+    dense = densify(wp[:, :2])
+    cells = grid.world_to_cell(dense)
+    assert grid.free[cells[:, 0], cells[:, 1]].all()

@@ -1,0 +1,74 @@
+"""Leg monitor verdicts on synthetic tracked-state streams (the link's DroneState shape)."""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+
+from tools.context import ToolConfig
+from tools.monitor import LegMonitor
+
+
+@dataclass
+class St:  # the fields of drone_link.ground.DroneState the monitor reads
+    t: float
+    x: np.ndarray
+    mode: str = "track"
+    collided: bool = False
+    stalled: bool = False
+    state_stale: bool = False
+
+
+def state(t, p, v=(0, 0, 0), **kw):
+    return St(t, np.array([*p, *v, 1, 0, 0, 0, 0, 0, 0], float), **kw)
+
+
+def run(mon, states):
+    for s in states:
+        v = mon(s)
+        if v is not None:
+            return v, s.t
+    return None, None
+
+
+def test_reached_needs_near_and_slow():
+    mon = LegMonitor((1.0, 0.0), ToolConfig())
+    # passes through the goal fast (not reached), then settles 0.2 m away slowly (reached)
+    fly = [state(0.1 * k, (0.1 * k, 0, 1), (1.0, 0, 0)) for k in range(12)]
+    settle = [state(1.2 + 0.1 * k, (1.2, 0, 1), (0.05, 0, 0)) for k in range(5)]
+    verdict, t = run(mon, fly + settle)
+    assert verdict == "reached" and t >= 1.2
+
+
+def test_not_reached_when_too_far():
+    mon = LegMonitor((1.0, 0.0), ToolConfig())
+    verdict, _ = run(mon, [state(0.1 * k, (0.7, 0, 1)) for k in range(1, 30)])  # 0.3 m away, hovering, < window
+    assert verdict is None
+
+
+def test_stalled_without_progress():
+    cfg = ToolConfig(stall_window_s=2.0)
+    mon = LegMonitor((2.0, 0.0), cfg)
+    approach = [state(0.1 * k, (0.05 * k, 0, 1), (0.5, 0, 0)) for k in range(10)]   # makes progress
+    stuck = [state(1.0 + 0.1 * k, (0.5, 0.001 * (k % 2), 1)) for k in range(40)]  # then sits still
+    verdict, t = run(mon, approach + stuck)
+    assert verdict == "stalled" and 3.0 <= t <= 3.3
+
+
+def test_failed_on_collision_and_abort():
+    mon = LegMonitor((1.0, 0.0), ToolConfig())
+    assert mon(state(0.0, (0, 0, 1), collided=True)).startswith("failed:collision")
+    ev = threading.Event()
+    mon = LegMonitor((1.0, 0.0), ToolConfig(), abort=ev)
+    assert mon(state(0.0, (0, 0, 1))) is None
+    ev.set()
+    assert mon(state(0.1, (0, 0, 1))).startswith("failed:aborted")
+
+
+def test_goal_follows_tracked_target():
+    target = [(1.0, 0.0)]
+    mon = LegMonitor((1.0, 0.0), ToolConfig(), target_fn=lambda: target[0])
+    target[0] = (0.0, 0.0)  # the tracked object is reported elsewhere: the goal moves with it
+    assert mon(state(0.0, (0.05, 0, 1))) == "reached"
