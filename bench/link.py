@@ -272,9 +272,11 @@ def loss_trial(kind: str, drone_id: str) -> dict:
         g.close()
 
 
-def sim_speed(seed: int = 0) -> dict:
-    """A 3 m leg on the simulated clock through the whole link (in-process node, zenoh loopback), against the
-    same NMPC and plant stepped directly (no link, no node): simulated seconds per wall second."""
+def sim_speed(seed: int = 0, repeats: int = 3) -> dict:
+    """A 3 m leg on the simulated clock through the whole link (in-process node, zenoh), against the same NMPC
+    and plant stepped directly (no link, no node), alternated ``repeats`` times. Speed-up = simulated seconds
+    per wall second, and per CPU second of this process (all threads) — the latter barely moves with the load
+    other users put on the machine."""
     from control.closed_loop import run_closed_loop
     from control.quadrotor import QuadrotorParams, hover_state
     from drone_link.ground import start_sim_drone
@@ -283,26 +285,39 @@ def sim_speed(seed: int = 0) -> dict:
     from sim.vehicle import PlantConfig, SimulatedQuadrotor
 
     a, b = np.array([-1.05, -1.05, 1.0]), np.array([1.05, 1.05, 1.0])
-    h = start_sim_drone(Scene(), a, drone_id=f"speed{os.getpid()}", clock="sim", seed=seed)
-    try:
-        res = h.client.fly_path(np.stack([a, b]), timeout_s=30)
-    finally:
-        h.stop()
     params = QuadrotorParams()
-    ctrl = build_controller(params, OnboardConfig())
-    ctrl.set_path(np.stack([a, b]))
-    plant = SimulatedQuadrotor(params, PlantConfig(rate_hz=500.0), seed)
-    plant.reset(hover_state(tuple(a)))
-    t0 = time.perf_counter()
-    loop = run_closed_loop(ctrl, plant, period=0.01, t_end=res.sim_s,
-                           done=lambda t, x: np.linalg.norm(x[:3] - b) < 0.15 and np.linalg.norm(x[3:6]) < 0.3)
-    wall_direct = time.perf_counter() - t0
-    sim_direct = float(loop.t[-1])
-    return {"leg_m": float(np.linalg.norm(b - a)), "status": res.status, "sim_s": res.sim_s, "wall_s": res.wall_s,
-            "speedup": res.sim_s / res.wall_s, "direct_sim_s": sim_direct, "direct_wall_s": wall_direct,
-            "direct_speedup": sim_direct / wall_direct,
-            "nmpc_solve_ms_median": float(np.median(loop.solve_ms)),
-            "link_overhead_ms_per_step": 1e3 * (res.wall_s / max(len(res.t), 1) - wall_direct / max(len(loop.t), 1))}
+    runs = []
+    for r in range(repeats):
+        h = start_sim_drone(Scene(), a, drone_id=f"speed{os.getpid()}x{r}", clock="sim", seed=seed + r)
+        try:
+            w0, c0 = time.perf_counter(), time.process_time()
+            res = h.client.fly_path(np.stack([a, b]), timeout_s=30)
+            w1, c1 = time.perf_counter(), time.process_time()
+        finally:
+            h.stop()
+        ctrl = build_controller(params, OnboardConfig())
+        ctrl.set_path(np.stack([a, b]))
+        plant = SimulatedQuadrotor(params, PlantConfig(rate_hz=500.0), seed + r)
+        plant.reset(hover_state(tuple(a)))
+        w2, c2 = time.perf_counter(), time.process_time()
+        loop = run_closed_loop(ctrl, plant, period=0.01, t_end=30.0,
+                               done=lambda t, x: np.linalg.norm(x[:3] - b) < 0.15 and np.linalg.norm(x[3:6]) < 0.3)
+        w3, c3 = time.perf_counter(), time.process_time()
+        d_sim = float(loop.t[-1])
+        runs.append({"status": res.status, "sim_s": res.sim_s, "wall_s": w1 - w0, "cpu_s": c1 - c0,
+                     "speedup_wall": res.sim_s / (w1 - w0), "speedup_cpu": res.sim_s / (c1 - c0),
+                     "direct_sim_s": d_sim, "direct_speedup_wall": d_sim / (w3 - w2),
+                     "direct_speedup_cpu": d_sim / (c3 - c2), "nmpc_solve_ms_median": float(np.median(loop.solve_ms))})
+
+    def med(k):
+        return float(np.median([r[k] for r in runs]))
+
+    return {"leg_m": float(np.linalg.norm(b - a)), "repeats": repeats, "statuses": [r["status"] for r in runs],
+            "speedup": med("speedup_wall"), "speedup_cpu": med("speedup_cpu"),
+            "direct_speedup": med("direct_speedup_wall"), "direct_speedup_cpu": med("direct_speedup_cpu"),
+            "nmpc_solve_ms_median": med("nmpc_solve_ms_median"),
+            "link_cpu_ms_per_step": 1e3 * (1 / med("speedup_cpu") - 1 / med("direct_speedup_cpu")) * 0.01,
+            "runs": runs}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -332,6 +347,7 @@ def run(args: argparse.Namespace) -> int:
         "silent_loss_lease_detect_s": stat("silent", "liveliness_s", max),
         "kill9_detect_s": stat("kill9", "detect_s", max),
         "sim_speedup_3m_leg": speed["speedup"],
+        "sim_speedup_3m_leg_per_cpu_s": speed["speedup_cpu"],
     }
     out = {
         "metrics": metrics,
@@ -362,11 +378,12 @@ def run(args: argparse.Namespace) -> int:
     print(f"{'metric':<34}{'link QoS':>12}{'default QoS':>14}{'target':>10}")
     for name, a, b, tgt in rows:
         print(f"{name:<34}{fmt(a):>12}{fmt(b):>14}{tgt:>10}")
-    print(f"{'3 m leg, sim clock [x real time]':<34}{speed['speedup']:>12.2f}{'—':>14}{'≥ 5':>10}")
-    print(f"{'  same NMPC+plant, no link/node':<34}{speed['direct_speedup']:>12.2f}{'':>14}{'':>10}")
-    print(f"(loss times are the worst of {args.trials} trials; leg {speed['status']}, NMPC median "
-          f"{speed['nmpc_solve_ms_median']:.2f} ms/step, link+node overhead {speed['link_overhead_ms_per_step']:.2f} "
-          f"ms/step)\nwrote {args.json}")
+    print(f"\n3 m leg on the sim clock (median of {speed['repeats']}): sim s per wall s / per CPU s")
+    print(f"{'  through the link (in-process node)':<40}{speed['speedup']:>8.2f}{speed['speedup_cpu']:>8.2f}   target ≥ 5")
+    print(f"{'  same NMPC + plant stepped directly':<40}{speed['direct_speedup']:>8.2f}{speed['direct_speedup_cpu']:>8.2f}")
+    print(f"  NMPC median {speed['nmpc_solve_ms_median']:.2f} ms/step; link + node cost "
+          f"{speed['link_cpu_ms_per_step']:.2f} CPU ms/step; legs: {', '.join(speed['statuses'])}")
+    print(f"(loss times are the worst of {args.trials} trials)\nwrote {args.json}")
     return 0
 
 

@@ -52,7 +52,7 @@ def compiled(fn, *, compiler: str | None = None):
     out = cache_dir() / f"{fn.name()}_{key}.so"
     if not out.exists():
         out.parent.mkdir(parents=True, exist_ok=True)
-        c_file = out.with_suffix(".c")
+        c_file = out.with_name(f".{out.stem}.{os.getpid()}.c")  # per process: concurrent first runs are safe
         c_file.write_text(src)
         tmp_so = out.with_name(f".{out.name}.{os.getpid()}.tmp")
         log.info("compiling %s (%d kB of C) -> %s", fn.name(), len(src) // 1024, out)
@@ -64,4 +64,6 @@ def compiled(fn, *, compiler: str | None = None):
             log.warning("compiling %s failed (%s); using the CasADi VM", fn.name(), exc)
             tmp_so.unlink(missing_ok=True)
             return fn
+        finally:
+            c_file.unlink(missing_ok=True)
     return ca.external(fn.name(), str(out))

@@ -288,16 +288,22 @@ class DroneClient:
                         leg_id=body.leg_id, progress=body.progress, solve_ms=body.solve_ms, escapes=body.escapes,
                         ref_seq=body.ref_seq, ref_stamp=body.ref_stamp, received=now)
         with self._cond:
+            prev = self._latest
             self._latest = st
             if self._recording is not None:
                 self._recording[0].append(st)
-            self._cond.notify_all()
+                if self._flight_cb is not None:  # under the lock: every recorded state reaches on_state
+                    try:
+                        self._flight_cb(st)
+                    except Exception:  # noqa: BLE001
+                        log.exception("on_state failed")
+            # waiters poll every 10 ms anyway; waking them on every state only adds GIL traffic (a sim-clock
+            # node sends several hundred states per wall second)
+            if prev is None or prev.mode != st.mode or not st.lockstep:
+                self._cond.notify_all()
         if st.lockstep and self._busy > 0 and not self.observer:
             self._publish_ref()
-        cbs = list(self._state_cbs)
-        if self._flight_cb is not None:
-            cbs.append(self._flight_cb)
-        for cb in cbs:
+        for cb in list(self._state_cbs):
             try:
                 cb(st)
             except Exception:  # noqa: BLE001 - a subscriber's bug must not stop the link
@@ -411,7 +417,7 @@ class DroneClient:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return False
-                self._cond.wait(min(left, 0.05))
+                self._cond.wait(min(left, 0.01))
         return True
 
     def wait_for(self, pred: Callable[[DroneState], bool], timeout_s: float, *, sim_timeout_s: float | None = None
@@ -431,7 +437,7 @@ class DroneClient:
                     left = deadline - time.monotonic()
                     if left <= 0:
                         return None
-                    self._cond.wait(min(left, 0.05))
+                    self._cond.wait(min(left, 0.01))
         finally:
             self._busy -= 1
 
@@ -574,7 +580,7 @@ class DroneClient:
             seen_seq = -1
             with self._cond:
                 while True:
-                    self._cond.wait(0.05)
+                    self._cond.wait(0.01)
                     st = self._latest
                     if st is None or st.seq == seen_seq and self.onboard_alive:
                         if time.monotonic() > wall_deadline:
@@ -766,7 +772,8 @@ def start_sim_drone(scene, start_xyz, *, drone_id: str = "sim0", clock: str = "s
 
 def spawn_onboard(scene, start_xyz, *, drone_id: str, clock: str, seed: int, listen: str,
                   mocap_dropouts=None, extra: list[str] | None = None):
-    """Start ``agentic-diffusion onboard --sim`` as a subprocess (scene passed as a JSON file)."""
+    """Start ``agentic-diffusion onboard --sim`` as a subprocess (scene passed as a JSON file; its output goes to
+    ``proc.log_path``)."""
     import os
     import subprocess
     import tempfile
@@ -784,7 +791,12 @@ def spawn_onboard(scene, start_xyz, *, drone_id: str, clock: str, seed: int, lis
     cmd += list(extra or [])
     env = dict(os.environ)
     env["PYTHONPATH"] = repo_root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-    return subprocess.Popen(cmd, cwd=repo_root, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # output to a log file, never a pipe nobody reads (a full pipe would block the node mid-flight)
+    log_path = scene_file[:-5] + ".log"
+    with open(log_path, "w") as log_file:
+        proc = subprocess.Popen(cmd, cwd=repo_root, env=env, stdout=log_file, stderr=subprocess.STDOUT, text=True)
+    proc.log_path = log_path  # type: ignore[attr-defined]
+    return proc
 
 
 # ---- CLI: a ground process (fault-injection tests, manual flights) -----------------------------------------------

@@ -62,28 +62,19 @@ class VehicleAdapter(Protocol):
 # ---- simulator adapter -------------------------------------------------------------------------------------------
 
 def _pose_of(sample) -> tuple[np.ndarray, np.ndarray, float | None, np.ndarray | None]:
-    """(p (3,), q (4,), stamp or None, v (3,) or None) from a motion-capture sample of any reasonable shape."""
+    """(p (3,), q (4,), stamp or None, v (3,) or None) from a motion-capture sample: ``sim.mocap.MocapSample``
+    (position, quaternion, t = capture time), a dict with such keys, or a 13-state array."""
     if isinstance(sample, np.ndarray):
         a = sample.reshape(-1)
         return a[0:3].copy(), a[6:10].copy() if a.size >= 10 else np.array([1.0, 0, 0, 0]), None, (
             a[3:6].copy() if a.size >= 6 else None)
-
-    def get(*names):
-        for n in names:
-            if isinstance(sample, dict) and n in sample:
-                return sample[n]
-            if hasattr(sample, n):
-                return getattr(sample, n)
-        return None
-
-    p = get("position", "p", "pos")
-    q = get("quaternion", "q", "quat", "orientation")
-    t = get("stamp", "t", "time")
-    v = get("velocity", "v", "vel")
+    d = sample if isinstance(sample, dict) else getattr(sample, "__dict__", {})
+    p, q = d.get("position"), d.get("quaternion")
     if p is None or q is None:
         raise TypeError(f"motion-capture sample {type(sample).__name__} has no position/quaternion")
-    return (np.asarray(p, float).reshape(3), np.asarray(q, float).reshape(4),
-            None if t is None else float(t), None if v is None else np.asarray(v, float).reshape(3))
+    t, v = d.get("t"), d.get("velocity")
+    return (np.array(p, float), np.array(q, float), None if t is None else float(t),
+            None if v is None else np.array(v, float))
 
 
 class MocapStateEstimator:
@@ -111,7 +102,7 @@ class MocapStateEstimator:
             self.v = v_meas if v_meas is not None else self.alpha * v_fd + (1 - self.alpha) * self.v
         self._last = (stamp, p)
         self.stamp = stamp
-        q = q / max(np.linalg.norm(q), 1e-9)
+        q = q / max(math.sqrt(float(q @ q)), 1e-9)
         self.x = np.concatenate([p, self.v, q, gyro])
 
 
@@ -153,7 +144,7 @@ class SimVehicleAdapter:
         n = self._rng.standard_normal(9)  # one draw per step: attitude, gyro, accelerometer noise
         dq = np.array([1.0, *(0.5 * self.ATT_STD * n[:3])])
         q = np.array(quat_multiply_generic(list(x[6:10]), list(dq)))
-        q /= np.linalg.norm(q)
+        q /= math.sqrt(float(q @ q))
         return q, x[10:13] + self.GYRO_STD * n[3:6], self._acc + self.ACC_STD * n[6:9]
 
     def read(self, t: float) -> VehicleReading:

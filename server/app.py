@@ -13,6 +13,7 @@ import asyncio
 import contextlib
 import logging
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI
@@ -106,12 +107,17 @@ def create_app(settings: Settings | None = None, *, tools: Sequence[Any] | None 
     app.state.runtime = runtime
     app.state.mcp_server = mcp_server
 
-    from server.routes import chat, health, missions, observations
+    from server.routes import chat, drone, health, missions, observations
 
-    for module in (health, missions, chat, observations):
+    for module in (health, missions, chat, observations, drone):
         app.include_router(module.router)
     app.router.routes.append(Route("/mcp", endpoint=BearerGuard(StreamableHTTPASGIApp(session_manager),
                                                                 settings.token())))
+    dashboard = settings.dashboard_dir
+    if dashboard is not None and Path(dashboard).is_dir():  # static pages at '/', after every API route
+        from fastapi.staticfiles import StaticFiles
+
+        app.mount("/", StaticFiles(directory=str(dashboard), html=True), name="dashboard")
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
     return app
 

@@ -78,7 +78,7 @@ async def run_demo(instructions: list[str], *, scenario: str | None, seed: int, 
     from server.agents.base import ToolSession
     from server.mcp_server import build_mcp_server
     from server.missions import default_agent_factory
-    from server.report import markdown_report, write_artifacts
+    from server.report import DroneTrack, write_artifacts
     from server.settings import get_settings
     from server.tool_runtime import ToolRuntime
     from server.world import WorldSpec, build_context
@@ -107,15 +107,19 @@ async def run_demo(instructions: list[str], *, scenario: str | None, seed: int, 
                 events: list[dict[str, Any]] = []
                 bar = _ProgressBar()
 
-                def sink(kind: str, data: dict[str, Any]) -> None:
+                def sink(kind: str, data: dict[str, Any], events=events, bar=bar) -> None:
                     events.append({"t": time.time(), "kind": kind, "data": data})
                     bar(kind, data)
 
                 t0 = time.perf_counter()
-                outcome = await agent.run(instruction, ToolSession(client, sink), history=history)
+                track = DroneTrack(context).start()
+                try:
+                    outcome = await agent.run(instruction, ToolSession(client, sink), history=history)
+                finally:
+                    points = await track.stop()
                 wall = time.perf_counter() - t0
                 history = outcome.history
-                names = await asyncio.to_thread(write_artifacts, outcome.model_dump(), context,
+                names = await asyncio.to_thread(write_artifacts, dict(outcome.model_dump(), track=points), context,
                                                 out / f"request_{i}", events)
                 summaries.append({"instruction": instruction, "success": outcome.success, "reply": outcome.reply,
                                   "wall_s": round(wall, 2), "dir": f"request_{i}", "artifacts": names,

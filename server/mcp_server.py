@@ -49,6 +49,8 @@ def tool_error_text(exc: BaseException) -> str | None:
         return f"[{exc.code}] {exc}"
     if isinstance(exc, ToolCancelled):
         return f"[cancelled] {exc}"
+    if isinstance(exc, FileNotFoundError):  # missing weights / checkpoints: the operator can fix it
+        return f"[dependency_unavailable] {exc}"
     if isinstance(exc, ValidationError):
         return _format_validation(exc)
     return None

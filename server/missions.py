@@ -19,6 +19,7 @@ from mcp import Client
 
 from server.agents.base import Agent, AgentOutcome, ToolSession
 from server.models import ChatCreate, ChatPublic, MissionCreate
+from server.report import DroneTrack
 from server.settings import Settings
 from server.store import ACTIVE, MissionRecord, MissionStore
 from server.tool_runtime import ToolRuntime
@@ -143,9 +144,13 @@ class MissionService:
                 sink("started", {"agent": agent_name})
                 await self._maybe_switch_world(req, sink)
                 agent = self.agent_factory(agent_name)
-                async with Client(self.mcp_server) as client:
-                    outcome = await agent.run(req.instruction, ToolSession(client, sink), history=history)
-                names = await asyncio.to_thread(self._write_artifacts, mission_id, outcome)
+                track = DroneTrack(self.runtime.context).start()
+                try:
+                    async with Client(self.mcp_server) as client:
+                        outcome = await agent.run(req.instruction, ToolSession(client, sink), history=history)
+                finally:
+                    points = await track.stop()
+                names = await asyncio.to_thread(self._write_artifacts, mission_id, outcome, points)
                 status = "succeeded" if outcome.success else "failed"
                 self.store.update_mission(mission_id, status=status, plan=outcome.plan, result=outcome.result,
                                           reply=outcome.reply, error=outcome.error,
@@ -196,12 +201,13 @@ class MissionService:
         if callable(close):
             await asyncio.to_thread(close)
 
-    def _write_artifacts(self, mission_id: str, outcome: AgentOutcome) -> list[str]:
+    def _write_artifacts(self, mission_id: str, outcome: AgentOutcome, track: list) -> list[str]:
         from server.report import write_artifacts
 
         try:
             events = [e.model_dump() for e in self.store.events(mission_id)]
-            return write_artifacts(outcome.model_dump(), self.runtime.context, self.artifact_dir(mission_id), events)
+            data = dict(outcome.model_dump(), track=track)
+            return write_artifacts(data, self.runtime.context, self.artifact_dir(mission_id), events)
         except Exception:  # plots are a convenience; a plotting bug must not fail a flown mission
             log.exception("could not write artefacts of %s", mission_id)
             return []

@@ -69,6 +69,8 @@ def _paths(outcome: dict[str, Any]) -> tuple[list[tuple[str, np.ndarray]], list[
             if fl.get(key):
                 flown.append((f"leg {leg['index'] + 1}", np.asarray(fl[key], float)))
                 break
+    if not flown and len(outcome.get("track") or []) > 1:
+        flown.append(("track (sampled)", np.asarray(outcome["track"], float)))
     if not planned:
         for i, tr in enumerate(outcome.get("trajectories", [])):
             if tr.get("path_world"):
@@ -188,3 +190,51 @@ def markdown_report(outcome: dict[str, Any], images: list[str]) -> str:
         if name.endswith(".png"):
             lines += [f"![{name}]({name})", ""]
     return "\n".join(lines)
+
+
+class DroneTrack:
+    """Samples the drone's position while a mission runs (for the flown-path plot).
+
+    Wall-clock sampling at ``hz`` of ``ctx.drone_state()``: the tools report each leg's summary, not the whole
+    state history, so the report records the track itself. ``start()`` / ``await stop()`` from the event loop.
+    """
+
+    def __init__(self, ctx: Any, hz: float = 10.0) -> None:
+        self.ctx = ctx
+        self.period = 1.0 / hz
+        self.points: list[tuple[float, float, float]] = []
+        self._task = None
+
+    def _sample(self) -> None:
+        get = getattr(self.ctx, "drone_state", None)
+        if callable(get):
+            p = tuple(float(v) for v in get().position)
+            if not self.points or max(abs(a - b) for a, b in zip(p, self.points[-1])) > 1e-3:
+                self.points.append(p)
+
+    async def _run(self) -> None:
+        import asyncio
+
+        while True:
+            try:
+                await asyncio.to_thread(self._sample)
+            except Exception:  # a sampling hiccup must not end the mission
+                pass
+            await asyncio.sleep(self.period)
+
+    def start(self) -> "DroneTrack":
+        import asyncio
+
+        self._task = asyncio.create_task(self._run())
+        return self
+
+    async def stop(self) -> list[tuple[float, float, float]]:
+        import asyncio
+
+        if self._task is not None:
+            self._task.cancel()
+            try:
+                await self._task
+            except asyncio.CancelledError:
+                pass
+        return self.points

@@ -13,9 +13,9 @@ destructive tools when the server was started with ``AD_FLY_REAL_VEHICLE=true``;
 Concurrency rules:
 - destructive tools (those that move the drone) take the drone's execution lock without waiting: a second
   mission on the same drone is refused with ``tools.errors.Busy`` rather than queued behind a flight;
-- a caller that gives up (MCP cancellation, REST abort) sets the call's cancel event; the next progress report
-  from the worker raises ``ToolCancelled`` inside the tool, and the context's abort hook (if it has one) tells
-  the drone to stop at once.
+- a caller that gives up (MCP cancellation, REST abort) sets the call's cancel event: a non-destructive tool
+  gets ``ToolCancelled`` at its next progress report; for a destructive one the context's abort hook
+  (``ctx.abort_event``) tells the flight loop to stop and hold, and the tool returns on its own.
 """
 
 from __future__ import annotations
@@ -164,7 +164,9 @@ class ToolRuntime:
             # Called from the worker thread; hops to the event loop without waiting for delivery.
             if isinstance(total, str):  # progress(done, "message") also accepted
                 total, message = None, total
-            if handle.cancel.is_set():
+            # A planning tool stops at once; a flight is stopped by the abort hook instead, so the tool can
+            # bring the drone to a hold rather than be torn out of the flight loop by an exception.
+            if handle.cancel.is_set() and not spec.destructive:
                 raise ToolCancelled(f"{name} was cancelled by its caller")
             if progress is not None:
                 asyncio.run_coroutine_threadsafe(progress(float(done), total, message), loop)

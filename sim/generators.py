@@ -30,6 +30,7 @@ ARENA_HALF_M = 1.5           # paper: "VICON capture area is approximately 3 x 3
 ARENA_START_XY = (0.0, -1.1)  # where scenarios put the drone by default; generators keep it clear
 HOUSE_TOP_HEIGHT_PER_M = 2.0  # house top camera height = 2 x coverage (a ~28 deg lens; walls lean little)
 SCENARIO1_OBJECTS = ("blue_box", "black_box", "fire_extinguisher", "drawer")
+FACING_KINDS = ("drawer", "shelf", "heater", "chair", "vacuum_cleaner")  # local +y is their front
 
 WALL_THICKNESS = 0.10
 WALL_HEIGHT = 2.5
@@ -358,8 +359,10 @@ def _place_in_arena(rng, arena, names, fixed, keep_clear, min_gap_m, tries: int 
             x, y = rng.uniform(arena.xmin + 0.1, arena.xmax - 0.1), rng.uniform(arena.ymin + 0.1, arena.ymax - 0.1)
             if any(math.hypot(x - cx, y - cy) < cr + r for cx, cy, cr in keep_clear):
                 continue
-            obj = make_object(k.key, f"{k.key}_{counts.get(k.key, 0)}", x, y, float(rng.uniform(-math.pi, math.pi)),
-                              rng, size=probe.size)
+            yaw = float(rng.uniform(-math.pi, math.pi))
+            if k.key in FACING_KINDS:  # things with a front (drawer fronts, book spines) face the arena centre
+                yaw = math.atan2(x, -y) + float(rng.uniform(-0.5, 0.5)) if math.hypot(x, y) > 1e-6 else yaw
+            obj = make_object(k.key, f"{k.key}_{counts.get(k.key, 0)}", x, y, yaw, rng, size=probe.size)
             poly = obj.footprint_polygon(16)
             if not _inside(poly, inner):
                 continue

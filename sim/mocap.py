@@ -98,7 +98,7 @@ class MotionCapture:
     objects' positions; horizon_s: how far ahead random dropouts are pre-drawn.
     """
 
-    def __init__(self, seed: int = 0, *, pos_noise_m: float = 0.001, yaw_noise_rad: float = 0.003,
+    def __init__(self, seed: int = 0, pos_noise_m: float = 0.001, yaw_noise_rad: float = 0.003,
                  latency_s: float = 0.01, dropout_rate: float = 0.0, dropout_duration_s: float = 0.5,
                  dropouts: list[tuple[float, float]] | None = None, object_noise_m: float = 0.002,
                  horizon_s: float = 3600.0, history_s: float = 2.0):

@@ -15,6 +15,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+try:  # numba (a declared dependency) compiles the per-pixel loops; the numpy path below is the fallback
+    import numba
+except ImportError:  # pragma: no cover
+    numba = None
+
 from sim.camera import PinholeCamera
 from sim.scene import Scene, SceneObject, Shape
 
@@ -204,12 +209,18 @@ def occluded(O: np.ndarray, D: np.ndarray, P: Primitives, t_max: float = np.inf)
     if D[2] <= 1e-6:  # light at or below the horizon: test everything
         return occluded(O, np.broadcast_to(D, O.shape), P, t_max)
     corners = _corners(P)
+    casters = np.concatenate([P.box_idx, P.cyl_idx]).astype(np.int64)
+    c = corners[casters]
+    sweep = c[..., :2] - (c[..., 2:3] / D[2]) * D[None, None, :2]  # where the corners' shadows reach z = 0
+    xy = np.concatenate([c[..., :2], sweep], 1)
+    los, his = xy.min(1) - 1e-3, xy.max(1) + 1e-3
+    if _shadow_kernel is not None and len(casters):
+        _shadow_kernel(np.ascontiguousarray(O), D, casters, P.is_cyl, P.cx, P.cy, P.cos, P.sin,
+                       P.half[:, 0].copy(), P.half[:, 1].copy(), P.z0, P.z1, los, his, t_max, hit)
+        return hit
     Dm = D[None]
-    for p in np.concatenate([P.box_idx, P.cyl_idx]):
-        c = corners[p]
-        sweep = c[:, :2] - (c[:, 2:3] / D[2]) * D[None, :2]  # where the corners' shadows reach z = 0
-        xy = np.concatenate([c[:, :2], sweep])
-        lo, hi = xy.min(0) - 1e-3, xy.max(0) + 1e-3
+    for k, p in enumerate(casters):
+        lo, hi = los[k], his[k]
         m = (O[:, 0] >= lo[0]) & (O[:, 0] <= hi[0]) & (O[:, 1] >= lo[1]) & (O[:, 1] <= hi[1]) & \
             (O[:, 2] <= P.z1[p] + 1e-3) & ~hit
         if not m.any():
@@ -246,24 +257,25 @@ def cast_camera(camera: PinholeCamera, P: Primitives, *, floor: bool = True) -> 
         corners = _corners(P)
         px, depth = camera.project(corners.reshape(-1, 3))
         px, depth = px.reshape(P.n, 8, 2), depth.reshape(P.n, 8)
-        flat = np.arange(N).reshape(H, W)
-        O1 = O[None]
-        for p in range(P.n):
-            if (depth[p] <= 1e-6).any():
-                r0, r1, c0, c1 = 0, H, 0, W
-            else:
-                r0 = max(int(np.floor(px[p, :, 0].min())) - 1, 0)
-                r1 = min(int(np.ceil(px[p, :, 0].max())) + 2, H)
-                c0 = max(int(np.floor(px[p, :, 1].min())) - 1, 0)
-                c1 = min(int(np.ceil(px[p, :, 1].max())) + 2, W)
-                if r1 <= r0 or c1 <= c0:
+        behind = (depth <= 1e-6).any(1)
+        r0 = np.where(behind, 0, np.clip(np.floor(px[..., 0].min(1)) - 1, 0, H)).astype(np.int64)
+        r1 = np.where(behind, H, np.clip(np.ceil(px[..., 0].max(1)) + 2, 0, H)).astype(np.int64)
+        c0 = np.where(behind, 0, np.clip(np.floor(px[..., 1].min(1)) - 1, 0, W)).astype(np.int64)
+        c1 = np.where(behind, W, np.clip(np.ceil(px[..., 1].max(1)) + 2, 0, W)).astype(np.int64)
+        if _primary_kernel is not None:
+            _primary_kernel(O, D, W, P.is_cyl, P.cx, P.cy, P.cos, P.sin, P.half[:, 0].copy(), P.half[:, 1].copy(),
+                            P.z0, P.z1, r0, r1, c0, c1, t, prim)
+        else:
+            flat = np.arange(N).reshape(H, W)
+            for p in range(P.n):
+                if r1[p] <= r0[p] or c1[p] <= c0[p]:
                     continue
-            idx = flat[r0:r1, c0:c1].ravel()
-            fn = _cyl_t if P.is_cyl[p] else _box_t
-            tt = fn(O1, D[idx], P, np.array([p]))[:, 0].astype(np.float64)
-            better = tt < t[idx]
-            t[idx[better]] = tt[better]
-            prim[idx[better]] = p
+                idx = flat[r0[p]:r1[p], c0[p]:c1[p]].ravel()
+                fn = _cyl_t if P.is_cyl[p] else _box_t
+                tt = fn(O[None], D[idx], P, np.array([p]))[:, 0].astype(np.float64)
+                better = tt < t[idx]
+                t[idx[better]] = tt[better]
+                prim[idx[better]] = p
     out = Hits(t=np.full(N, np.inf), prim=np.full(N, -2), face=np.full(N, FACE_NONE, np.int8),
                point=np.zeros((N, 3)), normal=np.zeros((N, 3)), local=np.zeros((N, 3)))
     _details(O[None], D, P, t, prim, out, slice(0, N))
@@ -409,3 +421,97 @@ def scaled_camera(camera: PinholeCamera, k: int) -> PinholeCamera:
         return camera
     return PinholeCamera(camera.width * k, camera.height * k, camera.fx * k, camera.fy * k,
                          (camera.cx + 0.5) * k - 0.5, (camera.cy + 0.5) * k - 0.5, camera.R_wc, camera.t_wc)
+
+
+# ---- compiled kernels (numba) ----------------------------------------------------------------------------------
+def _ray_box(ox, oy, oz, dx, dy, dz, cx, cy, c, s, hx, hy, z0, z1):
+    """Entry distance of one ray into one oriented box (inf if missed), float64."""
+    px, py = ox - cx, oy - cy
+    lo = (c * px + s * py, -s * px + c * py, oz)
+    ld = (c * dx + s * dy, -s * dx + c * dy, dz)
+    bmin = (-hx, -hy, z0)
+    bmax = (hx, hy, z1)
+    tn, tf = -np.inf, np.inf
+    for k in range(3):
+        if abs(ld[k]) < 1e-12:
+            if lo[k] < bmin[k] or lo[k] > bmax[k]:
+                return np.inf
+        else:
+            a = (bmin[k] - lo[k]) / ld[k]
+            b = (bmax[k] - lo[k]) / ld[k]
+            if a > b:
+                a, b = b, a
+            if a > tn:
+                tn = a
+            if b < tf:
+                tf = b
+    if tn <= tf and tn > _EPS:
+        return tn
+    return np.inf
+
+
+def _ray_cyl(ox, oy, oz, dx, dy, dz, cx, cy, r, z0, z1):
+    """Entry distance of one ray into one vertical cylinder (side or caps; inf if missed), float64."""
+    px, py = ox - cx, oy - cy
+    best = np.inf
+    a = dx * dx + dy * dy
+    if a > 1e-18:
+        b = dx * px + dy * py
+        disc = b * b - a * (px * px + py * py - r * r)
+        if disc >= 0:
+            t = (-b - math.sqrt(disc)) / a
+            if t > _EPS:
+                z = oz + t * dz
+                if z0 <= z <= z1:
+                    best = t
+    if abs(dz) > 1e-12:
+        for zc in (z1, z0):
+            t = (zc - oz) / dz
+            if _EPS < t < best:
+                x, y = px + t * dx, py + t * dy
+                if x * x + y * y <= r * r:
+                    best = t
+    return best
+
+
+def _primary(O, D, W, is_cyl, cx, cy, cs, sn, hx, hy, z0, z1, r0, r1, c0, c1, t, prim):
+    for p in range(len(cx)):
+        for r in range(r0[p], r1[p]):
+            for col in range(c0[p], c1[p]):
+                i = r * W + col
+                if is_cyl[p]:
+                    tt = _ray_cyl_nb(O[0], O[1], O[2], D[i, 0], D[i, 1], D[i, 2], cx[p], cy[p], hx[p], z0[p], z1[p])
+                else:
+                    tt = _ray_box_nb(O[0], O[1], O[2], D[i, 0], D[i, 1], D[i, 2], cx[p], cy[p], cs[p], sn[p],
+                                     hx[p], hy[p], z0[p], z1[p])
+                if tt < t[i]:
+                    t[i] = tt
+                    prim[i] = p
+
+
+def _shadow(O, L, casters, is_cyl, cx, cy, cs, sn, hx, hy, z0, z1, los, his, t_max, hit):
+    for k in range(len(casters)):
+        p = casters[k]
+        for i in range(O.shape[0]):
+            if hit[i]:
+                continue
+            if O[i, 0] < los[k, 0] or O[i, 0] > his[k, 0] or O[i, 1] < los[k, 1] or O[i, 1] > his[k, 1]:
+                continue
+            if O[i, 2] > z1[p] + 1e-3:
+                continue
+            if is_cyl[p]:
+                tt = _ray_cyl_nb(O[i, 0], O[i, 1], O[i, 2], L[0], L[1], L[2], cx[p], cy[p], hx[p], z0[p], z1[p])
+            else:
+                tt = _ray_box_nb(O[i, 0], O[i, 1], O[i, 2], L[0], L[1], L[2], cx[p], cy[p], cs[p], sn[p],
+                                 hx[p], hy[p], z0[p], z1[p])
+            if tt < t_max:
+                hit[i] = True
+
+
+if numba is not None:
+    _ray_box_nb = numba.njit(cache=True, inline="always")(_ray_box)
+    _ray_cyl_nb = numba.njit(cache=True, inline="always")(_ray_cyl)
+    _primary_kernel = numba.njit(cache=True, nogil=True)(_primary)
+    _shadow_kernel = numba.njit(cache=True, nogil=True)(_shadow)
+else:  # pragma: no cover
+    _primary_kernel = _shadow_kernel = None

@@ -63,7 +63,7 @@ def _parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
-README_SCENE = dict(seed=4, n_distractors=2)  # scenario-1 objects: blue/black box on top, extinguisher in FPV
+README_SCENE = dict(seed=0, n_distractors=2)  # scenario-1 objects: blue/black box on top, extinguisher in FPV
 
 
 def write_readme_images(folder: Path) -> list[Path]:

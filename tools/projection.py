@@ -56,7 +56,7 @@ class FpvPoints:
     flat: bool = False        # no part of the target stands above the floor (e.g. a landing pad)
 
 
-def target_points_fpv(camera, depth: np.ndarray, box, *, floor_z: float = 0.04, gap_m: float = 0.12,
+def target_points_fpv(camera, depth: np.ndarray, box, *, floor_z: float = 0.04, gap_m: float = 0.2,
                       min_points: int = 4) -> FpvPoints:
     """Points of the target inside ``box`` (row_min, col_min, row_max, col_max) from the depth image (H, W) [m].
 

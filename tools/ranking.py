@@ -38,6 +38,8 @@ def clutter(ctx: ToolContext, xy: tuple[float, float], radius_m: float, n: int =
 
 def rank_candidates(ctx: ToolContext, inp: RankCandidatesInput, progress: ProgressFn | None = None
                     ) -> RankCandidatesOutput:
+    if inp.criterion == "nearest_to" and not inp.reference:
+        raise InvalidRequest("criterion 'nearest_to' needs a reference phrase", "pass reference='person'")
     g = ground_view(ctx, inp.target, inp.view, inp.threshold)
     if not g.candidates:
         raise not_found_error(g, "fpv" if inp.view == "top" else "top")
@@ -50,8 +52,6 @@ def rank_candidates(ctx: ToolContext, inp: RankCandidatesInput, progress: Progre
                                       f"{nearest:.2f} m away"))
         reason_fmt = "least cluttered: {detail}"
     else:
-        if not inp.reference:
-            raise InvalidRequest("criterion 'nearest_to' needs a reference phrase", "pass reference='person'")
         ref = ground_view(ctx, inp.reference, inp.view, inp.threshold)
         if not ref.candidates:
             raise not_found_error(ref, "fpv" if inp.view == "top" else "top")

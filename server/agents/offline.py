@@ -5,7 +5,8 @@
             -> plan_mission(legs, instruction) -> plan_trajectory(first leg) -> execute_mission(plan_id)
 
 View choice follows ``select_views``' recommendation; a target not found in the recommended view is tried in
-the other view, then reported (the paper: "prompt the user to retry"). Only the first leg is previewed with
+the other view; if any target is still missing nothing is flown and the reply says what to try (the paper:
+"prompt the user to retry the search using a modified prompt or detection threshold"). Only the first leg is previewed with
 ``plan_trajectory``: later legs start where the previous one ends and are planned at execution time from a fresh
 observation.
 """
@@ -63,14 +64,19 @@ class OfflineAgent:
             legs, missing = await self._ground_targets(parsed, session, out)
         except ToolFailure as exc:
             return self._finish(out, history, reply=f"grounding failed: {exc}", error=str(exc))
-        if not legs:
-            what = ", ".join(missing) or ", ".join(parsed.targets)
-            reply = (f"I could not find {what} in either view. Try another name for it (e.g. a synonym), "
-                     "a lower detection threshold, or move the drone so the FPV camera faces it.")
-            return self._finish(out, history, reply=reply, error="targets not found")
+        if missing:  # the paper: prompt the user to retry rather than fly part of the request
+            what = ", ".join(missing)
+            found = ", ".join(leg["target"] for leg in legs)
+            reply = (f"I could not find {what} in either view (detection threshold 0.3)"
+                     + (f"; I did find {found}" if found else "") + ". Nothing was flown. Try another name for it "
+                     "(e.g. a synonym), ask me to use a lower detection threshold, or move the drone so the FPV "
+                     "camera faces it.")
+            return self._finish(out, history, reply=reply, error=f"not found: {what}")
 
+        # A landing site goes last, so the legs keep their order then (the planner's 'auto' may reorder).
+        as_given = parsed.ordered or parsed.then_land
         plan = await session.call("plan_mission", {"targets": legs, "instruction": instruction,
-                                                   "order": "as_given" if parsed.ordered else "auto"})
+                                                   "order": "as_given" if as_given else "auto"})
         if plan.is_error:
             return self._finish(out, history, reply=f"planning failed: {plan.text}", error=plan.text)
         assert plan.structured is not None
@@ -93,7 +99,7 @@ class OfflineAgent:
         if res.is_error:
             return self._finish(out, history, reply=f"execution failed: {res.text}", error=res.text)
         out.result = res.structured
-        out.success = bool(res.structured and res.structured.get("success")) and not missing
+        out.success = bool(res.structured and res.structured.get("success"))
         return self._finish(out, history, reply=self._describe_result(out.plan, out.result, missing))
 
     # ---- steps --------------------------------------------------------------------------------------------
@@ -135,6 +141,12 @@ class OfflineAgent:
             view, g = grounded
             out.groundings.append(g)
             legs.append({"target": target, "view": view, "grounding_id": g["candidates"][0]["grounding_id"]})
+        if parsed.then_land:
+            ranked = await session.call("rank_candidates", {"target": "landing site", "criterion": "least_cluttered",
+                                                            "view": "top"})
+            land_legs, land_missing = self._ranked_leg("landing site", "top", ranked, out)
+            legs += land_legs
+            missing += land_missing
         return legs, missing
 
     @staticmethod

@@ -28,6 +28,7 @@ class ParsedInstruction(BaseModel):
     ordered: bool = Field(default=False, description="the user gave an explicit order ('first', 'then', ...)")
     criterion: Literal["least_cluttered", "nearest_to"] | None = None
     reference: str | None = Field(default=None, description="nearest_to: the reference target phrase")
+    then_land: bool = Field(default=False, description="after the targets, go to the least cluttered landing site")
 
 
 _ORDER_WORDS = re.compile(r"\b(first|firstly|then|next|after that|afterwards|afterward|followed by|finally|"
@@ -100,12 +101,17 @@ def parse_instruction(instruction: str) -> ParsedInstruction:
         raise InstructionError("the instruction is longer than 2000 characters; keep it to the targets to find")
     s = _normalise(instruction)
 
-    # Landing-site selection: "find the cleanest landing site for the drone", "land on the clearest pad".
-    if _LANDING_RE.search(s):
-        return ParsedInstruction(instruction=instruction, task="landing_site", targets=["landing site"],
-                                 criterion="least_cluttered")
-
     ordered = bool(_ORDER_WORDS.search(s))
+
+    # Landing-site selection: "find the cleanest landing site for the drone", "land on the clearest pad";
+    # with other targets ("find the drawer, then land on the cleanest pad") the landing site is the last leg.
+    if _LANDING_RE.search(s):
+        others = [t for t in _split_targets(s) if not _LANDING_RE.search(t)]
+        if not others:
+            return ParsedInstruction(instruction=instruction, task="landing_site", targets=["landing site"],
+                                     criterion="least_cluttered")
+        return ParsedInstruction(instruction=instruction, targets=others, ordered=ordered, then_land=True,
+                                 criterion="least_cluttered")
 
     # "A after B" means B first: the one order word that reverses the spoken order.
     after = re.match(r"^(?P<a>.+?)\s+after\s+(?:(?:going to|visiting|finding)\s+)?(?P<b>.+)$", s)

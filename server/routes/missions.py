@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
+import asyncio
+import json
 from typing import Annotated
 
-from fastapi import APIRouter, Header, HTTPException, Query, status
+from fastapi import APIRouter, Header, HTTPException, Query, Request, status
+from fastapi.responses import StreamingResponse
 from fastapi.responses import FileResponse, JSONResponse
 
 from server.deps import AuthDep, ServiceDep, StoreDep
 from server.missions import AgentUnavailable, MissionNotActive, MissionNotFound
 from server.models import AbortCreate, EventPublic, MissionCreate, MissionList, MissionPublic, MissionSummary
 from server.report import ARTIFACT_NAME
-from server.store import IdempotencyConflict, MissionRecord
+from server.store import ACTIVE, IdempotencyConflict, MissionRecord
 
 router = APIRouter(prefix="/missions", tags=["missions"], dependencies=[AuthDep])
 
@@ -56,6 +59,36 @@ async def get_mission(mission_id: str, service: ServiceDep):
     if rec is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no mission {mission_id!r}")
     return _public(rec, service)
+
+
+@router.get("/{mission_id}/events", response_model=list[EventPublic], summary="Events after a sequence number")
+async def mission_events(mission_id: str, store: StoreDep, after: Annotated[int, Query(ge=0)] = 0):
+    if store.get_mission(mission_id) is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no mission {mission_id!r}")
+    return [EventPublic(**e.model_dump()) for e in store.events(mission_id, after=after)]
+
+
+@router.get("/{mission_id}/events/stream", summary="A mission's events as server-sent events, until it ends",
+            responses={200: {"content": {"text/event-stream": {}}}})
+async def mission_events_stream(mission_id: str, request: Request, store: StoreDep,
+                                after: Annotated[int, Query(ge=0)] = 0):
+    if store.get_mission(mission_id) is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no mission {mission_id!r}")
+
+    async def stream():
+        last = after
+        while not await request.is_disconnected():
+            for e in store.events(mission_id, after=last):
+                last = e.seq
+                yield f"id: {e.seq}\nevent: {e.kind}\ndata: {json.dumps(e.model_dump())}\n\n"
+            rec = store.get_mission(mission_id)
+            if rec is None or rec.status not in ACTIVE:
+                if not store.events(mission_id, after=last):
+                    yield f"event: end\ndata: {json.dumps({'status': rec.status if rec else 'gone'})}\n\n"
+                    return
+            await asyncio.sleep(0.2)
+
+    return StreamingResponse(stream(), media_type="text/event-stream", headers={"Cache-Control": "no-store"})
 
 
 @router.post("/{mission_id}/abort", response_model=MissionPublic, summary="Abort a queued or running mission")

@@ -50,10 +50,10 @@ def test_reaches_step_target_within_bounds(solver):
     ctrl = NMPCController(PARAMS, cfg, solver=solver)
     target = np.array([0.8, -0.5, 1.3])
     ctrl.set_path(np.array([[0.0, 0.0, 1.0], target]))
-    plant = SimulatedQuadrotor(PARAMS, PlantConfig(), seed=1)
+    plant = SimulatedQuadrotor(PARAMS, PlantConfig(rate_hz=500), seed=1)
     plant.reset(hover_state((0.0, 0.0, 1.0)))
-    t_end = 2.0 if solver == "ipopt" else 5.0
-    res = run_closed_loop(ctrl, plant, period=0.01, t_end=t_end)
+    t_end = 1.5 if solver == "ipopt" else 4.0
+    res = run_closed_loop(ctrl, plant, period=0.02, t_end=t_end)
     assert res.ok.all(), res.statuses
     assert np.all(res.u[:-1] >= PARAMS.u_min - 1e-9) and np.all(res.u[:-1] <= PARAMS.u_max + 1e-9)
     assert np.all(np.abs(res.x[:, 3:6]) <= cfg.v_max + 0.05)

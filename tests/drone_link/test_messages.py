@@ -128,3 +128,16 @@ def test_stream_guard_orders_and_ages():
     # a restarted sender (new epoch) is accepted from seq 1
     m_new = decode(Encoder().encode(RefMsg(1, 1, RefFlags(0)), 0.0))
     g.check(m_new.header, 6.0)
+
+
+def test_stream_guard_tracks_several_senders_and_catches_old_epoch_replays():
+    g = StreamGuard(max_age=1.0)
+    a, b = Encoder(), Encoder()
+    a1, a2 = (decode(a.encode(CommandMsg(None), 0.0)) for _ in range(2))
+    b1 = decode(b.encode(CommandMsg(None), 0.0))
+    g.check(a1.header, 0.0)
+    g.check(b1.header, 0.0)      # a second commander (dashboard) interleaves: fine
+    g.check(a2.header, 0.0)
+    with pytest.raises(MessageError) as e:
+        g.check(a1.header, 0.0)  # replay from the first sender after the switch
+    assert e.value.reason is Reject.OUT_OF_ORDER

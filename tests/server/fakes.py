@@ -18,7 +18,7 @@ import numpy as np
 from pydantic import BaseModel
 
 from tools import schemas as S
-from tools.errors import InvalidRequest, TargetNotFound, UnknownId
+from tools.errors import TargetNotFound, UnknownId
 
 
 @dataclass(frozen=True)
@@ -60,6 +60,9 @@ class FakeContext:
         ok, buf = cv2.imencode(".png", img)
         assert ok
         return buf.tobytes()
+
+    def drone_state(self) -> S.DroneState:
+        return S.DroneState(t=0.0, position=tuple(self.position), mode="hover")
 
     def close(self) -> None:
         self.closed = True
@@ -167,6 +170,8 @@ def execute_mission(ctx: FakeContext, inp: S.ExecuteMissionInput, progress=None)
     for leg in plan.legs:
         start = list(ctx.position)
         steps = 10
+        if progress is not None:
+            progress(len(results) / len(plan.legs), f"leg {leg.index + 1}: taking off towards {leg.target}")
         for k in range(steps):
             if ctx.abort_event.is_set():
                 results.append(S.LegResult(index=leg.index, target=leg.target, view=leg.view, planner=leg.planner,

@@ -68,6 +68,13 @@ async def test_offline_landing_site_ranks_least_cluttered(mcp_server):
     assert _calls(out) == ["observe", "rank_candidates", "plan_mission", "plan_trajectory", "execute_mission"]
 
 
+async def test_offline_targets_then_landing_site_last(mcp_server):
+    out, _ = await _run(OfflineAgent(), mcp_server, "find the blue box, then land on the cleanest landing pad")
+    assert out.success, out.reply
+    assert [leg["target"] for leg in out.plan["legs"]] == ["blue box", "landing site"]
+    assert [c.arguments.get("order") for c in out.tool_calls if c.name == "plan_mission"] == ["as_given"]
+
+
 async def test_offline_missing_target_reports_what_to_try(mcp_server):
     out, _ = await _run(OfflineAgent(), mcp_server, "find the unicorn")
     assert not out.success
@@ -76,10 +83,11 @@ async def test_offline_missing_target_reports_what_to_try(mcp_server):
     assert "execute_mission" not in _calls(out)
 
 
-async def test_offline_partial_mission_is_not_a_success(mcp_server):
+async def test_offline_partial_request_is_not_flown(mcp_server, fake_ctx):
     out, _ = await _run(OfflineAgent(), mcp_server, "find the drawer and the unicorn")
-    assert out.result is not None and out.result["success"]  # the drawer leg flew
-    assert not out.success and "unicorn" in out.reply
+    assert not out.success and out.result is None
+    assert "unicorn" in out.reply and "drawer" in out.reply and "Nothing was flown" in out.reply
+    assert "plan_mission" not in _calls(out) and fake_ctx.position == [0.0, -1.1, 0.0]
 
 
 # ---- Claude agent, Anthropic API mocked at the HTTP layer ---------------------------------------------------

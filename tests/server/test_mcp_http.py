@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import httpx2
 import pytest
-from mcp import Client
+from mcp import Client, MCPError
 from mcp.client.streamable_http import streamable_http_client
 from mcp_types import ImageContent
 
@@ -20,6 +20,12 @@ def http_server(tmp_path):
     app = create_app(make_settings(tmp_path), tools=FAKE_TOOLS, context=FakeContext())
     with RunningServer(app, free_port()) as srv:
         yield srv
+
+
+def _leaves(exc: BaseException) -> list[BaseException]:
+    if isinstance(exc, BaseExceptionGroup):
+        return [leaf for e in exc.exceptions for leaf in _leaves(e)]
+    return [exc]
 
 
 def _client(url: str, token: str | None = TOKEN) -> Client:
@@ -59,6 +65,7 @@ async def test_mcp_http_requires_token(http_server):
                             headers={"accept": "application/json, text/event-stream",
                                      "authorization": "Bearer not-the-token"})
         assert r.status_code == 401
-    with pytest.raises(BaseException):
+    with pytest.raises(BaseExceptionGroup) as info:  # the SDK wraps the refused request in task groups
         async with _client(http_server.url, token=None) as client:
             await client.list_tools()
+    assert any(isinstance(e, MCPError) for e in _leaves(info.value))

@@ -150,3 +150,23 @@ async def test_one_mission_per_drone(mcp_server, fake_ctx):
             tg.start_soon(fly, "b")
     assert not results["a"].is_error
     assert results["b"].is_error and "[busy]" in results["b"].content[0].text
+
+
+async def test_missing_weights_is_reported_as_a_dependency_problem(fake_ctx):
+    from server.mcp_server import build_mcp_server
+    from server.tool_runtime import ToolRuntime
+    from tests.server.fakes import FakeSpec
+    from tools import schemas as S
+
+    def needs_weights(ctx, inp, progress=None):
+        raise FileNotFoundError("no planner weights at planners/weights/topview.pt; train them first")
+
+    spec = FakeSpec("plan_trajectory", needs_weights, S.PlanTrajectoryInput, S.TrajectoryOutput, "x", True, False)
+    runtime = ToolRuntime([spec], fake_ctx)
+    try:
+        async with Client(build_mcp_server(runtime)) as client:
+            res = await client.call_tool("plan_trajectory", {})
+    finally:
+        runtime.close()
+    assert res.is_error
+    assert "[dependency_unavailable]" in res.content[0].text and "train them first" in res.content[0].text

@@ -73,3 +73,8 @@ def test_nothing_to_find_is_a_typed_error_with_a_hint(text):
 
 def test_duplicates_are_dropped_but_order_kept():
     assert parse_instruction("find the drawer, the blue box and the drawer").targets == ["drawer", "blue box"]
+
+
+def test_targets_then_landing():
+    p = parse_instruction("find the drawer and the blue box, then land on the cleanest landing pad")
+    assert p.task == "navigate" and p.targets == ["drawer", "blue box"] and p.then_land and p.ordered

@@ -281,3 +281,24 @@ def test_claude_mission_over_rest_records_token_use(tmp_path):
     assert len(errors) == 1 and errors[0]["data"]["name"] == "ground"  # the invalid call, recovered from
     assert model.requests[0]["model"] == "claude-sonnet-4-6"
     assert "never an" in model.requests[0]["system"]  # prompts/system.md, loaded at run time
+
+
+def test_live_streams_drone_state_and_dashboard(tmp_path):
+    dash = tmp_path / "dash"
+    dash.mkdir()
+    (dash / "index.html").write_text("<html><body>dashboard</body></html>")
+    app = create_app(make_settings(tmp_path, dashboard_dir=dash), tools=FAKE_TOOLS, context=FakeContext())
+    with RunningServer(app, free_port()) as srv, httpx.Client(base_url=srv.url, headers=AUTH, timeout=30) as c:
+        state = c.get("/drone/state").json()
+        assert state["position"] == [0.0, -1.1, 0.0] and state["executing"] is False
+        mid = c.post("/missions", json={"instruction": "find the drawer", "agent": "offline"}).json()["id"]
+        kinds = []
+        with c.stream("GET", f"/missions/{mid}/events/stream") as r:
+            assert r.headers["content-type"].startswith("text/event-stream")
+            for line in r.iter_lines():
+                if line.startswith("event: "):
+                    kinds.append(line[7:])
+        assert kinds[0] == "queued" and kinds[-1] == "end" and "finished" in kinds and "progress" in kinds
+        assert [e["kind"] for e in c.get(f"/missions/{mid}/events", params={"after": 1}).json()][0] == "started"
+        assert httpx.get(f"{srv.url}/").text.count("dashboard") == 1  # static page at '/', no token needed
+        assert c.get("/drone/state").json()["position"][:2] == [-0.2, 0.1]  # it flew to the drawer

@@ -166,3 +166,50 @@ def test_walls_and_floor_ids():
     # seen from above and off-centre, the wall covers its top edge down to the floor line of its near face
     (top_near, top_far, base_near), _ = cam.project(np.array([[0, 0.45, 1.0], [0, 0.55, 1.0], [0, 0.45, 0.0]]))
     assert abs(r.min() - top_far[0]) <= 1 and abs(r.max() - base_near[0]) <= 1
+
+
+def test_compiled_and_numpy_ray_casting_agree(monkeypatch):
+    from sim import raycast
+
+    scene = generate_house(6)
+    cams = [top_camera_for(scene, 48), fpv_camera(np.array([0.2, -0.4, 1.0]), 2.0, width=64, height=43)]
+    P = raycast.primitives(scene)
+    fast = [raycast.cast_camera(c, P) for c in cams]
+    L = np.array([0.3, 0.4, 0.866]) / np.linalg.norm([0.3, 0.4, 0.866])
+    shadow_fast = [raycast.occluded(h.point + h.normal * 2e-3, L, P) for h in fast]
+    monkeypatch.setattr(raycast, "_primary_kernel", None)
+    monkeypatch.setattr(raycast, "_shadow_kernel", None)
+    for c, h, sf in zip(cams, fast, shadow_fast):
+        slow = raycast.cast_camera(c, P)
+        both = np.isfinite(h.t)
+        assert np.array_equal(both, np.isfinite(slow.t))
+        assert np.abs(h.t[both] - slow.t[both]).max() < 1e-6  # float32 first pass vs float64 kernel
+        ss = raycast.occluded(h.point + h.normal * 2e-3, L, P)
+        assert (ss != sf).mean() < 0.002  # grazing shadow rays may flip between float32 and float64
+
+
+def test_depth_noise_grows_with_range_and_dropout_zeroes_pixels():
+    from sim.render import RenderParams
+
+    scene = generate_arena(1)
+    cam = fpv_camera(np.array([0.0, -1.1, 1.0]), math.pi / 2)
+    _, clean = render_fpv(scene, cam)
+    _, noisy = render_fpv(scene, cam, randomization=RenderParams(depth_noise=0.01, depth_dropout=0.05, seed=3))
+    valid = (clean > 0) & (noisy > 0)
+    assert 0.03 < ((clean > 0) & (noisy == 0)).mean() < 0.07
+    err = np.abs(noisy - clean)[valid]
+    near, far = clean[valid] < 1.5, clean[valid] > 2.5
+    assert err[far].mean() > 2 * err[near].mean() > 0  # sigma ~ k z^2
+
+
+def test_fpv_follows_the_full_attitude():
+    from sim.world import SimWorld, quat_to_R
+
+    w = SimWorld(generate_arena(0))
+    pitch = math.radians(10)  # nose down: body y rotation by +pitch in FLU
+    q = np.array([math.cos(pitch / 2), 0.0, math.sin(pitch / 2), 0.0])
+    level = w.observe(np.array([0, -1.1, 1.0, 1, 0, 0, 0]), 0.0).fpv_camera
+    tilted = w.observe(np.array([0, -1.1, 1.0, *q]), 0.01).fpv_camera
+    ax_l, ax_t = level.R_wc @ [0, 0, 1], tilted.R_wc @ [0, 0, 1]
+    assert math.isclose(math.degrees(math.asin(-ax_t[2])) - math.degrees(math.asin(-ax_l[2])), 10.0, abs_tol=1e-6)
+    assert np.allclose(quat_to_R(q) @ quat_to_R(q).T, np.eye(3))

@@ -1,0 +1,54 @@
+"""View selection: FPV for a near, whole, unoccluded target; top for one the FPV view sees occluded."""
+
+from __future__ import annotations
+
+import pytest
+
+from tests.tools.scenes import context
+from tools.schemas import SelectViewsInput, ViewEvidence
+from tools.views import fpv_occlusion, recommend, select_views
+
+
+@pytest.fixture(scope="module")
+def ctx(views_scene, detector):
+    return context(views_scene, detector)
+
+
+def test_near_clear_target_goes_to_fpv_and_occluded_to_top(ctx):
+    out = select_views(ctx, SelectViewsInput(targets=["blue box", "black box"]))
+    blue, black = out.targets
+    ev = {e.view: e for e in blue.evidence}
+    assert ev["top"].detected and ev["fpv"].detected  # both views see it ...
+    assert ev["fpv"].within_fpv_range and ev["fpv"].occlusion < 0.2 and not ev["fpv"].truncated
+    assert blue.recommended_view == "fpv"            # ... and FPV wins on local context
+    assert "FPV" in blue.reason
+    evb = {e.view: e for e in black.evidence}
+    assert evb["top"].detected
+    assert black.recommended_view == "top"
+    if evb["fpv"].detected:  # a sliver beside the plant: the occlusion evidence must say so
+        assert evb["fpv"].occlusion >= 0.2 or evb["fpv"].truncated
+
+
+def test_occlusion_measure_from_depth(views_scene, ctx):
+    """The occlusion of the black box's (renderer) box is high; the blue box's is low."""
+    from sim.render import render_ids
+    from tools.detection.dataset import boxes_from_ids
+    from tools.schemas import PixelBox
+
+    obs = ctx.observation
+    ids = render_ids(views_scene, obs.fpv_camera)
+    boxes = {views_scene.objects[i].id: b for i, b, _ in boxes_from_ids(ids, len(views_scene.objects))}
+    pb = lambda b: PixelBox(row_min=b[0], col_min=b[1], row_max=b[2], col_max=b[3])  # noqa: E731
+    assert fpv_occlusion(obs.fpv_camera, obs.fpv_depth, pb(boxes["blue_box_0"])) < 0.1
+    assert fpv_occlusion(obs.fpv_camera, obs.fpv_depth, pb(boxes["black_box_0"])) > 0.2
+
+
+def test_recommend_rules():
+    top = ViewEvidence(view="top", detected=True, score=0.9)
+    far = ViewEvidence(view="fpv", detected=True, score=0.9, distance_m=4.0, within_fpv_range=False)
+    assert recommend(top, far, 3.0)[0] == "top" and "range" in recommend(top, far, 3.0)[1]
+    cut_top = ViewEvidence(view="top", detected=True, score=0.9, truncated=True)
+    near = ViewEvidence(view="fpv", detected=True, score=0.6, distance_m=1.0, within_fpv_range=True)
+    assert recommend(cut_top, near, 3.0)[0] == "fpv"
+    none = ViewEvidence(view="fpv", detected=False, score=0.0)
+    assert recommend(ViewEvidence(view="top", detected=False, score=0.1), none, 3.0)[0] is None
