@@ -30,7 +30,7 @@ import math
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -40,7 +40,7 @@ from pydantic import BaseModel
 from control.reference import ArcLengthPath
 from drone_link.keys import COMMANDS, Keys
 from drone_link.messages import (
-    MAX_PATH_POINTS, CommandMsg, Encoder, EventCode, EventMsg, MessageError, Mode, MsgType, PathMsg, Reject,
+    MAX_PATH_POINTS, CommandMsg, Encoder, EventCode, EventMsg, MessageError, MsgType, PathMsg, Reject,
     RejectCounter, RefFlags, RefMsg, ReplyMsg, StateFlags, StateMsg, StreamGuard, decode,
 )
 from drone_link.session import REF_QOS, open_session

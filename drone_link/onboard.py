@@ -40,7 +40,7 @@ from drone_link.clock import SimClock, WallClock, make_clock
 from drone_link.geofence import Geofence
 from drone_link.keys import COMMANDS, Keys
 from drone_link.messages import (
-    MAX_MESSAGE_BYTES, CommandMsg, Encoder, EventCode, EventMsg, MessageError, Mode, MsgType, PathMsg, Reject,
+    MAX_MESSAGE_BYTES, Encoder, EventCode, EventMsg, MessageError, Mode, MsgType, PathMsg, Reject,
     RejectCounter, ReplyMsg, StateFlags, StateMsg, StreamGuard, decode, RefFlags,
 )
 from drone_link.session import EVENT_QOS, STATE_QOS, open_session

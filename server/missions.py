@@ -62,7 +62,8 @@ def default_agent_factory(settings: Settings, anthropic_client: Any = None) -> A
 
                 client = anthropic.AsyncAnthropic(api_key=settings.anthropic_api_key.get_secret_value(),
                                                   base_url=settings.anthropic_base_url)
-            return ClaudeAgent(client, model=settings.model, system_prompt=load_prompt("system"),
+            system = load_prompt("system") + "\n\n# Tool guidance\n\n" + load_prompt("tool_guidance")
+            return ClaudeAgent(client, model=settings.model, system_prompt=system,
                                max_iterations=settings.max_agent_iterations, max_tokens=settings.max_tokens)
         raise AgentUnavailable(f"unknown agent {name!r}; use 'claude', 'offline' or 'auto'")
 

@@ -219,7 +219,11 @@ class ToolContext:
                         except ImportError as exc:
                             raise DependencyUnavailable(f"planners.load_planner is not available ({exc})",
                                                         "finish the planners package or inject planner_loader") from exc
-                    self._planners[name] = loader(name)
+                    try:
+                        self._planners[name] = loader(name)
+                    except (FileNotFoundError, ImportError, OSError) as exc:
+                        raise DependencyUnavailable(f"the {name} planner could not be loaded ({exc})",
+                                                    "train/export its weights (agentic-diffusion train)") from exc
         return self._planners[name]
 
     # ---- drone ----------------------------------------------------------------------------------------------

@@ -70,10 +70,14 @@ class ClaudeAgent:
 
         import anthropic
 
+        # The system prompt and the tool list repeat every turn: mark them cacheable (prompt caching).
+        system = [{"type": "text", "text": self.system_prompt, "cache_control": {"type": "ephemeral"}}]
+        if tools:
+            tools[-1] = dict(tools[-1], cache_control={"type": "ephemeral"})
         for _ in range(self.max_iterations):
             try:
                 resp = await self.client.messages.create(model=self.model, max_tokens=self.max_tokens,
-                                                         system=self.system_prompt, tools=tools, messages=messages)
+                                                         system=system, tools=tools, messages=messages)
             except anthropic.APIError as exc:  # the API is down / refuses: a clear failure, not a crash
                 status = getattr(exc, "status_code", None)
                 out.error = (f"Anthropic API error{f' {status}' if status else ''}: {exc.message if hasattr(exc, 'message') else exc}"

@@ -11,12 +11,11 @@ import threading
 import time
 
 import numpy as np
-import zenoh
 
 from drone_link.ground import DroneClient, LinkFaults
 from drone_link.keys import COMMANDS, Keys
 from drone_link.messages import (
-    MsgType, _pack, encode_body, CommandMsg, Encoder, EventCode, EventMsg, Mode, PathMsg, RefFlags, RefMsg, StateFlags, StateMsg,
+    MsgType, _pack, encode_body, Encoder, EventCode, EventMsg, Mode, PathMsg, RefFlags, RefMsg, StateFlags, StateMsg,
 )
 from drone_link.session import loopback_endpoint, open_session
 from sim.scene import Scene

@@ -158,7 +158,9 @@ async def test_claude_tool_loop_with_recovery(mcp_server):
     assert _calls(out) == ["observe", "select_views", "ground", "ground", "ground", "plan_mission", "execute_mission"]
     # the request carried the tools from MCP, the model from settings and the system prompt
     first = model.requests[0]
-    assert first["model"] == "claude-sonnet-4-6" and first["system"] == "SYSTEM"
+    assert first["model"] == "claude-sonnet-4-6"
+    assert first["system"] == [{"type": "text", "text": "SYSTEM", "cache_control": {"type": "ephemeral"}}]
+    assert first["tools"][-1]["cache_control"] == {"type": "ephemeral"}
     assert {t["name"] for t in first["tools"]} >= {"observe", "ground", "execute_mission"}
     assert first["tools"][0]["input_schema"]["type"] == "object"
     # both camera images went to the model with the observe result

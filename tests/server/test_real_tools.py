@@ -94,3 +94,49 @@ async def test_offline_agent_flies_a_real_mission(real_server, instruction):
     assert out.plan is not None, out.reply
     assert out.result is not None, out.reply
     assert out.success, out.reply
+
+
+@pytest.mark.anyio
+async def test_cancelling_a_real_flight_makes_the_drone_hover():
+    """Real tools, real zenoh link and onboard NMPC. The diffusion weights are not needed here: the planner loader
+    reports them unavailable, so the leg flies the tools' A* fallback (recorded as a planner failure)."""
+    import anyio
+
+    from sim.scenario import load_scenario
+    from tools.context import ToolContext
+    from tools.errors import DependencyUnavailable
+    from tools.registry import TOOLS
+
+    def no_weights(name):
+        raise DependencyUnavailable(f"{name} weights not loaded in this test")
+
+    trial = load_scenario("scenario1").trial(0)
+    ctx = ToolContext.simulated(trial.scene, seed=0, drone_start=tuple(trial.drone_start), planner_loader=no_weights)
+    runtime = ToolRuntime(TOOLS, ctx, workers=2)
+    try:
+        async with Client(build_mcp_server(runtime)) as client:
+            g = await client.call_tool("ground", {"target": "blue box", "view": "top"})
+            assert not g.is_error, g.content
+            gid = g.structured_content["candidates"][0]["grounding_id"]
+            plan = await client.call_tool("plan_mission", {"targets": [{"target": "blue box", "view": "top",
+                                                                        "grounding_id": gid}]})
+            start = ctx.drone_state().position
+            seen = []
+
+            async def on_progress(p, total, message):
+                seen.append(message)
+
+            with anyio.move_on_after(2.5):
+                await client.call_tool("execute_mission", {"plan_id": plan.structured_content["plan_id"]},
+                                       progress_callback=on_progress)
+            assert any("flying" in (m or "") for m in seen)  # it was airborne when cancelled
+            with anyio.fail_after(10):
+                while runtime.executing:
+                    await anyio.sleep(0.05)
+            await anyio.sleep(1.5)
+            state = ctx.drone_state()
+            assert state.mode in ("hover", "hold") and state.speed < 0.4
+            assert state.position[2] > 0.5 and abs(state.position[1] - start[1]) > 0.2  # stopped mid-air, mid-way
+    finally:
+        runtime.close()
+        ctx.close()

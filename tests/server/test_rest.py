@@ -280,7 +280,8 @@ def test_claude_mission_over_rest_records_token_use(tmp_path):
     errors = [e for e in m["events"] if e["kind"] == "tool_result" and e["data"]["is_error"]]
     assert len(errors) == 1 and errors[0]["data"]["name"] == "ground"  # the invalid call, recovered from
     assert model.requests[0]["model"] == "claude-sonnet-4-6"
-    assert "never an" in model.requests[0]["system"]  # prompts/system.md, loaded at run time
+    system = model.requests[0]["system"][0]["text"]  # prompts/system.md + tool_guidance.md, loaded at run time
+    assert "never an" in system and "Tool guidance" in system and "rank_candidates" in system
 
 
 def test_live_streams_drone_state_and_dashboard(tmp_path):
