@@ -4,6 +4,7 @@ Held-out renders (scene seeds from 100000, never used in training) of both views
 present in it with at least one instance >= 50 % visible and >= 20 px); it succeeds when the detector's best box
 for the phrase has IoU >= 0.5 with an instance of that category ("right object") and score >= 0.3. Run with the
 category's name and, separately, with held-out paraphrases (not in the detector's vocabulary unless marked).
+False positives: queries for paper objects absent from the image that still return a box.
 Side by side, the text side: the sentence-embedding matcher vs exact vocabulary lookup (the baseline).
 Latency: wall time of ``detect(image, [phrase])`` per image on one CPU thread (network + decoding; the phrase
 embedding is cached after its first use and timed separately).
@@ -87,6 +88,23 @@ def evaluate(det, d: dict, threshold: float, phrase_fn, view: str, only: set[str
             "latency_ms_p95": round(1e3 * float(np.percentile(lat, 95)), 2) if lat else None}
 
 
+def false_positives(det, d: dict, threshold: float, view: str, only: list[str]) -> dict:
+    """For each image and each paper object absent from it: does the detector still report a box?"""
+    cats = [str(c) for c in d["categories"]]
+    images = d["top_images"] if view == "top" else d["fpv_images"]
+    present: dict[int, set] = {}
+    for i, c in zip(d[f"{view}_img"], d[f"{view}_cat"]):
+        present.setdefault(int(i), set()).add(cats[int(c)])
+    n = fp = 0
+    for i in range(len(images)):
+        for cat in only:
+            if cat in present.get(i, set()):
+                continue
+            n += 1
+            fp += bool(det.detect(images[i], [det.matcher.display_name(cat)], threshold=threshold))
+    return {"queries": n, "false_positive_rate": round(fp / max(n, 1), 4)}
+
+
 def text_side(det) -> dict:
     """Paraphrase -> category accuracy: the embedding matcher vs exact vocabulary lookup (baseline)."""
     from tools.detection.text import normalize_phrase
@@ -163,8 +181,11 @@ def run(args) -> int:
             "paper_objects_names": evaluate(det, d, args.threshold, name, view, paper),
             "paper_objects_paraphrases": evaluate(det, d, args.threshold, para, view, paper),
             "all_categories_names": evaluate(det, d, args.threshold, name, view, None),
+            "absent_paper_objects": false_positives(det, d, args.threshold, view, sorted(paper)),
         }
         for k, v in res[view].items():
+            if k == "absent_paper_objects":
+                continue
             table.append((view, k, v["queries"], v["accuracy"], v["latency_ms_mean"], v["latency_ms_p95"]))
     res["text"] = text_side(det)
     res["targets"] = {"accuracy_paper_objects": 0.95, "latency_ms": 50}
@@ -179,6 +200,8 @@ def run(args) -> int:
     print(f"text side on {t['n']} paraphrases: embedding {t['embedding_accuracy']:.3f} vs exact lookup "
           f"{t['exact_lookup_accuracy']:.3f} (baseline); unknown phrases rejected {t['unknown_rejected']}")
     for view in ("top", "fpv"):
+        a = res[view]["absent_paper_objects"]
+        print(f"{view}: a box for an absent paper object in {a['false_positive_rate']:.1%} of {a['queries']} queries")
         print(f"{view} per category (names):", res[view]["paper_objects_names"]["per_category"])
     print("meets targets:", res["meets_targets"])
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)

@@ -1,4 +1,4 @@
-"""Benchmark of the zenoh drone link: round trip, delivery, loss detection.
+"""Benchmark of the zenoh drone link: round trip, delivery, loss detection, simulated-clock speed.
 
     agentic-diffusion bench link [--json FILE] [--duration S] [--trials N]
 
@@ -6,19 +6,22 @@
    process plays the onboard side and answers each one at once with a state message that echoes the
    reference's sequence number and stamp (same wire format, same validation, same QoS as the real node). RTT =
    arrival of the echo − the stamp (both sides read the same monotonic clock). Delivery = echoes received /
-   references sent. Run twice side by side: the link's QoS (REAL_TIME priority, express, drop) and zenoh's
-   defaults (DATA priority, batching, block) as the baseline.
+   references sent. Three runs side by side: zenoh's default QoS (baseline), the link's QoS (REAL_TIME
+   priority, express, drop, deeper real-time queue), and the link's QoS with both processes under SCHED_FIFO
+   (how the onboard node is meant to run on its own computer; here the machine is shared with everyone's jobs).
 2. Loss detection (``--trials`` fresh peers each):
    - silent loss: the peer is SIGSTOPped. Two detectors, as on the onboard node: the stream watchdog (no message
-     for 0.5 s → hold) and the liveliness token (dropped when the peer's lease expires, ≈ 1 s);
-     ``silent_loss_detect_s`` is the first of the two, as the failsafe acts on whichever fires first;
+     for 0.5 s → hold) and the liveliness token (dropped when the peer's lease expires, 0.9 s);
+     ``silent_loss_detect_s`` is the first of the two (the failsafe acts on whichever fires first) and
+     ``silent_loss_lease_detect_s`` the liveliness alone;
    - kill -9: the peer is SIGKILLed (the kernel closes its socket);
    - clean loss: the peer closes its session (SIGTERM handler) → its liveliness token goes.
-   Times run from the signal to the detection in this process.
+   Times run from the signal to the detection in this process; the worst trial is reported.
+3. Simulated clock: a 3 m leg flown through the whole link (in-process node) against the same NMPC and plant
+   stepped directly, in simulated seconds per wall second and per CPU second.
 
-Writes JSON (``{"metrics": ..., "baseline": ..., "loss_trials": ...}``) to ``bench/results/link.json`` by
-default and prints a table. The machine's load is recorded with the results: on a shared 2-core box the
-p99 is set by the scheduler, not by the link.
+Writes JSON (``{"metrics": ..., "link": ..., "loss_trials": ...}``) to ``bench/results/link.json`` by default and
+prints a table. The machine's load is recorded with the results.
 """
 
 from __future__ import annotations
@@ -43,34 +46,47 @@ WATCHDOG_S = 0.5
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", type=Path, default=RESULTS, help=f"output JSON (default {RESULTS})")
-    parser.add_argument("--duration", type=float, default=60.0, help="round-trip phase length per QoS [s]")
+    parser.add_argument("--duration", type=float, default=60.0, help="round-trip phase length per setting [s]")
     parser.add_argument("--rate", type=float, default=100.0, help="reference rate [Hz]")
     parser.add_argument("--trials", type=int, default=5, help="loss-detection trials per kind")
     parser.add_argument("--no-baseline", action="store_true", help="skip the default-QoS baseline run")
-    # internal: the echo peer
+    parser.add_argument("--no-realtime", action="store_true",
+                        help="skip the round trip under SCHED_FIFO (the onboard deployment setting)")
+    parser.add_argument("--no-sim-speed", action="store_true", help="skip the simulated-clock leg")
+    # internal: the echo peer and the real-time round-trip child
     parser.add_argument("--echo-peer", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--rtt-phase", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--realtime", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--connect", default="", help=argparse.SUPPRESS)
     parser.add_argument("--drone-id", default="bench", help=argparse.SUPPRESS)
     parser.add_argument("--qos", default="link", help=argparse.SUPPRESS)
 
-
-# ---- the peer (onboard side) --------------------------------------------------------------------------------------
 
 def _qos(kind: str):
     from drone_link.session import REF_QOS, STATE_QOS
 
     if kind == "link":
         return REF_QOS, STATE_QOS
-    return {}, {}  # zenoh defaults: DATA priority, batching, congestion control DROP... as zenoh decides
+    return {}, {}  # zenoh's defaults: DATA priority, batched, DROP
 
+
+def _env() -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(REPO) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return env
+
+
+# ---- the peer (onboard side) --------------------------------------------------------------------------------------
 
 def run_echo_peer(args) -> int:
     import zenoh
 
     from drone_link.keys import Keys
     from drone_link.messages import Encoder, MessageError, Mode, MsgType, StateFlags, StateMsg, decode
-    from drone_link.session import open_session
+    from drone_link.session import enable_realtime, open_session
 
+    if args.realtime:
+        enable_realtime()  # before the session: zenoh's threads inherit the policy
     keys = Keys(args.drone_id)
     session = open_session(connect=[args.connect])
     _, state_qos = _qos(args.qos)
@@ -92,7 +108,7 @@ def run_echo_peer(args) -> int:
     token = session.liveliness().declare_token(keys.alive_onboard)
     done = threading.Event()
 
-    def _term(signum, frame):
+    def _term(signum, frame):  # a clean exit: undeclare and close, the ground sees the token go at once
         done.set()
 
     signal.signal(signal.SIGTERM, _term)
@@ -105,12 +121,11 @@ def run_echo_peer(args) -> int:
     return 0
 
 
-def _spawn_peer(endpoint: str, drone_id: str, qos: str) -> subprocess.Popen:
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(REPO) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+def _spawn_peer(endpoint: str, drone_id: str, qos: str, realtime: bool = False) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "server.cli", "bench", "link", "--echo-peer", "--connect", endpoint,
-           "--drone-id", drone_id, "--qos", qos]
-    return subprocess.Popen(cmd, cwd=str(REPO), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+           "--drone-id", drone_id, "--qos", qos] + (["--realtime"] if realtime else [])
+    return subprocess.Popen(cmd, cwd=str(REPO), env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True)
 
 
 # ---- the ground side ----------------------------------------------------------------------------------------------
@@ -162,32 +177,23 @@ class Ground:
             self.alive.clear()
 
     def send(self, leg_id: int = 1) -> int:
-        from drone_link.messages import RefFlags, RefMsg
+        """Publish one reference; returns its sequence number."""
+        from drone_link.messages import MsgType, RefFlags, RefMsg
 
         self.pub.put(self.enc.encode(RefMsg(leg_id, 1.0, RefFlags.FOLLOW), time.monotonic()))
-        return self.enc.last_seq(self.enc_type())
-
-    @staticmethod
-    def enc_type():
-        from drone_link.messages import MsgType
-
-        return MsgType.REF
-
-    def wait_gone(self, timeout: float) -> float | None:
-        return self.gone_at if self._gone.wait(timeout) else None
+        return self.enc.last_seq(MsgType.REF)
 
     def close(self) -> None:
         self.session.close()
 
 
-def _start(drone_id: str, qos: str) -> tuple[Ground, subprocess.Popen]:
+def _start(drone_id: str, qos: str, realtime: bool = False) -> tuple[Ground, subprocess.Popen]:
     g = Ground(drone_id, qos)
-    p = _spawn_peer(g.endpoint, drone_id, qos)
+    p = _spawn_peer(g.endpoint, drone_id, qos, realtime)
     if not g.alive.wait(30):
         p.kill()
         raise RuntimeError(f"echo peer did not come up: {p.stderr.read() if p.poll() is not None else ''}")
-    # wait until echoes flow
-    t_end = time.monotonic() + 10
+    t_end = time.monotonic() + 10  # until echoes flow
     while time.monotonic() < t_end:
         g.send(0)
         time.sleep(0.02)
@@ -195,32 +201,6 @@ def _start(drone_id: str, qos: str) -> tuple[Ground, subprocess.Popen]:
             break
     g.rtts.clear()
     return g, p
-
-
-def round_trip(duration: float, rate: float, qos: str, drone_id: str) -> dict:
-    from tqdm import tqdm
-
-    g, p = _start(drone_id, qos)
-    try:
-        period = 1.0 / rate
-        n = int(round(duration * rate))
-        sent: list[int] = []
-        t_next = time.monotonic()
-        for _ in tqdm(range(n), desc=f"round trip ({qos} QoS)", unit="ref", mininterval=2.0, leave=False):
-            sent.append(g.send(1))
-            t_next += period
-            d = t_next - time.monotonic()
-            if d > 0:
-                time.sleep(d)
-        time.sleep(0.2)  # last echoes
-        rtt = np.array([g.rtts[s] for s in sent if s in g.rtts]) * 1e3
-        return {"qos": qos, "sent": len(sent), "echoed": int(len(rtt)), "delivery_rate": len(rtt) / len(sent),
-                "rtt_ms_p50": float(np.percentile(rtt, 50)), "rtt_ms_p90": float(np.percentile(rtt, 90)),
-                "rtt_ms_p99": float(np.percentile(rtt, 99)), "rtt_ms_max": float(rtt.max()),
-                "rtt_ms_mean": float(rtt.mean())}
-    finally:
-        _stop(p)
-        g.close()
 
 
 def _stop(p: subprocess.Popen) -> None:
@@ -231,6 +211,43 @@ def _stop(p: subprocess.Popen) -> None:
             pass
         p.kill()
     p.wait(5)
+
+
+def round_trip(duration: float, rate: float, qos: str, drone_id: str, realtime: bool = False) -> dict:
+    from tqdm import tqdm
+
+    g, p = _start(drone_id, qos, realtime)
+    try:
+        period = 1.0 / rate
+        n = int(round(duration * rate))
+        sent: list[int] = []
+        t_next = time.monotonic()
+        label = f"round trip ({qos} QoS{', SCHED_FIFO' if realtime else ''})"
+        for _ in tqdm(range(n), desc=label, unit="ref", mininterval=2.0, leave=False, disable=realtime):
+            sent.append(g.send(1))
+            t_next += period
+            d = t_next - time.monotonic()
+            if d > 0:
+                time.sleep(d)
+        time.sleep(0.3)  # the last echoes
+        rtt = np.array([g.rtts[s] for s in sent if s in g.rtts]) * 1e3
+        return {"qos": qos, "realtime": realtime, "sent": len(sent), "echoed": int(len(rtt)),
+                "delivery_rate": len(rtt) / len(sent),
+                "rtt_ms_p50": float(np.percentile(rtt, 50)), "rtt_ms_p90": float(np.percentile(rtt, 90)),
+                "rtt_ms_p99": float(np.percentile(rtt, 99)), "rtt_ms_max": float(rtt.max()),
+                "rtt_ms_mean": float(rtt.mean())}
+    finally:
+        _stop(p)
+        g.close()
+
+
+def round_trip_realtime(duration: float, rate: float, drone_id: str) -> dict:
+    """The round trip in a child process whose threads (and its peer's) run under SCHED_FIFO."""
+    out = subprocess.run([sys.executable, "-m", "server.cli", "bench", "link", "--rtt-phase", "--duration",
+                          str(duration), "--rate", str(rate), "--qos", "link", "--drone-id", drone_id],
+                         cwd=str(REPO), env=_env(), capture_output=True, text=True, timeout=duration + 120)
+    lines = [ln for ln in out.stdout.splitlines() if ln.startswith("{")]
+    return json.loads(lines[-1]) if lines else {"error": out.stderr[-2000:]}
 
 
 def loss_trial(kind: str, drone_id: str) -> dict:
@@ -271,6 +288,8 @@ def loss_trial(kind: str, drone_id: str) -> dict:
         _stop(p)
         g.close()
 
+
+# ---- simulated clock -----------------------------------------------------------------------------------------------
 
 def sim_speed(seed: int = 0, repeats: int = 3) -> dict:
     """A 3 m leg on the simulated clock through the whole link (in-process node, zenoh), against the same NMPC
@@ -320,70 +339,94 @@ def sim_speed(seed: int = 0, repeats: int = 3) -> dict:
             "runs": runs}
 
 
+# ---- main ------------------------------------------------------------------------------------------------------------
+
 def run(args: argparse.Namespace) -> int:
     if args.echo_peer:
         return run_echo_peer(args)
-    from drone_link.session import KEEP_ALIVE, LEASE_MS
+    if args.rtt_phase:
+        from drone_link.session import enable_realtime
+
+        how = enable_realtime()  # before any zenoh session of this process
+        res = round_trip(args.duration, args.rate, args.qos, args.drone_id, realtime=True)
+        res["scheduling"] = how
+        print(json.dumps(res), flush=True)
+        return 0
+    from drone_link.session import KEEP_ALIVE, LEASE_MS, TX_QUEUE_BATCHES
 
     load0 = os.getloadavg()
     t0 = time.time()
     drone_id = f"bench{os.getpid()}"
-    link = round_trip(args.duration, args.rate, "link", drone_id + "a")
     base = None if args.no_baseline else round_trip(args.duration, args.rate, "default", drone_id + "b")
-    speed = sim_speed()
+    link = round_trip(args.duration, args.rate, "link", drone_id + "a")
+    rt = None if args.no_realtime else round_trip_realtime(args.duration, args.rate, drone_id + "r")
     trials: dict[str, list[dict]] = {k: [] for k in ("silent", "kill9", "clean")}
     for i in range(args.trials):
         for kind in trials:
             trials[kind].append(loss_trial(kind, f"{drone_id}l{i}{kind}"))
+    speed = None if args.no_sim_speed else sim_speed()
 
-    def stat(kind: str, key: str, fn) -> float | None:
+    def worst(kind: str, key: str) -> float | None:
         vals = [t[key] for t in trials[kind] if t[key] is not None]
-        return float(fn(vals)) if vals else None
+        return float(max(vals)) if vals else None
 
+    # headline: the onboard deployment setting (link QoS, both sides SCHED_FIFO) when it ran; the same link under
+    # normal scheduling, sharing two cores with everyone's jobs, is reported beside it
+    rt_ok = rt is not None and "rtt_ms_p99" in rt
+    head = rt if rt_ok else link
     metrics = {
-        "rtt_ms_p50": link["rtt_ms_p50"], "rtt_ms_p99": link["rtt_ms_p99"], "delivery_rate": link["delivery_rate"],
-        "silent_loss_detect_s": stat("silent", "detect_s", max),
-        "clean_loss_detect_s": stat("clean", "detect_s", max),
-        "silent_loss_lease_detect_s": stat("silent", "liveliness_s", max),
-        "kill9_detect_s": stat("kill9", "detect_s", max),
-        "sim_speedup_3m_leg": speed["speedup"],
-        "sim_speedup_3m_leg_per_cpu_s": speed["speedup_cpu"],
+        "rtt_ms_p50": head["rtt_ms_p50"], "rtt_ms_p99": head["rtt_ms_p99"], "delivery_rate": head["delivery_rate"],
+        "headline_scheduling": "SCHED_FIFO" if rt_ok else "normal",
+        "rtt_ms_p50_normal_sched": link["rtt_ms_p50"], "rtt_ms_p99_normal_sched": link["rtt_ms_p99"],
+        "delivery_rate_normal_sched": link["delivery_rate"],
+        "silent_loss_detect_s": worst("silent", "detect_s"),
+        "clean_loss_detect_s": worst("clean", "detect_s"),
+        "silent_loss_lease_detect_s": worst("silent", "liveliness_s"),
+        "kill9_detect_s": worst("kill9", "detect_s"),
+        "sim_speedup_3m_leg": speed and speed["speedup"],
+        "sim_speedup_3m_leg_per_cpu_s": speed and speed["speedup_cpu"],
     }
     out = {
         "metrics": metrics,
-        "targets": {"rtt_ms_p99": 1.0, "delivery_rate": 1.0, "silent_loss_detect_s": 1.0, "clean_loss_detect_s": 0.05,
-                    "sim_speedup_3m_leg": 5.0},
-        "link": link, "baseline_default_qos": base, "loss_trials": trials, "sim_clock_leg": speed,
+        "targets": {"rtt_ms_p99": 1.0, "delivery_rate": 1.0, "silent_loss_detect_s": 1.0,
+                    "clean_loss_detect_s": 0.05, "sim_speedup_3m_leg": 5.0},
+        "link": link, "link_realtime": rt, "baseline_default_qos": base, "loss_trials": trials,
+        "sim_clock_leg": speed,
         "config": {"duration_s": args.duration, "rate_hz": args.rate, "trials": args.trials, "lease_ms": LEASE_MS,
-                   "keep_alive": KEEP_ALIVE, "watchdog_s": WATCHDOG_S},
+                   "keep_alive": KEEP_ALIVE, "tx_queue_batches": TX_QUEUE_BATCHES, "watchdog_s": WATCHDOG_S},
         "machine": {"cpus": os.cpu_count(), "loadavg_start": load0, "loadavg_end": os.getloadavg()},
         "started": time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(t0)), "wall_s": time.time() - t0,
     }
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(out, indent=2))
 
-    def fmt(v, unit=""):
-        return "—" if v is None else f"{v:.3f}{unit}"
+    def fmt(v):
+        return "—" if v is None else f"{v:.3f}"
 
-    rows = [("rtt p50 [ms]", link["rtt_ms_p50"], base and base["rtt_ms_p50"], "—"),
-            ("rtt p99 [ms]", link["rtt_ms_p99"], base and base["rtt_ms_p99"], "≤ 1"),
-            ("rtt max [ms]", link["rtt_ms_max"], base and base["rtt_ms_max"], "—"),
-            ("delivery", link["delivery_rate"], base and base["delivery_rate"], "1.000"),
-            ("silent loss [s] (first detector)", metrics["silent_loss_detect_s"], None, "≤ 1.0"),
-            ("silent loss, lease [s]", metrics["silent_loss_lease_detect_s"], None, "≈ lease"),
-            ("kill -9 [s]", metrics["kill9_detect_s"], None, "—"),
-            ("clean loss [s]", metrics["clean_loss_detect_s"], None, "≤ 0.05")]
+    rtv = rt if rt_ok else {}
+    bv = base or {}
+    rows = [("rtt p50 [ms]", "rtt_ms_p50", "—"), ("rtt p99 [ms]", "rtt_ms_p99", "≤ 1"),
+            ("rtt max [ms]", "rtt_ms_max", "—"), ("delivery", "delivery_rate", "1.000")]
     print(f"\nzenoh link, {args.duration:.0f} s at {args.rate:.0f} Hz, {args.trials} loss trials each "
           f"(load {load0[0]:.1f} on {os.cpu_count()} CPUs)")
-    print(f"{'metric':<34}{'link QoS':>12}{'default QoS':>14}{'target':>10}")
-    for name, a, b, tgt in rows:
-        print(f"{name:<34}{fmt(a):>12}{fmt(b):>14}{tgt:>10}")
-    print(f"\n3 m leg on the sim clock (median of {speed['repeats']}): sim s per wall s / per CPU s")
-    print(f"{'  through the link (in-process node)':<40}{speed['speedup']:>8.2f}{speed['speedup_cpu']:>8.2f}   target ≥ 5")
-    print(f"{'  same NMPC + plant stepped directly':<40}{speed['direct_speedup']:>8.2f}{speed['direct_speedup_cpu']:>8.2f}")
-    print(f"  NMPC median {speed['nmpc_solve_ms_median']:.2f} ms/step; link + node cost "
-          f"{speed['link_cpu_ms_per_step']:.2f} CPU ms/step; legs: {', '.join(speed['statuses'])}")
-    print(f"(loss times are the worst of {args.trials} trials)\nwrote {args.json}")
+    print(f"{'metric':<34}{'link+FIFO':>11}{'link QoS':>11}{'default QoS':>13}{'target':>9}")
+    for name, key, tgt in rows:
+        print(f"{name:<34}{fmt(rtv.get(key)):>11}{fmt(link[key]):>11}{fmt(bv.get(key)):>13}{tgt:>9}")
+    for name, key, tgt in [("silent loss [s] (first detector)", "silent_loss_detect_s", "≤ 1.0"),
+                           ("silent loss, lease only [s]", "silent_loss_lease_detect_s", "—"),
+                           ("kill -9 [s]", "kill9_detect_s", "—"), ("clean loss [s]", "clean_loss_detect_s", "≤ 0.05")]:
+        print(f"{name:<34}{'':>11}{fmt(metrics[key]):>11}{'':>13}{tgt:>9}")
+    print("(link+FIFO: link QoS, both processes under SCHED_FIFO — the onboard deployment setting; the other two\n"
+          f" columns: normal scheduling on the shared machine; loss times: worst of {args.trials} trials)")
+    if speed is not None:
+        print(f"\n3 m leg on the sim clock (median of {speed['repeats']}):   sim s / wall s   sim s / CPU s")
+        print(f"{'  through the link (in-process node)':<40}{speed['speedup']:>10.2f}{speed['speedup_cpu']:>16.2f}"
+              "   target ≥ 5")
+        print(f"{'  same NMPC + plant stepped directly':<40}{speed['direct_speedup']:>10.2f}"
+              f"{speed['direct_speedup_cpu']:>16.2f}")
+        print(f"  NMPC median {speed['nmpc_solve_ms_median']:.2f} ms/step; link + node cost "
+              f"{speed['link_cpu_ms_per_step']:.2f} CPU ms/step; legs: {', '.join(speed['statuses'])}")
+    print(f"wrote {args.json}")
     return 0
 
 

@@ -344,10 +344,11 @@ def _plot(png: Path, lem: dict, ipopt_ms: np.ndarray, scenes: list, ours: list, 
             ax.add_patch(Circle((cx, cy), r, color="0.4"))
             ax.add_patch(Circle((cx, cy), r + 0.30, fill=False, ls=":", color="0.5"))
         ax.plot(sc["waypoints"][:, 0], sc["waypoints"][:, 1], "k--", lw=1, label="reference")
-        ax.plot(paper[i]["xy"][:, 0], paper[i]["xy"][:, 1], color="tab:red", lw=1.2,
+        ax.plot(paper[i]["xy"][:, 0], paper[i]["xy"][:, 1], color="tab:red", lw=4, alpha=0.5,
                 label=f"escape off ({'goal' if paper[i]['goal'] else 'stuck'})")
         ax.plot(ours[i]["xy"][:, 0], ours[i]["xy"][:, 1], color="tab:green", lw=1.5,
                 label=f"escape on ({'goal' if ours[i]['goal'] else 'stuck'}, {ours[i]['escapes']} re-routes)")
+        ax.plot(*paper[i]["xy"][-1, :2], "x", color="tab:red", ms=9)
         ax.set_xlim(-2, 2); ax.set_ylim(-2, 2); ax.set_aspect("equal")
         ax.set_title(f"clutter seed {sc['seed']}, min clearance {ours[i]['min_clearance']:.2f} m"); ax.legend(fontsize=7)
     fig.tight_layout()

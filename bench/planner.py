@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 from pathlib import Path
@@ -162,9 +163,9 @@ def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | No
                       check=depth_check(q["depth"], q["camera"], q["position"]))
             ref_len = q["astar_world_m"]
         else:
-            clear = clearance_px(q["occupancy"])
             s, g = tuple(int(v) for v in np.rint(q["start"])), tuple(int(v) for v in np.rint(q["goal"]))
             t0 = time.perf_counter()
+            clear = clearance_px(q["occupancy"])  # part of A*'s cost, as the planner's own checks are of its
             ref = astar(~q["occupancy"], s, g, clearance=clear, clearance_weight=CLEARANCE_WEIGHT)
             astar_ms.append((time.perf_counter() - t0) * 1e3)
             kw = dict(seed=seed + qi, candidates=candidates, occupancy=q["occupancy"])
@@ -267,6 +268,7 @@ def run(args: argparse.Namespace) -> int:
               "fast_steps": args.steps or sc.fast_steps, "candidates": args.candidates or sc.candidates,
               "ddpm_steps": planner.schedule.T, "threads": args.threads, "seed": args.seed,
               "cpu": platform.processor() or platform.machine(), "torch": torch.__version__,
+              "load_average_1_5_15_min_at_end": [round(v, 2) for v in os.getloadavg()], "cores": os.cpu_count(),
               "weights_info": planner.info}
     stem = f"planner_{args.planner}" + ("_movingai" if args.movingai else "")
     out = Path(args.json) if args.json else RESULTS / f"{stem}.json"

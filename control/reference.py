@@ -64,11 +64,15 @@ class ArcLengthPath:
         s_lo = max(0.0, min(s_lo, s_hi))
         if len(self.points) == 1 or self.length == 0.0:
             return 0.0, float(np.linalg.norm(p - self.points[0]))
-        a, b = self.points[:-1], self.points[1:]
+        # only the segments that overlap the window (paths from planners have hundreds of points)
+        i0 = max(int(np.searchsorted(self.s_knots, s_lo, side="right")) - 1, 0)
+        i1 = min(int(np.searchsorted(self.s_knots, s_hi, side="left")), len(self.points) - 1)
+        i1 = max(i1, i0 + 1)
+        a, b = self.points[i0:i1], self.points[i0 + 1:i1 + 1]
         ab = b - a
         seg_len2 = np.einsum("ij,ij->i", ab, ab)
         t = np.clip(np.einsum("ij,ij->i", p - a, ab) / seg_len2, 0.0, 1.0)
-        s_cand = self.s_knots[:-1] + t * np.sqrt(seg_len2)
+        s_cand = self.s_knots[i0:i1] + t * np.sqrt(seg_len2)
         s_cand = np.clip(s_cand, s_lo, s_hi)  # candidates outside the window snap to its ends
         dist = np.linalg.norm(self.position(s_cand) - p, axis=1)
         j = int(np.argmin(dist))

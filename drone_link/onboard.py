@@ -601,6 +601,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lockstep-timeout", type=float, default=0.05,
                         help="sim clock: wall seconds to wait for a reference before stepping without one")
     parser.add_argument("--ideal-plant", action="store_true", help="plant without mismatch, lag, drag, wind")
+    parser.add_argument("--realtime", action="store_true",
+                        help="run the node under SCHED_FIFO (an onboard computer; needs root or CAP_SYS_NICE)")
     parser.add_argument("--log-level", default="WARNING")
 
 
@@ -634,6 +636,10 @@ def run(args: argparse.Namespace) -> int:
             return 2
         dropouts.append((a, b))
     listen = args.listen or ([] if args.connect else ["tcp/0.0.0.0:7447"])
+    if args.realtime:
+        from drone_link.session import enable_realtime
+
+        log.warning("scheduling: %s", enable_realtime())  # before the session: zenoh's threads inherit it
     node = build_sim_node(scene, _parse_xyz(args.start), drone_id=args.drone_id, clock=args.clock, seed=args.seed,
                           plant_config=PlantConfig.ideal().model_copy(update={"rate_hz": 500.0})
                           if args.ideal_plant else None,

@@ -16,6 +16,7 @@ import socket
 
 import zenoh
 
+TX_QUEUE_BATCHES = 16
 LEASE_MS = 900  # ≈ 1 s; a little under so that a silent peer is noticed within 1 s
 KEEP_ALIVE = 4
 
@@ -49,12 +50,32 @@ def make_config(*, listen: list[str] | None = None, connect: list[str] | None = 
         cfg.insert_json5("connect/endpoints", json.dumps(list(connect or [])))
         cfg.insert_json5("transport/link/tx/lease", json.dumps(int(lease_ms)))
         cfg.insert_json5("transport/link/tx/keep_alive", json.dumps(KEEP_ALIVE))
+        # deeper transmit queues for the real-time and state priorities (default 2 batches): express messages
+        # take one batch each, so 2 would drop the third reference of a 30 ms scheduling stall. Still DROP
+        # when full; a reference that arrives too late is rejected as stale by the receiver.
+        cfg.insert_json5("transport/link/tx/queue/size/real_time", json.dumps(TX_QUEUE_BATCHES))
+        cfg.insert_json5("transport/link/tx/queue/size/interactive_high", json.dumps(TX_QUEUE_BATCHES))
         # keep trying a peer that is not up yet (the onboard node may start after the ground, or reboot)
         cfg.insert_json5("connect/timeout_ms", json.dumps(-1))
         cfg.insert_json5("connect/exit_on_failure", json.dumps(False))
     except zenoh.ZError as e:  # pragma: no cover - only with an incompatible zenoh
         raise LinkConfigError(f"zenoh rejected the link configuration: {e}") from e
     return cfg
+
+
+def enable_realtime(priority: int = 20) -> str:
+    """Run this thread — and the threads it starts later, zenoh's included — under SCHED_FIFO ``priority``.
+
+    Call it before opening the session. On an onboard computer the control link should run this way (needs
+    root or CAP_SYS_NICE); returns a sentence saying what happened, never raises.
+    """
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return f"SCHED_FIFO priority {priority}"
+    except (AttributeError, PermissionError, OSError) as e:
+        return f"real-time scheduling not available ({e}); running with normal priority"
 
 
 def open_session(*, listen: list[str] | None = None, connect: list[str] | None = None,

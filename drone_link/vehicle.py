@@ -129,6 +129,8 @@ class SimVehicleAdapter:
         self._rng = np.random.default_rng(seed + 7919)
         self.estimator = MocapStateEstimator()
         self._acc = np.zeros(3)
+        self._t_plant: float | None = None  # node time the plant's state belongs to
+        self._u_last: np.ndarray | None = None
         x = plant.state
         self.estimator.reset(x, 0.0)
 
@@ -148,6 +150,11 @@ class SimVehicleAdapter:
         return q, x[10:13] + self.GYRO_STD * n[3:6], self._acc + self.ACC_STD * n[6:9]
 
     def read(self, t: float) -> VehicleReading:
+        # on the wall clock a late step skips periods: the real vehicle would have flown on meanwhile with the
+        # last command, so the plant does too (never on the sim clock, where t follows the plant exactly)
+        if self._t_plant is not None and self._u_last is not None and t - self._t_plant > 1e-6:
+            self.plant.step(self._u_last, t - self._t_plant)
+        self._t_plant = t if self._t_plant is None else max(self._t_plant, t)
         x = self.plant.state
         q_imu, w_imu, acc = self._imu(x)
         if self.mocap is None:
@@ -166,8 +173,10 @@ class SimVehicleAdapter:
 
     def write(self, u: np.ndarray, t: float, dt: float) -> None:
         v0 = self.plant.state[3:6]
-        x1 = self.plant.step(np.asarray(u, float), dt)
+        self._u_last = np.asarray(u, float).copy()
+        x1 = self.plant.step(self._u_last, dt)
         self._acc = (x1[3:6] - v0) / dt
+        self._t_plant = t + dt
 
     def close(self) -> None:
         pass

@@ -30,6 +30,9 @@ class TrainConfig:
     weight_decay: float = 1e-4
     ema_decay: float = 0.999
     augment: str = "dihedral"  # dihedral (8 map symmetries) | hflip | none
+    # timesteps are drawn as t = floor(T * u^(1 / t_bias_power)), u ~ U(0, 1): 1 = uniform; 2 puts 75 % of the
+    # samples in the noisier half, where the network must plan from the image (low-noise steps are learnt fast)
+    t_bias_power: float = 2.0
     seed: int = 0
 
 

@@ -13,7 +13,6 @@ import asyncio
 import contextlib
 import logging
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI
@@ -113,11 +112,12 @@ def create_app(settings: Settings | None = None, *, tools: Sequence[Any] | None 
         app.include_router(module.router)
     app.router.routes.append(Route("/mcp", endpoint=BearerGuard(StreamableHTTPASGIApp(session_manager),
                                                                 settings.token())))
-    dashboard = settings.dashboard_dir
-    if dashboard is not None and Path(dashboard).is_dir():  # static pages at '/', after every API route
-        from fastapi.staticfiles import StaticFiles
-
-        app.mount("/", StaticFiles(directory=str(dashboard), html=True), name="dashboard")
+    try:  # the operator's page at '/' and its live feed (server/dashboard.py, the dashboard's own module)
+        from server.dashboard import mount_dashboard
+    except ImportError:
+        mount_dashboard = None
+    if mount_dashboard is not None:
+        mount_dashboard(app)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
     return app
 

@@ -209,7 +209,7 @@ class DroneTrack:
         get = getattr(self.ctx, "drone_state", None)
         if callable(get):
             p = tuple(float(v) for v in get().position)
-            if not self.points or max(abs(a - b) for a, b in zip(p, self.points[-1])) > 1e-3:
+            if not self.points or max(abs(a - b) for a, b in zip(p, self.points[-1], strict=True)) > 1e-3:
                 self.points.append(p)
 
     async def _run(self) -> None:

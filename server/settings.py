@@ -32,9 +32,6 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(default=1_000_000, ge=1024, description="largest accepted request body [bytes]")
     max_image_bytes: int = Field(default=8_000_000, ge=1024, description="largest image served or attached [bytes]")
 
-    dashboard_dir: Path | None = Field(default=None, description="static dashboard served at '/' (index.html), "
-                                                                  "if the directory exists")
-
     # ---- storage ------------------------------------------------------------------------------------------
     db_path: Path = Field(default=Path("var/agentic_diffusion.sqlite3"), description="SQLite file of missions")
     artifacts_dir: Path = Field(default=Path("var/artifacts"), description="PNG plots per mission")

@@ -157,7 +157,7 @@ class ToolContext:
     # ---- construction ---------------------------------------------------------------------------------------
     @classmethod
     def simulated(cls, scene: Any, *, seed: int = 0, drone_start: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                  config: ToolConfig | None = None, detector: Any = None, fly: bool = True,
+                  drone_yaw: float = 0.0, config: ToolConfig | None = None, detector: Any = None, fly: bool = True,
                   planner_loader: Callable[[str], Any] | None = None) -> "ToolContext":
         """The embedded default: ``sim.world.SimWorld`` for cameras + motion capture and a simulated drone
         behind the real ground link (``drone_link.ground.start_sim_drone``). ``fly=False`` (or a missing
@@ -172,13 +172,17 @@ class ToolContext:
         drone: Any
         if fly:
             try:
+                import inspect
+
                 from drone_link.ground import start_sim_drone
-                handle = start_sim_drone(scene, tuple(drone_start), clock="sim", seed=seed)
+                params = inspect.signature(start_sim_drone).parameters
+                extra = {k: float(drone_yaw) for k in ("start_yaw", "yaw") if k in params}
+                handle = start_sim_drone(scene, tuple(drone_start), clock="sim", seed=seed, **extra)
                 drone = handle.client
             except ImportError:
-                drone = StandingDrone(drone_start)
+                drone = StandingDrone(drone_start, yaw=drone_yaw)
         else:
-            drone = StandingDrone(drone_start)
+            drone = StandingDrone(drone_start, yaw=drone_yaw)
         return cls(source=world, drone=drone, arena=scene.arena, obstacle_map=ObstacleMap.from_scene(scene),
                    config=config, detector=detector, planner_loader=planner_loader,
                    on_close=handle.stop if handle is not None else None, scene=scene)

@@ -9,6 +9,7 @@ nearest tracked object within ``association_radius_m``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,6 +20,7 @@ from tools.errors import InvalidRequest, TargetNotFound, UnknownTarget
 from tools.projection import associate, project_fpv, project_top
 from tools.schemas import GroundedCandidate, GroundInput, GroundOutput, PixelBox
 
+DUPLICATE_M = 0.25      # detections whose world points are closer than this are one object
 LOW_SCORE_PROBE = 0.05  # detections down to this score are looked at only to tell the user what almost matched
 
 
@@ -80,11 +82,15 @@ def ground_view(ctx: ToolContext, phrase: str, view: str, threshold: float | Non
     tracked = ctx.tracked_objects(float(getattr(obs, "t", 0.0)))
     drone_pos = tuple(float(v) for v in ctx.drone_state().position)
     cands, dets = [], []
-    for d in above[:max_candidates]:
+    for d in above:
+        if len(cands) >= max_candidates:
+            break
         try:
             w = world_of(ctx, view, d.box, category)
         except ValueError:
             continue  # no depth / no plane hit: cannot be navigated to from this view
+        if any(math.hypot(w[0] - c.world[0], w[1] - c.world[1]) < DUPLICATE_M for c in cands):
+            continue  # a second peak on the same object (big objects): keep the better-scored one
         obj, dist = associate(w, tracked, ctx.config.association_radius_m, category)
         gid = ctx.new_grounding_id()
         cand = GroundedCandidate(

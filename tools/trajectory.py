@@ -22,7 +22,7 @@ from dataclasses import replace
 import numpy as np
 
 from tools.context import ProgressFn, ToolContext
-from tools.errors import DependencyUnavailable, InvalidRequest, ToolError
+from tools.errors import InvalidRequest, ToolError
 from tools.schemas import PLANNER_OF_VIEW, PlanTrajectoryInput, TrajectoryOutput
 
 CLAMP_MAX_M = 0.6          # start this far outside the top view can still be clamped into it
@@ -130,21 +130,20 @@ def _plan_top(ctx: ToolContext, obs, start_xy, goal_xy, altitude, seed):
 
 
 def _plan_fpv(ctx: ToolContext, obs, start_xy, goal_xy, altitude, seed):
+    """``planners.fpv.FPVPlanner.plan_world(rgb, depth, camera, goal_xy, position=, z_flight=, seed=)``."""
     planner = ctx.planner("fpv")
-    cam = obs.fpv_camera
-    if hasattr(planner, "plan_world"):
-        try:
-            out = planner.plan_world(obs.fpv_rgb, cam, tuple(start_xy), tuple(goal_xy), z_flight=altitude,
-                                     seed=seed, depth=obs.fpv_depth)
-        except (ValueError, TypeError) as e:  # PlannerInputError is a ValueError: goal out of view etc.
-            return None, f"FPV planner refused the leg: {e}", None
-        res, world = out
-        if not res.success:
-            reasons = sorted({c.reason for c in getattr(res, "candidates", []) if c.reason})
-            return res, "diffusion planner found no valid candidate (" + "; ".join(reasons[:3]) + ")", None
-        return res, None, np.asarray(world, float)
-    raise DependencyUnavailable("the FPV planner has no plan_world(image, camera, start_xy, goal_xy, ...)",
-                                "update planners.fpv")
+    position = np.asarray(getattr(obs, "drone_position", obs.fpv_camera.t_wc), float)
+    if np.hypot(*(position[:2] - np.asarray(start_xy))) > 0.3:
+        return None, "the FPV planner plans from the drone's current pose only", None
+    try:
+        res, world = planner.plan_world(obs.fpv_rgb, obs.fpv_depth, obs.fpv_camera, tuple(goal_xy),
+                                        position=position, z_flight=altitude, seed=seed)
+    except ValueError as e:  # PlannerInputError: goal not in view, bad input
+        return None, f"FPV planner refused the leg: {e}", None
+    if not res.success:
+        reasons = sorted({c.reason for c in getattr(res, "candidates", []) if c.reason})
+        return res, "diffusion planner found no valid candidate (" + "; ".join(reasons[:3]) + ")", None
+    return res, None, np.asarray(world, float)
 
 
 def plan_leg(ctx: ToolContext, view: str, goal_world, *, start_world=None, seed: int = 0,

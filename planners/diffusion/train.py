@@ -52,11 +52,18 @@ def noisy_input(schedule: NoiseSchedule, x0: torch.Tensor, t: torch.Tensor, nois
     return x_t
 
 
+def sample_timesteps(b: int, T: int, bias_power: float = 1.0, generator: torch.Generator | None = None) -> torch.Tensor:
+    """(b,) long in [0, T): t = floor(T * u^(1/bias_power)); bias_power = 1 is uniform."""
+    u = torch.rand(b, generator=generator, dtype=torch.float64)
+    return (T * u ** (1.0 / bias_power)).long().clamp_(0, T - 1)
+
+
 def compute_loss(model: ConditionalUNet, schedule: NoiseSchedule, image: torch.Tensor, x0: torch.Tensor,
-                 weights: LossWeights, generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict]:
+                 weights: LossWeights, generator: torch.Generator | None = None,
+                 t_bias_power: float = 1.0) -> tuple[torch.Tensor, dict]:
     """image: (B, C, H, W) normalised; x0: (B, 3, H, W) in [-1, 1] -> (scalar loss, per-channel parts)."""
     b = x0.shape[0]
-    t = torch.randint(0, schedule.T, (b,), generator=generator)
+    t = sample_timesteps(b, schedule.T, t_bias_power, generator)
     noise = torch.randn(x0.shape, generator=generator)
     pred = model(noisy_input(schedule, x0, t, noise), t, image)
     parts = masked_channel_losses(pred, x0)
@@ -123,8 +130,10 @@ def load_model(path: str | Path) -> tuple[ConditionalUNet, PlannerConfig, ImageN
     return model, cfg, ImageNormalizer.from_state_dict(ckpt["normalizer"]), ckpt.get("info", {})
 
 
-def _without_epochs(d: dict) -> dict:
-    return {**d, "train": {k: v for k, v in d["train"].items() if k != "epochs"}}
+def _model_part(d: dict) -> dict:
+    """What a resumed run must share with its checkpoint: everything but the training hyper-parameters
+    (epochs, learning rate, timestep sampling ... may change; they are logged in the history)."""
+    return {k: v for k, v in d.items() if k != "train"}
 
 
 # ---- the loop --------------------------------------------------------------------------------------------
@@ -179,8 +188,10 @@ def train(cfg: PlannerConfig, train_data, val_data, out_dir: str | Path, *, resu
     last = out_dir / "last.pt"
     if resume and last.exists():
         ck = torch.load(last, map_location="cpu", weights_only=False)
-        if _without_epochs(ck["config"]) != _without_epochs(cfg.to_dict()):  # more epochs = extending, fine
-            raise ValueError(f"{last} was trained with a different config; use a new --out or --no-resume")
+        if _model_part(ck["config"]) != _model_part(cfg.to_dict()):
+            raise ValueError(f"{last} was trained with a different model/data config; use a new --out or --no-resume")
+        changed = {k: (ck["config"]["train"].get(k), v) for k, v in cfg.to_dict()["train"].items()
+                   if ck["config"]["train"].get(k) != v}
         st = ck["train_state"]
         model.load_state_dict(st["model"])
         ema.load_state_dict(ck["model"])
@@ -190,7 +201,10 @@ def train(cfg: PlannerConfig, train_data, val_data, out_dir: str | Path, *, resu
         torch.set_rng_state(st["torch_rng"])
         normalizer = ImageNormalizer.from_state_dict(ck["normalizer"])
         history, start_epoch, step = st["history"], st["epoch"], st["step"]
-        log(f"resumed from {last} at epoch {start_epoch} (best val {history['best_val']:.4f})")
+        if changed:
+            history.setdefault("config_changes", []).append({"at_epoch": start_epoch, "train": changed})
+        log(f"resumed from {last} at epoch {start_epoch} (best val {history['best_val']:.4f})"
+            + (f"; training settings changed: {changed}" if changed else ""))
     log(f"{cfg.name}: {model.num_parameters() / 1e6:.2f} M parameters, {len(train_data)} train / "
         f"{len(val_data)} val samples, {steps_per_epoch} steps per epoch, {tc.epochs} epochs")
 
@@ -204,7 +218,7 @@ def train(cfg: PlannerConfig, train_data, val_data, out_dir: str | Path, *, resu
         for i in bar:
             idx = np.sort(perm[i * tc.batch_size:(i + 1) * tc.batch_size])
             image, x0 = augment(normalizer(train_data.image_input(idx)), train_data.x0(idx, cfg), tc.augment, rng)
-            loss, _ = compute_loss(model, schedule, image, x0, cfg.loss)
+            loss, _ = compute_loss(model, schedule, image, x0, cfg.loss, t_bias_power=tc.t_bias_power)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)

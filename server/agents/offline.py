@@ -175,6 +175,7 @@ class OfflineAgent:
         text = self._describe_plan(plan, missing)
         legs = (result or {}).get("legs", [])
         done = [f"{leg['target']}: {leg['status']}" + (f" ({leg['cause']})" if leg.get("cause") else "")
+                + (f", flown on the {leg['fallback']} fallback path" if leg.get("fallback") else "")
                 for leg in legs]
         ok = bool(result and result.get("success"))
         head = "Mission complete." if ok and not missing else "Mission finished with problems."

@@ -53,3 +53,17 @@ def test_yaw_fallback_on_vertical_path_and_bad_input():
         ArcLengthPath(np.zeros((3, 2)))
     with pytest.raises(PathError, match="NaN"):
         ArcLengthPath(np.array([[0, 0, np.nan]]))
+
+
+def test_windowed_projection_matches_dense_search():
+    rng = np.random.default_rng(0)
+    path = ArcLengthPath(np.cumsum(rng.normal(size=(120, 3)) * 0.1, axis=0))
+    for _ in range(40):
+        lo = rng.uniform(0, path.length)
+        hi = min(path.length, lo + rng.uniform(0.05, 3.0))
+        p = path.position(rng.uniform(lo, hi)) + rng.normal(size=3) * 0.1
+        s, d = path.project(p, lo, hi)
+        ss = np.linspace(lo, hi, 20001)
+        dense = np.linalg.norm(path.position(ss) - p, axis=1)
+        assert lo - 1e-9 <= s <= hi + 1e-9
+        assert d == pytest.approx(dense.min(), abs=1e-3)

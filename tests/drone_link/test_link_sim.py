@@ -78,3 +78,15 @@ def test_abort_mid_leg_lands(drone):
     th.join(20)
     assert box["r"].status == "aborted"
     assert c.wait_for(lambda s: s.mode == "landed", 20, sim_timeout_s=10) is not None
+
+
+def test_sim_drone_as_a_subprocess():
+    h = start_sim_drone(Scene(), (0.0, 0.0, 0.0), drone_id="simproc", clock="sim", in_process=False)
+    try:
+        assert h.client.state().mode == "landed"
+        res = h.client.fly_path(np.array([[0.0, 0.0, 1.0], [0.5, 0.0, 1.0]]), timeout_s=20)
+        assert res.status == "reached", res.reason
+        assert [e.to_mode for e in res.events if e.kind == "transition"][:3] == ["takeoff", "hover", "track"]
+    finally:
+        h.stop()
+    assert h.process.returncode == 0  # SIGTERM: the node closed its session and exited cleanly

@@ -18,7 +18,9 @@ def _need(name):
 
 def _two_rooms() -> Scene:
     """6 x 6 m, split by a wall at x = 0 with a 1.2 m doorway at y in [-0.6, 0.6]."""
-    walls = (Wall(x0=0, y0=-3, x1=0, y1=-0.65), Wall(x0=0, y0=0.65, x1=0, y1=3))
+    outer = tuple(Wall(x0=a, y0=b, x1=c, y1=d) for a, b, c, d in
+                  ((-3, -3, 3, -3), (3, -3, 3, 3), (3, 3, -3, 3), (-3, 3, -3, -3)))  # closed, as generated houses
+    walls = outer + (Wall(x0=0, y0=-3, x1=0, y1=-0.65), Wall(x0=0, y0=0.65, x1=0, y1=3))
     box = SceneObject(id="cabinet_0", category="cabinet", x=-1.6, y=1.6, size=(0.8, 0.6, 1.4), color=(120, 90, 60))
     return Scene(kind="house", arena=Arena(xmin=-3, xmax=3, ymin=-3, ymax=3), walls=walls, objects=(box,),
                  floor_material="wood", floor_color=(170, 130, 90))
@@ -53,7 +55,9 @@ def test_fpv_weights_plan_to_a_visible_goal():
     from sim.render import render_fpv
 
     planner = _need("fpv")
-    scene = Scene(kind="house", arena=Arena(xmin=-3, xmax=3, ymin=-3, ymax=3),
+    outer = tuple(Wall(x0=a, y0=b, x1=c, y1=d) for a, b, c, d in
+                  ((-3, -3, 3, -3), (3, -3, 3, 3), (3, 3, -3, 3), (-3, 3, -3, -3)))
+    scene = Scene(kind="house", arena=Arena(xmin=-3, xmax=3, ymin=-3, ymax=3), walls=outer,
                   objects=(SceneObject(id="box_0", category="cabinet", x=1.4, y=0.0, size=(0.5, 0.5, 1.5),
                                        color=(40, 60, 160)),), floor_material="wood", floor_color=(170, 130, 90))
     pos = np.array([-0.5, 0.0, 1.0])

@@ -87,13 +87,20 @@ def test_rest_observation_png_from_the_simulator(tmp_path, real_ctx):
 
 @needs_weights
 @pytest.mark.anyio
-@pytest.mark.parametrize("instruction", ["find the drawer and the blue box."])
-async def test_offline_agent_flies_a_real_mission(real_server, instruction):
+async def test_offline_agent_flies_a_real_mission(real_server):
+    """The whole chain on scenario 1: detector, view selection, mission plan, diffusion planner (or the tools' A*
+    fallback when its sample is rejected), zenoh link, onboard NMPC, simulated vehicle. Whether every paper target
+    is detected, and how often the diffusion sample is used, are the detector's and planners' benchmarks."""
     async with Client(real_server) as client:
-        out = await OfflineAgent().run(instruction, ToolSession(client))
+        out = await OfflineAgent().run("fly to the blue box", ToolSession(client))
     assert out.plan is not None, out.reply
+    assert [leg["target"] for leg in out.plan["legs"]] == ["blue box"] and out.plan["legs"][0]["view"] == "top"
     assert out.result is not None, out.reply
     assert out.success, out.reply
+    leg = out.result["legs"][0]
+    assert leg["status"] == "reached" and leg["flown"]["final_distance_m"] <= 0.25
+    assert [c.name for c in out.tool_calls] == ["observe", "select_views", "ground", "plan_mission",
+                                                "plan_trajectory", "execute_mission"]
 
 
 @pytest.mark.anyio
@@ -120,23 +127,32 @@ async def test_cancelling_a_real_flight_makes_the_drone_hover():
             gid = g.structured_content["candidates"][0]["grounding_id"]
             plan = await client.call_tool("plan_mission", {"targets": [{"target": "blue box", "view": "top",
                                                                         "grounding_id": gid}]})
-            start = ctx.drone_state().position
-            seen = []
+            airborne = anyio.Event()
 
             async def on_progress(p, total, message):
-                seen.append(message)
+                if "to go" in (message or ""):  # the leg monitor reports distance once the drone flies
+                    airborne.set()
 
-            with anyio.move_on_after(2.5):
-                await client.call_tool("execute_mission", {"plan_id": plan.structured_content["plan_id"]},
-                                       progress_callback=on_progress)
-            assert any("flying" in (m or "") for m in seen)  # it was airborne when cancelled
+            async with anyio.create_task_group() as tg:
+                async def fly():
+                    await client.call_tool("execute_mission", {"plan_id": plan.structured_content["plan_id"]},
+                                           progress_callback=on_progress)
+
+                tg.start_soon(fly)
+                with anyio.fail_after(60):
+                    await airborne.wait()
+                await anyio.sleep(0.5)
+                tg.cancel_scope.cancel()  # the MCP request is cancelled mid-flight
             with anyio.fail_after(10):
                 while runtime.executing:
                     await anyio.sleep(0.05)
             await anyio.sleep(1.5)
             state = ctx.drone_state()
             assert state.mode in ("hover", "hold") and state.speed < 0.4
-            assert state.position[2] > 0.5 and abs(state.position[1] - start[1]) > 0.2  # stopped mid-air, mid-way
+            goal = plan.structured_content["legs"][0]["goal_world"]
+            to_goal = ((state.position[0] - goal[0]) ** 2 + (state.position[1] - goal[1]) ** 2) ** 0.5
+            assert state.position[2] > 0.5 and to_goal > 0.3  # holding mid-air, short of the goal
+            assert runtime.executing is False  # the drone is free for the next mission
     finally:
         runtime.close()
         ctx.close()

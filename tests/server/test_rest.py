@@ -284,11 +284,8 @@ def test_claude_mission_over_rest_records_token_use(tmp_path):
     assert "never an" in system and "Tool guidance" in system and "rank_candidates" in system
 
 
-def test_live_streams_drone_state_and_dashboard(tmp_path):
-    dash = tmp_path / "dash"
-    dash.mkdir()
-    (dash / "index.html").write_text("<html><body>dashboard</body></html>")
-    app = create_app(make_settings(tmp_path, dashboard_dir=dash), tools=FAKE_TOOLS, context=FakeContext())
+def test_live_streams_of_drone_state_and_mission_events(tmp_path):
+    app = create_app(make_settings(tmp_path), tools=FAKE_TOOLS, context=FakeContext())
     with RunningServer(app, free_port()) as srv, httpx.Client(base_url=srv.url, headers=AUTH, timeout=30) as c:
         state = c.get("/drone/state").json()
         assert state["position"] == [0.0, -1.1, 0.0] and state["executing"] is False
@@ -301,5 +298,4 @@ def test_live_streams_drone_state_and_dashboard(tmp_path):
                     kinds.append(line[7:])
         assert kinds[0] == "queued" and kinds[-1] == "end" and "finished" in kinds and "progress" in kinds
         assert [e["kind"] for e in c.get(f"/missions/{mid}/events", params={"after": 1}).json()][0] == "started"
-        assert httpx.get(f"{srv.url}/").text.count("dashboard") == 1  # static page at '/', no token needed
         assert c.get("/drone/state").json()["position"][:2] == [-0.2, 0.1]  # it flew to the drawer

@@ -32,13 +32,14 @@ class OfflineDetector:
     name = "offline"
 
     def __init__(self, model: CenterDetector, categories: list[str], matcher: PhraseMatcher,
-                 mean: np.ndarray, std: np.ndarray, info: dict | None = None) -> None:
+                 mean: np.ndarray, std: np.ndarray, info: dict | None = None, tta: bool = False) -> None:
         self.model = model.eval()
         self.categories = list(categories)
         self.matcher = matcher
         self.mean = torch.as_tensor(np.asarray(mean, np.float32)).view(1, 3, 1, 1)
         self.std = torch.as_tensor(np.asarray(std, np.float32)).view(1, 3, 1, 1)
         self.info = info or {}
+        self.tta = tta  # average with the horizontally flipped image (2 forwards)
         self._lock = threading.Lock()
         self._last: tuple | None = None  # (key, peaks, ltrb): one forward per image even for many phrases
 
@@ -56,7 +57,8 @@ class OfflineDetector:
         emb = ckpt.get("name_embeddings")
         matcher = PhraseMatcher(ckpt["vocabulary"], name_embeddings=None if emb is None else np.asarray(emb),
                                 **ckpt.get("matcher", {}))
-        return cls(model, ckpt["categories"], matcher, ckpt["mean"], ckpt["std"], ckpt.get("info"))
+        return cls(model, ckpt["categories"], matcher, ckpt["mean"], ckpt["std"], ckpt.get("info"),
+                   tta=bool(ckpt.get("tta", False)))
 
     # ---- text side ----------------------------------------------------------------------------------------
     def understand(self, phrase: str) -> PhraseInfo:
@@ -88,6 +90,10 @@ class OfflineDetector:
         with self._lock, torch.inference_mode():
             heat, ltrb = self.model(x)
             heat = torch.sigmoid(heat)
+            if self.tta and image.shape[1] % 8 == 0:
+                hf, lf = self.model(torch.flip(x, dims=[3]))
+                heat = 0.5 * (heat + torch.flip(torch.sigmoid(hf), dims=[3]))
+                ltrb = 0.5 * (ltrb + torch.flip(lf, dims=[3])[:, [0, 3, 2, 1]])
             peaks = heat * (F.max_pool2d(heat, 3, 1, 1) == heat)
         out = peaks[0].numpy(), ltrb[0].numpy()
         self._last = (key, *out)

@@ -121,6 +121,7 @@ def main(argv=None) -> int:
     ap.add_argument("--ckpt-every", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--init", default=None, help="start from these weights (a previous --out file)")
     ap.add_argument("--export-only", action="store_true", help="write weights from the checkpoint, no training")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -140,6 +141,12 @@ def main(argv=None) -> int:
     std = torch.tensor(allpix.std(0) + 1e-3, dtype=torch.float32)
     width = (16, 32, 48)
     model = CenterDetector(K, width)
+    init_info = None
+    if args.init:
+        init = torch.load(args.init, map_location="cpu", weights_only=False)
+        model.load_state_dict(init["state_dict"])
+        mean, std = torch.as_tensor(init["mean"]), torch.as_tensor(init["std"])
+        init_info = init.get("info")
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=args.lr, total_steps=args.steps, pct_start=0.1)
     ckpt_path = Path(args.out + ".ckpt")
@@ -176,7 +183,7 @@ def main(argv=None) -> int:
     ckpt = {"state_dict": model.state_dict(), "categories": cats, "width": list(width),
             "mean": mean.numpy(), "std": std.numpy(), "vocabulary": vocab,
             "name_embeddings": embed(names).astype(np.float16).astype(np.float32),
-            "info": {"steps": len(history), "batch_per_view": args.batch, "train_images": {
+            "info": {"init": init_info, "steps": len(history), "batch_per_view": args.batch, "train_images": {
                 "top": len(top.images), "fpv": len(fpv.images)}, "final_loss": float(np.mean(history[-50:])),
                 "train_seconds_this_run": time.time() - t0}}
     torch.save(ckpt, args.out)

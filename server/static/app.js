@@ -1,0 +1,659 @@
+// AgenticDiffusion dashboard: plain JS, no build step.
+//
+// Data: REST (POST /missions, GET /missions/{id}, POST /missions/{id}/abort, GET /observations/{view}.png,
+// GET /dashboard/cameras) and the live feed GET /events/stream (server-sent events). Every request carries
+// 'Authorization: Bearer <token>'; the feed is read with fetch + ReadableStream because EventSource cannot send
+// headers. The token comes from ?token= (then removed from the address bar) or the token dialog and lives in
+// sessionStorage (this tab only).
+//
+// A mission's picture (detections, plan, leg states, paths, progress) is derived from its events, keyed by
+// their sequence number, so events arriving twice (REST fetch + live feed) change nothing.
+"use strict";
+
+const $ = (id) => document.getElementById(id);
+const TOKEN_KEY = "agentic-diffusion.token";
+const ACTIVE = new Set(["queued", "running"]);
+const COLORS = ["#ff6b9a", "#4cc2ff", "#3ecf8e", "#ffd166", "#c792ea", "#f78c6c"];
+
+const S = {
+  missions: new Map(),   // id -> summary {id, status, instruction, created_at, ...}
+  full: new Map(),       // id -> MissionPublic (REST)
+  events: new Map(),     // id -> Map(seq -> event)
+  tracks: new Map(),     // id -> [[x, y, z], ...] flown track sampled by the server while it ran
+  current: null,         // mission shown
+  state: null,           // latest drone state
+  cameras: {},           // view -> {width, height, P}
+  images: {},            // view -> ImageBitmap
+  log: [],               // global event lines (watchdog)
+};
+
+// ---- auth ------------------------------------------------------------------------------------------------
+function takeTokenFromUrl() {
+  const url = new URL(location.href);
+  const t = url.searchParams.get("token");
+  if (t !== null) {
+    sessionStorage.setItem(TOKEN_KEY, t);
+    url.searchParams.delete("token");
+    history.replaceState(null, "", url.pathname + url.search + url.hash);  // keep it out of history and logs
+  }
+}
+
+function authHeaders(extra = {}) {
+  const h = { ...extra };
+  const t = sessionStorage.getItem(TOKEN_KEY);
+  if (t) h.Authorization = "Bearer " + t;
+  return h;
+}
+
+let tokenWaiters = [];
+function askToken(message) {
+  $("token-error").textContent = message || "";
+  $("token-dialog").hidden = false;
+  $("token-input").focus();
+  return new Promise((resolve) => tokenWaiters.push(resolve));
+}
+
+class AuthError extends Error {}
+
+async function api(path, opts = {}) {
+  const r = await fetch(path, { ...opts, headers: authHeaders(opts.headers), cache: "no-store" });
+  if (r.status === 401) {
+    askToken(sessionStorage.getItem(TOKEN_KEY) ? "the server refused this token" : "");
+    throw new AuthError("401 from " + path);
+  }
+  return r;
+}
+
+async function apiJson(path, opts = {}) {
+  const r = await api(path, opts);
+  const body = await r.json().catch(() => ({}));
+  if (!r.ok) {
+    const detail = typeof body.detail === "string" ? body.detail : JSON.stringify(body.detail || body);
+    throw new Error(`${r.status}: ${detail}`);
+  }
+  return body;
+}
+
+// ---- live feed -------------------------------------------------------------------------------------------
+const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
+
+async function liveFeed() {
+  let backoff = 500;
+  for (;;) {
+    try {
+      const r = await fetch("/events/stream", { headers: authHeaders({ Accept: "text/event-stream" }),
+                                                 cache: "no-store" });
+      if (r.status === 401) {
+        setConn(false);
+        await askToken(sessionStorage.getItem(TOKEN_KEY) ? "the server refused this token" : "");
+        continue;
+      }
+      if (!r.ok || !r.body) throw new Error("live feed: HTTP " + r.status);
+      setConn(true);
+      backoff = 500;
+      const reader = r.body.pipeThrough(new TextDecoderStream()).getReader();
+      let buf = "";
+      for (;;) {
+        const { value, done } = await reader.read();
+        if (done) break;
+        buf += value.replace(/\r\n?/g, "\n");
+        let i;
+        while ((i = buf.indexOf("\n\n")) >= 0) {
+          const block = buf.slice(0, i);
+          buf = buf.slice(i + 2);
+          dispatchSse(block);
+        }
+      }
+    } catch (e) {
+      console.warn("live feed:", e);
+    }
+    setConn(false);
+    await sleep(backoff);
+    backoff = Math.min(backoff * 2, 8000);
+  }
+}
+
+function dispatchSse(block) {
+  let kind = "message";
+  const data = [];
+  for (const line of block.split("\n")) {
+    if (!line || line.startsWith(":")) continue;  // comment = keepalive
+    const c = line.indexOf(":");
+    const field = c < 0 ? line : line.slice(0, c);
+    let value = c < 0 ? "" : line.slice(c + 1);
+    if (value.startsWith(" ")) value = value.slice(1);
+    if (field === "event") kind = value;
+    else if (field === "data") data.push(value);
+  }
+  if (!data.length) return;
+  try {
+    onLive(kind, JSON.parse(data.join("\n")));
+  } catch (e) {
+    console.error("bad live event", kind, e);
+  }
+}
+
+function onLive(kind, d) {
+  if (kind === "hello") {
+    $("drone-id").textContent = d.drone_id || "–";
+    $("world").textContent = d.world ? `${d.world.scenario || "generated arena"} · seed ${d.world.seed}` : "–";
+    for (const m of d.missions || []) S.missions.set(m.id, m);
+    if (d.track && d.track.mission_id) S.tracks.set(d.track.mission_id, d.track.points.slice());
+    if (d.state) onState(d.state);
+    renderMissionList();
+    const newest = [...S.missions.values()].sort((a, b) => b.created_at - a.created_at)[0];
+    if (newest && !S.current) selectMission(newest.id);
+    refreshViews();
+  } else if (kind === "state") {
+    onState(d);
+  } else if (kind === "watchdog") {
+    addLog("wd", `watchdog ${d.kind}`, d.text || `${d.from || ""} → ${d.to || ""}`);
+  } else if (kind === "mission") {
+    const isNew = !S.missions.has(d.id);
+    S.missions.set(d.id, d);
+    renderMissionList();
+    const cur = S.missions.get(S.current);
+    if (isNew && (!cur || d.created_at >= cur.created_at)) selectMission(d.id);  // follow the newest
+    else if (d.id === S.current) {
+      renderMission();
+      if (!ACTIVE.has(d.status)) finishMission(d.id);
+    }
+  } else if (kind === "mission_event") {
+    addEvents(d.mission_id, [d]);
+    if (d.mission_id === S.current) {
+      if (d.kind === "tool_result" && d.data.name === "observe") refreshViews();
+      if (d.kind === "progress" && /planning/.test(d.data.message || "")) refreshViews();
+      renderMission();
+    }
+  }
+}
+
+function setConn(on) {
+  const el = $("conn");
+  el.textContent = on ? "live" : "offline";
+  el.className = "conn " + (on ? "on" : "off");
+}
+
+// ---- drone state -----------------------------------------------------------------------------------------
+const fmt = (v, n = 2) => (typeof v === "number" && isFinite(v) ? v.toFixed(n) : "–");
+const fmtVec = (v, n = 2) => (Array.isArray(v) ? v.map((x) => fmt(x, n)).join(", ") : "–");
+
+function onState(s) {
+  S.state = s;
+  const mode = $("st-mode");
+  mode.textContent = s.mode;
+  mode.className = "badge " + s.mode;
+  const link = $("st-link");
+  link.textContent = s.link_ok ? "ok" : "lost";
+  link.className = "badge " + (s.link_ok ? "ok" : "bad");
+  $("st-exec").textContent = s.executing ? "yes" : "no";
+  $("st-pos").textContent = fmtVec(s.position);
+  $("st-vel").textContent = fmtVec(s.velocity);
+  $("st-speed").textContent = `${fmt(s.speed)} m/s · ${fmt((s.yaw * 180) / Math.PI, 0)}°`;
+  $("st-t").textContent = fmt(s.t, 1);
+  const running = [...S.missions.values()].find((m) => m.status === "running");
+  if (running && s.position) {
+    const tr = S.tracks.get(running.id) || [];
+    const last = tr[tr.length - 1];
+    if (!last || Math.hypot(last[0] - s.position[0], last[1] - s.position[1], last[2] - s.position[2]) > 1e-3) {
+      tr.push(s.position.slice());
+      S.tracks.set(running.id, tr);
+    }
+  }
+  drawView("top");
+}
+
+// ---- missions --------------------------------------------------------------------------------------------
+function addEvents(id, events) {
+  let m = S.events.get(id);
+  if (!m) S.events.set(id, (m = new Map()));
+  for (const e of events) m.set(e.seq, e);
+}
+
+async function selectMission(id) {
+  S.current = id;
+  renderMission();
+  renderMissionList();
+  try {
+    const full = await apiJson(`/missions/${encodeURIComponent(id)}`);
+    S.full.set(id, full);
+    addEvents(id, full.events || []);
+    S.missions.set(id, { ...(S.missions.get(id) || {}), ...summaryOf(full) });
+    renderMission();
+    renderMissionList();
+  } catch (e) {
+    if (!(e instanceof AuthError)) showError(String(e.message || e));
+  }
+}
+
+function summaryOf(m) {
+  const { id, status, instruction, agent, drone_id, created_at, updated_at, error } = m;
+  return { id, status, instruction, agent, drone_id, created_at, updated_at, error };
+}
+
+async function finishMission(id) {
+  await selectMission(id);  // final plan, result, reply
+  refreshViews();
+}
+
+/** Everything the page shows of a mission, derived from its events (+ the REST record when final). */
+function missionView(id) {
+  const v = { boxes: { top: [], fpv: [] }, plan: null, previews: [], result: null, progress: 0, progressText: "",
+              legStatus: {}, lines: [], final: null };
+  const evs = [...(S.events.get(id) || new Map()).values()].sort((a, b) => a.seq - b.seq);
+  const lastArgs = {};
+  const put = (view, item) => {
+    const list = v.boxes[view] || (v.boxes[view] = []);
+    const i = list.findIndex((b) => b.label === item.label);
+    if (i >= 0 && !list[i].dashed && item.dashed) return;  // a grounding beats view-selection evidence
+    if (i >= 0) list.splice(i, 1);
+    list.push(item);
+  };
+  let lastProgress = "";
+  for (const e of evs) {
+    const d = e.data || {};
+    if (e.kind === "tool_call") {
+      lastArgs[d.name] = d.arguments || {};
+      v.lines.push(["call", d.name, shortArgs(d.arguments)]);
+    } else if (e.kind === "tool_result") {
+      const r = d.result || {};
+      v.lines.push([d.is_error ? "err" : "res", d.name, d.is_error ? firstLine(d.error) : `ok ${fmt(d.duration_s, 2)} s`]);
+      if (d.is_error) continue;
+      if (d.name === "select_views") {
+        for (const t of r.targets || []) for (const ev of t.evidence || []) {
+          if (ev.detected && ev.box) put(ev.view, { label: t.target, score: ev.score, box: ev.box, dashed: true });
+        }
+      } else if (d.name === "ground" && (r.candidates || []).length) {
+        const c = r.candidates[0];
+        put(r.view, { label: r.target, score: c.score, box: c.box, dashed: false });
+      } else if (d.name === "rank_candidates") {
+        const view = (lastArgs.rank_candidates || {}).view || "top";
+        (r.ranked || []).forEach((rc, k) => put(view, { label: `${rc.candidate.phrase} #${rc.rank}`,
+          score: rc.candidate.score, box: rc.candidate.box, dashed: k > 0 }));
+      } else if (d.name === "plan_mission") {
+        v.plan = r;
+      } else if (d.name === "plan_trajectory") {
+        v.previews.push(r);
+      } else if (d.name === "execute_mission") {
+        v.result = r;
+        v.progress = 1;
+      }
+    } else if (e.kind === "progress") {
+      if (d.tool === "execute_mission") {
+        v.progress = Math.max(v.progress, Number(d.progress) || 0);
+        v.progressText = d.message || "";
+        const m = /^leg (\d+)\/\d+[^:]*:\s*(.*)$/.exec(d.message || "");
+        if (m) {
+          const k = Number(m[1]) - 1;
+          const st = /(reached|stalled|failed|aborted|skipped)$/.exec(m[2]);
+          v.legStatus[k] = st ? st[1] : /stalled/.test(m[2]) ? "replanning" : "flying";
+        }
+      }
+      if (d.message && d.message !== lastProgress) v.lines.push(["prog", d.tool || "progress", d.message]);
+      lastProgress = d.message;
+    } else if (["finished", "failed", "aborted", "interrupted"].includes(e.kind)) {
+      v.final = e.kind === "finished" ? d.status : e.kind;
+      v.lines.push([e.kind === "finished" && d.success ? "res" : "err", e.kind, d.status || d.error || d.reason || ""]);
+    } else {
+      v.lines.push(["info", e.kind, shortArgs(d)]);
+    }
+  }
+  const full = S.full.get(id);
+  if (full && !ACTIVE.has(full.status)) {
+    v.plan = full.plan || v.plan;
+    v.result = full.result || v.result;
+  }
+  if (v.result) for (const leg of v.result.legs || []) v.legStatus[leg.index] = leg.status;
+  return v;
+}
+
+const firstLine = (s) => String(s || "").split("\n")[0].slice(0, 160);
+function shortArgs(a) {
+  if (!a || typeof a !== "object") return "";
+  const s = JSON.stringify(a);
+  return s === "{}" ? "" : s.length > 90 ? s.slice(0, 87) + "…" : s;
+}
+
+function renderMission() {
+  const id = S.current;
+  const sum = id ? S.missions.get(id) : null;
+  const full = id ? S.full.get(id) : null;
+  $("mission-id").textContent = id || "–";
+  const st = $("mission-status");
+  st.textContent = sum ? sum.status : "none";
+  st.className = "badge " + (sum ? sum.status : "");
+  $("mission-instruction").textContent = sum ? `“${sum.instruction}” · ${sum.agent}` : "";
+  $("abort").disabled = !(sum && ACTIVE.has(sum.status));
+  const v = id ? missionView(id) : null;
+  const done = sum && !ACTIVE.has(sum.status);
+  $("progress-bar").style.width = `${Math.round(100 * (v ? (done && sum.status === "succeeded" ? 1 : v.progress) : 0))}%`;
+  $("progress-text").textContent = v ? v.progressText : "";
+  $("mission-reply").textContent = full && done ? full.reply || full.error || "" : sum && sum.error ? sum.error : "";
+  renderPlan(v);
+  renderEvents(v);
+  drawView("top");
+  drawView("fpv");
+}
+
+function renderPlan(v) {
+  const body = $("plan-body");
+  body.textContent = "";
+  $("plan-order").textContent = v && v.plan ? (v.plan.accepted ? v.plan.order_reason : "refused: " + v.plan.refusal) : "";
+  if (!v || !v.plan || !(v.plan.legs || []).length) {
+    body.innerHTML = '<tr class="empty"><td colspan="6">no plan yet</td></tr>';
+    return;
+  }
+  for (const leg of v.plan.legs) {
+    const tr = document.createElement("tr");
+    tr.dataset.leg = leg.index;
+    const status = v.legStatus[leg.index] || "planned";
+    const cells = [leg.index + 1, leg.target, leg.view, leg.planner,
+                   `${fmt(leg.goal_world[0])}, ${fmt(leg.goal_world[1])}`];
+    cells.forEach((c, k) => {
+      const td = document.createElement("td");
+      td.textContent = c;
+      if (k === 0) td.style.color = COLORS[leg.index % COLORS.length];
+      tr.appendChild(td);
+    });
+    const td = document.createElement("td");
+    const b = document.createElement("span");
+    b.className = "badge " + ({ reached: "succeeded", flying: "running", replanning: "running" }[status] || status);
+    b.textContent = status;
+    td.appendChild(b);
+    tr.appendChild(td);
+    body.appendChild(tr);
+  }
+}
+
+function renderEvents(v) {
+  const ol = $("events");
+  const atBottom = ol.scrollTop + ol.clientHeight >= ol.scrollHeight - 4;
+  ol.textContent = "";
+  const lines = [...S.log.map((l) => ["wd", l[1], l[2]]), ...(v ? v.lines : [])].slice(-200);
+  for (const [cls, what, text] of lines) {
+    const li = document.createElement("li");
+    li.className = cls === "err" ? "err" : cls === "wd" ? "wd" : "";
+    const b = document.createElement("b");
+    b.textContent = what;
+    li.append(b, " ", text);
+    ol.appendChild(li);
+  }
+  if (atBottom) ol.scrollTop = ol.scrollHeight;
+}
+
+function addLog(cls, what, text) {
+  S.log.push([cls, what, text]);
+  if (S.log.length > 50) S.log.shift();
+  renderEvents(S.current ? missionView(S.current) : null);
+}
+
+function renderMissionList() {
+  const ul = $("missions");
+  ul.textContent = "";
+  const list = [...S.missions.values()].sort((a, b) => b.created_at - a.created_at).slice(0, 10);
+  if (!list.length) ul.innerHTML = '<li class="hint">none yet</li>';
+  for (const m of list) {
+    const li = document.createElement("li");
+    const badge = document.createElement("span");
+    badge.className = "badge " + m.status;
+    badge.textContent = m.status;
+    const txt = document.createElement("span");
+    txt.className = "txt";
+    txt.textContent = m.instruction;
+    const when = document.createElement("span");
+    when.className = "mono";
+    when.textContent = new Date(m.created_at * 1000).toLocaleTimeString();
+    li.append(badge, txt, when);
+    if (m.id === S.current) li.style.color = "var(--accent)";
+    li.onclick = () => selectMission(m.id);
+    ul.appendChild(li);
+  }
+}
+
+// ---- camera views ----------------------------------------------------------------------------------------
+let refreshing = null;
+async function refreshViews() {
+  if (refreshing) return refreshing;
+  refreshing = (async () => {
+    try {
+      const cams = await api("/dashboard/cameras");
+      S.cameras = cams.ok ? await cams.json() : {};
+      for (const view of ["top", "fpv"]) {
+        const r = await api(`/observations/${view}.png`);
+        if (!r.ok) continue;
+        S.images[view] = await createImageBitmap(await r.blob());
+        drawView(view);
+      }
+      $("obs-id").textContent = "latest observation";
+    } catch (e) {
+      if (!(e instanceof AuthError)) console.warn("views:", e);
+    } finally {
+      refreshing = null;
+    }
+  })();
+  return refreshing;
+}
+
+/** world (x, y, z) -> canvas (x, y), through the view's 3x4 projection matrix; null behind the camera. */
+function projector(view, scale) {
+  const cam = S.cameras[view];
+  if (!cam) return null;
+  const P = cam.P;
+  return (p) => {
+    const X = [p[0], p[1], p[2] || 0, 1];
+    const u = P[0].reduce((s, a, k) => s + a * X[k], 0);
+    const w = P[2].reduce((s, a, k) => s + a * X[k], 0);
+    const r = P[1].reduce((s, a, k) => s + a * X[k], 0);
+    if (w <= 1e-6) return null;
+    return [(u / w + 0.5) * scale, (r / w + 0.5) * scale];  // pixel centres at integer (row, col)
+  };
+}
+
+function drawView(view) {
+  const canvas = $(`${view}-canvas`);
+  const g = canvas.getContext("2d");
+  const img = S.images[view];
+  if (!img) {
+    g.fillStyle = "#0b0f13";
+    g.fillRect(0, 0, canvas.width, canvas.height);
+    g.fillStyle = "#8a98a8";
+    g.font = "14px sans-serif";
+    g.fillText("no observation yet", 20, 30);
+    return;
+  }
+  const want = Math.round((canvas.width * img.height) / img.width);
+  if (canvas.height !== want) canvas.height = want;
+  const s = canvas.width / img.width;
+  g.imageSmoothingEnabled = true;
+  g.imageSmoothingQuality = "high";
+  g.drawImage(img, 0, 0, canvas.width, canvas.height);
+  const v = S.current ? missionView(S.current) : null;
+  if (v) drawBoxes(g, v.boxes[view] || [], s);
+  if (view === "top") drawTopOverlay(g, v, s);
+}
+
+function drawBoxes(g, boxes, s) {
+  boxes.forEach((b, i) => {
+    const c = COLORS[i % COLORS.length];
+    // boxes are slice-like [min, max) in pixel indices: pixel i covers canvas [i * s, (i + 1) * s)
+    const x0 = b.box.col_min * s, y0 = b.box.row_min * s;
+    const w = (b.box.col_max - b.box.col_min) * s, h = (b.box.row_max - b.box.row_min) * s;
+    g.save();
+    g.strokeStyle = c;
+    g.lineWidth = 2;
+    if (b.dashed) g.setLineDash([6, 4]);
+    g.strokeRect(x0, y0, w, h);
+    g.setLineDash([]);
+    const label = `${b.label} ${fmt(b.score, 2)}`;
+    g.font = "600 13px sans-serif";
+    const tw = g.measureText(label).width + 8;
+    const ly = y0 > 18 ? y0 - 18 : y0 + h;
+    g.fillStyle = c;
+    g.fillRect(x0 - 1, ly, tw, 18);
+    g.fillStyle = "#0b0f13";
+    g.fillText(label, x0 + 3, ly + 13);
+    g.restore();
+  });
+}
+
+function polyline(g, pts, color, width, dash) {
+  const q = pts.filter(Boolean);
+  if (q.length < 2) return;
+  g.save();
+  g.strokeStyle = color;
+  g.lineWidth = width;
+  g.lineJoin = g.lineCap = "round";
+  if (dash) g.setLineDash(dash);
+  g.beginPath();
+  q.forEach((p, k) => (k ? g.lineTo(p[0], p[1]) : g.moveTo(p[0], p[1])));
+  g.stroke();
+  g.restore();
+}
+
+function drawTopOverlay(g, v, s) {
+  const proj = projector("top", s);
+  if (!proj) return;
+  const planned = getComputedStyle(document.documentElement).getPropertyValue("--planned").trim();
+  const flown = getComputedStyle(document.documentElement).getPropertyValue("--flown").trim();
+  if (v) {
+    // planned paths: the flown legs' plans when the mission ran, else the agent's previews
+    const legs = v.result ? v.result.legs || [] : [];
+    if (legs.some((l) => (l.planned_path_world || []).length)) {
+      for (const leg of legs) polyline(g, (leg.planned_path_world || []).map(proj), planned, 3, [8, 5]);
+    } else {
+      for (const tr of v.previews) {
+        const pts = tr.view === "top" && (tr.path_px || []).length
+          ? tr.path_px.map(([r, c]) => [(c + 0.5) * s, (r + 0.5) * s]) : (tr.path_world || []).map(proj);
+        polyline(g, pts, planned, 3, [8, 5]);
+      }
+    }
+    const track = S.tracks.get(S.current) || [];
+    polyline(g, track.map(proj), flown, 3);
+    if (v.result && !track.length) {  // no sampled track (mission from before this page): leg end points
+      const ends = (v.result.legs || []).filter((l) => l.flown).map((l) => proj(l.flown.final_position));
+      polyline(g, ends, flown, 2, [2, 4]);
+    }
+    for (const leg of (v.plan && v.plan.legs) || []) {
+      const p = proj(leg.goal_world);
+      if (!p) continue;
+      const c = COLORS[leg.index % COLORS.length];
+      g.save();
+      g.fillStyle = c;
+      g.strokeStyle = "#0b0f13";
+      g.lineWidth = 2;
+      g.beginPath();
+      g.arc(p[0], p[1], 11, 0, 2 * Math.PI);
+      g.fill();
+      g.stroke();
+      g.fillStyle = "#0b0f13";
+      g.font = "700 13px sans-serif";
+      g.textAlign = "center";
+      g.fillText(String(leg.index + 1), p[0], p[1] + 4.5);
+      g.restore();
+    }
+  }
+  const st = S.state;
+  if (st && st.position) {  // the drone: a disc with a heading tick
+    const p = proj(st.position);
+    const yaw = st.yaw || 0;
+    const h = proj([st.position[0] + 0.18 * Math.cos(yaw), st.position[1] + 0.18 * Math.sin(yaw), st.position[2]]);
+    if (p) {
+      g.save();
+      if (h) polyline(g, [p, h], "#ffffff", 3);
+      g.fillStyle = st.link_ok ? "#3ecf8e" : "#ff5c6c";
+      g.strokeStyle = "#ffffff";
+      g.lineWidth = 2;
+      g.beginPath();
+      g.arc(p[0], p[1], 8, 0, 2 * Math.PI);
+      g.fill();
+      g.stroke();
+      g.restore();
+    }
+  }
+}
+
+// ---- forms -----------------------------------------------------------------------------------------------
+function showError(text) {
+  $("form-error").textContent = text || "";
+}
+
+function newKey() {
+  if (window.crypto && crypto.randomUUID) return crypto.randomUUID();
+  return "k-" + Date.now().toString(36) + "-" + Math.random().toString(36).slice(2);
+}
+
+async function submitMission(ev) {
+  ev.preventDefault();
+  showError("");
+  const instruction = $("instruction").value.trim();
+  if (!instruction) return;
+  $("submit").disabled = true;
+  try {
+    const m = await apiJson("/missions", {
+      method: "POST", body: JSON.stringify({ instruction, agent: $("agent").value }),
+      headers: { "Content-Type": "application/json", "Idempotency-Key": newKey() },
+    });
+    S.missions.set(m.id, summaryOf(m));
+    S.full.set(m.id, m);
+    addEvents(m.id, m.events || []);
+    renderMissionList();
+    selectMission(m.id);
+  } catch (e) {
+    if (!(e instanceof AuthError)) showError(String(e.message || e));
+  } finally {
+    $("submit").disabled = false;
+  }
+}
+
+async function abortMission() {
+  const id = S.current;
+  if (!id) return;
+  $("abort").disabled = true;
+  try {
+    const m = await apiJson(`/missions/${encodeURIComponent(id)}/abort`, {
+      method: "POST", body: JSON.stringify({ reason: "operator pressed abort on the dashboard" }),
+      headers: { "Content-Type": "application/json" },
+    });
+    S.missions.set(m.id, summaryOf(m));
+    S.full.set(m.id, m);
+    addEvents(m.id, m.events || []);
+    renderMission();
+    renderMissionList();
+  } catch (e) {
+    if (!(e instanceof AuthError)) showError(String(e.message || e));
+    renderMission();
+  }
+}
+
+function init() {
+  takeTokenFromUrl();
+  $("token-form").addEventListener("submit", (ev) => {
+    ev.preventDefault();
+    sessionStorage.setItem(TOKEN_KEY, $("token-input").value.trim());
+    $("token-input").value = "";
+    $("token-dialog").hidden = true;
+    const waiters = tokenWaiters;
+    tokenWaiters = [];
+    waiters.forEach((w) => w());
+    refreshViews();
+    if (S.current) selectMission(S.current);
+  });
+  $("token-button").addEventListener("click", () => askToken(""));
+  $("mission-form").addEventListener("submit", submitMission);
+  $("instruction").addEventListener("keydown", (ev) => {
+    if (ev.key === "Enter" && !ev.shiftKey) {
+      ev.preventDefault();
+      $("mission-form").requestSubmit();
+    }
+  });
+  $("abort").addEventListener("click", abortMission);
+  drawView("top");
+  drawView("fpv");
+  setInterval(() => {  // the drone keeps observing while it flies: keep the pictures fresh
+    const cur = S.current && S.missions.get(S.current);
+    if (cur && cur.status === "running") refreshViews();
+  }, 3000);
+  liveFeed();
+}
+
+document.addEventListener("DOMContentLoaded", init);
