@@ -31,7 +31,7 @@ AgentFactory = Callable[[str], Agent]
 
 
 class AgentUnavailable(ValueError):
-    pass
+    """The request cannot run as asked (agent unavailable, unknown drone or scenario): HTTP 422."""
 
 
 class MissionNotFound(LookupError):
@@ -119,6 +119,13 @@ class MissionService:
                      session_id: str | None = None, history: list[Any] | None = None) -> tuple[MissionRecord, bool]:
         agent = self.settings.resolve_agent(req.agent)
         self.agent_factory(agent)  # fail now (422) rather than in the background if the agent cannot run
+        if req.scenario is not None and self.context_factory is not None:
+            from server.world import UnknownScenario, load_scene
+
+            try:  # a typo in the scenario name is the caller's mistake: say so now
+                await asyncio.to_thread(load_scene, WorldSpec(scenario=req.scenario, seed=req.seed or 0))
+            except UnknownScenario as exc:
+                raise AgentUnavailable(str(exc)) from None
         drone_id = req.drone_id or self.runtime.drone_id
         if drone_id != self.runtime.drone_id:
             raise AgentUnavailable(f"unknown drone {drone_id!r}; this server flies {self.runtime.drone_id!r}")

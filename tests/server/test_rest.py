@@ -166,6 +166,28 @@ def test_chat_session_follow_up(client):
 def test_claude_unavailable_without_key(client):
     r = client.post("/missions", json={"instruction": "find the drawer", "agent": "claude"})
     assert r.status_code == 422 and "ANTHROPIC_API_KEY" in r.text
+    r = client.post("/missions", json={"instruction": "find the drawer", "drone_id": "drone9"})
+    assert r.status_code == 422 and "drone0" in r.text
+
+
+def test_unknown_scenario_is_422_and_a_known_one_loads(tmp_path):
+    built = []
+
+    def factory(spec):
+        built.append(spec)
+        return FakeContext()
+
+    app = create_app(make_settings(tmp_path), tools=FAKE_TOOLS, context_factory=factory)
+    with RunningServer(app, free_port()) as srv, httpx.Client(base_url=srv.url, headers=AUTH, timeout=30) as c:
+        r = c.post("/missions", json={"instruction": "find the drawer", "scenario": "scenario99"})
+        assert r.status_code == 422 and "scenario1" in r.text  # the message lists the known scenarios
+        r = c.post("/missions", json={"instruction": "find the drawer", "agent": "offline", "scenario": "scenario2",
+                                      "seed": 3})
+        m = _wait(c, r.json()["id"])
+        assert m["status"] == "succeeded"
+        assert any(e["kind"] == "world" and e["data"] == {"scenario": "scenario2", "seed": 3} for e in m["events"])
+        assert c.get("/healthz").json()["world"] == {"scenario": "scenario2", "seed": 3}
+    assert [b.model_dump() for b in built] == [{"scenario": None, "seed": 0}, {"scenario": "scenario2", "seed": 3}]
 
 
 def test_observation_pngs_and_openapi(client):
@@ -225,8 +247,7 @@ def test_restart_keeps_missions_and_marks_in_flight_interrupted(tmp_path):
     proc = _spawn(tmp_path, port, leg=30.0)
     try:
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", headers=AUTH, timeout=30) as c:
-            done_id = None
-            # a mission that finishes quickly: plan refusal path is not needed, an unknown target ends fast
+            # a mission that ends quickly (an unknown target), then one in flight and one queued behind it
             done_id = c.post("/missions", json={"instruction": "find the unicorn", "agent": "offline"}).json()["id"]
             _wait(c, done_id, until=("failed",))
             flying = c.post("/missions", json={"instruction": "find the drawer", "agent": "offline"}).json()["id"]
@@ -240,19 +261,17 @@ def test_restart_keeps_missions_and_marks_in_flight_interrupted(tmp_path):
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
 
-    proc = _spawn(tmp_path, port, leg=0.02)
-    try:
-        with httpx.Client(base_url=f"http://127.0.0.1:{port}", headers=AUTH, timeout=30) as c:
-            listed = {m["id"]: m["status"] for m in c.get("/missions").json()["missions"]}
-            assert listed == {done_id: "failed", flying: "interrupted", queued: "interrupted"}
-            m = c.get(f"/missions/{flying}").json()
-            assert m["events"][-1]["kind"] == "interrupted"
-            assert any(e["kind"] == "tool_call" for e in m["events"])  # the history before the crash survived
-            new = c.post("/missions", json={"instruction": "find the drawer", "agent": "offline"}).json()["id"]
-            assert _wait(c, new)["status"] == "succeeded"
-    finally:
-        proc.terminate()
-        proc.wait(10)
+    # the restarted server (in this process: only the first one needed to be killable) on the same SQLite file
+    app = create_app(make_settings(tmp_path, db_path=tmp_path / "m.sqlite3", artifacts_dir=tmp_path / "art"),
+                     tools=FAKE_TOOLS, context=FakeContext())
+    with RunningServer(app, free_port()) as srv, httpx.Client(base_url=srv.url, headers=AUTH, timeout=30) as c:
+        listed = {m["id"]: m["status"] for m in c.get("/missions").json()["missions"]}
+        assert listed == {done_id: "failed", flying: "interrupted", queued: "interrupted"}
+        m = c.get(f"/missions/{flying}").json()
+        assert m["events"][-1]["kind"] == "interrupted"
+        assert any(e["kind"] == "tool_call" for e in m["events"])  # the history before the crash survived
+        new = c.post("/missions", json={"instruction": "find the drawer", "agent": "offline"}).json()["id"]
+        assert _wait(c, new)["status"] == "succeeded"
     store = MissionStore(tmp_path / "m.sqlite3")
     assert store.journal_mode == "wal"
     assert store.count_missions() == 4
