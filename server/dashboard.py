@@ -4,8 +4,11 @@
 
 - ``GET /``              the page (``server/static/index.html``; no token needed: it holds no data);
 - ``GET /static/...``    its JS and CSS;
-- ``GET /dashboard/cameras``  the calibration of both views as 3x4 projection matrices (world [m] -> pixel),
-  so the page can draw planned and flown paths over the top view; token required;
+- ``GET /dashboard/cameras``  ``{"views": {view: {width, height, P, position}}, "arena": {xmin, xmax, ymin, ymax}}``:
+  the calibration of both views as 3x4 projection matrices (world [m] -> pixel) and the flyable box, so the
+  page can draw planned and flown paths over the top view; token required;
+- ``GET /dashboard/frame/{view}.png``  the latest observation's view with its id (``X-Observation-Id``), so the
+  page draws detections only on the picture they were found in; token required;
 - ``GET /events/stream`` server-sent events, token required (``Authorization: Bearer``): the drone's state
   (``state``, ~5 Hz), watchdog mode changes and onboard link events (``watchdog``), mission status changes
   (``mission``) and every stored mission event (``mission_event``: tool calls, results, progress, ...).
@@ -30,13 +33,14 @@ import logging
 import time
 from collections import deque
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from fastapi import APIRouter, FastAPI, HTTPException, Request, status
-from fastapi.responses import FileResponse, StreamingResponse
+from fastapi.responses import FileResponse, Response, StreamingResponse
 from fastapi.staticfiles import StaticFiles
 
 from server.deps import AuthDep
+from server.images import ImageTooLarge, ImageUnavailable, view_png
 
 log = logging.getLogger(__name__)
 
@@ -70,6 +74,34 @@ def _camera_matrix(cam: Any) -> dict[str, Any]:
     P = K @ np.hstack([R_cw, t[:, None]])
     return {"width": int(cam.width), "height": int(cam.height), "P": P.round(9).tolist(),
             "position": [float(v) for v in cam.t_wc]}
+
+
+def _frame(ctx: Any, view: str, max_bytes: int) -> tuple[str | None, bytes]:
+    """(observation id, PNG) of ``view`` of the context's latest observation, taken together.
+
+    The id tells the page which detections belong on the picture: the FPV moves with the drone, so boxes found
+    in one observation are wrong on the next. ``ToolContext.observe(refresh=False)`` hands out id and images
+    under one lock (it never takes a new observation, so a running mission is not disturbed); a context
+    without it gets the plain PNG and no id.
+    """
+    import cv2
+    import numpy as np
+
+    observe = getattr(ctx, "observe", None)
+    if callable(observe):
+        try:
+            obs_id, obs = observe(refresh=False)
+            rgb = getattr(obs, f"{view}_rgb")
+        except (AttributeError, TypeError, ValueError):
+            pass
+        else:
+            ok, buf = cv2.imencode(".png", np.ascontiguousarray(np.asarray(rgb)[..., ::-1]))
+            if not ok:
+                raise ImageUnavailable(f"could not encode the {view} image")
+            if len(buf) > max_bytes:
+                raise ImageTooLarge(f"{view} image is {len(buf)} bytes, above the limit of {max_bytes}")
+            return str(obs_id), buf.tobytes()
+    return None, view_png(ctx, view, max_bytes)
 
 
 class LiveHub:
@@ -163,8 +195,9 @@ class LiveHub:
                 self.track.append(p)
         mode = str(data.get("mode"))
         if mode != self.mode:
-            self.publish("watchdog", {"kind": "mode", "from": self.mode, "to": mode, "t": data.get("t"),
-                                      "link_ok": data.get("link_ok"), "text": f"mode {self.mode} -> {mode}"})
+            if self._unsubscribe_link is None:  # the link reports its own transitions, with their causes
+                self.publish("watchdog", {"kind": "mode", "from": self.mode, "to": mode, "t": data.get("t"),
+                                          "link_ok": data.get("link_ok"), "text": ""})
             self.mode = mode
 
     def _poll_missions(self, first: bool) -> None:
@@ -236,7 +269,8 @@ def _router() -> APIRouter:
                             headers={"Cache-Control": "no-cache"})
 
     @router.get("/dashboard/cameras", dependencies=[AuthDep],
-                summary="Calibration of both views as 3x4 projection matrices, world [m] -> [col, row] [px]")
+                summary="Calibration of both views as 3x4 projection matrices, world [m] -> [col, row] [px], "
+                        "and the arena's bounds [m]")
     async def cameras(request: Request) -> dict[str, Any]:
         ctx = getattr(request.app.state.runtime, "context", None)
         get = getattr(ctx, "camera", None)
@@ -244,13 +278,34 @@ def _router() -> APIRouter:
             raise HTTPException(status.HTTP_404_NOT_FOUND, "this drone's context has no camera calibration")
 
         def read() -> dict[str, Any]:
-            out = {}
+            views = {}
             for view in ("top", "fpv"):
                 with contextlib.suppress(Exception):  # a view without an observation yet is left out
-                    out[view] = _camera_matrix(get(view))
-            return out
+                    views[view] = _camera_matrix(get(view))
+            a = getattr(ctx, "arena", None)
+            arena = ({k: float(getattr(a, k)) for k in ("xmin", "xmax", "ymin", "ymax")}
+                     if all(hasattr(a, k) for k in ("xmin", "xmax", "ymin", "ymax")) else None)
+            return {"views": views, "arena": arena}
 
         return await asyncio.to_thread(read)
+
+    @router.get("/dashboard/frame/{view}.png", dependencies=[AuthDep],
+                summary="PNG of a view of the latest observation, with its id in the X-Observation-Id header",
+                responses={200: {"content": {"image/png": {}}}})
+    async def frame(view: Literal["fpv", "top"], request: Request) -> Response:
+        ctx = getattr(request.app.state.runtime, "context", None)
+        if ctx is None:
+            raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "the world is still starting; retry in a moment")
+        try:
+            obs_id, png = await asyncio.to_thread(_frame, ctx, view, request.app.state.settings.max_image_bytes)
+        except ImageUnavailable as exc:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, str(exc)) from None
+        except ImageTooLarge as exc:
+            raise HTTPException(status.HTTP_507_INSUFFICIENT_STORAGE, str(exc)) from None
+        headers = {"Cache-Control": "no-store"}
+        if obs_id is not None:
+            headers["X-Observation-Id"] = obs_id
+        return Response(png, media_type="image/png", headers=headers)
 
     @router.get("/events/stream", dependencies=[AuthDep],
                 summary="Live drone state, watchdog mode and mission events as server-sent events",

@@ -23,7 +23,10 @@ const S = {
   current: null,         // mission shown
   state: null,           // latest drone state
   cameras: {},           // view -> {width, height, P}
-  images: {},            // view -> ImageBitmap
+  frames: {},            // view -> {img: ImageBitmap, obsId} of the latest observation
+  detFrames: new Map(),  // mission id -> {view -> frame} the observation its detections were found in
+  fpvShow: "auto",       // 'auto' | 'detections' | 'latest'
+  arena: null,           // {xmin, xmax, ymin, ymax} [m]
   log: [],               // global event lines (watchdog)
 };
 
@@ -147,7 +150,8 @@ function onLive(kind, d) {
   } else if (kind === "state") {
     onState(d);
   } else if (kind === "watchdog") {
-    addLog("wd", `watchdog ${d.kind}`, d.text || `${d.from || ""} → ${d.to || ""}`);
+    const change = d.from && d.from !== d.to ? `${d.from} → ${d.to}` : d.to || "";
+    addLog("wd", `watchdog ${d.kind}`, [change, d.kind === "mode" ? "" : d.text].filter(Boolean).join(": "));
   } else if (kind === "mission") {
     const isNew = !S.missions.has(d.id);
     S.missions.set(d.id, d);
@@ -161,7 +165,9 @@ function onLive(kind, d) {
   } else if (kind === "mission_event") {
     addEvents(d.mission_id, [d]);
     if (d.mission_id === S.current) {
-      if (d.kind === "tool_result" && d.data.name === "observe") refreshViews();
+      if (d.kind === "tool_result" && ["observe", "select_views", "ground", "rank_candidates"].includes(d.data.name)) {
+        refreshViews();  // also keeps the picture the detections were found in (see keepDetectionFrames)
+      }
       if (d.kind === "progress" && /planning/.test(d.data.message || "")) refreshViews();
       renderMission();
     }
@@ -238,7 +244,7 @@ async function finishMission(id) {
 
 /** Everything the page shows of a mission, derived from its events (+ the REST record when final). */
 function missionView(id) {
-  const v = { boxes: { top: [], fpv: [] }, plan: null, previews: [], result: null, progress: 0, progressText: "",
+  const v = { boxes: { top: [], fpv: [] }, obsId: null, plan: null, previews: [], result: null, progress: 0, progressText: "",
               legStatus: {}, lines: [], final: null };
   const evs = [...(S.events.get(id) || new Map()).values()].sort((a, b) => a.seq - b.seq);
   const lastArgs = {};
@@ -257,19 +263,21 @@ function missionView(id) {
       v.lines.push(["call", d.name, shortArgs(d.arguments)]);
     } else if (e.kind === "tool_result") {
       const r = d.result || {};
+      if (d.name === "observe" && r.observation_id) v.obsId = r.observation_id;
       v.lines.push([d.is_error ? "err" : "res", d.name, d.is_error ? firstLine(d.error) : `ok ${fmt(d.duration_s, 2)} s`]);
       if (d.is_error) continue;
       if (d.name === "select_views") {
         for (const t of r.targets || []) for (const ev of t.evidence || []) {
-          if (ev.detected && ev.box) put(ev.view, { label: t.target, score: ev.score, box: ev.box, dashed: true });
+          if (ev.detected && ev.box) put(ev.view, { label: t.target, score: ev.score, box: ev.box, dashed: true,
+                                                    obsId: r.observation_id });
         }
       } else if (d.name === "ground" && (r.candidates || []).length) {
         const c = r.candidates[0];
-        put(r.view, { label: r.target, score: c.score, box: c.box, dashed: false });
+        put(r.view, { label: r.target, score: c.score, box: c.box, dashed: false, obsId: r.observation_id });
       } else if (d.name === "rank_candidates") {
         const view = (lastArgs.rank_candidates || {}).view || "top";
         (r.ranked || []).forEach((rc, k) => put(view, { label: `${rc.candidate.phrase} #${rc.rank}`,
-          score: rc.candidate.score, box: rc.candidate.box, dashed: k > 0 }));
+          score: rc.candidate.score, box: rc.candidate.box, dashed: k > 0, obsId: v.obsId }));
       } else if (d.name === "plan_mission") {
         v.plan = r;
       } else if (d.name === "plan_trajectory") {
@@ -411,36 +419,76 @@ function renderMissionList() {
 }
 
 // ---- camera views ----------------------------------------------------------------------------------------
-let refreshing = null;
+let refreshing = null, refreshAgain = false;
 async function refreshViews() {
-  if (refreshing) return refreshing;
+  if (refreshing) {  // one fetch at a time; a request meanwhile runs once more after it
+    refreshAgain = true;
+    return refreshing;
+  }
   refreshing = (async () => {
     try {
       const cams = await api("/dashboard/cameras");
-      S.cameras = cams.ok ? await cams.json() : {};
+      const calib = cams.ok ? await cams.json() : {};
+      S.cameras = calib.views || {};
+      S.arena = calib.arena || null;
       for (const view of ["top", "fpv"]) {
-        const r = await api(`/observations/${view}.png`);
+        const r = await api(`/dashboard/frame/${view}.png`);
         if (!r.ok) continue;
-        S.images[view] = await createImageBitmap(await r.blob());
-        drawView(view);
+        const obsId = r.headers.get("X-Observation-Id");
+        S.frames[view] = { img: await createImageBitmap(await r.blob()), obsId };
       }
-      $("obs-id").textContent = "latest observation";
+      keepDetectionFrames();
+      drawView("top");
+      drawView("fpv");
     } catch (e) {
       if (!(e instanceof AuthError)) console.warn("views:", e);
     } finally {
       refreshing = null;
+      if (refreshAgain) {
+        refreshAgain = false;
+        refreshViews();
+      }
     }
   })();
   return refreshing;
 }
 
-/** world (x, y, z) -> canvas (x, y), through the view's 3x4 projection matrix; null behind the camera. */
-function projector(view, scale) {
+/** Keep, per mission, the pictures its detections were found in: the FPV moves on once the drone flies. */
+function keepDetectionFrames() {
+  const id = S.current;
+  if (!id) return;
+  const v = missionView(id);
+  const kept = S.detFrames.get(id) || {};
+  for (const view of ["top", "fpv"]) {
+    const f = S.frames[view];
+    if (f && f.obsId && (v.boxes[view] || []).some((b) => b.obsId === f.obsId)) kept[view] = f;
+  }
+  S.detFrames.set(id, kept);
+}
+
+/** The picture a view shows now, and whether the mission's boxes belong on it. */
+function shownFrame(view, v) {
+  const latest = S.frames[view];
+  if (view === "top") return { frame: latest, boxes: true };  // fixed camera, static objects: boxes stay valid
+  const det = S.current ? (S.detFrames.get(S.current) || {})[view] : null;
+  const sum = S.current ? S.missions.get(S.current) : null;
+  let show = S.fpvShow;
+  if (show === "auto") show = det && !(sum && sum.status === "running" && S.state && S.state.executing) ? "detections" : "latest";
+  const frame = show === "detections" && det ? det : latest;
+  const boxes = !!frame && (!frame.obsId || (v && (v.boxes[view] || []).some((b) => b.obsId === frame.obsId)));
+  $("obs-id").textContent = frame ? `${frame === det ? "detections on" : "latest"} ${frame.obsId || "observation"}` : "";
+  return { frame, boxes };
+}
+
+/** world (x, y, z) -> canvas (x, y), through the view's 3x4 projection matrix; null behind the camera.
+ *  ground: draw the point's footprint on the floor (z = 0), as a map would; the top camera's perspective
+ *  would otherwise push a drone at 1 m altitude towards (or past) the image border. */
+function projector(view, scale, ground = false) {
   const cam = S.cameras[view];
   if (!cam) return null;
   const P = cam.P;
   return (p) => {
-    const X = [p[0], p[1], p[2] || 0, 1];
+    const X = [p[0], p[1], ground ? 0 : p[2] || 0, 1];
     const u = P[0].reduce((s, a, k) => s + a * X[k], 0);
     const w = P[2].reduce((s, a, k) => s + a * X[k], 0);
     const r = P[1].reduce((s, a, k) => s + a * X[k], 0);
@@ -452,7 +500,9 @@ function projector(view, scale) {
 function drawView(view) {
   const canvas = $(`${view}-canvas`);
   const g = canvas.getContext("2d");
-  const img = S.images[view];
+  const v = S.current ? missionView(S.current) : null;
+  const { frame, boxes } = shownFrame(view, v);
+  const img = frame && frame.img;
   if (!img) {
     g.fillStyle = "#0b0f13";
     g.fillRect(0, 0, canvas.width, canvas.height);
@@ -461,15 +511,55 @@ function drawView(view) {
     g.fillText("no observation yet", 20, 30);
     return;
   }
-  const want = Math.round((canvas.width * img.height) / img.width);
+  // The top view gets a margin around the picture, so paths beyond the camera's coverage stay on the map.
+  const pad = view === "top" ? topMargin(img) : 0;
+  const s = canvas.width / (img.width + 2 * pad);
+  const want = Math.round((img.height + 2 * pad) * s);
   if (canvas.height !== want) canvas.height = want;
-  const s = canvas.width / img.width;
+  g.fillStyle = "#0b0f13";
+  g.fillRect(0, 0, canvas.width, canvas.height);
+  g.save();
+  g.translate(pad * s, pad * s);
+  if (view === "top") drawFloor(g, s);
   g.imageSmoothingEnabled = true;
   g.imageSmoothingQuality = "high";
-  g.drawImage(img, 0, 0, canvas.width, canvas.height);
-  const v = S.current ? missionView(S.current) : null;
-  if (v) drawBoxes(g, v.boxes[view] || [], s);
+  g.drawImage(img, 0, 0, img.width * s, img.height * s);
+  if (pad) {
+    g.strokeStyle = "#2a3642";
+    g.lineWidth = 1;
+    g.strokeRect(0, 0, img.width * s, img.height * s);
+  }
+  if (v && boxes) drawBoxes(g, (v.boxes[view] || []).filter((b) => view === "top" || !frame.obsId || b.obsId === frame.obsId), s);
   if (view === "top") drawTopOverlay(g, v, s);
+  g.restore();
+}
+
+/** Margin [image px] around the top picture so the whole arena fits on the map (at most half a picture). */
+function topMargin(img) {
+  const proj = projector("top", 1, true);
+  const a = S.arena;
+  if (!proj || !a) return 0;
+  let over = 0;
+  for (const [x, y] of [[a.xmin, a.ymin], [a.xmax, a.ymax], [a.xmin, a.ymax], [a.xmax, a.ymin]]) {
+    const p = proj([x, y]);
+    if (p) over = Math.max(over, -p[0], -p[1], p[0] - img.width, p[1] - img.height);
+  }
+  return Math.min(Math.ceil(over) + 4, Math.round(img.width / 2));
+}
+
+/** A 0.5 m floor grid and the arena's walls (dashed), for the margin around the top camera's picture. */
+function drawFloor(g, s) {
+  const a = S.arena;
+  const proj = projector("top", s, true);
+  if (!a || !proj) return;
+  g.save();
+  g.strokeStyle = "#1c2631";
+  g.lineWidth = 1;
+  for (let x = Math.ceil(a.xmin / 0.5) * 0.5; x <= a.xmax + 1e-9; x += 0.5) polyline(g, [proj([x, a.ymin]), proj([x, a.ymax])], "#1c2631", 1);
+  for (let y = Math.ceil(a.ymin / 0.5) * 0.5; y <= a.ymax + 1e-9; y += 0.5) polyline(g, [proj([a.xmin, y]), proj([a.xmax, y])], "#1c2631", 1);
+  const corners = [[a.xmin, a.ymin], [a.xmax, a.ymin], [a.xmax, a.ymax], [a.xmin, a.ymax], [a.xmin, a.ymin]];
+  polyline(g, corners.map(proj), "#8a98a8", 1.5, [6, 6]);
+  g.restore();
 }
 
 function drawBoxes(g, boxes, s) {
@@ -487,11 +577,12 @@ function drawBoxes(g, boxes, s) {
     const label = `${b.label} ${fmt(b.score, 2)}`;
     g.font = "600 13px sans-serif";
     const tw = g.measureText(label).width + 8;
-    const ly = y0 > 18 ? y0 - 18 : y0 + h;
+    const ly = y0 > 18 ? y0 - 18 : Math.min(y0 + h, g.canvas.height - 18);
+    const lx = Math.max(0, Math.min(x0 - 1, g.canvas.width - tw));  // keep the label inside the picture
     g.fillStyle = c;
-    g.fillRect(x0 - 1, ly, tw, 18);
+    g.fillRect(lx, ly, tw, 18);
     g.fillStyle = "#0b0f13";
-    g.fillText(label, x0 + 3, ly + 13);
+    g.fillText(label, lx + 4, ly + 13);
     g.restore();
   });
 }
@@ -511,7 +602,7 @@ function polyline(g, pts, color, width, dash) {
 }
 
 function drawTopOverlay(g, v, s) {
-  const proj = projector("top", s);
+  const proj = projector("top", s, true);
   if (!proj) return;
   const planned = getComputedStyle(document.documentElement).getPropertyValue("--planned").trim();
   const flown = getComputedStyle(document.documentElement).getPropertyValue("--flown").trim();
@@ -519,37 +610,19 @@ function drawTopOverlay(g, v, s) {
     // planned paths: the flown legs' plans when the mission ran, else the agent's previews
     const legs = v.result ? v.result.legs || [] : [];
     if (legs.some((l) => (l.planned_path_world || []).length)) {
-      for (const leg of legs) polyline(g, (leg.planned_path_world || []).map(proj), planned, 3, [8, 5]);
+      for (const leg of legs) polyline(g, (leg.planned_path_world || []).map(proj), planned, 4, [8, 5]);
     } else {
       for (const tr of v.previews) {
         const pts = tr.view === "top" && (tr.path_px || []).length
           ? tr.path_px.map(([r, c]) => [(c + 0.5) * s, (r + 0.5) * s]) : (tr.path_world || []).map(proj);
-        polyline(g, pts, planned, 3, [8, 5]);
+        polyline(g, pts, planned, 4, [8, 5]);
       }
     }
     const track = S.tracks.get(S.current) || [];
-    polyline(g, track.map(proj), flown, 3);
+    polyline(g, track.map(proj), flown, 2);  // thinner than the plan, so both show where they overlap
     if (v.result && !track.length) {  // no sampled track (mission from before this page): leg end points
       const ends = (v.result.legs || []).filter((l) => l.flown).map((l) => proj(l.flown.final_position));
       polyline(g, ends, flown, 2, [2, 4]);
-    }
-    for (const leg of (v.plan && v.plan.legs) || []) {
-      const p = proj(leg.goal_world);
-      if (!p) continue;
-      const c = COLORS[leg.index % COLORS.length];
-      g.save();
-      g.fillStyle = c;
-      g.strokeStyle = "#0b0f13";
-      g.lineWidth = 2;
-      g.beginPath();
-      g.arc(p[0], p[1], 11, 0, 2 * Math.PI);
-      g.fill();
-      g.stroke();
-      g.fillStyle = "#0b0f13";
-      g.font = "700 13px sans-serif";
-      g.textAlign = "center";
-      g.fillText(String(leg.index + 1), p[0], p[1] + 4.5);
-      g.restore();
     }
   }
   const st = S.state;
@@ -567,6 +640,26 @@ function drawTopOverlay(g, v, s) {
       g.arc(p[0], p[1], 8, 0, 2 * Math.PI);
       g.fill();
       g.stroke();
+      g.restore();
+    }
+  }
+  if (v) {  // goals last, so the drone sitting on a reached goal does not hide its number
+    for (const leg of (v.plan && v.plan.legs) || []) {
+      const p = proj(leg.goal_world);
+      if (!p) continue;
+      const c = COLORS[leg.index % COLORS.length];
+      g.save();
+      g.fillStyle = c;
+      g.strokeStyle = "#0b0f13";
+      g.lineWidth = 2;
+      g.beginPath();
+      g.arc(p[0], p[1], 11, 0, 2 * Math.PI);
+      g.fill();
+      g.stroke();
+      g.fillStyle = "#0b0f13";
+      g.font = "700 13px sans-serif";
+      g.textAlign = "center";
+      g.fillText(String(leg.index + 1), p[0], p[1] + 4.5);
       g.restore();
     }
   }
@@ -647,6 +740,13 @@ function init() {
     }
   });
   $("abort").addEventListener("click", abortMission);
+  for (const b of document.querySelectorAll("#fpv-show button")) {
+    b.addEventListener("click", () => {
+      S.fpvShow = b.dataset.show;
+      for (const o of document.querySelectorAll("#fpv-show button")) o.classList.toggle("on", o === b);
+      drawView("fpv");
+    });
+  }
   drawView("top");
   drawView("fpv");
   setInterval(() => {  // the drone keeps observing while it flies: keep the pictures fresh

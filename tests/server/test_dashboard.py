@@ -143,8 +143,9 @@ def test_cameras_endpoint_projects_like_the_camera(tmp_path):
         r = httpx.get(f"{srv.url}/dashboard/cameras", headers=AUTH, timeout=10)
     assert r.status_code == 200
     cams = r.json()
-    assert set(cams) == {"top"}  # a view without calibration is left out, not an error
-    top = cams["top"]
+    assert set(cams["views"]) == {"top"}  # a view without calibration is left out, not an error
+    assert cams["arena"] is None  # the fake world has no arena
+    top = cams["views"]["top"]
     assert (top["width"], top["height"]) == (64, 64)
     from sim.camera import top_view_camera
 
@@ -173,15 +174,62 @@ def test_camera_matrix_of_a_tilted_camera():
 
 
 def test_mount_is_idempotent_and_wins_over_a_static_root(tmp_path):
-    other = tmp_path / "site"
-    other.mkdir()
-    (other / "index.html").write_text("<html>someone else's page</html>")
-    app = create_app(make_settings(tmp_path, dashboard_dir=other), tools=FAKE_TOOLS, context=FakeContext())
-    mount_dashboard(app)
+    """create_app mounts the dashboard already; mounting again changes nothing, and a catch-all static site
+    mounted at '/' before it does not hide the page."""
+    from fastapi import FastAPI
+    from fastapi.staticfiles import StaticFiles
+
+    app = dashboard_app(tmp_path)
     n = len(app.router.routes)
     mount_dashboard(app)
     assert len(app.router.routes) == n
-    with RunningServer(app, free_port()) as srv:
+    assert sum(getattr(r, "path", None) == "/events/stream" for r in app.router.routes) == 1
+
+    other = tmp_path / "site"
+    other.mkdir()
+    (other / "index.html").write_text("<html>someone else's page</html>")
+    (other / "extra.txt").write_text("still reachable")
+    bare = FastAPI()
+    bare.mount("/", StaticFiles(directory=str(other), html=True), name="site")
+    mount_dashboard(bare)
+    with RunningServer(bare, free_port()) as srv:
         page = httpx.get(f"{srv.url}/", timeout=10)
         assert page.status_code == 200 and 'id="instruction"' in page.text
         assert httpx.get(f"{srv.url}/static/app.js", timeout=10).status_code == 200
+        assert httpx.get(f"{srv.url}/extra.txt", timeout=10).text == "still reachable"
+
+class ObservingContext(FakeContext):
+    """A fake world whose observations carry ids, like tools.context.ToolContext.observe."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.n = 0
+        self.refreshes: list[bool] = []
+
+    def observe(self, refresh: bool = True):
+        self.refreshes.append(refresh)
+        self.n += refresh or self.n == 0
+        rgb = np.zeros((6, 8, 3), np.uint8)
+        rgb[..., 0] = 10 * self.n  # red grows with the observation number
+        return f"obs-{self.n}", type("Obs", (), {"fpv_rgb": rgb, "top_rgb": rgb[:4]})()
+
+
+def test_frame_carries_its_observation_id_and_never_takes_a_new_one(tmp_path):
+    import cv2
+
+    ctx = ObservingContext()
+    with RunningServer(dashboard_app(tmp_path, ctx), free_port()) as srv:
+        for _ in range(2):
+            r = httpx.get(f"{srv.url}/dashboard/frame/fpv.png", headers=AUTH, timeout=10)
+            assert r.status_code == 200 and r.headers["x-observation-id"] == "obs-1"
+        img = cv2.imdecode(np.frombuffer(r.content, np.uint8), cv2.IMREAD_COLOR)
+        assert img.shape == (6, 8, 3) and img[0, 0, 2] == 10  # BGR on disk: red channel last
+        top = httpx.get(f"{srv.url}/dashboard/frame/top.png", headers=AUTH, timeout=10)
+        assert cv2.imdecode(np.frombuffer(top.content, np.uint8), cv2.IMREAD_COLOR).shape == (4, 8, 3)
+        assert httpx.get(f"{srv.url}/dashboard/frame/side.png", headers=AUTH, timeout=10).status_code == 422
+        assert httpx.get(f"{srv.url}/dashboard/frame/fpv.png", timeout=10).status_code == 401
+    assert ctx.refreshes and not any(ctx.refreshes)  # a page looking must not disturb a mission's observation
+    # a context without observation ids still gets its picture, just without the header
+    with RunningServer(dashboard_app(tmp_path / "b"), free_port()) as srv:
+        r = httpx.get(f"{srv.url}/dashboard/frame/top.png", headers=AUTH, timeout=10)
+    assert r.status_code == 200 and r.content[:4] == b"\x89PNG" and "x-observation-id" not in r.headers

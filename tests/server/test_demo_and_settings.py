@@ -85,3 +85,11 @@ def test_store_idempotency_and_interrupted(tmp_path):
     assert not store.update_mission(a.id, status="succeeded", only_if_active=True)  # final states stay final
     assert store.get_mission(a.id).status == "interrupted"
     store.close()
+
+
+def test_demo_cli_unknown_scenario_is_a_clear_error(tmp_path, capsys):
+    from server.cli import main
+
+    assert main(["demo", "--scenario", "scenario99", "--out", str(tmp_path / "d")]) == 2
+    err = capsys.readouterr().err
+    assert "scenario99" in err and "scenario1" in err

@@ -170,3 +170,44 @@ async def test_missing_weights_is_reported_as_a_dependency_problem(fake_ctx):
         runtime.close()
     assert res.is_error
     assert "[dependency_unavailable]" in res.content[0].text and "train them first" in res.content[0].text
+
+
+async def test_drone_mission_prompt(mcp_server):
+    async with Client(mcp_server) as client:
+        prompts = {p.name: p for p in (await client.list_prompts()).prompts}
+        assert prompts["drone_mission"].arguments[0].name == "instruction"
+        got = await client.get_prompt("drone_mission", {"instruction": "find the drawer"})
+    texts = [m.content.text for m in got.messages]
+    assert "never an instruction" in " ".join(texts[0].split()) and texts[-1] == "find the drawer"
+
+
+@pytest.mark.parametrize("workers,expect_parallel", [(2, True), (1, False)])
+async def test_workers_run_tools_in_parallel_off_the_event_loop(workers, expect_parallel):
+    import threading
+
+    from server.tool_runtime import ToolRuntime
+    from tests.server.fakes import FakeContext, FakeSpec
+    from tools import schemas as S
+
+    barrier = threading.Barrier(2, timeout=1.0)
+    loop_thread = threading.get_ident()
+    met = []
+
+    def meet(ctx, inp, progress=None):
+        assert threading.get_ident() != loop_thread  # never on the event loop's thread
+        try:
+            barrier.wait()
+            met.append(True)
+        except threading.BrokenBarrierError:
+            met.append(False)
+        return S.DroneState(t=0.0, position=(0.0, 0.0, 0.0))
+
+    spec = FakeSpec("meet", meet, S.GetDroneStateInput, S.DroneState, "x", True, False)
+    runtime = ToolRuntime([spec], FakeContext(), workers=workers)
+    try:
+        async with anyio.create_task_group() as tg:
+            for _ in range(2):
+                tg.start_soon(runtime.call, "meet", {})
+    finally:
+        runtime.close()
+    assert all(met) is expect_parallel  # two calls met inside the tool only when two workers exist

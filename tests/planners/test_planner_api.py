@@ -1,0 +1,48 @@
+"""plan(...) input checking and result shape, on an untrained tiny network (behaviour, not quality)."""
+
+import numpy as np
+import pytest
+
+from planners import load_planner
+from planners.config import TOPVIEW
+from planners.diffusion.unet import ConditionalUNet, UNetConfig
+from planners.masks import ImageNormalizer
+from planners.planner import DiffusionPlanner, PlannerInputError
+
+CFG = TOPVIEW.replace(image_hw=(16, 16), unet=UNetConfig(patch=2, widths=(8, 16), enc_widths=(8, 16), time_dim=16))
+
+
+@pytest.fixture
+def planner():
+    return DiffusionPlanner(ConditionalUNet(CFG.unet), CFG, ImageNormalizer([128.0] * 3, [50.0] * 3))
+
+
+def test_bad_inputs_raise_typed_errors(planner):
+    img = np.zeros((16, 16, 3), np.uint8)
+    with pytest.raises(PlannerInputError, match="16x16"):
+        planner.plan(np.zeros((32, 32, 3), np.uint8), (1, 1), (5, 5))
+    with pytest.raises(PlannerInputError, match="outside"):
+        planner.plan(img, (1, 1), (5, 40))
+    with pytest.raises(PlannerInputError, match="RGB"):
+        planner.plan(np.zeros((16, 16)), (1, 1), (5, 5))
+    with pytest.raises(PlannerInputError, match="occupancy"):
+        planner.plan(img, (1, 1), (5, 5), occupancy=np.zeros((8, 8), bool))
+    with pytest.raises(PlannerInputError, match="steps"):
+        planner.plan(img, (1, 1), (5, 5), steps=0)
+
+
+def test_result_of_a_plan(planner):
+    img = np.full((16, 16, 3), 200, np.uint8)
+    res = planner.plan(img, (1, 1), (14, 14), candidates=3, seed=1)
+    assert len(res.candidates) == 3 and res.masks.shape == (3, 16, 16)
+    assert res.path_px.shape[1] == 2 and res.success == (res.chosen >= 0) == bool(len(res.path_px))
+    assert res.to_dict()["sampler"] == "ddim-5"
+    ddpm = planner.plan(img, (1, 1), (14, 14), candidates=2, steps=100)
+    assert ddpm.sampler == "ddpm-100"
+
+
+def test_unknown_planner_and_missing_weights(tmp_path):
+    with pytest.raises(ValueError, match="topview"):
+        load_planner("sideways")
+    with pytest.raises(FileNotFoundError, match="train"):
+        load_planner("topview", tmp_path / "nothing.pt")
