@@ -45,8 +45,7 @@ from server.images import ImageTooLarge, ImageUnavailable, view_png
 log = logging.getLogger(__name__)
 
 STATIC_DIR = Path(__file__).resolve().parent / "static"
-STATE_HZ = 5.0  # drone state rate on the stream; the page only needs to look smooth
-MISSION_POLL_S = 0.25  # how often the store is read for new mission events
+POLL_S = 0.2  # the drone state (5 Hz on the stream: the page only needs to look smooth) and the store's new events
 KEEPALIVE_S = 15.0  # an SSE comment this often keeps proxies from closing an idle stream
 TRACK_MAX_POINTS = 5000  # flown track kept per running mission (5 Hz: over 15 minutes of flight)
 RECENT_MISSIONS = 10
@@ -159,20 +158,17 @@ class LiveHub:
 
     # ---- polling --------------------------------------------------------------------------------------
     async def _run(self) -> None:
-        await asyncio.to_thread(self._poll_missions, True)
-        next_missions = 0.0
+        first = True
         while True:
             try:
-                now = time.monotonic()
+                await asyncio.to_thread(self._poll_missions, first)
+                first = False
                 await self._poll_state()
-                if now >= next_missions:
-                    await asyncio.to_thread(self._poll_missions, False)
-                    next_missions = now + MISSION_POLL_S
             except asyncio.CancelledError:
                 raise
             except Exception:  # a hiccup (world being swapped, store busy) must not end everyone's stream
                 log.exception("dashboard live poll failed")
-            await asyncio.sleep(1.0 / STATE_HZ)
+            await asyncio.sleep(POLL_S)
 
     async def _poll_state(self) -> None:
         runtime = getattr(self.app.state, "runtime", None)

@@ -260,11 +260,12 @@ function missionView(id) {
     const d = e.data || {};
     if (e.kind === "tool_call") {
       lastArgs[d.name] = d.arguments || {};
-      v.lines.push(["call", d.name, shortArgs(d.arguments)]);
+      v.lines.push(["call", d.name, shortArgs(d.arguments), e.t]);
     } else if (e.kind === "tool_result") {
       const r = d.result || {};
       if (d.name === "observe" && r.observation_id) v.obsId = r.observation_id;
-      v.lines.push([d.is_error ? "err" : "res", d.name, d.is_error ? firstLine(d.error) : `ok ${fmt(d.duration_s, 2)} s`]);
+      v.lines.push([d.is_error ? "err" : "res", d.name, d.is_error ? firstLine(d.error) : `ok ${fmt(d.duration_s, 2)} s`,
+                    e.t]);
       if (d.is_error) continue;
       if (d.name === "select_views") {
         for (const t of r.targets || []) for (const ev of t.evidence || []) {
@@ -297,13 +298,14 @@ function missionView(id) {
           v.legStatus[k] = st ? st[1] : /stalled/.test(m[2]) ? "replanning" : "flying";
         }
       }
-      if (d.message && d.message !== lastProgress) v.lines.push(["prog", d.tool || "progress", d.message]);
+      if (d.message && d.message !== lastProgress) v.lines.push(["prog", d.tool || "progress", d.message, e.t]);
       lastProgress = d.message;
     } else if (["finished", "failed", "aborted", "interrupted"].includes(e.kind)) {
       v.final = e.kind === "finished" ? d.status : e.kind;
-      v.lines.push([e.kind === "finished" && d.success ? "res" : "err", e.kind, d.status || d.error || d.reason || ""]);
+      v.lines.push([e.kind === "finished" && d.success ? "res" : "err", e.kind, d.status || d.error || d.reason || "",
+                    e.t]);
     } else {
-      v.lines.push(["info", e.kind, shortArgs(d)]);
+      v.lines.push(["info", e.kind, shortArgs(d), e.t]);
     }
   }
   const full = S.full.get(id);
@@ -377,7 +379,8 @@ function renderEvents(v) {
   const ol = $("events");
   const atBottom = ol.scrollTop + ol.clientHeight >= ol.scrollHeight - 4;
   ol.textContent = "";
-  const lines = [...S.log.map((l) => ["wd", l[1], l[2]]), ...(v ? v.lines : [])].slice(-200);
+  // one time line: mission events carry the server's clock, link events the time this page received them
+  const lines = [...S.log, ...(v ? v.lines : [])].sort((a, b) => a[3] - b[3]).slice(-200);
   for (const [cls, what, text] of lines) {
     const li = document.createElement("li");
     li.className = cls === "err" ? "err" : cls === "wd" ? "wd" : "";
@@ -390,8 +393,8 @@ function renderEvents(v) {
 }
 
 function addLog(cls, what, text) {
-  S.log.push([cls, what, text]);
-  if (S.log.length > 50) S.log.shift();
+  S.log.push([cls, what, text, Date.now() / 1000]);
+  if (S.log.length > 100) S.log.shift();
   renderEvents(S.current ? missionView(S.current) : null);
 }
 

@@ -156,6 +156,8 @@ def test_simulated_mission_through_the_page(tmp_path, page):
         log = page.text_content("#events")
         for tool in ("observe", "select_views", "ground", "plan_mission", "execute_mission"):
             assert tool in log, tool
+        # the onboard watchdog's transitions came over the live feed (take-off, leg tracking, hover)
+        assert "watchdog transition" in log and "takeoff → hover" in log, log[-2000:]
         page.wait_for_timeout(500)  # let the last images settle before the picture
         shot = tmp_path / "dashboard.png"
         page.screenshot(path=str(shot), full_page=True)

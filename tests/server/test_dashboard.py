@@ -183,7 +183,7 @@ def test_mount_is_idempotent_and_wins_over_a_static_root(tmp_path):
     n = len(app.router.routes)
     mount_dashboard(app)
     assert len(app.router.routes) == n
-    assert sum(getattr(r, "path", None) == "/events/stream" for r in app.router.routes) == 1
+    assert {"/events/stream", "/dashboard/cameras", "/dashboard/frame/{view}.png"} <= set(app.openapi()["paths"])
 
     other = tmp_path / "site"
     other.mkdir()
@@ -233,3 +233,41 @@ def test_frame_carries_its_observation_id_and_never_takes_a_new_one(tmp_path):
     with RunningServer(dashboard_app(tmp_path / "b"), free_port()) as srv:
         r = httpx.get(f"{srv.url}/dashboard/frame/top.png", headers=AUTH, timeout=10)
     assert r.status_code == 200 and r.content[:4] == b"\x89PNG" and "x-observation-id" not in r.headers
+
+
+class LinkEventsDrone:
+    """The part of drone_link.ground.DroneClient the hub uses: subscribe_events(cb) -> unsubscribe."""
+
+    def __init__(self) -> None:
+        self.callbacks: list = []
+
+    def subscribe_events(self, cb):
+        self.callbacks.append(cb)
+        return lambda: self.callbacks.remove(cb)
+
+
+def test_onboard_link_events_reach_the_stream_and_are_unsubscribed(tmp_path):
+    import threading
+
+    from drone_link.ground import LinkEvent
+
+    ctx = FakeContext()
+    ctx.drone = LinkEventsDrone()
+    with RunningServer(dashboard_app(tmp_path, ctx), free_port()) as srv, \
+            httpx.Client(base_url=srv.url, headers=AUTH, timeout=30) as client, \
+            client.stream("GET", "/events/stream") as stream:
+        events = sse_events(stream)
+        assert next(events)[0] == "hello"
+        assert len(ctx.drone.callbacks) == 1
+        ev = LinkEvent(t=3.5, kind="transition", from_mode="track", to_mode="hold", text="link lost: holding")
+        threading.Thread(target=ctx.drone.callbacks[0], args=(ev,)).start()  # zenoh calls from its own thread
+        deadline = time.monotonic() + 10
+        for kind, data in events:
+            if kind == "watchdog":
+                break
+            assert time.monotonic() < deadline, "the link event never reached the stream"
+    assert data == {"t": 3.5, "kind": "transition", "from": "track", "to": "hold", "text": "link lost: holding"}
+    deadline = time.monotonic() + 5
+    while ctx.drone.callbacks:  # nobody watches any more: the hub let go of the link
+        assert time.monotonic() < deadline, "the hub stayed subscribed to the link"
+        time.sleep(0.05)

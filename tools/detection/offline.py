@@ -40,6 +40,7 @@ class OfflineDetector:
         self.std = torch.as_tensor(np.asarray(std, np.float32)).view(1, 3, 1, 1)
         self.info = info or {}
         self.tta = tta  # average with the horizontally flipped image (2 forwards)
+        self.calibration: dict[str, float] = {}  # category -> gamma: score = peak ** gamma (tools.detection.calibrate)
         self._lock = threading.Lock()
         self._last: tuple | None = None  # (key, peaks, ltrb): one forward per image even for many phrases
 
@@ -57,8 +58,10 @@ class OfflineDetector:
         emb = ckpt.get("name_embeddings")
         matcher = PhraseMatcher(ckpt["vocabulary"], name_embeddings=None if emb is None else np.asarray(emb),
                                 **ckpt.get("matcher", {}))
-        return cls(model, ckpt["categories"], matcher, ckpt["mean"], ckpt["std"], ckpt.get("info"),
-                   tta=bool(ckpt.get("tta", False)))
+        det = cls(model, ckpt["categories"], matcher, ckpt["mean"], ckpt["std"], ckpt.get("info"),
+                  tta=bool(ckpt.get("tta", False)))
+        det.calibration = dict(ckpt.get("calibration", {}))
+        return det
 
     # ---- text side ----------------------------------------------------------------------------------------
     def understand(self, phrase: str) -> PhraseInfo:
@@ -108,8 +111,10 @@ class OfflineDetector:
         out: dict[str, list] = {}
         for cat in dict.fromkeys(categories):
             k = self.categories.index(cat)
-            rr, cc = np.nonzero(peaks[k] >= threshold)
-            order = np.argsort(-peaks[k][rr, cc])
+            g = self.calibration.get(cat, 1.0)
+            score_map = peaks[k] if g == 1.0 else peaks[k] ** g
+            rr, cc = np.nonzero(score_map >= threshold)
+            order = np.argsort(-score_map[rr, cc])
             kept: list[tuple[tuple[float, float, float, float], float]] = []
             for i in order:
                 r, c = rr[i], cc[i]
@@ -117,7 +122,7 @@ class OfflineDetector:
                 box = (float(max(0.0, rows[r, c] - t)), float(max(0.0, cols[r, c] - l)),
                        float(min(H, rows[r, c] + b)), float(min(W, cols[r, c] + rt)))
                 if all(box_iou(box, kb) < 0.5 for kb, _ in kept):
-                    kept.append((box, float(peaks[k][r, c])))
+                    kept.append((box, float(score_map[r, c])))
                 if len(kept) >= max_per_category:
                     break
             out[cat] = kept
