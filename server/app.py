@@ -21,6 +21,7 @@ from mcp.server.transport_security import TransportSecuritySettings
 from starlette.routing import Route
 
 from server.auth import BearerGuard, BodyLimit
+from server.dashboard import mount_dashboard
 from server.mcp_server import _version, build_mcp_server
 from server.missions import AgentFactory, MissionService, default_agent_factory
 from server.settings import Settings, check_binding, get_settings, is_loopback
@@ -112,12 +113,7 @@ def create_app(settings: Settings | None = None, *, tools: Sequence[Any] | None 
         app.include_router(module.router)
     app.router.routes.append(Route("/mcp", endpoint=BearerGuard(StreamableHTTPASGIApp(session_manager),
                                                                 settings.token())))
-    try:  # the operator's page at '/' and its live feed (server/dashboard.py, the dashboard's own module)
-        from server.dashboard import mount_dashboard
-    except ImportError:
-        mount_dashboard = None
-    if mount_dashboard is not None:
-        mount_dashboard(app)
+    mount_dashboard(app)  # the operator's page at '/' and its live feed
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
     return app
 

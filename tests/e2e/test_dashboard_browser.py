@@ -161,8 +161,9 @@ def test_simulated_mission_through_the_page(tmp_path, page):
         page.wait_for_timeout(500)  # let the last images settle before the picture
         shot = tmp_path / "dashboard.png"
         page.screenshot(path=str(shot), full_page=True)
-        SCREENSHOT_COPY.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(shot, SCREENSHOT_COPY)
+        if os.environ.get("AD_UPDATE_DOCS_IMAGES"):  # refresh the README picture only when asked
+            SCREENSHOT_COPY.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(shot, SCREENSHOT_COPY)
         page.close()
     assert page.errors == [], page.errors
     assert status == "succeeded", f"mission {status}: {rest['reply'] or rest['error']}"

@@ -32,10 +32,10 @@ def test_order_words():
 
 
 def test_auto_order_puts_fpv_legs_first(ctx):
-    out = plan_mission(ctx, PlanMissionInput(targets=legs("black box", "blue box"),
-                                             instruction="find the black box and the blue box"))
+    out = plan_mission(ctx, PlanMissionInput(targets=legs("yellow box", "blue box"),
+                                             instruction="find the yellow box and the blue box"))
     assert out.accepted and out.plan_id
-    assert [leg.target for leg in out.legs] == ["blue box", "black box"]
+    assert [leg.target for leg in out.legs] == ["blue box", "yellow box"]
     assert [leg.view for leg in out.legs] == ["fpv", "top"]
     assert [leg.planner for leg in out.legs] == ["fpv", "topview"]
     assert "FPV legs first" in out.order_reason
@@ -44,9 +44,9 @@ def test_auto_order_puts_fpv_legs_first(ctx):
 
 
 def test_explicit_order_is_kept(ctx):
-    out = plan_mission(ctx, PlanMissionInput(targets=legs("black box", "blue box"),
-                                             instruction="first the black box, then the blue box"))
-    assert out.accepted and [leg.target for leg in out.legs] == ["black box", "blue box"]
+    out = plan_mission(ctx, PlanMissionInput(targets=legs("yellow box", "blue box"),
+                                             instruction="first the yellow box, then the blue box"))
+    assert out.accepted and [leg.target for leg in out.legs] == ["yellow box", "blue box"]
     assert "order words" in out.order_reason
 
 

@@ -15,22 +15,22 @@ def ctx(views_scene, detector):
 
 
 def test_near_clear_target_goes_to_fpv_and_occluded_to_top(ctx):
-    out = select_views(ctx, SelectViewsInput(targets=["blue box", "black box"]))
-    blue, black = out.targets
+    out = select_views(ctx, SelectViewsInput(targets=["blue box", "yellow box"]))
+    blue, yellow = out.targets
     ev = {e.view: e for e in blue.evidence}
     assert ev["top"].detected and ev["fpv"].detected  # both views see it ...
     assert ev["fpv"].within_fpv_range and ev["fpv"].occlusion < 0.2 and not ev["fpv"].truncated
     assert blue.recommended_view == "fpv"            # ... and FPV wins on local context
     assert "FPV" in blue.reason
-    evb = {e.view: e for e in black.evidence}
-    assert evb["top"].detected
-    assert black.recommended_view == "top"
-    if evb["fpv"].detected:  # a sliver beside the plant: the occlusion evidence must say so
-        assert evb["fpv"].occlusion >= 0.2 or evb["fpv"].truncated
+    evy = {e.view: e for e in yellow.evidence}
+    assert evy["top"].detected
+    assert yellow.recommended_view == "top"
+    if evy["fpv"].detected:  # a sliver beside the plant: the occlusion evidence must say so
+        assert evy["fpv"].occlusion >= 0.2 or evy["fpv"].truncated
 
 
 def test_occlusion_measure_from_depth(views_scene, ctx):
-    """The occlusion of the black box's (renderer) box is high; the blue box's is low."""
+    """The occlusion of the yellow box's (renderer) box is high; the blue box's is low."""
     from sim.render import render_ids
     from tools.detection.dataset import boxes_from_ids
     from tools.schemas import PixelBox
@@ -40,7 +40,7 @@ def test_occlusion_measure_from_depth(views_scene, ctx):
     boxes = {views_scene.objects[i].id: b for i, b, _ in boxes_from_ids(ids, len(views_scene.objects))}
     pb = lambda b: PixelBox(row_min=b[0], col_min=b[1], row_max=b[2], col_max=b[3])  # noqa: E731
     assert fpv_occlusion(obs.fpv_camera, obs.fpv_depth, pb(boxes["blue_box_0"])) < 0.1
-    assert fpv_occlusion(obs.fpv_camera, obs.fpv_depth, pb(boxes["black_box_0"])) > 0.2
+    assert fpv_occlusion(obs.fpv_camera, obs.fpv_depth, pb(boxes["yellow_box_0"])) > 0.2
 
 
 def test_recommend_rules():

@@ -1,0 +1,647 @@
+"""``agentic-diffusion bench scenarios [--file F ...] [--trials N] [--json FILE] [--agent offline|claude]``
+
+The paper's four scenarios end to end, judged from what happened in the simulator. Each trial builds the
+scenario's trial scene (``sim.scenario``), then runs every request of the scenario in one conversation through
+the demo's stack: agent -> in-memory MCP client -> ``server.mcp_server`` -> tools -> diffusion planners ->
+zenoh link -> onboard NMPC -> simulated vehicle, on the simulated clock. The only additions are observers: a
+recording wrapper around the drone client (every ``fly_path``: waypoints, the link's result, and the plant's
+true state at every link state) and the visibility oracle (``bench.oracle``) at the start of each request.
+
+Judging (``judge_request``, per request; a trial succeeds when all its requests do):
+
+- each plan leg is attributed to the scene object its goal stands at: footprint distance <= ``MATCH_RADIUS_M``
+  (the standoff of an obstacle target lies ~0.4 m outside it) and no other object more than ``MATCH_SLACK_M``
+  nearer (flat non-obstacles such as pads only compete with flat targets); a leg "serves" an expected target when that object is the target (by id or category);
+- a target is reached when the plant's true horizontal position came within ``REACH_M`` (0.25 m) of its leg's
+  goal during that leg's flights;
+- every expected target reached, in the expected order (leg order); no collision (the plant's contact flag); no
+  failsafe that ended a flight ('failsafe' status); for ``land: true`` the drone ends on the floor inside the
+  expected pad's footprint.
+
+Metrics per scenario: success rate, view agreement with the oracle, planning latency (instruction -> the first
+planned path handed to the link, wall s; and -> the first path reference sent), flight time (sim s), true path
+length, replans (stall replans by the executor; NMPC escapes separately), collisions, failsafe events (failsafe
+flights + failsafe holds resumed), legs flown on the diffusion planner vs the A* fallback. See docs/scenarios.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import inspect
+import json
+import statistics
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+RESULTS_DIR = Path(__file__).with_name("results")
+DEFAULT_FILES = ["scenario1", "scenario2", "scenario3", "scenario4"]
+DEFAULT_TRIALS = 10
+REACH_M = 0.25          # the leg monitor's horizontal tolerance (ToolConfig.reach_tolerance_m)
+MATCH_RADIUS_M = 0.6    # a leg goal "at" an object: inflation 0.25 + standoff 0.15 + slack
+MATCH_SLACK_M = 0.15    # ...and no other object clearly nearer
+LANDED_Z_M = 0.08
+
+
+# ---- judging (pure; tests feed synthetic tracks) -----------------------------------------------------------------
+@dataclass
+class LegTrack:
+    """One plan leg as flown. goal_xy: (2,) [m]; t: (T,) sim s; xy: (T, 2) true horizontal positions [m]."""
+
+    index: int
+    target: str
+    view: str
+    goal_xy: np.ndarray
+    t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+
+
+@dataclass
+class TargetVerdict:
+    target: str
+    object_id: str | None = None
+    leg: int | None = None
+    view: str | None = None
+    reached: bool = False
+    min_distance_m: float | None = None
+
+
+@dataclass
+class RequestVerdict:
+    success: bool
+    reasons: list[str]
+    targets: list[TargetVerdict]
+    order_ok: bool
+    landed_ok: bool | None
+
+
+def _matches(obj, target: str) -> bool:
+    return obj.id == target or obj.category == target
+
+
+def object_at_goal(scene, goal_xy) -> Any | None:
+    """The scene object a leg goal stands at (see the module docstring), or None."""
+    from bench.oracle import footprint_distance
+
+    d = sorted(((footprint_distance(o, goal_xy), i) for i, o in enumerate(scene.objects)))
+    if not d or d[0][0] > MATCH_RADIUS_M:
+        return None
+    return scene.objects[d[0][1]]
+
+
+def _nearest_match(scene, goal_xy, target: str):
+    from bench.oracle import footprint_distance
+
+    own = [o for o in scene.objects if _matches(o, target)]
+    return min(own, key=lambda o: footprint_distance(o, goal_xy)) if own else None
+
+
+def _serves(scene, goal_xy, target: str) -> bool:
+    from bench.oracle import footprint_distance
+
+    own = [footprint_distance(o, goal_xy) for o in scene.objects if _matches(o, target)]
+    if not own or min(own) > MATCH_RADIUS_M:
+        return False
+    # a flat pad next to an obstacle target does not compete: goals may hover over one on the way
+    flat_target = not any(o.obstacle for o in scene.objects if _matches(o, target))
+    others = [footprint_distance(o, goal_xy) for o in scene.objects
+              if not _matches(o, target) and (o.obstacle or flat_target)]
+    return not others or min(own) <= min(others) + MATCH_SLACK_M
+
+
+def judge_request(scene, targets: list[str], legs: list[LegTrack], *, land: bool = False, collided: bool = False,
+                  failsafe: bool = False, final_state: np.ndarray | None = None) -> RequestVerdict:
+    """Did the request do what the scenario expects? ``targets``: expected object ids or categories in order;
+    ``final_state``: the plant's true (13,) state after the request (for ``land``)."""
+    reasons: list[str] = []
+    verdicts: list[TargetVerdict] = []
+    used: set[int] = set()
+    for target in targets:
+        v = TargetVerdict(target=target)
+        for leg in legs:
+            if leg.index in used or not _serves(scene, leg.goal_xy, target):
+                continue
+            obj = _nearest_match(scene, leg.goal_xy, target)
+            dist = np.hypot(*(leg.xy - leg.goal_xy[None, :2]).T) if len(leg.xy) else np.zeros(0)
+            v = TargetVerdict(target=target, object_id=obj.id if obj is not None else None, leg=leg.index,
+                              view=leg.view, reached=bool(len(dist) and dist.min() <= REACH_M),
+                              min_distance_m=round(float(dist.min()), 3) if len(dist) else None)
+            used.add(leg.index)
+            break
+        if v.leg is None:
+            reasons.append(f"{target}: no leg went to it")
+        elif not v.reached:
+            reasons.append(f"{target}: not reached (closest {v.min_distance_m} m to the leg goal)"
+                           if v.min_distance_m is not None else f"{target}: its leg was not flown")
+        verdicts.append(v)
+    order = [v.leg for v in verdicts if v.leg is not None]
+    order_ok = order == sorted(order)
+    if not order_ok:
+        reasons.append(f"wrong order: legs {order} for {targets}")
+    landed_ok = None
+    if land:
+        landed_ok = False
+        if final_state is not None:
+            x = np.asarray(final_state, float)
+            pads = [o for o in scene.objects if _matches(o, targets[-1])]
+            on_pad = any(bool(o.contains_xy(x[None, :2])[0]) for o in pads)
+            landed_ok = bool(x[2] < LANDED_Z_M and on_pad)
+            if not landed_ok:
+                reasons.append(f"not landed on {targets[-1]} (ends at {np.round(x[:3], 2).tolist()})")
+        else:
+            reasons.append("no final state to check the landing")
+    if collided:
+        reasons.append("collision")
+    if failsafe:
+        reasons.append("a failsafe ended a flight")
+    success = not reasons
+    return RequestVerdict(success=success, reasons=reasons, targets=verdicts, order_ok=order_ok, landed_ok=landed_ok)
+
+
+# ---- observers around the stack --------------------------------------------------------------------------------
+@dataclass
+class Flight:
+    """One ``fly_path`` call: waypoints (M, 3); the link's FlightResult; the plant's truth at each link state."""
+
+    wall_start: float
+    waypoints: np.ndarray
+    result: Any = None
+    t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    x: np.ndarray = field(default_factory=lambda: np.zeros((0, 13)))
+
+
+class RecordingDrone:
+    """Wraps the ``DroneClient`` the tools fly with: records every flight with the plant's true states (for
+    judging only; the tools and monitor still see the link's tracked states) and the wall time of the first
+    path reference sent (``send_path``)."""
+
+    def __init__(self, client: Any, true_state) -> None:
+        self._client = client
+        self._true_state = true_state
+        self.flights: list[Flight] = []
+        self.first_send: float | None = None
+        inner_send = client.send_path
+
+        def send_path(*a, **kw):  # fly_path calls self.send_path: an instance attribute takes precedence
+            if self.first_send is None:
+                self.first_send = time.perf_counter()
+            return inner_send(*a, **kw)
+        client.send_path = send_path
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._client, name)
+
+    def reset_marks(self) -> None:
+        self.first_send = None
+
+    def fly_path(self, waypoints, *, timeout_s: float, monitor=None, on_state=None, **kw):
+        flight = Flight(wall_start=time.perf_counter(), waypoints=np.asarray(waypoints, float))
+        ts: list[float] = []
+        xs: list[np.ndarray] = []
+
+        def record(st, _cb=on_state):
+            x = self._true_state()
+            if x is not None:
+                ts.append(float(st.t))
+                xs.append(np.array(x, float))
+            if _cb is not None:
+                _cb(st)
+        self.flights.append(flight)
+        res = self._client.fly_path(waypoints, timeout_s=timeout_s, monitor=monitor, on_state=record, **kw)
+        flight.result = res
+        flight.t = np.array(ts)
+        flight.x = np.array(xs).reshape(-1, 13)
+        return res
+
+
+def start_drone(scene, start, yaw: float, seed: int):
+    """``start_sim_drone`` heading ``yaw``. Until ``start_sim_drone`` takes a start yaw (proposed), the same
+    in-process construction with the plant reset to the heading before the node starts."""
+    from drone_link import ground
+
+    params = inspect.signature(ground.start_sim_drone).parameters
+    if "start_yaw" in params:
+        return ground.start_sim_drone(scene, tuple(start), clock="sim", seed=seed, start_yaw=float(yaw))
+    from control.quadrotor import hover_state
+    from drone_link.onboard import build_sim_node
+    from drone_link.session import loopback_endpoint, open_session
+
+    endpoint = loopback_endpoint()
+    session = open_session(listen=[endpoint])
+    node = build_sim_node(scene, tuple(start), drone_id="sim0", clock="sim", seed=seed, session=session)
+    node.vehicle.plant.reset(hover_state(tuple(np.asarray(start, float)), yaw=float(yaw)))
+    node.start()
+    client = ground.DroneClient("sim0", session=session)
+    handle = ground.SimDroneHandle(client, node=node, endpoint=endpoint, session=session)
+    if not client.wait_connected(60.0):
+        handle.stop()
+        raise ground.LinkError("simulated drone did not come up")
+    return handle
+
+
+class SharedParts:
+    """Detector and planners loaded once and handed to every trial's context (loading is seconds each)."""
+
+    def __init__(self, config) -> None:
+        self.config = config
+        self._detector = None
+        self._planners: dict[str, Any] = {}
+
+    def detector(self):
+        if self._detector is None:
+            from tools.detection import make_detector
+
+            self._detector = make_detector(self.config)
+        return self._detector
+
+    def planner(self, name: str):
+        if name not in self._planners:
+            from planners import load_planner
+
+            self._planners[name] = load_planner(name)
+        return self._planners[name]
+
+
+# ---- one trial -------------------------------------------------------------------------------------------------
+async def run_trial(scenario, index: int, *, agent_factory, agent_name: str, shared: SharedParts,
+                    settings) -> dict[str, Any]:
+    """All requests of trial ``index`` in one conversation; returns the trial record (JSON-able)."""
+    from mcp import Client
+
+    from bench.oracle import oracle_for_targets
+    from server.agents.base import ToolSession
+    from server.mcp_server import build_mcp_server
+    from server.tool_runtime import ToolRuntime
+    from sim.world import SimWorld, drone_marker, quat_to_R
+    from sim.mocap import yaw_of
+    from tools.context import ObstacleMap, ToolContext
+    from tools.registry import TOOLS
+
+    wall0 = time.perf_counter()
+    trial = scenario.trial(index)
+    scene = trial.scene
+    start = np.asarray(trial.drone_start, float)
+    handle = start_drone(scene, start, trial.drone_yaw, trial.seed)
+    drone = RecordingDrone(handle.client, handle.true_state)
+    world = SimWorld(scene, seed=trial.seed)
+    ctx = ToolContext(source=world, drone=drone, arena=scene.arena, obstacle_map=ObstacleMap.from_scene(scene),
+                      config=shared.config, detector=shared.detector(), planner_loader=shared.planner,
+                      on_close=handle.stop, scene=scene)
+    runtime = ToolRuntime(TOOLS, ctx, workers=settings.workers, drone_id=settings.drone_id,
+                          allow_real_vehicle=False)
+    server = build_mcp_server(runtime, max_image_bytes=settings.max_image_bytes)
+    agent = agent_factory(agent_name)
+    requests: list[dict[str, Any]] = []
+    history: list[Any] = []
+    try:
+        async with Client(server) as client:
+            for req in scenario.requests:
+                x0 = np.asarray(handle.true_state(), float)
+                p, q = x0[:3], x0[6:10]
+                fcam = world.fpv_camera_at(p, yaw_of(q), body_R=quat_to_R(q))
+                expected_ids = [o.id for t in req.targets for o in scene.objects if _matches(o, t)]
+                oracle = oracle_for_targets(scene, world.top_camera, fcam, p[:2], expected_ids,
+                                            fpv_range_m=shared.config.fpv_range_m, selection=req.land,
+                                            top_extra=(drone_marker(p, yaw_of(q)),))
+                n_flights = len(drone.flights)
+                drone.reset_marks()
+                tools_seen: list[dict[str, Any]] = []
+
+                def sink(kind: str, data: dict[str, Any], _seen=tools_seen) -> None:
+                    if kind == "tool_result":
+                        _seen.append({"name": data["name"], "is_error": data["is_error"],
+                                      "duration_s": data.get("duration_s"), "result": data.get("result")})
+
+                t0 = time.perf_counter()
+                outcome = await agent.run(req.instruction, ToolSession(client, sink), history=history)
+                wall_req = time.perf_counter() - t0
+                history = outcome.history
+                flights = drone.flights[n_flights:]
+                requests.append(_request_record(scene, req, outcome, flights, oracle, tools_seen, t0, wall_req,
+                                                drone.first_send, handle))
+    finally:
+        runtime.close()
+        await asyncio.to_thread(ctx.close)
+    success = all(r["success"] for r in requests)
+    return {"trial": index, "seed": trial.seed, "success": success, "requests": requests,
+            "wall_s": round(time.perf_counter() - wall0, 2)}
+
+
+def _request_record(scene, req, outcome, flights: list[Flight], oracle, tools_seen, t0: float, wall_req: float,
+                    first_send: float | None, handle) -> dict[str, Any]:
+    plan_legs = (outcome.plan or {}).get("legs", []) if outcome.plan else []
+    result_legs = (outcome.result or {}).get("legs", []) if outcome.result else []
+    goals = [np.asarray(leg["goal_world"], float)[:2] for leg in plan_legs]
+    tracks = [LegTrack(index=int(leg["index"]), target=str(leg["target"]), view=str(leg["view"]), goal_xy=g)
+              for leg, g in zip(plan_legs, goals)]
+    # flights -> legs: legs fly in order; a flight belongs to the leg (at or after the current one) nearest its end
+    cur = 0
+    per_leg: dict[int, list[Flight]] = {}
+    for f in flights:
+        if tracks and len(f.waypoints):
+            end = f.waypoints[-1, :2]
+            cur = min(range(cur, len(tracks)), key=lambda j: float(np.hypot(*(end - tracks[j].goal_xy))))
+            per_leg.setdefault(cur, []).append(f)
+    for i, tr in enumerate(tracks):
+        fl = per_leg.get(i, [])
+        if fl:
+            tr.t = np.concatenate([f.t for f in fl])
+            tr.xy = np.concatenate([f.x[:, :2] for f in fl])
+    collided = bool(handle.collided) or any(bool(getattr(f.result, "collided", False)) for f in flights)
+    failsafe_flights = sum(getattr(f.result, "status", "") == "failsafe" for f in flights)
+    final = handle.true_state()
+    verdict = judge_request(scene, list(req.targets), tracks, land=req.land, collided=collided,
+                            failsafe=failsafe_flights > 0, final_state=final)
+    if outcome.error and verdict.success:
+        verdict.reasons.append(f"agent: {outcome.error}")
+        verdict.success = False
+    if not verdict.success and outcome.error and not any(r.startswith("agent:") for r in verdict.reasons):
+        verdict.reasons.append(f"agent: {outcome.error[:200]}")
+    # view agreement: the view of the leg that went to the target vs the oracle's choice
+    by_obj = {v.target: v for v in oracle}
+    recommended: dict[str, str | None] = {}  # category -> select_views' recommendation (last call wins)
+    for call in tools_seen:
+        if call["name"] == "select_views" and call["result"]:
+            for tv in call["result"].get("targets", []):
+                if tv.get("matched_category"):
+                    recommended[tv["matched_category"]] = tv.get("recommended_view")
+    views = []
+    for tv in verdict.targets:
+        # the system's view: that of the leg that went to the target, else select_views' recommendation for it
+        system, source = tv.view, "leg"
+        if system is None:
+            cats = {o.category for o in scene.objects if _matches(o, tv.target)}
+            system = next((recommended[c] for c in cats if c in recommended), None)
+            source = "select_views" if system is not None else "none"
+        ids = [o.id for o in scene.objects if _matches(o, tv.target)]
+        if tv.object_id in by_obj:
+            ov = by_obj[tv.object_id]
+        elif len(ids) == 1 and ids[0] in by_obj:
+            ov = by_obj[ids[0]]
+        else:
+            ov = None
+        views.append({"target": tv.target, "object": tv.object_id, "system": system, "source": source,
+                      "oracle": ov.view if ov else None, "oracle_reason": ov.reason if ov else "",
+                      "agree": bool(ov is not None and system == ov.view and system is not None)})
+    xs = [f.x for f in flights if len(f.x)]
+    path_len = float(sum(np.linalg.norm(np.diff(x[:, :3], axis=0), axis=1).sum() for x in xs if len(x) > 1))
+    legs_flown = [leg for leg in result_legs if leg.get("status") != "skipped"]
+    return {
+        "instruction": req.instruction, "success": verdict.success, "reasons": verdict.reasons,
+        "agent_success": bool(outcome.success), "reply": outcome.reply[:400],
+        "targets": [vars(t) for t in verdict.targets], "order_ok": verdict.order_ok, "landed_ok": verdict.landed_ok,
+        "views": views,
+        "planning_latency_s": round(flights[0].wall_start - t0, 3) if flights else None,
+        "first_reference_s": round(first_send - t0, 3) if first_send is not None and flights else None,
+        "wall_s": round(wall_req, 3),
+        "flight_time_s": round(sum(float(getattr(f.result, "sim_s", 0.0)) for f in flights), 3),
+        "path_length_m": round(path_len, 3),
+        "replans": int(sum(int(leg.get("replans", 0)) for leg in result_legs)),
+        "nmpc_escapes": int(sum(int(getattr(f.result, "replans", 0)) for f in flights)),
+        "collided": collided,
+        "failsafe_events": int(failsafe_flights + sum(int(getattr(f.result, "resumes", 0)) for f in flights)),
+        "flight_statuses": [getattr(f.result, "status", "?") for f in flights],
+        "legs": [{"target": leg["target"], "view": leg["view"], "planner": leg["planner"], "status": leg["status"],
+                  "planner_success": bool(leg["planner_success"]), "fallback": leg.get("fallback"),
+                  "replans": leg.get("replans", 0), "cause": leg.get("cause")} for leg in result_legs],
+        "legs_flown": len(legs_flown),
+        "legs_diffusion": sum(bool(leg["planner_success"]) and not leg.get("fallback") for leg in legs_flown),
+        "legs_fallback": sum(bool(leg.get("fallback")) for leg in legs_flown),
+        "tool_calls": [(c["name"], c["is_error"], c["duration_s"]) for c in tools_seen],
+        "oracle": [v.model_dump() for v in oracle],
+    }
+
+
+# ---- aggregation -----------------------------------------------------------------------------------------------
+def _median(xs: list[float]) -> float | None:
+    xs = [x for x in xs if x is not None]
+    return round(statistics.median(xs), 3) if xs else None
+
+
+def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
+    reqs = [r for t in trials for r in t["requests"]]
+    views = [v for r in reqs for v in r["views"]]
+    flown = sum(r["legs_flown"] for r in reqs)
+    return {
+        "trials": len(trials),
+        "success_rate": round(sum(t["success"] for t in trials) / len(trials), 4) if trials else None,
+        "request_success_rate": round(sum(r["success"] for r in reqs) / len(reqs), 4) if reqs else None,
+        "view_agreement": round(sum(v["agree"] for v in views) / len(views), 4) if views else None,
+        "planning_latency_s_median": _median([r["planning_latency_s"] for r in reqs]),
+        "first_reference_s_median": _median([r["first_reference_s"] for r in reqs]),
+        "flight_time_s_mean": round(float(np.mean([r["flight_time_s"] for r in reqs])), 2) if reqs else None,
+        "path_length_m_mean": round(float(np.mean([r["path_length_m"] for r in reqs])), 3) if reqs else None,
+        "replans": sum(r["replans"] for r in reqs),
+        "nmpc_escapes": sum(r["nmpc_escapes"] for r in reqs),
+        "collisions": sum(r["collided"] for r in reqs),
+        "failsafe_events": sum(r["failsafe_events"] for r in reqs),
+        "legs_flown": flown,
+        "legs_diffusion": sum(r["legs_diffusion"] for r in reqs),
+        "legs_fallback": sum(r["legs_fallback"] for r in reqs),
+        "trajectory_generation_rate": round(sum(r["legs_diffusion"] for r in reqs) / flown, 4) if flown else None,
+        "requests_without_flight": sum(r["legs_flown"] == 0 for r in reqs),
+        "wall_s_per_trial_mean": round(float(np.mean([t["wall_s"] for t in trials])), 2) if trials else None,
+        "failure_reasons": _reason_counts(reqs),
+    }
+
+
+def _reason_counts(reqs: list[dict[str, Any]]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for r in reqs:
+        for why in r["reasons"]:
+            key = why.split(" (")[0][:90]
+            out[key] = out.get(key, 0) + 1
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
+
+# ---- CLI -------------------------------------------------------------------------------------------------------
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--file", nargs="+", default=None, metavar="F",
+                        help="scenario names or YAML files (default: the four of the paper)")
+    parser.add_argument("--trials", type=int, default=DEFAULT_TRIALS, help="trials per scenario (default %(default)s)")
+    parser.add_argument("--first-trial", type=int, default=0, help="index of the first trial (default 0)")
+    parser.add_argument("--json", type=Path, default=RESULTS_DIR / "scenarios.json", help="result file")
+    parser.add_argument("--png", type=Path, default=None, help="bar chart (default: beside --json)")
+    parser.add_argument("--agent", choices=["offline", "claude"], default="offline", help="agent under test")
+    parser.add_argument("--resume", action="store_true",
+                        help="reuse the trials already in the checkpoint (<json>.partial.jsonl) of an interrupted run")
+
+
+def run(args: argparse.Namespace) -> int:
+    import logging
+
+    from tqdm import tqdm
+
+    from server.missions import default_agent_factory
+    from server.settings import get_settings
+    from sim.scenario import ScenarioError, load_scenario
+    from tools.context import ToolConfig
+
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
+    if args.trials < 1:
+        print("error: --trials must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        scenarios = [load_scenario(f) for f in (args.file or DEFAULT_FILES)]
+    except ScenarioError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    settings = get_settings()
+    factory = default_agent_factory(settings)
+    try:
+        factory(args.agent)
+    except Exception as exc:  # AgentUnavailable: no API key for Claude
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    cfg = ToolConfig(detector=settings.detector_backend, allow_download=settings.allow_downloads,
+                     **({"grounding_dino_model": str(settings.detector_model_dir)}
+                        if settings.detector_model_dir else {}))
+    shared = SharedParts(cfg)
+    wall0 = time.perf_counter()
+    per: dict[str, list[dict[str, Any]]] = {s.name: [] for s in scenarios}
+    checkpoint = args.json.with_suffix(".partial.jsonl")
+    done = _load_checkpoint(checkpoint, args.agent) if args.resume else {}
+    if not args.resume:
+        checkpoint.unlink(missing_ok=True)
+    checkpoint.parent.mkdir(parents=True, exist_ok=True)
+    jobs = [(s, i) for s in scenarios for i in range(args.first_trial, args.first_trial + args.trials)]
+    bar = tqdm(jobs, desc="scenario trials", unit="trial", file=sys.stderr)
+    for s, i in bar:
+        bar.set_postfix_str(f"{s.name} #{i}")
+        if (s.name, i) in done:
+            per[s.name].append(done[(s.name, i)])
+            continue
+        try:
+            rec = asyncio.run(run_trial(s, i, agent_factory=factory, agent_name=args.agent, shared=shared,
+                                        settings=settings))
+        except Exception as exc:  # one broken trial is a failed trial, not a lost benchmark
+            rec = {"trial": i, "seed": s.trial(i).seed, "success": False, "requests": [], "wall_s": None,
+                   "error": f"{type(exc).__name__}: {exc}"}
+        per[s.name].append(rec)
+        with checkpoint.open("a", encoding="utf-8") as f:
+            f.write(json.dumps({"scenario": s.name, "agent": args.agent, "record": rec}, default=_json_default) + "\n")
+    wall = time.perf_counter() - wall0
+    if done:  # the wall time of an interrupted run is the sum of its trials
+        wall = sum(t["wall_s"] or 0.0 for ts in per.values() for t in ts)
+    report = _report(scenarios, per, wall, args)
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(report, indent=2, default=_json_default), encoding="utf-8")
+    png = args.png or args.json.with_suffix(".png")
+    _plot(report, png)
+    checkpoint.unlink(missing_ok=True)
+    print(_table(report))
+    print(f"json: {args.json}   png: {png}")
+    return 0
+
+
+def _load_checkpoint(path: Path, agent: str) -> dict[tuple[str, int], dict[str, Any]]:
+    out: dict[tuple[str, int], dict[str, Any]] = {}
+    if path.exists():
+        for line in path.read_text(encoding="utf-8").splitlines():
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:  # a line cut by the interruption
+                continue
+            if row.get("agent") == agent:
+                out[(row["scenario"], int(row["record"]["trial"]))] = row["record"]
+    return out
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def _report(scenarios, per: dict[str, list[dict[str, Any]]], wall: float, args) -> dict[str, Any]:
+    all_trials = [t for ts in per.values() for t in ts]
+    overall = summarize([t for t in all_trials if t["requests"]] or [])
+    errors = sum(1 for t in all_trials if not t["requests"])
+    metrics = {"success_rate": round(sum(t["success"] for t in all_trials) / len(all_trials), 4)}
+    for s in scenarios:
+        ts = per[s.name]
+        metrics[f"success_rate_{s.name}"] = round(sum(t["success"] for t in ts) / len(ts), 4)
+    metrics.update({k: overall.get(k) for k in ("planning_latency_s_median", "collisions",
+                                                 "trajectory_generation_rate", "view_agreement")})
+    metrics["wall_s"] = round(wall, 1)
+    paper = {s.name: s.paper_success_rate for s in scenarios}
+    known = [p for p in paper.values() if p is not None]
+    return {
+        "benchmark": "scenarios", "agent": args.agent, "trials_per_scenario": args.trials,
+        "first_trial": args.first_trial, "clock": "sim", "metrics": metrics,
+        "paper": {"success_rate": round(sum(known) / len(known), 4) if known else None,
+                  **{f"success_rate_{k}": v for k, v in paper.items()}},
+        "overall": dict(overall, trials_crashed=errors),
+        "scenarios": {s.name: {"title": s.title, "paper_success_rate": s.paper_success_rate,
+                               "summary": summarize([t for t in per[s.name] if t["requests"]]),
+                               "success_rate": metrics[f"success_rate_{s.name}"],
+                               "trials_crashed": sum(1 for t in per[s.name] if not t["requests"]),
+                               "trials": per[s.name]} for s in scenarios},
+    }
+
+
+def _fmt(v: Any, pct: bool = False) -> str:
+    if v is None:
+        return "-"
+    return f"{100 * v:.0f} %" if pct else (f"{v:.2f}" if isinstance(v, float) else str(v))
+
+
+def _table(report: dict[str, Any]) -> str:
+    head = (f"{'scenario':<11}{'ours':>7}{'paper':>7}{'views':>7}{'lat[s]':>8}{'flight[s]':>10}{'path[m]':>9}"
+            f"{'replan':>7}{'coll':>5}{'fsafe':>6}{'diff/legs':>10}{'A*':>4}{'wall/tr':>8}")
+    lines = [f"bench scenarios: agent {report['agent']}, {report['trials_per_scenario']} trials per scenario, "
+             "simulated clock", head, "-" * len(head)]
+    for name, s in report["scenarios"].items():
+        m = s["summary"]
+        lines.append(f"{name:<11}{_fmt(s['success_rate'], True):>7}{_fmt(s['paper_success_rate'], True):>7}"
+                     f"{_fmt(m.get('view_agreement'), True):>7}{_fmt(m.get('planning_latency_s_median')):>8}"
+                     f"{_fmt(m.get('flight_time_s_mean')):>10}{_fmt(m.get('path_length_m_mean')):>9}"
+                     f"{_fmt(m.get('replans')):>7}{_fmt(m.get('collisions')):>5}{_fmt(m.get('failsafe_events')):>6}"
+                     f"{str(m.get('legs_diffusion', 0)) + '/' + str(m.get('legs_flown', 0)):>10}"
+                     f"{_fmt(m.get('legs_fallback')):>4}{_fmt(m.get('wall_s_per_trial_mean')):>8}")
+    o, mt = report["overall"], report["metrics"]
+    lines.append("-" * len(head))
+    lines.append(f"{'overall':<11}{_fmt(mt['success_rate'], True):>7}{_fmt(report['paper']['success_rate'], True):>7}"
+                 f"{_fmt(o.get('view_agreement'), True):>7}{_fmt(o.get('planning_latency_s_median')):>8}"
+                 f"{_fmt(o.get('flight_time_s_mean')):>10}{_fmt(o.get('path_length_m_mean')):>9}"
+                 f"{_fmt(o.get('replans')):>7}{_fmt(o.get('collisions')):>5}{_fmt(o.get('failsafe_events')):>6}"
+                 f"{str(o.get('legs_diffusion', 0)) + '/' + str(o.get('legs_flown', 0)):>10}"
+                 f"{_fmt(o.get('legs_fallback')):>4}{_fmt(o.get('wall_s_per_trial_mean')):>8}")
+    lines.append(f"trajectory generation (diffusion, no fallback): {_fmt(mt['trajectory_generation_rate'], True)}; "
+                 f"wall {mt['wall_s']} s")
+    for name, s in report["scenarios"].items():
+        reasons = s["summary"].get("failure_reasons") or {}
+        if reasons:
+            lines.append(f"{name} failures: " + "; ".join(f"{k} x{v}" for k, v in list(reasons.items())[:5]))
+    return "\n".join(lines)
+
+
+def _plot(report: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(report["scenarios"]) + ["overall"]
+    ours = [report["scenarios"][n]["success_rate"] for n in names[:-1]] + [report["metrics"]["success_rate"]]
+    paper = [report["scenarios"][n]["paper_success_rate"] for n in names[:-1]] + [report["paper"]["success_rate"]]
+    x = np.arange(len(names))
+    fig, ax = plt.subplots(figsize=(7, 3.6), dpi=120)
+    ax.bar(x - 0.2, [100 * (v or 0) for v in ours], 0.4, label=f"ours ({report['agent']} agent)", color="#2b7bba")
+    ax.bar(x + 0.2, [100 * (v or 0) for v in paper], 0.4, label="paper", color="#bbbbbb")
+    ax.set_xticks(x, names)
+    ax.set_ylabel("success rate [%]")
+    ax.set_ylim(0, 105)
+    ax.set_title(f"Scenarios: {report['trials_per_scenario']} trials each, simulated clock")
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)

@@ -1,0 +1,157 @@
+"""The scenario benchmark's judges: the visibility oracle (ground-truth ids) and the per-request verdict on
+synthetic flown tracks. No flight here: the end-to-end run is the benchmark itself."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bench.oracle import footprint_distance, oracle_for_targets, oracle_view, view_visibility
+from bench.scenarios import LegTrack, judge_request
+from sim.camera import fpv_camera
+from sim.generators import top_camera_for
+from sim.render import render_ids
+from sim.scene import Arena, Scene, SceneObject
+
+ARENA = Arena(xmin=-1.5, xmax=1.5, ymin=-1.5, ymax=1.5, ceiling=2.5)
+DRONE = np.array([0.0, -0.8, 1.0])
+NORTH = math.pi / 2  # the drone looks along +y
+
+
+def _box(oid: str, category: str, x: float, y: float, size=(0.3, 0.3, 0.3), **kw) -> SceneObject:
+    return SceneObject(id=oid, category=category, x=x, y=y, size=size, color=(40, 60, 200), **kw)
+
+
+def _scene(*objects: SceneObject) -> Scene:
+    return Scene(kind="arena", seed=0, arena=ARENA, objects=tuple(objects))
+
+
+def _fpv(scene: Scene, index: int):
+    cam = fpv_camera(DRONE, NORTH)
+    return view_visibility(scene, cam, index, "fpv", drone_xy=DRONE[:2])
+
+
+# ---- oracle ---------------------------------------------------------------------------------------------------
+def test_target_in_front_is_visible_in_fpv_and_hidden_behind_a_wall_is_not():
+    target = _box("blue_box_0", "blue_box", 0.0, 0.6)
+    clear = _fpv(_scene(target), 0)
+    assert clear.visible_px >= 12 and clear.occluded < 0.05 and clear.good
+
+    wall = _box("shelf_0", "shelf", 0.0, 0.0, size=(1.2, 0.1, 2.0))
+    hidden = _fpv(_scene(target, wall), 0)
+    assert hidden.full_px == clear.full_px  # same unoccluded projection...
+    assert hidden.visible_px == 0 and hidden.occluded == pytest.approx(1.0) and not hidden.good  # ...all hidden
+
+
+def test_target_outside_the_top_coverage_is_invisible_from_the_top():
+    inside, outside = _box("a_0", "blue_box", 0.3, 0.3), _box("b_0", "red_box", 1.35, -0.2)
+    scene = _scene(inside, outside)
+    top = top_camera_for(scene, 128)
+    ids = render_ids(scene, top)
+    v_in = view_visibility(scene, top, 0, "top", drone_xy=DRONE[:2], scene_ids=ids)
+    v_out = view_visibility(scene, top, 1, "top", drone_xy=DRONE[:2], scene_ids=ids)
+    assert v_in.good and v_in.in_frame == pytest.approx(1.0)
+    assert v_out.visible_px == 0 and v_out.in_frame == 0.0 and not v_out.good
+
+
+def test_oracle_prefers_a_clear_near_fpv_view_and_falls_back_to_top_when_fpv_is_blocked():
+    target = _box("blue_box_0", "blue_box", 0.0, 0.6)
+    wall = _box("shelf_0", "shelf", 0.0, 0.0, size=(1.2, 0.1, 2.0))
+    top_cam, fpv_cam = top_camera_for(_scene(target), 128), fpv_camera(DRONE, NORTH)
+    (clear,) = oracle_for_targets(_scene(target), top_cam, fpv_cam, DRONE[:2], ["blue_box_0"])
+    (blocked,) = oracle_for_targets(_scene(target, wall), top_cam, fpv_cam, DRONE[:2], ["blue_box_0"])
+    assert clear.view == "fpv"
+    assert blocked.view == "top" and blocked.top.good and not blocked.fpv.good
+    # a choice between candidates (landing site) goes to the top view when it sees the target well
+    assert oracle_view(clear.top, clear.fpv, selection=True)[0] == "top"
+
+
+def test_fpv_beyond_the_planner_range_is_not_good():
+    far = _box("blue_box_0", "blue_box", 0.0, 0.6, size=(0.6, 0.6, 0.6))
+    cam = fpv_camera(DRONE, NORTH)
+    v = view_visibility(_scene(far), cam, 0, "fpv", drone_xy=DRONE[:2], fpv_range_m=1.0)
+    assert v.visible_px >= 12 and v.distance_m == pytest.approx(1.4) and not v.good
+
+
+def test_footprint_distance():
+    box = _box("a", "blue_box", 0.0, 0.0, size=(0.4, 0.2, 0.3))
+    assert footprint_distance(box, (0.0, 0.0)) == 0.0
+    assert footprint_distance(box, (0.5, 0.0)) == pytest.approx(0.3, abs=0.01)
+
+
+# ---- judging --------------------------------------------------------------------------------------------------
+A = _box("fire_extinguisher_0", "fire_extinguisher", 1.0, 0.0)
+B = _box("blue_box_0", "blue_box", -1.0, 0.5)
+PAD = SceneObject(id="landing_site_1", category="landing_site", x=0.6, y=0.4, size=(0.6, 0.6, 0.01), obstacle=False)
+SCENE = _scene(A, B, PAD)
+GOAL_A = np.array([0.45, 0.0])   # a standoff 0.4 m in front of A
+GOAL_B = np.array([-1.0, 0.05])  # a standoff south of B
+
+
+def _track(index: int, target: str, goal: np.ndarray, *, stop_short_m: float = 0.0, start=(0.0, -1.0)) -> LegTrack:
+    start = np.asarray(start, float)
+    end = goal + (start - goal) / np.linalg.norm(start - goal) * stop_short_m
+    s = np.linspace(0, 1, 50)[:, None]
+    return LegTrack(index=index, target=target, view="top", goal_xy=goal, t=np.linspace(0, 5, 50),
+                    xy=start + s * (end - start))
+
+
+def test_all_targets_reached_in_order_succeeds():
+    legs = [_track(0, "fire extinguisher", GOAL_A), _track(1, "blue box", GOAL_B, start=GOAL_A)]
+    v = judge_request(SCENE, ["fire_extinguisher", "blue_box"], legs)
+    assert v.success, v.reasons
+    assert [t.object_id for t in v.targets] == ["fire_extinguisher_0", "blue_box_0"]
+    assert all(t.reached for t in v.targets) and v.order_ok
+
+
+def test_wrong_order_fails():
+    legs = [_track(0, "blue box", GOAL_B), _track(1, "fire extinguisher", GOAL_A, start=GOAL_B)]
+    v = judge_request(SCENE, ["fire_extinguisher", "blue_box"], legs)
+    assert not v.success and not v.order_ok
+    assert all(t.reached for t in v.targets)  # both reached, just in the wrong order
+
+
+def test_leg_that_stops_short_is_not_reached():
+    legs = [_track(0, "fire extinguisher", GOAL_A, stop_short_m=0.4)]
+    v = judge_request(SCENE, ["fire_extinguisher"], legs)
+    assert not v.success and not v.targets[0].reached
+    assert v.targets[0].min_distance_m == pytest.approx(0.4, abs=0.01)
+
+
+def test_leg_to_the_wrong_object_does_not_count():
+    # "reached" its own goal, but the goal stands at the blue box, not the fire extinguisher
+    v = judge_request(SCENE, ["fire_extinguisher"], [_track(0, "fire extinguisher", GOAL_B)])
+    assert not v.success and v.targets[0].leg is None
+
+
+def test_collision_or_failsafe_fails_an_otherwise_good_request():
+    legs = [_track(0, "fire extinguisher", GOAL_A)]
+    assert judge_request(SCENE, ["fire_extinguisher"], legs).success
+    assert not judge_request(SCENE, ["fire_extinguisher"], legs, collided=True).success
+    assert "a failsafe ended a flight" in judge_request(SCENE, ["fire_extinguisher"], legs, failsafe=True).reasons
+
+
+def test_landing_must_end_on_the_expected_pad_on_the_floor():
+    legs = [_track(0, "landing site", np.array([0.6, 0.4]))]
+    on_pad = np.zeros(13); on_pad[:3] = (0.62, 0.41, 0.02); on_pad[6] = 1.0
+    hovering = on_pad.copy(); hovering[2] = 1.0
+    beside = on_pad.copy(); beside[:2] = (-0.6, 0.4)
+    assert judge_request(SCENE, ["landing_site_1"], legs, land=True, final_state=on_pad).success
+    assert not judge_request(SCENE, ["landing_site_1"], legs, land=True, final_state=hovering).success
+    assert not judge_request(SCENE, ["landing_site_1"], legs, land=True, final_state=beside).landed_ok
+
+
+# ---- CLI ------------------------------------------------------------------------------------------------------
+def test_cli_rejects_an_unknown_scenario_file_with_a_message(tmp_path, capsys):
+    import argparse
+
+    from bench.scenarios import add_arguments, run
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args(["--file", "no_such_scenario", "--json", str(tmp_path / "s.json")])
+    assert run(args) == 2
+    assert "no scenario 'no_such_scenario'" in capsys.readouterr().err
+    assert not (tmp_path / "s.json").exists()
