@@ -151,7 +151,7 @@ def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | No
     n_ddpm = len(queries) if ddpm_limit is None else min(ddpm_limit, len(queries))
     for qi, q in enumerate(tqdm(queries, desc=f"bench {kind}", disable=not progress, mininterval=5)):
         if kind == "fpv":  # A* in the world, from the drone to the goal, on the metric grid
-            from planners.fpv import CLEARANCE_SCALE_M, GRID_RES_M, depth_check
+            from planners.fpv import CLEARANCE_SCALE_M, GRID_RES_M, SENSING_MARGIN_M, depth_check
 
             grid = q["grid"]
             s, g = tuple(grid.world_to_cell(q["position"][:2])), tuple(grid.world_to_cell(q["goal_xy"]))
@@ -159,8 +159,8 @@ def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | No
             ref = astar(grid.free, s, g, clearance=grid.clearance_m / GRID_RES_M, clearance_weight=CLEARANCE_WEIGHT,
                         clearance_scale=CLEARANCE_SCALE_M / GRID_RES_M)
             astar_ms.append((time.perf_counter() - t0) * 1e3)
-            kw = dict(seed=seed + qi, candidates=candidates, depth=q["depth"],
-                      check=depth_check(q["depth"], q["camera"], q["position"]))
+            check, prefer = depth_check(q["depth"], q["camera"], q["position"], margin_m=SENSING_MARGIN_M)
+            kw = dict(seed=seed + qi, candidates=candidates, depth=q["depth"], check=check, prefer=prefer)
             ref_len = q["astar_world_m"]
         else:
             s, g = tuple(int(v) for v in np.rint(q["start"])), tuple(int(v) for v in np.rint(q["goal"]))
@@ -273,7 +273,8 @@ def run(args: argparse.Namespace) -> int:
     stem = f"planner_{args.planner}" + ("_movingai" if args.movingai else "")
     out = Path(args.json) if args.json else RESULTS / f"{stem}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
-    failures = [{"id": x["id"], "why": x["sel"]["why"]} for x in r["fast"] if not x["sel"]["ok"]][:50]
+    failures = [{"id": x["id"], "why": x["sel"]["why"], "min_clearance": x["sel"]["clear"],
+                 "raw_ok": x["raw"]["ok"]} for x in r["fast"] if not x["sel"]["ok"]][:50]
     out.write_text(json.dumps({"metrics": metrics, "config": config, "fast_failures": failures}, indent=1,
                               default=str))
     png = out.with_suffix(".png")

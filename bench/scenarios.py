@@ -78,6 +78,7 @@ class RequestVerdict:
     targets: list[TargetVerdict]
     order_ok: bool
     landed_ok: bool | None
+    success_any_order: bool = False  # every check but the order (the scenario's order is the paper agent's)
 
 
 def _matches(obj, target: str) -> bool:
@@ -160,7 +161,8 @@ def judge_request(scene, targets: list[str], legs: list[LegTrack], *, land: bool
     if failsafe:
         reasons.append("a failsafe ended a flight")
     success = not reasons
-    return RequestVerdict(success=success, reasons=reasons, targets=verdicts, order_ok=order_ok, landed_ok=landed_ok)
+    return RequestVerdict(success=success, reasons=reasons, targets=verdicts, order_ok=order_ok, landed_ok=landed_ok,
+                          success_any_order=not [r for r in reasons if not r.startswith("wrong order")])
 
 
 # ---- observers around the stack --------------------------------------------------------------------------------
@@ -217,6 +219,23 @@ class RecordingDrone:
         flight.t = np.array(ts)
         flight.x = np.array(xs).reshape(-1, 13)
         return res
+
+
+def assign_flights(tracks: list[LegTrack], flights: list[Flight]) -> None:
+    """Fill each leg's true track from the flights. Legs fly in order and a stall replan adds a flight to the same
+    leg, so a flight belongs to the leg, at or after the current one, whose goal is nearest the flight's end."""
+    cur = 0
+    per_leg: dict[int, list[Flight]] = {}
+    for f in flights:
+        if tracks and len(f.waypoints):
+            end = f.waypoints[-1, :2]
+            cur = min(range(cur, len(tracks)), key=lambda j: float(np.hypot(*(end - tracks[j].goal_xy))))
+            per_leg.setdefault(cur, []).append(f)
+    for i, tr in enumerate(tracks):
+        fl = [f for f in per_leg.get(i, []) if len(f.x)]
+        if fl:
+            tr.t = np.concatenate([f.t for f in fl])
+            tr.xy = np.concatenate([f.x[:, :2] for f in fl])
 
 
 def start_drone(scene, start, yaw: float, seed: int):
@@ -328,7 +347,8 @@ async def run_trial(scenario, index: int, *, agent_factory, agent_name: str, sha
         runtime.close()
         await asyncio.to_thread(ctx.close)
     success = all(r["success"] for r in requests)
-    return {"trial": index, "seed": trial.seed, "success": success, "requests": requests,
+    return {"trial": index, "seed": trial.seed, "success": success,
+            "success_any_order": all(r["success_any_order"] for r in requests), "requests": requests,
             "wall_s": round(time.perf_counter() - wall0, 2)}
 
 
@@ -339,19 +359,7 @@ def _request_record(scene, req, outcome, flights: list[Flight], oracle, tools_se
     goals = [np.asarray(leg["goal_world"], float)[:2] for leg in plan_legs]
     tracks = [LegTrack(index=int(leg["index"]), target=str(leg["target"]), view=str(leg["view"]), goal_xy=g)
               for leg, g in zip(plan_legs, goals)]
-    # flights -> legs: legs fly in order; a flight belongs to the leg (at or after the current one) nearest its end
-    cur = 0
-    per_leg: dict[int, list[Flight]] = {}
-    for f in flights:
-        if tracks and len(f.waypoints):
-            end = f.waypoints[-1, :2]
-            cur = min(range(cur, len(tracks)), key=lambda j: float(np.hypot(*(end - tracks[j].goal_xy))))
-            per_leg.setdefault(cur, []).append(f)
-    for i, tr in enumerate(tracks):
-        fl = per_leg.get(i, [])
-        if fl:
-            tr.t = np.concatenate([f.t for f in fl])
-            tr.xy = np.concatenate([f.x[:, :2] for f in fl])
+    assign_flights(tracks, flights)
     collided = bool(handle.collided) or any(bool(getattr(f.result, "collided", False)) for f in flights)
     failsafe_flights = sum(getattr(f.result, "status", "") == "failsafe" for f in flights)
     final = handle.true_state()
@@ -359,7 +367,7 @@ def _request_record(scene, req, outcome, flights: list[Flight], oracle, tools_se
                             failsafe=failsafe_flights > 0, final_state=final)
     if outcome.error and verdict.success:
         verdict.reasons.append(f"agent: {outcome.error}")
-        verdict.success = False
+        verdict.success = verdict.success_any_order = False
     if not verdict.success and outcome.error and not any(r.startswith("agent:") for r in verdict.reasons):
         verdict.reasons.append(f"agent: {outcome.error[:200]}")
     # view agreement: the view of the leg that went to the target vs the oracle's choice
@@ -393,6 +401,7 @@ def _request_record(scene, req, outcome, flights: list[Flight], oracle, tools_se
     legs_flown = [leg for leg in result_legs if leg.get("status") != "skipped"]
     return {
         "instruction": req.instruction, "success": verdict.success, "reasons": verdict.reasons,
+        "success_any_order": verdict.success_any_order,
         "agent_success": bool(outcome.success), "reply": outcome.reply[:400],
         "targets": [vars(t) for t in verdict.targets], "order_ok": verdict.order_ok, "landed_ok": verdict.landed_ok,
         "views": views,
@@ -406,6 +415,10 @@ def _request_record(scene, req, outcome, flights: list[Flight], oracle, tools_se
         "collided": collided,
         "failsafe_events": int(failsafe_flights + sum(int(getattr(f.result, "resumes", 0)) for f in flights)),
         "flight_statuses": [getattr(f.result, "status", "?") for f in flights],
+        "plan_legs": [{"target": tr.target, "view": tr.view, "goal_xy": [round(float(v), 3) for v in tr.goal_xy],
+                       "object_at_goal": getattr(object_at_goal(scene, tr.goal_xy), "id", None),
+                       "min_distance_m": round(float(np.hypot(*(tr.xy - tr.goal_xy).T).min()), 3) if len(tr.xy)
+                       else None} for tr in tracks],
         "legs": [{"target": leg["target"], "view": leg["view"], "planner": leg["planner"], "status": leg["status"],
                   "planner_success": bool(leg["planner_success"]), "fallback": leg.get("fallback"),
                   "replans": leg.get("replans", 0), "cause": leg.get("cause")} for leg in result_legs],
@@ -430,6 +443,8 @@ def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
     return {
         "trials": len(trials),
         "success_rate": round(sum(t["success"] for t in trials) / len(trials), 4) if trials else None,
+        "success_rate_any_order": round(sum(t.get("success_any_order", False) for t in trials) / len(trials), 4)
+        if trials else None,
         "request_success_rate": round(sum(r["success"] for r in reqs) / len(reqs), 4) if reqs else None,
         "view_agreement": round(sum(v["agree"] for v in views) / len(views), 4) if views else None,
         "planning_latency_s_median": _median([r["planning_latency_s"] for r in reqs]),
@@ -568,7 +583,7 @@ def _report(scenarios, per: dict[str, list[dict[str, Any]]], wall: float, args) 
     for s in scenarios:
         ts = per[s.name]
         metrics[f"success_rate_{s.name}"] = round(sum(t["success"] for t in ts) / len(ts), 4)
-    metrics.update({k: overall.get(k) for k in ("planning_latency_s_median", "collisions",
+    metrics.update({k: overall.get(k) for k in ("success_rate_any_order", "planning_latency_s_median", "collisions",
                                                  "trajectory_generation_rate", "view_agreement")})
     metrics["wall_s"] = round(wall, 1)
     paper = {s.name: s.paper_success_rate for s in scenarios}
@@ -594,13 +609,14 @@ def _fmt(v: Any, pct: bool = False) -> str:
 
 
 def _table(report: dict[str, Any]) -> str:
-    head = (f"{'scenario':<11}{'ours':>7}{'paper':>7}{'views':>7}{'lat[s]':>8}{'flight[s]':>10}{'path[m]':>9}"
-            f"{'replan':>7}{'coll':>5}{'fsafe':>6}{'diff/legs':>10}{'A*':>4}{'wall/tr':>8}")
+    head = (f"{'scenario':<11}{'ours':>7}{'paper':>7}{'anyord':>7}{'views':>7}{'lat[s]':>8}{'flight[s]':>10}"
+            f"{'path[m]':>9}{'replan':>7}{'coll':>5}{'fsafe':>6}{'diff/legs':>10}{'A*':>4}{'wall/tr':>8}")
     lines = [f"bench scenarios: agent {report['agent']}, {report['trials_per_scenario']} trials per scenario, "
              "simulated clock", head, "-" * len(head)]
     for name, s in report["scenarios"].items():
         m = s["summary"]
         lines.append(f"{name:<11}{_fmt(s['success_rate'], True):>7}{_fmt(s['paper_success_rate'], True):>7}"
+                     f"{_fmt(m.get('success_rate_any_order'), True):>7}"
                      f"{_fmt(m.get('view_agreement'), True):>7}{_fmt(m.get('planning_latency_s_median')):>8}"
                      f"{_fmt(m.get('flight_time_s_mean')):>10}{_fmt(m.get('path_length_m_mean')):>9}"
                      f"{_fmt(m.get('replans')):>7}{_fmt(m.get('collisions')):>5}{_fmt(m.get('failsafe_events')):>6}"
@@ -609,6 +625,7 @@ def _table(report: dict[str, Any]) -> str:
     o, mt = report["overall"], report["metrics"]
     lines.append("-" * len(head))
     lines.append(f"{'overall':<11}{_fmt(mt['success_rate'], True):>7}{_fmt(report['paper']['success_rate'], True):>7}"
+                 f"{_fmt(o.get('success_rate_any_order'), True):>7}"
                  f"{_fmt(o.get('view_agreement'), True):>7}{_fmt(o.get('planning_latency_s_median')):>8}"
                  f"{_fmt(o.get('flight_time_s_mean')):>10}{_fmt(o.get('path_length_m_mean')):>9}"
                  f"{_fmt(o.get('replans')):>7}{_fmt(o.get('collisions')):>5}{_fmt(o.get('failsafe_events')):>6}"
@@ -634,13 +651,15 @@ def _plot(report: dict[str, Any], path: Path) -> None:
     paper = [report["scenarios"][n]["paper_success_rate"] for n in names[:-1]] + [report["paper"]["success_rate"]]
     x = np.arange(len(names))
     fig, ax = plt.subplots(figsize=(7, 3.6), dpi=120)
-    ax.bar(x - 0.2, [100 * (v or 0) for v in ours], 0.4, label=f"ours ({report['agent']} agent)", color="#2b7bba")
-    ax.bar(x + 0.2, [100 * (v or 0) for v in paper], 0.4, label="paper", color="#bbbbbb")
+    for dx, vals, label, color in ((-0.2, ours, f"ours ({report['agent']} agent)", "#2b7bba"),
+                                   (0.2, paper, "paper", "#bbbbbb")):
+        bars = ax.bar(x + dx, [100 * (v or 0) for v in vals], 0.4, label=label, color=color)
+        ax.bar_label(bars, labels=["-" if v is None else f"{100 * v:.0f}" for v in vals], fontsize=8)
     ax.set_xticks(x, names)
     ax.set_ylabel("success rate [%]")
-    ax.set_ylim(0, 105)
+    ax.set_ylim(0, 122)
     ax.set_title(f"Scenarios: {report['trials_per_scenario']} trials each, simulated clock")
-    ax.legend(loc="lower right")
+    ax.legend(loc="upper center", ncol=2, frameon=False)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)

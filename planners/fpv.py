@@ -104,11 +104,26 @@ def densify(xy: np.ndarray, step_m: float = 0.02) -> np.ndarray:
     return np.concatenate(seg) if seg else xy
 
 
-def depth_check(depth: np.ndarray, camera: PinholeCamera, position, *, inflate_m: float = INFLATE_M):
+SENSING_MARGIN_M = 0.05  # depth sees only front faces and pixels are ~0.1 m wide at 3 m: prefer a little more
+
+
+def depth_check(depth: np.ndarray, camera: PinholeCamera, position, *, inflate_m: float = INFLATE_M,
+                margin_m: float | None = None):
     """A candidate test for ``DiffusionPlanner.plan(check=...)``: the world path (drone -> back-projected
-    image path) must keep ``inflate_m`` from every depth-sensed obstacle point."""
+    image path) must keep ``inflate_m`` from every depth-sensed obstacle point. With ``margin_m``, returns the
+    pair (check, prefer) where prefer(path) says the path keeps ``inflate_m + margin_m``."""
     obst = depth_obstacles(depth, camera)
     tree = cKDTree(obst) if len(obst) else None
+
+    def clearance(path_px: np.ndarray) -> float:
+        floor = image_to_floor(camera, path_px)
+        if tree is None or not np.isfinite(floor).all():
+            return float("inf") if tree is None else 0.0
+        dense = densify(np.concatenate([np.asarray(position, float)[None, :2], floor]))
+        return float(tree.query(dense)[0].min())
+
+    def prefer(path_px: np.ndarray) -> bool:
+        return clearance(path_px) >= inflate_m + (margin_m or 0.0)
 
     def check(path_px: np.ndarray) -> str:
         floor = image_to_floor(camera, path_px)
@@ -120,7 +135,7 @@ def depth_check(depth: np.ndarray, camera: PinholeCamera, position, *, inflate_m
         dist, _ = tree.query(dense, distance_upper_bound=inflate_m)
         return "passes within the inflation radius of a sensed obstacle" if np.isfinite(dist).any() else ""
 
-    return check
+    return check if margin_m is None else (check, prefer)
 
 
 # ---- dataset -------------------------------------------------------------------------------------------------
@@ -227,8 +242,8 @@ class FPVPlanner(DiffusionPlanner):
             raise PlannerInputError(f"goal {tuple(goal_xy)} is not in the FPV camera's view; turn towards it or "
                                     "use the top-view planner")
         pos = camera.t_wc if position is None else np.asarray(position, float)
-        check = depth_check(depth, camera, pos) if use_depth_occupancy else None
-        res = self.plan(rgb, self.start_px, gpx[0], depth=depth, check=check, **kw)
+        check, prefer = depth_check(depth, camera, pos, margin_m=SENSING_MARGIN_M) if use_depth_occupancy else (None, None)
+        res = self.plan(rgb, self.start_px, gpx[0], depth=depth, check=check, prefer=prefer, **kw)
         if not res.success:
             return res, np.zeros((0, 3))
         return res, self.to_world(res.path_px, camera, position=pos, z_flight=z_flight)

@@ -116,21 +116,23 @@ class DiffusionPlanner:
         if p.shape != (2,) or not np.all(np.isfinite(p)):
             raise PlannerInputError(f"{name} must be a (row, col) pixel, got {p!r}")
         h, w = self.image_hw
-        if not (0 <= p[0] <= h - 1 and 0 <= p[1] <= w - 1):
+        if not (-0.5 <= p[0] <= h - 0.5 and -0.5 <= p[1] <= w - 0.5):  # anywhere on the image's pixels
             raise PlannerInputError(f"{name} {tuple(p)} lies outside the {h}x{w} image")
         return p
 
     # ---- the plan ---------------------------------------------------------------------------------------
     def plan(self, image, start, goal, *, seed: int = 0, steps: int | None = None, candidates: int | None = None,
              occupancy: np.ndarray | None = None, depth: np.ndarray | None = None,
-             check: Callable[[np.ndarray], str] | None = None) -> PlanResult:
+             check: Callable[[np.ndarray], str] | None = None,
+             prefer: Callable[[np.ndarray], bool] | None = None) -> PlanResult:
         """Plan from ``start`` to ``goal`` (pixels (row, col)) in ``image``.
 
         steps: None -> the fast sampler (``cfg.sampling.fast_steps`` DDIM steps); T (100) -> full DDPM.
         candidates: K (default ``cfg.sampling.candidates``). occupancy: (H, W) bool of inflated obstacles the
         system knows (tracked obstacles / map); candidates crossing it are rejected. check: an extra test,
         path_px -> '' if acceptable else the reason to reject it (the FPV planner checks the floor path against
-        its depth-sensed obstacles).
+        its depth-sensed obstacles). prefer: path_px -> bool; when some valid candidates are preferred (e.g. keep
+        a safety margin), the shortest of those is chosen, else the shortest valid one.
         """
         t_all = time.perf_counter()
         sc = self.cfg.sampling
@@ -164,6 +166,8 @@ class DiffusionPlanner:
                  for i in range(k)]
         t3 = time.perf_counter()
         ok = [c for c in cands if c.ok]
+        if prefer is not None:
+            ok = [c for c in ok if prefer(c.path_px)] or ok
         best = min(ok, key=lambda c: c.length_px) if ok else None
         timing = {"encode_ms": (t1 - t0) * 1e3, "sample_ms": (t2 - t1) * 1e3, "decode_ms": (t3 - t2) * 1e3,
                   "total_ms": (time.perf_counter() - t_all) * 1e3}

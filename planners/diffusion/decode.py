@@ -72,11 +72,11 @@ def decode_mask(prob: np.ndarray, start_rc, goal_rc, *, threshold: float = 0.5, 
     """prob: (H, W) trajectory probability in [0, 1]; start/goal: (row, col) -> ordered path or a failure."""
     prob = np.asarray(prob, float)
     h, w = prob.shape
-    s = (int(round(start_rc[0])), int(round(start_rc[1])))
-    g = (int(round(goal_rc[0])), int(round(goal_rc[1])))
-    for name, p in (("start", s), ("goal", g)):
-        if not (0 <= p[0] < h and 0 <= p[1] < w):
-            return DecodeResult(None, False, 0, f"{name} {p} outside the {h}x{w} mask")
+    for name, p in (("start", start_rc), ("goal", goal_rc)):
+        if not (-0.5 <= p[0] <= h - 0.5 and -0.5 <= p[1] <= w - 0.5):
+            return DecodeResult(None, False, 0, f"{name} {tuple(p)} outside the {h}x{w} mask")
+    s = (min(max(int(round(start_rc[0])), 0), h - 1), min(max(int(round(start_rc[1])), 0), w - 1))
+    g = (min(max(int(round(goal_rc[0])), 0), h - 1), min(max(int(round(goal_rc[1])), 0), w - 1))
     marked = prob > threshold
     allowed = _dilate(marked, corridor_px)
     allowed[s], allowed[g] = True, True

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from bench.oracle import footprint_distance, oracle_for_targets, oracle_view, view_visibility
-from bench.scenarios import LegTrack, judge_request
+from bench.scenarios import Flight, LegTrack, assign_flights, judge_request
 from sim.camera import fpv_camera
 from sim.generators import top_camera_for
 from sim.render import render_ids
@@ -109,14 +109,14 @@ def test_all_targets_reached_in_order_succeeds():
 def test_wrong_order_fails():
     legs = [_track(0, "blue box", GOAL_B), _track(1, "fire extinguisher", GOAL_A, start=GOAL_B)]
     v = judge_request(SCENE, ["fire_extinguisher", "blue_box"], legs)
-    assert not v.success and not v.order_ok
+    assert not v.success and not v.order_ok and v.success_any_order
     assert all(t.reached for t in v.targets)  # both reached, just in the wrong order
 
 
 def test_leg_that_stops_short_is_not_reached():
     legs = [_track(0, "fire extinguisher", GOAL_A, stop_short_m=0.4)]
     v = judge_request(SCENE, ["fire_extinguisher"], legs)
-    assert not v.success and not v.targets[0].reached
+    assert not v.success and not v.targets[0].reached and not v.success_any_order
     assert v.targets[0].min_distance_m == pytest.approx(0.4, abs=0.01)
 
 
@@ -141,6 +141,19 @@ def test_landing_must_end_on_the_expected_pad_on_the_floor():
     assert judge_request(SCENE, ["landing_site_1"], legs, land=True, final_state=on_pad).success
     assert not judge_request(SCENE, ["landing_site_1"], legs, land=True, final_state=hovering).success
     assert not judge_request(SCENE, ["landing_site_1"], legs, land=True, final_state=beside).landed_ok
+
+
+def test_flights_are_assigned_to_legs_in_order_and_replans_stay_with_their_leg():
+    def flight(end, x0):
+        x = np.zeros((3, 13)); x[:, :2] = np.linspace(x0, end, 3)
+        return Flight(wall_start=0.0, waypoints=np.array([[*x0, 1.0], [*end, 1.0]]), t=np.arange(3.0), x=x)
+
+    legs = [LegTrack(0, "fire extinguisher", "top", GOAL_A), LegTrack(1, "blue box", "top", GOAL_B)]
+    mid = (0.2, -0.2)
+    # leg 0 stalls half-way and is replanned from there; the replan ends at the same goal
+    assign_flights(legs, [flight(GOAL_A, (0.0, -1.0)), flight(GOAL_A, mid), flight(GOAL_B, GOAL_A)])
+    assert len(legs[0].xy) == 6 and len(legs[1].xy) == 3
+    assert np.allclose(legs[1].xy[-1], GOAL_B)
 
 
 # ---- CLI ------------------------------------------------------------------------------------------------------

@@ -34,13 +34,13 @@ def test_least_cluttered_landing_site(landing_ctx):
 
 
 def test_nearest_medical_bag_to_person(detector):
-    scene = arena([obj("person", 0.5, -0.3, size=(0.45, 0.45, 1.7)),
-                   obj("medical_bag", 0.0, -0.35, idx=0, size=(0.4, 0.25, 0.25)),
-                   obj("medical_bag", -0.6, 0.5, idx=1, size=(0.4, 0.25, 0.25))])
+    scene = arena([obj("person", 0.45, 0.2, size=(0.45, 0.45, 1.7)),
+                   obj("medical_bag", 0.05, 0.0, idx=0, size=(0.4, 0.25, 0.25)),
+                   obj("medical_bag", -0.6, 0.6, idx=1, size=(0.4, 0.25, 0.25))])
     ctx = context(scene, detector)
     out = rank_candidates(ctx, RankCandidatesInput(target="first aid kit", criterion="nearest_to", reference="human"))
     assert [r.candidate.tracked_object_id for r in out.ranked] == ["medical_bag_0", "medical_bag_1"]
-    assert out.ranked[0].metric == pytest.approx(math.hypot(0.5, 0.05), abs=0.25)
+    assert out.ranked[0].metric == pytest.approx(math.hypot(0.4, 0.2), abs=0.25)
 
 
 def test_nearest_to_needs_a_reference(landing_ctx):

@@ -40,7 +40,6 @@ class OfflineDetector:
         self.std = torch.as_tensor(np.asarray(std, np.float32)).view(1, 3, 1, 1)
         self.info = info or {}
         self.tta = tta  # average with the horizontally flipped image (2 forwards)
-        self.calibration: dict[str, float] = {}  # category -> gamma: score = peak ** gamma (tools.detection.calibrate)
         self._lock = threading.Lock()
         self._last: tuple | None = None  # (key, peaks, ltrb): one forward per image even for many phrases
 
@@ -58,10 +57,8 @@ class OfflineDetector:
         emb = ckpt.get("name_embeddings")
         matcher = PhraseMatcher(ckpt["vocabulary"], name_embeddings=None if emb is None else np.asarray(emb),
                                 **ckpt.get("matcher", {}))
-        det = cls(model, ckpt["categories"], matcher, ckpt["mean"], ckpt["std"], ckpt.get("info"),
-                  tta=bool(ckpt.get("tta", False)))
-        det.calibration = dict(ckpt.get("calibration", {}))
-        return det
+        return cls(model, ckpt["categories"], matcher, ckpt["mean"], ckpt["std"], ckpt.get("info"),
+                   tta=bool(ckpt.get("tta", False)))
 
     # ---- text side ----------------------------------------------------------------------------------------
     def understand(self, phrase: str) -> PhraseInfo:
@@ -111,8 +108,7 @@ class OfflineDetector:
         out: dict[str, list] = {}
         for cat in dict.fromkeys(categories):
             k = self.categories.index(cat)
-            g = self.calibration.get(cat, 1.0)
-            score_map = peaks[k] if g == 1.0 else peaks[k] ** g
+            score_map = peaks[k]
             rr, cc = np.nonzero(score_map >= threshold)
             order = np.argsort(-score_map[rr, cc])
             kept: list[tuple[tuple[float, float, float, float], float]] = []
