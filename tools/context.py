@@ -158,7 +158,8 @@ class ToolContext:
     @classmethod
     def simulated(cls, scene: Any, *, seed: int = 0, drone_start: tuple[float, float, float] = (0.0, 0.0, 0.0),
                   drone_yaw: float = 0.0, config: ToolConfig | None = None, detector: Any = None, fly: bool = True,
-                  planner_loader: Callable[[str], Any] | None = None) -> "ToolContext":
+                  planner_loader: Callable[[str], Any] | None = None,
+                  world_kwargs: dict | None = None, drone_kwargs: dict | None = None) -> "ToolContext":
         """The embedded default: ``sim.world.SimWorld`` for cameras + motion capture and a simulated drone
         behind the real ground link (``drone_link.ground.start_sim_drone``). ``fly=False`` (or a missing
         drone_link) gives a drone that stands still at ``drone_start`` and refuses to fly — enough for the
@@ -167,7 +168,7 @@ class ToolContext:
             from sim.world import SimWorld
         except ImportError as exc:  # pragma: no cover - depends on the [world] package landing
             raise DependencyUnavailable(f"sim.world is not available ({exc})", "install/finish the sim package") from exc
-        world = SimWorld(scene, seed=seed)
+        world = SimWorld(scene, seed=seed, **(world_kwargs or {}))
         handle = None
         drone: Any
         if fly:
@@ -177,7 +178,8 @@ class ToolContext:
                 from drone_link.ground import start_sim_drone
                 params = inspect.signature(start_sim_drone).parameters
                 extra = {k: float(drone_yaw) for k in ("start_yaw", "yaw") if k in params}
-                handle = start_sim_drone(scene, tuple(drone_start), clock="sim", seed=seed, **extra)
+                handle = start_sim_drone(scene, tuple(drone_start), clock="sim", seed=seed, **extra,
+                                         **(drone_kwargs or {}))
                 drone = handle.client
             except ImportError:
                 drone = StandingDrone(drone_start, yaw=drone_yaw)

@@ -15,8 +15,8 @@ import time
 
 import numpy as np
 
-from tools.context import ProgressFn, ToolContext, to_drone_state
-from tools.errors import Busy, DependencyUnavailable, InvalidRequest
+from tools.context import ProgressFn, ToolContext
+from tools.errors import Busy
 from tools.monitor import LegMonitor
 from tools.schemas import (AbortMissionInput, AbortMissionOutput, ExecuteMissionInput, FlownSummary, LegResult,
                            MissionResult)
@@ -95,11 +95,8 @@ def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: Progre
                         report(0.5, f"leg {_leg.index + 1}/{n} '{_leg.target}': {d:.2f} m to go")
                 report(0.1, f"leg {leg.index + 1}/{n}: flying {traj.length_m:.2f} m"
                             + (" (A* fallback)" if traj.fallback else ""))
-                try:
-                    res = ctx.drone.fly_path(np.asarray(traj.path_world, float), timeout_s=inp.leg_timeout_s,
-                                             monitor=monitor, on_state=on_state)
-                except DependencyUnavailable:
-                    raise
+                res = ctx.drone.fly_path(np.asarray(traj.path_world, float), timeout_s=inp.leg_timeout_s,
+                                         monitor=monitor, on_state=on_state)
                 collided |= bool(res.collided)
                 if len(res.t):
                     all_states.append(res.states); all_t.append(res.t)

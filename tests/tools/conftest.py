@@ -24,6 +24,6 @@ def views_scene():
     extinguisher behind it."""
     return arena([obj("blue_box", -0.2, 0.1, size=(0.4, 0.4, 0.4)),
                   obj("plant", 0.22, -0.09, size=(0.3, 0.3, 1.2)),
-                  obj("yellow_box", 0.6, 0.5, size=(0.4, 0.4, 0.4)),
-                  obj("drawer", -0.85, 0.6, yaw=0.0, size=(0.8, 0.45, 0.9)),
-                  obj("fire_extinguisher", -0.45, 0.85, size=(0.18, 0.18, 0.6))])
+                  obj("yellow_box", 0.6, 0.5, size=(0.4, 0.4, 0.4), tracked=True),
+                  obj("drawer", -0.6, 0.6, yaw=0.0, size=(0.8, 0.45, 0.9)),
+                  obj("fire_extinguisher", -0.05, 0.8, size=(0.18, 0.18, 0.6))])

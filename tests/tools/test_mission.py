@@ -66,7 +66,7 @@ def test_refusals(ctx):
     assert not out.accepted and out.plan_id is None and "rephrase" in out.refusal
     out = plan_mission(ctx, PlanMissionInput(targets=[LegRequest(target="blue box", grounding_id="g999999")]))
     assert not out.accepted and "ground" in out.refusal
-    out = plan_mission(ctx, PlanMissionInput(targets=legs("vacuum cleaner")))  # not in the scene
+    out = plan_mission(ctx, PlanMissionInput(targets=legs("heater")))  # not in the scene
     assert not out.accepted and "threshold" in out.refusal
     with pytest.raises(UnknownId):
         execute_mission(ctx, ExecuteMissionInput(plan_id="plan-forged"))
