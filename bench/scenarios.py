@@ -41,7 +41,10 @@ import numpy as np
 
 RESULTS_DIR = Path(__file__).with_name("results")
 DEFAULT_FILES = ["scenario1", "scenario2", "scenario3", "scenario4"]
-DEFAULT_TRIALS = 10
+# 4 x 10 trials measured 394 s and 653 s of wall time on this 2-core machine under the team's load (9.8-16.3 s a
+# trial, most trials of scenarios 1 and 3 still stopping at detection); 8 keeps the default run under 10 minutes at
+# the slower rate. ``--trials 10`` is the paper's count.
+DEFAULT_TRIALS = 8
 REACH_M = 0.25          # the leg monitor's horizontal tolerance (ToolConfig.reach_tolerance_m)
 MATCH_RADIUS_M = 0.6    # a leg goal "at" an object: inflation 0.25 + standoff 0.15 + slack
 MATCH_SLACK_M = 0.15    # ...and no other object clearly nearer
@@ -306,13 +309,17 @@ async def run_trial(scenario, index: int, *, agent_factory, agent_name: str, sha
     scene = trial.scene
     start = np.asarray(trial.drone_start, float)
     handle = start_drone(scene, start, trial.drone_yaw, trial.seed)
-    drone = RecordingDrone(handle.client, handle.true_state)
-    world = SimWorld(scene, seed=trial.seed)
-    ctx = ToolContext(source=world, drone=drone, arena=scene.arena, obstacle_map=ObstacleMap.from_scene(scene),
-                      config=shared.config, detector=shared.detector(), planner_loader=shared.planner,
-                      on_close=handle.stop, scene=scene)
-    runtime = ToolRuntime(TOOLS, ctx, workers=settings.workers, drone_id=settings.drone_id,
-                          allow_real_vehicle=False)
+    try:
+        drone = RecordingDrone(handle.client, handle.true_state)
+        world = SimWorld(scene, seed=trial.seed)
+        ctx = ToolContext(source=world, drone=drone, arena=scene.arena, obstacle_map=ObstacleMap.from_scene(scene),
+                          config=shared.config, detector=shared.detector(), planner_loader=shared.planner,
+                          on_close=handle.stop, scene=scene)
+        runtime = ToolRuntime(TOOLS, ctx, workers=settings.workers, drone_id=settings.drone_id,
+                              allow_real_vehicle=False)
+    except BaseException:
+        handle.stop()
+        raise
     server = build_mcp_server(runtime, max_image_bytes=settings.max_image_bytes)
     agent = agent_factory(agent_name)
     requests: list[dict[str, Any]] = []
@@ -328,6 +335,7 @@ async def run_trial(scenario, index: int, *, agent_factory, agent_name: str, sha
                                             fpv_range_m=shared.config.fpv_range_m, selection=req.land,
                                             top_extra=(drone_marker(p, yaw_of(q)),))
                 n_flights = len(drone.flights)
+                collided_before = bool(handle.collided)  # the plant's contact flag may latch for the trial
                 drone.reset_marks()
                 tools_seen: list[dict[str, Any]] = []
 
@@ -342,7 +350,7 @@ async def run_trial(scenario, index: int, *, agent_factory, agent_name: str, sha
                 history = outcome.history
                 flights = drone.flights[n_flights:]
                 requests.append(_request_record(scene, req, outcome, flights, oracle, tools_seen, t0, wall_req,
-                                                drone.first_send, handle))
+                                                drone.first_send, handle, collided_before))
     finally:
         runtime.close()
         await asyncio.to_thread(ctx.close)
@@ -353,14 +361,14 @@ async def run_trial(scenario, index: int, *, agent_factory, agent_name: str, sha
 
 
 def _request_record(scene, req, outcome, flights: list[Flight], oracle, tools_seen, t0: float, wall_req: float,
-                    first_send: float | None, handle) -> dict[str, Any]:
+                    first_send: float | None, handle, collided_before: bool = False) -> dict[str, Any]:
     plan_legs = (outcome.plan or {}).get("legs", []) if outcome.plan else []
     result_legs = (outcome.result or {}).get("legs", []) if outcome.result else []
     goals = [np.asarray(leg["goal_world"], float)[:2] for leg in plan_legs]
     tracks = [LegTrack(index=int(leg["index"]), target=str(leg["target"]), view=str(leg["view"]), goal_xy=g)
               for leg, g in zip(plan_legs, goals)]
     assign_flights(tracks, flights)
-    collided = bool(handle.collided) or any(bool(getattr(f.result, "collided", False)) for f in flights)
+    collided = (bool(handle.collided) and not collided_before) or any(bool(getattr(f.result, "collided", False)) for f in flights)
     failsafe_flights = sum(getattr(f.result, "status", "") == "failsafe" for f in flights)
     final = handle.true_state()
     verdict = judge_request(scene, list(req.targets), tracks, land=req.land, collided=collided,

@@ -168,3 +168,24 @@ def test_cli_rejects_an_unknown_scenario_file_with_a_message(tmp_path, capsys):
     assert run(args) == 2
     assert "no scenario 'no_such_scenario'" in capsys.readouterr().err
     assert not (tmp_path / "s.json").exists()
+
+
+def test_resume_reuses_checkpointed_trials_and_reports_a_crashed_trial(tmp_path):
+    import argparse
+    import json
+
+    from bench.scenarios import add_arguments, run
+
+    out = tmp_path / "s.json"
+    crashed = {"trial": 0, "seed": 1, "success": False, "requests": [], "wall_s": None, "error": "LinkError: boom"}
+    out.with_suffix(".partial.jsonl").write_text(
+        json.dumps({"scenario": "scenario2", "agent": "offline", "record": crashed}) + "\n{cut off", encoding="utf-8")
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert run(parser.parse_args(["--file", "scenario2", "--trials", "1", "--json", str(out), "--resume"])) == 0
+    report = json.loads(out.read_text())
+    s2 = report["scenarios"]["scenario2"]
+    assert s2["trials"][0]["error"] == "LinkError: boom" and s2["trials_crashed"] == 1
+    assert report["metrics"]["success_rate_scenario2"] == 0.0 and report["paper"]["success_rate_scenario2"] == 0.7
+    assert out.with_suffix(".png").stat().st_size > 0
+    assert not out.with_suffix(".partial.jsonl").exists()  # a finished run removes its checkpoint
