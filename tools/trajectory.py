@@ -26,6 +26,7 @@ from tools.errors import InvalidRequest, ToolError
 from tools.schemas import PLANNER_OF_VIEW, PlanTrajectoryInput, TrajectoryOutput
 
 CLAMP_MAX_M = 0.6          # start this far outside the top view can still be clamped into it
+TOP_ENTRY_MARGIN_PX = 4.0  # the clamped start lies this far inside the top image (in 64-px units)
 GOAL_TOLERANCE_M = 0.3     # the planned path must end this close to the goal
 CLEARANCE_SLACK_M = 0.10   # a path may cut the inflated margin by this much (the NMPC keeps its own margin)
 
@@ -107,7 +108,8 @@ def _plan_top(ctx: ToolContext, obs, start_xy, goal_xy, altitude, seed):
     if not cam.in_image(px[1:], depth[1:]).all():
         return None, "goal is outside the top camera's view", None
     if not cam.in_image(px[:1], depth[:1]).all():
-        clamped = np.clip(px[0], 0.0, size - 1.0)
+        m = TOP_ENTRY_MARGIN_PX * size / 64.0  # enter a little inside: the planner is poor at the very border
+        clamped = np.clip(px[0], m, size - 1.0 - m)
         cxy = cam.pixel_to_plane(clamped[None], 0.0)[0, :2]
         if np.hypot(*(cxy - np.asarray(start_xy))) > CLAMP_MAX_M:
             return None, "start is outside the top camera's view", None
