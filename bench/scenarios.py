@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import inspect
 import json
 import statistics
 import sys
@@ -242,28 +241,10 @@ def assign_flights(tracks: list[LegTrack], flights: list[Flight]) -> None:
 
 
 def start_drone(scene, start, yaw: float, seed: int):
-    """``start_sim_drone`` heading ``yaw``. Until ``start_sim_drone`` takes a start yaw (proposed), the same
-    in-process construction with the plant reset to the heading before the node starts."""
+    """The trial's simulated drone (sim clock), at its start heading."""
     from drone_link import ground
 
-    params = inspect.signature(ground.start_sim_drone).parameters
-    if "start_yaw" in params:
-        return ground.start_sim_drone(scene, tuple(start), clock="sim", seed=seed, start_yaw=float(yaw))
-    from control.quadrotor import hover_state
-    from drone_link.onboard import build_sim_node
-    from drone_link.session import loopback_endpoint, open_session
-
-    endpoint = loopback_endpoint()
-    session = open_session(listen=[endpoint])
-    node = build_sim_node(scene, tuple(start), drone_id="sim0", clock="sim", seed=seed, session=session)
-    node.vehicle.plant.reset(hover_state(tuple(np.asarray(start, float)), yaw=float(yaw)))
-    node.start()
-    client = ground.DroneClient("sim0", session=session)
-    handle = ground.SimDroneHandle(client, node=node, endpoint=endpoint, session=session)
-    if not client.wait_connected(60.0):
-        handle.stop()
-        raise ground.LinkError("simulated drone did not come up")
-    return handle
+    return ground.start_sim_drone(scene, tuple(start), clock="sim", seed=seed, start_yaw=float(yaw))
 
 
 class SharedParts:

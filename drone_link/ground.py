@@ -735,10 +735,11 @@ class SimDroneHandle:
 
 def start_sim_drone(scene, start_xyz, *, drone_id: str = "sim0", clock: str = "sim", seed: int = 0,
                     plant_config=None, mocap=None, in_process: bool = True, connect_timeout_s: float = 60.0,
-                    mocap_dropouts: list[tuple[float, float]] | None = None, faults: LinkFaults | None = None
-                    ) -> SimDroneHandle:
+                    mocap_dropouts: list[tuple[float, float]] | None = None, faults: LinkFaults | None = None,
+                    start_yaw: float = 0.0) -> SimDroneHandle:
     """An onboard node flying the simulated vehicle in ``scene`` from ``start_xyz`` [m] (z < 0.1: on the floor),
-    linked over zenoh on a free loopback port, and a connected client (``handle.client``).
+    heading ``start_yaw`` [rad], linked over zenoh on a free loopback port, and a connected client
+    (``handle.client``).
 
     ``in_process=True`` runs the node in a thread of this process; ``False`` starts the
     ``agentic-diffusion onboard --sim`` subprocess (then ``plant_config``/``mocap`` objects cannot be passed:
@@ -756,12 +757,13 @@ def start_sim_drone(scene, start_xyz, *, drone_id: str = "sim0", clock: str = "s
         # listens on loopback, so other processes (dashboard, observers) can join the link.
         session = open_session(listen=[endpoint])
         node = build_sim_node(scene, start_xyz, drone_id=drone_id, clock=clock, seed=seed, plant_config=plant_config,
-                              mocap=mocap, session=session, mocap_dropouts=mocap_dropouts).start()
+                              mocap=mocap, session=session, mocap_dropouts=mocap_dropouts,
+                              start_yaw=start_yaw).start()
         client = DroneClient(drone_id, session=session, faults=faults)
         handle = SimDroneHandle(client, node=node, endpoint=endpoint, session=session)
     else:
         proc = spawn_onboard(scene, start_xyz, drone_id=drone_id, clock=clock, seed=seed, listen=endpoint,
-                             mocap_dropouts=mocap_dropouts)
+                             mocap_dropouts=mocap_dropouts, extra=[f"--start-yaw={float(start_yaw):.6f}"])
         client = DroneClient(drone_id, connect=[endpoint], faults=faults)
         handle = SimDroneHandle(client, process=proc, endpoint=endpoint)
     if not client.wait_connected(connect_timeout_s):

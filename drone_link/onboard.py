@@ -543,8 +543,9 @@ class OnboardNode:
 def build_sim_node(scene, start_xyz, *, drone_id: str = "sim0", clock: str = "sim", seed: int = 0,
                    plant_config=None, mocap=None, listen=None, connect=None, session=None,
                    mocap_dropouts: list[tuple[float, float]] | None = None,
-                   lockstep_timeout: float = 0.05, nmpc=None) -> OnboardNode:
-    """An onboard node flying the simulated plant in ``scene`` from ``start_xyz`` (z < 0.1: on the floor)."""
+                   lockstep_timeout: float = 0.05, nmpc=None, start_yaw: float = 0.0) -> OnboardNode:
+    """An onboard node flying the simulated plant in ``scene`` from ``start_xyz`` (z < 0.1: on the floor), heading
+    ``start_yaw`` [rad]."""
     from control.quadrotor import QuadrotorParams, hover_state
     from sim.vehicle import PlantConfig, SimulatedQuadrotor
 
@@ -556,7 +557,7 @@ def build_sim_node(scene, start_xyz, *, drone_id: str = "sim0", clock: str = "si
     plant = SimulatedQuadrotor(params, plant_config or PlantConfig(rate_hz=500.0), seed, cylinders=cyl,
                                boxes=boxes)
     start = np.asarray(start_xyz, float).reshape(3)
-    plant.reset(hover_state(tuple(start)))
+    plant.reset(hover_state(tuple(start), yaw=float(start_yaw)))
     if mocap is None:
         mocap = default_mocap(seed, mocap_dropouts)
     vehicle = SimVehicleAdapter(plant, mocap, seed=seed)
@@ -595,6 +596,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="sim: simulated clock, lock-step with the references; wall: real time (default)")
     parser.add_argument("--scene", type=Path, help="scene JSON (sim.scene.Scene); default: the empty arena")
     parser.add_argument("--start", default="0,0,0", help="start position x,y,z [m] (z < 0.1: on the floor)")
+    parser.add_argument("--start-yaw", type=float, default=0.0, help="start heading [rad] (0 = facing +x)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--mocap-dropout", action="append", default=[], metavar="T0:T1",
                         help="simulated motion-capture outage from T0 to T1 [s of node time] (repeatable)")
@@ -644,7 +646,7 @@ def run(args: argparse.Namespace) -> int:
                           plant_config=PlantConfig.ideal().model_copy(update={"rate_hz": 500.0})
                           if args.ideal_plant else None,
                           listen=listen, connect=args.connect, mocap_dropouts=dropouts,
-                          lockstep_timeout=args.lockstep_timeout)
+                          lockstep_timeout=args.lockstep_timeout, start_yaw=args.start_yaw)
     stop = threading.Event()
 
     def _term(signum, frame):  # clean exit: the session closes, the ground sees the token go at once

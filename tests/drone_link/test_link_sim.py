@@ -80,10 +80,26 @@ def test_abort_mid_leg_lands(drone):
     assert c.wait_for(lambda s: s.mode == "landed", 20, sim_timeout_s=10) is not None
 
 
+def _yaw(x):
+    w, _, _, z = x[6:10]
+    return float(np.arctan2(2 * w * z, 1 - 2 * z * z))  # level attitude: yaw from (w, z)
+
+
+def test_sim_drone_starts_at_the_given_heading():
+    h = start_sim_drone(Scene(), (0.3, -0.2, 0.0), drone_id="simyaw", clock="sim", start_yaw=1.2)
+    try:
+        st = h.client.state()
+        assert st.mode == "landed" and _yaw(st.x) == pytest.approx(1.2, abs=0.02)
+    finally:
+        h.stop()
+
+
 def test_sim_drone_as_a_subprocess():
-    h = start_sim_drone(Scene(), (0.0, 0.0, 0.0), drone_id="simproc", clock="sim", in_process=False)
+    h = start_sim_drone(Scene(), (0.0, 0.0, 0.0), drone_id="simproc", clock="sim", in_process=False,
+                        start_yaw=-0.7)
     try:
         assert h.client.state().mode == "landed"
+        assert _yaw(h.client.state().x) == pytest.approx(-0.7, abs=0.02)
         res = h.client.fly_path(np.array([[0.0, 0.0, 1.0], [0.5, 0.0, 1.0]]), timeout_s=20)
         assert res.status == "reached", res.reason
         assert [e.to_mode for e in res.events if e.kind == "transition"][:3] == ["takeoff", "hover", "track"]
