@@ -118,9 +118,11 @@ def _serves(scene, goal_xy, target: str) -> bool:
 
 
 def judge_request(scene, targets: list[str], legs: list[LegTrack], *, land: bool = False, collided: bool = False,
-                  failsafe: bool = False, final_state: np.ndarray | None = None) -> RequestVerdict:
-    """Did the request do what the scenario expects? ``targets``: expected object ids or categories in order;
-    ``final_state``: the plant's true (13,) state after the request (for ``land``)."""
+                  failsafe: bool = False, final_state: np.ndarray | None = None,
+                  ordered: bool = True) -> RequestVerdict:
+    """Did the request do what the scenario expects? ``targets``: expected object ids or categories, in the
+    paper's order; ``ordered``: the instruction states that order, so a different one fails (otherwise the
+    order is only reported in ``order_ok``); ``final_state``: the plant's true (13,) state (for ``land``)."""
     reasons: list[str] = []
     verdicts: list[TargetVerdict] = []
     used: set[int] = set()
@@ -144,7 +146,7 @@ def judge_request(scene, targets: list[str], legs: list[LegTrack], *, land: bool
         verdicts.append(v)
     order = [v.leg for v in verdicts if v.leg is not None]
     order_ok = order == sorted(order)
-    if not order_ok:
+    if ordered and not order_ok:
         reasons.append(f"wrong order: legs {order} for {targets}")
     landed_ok = None
     if land:
@@ -352,7 +354,7 @@ def _request_record(scene, req, outcome, flights: list[Flight], oracle, tools_se
     collided = (bool(handle.collided) and not collided_before) or any(bool(getattr(f.result, "collided", False)) for f in flights)
     failsafe_flights = sum(getattr(f.result, "status", "") == "failsafe" for f in flights)
     final = handle.true_state()
-    verdict = judge_request(scene, list(req.targets), tracks, land=req.land, collided=collided,
+    verdict = judge_request(scene, list(req.targets), tracks, land=req.land, ordered=req.ordered, collided=collided,
                             failsafe=failsafe_flights > 0, final_state=final)
     if outcome.error and verdict.success:
         verdict.reasons.append(f"agent: {outcome.error}")

@@ -53,7 +53,9 @@ class ScenarioRequest(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     instruction: str
-    targets: list[str] = Field(description="object ids or categories that must be reached, in the expected order")
+    targets: list[str] = Field(description="object ids or categories that must be reached (the paper's order)")
+    ordered: bool = Field(default=False, description="the instruction states an order ('first', 'then'): "
+                                                     "reaching the targets in another order is a failure")
     land: bool = Field(default=False, description="the mission ends by landing on the last target")
 
 

@@ -111,6 +111,9 @@ def test_wrong_order_fails():
     v = judge_request(SCENE, ["fire_extinguisher", "blue_box"], legs)
     assert not v.success and not v.order_ok and v.success_any_order
     assert all(t.reached for t in v.targets)  # both reached, just in the wrong order
+    # an instruction that states no order accepts any order, and still reports the paper's
+    v = judge_request(SCENE, ["fire_extinguisher", "blue_box"], legs, ordered=False)
+    assert v.success and not v.order_ok
 
 
 def test_leg_that_stops_short_is_not_reached():
