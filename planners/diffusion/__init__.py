@@ -1,0 +1,1 @@
+"""Diffusion parts shared by both planners: network, schedule, samplers, decoder, training loop."""
