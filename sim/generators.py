@@ -76,6 +76,8 @@ def generate_house(seed: int, *, n_rooms: int | None = None, size_m: float | tup
     if min(W, D) < MIN_ROOM_SIDE:
         raise ValueError(f"size_m {W}x{D} is too small; each side must be >= {MIN_ROOM_SIDE} m")
     max_rooms = int((W // MIN_ROOM_SIDE) * (D // MIN_ROOM_SIDE))
+    if not strict:  # a drawn room count adapts to the drawn size; an explicit one is the caller's to fix
+        n_rooms = min(n_rooms, max_rooms)
     if n_rooms > max_rooms:
         raise ValueError(f"{n_rooms} rooms do not fit in {W}x{D} m (at most {max_rooms}); enlarge size_m")
 
@@ -222,7 +224,7 @@ def _choose_doors(rng, rooms, axis, coord):
     for k in order[: 1 + int(len(spans) > 1 and rng.random() < 0.3)]:
         lo, hi = spans[k]
         width = min(rng.uniform(*DOOR_WIDTH), hi - lo)
-        start = rng.uniform(lo, hi - width)
+        start = lo + rng.random() * max(0.0, hi - lo - width)  # == uniform(lo, hi - width), safe at width == hi - lo
         gaps.append((start, start + width))
     return sorted(gaps)
 

@@ -79,7 +79,8 @@ def _flood_reaches_every_room(scene):
     return True
 
 
-@pytest.mark.parametrize("seed", range(12))
+# 402, 463: a door as wide as its wall span; 406, 448: more rooms drawn than the drawn size holds
+@pytest.mark.parametrize("seed", [*range(12), 402, 406, 448, 463])
 def test_houses_have_all_rooms_connected(seed):
     scene = generate_house(seed)
     rooms = house_rooms(scene)
