@@ -213,3 +213,17 @@ def test_fpv_follows_the_full_attitude():
     ax_l, ax_t = level.R_wc @ [0, 0, 1], tilted.R_wc @ [0, 0, 1]
     assert math.isclose(math.degrees(math.asin(-ax_t[2])) - math.degrees(math.asin(-ax_l[2])), 10.0, abs_tol=1e-6)
     assert np.allclose(quat_to_R(q) @ quat_to_R(q).T, np.eye(3))
+
+
+def test_drawn_parts_stay_inside_the_bounding_box_occupancy_uses():
+    """Furniture drawn from several boxes never pokes out of the box that occupancy and the NMPC see."""
+    from sim.catalogue import make_object
+    from sim.raycast import render_parts
+
+    rng = np.random.default_rng(0)
+    for category in ("table", "chair", "sofa", "bed"):
+        for _ in range(5):
+            obj = make_object(category, "o", 0.3, -0.2, float(rng.uniform(-3, 3)), rng)
+            for part in render_parts(obj):
+                assert part.z0 >= obj.z0 - 1e-9 and part.top <= obj.top + 1e-9, (category, part.size)
+                assert obj.contains_xy(part.footprint_polygon(), margin=1e-6).all(), category
