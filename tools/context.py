@@ -173,13 +173,9 @@ class ToolContext:
         drone: Any
         if fly:
             try:
-                import inspect
-
                 from drone_link.ground import start_sim_drone
-                params = inspect.signature(start_sim_drone).parameters
-                extra = {k: float(drone_yaw) for k in ("start_yaw", "yaw") if k in params}
-                handle = start_sim_drone(scene, tuple(drone_start), clock="sim", seed=seed, **extra,
-                                         **(drone_kwargs or {}))
+                handle = start_sim_drone(scene, tuple(drone_start), clock="sim", seed=seed,
+                                         start_yaw=float(drone_yaw), **(drone_kwargs or {}))
                 drone = handle.client
             except ImportError:
                 drone = StandingDrone(drone_start, yaw=drone_yaw)
@@ -371,6 +367,10 @@ class ObstacleMap:
     @property
     def arena(self):
         return self._scene.arena
+
+    def cylinders(self) -> list[tuple[float, float, float, float]]:
+        """Obstacles as the onboard NMPC models them: bounding vertical cylinders (cx, cy, r, h) [m]."""
+        return list(self._scene.obstacle_cylinders())
 
     def grid(self, z_flight: float, inflate_m: float, resolution_m: float = 0.05):
         """``sim.occupancy.OccupancyGrid`` at ``z_flight`` (cached)."""

@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from tools.context import ProgressFn, ToolContext
+from tools.context import ProgressFn, StandingDrone, ToolContext
 from tools.errors import Busy
 from tools.monitor import LegMonitor
 from tools.schemas import (AbortMissionInput, AbortMissionOutput, ExecuteMissionInput, FlownSummary, LegResult,
@@ -44,6 +44,52 @@ def _target_fn(ctx: ToolContext, leg):
                 return o.position[:2]
         return None
     return fn
+
+
+LAND_TIMEOUT_S = 20.0     # sim seconds a commanded landing may take (1 m at the node's 0.4 m/s, plus margin)
+TAKEOFF_TIMEOUT_S = 15.0  # sim seconds a take-off may take
+AIRBORNE_Z_M = 0.5        # below this the drone is on (or near) the floor: the FPV camera sees no flight scene
+
+
+def _wait_mode(ctx: ToolContext, modes: tuple[str, ...], sim_timeout_s: float) -> bool:
+    """Block until the drone reports one of ``modes`` (stepping a sim-clock node), False on timeout."""
+    wait_for = getattr(ctx.drone, "wait_for", None)
+    if wait_for is None:  # a drone without the link's wait: poll its state
+        deadline = time.monotonic() + sim_timeout_s
+        while time.monotonic() < deadline:
+            if ctx.drone_state().mode in modes:
+                return True
+            time.sleep(0.05)
+        return False
+    return wait_for(lambda st: str(getattr(st, "mode", "")) in modes, sim_timeout_s + 30.0,
+                    sim_timeout_s=sim_timeout_s) is not None
+
+
+def land(ctx: ToolContext) -> tuple[bool, str]:
+    """Command a landing in place through the drone link and wait for mode 'landed'; (landed, why not)."""
+    reply = ctx.drone.command("land")
+    if reply is not None and not getattr(reply, "accepted", True):
+        return False, f"land command refused: {getattr(reply, 'reason', '')}"
+    if not _wait_mode(ctx, ("landed",), LAND_TIMEOUT_S):
+        return False, f"the drone did not report 'landed' within {LAND_TIMEOUT_S:.0f} s"
+    return True, ""
+
+
+def take_off_if_landed(ctx: ToolContext) -> str | None:
+    """Take off (to the node's take-off altitude, the flight altitude) when the drone stands on the floor, before
+    an observation: the FPV planner and the detector work on images from flight altitude (a camera on the floor
+    sees no flight band). None when airborne (or a drone that cannot fly), else why the take-off failed."""
+    if isinstance(ctx.drone, StandingDrone):
+        return None
+    st = ctx.drone_state()
+    if st.position[2] >= AIRBORNE_Z_M and st.mode != "landed":
+        return None
+    reply = ctx.drone.command("takeoff")
+    if reply is not None and not getattr(reply, "accepted", True):
+        return f"take-off refused: {getattr(reply, 'reason', '')}"
+    if not _wait_mode(ctx, ("hover", "track", "hold"), TAKEOFF_TIMEOUT_S):
+        return f"take-off did not finish within {TAKEOFF_TIMEOUT_S:.0f} s"
+    return None
 
 
 def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: ProgressFn | None = None) -> MissionResult:
@@ -77,6 +123,11 @@ def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: Progre
             first_plan = None
             all_states, all_t = [], []
             while True:
+                if leg.view == "fpv":
+                    why = take_off_if_landed(ctx)
+                    if why:
+                        status, cause = "failed", why
+                        break
                 ctx.observe(refresh=True)
                 traj = plan_leg(ctx, leg.view, leg.goal_world, seed=inp.seed + replans,
                                 allow_fallback=inp.allow_astar_fallback)
@@ -117,18 +168,26 @@ def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: Progre
                 else:
                     status, cause = "failed", f"{res.status}: {res.reason}"
                 break
+            landed = None
+            if leg.action == "land" and status == "reached" and not ctx.abort_event.is_set():
+                report(0.9, f"leg {leg.index + 1}/{n}: landing at '{leg.target}'")
+                landed, why = land(ctx)
+                if not landed:
+                    status, cause = "failed", f"landing failed: {why}"
             states = np.concatenate(all_states) if all_states else np.zeros((0, 13))
             ts = np.concatenate(all_t) if all_t else np.zeros(0)
             results.append(LegResult(index=leg.index, target=leg.target, view=leg.view, planner=leg.planner,
                                      status=status, planner_success=bool(planner_ok_all), fallback=fallback,
                                      planned_path_world=first_plan.path_world if first_plan else [],
-                                     flown=_summary(states, ts, leg.goal_world[:2]), replans=replans, cause=cause))
-            report(1.0, f"leg {leg.index + 1}/{n} '{leg.target}': {status}")
+                                     flown=_summary(states, ts, leg.goal_world[:2]), replans=replans, cause=cause,
+                                     action=leg.action, landed=landed))
+            report(1.0, f"leg {leg.index + 1}/{n} '{leg.target}': {status}" + (" and landed" if landed else ""))
             if status != "reached":
                 stop_cause = f"mission stopped at leg {leg.index}: {cause}"
         success = all(r.status == "reached" for r in results)
         duration = float(t_last - t_first) if t_first is not None else time.monotonic() - t_wall
-        msg = (f"all {n} legs reached" if success else
+        n_land = sum(bool(r.landed) for r in results)
+        msg = (f"all {n} legs reached" + (" and landed" if n_land else "") if success else
                f"{sum(r.status == 'reached' for r in results)}/{n} legs reached; {stop_cause}")
         return MissionResult(plan_id=inp.plan_id, success=success, legs=results, duration_s=round(duration, 3),
                              collided=collided, message=msg)

@@ -98,6 +98,7 @@ def ground_view(ctx: ToolContext, phrase: str, view: str, threshold: float | Non
             box=PixelBox(row_min=d.box[0], col_min=d.box[1], row_max=d.box[2], col_max=d.box[3]),
             goal_px=d.center, world=tuple(float(v) for v in w),
             tracked_object_id=obj.id if obj is not None else None,
+            tracked_category=obj.category if obj is not None else None,
             association_distance_m=None if dist is None else round(dist, 4))
         ctx.groundings[gid] = GroundingRecord(cand, view, obs_id, drone_pos)
         cands.append(cand)

@@ -32,6 +32,9 @@ from tools.schemas import (PLANNER_OF_VIEW, GroundedCandidate, LegRequest, Missi
 ORDER_WORDS = re.compile(r"\b(first|firstly|then|next|after that|afterwards|followed by|finally|lastly|before|"
                          r"second|third|and then)\b", re.I)
 MAX_EXHAUSTIVE = 7
+CHECKED_RETRY_THRESHOLD = 0.2  # a rejected grounding is replaced by a tracked-object match down to this score
+NMPC_GOAL_MARGIN_M = 0.05      # a goal keeps this much beyond the NMPC's safe radius of a neighbouring obstacle
+LANDING_CHECK_Z_M = 0.05  # height at which a landing point must be free of obstacles [m]
 
 
 class Refusal(Exception):
@@ -76,6 +79,54 @@ def nearest_free(grid, xy, min_clearance: float | None = None, prefer_xy=None) -
     return pts[int(np.argmin(d))]
 
 
+def outside_nmpc_cylinders(ctx: ToolContext, xy, altitude: float, target_xy=None) -> np.ndarray:
+    """``xy`` pushed radially out of the onboard NMPC's obstacle cylinders (bounding cylinder radius + the
+    NMPC's own inflation) that reach the flight altitude. A long shelf's bounding cylinder covers floor beside
+    it that the footprint grid calls free; the NMPC cannot settle on a goal inside it and the leg stalls
+    short of the goal, so such a goal becomes a standoff just outside. The target's own cylinder (the one
+    whose circle contains ``target_xy``) is left out: its footprint standoff already keeps the goal beside it,
+    and pushing farther would move the goal off the target (towards its neighbours)."""
+    try:
+        from control.obstacles import ObstacleCostConfig
+        occ = ObstacleCostConfig()
+        inflation, m_z = float(occ.inflation), float(occ.m_z)
+    except ImportError:  # pragma: no cover - the control package is part of the system
+        inflation, m_z = 0.30, 0.25
+    p = np.asarray(xy, float).copy()
+    for _ in range(4):  # a few passes: pushing out of one cylinder may enter another
+        moved = False
+        for cx, cy, r, h in ctx.obstacle_map.cylinders():
+            if h + m_z < altitude - 0.1:
+                continue  # the NMPC's vertical activation is off at flight altitude
+            if target_xy is not None and math.hypot(target_xy[0] - cx, target_xy[1] - cy) < r:
+                continue  # the target itself
+            d = np.array([p[0] - cx, p[1] - cy])
+            n = float(np.hypot(*d))
+            need = r + inflation + NMPC_GOAL_MARGIN_M
+            if n < need:
+                u = d / n if n > 1e-6 else np.array([0.0, -1.0])
+                p = np.array([cx, cy]) + u * need
+                moved = True
+        if not moved:
+            break
+    return p
+
+
+def _nearest_outside(ctx: ToolContext, grid, target_xy, altitude: float, fallback) -> np.ndarray:
+    """Nearest free grid point to ``target_xy`` that ``outside_nmpc_cylinders`` leaves in place; ``fallback``
+    when none is within 1 m."""
+    rr, cc = np.nonzero(grid.free)
+    pts = grid.cell_to_world(np.stack([rr, cc], 1))
+    d = np.hypot(pts[:, 0] - target_xy[0], pts[:, 1] - target_xy[1])
+    for i in np.argsort(d)[:4000]:
+        if d[i] > 1.0:
+            break
+        p = pts[i]
+        if np.hypot(*(outside_nmpc_cylinders(ctx, p, altitude, target_xy=target_xy) - p)) < 1e-6:
+            return np.asarray(p, float)
+    return np.asarray(fallback, float)
+
+
 def astar_length(grid, a_xy, b_xy) -> float:
     """A* path length [m] between two world points on the grid (inf if unreachable)."""
     from sim.astar import astar, path_length
@@ -87,8 +138,56 @@ def astar_length(grid, a_xy, b_xy) -> float:
     return math.inf if cells is None else path_length(cells, grid.resolution_m)
 
 
-def _resolve(ctx: ToolContext, req: LegRequest) -> tuple[str, GroundedCandidate]:
-    """(view, candidate) for one requested leg; raises Refusal with a reason."""
+LAND_WORDS = re.compile(r"\b(land|landing|touch down|set down)\b", re.I)
+
+
+def _checked(ctx: ToolContext, req: LegRequest, view: str, cand: GroundedCandidate,
+             warnings: list[str]) -> tuple[str, GroundedCandidate]:
+    """The candidate if it is plausibly the target, else the best one that is (same view, then the other one).
+
+    Implausible (``tools.ranking.plausible_candidates``): the grounded point lies on a tracked object of another
+    category (the box is on the wrong object), under the drone itself, or a tracked object of the right category
+    exists among the detections and this one is not it. Refuses rather than fly to the wrong object."""
+    from tools.ranking import plausible_candidates
+
+    cat = cand.category
+    ok, dropped = plausible_candidates(ctx, [cand], cat)
+    if ok and not (cat and cand.tracked_category != cat and _other_matches(ctx, req.target, view, cat)):
+        return view, cand
+    why = dropped[0] if dropped else f"{cand.grounding_id} is not the tracked {cat}"
+    for v, thr in ((view, None), ("fpv" if view == "top" else "top", None), (view, CHECKED_RETRY_THRESHOLD),
+                   ("fpv" if view == "top" else "top", CHECKED_RETRY_THRESHOLD)):
+        g = ground_view(ctx, req.target, v, thr)
+        good, _ = plausible_candidates(ctx, g.candidates, g.category)
+        good = [c for c in good if not cat or c.tracked_category == cat] or \
+            ([] if any(c.tracked_category == cat for c in g.candidates) else good)
+        if good:
+            warnings.append(f"'{req.target}': the chosen detection was rejected ({why}); using {good[0].grounding_id} "
+                            f"in the {v} view" + (f" (score {good[0].score:.2f}, found at threshold {thr})"
+                                                  if thr is not None else "") + (f", associated with the tracked {cat} {good[0].tracked_object_id}"
+                                                  if good[0].tracked_object_id else ""))
+            return v, good[0]
+    raise Refusal(f"the detection of '{req.target}' is not a plausible {cat or 'target'} ({why}) and no other "
+                  "detection in either view is; try: rephrase it, lower the threshold, or move the drone so the FPV "
+                  "camera sees it")
+
+
+def _other_matches(ctx: ToolContext, phrase: str, view: str, cat: str) -> bool:
+    """Some detection of ``phrase`` in ``view`` is associated with a tracked object of ``cat``."""
+    return any(c.tracked_category == cat for c in ground_view(ctx, phrase, view).candidates)
+
+
+def _is_land(req: LegRequest, cand: GroundedCandidate) -> bool:
+    return req.action == "land" or (req.action == "auto" and cand.category == "landing_site")
+
+
+def _resolve(ctx: ToolContext, req: LegRequest, warnings: list[str] | None = None) -> tuple[str, GroundedCandidate]:
+    """(view, candidate) for one requested leg, checked to be the target; raises Refusal with a reason."""
+    view, cand = _resolve_raw(ctx, req)
+    return _checked(ctx, req, view, cand, warnings if warnings is not None else [])
+
+
+def _resolve_raw(ctx: ToolContext, req: LegRequest) -> tuple[str, GroundedCandidate]:
     if req.grounding_id is not None:
         try:
             rec = ctx.grounding(req.grounding_id)
@@ -136,7 +235,7 @@ def plan_mission(ctx: ToolContext, inp: PlanMissionInput, progress: ProgressFn |
     items = []
     for k, req in enumerate(inp.targets):
         try:
-            view, cand = _resolve(ctx, req)
+            view, cand = _resolve(ctx, req, warnings)
         except Refusal as e:
             return _refuse(f"leg {k} ('{req.target}'): {e}")
         obj = tracked.get(cand.tracked_object_id) if cand.tracked_object_id else None
@@ -155,7 +254,42 @@ def plan_mission(ctx: ToolContext, inp: PlanMissionInput, progress: ProgressFn |
                 return _refuse(f"leg {k} ('{req.target}'): the target stands inside an obstacle at {alt:.1f} m and no "
                                "free standoff point exists nearby")
             goal_xy, standoff = np.asarray(p, float), True
+        pushed = outside_nmpc_cylinders(ctx, goal_xy, alt, target_xy=target[:2])
+        if np.hypot(*(pushed - goal_xy)) > 0.01:
+            # of the free points outside the neighbours' cylinders, the one nearest the target (a radial push
+            # from a big neighbour can slide the goal along to another object)
+            pushed = _nearest_outside(ctx, grid, target[:2], alt, pushed)
+            if not grid.is_free_xy(pushed[None])[0] or \
+                    not arena.contains_xy(float(pushed[0]), float(pushed[1]), cfg.geofence_margin_m):
+                # no free point just outside: keep the goal (the monitor replans if the leg stalls there)
+                warnings.append(f"'{req.target}': its goal lies inside the controller's safety radius of an "
+                                "obstacle and no free point outside it is near; the leg may stall short of it")
+                pushed = goal_xy
+        if np.hypot(*(pushed - goal_xy)) > 0.01:
+            warnings.append(f"'{req.target}': goal moved {np.hypot(*(pushed - goal_xy)):.2f} m to "
+                            f"({pushed[0]:.2f}, {pushed[1]:.2f}), outside the controller's safety radius of an "
+                            "obstacle")
+            goal_xy, standoff = pushed, True
         items.append(dict(req=req, view=view, cand=cand, obj=obj, target=target, goal=goal_xy, standoff=standoff))
+    land = [_is_land(it["req"], it["cand"]) for it in items]
+    if not any(land) and inp.instruction and LAND_WORDS.search(inp.instruction) and items \
+            and items[-1]["req"].action == "auto":
+        land[-1] = True  # "fly to the blue box and land": touch down at the last named target
+    ground_grid = None
+    for i, it in enumerate(items):
+        if not land[i]:
+            continue
+        # a landing needs free floor, not just free air: anything standing there (of any height) is in the way
+        ground_grid = ground_grid or ctx.obstacle_map.grid(LANDING_CHECK_Z_M, cfg.obstacle_inflation_m,
+                                                           cfg.grid_resolution_m)
+        if not ground_grid.is_free_xy(it["goal"][None])[0]:
+            p = nearest_free(ground_grid, it["goal"], cfg.obstacle_inflation_m + cfg.standoff_m, prefer_xy=drone_xy)
+            if p is None or not arena.contains_xy(float(p[0]), float(p[1]), cfg.geofence_margin_m) \
+                    or not grid.is_free_xy(np.asarray(p, float)[None])[0]:
+                return _refuse(f"'{it['req'].target}': there is no free floor to land on at or beside it")
+            it["goal"], it["standoff"] = np.asarray(p, float), True
+            warnings.append(f"'{it['req'].target}': something stands at the landing point; landing beside it at "
+                            f"({p[0]:.2f}, {p[1]:.2f})")
 
     # 2. order
     n = len(items)
@@ -191,6 +325,9 @@ def plan_mission(ctx: ToolContext, inp: PlanMissionInput, progress: ProgressFn |
                         "flight order" if any(it["view"] == "fpv" for it in items) else
                         "no order words: shortest flight order")
 
+    # a landing ends the flight: land legs go last (stable), whatever the order above
+    order = [i for i in order if not land[i]] + [i for i in order if land[i]]
+
     # 3. reachability along the order
     legs, here = [], drone_xy
     for idx, i in enumerate(order):
@@ -203,7 +340,7 @@ def plan_mission(ctx: ToolContext, inp: PlanMissionInput, progress: ProgressFn |
                                goal_world=(float(it["goal"][0]), float(it["goal"][1]), float(alt)),
                                target_world=tuple(float(v) for v in it["target"]), goal_px=c.goal_px,
                                tracked_object_id=c.tracked_object_id, standoff_applied=it["standoff"],
-                               grounding_id=c.grounding_id))
+                               grounding_id=c.grounding_id, action="land" if land[i] else "none"))
         here = it["goal"]
     out = PlanMissionOutput(accepted=True, plan_id=None, legs=legs, order_reason=order_reason, warnings=warnings)
     plan_id = ctx.missions.add(out)

@@ -8,6 +8,16 @@ from tools.schemas import DroneState, GetDroneStateInput, ObserveInput, ObserveO
 
 def observe(ctx: ToolContext, inp: ObserveInput, progress: ProgressFn | None = None) -> ObserveOutput:
     """A synchronized observation; the server attaches ``ctx.view_png('top')`` and ``ctx.view_png('fpv')``."""
+    if inp.refresh and inp.hover_first:
+        # On the floor the FPV camera sees the scene from 5 cm up (nothing like the flight-altitude views the
+        # detector and FPV planner know) and the top camera sees the drone's own take-off spot: look from a hover.
+        from tools.errors import DependencyUnavailable
+        from tools.execute import take_off_if_landed
+
+        why = take_off_if_landed(ctx)
+        if why:
+            raise DependencyUnavailable(f"could not take off to observe: {why}",
+                                        "check the drone link, or observe with hover_first=false")
     obs_id, obs = ctx.observe(refresh=inp.refresh)
     views = []
     for view, img, cam in (("top", obs.top_rgb, obs.top_camera), ("fpv", obs.fpv_rgb, obs.fpv_camera)):

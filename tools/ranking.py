@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from tools.context import ProgressFn, ToolContext
-from tools.errors import InvalidRequest
+from tools.errors import InvalidRequest, TargetNotFound
 from tools.grounding import ground_view, not_found_error
 from tools.schemas import RankCandidatesInput, RankCandidatesOutput, RankedCandidate
 
@@ -36,6 +36,35 @@ def clutter(ctx: ToolContext, xy: tuple[float, float], radius_m: float, n: int =
     return float(covered.mean()), nearest
 
 
+UNDER_DRONE_M = 0.35  # a detection this close to the drone is the pad/spot it stands on (or the drone itself)
+
+
+def plausible_candidates(ctx: ToolContext, cands, category: str | None):
+    """Candidates worth choosing among, and a note per dropped one.
+
+    Dropped: a detection under the drone (the top camera sees the drone's own take-off spot, or the drone, as a
+    pad: flying "to" it is no mission), a detection whose associated tracked object is of another category (the
+    box is on the wrong object), and — when some detection is associated with a tracked object of the target's
+    category (or motion capture tracks objects of that category at all) — the detections that are not (the paper
+    associates targets with the tracked objects: a detection of a tracked kind away from all of them is not it)."""
+    drone = np.asarray(ctx.drone_state().position[:2], float)
+    keep, dropped = [], []
+    for c in cands:
+        if math.hypot(c.world[0] - drone[0], c.world[1] - drone[1]) <= UNDER_DRONE_M:
+            dropped.append(f"{c.grounding_id} at ({c.world[0]:.2f}, {c.world[1]:.2f}) is under the drone")
+        elif category and c.tracked_category and c.tracked_category != category:
+            dropped.append(f"{c.grounding_id} lies on the tracked {c.tracked_category} {c.tracked_object_id}")
+        else:
+            keep.append(c)
+    tracked_cats = {o.category for o in ctx.tracked_objects()}
+    if category and (category in tracked_cats or any(c.tracked_category == category for c in keep)):
+        for c in [c for c in keep if c.tracked_category != category]:
+            dropped.append(f"{c.grounding_id} at ({c.world[0]:.2f}, {c.world[1]:.2f}) is not within "
+                           f"{ctx.config.association_radius_m} m of a tracked {category}")
+        keep = [c for c in keep if c.tracked_category == category]
+    return keep, dropped
+
+
 def rank_candidates(ctx: ToolContext, inp: RankCandidatesInput, progress: ProgressFn | None = None
                     ) -> RankCandidatesOutput:
     if inp.criterion == "nearest_to" and not inp.reference:
@@ -43,9 +72,13 @@ def rank_candidates(ctx: ToolContext, inp: RankCandidatesInput, progress: Progre
     g = ground_view(ctx, inp.target, inp.view, inp.threshold)
     if not g.candidates:
         raise not_found_error(g, "fpv" if inp.view == "top" else "top")
+    cands, dropped = plausible_candidates(ctx, g.candidates, g.category)
+    if not cands:
+        raise TargetNotFound(f"every detection of '{inp.target}' in the {inp.view} view was rejected: "
+                             + "; ".join(dropped), "rephrase the target or ground it in the other view")
     ranked = []
     if inp.criterion == "least_cluttered":
-        for c in g.candidates:
+        for c in cands:
             frac, nearest = clutter(ctx, c.world[:2], inp.radius_m)
             metric = frac + 0.02 * math.exp(-max(nearest, 0.0) / 0.3)  # ties broken by the nearest obstacle
             ranked.append((metric, c, f"{frac:.0%} of the {inp.radius_m:.1f} m disc is obstacle; nearest obstacle "
@@ -56,7 +89,7 @@ def rank_candidates(ctx: ToolContext, inp: RankCandidatesInput, progress: Progre
         if not ref.candidates:
             raise not_found_error(ref, "fpv" if inp.view == "top" else "top")
         r = ref.candidates[0]
-        for c in g.candidates:
+        for c in cands:
             d = math.hypot(c.world[0] - r.world[0], c.world[1] - r.world[1])
             ranked.append((d, c, f"{d:.2f} m from the {inp.reference} ({r.grounding_id})"))
         reason_fmt = "nearest to the " + inp.reference + ": {detail}"
@@ -64,4 +97,5 @@ def rank_candidates(ctx: ToolContext, inp: RankCandidatesInput, progress: Progre
     out = [RankedCandidate(rank=i + 1, candidate=c, metric=round(m, 4), detail=d) for i, (m, c, d) in enumerate(ranked)]
     return RankCandidatesOutput(criterion=inp.criterion, ranked=out, best_grounding_id=out[0].candidate.grounding_id,
                                 reason=reason_fmt.format(detail=out[0].detail) + (
-                                    f" (of {len(out)} candidates)" if len(out) > 1 else " (the only candidate)"))
+                                    f" (of {len(out)} candidates)" if len(out) > 1 else " (the only candidate)")
+                                + ("; not considered: " + "; ".join(dropped) if dropped else ""))

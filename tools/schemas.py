@@ -84,6 +84,9 @@ class ViewInfo(_Model):
 # ---- observe ------------------------------------------------------------------------------------------------
 class ObserveInput(_Model):
     refresh: bool = Field(default=True, description="take a new observation now; False returns the latest one")
+    hover_first: bool = Field(default=True, description="when the drone stands on the floor, take off and hover at "
+                                                        "flight altitude before taking the images (the views the "
+                                                        "planners and detector are made for)")
 
 
 class ObserveOutput(_Model):
@@ -153,6 +156,9 @@ class GroundedCandidate(_Model):
     world: Vec3 = Field(description="goal pixel projected to the world (top: known camera height; FPV: depth) [m]")
     tracked_object_id: str | None = Field(description="nearest motion-capture object within the association "
                                                       "radius (0.5 m), None if none")
+    tracked_category: str | None = Field(default=None, description="category of that tracked object; when it "
+                                                                   "differs from `category` the box is likely the "
+                                                                   "wrong object")
     association_distance_m: float | None = Field(description="distance projected point -> tracked object [m]")
 
 
@@ -197,6 +203,10 @@ class LegRequest(_Model):
     view: View | None = Field(default=None, description="view to navigate with; None = select_views' recommendation")
     grounding_id: str | None = Field(default=None, description="a candidate from ground/rank_candidates; None = "
                                                                "ground the target now and take the best detection")
+    action: Literal["auto", "none", "land"] = Field(
+        default="auto", description="what to do at the leg's goal: 'land' touches down there; 'auto' lands when "
+                                    "the target is a landing site (or the instruction asks to land and this is "
+                                    "the last leg); 'none' hovers")
 
 
 class PlanMissionInput(_Model):
@@ -221,6 +231,7 @@ class MissionLeg(_Model):
     standoff_applied: bool = Field(default=False, description="the target lies inside an obstacle; the goal was "
                                                               "moved to a free standoff point beside it")
     grounding_id: str
+    action: Literal["none", "land"] = Field(default="none", description="'land': touch down at the end of the leg")
 
 
 class PlanMissionOutput(_Model):
@@ -284,6 +295,8 @@ class LegResult(_Model):
     flown: FlownSummary | None = None
     replans: int = Field(description="times the leg was replanned from the current position after a stall")
     cause: str | None = Field(default=None, description="why the leg did not reach its goal")
+    action: Literal["none", "land"] = Field(default="none", description="the leg's end action")
+    landed: bool | None = Field(default=None, description="land legs: the drone reported mode 'landed' at the end")
 
 
 class MissionResult(_Model):

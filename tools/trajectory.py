@@ -163,6 +163,12 @@ def plan_leg(ctx: ToolContext, view: str, goal_world, *, start_world=None, seed:
         why = f"{e.message}"
     except ValueError as e:  # planner input errors
         why = f"planner input error: {e}"
+    if world is not None and len(world):
+        end = float(np.hypot(*(np.asarray(world[-1][:2]) - goal_xy)))
+        if 0.02 < end <= GOAL_TOLERANCE_M:
+            # the planner ends near the goal pixel, not on it; the NMPC stops at the path's end, so without this
+            # the drone would hover up to 0.3 m short of a 0.25 m reach tolerance and stall there
+            world = np.vstack([world, [goal_xy[0], goal_xy[1], altitude]])
     if world is not None:
         problem = check_path(ctx, world, goal_xy, altitude)
         if problem:

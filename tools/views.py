@@ -1,7 +1,8 @@
 """select_views: per target and view, the evidence, and a recommended view with a one-line reason.
 
 Evidence per view: best score and box, truncation (box touching the image border: the object runs out of the
-picture), occlusion (FPV: how much of a ring around the box is a nearer, non-floor surface in the depth image,
+picture; for the FPV the top border does not count — the pitched-down camera cuts tall objects at the top while
+their base, where the FPV planner goes, is in view), occlusion (FPV: how much of a ring around the box is a nearer, non-floor surface in the depth image,
 i.e. something standing in front of the target), horizontal distance from the drone, and whether the target is
 within the FPV planner's range (~3 m).
 
@@ -28,10 +29,12 @@ OCCLUSION_LIMIT = 0.2
 BORDER_PX = 1.0
 
 
-def truncated(box, shape) -> bool:
+def truncated(box, shape, *, top_counts: bool = True) -> bool:
+    """The box touches the image border. ``top_counts=False`` (FPV): the pitched-down camera cuts tall objects
+    off at the top while their base — where the FPV planner goes — is in view, so the top edge does not count."""
     h, w = shape[:2]
-    return box.row_min <= BORDER_PX or box.col_min <= BORDER_PX or box.row_max >= h - BORDER_PX or \
-        box.col_max >= w - BORDER_PX
+    return (top_counts and box.row_min <= BORDER_PX) or box.col_min <= BORDER_PX or box.row_max >= h - BORDER_PX \
+        or box.col_max >= w - BORDER_PX
 
 
 def fpv_occlusion(camera, depth: np.ndarray, box, *, ring_frac: float = 0.3, min_ring_px: int = 3,
@@ -79,7 +82,7 @@ def view_evidence(ctx: ToolContext, phrase: str, view: str, threshold: float | N
     dist = float(math.hypot(c.world[0] - drone[0], c.world[1] - drone[1]))
     occ = fpv_occlusion(obs.fpv_camera, obs.fpv_depth, c.box) if view == "fpv" else 0.0
     ev = ViewEvidence(view=view, detected=True, score=c.score, box=c.box, goal_px=c.goal_px,
-                      truncated=truncated(c.box, img.shape), occlusion=round(occ, 3), distance_m=round(dist, 3),
+                      truncated=truncated(c.box, img.shape, top_counts=view == "top"), occlusion=round(occ, 3), distance_m=round(dist, 3),
                       within_fpv_range=bool(view == "fpv" and dist <= ctx.config.fpv_range_m), world=c.world)
     return g, ev
 

@@ -5,7 +5,8 @@
             -> plan_mission(legs, instruction) -> plan_trajectory(first leg) -> execute_mission(plan_id)
 
 View choice follows ``select_views``' recommendation; a target not found in the recommended view is tried in
-the other view; if any target is still missing nothing is flown and the reply says what to try (the paper:
+the other view, then once more at the lower threshold 0.2 (plan_mission still checks its motion-capture
+association); if any target is still missing nothing is flown and the reply says what to try (the paper:
 "prompt the user to retry the search using a modified prompt or detection threshold"). Only the first leg is previewed with
 ``plan_trajectory``: later legs start where the previous one ends and are planned at execution time from a fresh
 observation.
@@ -19,6 +20,7 @@ from server.agents.base import AgentOutcome, ToolCallResult, ToolSession
 from server.agents.parsing import InstructionError, ParsedInstruction, parse_instruction
 
 OTHER_VIEW = {"top": "fpv", "fpv": "top"}
+RETRY_THRESHOLD = 0.2  # a target not found at the paper's 0.3 is looked for once more at this score
 
 
 class ToolFailure(RuntimeError):
@@ -45,6 +47,7 @@ class OfflineAgent:
         return out
 
     async def _run(self, instruction: str, session: ToolSession, history: list[Any] | None) -> AgentOutcome:
+        self._notes: list[str] = []
         history = list(history or [])
         history.append({"role": "user", "content": instruction})
         out = AgentOutcome(agent=self.name, instruction=instruction, success=False, reply="")
@@ -135,6 +138,13 @@ class OfflineAgent:
                     break
                 if g.is_error and not _is_not_found(g.text):
                     raise ToolFailure(g.text)  # the detector itself failed: no use trying other targets
+            if grounded is None:  # retry once at a lower threshold; plan_mission still checks the association
+                for view in (first, OTHER_VIEW[first]):
+                    g = await session.call("ground", {"target": target, "view": view, "threshold": RETRY_THRESHOLD})
+                    if not g.is_error and g.structured and g.structured.get("candidates"):
+                        grounded = (view, g.structured)
+                        self._notes.append(f"'{target}' was found only at detection threshold {RETRY_THRESHOLD}")
+                        break
             if grounded is None:
                 missing.append(target)
                 continue
@@ -179,7 +189,8 @@ class OfflineAgent:
                 for leg in legs]
         ok = bool(result and result.get("success"))
         head = "Mission complete." if ok and not missing else "Mission finished with problems."
-        return f"{head} {text} Legs: {'; '.join(done)}. {(result or {}).get('message', '')}".strip()
+        notes = "".join(f" Note: {n}." for n in getattr(self, "_notes", []))
+        return f"{head} {text} Legs: {'; '.join(done)}. {(result or {}).get('message', '')}{notes}".strip()
 
     @staticmethod
     def _finish(out: AgentOutcome, history: list[Any], *, reply: str, error: str | None = None) -> AgentOutcome:

@@ -79,7 +79,9 @@ async def test_offline_missing_target_reports_what_to_try(mcp_server):
     out, _ = await _run(OfflineAgent(), mcp_server, "find the unicorn")
     assert not out.success
     assert "unicorn" in out.reply and "threshold" in out.reply
-    assert [c.arguments["view"] for c in out.tool_calls if c.name == "ground"] == ["top", "fpv"]  # tried both views
+    # tried both views at the paper's threshold, then both once more at the lower retry threshold
+    assert [(c.arguments["view"], c.arguments.get("threshold")) for c in out.tool_calls if c.name == "ground"] == \
+        [("top", None), ("fpv", None), ("top", 0.2), ("fpv", 0.2)]
     assert "execute_mission" not in _calls(out)
 
 

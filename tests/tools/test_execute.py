@@ -62,3 +62,47 @@ def test_plan_preview_and_execute(flying):
 def test_abort_without_mission(flying):
     out = abort_mission(flying[1], AbortMissionInput(reason="test"))
     assert out.aborted is False and out.command_sent == "hold" and "no mission" in out.message
+
+
+def test_land_leg_lands_through_the_link(flying):
+    """A leg whose instruction asks to land ends with the link's 'land' command and mode 'landed'."""
+    scene, ctx = flying
+    plan = plan_mission(ctx, PlanMissionInput(targets=[LegRequest(target="fire extinguisher", view="top")],
+                                              instruction="fly to the fire extinguisher and land"))
+    assert plan.accepted and plan.legs[0].action == "land", plan
+    res = execute_mission(ctx, ExecuteMissionInput(plan_id=plan.plan_id, leg_timeout_s=40.0))
+    leg = res.legs[0]
+    assert res.success and leg.status == "reached" and leg.landed is True, (leg.status, leg.cause)
+    st = get_drone_state(ctx, GetDroneStateInput())
+    assert st.mode == "landed" and st.position[2] < 0.1
+    assert math.hypot(st.position[0] - plan.legs[0].goal_world[0], st.position[1] - plan.legs[0].goal_world[1]) < 0.3
+    assert "landed" in res.message and not res.collided
+    ext = scene.object("fire_extinguisher_0")  # it stands there: the drone lands beside it, not on it
+    assert plan.legs[0].standoff_applied and math.hypot(st.position[0] - ext.x, st.position[1] - ext.y) > 0.2
+
+
+def test_simulated_context_starts_at_the_given_heading(detector):
+    """ToolContext.simulated passes drone_yaw to the simulated drone: the link reports that heading (and the FPV
+    camera looks that way)."""
+    scene = arena([obj("blue_box", 0.3, -0.2, size=(0.4, 0.4, 0.4))])
+    with ToolContext.simulated(scene, seed=1, drone_start=(0.0, -1.1, 0.0), drone_yaw=math.pi / 2,
+                               detector=detector) as c:
+        assert c.drone.wait_for(lambda s: True, 10.0) is not None
+        st = get_drone_state(c, GetDroneStateInput())
+        assert st.yaw == pytest.approx(math.pi / 2, abs=0.05)
+        _, obs = c.observe()
+        fwd = obs.fpv_camera.R_wc[:, 2]  # optical axis in the world
+        assert fwd[1] > 0.5 and abs(fwd[0]) < 0.3  # towards +y
+
+
+def test_diffusion_path_ends_on_the_goal(flying):
+    """The flown path ends exactly on the leg goal (the NMPC stops at the path's end; a planner path that ends
+    up to 0.3 m short would leave the drone outside the 0.25 m reach tolerance)."""
+    from tools.trajectory import plan_leg
+
+    scene, ctx = flying
+    ctx.observe(refresh=True)
+    goal = (0.6, 0.5, 1.0)
+    out = plan_leg(ctx, "top", goal, seed=3)
+    assert out.path_world, out.message
+    assert math.hypot(out.path_world[-1][0] - goal[0], out.path_world[-1][1] - goal[1]) < 1e-6

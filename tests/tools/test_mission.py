@@ -87,3 +87,88 @@ def test_refuses_unreachable_goal(detector):
     c = context(scene, detector)
     out = plan_mission(c, PlanMissionInput(targets=[LegRequest(target="blue box", view="top")]))
     assert not out.accepted and "no collision-free route" in out.refusal
+
+
+def test_landing_site_leg_carries_land_and_goes_last(detector):
+    scene = arena([obj("landing_site", 0.5, 0.35, idx=1, size=(0.7, 0.7, 0.01)),
+                   obj("blue_box", -0.4, 0.2, size=(0.4, 0.4, 0.4))])
+    c = context(scene, detector)
+    out = plan_mission(c, PlanMissionInput(targets=legs("landing pad", "blue box"),
+                                           instruction="find the landing pad and the blue box"))
+    assert out.accepted, out.refusal
+    assert [leg.target for leg in out.legs] == ["blue box", "landing pad"]
+    assert [leg.action for leg in out.legs] == ["none", "land"]
+    assert out.legs[1].tracked_object_id == "landing_site_1"
+    out = plan_mission(c, PlanMissionInput(targets=[LegRequest(target="landing pad", action="none")]))
+    assert out.accepted and out.legs[0].action == "none"
+    # an instruction that asks to land lands at its last target
+    out = plan_mission(c, PlanMissionInput(targets=legs("blue box"), instruction="fly to the blue box and land"))
+    assert out.accepted and out.legs[0].action == "land"
+    out = plan_mission(c, PlanMissionInput(targets=legs("blue box"), instruction="fly to the blue box"))
+    assert out.accepted and out.legs[0].action == "none"
+
+
+def _fake_grounding(c, phrase: str, category: str, on_obj):
+    """A grounding whose box landed on ``on_obj`` (another object), as a confused detector would give."""
+    from tools.context import GroundingRecord
+    from tools.schemas import GroundedCandidate, PixelBox
+
+    gid = c.new_grounding_id()
+    cand = GroundedCandidate(grounding_id=gid, phrase=phrase, category=category, score=0.5,
+                             box=PixelBox(row_min=10, col_min=10, row_max=20, col_max=20), goal_px=(15, 15),
+                             world=(on_obj.x, on_obj.y, 0.0), tracked_object_id=on_obj.id,
+                             tracked_category=on_obj.category, association_distance_m=0.02)
+    c.groundings[gid] = GroundingRecord(cand, "top", c.observation_id, tuple(c.drone_state().position))
+    return gid
+
+
+def test_grounding_on_the_wrong_tracked_object_is_corrected(ctx, views_scene):
+    """'drawer' grounded on the blue box: the plan uses the detection that is the tracked drawer instead."""
+    gid = _fake_grounding(ctx, "drawer", "drawer", views_scene.object("blue_box_0"))
+    out = plan_mission(ctx, PlanMissionInput(targets=[LegRequest(target="drawer", view="top", grounding_id=gid)]))
+    assert out.accepted, out.refusal
+    assert out.legs[0].tracked_object_id == "drawer_0"
+    assert out.legs[0].grounding_id != gid
+    assert any("blue_box" in w and "rejected" in w for w in out.warnings), out.warnings
+
+
+def test_grounding_on_the_wrong_tracked_object_is_refused_without_a_match(detector):
+    scene = arena([obj("blue_box", -0.2, 0.1, size=(0.4, 0.4, 0.4))])
+    c = context(scene, detector)
+    gid = _fake_grounding(c, "drawer", "drawer", scene.object("blue_box_0"))
+    out = plan_mission(c, PlanMissionInput(targets=[LegRequest(target="drawer", view="top", grounding_id=gid)]))
+    assert not out.accepted and out.plan_id is None
+    assert "blue_box" in out.refusal and "rephrase" in out.refusal
+
+
+def test_goal_is_moved_out_of_the_controllers_obstacle_cylinders(detector):
+    """A long shelf's bounding cylinder (the NMPC's obstacle model) covers free floor beside it: a goal there
+    would stall the leg, so plan_mission moves it just outside the NMPC's safe radius."""
+    from control.obstacles import ObstacleCostConfig
+    from tools.mission import outside_nmpc_cylinders
+
+    scene = arena([obj("shelf", -0.07, 0.23, size=(1.2, 0.35, 1.1)),
+                   obj("briefcase", -0.46, -0.49, size=(0.46, 0.14, 0.34))])
+    c = context(scene, detector)
+    (cx, cy, r, h), = [cyl for cyl in c.obstacle_map.cylinders() if cyl[3] > 1.0]
+    need = r + ObstacleCostConfig().inflation
+    goal = np.array([-0.46, -0.49])
+    assert math.hypot(goal[0] - cx, goal[1] - cy) < need  # the case: inside the controller's cylinder
+    p = outside_nmpc_cylinders(c, goal, 1.0)
+    assert need < math.hypot(p[0] - cx, p[1] - cy) < need + 0.1
+    assert np.allclose(outside_nmpc_cylinders(c, np.array([0.9, -0.9]), 1.0), [0.9, -0.9])  # far: unchanged
+    out = plan_mission(c, PlanMissionInput(targets=[LegRequest(target="briefcase", view="top")]))
+    assert out.accepted, out.refusal
+    leg = out.legs[0]
+    assert leg.standoff_applied and math.hypot(leg.goal_world[0] - cx, leg.goal_world[1] - cy) > need
+    assert math.hypot(leg.goal_world[0] - leg.target_world[0], leg.goal_world[1] - leg.target_world[1]) < 0.35
+
+
+def test_the_targets_own_cylinder_does_not_push_its_goal(detector):
+    from tools.mission import outside_nmpc_cylinders
+
+    scene = arena([obj("drawer", 1.11, 0.11, yaw=math.pi / 2, size=(0.8, 0.45, 0.9))])
+    c = context(scene, detector)
+    standoff = np.array([0.5, 0.1])  # 0.4 m beside the drawer's footprint, inside its own bounding cylinder
+    assert np.allclose(outside_nmpc_cylinders(c, standoff, 1.0, target_xy=(1.11, 0.11)), standoff)
+    assert not np.allclose(outside_nmpc_cylinders(c, standoff, 1.0), standoff)  # as a neighbour it would

@@ -46,3 +46,35 @@ def test_nearest_medical_bag_to_person(detector):
 def test_nearest_to_needs_a_reference(landing_ctx):
     with pytest.raises(InvalidRequest):
         rank_candidates(landing_ctx[1], RankCandidatesInput(target="landing pad", criterion="nearest_to"))
+
+
+def test_detection_under_the_drone_is_not_a_landing_candidate(detector):
+    """The top camera sees the spot the drone stands on as a pad; ranking must never offer it (it would send
+    the 'landing site' leg to the drone's own start)."""
+    scene = arena([obj("landing_site", 0.5, 0.35, idx=1, size=(0.7, 0.7, 0.01))])
+    ctx = context(scene, detector, drone_start=(0.0, -1.0, 0.0))
+    out = rank_candidates(ctx, RankCandidatesInput(target="landing pad", criterion="least_cluttered"))
+    assert out.ranked, out
+    for r in out.ranked:
+        assert math.hypot(r.candidate.world[0] - 0.0, r.candidate.world[1] + 1.0) > 0.35, r
+    assert out.ranked[0].candidate.tracked_object_id == "landing_site_1"
+    assert out.ranked[0].candidate.tracked_category == "landing_site"
+
+
+def test_plausible_candidates_drops_wrong_category_and_untracked(landing_ctx):
+    from tools.ranking import plausible_candidates
+    from tools.schemas import GroundedCandidate, PixelBox
+
+    scene, ctx = landing_ctx
+    box = PixelBox(row_min=0, col_min=0, row_max=4, col_max=4)
+
+    def cand(gid, xy, tid, tcat):
+        return GroundedCandidate(grounding_id=gid, phrase="landing pad", category="landing_site", score=0.9, box=box,
+                                 goal_px=(2, 2), world=(xy[0], xy[1], 0.0), tracked_object_id=tid,
+                                 tracked_category=tcat, association_distance_m=0.1 if tid else None)
+    keep, dropped = plausible_candidates(ctx, [cand("a", (0.5, 0.35), "landing_site_1", "landing_site"),
+                                               cand("b", (-0.5, -0.25), "red_box_0", "red_box"),
+                                               cand("c", (0.9, -0.6), None, None),
+                                               cand("d", (0.0, -1.05), None, None)], "landing_site")
+    assert [c.grounding_id for c in keep] == ["a"]
+    assert len(dropped) == 3 and any("red_box" in d for d in dropped) and any("under the drone" in d for d in dropped)

@@ -52,3 +52,19 @@ def test_recommend_rules():
     assert recommend(cut_top, near, 3.0)[0] == "fpv"
     none = ViewEvidence(view="fpv", detected=False, score=0.0)
     assert recommend(ViewEvidence(view="top", detected=False, score=0.1), none, 3.0)[0] is None
+
+
+def test_fpv_truncation_ignores_the_top_border():
+    """The pitched-down FPV camera cuts tall objects at the top while their base is in view: not truncated
+    there; the left, right and bottom borders (and every border of the top view) still count."""
+    from tools.schemas import PixelBox
+    from tools.views import truncated
+
+    shape = (120, 160, 3)
+    cut_at_top = PixelBox(row_min=0.0, col_min=40.0, row_max=80.0, col_max=70.0)
+    assert truncated(cut_at_top, shape) and not truncated(cut_at_top, shape, top_counts=False)
+    for box in (PixelBox(row_min=10.0, col_min=0.0, row_max=80.0, col_max=30.0),
+                PixelBox(row_min=10.0, col_min=40.0, row_max=120.0, col_max=70.0),
+                PixelBox(row_min=10.0, col_min=130.0, row_max=80.0, col_max=160.0)):
+        assert truncated(box, shape, top_counts=False)
+    assert not truncated(PixelBox(row_min=10.0, col_min=40.0, row_max=80.0, col_max=70.0), shape, top_counts=False)
