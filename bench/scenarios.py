@@ -311,7 +311,9 @@ async def run_trial(scenario, index: int, *, agent_factory, agent_name: str, sha
         async with Client(server) as client:
             for req in scenario.requests:
                 x0 = np.asarray(handle.true_state(), float)
-                p, q = x0[:3], x0[6:10]
+                p, q = x0[:3].copy(), x0[6:10]
+                if p[2] < 0.1:  # observe() takes off in place before looking: judge views from that hover
+                    p[2] = float((handle.client.onboard_info() or {}).get("takeoff_altitude", 1.0))
                 fcam = world.fpv_camera_at(p, yaw_of(q), body_R=quat_to_R(q))
                 expected_ids = [o.id for t in req.targets for o in scene.objects if _matches(o, t)]
                 oracle = oracle_for_targets(scene, world.top_camera, fcam, p[:2], expected_ids,
