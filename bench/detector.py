@@ -9,7 +9,8 @@ Side by side, the text side: the sentence-embedding matcher vs exact vocabulary 
 Latency: wall time of ``detect(image, [phrase])`` per image on one CPU thread (network + decoding; the phrase
 embedding is cached after its first use and timed separately).
 
-    agentic-diffusion bench detector [--scenes 150] [--json bench/results/detector.json]
+    agentic-diffusion bench detector [--scenes 150] [--data renders.npz] [--baseline-weights old.pt]
+                                     [--json bench/results/detector.json]
 """
 
 from __future__ import annotations
@@ -43,7 +44,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenes", type=int, default=150, help="held-out scenes (1 top + 2 FPV images each)")
     p.add_argument("--seed0", type=int, default=100000, help="first held-out scene seed")
     p.add_argument("--weights", default=None, help="detector weights (default: the bundled file)")
-    p.add_argument("--data", default=None, help="a cached .npz from tools.detection.dataset.build (optional)")
+    p.add_argument("--baseline-weights", default=None,
+                   help="also score these weights (e.g. the previous file) on the same images, side by side")
+    p.add_argument("--data", default=None, help="a cached .npz from tools.detection.dataset.build(n, --seed0) "
+                   "(optional; its scene count replaces --scenes)")
     p.add_argument("--threshold", type=float, default=0.3)
     p.add_argument("--json", default=str(RESULTS / "detector.json"))
     p.add_argument("--png", default=str(RESULTS / "detector.png"))
@@ -169,10 +173,12 @@ def run(args) -> int:
     else:
         d = build(args.scenes, args.seed0, fpv_per_scene=2, with_visibility=True, desc="held-out renders")
     render_s = time.perf_counter() - t0
+    n_scenes = int(len(d["top_images"]))  # one top image per scene
     paper = set(PAPER_TARGETS)
     name = lambda c: [det.matcher.display_name(c)]  # noqa: E731
     para = lambda c: [p.rstrip("*") for p in PARAPHRASES.get(c, [])]  # noqa: E731
-    res = {"threshold": args.threshold, "iou": 0.5, "held_out_scene_seeds": [args.seed0, args.seed0 + args.scenes - 1],
+    res = {"threshold": args.threshold, "iou": 0.5, "held_out_scene_seeds": [args.seed0, args.seed0 + n_scenes - 1],
+           "data": args.data or "rendered in this run",
            "images": {"top": int(len(d["top_images"])), "fpv": int(len(d["fpv_images"]))},
            "torch_threads": 1, "weights_info": det.info}
     table = []
@@ -187,6 +193,16 @@ def run(args) -> int:
             if k == "absent_paper_objects":
                 continue
             table.append((view, k, v["queries"], v["accuracy"], v["latency_ms_mean"], v["latency_ms_p95"]))
+    if args.baseline_weights:
+        base = OfflineDetector.load(args.baseline_weights)
+        bname = lambda c: [base.matcher.display_name(c)]  # noqa: E731
+        res["baseline"] = {"weights": args.baseline_weights, "weights_info": base.info}
+        for view in ("top", "fpv"):
+            res["baseline"][view] = {
+                "paper_objects_names": evaluate(base, d, args.threshold, bname, view, paper),
+                "paper_objects_paraphrases": evaluate(base, d, args.threshold, para, view, paper),
+                "absent_paper_objects": false_positives(base, d, args.threshold, view, sorted(paper)),
+            }
     res["text"] = text_side(det)
     res["targets"] = {"accuracy_paper_objects": 0.95, "latency_ms": 50}
     res["meets_targets"] = all(res[v][k]["accuracy"] >= 0.95 for v in ("top", "fpv")
@@ -203,6 +219,15 @@ def run(args) -> int:
         a = res[view]["absent_paper_objects"]
         print(f"{view}: a box for an absent paper object in {a['false_positive_rate']:.1%} of {a['queries']} queries")
         print(f"{view} per category (names):", res[view]["paper_objects_names"]["per_category"])
+    if "baseline" in res:
+        b = res["baseline"]
+        print(f"side by side with {b['weights']} (same images, same text side):")
+        print(f"{'view':<5} {'query set':<28} {'baseline':>9} {'new':>7}")
+        for view in ("top", "fpv"):
+            for k in ("paper_objects_names", "paper_objects_paraphrases"):
+                print(f"{view:<5} {k:<28} {b[view][k]['accuracy']:>9.3f} {res[view][k]['accuracy']:>7.3f}")
+            print(f"{view:<5} {'absent object -> a box':<28} {b[view]['absent_paper_objects']['false_positive_rate']:>9.3f} "
+                  f"{res[view]['absent_paper_objects']['false_positive_rate']:>7.3f}")
     print("meets targets:", res["meets_targets"])
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(res, indent=1))

@@ -63,3 +63,37 @@ def test_not_found_says_what_to_try(views_scene, detector):
     with pytest.raises(UnknownTarget) as e:
         ground(ctx, GroundInput(target="spaceship", view="fpv"))
     assert "rephrase" in e.value.hint and "known:" in e.value.message
+
+
+def test_colour_words_must_agree_with_the_category(detector):
+    """A colour in the phrase rules out categories of another colour; colour synonyms read as basic colours."""
+    assert detector.understand("the blue carton").category == "blue_box"        # not the brown cardboard box
+    assert detector.understand("the black carton").category == "black_box"
+    assert detector.understand("navy box").category == "blue_box"
+    assert detector.understand("brown box").category == "cardboard_box"
+    assert detector.understand("carton").category == "cardboard_box"          # no colour: no constraint
+    assert detector.understand("red fire extinguisher").category == "fire_extinguisher"
+
+
+def test_training_data_files_concatenate_and_focus_sampling(tmp_path):
+    from tools.detection.train import ViewData, _load_many
+
+    def part(n_top, cats):
+        return {"categories": np.asarray(["a", "b"]), "top_images": np.zeros((n_top, 8, 8, 3), np.uint8),
+                "fpv_images": np.zeros((1, 8, 8, 3), np.uint8), "top_img": np.arange(n_top, dtype=np.int32),
+                "top_box": np.zeros((n_top, 4), np.float32), "top_cat": np.asarray(cats, np.int16),
+                "fpv_img": np.zeros(0, np.int32), "fpv_box": np.zeros((0, 4), np.float32),
+                "fpv_cat": np.zeros(0, np.int16)}
+
+    np.savez(tmp_path / "a.npz", **part(2, [0, 0]))
+    np.savez(tmp_path / "b.npz", **part(3, [1, 0, 0]))
+    d = _load_many([str(tmp_path / "a.npz"), str(tmp_path / "b.npz")])
+    assert len(d["top_images"]) == 5 and d["top_img"].tolist() == [0, 1, 2, 3, 4]
+    vd = ViewData(d["top_images"], d["top_img"], d["top_box"], d["top_cat"], True)
+    p = vd.sampling([1], 3.0)  # image 2 holds category "b"
+    assert p[2] == pytest.approx(3 * p[0]) and p.sum() == pytest.approx(1.0)
+    bad = part(1, [0])
+    bad["categories"] = np.asarray(["a", "c"])
+    np.savez(tmp_path / "c.npz", **bad)
+    with pytest.raises(ValueError, match="different categories"):
+        _load_many([str(tmp_path / "a.npz"), str(tmp_path / "c.npz")])

@@ -21,6 +21,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# Colour words and common synonyms. A colour in the phrase must agree with the colour a category's names carry
+# ("the blue carton" is not the brown cardboard box), and a synonym is read as its basic colour ("azure box" ->
+# "blue box"): the sentence encoder weighs the noun far above the colour, so without this it confuses the boxes.
+BASIC_COLOURS = ("black", "blue", "brown", "green", "grey", "orange", "pink", "purple", "red", "white", "yellow")
+COLOUR_SYNONYMS = {
+    "azure": "blue", "navy": "blue", "cobalt": "blue", "cyan": "blue", "turquoise": "blue", "sapphire": "blue",
+    "indigo": "blue", "ebony": "black", "jet": "black", "charcoal": "black", "crimson": "red", "scarlet": "red",
+    "maroon": "red", "burgundy": "red", "emerald": "green", "lime": "green", "olive": "green", "khaki": "brown",
+    "tan": "brown", "beige": "brown", "chocolate": "brown", "gray": "grey", "silver": "grey", "violet": "purple",
+    "lilac": "purple", "magenta": "pink", "amber": "orange", "golden": "yellow", "gold": "yellow",
+}
 _ARTICLES = re.compile(r"^(the|a|an|some|any|that|this)\s+")
 _ENCODER = None
 _ENCODER_LOCK = threading.Lock()
@@ -61,6 +72,16 @@ def embed(texts: list[str]) -> np.ndarray:
                       np.float32)
 
 
+def canonical_colours(text: str) -> str:
+    """Colour synonyms replaced by their basic colour: 'azure box' -> 'blue box' (input already normalised)."""
+    return " ".join(COLOUR_SYNONYMS.get(w, w) for w in text.split())
+
+
+def colours_in(text: str) -> set[str]:
+    """Basic colours named in a normalised, canonicalised phrase."""
+    return {w for w in text.split() if w in BASIC_COLOURS}
+
+
 @dataclass(frozen=True)
 class PhraseMatch:
     phrase: str
@@ -92,6 +113,8 @@ class PhraseMatcher:
         self.min_similarity = min_similarity
         self.min_margin = min_margin
         self._emb = name_embeddings
+        # colours a category's names carry ('blue box' -> {blue}; 'cardboard box'/'brown box' -> {brown})
+        self._colours = {c: set().union(*(colours_in(n) for n in names)) for c, names in self.vocabulary.items()}
         self._cache: dict[str, PhraseMatch] = {}
         self._lock = threading.Lock()
 
@@ -110,7 +133,7 @@ class PhraseMatcher:
         return self._emb
 
     def match(self, phrase: str) -> PhraseMatch:
-        p = normalize_phrase(phrase)
+        p = canonical_colours(normalize_phrase(phrase))
         if p in self._cache:
             return self._cache[p]
         owners = np.array(self._owner)
@@ -121,7 +144,12 @@ class PhraseMatcher:
             result = PhraseMatch(phrase, None, 0.0, None, None, 0.0)
         else:
             sims = self._name_embeddings() @ embed([p])[0]
-            per_cat = {c: float(sims[owners == c].max()) for c in self.vocabulary}
+            want = colours_in(p)
+            # a category whose names carry colours, none of them the phrase's, cannot be meant
+            per_cat = {c: float(sims[owners == c].max()) for c in self.vocabulary
+                       if not (want and self._colours[c] and not (self._colours[c] & want))}
+            if not per_cat:
+                per_cat = {c: float(sims[owners == c].max()) for c in self.vocabulary}
             ranked = sorted(per_cat.items(), key=lambda kv: -kv[1])
             best, best_sim = ranked[0]
             second, second_sim = ranked[1] if len(ranked) > 1 else (None, 0.0)

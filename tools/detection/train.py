@@ -73,6 +73,26 @@ def _targets(boxes: np.ndarray, cats: np.ndarray, K: int, H: int, W: int):
     return heat, ltrb, wgt
 
 
+def _load_many(paths: list[str]) -> dict[str, np.ndarray]:
+    """Concatenate several ``build()`` files (image indices of later files shifted past earlier images)."""
+    parts = [np.load(p) for p in paths]
+    cats = [str(c) for c in parts[0]["categories"]]
+    for p, part in zip(paths, parts):
+        if [str(c) for c in part["categories"]] != cats:
+            raise ValueError(f"{p} has different categories than {paths[0]}; rebuild it with the same catalogue")
+    out: dict[str, np.ndarray] = {"categories": parts[0]["categories"]}
+    for v in ("top", "fpv"):
+        imgs, idx, offset = [], [], 0
+        for part in parts:
+            imgs.append(part[f"{v}_images"])
+            idx.append(part[f"{v}_img"] + offset)
+            offset += len(part[f"{v}_images"])
+        out[f"{v}_images"], out[f"{v}_img"] = np.concatenate(imgs), np.concatenate(idx)
+        for k in ("box", "cat"):
+            out[f"{v}_{k}"] = np.concatenate([part[f"{v}_{k}"] for part in parts])
+    return out
+
+
 class ViewData:
     def __init__(self, images: np.ndarray, img_idx: np.ndarray, boxes: np.ndarray, cats: np.ndarray, top: bool):
         self.images, self.top = images, top
@@ -81,6 +101,11 @@ class ViewData:
         starts = np.searchsorted(img_idx, np.arange(len(images) + 1))
         self.boxes = [boxes[starts[i]:starts[i + 1]] for i in range(len(images))]
         self.cats = [cats[starts[i]:starts[i + 1]].astype(int) for i in range(len(images))]
+
+    def sampling(self, focus: list[int], weight: float) -> np.ndarray:
+        """(N,) probability of drawing each image: ``weight`` x for images holding a ``focus`` category."""
+        w = np.array([weight if np.isin(c, focus).any() else 1.0 for c in self.cats]) if focus else np.ones(len(self.cats))
+        return w / w.sum()
 
     def batch(self, idx, rng, K, mean, std, augment=True):
         xs, hs, ls, ws = [], [], [], []
@@ -112,7 +137,7 @@ def ltrb_loss(pred: torch.Tensor, target: torch.Tensor, weight: torch.Tensor) ->
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", default="/tmp/ad_det/train.npz")
+    ap.add_argument("--data", nargs="+", default=["/tmp/ad_det/train.npz"], help="one or more build() .npz files")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "weights" / "offline_detector.pt"))
     ap.add_argument("--steps", type=int, default=1800)
     ap.add_argument("--batch", type=int, default=16, help="images per view per step")
@@ -120,6 +145,12 @@ def main(argv=None) -> int:
     ap.add_argument("--ckpt-every", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--minutes", type=float, default=None,
+                    help="wall-clock budget: the cosine LR schedule runs on elapsed time and training stops when it "
+                         "is spent (a shared CPU makes step counts a poor clock); --steps is then an upper bound")
+    ap.add_argument("--focus", nargs="*", default=[],
+                    help="categories whose images are drawn --focus-weight times as often (weak, confusable ones)")
+    ap.add_argument("--focus-weight", type=float, default=3.0)
     ap.add_argument("--init", default=None, help="start from these weights (a previous --out file)")
     ap.add_argument("--export-only", action="store_true", help="write weights from the checkpoint, no training")
     args = ap.parse_args(argv)
@@ -130,11 +161,13 @@ def main(argv=None) -> int:
     from tools.detection.dataset import vocabulary
     from tools.detection.text import PhraseMatcher, embed
 
-    d = np.load(args.data)
+    d = _load_many(args.data)
     cats = [str(c) for c in d["categories"]]
     K = len(cats)
     top = ViewData(d["top_images"], d["top_img"], d["top_box"], d["top_cat"], True)
     fpv = ViewData(d["fpv_images"], d["fpv_img"], d["fpv_box"], d["fpv_cat"], False)
+    focus = [cats.index(c) for c in args.focus]
+    probs = {id(vd): vd.sampling(focus, args.focus_weight) for vd in (top, fpv)}
     allpix = np.concatenate([d["top_images"][:500].reshape(-1, 3), d["fpv_images"][:500].reshape(-1, 3)]) / 255.0
     mean = torch.tensor(allpix.mean(0), dtype=torch.float32)
     std = torch.tensor(allpix.std(0) + 1e-3, dtype=torch.float32)
@@ -148,34 +181,49 @@ def main(argv=None) -> int:
         init_info = init.get("info")
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=args.lr, total_steps=args.steps, pct_start=0.1)
+    budget_s = None if args.minutes is None else 60.0 * args.minutes
     ckpt_path = Path(args.out + ".ckpt")
-    step0, history = 0, []
+    step0, history, elapsed0 = 0, [], 0.0
     if ckpt_path.exists():
         ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
         model.load_state_dict(ck["model"]); opt.load_state_dict(ck["opt"]); sched.load_state_dict(ck["sched"])
         step0, history = ck["step"], ck["history"]
+        elapsed0 = ck.get("elapsed_s", 0.0)
         rng = np.random.default_rng([args.seed, step0])
         print(f"resumed at step {step0}")
     t0 = time.time()
     model.train()
     bar = tqdm(range(step0, step0 if args.export_only else args.steps), desc="train detector", initial=step0, total=args.steps, mininterval=10.0)
     for step in bar:
+        elapsed = elapsed0 + time.time() - t0
+        if budget_s is not None:
+            if elapsed >= budget_s:
+                break
+            frac = elapsed / budget_s  # 3 % warm-up, then cosine to 2 % of the peak
+            lr = args.lr * (frac / 0.03 if frac < 0.03 else 0.02 + 0.49 * (1 + math.cos(math.pi * (frac - 0.03) / 0.97)))
+            for g in opt.param_groups:
+                g["lr"] = lr
         loss_sum = 0.0
         for vd in (top, fpv):
-            idx = rng.integers(0, len(vd.images), args.batch)
+            idx = rng.choice(len(vd.images), args.batch, p=probs[id(vd)])
             x, heat_t, ltrb_t, w_t = vd.batch(idx, rng, K, mean, std)
             heat, ltrb = model(x)
             loss = focal_loss(heat, heat_t) + ltrb_loss(ltrb, ltrb_t, w_t)
             loss.backward()
-            loss_sum += float(loss)
+            loss_sum += loss.item()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
-        opt.step(); opt.zero_grad(); sched.step()
+        opt.step(); opt.zero_grad()
+        if budget_s is None:
+            sched.step()
         history.append(loss_sum)
         if step % 20 == 0:
             bar.set_postfix(loss=f"{np.mean(history[-20:]):.3f}")
         if (step + 1) % args.ckpt_every == 0 or step + 1 == args.steps:
             torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
-                        "step": step + 1, "history": history}, ckpt_path)
+                        "step": step + 1, "history": history, "elapsed_s": elapsed0 + time.time() - t0}, ckpt_path)
+    if budget_s is not None:
+        torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
+                    "step": len(history), "history": history, "elapsed_s": elapsed0 + time.time() - t0}, ckpt_path)
     vocab = vocabulary()
     matcher = PhraseMatcher(vocab)
     names = [n for c in vocab for n in dict.fromkeys(matcher.vocabulary[c])]
