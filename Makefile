@@ -17,8 +17,11 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e ".[dev]"
 	touch $(STAMP)
 
+# The demo's exit status 3 means it ran and wrote its report but a request did not succeed: say so, don't fail.
 demo: $(STAMP)
-	$(VENV)/bin/agentic-diffusion demo --out out/demo
+	@$(VENV)/bin/agentic-diffusion demo --out out/demo; rc=$$?; \
+	if [ $$rc -eq 3 ]; then echo "demo finished; a request did not succeed - see out/demo/report.md"; \
+	elif [ $$rc -ne 0 ]; then exit $$rc; fi
 
 test: $(STAMP)
 	$(VENV)/bin/pytest -q

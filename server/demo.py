@@ -4,8 +4,8 @@ One whole mission through the stack, in the simulator: agent -> MCP tools (in-me
 selection, grounding, mission planning -> diffusion planners -> zenoh drone link -> onboard NMPC -> simulated
 vehicle. With no instruction the scenario's own requests run in one conversation (scenario 1: "find the blue
 box, fire extinguisher, and the black box", then "find the drawer"). Writes a report under ``--out``: markdown,
-PNGs of both views with detections, planned and flown paths, JSONL events; prints the outcome. Exit status 0
-when every request succeeded.
+PNGs of both views with detections, planned and flown paths, JSONL events; prints the outcome. Exit status:
+0 every request succeeded, 3 the demo ran but a request did not succeed (the report says why), 2 bad input.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 DEFAULT_SCENARIO = "scenario1"
+EXIT_REQUEST_FAILED = 3  # distinct from 1, which an unexpected crash gives
 FALLBACK_INSTRUCTIONS = ["find the blue box, fire extinguisher, and the black box.", "find the drawer"]
 
 
@@ -174,4 +175,4 @@ def run(args: argparse.Namespace) -> int:
             print(f"     {target:<20} {view:<4} {status}")
         print(f"     {s['reply']}")
     print(f"report: {args.out / 'report.md'}")
-    return 0 if summaries and all(s["success"] for s in summaries) else 1
+    return 0 if summaries and all(s["success"] for s in summaries) else EXIT_REQUEST_FAILED
