@@ -8,7 +8,6 @@ A scenario is a name (``sim/scenarios/<name>.yaml``, e.g. 'scenario1') or a path
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -48,9 +47,7 @@ def build_context(spec: WorldSpec, *, detector_backend: str = "offline", detecto
     scene, start, yaw = load_scene(spec)
     cfg = ToolConfig(detector=detector_backend, allow_download=allow_downloads,
                      **({"grounding_dino_model": str(detector_model_dir)} if detector_model_dir else {}))
-    extra = {}
-    if yaw is not None and "drone_yaw" in inspect.signature(ToolContext.simulated).parameters:
-        extra["drone_yaw"] = yaw  # the scenario's heading, where the tools' context accepts one
+    extra = {} if yaw is None else {"drone_yaw": yaw}  # a scenario's start heading; generated arenas have none
     return ToolContext.simulated(scene, seed=spec.seed, drone_start=start, config=cfg, fly=fly, **extra)
 
 
