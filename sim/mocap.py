@@ -17,6 +17,7 @@ import math
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from control.quadrotor import yaw_of
 from sim.scene import Scene
 
 
@@ -57,11 +58,6 @@ def pose_from_state(state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         h = s[3] / 2
         return s[:3].copy(), np.array([math.cos(h), 0.0, 0.0, math.sin(h)])
     raise ValueError(f"expected a 13-state (p, v, q, w), a 7-pose (p, q) or (x, y, z, yaw); got {s.size} values")
-
-
-def yaw_of(q: np.ndarray) -> float:
-    w, x, y, z = q
-    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
 def _unit(q):

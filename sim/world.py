@@ -17,6 +17,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from control.quadrotor import quat_to_rotmat
 from sim.camera import PinholeCamera, fpv_camera
 from sim.generators import top_camera_for
 from sim.mocap import MocapSample, MotionCapture, TrackedObject, pose_from_state, yaw_of
@@ -45,11 +46,9 @@ class Observation:
 
 
 def quat_to_R(q: np.ndarray) -> np.ndarray:
-    """(w, x, y, z) Hamilton unit quaternion -> (3, 3) body-to-world rotation."""
-    w, x, y, z = np.asarray(q, float) / np.linalg.norm(q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    """(w, x, y, z) quaternion, normalised first (states from a noisy integrator drift off unit length) ->
+    (3, 3) body-to-world rotation, the controller's R(q)."""
+    return quat_to_rotmat(np.asarray(q, float) / np.linalg.norm(q))
 
 
 def drone_marker(position: np.ndarray, yaw: float) -> SceneObject:

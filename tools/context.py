@@ -26,6 +26,7 @@ from typing import Any, Callable, Protocol
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from control.quadrotor import yaw_of
 from tools.errors import DependencyUnavailable, InvalidRequest, UnknownId
 from tools.schemas import DroneState, GroundedCandidate, PlanMissionOutput, TrackedObjectInfo
 
@@ -328,7 +329,7 @@ def to_drone_state(s: Any) -> DroneState:
     if x.shape[-1] < 10:
         raise InvalidRequest(f"drone state vector has {x.shape[-1]} entries, expected 13")
     p, v, q = x[:3], x[3:6], x[6:10]
-    return DroneState(t=t, position=tuple(map(float, p)), velocity=tuple(map(float, v)), yaw=_yaw_of_quat(q),
+    return DroneState(t=t, position=tuple(map(float, p)), velocity=tuple(map(float, v)), yaw=yaw_of(q[:4]),
                       speed=float(np.linalg.norm(v)), mode=mode, link_ok=link_ok)
 
 
@@ -339,11 +340,6 @@ def state_vector(s: Any) -> np.ndarray:
     if isinstance(s, np.ndarray):
         return s.astype(float)
     return np.asarray(getattr(s, "x"), float)
-
-
-def _yaw_of_quat(q: np.ndarray) -> float:
-    w, x, y, z = (float(v) for v in q[:4])
-    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
 
 
 class ObstacleMap:
