@@ -3,6 +3,8 @@
 Top view, per query (image, start, goal, inflated occupancy the planner is also given for selection):
   success  = ends within 2 px of start and goal, no path cell in inflated obstacles, length <= 1.5 x A*
   raw      = the same test on the first candidate alone (no selection)
+  blind    = the fast sampler with a decoder that ignores the occupancy (``decode_around_obstacles=False``): how
+             much of the success the mask alone earns
   A*       = sim.astar.astar with the dataset's clearance cost (what the labels were made with), timed alike
 FPV: success in the world (collision-free on the metric grid, ends within 0.2 m of the goal), see planners/fpv.py.
 
@@ -48,13 +50,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 # ---- queries -----------------------------------------------------------------------------------------------
 def dataset_queries(data_root: str, planner: str, split: str, limit: int | None) -> list[dict]:
-    from planners.dataset import load_split
+    from planners.dataset import load_split, scene_kind
 
     d = load_split(data_root, planner, split, limit=limit)
     out = []
     for i in range(len(d)):
         q = {"id": f"{split}/{i}", "image": d.images[i], "start": d.start[i], "goal": d.goal[i],
-             "occupancy": d.occupancy[i], "label_path": d.path(i)}
+             "occupancy": d.occupancy[i], "label_path": d.path(i), "scene_kind": scene_kind(d.scene_seed[i])}
         if d.depth is not None:
             q["depth"] = d.depth[i]
         for k, v in d.extras.items():
@@ -147,7 +149,7 @@ def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | No
     from sim.occupancy import clearance_px
     from planners.topview import CLEARANCE_WEIGHT
 
-    fast, ddpm, astar_ms, samples = [], [], [], []
+    fast, ddpm, blind, astar_ms, samples = [], [], [], [], []
     n_ddpm = len(queries) if ddpm_limit is None else min(ddpm_limit, len(queries))
     for qi, q in enumerate(tqdm(queries, desc=f"bench {kind}", disable=not progress, mininterval=5)):
         if kind == "fpv":  # A* in the world, from the drone to the goal, on the metric grid
@@ -173,9 +175,12 @@ def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | No
         if ref is None:
             continue
         methods = [("fast", steps, fast)] + ([("ddpm", planner.schedule.T, ddpm)] if qi < n_ddpm else [])
+        if kind == "topview":
+            methods.append(("blind", steps, blind))
         for name, st, rows in methods:
             t0 = time.perf_counter()
-            res = planner.plan(q["image"], q["start"], q["goal"], steps=st, **kw)
+            res = planner.plan(q["image"], q["start"], q["goal"], steps=st, decode_around_obstacles=name != "blind",
+                               **kw)
             ms = (time.perf_counter() - t0) * 1e3
             raw_path = res.candidates[0].path_px
             if kind == "fpv":
@@ -183,11 +188,11 @@ def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | No
                 sel, raw = judge_world(planner, res.path_px if res.success else None, q), judge_world(planner, raw_path, q)
             else:
                 sel, raw = judge_px(res.path_px if res.success else None, q, ref_len, clear), judge_px(raw_path, q, ref_len, clear)
-            rows.append({"id": q["id"], "sel": sel, "raw": raw, "ms": ms})
+            rows.append({"id": q["id"], "sel": sel, "raw": raw, "ms": ms, "scene_kind": q.get("scene_kind")})
             if name == "fast" and len(samples) < 16:
                 samples.append({"q": q, "path": res.path_px, "astar": q.get("label_path") if kind == "fpv" else ref,
                                 "ok": sel["ok"], "mask": res.masks[0]})
-    return {"fast": fast, "ddpm": ddpm, "astar_ms": astar_ms, "samples": samples}
+    return {"fast": fast, "ddpm": ddpm, "blind": blind, "astar_ms": astar_ms, "samples": samples}
 
 
 def plot_samples(samples: list[dict], path: Path, title: str) -> None:
@@ -252,10 +257,15 @@ def run(args: argparse.Namespace) -> int:
 
     r = run_queries(planner, queries, kind=args.planner, ddpm_limit=args.ddpm_limit, steps=args.steps,
                     candidates=args.candidates, seed=args.seed, progress=not args.no_progress)
-    metrics = {**summarize("fast", r["fast"]), **summarize("ddpm", r["ddpm"]),
+    metrics = {**summarize("fast", r["fast"]), **summarize("ddpm", r["ddpm"]), **summarize("blind", r["blind"]),
                "astar_latency_ms_median": float(np.median(r["astar_ms"])),
                "astar_latency_ms_p95": float(np.percentile(r["astar_ms"], 95)),
                "n_queries": len(r["fast"]), "n_queries_without_astar_path": len(queries) - len(r["fast"])}
+    for kind_name in sorted({x["scene_kind"] for x in r["fast"]} - {None}):  # houses vs flight arenas
+        rows = [x for x in r["fast"] if x["scene_kind"] == kind_name]
+        metrics[f"fast_success_rate_{kind_name}"] = float(np.mean([x["sel"]["ok"] for x in rows]))
+        metrics[f"fast_raw_success_rate_{kind_name}"] = float(np.mean([x["raw"]["ok"] for x in rows]))
+        metrics[f"n_queries_{kind_name}"] = len(rows)
     if r["ddpm"]:
         # same-query comparison: fast on the DDPM subset
         sub = {x["id"] for x in r["ddpm"]}
@@ -294,7 +304,7 @@ def format_table(m: dict) -> str:
 
     lines = [f"{'method':<10} {'success':>9} {'raw (K=1)':>10} {'len ratio med':>14} {'p95':>6} "
              f"{'min clear':>9} {'lat med ms':>11} {'p95 ms':>8} {'n':>5}"]
-    for p in ("fast", "ddpm"):
+    for p in ("fast", "ddpm", "blind"):
         if f"{p}_n" not in m:
             continue
         lines.append(f"{p:<10} {f(m[p + '_success_rate'], True):>9} {f(m[p + '_raw_success_rate'], True):>10} "
@@ -303,4 +313,9 @@ def format_table(m: dict) -> str:
                      f"{f(m[p + '_latency_ms_p95']):>8} {m[p + '_n']:>5}")
     lines.append(f"{'A*':<10} {'100 %':>9} {'':>10} {'1':>14} {'':>6} {'':>9} "
                  f"{f(m['astar_latency_ms_median']):>11} {f(m['astar_latency_ms_p95']):>8} {m['n_queries']:>5}")
+    for kind_name in ("house", "arena"):
+        if f"n_queries_{kind_name}" in m:
+            lines.append(f"fast on {kind_name + 's':<7} {f(m['fast_success_rate_' + kind_name], True):>6} "
+                         f"{f(m['fast_raw_success_rate_' + kind_name], True):>10} {'':>14} {'':>6} {'':>9} {'':>11} "
+                         f"{'':>8} {m['n_queries_' + kind_name]:>5}")
     return "\n".join(lines)

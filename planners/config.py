@@ -33,6 +33,10 @@ class TrainConfig:
     # timesteps are drawn as t = floor(T * u^(1 / t_bias_power)), u ~ U(0, 1): 1 = uniform; 2 puts 75 % of the
     # samples in the noisier half, where the network must plan from the image (low-noise steps are learnt fast)
     t_bias_power: float = 2.0
+    # the last ``anneal_epochs`` epochs decay the learning rate along a half cosine to ``anneal_floor`` x lr;
+    # before them it is constant, so a run can stop early or be extended and still end annealed
+    anneal_epochs: int = 8
+    anneal_floor: float = 0.05
     seed: int = 0
 
 

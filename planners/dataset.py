@@ -1,7 +1,10 @@
 """Planner datasets: A* labels on generated scenes (``agentic-diffusion dataset build --planner topview|fpv``).
 
 Deterministic from a seed: sample i of a split comes from scene seed ``SPLIT_SCENE_SEED[split] + i // per_scene``
-and an RNG seeded with (seed, split, i // per_scene); train, val and test never share a scene. Split sizes are
+and an RNG seeded with (seed, split, i // per_scene); train, val and test never share a scene. Scenes come from
+``training_scene``: mostly multi-room houses, and every scene seed ending in 0, 1 or 2 a flight arena like the
+one the system flies in (the paper's top camera sees a 2 x 2 m arena, nothing like a 6 m floor plan; a planner
+trained on houses alone fell back to A* on half the scenario legs). Split sizes are
 the paper's (10,000 / 1,500 / 1,647). Each split is one ``DIR/PLANNER/SPLIT.npz``:
 
     images     (N, H, W, 3) uint8   conditioning RGB
@@ -35,6 +38,30 @@ from planners.masks import TRAJ, endpoint_masks_torch, to_signed
 SPLITS = {"train": 10_000, "val": 1_500, "test": 1_647}
 SPLIT_SCENE_SEED = {"train": 0, "val": 1_000_000, "test": 2_000_000}
 SPLIT_ID = {"train": 0, "val": 1, "test": 2}
+ARENA_SEED_DIGITS = (0, 1, 2)  # scene seeds ending in these are flight arenas (30 % of the scenes)
+
+
+def scene_kind(scene_seed: int) -> str:
+    return "arena" if int(scene_seed) % 10 in ARENA_SEED_DIGITS else "house"
+
+
+def training_scene(scene_seed: int):
+    """The scene behind a dataset scene seed (both planners, and their benchmarks, draw scenes here)."""
+    from sim.catalogue import PAPER_TARGETS
+    from sim.generators import SceneGenerationError, generate_arena, generate_house
+
+    if scene_kind(scene_seed) == "house":
+        return generate_house(int(scene_seed))
+    rng = np.random.default_rng([int(scene_seed), 31])
+    for attempt in range(6):
+        objects = [str(o) for o in rng.choice(PAPER_TARGETS, size=int(rng.integers(2, 7)), replace=False)]
+        try:
+            return generate_arena(int(scene_seed) * 11 + attempt, objects=objects,
+                                  n_distractors=int(rng.integers(1, 6)) if attempt < 3 else 0,
+                                  min_gap_m=float(rng.uniform(0.3, 0.6)))
+        except SceneGenerationError:
+            continue
+    return generate_arena(int(scene_seed), n_distractors=0)
 
 
 class DatasetError(RuntimeError):
@@ -163,7 +190,7 @@ def build_split(planner: str, split: str, n: int, *, seed: int = 0, out: str | P
     bar.close()
     meta = {"planner": planner, "split": split, "n": n, "seed": seed, "scenes": scene_i,
             "first_scene_seed": SPLIT_SCENE_SEED[split], "samples_per_scene": SAMPLES_PER_SCENE,
-            "seconds": round(time.time() - t0, 1),
+            "seconds": round(time.time() - t0, 1), "arena_seed_digits": list(ARENA_SEED_DIGITS),
             "failed_scenes": failed_scenes[:50], "n_failed_scenes": len(failed_scenes), **{k: v for k, v in kw.items() if isinstance(v, (int, float, str))}}
     path = split_path(out, planner, split)
     save_split(path, samples[:n], meta)

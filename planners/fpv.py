@@ -13,7 +13,7 @@ Decoding back-projects the image polyline onto the floor (z = 0) with the camera
 altitude, starting from the drone's position.
 
 Dataset extras (planners/dataset.py): ``pose`` (N, 4) x, y, z, yaw; ``goal_world`` (N, 3); ``entry_world``
-(N, 3); ``world_path_ragged`` (metres, x y), all from seeded poses in generated houses with goals 0.6-3 m away.
+(N, 3); ``world_path_ragged`` (metres, x y), all from seeded poses in generated scenes (planners.dataset.training_scene) with goals 0.6-3 m away.
 The planner's own validity check uses only what the drone senses: an obstacle map from its depth image
 (``depth_occupancy``); the benchmark judges paths against the simulator's metric occupancy grid.
 """
@@ -144,13 +144,13 @@ def _furniture_under(scene, xy) -> bool:
 
 
 def build_scene_samples(scene_seed: int, rng: np.random.Generator, n: int, *, randomize: bool = True) -> list[dict]:
-    """Up to ``n`` FPV samples (one drone pose each) from one generated house."""
+    """Up to ``n`` FPV samples (one drone pose each) from one generated scene."""
+    from planners.dataset import training_scene
     from sim.astar import astar
-    from sim.generators import generate_house
     from sim.occupancy import occupancy_grid
     from sim.render import DomainRandomization, render_fpv
 
-    scene = generate_house(scene_seed)
+    scene = training_scene(scene_seed)
     grid = occupancy_grid(scene, z_flight=Z_FLIGHT_M, resolution_m=GRID_RES_M, inflate_m=INFLATE_M)
     clear_cells = grid.clearance_m / GRID_RES_M
     spots = np.argwhere(grid.clearance_m >= INFLATE_M + 0.1)
@@ -263,13 +263,13 @@ _GRIDS: dict[int, object] = {}
 
 
 def _grid(scene_seed: int):
-    from sim.generators import generate_house
+    from planners.dataset import training_scene
     from sim.occupancy import occupancy_grid
 
     if scene_seed not in _GRIDS:
         if len(_GRIDS) > 64:
             _GRIDS.clear()
-        _GRIDS[scene_seed] = occupancy_grid(generate_house(int(scene_seed)), z_flight=Z_FLIGHT_M,
+        _GRIDS[scene_seed] = occupancy_grid(training_scene(int(scene_seed)), z_flight=Z_FLIGHT_M,
                                             resolution_m=GRID_RES_M, inflate_m=INFLATE_M)
     return _GRIDS[scene_seed]
 

@@ -124,7 +124,8 @@ class DiffusionPlanner:
     def plan(self, image, start, goal, *, seed: int = 0, steps: int | None = None, candidates: int | None = None,
              occupancy: np.ndarray | None = None, depth: np.ndarray | None = None,
              check: Callable[[np.ndarray], str] | None = None,
-             prefer: Callable[[np.ndarray], bool] | None = None) -> PlanResult:
+             prefer: Callable[[np.ndarray], bool] | None = None,
+             decode_around_obstacles: bool = True) -> PlanResult:
         """Plan from ``start`` to ``goal`` (pixels (row, col)) in ``image``.
 
         steps: None -> the fast sampler (``cfg.sampling.fast_steps`` DDIM steps); T (100) -> full DDPM.
@@ -133,6 +134,8 @@ class DiffusionPlanner:
         path_px -> '' if acceptable else the reason to reject it (the FPV planner checks the floor path against
         its depth-sensed obstacles). prefer: path_px -> bool; when some valid candidates are preferred (e.g. keep
         a safety margin), the shortest of those is chosen, else the shortest valid one.
+        decode_around_obstacles: the decoder keeps the chain off ``occupancy`` pixels inside the mask's corridor
+        (see ``decode_mask``); False decodes from the mask alone (the benchmark reports both).
         """
         t_all = time.perf_counter()
         sc = self.cfg.sampling
@@ -161,8 +164,10 @@ class DiffusionPlanner:
         clear_map = None
         if occ is not None:
             clear_map = ndimage.distance_transform_edt(~occ) if occ.any() else np.full(occ.shape, 1e9)
+        blocked = occ if decode_around_obstacles else None
         cands = [self._check_candidate(i, decode_mask(prob[i], s, g, threshold=sc.mask_threshold,
-                                                      max_gap_px=sc.max_gap_px), s, g, clear_map, check)
+                                                      max_gap_px=sc.max_gap_px, blocked=blocked),
+                                       s, g, clear_map, check)
                  for i in range(k)]
         t3 = time.perf_counter()
         ok = [c for c in cands if c.ok]

@@ -1,6 +1,6 @@
 """Top-view diffusion planner: the fixed straight-down camera's RGB -> pixel path -> world waypoints.
 
-Dataset samples (``build_scene_samples``): a generated house, rendered by the top camera at the model's size,
+Dataset samples (``build_scene_samples``): a generated house or arena, rendered by the top camera at the model's size,
 its inflated occupancy on the same pixel grid (``sim.occupancy.image_occupancy``), and clearance-aware A* paths
 between seeded start/goal pairs in one connected free component. World mapping: the paper's known-height
 projection, ``camera.pixel_to_plane(path_px, z=0)`` then lifted to flight altitude.
@@ -48,12 +48,13 @@ def label_path(free: np.ndarray, clearance: np.ndarray, start, goal) -> np.ndarr
 
 def build_scene_samples(scene_seed: int, rng: np.random.Generator, n: int, *, size_px: int = TOPVIEW.image_hw[0],
                         randomize: bool = True) -> list[dict]:
-    """Up to ``n`` dataset samples from one generated house (see planners/dataset.py for the keys)."""
-    from sim.generators import generate_house, top_camera_for
+    """Up to ``n`` dataset samples from one generated scene (see planners/dataset.py for the keys)."""
+    from planners.dataset import training_scene
+    from sim.generators import top_camera_for
     from sim.occupancy import clearance_px, image_occupancy
     from sim.render import DomainRandomization, render_top
 
-    scene = generate_house(scene_seed)
+    scene = training_scene(scene_seed)
     cam = top_camera_for(scene, size_px=size_px)
     dr = DomainRandomization() if randomize else None
     image = render_top(scene, cam, randomization=dr, seed=int(rng.integers(2**31)))

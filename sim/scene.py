@@ -54,6 +54,23 @@ class SceneObject(BaseModel):
             return self.size[0] / 2
         return 0.5 * math.hypot(self.size[0], self.size[1])
 
+    def covering_cylinders(self, max_circles: int = 4) -> list[tuple[float, float, float, float]]:
+        """Vertical cylinders (cx, cy, r, h) whose union contains the object: the NMPC's obstacle model. A long box
+        gets a row of up to ``max_circles`` circles along its length (a 1.2 x 0.35 m shelf: four of r = 0.23 m
+        instead of one of r = 0.63 m, which swallowed the floor in front of it and everything standing there)."""
+        if self.shape is Shape.CYLINDER:
+            return [(self.x, self.y, self.radius, self.top)]
+        length, width = max(self.size[0], self.size[1]), min(self.size[0], self.size[1])
+        n = 1 if length < 1.5 * width else min(max_circles, math.ceil(length / width))
+        if n == 1:
+            return [(self.x, self.y, self.radius, self.top)]
+        axis = self.yaw if self.size[0] >= self.size[1] else self.yaw + math.pi / 2
+        ux, uy = math.cos(axis), math.sin(axis)
+        seg = length / n
+        r = math.hypot(seg / 2, width / 2)  # each circle holds one seg x width slice of the box
+        offs = [(-length / 2 + seg * (i + 0.5)) for i in range(n)]
+        return [(self.x + o * ux, self.y + o * uy, r, self.top) for o in offs]
+
     def footprint_polygon(self, n: int = 24) -> np.ndarray:
         """(K, 2) world (x, y) corners of the footprint; cylinders as an n-gon."""
         if self.shape is Shape.CYLINDER:
@@ -153,8 +170,13 @@ class Scene(BaseModel):
         return [o for o in self.solid_boxes() if o.obstacle and o.top >= z_low and o.z0 <= z_high]
 
     def obstacle_cylinders(self, z_low: float = 0.0, z_high: float = 10.0) -> list[tuple[float, float, float, float]]:
-        """Non-wall obstacles as bounding vertical cylinders (cx, cy, r, h), the NMPC's obstacle model."""
-        return [(o.x, o.y, o.radius, o.top) for o in self.objects if o.obstacle and o.top >= z_low and o.z0 <= z_high]
+        """Non-wall obstacles as vertical cylinders (cx, cy, r, h) covering them, the NMPC's obstacle model."""
+        return [c for group in self.obstacle_cylinder_groups(z_low, z_high) for c in group]
+
+    def obstacle_cylinder_groups(self, z_low: float = 0.0, z_high: float = 10.0
+                                 ) -> list[list[tuple[float, float, float, float]]]:
+        """``obstacle_cylinders`` grouped per object (``SceneObject.covering_cylinders``)."""
+        return [o.covering_cylinders() for o in self.objects if o.obstacle and o.top >= z_low and o.z0 <= z_high]
 
     def with_objects(self, objects: list[SceneObject] | tuple[SceneObject, ...]) -> "Scene":
         return self.model_copy(update={"objects": tuple(objects)})

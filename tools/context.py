@@ -364,9 +364,10 @@ class ObstacleMap:
     def arena(self):
         return self._scene.arena
 
-    def cylinders(self) -> list[tuple[float, float, float, float]]:
-        """Obstacles as the onboard NMPC models them: bounding vertical cylinders (cx, cy, r, h) [m]."""
-        return list(self._scene.obstacle_cylinders())
+    def cylinder_groups(self) -> list[list[tuple[float, float, float, float]]]:
+        """Obstacles as the onboard NMPC models them, per obstacle: the vertical cylinders (cx, cy, r, h) [m]
+        covering it (one for a compact object, a row of them along a long one)."""
+        return self._scene.obstacle_cylinder_groups()
 
     def grid(self, z_flight: float, inflate_m: float, resolution_m: float = 0.05):
         """``sim.occupancy.OccupancyGrid`` at ``z_flight`` (cached)."""

@@ -1,7 +1,8 @@
 """execute_mission and abort_mission.
 
 execute_mission flies an accepted plan leg by leg. For each leg: take a fresh observation (an FPV leg thus
-plans on the FPV image at the drone's current pose), plan it with the leg's planner (A* fallback when allowed,
+plans on the FPV image at the drone's current pose, after turning the drone to face its goal when the camera
+does not see it), plan it with the leg's planner (A* fallback when allowed,
 recorded as a planner failure), fly it with ``DroneClient.fly_path`` under a :class:`tools.monitor.LegMonitor`,
 and on a stall replan from where the drone is (up to ``max_replans``). A leg that is not reached ends the
 mission; the remaining legs are 'skipped'. Progress goes to the ``progress`` callback as (fraction, message).
@@ -17,6 +18,7 @@ import numpy as np
 
 from tools.context import ProgressFn, StandingDrone, ToolContext
 from tools.errors import Busy
+from tools.look import face_point, fpv_sees_floor_point
 from tools.monitor import LegMonitor
 from tools.schemas import (AbortMissionInput, AbortMissionOutput, ExecuteMissionInput, FlownSummary, LegResult,
                            MissionResult)
@@ -128,6 +130,12 @@ def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: Progre
                     if why:
                         status, cause = "failed", why
                         break
+                    ctx.observe(refresh=True)
+                    if not fpv_sees_floor_point(ctx, leg.goal_world[:2]):
+                        # the previous leg left the drone facing elsewhere: turn to the goal, then plan on what the
+                        # FPV camera sees (the FPV planner plans only towards goals in its image)
+                        report(0.05, f"leg {leg.index + 1}/{n}: turning towards '{leg.target}'")
+                        face_point(ctx, leg.goal_world[:2])
                 ctx.observe(refresh=True)
                 traj = plan_leg(ctx, leg.view, leg.goal_world, seed=inp.seed + replans,
                                 allow_fallback=inp.allow_astar_fallback)

@@ -80,12 +80,12 @@ def nearest_free(grid, xy, min_clearance: float | None = None, prefer_xy=None) -
 
 
 def outside_nmpc_cylinders(ctx: ToolContext, xy, altitude: float, target_xy=None) -> np.ndarray:
-    """``xy`` pushed radially out of the onboard NMPC's obstacle cylinders (bounding cylinder radius + the
-    NMPC's own inflation) that reach the flight altitude. A long shelf's bounding cylinder covers floor beside
-    it that the footprint grid calls free; the NMPC cannot settle on a goal inside it and the leg stalls
-    short of the goal, so such a goal becomes a standoff just outside. The target's own cylinder (the one
-    whose circle contains ``target_xy``) is left out: its footprint standoff already keeps the goal beside it,
-    and pushing farther would move the goal off the target (towards its neighbours)."""
+    """``xy`` pushed radially out of the onboard NMPC's obstacle cylinders (radius + the NMPC's own inflation)
+    that reach the flight altitude. The cylinders cover floor beside an obstacle that the footprint grid calls
+    free; the NMPC cannot settle on a goal inside one and the leg stalls short of the goal, so such a goal
+    becomes a standoff just outside. The target's own cylinders (those of the obstacle one of whose circles
+    contains ``target_xy``) are left out: its footprint standoff already keeps the goal beside it, and pushing
+    farther would move the goal off the target (towards its neighbours)."""
     try:
         from control.obstacles import ObstacleCostConfig
         occ = ObstacleCostConfig()
@@ -93,13 +93,16 @@ def outside_nmpc_cylinders(ctx: ToolContext, xy, altitude: float, target_xy=None
     except ImportError:  # pragma: no cover - the control package is part of the system
         inflation, m_z = 0.30, 0.25
     p = np.asarray(xy, float).copy()
+    groups = ctx.obstacle_map.cylinder_groups()
+    if target_xy is not None:  # the target itself: every cylinder of an obstacle one of whose cylinders holds it
+        groups = [g for g in groups if not any(math.hypot(target_xy[0] - cx, target_xy[1] - cy) < r
+                                               for cx, cy, r, _ in g)]
+    cylinders = [c for g in groups for c in g]
     for _ in range(4):  # a few passes: pushing out of one cylinder may enter another
         moved = False
-        for cx, cy, r, h in ctx.obstacle_map.cylinders():
+        for cx, cy, r, h in cylinders:
             if h + m_z < altitude - 0.1:
                 continue  # the NMPC's vertical activation is off at flight altitude
-            if target_xy is not None and math.hypot(target_xy[0] - cx, target_xy[1] - cy) < r:
-                continue  # the target itself
             d = np.array([p[0] - cx, p[1] - cy])
             n = float(np.hypot(*d))
             need = r + inflation + NMPC_GOAL_MARGIN_M

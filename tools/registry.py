@@ -16,6 +16,7 @@ from pydantic import BaseModel
 from tools import schemas as S
 from tools.execute import abort_mission, execute_mission
 from tools.grounding import ground
+from tools.look import look_towards
 from tools.mission import plan_mission
 from tools.observe import get_drone_state, observe
 from tools.ranking import rank_candidates
@@ -45,6 +46,12 @@ TOOLS: list[ToolSpec] = [
              "For each target phrase, report what each view shows (score, box, truncation, occlusion, distance, "
              "FPV planner range) and recommend the view to navigate with, with a one-line reason. You may "
              "override the recommendation.", read_only=True, destructive=False),
+    ToolSpec("look_towards", look_towards, S.LookTowardsInput, S.LookTowardsOutput,
+             "Turn the drone in place so its FPV camera faces a world point, a heading, or a relative turn, then "
+             "take a fresh observation. Use it when select_views finds a target in neither view whole (the top "
+             "view cuts it off at its border, or nothing sees it): face the partial sighting's world point, or "
+             "turn 90 deg at a time to scan, and call select_views again. Moves the real vehicle (a few cm).",
+             read_only=False, destructive=True),
     ToolSpec("ground", ground, S.GroundInput, S.GroundOutput,
              "Open-vocabulary grounding of one target phrase in one view: boxes with scores >= threshold (0.3), "
              "the goal pixel (box centre), its world point and the associated motion-capture object. Fails with "

@@ -4,8 +4,8 @@ These models are the tools' public contract: the MCP server and the REST routes 
 them, and the ``Field(description=...)`` texts are what the LLM reads. Conventions (DESIGN.md): SI units, world
 ENU z-up with the origin at the arena centre on the floor, pixels as (row, col), yaw in radians about +z.
 
-Tool chain: observe -> select_views -> ground -> [rank_candidates] -> plan_mission -> plan_trajectory ->
-execute_mission; plus get_drone_state and abort_mission.
+Tool chain: observe -> select_views -> [look_towards -> select_views] -> ground -> [rank_candidates] ->
+plan_mission -> plan_trajectory -> execute_mission; plus get_drone_state and abort_mission.
 """
 
 from __future__ import annotations
@@ -305,6 +305,28 @@ class MissionResult(_Model):
     legs: list[LegResult]
     duration_s: float
     collided: bool
+    message: str
+
+
+# ---- look_towards -------------------------------------------------------------------------------------------
+class LookTowardsInput(_Model):
+    target_world: tuple[float, float] | None = Field(
+        default=None, description="world point (x, y) [m] to face, e.g. the world point of a target the top view "
+                                  "sees only cut off at its border")
+    yaw_deg: float | None = Field(default=None, ge=-360.0, le=360.0,
+                                  description="absolute heading to face [deg], 0 = world +x, 90 = world +y")
+    turn_deg: float | None = Field(default=None, ge=-360.0, le=360.0,
+                                   description="turn by this much from the current heading [deg], + = left; "
+                                               "e.g. 90 to scan for a target neither view shows")
+    timeout_s: float = Field(default=15.0, gt=0.0, le=120.0, description="limit on the turn [s]")
+
+
+class LookTowardsOutput(_Model):
+    turned: bool = Field(description="the drone turned (False: it already faced that way)")
+    yaw_before_deg: float
+    yaw_after_deg: float
+    position: Vec3 = Field(description="drone position after the turn [m]")
+    observation_id: str = Field(description="the fresh observation taken after the turn (select_views uses it)")
     message: str
 
 

@@ -5,6 +5,10 @@ onto a pixel costs its length times ``1 + 4 (1 - p)`` (p = predicted trajectory 
 within 2 px of the marked set (p > threshold) are allowed. So the chain runs along the ridge of the mask.
 It then counts the pixels of the chain the mask does NOT mark: more than ``max_gap_px`` of them and the decode
 has failed (a broken or absent mask is a planner failure; it is never bridged by searching the image).
+
+``blocked`` (the inflated obstacles the system knows) removes pixels from that corridor: the chain may shift
+sideways within the predicted stroke to keep off a known obstacle it would otherwise graze, but it still has to
+follow marked pixels, so a mask that runs through an obstacle fails to connect instead of being re-routed.
 """
 
 from __future__ import annotations
@@ -68,8 +72,9 @@ def _dilate(mask: np.ndarray, r: int) -> np.ndarray:
 
 
 def decode_mask(prob: np.ndarray, start_rc, goal_rc, *, threshold: float = 0.5, max_gap_px: int = 3,
-                corridor_px: int = 2) -> DecodeResult:
-    """prob: (H, W) trajectory probability in [0, 1]; start/goal: (row, col) -> ordered path or a failure."""
+                corridor_px: int = 2, blocked: np.ndarray | None = None) -> DecodeResult:
+    """prob: (H, W) trajectory probability in [0, 1]; start/goal: (row, col) -> ordered path or a failure.
+    blocked: optional (H, W) bool of known (inflated) obstacle pixels the chain may not enter."""
     prob = np.asarray(prob, float)
     h, w = prob.shape
     for name, p in (("start", start_rc), ("goal", goal_rc)):
@@ -79,6 +84,8 @@ def decode_mask(prob: np.ndarray, start_rc, goal_rc, *, threshold: float = 0.5, 
     g = (min(max(int(round(goal_rc[0])), 0), h - 1), min(max(int(round(goal_rc[1])), 0), w - 1))
     marked = prob > threshold
     allowed = _dilate(marked, corridor_px)
+    if blocked is not None:
+        allowed &= ~np.asarray(blocked, bool)
     allowed[s], allowed[g] = True, True
     src, dst, ln = _grid_edges(h, w)
     flat_allowed = allowed.ravel()

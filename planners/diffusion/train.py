@@ -70,6 +70,19 @@ def compute_loss(model: ConditionalUNet, schedule: NoiseSchedule, image: torch.T
     return planner_loss(parts, weights), {k: float(v.detach()) for k, v in parts.items()}
 
 
+def lr_factor(step: int, epoch_pos: float, warmup: int, tc) -> float:
+    """Warm-up over the first ``warmup`` steps, a constant rate, then a half-cosine anneal over the last
+    ``tc.anneal_epochs`` epochs. ``epoch_pos`` = epochs done + fraction of the current one: the anneal follows
+    the configured epoch count (extend a run with ``--epochs`` and it moves to the new end) and does not depend
+    on the dataset size, which may change between resumes."""
+    f = min(1.0, (step + 1) / warmup)
+    start = max(0, tc.epochs - tc.anneal_epochs)
+    if tc.anneal_epochs > 0 and epoch_pos >= start:
+        u = min(1.0, (epoch_pos - start) / tc.anneal_epochs)
+        f *= tc.anneal_floor + (1 - tc.anneal_floor) * 0.5 * (1 + math.cos(math.pi * u))
+    return f
+
+
 # ---- augmentation ----------------------------------------------------------------------------------------
 def augment(image: torch.Tensor, x0: torch.Tensor, mode: str, rng: np.random.Generator):
     """The same random symmetry applied to image and masks. Top view: the 8 dihedral symmetries of a map (a
@@ -178,9 +191,6 @@ def train(cfg: PlannerConfig, train_data, val_data, out_dir: str | Path, *, resu
     steps_per_epoch = math.ceil(len(train_data) / tc.batch_size)
     total_steps = steps_per_epoch * tc.epochs
     warmup = min(200, total_steps // 10 + 1)
-    # warm-up, then a constant rate: with EMA weights this lets a run stop at any epoch (CPU time is scarce)
-    # and be resumed or extended without a schedule tied to the total length
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: min(1.0, (s + 1) / warmup))
     rng = np.random.default_rng(tc.seed)
     history: dict = {"epochs": [], "best_val": float("inf")}
     start_epoch, step = 0, 0
@@ -196,7 +206,6 @@ def train(cfg: PlannerConfig, train_data, val_data, out_dir: str | Path, *, resu
         model.load_state_dict(st["model"])
         ema.load_state_dict(ck["model"])
         opt.load_state_dict(st["optimizer"])
-        sched.load_state_dict(st["lr_schedule"])
         rng.bit_generator.state = st["np_rng"]
         torch.set_rng_state(st["torch_rng"])
         normalizer = ImageNormalizer.from_state_dict(ck["normalizer"])
@@ -219,11 +228,13 @@ def train(cfg: PlannerConfig, train_data, val_data, out_dir: str | Path, *, resu
             idx = np.sort(perm[i * tc.batch_size:(i + 1) * tc.batch_size])
             image, x0 = augment(normalizer(train_data.image_input(idx)), train_data.x0(idx, cfg), tc.augment, rng)
             loss, _ = compute_loss(model, schedule, image, x0, cfg.loss, t_bias_power=tc.t_bias_power)
+            lr = tc.lr * lr_factor(step, epoch + i / steps_per_epoch, warmup, tc)
+            for group in opt.param_groups:
+                group["lr"] = lr
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
             opt.step()
-            sched.step()
             step += 1
             _ema_update(ema, model, min(tc.ema_decay, (1 + step) / (10 + step)))
             lv = loss.item()
@@ -231,14 +242,14 @@ def train(cfg: PlannerConfig, train_data, val_data, out_dir: str | Path, *, resu
             bar.set_postfix(loss=f"{run_loss:.4f}")
         val = validation_loss(ema, schedule, val_data, normalizer, cfg)
         rec = {"epoch": epoch + 1, "train_loss": run_loss, "val": val, "seconds": time.time() - t0,
-               "lr": sched.get_last_lr()[0]}
+               "lr": lr}
         history["epochs"].append(rec)
         best = val["loss"] < history["best_val"]
         if best:
             history["best_val"] = val["loss"]
         info = {"epoch": epoch + 1, "val_loss": val["loss"], "n_train": len(train_data),
                 "dataset": getattr(train_data, "meta", {})}
-        train_state = {"model": model.state_dict(), "optimizer": opt.state_dict(), "lr_schedule": sched.state_dict(),
+        train_state = {"model": model.state_dict(), "optimizer": opt.state_dict(),
                        "np_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
                        "history": history, "epoch": epoch + 1, "step": step}
         save_checkpoint(last, cfg, normalizer, ema, train_state, info)

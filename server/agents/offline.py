@@ -1,10 +1,14 @@
 """The offline agent: deterministic, no LLM, the same tool calls in the same order as the Claude agent.
 
-    observe -> select_views(targets) -> ground(target, recommended view) per target
+    observe -> select_views(targets) -> [look_towards -> select_views(target)] -> ground(target, view) per target
             -> [rank_candidates(landing site, least_cluttered) | rank_candidates(X, nearest_to Y)]
             -> plan_mission(legs, instruction) -> plan_trajectory(first leg) -> execute_mission(plan_id)
 
-View choice follows ``select_views``' recommendation; a target not found in the recommended view is tried in
+A target that neither view shows whole (cut off at the top image's border, or seen nowhere), or whose only
+detections sit on motion-capture objects of another category (the box is on the wrong object), is looked for:
+the drone turns to face its cut-off sighting, or scans in 90-degree turns, up to ``MAX_LOOKS`` times, with
+``select_views`` after each turn (the paper's drawer, "primarily visible in the FPV stream", is seen
+whole only once the drone faces it). View choice follows ``select_views``' recommendation; a target not found in the recommended view is tried in
 the other view, then once more at the lower threshold 0.2 (plan_mission still checks its motion-capture
 association); if any target is still missing nothing is flown and the reply says what to try (the paper:
 "prompt the user to retry the search using a modified prompt or detection threshold"). Only the first leg is previewed with
@@ -21,6 +25,47 @@ from server.agents.parsing import InstructionError, ParsedInstruction, parse_ins
 
 OTHER_VIEW = {"top": "fpv", "fpv": "top"}
 RETRY_THRESHOLD = 0.2  # a target not found at the paper's 0.3 is looked for once more at this score
+
+
+MAX_LOOKS = 3        # turns per target before grounding on what the views show
+SCAN_STEP_DEG = 90.0  # heading step of a scan (the FPV camera sees 87 degrees across)
+
+
+def needs_look(tv: dict[str, Any]) -> bool:
+    """Neither view shows the target whole: the top view misses it or cuts it off at its border, and the FPV
+    does not see it whole within its planner's range."""
+    ev = {e["view"]: e for e in tv.get("evidence", [])}
+    top, fpv = ev.get("top", {}), ev.get("fpv", {})
+    top_whole = bool(top.get("detected")) and not top.get("truncated")
+    fpv_good = bool(fpv.get("detected")) and not fpv.get("truncated") and bool(fpv.get("within_fpv_range"))
+    return not top_whole and not fpv_good
+
+
+def look_arguments(tv: dict[str, Any]) -> dict[str, Any]:
+    """Face a sighting cut off at an image border (top view first: it knows where the target is even when cut
+    off); otherwise turn ``SCAN_STEP_DEG`` and look again (a scan)."""
+    ev = {e["view"]: e for e in tv.get("evidence", [])}
+    for view in ("top", "fpv"):
+        e = ev.get(view, {})
+        if e.get("detected") and e.get("truncated") and e.get("world"):
+            return {"target_world": [float(e["world"][0]), float(e["world"][1])]}
+    return {"turn_deg": SCAN_STEP_DEG}
+
+
+def plausible(g: dict[str, Any], tv: dict[str, Any] | None, tracked: set[str]) -> bool:
+    """Some candidate lies on a tracked object of the target's category — or motion capture tracks nothing of
+    that category, so there is nothing to check against (plan_mission applies the same test and refuses a
+    detection that sits on another tracked object)."""
+    cat = (tv or {}).get("matched_category")
+    if not cat or cat not in tracked:
+        return True
+    return any(c.get("tracked_category") == cat for c in g.get("candidates", []))
+
+
+def best_candidate(g: dict[str, Any], tv: dict[str, Any] | None) -> dict[str, Any]:
+    """The best-scoring candidate on a tracked object of the target's category, else the best-scoring one."""
+    cat = (tv or {}).get("matched_category")
+    return next((c for c in g["candidates"] if cat and c.get("tracked_category") == cat), g["candidates"][0])
 
 
 class ToolFailure(RuntimeError):
@@ -116,9 +161,11 @@ class OfflineAgent:
 
         views = await session.call("select_views", {"targets": parsed.targets})
         recommended: dict[str, str | None] = {}
+        evidence: dict[str, dict[str, Any]] = {}
         if not views.is_error and views.structured:
             for tv in views.structured.get("targets", []):
                 recommended[tv["target"]] = tv.get("recommended_view")
+                evidence[tv["target"]] = tv
 
         if parsed.task == "nearest_to":
             view = recommended.get(parsed.targets[0]) or "top"
@@ -126,31 +173,44 @@ class OfflineAgent:
                                                             "reference": parsed.reference, "view": view})
             return self._ranked_leg(parsed.targets[0], view, ranked, out)
 
+        tracked = {o["category"] for o in (out.observation or {}).get("tracked_objects", [])}
         legs: list[dict[str, Any]] = []
         missing: list[str] = []
         for target in parsed.targets:
-            first = recommended.get(target) or "top"
-            grounded = None
-            for view in (first, OTHER_VIEW[first]):
-                g = await session.call("ground", {"target": target, "view": view})
-                if not g.is_error and g.structured and g.structured.get("candidates"):
-                    grounded = (view, g.structured)
-                    break
-                if g.is_error and not _is_not_found(g.text):
-                    raise ToolFailure(g.text)  # the detector itself failed: no use trying other targets
-            if grounded is None:  # retry once at a lower threshold; plan_mission still checks the association
-                for view in (first, OTHER_VIEW[first]):
-                    g = await session.call("ground", {"target": target, "view": view, "threshold": RETRY_THRESHOLD})
-                    if not g.is_error and g.structured and g.structured.get("candidates"):
-                        grounded = (view, g.structured)
-                        self._notes.append(f"'{target}' was found only at detection threshold {RETRY_THRESHOLD}")
+            tv = evidence.get(target)
+            grounded, looks, faced = None, 0, False
+            while True:
+                if tv is None or not needs_look(tv):
+                    grounded = await self._ground(session, target, recommended.get(target) or "top")
+                    if grounded is not None and plausible(grounded[1], tv, tracked):
                         break
+                if tv is None or not tv.get("matched_category") or looks >= MAX_LOOKS:
+                    break
+                args = look_arguments(tv) if not faced else {"turn_deg": SCAN_STEP_DEG}
+                faced = faced or "target_world" in args
+                look = await session.call("look_towards", args)
+                if look.is_error:  # a drone that cannot turn: ground on what there is
+                    break
+                looks += 1
+                again = await session.call("select_views", {"targets": [target]})
+                if again.is_error or not again.structured:
+                    break
+                tv = again.structured["targets"][0]
+                recommended[target] = tv.get("recommended_view")
+            if looks:
+                self._notes.append(f"turned the drone {looks}x to see '{target}' better")
+            if grounded is None:
+                grounded = await self._ground(session, target, recommended.get(target) or "top")
+            if grounded is None:  # retry once at a lower threshold; plan_mission still checks the association
+                grounded = await self._ground(session, target, recommended.get(target) or "top", RETRY_THRESHOLD)
+                if grounded is not None:
+                    self._notes.append(f"'{target}' was found only at detection threshold {RETRY_THRESHOLD}")
             if grounded is None:
                 missing.append(target)
                 continue
             view, g = grounded
             out.groundings.append(g)
-            legs.append({"target": target, "view": view, "grounding_id": g["candidates"][0]["grounding_id"]})
+            legs.append({"target": target, "view": view, "grounding_id": best_candidate(g, tv)["grounding_id"]})
         if parsed.then_land:
             ranked = await session.call("rank_candidates", {"target": "landing site", "criterion": "least_cluttered",
                                                             "view": "top"})
@@ -158,6 +218,21 @@ class OfflineAgent:
             legs += land_legs
             missing += land_missing
         return legs, missing
+
+    @staticmethod
+    async def _ground(session: ToolSession, target: str, first: str,
+                      threshold: float | None = None) -> tuple[str, dict[str, Any]] | None:
+        """Ground in ``first``, then in the other view: (view, ground output) of the first with candidates."""
+        for view in (first, OTHER_VIEW[first]):
+            args: dict[str, Any] = {"target": target, "view": view}
+            if threshold is not None:
+                args["threshold"] = threshold
+            g = await session.call("ground", args)
+            if not g.is_error and g.structured and g.structured.get("candidates"):
+                return view, g.structured
+            if g.is_error and not _is_not_found(g.text):
+                raise ToolFailure(g.text)  # the detector itself failed: no use trying other targets
+        return None
 
     @staticmethod
     def _ranked_leg(target: str, view: str, ranked: ToolCallResult,

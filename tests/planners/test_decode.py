@@ -53,3 +53,26 @@ def test_endpoint_outside_is_reported():
 def test_rasterize_polyline_marks_the_segment():
     m = rasterize_polyline((10, 10), np.array([[0, 0], [0, 9]]))
     assert m[0].all() and m.sum() == 10
+
+
+def test_known_obstacles_shift_the_chain_within_the_stroke():
+    # a 3-px wide straight stroke whose middle row is blocked over a stretch: the chain moves to the stroke's
+    # edge there and stays on marked pixels (gap 0); blind, it would run through the blocked pixels
+    m = trajectory_mask((32, 32), np.array([[16, 2], [16, 29]]), 1).astype(float)
+    blocked = np.zeros((32, 32), bool)
+    blocked[15:17, 10:20] = True  # rows 15-16 of the stroke (rows 15-17) blocked; row 17 stays open
+    blind = decode_mask(m, (16, 2), (16, 29))
+    assert blind.ok and blocked[tuple(np.rint(blind.path_px).astype(int).T)].any()
+    res = decode_mask(m, (16, 2), (16, 29), blocked=blocked)
+    assert res.ok and res.gap_px == 0
+    rc = np.rint(res.path_px).astype(int)
+    assert not blocked[rc[:, 0], rc[:, 1]].any()
+
+
+def test_a_mask_through_a_known_obstacle_fails_instead_of_rerouting():
+    # the obstacle covers the whole stroke (and its corridor): the decoder does not search around it
+    m = trajectory_mask((32, 32), np.array([[16, 2], [16, 29]]), 1).astype(float)
+    blocked = np.zeros((32, 32), bool)
+    blocked[8:25, 14:18] = True
+    res = decode_mask(m, (16, 2), (16, 29), blocked=blocked)
+    assert not res.ok and "connect" in res.reason

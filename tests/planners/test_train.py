@@ -61,3 +61,17 @@ def test_dataset_round_trip(tiny_data, tmp_path):
     x0 = back.x0(np.arange(5), TOPVIEW)
     assert x0.shape == (5, 3, 16, 16) and x0.min() == -1 and x0.max() == 1
     assert (tmp_path / ".gitignore").read_text().strip().endswith("*")
+
+
+def test_learning_rate_warms_up_holds_then_anneals_over_the_last_epochs():
+    from planners.diffusion.train import lr_factor
+
+    tc = TrainConfig(epochs=30, anneal_epochs=10, anneal_floor=0.05)
+    assert lr_factor(0, 0.0, 100, tc) == 0.01  # warm-up
+    assert lr_factor(500, 5.0, 100, tc) == 1.0 and lr_factor(5000, 19.99, 100, tc) == 1.0  # constant
+    assert abs(lr_factor(5000, 25.0, 100, tc) - (0.05 + 0.95 * 0.5)) < 1e-9  # half way down the cosine
+    assert abs(lr_factor(9000, 30.0, 100, tc) - 0.05) < 1e-9  # ends at the floor
+    f = [lr_factor(9000, e, 100, tc) for e in np.linspace(20, 30, 21)]
+    assert all(a >= b for a, b in zip(f, f[1:]))  # monotone down
+    # extending the run moves the anneal to the new end; the dataset size does not enter
+    assert lr_factor(9000, 25.0, 100, replace(tc, epochs=40)) == 1.0

@@ -39,6 +39,8 @@ OBJECTS = {
     "drawer": ("fpv", (-0.2, 0.1)), "briefcase": ("fpv", (0.4, -0.4)), "vacuum cleaner": ("top", (1.0, -0.8)),
     "heater": ("fpv", (-0.3, -0.3)), "water can": ("top", (-1.0, -0.9)),
 }
+# seen only cut off at the top view's border until the drone turns towards it (look_towards); then whole in FPV
+NEEDS_A_LOOK = {"person": (1.2, 0.2)}
 LANDING_SITES = [("landing site", (0.9, -1.0), 0.35), ("landing site", (-0.9, 1.0), 0.05)]
 
 
@@ -52,6 +54,7 @@ class FakeContext:
     groundings: dict = field(default_factory=dict)
     abort_event: threading.Event = field(default_factory=threading.Event)
     observed: int = 0
+    looks: int = 0
     closed: bool = False
 
     def view_png(self, view: str) -> bytes:
@@ -87,12 +90,24 @@ def observe(ctx: FakeContext, inp: S.ObserveInput, progress=None) -> S.ObserveOu
     return S.ObserveOutput(observation_id=f"obs-{ctx.observed}", t=0.0,
                            drone=S.DroneState(t=0.0, position=tuple(ctx.position), mode="idle"), views=views,
                            tracked_objects=[S.TrackedObjectInfo(id=k.replace(" ", "_"), category=k.replace(" ", "_"),
-                                                                position=(*xy, 0.0)) for k, (_, xy) in OBJECTS.items()])
+                                                                position=(*xy, 0.0)) for k, (_, xy) in OBJECTS.items()]
+                           + [S.TrackedObjectInfo(id=k, category=k, position=(*xy, 0.0))
+                              for k, xy in NEEDS_A_LOOK.items()])
 
 
 def select_views(ctx: FakeContext, inp: S.SelectViewsInput, progress=None) -> S.SelectViewsOutput:
     out = []
     for t in inp.targets:
+        if _norm(t) in NEEDS_A_LOOK:
+            xy = (*NEEDS_A_LOOK[_norm(t)], 0.0)
+            seen = ctx.looks > 0
+            ev = [S.ViewEvidence(view="top", detected=True, score=0.5, truncated=True, world=xy),
+                  S.ViewEvidence(view="fpv", detected=seen, score=0.8 if seen else 0.0, within_fpv_range=seen,
+                                 world=xy if seen else None)]
+            out.append(S.TargetViews(target=t, matched_category=_norm(t), evidence=ev,
+                                     recommended_view="fpv" if seen else "top",
+                                     reason="whole in FPV" if seen else "cut off at the top border"))
+            continue
         known = OBJECTS.get(_norm(t))
         ev = [S.ViewEvidence(view=v, detected=bool(known), score=0.8 if known and known[0] == v else 0.4 if known else 0.0)
               for v in ("top", "fpv")]
@@ -103,17 +118,26 @@ def select_views(ctx: FakeContext, inp: S.SelectViewsInput, progress=None) -> S.
 
 
 def ground(ctx: FakeContext, inp: S.GroundInput, progress=None) -> S.GroundOutput:
-    known = OBJECTS.get(_norm(inp.target))
+    known = OBJECTS.get(_norm(inp.target)) or (("fpv", NEEDS_A_LOOK[_norm(inp.target)])
+                                               if _norm(inp.target) in NEEDS_A_LOOK else None)
     if known is None:
         raise TargetNotFound(f"no detection of {inp.target!r} above threshold in the {inp.view} view",
                              hint="rephrase the target or lower the threshold")
     gid = f"g{len(ctx.groundings) + 1}"
     cand = S.GroundedCandidate(grounding_id=gid, phrase=inp.target, category=_norm(inp.target), score=0.8,
                                box=_box(known[1]), goal_px=_box(known[1]).center, world=(*known[1], 0.0),
-                               tracked_object_id=_norm(inp.target).replace(" ", "_"), association_distance_m=0.1)
+                               tracked_object_id=_norm(inp.target).replace(" ", "_"), association_distance_m=0.1,
+                               tracked_category=_norm(inp.target).replace(" ", "_"))
     ctx.groundings[gid] = cand
     return S.GroundOutput(observation_id=f"obs-{ctx.observed}", view=inp.view, target=inp.target,
                           matched_category=_norm(inp.target), candidates=[cand])
+
+
+def look_towards(ctx: FakeContext, inp: S.LookTowardsInput, progress=None) -> S.LookTowardsOutput:
+    ctx.looks += 1
+    ctx.observed += 1
+    return S.LookTowardsOutput(turned=True, yaw_before_deg=90.0, yaw_after_deg=0.0, position=tuple(ctx.position),
+                               observation_id=f"obs-{ctx.observed}", message="turned")
 
 
 def rank_candidates(ctx: FakeContext, inp: S.RankCandidatesInput, progress=None) -> S.RankCandidatesOutput:
@@ -209,6 +233,7 @@ def broken(ctx: FakeContext, inp: S.GetDroneStateInput, progress=None) -> S.Dron
 FAKE_TOOLS = [
     FakeSpec("observe", observe, S.ObserveInput, S.ObserveOutput, "Observe both views.", True, False, True),
     FakeSpec("select_views", select_views, S.SelectViewsInput, S.SelectViewsOutput, "Pick views.", True, False),
+    FakeSpec("look_towards", look_towards, S.LookTowardsInput, S.LookTowardsOutput, "Turn.", False, True),
     FakeSpec("ground", ground, S.GroundInput, S.GroundOutput, "Ground a target.", True, False),
     FakeSpec("rank_candidates", rank_candidates, S.RankCandidatesInput, S.RankCandidatesOutput, "Rank.", True, False),
     FakeSpec("plan_mission", plan_mission, S.PlanMissionInput, S.PlanMissionOutput, "Plan.", True, False),

@@ -75,6 +75,18 @@ async def test_offline_targets_then_landing_site_last(mcp_server):
     assert [c.arguments.get("order") for c in out.tool_calls if c.name == "plan_mission"] == ["as_given"]
 
 
+async def test_offline_turns_towards_a_target_cut_off_at_the_border(mcp_server, fake_ctx):
+    # the top view sees the person only cut off at its border and the FPV not at all: the agent faces the
+    # partial sighting, looks again, and grounds it in the FPV view that now sees it whole
+    out, _ = await _run(OfflineAgent(), mcp_server, "find the person")
+    assert out.success, out.reply
+    assert _calls(out)[:5] == ["observe", "select_views", "look_towards", "select_views", "ground"]
+    look = next(c for c in out.tool_calls if c.name == "look_towards")
+    assert look.arguments == {"target_world": [1.2, 0.2]}
+    assert out.plan["legs"][0]["view"] == "fpv" and fake_ctx.looks == 1
+    assert "turned the drone 1x" in out.reply
+
+
 async def test_offline_missing_target_reports_what_to_try(mcp_server):
     out, _ = await _run(OfflineAgent(), mcp_server, "find the unicorn")
     assert not out.success

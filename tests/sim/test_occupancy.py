@@ -95,3 +95,26 @@ def test_clearance_px():
     assert np.allclose(cl, np.hypot(rr - 5, cc - 7))
     assert (clearance_px(np.zeros((4, 4), bool)) > 5).all()
     assert math.isclose(clearance_px(np.ones((3, 3), bool)).max(), 0.0)
+
+
+def test_covering_cylinders_contain_the_footprint_and_hug_long_boxes():
+    """The NMPC's obstacle model: the union of an object's cylinders contains its footprint, a long box gets a
+    row of small circles instead of one big one, a compact box or a cylinder one circle."""
+    import math
+
+    from sim.scene import SceneObject, Shape
+
+    shelf = SceneObject(id="s", category="shelf", x=0.3, y=-0.2, yaw=0.7, size=(1.2, 0.35, 1.1))
+    cyl = shelf.covering_cylinders()
+    assert len(cyl) == 4 and all(c[3] == shelf.top for c in cyl)
+    assert max(c[2] for c in cyl) < 0.5 * shelf.radius
+    rng = np.random.default_rng(0)
+    local = rng.uniform(-0.5, 0.5, (2000, 2)) * np.array(shelf.size[:2])  # points of the footprint
+    c, s = math.cos(shelf.yaw), math.sin(shelf.yaw)
+    pts = local @ np.array([[c, s], [-s, c]]) + np.array([shelf.x, shelf.y])
+    d = np.min([np.hypot(pts[:, 0] - cx, pts[:, 1] - cy) - r for cx, cy, r, _ in cyl], axis=0)
+    assert (d <= 1e-9).all()
+    box = SceneObject(id="b", category="blue_box", x=0, y=0, size=(0.4, 0.35, 0.4))
+    assert box.covering_cylinders() == [(0, 0, box.radius, 0.4)]
+    can = SceneObject(id="c", category="bin", shape=Shape.CYLINDER, x=1, y=1, size=(0.3, 0.3, 0.5))
+    assert can.covering_cylinders() == [(1, 1, 0.15, 0.5)]

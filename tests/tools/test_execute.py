@@ -106,3 +106,58 @@ def test_diffusion_path_ends_on_the_goal(flying):
     out = plan_leg(ctx, "top", goal, seed=3)
     assert out.path_world, out.message
     assert math.hypot(out.path_world[-1][0] - goal[0], out.path_world[-1][1] - goal[1]) < 1e-6
+
+
+def test_look_towards_turns_the_drone_and_the_fpv_camera(flying):
+    """look_towards flies the turn through the link (taking off first if landed) and observes again: the FPV
+    camera then sees the point it was asked to face."""
+    from tools.look import fpv_sees_floor_point, look_towards
+    from tools.schemas import LookTowardsInput
+
+    scene, ctx = flying
+    p = get_drone_state(ctx, GetDroneStateInput()).position
+    point = (p[0] - 1.0, p[1] + 0.2)  # behind-left of whatever way it faces now
+    out = look_towards(ctx, LookTowardsInput(target_world=point))
+    st = get_drone_state(ctx, GetDroneStateInput())
+    want = math.atan2(point[1] - p[1], point[0] - p[0])
+    assert abs(math.remainder(st.yaw - want, 2 * math.pi)) < math.radians(10), (st.yaw, want, out.message)
+    assert out.observation_id == ctx.observation_id and fpv_sees_floor_point(ctx, point)
+    assert math.hypot(st.position[0] - p[0], st.position[1] - p[1]) < 0.15  # a turn, not a flight
+    again = look_towards(ctx, LookTowardsInput(target_world=point))
+    assert again.turned is False and "already facing" in again.message
+    scan = look_towards(ctx, LookTowardsInput(turn_deg=90))
+    assert scan.turned and abs(math.remainder(math.radians(scan.yaw_after_deg - scan.yaw_before_deg) - math.pi / 2,
+                                              2 * math.pi)) < math.radians(10)
+
+
+def test_look_towards_needs_exactly_one_direction(flying):
+    from tools.errors import InvalidRequest
+    from tools.look import look_towards
+    from tools.schemas import LookTowardsInput
+
+    with pytest.raises(InvalidRequest, match="exactly one"):
+        look_towards(flying[1], LookTowardsInput(yaw_deg=10, turn_deg=10))
+    with pytest.raises(InvalidRequest, match="exactly one"):
+        look_towards(flying[1], LookTowardsInput())
+
+
+def test_fpv_leg_turns_to_a_goal_behind_the_drone(flying):
+    """An FPV leg whose goal the camera does not see (the drone faces away) turns first, then plans on the FPV
+    image: the leg is planned and flown instead of being refused as 'goal not in view'."""
+    from tools.look import face_heading
+
+    scene, ctx = flying
+    ctx.observe(refresh=True)
+    st = get_drone_state(ctx, GetDroneStateInput())
+    box = scene.object("blue_box_0")
+    face_heading(ctx, math.atan2(st.position[1] - box.y, st.position[0] - box.x))  # back to the box
+    plan = plan_mission(ctx, PlanMissionInput(targets=[LegRequest(target="blue box", view="top")]))
+    assert plan.accepted, plan.refusal
+    fpv_leg = plan.legs[0].model_copy(update={"view": "fpv", "planner": "fpv"})
+    plan = plan.model_copy(update={"legs": [fpv_leg]})
+    ctx.missions.get(plan.plan_id).plan = plan
+    seen = []
+    res = execute_mission(ctx, ExecuteMissionInput(plan_id=plan.plan_id, leg_timeout_s=40.0),
+                          progress=lambda f, m: seen.append(m))
+    assert any("turning towards" in m for m in seen), seen
+    assert res.legs[0].status == "reached", res.legs[0].cause

@@ -142,25 +142,32 @@ def test_grounding_on_the_wrong_tracked_object_is_refused_without_a_match(detect
 
 
 def test_goal_is_moved_out_of_the_controllers_obstacle_cylinders(detector):
-    """A long shelf's bounding cylinder (the NMPC's obstacle model) covers free floor beside it: a goal there
-    would stall the leg, so plan_mission moves it just outside the NMPC's safe radius."""
+    """The NMPC's obstacle cylinders cover a little free floor beside a shelf: a goal there would stall the leg,
+    so plan_mission moves it just outside the NMPC's safe radius. The cylinders hug the shelf (a row of four),
+    so a briefcase standing half a metre in front of it keeps its own goal (one bounding cylinder of r = 0.63 m
+    swallowed it and pushed its goal off towards the neighbours)."""
     from control.obstacles import ObstacleCostConfig
     from tools.mission import outside_nmpc_cylinders
 
     scene = arena([obj("shelf", -0.07, 0.23, size=(1.2, 0.35, 1.1)),
                    obj("briefcase", -0.46, -0.49, size=(0.46, 0.14, 0.34))])
     c = context(scene, detector)
-    (cx, cy, r, h), = [cyl for cyl in c.obstacle_map.cylinders() if cyl[3] > 1.0]
-    need = r + ObstacleCostConfig().inflation
-    goal = np.array([-0.46, -0.49])
-    assert math.hypot(goal[0] - cx, goal[1] - cy) < need  # the case: inside the controller's cylinder
-    p = outside_nmpc_cylinders(c, goal, 1.0)
-    assert need < math.hypot(p[0] - cx, p[1] - cy) < need + 0.1
+    shelf = [g for g in c.obstacle_map.cylinder_groups() if g[0][3] > 1.0][0]
+    assert len(shelf) == 4
+    need = shelf[0][2] + ObstacleCostConfig().inflation
+
+    def inside(p):
+        return min(math.hypot(p[0] - cx, p[1] - cy) for cx, cy, _, _ in shelf) < need
+
+    front = np.array([-0.07, -0.15])  # 0.2 m in front of the shelf's face
+    assert inside(front)
+    p = outside_nmpc_cylinders(c, front, 1.0)
+    assert not inside(p) and np.hypot(*(p - front)) < 0.3
     assert np.allclose(outside_nmpc_cylinders(c, np.array([0.9, -0.9]), 1.0), [0.9, -0.9])  # far: unchanged
     out = plan_mission(c, PlanMissionInput(targets=[LegRequest(target="briefcase", view="top")]))
     assert out.accepted, out.refusal
     leg = out.legs[0]
-    assert leg.standoff_applied and math.hypot(leg.goal_world[0] - cx, leg.goal_world[1] - cy) > need
+    assert not inside(leg.goal_world)
     assert math.hypot(leg.goal_world[0] - leg.target_world[0], leg.goal_world[1] - leg.target_world[1]) < 0.35
 
 

@@ -9,7 +9,7 @@ from pydantic import BaseModel
 from tools.registry import TOOLS, TOOLS_BY_NAME, get_tool
 from tools.errors import InvalidRequest
 
-EXPECTED = ["observe", "select_views", "ground", "rank_candidates", "plan_mission", "plan_trajectory",
+EXPECTED = ["observe", "select_views", "look_towards", "ground", "rank_candidates", "plan_mission", "plan_trajectory",
             "execute_mission", "get_drone_state", "abort_mission"]
 
 

@@ -23,13 +23,15 @@ def _cbr(cin: int, cout: int, stride: int = 1, dilation: int = 1) -> nn.Sequenti
 
 
 class CenterDetector(nn.Module):
-    def __init__(self, num_classes: int, width: tuple[int, int, int] = (16, 32, 48)) -> None:
+    def __init__(self, num_classes: int, width: tuple[int, int, int] = (16, 32, 48), extra: int = 0) -> None:
+        """``width``: channels at H/2, H/4, H/8; ``extra``: more dilated 3x3 layers at H/8 (wider context)."""
         super().__init__()
         c1, c2, c3 = width
-        self.num_classes = num_classes
+        self.num_classes, self.width, self.extra = num_classes, tuple(width), int(extra)
         self.stem = nn.Sequential(_cbr(3, c1, 2), _cbr(c1, c1))                        # H/2
         self.enc2 = nn.Sequential(_cbr(c1, c2, 2), _cbr(c2, c2))                       # H/4
-        self.enc3 = nn.Sequential(_cbr(c2, c3, 2), _cbr(c3, c3, dilation=2), _cbr(c3, c3, dilation=4))  # H/8
+        self.enc3 = nn.Sequential(_cbr(c2, c3, 2), _cbr(c3, c3, dilation=2), _cbr(c3, c3, dilation=4),  # H/8
+                                  *[_cbr(c3, c3, dilation=(1, 2, 4)[i % 3]) for i in range(self.extra)])
         self.dec2 = _cbr(c3 + c2, c2)
         self.dec1 = _cbr(c2 + c1, c1)
         self.heat = nn.Conv2d(c1, num_classes, 1)

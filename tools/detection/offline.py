@@ -52,7 +52,7 @@ class OfflineDetector:
                                         "train them with `python -m tools.detection.train` or set "
                                         "AD_DETECTOR=grounding_dino with a local checkpoint")
         ckpt = torch.load(path, map_location="cpu", weights_only=False)
-        model = CenterDetector(len(ckpt["categories"]), tuple(ckpt["width"]))
+        model = CenterDetector(len(ckpt["categories"]), tuple(ckpt["width"]), int(ckpt.get("extra", 0)))
         model.load_state_dict(ckpt["state_dict"])
         emb = ckpt.get("name_embeddings")
         matcher = PhraseMatcher(ckpt["vocabulary"], name_embeddings=None if emb is None else np.asarray(emb),

@@ -135,6 +135,50 @@ def ltrb_loss(pred: torch.Tensor, target: torch.Tensor, weight: torch.Tensor) ->
     return (l1 * weight).sum() / weight.sum().clamp(min=1.0)
 
 
+def _in_groups(key: str, width, extra: int) -> list[int]:
+    """Input channel groups of a conv weight (concatenated inputs of the decoder listed in order)."""
+    c1, c2, c3 = width
+    mod = key.split(".")[0]
+    if mod == "stem":
+        return [3] if key.startswith("stem.0.") else [c1]
+    if mod == "enc2":
+        return [c1] if key.startswith("enc2.0.") else [c2]
+    if mod == "enc3":
+        return [c2] if key.startswith("enc3.0.") else [c3]
+    return {"dec2": [c3, c2], "dec1": [c2, c1], "heat": [c1], "ltrb": [c1]}[mod]
+
+
+def widen_from(model: CenterDetector, old_sd: dict, old_width) -> int:
+    """Initialise a (wider) ``model`` from a narrower one's weights, function-preserving (Net2Net with zeros):
+    old channels keep their weights, new channels start at the default random init, and the weights from new
+    channels into old ones are zero, so the wider net computes exactly what the old one did at step 0.
+    Returns the number of tensors copied."""
+    new_sd = model.state_dict()
+    n = 0
+    for k, old in old_sd.items():
+        if k not in new_sd:
+            continue
+        new = new_sd[k].clone()
+        if old.shape == new.shape and tuple(old_width) == tuple(model.width):
+            new = old.clone()
+        elif old.ndim == 4:  # conv (out, in, kh, kw)
+            gi_old, gi_new = _in_groups(k, old_width, 0), _in_groups(k, model.width, model.extra)
+            o = old.shape[0]
+            new[:o] = 0.0
+            a_old = a_new = 0
+            for g_old, g_new in zip(gi_old, gi_new):
+                new[:o, a_new:a_new + g_old] = old[:, a_old:a_old + g_old]
+                a_old += g_old; a_new += g_new
+        elif old.ndim == 1:  # BN params/stats, biases: old channels first
+            new[:old.shape[0]] = old
+        else:  # num_batches_tracked
+            new = old.clone()
+        new_sd[k] = new
+        n += 1
+    model.load_state_dict(new_sd)
+    return n
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", nargs="+", default=["/tmp/ad_det/train.npz"], help="one or more build() .npz files")
@@ -151,7 +195,11 @@ def main(argv=None) -> int:
     ap.add_argument("--focus", nargs="*", default=[],
                     help="categories whose images are drawn --focus-weight times as often (weak, confusable ones)")
     ap.add_argument("--focus-weight", type=float, default=3.0)
-    ap.add_argument("--init", default=None, help="start from these weights (a previous --out file)")
+    ap.add_argument("--init", default=None, help="start from these weights (a previous --out file); if it is "
+                    "narrower than --width, it is widened function-preservingly (see widen_from)")
+    ap.add_argument("--width", type=int, nargs=3, default=None, metavar=("C1", "C2", "C3"),
+                    help="channels at H/2, H/4, H/8 (default: those of --init, else 16 32 48)")
+    ap.add_argument("--extra", type=int, default=None, help="extra dilated layers at H/8 (default: --init's, else 0)")
     ap.add_argument("--export-only", action="store_true", help="write weights from the checkpoint, no training")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -171,12 +219,21 @@ def main(argv=None) -> int:
     allpix = np.concatenate([d["top_images"][:500].reshape(-1, 3), d["fpv_images"][:500].reshape(-1, 3)]) / 255.0
     mean = torch.tensor(allpix.mean(0), dtype=torch.float32)
     std = torch.tensor(allpix.std(0) + 1e-3, dtype=torch.float32)
-    width = (16, 32, 48)
-    model = CenterDetector(K, width)
+    init = torch.load(args.init, map_location="cpu", weights_only=False) if args.init else None
+    init_width = tuple(init["width"]) if init else (16, 32, 48)
+    init_extra = int(init.get("extra", 0)) if init else 0
+    width = tuple(args.width) if args.width else init_width
+    extra = init_extra if args.extra is None else args.extra
+    model = CenterDetector(K, width, extra)
     init_info = None
-    if args.init:
-        init = torch.load(args.init, map_location="cpu", weights_only=False)
-        model.load_state_dict(init["state_dict"])
+    if init is not None:
+        if width == init_width and extra == init_extra:
+            model.load_state_dict(init["state_dict"])
+        else:
+            if extra != init_extra:
+                raise SystemExit("--init with a different --extra is not supported (only widening)")
+            widen_from(model, init["state_dict"], init_width)
+            print(f"widened {init_width} -> {width} from {args.init}")
         mean, std = torch.as_tensor(init["mean"]), torch.as_tensor(init["std"])
         init_info = init.get("info")
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
@@ -227,10 +284,10 @@ def main(argv=None) -> int:
     vocab = vocabulary()
     matcher = PhraseMatcher(vocab)
     names = [n for c in vocab for n in dict.fromkeys(matcher.vocabulary[c])]
-    ckpt = {"state_dict": model.state_dict(), "categories": cats, "width": list(width),
+    ckpt = {"state_dict": model.state_dict(), "categories": cats, "width": list(width), "extra": extra,
             "mean": mean.numpy(), "std": std.numpy(), "vocabulary": vocab,
             "name_embeddings": embed(names).astype(np.float16).astype(np.float32),
-            "info": {"init": init_info, "steps": len(history), "batch_per_view": args.batch, "train_images": {
+            "info": {"init": init_info, "width": list(width), "extra": extra, "focus": args.focus, "steps": len(history), "batch_per_view": args.batch, "train_images": {
                 "top": len(top.images), "fpv": len(fpv.images)}, "final_loss": float(np.mean(history[-50:])),
                 "train_seconds_this_run": time.time() - t0}}
     torch.save(ckpt, args.out)
