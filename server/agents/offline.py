@@ -181,7 +181,8 @@ class OfflineAgent:
             grounded, looks, faced = None, 0, False
             while True:
                 if tv is None or not needs_look(tv):
-                    grounded = await self._ground(session, target, recommended.get(target) or "top")
+                    grounded = await self._ground(session, target, recommended.get(target) or "top",
+                                                  tv=tv, tracked=tracked)
                     if grounded is not None and plausible(grounded[1], tv, tracked):
                         break
                 if tv is None or not tv.get("matched_category") or looks >= MAX_LOOKS:
@@ -200,9 +201,11 @@ class OfflineAgent:
             if looks:
                 self._notes.append(f"turned the drone {looks}x to see '{target}' better")
             if grounded is None:
-                grounded = await self._ground(session, target, recommended.get(target) or "top")
+                grounded = await self._ground(session, target, recommended.get(target) or "top", tv=tv,
+                                              tracked=tracked)
             if grounded is None:  # retry once at a lower threshold; plan_mission still checks the association
-                grounded = await self._ground(session, target, recommended.get(target) or "top", RETRY_THRESHOLD)
+                grounded = await self._ground(session, target, recommended.get(target) or "top", RETRY_THRESHOLD,
+                                              tv=tv, tracked=tracked)
                 if grounded is not None:
                     self._notes.append(f"'{target}' was found only at detection threshold {RETRY_THRESHOLD}")
             if grounded is None:
@@ -220,19 +223,24 @@ class OfflineAgent:
         return legs, missing
 
     @staticmethod
-    async def _ground(session: ToolSession, target: str, first: str,
-                      threshold: float | None = None) -> tuple[str, dict[str, Any]] | None:
-        """Ground in ``first``, then in the other view: (view, ground output) of the first with candidates."""
+    async def _ground(session: ToolSession, target: str, first: str, threshold: float | None = None, *,
+                      tv: dict[str, Any] | None = None, tracked: set[str] = frozenset()
+                      ) -> tuple[str, dict[str, Any]] | None:
+        """Ground in ``first``, then in the other view: (view, ground output) of the first view whose candidates
+        are plausible (``plausible``), else of the first view with any candidates, else None."""
+        fallback = None
         for view in (first, OTHER_VIEW[first]):
             args: dict[str, Any] = {"target": target, "view": view}
             if threshold is not None:
                 args["threshold"] = threshold
             g = await session.call("ground", args)
             if not g.is_error and g.structured and g.structured.get("candidates"):
-                return view, g.structured
-            if g.is_error and not _is_not_found(g.text):
+                if plausible(g.structured, tv, tracked):
+                    return view, g.structured
+                fallback = fallback or (view, g.structured)
+            elif g.is_error and not _is_not_found(g.text):
                 raise ToolFailure(g.text)  # the detector itself failed: no use trying other targets
-        return None
+        return fallback
 
     @staticmethod
     def _ranked_leg(target: str, view: str, ranked: ToolCallResult,
