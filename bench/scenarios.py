@@ -225,13 +225,22 @@ class RecordingDrone:
         return res
 
 
+def is_turn(f: Flight) -> bool:
+    """A turn in place (``tools.look``: a two-point path of ``NUDGE_M``), not a leg of the mission."""
+    from tools.look import NUDGE_M
+
+    w = np.asarray(f.waypoints, float)
+    return len(w) == 2 and float(np.linalg.norm(w[1, :2] - w[0, :2])) <= NUDGE_M * 1.01
+
+
 def assign_flights(tracks: list[LegTrack], flights: list[Flight]) -> None:
     """Fill each leg's true track from the flights. Legs fly in order and a stall replan adds a flight to the same
-    leg, so a flight belongs to the leg, at or after the current one, whose goal is nearest the flight's end."""
+    leg, so a flight belongs to the leg, at or after the current one, whose goal is nearest the flight's end.
+    Turns in place (looking for a target, facing an FPV leg's goal) belong to no leg."""
     cur = 0
     per_leg: dict[int, list[Flight]] = {}
     for f in flights:
-        if tracks and len(f.waypoints):
+        if tracks and len(f.waypoints) and not is_turn(f):
             end = f.waypoints[-1, :2]
             cur = min(range(cur, len(tracks)), key=lambda j: float(np.hypot(*(end - tracks[j].goal_xy))))
             per_leg.setdefault(cur, []).append(f)

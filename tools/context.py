@@ -369,15 +369,30 @@ class ObstacleMap:
         covering it (one for a compact object, a row of them along a long one)."""
         return self._scene.obstacle_cylinder_groups()
 
-    def grid(self, z_flight: float, inflate_m: float, resolution_m: float = 0.05):
-        """``sim.occupancy.OccupancyGrid`` at ``z_flight`` (cached)."""
+    def grid(self, z_flight: float, inflate_m: float, resolution_m: float = 0.05, *, beyond_m: float = 0.0):
+        """``sim.occupancy.OccupancyGrid`` at ``z_flight`` (cached). ``beyond_m`` > 0 grows the grid past the
+        arena by that much, so the arena's edge stops counting as an obstacle (clearance to obstacles only)."""
         from sim.occupancy import occupancy_grid
 
-        key = (round(z_flight, 3), round(inflate_m, 3), round(resolution_m, 3))
+        key = (round(z_flight, 3), round(inflate_m, 3), round(resolution_m, 3), round(beyond_m, 3))
         if key not in self._grid_cache:
+            a = self._scene.arena
+            bounds = None if beyond_m <= 0 else (a.xmin - beyond_m, a.xmax + beyond_m, a.ymin - beyond_m,
+                                                 a.ymax + beyond_m)
             self._grid_cache[key] = occupancy_grid(self._scene, z_flight=z_flight, inflate_m=inflate_m,
-                                                   resolution_m=resolution_m)
+                                                   resolution_m=resolution_m, bounds=bounds)
         return self._grid_cache[key]
+
+    def footprint_distances(self, xy) -> np.ndarray:
+        """(N, M) horizontal distance [m] from world points (N, 2) to each obstacle footprint, low ones included
+        (0 inside): which obstacle a point stands at."""
+        from sim.occupancy import footprint_distance
+
+        pts = np.atleast_2d(np.asarray(xy, float))
+        objs = [o for o in self._scene.objects if o.obstacle]
+        if not objs:
+            return np.zeros((len(pts), 0))
+        return np.stack([np.maximum(footprint_distance(o, pts), 0.0) for o in objs], 1)
 
     def clearance(self, xy: np.ndarray, z_flight: float) -> np.ndarray:
         """(N,) distance [m, >= 0] from world points (N, 2) to the nearest flight-band obstacle or the arena edge."""

@@ -34,6 +34,7 @@ ORDER_WORDS = re.compile(r"\b(first|firstly|then|next|after that|afterwards|foll
 MAX_EXHAUSTIVE = 7
 CHECKED_RETRY_THRESHOLD = 0.2  # a rejected grounding is replaced by a tracked-object match down to this score
 NMPC_GOAL_MARGIN_M = 0.05      # a goal keeps this much beyond the NMPC's safe radius of a neighbouring obstacle
+STANDOFF_SLACK_M = 0.05        # a standoff must be this much nearer its target than any other obstacle
 LANDING_CHECK_Z_M = 0.05  # height at which a landing point must be free of obstacles [m]
 
 
@@ -77,6 +78,36 @@ def nearest_free(grid, xy, min_clearance: float | None = None, prefer_xy=None) -
     if prefer_xy is not None:
         d = d + 0.05 * np.hypot(pts[:, 0] - prefer_xy[0], pts[:, 1] - prefer_xy[1])
     return pts[int(np.argmin(d))]
+
+
+def standoff_point(ctx: ToolContext, grid, target_xy, altitude: float, drone_xy) -> np.ndarray | None:
+    """Where to hover beside a target that stands in the flight band: the point nearest the target (a little
+    towards the drone) that keeps ``obstacle_inflation_m + standoff_m`` from every obstacle, is free on the
+    flight grid and inside the geofence, and stands nearer the target's footprint than any other obstacle's
+    (low ones included: a goal over a bin beside the vacuum cleaner is the bin's to anyone watching). The
+    arena's edge needs only the grid's margin, not the standoff (it is not an obstacle). None if no point
+    qualifies within 1.2 m."""
+    cfg, arena = ctx.config, ctx.arena
+    wide = ctx.obstacle_map.grid(altitude, cfg.obstacle_inflation_m, cfg.grid_resolution_m, beyond_m=0.5)
+    rr, cc = np.nonzero(wide.clearance_m >= cfg.obstacle_inflation_m + cfg.standoff_m)
+    pts = wide.cell_to_world(np.stack([rr, cc], 1))
+    t = np.asarray(target_xy, float)
+    d_t = np.hypot(pts[:, 0] - t[0], pts[:, 1] - t[1])
+    m = cfg.geofence_margin_m
+    keep = (d_t <= 1.2) & (pts[:, 0] >= arena.xmin + m) & (pts[:, 0] <= arena.xmax - m) \
+        & (pts[:, 1] >= arena.ymin + m) & (pts[:, 1] <= arena.ymax - m)
+    pts, d_t = pts[keep], d_t[keep]
+    if len(pts):
+        free = grid.is_free_xy(pts)
+        pts, d_t = pts[free], d_t[free]
+    if not len(pts):
+        return None
+    foot = ctx.obstacle_map.footprint_distances(pts)
+    own = int(np.argmin(ctx.obstacle_map.footprint_distances(t[None])[0]))  # the target's footprint
+    others = np.delete(foot, own, axis=1)
+    ambiguous = (others.min(axis=1) < foot[:, own] + STANDOFF_SLACK_M) if others.shape[1] else np.zeros(len(pts), bool)
+    score = d_t + 0.05 * np.hypot(pts[:, 0] - drone_xy[0], pts[:, 1] - drone_xy[1]) + 10.0 * ambiguous
+    return pts[int(np.argmin(score))]
 
 
 def outside_nmpc_cylinders(ctx: ToolContext, xy, altitude: float, target_xy=None) -> np.ndarray:
@@ -252,7 +283,7 @@ def plan_mission(ctx: ToolContext, inp: PlanMissionInput, progress: ProgressFn |
                            f"{cfg.geofence_margin_m} m); it cannot be flown to — pick another target or candidate")
         goal_xy, standoff = target[:2].copy(), False
         if not grid.is_free_xy(goal_xy[None])[0]:
-            p = nearest_free(grid, goal_xy, cfg.obstacle_inflation_m + cfg.standoff_m, prefer_xy=drone_xy)
+            p = standoff_point(ctx, grid, goal_xy, alt, drone_xy)
             if p is None or not arena.contains_xy(float(p[0]), float(p[1]), cfg.geofence_margin_m):
                 return _refuse(f"leg {k} ('{req.target}'): the target stands inside an obstacle at {alt:.1f} m and no "
                                "free standoff point exists nearby")

@@ -159,6 +159,21 @@ def test_flights_are_assigned_to_legs_in_order_and_replans_stay_with_their_leg()
     assert np.allclose(legs[1].xy[-1], GOAL_B)
 
 
+def test_turns_in_place_belong_to_no_leg():
+    """A look_towards turn before the mission (a 5 cm path) ends nearer leg 1's goal than leg 0's; counted as a
+    flight it would skip leg 0 and leave it 'not flown'."""
+    def flight(end, x0):
+        x = np.zeros((3, 13)); x[:, :2] = np.linspace(x0, end, 3)
+        return Flight(wall_start=0.0, waypoints=np.array([[*x0, 1.0], [*end, 1.0]]), t=np.arange(3.0), x=x)
+
+    start = (-0.6, 0.0)  # nearer GOAL_B than GOAL_A
+    turn = flight((start[0] + 0.05, start[1]), start)
+    legs = [LegTrack(0, "fire extinguisher", "top", GOAL_A), LegTrack(1, "blue box", "top", GOAL_B)]
+    assign_flights(legs, [turn, flight(GOAL_A, start), flight(GOAL_B, GOAL_A)])
+    assert len(legs[0].xy) == 3 and np.allclose(legs[0].xy[-1], GOAL_A)
+    assert len(legs[1].xy) == 3 and np.allclose(legs[1].xy[-1], GOAL_B)
+
+
 # ---- CLI ------------------------------------------------------------------------------------------------------
 def test_cli_rejects_an_unknown_scenario_file_with_a_message(tmp_path, capsys):
     import argparse

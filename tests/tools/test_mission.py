@@ -179,3 +179,22 @@ def test_the_targets_own_cylinder_does_not_push_its_goal(detector):
     standoff = np.array([0.5, 0.1])  # 0.4 m beside the drawer's footprint, inside its own bounding cylinder
     assert np.allclose(outside_nmpc_cylinders(c, standoff, 1.0, target_xy=(1.11, 0.11)), standoff)
     assert not np.allclose(outside_nmpc_cylinders(c, standoff, 1.0), standoff)  # as a neighbour it would
+
+
+def test_standoff_is_never_nearer_another_object_than_its_target(detector):
+    """A low bin (under the flight altitude, so not in the flight grid) lies between the drone and a tall target:
+    the nearest standoff towards the drone would hover over the bin, which anyone watching (and the scenario
+    judge) would call the bin. The standoff goes beside the target instead, still clear of every obstacle."""
+    from sim.occupancy import footprint_distance
+    from tools.mission import standoff_point
+
+    scene = arena([obj("vacuum_cleaner", 0.0, 0.0, size=(0.3, 0.3, 1.0)),
+                   obj("bin", 0.0, -0.62, size=(0.35, 0.35, 0.45))])
+    c = context(scene, detector)
+    grid = c.obstacle_map.grid(1.0, c.config.obstacle_inflation_m, c.config.grid_resolution_m)
+    p = standoff_point(c, grid, (0.0, 0.0), 1.0, np.array([0.0, -1.1]))
+    vac, bin_ = scene.object("vacuum_cleaner_0"), scene.object("bin_0")
+    d_vac, d_bin = footprint_distance(vac, p[None])[0], footprint_distance(bin_, p[None])[0]
+    assert d_vac < d_bin - 0.05, (p, d_vac, d_bin)
+    assert c.config.obstacle_inflation_m + c.config.standoff_m - 0.05 <= d_vac <= 0.6
+    assert grid.is_free_xy(p[None])[0]
