@@ -184,17 +184,19 @@ class Flight:
 class RecordingDrone:
     """Wraps the ``DroneClient`` the tools fly with: records every flight with the plant's true states (for
     judging only; the tools and monitor still see the link's tracked states) and the wall time of the first
-    path reference sent (``send_path``)."""
+    path reference sent (``send_path``) for a leg (turns in place do not count: they are looking, not flying
+    the plan)."""
 
     def __init__(self, client: Any, true_state) -> None:
         self._client = client
         self._true_state = true_state
         self.flights: list[Flight] = []
         self.first_send: float | None = None
+        self._turning = False
         inner_send = client.send_path
 
         def send_path(*a, **kw):  # fly_path calls self.send_path: an instance attribute takes precedence
-            if self.first_send is None:
+            if self.first_send is None and not self._turning:
                 self.first_send = time.perf_counter()
             return inner_send(*a, **kw)
         client.send_path = send_path
@@ -218,7 +220,11 @@ class RecordingDrone:
             if _cb is not None:
                 _cb(st)
         self.flights.append(flight)
-        res = self._client.fly_path(waypoints, timeout_s=timeout_s, monitor=monitor, on_state=record, **kw)
+        self._turning = is_turn(flight)
+        try:
+            res = self._client.fly_path(waypoints, timeout_s=timeout_s, monitor=monitor, on_state=record, **kw)
+        finally:
+            self._turning = False
         flight.result = res
         flight.t = np.array(ts)
         flight.x = np.array(xs).reshape(-1, 13)
@@ -401,14 +407,16 @@ def _request_record(scene, req, outcome, flights: list[Flight], oracle, tools_se
     xs = [f.x for f in flights if len(f.x)]
     path_len = float(sum(np.linalg.norm(np.diff(x[:, :3], axis=0), axis=1).sum() for x in xs if len(x) > 1))
     legs_flown = [leg for leg in result_legs if leg.get("status") != "skipped"]
+    legs_fl = [f for f in flights if not is_turn(f)]  # flights of the plan's legs (not turns in place)
     return {
         "instruction": req.instruction, "success": verdict.success, "reasons": verdict.reasons,
         "success_any_order": verdict.success_any_order,
         "agent_success": bool(outcome.success), "reply": outcome.reply[:400],
         "targets": [vars(t) for t in verdict.targets], "order_ok": verdict.order_ok, "landed_ok": verdict.landed_ok,
         "views": views,
-        "planning_latency_s": round(flights[0].wall_start - t0, 3) if flights else None,
-        "first_reference_s": round(first_send - t0, 3) if first_send is not None and flights else None,
+        "planning_latency_s": round(legs_fl[0].wall_start - t0, 3) if legs_fl else None,
+        "first_reference_s": round(first_send - t0, 3) if first_send is not None and legs_fl else None,
+        "turns": len(flights) - len(legs_fl),
         "wall_s": round(wall_req, 3),
         "flight_time_s": round(sum(float(getattr(f.result, "sim_s", 0.0)) for f in flights), 3),
         "path_length_m": round(path_len, 3),
@@ -454,6 +462,7 @@ def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
         "flight_time_s_mean": round(float(np.mean([r["flight_time_s"] for r in reqs])), 2) if reqs else None,
         "path_length_m_mean": round(float(np.mean([r["path_length_m"] for r in reqs])), 3) if reqs else None,
         "replans": sum(r["replans"] for r in reqs),
+        "turns": sum(r.get("turns", 0) for r in reqs),  # look_towards / face-the-goal turns in place
         "nmpc_escapes": sum(r["nmpc_escapes"] for r in reqs),
         "collisions": sum(r["collided"] for r in reqs),
         "failsafe_events": sum(r["failsafe_events"] for r in reqs),

@@ -12,8 +12,8 @@ from mcp_types import ImageContent
 
 pytestmark = pytest.mark.anyio
 
-EXPECTED = {"observe", "select_views", "ground", "rank_candidates", "plan_mission", "plan_trajectory",
-            "execute_mission", "get_drone_state", "abort_mission"}
+EXPECTED = {"observe", "select_views", "look_towards", "ground", "rank_candidates", "plan_mission",
+            "plan_trajectory", "execute_mission", "get_drone_state", "abort_mission"}
 
 
 async def _plan(client, targets=("blue box", "drawer")) -> str:
@@ -55,7 +55,7 @@ async def test_every_tool_callable(mcp_server, fake_ctx):
     async with Client(mcp_server) as client:
         called = set()
         for name, args in [("observe", {}), ("select_views", {"targets": ["drawer", "blue box"]}),
-                           ("get_drone_state", {}),
+                           ("get_drone_state", {}), ("look_towards", {"turn_deg": 90}),
                            ("rank_candidates", {"target": "landing site", "criterion": "least_cluttered"})]:
             res = await client.call_tool(name, args)
             assert not res.is_error, (name, res.content)

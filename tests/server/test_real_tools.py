@@ -50,9 +50,10 @@ async def test_stdio_transport_serves_the_real_tools():
                                    cwd=str(REPO))
     async with Client(params) as client:
         tools = {t.name: t for t in (await client.list_tools()).tools}
-        assert set(tools) == {"observe", "select_views", "ground", "rank_candidates", "plan_mission",
+        assert set(tools) == {"observe", "select_views", "look_towards", "ground", "rank_candidates", "plan_mission",
                               "plan_trajectory", "execute_mission", "get_drone_state", "abort_mission"}
         assert tools["execute_mission"].annotations.destructive_hint is True
+        assert tools["look_towards"].annotations.destructive_hint is True
         obs = await client.call_tool("observe", {})
         assert not obs.is_error, obs.content
         assert len([b for b in obs.content if isinstance(b, ImageContent)]) == 2

@@ -16,7 +16,8 @@ from tools.schemas import GroundInput
 def held_out():
     from tools.detection.dataset import build
 
-    return build(4, 777000, fpv_per_scene=2, with_visibility=True, desc="held-out")
+    # 12 scenes (~40 top, ~30 FPV queries): with 4 (11 FPV queries) one miss moved the rate by 9 points
+    return build(12, 777000, fpv_per_scene=2, with_visibility=True, desc="held-out")
 
 
 def test_grounds_visible_paper_objects_in_both_views(detector, held_out):

@@ -4,8 +4,10 @@
 
 ``heat[k]`` peaks at the centre of each visible instance of category k; ``ltrb`` at a cell is the distance
 [input pixels] from the cell's centre to the box's top, left, bottom and right edges. The same weights serve
-the top view and the FPV view (any H, W; padded to a multiple of 8 inside). ~90 M multiply-adds on a 128 x 128
-image, so one image takes ~10-20 ms on one CPU thread.
+the top view and the FPV view (any H, W; padded to a multiple of 8 inside). ``width`` sets the channels per
+stage (the checkpoint stores it): (16, 32, 48) is ~90 M multiply-adds on a 128 x 128 image (~5 ms for the
+network on one idle CPU thread), the shipped (32, 64, 96) ~4x that (~11 ms). ``extra`` adds dilated layers at
+H/8 (not used by the shipped weights).
 """
 
 from __future__ import annotations

@@ -6,8 +6,9 @@ Targets at stride 2 (CenterNet): a Gaussian peak per visible instance at its box
 heat map (penalty-reduced focal loss), and the distances from the cell centre to the box edges (ltrb, L1 on
 log scale) at cells near the centre. Each step trains on a top-view batch and an FPV batch. Augmentation: flips
 (top view also 90-degree turns: a map has no up), and for the top view a 2x down-and-up sampling now and then
-so lower-resolution cameras look familiar. Checkpoints every ``--ckpt-every`` steps to ``<out>.ckpt``; a rerun
-resumes from it.
+so lower-resolution cameras look familiar. ``--width C1 C2 C3`` sets the network's channels; ``--init`` from a
+narrower file widens it without changing its function (``widen_from``). Checkpoints every ``--ckpt-every`` steps
+to ``<out>.ckpt``; a rerun resumes from it.
 """
 
 from __future__ import annotations
@@ -287,7 +288,8 @@ def main(argv=None) -> int:
     ckpt = {"state_dict": model.state_dict(), "categories": cats, "width": list(width), "extra": extra,
             "mean": mean.numpy(), "std": std.numpy(), "vocabulary": vocab,
             "name_embeddings": embed(names).astype(np.float16).astype(np.float32),
-            "info": {"init": init_info, "width": list(width), "extra": extra, "focus": args.focus, "steps": len(history), "batch_per_view": args.batch, "train_images": {
+            "info": {"init": init_info, "width": list(width), "extra": extra, "focus": args.focus,
+                     "steps": len(history), "batch_per_view": args.batch, "train_images": {
                 "top": len(top.images), "fpv": len(fpv.images)}, "final_loss": float(np.mean(history[-50:])),
                 "train_seconds_this_run": time.time() - t0}}
     torch.save(ckpt, args.out)
