@@ -435,6 +435,7 @@ def _request_record(scene, req, outcome, flights: list[Flight], oracle, tools_se
         "legs_flown": len(legs_flown),
         "legs_diffusion": sum(bool(leg["planner_success"]) and not leg.get("fallback") for leg in legs_flown),
         "legs_fallback": sum(bool(leg.get("fallback")) for leg in legs_flown),
+        "fallback_causes": [fallback_cause(leg.get("planner_message")) for leg in legs_flown if leg.get("fallback")],
         "tool_calls": [(c["name"], c["is_error"], c["duration_s"]) for c in tools_seen],
         "oracle": [v.model_dump() for v in oracle],
     }
@@ -469,11 +470,26 @@ def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
         "legs_flown": flown,
         "legs_diffusion": sum(r["legs_diffusion"] for r in reqs),
         "legs_fallback": sum(r["legs_fallback"] for r in reqs),
+        "fallback_causes": _counts(c for r in reqs for c in r.get("fallback_causes", [])),
         "trajectory_generation_rate": round(sum(r["legs_diffusion"] for r in reqs) / flown, 4) if flown else None,
         "requests_without_flight": sum(r["legs_flown"] == 0 for r in reqs),
         "wall_s_per_trial_mean": round(float(np.mean([t["wall_s"] for t in trials])), 2) if trials else None,
         "failure_reasons": _reason_counts(reqs),
     }
+
+
+def fallback_cause(message: str | None) -> str:
+    """The kind of reason a leg flew the A* fallback: the planner's message up to its details."""
+    if not message:
+        return "unknown"
+    return message.split(";")[0].split(" (")[0].split(":")[0].strip()[:80]
+
+
+def _counts(items) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for k in items:
+        out[k] = out.get(k, 0) + 1
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
 
 
 def _reason_counts(reqs: list[dict[str, Any]]) -> dict[str, int]:
@@ -648,6 +664,9 @@ def _table(report: dict[str, Any]) -> str:
         reasons = s["summary"].get("failure_reasons") or {}
         if reasons:
             lines.append(f"{name} failures: " + "; ".join(f"{k} x{v}" for k, v in list(reasons.items())[:5]))
+    causes = report.get("overall", {}).get("fallback_causes") or {}
+    if causes:
+        lines.append("A* fallback causes: " + "; ".join(f"{k} x{v}" for k, v in list(causes.items())[:6]))
     return "\n".join(lines)
 
 

@@ -122,6 +122,7 @@ def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: Progre
 
             report(0.0, f"leg {leg.index + 1}/{n}: planning to '{leg.target}' with the {leg.planner} planner")
             replans, planner_ok_all, fallback, status, cause = 0, True, None, "failed", None
+            planner_message = None
             first_plan = None
             all_states, all_t = [], []
             while True:
@@ -141,6 +142,8 @@ def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: Progre
                                 allow_fallback=inp.allow_astar_fallback)
                 planner_ok_all &= traj.planner_success
                 fallback = fallback or traj.fallback
+                if not traj.planner_success and planner_message is None:
+                    planner_message = traj.message
                 first_plan = first_plan or traj
                 if not traj.path_world:
                     status, cause = "failed", f"no path: {traj.message}"
@@ -186,6 +189,7 @@ def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: Progre
             ts = np.concatenate(all_t) if all_t else np.zeros(0)
             results.append(LegResult(index=leg.index, target=leg.target, view=leg.view, planner=leg.planner,
                                      status=status, planner_success=bool(planner_ok_all), fallback=fallback,
+                                     planner_message=planner_message,
                                      planned_path_world=first_plan.path_world if first_plan else [],
                                      flown=_summary(states, ts, leg.goal_world[:2]), replans=replans, cause=cause,
                                      action=leg.action, landed=landed))

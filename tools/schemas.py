@@ -291,6 +291,8 @@ class LegResult(_Model):
     status: Literal["reached", "stalled", "failed", "aborted", "skipped"]
     planner_success: bool
     fallback: str | None = None
+    planner_message: str | None = Field(default=None, description="why the diffusion planner's path was not "
+                                                                   "flown (set when the A* fallback flew the leg)")
     planned_path_world: list[Vec3]
     flown: FlownSummary | None = None
     replans: int = Field(description="times the leg was replanned from the current position after a stall")

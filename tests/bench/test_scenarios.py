@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from bench.oracle import footprint_distance, oracle_for_targets, oracle_view, view_visibility
-from bench.scenarios import Flight, LegTrack, assign_flights, judge_request
+from bench.scenarios import Flight, LegTrack, assign_flights, fallback_cause, judge_request
 from sim.camera import fpv_camera
 from sim.generators import top_camera_for
 from sim.render import render_ids
@@ -207,3 +207,14 @@ def test_resume_reuses_checkpointed_trials_and_reports_a_crashed_trial(tmp_path)
     assert report["metrics"]["success_rate_scenario2"] == 0.0 and report["paper"]["success_rate_scenario2"] == 0.7
     assert out.with_suffix(".png").stat().st_size > 0
     assert not out.with_suffix(".partial.jsonl").exists()  # a finished run removes its checkpoint
+
+
+def test_fallback_causes_are_grouped_by_kind():
+    assert fallback_cause("diffusion planner found no valid candidate (decode: the mask does not connect start "
+                          "and goal); flying the A* fallback (recorded as a planner failure)") == \
+        "diffusion planner found no valid candidate"
+    assert fallback_cause("goal is outside the top camera's view; flying the A* fallback") == \
+        "goal is outside the top camera's view"
+    assert fallback_cause("diffusion path rejected: path passes 0.12 m from an obstacle at (0.1, 0.2); x") == \
+        "diffusion path rejected"
+    assert fallback_cause(None) == "unknown"

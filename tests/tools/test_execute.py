@@ -55,6 +55,7 @@ def test_plan_preview_and_execute(flying):
     assert not res.collided
     # a fallback flight is never reported as a planner success
     assert leg.planner_success != (leg.fallback == "astar")
+    assert (leg.planner_message is not None) == (not leg.planner_success)  # why the diffusion path was not flown
     fr = [f for f, _ in seen]
     assert fr == sorted(fr) and fr[-1] == pytest.approx(1.0) and len(seen) >= 3
 
