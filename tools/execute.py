@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from tools.context import ProgressFn, StandingDrone, ToolContext
-from tools.errors import Busy
+from tools.errors import Busy, ToolError
 from tools.look import face_point, fpv_sees_floor_point
 from tools.monitor import LegMonitor
 from tools.schemas import (AbortMissionInput, AbortMissionOutput, ExecuteMissionInput, FlownSummary, LegResult,
@@ -136,7 +136,10 @@ def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: Progre
                         # the previous leg left the drone facing elsewhere: turn to the goal, then plan on what the
                         # FPV camera sees (the FPV planner plans only towards goals in its image)
                         report(0.05, f"leg {leg.index + 1}/{n}: turning towards '{leg.target}'")
-                        face_point(ctx, leg.goal_world[:2])
+                        try:
+                            face_point(ctx, leg.goal_world[:2])
+                        except ToolError as e:  # no turn: the FPV planner refuses and the A* fallback may fly
+                            report(0.06, f"leg {leg.index + 1}/{n}: could not turn ({e.message})")
                 ctx.observe(refresh=True)
                 traj = plan_leg(ctx, leg.view, leg.goal_world, seed=inp.seed + replans,
                                 allow_fallback=inp.allow_astar_fallback)
