@@ -239,7 +239,8 @@ class FPVPlanner(DiffusionPlanner):
             camera = resize_camera(camera, self.image_hw)
         gpx, inside = floor_to_image(camera, np.asarray(goal_xy, float)[None, :2])
         if not inside[0]:
-            raise PlannerInputError(f"goal {tuple(goal_xy)} is not in the FPV camera's view; turn towards it or "
+            gx, gy = (float(v) for v in np.asarray(goal_xy, float)[:2])
+            raise PlannerInputError(f"goal ({gx:.2f}, {gy:.2f}) is not in the FPV camera's view; turn towards it or "
                                     "use the top-view planner")
         pos = camera.t_wc if position is None else np.asarray(position, float)
         check, prefer = depth_check(depth, camera, pos, margin_m=SENSING_MARGIN_M) if use_depth_occupancy else (None, None)
