@@ -92,8 +92,7 @@ async function liveFeed() {
         continue;
       }
       if (!r.ok || !r.body) throw new Error("live feed: HTTP " + r.status);
-      setConn(true);
-      backoff = 500;
+      backoff = 500;  // "live" is shown when the server's hello (the state snapshot) has arrived
       const reader = r.body.pipeThrough(new TextDecoderStream()).getReader();
       let buf = "";
       for (;;) {
@@ -138,6 +137,7 @@ function dispatchSse(block) {
 
 function onLive(kind, d) {
   if (kind === "hello") {
+    setConn(true);
     $("drone-id").textContent = d.drone_id || "–";
     $("world").textContent = d.world ? `${d.world.scenario || "generated arena"} · seed ${d.world.seed}` : "–";
     for (const m of d.missions || []) S.missions.set(m.id, m);
