@@ -116,9 +116,12 @@ def depth_check(depth: np.ndarray, camera: PinholeCamera, position, *, inflate_m
     tree = cKDTree(obst) if len(obst) else None
 
     def clearance(path_px: np.ndarray) -> float:
+        """Distance [m] from the world path to the nearest sensed obstacle point; NaN above the horizon."""
         floor = image_to_floor(camera, path_px)
-        if tree is None or not np.isfinite(floor).all():
-            return float("inf") if tree is None else 0.0
+        if not np.isfinite(floor).all():
+            return float("nan")
+        if tree is None:
+            return float("inf")
         dense = densify(np.concatenate([np.asarray(position, float)[None, :2], floor]))
         return float(tree.query(dense)[0].min())
 
@@ -126,14 +129,10 @@ def depth_check(depth: np.ndarray, camera: PinholeCamera, position, *, inflate_m
         return clearance(path_px) >= inflate_m + (margin_m or 0.0)
 
     def check(path_px: np.ndarray) -> str:
-        floor = image_to_floor(camera, path_px)
-        if not np.isfinite(floor).all():
+        c = clearance(path_px)
+        if np.isnan(c):
             return "path runs above the horizon"
-        if tree is None:
-            return ""
-        dense = densify(np.concatenate([np.asarray(position, float)[None, :2], floor]))
-        dist, _ = tree.query(dense, distance_upper_bound=inflate_m)
-        return "passes within the inflation radius of a sensed obstacle" if np.isfinite(dist).any() else ""
+        return "passes within the inflation radius of a sensed obstacle" if c <= inflate_m else ""
 
     return check if margin_m is None else (check, prefer)
 
