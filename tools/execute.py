@@ -131,16 +131,16 @@ def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: Progre
                     if why:
                         status, cause = "failed", why
                         break
-                    ctx.observe(refresh=True)
-                    if not fpv_sees_floor_point(ctx, leg.goal_world[:2]):
-                        # the previous leg left the drone facing elsewhere: turn to the goal, then plan on what the
-                        # FPV camera sees (the FPV planner plans only towards goals in its image)
-                        report(0.05, f"leg {leg.index + 1}/{n}: turning towards '{leg.target}'")
-                        try:
-                            face_point(ctx, leg.goal_world[:2])
-                        except ToolError as e:  # no turn: the FPV planner refuses and the A* fallback may fly
-                            report(0.06, f"leg {leg.index + 1}/{n}: could not turn ({e.message})")
                 ctx.observe(refresh=True)
+                if leg.view == "fpv" and not fpv_sees_floor_point(ctx, leg.goal_world[:2]):
+                    # the previous leg left the drone facing elsewhere: turn to the goal, then plan on what the
+                    # FPV camera sees (the FPV planner plans only towards goals in its image)
+                    report(0.05, f"leg {leg.index + 1}/{n}: turning towards '{leg.target}'")
+                    try:
+                        face_point(ctx, leg.goal_world[:2])
+                        ctx.observe(refresh=True)
+                    except ToolError as e:  # no turn: the FPV planner refuses and the A* fallback may fly
+                        report(0.06, f"leg {leg.index + 1}/{n}: could not turn ({e.message})")
                 traj = plan_leg(ctx, leg.view, leg.goal_world, seed=inp.seed + replans,
                                 allow_fallback=inp.allow_astar_fallback)
                 planner_ok_all &= traj.planner_success
