@@ -353,6 +353,7 @@ class ObstacleMap:
     def __init__(self, scene: Any) -> None:
         self._scene = scene
         self._grid_cache: dict[tuple, Any] = {}
+        self._cylinder_groups: list[list[tuple[float, float, float, float]]] | None = None
 
     @classmethod
     def from_scene(cls, scene: Any) -> "ObstacleMap":
@@ -366,8 +367,11 @@ class ObstacleMap:
 
     def cylinder_groups(self) -> list[list[tuple[float, float, float, float]]]:
         """Obstacles as the onboard NMPC models them, per obstacle: the vertical cylinders (cx, cy, r, h) [m]
-        covering it (one for a compact object, a row of them along a long one)."""
-        return self._scene.obstacle_cylinder_groups()
+        covering it (one for a compact object, a row of them along a long one). Computed once: goal checks call
+        this for thousands of candidate points."""
+        if self._cylinder_groups is None:
+            self._cylinder_groups = self._scene.obstacle_cylinder_groups()
+        return self._cylinder_groups
 
     def grid(self, z_flight: float, inflate_m: float, resolution_m: float = 0.05, *, beyond_m: float = 0.0):
         """``sim.occupancy.OccupancyGrid`` at ``z_flight`` (cached). ``beyond_m`` > 0 grows the grid past the
