@@ -32,6 +32,7 @@ import json
 import statistics
 import sys
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -487,19 +488,12 @@ def fallback_cause(message: str | None) -> str:
 
 
 def _counts(items) -> dict[str, int]:
-    out: dict[str, int] = {}
-    for k in items:
-        out[k] = out.get(k, 0) + 1
-    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+    """Occurrences of each item, most frequent first (ties in first-seen order)."""
+    return dict(Counter(items).most_common())
 
 
 def _reason_counts(reqs: list[dict[str, Any]]) -> dict[str, int]:
-    out: dict[str, int] = {}
-    for r in reqs:
-        for why in r["reasons"]:
-            key = why.split(" (")[0][:90]
-            out[key] = out.get(key, 0) + 1
-    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+    return _counts(why.split(" (")[0][:90] for r in reqs for why in r["reasons"])
 
 
 # ---- CLI -------------------------------------------------------------------------------------------------------
