@@ -92,7 +92,7 @@ class OfflineAgent:
         return out
 
     async def _run(self, instruction: str, session: ToolSession, history: list[Any] | None) -> AgentOutcome:
-        self._notes: list[str] = []
+        notes: list[str] = []  # said in the reply: turns taken, lowered thresholds
         history = list(history or [])
         history.append({"role": "user", "content": instruction})
         out = AgentOutcome(agent=self.name, instruction=instruction, success=False, reply="")
@@ -109,7 +109,7 @@ class OfflineAgent:
         out.observation = obs.structured
 
         try:
-            legs, missing = await self._ground_targets(parsed, session, out)
+            legs, missing = await self._ground_targets(parsed, session, out, notes)
         except ToolFailure as exc:
             return self._finish(out, history, reply=f"grounding failed: {exc}", error=str(exc))
         if missing:  # the paper: prompt the user to retry rather than fly part of the request
@@ -148,12 +148,13 @@ class OfflineAgent:
             return self._finish(out, history, reply=f"execution failed: {res.text}", error=res.text)
         out.result = res.structured
         out.success = bool(res.structured and res.structured.get("success"))
-        return self._finish(out, history, reply=self._describe_result(out.plan, out.result, missing))
+        return self._finish(out, history, reply=self._describe_result(out.plan, out.result, missing, notes))
 
     # ---- steps --------------------------------------------------------------------------------------------
-    async def _ground_targets(self, parsed: ParsedInstruction, session: ToolSession,
-                              out: AgentOutcome) -> tuple[list[dict[str, Any]], list[str]]:
-        """LegRequests for plan_mission, and the targets that were not found."""
+    async def _ground_targets(self, parsed: ParsedInstruction, session: ToolSession, out: AgentOutcome,
+                              notes: list[str]) -> tuple[list[dict[str, Any]], list[str]]:
+        """LegRequests for plan_mission, and the targets that were not found; what the reply should mention
+        goes to ``notes``."""
         if parsed.task == "landing_site":
             ranked = await session.call("rank_candidates", {"target": parsed.targets[0],
                                                             "criterion": "least_cluttered", "view": "top"})
@@ -199,7 +200,7 @@ class OfflineAgent:
                 tv = again.structured["targets"][0]
                 recommended[target] = tv.get("recommended_view")
             if looks:
-                self._notes.append(f"turned the drone {looks}x to see '{target}' better")
+                notes.append(f"turned the drone {looks}x to see '{target}' better")
             if grounded is None:
                 grounded = await self._ground(session, target, recommended.get(target) or "top", tv=tv,
                                               tracked=tracked)
@@ -207,7 +208,7 @@ class OfflineAgent:
                 grounded = await self._ground(session, target, recommended.get(target) or "top", RETRY_THRESHOLD,
                                               tv=tv, tracked=tracked)
                 if grounded is not None:
-                    self._notes.append(f"'{target}' was found only at detection threshold {RETRY_THRESHOLD}")
+                    notes.append(f"'{target}' was found only at detection threshold {RETRY_THRESHOLD}")
             if grounded is None:
                 missing.append(target)
                 continue
@@ -264,7 +265,7 @@ class OfflineAgent:
             text += f" Not found: {', '.join(missing)}."
         return text
 
-    def _describe_result(self, plan, result, missing: list[str]) -> str:
+    def _describe_result(self, plan, result, missing: list[str], notes: list[str]) -> str:
         text = self._describe_plan(plan, missing)
         legs = (result or {}).get("legs", [])
         done = [f"{leg['target']}: {leg['status']}" + (f" ({leg['cause']})" if leg.get("cause") else "")
@@ -272,8 +273,8 @@ class OfflineAgent:
                 for leg in legs]
         ok = bool(result and result.get("success"))
         head = "Mission complete." if ok and not missing else "Mission finished with problems."
-        notes = "".join(f" Note: {n}." for n in getattr(self, "_notes", []))
-        return f"{head} {text} Legs: {'; '.join(done)}. {(result or {}).get('message', '')}{notes}".strip()
+        said = "".join(f" Note: {n}." for n in notes)
+        return f"{head} {text} Legs: {'; '.join(done)}. {(result or {}).get('message', '')}{said}".strip()
 
     @staticmethod
     def _finish(out: AgentOutcome, history: list[Any], *, reply: str, error: str | None = None) -> AgentOutcome:
