@@ -158,6 +158,23 @@ def _plot(det, d, path: str, threshold: float) -> None:
     fig.savefig(path, dpi=120)
 
 
+def score_view(det, d: dict, threshold: float, view: str, paper: set[str], *, all_categories: bool = True) -> dict:
+    """One detector's scores on one view: paper objects by name and by paraphrase, [every category by name],
+    and boxes it draws for paper objects that are absent."""
+    def name(c):
+        return [det.matcher.display_name(c)]
+
+    def para(c):
+        return [p.rstrip("*") for p in PARAPHRASES.get(c, [])]
+
+    out = {"paper_objects_names": evaluate(det, d, threshold, name, view, paper),
+           "paper_objects_paraphrases": evaluate(det, d, threshold, para, view, paper)}
+    if all_categories:
+        out["all_categories_names"] = evaluate(det, d, threshold, name, view, None)
+    out["absent_paper_objects"] = false_positives(det, d, threshold, view, sorted(paper))
+    return out
+
+
 def run(args) -> int:
     import torch
 
@@ -175,34 +192,22 @@ def run(args) -> int:
     render_s = time.perf_counter() - t0
     n_scenes = int(len(d["top_images"]))  # one top image per scene
     paper = set(PAPER_TARGETS)
-    name = lambda c: [det.matcher.display_name(c)]  # noqa: E731
-    para = lambda c: [p.rstrip("*") for p in PARAPHRASES.get(c, [])]  # noqa: E731
     res = {"threshold": args.threshold, "iou": 0.5, "held_out_scene_seeds": [args.seed0, args.seed0 + n_scenes - 1],
            "data": args.data or "rendered in this run",
            "images": {"top": int(len(d["top_images"])), "fpv": int(len(d["fpv_images"]))},
            "torch_threads": 1, "weights_info": det.info}
     table = []
     for view in ("top", "fpv"):
-        res[view] = {
-            "paper_objects_names": evaluate(det, d, args.threshold, name, view, paper),
-            "paper_objects_paraphrases": evaluate(det, d, args.threshold, para, view, paper),
-            "all_categories_names": evaluate(det, d, args.threshold, name, view, None),
-            "absent_paper_objects": false_positives(det, d, args.threshold, view, sorted(paper)),
-        }
+        res[view] = score_view(det, d, args.threshold, view, paper)
         for k, v in res[view].items():
             if k == "absent_paper_objects":
                 continue
             table.append((view, k, v["queries"], v["accuracy"], v["latency_ms_mean"], v["latency_ms_p95"]))
     if args.baseline_weights:
         base = OfflineDetector.load(args.baseline_weights)
-        bname = lambda c: [base.matcher.display_name(c)]  # noqa: E731
         res["baseline"] = {"weights": args.baseline_weights, "weights_info": base.info}
         for view in ("top", "fpv"):
-            res["baseline"][view] = {
-                "paper_objects_names": evaluate(base, d, args.threshold, bname, view, paper),
-                "paper_objects_paraphrases": evaluate(base, d, args.threshold, para, view, paper),
-                "absent_paper_objects": false_positives(base, d, args.threshold, view, sorted(paper)),
-            }
+            res["baseline"][view] = score_view(base, d, args.threshold, view, paper, all_categories=False)
     res["text"] = text_side(det)
     res["targets"] = {"accuracy_paper_objects": 0.95, "latency_ms": 50}
     res["meets_targets"] = all(res[v][k]["accuracy"] >= 0.95 for v in ("top", "fpv")

@@ -136,7 +136,7 @@ def ltrb_loss(pred: torch.Tensor, target: torch.Tensor, weight: torch.Tensor) ->
     return (l1 * weight).sum() / weight.sum().clamp(min=1.0)
 
 
-def _in_groups(key: str, width, extra: int) -> list[int]:
+def _in_groups(key: str, width) -> list[int]:
     """Input channel groups of a conv weight (concatenated inputs of the decoder listed in order)."""
     c1, c2, c3 = width
     mod = key.split(".")[0]
@@ -163,7 +163,7 @@ def widen_from(model: CenterDetector, old_sd: dict, old_width) -> int:
         if old.shape == new.shape and tuple(old_width) == tuple(model.width):
             new = old.clone()
         elif old.ndim == 4:  # conv (out, in, kh, kw)
-            gi_old, gi_new = _in_groups(k, old_width, 0), _in_groups(k, model.width, model.extra)
+            gi_old, gi_new = _in_groups(k, old_width), _in_groups(k, model.width)
             o = old.shape[0]
             new[:o] = 0.0
             a_old = a_new = 0
