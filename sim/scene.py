@@ -132,8 +132,11 @@ class Arena(BaseModel):
     def depth(self) -> float:
         return self.ymax - self.ymin
 
-    def contains_xy(self, x: float, y: float, margin: float = 0.0) -> bool:
-        return self.xmin + margin <= x <= self.xmax - margin and self.ymin + margin <= y <= self.ymax - margin
+    def contains_xy(self, x, y, margin: float = 0.0):
+        """Whether (x, y) lies inside the arena shrunk by ``margin``; x and y may be arrays (then elementwise)."""
+        inside = (np.greater_equal(x, self.xmin + margin) & np.less_equal(x, self.xmax - margin)
+                  & np.greater_equal(y, self.ymin + margin) & np.less_equal(y, self.ymax - margin))
+        return bool(inside) if np.ndim(inside) == 0 else inside
 
 
 class Scene(BaseModel):

@@ -93,9 +93,7 @@ def standoff_point(ctx: ToolContext, grid, target_xy, altitude: float, drone_xy)
     pts = wide.cell_to_world(np.stack([rr, cc], 1))
     t = np.asarray(target_xy, float)
     d_t = np.hypot(pts[:, 0] - t[0], pts[:, 1] - t[1])
-    m = cfg.geofence_margin_m
-    keep = (d_t <= 1.2) & (pts[:, 0] >= arena.xmin + m) & (pts[:, 0] <= arena.xmax - m) \
-        & (pts[:, 1] >= arena.ymin + m) & (pts[:, 1] <= arena.ymax - m)
+    keep = (d_t <= 1.2) & arena.contains_xy(pts[:, 0], pts[:, 1], cfg.geofence_margin_m)
     pts, d_t = pts[keep], d_t[keep]
     if len(pts):
         free = grid.is_free_xy(pts)
