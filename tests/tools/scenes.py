@@ -8,6 +8,7 @@ scenes is used only to CHECK results (and for motion capture, which the real sys
 from __future__ import annotations
 
 import math
+import zlib
 
 import numpy as np
 
@@ -15,7 +16,9 @@ import numpy as np
 def obj(kind: str, x: float, y: float, yaw: float = 0.0, idx: int = 0, **kw):
     from sim.catalogue import make_object
 
-    rng = np.random.default_rng(abs(hash((kind, idx))) % 2**32)
+    # seeded from the text, not hash(): str hashes change with every process (PYTHONHASHSEED), which gave the
+    # same test a different-looking object, and the detector a different picture, on every run
+    rng = np.random.default_rng(zlib.crc32(f"{kind}/{idx}".encode()))
     return make_object(kind, f"{kind}_{idx}", x, y, yaw, rng, **kw)
 
 
