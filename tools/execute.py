@@ -2,8 +2,8 @@
 
 execute_mission flies an accepted plan leg by leg. For each leg: take a fresh observation (an FPV leg thus
 plans on the FPV image at the drone's current pose, after turning the drone to face its goal when the camera
-does not see it), plan it with the leg's planner (A* fallback when allowed,
-recorded as a planner failure), fly it with ``DroneClient.fly_path`` under a :class:`tools.monitor.LegMonitor`,
+does not see it), plan it with the leg's planner — or the other view's when the leg's camera cannot show its
+goal (``planner_view``) — (A* fallback when allowed, recorded as a planner failure), fly it with ``DroneClient.fly_path`` under a :class:`tools.monitor.LegMonitor`,
 and on a stall replan from where the drone is (up to ``max_replans``). A leg that is not reached ends the
 mission; the remaining legs are 'skipped'. Progress goes to the ``progress`` callback as (fraction, message).
 One mission per drone at a time (``ctx.execution_lock``).
@@ -20,9 +20,9 @@ from tools.context import ProgressFn, StandingDrone, ToolContext
 from tools.errors import Busy, ToolError
 from tools.look import face_point, fpv_sees_floor_point
 from tools.monitor import LegMonitor
-from tools.schemas import (AbortMissionInput, AbortMissionOutput, ExecuteMissionInput, FlownSummary, LegResult,
-                           MissionResult)
-from tools.trajectory import plan_leg
+from tools.schemas import (PLANNER_OF_VIEW, AbortMissionInput, AbortMissionOutput, ExecuteMissionInput, FlownSummary,
+                           LegResult, MissionResult)
+from tools.trajectory import plan_leg, planner_view
 
 
 def _summary(states: np.ndarray, t: np.ndarray, goal_xy) -> FlownSummary | None:
@@ -123,26 +123,34 @@ def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: Progre
             report(0.0, f"leg {leg.index + 1}/{n}: planning to '{leg.target}' with the {leg.planner} planner")
             replans, planner_ok_all, fallback, status, cause = 0, True, None, "failed", None
             planner_message = None
+            planners_used: list[str] = []
             first_plan = None
             all_states, all_t = [], []
             while True:
-                if leg.view == "fpv":
-                    why = take_off_if_landed(ctx)
-                    if why:
-                        status, cause = "failed", why
-                        break
+                why = take_off_if_landed(ctx)  # the FPV planner and the detector need flight altitude
+                if why:
+                    status, cause = "failed", why
+                    break
                 ctx.observe(refresh=True)
-                if leg.view == "fpv" and not fpv_sees_floor_point(ctx, leg.goal_world[:2]):
+                view, switch = planner_view(ctx, leg.view, leg.goal_world[:2], can_turn=True)
+                if switch:
+                    report(0.04, f"leg {leg.index + 1}/{n}: {switch}")
+                if view == "fpv" and not fpv_sees_floor_point(ctx, leg.goal_world[:2]):
                     # the previous leg left the drone facing elsewhere: turn to the goal, then plan on what the
                     # FPV camera sees (the FPV planner plans only towards goals in its image)
                     report(0.05, f"leg {leg.index + 1}/{n}: turning towards '{leg.target}'")
                     try:
-                        face_point(ctx, leg.goal_world[:2])
+                        turned, how = face_point(ctx, leg.goal_world[:2])
                         ctx.observe(refresh=True)
-                    except ToolError as e:  # no turn: the FPV planner refuses and the A* fallback may fly
+                        if not turned:  # the FPV planner refuses and the A* fallback may fly
+                            report(0.06, f"leg {leg.index + 1}/{n}: {how}")
+                    except ToolError as e:
                         report(0.06, f"leg {leg.index + 1}/{n}: could not turn ({e.message})")
-                traj = plan_leg(ctx, leg.view, leg.goal_world, seed=inp.seed + replans,
+                planners_used.append(PLANNER_OF_VIEW[view])
+                traj = plan_leg(ctx, view, leg.goal_world, seed=inp.seed + replans,
                                 allow_fallback=inp.allow_astar_fallback)
+                if switch and planner_message is None and not traj.planner_success:
+                    planner_message = f"{switch}; {traj.message}"
                 planner_ok_all &= traj.planner_success
                 fallback = fallback or traj.fallback
                 if not traj.planner_success and planner_message is None:
@@ -190,7 +198,8 @@ def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: Progre
                     status, cause = "failed", f"landing failed: {why}"
             states = np.concatenate(all_states) if all_states else np.zeros((0, 13))
             ts = np.concatenate(all_t) if all_t else np.zeros(0)
-            results.append(LegResult(index=leg.index, target=leg.target, view=leg.view, planner=leg.planner,
+            results.append(LegResult(index=leg.index, target=leg.target, view=leg.view,
+                                     planner=planners_used[0] if planners_used else leg.planner,
                                      status=status, planner_success=bool(planner_ok_all), fallback=fallback,
                                      planner_message=planner_message,
                                      planned_path_world=first_plan.path_world if first_plan else [],

@@ -11,6 +11,7 @@ the camera does not see.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -22,6 +23,7 @@ NUDGE_M = 0.05          # length of the path that carries the new heading
 YAW_TOLERANCE_DEG = 8.0  # turned when the heading is this close to the wanted one
 STILL_MPS = 0.15         # ... and the drone is this slow
 ALREADY_FACING_DEG = YAW_TOLERANCE_DEG  # a turn ends within its tolerance: asking again does nothing
+MAX_TURN_STEP_DEG = 100.0  # larger turns are flown in steps (see face_heading)
 
 
 def _wrap(a: float) -> float:
@@ -56,15 +58,22 @@ def face_heading(ctx: ToolContext, yaw: float, *, timeout_s: float = 15.0) -> tu
     if why:
         raise ToolError(f"cannot turn: {why}", "check the drone's state with get_drone_state")
     st = ctx.drone_state()
-    if math.degrees(abs(_wrap(yaw - st.yaw))) <= ALREADY_FACING_DEG:
+    err = _wrap(yaw - st.yaw)
+    if math.degrees(abs(err)) <= ALREADY_FACING_DEG:
         return False, f"already facing {math.degrees(st.yaw):.0f} deg"
-    p = np.asarray(st.position, float)
-    alt = p[2] if p[2] > 0.3 else ctx.config.altitude_m
-    end = p[:2] + NUDGE_M * np.array([math.cos(yaw), math.sin(yaw)])
-    path = np.array([[p[0], p[1], alt], [end[0], end[1], alt]])
-    res = ctx.drone.fly_path(path, timeout_s=timeout_s, monitor=_TurnMonitor(yaw, end, ctx.abort_event))
-    if res.status != "reached":
-        return False, f"the turn did not finish: {res.status} ({res.reason})"
+    # the NMPC's attitude error is hemisphere-mapped (smooth sign of q_e0), so its pull vanishes near a 180 deg
+    # error: a reversal stalls facing the wrong way. Turn in steps of at most MAX_TURN_STEP_DEG instead.
+    steps = max(1, math.ceil(math.degrees(abs(err)) / MAX_TURN_STEP_DEG))
+    for k in range(1, steps + 1):
+        p = np.asarray(ctx.drone_state().position, float)
+        alt = p[2] if p[2] > 0.3 else ctx.config.altitude_m
+        heading = st.yaw + err * k / steps
+        end = p[:2] + NUDGE_M * np.array([math.cos(heading), math.sin(heading)])
+        path = np.array([[p[0], p[1], alt], [end[0], end[1], alt]])
+        res = ctx.drone.fly_path(path, timeout_s=timeout_s,
+                                 monitor=_TurnMonitor(_wrap(heading), end, ctx.abort_event))
+        if res.status != "reached":
+            return False, f"the turn did not finish: {res.status} ({res.reason})"
     return True, f"turned from {math.degrees(st.yaw):.0f} to {math.degrees(yaw):.0f} deg"
 
 
@@ -77,9 +86,20 @@ def face_point(ctx: ToolContext, target_xy, *, timeout_s: float = 15.0) -> tuple
     return face_heading(ctx, heading_to(ctx, target_xy), timeout_s=timeout_s)
 
 
-def fpv_sees_floor_point(ctx: ToolContext, xy, *, margin_px: float = 2.0) -> bool:
-    """Whether the floor point ``xy`` projects inside the current FPV image (``margin_px`` from its border)."""
+def fpv_sees_floor_point(ctx: ToolContext, xy, *, margin_px: float = 2.0, after_facing: bool = False) -> bool:
+    """Whether the floor point ``xy`` projects inside the current FPV image (``margin_px`` from its border).
+
+    after_facing: whether it would once the drone turned in place to face it (``face_point``): the camera
+    turned about the vertical through the drone. False for a point in the blind zone under the camera (nearer
+    than the image's lowest floor row, ~0.7 m at flight altitude), which no turn brings into view."""
     cam = ctx.observation.fpv_camera
+    if after_facing:
+        p = np.asarray(ctx.drone_state().position, float)
+        turn = _wrap(heading_to(ctx, xy) - ctx.drone_state().yaw)
+        c, s = math.cos(turn), math.sin(turn)
+        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        pivot = np.array([p[0], p[1], 0.0])
+        cam = replace(cam, R_wc=Rz @ cam.R_wc, t_wc=pivot + Rz @ (np.asarray(cam.t_wc, float) - pivot))
     px, depth = cam.project(np.array([[float(xy[0]), float(xy[1]), 0.0]]))
     r, c = px[0]
     return bool(depth[0] > 0 and margin_px <= r <= cam.height - 1 - margin_px

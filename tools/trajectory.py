@@ -7,6 +7,9 @@ the top camera's coverage (the drone's pad is at its edge) is clamped into the i
 prepended. FPV: the planner runs on the FPV RGB(-D) image of the drone's current pose; the goal pixel is the
 goal's projection into that camera.
 
+A leg whose goal its own camera cannot show (outside the top view; in the FPV camera's blind zone under the
+drone) is planned by the other view's planner when that camera can show it (``planner_view``).
+
 Every planned path is then checked against the obstacle map (clearance along the path, end near the goal).
 If the diffusion planner fails (no valid candidate, goal out of view, path check failed), A* on the obstacle
 map may fly the leg instead: ``fallback='astar'`` and ``planner_success=False`` — never counted as a planner
@@ -95,6 +98,55 @@ def astar_path(ctx: ToolContext, start_xy, goal_xy, altitude: float) -> np.ndarr
     return np.column_stack([xy, np.full(len(xy), altitude)])
 
 
+def top_view_entry(obs, start_xy, goal_xy, size: int):
+    """Where a leg enters the top-view planner's ``size``-px image: (start/goal pixels (2, 2), whether the start
+    was clamped into the image (the real start is then flown to first), None), or (None, False, why the top
+    camera cannot plan this leg)."""
+    cam = resized_camera(obs.top_camera, size, size)
+    px, depth = cam.project(np.array([[*start_xy, 0.0], [*goal_xy, 0.0]], float))
+    if not cam.in_image(px[1:], depth[1:]).all():
+        return None, False, "goal is outside the top camera's view"
+    if not cam.in_image(px[:1], depth[:1]).all():
+        m = TOP_ENTRY_MARGIN_PX * size / 64.0  # enter a little inside: the planner is poor at the very border
+        clamped = np.clip(px[0], m, size - 1.0 - m)
+        cxy = cam.pixel_to_plane(clamped[None], 0.0)[0, :2]
+        if np.hypot(*(cxy - np.asarray(start_xy))) > CLAMP_MAX_M:
+            return None, False, "start is outside the top camera's view"
+        px[0] = clamped
+        return px, True, None
+    return px, False, None
+
+
+def top_view_problem(ctx: ToolContext, start_xy, goal_xy) -> str | None:
+    """None when the top-view planner can plan from ``start_xy`` to ``goal_xy`` in the current top image, else why not."""
+    # coverage does not depend on the resolution (the entry margin scales with it), so no planner is loaded
+    return top_view_entry(ctx.observation, start_xy, goal_xy, 64)[2]
+
+
+def planner_view(ctx: ToolContext, view: str, goal_xy, *, start_xy=None, can_turn: bool = False
+                 ) -> tuple[str, str | None]:
+    """The view whose diffusion planner should plan a ``view`` leg to ``goal_xy`` now, and why it is not the
+    leg's own (None when it is).
+
+    Each planner plans only to goals its camera sees: the top view covers the middle of the arena, the FPV camera
+    the floor ahead beyond its blind zone (~0.7 m at flight altitude). A leg whose goal its own camera cannot
+    show goes to the other planner when that camera can — the FPV one as it is, or after a turn to face the goal
+    when the caller will turn the drone (``can_turn``). If neither can, the leg's own planner refuses and the A*
+    fallback may fly it. Starts from the drone's position unless ``start_xy`` is given."""
+    from tools.look import fpv_sees_floor_point
+
+    if start_xy is None:
+        start_xy = ctx.drone_state().position[:2]
+    top_problem = top_view_problem(ctx, start_xy, goal_xy)
+    if view == "top" and top_problem and fpv_sees_floor_point(ctx, goal_xy, after_facing=can_turn):
+        return "fpv", f"{top_problem}; planning with the FPV planner"
+    if view == "fpv" and top_problem is None and not fpv_sees_floor_point(ctx, goal_xy, after_facing=True):
+        d = float(np.hypot(*(np.asarray(goal_xy, float) - np.asarray(start_xy, float))))
+        return "top", (f"the goal ({d:.2f} m away) is in the FPV camera's blind zone; planning with the top-view "
+                       "planner")
+    return view, None
+
+
 def _plan_top(ctx: ToolContext, obs, start_xy, goal_xy, altitude, seed):
     planner = ctx.planner("topview")
     import cv2
@@ -103,18 +155,10 @@ def _plan_top(ctx: ToolContext, obs, start_xy, goal_xy, altitude, seed):
     cam = resized_camera(obs.top_camera, size, size)
     img = obs.top_rgb if obs.top_rgb.shape[:2] == (size, size) else cv2.resize(obs.top_rgb, (size, size),
                                                                                interpolation=cv2.INTER_AREA)
-    px, depth = cam.project(np.array([[*start_xy, 0.0], [*goal_xy, 0.0]], float))
-    prefix = None
-    if not cam.in_image(px[1:], depth[1:]).all():
-        return None, "goal is outside the top camera's view", None
-    if not cam.in_image(px[:1], depth[:1]).all():
-        m = TOP_ENTRY_MARGIN_PX * size / 64.0  # enter a little inside: the planner is poor at the very border
-        clamped = np.clip(px[0], m, size - 1.0 - m)
-        cxy = cam.pixel_to_plane(clamped[None], 0.0)[0, :2]
-        if np.hypot(*(cxy - np.asarray(start_xy))) > CLAMP_MAX_M:
-            return None, "start is outside the top camera's view", None
-        px[0] = clamped
-        prefix = np.array([[start_xy[0], start_xy[1], altitude]])
+    px, clamped, why = top_view_entry(obs, start_xy, goal_xy, size)
+    if why:
+        return None, why, None
+    prefix = np.array([[start_xy[0], start_xy[1], altitude]]) if clamped else None
     from sim.occupancy import image_occupancy
 
     occ = image_occupancy(ctx.obstacle_map.scene_for_planning(), cam, z_flight=altitude,
@@ -215,4 +259,8 @@ def plan_trajectory(ctx: ToolContext, inp: PlanTrajectoryInput, progress: Progre
             raise InvalidRequest("without a plan_id, give view and goal_world", "or pass plan_id and leg_index")
         view, goal, start = inp.view, inp.goal_world, inp.start_world
     ctx.observe(refresh=False)
-    return plan_leg(ctx, view, goal, start_world=start, seed=inp.seed, allow_fallback=True)
+    switch = None
+    if inp.plan_id is not None:  # as execute_mission will plan it (without its turn: a preview does not fly)
+        view, switch = planner_view(ctx, view, goal[:2], start_xy=None if start is None else start[:2])
+    out = plan_leg(ctx, view, goal, start_world=start, seed=inp.seed, allow_fallback=True)
+    return out.model_copy(update={"message": f"{switch}; {out.message}"}) if switch else out

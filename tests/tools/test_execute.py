@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from tests.tools.scenes import arena, obj
@@ -142,23 +143,67 @@ def test_look_towards_needs_exactly_one_direction(flying):
         look_towards(flying[1], LookTowardsInput())
 
 
+def _as_fpv_leg(ctx, goal_xy):
+    """A one-leg FPV plan to the free floor point ``goal_xy`` (a planned top-view leg, re-aimed)."""
+    plan = plan_mission(ctx, PlanMissionInput(targets=[LegRequest(target="blue box", view="top")]))
+    assert plan.accepted, plan.refusal
+    leg = plan.legs[0]
+    leg = leg.model_copy(update={"view": "fpv", "planner": "fpv", "standoff_applied": True,
+                                 "goal_world": (float(goal_xy[0]), float(goal_xy[1]), leg.goal_world[2])})
+    plan = plan.model_copy(update={"legs": [leg]})
+    ctx.missions.get(plan.plan_id).plan = plan
+    return plan
+
+
+def _free_point_at(ctx, distance_m: float) -> np.ndarray:
+    """A free floor point ``distance_m`` from the drone, well inside the top camera's 2 x 2 m view."""
+    p = np.asarray(get_drone_state(ctx, GetDroneStateInput()).position[:2])
+    grid = ctx.obstacle_map.grid(1.0, ctx.config.obstacle_inflation_m, ctx.config.grid_resolution_m)
+    for a in np.linspace(0, 2 * math.pi, 32, endpoint=False):
+        q = p + distance_m * np.array([math.cos(a), math.sin(a)])
+        line = p + np.linspace(0.2, 1, 8)[:, None] * (q - p)
+        if np.abs(q).max() < 0.8 and grid.is_free_xy(line).all():
+            return q
+    pytest.fail(f"no free point {distance_m} m from the drone at {p}")
+
+
 def test_fpv_leg_turns_to_a_goal_behind_the_drone(flying):
     """An FPV leg whose goal the camera does not see (the drone faces away) turns first, then plans on the FPV
     image: the leg is planned and flown instead of being refused as 'goal not in view'."""
-    from tools.look import face_heading
+    from tools.look import face_heading, fpv_sees_floor_point
 
     scene, ctx = flying
+    goal = _free_point_at(ctx, 1.2)
+    p = get_drone_state(ctx, GetDroneStateInput()).position
+    face_heading(ctx, math.atan2(p[1] - goal[1], p[0] - goal[0]))  # back to the goal
+    plan = _as_fpv_leg(ctx, goal)
     ctx.observe(refresh=True)
-    st = get_drone_state(ctx, GetDroneStateInput())
-    box = scene.object("blue_box_0")
-    face_heading(ctx, math.atan2(st.position[1] - box.y, st.position[0] - box.x))  # back to the box
-    plan = plan_mission(ctx, PlanMissionInput(targets=[LegRequest(target="blue box", view="top")]))
-    assert plan.accepted, plan.refusal
-    fpv_leg = plan.legs[0].model_copy(update={"view": "fpv", "planner": "fpv"})
-    plan = plan.model_copy(update={"legs": [fpv_leg]})
-    ctx.missions.get(plan.plan_id).plan = plan
+    assert not fpv_sees_floor_point(ctx, goal) and fpv_sees_floor_point(ctx, goal, after_facing=True)
     seen = []
     res = execute_mission(ctx, ExecuteMissionInput(plan_id=plan.plan_id, leg_timeout_s=40.0),
                           progress=lambda f, m: seen.append(m))
     assert any("turning towards" in m for m in seen), seen
     assert res.legs[0].status == "reached", res.legs[0].cause
+    # a 180 deg turn: flown in steps (the controller's pull vanishes at exactly 180 deg), so the FPV planner
+    # then sees the goal
+    assert res.legs[0].planner == "fpv" and "not in the FPV camera's view" not in (res.legs[0].planner_message or "")
+
+
+def test_fpv_leg_in_the_blind_zone_goes_to_the_top_view_planner(flying):
+    """A goal nearer than the FPV camera's lowest floor row (~0.7 m) never shows in its image, whatever the
+    heading: the leg is planned by the top-view planner (its camera covers the goal), not refused to A*."""
+    from tools.look import fpv_sees_floor_point
+
+    scene, ctx = flying
+    ctx.observe(refresh=True)
+    goal = _free_point_at(ctx, 0.4)
+    assert not fpv_sees_floor_point(ctx, goal, after_facing=True)
+    plan = _as_fpv_leg(ctx, goal)
+    seen = []
+    res = execute_mission(ctx, ExecuteMissionInput(plan_id=plan.plan_id, leg_timeout_s=40.0),
+                          progress=lambda f, m: seen.append(m))
+    leg = res.legs[0]
+    assert any("blind zone" in m for m in seen), seen
+    assert leg.view == "fpv" and leg.planner == "topview"
+    assert leg.status == "reached", leg.cause
+    assert leg.planner_success or "blind zone" in (leg.planner_message or "")
