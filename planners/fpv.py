@@ -34,6 +34,7 @@ FPV_HW = FPV.image_hw  # (rows, cols)
 START_PX = (FPV_HW[0] - 2, FPV_HW[1] // 2)
 SAMPLES_PER_SCENE = 4
 GOAL_RANGE_M = (0.6, 3.0)
+HIDDEN_GOAL_FRACTION = 0.1  # a goal pixel whose depth is this much nearer than its floor point is hidden
 GRID_RES_M = 0.05
 Z_FLIGHT_M = 1.0
 INFLATE_M = 0.25
@@ -192,7 +193,7 @@ def build_scene_samples(scene_seed: int, rng: np.random.Generator, n: int, *, ra
             goal_xy, g_px = free_xy[cand[j]], gpx[j]
             gr, gc = int(round(g_px[0])), int(round(g_px[1]))
             expect = cam.world_to_camera(np.array([[*goal_xy, 0.0]]))[0, 2]
-            if abs(depth[gr, gc] - expect) > 0.1 * expect:
+            if abs(depth[gr, gc] - expect) > HIDDEN_GOAL_FRACTION * expect:
                 continue  # the goal's floor point is hidden behind something
             path = astar(grid.free, tuple(e_cell), tuple(free_cells[cand[j]]), clearance=clear_cells,
                          clearance_weight=CLEARANCE_WEIGHT, clearance_scale=CLEARANCE_SCALE_M / GRID_RES_M)
@@ -241,6 +242,13 @@ class FPVPlanner(DiffusionPlanner):
             gx, gy = (float(v) for v in np.asarray(goal_xy, float)[:2])
             raise PlannerInputError(f"goal ({gx:.2f}, {gy:.2f}) is not in the FPV camera's view; turn towards it or "
                                     "use the top-view planner")
+        gr, gc = (int(v) for v in np.clip(np.rint(gpx[0]), 0, np.array(self.image_hw) - 1))
+        floor_depth = float(camera.world_to_camera(np.array([[*np.asarray(goal_xy, float)[:2], 0.0]]))[0, 2])
+        if np.isfinite(depth[gr, gc]) and depth[gr, gc] < (1 - HIDDEN_GOAL_FRACTION) * floor_depth:
+            # as in the training data (``make_samples`` skips hidden goals): the planner draws paths to floor it sees
+            raise PlannerInputError(f"the goal's floor point is hidden behind something {depth[gr, gc]:.2f} m away in "
+                                    f"the FPV image (the floor there is {floor_depth:.2f} m away); use the top-view "
+                                    "planner or fly where the FPV camera sees it")
         pos = camera.t_wc if position is None else np.asarray(position, float)
         check, prefer = depth_check(depth, camera, pos, margin_m=SENSING_MARGIN_M) if use_depth_occupancy else (None, None)
         res = self.plan(rgb, self.start_px, gpx[0], depth=depth, check=check, prefer=prefer, **kw)

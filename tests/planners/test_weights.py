@@ -72,3 +72,23 @@ def test_fpv_weights_plan_to_a_visible_goal():
     dense = densify(wp[:, :2])
     cells = grid.world_to_cell(dense)
     assert grid.free[cells[:, 0], cells[:, 1]].all()
+
+
+def test_fpv_refuses_a_goal_hidden_behind_an_obstacle():
+    """The FPV planner draws paths to floor it sees (its training goals are all visible): a goal whose floor
+    point the depth image shows covered by a cabinet is refused with the reason, not planned blind."""
+    from planners.fpv import planner_camera
+    from planners.planner import PlannerInputError
+    from sim.render import render_fpv
+
+    planner = _need("fpv")
+    scene = Scene(kind="house", arena=Arena(xmin=-3, xmax=3, ymin=-3, ymax=3),
+                  objects=(SceneObject(id="box_0", category="cabinet", x=1.2, y=0.0, size=(0.5, 0.8, 1.5),
+                                       color=(40, 60, 160)),), floor_material="wood", floor_color=(170, 130, 90))
+    pos = np.array([-0.5, 0.0, 1.0])
+    cam = planner_camera(pos, 0.0)
+    rgb, depth = render_fpv(scene, cam)
+    with pytest.raises(PlannerInputError, match="hidden behind"):
+        planner.plan_world(rgb, depth, cam, (1.8, 0.0), position=pos)  # right behind the cabinet
+    res, _ = planner.plan_world(rgb, depth, cam, (0.7, 0.0), position=pos)  # in front of it: planned
+    assert res.candidates
