@@ -5,6 +5,8 @@ Top view, per query (image, start, goal, inflated occupancy the planner is also 
   raw      = the same test on the first candidate alone (no selection)
   blind    = the fast sampler with a decoder that ignores the occupancy (``decode_around_obstacles=False``): how
              much of the success the mask alone earns
+  onepass  = the fast sampler with all K candidates in one pass (``first_batch=0``), the baseline of the default
+             first-batch-then-the-rest sampling
   A*       = sim.astar.astar with the dataset's clearance cost (what the labels were made with), timed alike
 FPV: success in the world (collision-free on the metric grid, ends within 0.2 m of the goal), see planners/fpv.py.
 
@@ -41,6 +43,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--movingai", default=None, metavar="DIR", help="queries on every MovingAI .map file in DIR")
     p.add_argument("--pairs-per-map", type=int, default=20)
     p.add_argument("--candidates", type=int, default=None)
+    p.add_argument("--first-batch", type=int, default=None,
+                   help="candidates in the first pass (default: the planner's; 0: all K at once)")
     p.add_argument("--steps", type=int, default=None, help="fast sampler steps (default: the planner's)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
@@ -144,12 +148,12 @@ def summarize(prefix: str, rows: list[dict]) -> dict:
 
 # ---- the run -----------------------------------------------------------------------------------------------
 def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | None, steps, candidates, seed,
-                progress: bool) -> dict:
+                progress: bool, first_batch: int | None = None) -> dict:
     from sim.astar import astar
     from sim.occupancy import clearance_px
     from planners.topview import CLEARANCE_WEIGHT
 
-    fast, ddpm, blind, astar_ms, samples = [], [], [], [], []
+    fast, ddpm, blind, onepass, astar_ms, samples = [], [], [], [], [], []
     n_ddpm = len(queries) if ddpm_limit is None else min(ddpm_limit, len(queries))
     for qi, q in enumerate(tqdm(queries, desc=f"bench {kind}", disable=not progress, mininterval=5)):
         if kind == "fpv":  # A* in the world, from the drone to the goal, on the metric grid
@@ -177,10 +181,11 @@ def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | No
         methods = [("fast", steps, fast)] + ([("ddpm", planner.schedule.T, ddpm)] if qi < n_ddpm else [])
         if kind == "topview":
             methods.append(("blind", steps, blind))
+        methods.append(("onepass", steps, onepass))
         for name, st, rows in methods:
             t0 = time.perf_counter()
             res = planner.plan(q["image"], q["start"], q["goal"], steps=st, decode_around_obstacles=name != "blind",
-                               **kw)
+                               first_batch=0 if name == "onepass" else first_batch, **kw)
             ms = (time.perf_counter() - t0) * 1e3
             raw_path = res.candidates[0].path_px
             if kind == "fpv":
@@ -192,7 +197,7 @@ def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | No
             if name == "fast" and len(samples) < 16:
                 samples.append({"q": q, "path": res.path_px, "astar": q.get("label_path") if kind == "fpv" else ref,
                                 "ok": sel["ok"], "mask": res.masks[0]})
-    return {"fast": fast, "ddpm": ddpm, "blind": blind, "astar_ms": astar_ms, "samples": samples}
+    return {"fast": fast, "ddpm": ddpm, "blind": blind, "onepass": onepass, "astar_ms": astar_ms, "samples": samples}
 
 
 def plot_samples(samples: list[dict], path: Path, title: str) -> None:
@@ -256,8 +261,10 @@ def run(args: argparse.Namespace) -> int:
     astar(~q0["occupancy"], tuple(int(v) for v in np.rint(q0["start"])), tuple(int(v) for v in np.rint(q0["goal"])))
 
     r = run_queries(planner, queries, kind=args.planner, ddpm_limit=args.ddpm_limit, steps=args.steps,
-                    candidates=args.candidates, seed=args.seed, progress=not args.no_progress)
+                    candidates=args.candidates, seed=args.seed, progress=not args.no_progress,
+                    first_batch=args.first_batch)
     metrics = {**summarize("fast", r["fast"]), **summarize("ddpm", r["ddpm"]), **summarize("blind", r["blind"]),
+               **summarize("onepass", r["onepass"]),
                "astar_latency_ms_median": float(np.median(r["astar_ms"])),
                "astar_latency_ms_p95": float(np.percentile(r["astar_ms"], 95)),
                "n_queries": len(r["fast"]), "n_queries_without_astar_path": len(queries) - len(r["fast"])}
@@ -276,6 +283,7 @@ def run(args: argparse.Namespace) -> int:
     config = {"planner": args.planner, "weights": str(wpath), "source": args.movingai or f"{args.data}:{args.split}",
               "limit": args.limit, "ddpm_limit": args.ddpm_limit,
               "fast_steps": args.steps or sc.fast_steps, "candidates": args.candidates or sc.candidates,
+              "first_batch": sc.first_batch if args.first_batch is None else args.first_batch,
               "ddpm_steps": planner.schedule.T, "threads": args.threads, "seed": args.seed,
               "cpu": platform.processor() or platform.machine(), "torch": torch.__version__,
               "load_average_1_5_15_min_at_end": [round(v, 2) for v in os.getloadavg()], "cores": os.cpu_count(),
@@ -304,7 +312,7 @@ def format_table(m: dict) -> str:
 
     lines = [f"{'method':<10} {'success':>9} {'raw (K=1)':>10} {'len ratio med':>14} {'p95':>6} "
              f"{'min clear':>9} {'lat med ms':>11} {'p95 ms':>8} {'n':>5}"]
-    for p in ("fast", "ddpm", "blind"):
+    for p in ("fast", "onepass", "ddpm", "blind"):
         if f"{p}_n" not in m:
             continue
         lines.append(f"{p:<10} {f(m[p + '_success_rate'], True):>9} {f(m[p + '_raw_success_rate'], True):>10} "

@@ -44,7 +44,10 @@ class TrainConfig:
 class SamplingConfig:
     T: int = 100
     fast_steps: int = 5  # DDIM-style sampler
-    candidates: int = 8  # K, one batched forward pass
+    candidates: int = 8  # K, sampled in batched forward passes
+    # the first pass samples this many of the K; the rest only when none of them passes the checks (most plans
+    # need one small batch; hard ones still get all K). 0 or >= K: all K in one pass
+    first_batch: int = 4
     mask_threshold: float = 0.5  # probability above which a trajectory pixel counts as marked
     max_gap_px: int = 3  # decode fails if the path crosses more unmarked pixels than this
     max_length_factor: float = 4.0  # 'absurdly long': > factor * straight line + 10 px

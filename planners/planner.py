@@ -125,11 +125,13 @@ class DiffusionPlanner:
              occupancy: np.ndarray | None = None, depth: np.ndarray | None = None,
              check: Callable[[np.ndarray], str] | None = None,
              prefer: Callable[[np.ndarray], bool] | None = None,
-             decode_around_obstacles: bool = True) -> PlanResult:
+             decode_around_obstacles: bool = True, first_batch: int | None = None) -> PlanResult:
         """Plan from ``start`` to ``goal`` (pixels (row, col)) in ``image``.
 
         steps: None -> the fast sampler (``cfg.sampling.fast_steps`` DDIM steps); T (100) -> full DDPM.
-        candidates: K (default ``cfg.sampling.candidates``). occupancy: (H, W) bool of inflated obstacles the
+        candidates: K (default ``cfg.sampling.candidates``), sampled ``first_batch`` (default
+        ``cfg.sampling.first_batch``) first and the rest only when none of those passes; ``first_batch=0``
+        samples all K in one pass. occupancy: (H, W) bool of inflated obstacles the
         system knows (tracked obstacles / map); candidates crossing it are rejected. check: an extra test,
         path_px -> '' if acceptable else the reason to reject it (the FPV planner checks the floor path against
         its depth-sensed obstacles). prefer: path_px -> bool; when some valid candidates are preferred (e.g. keep
@@ -140,6 +142,7 @@ class DiffusionPlanner:
         t_all = time.perf_counter()
         sc = self.cfg.sampling
         k = sc.candidates if candidates is None else int(candidates)
+        first_batch = sc.first_batch if first_batch is None else int(first_batch)
         n_steps = sc.fast_steps if steps is None else int(steps)
         if k < 1 or not 1 <= n_steps <= self.schedule.T:
             raise PlannerInputError(f"need candidates >= 1 and 1 <= steps <= {self.schedule.T}; got {k}, {n_steps}")
@@ -151,30 +154,39 @@ class DiffusionPlanner:
             if occ.shape != self.image_hw:
                 raise PlannerInputError(f"occupancy shape {occ.shape} must match the image {self.image_hw}")
         gen = torch.Generator().manual_seed(int(seed))
-        with torch.inference_mode():
-            t0 = time.perf_counter()
-            feats = self.model.encode(self.normalizer(x[None]))
-            t1 = time.perf_counter()
-            known = endpoint_masks_torch(torch.from_numpy(s[None]), torch.from_numpy(g[None]), self.image_hw,
-                                         self.cfg.endpoint_radius_px)
-            x0 = sample(self.model, self.schedule, feats, known, candidates=k,
-                        steps=None if n_steps >= self.schedule.T else n_steps, generator=gen)
-            t2 = time.perf_counter()
-        prob = ((x0[:, TRAJ] + 1) / 2).numpy()
         clear_map = None
         if occ is not None:
             clear_map = ndimage.distance_transform_edt(~occ) if occ.any() else np.full(occ.shape, 1e9)
         blocked = occ if decode_around_obstacles else None
-        cands = [self._check_candidate(i, decode_mask(prob[i], s, g, threshold=sc.mask_threshold,
-                                                      max_gap_px=sc.max_gap_px, blocked=blocked),
-                                       s, g, clear_map, check)
-                 for i in range(k)]
-        t3 = time.perf_counter()
+        batches = [first_batch, k - first_batch] if 0 < first_batch < k else [k]
+        cands, probs, t_enc, t_sample, t_decode = [], [], 0.0, 0.0, 0.0
+        with torch.inference_mode():
+            t0 = time.perf_counter()
+            feats = self.model.encode(self.normalizer(x[None]))
+            known = endpoint_masks_torch(torch.from_numpy(s[None]), torch.from_numpy(g[None]), self.image_hw,
+                                         self.cfg.endpoint_radius_px)
+            t_enc = time.perf_counter() - t0
+            for n_batch in batches:
+                if any(c.ok for c in cands):
+                    break  # the first batch found a valid path: the rest of the K are not needed
+                t1 = time.perf_counter()
+                x0 = sample(self.model, self.schedule, feats, known, candidates=n_batch,
+                            steps=None if n_steps >= self.schedule.T else n_steps, generator=gen)
+                t2 = time.perf_counter()
+                prob = ((x0[:, TRAJ] + 1) / 2).numpy()
+                cands += [self._check_candidate(len(cands) + j, decode_mask(m, s, g, threshold=sc.mask_threshold,
+                                                                            max_gap_px=sc.max_gap_px, blocked=blocked),
+                                                s, g, clear_map, check)
+                          for j, m in enumerate(prob)]
+                probs.append(prob)
+                t_sample += t2 - t1
+                t_decode += time.perf_counter() - t2
+        prob = np.concatenate(probs)
         ok = [c for c in cands if c.ok]
         if prefer is not None:
             ok = [c for c in ok if prefer(c.path_px)] or ok
         best = min(ok, key=lambda c: c.length_px) if ok else None
-        timing = {"encode_ms": (t1 - t0) * 1e3, "sample_ms": (t2 - t1) * 1e3, "decode_ms": (t3 - t2) * 1e3,
+        timing = {"encode_ms": t_enc * 1e3, "sample_ms": t_sample * 1e3, "decode_ms": t_decode * 1e3,
                   "total_ms": (time.perf_counter() - t_all) * 1e3}
         return PlanResult(path_px=best.path_px if best else np.zeros((0, 2)), success=best is not None,
                           chosen=best.index if best else -1, candidates=cands, timing=timing,

@@ -35,6 +35,9 @@ MAX_EXHAUSTIVE = 7
 CHECKED_RETRY_THRESHOLD = 0.2  # a rejected grounding is replaced by a tracked-object match down to this score
 NMPC_GOAL_MARGIN_M = 0.05      # a goal keeps this much beyond the NMPC's safe radius of a neighbouring obstacle
 STANDOFF_SLACK_M = 0.05        # a standoff must be this much nearer its target than any other obstacle
+# a standoff outside the top camera's view costs this much extra distance: the top-view planner cannot plan to
+# it, and the FPV one only if its floor point is in view (targets at the arena's edge)
+OFF_TOP_VIEW_PENALTY_M = 0.3
 LANDING_CHECK_Z_M = 0.05  # height at which a landing point must be free of obstacles [m]
 
 
@@ -85,8 +88,8 @@ def standoff_point(ctx: ToolContext, grid, target_xy, altitude: float, drone_xy)
     towards the drone) that keeps ``obstacle_inflation_m + standoff_m`` from every obstacle, is free on the
     flight grid and inside the geofence, and stands nearer the target's footprint than any other obstacle's
     (low ones included: a goal over a bin beside the vacuum cleaner is the bin's to anyone watching). The
-    arena's edge needs only the grid's margin, not the standoff (it is not an obstacle). None if no point
-    qualifies within 1.2 m."""
+    arena's edge needs only the grid's margin, not the standoff (it is not an obstacle). Points the top view
+    shows are preferred (``OFF_TOP_VIEW_PENALTY_M``). None if no point qualifies within 1.2 m."""
     cfg, arena = ctx.config, ctx.arena
     wide = ctx.obstacle_map.grid(altitude, cfg.obstacle_inflation_m, cfg.grid_resolution_m, beyond_m=0.5)
     rr, cc = np.nonzero(wide.clearance_m >= cfg.obstacle_inflation_m + cfg.standoff_m)
@@ -104,8 +107,20 @@ def standoff_point(ctx: ToolContext, grid, target_xy, altitude: float, drone_xy)
     own = int(np.argmin(ctx.obstacle_map.footprint_distances(t[None])[0]))  # the target's footprint
     others = np.delete(foot, own, axis=1)
     ambiguous = (others.min(axis=1) < foot[:, own] + STANDOFF_SLACK_M) if others.shape[1] else np.zeros(len(pts), bool)
-    score = d_t + 0.05 * np.hypot(pts[:, 0] - drone_xy[0], pts[:, 1] - drone_xy[1]) + 10.0 * ambiguous
+    score = d_t + 0.05 * np.hypot(pts[:, 0] - drone_xy[0], pts[:, 1] - drone_xy[1]) + 10.0 * ambiguous \
+        + OFF_TOP_VIEW_PENALTY_M * ~_in_top_view(ctx, pts)
     return pts[int(np.argmin(score))]
+
+
+def _in_top_view(ctx: ToolContext, pts: np.ndarray) -> np.ndarray:
+    """(N,) bool: floor points the top-view planner can plan to (inside the top image, off its border)."""
+    from tools.trajectory import TOP_ENTRY_MARGIN_PX
+
+    cam = ctx.observation.top_camera
+    px, depth = cam.project(np.column_stack([pts, np.zeros(len(pts))]))
+    m = TOP_ENTRY_MARGIN_PX * cam.width / 64.0
+    return (depth > 0) & (px[:, 0] >= m) & (px[:, 0] <= cam.height - 1 - m) & (px[:, 1] >= m) & \
+        (px[:, 1] <= cam.width - 1 - m)
 
 
 def outside_nmpc_cylinders(ctx: ToolContext, xy, altitude: float, target_xy=None) -> np.ndarray:

@@ -46,3 +46,19 @@ def test_unknown_planner_and_missing_weights(tmp_path):
         load_planner("sideways")
     with pytest.raises(FileNotFoundError, match="train"):
         load_planner("topview", tmp_path / "nothing.pt")
+
+
+def test_candidates_come_in_a_first_batch_then_the_rest(planner, monkeypatch):
+    """K candidates: ``first_batch`` of them first; the rest are sampled only when none of those passes."""
+    import planners.planner as P
+    from planners.diffusion.decode import DecodeResult
+
+    straight = np.linspace([1.0, 1.0], [14.0, 14.0], 14)
+    monkeypatch.setattr(P, "decode_mask", lambda *a, **k: DecodeResult(straight.copy(), True, 0))
+    img = np.full((16, 16, 3), 200, np.uint8)
+    easy = planner.plan(img, (1, 1), (14, 14), candidates=6, first_batch=2)
+    assert easy.success and len(easy.candidates) == 2 and easy.masks.shape[0] == 2
+    hard = planner.plan(img, (1, 1), (14, 14), candidates=6, first_batch=2, check=lambda p: "rejected")
+    assert not hard.success and [c.index for c in hard.candidates] == list(range(6))
+    one_pass = planner.plan(img, (1, 1), (14, 14), candidates=6, first_batch=0)
+    assert len(one_pass.candidates) == 6

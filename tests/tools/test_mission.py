@@ -198,3 +198,24 @@ def test_standoff_is_never_nearer_another_object_than_its_target(detector):
     assert d_vac < d_bin - 0.05, (p, d_vac, d_bin)
     assert c.config.obstacle_inflation_m + c.config.standoff_m - 0.05 <= d_vac <= 0.6
     assert grid.is_free_xy(p[None])[0]
+
+
+def test_standoff_prefers_a_point_the_top_view_shows(detector):
+    """A tall drawer at the edge of the top camera's 2 x 2 m view, an extinguisher in front of its face: the
+    standoff at the drawer's end outside the view is a little nearer, but one inside the view is taken (the
+    top-view planner can plan to it; the FPV planner only if it happens to see the point)."""
+    import tools.mission as M
+
+    scene = arena([obj("drawer", 1.15, 0.05, size=(0.8, 0.45, 1.1), yaw=math.pi / 2),
+                   obj("fire_extinguisher", 0.45, 0.1, size=(0.18, 0.18, 0.6))])
+    c = context(scene, detector)
+    c.observe(refresh=True)
+    grid = c.obstacle_map.grid(1.0, c.config.obstacle_inflation_m, c.config.grid_resolution_m)
+    drone = np.array([1.2, -1.1])  # below the drawer's end
+    p = M.standoff_point(c, grid, (1.15, 0.05), 1.0, drone)
+    assert M._in_top_view(c, p[None])[0], p
+    assert grid.is_free_xy(p[None])[0] and math.hypot(p[0] - 1.15, p[1] - 0.05) <= 1.0
+    # without the preference the nearer point outside the view wins: the preference is what decides here
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(M, "OFF_TOP_VIEW_PENALTY_M", 0.0)
+        assert not M._in_top_view(c, M.standoff_point(c, grid, (1.15, 0.05), 1.0, drone)[None])[0]
