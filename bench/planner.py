@@ -9,6 +9,8 @@ Top view, per query (image, start, goal, inflated occupancy the planner is also 
              first-batch-then-the-rest sampling
   A*       = sim.astar.astar with the dataset's clearance cost (what the labels were made with), timed alike
 FPV: success in the world (collision-free on the metric grid, ends within 0.2 m of the goal), see planners/fpv.py.
+Its candidates are checked against the depth image and the known obstacle map (as the top view's against its
+occupancy, and as the tools fly it); ``blind`` is the depth image alone.
 
 Writes a table, JSON (``--json``, default bench/results/planner_<planner>[_movingai].json) and a PNG grid of
 sample plans next to it.
@@ -157,7 +159,7 @@ def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | No
     n_ddpm = len(queries) if ddpm_limit is None else min(ddpm_limit, len(queries))
     for qi, q in enumerate(tqdm(queries, desc=f"bench {kind}", disable=not progress, mininterval=5)):
         if kind == "fpv":  # A* in the world, from the drone to the goal, on the metric grid
-            from planners.fpv import CLEARANCE_SCALE_M, GRID_RES_M, SENSING_MARGIN_M, depth_check
+            from planners.fpv import CLEARANCE_SCALE_M, GRID_RES_M, SENSING_MARGIN_M, FPVPlanner, depth_check, grid_check
 
             grid = q["grid"]
             s, g = tuple(grid.world_to_cell(q["position"][:2])), tuple(grid.world_to_cell(q["goal_xy"]))
@@ -165,7 +167,11 @@ def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | No
             ref = astar(grid.free, s, g, clearance=grid.clearance_m / GRID_RES_M, clearance_weight=CLEARANCE_WEIGHT,
                         clearance_scale=CLEARANCE_SCALE_M / GRID_RES_M)
             astar_ms.append((time.perf_counter() - t0) * 1e3)
-            check, prefer = depth_check(q["depth"], q["camera"], q["position"], margin_m=SENSING_MARGIN_M)
+            sensed, prefer = depth_check(q["depth"], q["camera"], q["position"], margin_m=SENSING_MARGIN_M)
+            known = grid_check(grid)
+
+            def check(path_px, _sensed=sensed, _known=known, _q=q):  # as plan_world(known_check=...) composes them
+                return _sensed(path_px) or _known(FPVPlanner.to_world(path_px, _q["camera"], position=_q["position"]))
             kw = dict(seed=seed + qi, candidates=candidates, depth=q["depth"], check=check, prefer=prefer)
             ref_len = q["astar_world_m"]
         else:
@@ -179,13 +185,15 @@ def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | No
         if ref is None:
             continue
         methods = [("fast", steps, fast)] + ([("ddpm", planner.schedule.T, ddpm)] if qi < n_ddpm else [])
-        if kind == "topview":
-            methods.append(("blind", steps, blind))
+        # blind: top view, the decoder ignores the occupancy; FPV, the candidates are checked against the depth
+        # image only (the obstacles the system knows besides it are not used)
+        methods.append(("blind", steps, blind))
         methods.append(("onepass", steps, onepass))
         for name, st, rows in methods:
+            mkw = dict(kw, check=sensed) if kind == "fpv" and name == "blind" else kw
             t0 = time.perf_counter()
             res = planner.plan(q["image"], q["start"], q["goal"], steps=st, decode_around_obstacles=name != "blind",
-                               first_batch=0 if name == "onepass" else first_batch, **kw)
+                               first_batch=0 if name == "onepass" else first_batch, **mkw)
             ms = (time.perf_counter() - t0) * 1e3
             raw_path = res.candidates[0].path_px
             if kind == "fpv":

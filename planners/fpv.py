@@ -20,6 +20,8 @@ The planner's own validity check uses only what the drone senses: an obstacle ma
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import math
 
 import numpy as np
@@ -223,12 +225,15 @@ class FPVPlanner(DiffusionPlanner):
     start_px = START_PX
 
     def plan_world(self, rgb, depth, camera: PinholeCamera, goal_xy, *, position=None, z_flight: float = Z_FLIGHT_M,
-                   use_depth_occupancy: bool = True, **kw) -> tuple[PlanResult, np.ndarray]:
+                   use_depth_occupancy: bool = True, known_check: Callable[[np.ndarray], str] | None = None,
+                   **kw) -> tuple[PlanResult, np.ndarray]:
         """Plan from the drone to a floor goal (x, y) it sees.
 
         rgb (h, w, 3) uint8 and depth (h, w) metres from ``camera`` (any size; resized to the planner's);
-        position: the drone's (x, y, z), default the camera centre. Returns (result, (K, 3) waypoints at
-        ``z_flight`` starting at the drone, empty when planning failed).
+        position: the drone's (x, y, z), default the camera centre. known_check: the obstacles the system knows
+        besides what the depth image shows (tracked obstacles / map), as the top-view planner gets them:
+        (K, 3) world waypoints -> '' or why the candidate is rejected; candidates pass it and the depth check.
+        Returns (result, (K, 3) waypoints at ``z_flight`` starting at the drone, empty when planning failed).
         """
         import cv2
 
@@ -251,6 +256,12 @@ class FPVPlanner(DiffusionPlanner):
                                     "planner or fly where the FPV camera sees it")
         pos = camera.t_wc if position is None else np.asarray(position, float)
         check, prefer = depth_check(depth, camera, pos, margin_m=SENSING_MARGIN_M) if use_depth_occupancy else (None, None)
+        if known_check is not None:
+            sensed = check
+
+            def check(path_px: np.ndarray) -> str:
+                return (sensed(path_px) if sensed else "") or \
+                    known_check(self.to_world(path_px, camera, position=pos, z_flight=z_flight))
         res = self.plan(rgb, self.start_px, gpx[0], depth=depth, check=check, prefer=prefer, **kw)
         if not res.success:
             return res, np.zeros((0, 3))
@@ -296,6 +307,19 @@ def query_world(d, i: int) -> dict:
                                                                     axis=1).sum())
     return {"camera": planner_camera(pose[:3], float(pose[3])), "grid": grid, "goal_xy": goal,
             "position": pose[:3], "astar_world_m": ref_len}
+
+
+def grid_check(grid) -> Callable[[np.ndarray], str]:
+    """``known_check`` for ``plan_world`` from a metric occupancy grid (inflated): the densified path must stay on
+    free cells (the benchmark's judge tests the same)."""
+    def check(world: np.ndarray) -> str:
+        dense = densify(np.asarray(world, float)[:, :2])
+        cells = grid.world_to_cell(dense)
+        inb = grid.in_bounds(cells)
+        if not inb.all() or not grid.free[cells[:, 0], cells[:, 1]].all():
+            return "collides with a known obstacle"
+        return ""
+    return check
 
 
 def judge_world(planner, path_px, q: dict) -> dict:

@@ -5,7 +5,7 @@ match, and the known obstacle map as occupancy (candidates crossing it are rejec
 its pixel path maps to the world through the floor-plane projection at flight altitude. A start just outside
 the top camera's coverage (the drone's pad is at its edge) is clamped into the image and the real start is
 prepended. FPV: the planner runs on the FPV RGB(-D) image of the drone's current pose; the goal pixel is the
-goal's projection into that camera.
+goal's projection into that camera; its candidates must clear the depth-sensed and the known obstacles.
 
 A leg whose goal its own camera cannot show (outside the top view; in the FPV camera's blind zone under the
 drone) is planned by the other view's planner when that camera can show it (``planner_view``).
@@ -183,7 +183,8 @@ def _plan_fpv(ctx: ToolContext, obs, start_xy, goal_xy, altitude, seed):
         return None, "the FPV planner plans from the drone's current pose only", None
     try:
         res, world = planner.plan_world(obs.fpv_rgb, obs.fpv_depth, obs.fpv_camera, tuple(goal_xy),
-                                        position=position, z_flight=altitude, seed=seed)
+                                        position=position, z_flight=altitude, seed=seed,
+                                        known_check=lambda w: check_path(ctx, w, goal_xy, altitude) or "")
     except ValueError as e:  # PlannerInputError: goal not in view, bad input
         return None, f"FPV planner refused the leg: {e}", None
     if not res.success:

@@ -92,3 +92,27 @@ def test_fpv_refuses_a_goal_hidden_behind_an_obstacle():
         planner.plan_world(rgb, depth, cam, (1.8, 0.0), position=pos)  # right behind the cabinet
     res, _ = planner.plan_world(rgb, depth, cam, (0.7, 0.0), position=pos)  # in front of it: planned
     assert res.candidates
+
+
+def test_fpv_candidates_must_pass_the_known_obstacle_check():
+    """``known_check`` (the obstacles the system knows besides the depth image) sees each candidate's world path
+    from the drone and can reject it, as the top view's occupancy does."""
+    from planners.fpv import planner_camera
+    from sim.render import render_fpv
+
+    planner = _need("fpv")
+    scene = Scene(kind="house", arena=Arena(xmin=-3, xmax=3, ymin=-3, ymax=3), objects=(),
+                  floor_material="wood", floor_color=(170, 130, 90))
+    pos = np.array([-0.5, 0.0, 1.0])
+    cam = planner_camera(pos, 0.0)
+    rgb, depth = render_fpv(scene, cam)
+    seen = []
+
+    def refuse(world):
+        seen.append(world)
+        return "crosses a tracked obstacle"
+
+    res, wp = planner.plan_world(rgb, depth, cam, (1.5, 0.3), position=pos, known_check=refuse)
+    assert not res.success and len(wp) == 0 and seen
+    assert all(np.allclose(w[0], pos) for w in seen)  # world paths start at the drone
+    assert {c.reason for c in res.candidates if c.path_px is not None} == {"crosses a tracked obstacle"}
