@@ -2,11 +2,12 @@
 
 execute_mission flies an accepted plan leg by leg. For each leg: take a fresh observation (an FPV leg thus
 plans on the FPV image at the drone's current pose, after turning the drone to face its goal when the camera
-does not see it), plan it with the leg's planner — or the other view's when the leg's camera cannot show its
-goal (``planner_view``) — (A* fallback when allowed, recorded as a planner failure), fly it with ``DroneClient.fly_path`` under a :class:`tools.monitor.LegMonitor`,
-and on a stall replan from where the drone is (up to ``max_replans``). A leg that is not reached ends the
-mission; the remaining legs are 'skipped'. Progress goes to the ``progress`` callback as (fraction, message).
-One mission per drone at a time (``ctx.execution_lock``).
+does not see it), plan it with the leg's planner, or the other view's when the leg's camera cannot show its
+goal (``tools.trajectory.planner_view``; A* fallback when allowed, recorded as a planner failure), fly it with
+``DroneClient.fly_path`` under a :class:`tools.monitor.LegMonitor`, and on a stall replan from where the drone
+is (up to ``max_replans``). A leg that is not reached ends the mission; the remaining legs are 'skipped'.
+Progress goes to the ``progress`` callback as (fraction, message). One mission per drone at a time
+(``ctx.execution_lock``).
 """
 
 from __future__ import annotations
@@ -123,7 +124,7 @@ def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: Progre
             report(0.0, f"leg {leg.index + 1}/{n}: planning to '{leg.target}' with the {leg.planner} planner")
             replans, planner_ok_all, fallback, status, cause = 0, True, None, "failed", None
             planner_message = None
-            planners_used: list[str] = []
+            planner_used = None  # the planner of the leg's first attempt (reported)
             first_plan = None
             all_states, all_t = [], []
             while True:
@@ -146,7 +147,7 @@ def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: Progre
                             report(0.06, f"leg {leg.index + 1}/{n}: {how}")
                     except ToolError as e:
                         report(0.06, f"leg {leg.index + 1}/{n}: could not turn ({e.message})")
-                planners_used.append(PLANNER_OF_VIEW[view])
+                planner_used = planner_used or PLANNER_OF_VIEW[view]
                 traj = plan_leg(ctx, view, leg.goal_world, seed=inp.seed + replans,
                                 allow_fallback=inp.allow_astar_fallback)
                 if switch and planner_message is None and not traj.planner_success:
@@ -199,7 +200,7 @@ def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: Progre
             states = np.concatenate(all_states) if all_states else np.zeros((0, 13))
             ts = np.concatenate(all_t) if all_t else np.zeros(0)
             results.append(LegResult(index=leg.index, target=leg.target, view=leg.view,
-                                     planner=planners_used[0] if planners_used else leg.planner,
+                                     planner=planner_used or leg.planner,
                                      status=status, planner_success=bool(planner_ok_all), fallback=fallback,
                                      planner_message=planner_message,
                                      planned_path_world=first_plan.path_world if first_plan else [],

@@ -287,7 +287,8 @@ class LegResult(_Model):
     index: int
     target: str
     view: View
-    planner: PlannerName
+    planner: PlannerName = Field(description="the planner that planned the leg: the view's own, or the other "
+                                             "view's when the leg's camera could not show the goal")
     status: Literal["reached", "stalled", "failed", "aborted", "skipped"]
     planner_success: bool
     fallback: str | None = None
