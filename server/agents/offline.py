@@ -6,7 +6,8 @@
 
 A target that neither view shows whole (cut off at the top image's border, or seen nowhere), or whose only
 detections sit on motion-capture objects of another category (the box is on the wrong object), is looked for:
-the drone turns to face its cut-off sighting, or scans in 90-degree turns, up to ``MAX_LOOKS`` times, with
+the drone turns to face its cut-off sighting, else the motion-capture object of its category (if one is
+tracked), or scans in 90-degree turns, up to ``MAX_LOOKS`` times, with
 ``select_views`` after each turn (the paper's drawer, "primarily visible in the FPV stream", is seen
 whole only once the drone faces it). View choice follows ``select_views``' recommendation; a target not found in the recommended view is tried in
 the other view, then once more at the lower threshold 0.2 (plan_mission still checks its motion-capture
@@ -18,6 +19,7 @@ observation.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from server.agents.base import AgentOutcome, ToolCallResult, ToolSession
@@ -41,14 +43,22 @@ def needs_look(tv: dict[str, Any]) -> bool:
     return not top_whole and not fpv_good
 
 
-def look_arguments(tv: dict[str, Any]) -> dict[str, Any]:
+def look_arguments(tv: dict[str, Any], tracked_at: dict[str, list[list[float]]] | None = None,
+                   drone_xy=None) -> dict[str, Any]:
     """Face a sighting cut off at an image border (top view first: it knows where the target is even when cut
-    off); otherwise turn ``SCAN_STEP_DEG`` and look again (a scan)."""
+    off); else the nearest object motion capture tracks under the target's category (``tracked_at``: category
+    -> positions; it says where to look, the detector still has to find it there); otherwise turn
+    ``SCAN_STEP_DEG`` and look again (a scan)."""
     ev = {e["view"]: e for e in tv.get("evidence", [])}
     for view in ("top", "fpv"):
         e = ev.get(view, {})
         if e.get("detected") and e.get("truncated") and e.get("world"):
             return {"target_world": [float(e["world"][0]), float(e["world"][1])]}
+    spots = (tracked_at or {}).get(tv.get("matched_category") or "", [])
+    if spots:
+        here = drone_xy if drone_xy is not None else (0.0, 0.0)
+        x, y = min(spots, key=lambda p: math.hypot(p[0] - here[0], p[1] - here[1]))[:2]
+        return {"target_world": [float(x), float(y)]}
     return {"turn_deg": SCAN_STEP_DEG}
 
 
@@ -174,7 +184,12 @@ class OfflineAgent:
                                                             "reference": parsed.reference, "view": view})
             return self._ranked_leg(parsed.targets[0], view, ranked, out)
 
-        tracked = {o["category"] for o in (out.observation or {}).get("tracked_objects", [])}
+        tracked_objects = (out.observation or {}).get("tracked_objects", [])
+        tracked = {o["category"] for o in tracked_objects}
+        tracked_at: dict[str, list[list[float]]] = {}
+        for o in tracked_objects:
+            tracked_at.setdefault(o["category"], []).append(o["position"])
+        drone_xy = ((out.observation or {}).get("drone") or {}).get("position", [0.0, 0.0])[:2]
         legs: list[dict[str, Any]] = []
         missing: list[str] = []
         for target in parsed.targets:
@@ -188,7 +203,7 @@ class OfflineAgent:
                         break
                 if tv is None or not tv.get("matched_category") or looks >= MAX_LOOKS:
                     break
-                args = look_arguments(tv) if not faced else {"turn_deg": SCAN_STEP_DEG}
+                args = look_arguments(tv, tracked_at, drone_xy) if not faced else {"turn_deg": SCAN_STEP_DEG}
                 faced = faced or "target_world" in args
                 look = await session.call("look_towards", args)
                 if look.is_error:  # a drone that cannot turn: ground on what there is

@@ -216,3 +216,20 @@ async def test_claude_api_error_is_a_clear_failure(mcp_server):
     assert not out.success
     assert "529" in out.error and "offline" in out.error
     assert ("llm_error", {"error": out.error}) in events
+
+
+def test_look_arguments_face_a_sighting_then_the_tracked_object_then_scan():
+    """Where the offline agent looks for a target neither view shows whole: a cut-off sighting first, else the
+    nearest motion-capture object of its category, else a 90-degree scan."""
+    from server.agents.offline import SCAN_STEP_DEG, look_arguments
+
+    cut_off = {"matched_category": "drawer",
+               "evidence": [{"view": "top", "detected": True, "truncated": True, "world": [1.1, 0.0, 0.4]},
+                            {"view": "fpv", "detected": False}]}
+    unseen = {"matched_category": "drawer", "evidence": [{"view": "top", "detected": False},
+                                                        {"view": "fpv", "detected": False}]}
+    tracked = {"drawer": [[1.2, 1.2, 0.0], [-0.5, 0.4, 0.0]], "bin": [[0.1, 0.1, 0.0]]}
+    assert look_arguments(cut_off, tracked, (0.0, 0.0)) == {"target_world": [1.1, 0.0]}
+    assert look_arguments(unseen, tracked, (0.0, 0.0)) == {"target_world": [-0.5, 0.4]}  # the nearer drawer
+    assert look_arguments(unseen, {"bin": tracked["bin"]}, (0.0, 0.0)) == {"turn_deg": SCAN_STEP_DEG}
+    assert look_arguments(unseen) == {"turn_deg": SCAN_STEP_DEG}
