@@ -120,6 +120,9 @@ class ViewEvidence(_Model):
     distance_m: float | None = Field(default=None, description="horizontal distance drone -> target estimate [m]")
     within_fpv_range: bool = Field(default=False, description="FPV only: target within the FPV planner's range")
     world: Vec3 | None = Field(default=None, description="projected world point of the goal pixel [m]")
+    tracked_object_id: str | None = Field(default=None, description="motion-capture object the best detection "
+                                                                    "is associated with (within 0.5 m), if any")
+    tracked_category: str | None = Field(default=None, description="that object's category")
 
 
 class TargetViews(_Model):

@@ -82,8 +82,10 @@ def view_evidence(ctx: ToolContext, phrase: str, view: str, threshold: float | N
     dist = float(math.hypot(c.world[0] - drone[0], c.world[1] - drone[1]))
     occ = fpv_occlusion(obs.fpv_camera, obs.fpv_depth, c.box) if view == "fpv" else 0.0
     ev = ViewEvidence(view=view, detected=True, score=c.score, box=c.box, goal_px=c.goal_px,
-                      truncated=truncated(c.box, img.shape, top_counts=view == "top"), occlusion=round(occ, 3), distance_m=round(dist, 3),
-                      within_fpv_range=bool(view == "fpv" and dist <= ctx.config.fpv_range_m), world=c.world)
+                      truncated=truncated(c.box, img.shape, top_counts=view == "top"), occlusion=round(occ, 3),
+                      distance_m=round(dist, 3),
+                      within_fpv_range=bool(view == "fpv" and dist <= ctx.config.fpv_range_m), world=c.world,
+                      tracked_object_id=c.tracked_object_id, tracked_category=c.tracked_category)
     return g, ev
 
 

@@ -4,17 +4,17 @@
             -> [rank_candidates(landing site, least_cluttered) | rank_candidates(X, nearest_to Y)]
             -> plan_mission(legs, instruction) -> plan_trajectory(first leg) -> execute_mission(plan_id)
 
-A target that neither view shows whole (cut off at the top image's border, or seen nowhere), or whose only
-detections sit on motion-capture objects of another category (the box is on the wrong object), is looked for:
-the drone turns to face its cut-off sighting, else the motion-capture object of its category (if one is
-tracked), or scans in 90-degree turns, up to ``MAX_LOOKS`` times, with
-``select_views`` after each turn (the paper's drawer, "primarily visible in the FPV stream", is seen
-whole only once the drone faces it). View choice follows ``select_views``' recommendation; a target not found in the recommended view is tried in
-the other view, then once more at the lower threshold 0.2 (plan_mission still checks its motion-capture
-association); if any target is still missing nothing is flown and the reply says what to try (the paper:
-"prompt the user to retry the search using a modified prompt or detection threshold"). Only the first leg is previewed with
-``plan_trajectory``: later legs start where the previous one ends and are planned at execution time from a fresh
-observation.
+A target that neither view shows whole (cut off at the top image's border, or seen nowhere) and that no
+motion-capture association pins down, or whose only detections sit on motion-capture objects of another
+category (the box is on the wrong object), is looked for: the drone turns to face its cut-off sighting, else
+the motion-capture object of its category (if one is tracked), or scans in 90-degree turns, up to
+``MAX_LOOKS`` times, with ``select_views`` after each turn (the paper's drawer, "primarily visible in the FPV
+stream", is seen whole only once the drone faces it). View choice follows ``select_views``' recommendation; a
+target not found in the recommended view is tried in the other view, then once more at the lower threshold 0.2
+(plan_mission still checks its motion-capture association); if any target is still missing nothing is flown
+and the reply says what to try (the paper: "prompt the user to retry the search using a modified prompt or
+detection threshold"). Only the first leg is previewed with ``plan_trajectory``: later legs start where the
+previous one ends and are planned at execution time from a fresh observation.
 """
 
 from __future__ import annotations
@@ -34,13 +34,17 @@ SCAN_STEP_DEG = 90.0  # heading step of a scan (the FPV camera sees 87 degrees a
 
 
 def needs_look(tv: dict[str, Any]) -> bool:
-    """Neither view shows the target whole: the top view misses it or cuts it off at its border, and the FPV
-    does not see it whole within its planner's range."""
+    """Neither view shows the target whole (the top view misses it or cuts it off at its border, and the FPV does
+    not see it whole within its planner's range), and no sighting of it is pinned down by motion capture (a
+    detection, cut off or not, associated with a tracked object of the target's category: plan_mission then
+    takes the tracked position, so a cut-off box is no reason to turn)."""
     ev = {e["view"]: e for e in tv.get("evidence", [])}
     top, fpv = ev.get("top", {}), ev.get("fpv", {})
     top_whole = bool(top.get("detected")) and not top.get("truncated")
     fpv_good = bool(fpv.get("detected")) and not fpv.get("truncated") and bool(fpv.get("within_fpv_range"))
-    return not top_whole and not fpv_good
+    cat = tv.get("matched_category")
+    pinned = bool(cat) and any(e.get("detected") and e.get("tracked_category") == cat for e in (top, fpv))
+    return not top_whole and not fpv_good and not pinned
 
 
 def look_arguments(tv: dict[str, Any], tracked_at: dict[str, list[list[float]]] | None = None,

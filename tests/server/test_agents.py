@@ -233,3 +233,17 @@ def test_look_arguments_face_a_sighting_then_the_tracked_object_then_scan():
     assert look_arguments(unseen, tracked, (0.0, 0.0)) == {"target_world": [-0.5, 0.4]}  # the nearer drawer
     assert look_arguments(unseen, {"bin": tracked["bin"]}, (0.0, 0.0)) == {"turn_deg": SCAN_STEP_DEG}
     assert look_arguments(unseen) == {"turn_deg": SCAN_STEP_DEG}
+
+
+def test_a_cut_off_sighting_on_the_tracked_object_needs_no_look():
+    """Cut off at the top image's border and unseen in the FPV: look for it — unless the cut-off detection sits on
+    a motion-capture object of the target's category (plan_mission flies to the tracked position)."""
+    from server.agents.offline import needs_look
+
+    def tv(tracked_category):
+        return {"matched_category": "heater",
+                "evidence": [{"view": "top", "detected": True, "truncated": True, "tracked_category": tracked_category},
+                             {"view": "fpv", "detected": False}]}
+
+    assert needs_look(tv(None)) and needs_look(tv("bin"))
+    assert not needs_look(tv("heater"))
