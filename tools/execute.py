@@ -21,8 +21,8 @@ from tools.context import ProgressFn, StandingDrone, ToolContext
 from tools.errors import Busy, ToolError
 from tools.look import face_point, fpv_sees_floor_point
 from tools.monitor import LegMonitor
-from tools.schemas import (PLANNER_OF_VIEW, AbortMissionInput, AbortMissionOutput, ExecuteMissionInput, FlownSummary,
-                           LegResult, MissionResult)
+from tools.schemas import (AbortMissionInput, AbortMissionOutput, ExecuteMissionInput, FlownSummary, LegResult,
+                           MissionResult)
 from tools.trajectory import plan_leg, planner_view
 
 
@@ -147,9 +147,9 @@ def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: Progre
                             report(0.06, f"leg {leg.index + 1}/{n}: {how}")
                     except ToolError as e:
                         report(0.06, f"leg {leg.index + 1}/{n}: could not turn ({e.message})")
-                planner_used = planner_used or PLANNER_OF_VIEW[view]
                 traj = plan_leg(ctx, view, leg.goal_world, seed=inp.seed + replans,
-                                allow_fallback=inp.allow_astar_fallback)
+                                allow_fallback=inp.allow_astar_fallback, alternate=True)
+                planner_used = planner_used or traj.planner
                 if switch and planner_message is None and not traj.planner_success:
                     planner_message = f"{switch}; {traj.message}"
                 planner_ok_all &= traj.planner_success
@@ -168,7 +168,8 @@ def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: Progre
                     if math.isfinite(d) and _m.samples % 25 == 0:
                         report(0.5, f"leg {_leg.index + 1}/{n} '{_leg.target}': {d:.2f} m to go")
                 report(0.1, f"leg {leg.index + 1}/{n}: flying {traj.length_m:.2f} m"
-                            + (" (A* fallback)" if traj.fallback else ""))
+                            + (" (A* fallback)" if traj.fallback else "")
+                            + (f" ({traj.message})" if traj.planner != leg.planner and not traj.fallback else ""))
                 res = ctx.drone.fly_path(np.asarray(traj.path_world, float), timeout_s=inp.leg_timeout_s,
                                          monitor=monitor, on_state=on_state)
                 collided |= bool(res.collided)

@@ -155,14 +155,16 @@ def _as_fpv_leg(ctx, goal_xy):
     return plan
 
 
-def _free_point_at(ctx, distance_m: float) -> np.ndarray:
-    """A free floor point ``distance_m`` from the drone, well inside the top camera's 2 x 2 m view."""
+def _free_point_at(ctx, scene, distance_m: float) -> np.ndarray:
+    """A free floor point ``distance_m`` from the drone, well inside the top camera's 2 x 2 m view, with no object
+    (low ones included: they hide the floor behind them from the FPV camera) near the line to it."""
     p = np.asarray(get_drone_state(ctx, GetDroneStateInput()).position[:2])
     grid = ctx.obstacle_map.grid(1.0, ctx.config.obstacle_inflation_m, ctx.config.grid_resolution_m)
     for a in np.linspace(0, 2 * math.pi, 32, endpoint=False):
         q = p + distance_m * np.array([math.cos(a), math.sin(a)])
-        line = p + np.linspace(0.2, 1, 8)[:, None] * (q - p)
-        if np.abs(q).max() < 0.8 and grid.is_free_xy(line).all():
+        line = p + np.linspace(0.2, 1.2, 12)[:, None] * (q - p)
+        if np.abs(q).max() < 0.8 and grid.is_free_xy(line).all() and \
+                not any(o.contains_xy(line, 0.2).any() for o in scene.objects):
             return q
     pytest.fail(f"no free point {distance_m} m from the drone at {p}")
 
@@ -173,7 +175,7 @@ def test_fpv_leg_turns_to_a_goal_behind_the_drone(flying):
     from tools.look import face_heading, fpv_sees_floor_point
 
     scene, ctx = flying
-    goal = _free_point_at(ctx, 1.2)
+    goal = _free_point_at(ctx, scene, 1.2)
     p = get_drone_state(ctx, GetDroneStateInput()).position
     face_heading(ctx, math.atan2(p[1] - goal[1], p[0] - goal[0]))  # back to the goal
     plan = _as_fpv_leg(ctx, goal)
@@ -186,7 +188,8 @@ def test_fpv_leg_turns_to_a_goal_behind_the_drone(flying):
     assert res.legs[0].status == "reached", res.legs[0].cause
     # a 180 deg turn: flown in steps (the controller's pull vanishes at exactly 180 deg), so the FPV planner
     # then sees the goal
-    assert res.legs[0].planner == "fpv" and "not in the FPV camera's view" not in (res.legs[0].planner_message or "")
+    assert res.legs[0].planner == "fpv", seen
+    assert "not in the FPV camera's view" not in (res.legs[0].planner_message or "")
 
 
 def test_fpv_leg_in_the_blind_zone_goes_to_the_top_view_planner(flying):
@@ -196,7 +199,7 @@ def test_fpv_leg_in_the_blind_zone_goes_to_the_top_view_planner(flying):
 
     scene, ctx = flying
     ctx.observe(refresh=True)
-    goal = _free_point_at(ctx, 0.4)
+    goal = _free_point_at(ctx, scene, 0.4)
     assert not fpv_sees_floor_point(ctx, goal, after_facing=True)
     plan = _as_fpv_leg(ctx, goal)
     seen = []
@@ -207,3 +210,25 @@ def test_fpv_leg_in_the_blind_zone_goes_to_the_top_view_planner(flying):
     assert leg.view == "fpv" and leg.planner == "topview"
     assert leg.status == "reached", leg.cause
     assert leg.planner_success or "blind zone" in (leg.planner_message or "")
+
+
+def test_a_goal_hidden_from_the_fpv_camera_is_planned_with_the_top_view(flying):
+    """The floor just behind a low box (under the flight band, so free to fly over) is hidden from the FPV camera:
+    the FPV planner refuses such a goal (it only draws paths to floor it sees), and ``plan_leg(alternate=True)``
+    hands it to the top-view planner, whose camera shows it."""
+    from tools.look import face_point
+    from tools.trajectory import plan_leg
+
+    scene, ctx = flying
+    box = scene.object("blue_box_0")
+    p = np.asarray(get_drone_state(ctx, GetDroneStateInput()).position[:2])
+    u = (np.array([box.x, box.y]) - p) / np.hypot(box.x - p[0], box.y - p[1])
+    goal = np.array([box.x, box.y]) + 0.45 * u  # straight behind the box as the drone sees it
+    grid = ctx.obstacle_map.grid(1.0, ctx.config.obstacle_inflation_m, ctx.config.grid_resolution_m)
+    assert grid.is_free_xy(goal[None])[0] and np.abs(goal).max() < 0.8 and np.hypot(*(goal - p)) > 0.8
+    face_point(ctx, goal)
+    ctx.observe(refresh=True)
+    fpv_only = plan_leg(ctx, "fpv", (goal[0], goal[1], 1.0), allow_fallback=False)
+    assert not fpv_only.planner_success and "hidden behind" in fpv_only.message
+    out = plan_leg(ctx, "fpv", (goal[0], goal[1], 1.0), allow_fallback=False, alternate=True)
+    assert out.planner == "topview" and "hidden behind" in out.message and "instead" in out.message
