@@ -145,8 +145,9 @@ def load_model(path: str | Path) -> tuple[ConditionalUNet, PlannerConfig, ImageN
 
 def _model_part(d: dict) -> dict:
     """What a resumed run must share with its checkpoint: everything but the training hyper-parameters
-    (epochs, learning rate, timestep sampling ... may change; they are logged in the history)."""
-    return {k: v for k, v in d.items() if k != "train"}
+    (epochs, learning rate, timestep sampling ... may change; they are logged in the history) and the
+    inference-time sampling defaults (steps, candidates: they do not touch the weights)."""
+    return {k: v for k, v in d.items() if k not in ("train", "sampling")}
 
 
 # ---- the loop --------------------------------------------------------------------------------------------

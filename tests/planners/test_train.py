@@ -4,6 +4,7 @@ import json
 from dataclasses import replace
 
 import numpy as np
+import pytest
 import torch
 
 from planners.config import TOPVIEW, TrainConfig
@@ -29,11 +30,15 @@ def test_short_training_lowers_the_loss_and_resumes(tiny_data, tmp_path):
     assert after < 0.5 * before["loss"], (before, after)
     assert (tmp_path / "last.pt").exists() and (tmp_path / "best.pt").exists()
     assert json.loads((tmp_path / "history.json").read_text())["best_val"] == hist["best_val"]
-    # resume: a longer run continues from epoch 3 instead of starting over
-    longer = TINY.replace(train=replace(TINY.train, epochs=4))
+    # resume: a longer run continues from epoch 3 instead of starting over, also when inference-only settings
+    # (the sampling defaults) changed since the checkpoint; a different network does not resume
+    longer = TINY.replace(train=replace(TINY.train, epochs=4), sampling=replace(TINY.sampling, first_batch=2))
     logs = []
     hist2 = train(longer, tr, va, tmp_path, progress=False, log=logs.append)
     assert any("resumed" in m for m in logs) and [e["epoch"] for e in hist2["epochs"]] == [1, 2, 3, 4]
+    wider = longer.replace(unet=replace(TINY.unet, widths=(8, 24)))
+    with pytest.raises(ValueError, match="different model"):
+        train(wider, tr, va, tmp_path, progress=False, log=lambda *_: None)
 
 
 def test_exported_weights_rebuild_the_planner(tiny_data, tmp_path):
