@@ -66,6 +66,11 @@ def look_arguments(tv: dict[str, Any], tracked_at: dict[str, list[list[float]]] 
     return {"turn_deg": SCAN_STEP_DEG}
 
 
+def _first_clause(message: str | None) -> str:
+    """'diffusion planner found no valid candidate (decode: ...); flying the A* fallback' -> its first part."""
+    return (message or "the diffusion planner failed").split(";")[0].split(" (")[0]
+
+
 def plausible(g: dict[str, Any], tv: dict[str, Any] | None, tracked: set[str]) -> bool:
     """Some candidate lies on a tracked object of the target's category — or motion capture tracks nothing of
     that category, so there is nothing to check against (plan_mission applies the same test and refuses a
@@ -287,8 +292,12 @@ class OfflineAgent:
     def _describe_result(self, plan, result, missing: list[str], notes: list[str]) -> str:
         text = self._describe_plan(plan, missing)
         legs = (result or {}).get("legs", [])
+        planned = {leg["index"]: leg.get("planner") for leg in (plan or {}).get("legs", [])}
         done = [f"{leg['target']}: {leg['status']}" + (f" ({leg['cause']})" if leg.get("cause") else "")
-                + (f", flown on the {leg['fallback']} fallback path" if leg.get("fallback") else "")
+                + (f", planned by the {leg['planner']} planner (its own camera could not show the goal)"
+                   if leg.get("planner") and planned.get(leg["index"]) not in (None, leg["planner"]) else "")
+                + (f", flown on the {leg['fallback']} fallback path ({_first_clause(leg.get('planner_message'))})"
+                   if leg.get("fallback") else "")
                 for leg in legs]
         ok = bool(result and result.get("success"))
         head = "Mission complete." if ok and not missing else "Mission finished with problems."
