@@ -194,40 +194,16 @@ def _plan_fpv(ctx: ToolContext, obs, start_xy, goal_xy, altitude, seed):
 
 
 def _diffusion(ctx: ToolContext, view: str, start_xy, goal_xy, altitude: float, seed: int):
-    """(PlanResult or None, why it failed or None, world path or None) from ``view``'s planner; a None
-    PlanResult with a reason means the planner refused before sampling (goal not in its image, no weights)."""
+    """(PlanResult or None, why it failed or None, flyable world path or None) from ``view``'s planner. The path
+    ends on the goal and has passed ``check_path``; a None PlanResult means the planner refused before sampling
+    (goal not in its image, no weights)."""
     try:
-        return (_plan_top if view == "top" else _plan_fpv)(ctx, ctx.observation, start_xy, goal_xy, altitude, seed)
+        res, why, world = (_plan_top if view == "top" else _plan_fpv)(ctx, ctx.observation, start_xy, goal_xy,
+                                                                      altitude, seed)
     except ToolError as e:
         return None, f"{e.message}", None
     except ValueError as e:  # planner input errors
         return None, f"planner input error: {e}", None
-
-
-def plan_leg(ctx: ToolContext, view: str, goal_world, *, start_world=None, seed: int = 0,
-             allow_fallback: bool = True, alternate: bool = False) -> TrajectoryOutput:
-    """Plan one leg from the current observation (take one first with ``ctx.observe``).
-
-    alternate: when ``view``'s planner refuses before sampling (e.g. the FPV camera shows the goal's floor point
-    hidden behind something), the other view's planner tries, if its camera shows the goal; the output's
-    ``view``/``planner`` say which one planned."""
-    altitude = float(goal_world[2])
-    start = np.asarray(start_world if start_world is not None else ctx.drone_state().position, float)
-    start_xy, goal_xy = start[:2], np.asarray(goal_world[:2], float)
-    t0 = time.perf_counter()
-    res, why, world = _diffusion(ctx, view, start_xy, goal_xy, altitude, seed)
-    note = ""
-    if alternate and res is None and world is None:
-        from tools.look import fpv_sees_floor_point
-
-        other = "fpv" if view == "top" else "top"
-        covers = fpv_sees_floor_point(ctx, goal_xy) if other == "fpv" else \
-            top_view_problem(ctx, start_xy, goal_xy) is None
-        if covers:
-            refusal = f"{why}; planned with the {PLANNER_OF_VIEW[other]} planner instead"
-            view, (res, why, world) = other, _diffusion(ctx, other, start_xy, goal_xy, altitude, seed)
-            why = f"{refusal}: {why}" if why else None
-            note = refusal
     if world is not None and len(world):
         end = float(np.hypot(*(np.asarray(world[-1][:2]) - goal_xy)))
         if 0.02 < end <= GOAL_TOLERANCE_M:
@@ -237,7 +213,37 @@ def plan_leg(ctx: ToolContext, view: str, goal_world, *, start_world=None, seed:
     if world is not None:
         problem = check_path(ctx, world, goal_xy, altitude)
         if problem:
-            why, world = f"diffusion path rejected: {problem}", None
+            return res, f"diffusion path rejected: {problem}", None
+    return res, why, world
+
+
+def plan_leg(ctx: ToolContext, view: str, goal_world, *, start_world=None, seed: int = 0,
+             allow_fallback: bool = True, alternate: bool = False) -> TrajectoryOutput:
+    """Plan one leg from the current observation (take one first with ``ctx.observe``).
+
+    alternate: when ``view``'s planner yields no flyable path (it refused, e.g. the FPV camera shows the goal's
+    floor point hidden behind something, or no candidate passed), the other view's diffusion planner tries
+    before any A* fallback, if its camera shows the goal now; the output's ``view``/``planner`` say which one
+    planned."""
+    altitude = float(goal_world[2])
+    start = np.asarray(start_world if start_world is not None else ctx.drone_state().position, float)
+    start_xy, goal_xy = start[:2], np.asarray(goal_world[:2], float)
+    t0 = time.perf_counter()
+    res, why, world = _diffusion(ctx, view, start_xy, goal_xy, altitude, seed)
+    note = ""
+    if alternate and world is None:
+        from tools.look import fpv_sees_floor_point
+
+        other = "fpv" if view == "top" else "top"
+        covers = fpv_sees_floor_point(ctx, goal_xy) if other == "fpv" else \
+            top_view_problem(ctx, start_xy, goal_xy) is None
+        if covers:
+            res2, why2, world2 = _diffusion(ctx, other, start_xy, goal_xy, altitude, seed)
+            if world2 is not None:
+                note = f"{why}; planned with the {PLANNER_OF_VIEW[other]} planner instead"
+                view, res, why, world = other, res2, None, world2
+            else:
+                why = f"{why}; the {PLANNER_OF_VIEW[other]} planner then: {why2}"
     path_px = [] if res is None or not getattr(res, "success", False) else \
         [(float(r), float(c)) for r, c in np.asarray(res.path_px)]
     if world is not None:
