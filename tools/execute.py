@@ -95,6 +95,20 @@ def take_off_if_landed(ctx: ToolContext) -> str | None:
     return None
 
 
+def _turn_to_goal(ctx: ToolContext, leg, say) -> bool:
+    """Face the leg's goal and observe again; False (and why, to ``say``) when the drone did not turn."""
+    say(f"turning towards '{leg.target}'")
+    try:
+        turned, how = face_point(ctx, leg.goal_world[:2])
+    except ToolError as e:
+        say(f"could not turn ({e.message})")
+        return False
+    ctx.observe(refresh=True)
+    if not turned:
+        say(how)
+    return turned or fpv_sees_floor_point(ctx, leg.goal_world[:2])
+
+
 def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: ProgressFn | None = None) -> MissionResult:
     stored = ctx.missions.get(inp.plan_id)  # UnknownId for anything plan_mission did not validate
     plan = stored.plan
@@ -139,16 +153,17 @@ def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: Progre
                 if view == "fpv" and not fpv_sees_floor_point(ctx, leg.goal_world[:2]):
                     # the previous leg left the drone facing elsewhere: turn to the goal, then plan on what the
                     # FPV camera sees (the FPV planner plans only towards goals in its image)
-                    report(0.05, f"leg {leg.index + 1}/{n}: turning towards '{leg.target}'")
-                    try:
-                        turned, how = face_point(ctx, leg.goal_world[:2])
-                        ctx.observe(refresh=True)
-                        if not turned:  # the FPV planner refuses and the A* fallback may fly
-                            report(0.06, f"leg {leg.index + 1}/{n}: {how}")
-                    except ToolError as e:
-                        report(0.06, f"leg {leg.index + 1}/{n}: could not turn ({e.message})")
+                    _turn_to_goal(ctx, leg, lambda m: report(0.05, f"leg {leg.index + 1}/{n}: {m}"))
                 traj = plan_leg(ctx, view, leg.goal_world, seed=inp.seed + replans,
                                 allow_fallback=inp.allow_astar_fallback, alternate=True)
+                if not traj.planner_success and view == "top" and \
+                        fpv_sees_floor_point(ctx, leg.goal_world[:2], after_facing=True):
+                    # the top-view planner found no flyable path: the FPV planner may, once the drone faces the goal
+                    if _turn_to_goal(ctx, leg, lambda m: report(0.06, f"leg {leg.index + 1}/{n}: {m}")):
+                        fpv = plan_leg(ctx, "fpv", leg.goal_world, seed=inp.seed + replans, allow_fallback=False)
+                        if fpv.planner_success:
+                            traj = fpv.model_copy(update={"message": f"{fpv.message} (after the top-view planner: "
+                                                                     f"{traj.message.split('; flying')[0]})"})
                 planner_used = planner_used or traj.planner
                 if switch and planner_message is None and not traj.planner_success:
                     planner_message = f"{switch}; {traj.message}"

@@ -235,3 +235,28 @@ def test_a_goal_hidden_from_the_fpv_camera_is_planned_with_the_top_view(flying):
     # ... and the top-view planner tried: it planned the leg, or says why it could not
     assert (out.planner_success and out.planner == "topview" and "instead" in out.message) or \
         (not out.planner_success and "the topview planner then" in out.message), out.message
+
+
+def test_a_top_view_leg_the_top_planner_cannot_plan_turns_for_the_fpv_planner(flying, monkeypatch):
+    """When the top-view planner finds no path (forced here) and the goal is in the FPV planner's range, the drone
+    turns to face it and the FPV planner tries before the A* fallback flies the leg."""
+    import tools.trajectory as T
+    from tools.look import face_heading
+
+    scene, ctx = flying
+    goal = _free_point_at(ctx, scene, 1.2)
+    p = get_drone_state(ctx, GetDroneStateInput()).position
+    face_heading(ctx, math.atan2(p[1] - goal[1], p[0] - goal[0]))  # facing away: no FPV plan without a turn
+    plan = _as_fpv_leg(ctx, goal)
+    leg = plan.legs[0].model_copy(update={"view": "top", "planner": "topview"})
+    ctx.missions.get(plan.plan_id).plan = plan.model_copy(update={"legs": [leg]})
+    monkeypatch.setattr(T, "_plan_top", lambda *a, **k: (None, "diffusion planner found no valid candidate (test)",
+                                                          None))
+    seen = []
+    res = execute_mission(ctx, ExecuteMissionInput(plan_id=plan.plan_id, leg_timeout_s=40.0),
+                          progress=lambda f, m: seen.append(m))
+    out = res.legs[0]
+    assert any("turning towards" in m for m in seen), seen
+    assert out.status == "reached", out.cause
+    assert out.planner_success == (out.planner == "fpv"), (out.planner, out.planner_message)
+    assert out.planner_success or "found no valid candidate (test)" in (out.planner_message or "")
