@@ -8,7 +8,9 @@ prepended. FPV: the planner runs on the FPV RGB(-D) image of the drone's current
 goal's projection into that camera; its candidates must clear the depth-sensed and the known obstacles.
 
 A leg whose goal its own camera cannot show (outside the top view; in the FPV camera's blind zone under the
-drone) is planned by the other view's planner when that camera can show it (``planner_view``).
+drone) is planned by the other view's planner when that camera can show it (``planner_view``), and a planner
+that refuses or finds no flyable path hands the leg to the other one before any fallback
+(``plan_leg(alternate=True)``).
 
 Every planned path is then checked against the obstacle map (clearance along the path, end near the goal).
 If the diffusion planner fails (no valid candidate, goal out of view, path check failed), A* on the obstacle
@@ -290,5 +292,6 @@ def plan_trajectory(ctx: ToolContext, inp: PlanTrajectoryInput, progress: Progre
     switch = None
     if inp.plan_id is not None:  # as execute_mission will plan it (without its turn: a preview does not fly)
         view, switch = planner_view(ctx, view, goal[:2], start_xy=None if start is None else start[:2])
-    out = plan_leg(ctx, view, goal, start_world=start, seed=inp.seed, allow_fallback=True)
+    out = plan_leg(ctx, view, goal, start_world=start, seed=inp.seed, allow_fallback=True,
+                   alternate=inp.plan_id is not None)
     return out.model_copy(update={"message": f"{switch}; {out.message}"}) if switch else out
