@@ -20,9 +20,8 @@ The planner's own validity check uses only what the drone senses: an obstacle ma
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import math
+from collections.abc import Callable
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -250,7 +249,7 @@ class FPVPlanner(DiffusionPlanner):
         gr, gc = (int(v) for v in np.clip(np.rint(gpx[0]), 0, np.array(self.image_hw) - 1))
         floor_depth = float(camera.world_to_camera(np.array([[*np.asarray(goal_xy, float)[:2], 0.0]]))[0, 2])
         if np.isfinite(depth[gr, gc]) and depth[gr, gc] < (1 - HIDDEN_GOAL_FRACTION) * floor_depth:
-            # as in the training data (``make_samples`` skips hidden goals): the planner draws paths to floor it sees
+            # as in the training data (``build_scene_samples`` skips hidden goals): the planner draws paths to floor it sees
             raise PlannerInputError(f"the goal's floor point is hidden behind something {depth[gr, gc]:.2f} m away in "
                                     f"the FPV image (the floor there is {floor_depth:.2f} m away); use the top-view "
                                     "planner or fly where the FPV camera sees it")
