@@ -24,13 +24,14 @@ import asyncio
 import logging
 import threading
 from collections.abc import Awaitable, Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from pydantic import BaseModel
 
 log = logging.getLogger(__name__)
+PROGRESS_FLUSH_S = 5.0  # how long a finished call waits for its progress notifications to go out
 
 ProgressSink = Callable[[float, float | None, str | None], Awaitable[None]]
 
@@ -159,6 +160,7 @@ class ToolRuntime:
             arguments.model_dump() if isinstance(arguments, BaseModel) else arguments)
         loop = asyncio.get_running_loop()
         handle = CallHandle(name)
+        sent: list[Future] = []  # progress notifications on their way to the caller
 
         def report(done: float, total: float | str | None = None, message: str | None = None) -> None:
             # Called from the worker thread; hops to the event loop without waiting for delivery.
@@ -169,7 +171,7 @@ class ToolRuntime:
             if handle.cancel.is_set() and not spec.destructive:
                 raise ToolCancelled(f"{name} was cancelled by its caller")
             if progress is not None:
-                asyncio.run_coroutine_threadsafe(progress(float(done), total, message), loop)
+                sent.append(asyncio.run_coroutine_threadsafe(progress(float(done), total, message), loop))
 
         def work() -> BaseModel:
             if spec.destructive and getattr(self.context, "real_vehicle", False) and not self.allow_real_vehicle:
@@ -205,6 +207,11 @@ class ToolRuntime:
         finally:
             with self._active_lock:
                 self._active.discard(handle)
+        # the result must not overtake the tool's last progress reports (a client expects 100 % before it);
+        # bounded, so a caller that stopped reading cannot hold the result back
+        pending = [asyncio.wrap_future(f) for f in sent if not f.done()]
+        if pending:
+            await asyncio.wait(pending, timeout=PROGRESS_FLUSH_S)
         if not isinstance(out, spec.output_model):
             out = spec.output_model.model_validate(out)
         return out

@@ -211,3 +211,29 @@ async def test_workers_run_tools_in_parallel_off_the_event_loop(workers, expect_
     finally:
         runtime.close()
     assert all(met) is expect_parallel  # two calls met inside the tool only when two workers exist
+
+
+async def test_a_result_does_not_overtake_its_last_progress_report():
+    """The tool's final progress report (100 %) reaches the caller before its result, even when delivering the
+    report takes longer than returning (it hops from the worker thread to the event loop)."""
+    from server.tool_runtime import ToolRuntime
+    from tests.server.fakes import FakeContext, FakeSpec
+    from tools import schemas as S
+
+    def finish(ctx, inp, progress=None):
+        progress(1.0, "done")
+        return S.DroneState(t=0.0, position=(0.0, 0.0, 0.0))
+
+    delivered = []
+
+    async def slow_sink(done, total, message):
+        await anyio.sleep(0.2)
+        delivered.append(done)
+
+    runtime = ToolRuntime([FakeSpec("finish", finish, S.GetDroneStateInput, S.DroneState, "x", True, False)],
+                          FakeContext())
+    try:
+        await runtime.call("finish", {}, progress=slow_sink)
+        assert delivered == [1.0]
+    finally:
+        runtime.close()
