@@ -159,7 +159,8 @@ def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | No
     n_ddpm = len(queries) if ddpm_limit is None else min(ddpm_limit, len(queries))
     for qi, q in enumerate(tqdm(queries, desc=f"bench {kind}", disable=not progress, mininterval=5)):
         if kind == "fpv":  # A* in the world, from the drone to the goal, on the metric grid
-            from planners.fpv import CLEARANCE_SCALE_M, GRID_RES_M, SENSING_MARGIN_M, FPVPlanner, depth_check, grid_check
+            from planners.fpv import (CLEARANCE_SCALE_M, GRID_RES_M, SENSING_MARGIN_M, FPVPlanner, depth_check,
+                                      grid_check)
 
             grid = q["grid"]
             s, g = tuple(grid.world_to_cell(q["position"][:2])), tuple(grid.world_to_cell(q["goal_xy"]))

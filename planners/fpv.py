@@ -249,10 +249,11 @@ class FPVPlanner(DiffusionPlanner):
         gr, gc = (int(v) for v in np.clip(np.rint(gpx[0]), 0, np.array(self.image_hw) - 1))
         floor_depth = float(camera.world_to_camera(np.array([[*np.asarray(goal_xy, float)[:2], 0.0]]))[0, 2])
         if np.isfinite(depth[gr, gc]) and depth[gr, gc] < (1 - HIDDEN_GOAL_FRACTION) * floor_depth:
-            # as in the training data (``build_scene_samples`` skips hidden goals): the planner draws paths to floor it sees
-            raise PlannerInputError(f"the goal's floor point is hidden behind something {depth[gr, gc]:.2f} m away in "
-                                    f"the FPV image (the floor there is {floor_depth:.2f} m away); use the top-view "
-                                    "planner or fly where the FPV camera sees it")
+            # the training data has no hidden goals (``build_scene_samples`` skips them): the planner draws paths
+            # to floor it sees
+            raise PlannerInputError(f"the goal's floor point is hidden behind something {depth[gr, gc]:.2f} m "
+                                    f"away in the FPV image (the floor there is {floor_depth:.2f} m away); use the "
+                                    "top-view planner or fly where the FPV camera sees it")
         pos = camera.t_wc if position is None else np.asarray(position, float)
         check, prefer = depth_check(depth, camera, pos, margin_m=SENSING_MARGIN_M) if use_depth_occupancy else (None, None)
         if known_check is not None:
