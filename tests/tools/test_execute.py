@@ -155,12 +155,26 @@ def _as_fpv_leg(ctx, goal_xy):
     return plan
 
 
+def _go_to(ctx, xy) -> None:
+    """Fly the drone to ``xy`` at 1 m, so a test does not depend on where the earlier ones left it."""
+    from tools.execute import take_off_if_landed
+    from tools.monitor import LegMonitor
+
+    assert take_off_if_landed(ctx) is None
+    p = get_drone_state(ctx, GetDroneStateInput()).position
+    res = ctx.drone.fly_path(np.array([[p[0], p[1], 1.0], [xy[0], xy[1], 1.0]]), timeout_s=30.0,
+                             monitor=LegMonitor(np.asarray(xy, float), ctx.config, abort=ctx.abort_event))
+    assert res.status == "reached", res.reason
+
+
 def _free_point_at(ctx, scene, distance_m: float) -> np.ndarray:
     """A free floor point ``distance_m`` from the drone, well inside the top camera's 2 x 2 m view, with no object
-    (low ones included: they hide the floor behind them from the FPV camera) near the line to it."""
+    (low ones included: they hide the floor behind them from the FPV camera) near the line to it. The drone
+    first goes to a spot of the test arena from which such points exist."""
+    _go_to(ctx, (-0.15, -1.0))
     p = np.asarray(get_drone_state(ctx, GetDroneStateInput()).position[:2])
     grid = ctx.obstacle_map.grid(1.0, ctx.config.obstacle_inflation_m, ctx.config.grid_resolution_m)
-    for a in np.linspace(0, 2 * math.pi, 32, endpoint=False):
+    for a in np.linspace(0, 2 * math.pi, 72, endpoint=False):
         q = p + distance_m * np.array([math.cos(a), math.sin(a)])
         line = p + np.linspace(0.2, 1.2, 12)[:, None] * (q - p)
         if np.abs(q).max() < 0.8 and grid.is_free_xy(line).all() and \
