@@ -482,9 +482,11 @@ def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
 
 def fallback_cause(message: str | None) -> str:
     """The kind of reason a leg flew the A* fallback: the planner's message up to its details."""
+    from tools.trajectory import first_clause
+
     if not message:
         return "unknown"
-    return message.split(";")[0].split(" (")[0].split(":")[0].strip()[:80]
+    return first_clause(message).split(":")[0].strip()[:80]
 
 
 def _counts(items) -> dict[str, int]:

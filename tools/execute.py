@@ -154,16 +154,11 @@ def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: Progre
                     # the previous leg left the drone facing elsewhere: turn to the goal, then plan on what the
                     # FPV camera sees (the FPV planner plans only towards goals in its image)
                     _turn_to_goal(ctx, leg, lambda m: report(0.05, f"leg {leg.index + 1}/{n}: {m}"))
+                # a top-view leg the top-view planner cannot plan turns so that the FPV planner can try
                 traj = plan_leg(ctx, view, leg.goal_world, seed=inp.seed + replans,
-                                allow_fallback=inp.allow_astar_fallback, alternate=True)
-                if not traj.planner_success and view == "top" and \
-                        fpv_sees_floor_point(ctx, leg.goal_world[:2], after_facing=True):
-                    # the top-view planner found no flyable path: the FPV planner may, once the drone faces the goal
-                    if _turn_to_goal(ctx, leg, lambda m: report(0.06, f"leg {leg.index + 1}/{n}: {m}")):
-                        fpv = plan_leg(ctx, "fpv", leg.goal_world, seed=inp.seed + replans, allow_fallback=False)
-                        if fpv.planner_success:
-                            traj = fpv.model_copy(update={"message": f"{fpv.message} (after the top-view planner: "
-                                                                     f"{traj.message.split('; flying')[0]})"})
+                                allow_fallback=inp.allow_astar_fallback, alternate=True,
+                                face_goal=lambda _leg=leg: _turn_to_goal(
+                                    ctx, _leg, lambda m: report(0.06, f"leg {_leg.index + 1}/{n}: {m}")))
                 planner_used = planner_used or traj.planner
                 if switch and planner_message is None and not traj.planner_success:
                     planner_message = f"{switch}; {traj.message}"

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -34,6 +35,12 @@ CLAMP_MAX_M = 0.6          # start this far outside the top view can still be cl
 TOP_ENTRY_MARGIN_PX = 4.0  # the clamped start lies this far inside the top image (in 64-px units)
 GOAL_TOLERANCE_M = 0.3     # the planned path must end this close to the goal
 CLEARANCE_SLACK_M = 0.10   # a path may cut the inflated margin by this much (the NMPC keeps its own margin)
+
+
+def first_clause(message: str) -> str:
+    """The reason a planner message leads with, without its details: 'diffusion planner found no valid candidate
+    (decode: ...); flying the A* fallback' -> 'diffusion planner found no valid candidate'."""
+    return message.split(";")[0].split(" (")[0]
 
 
 def resized_camera(cam, width: int, height: int):
@@ -220,13 +227,15 @@ def _diffusion(ctx: ToolContext, view: str, start_xy, goal_xy, altitude: float, 
 
 
 def plan_leg(ctx: ToolContext, view: str, goal_world, *, start_world=None, seed: int = 0,
-             allow_fallback: bool = True, alternate: bool = False) -> TrajectoryOutput:
+             allow_fallback: bool = True, alternate: bool = False,
+             face_goal: Callable[[], bool] | None = None) -> TrajectoryOutput:
     """Plan one leg from the current observation (take one first with ``ctx.observe``).
 
     alternate: when ``view``'s planner yields no flyable path (it refused, e.g. the FPV camera shows the goal's
     floor point hidden behind something, or no candidate passed), the other view's diffusion planner tries
-    before any A* fallback, if its camera shows the goal now; the output's ``view``/``planner`` say which one
-    planned."""
+    before any A* fallback, if its camera shows the goal now — or, for the FPV one, once ``face_goal`` (turn
+    the drone to the goal and observe again; True when the camera then faces it) has run; the output's
+    ``view``/``planner`` say which one planned."""
     altitude = float(goal_world[2])
     start = np.asarray(start_world if start_world is not None else ctx.drone_state().position, float)
     start_xy, goal_xy = start[:2], np.asarray(goal_world[:2], float)
@@ -237,8 +246,11 @@ def plan_leg(ctx: ToolContext, view: str, goal_world, *, start_world=None, seed:
         from tools.look import fpv_sees_floor_point
 
         other = "fpv" if view == "top" else "top"
-        covers = fpv_sees_floor_point(ctx, goal_xy) if other == "fpv" else \
-            top_view_problem(ctx, start_xy, goal_xy) is None
+        if other == "top":
+            covers = top_view_problem(ctx, start_xy, goal_xy) is None
+        else:
+            covers = fpv_sees_floor_point(ctx, goal_xy) or (
+                face_goal is not None and fpv_sees_floor_point(ctx, goal_xy, after_facing=True) and face_goal())
         if covers:
             res2, why2, world2 = _diffusion(ctx, other, start_xy, goal_xy, altitude, seed)
             if world2 is not None:

@@ -24,6 +24,7 @@ from typing import Any
 
 from server.agents.base import AgentOutcome, ToolCallResult, ToolSession
 from server.agents.parsing import InstructionError, ParsedInstruction, parse_instruction
+from tools.trajectory import first_clause
 
 OTHER_VIEW = {"top": "fpv", "fpv": "top"}
 RETRY_THRESHOLD = 0.2  # a target not found at the paper's 0.3 is looked for once more at this score
@@ -64,11 +65,6 @@ def look_arguments(tv: dict[str, Any], tracked_at: dict[str, list[list[float]]] 
         x, y = min(spots, key=lambda p: math.hypot(p[0] - here[0], p[1] - here[1]))[:2]
         return {"target_world": [float(x), float(y)]}
     return {"turn_deg": SCAN_STEP_DEG}
-
-
-def _first_clause(message: str | None) -> str:
-    """'diffusion planner found no valid candidate (decode: ...); flying the A* fallback' -> its first part."""
-    return (message or "the diffusion planner failed").split(";")[0].split(" (")[0]
 
 
 def plausible(g: dict[str, Any], tv: dict[str, Any] | None, tracked: set[str]) -> bool:
@@ -296,7 +292,8 @@ class OfflineAgent:
         done = [f"{leg['target']}: {leg['status']}" + (f" ({leg['cause']})" if leg.get("cause") else "")
                 + (f", planned by the {leg['planner']} planner (its own camera could not show the goal)"
                    if leg.get("planner") and planned.get(leg["index"]) not in (None, leg["planner"]) else "")
-                + (f", flown on the {leg['fallback']} fallback path ({_first_clause(leg.get('planner_message'))})"
+                + (f", flown on the {leg['fallback']} fallback path "
+                   f"({first_clause(leg.get('planner_message') or 'the diffusion planner failed')})"
                    if leg.get("fallback") else "")
                 for leg in legs]
         ok = bool(result and result.get("success"))
