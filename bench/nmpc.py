@@ -4,7 +4,9 @@ Side by side in one run:
 1. solve time per step of the real-time solver (RTI + HPIPM, compiled) and of IPOPT on the same OCP;
 2. tracking error on a lemniscate in a 3 × 3 m arena at 0.5 and 1.0 m/s (Euclidean distance from the vehicle
    to the nearest point of the reference path, every control step);
-3. a clutter suite of seeded cylinder fields whose straight reference path runs near or through obstacles:
+3. turns in place (a 5 cm path in the new heading, as ``look_towards`` flies them) of 30 to 180 deg: time to
+   within 8 deg and the error left after 6 s;
+4. a clutter suite of seeded cylinder fields whose straight reference path runs near or through obstacles:
    goal-reached rate, penetrations (vehicle sphere intersecting a cylinder), minimum clearance, stalls and
    escapes — with the deadlock escape on (ours) and off (the paper's NMPC).
 
@@ -164,6 +166,27 @@ def fly_clutter(params, scene: dict, escape: bool, seed: int, speed: float = 0.5
             "final_path": None if ctrl.path is None else ctrl.path.points}
 
 
+TURNS_DEG = (30.0, 60.0, 90.0, 120.0, 150.0, 165.0, 170.0, 175.0, 180.0, -170.0)
+
+
+def turn_in_place(params, turn_deg: float, seed: int, t_end: float = 6.0) -> dict:
+    """Hover at 1 m facing +x, then follow a 5 cm path in heading ``turn_deg``: when it is within 8 deg, error left."""
+    from control.closed_loop import run_closed_loop
+    from control.nmpc import NMPCConfig, NMPCController
+    from control.quadrotor import hover_state, yaw_of
+
+    h = math.radians(turn_deg)
+    ctrl = NMPCController(params, NMPCConfig())
+    ctrl.set_path(np.array([[0.0, 0.0, 1.0], [0.05 * math.cos(h), 0.05 * math.sin(h), 1.0]]))
+    plant = _plant(params, seed)
+    plant.reset(hover_state((0.0, 0.0, 1.0)))
+    res = run_closed_loop(ctrl, plant, period=PERIOD, t_end=t_end)
+    err = np.degrees(np.abs([(float(yaw_of(x[6:10])) - h + np.pi) % (2 * np.pi) - np.pi for x in res.x]))
+    within = np.flatnonzero(err <= 8.0)
+    return {"turn_deg": turn_deg, "time_s": float(res.t[within[0]]) if len(within) else None,
+            "final_error_deg": float(err[-1])}
+
+
 def _pct(a, q):
     return float(np.percentile(a, q)) if len(a) else math.nan
 
@@ -206,7 +229,11 @@ def run(args: argparse.Namespace) -> int:
         lem[speed] = track_lemniscate(params, speed, "rti", args.seed, t_max=4.0 if quick else None)
     ipopt = track_lemniscate(params, 0.5, "ipopt", args.seed, t_max=2.0 if quick else 12.0)
 
-    # 3: clutter suite, escape on (ours) and off (paper)
+    # 3: turns in place
+    turns = [turn_in_place(params, d, args.seed) for d in tqdm(TURNS_DEG, desc="turns")]
+    turned = [t for t in turns if t["final_error_deg"] <= 8.0]
+
+    # 4: clutter suite, escape on (ours) and off (paper)
     scenes = [clutter_scene(args.seed + i, cfg.obstacle.inflation) for i in range(n_scenes)]
     ours, paper = [], []
     for sc in tqdm(scenes, desc="clutter (escape on)"):
@@ -247,6 +274,10 @@ def run(args: argparse.Namespace) -> int:
         "tracking_error_mean_m_0p5": float(lem[0.5]["err"].mean()), "tracking_error_max_m_0p5": float(lem[0.5]["err"].max()),
         "tracking_error_mean_m_1p0": float(lem[1.0]["err"].mean()), "tracking_error_max_m_1p0": float(lem[1.0]["err"].max()),
         "tracking_error_mean_m_ipopt_0p5": float(ipopt["err"].mean()),
+        "turn_success_rate": len(turned) / len(turns),
+        "turn_time_s_median": _pct([t["time_s"] for t in turned], 50) if turned else None,
+        "turn_time_s_max": max(t["time_s"] for t in turned) if turned else None,
+        "turn_final_error_deg_max": max(t["final_error_deg"] for t in turns),
         "clutter_scenes": n_scenes,
         "clutter_goal_rate": s_ours["goal_rate"], "clutter_penetrations": s_ours["penetrations"],
         "clutter_min_clearance_m": s_ours["min_clearance_m"], "clutter_stalls": s_ours["stalls"],
@@ -274,7 +305,7 @@ def run(args: argparse.Namespace) -> int:
     _print_table(metrics)
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({"metrics": metrics, "config": config,
-                                     "clutter_runs": [{k: v for k, v in r.items() if k not in ("solve_ms", "solve_cpu_ms", "xy", "final_path")}
+                                     "turns": turns, "clutter_runs": [{k: v for k, v in r.items() if k not in ("solve_ms", "solve_cpu_ms", "xy", "final_path")}
                                                       for r in ours]}, indent=2))
     _plot(args.png, lem, ip, scenes, ours, paper)
     print(f"wrote {args.json} and {args.png}")
@@ -297,6 +328,9 @@ def _print_table(m: dict) -> None:
     print(f"\n{'NMPC':<30}{'RTI+HPIPM':>12}{'IPOPT':>12}{'target':>10}")
     for r in rows:
         print(f"{r[0]:<30}{r[1]:>12}{r[2]:>12}{r[3]:>10}")
+    print(f"\nturns in place {', '.join(f'{t:.0f}' for t in TURNS_DEG)} deg: "
+          f"{m['turn_success_rate']:.0%} within 8 deg after 6 s, time median {m['turn_time_s_median'] or math.nan:.2f} s, "
+          f"max {m['turn_time_s_max'] or math.nan:.2f} s, worst final error {m['turn_final_error_deg_max']:.1f} deg")
     print(f"\n{'clutter suite (' + str(m['clutter_scenes']) + ' scenes)':<30}{'escape on':>12}{'escape off':>12}")
     for name, a, b in (
         ("goal reached", f"{m['clutter_goal_rate']:.0%}", f"{m['clutter_goal_rate_no_escape']:.0%}"),

@@ -134,18 +134,23 @@ def hover_command(params: QuadrotorParams, x: np.ndarray | None = None) -> np.nd
 # ---- symbolic OCP pieces ----------------------------------------------------------------------------------------
 
 def _attitude_error(q, q_ref, ca):
-    """e_q = vec(q̃_e), q_e = q_ref⁻¹ ⊗ q, hemisphere-mapped with a smooth sign: tanh(q_e0/σ) replaces
-    sign(q_e0), so e_q(q) = e_q(−q) exactly (tanh is odd) and the residual stays differentiable."""
+    """e_q = vec(q_e), q_e = q_ref⁻¹ ⊗ q: the OCP's attitude residual.
+
+    The paper maps q_e to the hemisphere q_e0 ≥ 0 first (eq. quat_hemisphere). That flips the residual's sign
+    and nothing else: its square, the Gauss-Newton Hessian JᵀWJ and gradient JᵀWr are the same either way, so
+    the map is left out here and the OCP is the paper's. Smoothing the map instead (tanh(q_e0/σ) for the sign,
+    as this code once did) is wrong: the residual then vanishes at a 180 deg error, a false minimum that
+    pulled turns of 165 deg or more to facing exactly away (tests/control/test_nmpc.py)."""
     qr_inv = [q_ref[0], -q_ref[1], -q_ref[2], -q_ref[3]]
     qe = quat_multiply_generic(qr_inv, [q[0], q[1], q[2], q[3]])
-    sgn = ca.tanh(qe[0] / 0.05)
-    return ca.vertcat(sgn * qe[1], sgn * qe[2], sgn * qe[3])
+    return ca.vertcat(qe[1], qe[2], qe[3])
 
 
 def attitude_error_numpy(q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
-    """Numeric twin of the attitude residual (3,) (for tests and logging)."""
+    """The paper's hemisphere-mapped attitude residual vec(q̃_e) (3,), for logging and tests; its norm is that of
+    the OCP's residual (:func:`_attitude_error`)."""
     qe = quat_multiply_generic([q_ref[0], -q_ref[1], -q_ref[2], -q_ref[3]], list(q))
-    return math.tanh(qe[0] / 0.05) * np.array(qe[1:])
+    return (1.0 if qe[0] >= 0 else -1.0) * np.array(qe[1:])
 
 
 class OCPFunctions:

@@ -23,7 +23,6 @@ NUDGE_M = 0.05          # length of the path that carries the new heading
 YAW_TOLERANCE_DEG = 8.0  # turned when the heading is this close to the wanted one
 STILL_MPS = 0.15         # ... and the drone is this slow
 ALREADY_FACING_DEG = YAW_TOLERANCE_DEG  # a turn ends within its tolerance: asking again does nothing
-MAX_TURN_STEP_DEG = 100.0  # larger turns are flown in steps (see face_heading)
 
 
 def _wrap(a: float) -> float:
@@ -61,19 +60,13 @@ def face_heading(ctx: ToolContext, yaw: float, *, timeout_s: float = 15.0) -> tu
     err = _wrap(yaw - st.yaw)
     if math.degrees(abs(err)) <= ALREADY_FACING_DEG:
         return False, f"already facing {math.degrees(st.yaw):.0f} deg"
-    # the NMPC's attitude error is hemisphere-mapped (smooth sign of q_e0), so its pull vanishes near a 180 deg
-    # error: a reversal stalls facing the wrong way. Turn in steps of at most MAX_TURN_STEP_DEG instead.
-    steps = max(1, math.ceil(math.degrees(abs(err)) / MAX_TURN_STEP_DEG))
-    for k in range(1, steps + 1):
-        p = np.asarray(ctx.drone_state().position, float)
-        alt = p[2] if p[2] > 0.3 else ctx.config.altitude_m
-        heading = st.yaw + err * k / steps
-        end = p[:2] + NUDGE_M * np.array([math.cos(heading), math.sin(heading)])
-        path = np.array([[p[0], p[1], alt], [end[0], end[1], alt]])
-        res = ctx.drone.fly_path(path, timeout_s=timeout_s,
-                                 monitor=_TurnMonitor(_wrap(heading), end, ctx.abort_event))
-        if res.status != "reached":
-            return False, f"the turn did not finish: {res.status} ({res.reason})"
+    p = np.asarray(st.position, float)
+    alt = p[2] if p[2] > 0.3 else ctx.config.altitude_m
+    end = p[:2] + NUDGE_M * np.array([math.cos(yaw), math.sin(yaw)])
+    path = np.array([[p[0], p[1], alt], [end[0], end[1], alt]])
+    res = ctx.drone.fly_path(path, timeout_s=timeout_s, monitor=_TurnMonitor(yaw, end, ctx.abort_event))
+    if res.status != "reached":
+        return False, f"the turn did not finish: {res.status} ({res.reason})"
     return True, f"turned from {math.degrees(st.yaw):.0f} to {math.degrees(yaw):.0f} deg"
 
 

@@ -12,7 +12,7 @@ from typing import Any, Protocol
 
 from mcp import Client
 from mcp_types import CallToolResult, ImageContent, TextContent
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, PrivateAttr
 
 EventSink = Callable[[str, dict[str, Any]], None]
 
@@ -54,6 +54,45 @@ class AgentOutcome(BaseModel):
     usage: Usage = Field(default_factory=Usage)
     history: list[Any] = Field(default_factory=list, description="conversation to continue from (chat)")
     error: str | None = None
+    # (plan, result) of the missions flown for this request so far, and the accepted plan not yet flown
+    _flown: list[tuple[dict[str, Any], dict[str, Any]]] = PrivateAttr(default_factory=list)
+    _pending_plan: dict[str, Any] | None = PrivateAttr(default=None)
+
+    def record_plan(self, plan: dict[str, Any]) -> None:
+        """An accepted plan_mission output. A plan accepted after a flown one is a follow-up mission of the same
+        request (a target found only from where the first mission left the drone): ``plan`` then shows the legs
+        of every mission, numbered in flight order, and ``plan_ids`` lists the plans."""
+        self._pending_plan = plan
+        self.plan = _concatenated([p for p, _ in self._flown] + [plan])
+
+    def record_result(self, result: dict[str, Any]) -> None:
+        """An execute_mission output; ``result`` then covers every mission flown for this request."""
+        self._flown.append((self._pending_plan or {"legs": []}, result))
+        self._pending_plan = None
+        self.result = _concatenated([r for _, r in self._flown])
+        self.success = bool(self.result.get("success"))
+
+
+def _concatenated(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """Plans or mission results of consecutive missions as one: legs appended and renumbered in flight order,
+    success only when every mission succeeded, durations added, messages joined."""
+    if len(records) == 1:
+        return records[0]
+    out = dict(records[-1])
+    legs: list[dict[str, Any]] = []
+    for r in records:
+        legs += [dict(leg, index=len(legs) + i) for i, leg in enumerate(r.get("legs", []))]
+    out["legs"] = legs
+    out["plan_ids"] = [r.get("plan_id") for r in records]
+    for key, join in (("success", all), ("accepted", all), ("collided", any)):
+        if key in out:
+            out[key] = join(bool(r.get(key)) for r in records)
+    if "duration_s" in out:
+        out["duration_s"] = sum(float(r.get("duration_s") or 0.0) for r in records)
+    for key in ("message", "order_reason"):
+        if key in out:
+            out[key] = " Then: ".join(str(r[key]) for r in records if r.get(key))
+    return out
 
 
 class ToolCallResult(BaseModel):

@@ -139,9 +139,9 @@ class ClaudeAgent:
         elif name in ("ground", "rank_candidates"):
             out.groundings.append(dict(s, _view=s.get("view") or args.get("view") or "top"))
         elif name == "plan_mission" and s.get("accepted"):
-            out.plan = s
-            out.targets = [leg.get("target") for leg in s.get("legs", [])]
+            out.record_plan(s)
+            out.targets = [leg.get("target") for leg in out.plan.get("legs", [])]
         elif name == "plan_trajectory":
             out.trajectories.append(s)
         elif name == "execute_mission":
-            out.result = s
+            out.record_result(s)

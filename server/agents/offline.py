@@ -3,6 +3,7 @@
     observe -> select_views(targets) -> [look_towards -> select_views(target)] -> ground(target, view) per target
             -> [rank_candidates(landing site, least_cluttered) | rank_candidates(X, nearest_to Y)]
             -> plan_mission(legs, instruction) -> plan_trajectory(first leg) -> execute_mission(plan_id)
+            [-> observe -> select_views(missing) -> ... -> plan_mission -> execute_mission]  (targets found late)
 
 A target that neither view shows whole (cut off at the top image's border, or seen nowhere) and that no
 motion-capture association pins down, or whose only detections sit on motion-capture objects of another
@@ -11,9 +12,13 @@ the motion-capture object of its category (if one is tracked), or scans in 90-de
 ``MAX_LOOKS`` times, with ``select_views`` after each turn (the paper's drawer, "primarily visible in the FPV
 stream", is seen whole only once the drone faces it). View choice follows ``select_views``' recommendation; a
 target not found in the recommended view is tried in the other view, then once more at the lower threshold 0.2
-(plan_mission still checks its motion-capture association); if any target is still missing nothing is flown
-and the reply says what to try (the paper: "prompt the user to retry the search using a modified prompt or
-detection threshold"). Only the first leg is previewed with ``plan_trajectory``: later legs start where the
+(plan_mission still checks its motion-capture association). If a target is still missing, the found ones
+are flown first when the request allows it (a plain navigation request, and with an explicit order only when
+every missing target comes after the found ones), and the missing ones are looked for again, the same way,
+from where that mission left the drone (a target behind a shelf at the start shows from beside it), then flown
+as a second mission. Otherwise, or if it is still missing then, nothing (more) is flown and the reply says
+what to try (the paper: "prompt the user to retry the search using a modified prompt or detection
+threshold"). Only the first leg is previewed with ``plan_trajectory``: later legs start where the
 previous one ends and are planned at execution time from a fresh observation.
 """
 
@@ -83,6 +88,13 @@ def best_candidate(g: dict[str, Any], tv: dict[str, Any] | None) -> dict[str, An
     return next((c for c in g["candidates"] if cat and c.get("tracked_category") == cat), g["candidates"][0])
 
 
+def _recommended(views: ToolCallResult) -> dict[str, str | None]:
+    """target -> select_views' recommended view (empty when select_views failed)."""
+    if views.is_error or not views.structured:
+        return {}
+    return {tv["target"]: tv.get("recommended_view") for tv in views.structured.get("targets", [])}
+
+
 class ToolFailure(RuntimeError):
     """A tool failed for a reason other than 'not found' (missing weights, lost link)."""
 
@@ -127,43 +139,96 @@ class OfflineAgent:
             legs, missing = await self._ground_targets(parsed, session, out, notes)
         except ToolFailure as exc:
             return self._finish(out, history, reply=f"grounding failed: {exc}", error=str(exc))
-        if missing:  # the paper: prompt the user to retry rather than fly part of the request
-            what = ", ".join(missing)
-            found = ", ".join(leg["target"] for leg in legs)
-            reply = (f"I could not find {what} in either view (detection threshold 0.3)"
-                     + (f"; I did find {found}" if found else "") + ". Nothing was flown. Try another name for it "
-                     "(e.g. a synonym), ask me to use a lower detection threshold, or move the drone so the FPV "
-                     "camera faces it.")
-            return self._finish(out, history, reply=reply, error=f"not found: {what}")
+        later = self._search_later(parsed, legs, missing)
+        if missing and not later:  # the paper: prompt the user to retry rather than fly part of the request
+            return self._finish(out, history, reply=self._not_found_reply(missing, legs), error=f"not found: "
+                                f"{', '.join(missing)}")
 
         # A landing site goes last, so the legs keep their order then (the planner's 'auto' may reorder).
         as_given = parsed.ordered or parsed.then_land
+        refusal = await self._fly(legs, instruction, as_given, session, out)
+        if refusal is not None:
+            return self._finish(out, history, reply=refusal, error=refusal)
+        if not self.execute:
+            return self._finish(out, history, reply=self._describe_plan(out.plan, missing) + " (not executed)")
+
+        if later and out.success:  # look again from where the found targets left the drone
+            try:
+                more, missing = await self._search_again(later, session, out, notes)
+            except ToolFailure as exc:
+                return self._finish(out, history, reply=f"grounding failed: {exc}", error=str(exc))
+            for leg in more:
+                notes.append(f"'{leg['target']}' was not in view at the start; I found it after flying to the others")
+            if more:
+                refusal = await self._fly(more, instruction, parsed.ordered, session, out)
+                if refusal is not None:
+                    notes.append(refusal)
+        reply = self._describe_result(out.plan, out.result, missing, notes)
+        if missing:
+            out.success = False
+            reply += " " + self._not_found_reply(missing, [], flown=True)
+        return self._finish(out, history, reply=reply, error=f"not found: {', '.join(missing)}" if missing else None)
+
+    async def _fly(self, legs: list[dict[str, Any]], instruction: str, as_given: bool, session: ToolSession,
+                   out: AgentOutcome) -> str | None:
+        """plan_mission, a preview of its first leg, execute_mission (unless ``execute`` is off), recorded in
+        ``out``; the reason when the plan was refused or could not be executed, else None."""
         plan = await session.call("plan_mission", {"targets": legs, "instruction": instruction,
                                                    "order": "as_given" if as_given else "auto"})
         if plan.is_error:
-            return self._finish(out, history, reply=f"planning failed: {plan.text}", error=plan.text)
+            return f"planning failed: {plan.text}"
         assert plan.structured is not None
         if not plan.structured.get("accepted") or not plan.structured.get("plan_id"):
-            refusal = plan.structured.get("refusal") or "the plan was refused"
-            return self._finish(out, history, reply=f"The mission plan was refused: {refusal}", error=refusal)
-        out.plan = plan.structured
+            return f"The mission plan was refused: {plan.structured.get('refusal') or 'the plan was refused'}"
+        out.record_plan(plan.structured)
         plan_id = plan.structured["plan_id"]
-
         if self.preview_first_leg:
             traj = await session.call("plan_trajectory", {"plan_id": plan_id, "leg_index": 0, "seed": self.seed})
             if not traj.is_error and traj.structured is not None:
                 out.trajectories.append(traj.structured)
-
         if not self.execute:
-            return self._finish(out, history, reply=self._describe_plan(out.plan, missing) + " (not executed)")
-
+            return None
         res = await session.call("execute_mission", {"plan_id": plan_id, "leg_timeout_s": self.leg_timeout_s,
                                                      "seed": self.seed})
-        if res.is_error:
-            return self._finish(out, history, reply=f"execution failed: {res.text}", error=res.text)
-        out.result = res.structured
-        out.success = bool(res.structured and res.structured.get("success"))
-        return self._finish(out, history, reply=self._describe_result(out.plan, out.result, missing, notes))
+        if res.is_error or res.structured is None:
+            return f"execution failed: {res.text}"
+        out.record_result(res.structured)
+        return None
+
+    def _search_later(self, parsed: ParsedInstruction, legs: list[dict[str, Any]], missing: list[str]) -> list[str]:
+        """The missing targets to look for again once the found ones are flown: a target hidden from where the
+        drone starts (behind a shelf, cut off at the top view's corner) often shows from where another target
+        leaves it. Only for plain navigation requests with something to fly first, and, when the user gave an
+        order, only when every missing target comes after every found one."""
+        if not (missing and legs and self.execute and parsed.task == "navigate" and not parsed.then_land):
+            return []
+        if parsed.ordered:
+            found = {leg["target"] for leg in legs}
+            pos = {t: i for i, t in enumerate(parsed.targets)}
+            if max(pos[t] for t in found) > min(pos[t] for t in missing):
+                return []
+        return list(missing)
+
+    async def _search_again(self, targets: list[str], session: ToolSession, out: AgentOutcome,
+                            notes: list[str]) -> tuple[list[dict[str, Any]], list[str]]:
+        obs = await session.call("observe", {"refresh": True})
+        if obs.is_error or obs.structured is None:
+            return [], targets
+        views = await session.call("select_views", {"targets": targets})
+        return await self._find(targets, session, out, notes, obs.structured, views)
+
+    @staticmethod
+    def _not_found_reply(missing: list[str], found: list[dict[str, Any]], *, flown: bool = False) -> str:
+        what = ", ".join(missing)
+        if flown:
+            return (f"I could not find {what} in either view (detection threshold 0.3), not even from where the "
+                    "other targets left the drone. Try another name for it (e.g. a synonym), ask me to use a lower "
+                    "detection threshold, or move the drone so the FPV camera faces it.")
+        got = ", ".join(leg["target"] for leg in found)
+        return (f"I could not find {what} in either view (detection threshold 0.3)"
+                + (f"; I did find {got}" if got else "") + ". Nothing was flown. Try another name for it "
+                "(e.g. a synonym), ask me to use a lower detection threshold, or move the drone so the FPV "
+                "camera faces it.")
 
     # ---- steps --------------------------------------------------------------------------------------------
     async def _ground_targets(self, parsed: ParsedInstruction, session: ToolSession, out: AgentOutcome,
@@ -176,28 +241,37 @@ class OfflineAgent:
             return self._ranked_leg(parsed.targets[0], "top", ranked, out)
 
         views = await session.call("select_views", {"targets": parsed.targets})
-        recommended: dict[str, str | None] = {}
-        evidence: dict[str, dict[str, Any]] = {}
-        if not views.is_error and views.structured:
-            for tv in views.structured.get("targets", []):
-                recommended[tv["target"]] = tv.get("recommended_view")
-                evidence[tv["target"]] = tv
-
         if parsed.task == "nearest_to":
-            view = recommended.get(parsed.targets[0]) or "top"
+            view = _recommended(views).get(parsed.targets[0]) or "top"
             ranked = await session.call("rank_candidates", {"target": parsed.targets[0], "criterion": "nearest_to",
                                                             "reference": parsed.reference, "view": view})
             return self._ranked_leg(parsed.targets[0], view, ranked, out)
 
-        tracked_objects = (out.observation or {}).get("tracked_objects", [])
+        legs, missing = await self._find(parsed.targets, session, out, notes, out.observation or {}, views)
+        if parsed.then_land:
+            ranked = await session.call("rank_candidates", {"target": "landing site", "criterion": "least_cluttered",
+                                                            "view": "top"})
+            land_legs, land_missing = self._ranked_leg("landing site", "top", ranked, out)
+            legs += land_legs
+            missing += land_missing
+        return legs, missing
+
+    async def _find(self, targets: list[str], session: ToolSession, out: AgentOutcome, notes: list[str],
+                    observation: dict[str, Any], views: ToolCallResult) -> tuple[list[dict[str, Any]], list[str]]:
+        """Look for and ground each target, starting from ``views`` (select_views of ``targets`` on
+        ``observation``): LegRequests of the found ones, and the targets not found."""
+        recommended = _recommended(views)
+        evidence = {tv["target"]: tv for tv in (views.structured or {}).get("targets", [])} if not views.is_error \
+            else {}
+        tracked_objects = observation.get("tracked_objects", [])
         tracked = {o["category"] for o in tracked_objects}
         tracked_at: dict[str, list[list[float]]] = {}
         for o in tracked_objects:
             tracked_at.setdefault(o["category"], []).append(o["position"])
-        drone_xy = ((out.observation or {}).get("drone") or {}).get("position", [0.0, 0.0])[:2]
+        drone_xy = (observation.get("drone") or {}).get("position", [0.0, 0.0])[:2]
         legs: list[dict[str, Any]] = []
         missing: list[str] = []
-        for target in parsed.targets:
+        for target in targets:
             tv = evidence.get(target)
             grounded, looks, faced = None, 0, False
             while True:
@@ -235,12 +309,6 @@ class OfflineAgent:
             view, g = grounded
             out.groundings.append(g)
             legs.append({"target": target, "view": view, "grounding_id": best_candidate(g, tv)["grounding_id"]})
-        if parsed.then_land:
-            ranked = await session.call("rank_candidates", {"target": "landing site", "criterion": "least_cluttered",
-                                                            "view": "top"})
-            land_legs, land_missing = self._ranked_leg("landing site", "top", ranked, out)
-            legs += land_legs
-            missing += land_missing
         return legs, missing
 
     @staticmethod

@@ -28,7 +28,8 @@ def test_attitude_residual_same_for_q_and_minus_q():
     assert np.allclose(e, [np.sin(0.05), 0, 0], atol=1e-6)
 
 
-def test_symbolic_attitude_residual_matches_numeric():
+def test_symbolic_attitude_residual_is_the_papers_up_to_sign():
+    """The OCP leaves out the hemisphere map: same residual up to sign, so the same cost and GN step."""
     import casadi as ca
 
     from control.nmpc import _attitude_error
@@ -37,11 +38,29 @@ def test_symbolic_attitude_residual_matches_numeric():
     qr = ca.SX.sym("qr", 4)
     f = ca.Function("e", [q, qr], [_attitude_error(q, qr, ca)])
     rng = np.random.default_rng(2)
-    for _ in range(5):
+    for _ in range(10):
         a, b = rng.normal(size=4), rng.normal(size=4)
         a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
-        assert np.allclose(np.asarray(f(a, b)).ravel(), attitude_error_numpy(a, b))
-        assert np.allclose(np.asarray(f(-a, b)).ravel(), attitude_error_numpy(a, b))
+        paper = attitude_error_numpy(a, b)
+        for qa in (a, -a):
+            e = np.asarray(f(qa, b)).ravel()
+            assert np.allclose(e, paper) or np.allclose(e, -paper)
+
+
+@pytest.mark.parametrize("turn_deg", [170.0, -175.0])
+def test_turns_of_nearly_half_a_revolution_finish(turn_deg):
+    """A yaw error near 180 deg has a restoring pull (a smoothed hemisphere sign once made it a false minimum,
+    and a 170 deg turn ended facing exactly away)."""
+    from control.quadrotor import yaw_of
+
+    ctrl = NMPCController(PARAMS, CFG)
+    h = np.radians(turn_deg)
+    ctrl.set_path(np.array([[0.0, 0.0, 1.0], [0.05 * np.cos(h), 0.05 * np.sin(h), 1.0]]))
+    plant = SimulatedQuadrotor(PARAMS, PlantConfig(rate_hz=500), seed=1)
+    plant.reset(hover_state((0.0, 0.0, 1.0)))
+    res = run_closed_loop(ctrl, plant, period=0.02, t_end=4.0)
+    err = (float(yaw_of(res.x[-1, 6:10])) - h + np.pi) % (2 * np.pi) - np.pi
+    assert abs(np.degrees(err)) < 5.0
 
 
 @pytest.mark.parametrize("solver", ["rti", "ipopt"])

@@ -41,6 +41,9 @@ OBJECTS = {
 }
 # seen only cut off at the top view's border until the drone turns towards it (look_towards); then whole in FPV
 NEEDS_A_LOOK = {"person": (1.2, 0.2)}
+# hidden from both views at the start position; seen (top view) once the drone has flown away from it
+HIDDEN_FROM_START = {"toolbox": (-1.1, 1.1)}
+START = (0.0, -1.1)
 LANDING_SITES = [("landing site", (0.9, -1.0), 0.35), ("landing site", (-0.9, 1.0), 0.05)]
 
 
@@ -49,7 +52,7 @@ class FakeContext:
     """What the fake tools share (like tools.context.ToolContext): drone position, plans, abort flag."""
 
     leg_time_s: float = 0.02
-    position: list[float] = field(default_factory=lambda: [0.0, -1.1, 0.0])
+    position: list[float] = field(default_factory=lambda: [*START, 0.0])
     plans: dict = field(default_factory=dict)
     groundings: dict = field(default_factory=dict)
     abort_event: threading.Event = field(default_factory=threading.Event)
@@ -83,6 +86,14 @@ def _norm(target: str) -> str:
     return {"suitcase": "briefcase", "extinguisher": "fire extinguisher", "landing pad": "landing site"}.get(t, t)
 
 
+def _known(ctx: FakeContext, target: str):
+    """(best view, world xy) of what the views show of ``target`` now, or None."""
+    t = _norm(target)
+    if t in HIDDEN_FROM_START and math.dist(ctx.position[:2], START) > 0.3:
+        return "top", HIDDEN_FROM_START[t]
+    return OBJECTS.get(t)
+
+
 def observe(ctx: FakeContext, inp: S.ObserveInput, progress=None) -> S.ObserveOutput:
     ctx.observed += 1
     views = [S.ViewInfo(view="fpv", width=64, height=48, has_depth=True, camera_position=tuple(ctx.position)),
@@ -108,17 +119,18 @@ def select_views(ctx: FakeContext, inp: S.SelectViewsInput, progress=None) -> S.
                                      recommended_view="fpv" if seen else "top",
                                      reason="whole in FPV" if seen else "cut off at the top border"))
             continue
-        known = OBJECTS.get(_norm(t))
+        known = _known(ctx, t)
         ev = [S.ViewEvidence(view=v, detected=bool(known), score=0.8 if known and known[0] == v else 0.4 if known else 0.0)
               for v in ("top", "fpv")]
-        out.append(S.TargetViews(target=t, matched_category=_norm(t) if known else None, evidence=ev,
+        category = _norm(t) if known or _norm(t) in HIDDEN_FROM_START else None
+        out.append(S.TargetViews(target=t, matched_category=category, evidence=ev,
                                  recommended_view=known[0] if known else None,
                                  reason="best score" if known else "not seen"))
     return S.SelectViewsOutput(observation_id=f"obs-{ctx.observed}", targets=out)
 
 
 def ground(ctx: FakeContext, inp: S.GroundInput, progress=None) -> S.GroundOutput:
-    known = OBJECTS.get(_norm(inp.target)) or (("fpv", NEEDS_A_LOOK[_norm(inp.target)])
+    known = _known(ctx, inp.target) or (("fpv", NEEDS_A_LOOK[_norm(inp.target)])
                                                if _norm(inp.target) in NEEDS_A_LOOK else None)
     if known is None:
         raise TargetNotFound(f"no detection of {inp.target!r} above threshold in the {inp.view} view",

@@ -97,11 +97,58 @@ async def test_offline_missing_target_reports_what_to_try(mcp_server):
     assert "execute_mission" not in _calls(out)
 
 
-async def test_offline_partial_request_is_not_flown(mcp_server, fake_ctx):
+async def test_offline_flies_found_targets_then_looks_again_for_the_hidden_one(mcp_server, fake_ctx):
+    out, _ = await _run(OfflineAgent(), mcp_server, "find the drawer and the toolbox")
+    assert out.success, out.reply
+    calls = _calls(out)
+    assert calls.count("execute_mission") == 2 and calls.count("observe") == 2
+    # searched for the toolbox from the start first (turns included), flew the drawer, found it from there
+    assert calls.index("look_towards") < calls.index("execute_mission")
+    assert [leg["target"] for leg in out.plan["legs"]] == ["drawer", "toolbox"]
+    assert [leg["index"] for leg in out.result["legs"]] == [0, 1]
+    assert [leg["status"] for leg in out.result["legs"]] == ["reached"] * 2 and len(out.plan["plan_ids"]) == 2
+    assert "after flying to the others" in out.reply
+    assert fake_ctx.position[:2] == [-1.1, 1.1]
+
+
+async def test_offline_target_missing_everywhere_is_reported_after_the_others(mcp_server, fake_ctx):
     out, _ = await _run(OfflineAgent(), mcp_server, "find the drawer and the unicorn")
+    assert not out.success and out.error == "not found: unicorn"
+    assert [leg["status"] for leg in out.result["legs"]] == ["reached"]
+    assert _calls(out).count("execute_mission") == 1
+    assert "unicorn" in out.reply and "not even from where the other targets left the drone" in out.reply
+
+
+async def test_offline_ordered_request_missing_its_first_target_flies_nothing(mcp_server, fake_ctx):
+    out, _ = await _run(OfflineAgent(), mcp_server, "first find the unicorn, then the drawer")
     assert not out.success and out.result is None
     assert "unicorn" in out.reply and "drawer" in out.reply and "Nothing was flown" in out.reply
     assert "plan_mission" not in _calls(out) and fake_ctx.position == [0.0, -1.1, 0.0]
+
+
+def test_outcome_record_of_a_replanned_and_a_follow_up_mission():
+    from server.agents.base import AgentOutcome
+
+    def plan(pid, *targets):
+        return {"accepted": True, "plan_id": pid, "order_reason": f"{pid} order",
+                "legs": [{"index": i, "target": t} for i, t in enumerate(targets)]}
+
+    def result(pid, ok, *targets):
+        return {"plan_id": pid, "success": ok, "duration_s": 2.0, "collided": False, "message": f"{pid} done",
+                "legs": [{"index": i, "target": t, "status": "reached"} for i, t in enumerate(targets)]}
+
+    out = AgentOutcome(agent="x", instruction="y", success=False, reply="")
+    out.record_plan(plan("p1", "a"))
+    out.record_plan(plan("p2", "a", "b"))  # re-planned before flying: replaces p1
+    assert out.plan["plan_id"] == "p2" and "plan_ids" not in out.plan
+    out.record_result(result("p2", True, "a", "b"))
+    assert out.success and out.result["plan_id"] == "p2"
+    out.record_plan(plan("p3", "c"))  # a follow-up mission after a flown one: continues the record
+    assert [(leg["index"], leg["target"]) for leg in out.plan["legs"]] == [(0, "a"), (1, "b"), (2, "c")]
+    assert out.plan["plan_ids"] == ["p2", "p3"] and out.plan["order_reason"] == "p2 order Then: p3 order"
+    out.record_result(result("p3", False, "c"))
+    assert not out.success and [leg["index"] for leg in out.result["legs"]] == [0, 1, 2]
+    assert out.result["duration_s"] == 4.0 and out.result["plan_ids"] == ["p2", "p3"]
 
 
 # ---- Claude agent, Anthropic API mocked at the HTTP layer ---------------------------------------------------

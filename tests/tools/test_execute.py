@@ -200,8 +200,7 @@ def test_fpv_leg_turns_to_a_goal_behind_the_drone(flying):
                           progress=lambda f, m: seen.append(m))
     assert any("turning towards" in m for m in seen), seen
     assert res.legs[0].status == "reached", res.legs[0].cause
-    # a 180 deg turn: flown in steps (the controller's pull vanishes at exactly 180 deg), so the FPV planner
-    # then sees the goal
+    # a 180 deg turn (the NMPC once stalled facing away from such goals), so the FPV planner then sees the goal
     assert res.legs[0].planner == "fpv", seen
     assert "not in the FPV camera's view" not in (res.legs[0].planner_message or "")
 
