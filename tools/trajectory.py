@@ -31,8 +31,8 @@ from tools.context import ProgressFn, ToolContext
 from tools.errors import InvalidRequest, ToolError
 from tools.schemas import PLANNER_OF_VIEW, PlanTrajectoryInput, TrajectoryOutput
 
-CLAMP_MAX_M = 0.6          # start this far outside the top view can still be clamped into it
-TOP_ENTRY_MARGIN_PX = 4.0  # the clamped start lies this far inside the top image (in 64-px units)
+RELAY_MAX_M = 0.6          # a start or goal this far outside the top view is linked to a relay point inside it
+TOP_ENTRY_MARGIN_PX = 4.0  # relay points lie this far inside the top image (in 64-px units)
 GOAL_TOLERANCE_M = 0.3     # the planned path must end this close to the goal
 CLEARANCE_SLACK_M = 0.10   # a path may cut the inflated margin by this much (the NMPC keeps its own margin)
 
@@ -107,29 +107,58 @@ def astar_path(ctx: ToolContext, start_xy, goal_xy, altitude: float) -> np.ndarr
     return np.column_stack([xy, np.full(len(xy), altitude)])
 
 
-def top_view_entry(obs, start_xy, goal_xy, size: int):
-    """Where a leg enters the top-view planner's ``size``-px image: (start/goal pixels (2, 2), whether the start
-    was clamped into the image (the real start is then flown to first), None), or (None, False, why the top
-    camera cannot plan this leg)."""
+def top_view_entry(obs, start_xy, goal_xy, size: int, *, goal_relay: bool = True):
+    """Where a leg enters and leaves the top-view planner's ``size``-px image: (start/goal pixels (2, 2),
+    (start outside, goal outside), None), or (None, (False, False), why the top camera cannot plan this leg).
+
+    A start or goal outside the image but within ``RELAY_MAX_M`` of its inner part (``TOP_ENTRY_MARGIN_PX`` off
+    the border: the planner is poor at the very border) is planned through a relay point inside, linked to it
+    by a straight, collision-checked segment (``_plan_top``); its pixel here is the nearest inner pixel.
+    goal_relay=False: a goal outside the image is refused (whether the top camera itself shows the goal)."""
     cam = resized_camera(obs.top_camera, size, size)
-    px, depth = cam.project(np.array([[*start_xy, 0.0], [*goal_xy, 0.0]], float))
-    if not cam.in_image(px[1:], depth[1:]).all():
-        return None, False, "goal is outside the top camera's view"
-    if not cam.in_image(px[:1], depth[:1]).all():
-        m = TOP_ENTRY_MARGIN_PX * size / 64.0  # enter a little inside: the planner is poor at the very border
-        clamped = np.clip(px[0], m, size - 1.0 - m)
-        cxy = cam.pixel_to_plane(clamped[None], 0.0)[0, :2]
-        if np.hypot(*(cxy - np.asarray(start_xy))) > CLAMP_MAX_M:
-            return None, False, "start is outside the top camera's view"
-        px[0] = clamped
-        return px, True, None
-    return px, False, None
+    pts = [np.asarray(start_xy, float), np.asarray(goal_xy, float)]
+    px, depth = cam.project(np.array([[*pts[0], 0.0], [*pts[1], 0.0]], float))
+    m = TOP_ENTRY_MARGIN_PX * size / 64.0
+    outside = []
+    for i, name in enumerate(("start", "goal")):
+        if cam.in_image(px[i:i + 1], depth[i:i + 1]).all():
+            outside.append(False)
+            continue
+        inner = np.clip(px[i], m, size - 1.0 - m)
+        if depth[i] <= 0 or (i == 1 and not goal_relay) or np.hypot(*(cam.pixel_to_plane(inner[None], 0.0)[0, :2] - pts[i])) > RELAY_MAX_M:
+            return None, (False, False), f"{name} is outside the top camera's view"
+        px[i] = inner
+        outside.append(True)
+    return px, (outside[0], outside[1]), None
 
 
-def top_view_problem(ctx: ToolContext, start_xy, goal_xy) -> str | None:
-    """None when the top-view planner can plan from ``start_xy`` to ``goal_xy`` in the current top image, else why not."""
+def _relay_px(ctx: ToolContext, cam, occ: np.ndarray, outside_xy, altitude: float, *, is_start: bool):
+    """The pixel of the top image (off its border, free in ``occ``) nearest the world point ``outside_xy`` whose
+    straight link to it is flyable (``check_path``), within ``RELAY_MAX_M``; None if there is none."""
+    h, w = occ.shape
+    m = int(math.ceil(TOP_ENTRY_MARGIN_PX * w / 64.0))
+    rr, cc = np.mgrid[m:h - m, m:w - m]
+    px = np.stack([rr.ravel(), cc.ravel()], 1)
+    px = px[~occ[px[:, 0], px[:, 1]]].astype(float)
+    if not len(px):
+        return None
+    xy = cam.pixel_to_plane(px, 0.0)[:, :2]
+    far = np.asarray(outside_xy, float)
+    d = np.hypot(*(xy - far).T)
+    for i in np.argsort(d)[:200]:
+        if d[i] > RELAY_MAX_M:
+            break
+        a, b = (far, xy[i]) if is_start else (xy[i], far)
+        if check_path(ctx, np.array([[*a, altitude], [*b, altitude]]), b, altitude) is None:
+            return px[i]
+    return None
+
+
+def top_view_problem(ctx: ToolContext, start_xy, goal_xy, *, goal_relay: bool = True) -> str | None:
+    """None when the top-view planner can plan from ``start_xy`` to ``goal_xy`` in the current top image, else why not
+    (``goal_relay``: see ``top_view_entry``)."""
     # coverage does not depend on the resolution (the entry margin scales with it), so no planner is loaded
-    return top_view_entry(ctx.observation, start_xy, goal_xy, 64)[2]
+    return top_view_entry(ctx.observation, start_xy, goal_xy, 64, goal_relay=goal_relay)[2]
 
 
 def planner_view(ctx: ToolContext, view: str, goal_xy, *, start_xy=None, can_turn: bool = False
@@ -146,9 +175,12 @@ def planner_view(ctx: ToolContext, view: str, goal_xy, *, start_xy=None, can_tur
 
     if start_xy is None:
         start_xy = ctx.drone_state().position[:2]
-    top_problem = top_view_problem(ctx, start_xy, goal_xy)
+    # a goal just outside the top view goes to the FPV planner if it sees it (all of the path diffusion-planned),
+    # else stays with the top view's relay (see top_view_entry)
+    top_problem = top_view_problem(ctx, start_xy, goal_xy, goal_relay=False)
     if view == "top" and top_problem and fpv_sees_floor_point(ctx, goal_xy, after_facing=can_turn):
         return "fpv", f"{top_problem}; planning with the FPV planner"
+    top_problem = top_view_problem(ctx, start_xy, goal_xy)
     if view == "fpv" and top_problem is None and not fpv_sees_floor_point(ctx, goal_xy, after_facing=True):
         d = float(np.hypot(*(np.asarray(goal_xy, float) - np.asarray(start_xy, float))))
         return "top", (f"the goal ({d:.2f} m away) is in the FPV camera's blind zone; planning with the top-view "
@@ -164,24 +196,35 @@ def _plan_top(ctx: ToolContext, obs, start_xy, goal_xy, altitude, seed):
     cam = resized_camera(obs.top_camera, size, size)
     img = obs.top_rgb if obs.top_rgb.shape[:2] == (size, size) else cv2.resize(obs.top_rgb, (size, size),
                                                                                interpolation=cv2.INTER_AREA)
-    px, clamped, why = top_view_entry(obs, start_xy, goal_xy, size)
+    px, outside, why = top_view_entry(obs, start_xy, goal_xy, size)
     if why:
         return None, why, None
-    prefix = np.array([[start_xy[0], start_xy[1], altitude]]) if clamped else None
     from sim.occupancy import image_occupancy
 
     occ = image_occupancy(ctx.obstacle_map.scene_for_planning(), cam, z_flight=altitude,
                           inflate_m=ctx.config.obstacle_inflation_m)
-    occ[int(round(px[0][0])), int(round(px[0][1]))] = False
-    occ[int(round(px[1][0])), int(round(px[1][1]))] = False
+    notes = []
+    for i, (name, xy) in enumerate((("start", start_xy), ("goal", goal_xy))):
+        if outside[i]:
+            relay = _relay_px(ctx, cam, occ, xy, altitude, is_start=i == 0)
+            if relay is None:
+                return None, (f"{name} is outside the top camera's view and no free point inside it has a clear "
+                              "straight link to it"), None
+            px[i] = relay
+            link = float(np.hypot(*(cam.pixel_to_plane(relay[None], 0.0)[0, :2] - np.asarray(xy, float))))
+            notes.append(f"the {name} lies outside the top view: {link:.2f} m straight link to it")
+    for r, c in px:
+        occ[int(round(r)), int(round(c))] = False
     res = planner.plan(img, px[0], px[1], seed=seed, occupancy=occ)
     if not res.success:
         reasons = sorted({c.reason for c in res.candidates if c.reason})
         return res, "diffusion planner found no valid candidate (" + "; ".join(reasons[:3]) + ")", None
     world = planner.to_world(res.path_px, cam, z_flight=altitude)
-    if prefix is not None:
-        world = np.vstack([prefix, world])
-    return res, None, world
+    if outside[0]:
+        world = np.vstack([[start_xy[0], start_xy[1], altitude], world])
+    if outside[1]:
+        world = np.vstack([world, [goal_xy[0], goal_xy[1], altitude]])
+    return res, "; ".join(notes) or None, world
 
 
 def _plan_fpv(ctx: ToolContext, obs, start_xy, goal_xy, altitude, seed):
@@ -203,9 +246,9 @@ def _plan_fpv(ctx: ToolContext, obs, start_xy, goal_xy, altitude, seed):
 
 
 def _diffusion(ctx: ToolContext, view: str, start_xy, goal_xy, altitude: float, seed: int):
-    """(PlanResult or None, why it failed or None, flyable world path or None) from ``view``'s planner. The path
-    ends on the goal and has passed ``check_path``; a None PlanResult means the planner refused before sampling
-    (goal not in its image, no weights)."""
+    """(PlanResult or None, why it failed — or, with a path, a note on it — or None, flyable world path or None)
+    from ``view``'s planner. The path ends on the goal and has passed ``check_path``; a None PlanResult means the
+    planner refused before sampling (goal not in its image, no weights)."""
     try:
         res, why, world = (_plan_top if view == "top" else _plan_fpv)(ctx, ctx.observation, start_xy, goal_xy,
                                                                       altitude, seed)
@@ -254,7 +297,8 @@ def plan_leg(ctx: ToolContext, view: str, goal_world, *, start_world=None, seed:
         if covers:
             res2, why2, world2 = _diffusion(ctx, other, start_xy, goal_xy, altitude, seed)
             if world2 is not None:
-                note = f"{why}; planned with the {PLANNER_OF_VIEW[other]} planner instead"
+                note = f"{why}; planned with the {PLANNER_OF_VIEW[other]} planner instead" + (f", {why2}" if why2
+                                                                                              else "")
                 view, res, why, world = other, res2, None, world2
             else:
                 why = f"{why}; the {PLANNER_OF_VIEW[other]} planner then: {why2}"
@@ -264,7 +308,7 @@ def plan_leg(ctx: ToolContext, view: str, goal_world, *, start_world=None, seed:
         return TrajectoryOutput(view=view, planner=PLANNER_OF_VIEW[view], planner_success=True, path_px=path_px,
                                 path_world=[tuple(map(float, p)) for p in world], length_m=round(path_length(world), 3),
                                 planning_time_s=round(time.perf_counter() - t0, 3),
-                                message="diffusion planner path" + (f" ({note})" if note else ""))
+                                message="diffusion planner path" + (f" ({note or why})" if note or why else ""))
     if not allow_fallback:
         return TrajectoryOutput(view=view, planner=PLANNER_OF_VIEW[view], planner_success=False, path_px=path_px,
                                 path_world=[], length_m=0.0, planning_time_s=round(time.perf_counter() - t0, 3),

@@ -91,7 +91,7 @@ def _concatenated(records: list[dict[str, Any]]) -> dict[str, Any]:
         out["duration_s"] = sum(float(r.get("duration_s") or 0.0) for r in records)
     for key in ("message", "order_reason"):
         if key in out:
-            out[key] = " Then: ".join(str(r[key]) for r in records if r.get(key))
+            out[key] = "; then: ".join(str(r[key]) for r in records if r.get(key))
     return out
 
 

@@ -298,11 +298,19 @@ class OfflineAgent:
             if grounded is None:
                 grounded = await self._ground(session, target, recommended.get(target) or "top", tv=tv,
                                               tracked=tracked)
-            if grounded is None:  # retry once at a lower threshold; plan_mission still checks the association
-                grounded = await self._ground(session, target, recommended.get(target) or "top", RETRY_THRESHOLD,
-                                              tv=tv, tracked=tracked)
-                if grounded is not None:
+            if grounded is None or not plausible(grounded[1], tv, tracked):
+                # retry once at a lower threshold; plan_mission still checks the association
+                low = await self._ground(session, target, recommended.get(target) or "top", RETRY_THRESHOLD,
+                                         tv=tv, tracked=tracked)
+                if low is not None and plausible(low[1], tv, tracked):
+                    grounded = low
                     notes.append(f"'{target}' was found only at detection threshold {RETRY_THRESHOLD}")
+                elif grounded is None:
+                    grounded = low  # None, or implausible too: reported below
+            if grounded is not None and not plausible(grounded[1], tv, tracked):
+                # plan_mission would refuse the whole plan for it: treat it as not found (searched again later)
+                notes.append(f"the only detections of '{target}' sat on tracked objects of other categories")
+                grounded = None
             if grounded is None:
                 missing.append(target)
                 continue

@@ -145,7 +145,7 @@ def test_outcome_record_of_a_replanned_and_a_follow_up_mission():
     assert out.success and out.result["plan_id"] == "p2"
     out.record_plan(plan("p3", "c"))  # a follow-up mission after a flown one: continues the record
     assert [(leg["index"], leg["target"]) for leg in out.plan["legs"]] == [(0, "a"), (1, "b"), (2, "c")]
-    assert out.plan["plan_ids"] == ["p2", "p3"] and out.plan["order_reason"] == "p2 order Then: p3 order"
+    assert out.plan["plan_ids"] == ["p2", "p3"] and out.plan["order_reason"] == "p2 order; then: p3 order"
     out.record_result(result("p3", False, "c"))
     assert not out.success and [leg["index"] for leg in out.result["legs"]] == [0, 1, 2]
     assert out.result["duration_s"] == 4.0 and out.result["plan_ids"] == ["p2", "p3"]

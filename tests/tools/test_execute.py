@@ -273,3 +273,27 @@ def test_a_top_view_leg_the_top_planner_cannot_plan_turns_for_the_fpv_planner(fl
     assert out.status == "reached", out.cause
     assert out.planner_success == (out.planner == "fpv"), (out.planner, out.planner_message)
     assert out.planner_success or "found no valid candidate (test)" in (out.planner_message or "")
+
+
+def test_a_goal_just_outside_the_top_view_is_linked_to_a_relay_point_inside(flying):
+    """The top camera covers the middle 2 x 2 m. A goal a little outside it is planned by the top-view planner to
+    the free point inside nearest the goal, then linked by a short straight segment that is collision-checked
+    (as a start outside the view is); a goal farther out is refused."""
+    from tools.trajectory import RELAY_MAX_M, plan_leg, top_view_entry
+
+    scene, ctx = flying
+    _go_to(ctx, (-0.15, -1.0))
+    ctx.observe(refresh=True)
+    start = np.asarray(get_drone_state(ctx, GetDroneStateInput()).position[:2])
+    goal = np.array([1.15, 0.3])
+    px, outside, why = top_view_entry(ctx.observation, start, goal, 64)
+    assert why is None and outside == (False, True)
+    assert "goal is outside" in top_view_entry(ctx.observation, start, goal, 64, goal_relay=False)[2]
+    assert "goal is outside" in top_view_entry(ctx.observation, start, (1.15 + RELAY_MAX_M, 0.3), 64)[2]
+    out = plan_leg(ctx, "top", (goal[0], goal[1], 1.0), seed=0, allow_fallback=False)
+    assert out.planner_success and out.planner == "topview", out.message
+    assert "straight link" in out.message
+    path = np.asarray(out.path_world)
+    assert np.allclose(path[-1, :2], goal)
+    link = float(np.hypot(*(path[-1, :2] - path[-2, :2])))
+    assert 0.0 < link <= RELAY_MAX_M and np.abs(path[-2, :2]).max() < 1.0  # the relay is inside the view
