@@ -27,6 +27,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from control.quadrotor import yaw_of
+from drone_link.geofence import SIDE_MARGIN_M
 from tools.errors import DependencyUnavailable, InvalidRequest, UnknownId
 from tools.schemas import DroneState, GroundedCandidate, PlanMissionOutput, TrackedObjectInfo
 
@@ -51,7 +52,9 @@ class ToolConfig(BaseModel):
     association_radius_m: float = Field(0.5, gt=0.0, description="projected target -> tracked object radius [m]")
     fpv_range_m: float = Field(3.0, gt=0.0, description="FPV planner range: targets farther go to the top view [m]")
     altitude_m: float = Field(1.0, gt=0.0, description="default flight altitude [m]")
-    geofence_margin_m: float = Field(0.15, ge=0.0, description="goals must be this far inside the arena [m]")
+    geofence_margin_m: float = Field(SIDE_MARGIN_M, ge=0.0,
+                                     description="goals and paths must be this far inside the arena [m] (the "
+                                                 "onboard node's geofence; it refuses paths that leave it)")
     obstacle_inflation_m: float = Field(0.25, ge=0.0, description="drone radius + margin around obstacles [m]")
     standoff_m: float = Field(0.15, ge=0.0, description="extra clearance of a standoff goal beyond inflation [m]")
     reach_tolerance_m: float = Field(0.25, gt=0.0, description="leg reached: horizontal distance <= this [m]")

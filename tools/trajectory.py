@@ -72,6 +72,10 @@ def check_path(ctx: ToolContext, path_world: np.ndarray, goal_xy, altitude: floa
     if end > GOAL_TOLERANCE_M:
         return f"path ends {end:.2f} m from the goal"
     dense = densify(path_world)
+    out = np.flatnonzero(~ctx.arena.contains_xy(dense[:, 0], dense[:, 1], ctx.config.geofence_margin_m))
+    if len(out):  # the onboard node would refuse the whole leg
+        p = dense[out[0]]
+        return f"path leaves the geofence at ({p[0]:.2f}, {p[1]:.2f})"
     clear = ctx.obstacle_map.clearance(dense[:, :2], altitude)
     need = ctx.config.obstacle_inflation_m - CLEARANCE_SLACK_M
     # the first few centimetres may start inside the margin (the drone's own start position)

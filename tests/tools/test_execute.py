@@ -297,3 +297,20 @@ def test_a_goal_just_outside_the_top_view_is_linked_to_a_relay_point_inside(flyi
     assert np.allclose(path[-1, :2], goal)
     link = float(np.hypot(*(path[-1, :2] - path[-2, :2])))
     assert 0.0 < link <= RELAY_MAX_M and np.abs(path[-2, :2]).max() < 1.0  # the relay is inside the view
+
+
+def test_paths_leaving_the_onboard_geofence_are_rejected_before_flying(flying):
+    """The onboard node refuses a whole leg with one waypoint outside its geofence (a diffusion path bulging
+    towards the wall did that in a scenario trial), so check_path rejects such paths and the planner chain
+    moves on; the tools' margin is the onboard geofence's."""
+    from drone_link.geofence import Geofence
+    from tools.trajectory import check_path
+
+    scene, ctx = flying
+    fence = Geofence.from_arena(scene.arena)
+    assert ctx.arena.contains_xy(fence.xmax, fence.ymax, ctx.config.geofence_margin_m)
+    y_out = fence.ymax + 0.02
+    bulge = np.array([[0.0, 0.8, 1.0], [0.0, y_out, 1.0], [0.3, 0.8, 1.0]])
+    assert "leaves the geofence" in check_path(ctx, bulge, (0.3, 0.8), 1.0)
+    assert fence.first_violation(bulge) is not None  # ... as the onboard node would have said
+    assert check_path(ctx, bulge * [1, 0.9, 1], (0.3, 0.72), 1.0) is None
