@@ -3,14 +3,16 @@
 Top view, per query (image, start, goal, inflated occupancy the planner is also given for selection):
   success  = ends within 2 px of start and goal, no path cell in inflated obstacles, length <= 1.5 x A*
   raw      = the same test on the first candidate alone (no selection)
-  blind    = the fast sampler with a decoder that ignores the occupancy (``decode_around_obstacles=False``): how
-             much of the success the mask alone earns
+  blind    = the fast sampler with sampling and decoding that ignore the occupancy (no obstacle inpainting, a
+             decoder blind to it: ``decode_around_obstacles=False``; it still checks the result): how much of the
+             success the image alone earns
   onepass  = the fast sampler with all K candidates in one pass (``first_batch=0``), the baseline of the default
              first-batch-then-the-rest sampling
   A*       = sim.astar.astar with the dataset's clearance cost (what the labels were made with), timed alike
 FPV: success in the world (collision-free on the metric grid, ends within 0.2 m of the goal), see planners/fpv.py.
-Its candidates are checked against the depth image and the known obstacle map (as the top view's against its
-occupancy, and as the tools fly it); ``blind`` is the depth image alone.
+It plans as the tools do (``fpv.candidate_tests``: the depth image's obstacle map shapes sampling and decoding,
+candidates are checked against the depth and the known obstacle map); ``blind`` samples and decodes from the
+images alone and checks against the depth only.
 
 Writes a table, JSON (``--json``, default bench/results/planner_<planner>[_movingai].json) and a PNG grid of
 sample plans next to it.
@@ -159,8 +161,7 @@ def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | No
     n_ddpm = len(queries) if ddpm_limit is None else min(ddpm_limit, len(queries))
     for qi, q in enumerate(tqdm(queries, desc=f"bench {kind}", disable=not progress, mininterval=5)):
         if kind == "fpv":  # A* in the world, from the drone to the goal, on the metric grid
-            from planners.fpv import (CLEARANCE_SCALE_M, GRID_RES_M, SENSING_MARGIN_M, FPVPlanner, depth_check,
-                                      grid_check)
+            from planners.fpv import CLEARANCE_SCALE_M, GRID_RES_M, candidate_tests, depth_check, grid_check
 
             grid = q["grid"]
             s, g = tuple(grid.world_to_cell(q["position"][:2])), tuple(grid.world_to_cell(q["goal_xy"]))
@@ -168,12 +169,9 @@ def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | No
             ref = astar(grid.free, s, g, clearance=grid.clearance_m / GRID_RES_M, clearance_weight=CLEARANCE_WEIGHT,
                         clearance_scale=CLEARANCE_SCALE_M / GRID_RES_M)
             astar_ms.append((time.perf_counter() - t0) * 1e3)
-            sensed, prefer = depth_check(q["depth"], q["camera"], q["position"], margin_m=SENSING_MARGIN_M)
-            known = grid_check(grid)
-
-            def check(path_px, _sensed=sensed, _known=known, _q=q):  # as plan_world(known_check=...) composes them
-                return _sensed(path_px) or _known(FPVPlanner.to_world(path_px, _q["camera"], position=_q["position"]))
-            kw = dict(seed=seed + qi, candidates=candidates, depth=q["depth"], check=check, prefer=prefer)
+            sensed = depth_check(q["depth"], q["camera"], q["position"])  # the blind row's only test
+            tests = candidate_tests(q["depth"], q["camera"], q["position"], known_check=grid_check(grid))
+            kw = dict(seed=seed + qi, candidates=candidates, depth=q["depth"], **tests)  # as plan_world plans
             ref_len = q["astar_world_m"]
         else:
             s, g = tuple(int(v) for v in np.rint(q["start"])), tuple(int(v) for v in np.rint(q["goal"]))
@@ -186,8 +184,8 @@ def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | No
         if ref is None:
             continue
         methods = [("fast", steps, fast)] + ([("ddpm", planner.schedule.T, ddpm)] if qi < n_ddpm else [])
-        # blind: top view, the decoder ignores the occupancy; FPV, the candidates are checked against the depth
-        # image only (the obstacles the system knows besides it are not used)
+        # blind: sampling and decoding ignore the occupancy (the top view's known map, the FPV's depth map); FPV
+        # candidates are then checked against the depth image only (not the obstacles known besides it)
         methods.append(("blind", steps, blind))
         methods.append(("onepass", steps, onepass))
         for name, st, rows in methods:
@@ -293,6 +291,7 @@ def run(args: argparse.Namespace) -> int:
               "limit": args.limit, "ddpm_limit": args.ddpm_limit,
               "fast_steps": args.steps or sc.fast_steps, "candidates": args.candidates or sc.candidates,
               "first_batch": sc.first_batch if args.first_batch is None else args.first_batch,
+              "inpaint_occupancy": sc.inpaint_occupancy if args.planner == "topview" else None,
               "ddpm_steps": planner.schedule.T, "threads": args.threads, "seed": args.seed,
               "cpu": platform.processor() or platform.machine(), "torch": torch.__version__,
               "load_average_1_5_15_min_at_end": [round(v, 2) for v in os.getloadavg()], "cores": os.cpu_count(),

@@ -51,6 +51,9 @@ class SamplingConfig:
     mask_threshold: float = 0.5  # probability above which a trajectory pixel counts as marked
     max_gap_px: int = 3  # decode fails if the path crosses more unmarked pixels than this
     max_length_factor: float = 4.0  # 'absurdly long': > factor * straight line + 10 px
+    # known obstacle pixels (the occupancy ``plan`` gets) are inpainted as "not trajectory" at every reverse step,
+    # as the start and goal are: the sample routes around them instead of being rejected for crossing them
+    inpaint_occupancy: bool = True
 
 
 @dataclass(frozen=True)

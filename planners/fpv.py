@@ -14,8 +14,10 @@ altitude, starting from the drone's position.
 
 Dataset extras (planners/dataset.py): ``pose`` (N, 4) x, y, z, yaw; ``goal_world`` (N, 3); ``entry_world``
 (N, 3); ``world_path_ragged`` (metres, x y), all from seeded poses in generated scenes (planners.dataset.training_scene) with goals 0.6-3 m away.
-The planner's own validity check uses only what the drone senses: an obstacle map from its depth image
-(``depth_occupancy``); the benchmark judges paths against the simulator's metric occupancy grid.
+The planner's own candidate tests (``candidate_tests``) use what the drone senses — an obstacle map from its
+depth image (``depth_occupancy``: inpainted as not-trajectory while sampling, kept off by the decoder, checked)
+and a clearance test on the depth points — plus the obstacles the system knows (``known_check``); the
+benchmark judges paths against the simulator's metric occupancy grid.
 """
 
 from __future__ import annotations
@@ -140,6 +142,21 @@ def depth_check(depth: np.ndarray, camera: PinholeCamera, position, *, inflate_m
 
 
 # ---- dataset -------------------------------------------------------------------------------------------------
+def candidate_tests(depth: np.ndarray, camera: PinholeCamera, position, *,
+                    known_check: Callable[[np.ndarray], str] | None = None, z_flight: float = Z_FLIGHT_M) -> dict:
+    """The keyword arguments of ``DiffusionPlanner.plan`` that hold an FPV plan to what the drone knows (the same
+    for ``plan_world`` and the benchmark): ``occupancy`` = ``depth_occupancy`` (inpainted as not-trajectory while
+    sampling, kept off by the decoder, checked), ``check`` = the depth clearance test plus ``known_check`` on the
+    candidate's world path (tracked obstacles / map), ``prefer`` = a little more clearance from the depth."""
+    sensed, prefer = depth_check(depth, camera, position, margin_m=SENSING_MARGIN_M)
+    check = sensed
+    if known_check is not None:
+        def check(path_px: np.ndarray) -> str:
+            return sensed(path_px) or known_check(FPVPlanner.to_world(path_px, camera, position=position,
+                                                                      z_flight=z_flight))
+    return {"occupancy": depth_occupancy(depth, camera, z_flight=z_flight), "check": check, "prefer": prefer}
+
+
 def _furniture_under(scene, xy) -> bool:
     return any(o.obstacle and o.contains_xy(np.asarray(xy)[None], 0.15)[0] for o in scene.objects)
 
@@ -224,7 +241,7 @@ class FPVPlanner(DiffusionPlanner):
     start_px = START_PX
 
     def plan_world(self, rgb, depth, camera: PinholeCamera, goal_xy, *, position=None, z_flight: float = Z_FLIGHT_M,
-                   use_depth_occupancy: bool = True, known_check: Callable[[np.ndarray], str] | None = None,
+                   known_check: Callable[[np.ndarray], str] | None = None,
                    **kw) -> tuple[PlanResult, np.ndarray]:
         """Plan from the drone to a floor goal (x, y) it sees.
 
@@ -255,14 +272,8 @@ class FPVPlanner(DiffusionPlanner):
                                     f"away in the FPV image (the floor there is {floor_depth:.2f} m away); use the "
                                     "top-view planner or fly where the FPV camera sees it")
         pos = camera.t_wc if position is None else np.asarray(position, float)
-        check, prefer = depth_check(depth, camera, pos, margin_m=SENSING_MARGIN_M) if use_depth_occupancy else (None, None)
-        if known_check is not None:
-            sensed = check
-
-            def check(path_px: np.ndarray) -> str:
-                return (sensed(path_px) if sensed else "") or \
-                    known_check(self.to_world(path_px, camera, position=pos, z_flight=z_flight))
-        res = self.plan(rgb, self.start_px, gpx[0], depth=depth, check=check, prefer=prefer, **kw)
+        tests = candidate_tests(depth, camera, pos, known_check=known_check, z_flight=z_flight)
+        res = self.plan(rgb, self.start_px, gpx[0], depth=depth, **tests, **kw)
         if not res.success:
             return res, np.zeros((0, 3))
         return res, self.to_world(res.path_px, camera, position=pos, z_flight=z_flight)

@@ -136,8 +136,10 @@ class DiffusionPlanner:
         path_px -> '' if acceptable else the reason to reject it (the FPV planner checks the floor path against
         its depth-sensed obstacles). prefer: path_px -> bool; when some valid candidates are preferred (e.g. keep
         a safety margin), the shortest of those is chosen, else the shortest valid one.
-        decode_around_obstacles: the decoder keeps the chain off ``occupancy`` pixels inside the mask's corridor
-        (see ``decode_mask``); False decodes from the mask alone (the benchmark reports both).
+        decode_around_obstacles: the sampler inpaints ``occupancy`` pixels as not-trajectory
+        (``cfg.sampling.inpaint_occupancy``) and the decoder keeps the chain off them inside the mask's corridor
+        (see ``decode_mask``); False samples and decodes from the image alone, the occupancy only checks the
+        result (the benchmark reports both).
         """
         t_all = time.perf_counter()
         sc = self.cfg.sampling
@@ -150,14 +152,17 @@ class DiffusionPlanner:
         s, g = self._check_point("start", start), self._check_point("goal", goal)
         occ = None
         if occupancy is not None:
-            occ = np.asarray(occupancy, bool)
+            occ = np.array(occupancy, bool)
             if occ.shape != self.image_hw:
                 raise PlannerInputError(f"occupancy shape {occ.shape} must match the image {self.image_hw}")
+            for p in (s, g):  # the endpoints are where the caller asked to be: never occupied
+                occ[int(round(p[0])), int(round(p[1]))] = False
         gen = torch.Generator().manual_seed(int(seed))
         clear_map = None
         if occ is not None:
             clear_map = ndimage.distance_transform_edt(~occ) if occ.any() else np.full(occ.shape, 1e9)
         blocked = occ if decode_around_obstacles else None
+        forbid = torch.from_numpy(blocked)[None] if blocked is not None and sc.inpaint_occupancy else None
         batches = [first_batch, k - first_batch] if 0 < first_batch < k else [k]
         cands, probs, t_enc, t_sample, t_decode = [], [], 0.0, 0.0, 0.0
         with torch.inference_mode():
@@ -171,7 +176,7 @@ class DiffusionPlanner:
                     break  # the first batch found a valid path: the rest of the K are not needed
                 t1 = time.perf_counter()
                 x0 = sample(self.model, self.schedule, feats, known, candidates=n_batch,
-                            steps=None if n_steps >= self.schedule.T else n_steps, generator=gen)
+                            steps=None if n_steps >= self.schedule.T else n_steps, generator=gen, forbid=forbid)
                 t2 = time.perf_counter()
                 prob = ((x0[:, TRAJ] + 1) / 2).numpy()
                 cands += [self._check_candidate(len(cands) + j, decode_mask(m, s, g, threshold=sc.mask_threshold,

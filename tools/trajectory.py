@@ -217,8 +217,6 @@ def _plan_top(ctx: ToolContext, obs, start_xy, goal_xy, altitude, seed):
             px[i] = relay
             link = float(np.hypot(*(cam.pixel_to_plane(relay[None], 0.0)[0, :2] - np.asarray(xy, float))))
             notes.append(f"the {name} lies outside the top view: {link:.2f} m straight link to it")
-    for r, c in px:
-        occ[int(round(r)), int(round(c))] = False
     res = planner.plan(img, px[0], px[1], seed=seed, occupancy=occ)
     if not res.success:
         reasons = sorted({c.reason for c in res.candidates if c.reason})

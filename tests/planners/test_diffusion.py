@@ -52,6 +52,25 @@ def test_inpainting_keeps_start_and_goal_exact(steps):
     assert x0.shape == (4, 3, 16, 16) and x0.abs().max() <= 1
 
 
+@pytest.mark.parametrize("steps", [None, 5])
+def test_known_obstacle_pixels_are_inpainted_as_not_trajectory(steps):
+    """Every x0 prediction is -1 on the forbidden pixels before the next step is taken from it, so the
+    sample elsewhere changes too (the network sees the constraint), and the output keeps it."""
+    m = ConditionalUNet(TINY).eval()
+    s, known = NoiseSchedule(100), _known()
+    f = m.encode(torch.randn(1, 3, 16, 16))
+    forbid = torch.zeros(1, 16, 16, dtype=torch.bool)
+    forbid[0, 5:11, 5:11] = True
+    free = sample(m, s, f, known, candidates=3, steps=steps, generator=torch.Generator().manual_seed(1))
+    held = sample(m, s, f, known, candidates=3, steps=steps, generator=torch.Generator().manual_seed(1),
+                  forbid=forbid)
+    assert torch.all(held[:, 2][forbid.repeat(3, 1, 1)] == -1.0)
+    assert not torch.all(free[:, 2][forbid.repeat(3, 1, 1)] == -1.0)
+    outside = ~forbid.repeat(3, 1, 1)
+    assert not torch.allclose(held[:, 2][outside], free[:, 2][outside])
+    assert torch.equal(held[:, :2], known.repeat_interleave(3, 0))
+
+
 def test_sampler_is_seeded():
     m = ConditionalUNet(TINY).eval()
     s, known = NoiseSchedule(100), _known()

@@ -62,3 +62,22 @@ def test_candidates_come_in_a_first_batch_then_the_rest(planner, monkeypatch):
     assert not hard.success and [c.index for c in hard.candidates] == list(range(6))
     one_pass = planner.plan(img, (1, 1), (14, 14), candidates=6, first_batch=0)
     assert len(one_pass.candidates) == 6
+
+
+def test_occupancy_on_the_endpoints_is_ignored_and_the_rest_is_kept_off(planner, monkeypatch):
+    """The start and goal are where the caller asked to be, so occupancy there does not fail every candidate;
+    occupancy elsewhere on the path does; the caller's array is not modified."""
+    import planners.planner as P
+    from planners.diffusion.decode import DecodeResult
+
+    straight = np.linspace([1.0, 1.0], [14.0, 14.0], 14)
+    monkeypatch.setattr(P, "decode_mask", lambda *a, **k: DecodeResult(straight.copy(), True, 0))
+    img = np.full((16, 16, 3), 200, np.uint8)
+    occ = np.zeros((16, 16), bool)
+    occ[1, 1] = occ[14, 14] = True
+    before = occ.copy()
+    assert planner.plan(img, (1, 1), (14, 14), candidates=2, occupancy=occ).success
+    assert np.array_equal(occ, before)
+    occ[7, 7] = True
+    res = planner.plan(img, (1, 1), (14, 14), candidates=2, occupancy=occ)
+    assert not res.success and all("collides" in c.reason for c in res.candidates)
