@@ -152,7 +152,8 @@ class OfflineAgent:
         if not self.execute:
             return self._finish(out, history, reply=self._describe_plan(out.plan, missing) + " (not executed)")
 
-        if later and out.success:  # look again from where the found targets left the drone
+        searched_again = bool(later and out.success)
+        if searched_again:  # look again from where the found targets left the drone
             try:
                 more, missing = await self._search_again(later, session, out, notes)
             except ToolFailure as exc:
@@ -166,7 +167,7 @@ class OfflineAgent:
         reply = self._describe_result(out.plan, out.result, missing, notes)
         if missing:
             out.success = False
-            reply += " " + self._not_found_reply(missing, [], flown=True)
+            reply += " " + self._not_found_reply(missing, [], flown=True, searched_again=searched_again)
         return self._finish(out, history, reply=reply, error=f"not found: {', '.join(missing)}" if missing else None)
 
     async def _fly(self, legs: list[dict[str, Any]], instruction: str, as_given: bool, session: ToolSession,
@@ -218,17 +219,20 @@ class OfflineAgent:
         return await self._find(targets, session, out, notes, obs.structured, views)
 
     @staticmethod
-    def _not_found_reply(missing: list[str], found: list[dict[str, Any]], *, flown: bool = False) -> str:
-        what = ", ".join(missing)
-        if flown:
-            return (f"I could not find {what} in either view (detection threshold 0.3), not even from where the "
-                    "other targets left the drone. Try another name for it (e.g. a synonym), ask me to use a lower "
-                    "detection threshold, or move the drone so the FPV camera faces it.")
-        got = ", ".join(leg["target"] for leg in found)
-        return (f"I could not find {what} in either view (detection threshold 0.3)"
-                + (f"; I did find {got}" if got else "") + ". Nothing was flown. Try another name for it "
-                "(e.g. a synonym), ask me to use a lower detection threshold, or move the drone so the FPV "
-                "camera faces it.")
+    def _not_found_reply(missing: list[str], found: list[dict[str, Any]], *, flown: bool = False,
+                         searched_again: bool = False) -> str:
+        """What to say about targets not found: before anything was flown (``found``: what was), or after
+        flying the others, having looked again from there (``searched_again``) or not (that mission failed)."""
+        text = f"I could not find {', '.join(missing)} in either view (detection threshold 0.3)"
+        if not flown:
+            got = ", ".join(leg["target"] for leg in found)
+            text += (f"; I did find {got}" if got else "") + ". Nothing was flown."
+        elif searched_again:
+            text += ", not even from where the other targets left the drone."
+        else:
+            text += "; I did not look again, as the mission to the others did not finish."
+        return text + (" Try another name for it (e.g. a synonym), ask me to use a lower detection threshold, or "
+                       "move the drone so the FPV camera faces it.")
 
     # ---- steps --------------------------------------------------------------------------------------------
     async def _ground_targets(self, parsed: ParsedInstruction, session: ToolSession, out: AgentOutcome,
