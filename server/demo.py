@@ -29,7 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", default=None, help=f"scenario name or YAML file (default {DEFAULT_SCENARIO}; "
                                                          "'arena' = a generated arena with scenario 1's objects)")
     parser.add_argument("--seed", type=int, default=0, help="trial / scene seed")
-    parser.add_argument("--out", type=Path, default=Path("demo_out"), help="report directory")
+    parser.add_argument("--out", type=Path, default=Path("out/demo"), help="report directory (out/ is git-ignored)")
     parser.add_argument("--agent", choices=["auto", "claude", "offline"], default="auto",
                         help="'auto' = Claude when ANTHROPIC_API_KEY is set, else the offline agent")
 
