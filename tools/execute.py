@@ -23,7 +23,7 @@ from tools.look import face_point, fpv_sees_floor_point
 from tools.monitor import LegMonitor
 from tools.schemas import (AbortMissionInput, AbortMissionOutput, ExecuteMissionInput, FlownSummary, LegResult,
                            MissionResult)
-from tools.trajectory import plan_leg, planner_view
+from tools.trajectory import DIFFUSION_PATH, plan_leg, planner_view
 
 
 def _summary(states: np.ndarray, t: np.ndarray, goal_xy) -> FlownSummary | None:
@@ -179,7 +179,9 @@ def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: Progre
                         report(0.5, f"leg {_leg.index + 1}/{n} '{_leg.target}': {d:.2f} m to go")
                 report(0.1, f"leg {leg.index + 1}/{n}: flying {traj.length_m:.2f} m"
                             + (" (A* fallback)" if traj.fallback else "")
-                            + (f" ({traj.message})" if traj.planner != leg.planner and not traj.fallback else ""))
+                            # a note: planned by the other view's planner, or through a relay point
+                            + (f" ({traj.message})" if traj.planner_success and traj.message != DIFFUSION_PATH
+                               else ""))
                 res = ctx.drone.fly_path(np.asarray(traj.path_world, float), timeout_s=inp.leg_timeout_s,
                                          monitor=monitor, on_state=on_state)
                 collided |= bool(res.collided)

@@ -33,6 +33,7 @@ from tools.schemas import PLANNER_OF_VIEW, PlanTrajectoryInput, TrajectoryOutput
 
 RELAY_MAX_M = 0.6          # a start or goal this far outside the top view is linked to a relay point inside it
 TOP_ENTRY_MARGIN_PX = 4.0  # relay points lie this far inside the top image (in 64-px units)
+DIFFUSION_PATH = "diffusion planner path"  # TrajectoryOutput.message of a diffusion path without notes
 GOAL_TOLERANCE_M = 0.3     # the planned path must end this close to the goal
 CLEARANCE_SLACK_M = 0.10   # a path may cut the inflated margin by this much (the NMPC keeps its own margin)
 
@@ -129,7 +130,8 @@ def top_view_entry(obs, start_xy, goal_xy, size: int, *, goal_relay: bool = True
             outside.append(False)
             continue
         inner = np.clip(px[i], m, size - 1.0 - m)
-        if depth[i] <= 0 or (i == 1 and not goal_relay) or np.hypot(*(cam.pixel_to_plane(inner[None], 0.0)[0, :2] - pts[i])) > RELAY_MAX_M:
+        too_far = np.hypot(*(cam.pixel_to_plane(inner[None], 0.0)[0, :2] - pts[i])) > RELAY_MAX_M
+        if depth[i] <= 0 or too_far or (i == 1 and not goal_relay):
             return None, (False, False), f"{name} is outside the top camera's view"
         px[i] = inner
         outside.append(True)
@@ -310,7 +312,7 @@ def plan_leg(ctx: ToolContext, view: str, goal_world, *, start_world=None, seed:
         return TrajectoryOutput(view=view, planner=PLANNER_OF_VIEW[view], planner_success=True, path_px=path_px,
                                 path_world=[tuple(map(float, p)) for p in world], length_m=round(path_length(world), 3),
                                 planning_time_s=round(time.perf_counter() - t0, 3),
-                                message="diffusion planner path" + (f" ({note or why})" if note or why else ""))
+                                message=DIFFUSION_PATH + (f" ({note or why})" if note or why else ""))
     if not allow_fallback:
         return TrajectoryOutput(view=view, planner=PLANNER_OF_VIEW[view], planner_success=False, path_px=path_px,
                                 path_world=[], length_m=0.0, planning_time_s=round(time.perf_counter() - t0, 3),
