@@ -5,7 +5,8 @@ scenario's trial scene (``sim.scenario``), then runs every request of the scenar
 the demo's stack: agent -> in-memory MCP client -> ``server.mcp_server`` -> tools -> diffusion planners ->
 zenoh link -> onboard NMPC -> simulated vehicle, on the simulated clock. The only additions are observers: a
 recording wrapper around the drone client (every ``fly_path``: waypoints, the link's result, and the plant's
-true state at every link state) and the visibility oracle (``bench.oracle``) at the start of each request.
+true state at every link state) and the visibility oracle (``bench.oracle``), evaluated at the start of each
+request and again at the pose where the agent last asked ``select_views`` about each target.
 
 Judging (``judge_request``, per request; a trial succeeds when all its requests do):
 
@@ -326,15 +327,19 @@ async def run_trial(scenario, index: int, *, agent_factory, agent_name: str, sha
     try:
         async with Client(server) as client:
             for req in scenario.requests:
-                x0 = np.asarray(handle.true_state(), float)
-                p, q = x0[:3].copy(), x0[6:10]
-                if p[2] < 0.1:  # observe() takes off in place before looking: judge views from that hover
-                    p[2] = float((handle.client.onboard_info() or {}).get("takeoff_altitude", 1.0))
-                fcam = world.fpv_camera_at(p, yaw_of(q), body_R=quat_to_R(q))
                 expected_ids = [o.id for t in req.targets for o in scene.objects if _matches(o, t)]
-                oracle = oracle_for_targets(scene, world.top_camera, fcam, p[:2], expected_ids,
-                                            fpv_range_m=shared.config.fpv_range_m, selection=req.land,
-                                            top_extra=(drone_marker(p, yaw_of(q)),))
+
+                def oracle_at(x, _ids=expected_ids, _land=req.land):
+                    """The visibility oracle's verdicts for the drone in state ``x``."""
+                    p, q = np.asarray(x[:3], float).copy(), x[6:10]
+                    if p[2] < 0.1:  # observe() takes off in place before looking: judge views from that hover
+                        p[2] = float((handle.client.onboard_info() or {}).get("takeoff_altitude", 1.0))
+                    fcam = world.fpv_camera_at(p, yaw_of(q), body_R=quat_to_R(q))
+                    return oracle_for_targets(scene, world.top_camera, fcam, p[:2], _ids,
+                                              fpv_range_m=shared.config.fpv_range_m, selection=_land,
+                                              top_extra=(drone_marker(p, yaw_of(q)),))
+
+                oracle = oracle_at(np.asarray(handle.true_state(), float))
                 n_flights = len(drone.flights)
                 collided_before = bool(handle.collided)  # the plant's contact flag may latch for the trial
                 drone.reset_marks()
@@ -342,16 +347,29 @@ async def run_trial(scenario, index: int, *, agent_factory, agent_name: str, sha
 
                 def sink(kind: str, data: dict[str, Any], _seen=tools_seen) -> None:
                     if kind == "tool_result":
+                        # the drone's state when select_views answered: what the agent chose the view from
+                        state = np.asarray(handle.true_state(), float) if data["name"] == "select_views" else None
                         _seen.append({"name": data["name"], "is_error": data["is_error"],
-                                      "duration_s": data.get("duration_s"), "result": data.get("result")})
+                                      "duration_s": data.get("duration_s"), "result": data.get("result"),
+                                      "state": state})
 
                 t0 = time.perf_counter()
                 outcome = await agent.run(req.instruction, ToolSession(client, sink), history=history)
                 wall_req = time.perf_counter() - t0
                 history = outcome.history
                 flights = drone.flights[n_flights:]
+                # the oracle again where the agent last asked select_views about each target (after its turns)
+                last_state: dict[str, np.ndarray] = {}
+                for call in tools_seen:
+                    if call["name"] == "select_views" and call["result"]:
+                        for tv in call["result"].get("targets", []):
+                            if tv.get("matched_category"):
+                                last_state[tv["matched_category"]] = call["state"]
+                oracle_final = {}
+                for cat, x in last_state.items():
+                    oracle_final.update({v.target: v for v in oracle_at(x) if scene.object(v.target).category == cat})
                 requests.append(_request_record(scene, req, outcome, flights, oracle, tools_seen, t0, wall_req,
-                                                drone.first_send, handle, collided_before))
+                                                drone.first_send, handle, collided_before, oracle_final))
     finally:
         runtime.close()
         await asyncio.to_thread(ctx.close)
@@ -362,7 +380,11 @@ async def run_trial(scenario, index: int, *, agent_factory, agent_name: str, sha
 
 
 def _request_record(scene, req, outcome, flights: list[Flight], oracle, tools_seen, t0: float, wall_req: float,
-                    first_send: float | None, handle, collided_before: bool = False) -> dict[str, Any]:
+                    first_send: float | None, handle, collided_before: bool = False,
+                    oracle_final: dict | None = None) -> dict[str, Any]:
+    """One request's record. ``oracle``: the visibility oracle's verdicts at the request's start;
+    ``oracle_final``: object id -> its verdict where the agent last asked ``select_views`` about it (after the
+    turns it took to look), which view agreement is judged against (falling back to the start's)."""
     plan_legs = (outcome.plan or {}).get("legs", []) if outcome.plan else []
     result_legs = (outcome.result or {}).get("legs", []) if outcome.result else []
     goals = [np.asarray(leg["goal_world"], float)[:2] for leg in plan_legs]
@@ -380,7 +402,8 @@ def _request_record(scene, req, outcome, flights: list[Flight], oracle, tools_se
     if not verdict.success and outcome.error and not any(r.startswith("agent:") for r in verdict.reasons):
         verdict.reasons.append(f"agent: {outcome.error[:200]}")
     # view agreement: the view of the leg that went to the target vs the oracle's choice
-    by_obj = {v.target: v for v in oracle}
+    at_start = {v.target: v for v in oracle}
+    by_obj = {**at_start, **(oracle_final or {})}
     recommended: dict[str, str | None] = {}  # category -> select_views' recommendation (last call wins)
     for call in tools_seen:
         if call["name"] == "select_views" and call["result"]:
@@ -396,15 +419,12 @@ def _request_record(scene, req, outcome, flights: list[Flight], oracle, tools_se
             system = next((recommended[c] for c in cats if c in recommended), None)
             source = "select_views" if system is not None else "none"
         ids = [o.id for o in scene.objects if _matches(o, tv.target)]
-        if tv.object_id in by_obj:
-            ov = by_obj[tv.object_id]
-        elif len(ids) == 1 and ids[0] in by_obj:
-            ov = by_obj[ids[0]]
-        else:
-            ov = None
+        oid = tv.object_id if tv.object_id in at_start else ids[0] if len(ids) == 1 and ids[0] in at_start else None
+        ov, ov0 = (by_obj[oid], at_start[oid]) if oid else (None, None)
         views.append({"target": tv.target, "object": tv.object_id, "system": system, "source": source,
                       "oracle": ov.view if ov else None, "oracle_reason": ov.reason if ov else "",
-                      "agree": bool(ov is not None and system == ov.view and system is not None)})
+                      "agree": bool(ov is not None and system == ov.view and system is not None),
+                      "agree_at_start": bool(ov0 is not None and system == ov0.view and system is not None)})
     xs = [f.x for f in flights if len(f.x)]
     path_len = float(sum(np.linalg.norm(np.diff(x[:, :3], axis=0), axis=1).sum() for x in xs if len(x) > 1))
     legs_flown = [leg for leg in result_legs if leg.get("status") != "skipped"]
@@ -460,6 +480,8 @@ def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
         if trials else None,
         "request_success_rate": round(sum(r["success"] for r in reqs) / len(reqs), 4) if reqs else None,
         "view_agreement": round(sum(v["agree"] for v in views) / len(views), 4) if views else None,
+        "view_agreement_at_start": round(sum(v.get("agree_at_start", v["agree"]) for v in views) / len(views), 4)
+        if views else None,
         "planning_latency_s_median": _median([r["planning_latency_s"] for r in reqs]),
         "first_reference_s_median": _median([r["first_reference_s"] for r in reqs]),
         "flight_time_s_mean": round(float(np.mean([r["flight_time_s"] for r in reqs])), 2) if reqs else None,
