@@ -241,17 +241,28 @@ def is_turn(f: Flight) -> bool:
     return len(w) == 2 and float(np.linalg.norm(w[1, :2] - w[0, :2])) <= NUDGE_M * 1.01
 
 
+HOP_END_M = 0.3  # a flight whose path ends farther than this from every leg goal is a hop to a handover point
+
+
 def assign_flights(tracks: list[LegTrack], flights: list[Flight]) -> None:
     """Fill each leg's true track from the flights. Legs fly in order and a stall replan adds a flight to the same
-    leg, so a flight belongs to the leg, at or after the current one, whose goal is nearest the flight's end.
-    Turns in place (looking for a target, facing an FPV leg's goal) belong to no leg."""
+    leg, so a flight belongs to the leg, at or after the current one, whose goal is nearest the flight's end. A
+    flight whose path ends at no leg goal (a hop to a handover point, ``tools.trajectory.handover_point``)
+    belongs to the leg of the next flight that does. Turns in place (looking for a target, facing an FPV leg's
+    goal) belong to no leg."""
     cur = 0
     per_leg: dict[int, list[Flight]] = {}
+    hops: list[Flight] = []
     for f in flights:
         if tracks and len(f.waypoints) and not is_turn(f):
             end = f.waypoints[-1, :2]
-            cur = min(range(cur, len(tracks)), key=lambda j: float(np.hypot(*(end - tracks[j].goal_xy))))
-            per_leg.setdefault(cur, []).append(f)
+            dist = {j: float(np.hypot(*(end - tracks[j].goal_xy))) for j in range(cur, len(tracks))}
+            if min(dist.values()) > HOP_END_M:
+                hops.append(f)
+                continue
+            cur = min(dist, key=dist.get)
+            per_leg.setdefault(cur, []).extend(hops + [f])
+            hops = []
     for i, tr in enumerate(tracks):
         fl = [f for f in per_leg.get(i, []) if len(f.x)]
         if fl:

@@ -23,7 +23,7 @@ from tools.look import face_point, fpv_sees_floor_point
 from tools.monitor import LegMonitor
 from tools.schemas import (AbortMissionInput, AbortMissionOutput, ExecuteMissionInput, FlownSummary, LegResult,
                            MissionResult)
-from tools.trajectory import DIFFUSION_PATH, plan_leg, planner_view
+from tools.trajectory import DIFFUSION_PATH, handover_point, plan_leg, planner_view
 
 
 def _summary(states: np.ndarray, t: np.ndarray, goal_xy) -> FlownSummary | None:
@@ -109,6 +109,22 @@ def _turn_to_goal(ctx: ToolContext, leg, say) -> bool:
     return turned or fpv_sees_floor_point(ctx, leg.goal_world[:2])
 
 
+def _fly_to_handover(ctx: ToolContext, leg, seed: int, timeout_s: float, say):
+    """When neither diffusion planner can plan a leg whole, fly a top-view diffusion path to its handover point
+    (``handover_point``), from where the FPV planner sees the goal; the flight's result, or None when there is
+    no such point or no diffusion path to it (the A* fallback flies the leg then)."""
+    altitude = float(leg.goal_world[2])
+    p = handover_point(ctx, ctx.drone_state().position[:2], leg.goal_world[:2], altitude)
+    if p is None:
+        return None
+    hop = plan_leg(ctx, "top", (float(p[0]), float(p[1]), altitude), seed=seed, allow_fallback=False)
+    if not hop.planner_success:
+        return None
+    say(f"flying {hop.length_m:.2f} m to ({p[0]:.2f}, {p[1]:.2f}), from where the FPV camera sees the goal")
+    return ctx.drone.fly_path(np.asarray(hop.path_world, float), timeout_s=timeout_s,
+                              monitor=LegMonitor(p, ctx.config, abort=ctx.abort_event))
+
+
 def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: ProgressFn | None = None) -> MissionResult:
     stored = ctx.missions.get(inp.plan_id)  # UnknownId for anything plan_mission did not validate
     plan = stored.plan
@@ -140,7 +156,17 @@ def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: Progre
             planner_message = None
             planner_used = None  # the planner of the leg's first attempt (reported)
             first_plan = None
+            handed_over = False  # flown to a handover point for this leg already
             all_states, all_t = [], []
+
+            def record(res) -> None:
+                nonlocal collided, t_first, t_last
+                collided |= bool(res.collided)
+                if len(res.t):
+                    all_states.append(res.states); all_t.append(res.t)
+                    t_first = res.t[0] if t_first is None else t_first
+                    t_last = res.t[-1]
+
             while True:
                 why = take_off_if_landed(ctx)  # the FPV planner and the detector need flight altitude
                 if why:
@@ -159,6 +185,17 @@ def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: Progre
                                 allow_fallback=inp.allow_astar_fallback, alternate=True,
                                 face_goal=lambda _leg=leg: _turn_to_goal(
                                     ctx, _leg, lambda m: report(0.06, f"leg {_leg.index + 1}/{n}: {m}")))
+                if traj.fallback and not handed_over:
+                    handed_over = True
+                    hop = _fly_to_handover(ctx, leg, inp.seed + replans, inp.leg_timeout_s,
+                                           lambda m: report(0.08, f"leg {leg.index + 1}/{n}: {m}"))
+                    if hop is not None:
+                        record(hop)
+                        if hop.status in ("reached", "stalled") and not ctx.abort_event.is_set():
+                            continue  # plan the rest of the leg from here
+                        status, cause = ("aborted", "aborted by the operator") if ctx.abort_event.is_set() else \
+                            ("failed", f"{hop.status} on the way to the handover point: {hop.reason}")
+                        break
                 planner_used = planner_used or traj.planner
                 if switch and planner_message is None and not traj.planner_success:
                     planner_message = f"{switch}; {traj.message}"
@@ -184,11 +221,7 @@ def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: Progre
                                else ""))
                 res = ctx.drone.fly_path(np.asarray(traj.path_world, float), timeout_s=inp.leg_timeout_s,
                                          monitor=monitor, on_state=on_state)
-                collided |= bool(res.collided)
-                if len(res.t):
-                    all_states.append(res.states); all_t.append(res.t)
-                    t_first = res.t[0] if t_first is None else t_first
-                    t_last = res.t[-1]
+                record(res)
                 if res.status == "reached":
                     status, cause = "reached", None
                     break

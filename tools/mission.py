@@ -26,6 +26,7 @@ import numpy as np
 from tools.context import ProgressFn, ToolContext
 from tools.errors import ToolError
 from tools.grounding import ground_view, not_found_error
+from tools.trajectory import in_top_view
 from tools.schemas import (PLANNER_OF_VIEW, GroundedCandidate, LegRequest, MissionLeg, PlanMissionInput,
                            PlanMissionOutput)
 
@@ -108,19 +109,8 @@ def standoff_point(ctx: ToolContext, grid, target_xy, altitude: float, drone_xy)
     others = np.delete(foot, own, axis=1)
     ambiguous = (others.min(axis=1) < foot[:, own] + STANDOFF_SLACK_M) if others.shape[1] else np.zeros(len(pts), bool)
     score = d_t + 0.05 * np.hypot(pts[:, 0] - drone_xy[0], pts[:, 1] - drone_xy[1]) + 10.0 * ambiguous \
-        + OFF_TOP_VIEW_PENALTY_M * ~_in_top_view(ctx, pts)
+        + OFF_TOP_VIEW_PENALTY_M * ~in_top_view(ctx.observation.top_camera, pts)
     return pts[int(np.argmin(score))]
-
-
-def _in_top_view(ctx: ToolContext, pts: np.ndarray) -> np.ndarray:
-    """(N,) bool: floor points the top-view planner can plan to (inside the top image, off its border)."""
-    from tools.trajectory import TOP_ENTRY_MARGIN_PX
-
-    cam = ctx.observation.top_camera
-    px, depth = cam.project(np.column_stack([pts, np.zeros(len(pts))]))
-    m = TOP_ENTRY_MARGIN_PX * cam.width / 64.0
-    return (depth > 0) & (px[:, 0] >= m) & (px[:, 0] <= cam.height - 1 - m) & (px[:, 1] >= m) & \
-        (px[:, 1] <= cam.width - 1 - m)
 
 
 def outside_nmpc_cylinders(ctx: ToolContext, xy, altitude: float, target_xy=None) -> np.ndarray:

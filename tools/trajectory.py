@@ -112,6 +112,45 @@ def astar_path(ctx: ToolContext, start_xy, goal_xy, altitude: float) -> np.ndarr
     return np.column_stack([xy, np.full(len(xy), altitude)])
 
 
+def in_top_view(cam, pts: np.ndarray) -> np.ndarray:
+    """(N,) bool: floor points (N, 2) the top-view planner can plan to with camera ``cam`` (inside its image,
+    ``TOP_ENTRY_MARGIN_PX`` off the border)."""
+    pts = np.atleast_2d(np.asarray(pts, float))
+    px, depth = cam.project(np.column_stack([pts, np.zeros(len(pts))]))
+    m = TOP_ENTRY_MARGIN_PX * cam.width / 64.0
+    return (depth > 0) & (px[:, 0] >= m) & (px[:, 0] <= cam.height - 1 - m) & (px[:, 1] >= m) & \
+        (px[:, 1] <= cam.width - 1 - m)
+
+
+HANDOVER_RANGE_M = (1.0, 2.2)  # from a handover point the FPV planner plans to the goal (its blind zone: ~0.73 m)
+HANDOVER_MIN_MOVE_M = 0.5
+
+
+def handover_point(ctx: ToolContext, start_xy, goal_xy, altitude: float) -> np.ndarray | None:
+    """Where a leg that neither planner can plan whole hands over from the top view to the FPV (the paper's
+    division of labour: the top view for long legs, the FPV for nearby targets): a free point the top view
+    shows, ``HANDOVER_RANGE_M`` from the goal, from which the FPV camera, once facing the goal, sees its floor
+    point past every known obstacle, and at least ``HANDOVER_MIN_MOVE_M`` from the start (the planners have
+    just failed from there) — the one that lengthens the straight route start -> point -> goal least. None when
+    no point qualifies."""
+    cfg = ctx.config
+    grid = ctx.obstacle_map.grid(altitude, cfg.obstacle_inflation_m, cfg.grid_resolution_m)
+    rr, cc = np.nonzero(grid.clearance_m >= cfg.obstacle_inflation_m + cfg.standoff_m)
+    pts = grid.cell_to_world(np.stack([rr, cc], 1))
+    s, g = np.asarray(start_xy, float), np.asarray(goal_xy, float)
+    d_goal = np.hypot(*(pts - g).T)
+    keep = (d_goal >= HANDOVER_RANGE_M[0]) & (d_goal <= HANDOVER_RANGE_M[1]) & \
+        (np.hypot(*(pts - s).T) >= HANDOVER_MIN_MOVE_M) & \
+        ctx.arena.contains_xy(pts[:, 0], pts[:, 1], cfg.geofence_margin_m) & \
+        in_top_view(ctx.observation.top_camera, pts)
+    pts, d_goal = pts[keep], d_goal[keep]
+    detour = np.hypot(*(pts - s).T) + d_goal
+    for i in np.argsort(detour)[:300]:
+        if not ctx.obstacle_map.blocks_sight((*pts[i], altitude), (*g, 0.0)):
+            return pts[i]
+    return None
+
+
 def top_view_entry(obs, start_xy, goal_xy, size: int, *, goal_relay: bool = True):
     """Where a leg enters and leaves the top-view planner's ``size``-px image: (start/goal pixels (2, 2),
     (start outside, goal outside), None), or (None, (False, False), why the top camera cannot plan this leg).

@@ -218,3 +218,17 @@ def test_fallback_causes_are_grouped_by_kind():
     assert fallback_cause("diffusion path rejected: path passes 0.12 m from an obstacle at (0.1, 0.2); x") == \
         "diffusion path rejected"
     assert fallback_cause(None) == "unknown"
+
+
+def test_a_hop_to_a_handover_point_belongs_to_the_leg_it_serves():
+    """A flight to a handover point ends at no leg goal; it belongs to the leg flown next, not to whichever
+    goal its end happens to be nearest."""
+    def flight(end, x0):
+        x = np.zeros((3, 13)); x[:, :2] = np.linspace(x0, end, 3)
+        return Flight(wall_start=0.0, waypoints=np.array([[*x0, 1.0], [*end, 1.0]]), t=np.arange(3.0), x=x)
+
+    legs = [LegTrack(0, "fire extinguisher", "top", GOAL_A), LegTrack(1, "blue box", "top", GOAL_B)]
+    handover = (np.asarray(GOAL_A) + 0.5 * (np.asarray(GOAL_B) - np.asarray(GOAL_A)))
+    assign_flights(legs, [flight(GOAL_A, (0.0, -1.0)), flight(handover, GOAL_A), flight(GOAL_B, handover)])
+    assert len(legs[0].xy) == 3 and len(legs[1].xy) == 6
+    assert np.allclose(legs[1].xy[0], GOAL_A) and np.allclose(legs[1].xy[-1], GOAL_B)

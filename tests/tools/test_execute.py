@@ -314,3 +314,53 @@ def test_paths_leaving_the_onboard_geofence_are_rejected_before_flying(flying):
     assert "leaves the geofence" in check_path(ctx, bulge, (0.3, 0.8), 1.0)
     assert fence.first_violation(bulge) is not None  # ... as the onboard node would have said
     assert check_path(ctx, bulge * [1, 0.9, 1], (0.3, 0.72), 1.0) is None
+
+
+def test_handover_point_sees_a_goal_hidden_from_the_start(flying):
+    """The floor straight behind the extinguisher (0.6 m tall) is hidden from the drone at 1 m; the handover
+    point is in the FPV planner's range of it, shown by the top view, and has a clear line of sight to it."""
+    from tools.trajectory import HANDOVER_RANGE_M, handover_point, in_top_view
+
+    scene, ctx = flying
+    _go_to(ctx, (-0.15, -1.0))
+    ctx.observe(refresh=True)
+    start = np.asarray(get_drone_state(ctx, GetDroneStateInput()).position[:2])
+    ext = scene.object("fire_extinguisher_0")
+    u = (np.array([ext.x, ext.y]) - start) / np.hypot(ext.x - start[0], ext.y - start[1])
+    goal = np.array([ext.x, ext.y]) + 0.45 * u
+    assert ctx.obstacle_map.blocks_sight((*start, 1.0), (*goal, 0.0))
+    p = handover_point(ctx, start, goal, 1.0)
+    assert p is not None
+    assert HANDOVER_RANGE_M[0] <= np.hypot(*(p - goal)) <= HANDOVER_RANGE_M[1]
+    assert in_top_view(ctx.observation.top_camera, p[None])[0]
+    assert not ctx.obstacle_map.blocks_sight((*p, 1.0), (*goal, 0.0))
+
+
+def test_a_leg_no_planner_can_plan_whole_hands_over_from_the_top_view_to_the_fpv(flying, monkeypatch):
+    """When the first plan of a leg is the A* fallback, the drone flies a top-view diffusion path to a handover
+    point and plans the rest from there (the FPV camera then sees the goal); the discarded A* plan is not
+    counted against the leg."""
+    import tools.execute as E
+    import tools.trajectory as T
+
+    scene, ctx = flying
+    goal = _free_point_at(ctx, scene, 1.3)
+    plan = _as_fpv_leg(ctx, goal)
+    real_diffusion, calls = T._diffusion, []
+
+    def diffusion_failing_first(*a, **k):  # the leg's first attempt: neither planner finds a path
+        calls.append(a[1])
+        return (None, "forced failure (test)", None) if len(calls) <= 2 else real_diffusion(*a, **k)
+    monkeypatch.setattr(T, "_diffusion", diffusion_failing_first)
+    hops = []
+    real_handover = E.handover_point
+    monkeypatch.setattr(E, "handover_point", lambda *a: hops.append(real_handover(*a)) or hops[-1])
+    seen = []
+    res = execute_mission(ctx, ExecuteMissionInput(plan_id=plan.plan_id, leg_timeout_s=40.0),
+                          progress=lambda f, m: seen.append(m))
+    leg = res.legs[0]
+    assert hops and hops[0] is not None, seen
+    assert any("from where the FPV camera sees the goal" in m for m in seen), seen
+    assert leg.status == "reached", leg.cause
+    assert leg.planner_success == (leg.fallback is None), (leg.planner_message, seen)
+    assert "forced failure" not in (leg.planner_message or "")

@@ -13,6 +13,7 @@ from tools.execute import execute_mission
 from tools.mission import explicit_order, has_order_words
 from tools.mission import plan_mission
 from tools.schemas import ExecuteMissionInput, LegRequest, PlanMissionInput
+from tools.trajectory import in_top_view
 
 
 @pytest.fixture(scope="module")
@@ -213,9 +214,9 @@ def test_standoff_prefers_a_point_the_top_view_shows(detector):
     grid = c.obstacle_map.grid(1.0, c.config.obstacle_inflation_m, c.config.grid_resolution_m)
     drone = np.array([1.2, -1.1])  # below the drawer's end
     p = M.standoff_point(c, grid, (1.15, 0.05), 1.0, drone)
-    assert M._in_top_view(c, p[None])[0], p
+    assert in_top_view(c.observation.top_camera, p[None])[0], p
     assert grid.is_free_xy(p[None])[0] and math.hypot(p[0] - 1.15, p[1] - 0.05) <= 1.0
     # without the preference the nearer point outside the view wins: the preference is what decides here
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(M, "OFF_TOP_VIEW_PENALTY_M", 0.0)
-        assert not M._in_top_view(c, M.standoff_point(c, grid, (1.15, 0.05), 1.0, drone)[None])[0]
+        assert not in_top_view(c.observation.top_camera, M.standoff_point(c, grid, (1.15, 0.05), 1.0, drone)[None])[0]
