@@ -411,12 +411,15 @@ class ObstacleMap:
         """Obstacle objects (anonymous) reaching into [z_low, z_high], for clutter measures."""
         return [o for o in self._scene.objects if o.top >= z_low and o.z0 <= z_high]
 
-    def blocks_sight(self, eye, point, *, step_m: float = 0.02) -> bool:
+    def blocks_sight(self, eye, point, *, step_m: float = 0.02, spare_m: float = 0.0) -> bool:
         """Whether a known obstacle stands between the 3-D points ``eye`` and ``point`` (the segment enters an
-        obstacle's footprint below its top): whether a camera at ``eye`` could see ``point``."""
+        obstacle's footprint below its top): whether a camera at ``eye`` could see ``point``. The last
+        ``spare_m`` of the segment is not tested (``point`` inside an object: its own body)."""
         a, b = np.asarray(eye, float), np.asarray(point, float)
-        n = max(2, int(np.linalg.norm(b - a) / step_m))
-        seg = a + (b - a) * np.linspace(0.0, 1.0, n)[:-1, None]  # the point itself may touch a surface
+        length = float(np.linalg.norm(b - a))
+        n = max(2, int(length / step_m))
+        end = max(0.0, 1.0 - spare_m / max(length, 1e-9))
+        seg = a + (b - a) * np.linspace(0.0, end, n)[:-1, None]  # the point itself may touch a surface
         for o in self._scene.objects:
             if o.obstacle and bool((o.contains_xy(seg[:, :2]) & (seg[:, 2] >= o.z0) & (seg[:, 2] <= o.top)).any()):
                 return True

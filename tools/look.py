@@ -5,7 +5,9 @@ Active perception for targets that neither view shows whole: the fixed top camer
 link as any leg: a 5 cm path in the new direction (the NMPC's yaw reference is the path tangent, so it turns
 the drone while it creeps forward), watched until the heading is within ``YAW_TOLERANCE_DEG`` and the drone is
 still. A drone on the floor takes off first. ``execute_mission`` uses ``face_point`` before an FPV leg whose goal
-the camera does not see.
+the camera does not see. With ``approach_m`` the drone first flies to a vantage point of the target (a free
+point about that far from it with a clear line of sight past the known obstacles), for a target something
+hides from where the drone is.
 """
 
 from __future__ import annotations
@@ -99,16 +101,66 @@ def fpv_sees_floor_point(ctx: ToolContext, xy, *, margin_px: float = 2.0, after_
                 and margin_px <= c <= cam.width - 1 - margin_px)
 
 
+APPROACH_SLACK_M = 0.3      # an approach ends within approach_m +- this of the point
+APPROACH_SIGHT_Z_M = 0.3    # ... and sees it at this height (low objects' bodies)
+APPROACH_SPARE_M = 0.45     # the point is inside the object: its own body does not block the view
+
+
+def approach(ctx: ToolContext, target_xy, distance_m: float, *, timeout_s: float, say) -> str:
+    """Fly to a free point ``distance_m`` (± ``APPROACH_SLACK_M``) from ``target_xy`` from which a camera at
+    flight altitude sees it past the known obstacles (``tools.trajectory.vantage_point``); what was flown.
+    Raises ToolError when there is no such point or the flight fails."""
+    from tools.execute import take_off_if_landed
+    from tools.monitor import LegMonitor
+    from tools.trajectory import plan_leg, vantage_point
+
+    if isinstance(ctx.drone, StandingDrone):
+        raise DependencyUnavailable("this context has no flying drone, so it cannot approach",
+                                    "run with a simulated or real drone link")
+    why = take_off_if_landed(ctx)
+    if why:
+        raise ToolError(f"cannot approach: {why}", "check the drone's state with get_drone_state")
+    ctx.observe(refresh=True)  # the vantage point and the path to it come from a fresh observation
+    st = ctx.drone_state()
+    altitude = st.position[2] if st.position[2] > 0.3 else ctx.config.altitude_m
+    target = (float(target_xy[0]), float(target_xy[1]), APPROACH_SIGHT_Z_M)
+    p = vantage_point(ctx, st.position[:2], target, altitude, spare_m=APPROACH_SPARE_M,
+                      range_m=(distance_m - APPROACH_SLACK_M, distance_m + APPROACH_SLACK_M))
+    if p is None:
+        raise ToolError(f"no free point {distance_m:.1f} m from ({target[0]:.2f}, {target[1]:.2f}) sees it past "
+                        "the known obstacles", "try another approach_m, or look from where the drone is")
+    traj = plan_leg(ctx, "top", (float(p[0]), float(p[1]), altitude), allow_fallback=True)
+    if not traj.path_world:
+        raise ToolError(f"no path to the vantage point ({p[0]:.2f}, {p[1]:.2f}): {traj.message}",
+                        "try another approach_m")
+    say(f"flying {traj.length_m:.2f} m to ({p[0]:.2f}, {p[1]:.2f}), which sees the point"
+        + (" (A* fallback)" if traj.fallback else ""))
+    res = ctx.drone.fly_path(np.asarray(traj.path_world, float), timeout_s=timeout_s,
+                             monitor=LegMonitor(p, ctx.config, abort=ctx.abort_event))
+    if res.status not in ("reached", "stalled"):
+        raise ToolError(f"the approach did not finish: {res.status} ({res.reason})", "check get_drone_state")
+    return f"moved {traj.length_m:.2f} m to ({p[0]:.2f}, {p[1]:.2f})"
+
+
 def look_towards(ctx: ToolContext, inp: LookTowardsInput, progress: ProgressFn | None = None) -> LookTowardsOutput:
     given = [v is not None for v in (inp.target_world, inp.yaw_deg, inp.turn_deg)]
     if sum(given) != 1:
         raise InvalidRequest("give exactly one of target_world, yaw_deg or turn_deg",
                              "e.g. {'target_world': [1.1, 0.0]} to face a point, {'turn_deg': 90} to scan")
+    if inp.approach_m is not None and inp.target_world is None:
+        raise InvalidRequest("approach_m needs target_world: the point to approach and face",
+                             "e.g. {'target_world': [-0.7, 0.8], 'approach_m': 1.2}")
     if not ctx.execution_lock.acquire(blocking=False):
         raise Busy("a mission is executing on this drone", "wait for it to finish or call abort_mission")
     try:
         ctx.abort_event.clear()
         before = ctx.drone_state().yaw
+        moved = ""
+        if inp.approach_m is not None:
+            if progress:
+                progress(0.05, f"approaching ({inp.target_world[0]:.2f}, {inp.target_world[1]:.2f})")
+            moved = approach(ctx, inp.target_world, inp.approach_m, timeout_s=max(inp.timeout_s, 30.0),
+                             say=lambda m: progress(0.1, m) if progress else None) + ", then "
         if inp.target_world is not None:
             p = ctx.drone_state().position
             if math.hypot(inp.target_world[0] - p[0], inp.target_world[1] - p[1]) < 0.05:
@@ -128,6 +180,6 @@ def look_towards(ctx: ToolContext, inp: LookTowardsInput, progress: ProgressFn |
         return LookTowardsOutput(turned=turned, yaw_before_deg=round(math.degrees(before), 1),
                                  yaw_after_deg=round(math.degrees(st.yaw), 1),
                                  position=tuple(round(float(v), 3) for v in st.position),
-                                 observation_id=ctx.observation_id, message=msg)
+                                 observation_id=ctx.observation_id, message=moved + msg)
     finally:
         ctx.execution_lock.release()

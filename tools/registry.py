@@ -50,7 +50,10 @@ TOOLS: list[ToolSpec] = [
              "Turn the drone in place so its FPV camera faces a world point, a heading, or a relative turn, then "
              "take a fresh observation. Use it when select_views finds a target in neither view whole (the top "
              "view cuts it off at its border, or nothing sees it): face the partial sighting's world point, or "
-             "turn 90 deg at a time to scan, and call select_views again. Moves the real vehicle (a few cm).",
+             "turn 90 deg at a time to scan, and call select_views again. With approach_m (and target_world) it "
+             "first flies to a free point that far from the point with a clear line of sight to it: for a "
+             "target motion capture places where neither camera sees it from here (behind furniture). Moves the "
+             "real vehicle (a few cm; with approach_m, up to a few metres).",
              read_only=False, destructive=True),
     ToolSpec("ground", ground, S.GroundInput, S.GroundOutput,
              "Open-vocabulary grounding of one target phrase in one view: boxes with scores >= threshold (0.3), "

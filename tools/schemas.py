@@ -324,6 +324,10 @@ class LookTowardsInput(_Model):
     turn_deg: float | None = Field(default=None, ge=-360.0, le=360.0,
                                    description="turn by this much from the current heading [deg], + = left; "
                                                "e.g. 90 to scan for a target neither view shows")
+    approach_m: float | None = Field(default=None, ge=0.8, le=2.5,
+                                     description="with target_world: first fly to a free point about this far "
+                                                 "from it [m] with a clear line of sight to it, then face it — to "
+                                                 "look at a target that something hides from where the drone is")
     timeout_s: float = Field(default=15.0, gt=0.0, le=120.0, description="limit on the turn [s]")
 
 

@@ -126,29 +126,36 @@ HANDOVER_RANGE_M = (1.0, 2.2)  # from a handover point the FPV planner plans to 
 HANDOVER_MIN_MOVE_M = 0.5
 
 
-def handover_point(ctx: ToolContext, start_xy, goal_xy, altitude: float) -> np.ndarray | None:
-    """Where a leg that neither planner can plan whole hands over from the top view to the FPV (the paper's
-    division of labour: the top view for long legs, the FPV for nearby targets): a free point the top view
-    shows, ``HANDOVER_RANGE_M`` from the goal, from which the FPV camera, once facing the goal, sees its floor
-    point past every known obstacle, and at least ``HANDOVER_MIN_MOVE_M`` from the start (the planners have
-    just failed from there) — the one that lengthens the straight route start -> point -> goal least. None when
-    no point qualifies."""
+def vantage_point(ctx: ToolContext, start_xy, target, altitude: float, *, range_m: tuple[float, float],
+                  min_move_m: float = 0.0, spare_m: float = 0.0) -> np.ndarray | None:
+    """A free point (x, y) the top view shows (so the top-view planner can plan there), ``range_m`` from the
+    3-D point ``target``, at least ``min_move_m`` from ``start_xy``, from which a camera at ``altitude`` sees
+    ``target`` past every known obstacle (``ObstacleMap.blocks_sight`` with ``spare_m``) — the one that
+    lengthens the straight route start -> point -> target least; None when no point qualifies."""
     cfg = ctx.config
     grid = ctx.obstacle_map.grid(altitude, cfg.obstacle_inflation_m, cfg.grid_resolution_m)
     rr, cc = np.nonzero(grid.clearance_m >= cfg.obstacle_inflation_m + cfg.standoff_m)
     pts = grid.cell_to_world(np.stack([rr, cc], 1))
-    s, g = np.asarray(start_xy, float), np.asarray(goal_xy, float)
-    d_goal = np.hypot(*(pts - g).T)
-    keep = (d_goal >= HANDOVER_RANGE_M[0]) & (d_goal <= HANDOVER_RANGE_M[1]) & \
-        (np.hypot(*(pts - s).T) >= HANDOVER_MIN_MOVE_M) & \
+    s, t = np.asarray(start_xy, float), np.asarray(target, float)
+    d_target = np.hypot(*(pts - t[:2]).T)
+    keep = (d_target >= range_m[0]) & (d_target <= range_m[1]) & (np.hypot(*(pts - s).T) >= min_move_m) & \
         ctx.arena.contains_xy(pts[:, 0], pts[:, 1], cfg.geofence_margin_m) & \
         in_top_view(ctx.observation.top_camera, pts)
-    pts, d_goal = pts[keep], d_goal[keep]
-    detour = np.hypot(*(pts - s).T) + d_goal
+    pts, d_target = pts[keep], d_target[keep]
+    detour = np.hypot(*(pts - s).T) + d_target
     for i in np.argsort(detour)[:300]:
-        if not ctx.obstacle_map.blocks_sight((*pts[i], altitude), (*g, 0.0)):
+        if not ctx.obstacle_map.blocks_sight((*pts[i], altitude), t, spare_m=spare_m):
             return pts[i]
     return None
+
+
+def handover_point(ctx: ToolContext, start_xy, goal_xy, altitude: float) -> np.ndarray | None:
+    """Where a leg that neither planner can plan whole hands over from the top view to the FPV (the paper's
+    division of labour: the top view for long legs, the FPV for nearby targets): a ``vantage_point`` of the
+    goal's floor point in the FPV planner's range (``HANDOVER_RANGE_M``) and ``HANDOVER_MIN_MOVE_M`` from the
+    start (the planners have just failed from there)."""
+    return vantage_point(ctx, start_xy, (*np.asarray(goal_xy, float)[:2], 0.0), altitude,
+                         range_m=HANDOVER_RANGE_M, min_move_m=HANDOVER_MIN_MOVE_M)
 
 
 def top_view_entry(obs, start_xy, goal_xy, size: int, *, goal_relay: bool = True):

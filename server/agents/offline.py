@@ -8,8 +8,9 @@
 A target that neither view shows whole (cut off at the top image's border, or seen nowhere) and that no
 motion-capture association pins down, or whose only detections sit on motion-capture objects of another
 category (the box is on the wrong object), is looked for: the drone turns to face its cut-off sighting, else
-the motion-capture object of its category (if one is tracked), or scans in 90-degree turns, up to
-``MAX_LOOKS`` times, with ``select_views`` after each turn (the paper's drawer, "primarily visible in the FPV
+the motion-capture object of its category (if one is tracked) — if that shows nothing, it flies to a vantage
+point ``APPROACH_M`` from that spot with a clear line of sight and faces it again — or scans in 90-degree
+turns, up to ``MAX_LOOKS`` looks, with ``select_views`` after each (the paper's drawer, "primarily visible in the FPV
 stream", is seen whole only once the drone faces it). View choice follows ``select_views``' recommendation; a
 target not found in the recommended view is tried in the other view, then once more at the lower threshold 0.2
 (plan_mission still checks its motion-capture association). If a target is still missing, the found ones
@@ -37,6 +38,7 @@ RETRY_THRESHOLD = 0.2  # a target not found at the paper's 0.3 is looked for onc
 
 MAX_LOOKS = 3        # turns per target before grounding on what the views show
 SCAN_STEP_DEG = 90.0  # heading step of a scan (the FPV camera sees 87 degrees across)
+APPROACH_M = 1.2      # a target still unseen when faced is looked at again from a vantage point this far
 
 
 def needs_look(tv: dict[str, Any]) -> bool:
@@ -277,7 +279,7 @@ class OfflineAgent:
         missing: list[str] = []
         for target in targets:
             tv = evidence.get(target)
-            grounded, looks, faced = None, 0, False
+            grounded, looks, spot, approached = None, 0, None, False
             while True:
                 if tv is None or not needs_look(tv):
                     grounded = await self._ground(session, target, recommended.get(target) or "top",
@@ -286,8 +288,13 @@ class OfflineAgent:
                         break
                 if tv is None or not tv.get("matched_category") or looks >= MAX_LOOKS:
                     break
-                args = look_arguments(tv, tracked_at, drone_xy) if not faced else {"turn_deg": SCAN_STEP_DEG}
-                faced = faced or "target_world" in args
+                if looks == 0:
+                    args = look_arguments(tv, tracked_at, drone_xy)
+                    spot = args.get("target_world")
+                elif spot is not None and not approached:  # faced where it should be, still unseen: go nearer
+                    args, approached = {"target_world": spot, "approach_m": APPROACH_M}, True
+                else:
+                    args = {"turn_deg": SCAN_STEP_DEG}
                 look = await session.call("look_towards", args)
                 if look.is_error:  # a drone that cannot turn: ground on what there is
                     break
@@ -298,7 +305,8 @@ class OfflineAgent:
                 tv = again.structured["targets"][0]
                 recommended[target] = tv.get("recommended_view")
             if looks:
-                notes.append(f"turned the drone {looks}x to see '{target}' better")
+                notes.append(f"turned the drone {looks}x" + (" (once after flying closer)" if approached else "")
+                             + f" to see '{target}' better")
             if grounded is None:
                 grounded = await self._ground(session, target, recommended.get(target) or "top", tv=tv,
                                               tracked=tracked)

@@ -43,6 +43,8 @@ OBJECTS = {
 NEEDS_A_LOOK = {"person": (1.2, 0.2)}
 # hidden from both views at the start position; seen (top view) once the drone has flown away from it
 HIDDEN_FROM_START = {"toolbox": (-1.1, 1.1)}
+# tracked by motion capture but seen by neither camera until the drone approaches it (look_towards approach_m)
+HIDDEN_UNTIL_APPROACHED = {"crate": (1.0, 1.0)}
 START = (0.0, -1.1)
 LANDING_SITES = [("landing site", (0.9, -1.0), 0.35), ("landing site", (-0.9, 1.0), 0.05)]
 
@@ -58,6 +60,7 @@ class FakeContext:
     abort_event: threading.Event = field(default_factory=threading.Event)
     observed: int = 0
     looks: int = 0
+    approached: bool = False
     closed: bool = False
 
     def view_png(self, view: str) -> bytes:
@@ -91,6 +94,8 @@ def _known(ctx: FakeContext, target: str):
     t = _norm(target)
     if t in HIDDEN_FROM_START and math.dist(ctx.position[:2], START) > 0.3:
         return "top", HIDDEN_FROM_START[t]
+    if t in HIDDEN_UNTIL_APPROACHED and ctx.approached:
+        return "fpv", HIDDEN_UNTIL_APPROACHED[t]
     return OBJECTS.get(t)
 
 
@@ -103,7 +108,7 @@ def observe(ctx: FakeContext, inp: S.ObserveInput, progress=None) -> S.ObserveOu
                            tracked_objects=[S.TrackedObjectInfo(id=k.replace(" ", "_"), category=k.replace(" ", "_"),
                                                                 position=(*xy, 0.0)) for k, (_, xy) in OBJECTS.items()]
                            + [S.TrackedObjectInfo(id=k, category=k, position=(*xy, 0.0))
-                              for k, xy in NEEDS_A_LOOK.items()])
+                              for k, xy in {**NEEDS_A_LOOK, **HIDDEN_UNTIL_APPROACHED}.items()])
 
 
 def select_views(ctx: FakeContext, inp: S.SelectViewsInput, progress=None) -> S.SelectViewsOutput:
@@ -122,7 +127,7 @@ def select_views(ctx: FakeContext, inp: S.SelectViewsInput, progress=None) -> S.
         known = _known(ctx, t)
         ev = [S.ViewEvidence(view=v, detected=bool(known), score=0.8 if known and known[0] == v else 0.4 if known else 0.0)
               for v in ("top", "fpv")]
-        category = _norm(t) if known or _norm(t) in HIDDEN_FROM_START else None
+        category = _norm(t) if known or _norm(t) in {**HIDDEN_FROM_START, **HIDDEN_UNTIL_APPROACHED} else None
         out.append(S.TargetViews(target=t, matched_category=category, evidence=ev,
                                  recommended_view=known[0] if known else None,
                                  reason="best score" if known else "not seen"))
@@ -148,6 +153,9 @@ def ground(ctx: FakeContext, inp: S.GroundInput, progress=None) -> S.GroundOutpu
 def look_towards(ctx: FakeContext, inp: S.LookTowardsInput, progress=None) -> S.LookTowardsOutput:
     ctx.looks += 1
     ctx.observed += 1
+    if inp.approach_m is not None:
+        ctx.approached = True
+        ctx.position = [inp.target_world[0] - inp.approach_m, inp.target_world[1], 1.0]
     return S.LookTowardsOutput(turned=True, yaw_before_deg=90.0, yaw_after_deg=0.0, position=tuple(ctx.position),
                                observation_id=f"obs-{ctx.observed}", message="turned")
 

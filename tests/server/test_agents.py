@@ -87,6 +87,16 @@ async def test_offline_turns_towards_a_target_cut_off_at_the_border(mcp_server, 
     assert "turned the drone 1x" in out.reply
 
 
+async def test_offline_flies_closer_to_a_tracked_target_neither_camera_sees(mcp_server, fake_ctx):
+    """Motion capture places the crate, but facing it shows nothing (something hides it): the agent looks again
+    from a vantage point (look_towards with approach_m), then grounds and flies it."""
+    out, _ = await _run(OfflineAgent(), mcp_server, "find the crate")
+    assert out.success, out.reply
+    looks = [c.arguments for c in out.tool_calls if c.name == "look_towards"]
+    assert looks == [{"target_world": [1.0, 1.0]}, {"target_world": [1.0, 1.0], "approach_m": 1.2}]
+    assert "once after flying closer" in out.reply
+
+
 async def test_offline_missing_target_reports_what_to_try(mcp_server):
     out, _ = await _run(OfflineAgent(), mcp_server, "find the unicorn")
     assert not out.success

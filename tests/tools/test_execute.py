@@ -364,3 +364,25 @@ def test_a_leg_no_planner_can_plan_whole_hands_over_from_the_top_view_to_the_fpv
     assert leg.status == "reached", leg.cause
     assert leg.planner_success == (leg.fallback is None), (leg.planner_message, seen)
     assert "forced failure" not in (leg.planner_message or "")
+
+
+def test_look_towards_can_approach_a_point_before_facing_it(flying):
+    """approach_m: the drone flies to a free point about that far from the target with a clear line of sight to
+    it, then faces it; without target_world it is refused."""
+    from tools.errors import InvalidRequest
+    from tools.look import APPROACH_SIGHT_Z_M, APPROACH_SLACK_M, APPROACH_SPARE_M, look_towards
+    from tools.schemas import LookTowardsInput
+
+    scene, ctx = flying
+    _go_to(ctx, (-0.15, -1.0))
+    ext = scene.object("fire_extinguisher_0")
+    with pytest.raises(InvalidRequest, match="target_world"):
+        look_towards(ctx, LookTowardsInput(turn_deg=90, approach_m=1.2))
+    out = look_towards(ctx, LookTowardsInput(target_world=(ext.x, ext.y), approach_m=1.2, timeout_s=20.0))
+    p = np.asarray(out.position[:2])
+    assert "moved" in out.message
+    assert abs(np.hypot(p[0] - ext.x, p[1] - ext.y) - 1.2) <= APPROACH_SLACK_M + ctx.config.reach_tolerance_m
+    heading = math.degrees(math.atan2(ext.y - p[1], ext.x - p[0]))
+    assert abs((out.yaw_after_deg - heading + 180) % 360 - 180) < 10
+    assert not ctx.obstacle_map.blocks_sight((*p, out.position[2]), (ext.x, ext.y, APPROACH_SIGHT_Z_M),
+                                             spare_m=APPROACH_SPARE_M)
