@@ -124,12 +124,13 @@ def in_top_view(cam, pts: np.ndarray) -> np.ndarray:
 
 HANDOVER_RANGE_M = (1.0, 2.2)  # from a handover point the FPV planner plans to the goal (its blind zone: ~0.73 m)
 HANDOVER_MIN_MOVE_M = 0.5
+VANTAGE_OFF_OBJECTS_M = 0.2  # a vantage point keeps this far from every object's footprint
 
 
 def vantage_point(ctx: ToolContext, start_xy, target, altitude: float, *, range_m: tuple[float, float],
                   min_move_m: float = 0.0, spare_m: float = 0.0) -> np.ndarray | None:
-    """A free point (x, y) the top view shows (so the top-view planner can plan there), ``range_m`` from the
-    3-D point ``target``, at least ``min_move_m`` from ``start_xy``, from which a camera at ``altitude`` sees
+    """A free point (x, y) the top view shows (so the top-view planner can plan there), not over any object,
+    ``range_m`` from the 3-D point ``target``, at least ``min_move_m`` from ``start_xy``, from which a camera at ``altitude`` sees
     ``target`` past every known obstacle (``ObstacleMap.blocks_sight`` with ``spare_m``) — the one that
     lengthens the straight route start -> point -> target least; None when no point qualifies."""
     cfg = ctx.config
@@ -141,6 +142,9 @@ def vantage_point(ctx: ToolContext, start_xy, target, altitude: float, *, range_
     keep = (d_target >= range_m[0]) & (d_target <= range_m[1]) & (np.hypot(*(pts - s).T) >= min_move_m) & \
         ctx.arena.contains_xy(pts[:, 0], pts[:, 1], cfg.geofence_margin_m) & \
         in_top_view(ctx.observation.top_camera, pts)
+    if keep.any():  # not over an object, low ones included (it would hide it from the top view)
+        foot = ctx.obstacle_map.footprint_distances(pts[keep])
+        keep[np.flatnonzero(keep)] = foot.min(axis=1) >= VANTAGE_OFF_OBJECTS_M if foot.shape[1] else True
     pts, d_target = pts[keep], d_target[keep]
     detour = np.hypot(*(pts - s).T) + d_target
     for i in np.argsort(detour)[:300]:

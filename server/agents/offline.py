@@ -8,16 +8,16 @@
 A target that neither view shows whole (cut off at the top image's border, or seen nowhere) and that no
 motion-capture association pins down, or whose only detections sit on motion-capture objects of another
 category (the box is on the wrong object), is looked for: the drone turns to face its cut-off sighting, else
-the motion-capture object of its category (if one is tracked) — if that shows nothing, it flies to a vantage
-point ``APPROACH_M`` from that spot with a clear line of sight and faces it again — or scans in 90-degree
-turns, up to ``MAX_LOOKS`` looks, with ``select_views`` after each (the paper's drawer, "primarily visible in the FPV
+the motion-capture object of its category (if one is tracked), or scans in 90-degree turns, up to
+``MAX_LOOKS`` looks, with ``select_views`` after each (the paper's drawer, "primarily visible in the FPV
 stream", is seen whole only once the drone faces it). View choice follows ``select_views``' recommendation; a
 target not found in the recommended view is tried in the other view, then once more at the lower threshold 0.2
 (plan_mission still checks its motion-capture association). If a target is still missing, the found ones
 are flown first when the request allows it (a plain navigation request, and with an explicit order only when
 every missing target comes after the found ones), and the missing ones are looked for again, the same way,
-from where that mission left the drone (a target behind a shelf at the start shows from beside it), then flown
-as a second mission. Otherwise, or if it is still missing then, nothing (more) is flown and the reply says
+from where that mission left the drone (a target behind a shelf at the start shows from beside it) — one at
+a time, a tracked one that facing does not show from a vantage point ``APPROACH_M`` away (``look_towards``
+with ``approach_m``) — each flown as a mission of its own before the next is looked for. Otherwise, or if it is still missing then, nothing (more) is flown and the reply says
 what to try (the paper: "prompt the user to retry the search using a modified prompt or detection
 threshold"). Only the first leg is previewed with ``plan_trajectory``: later legs start where the
 previous one ends and are planned at execution time from a fresh observation.
@@ -147,29 +147,36 @@ class OfflineAgent:
                                 f"{', '.join(missing)}")
 
         # A landing site goes last, so the legs keep their order then (the planner's 'auto' may reorder).
-        as_given = parsed.ordered or parsed.then_land
-        refusal = await self._fly(legs, instruction, as_given, session, out)
-        if refusal is not None:
-            return self._finish(out, history, reply=refusal, error=refusal)
-        if not self.execute:
-            return self._finish(out, history, reply=self._describe_plan(out.plan, missing) + " (not executed)")
+        if legs:
+            refusal = await self._fly(legs, instruction, parsed.ordered or parsed.then_land, session, out)
+            if refusal is not None:
+                return self._finish(out, history, reply=refusal, error=refusal)
+            if not self.execute:
+                return self._finish(out, history, reply=self._describe_plan(out.plan, missing) + " (not executed)")
 
-        searched_again = bool(later and out.success)
-        if searched_again:  # look again from where the found targets left the drone
-            try:
-                more, missing = await self._search_again(later, session, out, notes)
-            except ToolFailure as exc:
-                return self._finish(out, history, reply=f"grounding failed: {exc}", error=str(exc))
-            for leg in more:
-                notes.append(f"'{leg['target']}' was not in view at the start; I found it after flying to the others")
-            if more:
-                refusal = await self._fly(more, instruction, parsed.ordered, session, out)
-                if refusal is not None:
-                    notes.append(refusal)
-        reply = self._describe_result(out.plan, out.result, missing, notes)
+        searched_again = bool(later) and (not legs or out.success)
+        if searched_again:
+            # one target at a time, each flown before the next is looked for: looking may move the drone (an
+            # approach), which would leave an earlier grounding's pixels and "under the drone" checks stale
+            missing = []
+            for target in later:
+                try:
+                    more, still = await self._search_again(target, session, out, notes, moved=bool(legs))
+                except ToolFailure as exc:
+                    return self._finish(out, history, reply=f"grounding failed: {exc}", error=str(exc))
+                missing += still
+                if more:
+                    notes.append(f"'{target}' was not in view at the start; I found it "
+                                 + ("after flying to the others" if legs else "from closer by"))
+                    refusal = await self._fly(more, instruction, parsed.ordered, session, out)
+                    if refusal is not None:
+                        out.success = False
+                        notes.append(refusal)
+        reply = self._describe_result(out.plan, out.result, missing, notes) if out.plan else ""
         if missing:
             out.success = False
-            reply += " " + self._not_found_reply(missing, [], flown=True, searched_again=searched_again)
+            reply = (reply + " " + self._not_found_reply(missing, [], flown=bool(legs),
+                                                         searched_again=searched_again)).strip()
         return self._finish(out, history, reply=reply, error=f"not found: {', '.join(missing)}" if missing else None)
 
     async def _fly(self, legs: list[dict[str, Any]], instruction: str, as_given: bool, session: ToolSession,
@@ -199,26 +206,33 @@ class OfflineAgent:
         return None
 
     def _search_later(self, parsed: ParsedInstruction, legs: list[dict[str, Any]], missing: list[str]) -> list[str]:
-        """The missing targets to look for again once the found ones are flown: a target hidden from where the
-        drone starts (behind a shelf, cut off at the top view's corner) often shows from where another target
-        leaves it. Only for plain navigation requests with something to fly first, and, when the user gave an
-        order, only when every missing target comes after every found one."""
-        if not (missing and legs and self.execute and parsed.task == "navigate" and not parsed.then_land):
+        """The missing targets to look for again once the found ones are flown, this time also from closer by (a
+        tracked target is approached): a target hidden from where the drone starts (behind a shelf, cut off at
+        the top view's corner) often shows from where another target leaves it, or from beside the furniture.
+        Only for plain navigation requests, and, when the user gave an order, only when every missing target
+        comes after every found one."""
+        if not (missing and self.execute and parsed.task == "navigate" and not parsed.then_land):
             return []
-        if parsed.ordered:
+        if parsed.ordered and legs:
             found = {leg["target"] for leg in legs}
             pos = {t: i for i, t in enumerate(parsed.targets)}
             if max(pos[t] for t in found) > min(pos[t] for t in missing):
                 return []
         return list(missing)
 
-    async def _search_again(self, targets: list[str], session: ToolSession, out: AgentOutcome,
-                            notes: list[str]) -> tuple[list[dict[str, Any]], list[str]]:
+    async def _search_again(self, target: str, session: ToolSession, out: AgentOutcome, notes: list[str], *,
+                            moved: bool) -> tuple[list[dict[str, Any]], list[str]]:
+        """Look for ``target`` again, approaching it if it is tracked; ``moved``: the drone has flown since the
+        first search (else only an approach can show something new, so an untracked target is not retried)."""
         obs = await session.call("observe", {"refresh": True})
         if obs.is_error or obs.structured is None:
-            return [], targets
-        views = await session.call("select_views", {"targets": targets})
-        return await self._find(targets, session, out, notes, obs.structured, views)
+            return [], [target]
+        views = await session.call("select_views", {"targets": [target]})
+        tracked = {o["category"] for o in obs.structured.get("tracked_objects", [])}
+        if not moved and not ({tv.get("matched_category") for tv in (views.structured or {}).get("targets", [])}
+                              & tracked):
+            return [], [target]
+        return await self._find([target], session, out, notes, obs.structured, views, allow_approach=True)
 
     @staticmethod
     def _not_found_reply(missing: list[str], found: list[dict[str, Any]], *, flown: bool = False,
@@ -263,9 +277,12 @@ class OfflineAgent:
         return legs, missing
 
     async def _find(self, targets: list[str], session: ToolSession, out: AgentOutcome, notes: list[str],
-                    observation: dict[str, Any], views: ToolCallResult) -> tuple[list[dict[str, Any]], list[str]]:
+                    observation: dict[str, Any], views: ToolCallResult, *, allow_approach: bool = False
+                    ) -> tuple[list[dict[str, Any]], list[str]]:
         """Look for and ground each target, starting from ``views`` (select_views of ``targets`` on
-        ``observation``): LegRequests of the found ones, and the targets not found."""
+        ``observation``): LegRequests of the found ones, and the targets not found. ``allow_approach``: a
+        target still unseen once faced is looked at again from a vantage point (moving the drone: only for a
+        lone target, whose grounding nothing earlier depends on)."""
         recommended = _recommended(views)
         evidence = {tv["target"]: tv for tv in (views.structured or {}).get("targets", [])} if not views.is_error \
             else {}
@@ -291,7 +308,7 @@ class OfflineAgent:
                 if looks == 0:
                     args = look_arguments(tv, tracked_at, drone_xy)
                     spot = args.get("target_world")
-                elif spot is not None and not approached:  # faced where it should be, still unseen: go nearer
+                elif allow_approach and spot is not None and not approached:  # faced it, still unseen: go nearer
                     args, approached = {"target_world": spot, "approach_m": APPROACH_M}, True
                 else:
                     args = {"turn_deg": SCAN_STEP_DEG}

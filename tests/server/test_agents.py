@@ -93,8 +93,10 @@ async def test_offline_flies_closer_to_a_tracked_target_neither_camera_sees(mcp_
     out, _ = await _run(OfflineAgent(), mcp_server, "find the crate")
     assert out.success, out.reply
     looks = [c.arguments for c in out.tool_calls if c.name == "look_towards"]
-    assert looks == [{"target_world": [1.0, 1.0]}, {"target_world": [1.0, 1.0], "approach_m": 1.2}]
-    assert "once after flying closer" in out.reply
+    # the first search only turns (it faces the tracked spot, then scans); the second approaches
+    assert looks[0] == {"target_world": [1.0, 1.0]} and all("approach_m" not in a for a in looks[:3])
+    assert looks[-2:] == [{"target_world": [1.0, 1.0]}, {"target_world": [1.0, 1.0], "approach_m": 1.2}]
+    assert "once after flying closer" in out.reply and "from closer by" in out.reply
 
 
 async def test_offline_missing_target_reports_what_to_try(mcp_server):
