@@ -6,6 +6,8 @@ for the phrase has IoU >= 0.5 with an instance of that category ("right object")
 category's name and, separately, with held-out paraphrases (not in the detector's vocabulary unless marked).
 False positives: queries for paper objects absent from the image that still return a box.
 Side by side, the text side: the sentence-embedding matcher vs exact vocabulary lookup (the baseline).
+FPV queries pass the image's depth (``fpv_depth`` of the renders) to ``detect``: depth weights use it (and are
+also scored on FPV without it), RGB weights ignore it.
 Latency: wall time of ``detect(image, [phrase])`` per image on one CPU thread (network + decoding; the phrase
 embedding is cached after its first use and timed separately).
 
@@ -66,11 +68,19 @@ def _queries(d: dict, view: str, cats: list[str], min_px: int = 20, min_vis: flo
     return [(i, c, v["boxes"]) for (i, c), v in sorted(out.items()) if v["eligible"]]
 
 
-def evaluate(det, d: dict, threshold: float, phrase_fn, view: str, only: set[str] | None = None):
+def _view_images(d: dict, view: str, use_depth: bool = True):
+    """(images, per-image depth or None): FPV renders carry their depth; the top view has none."""
+    if view == "top":
+        return d["top_images"], None
+    return d["fpv_images"], d.get("fpv_depth") if use_depth else None
+
+
+def evaluate(det, d: dict, threshold: float, phrase_fn, view: str, only: set[str] | None = None,
+             use_depth: bool = True):
     from tools.detection.base import box_iou
 
     cats = [str(c) for c in d["categories"]]
-    images = d["top_images"] if view == "top" else d["fpv_images"]
+    images, depths = _view_images(d, view, use_depth)
     per_cat: dict[str, list[int]] = {}
     lat = []
     for i, cat, boxes in _queries(d, view, cats):
@@ -79,7 +89,7 @@ def evaluate(det, d: dict, threshold: float, phrase_fn, view: str, only: set[str
         for phrase in phrase_fn(cat):
             det.understand(phrase)  # warm the phrase cache: latency below is per image, not per new phrase
             t0 = time.perf_counter()
-            dets = det.detect(images[i], [phrase], threshold=threshold)
+            dets = det.detect(images[i], [phrase], threshold=threshold, depth=None if depths is None else depths[i])
             det._last = None  # time the network every query (no per-image cache)
             lat.append(time.perf_counter() - t0)
             ok = bool(dets) and max(box_iou(dets[0].box, b) for b in boxes) >= 0.5
@@ -95,7 +105,7 @@ def evaluate(det, d: dict, threshold: float, phrase_fn, view: str, only: set[str
 def false_positives(det, d: dict, threshold: float, view: str, only: list[str]) -> dict:
     """For each image and each paper object absent from it: does the detector still report a box?"""
     cats = [str(c) for c in d["categories"]]
-    images = d["top_images"] if view == "top" else d["fpv_images"]
+    images, depths = _view_images(d, view)
     present: dict[int, set] = {}
     for i, c in zip(d[f"{view}_img"], d[f"{view}_cat"]):
         present.setdefault(int(i), set()).add(cats[int(c)])
@@ -105,7 +115,8 @@ def false_positives(det, d: dict, threshold: float, view: str, only: list[str]) 
             if cat in present.get(i, set()):
                 continue
             n += 1
-            fp += bool(det.detect(images[i], [det.matcher.display_name(cat)], threshold=threshold))
+            fp += bool(det.detect(images[i], [det.matcher.display_name(cat)], threshold=threshold,
+                                  depth=None if depths is None else depths[i]))
     return {"queries": n, "false_positive_rate": round(fp / max(n, 1), 4)}
 
 
@@ -144,11 +155,13 @@ def _plot(det, d, path: str, threshold: float) -> None:
     fig, axes = plt.subplots(2, 3, figsize=(12, 7))
     cats = [str(c) for c in d["categories"]]
     for ax, (view, k) in zip(axes.ravel(), [("top", 0), ("top", 1), ("top", 2), ("fpv", 0), ("fpv", 1), ("fpv", 2)]):
-        img = d["top_images"][k] if view == "top" else d["fpv_images"][k]
+        images, depths = _view_images(d, view)
+        img = images[k]
         ax.imshow(img)
         present = sorted({cats[int(c)] for i, c in zip(d[f"{view}_img"], d[f"{view}_cat"]) if i == k})
         for cat in present:
-            for det_ in det.detect(img, [det.matcher.display_name(cat)], threshold=threshold)[:1]:
+            for det_ in det.detect(img, [det.matcher.display_name(cat)], threshold=threshold,
+                                   depth=None if depths is None else depths[k])[:1]:
                 r0, c0, r1, c1 = det_.box
                 ax.add_patch(Rectangle((c0 - 0.5, r0 - 0.5), c1 - c0, r1 - r0, fill=False, color="yellow", lw=1.5))
                 ax.text(c0, r0 - 1, f"{cat} {det_.score:.2f}", color="yellow", fontsize=6)
@@ -171,6 +184,8 @@ def score_view(det, d: dict, threshold: float, view: str, paper: set[str], *, al
            "paper_objects_paraphrases": evaluate(det, d, threshold, para, view, paper)}
     if all_categories:
         out["all_categories_names"] = evaluate(det, d, threshold, name, view, None)
+    if view == "fpv" and det.uses_depth:  # what the depth channel is worth: the same weights, depth withheld
+        out["paper_objects_names_without_depth"] = evaluate(det, d, threshold, name, view, paper, use_depth=False)
     out["absent_paper_objects"] = false_positives(det, d, threshold, view, sorted(paper))
     return out
 
@@ -195,7 +210,7 @@ def run(args) -> int:
     res = {"threshold": args.threshold, "iou": 0.5, "held_out_scene_seeds": [args.seed0, args.seed0 + n_scenes - 1],
            "data": args.data or "rendered in this run",
            "images": {"top": int(len(d["top_images"])), "fpv": int(len(d["fpv_images"]))},
-           "torch_threads": 1, "weights_info": det.info}
+           "torch_threads": 1, "weights_info": det.info, "depth_input": det.uses_depth}
     table = []
     for view in ("top", "fpv"):
         res[view] = score_view(det, d, args.threshold, view, paper)
@@ -205,7 +220,8 @@ def run(args) -> int:
             table.append((view, k, v["queries"], v["accuracy"], v["latency_ms_mean"], v["latency_ms_p95"]))
     if args.baseline_weights:
         base = OfflineDetector.load(args.baseline_weights)
-        res["baseline"] = {"weights": args.baseline_weights, "weights_info": base.info}
+        res["baseline"] = {"weights": args.baseline_weights, "weights_info": base.info,
+                           "depth_input": base.uses_depth}
         for view in ("top", "fpv"):
             res["baseline"][view] = score_view(base, d, args.threshold, view, paper, all_categories=False)
     res["text"] = text_side(det)

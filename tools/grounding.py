@@ -55,7 +55,9 @@ def _raw_detections(ctx: ToolContext, view: str, phrase: str, floor_threshold: f
     obs_id, _ = ctx.observe(refresh=False)
     key = (obs_id, view, phrase, round(floor_threshold, 4))
     if key not in ctx.detection_cache:
-        ctx.detection_cache[key] = ctx.detector.detect(ctx.image(view), [phrase], threshold=floor_threshold)
+        depth = ctx.observation.fpv_depth if view == "fpv" else None
+        ctx.detection_cache[key] = ctx.detector.detect(ctx.image(view), [phrase], threshold=floor_threshold,
+                                                       depth=depth)
     return ctx.detection_cache[key]
 
 

@@ -33,7 +33,8 @@ def test_grounds_visible_paper_objects_in_both_views(detector, held_out):
             cat = cats[int(c)]
             if cat not in PAPER_TARGETS or px < 20 or vis < 0.5:
                 continue
-            dets = detector.detect(imgs[int(i)], [detector.matcher.display_name(cat)])
+            depth = d["fpv_depth"][int(i)] if view == "fpv" else None  # as the tools pass it
+            dets = detector.detect(imgs[int(i)], [detector.matcher.display_name(cat)], depth=depth)
             hits.append(any(box_iou(x.box, tuple(box)) >= 0.5 for x in dets))
         assert len(hits) >= 8, view
         assert np.mean(hits) >= 0.8, (view, np.mean(hits))  # the benchmark measures the real rate
@@ -43,6 +44,28 @@ def test_detections_read_pixels_only(detector):
     """A blank image holds nothing: no box for any phrase."""
     blank = np.full((128, 128, 3), 128, np.uint8)
     assert detector.detect(blank, ["blue box", "drawer", "landing pad"]) == []
+
+
+def test_ground_gives_the_detector_the_fpv_depth(views_scene, detector):
+    """FPV grounding hands the detector the observation's depth image (depth weights read it); top view: none."""
+    class Recording:
+        name = detector.name
+
+        def __init__(self):
+            self.depths = []
+
+        def understand(self, phrase):
+            return detector.understand(phrase)
+
+        def detect(self, image, phrases, *, threshold=0.3, depth=None):
+            self.depths.append(depth)
+            return detector.detect(image, phrases, threshold=threshold, depth=depth)
+
+    rec = Recording()
+    ctx = context(views_scene, rec)
+    ground(ctx, GroundInput(target="blue box", view="fpv"))
+    ground(ctx, GroundInput(target="blue box", view="top"))
+    assert rec.depths[0] is ctx.observation.fpv_depth and rec.depths[1] is None
 
 
 def test_paraphrase_grounding(views_scene, detector):

@@ -39,8 +39,10 @@ class PhraseInfo:
 class Detector(Protocol):
     name: str
 
-    def detect(self, image: np.ndarray, phrases: list[str], *, threshold: float = 0.3) -> list[Detection]:
-        """``image`` (H, W, 3) uint8 RGB; returns detections (any number per phrase), best score first."""
+    def detect(self, image: np.ndarray, phrases: list[str], *, threshold: float = 0.3,
+               depth: np.ndarray | None = None) -> list[Detection]:
+        """``image`` (H, W, 3) uint8 RGB, ``depth`` its optional (H, W) metric depth [m] (the FPV camera's;
+        detectors that cannot use it ignore it); returns detections (any number per phrase), best score first."""
         ...
 
     def understand(self, phrase: str) -> PhraseInfo:

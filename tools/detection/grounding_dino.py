@@ -69,7 +69,9 @@ class GroundingDinoDetector:
                 owner.append(min(k, len(phrases) - 1))
         return owner
 
-    def detect(self, image: np.ndarray, phrases: list[str], *, threshold: float = 0.3) -> list[Detection]:
+    def detect(self, image: np.ndarray, phrases: list[str], *, threshold: float = 0.3,
+               depth: np.ndarray | None = None) -> list[Detection]:
+        del depth  # RGB-only model: the parameter keeps the one Detector interface
         torch = self._torch
         phrases = [p for p in phrases if normalize_phrase(p)]
         if not phrases:

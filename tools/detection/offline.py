@@ -1,10 +1,12 @@
 """The offline default detector: a small CNN trained on simulator renders of both views, plus a sentence-embedding
 text side that maps phrases onto its categories.
 
-It reads pixels only (the network sees the RGB image and nothing else). Text conditioning is by category: the
-phrase is matched to a category (:mod:`tools.detection.text`), and that category's heat map is decoded. A
-phrase that matches no category gives no detections, and :meth:`understand` says why, so the tool can tell the
-user to rephrase.
+It reads pixels only: the RGB image and, for weights built with ``in_depth`` (see
+:mod:`tools.detection.network`), the FPV depth image passed as ``detect(..., depth=)``; without one (the top
+view, or a caller that has none) the depth channel is "no depth". RGB-only weights ignore ``depth``. Text
+conditioning is by category: the phrase is matched to a category (:mod:`tools.detection.text`), and that
+category's heat map is decoded. A phrase that matches no category gives no detections, and :meth:`understand`
+says why, so the tool can tell the user to rephrase.
 
 Weights (``tools/weights/offline_detector.pt``, ~2 MB) carry the network, its normaliser, the category list
 and the text vocabulary, so they never travel without what they need. Train with
@@ -21,7 +23,7 @@ import torch
 import torch.nn.functional as F
 
 from tools.detection.base import Detection, PhraseInfo, box_iou
-from tools.detection.network import CenterDetector, cell_centres
+from tools.detection.network import CenterDetector, cell_centres, encode_depth
 from tools.detection.text import PhraseMatcher, normalize_phrase
 from tools.errors import DependencyUnavailable
 
@@ -52,7 +54,8 @@ class OfflineDetector:
                                         "train them with `python -m tools.detection.train` or set "
                                         "AD_DETECTOR=grounding_dino with a local checkpoint")
         ckpt = torch.load(path, map_location="cpu", weights_only=False)
-        model = CenterDetector(len(ckpt["categories"]), tuple(ckpt["width"]), int(ckpt.get("extra", 0)))
+        model = CenterDetector(len(ckpt["categories"]), tuple(ckpt["width"]), int(ckpt.get("extra", 0)),
+                               bool(ckpt.get("in_depth", False)))  # files from before depth input are RGB
         model.load_state_dict(ckpt["state_dict"])
         emb = ckpt.get("name_embeddings")
         matcher = PhraseMatcher(ckpt["vocabulary"], name_embeddings=None if emb is None else np.asarray(emb),
@@ -77,16 +80,24 @@ class OfflineDetector:
         return PhraseInfo(phrase, False, None, note)
 
     # ---- pixels -------------------------------------------------------------------------------------------
-    def heatmaps(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(K, h, w) peak probabilities and (4, h, w) ltrb [px] for an (H, W, 3) uint8 image."""
+    @property
+    def uses_depth(self) -> bool:
+        return self.model.in_depth
+
+    def heatmaps(self, image: np.ndarray, depth: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(K, h, w) peak probabilities and (4, h, w) ltrb [px] for an (H, W, 3) uint8 image and its optional
+        (H, W) metric depth [m] (used only by depth weights)."""
         if image.ndim != 3 or image.shape[2] != 3:
             raise ValueError(f"expected an (H, W, 3) RGB image, got shape {image.shape}")
-        key = (image.shape, hash(np.ascontiguousarray(image).tobytes()))
+        chan = encode_depth(depth, image.shape[:2]) if self.uses_depth else None
+        key = (image.shape, hash(np.ascontiguousarray(image).tobytes()), None if chan is None else hash(chan.tobytes()))
         last = self._last
         if last is not None and last[0] == key:
             return last[1], last[2]
         x = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None].float() / 255.0
         x = (x - self.mean) / self.std
+        if chan is not None:
+            x = torch.cat([x, torch.from_numpy(chan)[None, None]], 1)
         with self._lock, torch.inference_mode():
             heat, ltrb = self.model(x)
             heat = torch.sigmoid(heat)
@@ -100,9 +111,10 @@ class OfflineDetector:
         return out
 
     def detect_categories(self, image: np.ndarray, categories: list[str], *, threshold: float = 0.3,
-                          max_per_category: int = 10) -> dict[str, list[tuple[tuple[float, float, float, float], float]]]:
+                          max_per_category: int = 10, depth: np.ndarray | None = None
+                          ) -> dict[str, list[tuple[tuple[float, float, float, float], float]]]:
         """Category -> [(box, score)] for the given categories, best first (same-category boxes NMS'd at 0.5)."""
-        peaks, ltrb = self.heatmaps(image)
+        peaks, ltrb = self.heatmaps(image, depth)
         H, W = image.shape[:2]
         rows, cols = (t.numpy() for t in cell_centres(*peaks.shape[1:]))
         out: dict[str, list] = {}
@@ -124,7 +136,8 @@ class OfflineDetector:
             out[cat] = kept
         return out
 
-    def detect(self, image: np.ndarray, phrases: list[str], *, threshold: float = 0.3) -> list[Detection]:
+    def detect(self, image: np.ndarray, phrases: list[str], *, threshold: float = 0.3,
+               depth: np.ndarray | None = None) -> list[Detection]:
         wanted: dict[str, list[str]] = {}
         for p in phrases:
             info = self.understand(p)
@@ -132,7 +145,7 @@ class OfflineDetector:
                 wanted.setdefault(info.category, []).append(p)
         if not wanted:
             return []
-        found = self.detect_categories(image, list(wanted), threshold=threshold)
+        found = self.detect_categories(image, list(wanted), threshold=threshold, depth=depth)
         dets = [Detection(box, score, phrase, cat) for cat, boxes in found.items() for box, score in boxes
                 for phrase in wanted[cat]]
         return sorted(dets, key=lambda d: -d.score)

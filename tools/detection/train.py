@@ -6,9 +6,12 @@ Targets at stride 2 (CenterNet): a Gaussian peak per visible instance at its box
 heat map (penalty-reduced focal loss), and the distances from the cell centre to the box edges (ltrb, L1 on
 log scale) at cells near the centre. Each step trains on a top-view batch and an FPV batch. Augmentation: flips
 (top view also 90-degree turns: a map has no up), and for the top view a 2x down-and-up sampling now and then
-so lower-resolution cameras look familiar. ``--width C1 C2 C3`` sets the network's channels; ``--init`` from a
-narrower file widens it without changing its function (``widen_from``). Checkpoints every ``--ckpt-every`` steps
-to ``<out>.ckpt``; a rerun resumes from it.
+so lower-resolution cameras look familiar. ``--depth`` trains depth weights (a 4th input channel, see
+:mod:`tools.detection.network`): FPV images bring their depth (the same flips as the RGB; ``--depth-dropout`` of
+them train without it, so FPV images without depth still work), top-view images the "no depth" value; ``--init``
+from RGB weights starts from exactly their function (``with_depth_input``). ``--width C1 C2 C3`` sets the
+network's channels; ``--init`` from a narrower file widens it without changing its function (``widen_from``).
+Checkpoints every ``--ckpt-every`` steps to ``<out>.ckpt``; a rerun resumes from it.
 """
 
 from __future__ import annotations
@@ -23,27 +26,30 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from tools.detection.network import STRIDE, CenterDetector, cell_centres
+from tools.detection.network import STRIDE, CenterDetector, cell_centres, encode_depth, with_depth_input
 
 
-def _augment(img: np.ndarray, boxes: np.ndarray, rng: np.random.Generator, top: bool):
+def _augment(img: np.ndarray, boxes: np.ndarray, rng: np.random.Generator, top: bool,
+             depth: np.ndarray | None = None):
+    """Random flips / turns (and for the top view resampling) of ``img``, its ``boxes`` and, geometrically
+    alike, its optional (H, W) ``depth``. Returns (img, boxes, depth)."""
     H, W = img.shape[:2]
     b = boxes.copy()
     if rng.random() < 0.5:  # horizontal flip
-        img = img[:, ::-1]
+        img, depth = img[:, ::-1], None if depth is None else depth[:, ::-1]
         b[:, [1, 3]] = W - b[:, [3, 1]]
     if top:
         if rng.random() < 0.5:  # vertical flip
-            img = img[::-1]
+            img, depth = img[::-1], None if depth is None else depth[::-1]
             b[:, [0, 2]] = H - b[:, [2, 0]]
         if rng.random() < 0.5:  # transpose (with the flips: all 8 symmetries of the square)
-            img = img.transpose(1, 0, 2)
+            img, depth = img.swapaxes(0, 1), None if depth is None else depth.T
             b = b[:, [1, 0, 3, 2]]
-        if rng.random() < 0.2:
+        if rng.random() < 0.2:  # photometric only (a blurrier camera): depth stays sharp
             s = int(rng.choice([2, 3])) if rng.random() < 0.3 else 2
             small = cv2.resize(np.ascontiguousarray(img), (W // s, H // s), interpolation=cv2.INTER_AREA)
             img = cv2.resize(small, (W, H), interpolation=cv2.INTER_LINEAR)
-    return np.ascontiguousarray(img), b
+    return np.ascontiguousarray(img), b, None if depth is None else np.ascontiguousarray(depth)
 
 
 def _targets(boxes: np.ndarray, cats: np.ndarray, K: int, H: int, W: int):
@@ -91,12 +97,16 @@ def _load_many(paths: list[str]) -> dict[str, np.ndarray]:
         out[f"{v}_images"], out[f"{v}_img"] = np.concatenate(imgs), np.concatenate(idx)
         for k in ("box", "cat"):
             out[f"{v}_{k}"] = np.concatenate([part[f"{v}_{k}"] for part in parts])
+    if all("fpv_depth" in part for part in parts):
+        out["fpv_depth"] = np.concatenate([part["fpv_depth"] for part in parts])
     return out
 
 
 class ViewData:
-    def __init__(self, images: np.ndarray, img_idx: np.ndarray, boxes: np.ndarray, cats: np.ndarray, top: bool):
-        self.images, self.top = images, top
+    def __init__(self, images: np.ndarray, img_idx: np.ndarray, boxes: np.ndarray, cats: np.ndarray, top: bool,
+                 depth: np.ndarray | None = None):
+        """``depth``: (N, H, W) metric depth per image, or None (the view has none: "no depth" channel)."""
+        self.images, self.top, self.depth = images, top, depth
         order = np.argsort(img_idx, kind="stable")
         img_idx, boxes, cats = img_idx[order], boxes[order], cats[order]
         starts = np.searchsorted(img_idx, np.arange(len(images) + 1))
@@ -108,17 +118,26 @@ class ViewData:
         w = np.array([weight if np.isin(c, focus).any() else 1.0 for c in self.cats]) if focus else np.ones(len(self.cats))
         return w / w.sum()
 
-    def batch(self, idx, rng, K, mean, std, augment=True):
-        xs, hs, ls, ws = [], [], [], []
+    def batch(self, idx, rng, K, mean, std, augment=True, with_depth=False, depth_dropout=0.0):
+        """Inputs (B, 3 or 4 with ``with_depth``, H, W) and targets; ``depth_dropout``: fraction of images fed
+        without their depth."""
+        xs, ds, hs, ls, ws = [], [], [], [], []
         for i in idx:
             img, b = (self.images[i], self.boxes[i])
+            depth = self.depth[i].astype(np.float32) if with_depth and self.depth is not None else None
+            if depth is not None and rng.random() < depth_dropout:
+                depth = None
             if augment:
-                img, b = _augment(img, b, rng, self.top)
+                img, b, depth = _augment(img, b, rng, self.top, depth)
             H, W = img.shape[:2]
             heat, ltrb, wgt = _targets(b, self.cats[i], K, H, W)
             xs.append(img); hs.append(heat); ls.append(ltrb); ws.append(wgt)
+            if with_depth:
+                ds.append(encode_depth(depth, (H, W)))
         x = torch.from_numpy(np.stack(xs)).permute(0, 3, 1, 2).float() / 255.0
         x = (x - mean.view(1, 3, 1, 1)) / std.view(1, 3, 1, 1)
+        if with_depth:
+            x = torch.cat([x, torch.from_numpy(np.stack(ds))[:, None]], 1)
         return x, torch.from_numpy(np.stack(hs)), torch.from_numpy(np.stack(ls)), torch.from_numpy(np.stack(ws))
 
 
@@ -136,12 +155,12 @@ def ltrb_loss(pred: torch.Tensor, target: torch.Tensor, weight: torch.Tensor) ->
     return (l1 * weight).sum() / weight.sum().clamp(min=1.0)
 
 
-def _in_groups(key: str, width) -> list[int]:
+def _in_groups(key: str, width, in_channels: int = 3) -> list[int]:
     """Input channel groups of a conv weight (concatenated inputs of the decoder listed in order)."""
     c1, c2, c3 = width
     mod = key.split(".")[0]
     if mod == "stem":
-        return [3] if key.startswith("stem.0.") else [c1]
+        return [in_channels] if key.startswith("stem.0.") else [c1]
     if mod == "enc2":
         return [c1] if key.startswith("enc2.0.") else [c2]
     if mod == "enc3":
@@ -150,7 +169,8 @@ def _in_groups(key: str, width) -> list[int]:
 
 
 def widen_from(model: CenterDetector, old_sd: dict, old_width) -> int:
-    """Initialise a (wider) ``model`` from a narrower one's weights, function-preserving (Net2Net with zeros):
+    """Initialise a (wider) ``model`` from a narrower one's weights (with the same input channels),
+    function-preserving (Net2Net with zeros):
     old channels keep their weights, new channels start at the default random init, and the weights from new
     channels into old ones are zero, so the wider net computes exactly what the old one did at step 0.
     Returns the number of tensors copied."""
@@ -163,7 +183,8 @@ def widen_from(model: CenterDetector, old_sd: dict, old_width) -> int:
         if old.shape == new.shape and tuple(old_width) == tuple(model.width):
             new = old.clone()
         elif old.ndim == 4:  # conv (out, in, kh, kw)
-            gi_old, gi_new = _in_groups(k, old_width), _in_groups(k, model.width)
+            gi_old = _in_groups(k, old_width, model.in_channels)
+            gi_new = _in_groups(k, model.width, model.in_channels)
             o = old.shape[0]
             new[:o] = 0.0
             a_old = a_new = 0
@@ -201,6 +222,9 @@ def main(argv=None) -> int:
     ap.add_argument("--width", type=int, nargs=3, default=None, metavar=("C1", "C2", "C3"),
                     help="channels at H/2, H/4, H/8 (default: those of --init, else 16 32 48)")
     ap.add_argument("--extra", type=int, default=None, help="extra dilated layers at H/8 (default: --init's, else 0)")
+    ap.add_argument("--depth", action="store_true", help="depth weights (4 input channels); default: --init's")
+    ap.add_argument("--depth-dropout", type=float, default=0.2,
+                    help="with --depth: fraction of FPV images trained without their depth")
     ap.add_argument("--export-only", action="store_true", help="write weights from the checkpoint, no training")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -214,7 +238,7 @@ def main(argv=None) -> int:
     cats = [str(c) for c in d["categories"]]
     K = len(cats)
     top = ViewData(d["top_images"], d["top_img"], d["top_box"], d["top_cat"], True)
-    fpv = ViewData(d["fpv_images"], d["fpv_img"], d["fpv_box"], d["fpv_cat"], False)
+    fpv = ViewData(d["fpv_images"], d["fpv_img"], d["fpv_box"], d["fpv_cat"], False, d.get("fpv_depth"))
     focus = [cats.index(c) for c in args.focus]
     probs = {id(vd): vd.sampling(focus, args.focus_weight) for vd in (top, fpv)}
     allpix = np.concatenate([d["top_images"][:500].reshape(-1, 3), d["fpv_images"][:500].reshape(-1, 3)]) / 255.0
@@ -225,9 +249,16 @@ def main(argv=None) -> int:
     init_extra = int(init.get("extra", 0)) if init else 0
     width = tuple(args.width) if args.width else init_width
     extra = init_extra if args.extra is None else args.extra
-    model = CenterDetector(K, width, extra)
+    init_depth = bool(init.get("in_depth", False)) if init else False
+    in_depth = args.depth or init_depth
+    if in_depth and fpv.depth is None:
+        raise SystemExit("depth weights need FPV depth: every --data file must have fpv_depth")
+    model = CenterDetector(K, width, extra, in_depth)
     init_info = None
     if init is not None:
+        if in_depth and not init_depth:
+            init["state_dict"] = with_depth_input(init["state_dict"])
+            print(f"added a zero-weight depth input to {args.init}")
         if width == init_width and extra == init_extra:
             model.load_state_dict(init["state_dict"])
         else:
@@ -264,7 +295,8 @@ def main(argv=None) -> int:
         loss_sum = 0.0
         for vd in (top, fpv):
             idx = rng.choice(len(vd.images), args.batch, p=probs[id(vd)])
-            x, heat_t, ltrb_t, w_t = vd.batch(idx, rng, K, mean, std)
+            x, heat_t, ltrb_t, w_t = vd.batch(idx, rng, K, mean, std, with_depth=in_depth,
+                                              depth_dropout=args.depth_dropout)
             heat, ltrb = model(x)
             loss = focal_loss(heat, heat_t) + ltrb_loss(ltrb, ltrb_t, w_t)
             loss.backward()
@@ -286,9 +318,11 @@ def main(argv=None) -> int:
     matcher = PhraseMatcher(vocab)
     names = [n for c in vocab for n in dict.fromkeys(matcher.vocabulary[c])]
     ckpt = {"state_dict": model.state_dict(), "categories": cats, "width": list(width), "extra": extra,
+            "in_depth": in_depth,
             "mean": mean.numpy(), "std": std.numpy(), "vocabulary": vocab,
             "name_embeddings": embed(names).astype(np.float16).astype(np.float32),
-            "info": {"init": init_info, "width": list(width), "extra": extra, "focus": args.focus,
+            "info": {"init": init_info, "width": list(width), "extra": extra, "in_depth": in_depth,
+                     "depth_dropout": args.depth_dropout if in_depth else None, "focus": args.focus, "lr": args.lr,
                      "steps": len(history), "batch_per_view": args.batch, "train_images": {
                 "top": len(top.images), "fpv": len(fpv.images)}, "final_loss": float(np.mean(history[-50:])),
                 "train_seconds_this_run": time.time() - t0}}
