@@ -48,16 +48,21 @@ class _TurnMonitor:
         return None
 
 
-def face_heading(ctx: ToolContext, yaw: float, *, timeout_s: float = 15.0) -> tuple[bool, str]:
-    """Turn the drone to heading ``yaw`` [rad]; (turned, message). Raises ToolError when it cannot fly."""
+def _airborne(ctx: ToolContext, action: str) -> None:
+    """Take off if on the floor; ToolError (``action``: what could not be done) when the drone cannot fly."""
     from tools.execute import take_off_if_landed
 
     if isinstance(ctx.drone, StandingDrone):
-        raise DependencyUnavailable("this context has no flying drone, so it cannot turn",
+        raise DependencyUnavailable(f"this context has no flying drone, so it cannot {action}",
                                     "run with a simulated or real drone link")
     why = take_off_if_landed(ctx)
     if why:
-        raise ToolError(f"cannot turn: {why}", "check the drone's state with get_drone_state")
+        raise ToolError(f"cannot {action}: {why}", "check the drone's state with get_drone_state")
+
+
+def face_heading(ctx: ToolContext, yaw: float, *, timeout_s: float = 15.0) -> tuple[bool, str]:
+    """Turn the drone to heading ``yaw`` [rad]; (turned, message). Raises ToolError when it cannot fly."""
+    _airborne(ctx, "turn")
     st = ctx.drone_state()
     err = _wrap(yaw - st.yaw)
     if math.degrees(abs(err)) <= ALREADY_FACING_DEG:
@@ -110,16 +115,10 @@ def approach(ctx: ToolContext, target_xy, distance_m: float, *, timeout_s: float
     """Fly to a free point ``distance_m`` (± ``APPROACH_SLACK_M``) from ``target_xy`` from which a camera at
     flight altitude sees it past the known obstacles (``tools.trajectory.vantage_point``); what was flown.
     Raises ToolError when there is no such point or the flight fails."""
-    from tools.execute import take_off_if_landed
     from tools.monitor import LegMonitor
     from tools.trajectory import plan_leg, vantage_point
 
-    if isinstance(ctx.drone, StandingDrone):
-        raise DependencyUnavailable("this context has no flying drone, so it cannot approach",
-                                    "run with a simulated or real drone link")
-    why = take_off_if_landed(ctx)
-    if why:
-        raise ToolError(f"cannot approach: {why}", "check the drone's state with get_drone_state")
+    _airborne(ctx, "approach")
     ctx.observe(refresh=True)  # the vantage point and the path to it come from a fresh observation
     st = ctx.drone_state()
     altitude = st.position[2] if st.position[2] > 0.3 else ctx.config.altitude_m
