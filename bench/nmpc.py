@@ -170,7 +170,8 @@ TURNS_DEG = (30.0, 60.0, 90.0, 120.0, 150.0, 165.0, 170.0, 175.0, 180.0, -170.0)
 
 
 def turn_in_place(params, turn_deg: float, seed: int, t_end: float = 6.0) -> dict:
-    """Hover at 1 m facing +x, then follow a 5 cm path in heading ``turn_deg``: when it is within 8 deg, error left."""
+    """Hover at 1 m facing +x, then follow a 5 cm path in heading ``turn_deg``: the time until the heading is within
+    8 deg of it, and the error left at the end."""
     from control.closed_loop import run_closed_loop
     from control.nmpc import NMPCConfig, NMPCController
     from control.quadrotor import hover_state, yaw_of
@@ -305,7 +306,8 @@ def run(args: argparse.Namespace) -> int:
     _print_table(metrics)
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({"metrics": metrics, "config": config,
-                                     "turns": turns, "clutter_runs": [{k: v for k, v in r.items() if k not in ("solve_ms", "solve_cpu_ms", "xy", "final_path")}
+                                     "turns": turns,
+                                     "clutter_runs": [{k: v for k, v in r.items() if k not in ("solve_ms", "solve_cpu_ms", "xy", "final_path")}
                                                       for r in ours]}, indent=2))
     _plot(args.png, lem, ip, scenes, ours, paper)
     print(f"wrote {args.json} and {args.png}")
@@ -329,8 +331,9 @@ def _print_table(m: dict) -> None:
     for r in rows:
         print(f"{r[0]:<30}{r[1]:>12}{r[2]:>12}{r[3]:>10}")
     print(f"\nturns in place {', '.join(f'{t:.0f}' for t in TURNS_DEG)} deg: "
-          f"{m['turn_success_rate']:.0%} within 8 deg after 6 s, time median {m['turn_time_s_median'] or math.nan:.2f} s, "
-          f"max {m['turn_time_s_max'] or math.nan:.2f} s, worst final error {m['turn_final_error_deg_max']:.1f} deg")
+          f"{m['turn_success_rate']:.0%} within 8 deg after 6 s, "
+          f"time median {m['turn_time_s_median'] or math.nan:.2f} s, max {m['turn_time_s_max'] or math.nan:.2f} s, "
+          f"worst final error {m['turn_final_error_deg_max']:.1f} deg")
     print(f"\n{'clutter suite (' + str(m['clutter_scenes']) + ' scenes)':<30}{'escape on':>12}{'escape off':>12}")
     for name, a, b in (
         ("goal reached", f"{m['clutter_goal_rate']:.0%}", f"{m['clutter_goal_rate_no_escape']:.0%}"),

@@ -141,7 +141,6 @@ def depth_check(depth: np.ndarray, camera: PinholeCamera, position, *, inflate_m
     return check if margin_m is None else (check, prefer)
 
 
-# ---- dataset -------------------------------------------------------------------------------------------------
 def candidate_tests(depth: np.ndarray, camera: PinholeCamera, position, *,
                     known_check: Callable[[np.ndarray], str] | None = None, z_flight: float = Z_FLIGHT_M) -> dict:
     """The keyword arguments of ``DiffusionPlanner.plan`` that hold an FPV plan to what the drone knows (the same
@@ -157,6 +156,7 @@ def candidate_tests(depth: np.ndarray, camera: PinholeCamera, position, *,
     return {"occupancy": depth_occupancy(depth, camera, z_flight=z_flight), "check": check, "prefer": prefer}
 
 
+# ---- dataset -------------------------------------------------------------------------------------------------
 def _furniture_under(scene, xy) -> bool:
     return any(o.obstacle and o.contains_xy(np.asarray(xy)[None], 0.15)[0] for o in scene.objects)
 
