@@ -257,6 +257,41 @@ async def test_claude_tool_loop_with_recovery(mcp_server):
     assert any("image from an earlier observation omitted" in c.get("text", "") for c in blocks)
 
 
+class TwoMissionModel(ScriptedModel):
+    """Plays Claude on a target hidden from the start: flies the drawer, looks again, then flies the toolbox."""
+
+    def __call__(self, request: httpx2.Request) -> httpx2.Response:
+        body = json.loads(request.content)
+        self.requests.append(body)
+        n, res = len(self.requests), self._results(body)
+        script = {1: ("observe", {}), 2: ("ground", {"target": "drawer", "view": "fpv"}),
+                  5: ("observe", {}), 6: ("ground", {"target": "toolbox", "view": "top"})}
+        if n in script:
+            msg = _message([_tool_use(n, *script[n])], "tool_use", n)
+        elif n in (3, 7):
+            gid = self._json(res[0])["candidates"][0]["grounding_id"]
+            target = "drawer" if n == 3 else "toolbox"
+            msg = _message([_tool_use(n, "plan_mission", {"targets": [{"target": target, "grounding_id": gid}],
+                                                          "instruction": "find the drawer and the toolbox"})],
+                           "tool_use", n)
+        elif n in (4, 8):
+            msg = _message([_tool_use(n, "execute_mission", {"plan_id": self._json(res[0])["plan_id"]})],
+                           "tool_use", n)
+        else:
+            msg = _message([{"type": "text", "text": "Reached the drawer, then found and reached the toolbox."}],
+                           "end_turn", n)
+        return httpx2.Response(200, json=msg)
+
+
+async def test_claude_follow_up_mission_is_recorded_with_the_first(mcp_server):
+    out, _ = await _run(_claude(TwoMissionModel()), mcp_server, "find the drawer and the toolbox")
+    assert out.success, out.reply
+    assert _calls(out).count("execute_mission") == 2
+    assert [leg["target"] for leg in out.plan["legs"]] == ["drawer", "toolbox"] == out.targets
+    assert [(leg["index"], leg["status"]) for leg in out.result["legs"]] == [(0, "reached"), (1, "reached")]
+    assert len(out.result["plan_ids"]) == 2 and out.result["success"]
+
+
 async def test_claude_iteration_bound(mcp_server):
     def forever(request):
         n = forever.n = getattr(forever, "n", 0) + 1
