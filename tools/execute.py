@@ -111,8 +111,8 @@ def _turn_to_goal(ctx: ToolContext, leg, say) -> bool:
 
 def _fly_to_handover(ctx: ToolContext, leg, seed: int, timeout_s: float, say):
     """When neither diffusion planner can plan a leg whole, fly a top-view diffusion path to its handover point
-    (``handover_point``), from where the FPV planner sees the goal; the flight's result, or None when there is
-    no such point or no diffusion path to it (the A* fallback flies the leg then)."""
+    (``handover_point``), from where the FPV planner sees the goal: (the path, the flight's result), or None
+    when there is no such point or no diffusion path to it (the A* fallback flies the leg then)."""
     altitude = float(leg.goal_world[2])
     p = handover_point(ctx, ctx.drone_state().position[:2], leg.goal_world[:2], altitude)
     if p is None:
@@ -121,8 +121,8 @@ def _fly_to_handover(ctx: ToolContext, leg, seed: int, timeout_s: float, say):
     if not hop.planner_success:
         return None
     say(f"flying {hop.length_m:.2f} m to ({p[0]:.2f}, {p[1]:.2f}), from where the FPV camera sees the goal")
-    return ctx.drone.fly_path(np.asarray(hop.path_world, float), timeout_s=timeout_s,
-                              monitor=LegMonitor(p, ctx.config, abort=ctx.abort_event))
+    return hop.path_world, ctx.drone.fly_path(np.asarray(hop.path_world, float), timeout_s=timeout_s,
+                                              monitor=LegMonitor(p, ctx.config, abort=ctx.abort_event))
 
 
 def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: ProgressFn | None = None) -> MissionResult:
@@ -156,7 +156,8 @@ def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: Progre
             planner_message = None
             planner_used = None  # the planner of the leg's first attempt (reported)
             first_plan = None
-            handed_over = False  # flown to a handover point for this leg already
+            handed_over = False  # tried a handover for this leg already (once per leg)
+            hop_path: list = []  # the path flown to the handover point, if any
             all_states, all_t = [], []
 
             def record(res) -> None:
@@ -187,9 +188,10 @@ def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: Progre
                                     ctx, _leg, lambda m: report(0.06, f"leg {_leg.index + 1}/{n}: {m}")))
                 if traj.fallback and not handed_over:
                     handed_over = True
-                    hop = _fly_to_handover(ctx, leg, inp.seed + replans, inp.leg_timeout_s,
-                                           lambda m: report(0.08, f"leg {leg.index + 1}/{n}: {m}"))
-                    if hop is not None:
+                    handover = _fly_to_handover(ctx, leg, inp.seed + replans, inp.leg_timeout_s,
+                                                lambda m: report(0.08, f"leg {leg.index + 1}/{n}: {m}"))
+                    if handover is not None:
+                        hop_path, hop = handover
                         record(hop)
                         if hop.status in ("reached", "stalled") and not ctx.abort_event.is_set():
                             continue  # plan the rest of the leg from here
@@ -249,7 +251,7 @@ def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: Progre
                                      planner=planner_used or leg.planner,
                                      status=status, planner_success=bool(planner_ok_all), fallback=fallback,
                                      planner_message=planner_message,
-                                     planned_path_world=first_plan.path_world if first_plan else [],
+                                     planned_path_world=hop_path + (first_plan.path_world if first_plan else []),
                                      flown=_summary(states, ts, leg.goal_world[:2]), replans=replans, cause=cause,
                                      action=leg.action, landed=landed))
             report(1.0, f"leg {leg.index + 1}/{n} '{leg.target}': {status}" + (" and landed" if landed else ""))

@@ -364,6 +364,9 @@ def test_a_leg_no_planner_can_plan_whole_hands_over_from_the_top_view_to_the_fpv
     assert leg.status == "reached", leg.cause
     assert leg.planner_success == (leg.fallback is None), (leg.planner_message, seen)
     assert "forced failure" not in (leg.planner_message or "")
+    # the planned path shown for the leg starts with the hop to the handover point
+    assert np.hypot(*(np.asarray(leg.planned_path_world[0][:2]) - np.asarray(hops[0]))) > 0.3
+    assert any(np.hypot(*(np.asarray(p[:2]) - hops[0])) < 0.3 for p in leg.planned_path_world)
 
 
 def test_look_towards_can_approach_a_point_before_facing_it(flying):
