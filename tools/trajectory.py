@@ -2,17 +2,22 @@
 
 Top view: the planner runs on the top image resized to its input size, with the camera's intrinsics scaled to
 match, and the known obstacle map as occupancy (candidates crossing it are rejected, as the planner allows);
-its pixel path maps to the world through the floor-plane projection at flight altitude. A start just outside
-the top camera's coverage (the drone's pad is at its edge) is clamped into the image and the real start is
-prepended. FPV: the planner runs on the FPV RGB(-D) image of the drone's current pose; the goal pixel is the
-goal's projection into that camera; its candidates must clear the depth-sensed and the known obstacles.
+its pixel path maps to the world through the floor-plane projection at flight altitude. A start or goal just
+outside the top camera's coverage (the drone's pad is at its edge) is planned through a relay point inside
+it, linked by a checked straight segment. FPV: the planner runs on the FPV RGB(-D) image of the drone's
+current pose; the goal pixel is the goal's projection into that camera; its candidates must clear the
+depth-sensed and the known obstacles.
 
 A leg whose goal its own camera cannot show (outside the top view; in the FPV camera's blind zone under the
 drone) is planned by the other view's planner when that camera can show it (``planner_view``), and a planner
 that refuses or finds no flyable path hands the leg to the other one before any fallback
 (``plan_leg(alternate=True)``).
 
-Every planned path is then checked against the obstacle map (clearance along the path, end near the goal).
+``handover_point`` / ``vantage_point`` pick where a leg neither planner can plan whole hands over from the top
+view to the FPV, and where ``look_towards(approach_m=...)`` looks from (``tools.execute``, ``tools.look``).
+
+Every planned path is then checked against the obstacle map (clearance along the path, end near the goal,
+inside the geofence).
 If the diffusion planner fails (no valid candidate, goal out of view, path check failed), A* on the obstacle
 map may fly the leg instead: ``fallback='astar'`` and ``planner_success=False`` — never counted as a planner
 success.
