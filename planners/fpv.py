@@ -38,6 +38,7 @@ START_PX = (FPV_HW[0] - 2, FPV_HW[1] // 2)
 SAMPLES_PER_SCENE = 4
 GOAL_RANGE_M = (0.6, 3.0)
 HIDDEN_GOAL_FRACTION = 0.1  # a goal pixel whose depth is this much nearer than its floor point is hidden
+GOAL_OWN_OCCLUDER_M = 0.35  # ... unless what hides it stands this near the goal (the target under a hover goal)
 GRID_RES_M = 0.05
 Z_FLIGHT_M = 1.0
 INFLATE_M = 0.25
@@ -265,9 +266,12 @@ class FPVPlanner(DiffusionPlanner):
                                     "use the top-view planner")
         gr, gc = (int(v) for v in np.clip(np.rint(gpx[0]), 0, np.array(self.image_hw) - 1))
         floor_depth = float(camera.world_to_camera(np.array([[*np.asarray(goal_xy, float)[:2], 0.0]]))[0, 2])
-        if np.isfinite(depth[gr, gc]) and depth[gr, gc] < (1 - HIDDEN_GOAL_FRACTION) * floor_depth:
+        seen = camera.backproject(np.array([[gr, gc]], float), depth[gr, gc:gc + 1])[0] \
+            if np.isfinite(depth[gr, gc]) else None
+        if seen is not None and depth[gr, gc] < (1 - HIDDEN_GOAL_FRACTION) * floor_depth and \
+                np.hypot(*(seen[:2] - np.asarray(goal_xy, float)[:2])) > GOAL_OWN_OCCLUDER_M:
             # the training data has no hidden goals (``build_scene_samples`` skips them): the planner draws paths
-            # to floor it sees
+            # to floor it sees. What stands at the goal itself (a low target the drone hovers over) is no reason
             raise PlannerInputError(f"the goal's floor point is hidden behind something {depth[gr, gc]:.2f} m "
                                     f"away in the FPV image (the floor there is {floor_depth:.2f} m away); use the "
                                     "top-view planner or fly where the FPV camera sees it")

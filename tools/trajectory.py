@@ -163,8 +163,10 @@ def handover_point(ctx: ToolContext, start_xy, goal_xy, altitude: float) -> np.n
     division of labour: the top view for long legs, the FPV for nearby targets): a ``vantage_point`` of the
     goal's floor point in the FPV planner's range (``HANDOVER_RANGE_M``) and ``HANDOVER_MIN_MOVE_M`` from the
     start (the planners have just failed from there)."""
+    from planners.fpv import GOAL_OWN_OCCLUDER_M  # what stands at the goal does not hide it (as the planner)
+
     return vantage_point(ctx, start_xy, (*np.asarray(goal_xy, float)[:2], 0.0), altitude,
-                         range_m=HANDOVER_RANGE_M, min_move_m=HANDOVER_MIN_MOVE_M)
+                         range_m=HANDOVER_RANGE_M, min_move_m=HANDOVER_MIN_MOVE_M, spare_m=GOAL_OWN_OCCLUDER_M)
 
 
 def top_view_entry(obs, start_xy, goal_xy, size: int, *, goal_relay: bool = True):

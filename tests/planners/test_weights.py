@@ -94,6 +94,29 @@ def test_fpv_refuses_a_goal_hidden_behind_an_obstacle():
     assert res.candidates
 
 
+def test_fpv_plans_to_a_goal_over_a_low_target():
+    """A hover goal over a low target (a water can the drone flies over) has its floor point covered by the target
+    itself: that is no reason to refuse (GOAL_OWN_OCCLUDER_M); the same can 0.6 m in front of the goal is."""
+    from planners.fpv import planner_camera
+    from planners.planner import PlannerInputError
+    from sim.render import render_fpv
+
+    planner = _need("fpv")
+    pos = np.array([-0.5, 0.0, 1.0])
+    cam = planner_camera(pos, 0.0)
+
+    def can_at(x):
+        return Scene(kind="house", arena=Arena(xmin=-3, xmax=3, ymin=-3, ymax=3), floor_material="wood",
+                     floor_color=(170, 130, 90), objects=(SceneObject(
+                         id="can_0", category="water_can", x=x, y=0.0, size=(0.5, 0.5, 0.4), color=(40, 160, 60)),))
+    rgb, depth = render_fpv(can_at(1.2), cam)
+    res, _ = planner.plan_world(rgb, depth, cam, (1.2, 0.0), position=pos)  # over the can: planned
+    assert res.candidates
+    rgb, depth = render_fpv(can_at(0.6), cam)
+    with pytest.raises(PlannerInputError, match="hidden behind"):
+        planner.plan_world(rgb, depth, cam, (1.2, 0.0), position=pos)  # behind a can that stands elsewhere
+
+
 def test_fpv_candidates_must_pass_the_known_obstacle_check():
     """``known_check`` (the obstacles the system knows besides the depth image) sees each candidate's world path
     from the drone and can reject it, as the top view's occupancy does."""
