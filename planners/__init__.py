@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
@@ -19,7 +20,11 @@ def weights_path(name: str) -> Path:
 
 
 def load_planner(name: str, weights: str | Path | None = None):
-    """'topview' -> TopViewPlanner, 'fpv' -> FPVPlanner, from committed weights (or a checkpoint path)."""
+    """'topview' -> TopViewPlanner, 'fpv' -> FPVPlanner, from committed weights (or a checkpoint path). It
+    samples as ``planners.config.TOPVIEW`` / ``FPV`` say today: sampling is inference policy, not part of the
+    weights (the checkpoint's copy records what its training run used)."""
+    from planners.config import FPV, TOPVIEW
+
     if name not in PLANNERS:
         raise ValueError(f"unknown planner {name!r}; choose one of {PLANNERS}")
     path = Path(weights) if weights is not None else weights_path(name)
@@ -27,7 +32,10 @@ def load_planner(name: str, weights: str | Path | None = None):
         from planners.topview import TopViewPlanner as cls
     else:
         from planners.fpv import FPVPlanner as cls
-    return cls.from_checkpoint(path)
+    planner = cls.from_checkpoint(path)
+    policy = replace((TOPVIEW if name == "topview" else FPV).sampling, T=planner.cfg.sampling.T)  # T is trained
+    planner.cfg = planner.cfg.replace(sampling=policy)
+    return planner
 
 
 __all__ = ["load_planner", "weights_path", "WEIGHTS_DIR", "PLANNERS"]

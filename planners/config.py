@@ -1,7 +1,8 @@
 """Planner configurations: one dataclass, two instances (top view, FPV). Data, not code paths.
 
 The whole config travels inside each checkpoint (``to_dict``/``from_dict``), so a weights file alone rebuilds
-the network, the schedule, the loss weights and the sampling defaults it was trained with.
+the network, the schedule, the loss weights and the sampling defaults it was trained with; ``load_planner``
+then samples with the sampling policy below (candidates, steps, ...: inference, not weights).
 """
 
 from __future__ import annotations
@@ -91,6 +92,9 @@ TOPVIEW = PlannerConfig(
     name="topview",
     unet=UNetConfig(image_channels=3, patch=2, widths=(16, 32, 64, 128), enc_widths=(32, 48, 64, 128)),
     train=TrainConfig(augment="dihedral"),
+    # 4 candidates, then 12 more when none passes: 94.0 -> 95.5 % on 400 validation queries over K = 8, the
+    # median plan unchanged (most pass in the first 4); the FPV planner gains nothing from it (98.0 % either way)
+    sampling=SamplingConfig(candidates=16),
 )
 
 FPV = PlannerConfig(
