@@ -139,3 +139,16 @@ def test_fpv_candidates_must_pass_the_known_obstacle_check():
     assert not res.success and len(wp) == 0 and seen
     assert all(np.allclose(w[0], pos) for w in seen)  # world paths start at the drone
     assert {c.reason for c in res.candidates if c.path_px is not None} == {"crosses a tracked obstacle"}
+
+
+def test_loaded_planners_sample_with_the_code_policy_and_the_trained_schedule():
+    """Sampling (candidates, steps, ...) is inference policy from planners.config; T stays the checkpoint's."""
+    import torch
+
+    from planners.config import FPV, TOPVIEW
+
+    for name, cfg in (("topview", TOPVIEW), ("fpv", FPV)):
+        planner = _need(name)
+        stored = torch.load(weights_path(name), map_location="cpu", weights_only=False)["config"]["sampling"]
+        assert planner.cfg.sampling.candidates == cfg.sampling.candidates
+        assert planner.cfg.sampling.T == stored["T"] == planner.schedule.T
