@@ -17,10 +17,11 @@ are flown first when the request allows it (a plain navigation request, and with
 every missing target comes after the found ones), and the missing ones are looked for again, the same way,
 from where that mission left the drone (a target behind a shelf at the start shows from beside it) — one at
 a time, a tracked one that facing does not show from a vantage point ``APPROACH_M`` away (``look_towards``
-with ``approach_m``) — each flown as a mission of its own before the next is looked for. Otherwise, or if it is still missing then, nothing (more) is flown and the reply says
-what to try (the paper: "prompt the user to retry the search using a modified prompt or detection
-threshold"). Only the first leg is previewed with ``plan_trajectory``: later legs start where the
-previous one ends and are planned at execution time from a fresh observation.
+with ``approach_m``) — each flown as a mission of its own before the next is looked for. Otherwise, or if it
+is still missing then, nothing (more) is flown and the reply says what to try (the paper: "prompt the user to
+retry the search using a modified prompt or detection threshold"). Only the first leg is previewed with
+``plan_trajectory``: later legs start where the previous one ends and are planned at execution time from a
+fresh observation.
 """
 
 from __future__ import annotations
@@ -90,11 +91,11 @@ def best_candidate(g: dict[str, Any], tv: dict[str, Any] | None) -> dict[str, An
     return next((c for c in g["candidates"] if cat and c.get("tracked_category") == cat), g["candidates"][0])
 
 
-def _recommended(views: ToolCallResult) -> dict[str, str | None]:
-    """target -> select_views' recommended view (empty when select_views failed)."""
+def _evidence(views: ToolCallResult) -> dict[str, dict[str, Any]]:
+    """target -> select_views' verdict on it (empty when select_views failed)."""
     if views.is_error or not views.structured:
         return {}
-    return {tv["target"]: tv.get("recommended_view") for tv in views.structured.get("targets", [])}
+    return {tv["target"]: tv for tv in views.structured.get("targets", [])}
 
 
 class ToolFailure(RuntimeError):
@@ -262,7 +263,7 @@ class OfflineAgent:
 
         views = await session.call("select_views", {"targets": parsed.targets})
         if parsed.task == "nearest_to":
-            view = _recommended(views).get(parsed.targets[0]) or "top"
+            view = _evidence(views).get(parsed.targets[0], {}).get("recommended_view") or "top"
             ranked = await session.call("rank_candidates", {"target": parsed.targets[0], "criterion": "nearest_to",
                                                             "reference": parsed.reference, "view": view})
             return self._ranked_leg(parsed.targets[0], view, ranked, out)
@@ -283,9 +284,8 @@ class OfflineAgent:
         ``observation``): LegRequests of the found ones, and the targets not found. ``allow_approach``: a
         target still unseen once faced is looked at again from a vantage point (moving the drone: only for a
         lone target, whose grounding nothing earlier depends on)."""
-        recommended = _recommended(views)
-        evidence = {tv["target"]: tv for tv in (views.structured or {}).get("targets", [])} if not views.is_error \
-            else {}
+        evidence = _evidence(views)
+        recommended = {t: tv.get("recommended_view") for t, tv in evidence.items()}
         tracked_objects = observation.get("tracked_objects", [])
         tracked = {o["category"] for o in tracked_objects}
         tracked_at: dict[str, list[list[float]]] = {}
