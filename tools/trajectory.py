@@ -38,6 +38,7 @@ from tools.schemas import PLANNER_OF_VIEW, PlanTrajectoryInput, TrajectoryOutput
 
 RELAY_MAX_M = 0.6          # a start or goal this far outside the top view is linked to a relay point inside it
 TOP_ENTRY_MARGIN_PX = 4.0  # relay points lie this far inside the top image (in 64-px units)
+OUTSIDE_TOP_VIEW = "is outside the top camera's view"  # after "start" / "goal"
 DIFFUSION_PATH = "diffusion planner path"  # TrajectoryOutput.message of a diffusion path without notes
 GOAL_TOLERANCE_M = 0.3     # the planned path must end this close to the goal
 CLEARANCE_SLACK_M = 0.10   # a path may cut the inflated margin by this much (the NMPC keeps its own margin)
@@ -135,9 +136,9 @@ VANTAGE_OFF_OBJECTS_M = 0.2  # a vantage point keeps this far from every object'
 def vantage_point(ctx: ToolContext, start_xy, target, altitude: float, *, range_m: tuple[float, float],
                   min_move_m: float = 0.0, spare_m: float = 0.0) -> np.ndarray | None:
     """A free point (x, y) the top view shows (so the top-view planner can plan there), not over any object,
-    ``range_m`` from the 3-D point ``target``, at least ``min_move_m`` from ``start_xy``, from which a camera at ``altitude`` sees
-    ``target`` past every known obstacle (``ObstacleMap.blocks_sight`` with ``spare_m``) — the one that
-    lengthens the straight route start -> point -> target least; None when no point qualifies."""
+    ``range_m`` from the 3-D point ``target``, at least ``min_move_m`` from ``start_xy``, from which a camera at
+    ``altitude`` sees ``target`` past every known obstacle (``ObstacleMap.blocks_sight`` with ``spare_m``) — the
+    one that lengthens the straight route start -> point -> target least; None when no point qualifies."""
     cfg = ctx.config
     grid = ctx.obstacle_map.grid(altitude, cfg.obstacle_inflation_m, cfg.grid_resolution_m)
     rr, cc = np.nonzero(grid.clearance_m >= cfg.obstacle_inflation_m + cfg.standoff_m)
@@ -169,14 +170,13 @@ def handover_point(ctx: ToolContext, start_xy, goal_xy, altitude: float) -> np.n
                          range_m=HANDOVER_RANGE_M, min_move_m=HANDOVER_MIN_MOVE_M, spare_m=GOAL_OWN_OCCLUDER_M)
 
 
-def top_view_entry(obs, start_xy, goal_xy, size: int, *, goal_relay: bool = True):
+def top_view_entry(obs, start_xy, goal_xy, size: int):
     """Where a leg enters and leaves the top-view planner's ``size``-px image: (start/goal pixels (2, 2),
     (start outside, goal outside), None), or (None, (False, False), why the top camera cannot plan this leg).
 
     A start or goal outside the image but within ``RELAY_MAX_M`` of its inner part (``TOP_ENTRY_MARGIN_PX`` off
     the border: the planner is poor at the very border) is planned through a relay point inside, linked to it
-    by a straight, collision-checked segment (``_plan_top``); its pixel here is the nearest inner pixel.
-    goal_relay=False: a goal outside the image is refused (whether the top camera itself shows the goal)."""
+    by a straight, collision-checked segment (``_plan_top``); its pixel here is the nearest inner pixel."""
     cam = resized_camera(obs.top_camera, size, size)
     pts = [np.asarray(start_xy, float), np.asarray(goal_xy, float)]
     px, depth = cam.project(np.array([[*pts[0], 0.0], [*pts[1], 0.0]], float))
@@ -188,8 +188,8 @@ def top_view_entry(obs, start_xy, goal_xy, size: int, *, goal_relay: bool = True
             continue
         inner = np.clip(px[i], m, size - 1.0 - m)
         too_far = np.hypot(*(cam.pixel_to_plane(inner[None], 0.0)[0, :2] - pts[i])) > RELAY_MAX_M
-        if depth[i] <= 0 or too_far or (i == 1 and not goal_relay):
-            return None, (False, False), f"{name} is outside the top camera's view"
+        if depth[i] <= 0 or too_far:
+            return None, (False, False), f"{name} {OUTSIDE_TOP_VIEW}"
         px[i] = inner
         outside.append(True)
     return px, (outside[0], outside[1]), None
@@ -217,11 +217,11 @@ def _relay_px(ctx: ToolContext, cam, occ: np.ndarray, outside_xy, altitude: floa
     return None
 
 
-def top_view_problem(ctx: ToolContext, start_xy, goal_xy, *, goal_relay: bool = True) -> str | None:
-    """None when the top-view planner can plan from ``start_xy`` to ``goal_xy`` in the current top image, else why not
-    (``goal_relay``: see ``top_view_entry``)."""
+def top_view_problem(ctx: ToolContext, start_xy, goal_xy) -> str | None:
+    """None when the top-view planner can plan from ``start_xy`` to ``goal_xy`` in the current top image (through
+    relay points, see ``top_view_entry``), else why not."""
     # coverage does not depend on the resolution (the entry margin scales with it), so no planner is loaded
-    return top_view_entry(ctx.observation, start_xy, goal_xy, 64, goal_relay=goal_relay)[2]
+    return top_view_entry(ctx.observation, start_xy, goal_xy, 64)[2]
 
 
 def planner_view(ctx: ToolContext, view: str, goal_xy, *, start_xy=None, can_turn: bool = False
@@ -240,10 +240,9 @@ def planner_view(ctx: ToolContext, view: str, goal_xy, *, start_xy=None, can_tur
         start_xy = ctx.drone_state().position[:2]
     # a goal just outside the top view goes to the FPV planner if it sees it (all of the path diffusion-planned),
     # else stays with the top view's relay (see top_view_entry)
-    top_problem = top_view_problem(ctx, start_xy, goal_xy, goal_relay=False)
-    if view == "top" and top_problem and fpv_sees_floor_point(ctx, goal_xy, after_facing=can_turn):
-        return "fpv", f"{top_problem}; planning with the FPV planner"
-    top_problem = top_view_problem(ctx, start_xy, goal_xy)
+    _, outside, top_problem = top_view_entry(ctx.observation, start_xy, goal_xy, 64)
+    if view == "top" and (top_problem or outside[1]) and fpv_sees_floor_point(ctx, goal_xy, after_facing=can_turn):
+        return "fpv", f"{top_problem or 'goal ' + OUTSIDE_TOP_VIEW}; planning with the FPV planner"
     if view == "fpv" and top_problem is None and not fpv_sees_floor_point(ctx, goal_xy, after_facing=True):
         d = float(np.hypot(*(np.asarray(goal_xy, float) - np.asarray(start_xy, float))))
         return "top", (f"the goal ({d:.2f} m away) is in the FPV camera's blind zone; planning with the top-view "
@@ -271,8 +270,8 @@ def _plan_top(ctx: ToolContext, obs, start_xy, goal_xy, altitude, seed):
         if outside[i]:
             relay = _relay_px(ctx, cam, occ, xy, altitude, is_start=i == 0)
             if relay is None:
-                return None, (f"{name} is outside the top camera's view and no free point inside it has a clear "
-                              "straight link to it"), None
+                why = f"{name} {OUTSIDE_TOP_VIEW} and no free point inside it has a clear straight link to it"
+                return None, why, None
             px[i] = relay
             link = float(np.hypot(*(cam.pixel_to_plane(relay[None], 0.0)[0, :2] - np.asarray(xy, float))))
             notes.append(f"the {name} lies outside the top view: {link:.2f} m straight link to it")

@@ -288,7 +288,6 @@ def test_a_goal_just_outside_the_top_view_is_linked_to_a_relay_point_inside(flyi
     goal = np.array([1.15, 0.3])
     px, outside, why = top_view_entry(ctx.observation, start, goal, 64)
     assert why is None and outside == (False, True)
-    assert "goal is outside" in top_view_entry(ctx.observation, start, goal, 64, goal_relay=False)[2]
     assert "goal is outside" in top_view_entry(ctx.observation, start, (1.15 + RELAY_MAX_M, 0.3), 64)[2]
     out = plan_leg(ctx, "top", (goal[0], goal[1], 1.0), seed=0, allow_fallback=False)
     assert out.planner_success and out.planner == "topview", out.message
