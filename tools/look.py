@@ -48,8 +48,9 @@ class _TurnMonitor:
         return None
 
 
-def _airborne(ctx: ToolContext, action: str) -> None:
-    """Take off if on the floor; ToolError (``action``: what could not be done) when the drone cannot fly."""
+def _airborne(ctx: ToolContext, action: str) -> float:
+    """Take off if on the floor; the altitude to fly at (the drone's, or the configured one if it reads low).
+    ToolError (``action``: what could not be done) when the drone cannot fly."""
     from tools.execute import take_off_if_landed
 
     if isinstance(ctx.drone, StandingDrone):
@@ -58,17 +59,18 @@ def _airborne(ctx: ToolContext, action: str) -> None:
     why = take_off_if_landed(ctx)
     if why:
         raise ToolError(f"cannot {action}: {why}", "check the drone's state with get_drone_state")
+    z = ctx.drone_state().position[2]
+    return z if z > 0.3 else ctx.config.altitude_m
 
 
 def face_heading(ctx: ToolContext, yaw: float, *, timeout_s: float = 15.0) -> tuple[bool, str]:
     """Turn the drone to heading ``yaw`` [rad]; (turned, message). Raises ToolError when it cannot fly."""
-    _airborne(ctx, "turn")
+    alt = _airborne(ctx, "turn")
     st = ctx.drone_state()
     err = _wrap(yaw - st.yaw)
     if math.degrees(abs(err)) <= ALREADY_FACING_DEG:
         return False, f"already facing {math.degrees(st.yaw):.0f} deg"
     p = np.asarray(st.position, float)
-    alt = p[2] if p[2] > 0.3 else ctx.config.altitude_m
     end = p[:2] + NUDGE_M * np.array([math.cos(yaw), math.sin(yaw)])
     path = np.array([[p[0], p[1], alt], [end[0], end[1], alt]])
     res = ctx.drone.fly_path(path, timeout_s=timeout_s, monitor=_TurnMonitor(yaw, end, ctx.abort_event))
@@ -118,10 +120,9 @@ def approach(ctx: ToolContext, target_xy, distance_m: float, *, timeout_s: float
     from tools.monitor import LegMonitor
     from tools.trajectory import plan_leg, vantage_point
 
-    _airborne(ctx, "approach")
+    altitude = _airborne(ctx, "approach")
     ctx.observe(refresh=True)  # the vantage point and the path to it come from a fresh observation
     st = ctx.drone_state()
-    altitude = st.position[2] if st.position[2] > 0.3 else ctx.config.altitude_m
     target = (float(target_xy[0]), float(target_xy[1]), APPROACH_SIGHT_Z_M)
     p = vantage_point(ctx, st.position[:2], target, altitude, spare_m=APPROACH_SPARE_M,
                       range_m=(distance_m - APPROACH_SLACK_M, distance_m + APPROACH_SLACK_M))
