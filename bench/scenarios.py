@@ -369,16 +369,19 @@ async def run_trial(scenario, index: int, *, agent_factory, agent_name: str, sha
                 wall_req = time.perf_counter() - t0
                 history = outcome.history
                 flights = drone.flights[n_flights:]
-                # the oracle again where the agent last asked select_views about each target (after its turns)
-                last_state: dict[str, np.ndarray] = {}
-                for call in tools_seen:
+                # the oracle again where the agent last asked select_views about each target (after its turns):
+                # once per such call (each renders both views), not per category
+                last_call: dict[str, int] = {}
+                for k, call in enumerate(tools_seen):
                     if call["name"] == "select_views" and call["result"]:
                         for tv in call["result"].get("targets", []):
                             if tv.get("matched_category"):
-                                last_state[tv["matched_category"]] = call["state"]
+                                last_call[tv["matched_category"]] = k
                 oracle_final = {}
-                for cat, x in last_state.items():
-                    oracle_final.update({v.target: v for v in oracle_at(x) if scene.object(v.target).category == cat})
+                for k in set(last_call.values()):
+                    cats = {c for c, j in last_call.items() if j == k}
+                    oracle_final.update({v.target: v for v in oracle_at(tools_seen[k]["state"])
+                                         if scene.object(v.target).category in cats})
                 requests.append(_request_record(scene, req, outcome, flights, oracle, tools_seen, t0, wall_req,
                                                 drone.first_send, handle, collided_before, oracle_final))
     finally:
