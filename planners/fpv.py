@@ -266,12 +266,13 @@ class FPVPlanner(DiffusionPlanner):
                                     "use the top-view planner")
         gr, gc = (int(v) for v in np.clip(np.rint(gpx[0]), 0, np.array(self.image_hw) - 1))
         floor_depth = float(camera.world_to_camera(np.array([[*np.asarray(goal_xy, float)[:2], 0.0]]))[0, 2])
-        seen = camera.backproject(np.array([[gr, gc]], float), depth[gr, gc:gc + 1])[0] \
-            if np.isfinite(depth[gr, gc]) else None
-        if seen is not None and depth[gr, gc] < (1 - HIDDEN_GOAL_FRACTION) * floor_depth and \
-                np.hypot(*(seen[:2] - np.asarray(goal_xy, float)[:2])) > GOAL_OWN_OCCLUDER_M:
+        hidden = bool(np.isfinite(depth[gr, gc]) and depth[gr, gc] < (1 - HIDDEN_GOAL_FRACTION) * floor_depth)
+        if hidden:  # by what? What stands at the goal itself (a low target the drone hovers over) is no reason
+            seen = camera.backproject(np.array([[gr, gc]], float), depth[gr, gc:gc + 1])[0]
+            hidden = np.hypot(*(seen[:2] - np.asarray(goal_xy, float)[:2])) > GOAL_OWN_OCCLUDER_M
+        if hidden:
             # the training data has no hidden goals (``build_scene_samples`` skips them): the planner draws paths
-            # to floor it sees. What stands at the goal itself (a low target the drone hovers over) is no reason
+            # to floor it sees
             raise PlannerInputError(f"the goal's floor point is hidden behind something {depth[gr, gc]:.2f} m "
                                     f"away in the FPV image (the floor there is {floor_depth:.2f} m away); use the "
                                     "top-view planner or fly where the FPV camera sees it")
