@@ -109,6 +109,20 @@ def _turn_to_goal(ctx: ToolContext, leg, say) -> bool:
     return turned or fpv_sees_floor_point(ctx, leg.goal_world[:2])
 
 
+def fly_to_point(ctx: ToolContext, xy, altitude: float, *, timeout_s: float, allow_fallback: bool, purpose: str,
+                 say, seed: int = 0):
+    """Fly a top-view plan to the hover point ``xy`` (the A* fallback too with ``allow_fallback``), watched until
+    it is reached; ``say`` hears where it flies and ``purpose`` (why there). (the plan, the flight's result), the
+    result None when there was no path."""
+    traj = plan_leg(ctx, "top", (float(xy[0]), float(xy[1]), altitude), seed=seed, allow_fallback=allow_fallback)
+    if not traj.path_world:
+        return traj, None
+    say(f"flying {traj.length_m:.2f} m to ({xy[0]:.2f}, {xy[1]:.2f}), {purpose}"
+        + (" (A* fallback)" if traj.fallback else ""))
+    return traj, ctx.drone.fly_path(np.asarray(traj.path_world, float), timeout_s=timeout_s,
+                                    monitor=LegMonitor(xy, ctx.config, abort=ctx.abort_event))
+
+
 def _fly_to_handover(ctx: ToolContext, leg, seed: int, timeout_s: float, say):
     """When neither diffusion planner can plan a leg whole, fly a top-view diffusion path to its handover point
     (``handover_point``), from where the FPV planner sees the goal: (the path, the flight's result), or None
@@ -117,12 +131,9 @@ def _fly_to_handover(ctx: ToolContext, leg, seed: int, timeout_s: float, say):
     p = handover_point(ctx, ctx.drone_state().position[:2], leg.goal_world[:2], altitude)
     if p is None:
         return None
-    hop = plan_leg(ctx, "top", (float(p[0]), float(p[1]), altitude), seed=seed, allow_fallback=False)
-    if not hop.planner_success:
-        return None
-    say(f"flying {hop.length_m:.2f} m to ({p[0]:.2f}, {p[1]:.2f}), from where the FPV camera sees the goal")
-    return hop.path_world, ctx.drone.fly_path(np.asarray(hop.path_world, float), timeout_s=timeout_s,
-                                              monitor=LegMonitor(p, ctx.config, abort=ctx.abort_event))
+    hop, res = fly_to_point(ctx, p, altitude, timeout_s=timeout_s, allow_fallback=False, seed=seed, say=say,
+                            purpose="from where the FPV camera sees the goal")
+    return None if res is None else (hop.path_world, res)
 
 
 def execute_mission(ctx: ToolContext, inp: ExecuteMissionInput, progress: ProgressFn | None = None) -> MissionResult:

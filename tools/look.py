@@ -117,8 +117,8 @@ def approach(ctx: ToolContext, target_xy, distance_m: float, *, timeout_s: float
     """Fly to a free point ``distance_m`` (± ``APPROACH_SLACK_M``) from ``target_xy`` from which a camera at
     flight altitude sees it past the known obstacles (``tools.trajectory.vantage_point``); what was flown.
     Raises ToolError when there is no such point or the flight fails."""
-    from tools.monitor import LegMonitor
-    from tools.trajectory import plan_leg, vantage_point
+    from tools.execute import fly_to_point
+    from tools.trajectory import vantage_point
 
     altitude = _airborne(ctx, "approach")
     ctx.observe(refresh=True)  # the vantage point and the path to it come from a fresh observation
@@ -129,14 +129,11 @@ def approach(ctx: ToolContext, target_xy, distance_m: float, *, timeout_s: float
     if p is None:
         raise ToolError(f"no free point {distance_m:.1f} m from ({target[0]:.2f}, {target[1]:.2f}) sees it past "
                         "the known obstacles", "try another approach_m, or look from where the drone is")
-    traj = plan_leg(ctx, "top", (float(p[0]), float(p[1]), altitude), allow_fallback=True)
-    if not traj.path_world:
+    traj, res = fly_to_point(ctx, p, altitude, timeout_s=timeout_s, allow_fallback=True, say=say,
+                             purpose="which sees the point")
+    if res is None:
         raise ToolError(f"no path to the vantage point ({p[0]:.2f}, {p[1]:.2f}): {traj.message}",
                         "try another approach_m")
-    say(f"flying {traj.length_m:.2f} m to ({p[0]:.2f}, {p[1]:.2f}), which sees the point"
-        + (" (A* fallback)" if traj.fallback else ""))
-    res = ctx.drone.fly_path(np.asarray(traj.path_world, float), timeout_s=timeout_s,
-                             monitor=LegMonitor(p, ctx.config, abort=ctx.abort_event))
     if res.status not in ("reached", "stalled"):
         raise ToolError(f"the approach did not finish: {res.status} ({res.reason})", "check get_drone_state")
     return f"moved {traj.length_m:.2f} m to ({p[0]:.2f}, {p[1]:.2f})"
