@@ -291,7 +291,7 @@ def run(args: argparse.Namespace) -> int:
               "limit": args.limit, "ddpm_limit": args.ddpm_limit,
               "fast_steps": args.steps or sc.fast_steps, "candidates": args.candidates or sc.candidates,
               "first_batch": sc.first_batch if args.first_batch is None else args.first_batch,
-              "inpaint_occupancy": sc.inpaint_occupancy if args.planner == "topview" else None,
+              "inpaint_occupancy": sc.inpaint_occupancy, "occupancy_channel": planner.cfg.occupancy_channel,
               "ddpm_steps": planner.schedule.T, "threads": args.threads, "seed": args.seed,
               "cpu": platform.processor() or platform.machine(), "torch": torch.__version__,
               "load_average_1_5_15_min_at_end": [round(v, 2) for v in os.getloadavg()], "cores": os.cpu_count(),

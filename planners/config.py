@@ -38,6 +38,11 @@ class TrainConfig:
     # before them it is constant, so a run can stop early or be extended and still end annealed
     anneal_epochs: int = 8
     anneal_floor: float = 0.05
+    # with ``PlannerConfig.occupancy_channel``: how often the known-obstacle map is withheld from the network in
+    # training, wholly (``occupancy_blank``) or obstacle by obstacle (``obstacle_drop``: each connected obstacle
+    # then dropped with probability 1/2), so the pixels stay the source and an obstacle nobody tracks still counts
+    occupancy_blank: float = 0.2
+    obstacle_drop: float = 0.3
     seed: int = 0
 
 
@@ -67,6 +72,19 @@ class PlannerConfig:
     sampling: SamplingConfig = field(default_factory=SamplingConfig)
     endpoint_radius_px: float = 1.5  # start / goal discs
     traj_halfwidth_px: int = 1  # trajectory mask = path cells dilated by this (cross)
+    # the known-obstacle map (the occupancy ``plan`` is given, 1 = obstacle) as the last conditioning channel,
+    # after RGB (+ depth); ``unet.image_channels`` counts it
+    occupancy_channel: bool = False
+
+    def __post_init__(self):
+        if self.unet.image_channels - int(self.occupancy_channel) not in (3, 4):
+            raise ValueError(f"planner {self.name!r}: unet.image_channels = {self.unet.image_channels} must count RGB "
+                             f"(3) [+ depth (1)] + the occupancy channel ({int(self.occupancy_channel)})")
+
+    @property
+    def depth_channel(self) -> bool:
+        """Whether the condition has a depth channel (RGB-D), besides RGB and the optional occupancy."""
+        return self.unet.image_channels - int(self.occupancy_channel) == 4
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -90,7 +108,8 @@ class PlannerConfig:
 
 TOPVIEW = PlannerConfig(
     name="topview",
-    unet=UNetConfig(image_channels=3, patch=2, widths=(16, 32, 64, 128), enc_widths=(32, 48, 64, 128)),
+    unet=UNetConfig(image_channels=4, patch=2, widths=(16, 32, 64, 128), enc_widths=(32, 48, 64, 128)),
+    occupancy_channel=True,  # RGB + the known-obstacle map
     train=TrainConfig(augment="dihedral"),
     # 4 candidates, then 12 more when none passes: 94.0 -> 95.5 % on 400 validation queries over K = 8, the
     # median plan unchanged (most pass in the first 4); the FPV planner gains nothing from it (98.0 % either way)
@@ -100,7 +119,8 @@ TOPVIEW = PlannerConfig(
 FPV = PlannerConfig(
     name="fpv",
     image_hw=(48, 64),  # the FPV camera's 87 x 58 deg field of view at 64 px across
-    unet=UNetConfig(image_channels=4, patch=2, widths=(16, 32, 64, 128), enc_widths=(32, 48, 64, 128)),
+    unet=UNetConfig(image_channels=5, patch=2, widths=(16, 32, 64, 128), enc_widths=(32, 48, 64, 128)),
+    occupancy_channel=True,  # RGB-D + the depth image's obstacle map
     train=TrainConfig(augment="hflip"),
 )
 

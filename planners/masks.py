@@ -74,6 +74,13 @@ def endpoint_masks_torch(start: torch.Tensor, goal: torch.Tensor, shape: tuple[i
     return torch.stack(out, 1) * 2 - 1
 
 
+def with_occupancy(condition: np.ndarray, occupancy: np.ndarray | None) -> np.ndarray:
+    """Append the known-obstacle map (1 obstacle, 0 free or not known) as the last channel of a (..., H, W, C)
+    condition image; ``None`` (nothing known) is an all-zero channel."""
+    occ = np.zeros(condition.shape[:-1], np.float32) if occupancy is None else np.asarray(occupancy, np.float32)
+    return np.concatenate([condition, occ[..., None]], -1)
+
+
 def to_signed(mask01: torch.Tensor) -> torch.Tensor:
     return mask01.float() * 2 - 1
 
@@ -81,7 +88,8 @@ def to_signed(mask01: torch.Tensor) -> torch.Tensor:
 class ImageNormalizer:
     """Per-channel affine normalisation of the conditioning image, fitted on the training split.
 
-    Input: (B, H, W, C) uint8 RGB (+ float depth channels in metres) -> (B, C, H, W) float32, zero mean, unit std.
+    Input: (B, H, W, C) uint8 RGB (+ float depth in metres, + the 0/1 obstacle map) -> (B, C, H, W) float32, zero
+    mean, unit std.
     """
 
     def __init__(self, mean: list[float], std: list[float]):

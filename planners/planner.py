@@ -23,7 +23,7 @@ from planners.diffusion.decode import DecodeResult, decode_mask, path_length
 from planners.diffusion.sampler import sample
 from planners.diffusion.schedule import NoiseSchedule
 from planners.diffusion.unet import ConditionalUNet
-from planners.masks import TRAJ, ImageNormalizer, endpoint_masks_torch
+from planners.masks import TRAJ, ImageNormalizer, endpoint_masks_torch, with_occupancy
 
 
 class PlannerInputError(ValueError):
@@ -101,8 +101,7 @@ class DiffusionPlanner:
             raise PlannerInputError(f"image is {img.shape[0]}x{img.shape[1]} (rows x cols) but this planner takes "
                                     f"{self.image_hw[0]}x{self.image_hw[1]}; render with a camera of that size")
         x = img.astype(np.float32)
-        want_depth = self.cfg.unet.image_channels == 4
-        if want_depth:
+        if self.cfg.depth_channel:
             if depth is None:
                 raise PlannerInputError("this planner is conditioned on RGB-D: pass depth=(H, W) metres")
             d = np.asarray(depth, np.float32)
@@ -136,10 +135,10 @@ class DiffusionPlanner:
         path_px -> '' if acceptable else the reason to reject it (the FPV planner checks the floor path against
         its depth-sensed obstacles). prefer: path_px -> bool; when some valid candidates are preferred (e.g. keep
         a safety margin), the shortest of those is chosen, else the shortest valid one.
-        decode_around_obstacles: the sampler inpaints ``occupancy`` pixels as not-trajectory
-        (``cfg.sampling.inpaint_occupancy``) and the decoder keeps the chain off them inside the mask's corridor
-        (see ``decode_mask``); False samples and decodes from the image alone, the occupancy only checks the
-        result (the benchmark reports both).
+        decode_around_obstacles: the network is conditioned on ``occupancy`` (when ``cfg.occupancy_channel``),
+        the sampler inpaints its pixels as not-trajectory (``cfg.sampling.inpaint_occupancy``) and the decoder
+        keeps the chain off them inside the mask's corridor (see ``decode_mask``); False samples and decodes from
+        the image alone, the occupancy only checks the result (the benchmark reports both).
         """
         t_all = time.perf_counter()
         sc = self.cfg.sampling
@@ -163,6 +162,8 @@ class DiffusionPlanner:
             clear_map = ndimage.distance_transform_edt(~occ) if occ.any() else np.full(occ.shape, 1e9)
         blocked = occ if decode_around_obstacles else None
         forbid = torch.from_numpy(blocked)[None] if blocked is not None and sc.inpaint_occupancy else None
+        if self.cfg.occupancy_channel:  # the network sees the map too (not in the blind mode: image alone)
+            x = with_occupancy(x, blocked)
         batches = [first_batch, k - first_batch] if 0 < first_batch < k else [k]
         cands, probs, t_enc, t_sample, t_decode = [], [], 0.0, 0.0, 0.0
         with torch.inference_mode():

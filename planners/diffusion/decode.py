@@ -105,6 +105,6 @@ def decode_mask(prob: np.ndarray, start_rc, goal_rc, *, threshold: float = 0.5, 
     gap = int((~marked.ravel()[chain[1:-1]]).sum())
     if gap > max_gap_px:
         return DecodeResult(None, False, gap, f"path crosses {gap} unmarked pixels (> {max_gap_px})")
-    path = rc.astype(float)
+    path = rc.astype(float) if len(rc) > 1 else np.repeat(rc, 2, 0).astype(float)  # same pixel: start, goal
     path[0], path[-1] = np.asarray(start_rc, float), np.asarray(goal_rc, float)  # exact (sub-pixel) endpoints
     return DecodeResult(path, True, gap)

@@ -22,12 +22,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from scipy import ndimage
 from tqdm import tqdm
 
 from planners.config import LossWeights, PlannerConfig, get_config
 from planners.diffusion.schedule import NoiseSchedule
 from planners.diffusion.unet import ConditionalUNet
-from planners.masks import GOAL, START, TRAJ, ImageNormalizer
+from planners.masks import GOAL, START, TRAJ, ImageNormalizer, with_occupancy
 
 CHECKPOINT_FORMAT = "agentic-diffusion-planner/1"
 
@@ -81,6 +82,31 @@ def lr_factor(step: int, epoch_pos: float, warmup: int, tc) -> float:
         u = min(1.0, (epoch_pos - start) / tc.anneal_epochs)
         f *= tc.anneal_floor + (1 - tc.anneal_floor) * 0.5 * (1 + math.cos(math.pi * u))
     return f
+
+
+# ---- the condition ----------------------------------------------------------------------------------------
+def withhold_obstacles(occupancy: np.ndarray, tc, rng: np.random.Generator) -> np.ndarray:
+    """(B, H, W) bool obstacle maps -> copies with the map withheld wholly in ``tc.occupancy_blank`` of the
+    samples and obstacle by obstacle (each connected one with probability 1/2) in ``tc.obstacle_drop`` of them:
+    the label paths still avoid what was withheld, so the network must keep reading it from the pixels."""
+    out = occupancy.copy()
+    for i, u in enumerate(rng.random(len(out))):
+        if u < tc.occupancy_blank:
+            out[i] = False
+        elif u < tc.occupancy_blank + tc.obstacle_drop:
+            labels, n = ndimage.label(out[i])
+            out[i][np.isin(labels, 1 + np.flatnonzero(rng.random(n) < 0.5))] = False
+    return out
+
+
+def condition_input(data, idx, cfg: PlannerConfig, rng: np.random.Generator | None = None) -> np.ndarray:
+    """(B, H, W, C) what the network is conditioned on: the image (RGB [+ depth]) [+ the known-obstacle map when
+    ``cfg.occupancy_channel``; with ``rng`` (training) partly withheld, see ``withhold_obstacles``]."""
+    x = data.image_input(idx)
+    if not cfg.occupancy_channel:
+        return x
+    occ = data.occupancy[idx]
+    return with_occupancy(x, occ if rng is None else withhold_obstacles(occ, cfg.train, rng))
 
 
 # ---- augmentation ----------------------------------------------------------------------------------------
@@ -150,6 +176,31 @@ def _model_part(d: dict) -> dict:
     return {k: v for k, v in d.items() if k not in ("train", "sampling")}
 
 
+def init_from_checkpoint(model: ConditionalUNet, normalizer: ImageNormalizer, path: str | Path
+                         ) -> ImageNormalizer:
+    """Start a new run from another checkpoint's EMA weights (e.g. to add a conditioning channel): tensors of the
+    same shape are copied; the encoder's input layer, when it has more input channels here, gets the old
+    channels' weights and zeros for the new ones, so the network starts out computing exactly what the old one
+    did. Returns the normaliser: the old channels' statistics, ``normalizer``'s for the new ones."""
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    if ck.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path} is not a planner checkpoint")
+    old, own = {k: v.float() for k, v in ck["model"].items()}, model.state_dict()
+    for k, v in own.items():
+        w = old.get(k)
+        if w is not None and w.shape == v.shape:
+            own[k] = w
+        elif k == "encoder.stem.weight" and w is not None and w.shape[1] < v.shape[1] \
+                and (w.shape[0], *w.shape[2:]) == (v.shape[0], *v.shape[2:]):
+            own[k] = torch.cat([w, torch.zeros_like(v[:, w.shape[1]:])], 1)  # pixel-unshuffle: channel-major
+        else:
+            raise ValueError(f"cannot start from {path}: its {k} is {None if w is None else tuple(w.shape)}, "
+                             f"this model's is {tuple(v.shape)}")
+    model.load_state_dict(own)
+    n_old, new = len(ck["normalizer"]["mean"]), normalizer.state_dict()
+    return ImageNormalizer(ck["normalizer"]["mean"] + new["mean"][n_old:], ck["normalizer"]["std"] + new["std"][n_old:])
+
+
 # ---- the loop --------------------------------------------------------------------------------------------
 @torch.no_grad()
 def _ema_update(ema: ConditionalUNet, model: ConditionalUNet, decay: float) -> None:
@@ -168,7 +219,7 @@ def validation_loss(model: ConditionalUNet, schedule: NoiseSchedule, data, norma
     totals, n = {"loss": 0.0, "start": 0.0, "goal": 0.0, "traj": 0.0}, 0
     for lo in range(0, len(data), batch_size):
         idx = np.arange(lo, min(lo + batch_size, len(data)))
-        image, x0 = normalizer(data.image_input(idx)), data.x0(idx, cfg)
+        image, x0 = normalizer(condition_input(data, idx, cfg)), data.x0(idx, cfg)
         loss, parts = compute_loss(model, schedule, image, x0, cfg.loss, generator=g)
         totals["loss"] += float(loss) * len(idx)
         for k, v in parts.items():
@@ -178,14 +229,16 @@ def validation_loss(model: ConditionalUNet, schedule: NoiseSchedule, data, norma
 
 
 def train(cfg: PlannerConfig, train_data, val_data, out_dir: str | Path, *, resume: bool = True,
-          export_to: str | Path | None = None, progress: bool = True, log=print) -> dict:
-    """Train (or resume) and return the history {'epochs': [...], 'best_val': float}."""
+          export_to: str | Path | None = None, init_from: str | Path | None = None, progress: bool = True,
+          log=print) -> dict:
+    """Train (or resume) and return the history {'epochs': [...], 'best_val': float}. ``init_from``: a
+    checkpoint to start a new run from (``init_from_checkpoint``; ignored when resuming)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     tc = cfg.train
     torch.manual_seed(tc.seed)
     schedule = NoiseSchedule(cfg.sampling.T)
-    normalizer = ImageNormalizer.fit(train_data.image_input(np.arange(min(len(train_data), 2000))))
+    normalizer = ImageNormalizer.fit(condition_input(train_data, np.arange(min(len(train_data), 2000)), cfg))
     model = ConditionalUNet(cfg.unet)
     ema = copy.deepcopy(model).eval()
     opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
@@ -197,6 +250,11 @@ def train(cfg: PlannerConfig, train_data, val_data, out_dir: str | Path, *, resu
     start_epoch, step = 0, 0
 
     last = out_dir / "last.pt"
+    if init_from is not None and not (resume and last.exists()):
+        normalizer = init_from_checkpoint(model, normalizer, init_from)
+        ema = copy.deepcopy(model).eval()
+        history["init_from"] = str(init_from)
+        log(f"starting from the weights of {init_from}")
     if resume and last.exists():
         ck = torch.load(last, map_location="cpu", weights_only=False)
         if _model_part(ck["config"]) != _model_part(cfg.to_dict()):
@@ -227,7 +285,8 @@ def train(cfg: PlannerConfig, train_data, val_data, out_dir: str | Path, *, resu
                    mininterval=5.0, dynamic_ncols=True)
         for i in bar:
             idx = np.sort(perm[i * tc.batch_size:(i + 1) * tc.batch_size])
-            image, x0 = augment(normalizer(train_data.image_input(idx)), train_data.x0(idx, cfg), tc.augment, rng)
+            image, x0 = augment(normalizer(condition_input(train_data, idx, cfg, rng)), train_data.x0(idx, cfg),
+                                tc.augment, rng)
             loss, _ = compute_loss(model, schedule, image, x0, cfg.loss, t_bias_power=tc.t_bias_power)
             lr = tc.lr * lr_factor(step, epoch + i / steps_per_epoch, warmup, tc)
             for group in opt.param_groups:
@@ -275,6 +334,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--limit", type=int, default=None, help="use only the first N training samples (smoke runs)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (the machine is shared)")
     p.add_argument("--no-resume", action="store_true", help="start over even if OUT/last.pt exists")
+    p.add_argument("--init-from", default=None, metavar="CKPT",
+                   help="start a new run from this checkpoint's weights (new input channels start at zero)")
     p.add_argument("--export", action="store_true",
                    help="after each new best epoch, write slim weights to planners/weights/PLANNER.pt")
     p.add_argument("--no-progress", action="store_true")
@@ -300,7 +361,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     out = Path(args.out) if args.out else Path(args.data) / "runs" / args.planner
     export_to = Path(__file__).resolve().parents[1] / "weights" / f"{args.planner}.pt" if args.export else None
-    hist = train(cfg, tr, va, out, resume=not args.no_resume, export_to=export_to, progress=not args.no_progress)
+    hist = train(cfg, tr, va, out, resume=not args.no_resume, export_to=export_to, init_from=args.init_from,
+                 progress=not args.no_progress)
     print(f"done: best val loss {hist['best_val']:.4f}; checkpoints in {out}"
           + (f"; weights exported to {export_to}" if export_to else ""))
     return 0

@@ -76,3 +76,9 @@ def test_a_mask_through_a_known_obstacle_fails_instead_of_rerouting():
     blocked[8:25, 14:18] = True
     res = decode_mask(m, (16, 2), (16, 29), blocked=blocked)
     assert not res.ok and "connect" in res.reason
+
+
+def test_start_and_goal_in_one_pixel_decode_to_both_points():
+    # a target right where the path starts (the FPV's entry point): the plan is the short hop, not one point
+    res = decode_mask(_l_shaped(), (4.2, 4.1), (3.8, 4.4))
+    assert res.ok and res.path_px.tolist() == [[4.2, 4.1], [3.8, 4.4]]

@@ -9,7 +9,8 @@ from planners.diffusion.unet import ConditionalUNet, UNetConfig
 from planners.masks import ImageNormalizer
 from planners.planner import DiffusionPlanner, PlannerInputError
 
-CFG = TOPVIEW.replace(image_hw=(16, 16), unet=UNetConfig(patch=2, widths=(8, 16), enc_widths=(8, 16), time_dim=16))
+CFG = TOPVIEW.replace(image_hw=(16, 16), unet=UNetConfig(patch=2, widths=(8, 16), enc_widths=(8, 16), time_dim=16),
+                       occupancy_channel=False)
 
 
 @pytest.fixture

@@ -16,6 +16,7 @@ from planners.masks import ImageNormalizer
 from planners.planner import DiffusionPlanner
 
 TINY = TOPVIEW.replace(image_hw=(16, 16), unet=UNetConfig(patch=2, widths=(8, 16), enc_widths=(8, 16), time_dim=16),
+                       occupancy_channel=False,
                        train=TrainConfig(epochs=3, batch_size=8, lr=3e-3, ema_decay=0.9, augment="dihedral"))
 
 
@@ -80,3 +81,66 @@ def test_learning_rate_warms_up_holds_then_anneals_over_the_last_epochs():
     assert all(a >= b for a, b in zip(f, f[1:]))  # monotone down
     # extending the run moves the anneal to the new end; the dataset size does not enter
     assert lr_factor(9000, 25.0, 100, replace(tc, epochs=40)) == 1.0
+
+
+def test_withheld_obstacles_go_wholly_or_one_connected_obstacle_at_a_time():
+    from planners.diffusion.train import withhold_obstacles
+
+    occ = np.zeros((40, 6, 6), bool)
+    occ[:, 0, 0:2] = True  # two separate obstacles per map
+    occ[:, 4:6, 4] = True
+    rng = np.random.default_rng(0)
+    kept = withhold_obstacles(occ, TrainConfig(occupancy_blank=0.0, obstacle_drop=0.0), rng)
+    assert np.array_equal(kept, occ)
+    assert not withhold_obstacles(occ, TrainConfig(occupancy_blank=1.0, obstacle_drop=0.0), rng).any()
+    part = withhold_obstacles(occ, TrainConfig(occupancy_blank=0.0, obstacle_drop=1.0), rng)
+    assert np.array_equal(occ, occ | part)  # only removes
+    a, b = part[:, 0, 0:2], part[:, 4:6, 4]
+    assert (a.all(1) | ~a.any(1)).all() and (b.all(1) | ~b.any(1)).all()  # an obstacle goes whole or stays
+    assert 5 < a.all(1).sum() < 35 and 5 < b.all(1).sum() < 35  # each dropped about half the time
+
+
+def test_a_run_started_from_a_checkpoint_with_a_new_occupancy_channel_begins_as_the_old_network(tiny_data, tmp_path):
+    """``--init-from``: the encoder's new input channel starts at zero, so the network computes what the old
+    one did whatever the map says; training then lowers the loss with the map in view."""
+    from planners.diffusion.train import condition_input, init_from_checkpoint
+
+    tr, va = tiny_data
+    train(TINY.replace(train=replace(TINY.train, epochs=1)), tr, va, tmp_path / "old", progress=False,
+          log=lambda *_: None)
+    old_model, _, old_norm, _ = load_model(tmp_path / "old" / "best.pt")
+    occ_cfg = TINY.replace(unet=replace(TINY.unet, image_channels=4), occupancy_channel=True)
+    new_model = ConditionalUNet(occ_cfg.unet).eval()
+    norm = init_from_checkpoint(new_model, ImageNormalizer.fit(condition_input(tr, np.arange(len(tr)), occ_cfg)),
+                                tmp_path / "old" / "best.pt")
+    assert norm.state_dict()["mean"][:3] == old_norm.state_dict()["mean"] and len(norm.state_dict()["mean"]) == 4
+    idx = np.arange(4)
+    x_t, t = torch.randn(4, 3, 16, 16), torch.tensor([0, 30, 60, 99])
+    with torch.no_grad():
+        want = old_model(x_t, t, old_norm(tr.image_input(idx)))
+        got = new_model(x_t, t, norm(condition_input(tr, idx, occ_cfg)))
+    assert torch.allclose(want, got, atol=1e-5)
+    hist = train(occ_cfg, tr, va, tmp_path / "new", init_from=tmp_path / "old" / "best.pt", progress=False,
+                 log=lambda *_: None)
+    assert hist["init_from"].endswith("best.pt") and hist["epochs"][-1]["val"]["loss"] < hist["epochs"][0]["val"]["loss"]
+    with pytest.raises(ValueError, match="cannot start from"):  # a different network does not fit
+        init_from_checkpoint(ConditionalUNet(replace(occ_cfg.unet, widths=(8, 24))), norm, tmp_path / "old" / "best.pt")
+
+
+def test_an_occupancy_conditioned_planner_sees_the_map_except_when_blind():
+    # no inpainting of the map: what differs below differs through the network's input alone
+    occ_cfg = TINY.replace(unet=replace(TINY.unet, image_channels=4), occupancy_channel=True,
+                           sampling=replace(TINY.sampling, inpaint_occupancy=False))
+    torch.manual_seed(0)
+    model = ConditionalUNet(occ_cfg.unet).eval()
+    planner = DiffusionPlanner(model, occ_cfg, ImageNormalizer([128.0] * 3 + [0.0], [50.0] * 3 + [1.0]))
+    img = np.full((16, 16, 3), 200, np.uint8)
+    occ = np.zeros((16, 16), bool)
+    occ[8, 2:14] = True
+    kw = dict(candidates=2, seed=3)
+    no_map = planner.plan(img, (2, 2), (13, 13), **kw).masks
+    with_map = planner.plan(img, (2, 2), (13, 13), occupancy=occ, **kw).masks
+    blind = planner.plan(img, (2, 2), (13, 13), occupancy=occ, decode_around_obstacles=False, **kw).masks
+    assert not np.allclose(no_map, with_map) and np.allclose(no_map, blind)
+    with pytest.raises(ValueError, match="image_channels"):
+        TINY.replace(occupancy_channel=True)  # 3 channels cannot hold RGB and the map
