@@ -161,7 +161,8 @@ def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | No
     n_ddpm = len(queries) if ddpm_limit is None else min(ddpm_limit, len(queries))
     for qi, q in enumerate(tqdm(queries, desc=f"bench {kind}", disable=not progress, mininterval=5)):
         if kind == "fpv":  # A* in the world, from the drone to the goal, on the metric grid
-            from planners.fpv import CLEARANCE_SCALE_M, GRID_RES_M, candidate_tests, depth_check, grid_check
+            from planners.fpv import (CLEARANCE_SCALE_M, GRID_RES_M, candidate_tests, depth_check, grid_blocked,
+                                      grid_check)
 
             grid = q["grid"]
             s, g = tuple(grid.world_to_cell(q["position"][:2])), tuple(grid.world_to_cell(q["goal_xy"]))
@@ -170,7 +171,8 @@ def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | No
                         clearance_scale=CLEARANCE_SCALE_M / GRID_RES_M)
             astar_ms.append((time.perf_counter() - t0) * 1e3)
             sensed = depth_check(q["depth"], q["camera"], q["position"])  # the blind row's only test
-            tests = candidate_tests(q["depth"], q["camera"], q["position"], known_check=grid_check(grid))
+            tests = candidate_tests(q["depth"], q["camera"], q["position"], known_check=grid_check(grid),
+                                    known_blocked=grid_blocked(grid))
             kw = dict(seed=seed + qi, candidates=candidates, depth=q["depth"], **tests)  # as plan_world plans
             ref_len = q["astar_world_m"]
         else:

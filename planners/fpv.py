@@ -143,18 +143,30 @@ def depth_check(depth: np.ndarray, camera: PinholeCamera, position, *, inflate_m
 
 
 def candidate_tests(depth: np.ndarray, camera: PinholeCamera, position, *,
-                    known_check: Callable[[np.ndarray], str] | None = None, z_flight: float = Z_FLIGHT_M) -> dict:
+                    known_check: Callable[[np.ndarray], str] | None = None,
+                    known_blocked: Callable[[np.ndarray], np.ndarray] | None = None,
+                    z_flight: float = Z_FLIGHT_M) -> dict:
     """The keyword arguments of ``DiffusionPlanner.plan`` that hold an FPV plan to what the drone knows (the same
-    for ``plan_world`` and the benchmark): ``occupancy`` = ``depth_occupancy`` (inpainted as not-trajectory while
-    sampling, kept off by the decoder, checked), ``check`` = the depth clearance test plus ``known_check`` on the
-    candidate's world path (tracked obstacles / map), ``prefer`` = a little more clearance from the depth."""
+    for ``plan_world`` and the benchmark): ``occupancy`` = ``depth_occupancy``, plus the pixels whose floor point
+    ``known_blocked`` (floor (N, 2) -> (N,) bool: known obstacles, the geofence) rules out (the network sees it,
+    the sampler inpaints it as not-trajectory, the decoder keeps off it, the result is checked against it),
+    ``check`` = the depth clearance test plus ``known_check`` on the candidate's world path (tracked obstacles /
+    map), ``prefer`` = a little more clearance from the depth."""
+    occupancy = depth_occupancy(depth, camera, z_flight=z_flight)
+    if known_blocked is not None:
+        h, w = depth.shape
+        rr, cc = np.mgrid[0:h, 0:w]
+        floor = image_to_floor(camera, np.stack([rr.ravel(), cc.ravel()], 1).astype(float))
+        seen = np.flatnonzero(np.isfinite(floor[:, 0]))
+        flat = occupancy.ravel()  # a view: marks land in ``occupancy``
+        flat[seen] |= np.asarray(known_blocked(floor[seen]), bool)
     sensed, prefer = depth_check(depth, camera, position, margin_m=SENSING_MARGIN_M)
     check = sensed
     if known_check is not None:
         def check(path_px: np.ndarray) -> str:
             return sensed(path_px) or known_check(FPVPlanner.to_world(path_px, camera, position=position,
                                                                       z_flight=z_flight))
-    return {"occupancy": depth_occupancy(depth, camera, z_flight=z_flight), "check": check, "prefer": prefer}
+    return {"occupancy": occupancy, "check": check, "prefer": prefer}
 
 
 # ---- dataset -------------------------------------------------------------------------------------------------
@@ -243,6 +255,7 @@ class FPVPlanner(DiffusionPlanner):
 
     def plan_world(self, rgb, depth, camera: PinholeCamera, goal_xy, *, position=None, z_flight: float = Z_FLIGHT_M,
                    known_check: Callable[[np.ndarray], str] | None = None,
+                   known_blocked: Callable[[np.ndarray], np.ndarray] | None = None,
                    **kw) -> tuple[PlanResult, np.ndarray]:
         """Plan from the drone to a floor goal (x, y) it sees.
 
@@ -250,6 +263,8 @@ class FPVPlanner(DiffusionPlanner):
         position: the drone's (x, y, z), default the camera centre. known_check: the obstacles the system knows
         besides what the depth image shows (tracked obstacles / map), as the top-view planner gets them:
         (K, 3) world waypoints -> '' or why the candidate is rejected; candidates pass it and the depth check.
+        known_blocked: the same knowledge as floor points (N, 2) -> (N,) bool, which joins the depth image's
+        obstacle map (``candidate_tests``), so samples are steered off it rather than only rejected.
         Returns (result, (K, 3) waypoints at ``z_flight`` starting at the drone, empty when planning failed).
         """
         import cv2
@@ -277,7 +292,8 @@ class FPVPlanner(DiffusionPlanner):
                                     f"away in the FPV image (the floor there is {floor_depth:.2f} m away); use the "
                                     "top-view planner or fly where the FPV camera sees it")
         pos = camera.t_wc if position is None else np.asarray(position, float)
-        tests = candidate_tests(depth, camera, pos, known_check=known_check, z_flight=z_flight)
+        tests = candidate_tests(depth, camera, pos, known_check=known_check, known_blocked=known_blocked,
+                                z_flight=z_flight)
         res = self.plan(rgb, self.start_px, gpx[0], depth=depth, **tests, **kw)
         if not res.success:
             return res, np.zeros((0, 3))
@@ -325,16 +341,17 @@ def query_world(d, i: int) -> dict:
             "position": pose[:3], "astar_world_m": ref_len}
 
 
+def grid_blocked(grid) -> Callable[[np.ndarray], np.ndarray]:
+    """``known_blocked`` for ``plan_world`` from a metric occupancy grid (inflated): floor points off the grid or
+    on an occupied cell."""
+    return lambda xy: ~grid.is_free_xy(xy)
+
+
 def grid_check(grid) -> Callable[[np.ndarray], str]:
     """``known_check`` for ``plan_world`` from a metric occupancy grid (inflated): the densified path must stay on
     free cells (the benchmark's judge tests the same)."""
     def check(world: np.ndarray) -> str:
-        dense = densify(np.asarray(world, float)[:, :2])
-        cells = grid.world_to_cell(dense)
-        inb = grid.in_bounds(cells)
-        if not inb.all() or not grid.free[cells[:, 0], cells[:, 1]].all():
-            return "collides with a known obstacle"
-        return ""
+        return "" if grid.is_free_xy(densify(np.asarray(world, float)[:, :2])).all() else "collides with a known obstacle"
     return check
 
 

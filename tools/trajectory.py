@@ -79,18 +79,35 @@ def check_path(ctx: ToolContext, path_world: np.ndarray, goal_xy, altitude: floa
     if end > GOAL_TOLERANCE_M:
         return f"path ends {end:.2f} m from the goal"
     dense = densify(path_world)
-    out = np.flatnonzero(~ctx.arena.contains_xy(dense[:, 0], dense[:, 1], ctx.config.geofence_margin_m))
+    outside, clear, near = _known_limits(ctx, dense[:, :2], altitude)
+    out = np.flatnonzero(outside)
     if len(out):  # the onboard node would refuse the whole leg
         p = dense[out[0]]
         return f"path leaves the geofence at ({p[0]:.2f}, {p[1]:.2f})"
-    clear = ctx.obstacle_map.clearance(dense[:, :2], altitude)
-    need = ctx.config.obstacle_inflation_m - CLEARANCE_SLACK_M
     # the first few centimetres may start inside the margin (the drone's own start position)
-    bad = np.flatnonzero(clear[3:] < need)
+    bad = np.flatnonzero(near[3:])
     if len(bad):
         p = dense[3 + bad[0]]
         return f"path passes {clear[3 + bad[0]]:.2f} m from an obstacle at ({p[0]:.2f}, {p[1]:.2f})"
     return None
+
+
+def _known_limits(ctx: ToolContext, xy: np.ndarray, altitude: float):
+    """For world points (N, 2): (outside the geofence's margin, clearance [m] to the known obstacles, closer to
+    them than a path may pass) — what ``check_path`` rejects."""
+    xy = np.atleast_2d(np.asarray(xy, float))
+    outside = ~ctx.arena.contains_xy(xy[:, 0], xy[:, 1], ctx.config.geofence_margin_m)
+    clear = ctx.obstacle_map.clearance(xy, altitude)
+    return outside, clear, clear < ctx.config.obstacle_inflation_m - CLEARANCE_SLACK_M
+
+
+def known_blocked(ctx: ToolContext, altitude: float):
+    """Floor points (N, 2) -> (N,) bool: where ``check_path`` would reject a path (outside the geofence, too near
+    a known obstacle). The FPV planner steers its samples off these points as off its depth image's obstacles."""
+    def blocked(xy: np.ndarray) -> np.ndarray:
+        outside, _, near = _known_limits(ctx, xy, altitude)
+        return outside | near
+    return blocked
 
 
 def astar_path(ctx: ToolContext, start_xy, goal_xy, altitude: float) -> np.ndarray | None:
@@ -296,7 +313,8 @@ def _plan_fpv(ctx: ToolContext, obs, start_xy, goal_xy, altitude, seed):
     try:
         res, world = planner.plan_world(obs.fpv_rgb, obs.fpv_depth, obs.fpv_camera, tuple(goal_xy),
                                         position=position, z_flight=altitude, seed=seed,
-                                        known_check=lambda w: check_path(ctx, w, goal_xy, altitude) or "")
+                                        known_check=lambda w: check_path(ctx, w, goal_xy, altitude) or "",
+                                        known_blocked=known_blocked(ctx, altitude))
     except ValueError as e:  # PlannerInputError: goal not in view, bad input
         return None, f"FPV planner refused the leg: {e}", None
     if not res.success:

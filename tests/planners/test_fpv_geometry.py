@@ -4,8 +4,8 @@ import math
 
 import numpy as np
 
-from planners.fpv import (FPV_HW, START_PX, depth_check, depth_occupancy, floor_to_image, image_to_floor,
-                          planner_camera, resize_camera)
+from planners.fpv import (FPV_HW, START_PX, candidate_tests, depth_check, depth_occupancy, floor_to_image,
+                          image_to_floor, planner_camera, resize_camera)
 from planners.masks import trajectory_mask
 
 
@@ -73,3 +73,18 @@ def test_depth_obstacles_block_paths_through_a_wall():
     ok_path, _ = floor_to_image(cam, np.array([[0.8, 0.0], [1.4, 0.2]]))
     bad_path, _ = floor_to_image(cam, np.array([[0.8, 0.0], [1.95, 0.0]]))
     assert check(ok_path) == "" and "obstacle" in check(bad_path)
+
+
+def test_known_obstacles_join_the_depth_obstacle_map():
+    """What the system knows besides the depth image (``known_blocked``: tracked obstacles, the geofence) marks
+    the pixels whose floor point it rules out; the depth image's own obstacles stay marked."""
+    cam = planner_camera((0.0, 0.0, 1.0), 0.0)
+    h, w = FPV_HW
+    depth = np.zeros((h, w), np.float32)  # no returns: the depth image knows nothing
+    px = np.stack(np.mgrid[0:h, 0:w], -1).reshape(-1, 2).astype(float)
+    floor = image_to_floor(cam, px).reshape(h, w, 2)
+    plain = candidate_tests(depth, cam, (0.0, 0.0, 1.0))["occupancy"]
+    assert np.array_equal(plain, depth_occupancy(depth, cam))
+    occ = candidate_tests(depth, cam, (0.0, 0.0, 1.0), known_blocked=lambda xy: xy[:, 1] > 0.5)["occupancy"]
+    on_floor = np.isfinite(floor[..., 0])
+    assert np.array_equal(occ[on_floor], floor[on_floor][:, 1] > 0.5) and occ[~on_floor].all()

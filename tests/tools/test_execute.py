@@ -315,6 +315,22 @@ def test_paths_leaving_the_onboard_geofence_are_rejected_before_flying(flying):
     assert check_path(ctx, bulge * [1, 0.9, 1], (0.3, 0.72), 1.0) is None
 
 
+def test_the_fpv_planner_is_kept_off_what_check_path_rejects(flying):
+    """``known_blocked`` (which the FPV planner's samples are steered off) marks exactly the points where
+    ``check_path`` would reject a path: outside the geofence, or too near a known obstacle."""
+    from tools.trajectory import check_path, known_blocked
+
+    scene, ctx = flying
+    blocked = known_blocked(ctx, 1.0)
+    a = scene.arena
+    xs, ys = np.meshgrid(np.linspace(a.xmin + 0.05, a.xmax - 0.05, 25), np.linspace(a.ymin + 0.05, a.ymax - 0.05, 25))
+    pts = np.stack([xs.ravel(), ys.ravel()], 1)
+    marks = blocked(pts)
+    assert 0 < marks.sum() < len(pts)
+    for p, m in zip(pts[::7], marks[::7]):  # a hover at p passes check_path iff p is not marked
+        assert (check_path(ctx, np.array([[*p, 1.0]] * 5), p, 1.0) is not None) == bool(m)
+
+
 def test_handover_point_sees_a_goal_hidden_from_the_start(flying):
     """The floor straight behind the extinguisher (0.6 m tall) is hidden from the drone at 1 m; the handover
     point is in the FPV planner's range of it, shown by the top view, and has a clear line of sight to it."""
