@@ -119,8 +119,8 @@ TOPVIEW = PlannerConfig(
 FPV = PlannerConfig(
     name="fpv",
     image_hw=(48, 64),  # the FPV camera's 87 x 58 deg field of view at 64 px across
-    unet=UNetConfig(image_channels=5, patch=2, widths=(16, 32, 64, 128), enc_widths=(32, 48, 64, 128)),
-    occupancy_channel=True,  # RGB-D + the depth image's obstacle map
+    # RGB-D; its obstacle map as a fifth channel was tried (session 5) and not taken: no better on validation
+    unet=UNetConfig(image_channels=4, patch=2, widths=(16, 32, 64, 128), enc_widths=(32, 48, 64, 128)),
     train=TrainConfig(augment="hflip"),
 )
 

@@ -47,6 +47,10 @@ def test_topview_weights_plan_through_a_doorway():
     assert np.all(np.abs(crossing[:, 1]) < 0.6)  # it crosses the wall line through the doorway
     assert np.hypot(*(wp[0, :2] - (-1.8, -1.5))) < 0.2 and np.hypot(*(wp[-1, :2] - (1.8, 1.5))) < 0.2
     assert np.allclose(wp[:, 2], 1.0)
+    # the network is given the map but still reads the walls from the pixels: with an empty map (blind) it finds
+    # the doorway too (the map then only checks the result)
+    blind, _ = planner.plan_world(image, cam, (-1.8, -1.5), (1.8, 1.5), occupancy=occ, decode_around_obstacles=False)
+    assert blind.success, [c.reason for c in blind.candidates]
 
 
 def test_fpv_weights_plan_to_a_visible_goal():
