@@ -26,7 +26,7 @@ import numpy as np
 from tools.context import ProgressFn, ToolContext
 from tools.errors import ToolError
 from tools.grounding import ground_view, not_found_error
-from tools.trajectory import in_top_view
+from tools.trajectory import top_view_gap_m
 from tools.schemas import (PLANNER_OF_VIEW, GroundedCandidate, LegRequest, MissionLeg, PlanMissionInput,
                            PlanMissionOutput)
 
@@ -37,8 +37,11 @@ CHECKED_RETRY_THRESHOLD = 0.2  # a rejected grounding is replaced by a tracked-o
 NMPC_GOAL_MARGIN_M = 0.05      # a goal keeps this much beyond the NMPC's safe radius of a neighbouring obstacle
 STANDOFF_SLACK_M = 0.05        # a standoff must be this much nearer its target than any other obstacle
 # a standoff outside the top camera's view costs this much extra distance: the top-view planner cannot plan to
-# it, and the FPV one only if its floor point is in view (targets at the arena's edge)
+# it, and the FPV one only if its floor point is in view (targets at the arena's edge) ...
 OFF_TOP_VIEW_PENALTY_M = 0.3
+# ... plus this much per metre outside: the top-view planner needs a straight relay link that long (none beyond
+# ``RELAY_MAX_M``), and the farther out, the likelier the target itself blocks it
+OFF_TOP_VIEW_PER_M = 1.0
 LANDING_CHECK_Z_M = 0.05  # height at which a landing point must be free of obstacles [m]
 
 
@@ -90,7 +93,8 @@ def standoff_point(ctx: ToolContext, grid, target_xy, altitude: float, drone_xy)
     flight grid and inside the geofence, and stands nearer the target's footprint than any other obstacle's
     (low ones included: a goal over a bin beside the vacuum cleaner is the bin's to anyone watching). The
     arena's edge needs only the grid's margin, not the standoff (it is not an obstacle). Points the top view
-    shows are preferred (``OFF_TOP_VIEW_PENALTY_M``). None if no point qualifies within 1.2 m."""
+    shows are preferred, and of the others those nearer the view (``OFF_TOP_VIEW_PENALTY_M``,
+    ``OFF_TOP_VIEW_PER_M``). None if no point qualifies within 1.2 m."""
     cfg, arena = ctx.config, ctx.arena
     wide = ctx.obstacle_map.grid(altitude, cfg.obstacle_inflation_m, cfg.grid_resolution_m, beyond_m=0.5)
     rr, cc = np.nonzero(wide.clearance_m >= cfg.obstacle_inflation_m + cfg.standoff_m)
@@ -108,8 +112,9 @@ def standoff_point(ctx: ToolContext, grid, target_xy, altitude: float, drone_xy)
     own = int(np.argmin(ctx.obstacle_map.footprint_distances(t[None])[0]))  # the target's footprint
     others = np.delete(foot, own, axis=1)
     ambiguous = (others.min(axis=1) < foot[:, own] + STANDOFF_SLACK_M) if others.shape[1] else np.zeros(len(pts), bool)
+    gap = top_view_gap_m(ctx.observation.top_camera, pts)
     score = d_t + 0.05 * np.hypot(pts[:, 0] - drone_xy[0], pts[:, 1] - drone_xy[1]) + 10.0 * ambiguous \
-        + OFF_TOP_VIEW_PENALTY_M * ~in_top_view(ctx.observation.top_camera, pts)
+        + OFF_TOP_VIEW_PENALTY_M * (gap > 0) + OFF_TOP_VIEW_PER_M * np.minimum(gap, 10.0)
     return pts[int(np.argmin(score))]
 
 

@@ -135,14 +135,23 @@ def astar_path(ctx: ToolContext, start_xy, goal_xy, altitude: float) -> np.ndarr
     return np.column_stack([xy, np.full(len(xy), altitude)])
 
 
-def in_top_view(cam, pts: np.ndarray) -> np.ndarray:
-    """(N,) bool: floor points (N, 2) the top-view planner can plan to with camera ``cam`` (inside its image,
-    ``TOP_ENTRY_MARGIN_PX`` off the border)."""
+def top_view_gap_m(cam, pts: np.ndarray) -> np.ndarray:
+    """(N,) distance [m] from floor points (N, 2) to the floor the top-view planner can plan to with camera
+    ``cam`` (its image, ``TOP_ENTRY_MARGIN_PX`` off the border): 0 inside, about the straight relay link a point
+    outside needs; inf behind the camera."""
     pts = np.atleast_2d(np.asarray(pts, float))
     px, depth = cam.project(np.column_stack([pts, np.zeros(len(pts))]))
     m = TOP_ENTRY_MARGIN_PX * cam.width / 64.0
-    return (depth > 0) & (px[:, 0] >= m) & (px[:, 0] <= cam.height - 1 - m) & (px[:, 1] >= m) & \
-        (px[:, 1] <= cam.width - 1 - m)
+    inner = np.column_stack([np.clip(px[:, 0], m, cam.height - 1 - m), np.clip(px[:, 1], m, cam.width - 1 - m)])
+    gap = np.hypot(*(cam.pixel_to_plane(inner, 0.0)[:, :2] - pts).T)
+    gap[(inner == px).all(axis=1)] = 0.0
+    return np.where(depth > 0, gap, np.inf)
+
+
+def in_top_view(cam, pts: np.ndarray) -> np.ndarray:
+    """(N,) bool: floor points (N, 2) the top-view planner can plan to with camera ``cam`` (inside its image,
+    ``TOP_ENTRY_MARGIN_PX`` off the border)."""
+    return top_view_gap_m(cam, pts) == 0.0
 
 
 HANDOVER_RANGE_M = (1.0, 2.2)  # from a handover point the FPV planner plans to the goal (its blind zone: ~0.73 m)

@@ -219,4 +219,43 @@ def test_standoff_prefers_a_point_the_top_view_shows(detector):
     # without the preference the nearer point outside the view wins: the preference is what decides here
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(M, "OFF_TOP_VIEW_PENALTY_M", 0.0)
+        mp.setattr(M, "OFF_TOP_VIEW_PER_M", 0.0)
         assert not in_top_view(c.observation.top_camera, M.standoff_point(c, grid, (1.15, 0.05), 1.0, drone)[None])[0]
+
+
+def test_of_standoffs_outside_the_top_view_the_one_nearest_it_is_taken():
+    """Scenario 3's vacuum cleaner (trial 0) stands near the top view's edge between the shelf and the bin:
+    every standoff beside it is outside the view or ambiguous. The corner behind it is a little nearer, but the
+    top-view planner can reach it only by a straight relay link past the target itself (that leg flew the A*
+    fallback); a point just outside the view, a short link away, is taken."""
+    import tools.mission as M
+    from sim.scenario import load_scenario
+    from tools.context import ToolContext
+    from tools.trajectory import top_view_gap_m
+
+    trial = load_scenario("scenario3").trial(0)
+    vac = next(o for o in trial.scene.objects if o.category == "vacuum_cleaner")
+    with ToolContext.simulated(trial.scene, drone_start=tuple(trial.drone_start), drone_yaw=trial.drone_yaw,
+                               fly=False) as c:
+        c.observe()
+        grid = c.obstacle_map.grid(1.0, c.config.obstacle_inflation_m, c.config.grid_resolution_m)
+        cam = c.observation.top_camera
+
+        def gap():
+            return top_view_gap_m(cam, M.standoff_point(c, grid, (vac.x, vac.y), 1.0, trial.drone_start[:2])[None])[0]
+        assert gap() <= 0.1
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(M, "OFF_TOP_VIEW_PER_M", 0.0)
+            assert gap() > 0.3  # without the per-metre cost, the corner
+
+
+def test_top_view_gap_is_zero_inside_and_the_distance_to_the_view_outside(ctx):
+    from tools.trajectory import TOP_ENTRY_MARGIN_PX, top_view_gap_m
+
+    cam = ctx.observation.top_camera
+    inner = cam.pixel_to_plane(np.array([[TOP_ENTRY_MARGIN_PX * cam.width / 64.0] * 2]), 0.0)[0, :2]
+    corner = np.sign(inner)  # the inner view's corner, on the side of the image's first pixel
+    pts = np.array([[0.0, 0.0], inner, inner + 0.3 * corner * [1, 0], inner + 0.3 * corner])
+    gap = top_view_gap_m(cam, pts)
+    assert gap[0] == 0 and gap[1] == 0 and in_top_view(cam, pts[:2]).all() and not in_top_view(cam, pts[2:]).any()
+    assert abs(gap[2] - 0.3) < 0.02 and abs(gap[3] - 0.3 * math.sqrt(2)) < 0.03
