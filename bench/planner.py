@@ -3,11 +3,13 @@
 Top view, per query (image, start, goal, inflated occupancy the planner is also given for selection):
   success  = ends within 2 px of start and goal, no path cell in inflated obstacles, length <= 1.5 x A*
   raw      = the same test on the first candidate alone (no selection)
-  blind    = the fast sampler with sampling and decoding that ignore the occupancy (no obstacle inpainting, a
-             decoder blind to it: ``decode_around_obstacles=False``; it still checks the result): how much of the
-             success the image alone earns
+  blind    = the fast sampler with sampling and decoding that ignore the occupancy (an empty map for a network
+             conditioned on it, no obstacle inpainting, a decoder blind to it: ``decode_around_obstacles=False``;
+             it still checks the result): how much of the success the image alone earns
   onepass  = the fast sampler with all K candidates in one pass (``first_batch=0``), the baseline of the default
              first-batch-then-the-rest sampling
+  baseline = with ``--baseline-weights``: those weights' fast sampler on the same queries (same seeds, same
+             sampling policy), the side-by-side comparison of new weights with old
   A*       = sim.astar.astar with the dataset's clearance cost (what the labels were made with), timed alike
 FPV: success in the world (collision-free on the metric grid, ends within 0.2 m of the goal), see planners/fpv.py.
 It plans as the tools do (``fpv.candidate_tests``: the depth image's obstacle map shapes sampling and decoding,
@@ -41,6 +43,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--split", default="test", choices=["train", "val", "test"])
     p.add_argument("--data", default="data", help="dataset root (from `dataset build`)")
     p.add_argument("--weights", default=None, help="weights/checkpoint (default: the committed planners/weights)")
+    p.add_argument("--baseline-weights", default=None, metavar="FILE",
+                   help="also run these weights' fast sampler on the same queries (the 'baseline' row)")
     p.add_argument("--limit", type=int, default=None, help="first N queries only")
     p.add_argument("--ddpm-limit", type=int, default=None,
                    help="run DDPM-100 on only the first N queries (it is ~20x slower); default: all")
@@ -152,7 +156,7 @@ def summarize(prefix: str, rows: list[dict]) -> dict:
 
 # ---- the run -----------------------------------------------------------------------------------------------
 def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | None, steps, candidates, seed,
-                progress: bool, first_batch: int | None = None) -> dict:
+                progress: bool, first_batch: int | None = None, fast_only: bool = False) -> dict:
     from sim.astar import astar
     from sim.occupancy import clearance_px
     from planners.topview import CLEARANCE_WEIGHT
@@ -188,8 +192,8 @@ def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | No
         methods = [("fast", steps, fast)] + ([("ddpm", planner.schedule.T, ddpm)] if qi < n_ddpm else [])
         # blind: sampling and decoding ignore the occupancy (the top view's known map, the FPV's depth map); FPV
         # candidates are then checked against the depth image only (not the obstacles known besides it)
-        methods.append(("blind", steps, blind))
-        methods.append(("onepass", steps, onepass))
+        if not fast_only:
+            methods += [("blind", steps, blind), ("onepass", steps, onepass)]
         for name, st, rows in methods:
             mkw = dict(kw, check=sensed) if kind == "fpv" and name == "blind" else kw
             t0 = time.perf_counter()
@@ -272,8 +276,15 @@ def run(args: argparse.Namespace) -> int:
     r = run_queries(planner, queries, kind=args.planner, ddpm_limit=args.ddpm_limit, steps=args.steps,
                     candidates=args.candidates, seed=args.seed, progress=not args.no_progress,
                     first_batch=args.first_batch)
+    baseline = {}
+    if args.baseline_weights:  # the same queries, seeds and sampling policy; only the weights differ
+        base = load_planner(args.planner, Path(args.baseline_weights))
+        base.plan(q0["image"], q0["start"], q0["goal"], depth=q0.get("depth"))
+        rb = run_queries(base, queries, kind=args.planner, ddpm_limit=0, steps=args.steps, candidates=args.candidates,
+                         seed=args.seed, progress=not args.no_progress, first_batch=args.first_batch, fast_only=True)
+        baseline = summarize("baseline", rb["fast"])
     metrics = {**summarize("fast", r["fast"]), **summarize("ddpm", r["ddpm"]), **summarize("blind", r["blind"]),
-               **summarize("onepass", r["onepass"]),
+               **summarize("onepass", r["onepass"]), **baseline,
                "astar_latency_ms_median": float(np.median(r["astar_ms"])),
                "astar_latency_ms_p95": float(np.percentile(r["astar_ms"], 95)),
                "n_queries": len(r["fast"]), "n_queries_without_astar_path": len(queries) - len(r["fast"])}
@@ -295,6 +306,7 @@ def run(args: argparse.Namespace) -> int:
               "first_batch": sc.first_batch if args.first_batch is None else args.first_batch,
               "inpaint_occupancy": sc.inpaint_occupancy, "occupancy_channel": planner.cfg.occupancy_channel,
               "ddpm_steps": planner.schedule.T, "threads": args.threads, "seed": args.seed,
+              "baseline_weights": args.baseline_weights,
               "cpu": platform.processor() or platform.machine(), "torch": torch.__version__,
               "load_average_1_5_15_min_at_end": [round(v, 2) for v in os.getloadavg()], "cores": os.cpu_count(),
               "weights_info": planner.info}
@@ -322,7 +334,7 @@ def format_table(m: dict) -> str:
 
     lines = [f"{'method':<10} {'success':>9} {'raw (K=1)':>10} {'len ratio med':>14} {'p95':>6} "
              f"{'min clear':>9} {'lat med ms':>11} {'p95 ms':>8} {'n':>5}"]
-    for p in ("fast", "onepass", "ddpm", "blind"):
+    for p in ("fast", "onepass", "ddpm", "blind", "baseline"):
         if f"{p}_n" not in m:
             continue
         lines.append(f"{p:<10} {f(m[p + '_success_rate'], True):>9} {f(m[p + '_raw_success_rate'], True):>10} "

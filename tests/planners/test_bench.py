@@ -49,10 +49,15 @@ def test_bench_smoke_on_movingai_maps(tmp_path):
     add_arguments(p)
     out = tmp_path / "b.json"
     args = p.parse_args(["--movingai", str(MAPS), "--pairs-per-map", "1", "--limit", "2", "--ddpm-limit", "1",
-                         "--candidates", "2", "--json", str(out), "--no-progress"])
+                         "--candidates", "2", "--json", str(out), "--no-progress",
+                         "--baseline-weights", str(weights_path("topview"))])
     assert run(args) == 0
     d = json.loads(out.read_text())
     for k in ("fast_success_rate", "fast_raw_success_rate", "fast_length_ratio_median", "fast_latency_ms_median",
               "ddpm_success_rate", "ddpm_latency_ms_median", "astar_latency_ms_median", "n_queries"):
         assert k in d["metrics"]
     assert d["metrics"]["n_queries"] == 2 and out.with_suffix(".png").exists()
+    # the baseline row plans the same queries with the same seeds: the same weights give the same result
+    m = d["metrics"]
+    assert m["baseline_n"] == 2 and m["baseline_success_rate"] == m["fast_success_rate"]
+    assert m["baseline_raw_success_rate"] == m["fast_raw_success_rate"]
