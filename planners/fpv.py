@@ -157,9 +157,10 @@ def candidate_tests(depth: np.ndarray, camera: PinholeCamera, position, *,
         h, w = depth.shape
         rr, cc = np.mgrid[0:h, 0:w]
         floor = image_to_floor(camera, np.stack([rr.ravel(), cc.ravel()], 1).astype(float))
-        seen = np.flatnonzero(np.isfinite(floor[:, 0]))
-        flat = occupancy.ravel()  # a view: marks land in ``occupancy``
-        flat[seen] |= np.asarray(known_blocked(floor[seen]), bool)
+        seen = np.isfinite(floor[:, 0])  # pixels above the horizon are occupied already
+        known = np.zeros(h * w, bool)
+        known[seen] = np.asarray(known_blocked(floor[seen]), bool)
+        occupancy |= known.reshape(h, w)
     sensed, prefer = depth_check(depth, camera, position, margin_m=SENSING_MARGIN_M)
     check = sensed
     if known_check is not None:
