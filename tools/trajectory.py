@@ -204,19 +204,18 @@ def top_view_entry(obs, start_xy, goal_xy, size: int):
     the border: the planner is poor at the very border) is planned through a relay point inside, linked to it
     by a straight, collision-checked segment (``_plan_top``); its pixel here is the nearest inner pixel."""
     cam = resized_camera(obs.top_camera, size, size)
-    pts = [np.asarray(start_xy, float), np.asarray(goal_xy, float)]
-    px, depth = cam.project(np.array([[*pts[0], 0.0], [*pts[1], 0.0]], float))
+    pts = np.array([np.asarray(start_xy, float)[:2], np.asarray(goal_xy, float)[:2]])
+    px, depth = cam.project(np.column_stack([pts, np.zeros(2)]))
+    gap = top_view_gap_m(cam, pts)  # inf behind the camera
     m = TOP_ENTRY_MARGIN_PX * size / 64.0
     outside = []
     for i, name in enumerate(("start", "goal")):
         if cam.in_image(px[i:i + 1], depth[i:i + 1]).all():
             outside.append(False)
             continue
-        inner = np.clip(px[i], m, size - 1.0 - m)
-        too_far = np.hypot(*(cam.pixel_to_plane(inner[None], 0.0)[0, :2] - pts[i])) > RELAY_MAX_M
-        if depth[i] <= 0 or too_far:
+        if gap[i] > RELAY_MAX_M:
             return None, (False, False), f"{name} {OUTSIDE_TOP_VIEW}"
-        px[i] = inner
+        px[i] = np.clip(px[i], m, size - 1.0 - m)  # the nearest inner pixel
         outside.append(True)
     return px, (outside[0], outside[1]), None
 

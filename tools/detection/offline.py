@@ -8,7 +8,7 @@ conditioning is by category: the phrase is matched to a category (:mod:`tools.de
 category's heat map is decoded. A phrase that matches no category gives no detections, and :meth:`understand`
 says why, so the tool can tell the user to rephrase.
 
-Weights (``tools/weights/offline_detector.pt``, ~2 MB) carry the network, its normaliser, the category list
+Weights (``tools/weights/offline_detector.pt``, ~3.5 MB) carry the network, its normaliser, the category list
 and the text vocabulary, so they never travel without what they need. Train with
 ``python -m tools.detection.train`` (see docs/tools.md).
 """
