@@ -1,8 +1,10 @@
 """``agentic-diffusion bench detector``: the offline detector's grounding accuracy and latency.
 
 Held-out renders (scene seeds from 100000, never used in training) of both views. A query is (image, category
-present in it with at least one instance >= 50 % visible and >= 20 px); it succeeds when the detector's best box
-for the phrase has IoU >= 0.5 with an instance of that category ("right object") and score >= 0.3. Run with the
+present in it with at least one instance >= 50 % visible and >= 20 px; the image border hides an object as an
+occluder does: before session 6 an object cut by the border to a sliver counted as fully visible); it succeeds
+when the detector's best box for the phrase has IoU >= 0.5 with an instance of that category ("right object")
+and score >= 0.3. Run with the
 category's name and, separately, with held-out paraphrases (not in the detector's vocabulary unless marked).
 False positives: queries for paper objects absent from the image that still return a box.
 Side by side, the text side: the sentence-embedding matcher vs exact vocabulary lookup (the baseline).
@@ -23,6 +25,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from tools.detection.dataset import grounding_queries, view_images
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -55,35 +59,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--png", default=str(RESULTS / "detector.png"))
 
 
-def _queries(d: dict, view: str, cats: list[str], min_px: int = 20, min_vis: float = 0.5):
-    """[(image index, category, [gt boxes of that category in the image])] for eligible instances."""
-    out = {}
-    for i, box, c, px, vis in zip(d[f"{view}_img"], d[f"{view}_box"], d[f"{view}_cat"], d[f"{view}_px"],
-                                  d[f"{view}_vis"]):
-        key = (int(i), cats[int(c)])
-        out.setdefault(key, {"boxes": [], "eligible": False})
-        out[key]["boxes"].append(tuple(map(float, box)))
-        if px >= min_px and (vis < 0 or vis >= min_vis):
-            out[key]["eligible"] = True
-    return [(i, c, v["boxes"]) for (i, c), v in sorted(out.items()) if v["eligible"]]
-
-
-def _view_images(d: dict, view: str, use_depth: bool = True):
-    """(images, per-image depth or None): FPV renders carry their depth; the top view has none."""
-    if view == "top":
-        return d["top_images"], None
-    return d["fpv_images"], d.get("fpv_depth") if use_depth else None
-
-
 def evaluate(det, d: dict, threshold: float, phrase_fn, view: str, only: set[str] | None = None,
-             use_depth: bool = True):
+             use_depth: bool = True, border_hides: bool = True):
     from tools.detection.base import box_iou
 
     cats = [str(c) for c in d["categories"]]
-    images, depths = _view_images(d, view, use_depth)
+    images, depths = view_images(d, view, use_depth)
     per_cat: dict[str, list[int]] = {}
     lat = []
-    for i, cat, boxes in _queries(d, view, cats):
+    for i, cat, boxes in grounding_queries(d, view, cats, border_hides=border_hides):
         if only is not None and cat not in only:
             continue
         for phrase in phrase_fn(cat):
@@ -105,7 +89,7 @@ def evaluate(det, d: dict, threshold: float, phrase_fn, view: str, only: set[str
 def false_positives(det, d: dict, threshold: float, view: str, only: list[str]) -> dict:
     """For each image and each paper object absent from it: does the detector still report a box?"""
     cats = [str(c) for c in d["categories"]]
-    images, depths = _view_images(d, view)
+    images, depths = view_images(d, view)
     present: dict[int, set] = {}
     for i, c in zip(d[f"{view}_img"], d[f"{view}_cat"]):
         present.setdefault(int(i), set()).add(cats[int(c)])
@@ -155,7 +139,7 @@ def _plot(det, d, path: str, threshold: float) -> None:
     fig, axes = plt.subplots(2, 3, figsize=(12, 7))
     cats = [str(c) for c in d["categories"]]
     for ax, (view, k) in zip(axes.ravel(), [("top", 0), ("top", 1), ("top", 2), ("fpv", 0), ("fpv", 1), ("fpv", 2)]):
-        images, depths = _view_images(d, view)
+        images, depths = view_images(d, view)
         img = images[k]
         ax.imshow(img)
         present = sorted({cats[int(c)] for i, c in zip(d[f"{view}_img"], d[f"{view}_cat"]) if i == k})
@@ -184,6 +168,8 @@ def score_view(det, d: dict, threshold: float, view: str, paper: set[str], *, al
            "paper_objects_paraphrases": evaluate(det, d, threshold, para, view, paper)}
     if all_categories:
         out["all_categories_names"] = evaluate(det, d, threshold, name, view, None)
+    if f"{view}_inframe" in d:  # the query set of sessions 2-5: objects cut by the border to a sliver count too
+        out["paper_objects_names_cut_by_border"] = evaluate(det, d, threshold, name, view, paper, border_hides=False)
     if view == "fpv" and det.uses_depth:  # what the depth channel is worth: the same weights, depth withheld
         out["paper_objects_names_without_depth"] = evaluate(det, d, threshold, name, view, paper, use_depth=False)
     out["absent_paper_objects"] = false_positives(det, d, threshold, view, sorted(paper))
@@ -230,9 +216,9 @@ def run(args) -> int:
                                for k in ("paper_objects_names", "paper_objects_paraphrases")) and \
         all(res[v]["paper_objects_names"]["latency_ms_mean"] <= 50 for v in ("top", "fpv"))
     print(f"held-out renders: {res['images']} ({render_s:.0f} s to render)")
-    print(f"{'view':<5} {'query set':<28} {'n':>5} {'acc':>7} {'ms mean':>8} {'ms p95':>8}")
+    print(f"{'view':<5} {'query set':<34} {'n':>5} {'acc':>7} {'ms mean':>8} {'ms p95':>8}")
     for row in table:
-        print(f"{row[0]:<5} {row[1]:<28} {row[2]:>5} {row[3]:>7.3f} {row[4]:>8.2f} {row[5]:>8.2f}")
+        print(f"{row[0]:<5} {row[1]:<34} {row[2]:>5} {row[3]:>7.3f} {row[4]:>8.2f} {row[5]:>8.2f}")
     t = res["text"]
     print(f"text side on {t['n']} paraphrases: embedding {t['embedding_accuracy']:.3f} vs exact lookup "
           f"{t['exact_lookup_accuracy']:.3f} (baseline); unknown phrases rejected {t['unknown_rejected']}")
@@ -243,11 +229,12 @@ def run(args) -> int:
     if "baseline" in res:
         b = res["baseline"]
         print(f"side by side with {b['weights']} (same images, same text side):")
-        print(f"{'view':<5} {'query set':<28} {'baseline':>9} {'new':>7}")
+        print(f"{'view':<5} {'query set':<34} {'baseline':>9} {'new':>7}")
         for view in ("top", "fpv"):
-            for k in ("paper_objects_names", "paper_objects_paraphrases"):
-                print(f"{view:<5} {k:<28} {b[view][k]['accuracy']:>9.3f} {res[view][k]['accuracy']:>7.3f}")
-            print(f"{view:<5} {'absent object -> a box':<28} {b[view]['absent_paper_objects']['false_positive_rate']:>9.3f} "
+            for k in ("paper_objects_names", "paper_objects_paraphrases", "paper_objects_names_cut_by_border"):
+                if k in b[view]:
+                    print(f"{view:<5} {k:<34} {b[view][k]['accuracy']:>9.3f} {res[view][k]['accuracy']:>7.3f}")
+            print(f"{view:<5} {'absent object -> a box':<34} {b[view]['absent_paper_objects']['false_positive_rate']:>9.3f} "
                   f"{res[view]['absent_paper_objects']['false_positive_rate']:>7.3f}")
     print("meets targets:", res["meets_targets"])
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)

@@ -157,3 +157,16 @@ def test_training_batches_augment_rgb_and_depth_alike(top):
     x = vd.batch([0], rng, 2, mean, std, with_depth=True, depth_dropout=1.0)[0]
     assert (x[:, 3] == 0).all()
     assert vd.batch([0], rng, 2, mean, std)[0].shape == (1, 3, 16, 16)
+
+
+def test_the_detector_folds_batchnorm_into_its_convolutions_without_changing_the_function(tmp_path):
+    from tools.detection.offline import OfflineDetector
+
+    torch.manual_seed(0)
+    model = _random_bn(CenterDetector(2, (8, 16, 24)))
+    det = OfflineDetector.load(_ckpt(model, tmp_path / "w.pt"))
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in det.model.modules())
+    x = torch.randn(2, 3, 85, 128)
+    with torch.no_grad():
+        (h0, l0), (h1, l1) = model(x), det.model(x.contiguous(memory_format=torch.channels_last))
+    assert torch.allclose(h0, h1, atol=1e-4) and torch.allclose(l0, l1, atol=1e-4)

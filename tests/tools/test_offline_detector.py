@@ -22,20 +22,18 @@ def held_out():
 
 def test_grounds_visible_paper_objects_in_both_views(detector, held_out):
     from sim.catalogue import PAPER_TARGETS
+    from tools.detection.dataset import grounding_queries
 
     d = held_out
     cats = [str(c) for c in d["categories"]]
     for view in ("top", "fpv"):
-        imgs = d[f"{view}_images"]
         hits = []
-        for i, box, c, px, vis in zip(d[f"{view}_img"], d[f"{view}_box"], d[f"{view}_cat"], d[f"{view}_px"],
-                                      d[f"{view}_vis"]):
-            cat = cats[int(c)]
-            if cat not in PAPER_TARGETS or px < 20 or vis < 0.5:
+        for i, cat, boxes in grounding_queries(d, view, cats):  # the benchmark's queries
+            if cat not in PAPER_TARGETS:
                 continue
-            depth = d["fpv_depth"][int(i)] if view == "fpv" else None  # as the tools pass it
-            dets = detector.detect(imgs[int(i)], [detector.matcher.display_name(cat)], depth=depth)
-            hits.append(any(box_iou(x.box, tuple(box)) >= 0.5 for x in dets))
+            depth = d["fpv_depth"][i] if view == "fpv" else None  # as the tools pass it
+            dets = detector.detect(d[f"{view}_images"][i], [detector.matcher.display_name(cat)], depth=depth)
+            hits.append(any(box_iou(x.box, b) >= 0.5 for x in dets for b in boxes))
         assert len(hits) >= 8, view
         assert np.mean(hits) >= 0.8, (view, np.mean(hits))  # the benchmark measures the real rate
 
@@ -121,3 +119,33 @@ def test_training_data_files_concatenate_and_focus_sampling(tmp_path):
     np.savez(tmp_path / "c.npz", **bad)
     with pytest.raises(ValueError, match="different categories"):
         _load_many([str(tmp_path / "a.npz"), str(tmp_path / "c.npz")])
+
+
+def test_visibility_counts_the_image_border_as_an_occluder():
+    """An object half outside the frame is about half visible (the benchmark's ">= 50 % visible" rule)."""
+    from sim.camera import top_view_camera
+    from sim.render import render_ids
+    from sim.scene import Scene, SceneObject
+    from tools.detection.dataset import _visible_fraction
+
+    cam = top_view_camera((0.0, 0.0), coverage_m=2.0)  # the frame spans x, y in [-1, 1] m on the floor
+    for x, expected in ((0.0, 1.0), (1.0, 0.5), (1.15, 0.125)):
+        scene = Scene(objects=(SceneObject(id="b", category="blue_box", x=x, y=0.0, size=(0.4, 0.4, 0.02)),),
+                      wall_boundary=False)
+        px = int((render_ids(scene, cam) == 0).sum())
+        vis, inframe = _visible_fraction(scene, 0, cam, px)
+        assert vis == pytest.approx(expected, abs=0.04) and inframe == pytest.approx(expected, abs=0.04), x
+
+
+def test_grounding_queries_count_the_border_unless_asked_not_to_and_refuse_old_renders():
+    from tools.detection.dataset import grounding_queries
+
+    d = {"top_img": np.array([0, 0, 1]), "top_box": np.zeros((3, 4), np.float32), "top_cat": np.array([0, 1, 0]),
+         "top_px": np.array([500, 500, 10]), "top_vis": np.array([0.3, 0.9, 1.0], np.float32),
+         "top_inframe": np.array([0.4, 1.0, 1.0], np.float32)}
+    # instance 0 is 30 % visible (75 % of the part inside the frame); instance 2 is too small
+    assert [(i, c) for i, c, _ in grounding_queries(d, "top", ["a", "b"])] == [(0, "b")]
+    assert [(i, c) for i, c, _ in grounding_queries(d, "top", ["a", "b"], border_hides=False)] == [(0, "a"), (0, "b")]
+    old = {k: v for k, v in d.items() if k != "top_inframe"}
+    with pytest.raises(ValueError, match="rebuild"):
+        grounding_queries(old, "top", ["a", "b"])

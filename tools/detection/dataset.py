@@ -97,11 +97,21 @@ def boxes_from_ids(ids: np.ndarray, n_objects: int, min_pixels: int = MIN_PIXELS
     return out
 
 
-def _visible_fraction(scene, obj_index: int, camera, visible_px: int) -> float:
+def _visible_fraction(scene, obj_index: int, camera, visible_px: int) -> tuple[float, float]:
+    """(visible share, in-frame share) of the object's silhouette: its visible pixels, and its pixels inside the
+    image when alone, over its pixels when rendered alone on a canvas extended by the image's size on every side
+    (same intrinsics). The image border hides an object as an occluder does: a drawer cut by the border to a
+    sliver is not "visible"."""
+    from dataclasses import replace
+
     from sim.render import render_ids
-    alone = scene.with_objects([scene.objects[obj_index]])
-    full = int((render_ids(alone, camera) == 0).sum())
-    return visible_px / full if full else 0.0
+    H, W = camera.height, camera.width
+    canvas = replace(camera, width=3 * W, height=3 * H, cx=camera.cx + W, cy=camera.cy + H)
+    alone = render_ids(scene.with_objects([scene.objects[obj_index]]), canvas) == 0
+    full = int(alone.sum())
+    if not full:
+        return 0.0, 0.0
+    return min(1.0, visible_px / full), int(alone[H:2 * H, W:2 * W].sum()) / full
 
 
 def build(n_scenes: int, seed0: int = 0, *, fpv_per_scene: int = 1, with_visibility: bool = False,
@@ -110,7 +120,9 @@ def build(n_scenes: int, seed0: int = 0, *, fpv_per_scene: int = 1, with_visibil
 
     Returns arrays: top_images (N, 128, 128, 3) uint8, fpv_images (M, 85, 128, 3) uint8, fpv_depth (M, 85, 128)
     float16, and per label: {view}_img (L,) image index, {view}_box (L, 4), {view}_cat (L,) category index,
-    {view}_px (L,) visible pixels, {view}_vis (L,) visible fraction (only with ``with_visibility``, else -1).
+    {view}_px (L,) visible pixels, {view}_vis (L,) visible share of the object's silhouette (hidden by other
+    objects or by the image border) and {view}_inframe (L,) its share inside the image (both only with
+    ``with_visibility``, else -1).
     """
     from sim.camera import fpv_camera
     from sim.generators import top_camera_for
@@ -119,7 +131,8 @@ def build(n_scenes: int, seed0: int = 0, *, fpv_per_scene: int = 1, with_visibil
     cats = categories()
     dr = DomainRandomization()
     data: dict[str, list] = {k: [] for k in ("top_images", "fpv_images", "fpv_depth")}
-    lab = {v: {k: [] for k in ("img", "box", "cat", "px", "vis")} for v in ("top", "fpv")}
+    keys = ("img", "box", "cat", "px", "vis", "inframe")
+    lab = {v: {k: [] for k in keys} for v in ("top", "fpv")}
     for s in tqdm(range(seed0, seed0 + n_scenes), desc=desc, mininterval=5.0):
         scene = _scene(s)
         rng = np.random.default_rng([s, 99])
@@ -135,8 +148,8 @@ def build(n_scenes: int, seed0: int = 0, *, fpv_per_scene: int = 1, with_visibil
         data["top_images"].append(img)
         for i, box, px in boxes_from_ids(ids, len(scene.objects)):
             if i in index:
-                vis = _visible_fraction(scene, i, cam, px) if with_visibility else -1.0
-                for key, val in zip(("img", "box", "cat", "px", "vis"), (k_img, box, index[i], px, vis)):
+                vis, inframe = _visible_fraction(scene, i, cam, px) if with_visibility else (-1.0, -1.0)
+                for key, val in zip(keys, (k_img, box, index[i], px, vis, inframe)):
                     lab["top"][key].append(val)
         for j in range(fpv_per_scene):
             pose = _fpv_pose(scene, rng)
@@ -150,8 +163,8 @@ def build(n_scenes: int, seed0: int = 0, *, fpv_per_scene: int = 1, with_visibil
             data["fpv_depth"].append(depth.astype(np.float16))
             for i, box, px in boxes_from_ids(ids, len(scene.objects)):
                 if i in index:
-                    vis = _visible_fraction(scene, i, fc, px) if with_visibility else -1.0
-                    for key, val in zip(("img", "box", "cat", "px", "vis"), (k_img, box, index[i], px, vis)):
+                    vis, inframe = _visible_fraction(scene, i, fc, px) if with_visibility else (-1.0, -1.0)
+                    for key, val in zip(keys, (k_img, box, index[i], px, vis, inframe)):
                         lab["fpv"][key].append(val)
     out = {k: np.stack(v) for k, v in data.items()}
     for v in ("top", "fpv"):
@@ -160,5 +173,37 @@ def build(n_scenes: int, seed0: int = 0, *, fpv_per_scene: int = 1, with_visibil
         out[f"{v}_cat"] = np.asarray(lab[v]["cat"], np.int16)
         out[f"{v}_px"] = np.asarray(lab[v]["px"], np.int32)
         out[f"{v}_vis"] = np.asarray(lab[v]["vis"], np.float32)
+        out[f"{v}_inframe"] = np.asarray(lab[v]["inframe"], np.float32)
     out["categories"] = np.asarray(cats)
     return out
+
+
+def grounding_queries(d: dict, view: str, cats: list[str], min_px: int = 20, min_vis: float = 0.5, *,
+                      border_hides: bool = True):
+    """The grounding queries of ``build()`` renders ``d`` in ``view``: [(image index, category, [boxes of that
+    category in the image])] for each category with an instance >= ``min_vis`` visible and >= ``min_px`` px
+    (``bench detector``'s definition; renders built without visibility count every instance as visible).
+    ``border_hides=False``: visibility of the part inside the image only (before session 6: an object cut by
+    the border to a sliver counted as fully visible)."""
+    vis_all = d[f"{view}_vis"]
+    if f"{view}_inframe" not in d and (vis_all >= 0).any():
+        raise ValueError("these renders' visibility ignores the image border (built before session 6): rebuild "
+                         "them with tools.detection.dataset.build(..., with_visibility=True)")
+    if not border_hides:
+        inframe = d[f"{view}_inframe"]
+        vis_all = np.where(inframe > 0, vis_all / np.maximum(inframe, 1e-9), vis_all)
+    out = {}
+    for i, box, c, px, vis in zip(d[f"{view}_img"], d[f"{view}_box"], d[f"{view}_cat"], d[f"{view}_px"], vis_all):
+        key = (int(i), cats[int(c)])
+        out.setdefault(key, {"boxes": [], "eligible": False})
+        out[key]["boxes"].append(tuple(map(float, box)))
+        if px >= min_px and (vis < 0 or vis >= min_vis):
+            out[key]["eligible"] = True
+    return [(i, c, v["boxes"]) for (i, c), v in sorted(out.items()) if v["eligible"]]
+
+
+def view_images(d: dict, view: str, use_depth: bool = True):
+    """(images, per-image depth or None): FPV renders carry their depth; the top view has none."""
+    if view == "top":
+        return d["top_images"], None
+    return d["fpv_images"], d.get("fpv_depth") if use_depth else None

@@ -30,18 +30,31 @@ from tools.errors import DependencyUnavailable
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "offline_detector.pt"
 
 
+def _for_inference(model: CenterDetector) -> CenterDetector:
+    """``model``, changed in place, for inference only: eval mode, each BatchNorm folded into its convolution,
+    channels-last memory. The same function (to float rounding), ~10-20 % faster on a CPU."""
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    model = model.eval()
+    for mod in model.modules():
+        if isinstance(mod, torch.nn.Sequential) and len(mod) >= 2 and isinstance(mod[0], torch.nn.Conv2d) \
+                and isinstance(mod[1], torch.nn.BatchNorm2d):
+            mod[0] = fuse_conv_bn_eval(mod[0], mod[1])
+            mod[1] = torch.nn.Identity()
+    return model.to(memory_format=torch.channels_last)
+
+
 class OfflineDetector:
     name = "offline"
 
     def __init__(self, model: CenterDetector, categories: list[str], matcher: PhraseMatcher,
-                 mean: np.ndarray, std: np.ndarray, info: dict | None = None, tta: bool = False) -> None:
-        self.model = model.eval()
+                 mean: np.ndarray, std: np.ndarray, info: dict | None = None) -> None:
+        self.model = _for_inference(model)
         self.categories = list(categories)
         self.matcher = matcher
         self.mean = torch.as_tensor(np.asarray(mean, np.float32)).view(1, 3, 1, 1)
         self.std = torch.as_tensor(np.asarray(std, np.float32)).view(1, 3, 1, 1)
         self.info = info or {}
-        self.tta = tta  # average with the horizontally flipped image (2 forwards)
         self._lock = threading.Lock()
         self._last: tuple | None = None  # (key, peaks, ltrb): one forward per image even for many phrases
 
@@ -60,8 +73,7 @@ class OfflineDetector:
         emb = ckpt.get("name_embeddings")
         matcher = PhraseMatcher(ckpt["vocabulary"], name_embeddings=None if emb is None else np.asarray(emb),
                                 **ckpt.get("matcher", {}))
-        return cls(model, ckpt["categories"], matcher, ckpt["mean"], ckpt["std"], ckpt.get("info"),
-                   tta=bool(ckpt.get("tta", False)))
+        return cls(model, ckpt["categories"], matcher, ckpt["mean"], ckpt["std"], ckpt.get("info"))
 
     # ---- text side ----------------------------------------------------------------------------------------
     def understand(self, phrase: str) -> PhraseInfo:
@@ -99,12 +111,8 @@ class OfflineDetector:
         if chan is not None:
             x = torch.cat([x, torch.from_numpy(chan)[None, None]], 1)
         with self._lock, torch.inference_mode():
-            heat, ltrb = self.model(x)
+            heat, ltrb = self.model(x.contiguous(memory_format=torch.channels_last))
             heat = torch.sigmoid(heat)
-            if self.tta and image.shape[1] % 8 == 0:
-                hf, lf = self.model(torch.flip(x, dims=[3]))
-                heat = 0.5 * (heat + torch.flip(torch.sigmoid(hf), dims=[3]))
-                ltrb = 0.5 * (ltrb + torch.flip(lf, dims=[3])[:, [0, 3, 2, 1]])
             peaks = heat * (F.max_pool2d(heat, 3, 1, 1) == heat)
         out = peaks[0].numpy(), ltrb[0].numpy()
         self._last = (key, *out)

@@ -207,6 +207,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "weights" / "offline_detector.pt"))
     ap.add_argument("--steps", type=int, default=1800)
     ap.add_argument("--batch", type=int, default=16, help="images per view per step")
+    ap.add_argument("--fpv-batch", type=int, default=None, help="FPV images per step (default: --batch)")
     ap.add_argument("--lr", type=float, default=3e-3)
     ap.add_argument("--ckpt-every", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
@@ -241,6 +242,7 @@ def main(argv=None) -> int:
     fpv = ViewData(d["fpv_images"], d["fpv_img"], d["fpv_box"], d["fpv_cat"], False, d.get("fpv_depth"))
     focus = [cats.index(c) for c in args.focus]
     probs = {id(vd): vd.sampling(focus, args.focus_weight) for vd in (top, fpv)}
+    batch = {id(top): args.batch, id(fpv): args.fpv_batch or args.batch}
     allpix = np.concatenate([d["top_images"][:500].reshape(-1, 3), d["fpv_images"][:500].reshape(-1, 3)]) / 255.0
     mean = torch.tensor(allpix.mean(0), dtype=torch.float32)
     std = torch.tensor(allpix.std(0) + 1e-3, dtype=torch.float32)
@@ -294,7 +296,7 @@ def main(argv=None) -> int:
                 g["lr"] = lr
         loss_sum = 0.0
         for vd in (top, fpv):
-            idx = rng.choice(len(vd.images), args.batch, p=probs[id(vd)])
+            idx = rng.choice(len(vd.images), batch[id(vd)], p=probs[id(vd)])
             x, heat_t, ltrb_t, w_t = vd.batch(idx, rng, K, mean, std, with_depth=in_depth,
                                               depth_dropout=args.depth_dropout)
             heat, ltrb = model(x)
@@ -323,7 +325,7 @@ def main(argv=None) -> int:
             "name_embeddings": embed(names).astype(np.float16).astype(np.float32),
             "info": {"init": init_info, "width": list(width), "extra": extra, "in_depth": in_depth,
                      "depth_dropout": args.depth_dropout if in_depth else None, "focus": args.focus, "lr": args.lr,
-                     "steps": len(history), "batch_per_view": args.batch, "train_images": {
+                     "steps": len(history), "batch_per_view": args.batch, "fpv_batch": args.fpv_batch or args.batch, "train_images": {
                 "top": len(top.images), "fpv": len(fpv.images)}, "final_loss": float(np.mean(history[-50:])),
                 "train_seconds_this_run": time.time() - t0}}
     torch.save(ckpt, args.out)
