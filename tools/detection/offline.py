@@ -32,7 +32,7 @@ DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "offline_det
 
 def _for_inference(model: CenterDetector) -> CenterDetector:
     """``model``, changed in place, for inference only: eval mode, each BatchNorm folded into its convolution,
-    channels-last memory. The same function (to float rounding), ~10-20 % faster on a CPU."""
+    channels-last memory. The same function (to float rounding), ~15 % faster on a CPU."""
     from torch.nn.utils.fusion import fuse_conv_bn_eval
 
     model = model.eval()
