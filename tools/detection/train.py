@@ -325,9 +325,10 @@ def main(argv=None) -> int:
             "name_embeddings": embed(names).astype(np.float16).astype(np.float32),
             "info": {"init": init_info, "width": list(width), "extra": extra, "in_depth": in_depth,
                      "depth_dropout": args.depth_dropout if in_depth else None, "focus": args.focus, "lr": args.lr,
-                     "steps": len(history), "batch_per_view": args.batch, "fpv_batch": args.fpv_batch or args.batch, "train_images": {
-                "top": len(top.images), "fpv": len(fpv.images)}, "final_loss": float(np.mean(history[-50:])),
-                "train_seconds_this_run": time.time() - t0}}
+                     "steps": len(history), "batch_per_view": batch[id(top)], "fpv_batch": batch[id(fpv)],
+                     "train_images": {"top": len(top.images), "fpv": len(fpv.images)},
+                     "final_loss": float(np.mean(history[-50:])),
+                     "train_seconds_this_run": time.time() - t0}}
     torch.save(ckpt, args.out)
     print(f"saved {args.out}; final loss {np.mean(history[-50:]):.3f}")
     return 0
