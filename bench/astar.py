@@ -3,7 +3,7 @@
 Maps: random obstacle fields, and the top-camera occupancy images of generated houses and arenas (the grids
 the planners' labels come from). Queries: random free start/goal pairs. For every query the same run times
 
-1. ``sim.astar.astar`` (numba kernel) — the target is <= 10 ms per query;
+1. ``world.astar.astar`` (numba kernel) — the target is <= 10 ms per query;
 2. ``scipy.sparse.csgraph.dijkstra`` single-source on the same graph (graph built once per map, not timed),
    with and without building the graph (``grid_graph``) per query;
 3. the pure-Python A* fallback (on a subset: it is slow),
@@ -39,8 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _maps(family: str, n: int, size: int, rng: np.random.Generator):
-    from sim.generators import generate_arena, generate_house, top_camera_for
-    from sim.occupancy import image_occupancy
+    from sim.generators import generate_arena, generate_house
+    from world.camera import top_camera_for
+    from world.occupancy import image_occupancy
 
     for i in range(n):
         if family == "random":
@@ -62,9 +63,9 @@ def run(args: argparse.Namespace) -> int:
     from scipy import ndimage
     from scipy.sparse.csgraph import dijkstra
 
-    from sim import astar as astar_mod
-    from sim.astar import astar, grid_graph, path_cost
-    from sim.occupancy import clearance_px
+    from world import astar as astar_mod
+    from world.astar import astar, grid_graph, path_cost
+    from world.occupancy import clearance_px
 
     if args.quick:
         args.maps, args.queries = 3, 5

@@ -180,9 +180,9 @@ def run(args) -> int:
     import torch
 
     torch.set_num_threads(1)
-    from sim.catalogue import PAPER_TARGETS
     from tools.detection.dataset import build
     from tools.detection.offline import OfflineDetector
+    from world.catalogue import PAPER_TARGETS
 
     det = OfflineDetector.load(args.weights)
     t0 = time.perf_counter()

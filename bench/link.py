@@ -300,8 +300,8 @@ def sim_speed(seed: int = 0, repeats: int = 3) -> dict:
     from control.quadrotor import QuadrotorParams, hover_state
     from drone_link.ground import start_sim_drone
     from drone_link.onboard import OnboardConfig, build_controller
-    from sim.scene import Scene
     from sim.vehicle import PlantConfig, SimulatedQuadrotor
+    from world.scene import Scene
 
     a, b = np.array([-1.05, -1.05, 1.0]), np.array([1.05, 1.05, 1.0])
     params = QuadrotorParams()

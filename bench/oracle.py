@@ -32,9 +32,9 @@ import math
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from sim.camera import PinholeCamera
 from sim.render import render_ids
-from sim.scene import Scene, SceneObject
+from world.camera import PinholeCamera
+from world.scene import Scene, SceneObject
 
 WHOLE_IN_FRAME = 0.95
 MAX_OCCLUDED = 0.30

@@ -10,7 +10,7 @@ Top view, per query (image, start, goal, inflated occupancy the planner is also 
              first-batch-then-the-rest sampling
   baseline = with ``--baseline-weights``: those weights' fast sampler on the same queries (same seeds, same
              sampling policy), the side-by-side comparison of new weights with old
-  A*       = sim.astar.astar with the dataset's clearance cost (what the labels were made with), timed alike
+  A*       = world.astar.astar with the dataset's clearance cost (what the labels were made with), timed alike
 FPV: success in the world (collision-free on the metric grid, ends within 0.2 m of the goal), see planners/fpv.py.
 It plans as the tools do (``fpv.candidate_tests``: the depth image's obstacle map shapes sampling and decoding,
 candidates are checked against the depth and the known obstacle map); ``blind`` samples and decodes from the
@@ -89,9 +89,9 @@ def fpv_query_world(d, i: int) -> dict:
 def movingai_queries(directory: str, size_px: int, pairs_per_map: int, seed: int) -> list[dict]:
     from planners.movingai import map_to_scene, read_map
     from planners.topview import INFLATE_M, Z_FLIGHT_M, sample_start_goal
-    from sim.generators import top_camera_for
-    from sim.occupancy import image_occupancy
     from sim.render import render_top
+    from world.camera import top_camera_for
+    from world.occupancy import image_occupancy
 
     files = sorted(Path(directory).glob("*.map"))
     if not files:
@@ -157,16 +157,22 @@ def summarize(prefix: str, rows: list[dict]) -> dict:
 # ---- the run -----------------------------------------------------------------------------------------------
 def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | None, steps, candidates, seed,
                 progress: bool, first_batch: int | None = None, fast_only: bool = False) -> dict:
-    from sim.astar import astar
-    from sim.occupancy import clearance_px
     from planners.topview import CLEARANCE_WEIGHT
+    from world.astar import astar
+    from world.occupancy import clearance_px
 
     fast, ddpm, blind, onepass, astar_ms, samples = [], [], [], [], [], []
     n_ddpm = len(queries) if ddpm_limit is None else min(ddpm_limit, len(queries))
     for qi, q in enumerate(tqdm(queries, desc=f"bench {kind}", disable=not progress, mininterval=5)):
         if kind == "fpv":  # A* in the world, from the drone to the goal, on the metric grid
-            from planners.fpv import (CLEARANCE_SCALE_M, GRID_RES_M, candidate_tests, depth_check, grid_blocked,
-                                      grid_check)
+            from planners.fpv import (
+                CLEARANCE_SCALE_M,
+                GRID_RES_M,
+                candidate_tests,
+                depth_check,
+                grid_blocked,
+                grid_check,
+            )
 
             grid = q["grid"]
             s, g = tuple(grid.world_to_cell(q["position"][:2])), tuple(grid.world_to_cell(q["goal_xy"]))
@@ -270,7 +276,7 @@ def run(args: argparse.Namespace) -> int:
     # warm up (first call pays for allocations / numba compilation), not timed
     q0 = queries[0]
     planner.plan(q0["image"], q0["start"], q0["goal"], depth=q0.get("depth"))
-    from sim.astar import astar
+    from world.astar import astar
     astar(~q0["occupancy"], tuple(int(v) for v in np.rint(q0["start"])), tuple(int(v) for v in np.rint(q0["goal"])))
 
     r = run_queries(planner, queries, kind=args.planner, ddpm_limit=args.ddpm_limit, steps=args.steps,

@@ -42,9 +42,9 @@ def _setup(n_scenes: int):
 
 
 def _render_one(job):
-    from sim.camera import fpv_camera
-    from sim.generators import ARENA_START_XY, top_camera_for
+    from sim.generators import ARENA_START_XY
     from sim.render import DomainRandomization, render_fpv, render_ids, render_top
+    from world.camera import fpv_camera, top_camera_for
 
     what, family, size, shadows, i = job
     scenes = _SCENES[family]

@@ -307,11 +307,11 @@ async def run_trial(scenario, index: int, *, agent_factory, agent_name: str, sha
     from mcp import Client
 
     from bench.oracle import oracle_for_targets
+    from control.quadrotor import yaw_of
     from server.agents.base import ToolSession
     from server.mcp_server import build_mcp_server
     from server.tool_runtime import ToolRuntime
     from sim.world import SimWorld, drone_marker, quat_to_R
-    from sim.mocap import yaw_of
     from tools.context import ObstacleMap, ToolContext
     from tools.registry import TOOLS
 

@@ -22,7 +22,7 @@ class Geofence:
 
     @classmethod
     def from_arena(cls, arena, margin: float = SIDE_MARGIN_M, ceiling_margin: float = 0.3) -> "Geofence":
-        """From ``sim.scene.Arena`` (or anything with xmin…ymax, ceiling): shrink by ``margin`` sideways and keep
+        """From ``world.scene.Arena`` (or anything with xmin…ymax, ceiling): shrink by ``margin`` sideways and keep
         ``ceiling_margin`` below the ceiling."""
         return cls(arena.xmin + margin, arena.xmax - margin, arena.ymin + margin, arena.ymax - margin, 0.0,
                    arena.ceiling - ceiling_margin)

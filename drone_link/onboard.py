@@ -40,8 +40,22 @@ from drone_link.clock import SimClock, WallClock, make_clock
 from drone_link.geofence import Geofence
 from drone_link.keys import COMMANDS, Keys
 from drone_link.messages import (
-    MAX_MESSAGE_BYTES, Encoder, EventCode, EventMsg, MessageError, Mode, MsgType, PathMsg, Reject,
-    RejectCounter, ReplyMsg, StateFlags, StateMsg, StreamGuard, decode, RefFlags,
+    MAX_MESSAGE_BYTES,
+    Encoder,
+    EventCode,
+    EventMsg,
+    MessageError,
+    Mode,
+    MsgType,
+    PathMsg,
+    RefFlags,
+    Reject,
+    RejectCounter,
+    ReplyMsg,
+    StateFlags,
+    StateMsg,
+    StreamGuard,
+    decode,
 )
 from drone_link.session import EVENT_QOS, STATE_QOS, open_session
 from drone_link.vehicle import BlindDescentController, VehicleAdapter, VehicleReading
@@ -547,9 +561,8 @@ def build_sim_node(scene, start_xyz, *, drone_id: str = "sim0", clock: str = "si
     """An onboard node flying the simulated plant in ``scene`` from ``start_xyz`` (z < 0.1: on the floor), heading
     ``start_yaw`` [rad]."""
     from control.quadrotor import QuadrotorParams, hover_state
-    from sim.vehicle import PlantConfig, SimulatedQuadrotor
-
     from drone_link.vehicle import SimVehicleAdapter
+    from sim.vehicle import PlantConfig, SimulatedQuadrotor
 
     params = QuadrotorParams()
     cyl = scene.obstacle_cylinders()
@@ -594,7 +607,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="zenoh endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable)")
     parser.add_argument("--clock", choices=("sim", "wall"), default="wall",
                         help="sim: simulated clock, lock-step with the references; wall: real time (default)")
-    parser.add_argument("--scene", type=Path, help="scene JSON (sim.scene.Scene); default: the empty arena")
+    parser.add_argument("--scene", type=Path, help="scene JSON (world.scene.Scene); default: the empty arena")
     parser.add_argument("--start", default="0,0,0", help="start position x,y,z [m] (z < 0.1: on the floor)")
     parser.add_argument("--start-yaw", type=float, default=0.0, help="start heading [rad] (0 = facing +x)")
     parser.add_argument("--seed", type=int, default=0)
@@ -625,8 +638,8 @@ def run(args: argparse.Namespace) -> int:
         print("only the simulated vehicle adapter exists so far: pass --sim (see docs/link.md for the "
               "flight-controller adapter interface)", file=sys.stderr)
         return 2
-    from sim.scene import Scene
     from sim.vehicle import PlantConfig
+    from world.scene import Scene
 
     scene = Scene.model_validate_json(args.scene.read_text()) if args.scene else Scene()
     dropouts = []

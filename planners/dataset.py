@@ -33,7 +33,7 @@ import torch
 from tqdm import tqdm
 
 from planners.config import PlannerConfig
-from planners.masks import TRAJ, endpoint_masks_torch, to_signed
+from planners.masks import endpoint_masks_torch, to_signed
 
 SPLITS = {"train": 10_000, "val": 1_500, "test": 1_647}
 SPLIT_SCENE_SEED = {"train": 0, "val": 1_000_000, "test": 2_000_000}
@@ -47,8 +47,8 @@ def scene_kind(scene_seed: int) -> str:
 
 def training_scene(scene_seed: int):
     """The scene behind a dataset scene seed (both planners, and their benchmarks, draw scenes here)."""
-    from sim.catalogue import PAPER_TARGETS
     from sim.generators import SceneGenerationError, generate_arena, generate_house
+    from world.catalogue import PAPER_TARGETS
 
     if scene_kind(scene_seed) == "house":
         return generate_house(int(scene_seed))
@@ -164,9 +164,9 @@ def build_split(planner: str, split: str, n: int, *, seed: int = 0, out: str | P
                 progress: bool = True, **kw) -> Path:
     """Build ``n`` samples of one split and save them; returns the file path."""
     if planner == "topview":
-        from planners.topview import build_scene_samples, SAMPLES_PER_SCENE
+        from planners.topview import SAMPLES_PER_SCENE, build_scene_samples
     elif planner == "fpv":
-        from planners.fpv import build_scene_samples, SAMPLES_PER_SCENE
+        from planners.fpv import SAMPLES_PER_SCENE, build_scene_samples
     else:
         raise DatasetError(f"unknown planner {planner!r}; use topview or fpv")
     samples: list[dict] = []

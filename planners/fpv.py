@@ -30,8 +30,10 @@ from scipy.spatial import cKDTree
 
 from planners.config import FPV
 from planners.masks import trajectory_mask
-from planners.planner import DiffusionPlanner, PlanResult, PlannerInputError
-from sim.camera import PinholeCamera, fpv_camera
+from planners.planner import DiffusionPlanner, PlannerInputError, PlanResult
+from world.camera import PinholeCamera, fpv_camera
+from world.geometry import densify
+from world.occupancy import DEFAULT_INFLATE_M
 
 FPV_HW = FPV.image_hw  # (rows, cols)
 START_PX = (FPV_HW[0] - 2, FPV_HW[1] // 2)
@@ -41,23 +43,17 @@ HIDDEN_GOAL_FRACTION = 0.1  # a goal pixel whose depth is this much nearer than 
 GOAL_OWN_OCCLUDER_M = 0.35  # ... unless what hides it stands this near the goal (the target under a hover goal)
 GRID_RES_M = 0.05
 Z_FLIGHT_M = 1.0
-INFLATE_M = 0.25
+INFLATE_M = DEFAULT_INFLATE_M
 BAND_M = 0.3
 CLEARANCE_WEIGHT = 1.0
 CLEARANCE_SCALE_M = 0.3
 GOAL_TOL_M = 0.2
+DENSIFY_STEP_M = 0.02  # collision checks: a tenth of the inflation, so no obstacle corner slips between points
 
 
 def planner_camera(position, yaw: float, **kw) -> PinholeCamera:
     """The FPV camera at the planner's input size (same field of view as the drone's camera)."""
     return fpv_camera(np.asarray(position, float), yaw, width=FPV_HW[1], height=FPV_HW[0], **kw)
-
-
-def resize_camera(camera: PinholeCamera, hw: tuple[int, int]) -> PinholeCamera:
-    """The same camera sampled at ``hw`` (rows, cols) pixels (pixel centres stay consistent)."""
-    sy, sx = hw[0] / camera.height, hw[1] / camera.width
-    return PinholeCamera(hw[1], hw[0], camera.fx * sx, camera.fy * sy, (camera.cx + 0.5) * sx - 0.5,
-                         (camera.cy + 0.5) * sy - 0.5, camera.R_wc, camera.t_wc)
 
 
 def floor_to_image(camera: PinholeCamera, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -102,13 +98,6 @@ def depth_occupancy(depth: np.ndarray, camera: PinholeCamera, *, z_flight: float
     return occ.reshape(h, w)
 
 
-def densify(xy: np.ndarray, step_m: float = 0.02) -> np.ndarray:
-    xy = np.asarray(xy, float)
-    seg = [a + (b - a) * np.linspace(0, 1, max(2, int(np.linalg.norm(b - a) / step_m) + 1))[:, None]
-           for a, b in zip(xy[:-1], xy[1:])]
-    return np.concatenate(seg) if seg else xy
-
-
 SENSING_MARGIN_M = 0.05  # depth sees only front faces and pixels are ~0.1 m wide at 3 m: prefer a little more
 
 
@@ -127,7 +116,7 @@ def depth_check(depth: np.ndarray, camera: PinholeCamera, position, *, inflate_m
             return float("nan")
         if tree is None:
             return float("inf")
-        dense = densify(np.concatenate([np.asarray(position, float)[None, :2], floor]))
+        dense = densify(np.concatenate([np.asarray(position, float)[None, :2], floor]), DENSIFY_STEP_M)
         return float(tree.query(dense)[0].min())
 
     def prefer(path_px: np.ndarray) -> bool:
@@ -178,9 +167,9 @@ def _furniture_under(scene, xy) -> bool:
 def build_scene_samples(scene_seed: int, rng: np.random.Generator, n: int, *, randomize: bool = True) -> list[dict]:
     """Up to ``n`` FPV samples (one drone pose each) from one generated scene."""
     from planners.dataset import training_scene
-    from sim.astar import astar
-    from sim.occupancy import occupancy_grid
     from sim.render import DomainRandomization, render_fpv
+    from world.astar import astar
+    from world.occupancy import occupancy_grid
 
     scene = training_scene(scene_seed)
     grid = occupancy_grid(scene, z_flight=Z_FLIGHT_M, resolution_m=GRID_RES_M, inflate_m=INFLATE_M)
@@ -274,7 +263,7 @@ class FPVPlanner(DiffusionPlanner):
         if (rgb.shape[0], rgb.shape[1]) != self.image_hw:
             rgb = cv2.resize(rgb, self.image_hw[::-1], interpolation=cv2.INTER_AREA)
             depth = cv2.resize(depth, self.image_hw[::-1], interpolation=cv2.INTER_NEAREST)
-            camera = resize_camera(camera, self.image_hw)
+            camera = camera.resized(self.image_hw[1], self.image_hw[0])
         gpx, inside = floor_to_image(camera, np.asarray(goal_xy, float)[None, :2])
         if not inside[0]:
             gx, gy = (float(v) for v in np.asarray(goal_xy, float)[:2])
@@ -316,7 +305,7 @@ _GRIDS: dict[int, object] = {}
 
 def _grid(scene_seed: int):
     from planners.dataset import training_scene
-    from sim.occupancy import occupancy_grid
+    from world.occupancy import occupancy_grid
 
     if scene_seed not in _GRIDS:
         if len(_GRIDS) > 64:
@@ -328,7 +317,7 @@ def _grid(scene_seed: int):
 
 def query_world(d, i: int) -> dict:
     """World facts of dataset sample i for judging: camera, grid, goal, A* length from the drone (m)."""
-    from sim.astar import astar
+    from world.astar import astar
 
     pose = d.extras["pose"][i].astype(float)
     grid = _grid(int(d.scene_seed[i]))
@@ -352,7 +341,7 @@ def grid_check(grid) -> Callable[[np.ndarray], str]:
     """``known_check`` for ``plan_world`` from a metric occupancy grid (inflated): the densified path must stay on
     free cells (the benchmark's judge tests the same)."""
     def check(world: np.ndarray) -> str:
-        return "" if grid.is_free_xy(densify(np.asarray(world, float)[:, :2])).all() else "collides with a known obstacle"
+        return "" if grid.is_free_xy(densify(np.asarray(world, float)[:, :2], DENSIFY_STEP_M)).all() else "collides with a known obstacle"
     return check
 
 
@@ -361,7 +350,7 @@ def judge_world(planner, path_px, q: dict) -> dict:
     if path_px is None or len(path_px) < 2:
         return {"ok": False, "why": "no path", "ratio": None, "clear": None}
     wp = FPVPlanner.to_world(path_px, q["camera"], position=q["position"])[:, :2]
-    dense = densify(wp)
+    dense = densify(wp, DENSIFY_STEP_M)
     grid = q["grid"]
     cells = grid.world_to_cell(dense)
     inb = grid.in_bounds(cells)

@@ -53,7 +53,7 @@ def pool_blocked(blocked: np.ndarray, max_cells: int) -> np.ndarray:
 
 def map_to_scene(blocked: np.ndarray, *, side_m: float = 7.0, seed: int = 0, max_cells: int = 64):
     """A house-kind Scene whose walls are the blocked cells of ``blocked`` (row 0 = +y edge, as images)."""
-    from sim.scene import Arena, Scene, Wall
+    from world.scene import Arena, Scene, Wall
 
     grid = pool_blocked(np.asarray(blocked, bool), max_cells)
     h, w = grid.shape

@@ -19,11 +19,12 @@ import torch
 from scipy import ndimage
 
 from planners.config import PlannerConfig
-from planners.diffusion.decode import DecodeResult, decode_mask, path_length
+from planners.diffusion.decode import DecodeResult, decode_mask
 from planners.diffusion.sampler import sample
 from planners.diffusion.schedule import NoiseSchedule
 from planners.diffusion.unet import ConditionalUNet
 from planners.masks import TRAJ, ImageNormalizer, endpoint_masks_torch, with_occupancy
+from world.geometry import path_length
 
 
 class PlannerInputError(ValueError):

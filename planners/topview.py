@@ -1,7 +1,7 @@
 """Top-view diffusion planner: the fixed straight-down camera's RGB -> pixel path -> world waypoints.
 
 Dataset samples (``build_scene_samples``): a generated house or arena, rendered by the top camera at the model's size,
-its inflated occupancy on the same pixel grid (``sim.occupancy.image_occupancy``), and clearance-aware A* paths
+its inflated occupancy on the same pixel grid (``world.occupancy.image_occupancy``), and clearance-aware A* paths
 between seeded start/goal pairs in one connected free component. World mapping: the paper's known-height
 projection, ``camera.pixel_to_plane(path_px, z=0)`` then lifted to flight altitude.
 """
@@ -13,13 +13,14 @@ from scipy import ndimage
 
 from planners.config import TOPVIEW
 from planners.masks import trajectory_mask
-from planners.planner import DiffusionPlanner, PlanResult, PlannerInputError
+from planners.planner import DiffusionPlanner, PlannerInputError, PlanResult
+from world.occupancy import DEFAULT_INFLATE_M
 
 SAMPLES_PER_SCENE = 4
 MIN_START_GOAL_PX = 10.0
-CLEARANCE_WEIGHT = 1.0  # label paths keep off walls (passed to sim.astar.astar)
+CLEARANCE_WEIGHT = 1.0  # label paths keep off walls (passed to world.astar.astar)
 Z_FLIGHT_M = 1.0
-INFLATE_M = 0.25
+INFLATE_M = DEFAULT_INFLATE_M
 
 
 def sample_start_goal(free: np.ndarray, rng: np.random.Generator, *, min_dist_px: float = MIN_START_GOAL_PX,
@@ -41,7 +42,7 @@ def sample_start_goal(free: np.ndarray, rng: np.random.Generator, *, min_dist_px
 
 
 def label_path(free: np.ndarray, clearance: np.ndarray, start, goal) -> np.ndarray | None:
-    from sim.astar import astar
+    from world.astar import astar
 
     return astar(free, start, goal, clearance=clearance, clearance_weight=CLEARANCE_WEIGHT)
 
@@ -50,9 +51,9 @@ def build_scene_samples(scene_seed: int, rng: np.random.Generator, n: int, *, si
                         randomize: bool = True) -> list[dict]:
     """Up to ``n`` dataset samples from one generated scene (see planners/dataset.py for the keys)."""
     from planners.dataset import training_scene
-    from sim.generators import top_camera_for
-    from sim.occupancy import clearance_px, image_occupancy
     from sim.render import DomainRandomization, render_top
+    from world.camera import top_camera_for
+    from world.occupancy import clearance_px, image_occupancy
 
     scene = training_scene(scene_seed)
     cam = top_camera_for(scene, size_px=size_px)

@@ -64,7 +64,7 @@ def _summary(rec: Any) -> dict[str, Any]:
 
 
 def _camera_matrix(cam: Any) -> dict[str, Any]:
-    """A ``sim.camera.PinholeCamera``-like object -> {width, height, P}: [col*w, row*w, w]^T = P @ [x, y, z, 1]^T."""
+    """A ``world.camera.PinholeCamera``-like object -> {width, height, P}: [col*w, row*w, w]^T = P @ [x, y, z, 1]^T."""
     import numpy as np
 
     K = np.array([[cam.fx, 0.0, cam.cx], [0.0, cam.fy, cam.cy], [0.0, 0.0, 1.0]])

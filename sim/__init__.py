@@ -1,3 +1,3 @@
-"""The embedded simulated world: scenes and their generators (catalogue, generators), the two cameras
-(camera) and their renderers (raycast, render), occupancy and A*, motion capture (mocap), the sensor interface
-(world) and the quadrotor plant (vehicle). See docs/world.md."""
+"""The embedded simulated arena: scene generators (generators), renderers for both cameras (raycast, render),
+simulated motion capture (mocap), the simulated sensor source (world), the quadrotor plant (vehicle) and the
+paper's scenarios (scenario). It stands in for the real arena behind ``world``'s interfaces; see docs/world.md."""

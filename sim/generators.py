@@ -20,15 +20,12 @@ from collections.abc import Sequence
 import numpy as np
 from scipy import ndimage
 
-from sim.camera import TOP_CAMERA_HEIGHT_M, PinholeCamera, top_view_camera
-from sim.catalogue import DISTRACTORS, HOUSE_FURNITURE, PAPER_TARGETS, kind, make_object
-from sim.occupancy import footprint_distance, occupancy_grid
-from sim.scene import Arena, Scene, SceneObject, Shape, Wall
+from world.catalogue import DISTRACTORS, HOUSE_FURNITURE, PAPER_TARGETS, kind, make_object
+from world.occupancy import footprint_distance, occupancy_grid
+from world.scene import Arena, Scene, SceneObject, Shape, Wall
 
-ARENA_TOP_COVERAGE_M = 2.0   # paper: "effective top-view coverage is approximately 2 x 2 m^2"
 ARENA_HALF_M = 1.5           # paper: "VICON capture area is approximately 3 x 3 m^2"
 ARENA_START_XY = (0.0, -1.1)  # where scenarios put the drone by default; generators keep it clear
-HOUSE_TOP_HEIGHT_PER_M = 2.0  # house top camera height = 2 x coverage (a ~28 deg lens; walls lean little)
 SCENARIO1_OBJECTS = ("blue_box", "black_box", "fire_extinguisher", "drawer")
 FACING_KINDS = ("drawer", "shelf", "heater", "chair", "vacuum_cleaner")  # local +y is their front
 
@@ -399,22 +396,3 @@ def generate(kind_name: str, seed: int, **kw) -> Scene:
     if kind_name == "arena":
         return generate_arena(seed, **kw)
     raise ValueError(f"unknown scene kind {kind_name!r}; use 'house' or 'arena'")
-
-
-# ---- the top camera for a scene -----------------------------------------------------------------------------
-def top_camera_for(scene: Scene, size_px: int = 64, *, coverage_m: float | None = None,
-                   height_m: float | None = None) -> PinholeCamera:
-    """The fixed straight-down camera over ``scene``.
-
-    Arena: the paper's camera, ``TOP_CAMERA_HEIGHT_M`` (3 m) above the floor, covering
-    ``ARENA_TOP_COVERAGE_M`` (2 x 2 m) of floor around the arena centre. House (or anything else): centred on
-    the floor rectangle, covering its larger side plus 0.2 m, from ``HOUSE_TOP_HEIGHT_PER_M`` x coverage.
-    """
-    a = scene.arena
-    if scene.kind == "arena":
-        cov = ARENA_TOP_COVERAGE_M if coverage_m is None else coverage_m
-        h = TOP_CAMERA_HEIGHT_M if height_m is None else height_m
-        return top_view_camera((0.0, 0.0), cov, h, size_px)
-    cov = (max(a.width, a.depth) + 0.2) if coverage_m is None else coverage_m
-    h = HOUSE_TOP_HEIGHT_PER_M * cov if height_m is None else height_m
-    return top_view_camera(((a.xmin + a.xmax) / 2, (a.ymin + a.ymax) / 2), cov, h, size_px)

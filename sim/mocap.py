@@ -15,64 +15,10 @@ import bisect
 import math
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
 
-from control.quadrotor import yaw_of
-from sim.scene import Scene
-
-
-class MocapSample(BaseModel):
-    """One drone pose sample. ``t`` is when the pose was true (capture), ``t_received`` when it arrived."""
-
-    model_config = ConfigDict(frozen=True)
-
-    t: float
-    t_received: float
-    position: tuple[float, float, float]
-    quaternion: tuple[float, float, float, float] = Field(description="(w, x, y, z), body to world")
-    yaw: float
-
-
-class TrackedObject(BaseModel):
-    """A tracked object's pose: footprint centre (x, y) and the height of its centre z (m), yaw (rad)."""
-
-    model_config = ConfigDict(frozen=True)
-
-    id: str
-    category: str
-    x: float
-    y: float
-    z: float
-    yaw: float = 0.0
-
-
-def pose_from_state(state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Position (3,) and quaternion (w, x, y, z) from a 13-state (p, v, q, w), a 7-pose (p, q) or a 4-pose
-    (x, y, z, yaw)."""
-    s = np.asarray(state, float).ravel()
-    if s.size == 13:
-        return s[:3].copy(), _unit(s[6:10])
-    if s.size == 7:
-        return s[:3].copy(), _unit(s[3:7])
-    if s.size == 4:
-        h = s[3] / 2
-        return s[:3].copy(), np.array([math.cos(h), 0.0, 0.0, math.sin(h)])
-    raise ValueError(f"expected a 13-state (p, v, q, w), a 7-pose (p, q) or (x, y, z, yaw); got {s.size} values")
-
-
-def _unit(q):
-    q = np.asarray(q, float)
-    n = np.linalg.norm(q)
-    if n < 1e-12:
-        raise ValueError("quaternion has zero norm")
-    return q / n
-
-
-def _qmul(a, b):
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+from control.quadrotor import quat_multiply, yaw_of
+from world.scene import Scene
+from world.tracking import MocapSample, TrackedObject, pose_from_state, unit_quaternion
 
 
 def _slerp(q0, q1, a):
@@ -80,7 +26,7 @@ def _slerp(q0, q1, a):
     if d < 0:
         q1, d = -q1, -d
     if d > 0.9995:
-        return _unit(q0 + a * (q1 - q0))
+        return unit_quaternion(q0 + a * (q1 - q0))
     th = math.acos(d)
     return (math.sin((1 - a) * th) * q0 + math.sin(a * th) * q1) / math.sin(th)
 
@@ -148,7 +94,7 @@ class MotionCapture:
         rng = np.random.default_rng([self.seed, 1, int(round(tc * 1e6)) & 0x7FFFFFFFFFFF])
         p = p + self.pos_noise_m * rng.standard_normal(3)
         dyaw = self.yaw_noise_rad * float(rng.standard_normal())
-        q = _unit(_qmul(np.array([math.cos(dyaw / 2), 0, 0, math.sin(dyaw / 2)]), q))
+        q = unit_quaternion(quat_multiply(np.array([math.cos(dyaw / 2), 0, 0, math.sin(dyaw / 2)]), q))
         return MocapSample(t=tc, t_received=float(t), position=tuple(float(v) for v in p),
                            quaternion=tuple(float(v) for v in q), yaw=yaw_of(q))
 

@@ -20,8 +20,8 @@ try:  # numba (a declared dependency) compiles the per-pixel loops; the numpy pa
 except ImportError:  # pragma: no cover
     numba = None
 
-from sim.camera import PinholeCamera
-from sim.scene import Scene, SceneObject, Shape
+from world.camera import PinholeCamera
+from world.scene import Scene, SceneObject, Shape
 
 FLOOR_ID = -1  # public id of a floor pixel (no object)
 WALL_ID = -2   # public id of a wall pixel

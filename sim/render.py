@@ -26,10 +26,23 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 from scipy import ndimage
 
-from sim.camera import PinholeCamera
-from sim.raycast import (FACE_NX, FACE_PX, FACE_PY, FACE_NY, FACE_TOP, FLOOR_ID, NONE_ID, WALL_ID, Hits,
-                         cast_camera, occluded, primitives, scaled_camera)
-from sim.scene import Scene, SceneObject
+from sim.raycast import (
+    FACE_NX,
+    FACE_NY,
+    FACE_PX,
+    FACE_PY,
+    FACE_TOP,
+    FLOOR_ID,
+    NONE_ID,
+    WALL_ID,
+    Hits,
+    cast_camera,
+    occluded,
+    primitives,
+    scaled_camera,
+)
+from world.camera import PinholeCamera
+from world.scene import Scene, SceneObject
 
 FPV_MAX_DEPTH_M = 10.0  # D435i-like usable range; farther hits read 0 (no depth)
 __all__ = ["DomainRandomization", "RenderParams", "render_top", "render_fpv", "render_ids", "render_instance_mask",

@@ -15,9 +15,9 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from sim.catalogue import kind, make_object
 from sim.generators import ARENA_HALF_M
-from sim.scene import Arena, Scene, SceneObject, Wall
+from world.catalogue import kind, make_object
+from world.scene import Arena, Scene, SceneObject, Wall
 
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
 

@@ -16,12 +16,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from sim.astar import astar
 from sim.generators import ARENA_START_XY, generate
-from sim.occupancy import clearance_px, image_occupancy, occupancy_grid
 from sim.render import DomainRandomization, colorize_depth, render_fpv, render_ids, render_top
-from sim.scene import Scene
 from sim.world import SimWorld, drone_marker
+from world.astar import astar
+from world.occupancy import clearance_px, image_occupancy, occupancy_grid
+from world.scene import Scene
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

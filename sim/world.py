@@ -12,37 +12,19 @@ camera's field of view too).
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 
-from control.quadrotor import quat_to_rotmat
-from sim.camera import PinholeCamera, fpv_camera
-from sim.generators import top_camera_for
-from sim.mocap import MocapSample, MotionCapture, TrackedObject, pose_from_state, yaw_of
+from control.quadrotor import quat_to_rotmat, yaw_of
+from sim.mocap import MotionCapture
 from sim.render import DomainRandomization, RenderParams, render_fpv, render_top, resolve_params
-from sim.scene import Scene, SceneObject
+from world.camera import PinholeCamera, fpv_camera, top_camera_for
+from world.observation import Observation
+from world.scene import Scene, SceneObject
+from world.tracking import TrackedObject, pose_from_state
 
 DRONE_SIZE_M = (0.25, 0.25, 0.06)
-
-
-@dataclass(frozen=True)
-class Observation:
-    """One synchronised observation. Images: top_rgb (Ht, Wt, 3) uint8, fpv_rgb (Hf, Wf, 3) uint8, fpv_depth
-    (Hf, Wf) float32 metres along the optical axis (0 = no reading). The drone pose fields are the true pose
-    (what the renderer used); ``mocap`` is what motion capture delivered (None during a dropout)."""
-
-    t: float
-    top_rgb: np.ndarray
-    fpv_rgb: np.ndarray
-    fpv_depth: np.ndarray
-    top_camera: PinholeCamera
-    fpv_camera: PinholeCamera
-    drone_position: np.ndarray
-    drone_quaternion: np.ndarray
-    drone_yaw: float
-    mocap: MocapSample | None = None
 
 
 def quat_to_R(q: np.ndarray) -> np.ndarray:
@@ -114,8 +96,3 @@ class SimWorld:
     def tracked_objects(self, t: float) -> list[TrackedObject]:
         """Motion-capture poses of the scene's tracked objects at time t."""
         return self.mocap.tracked_objects(self.scene, t)
-
-
-def facing(from_xy: tuple[float, float], to_xy: tuple[float, float]) -> float:
-    """Heading (rad) that looks from one point towards another."""
-    return math.atan2(to_xy[1] - from_xy[1], to_xy[0] - from_xy[0])

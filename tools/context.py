@@ -125,7 +125,7 @@ class ToolContext:
     Args:
         source: cameras + motion capture (``observe(drone_state, t)``, ``tracked_objects(t)``).
         drone: client with ``state()``, ``fly_path(waypoints, *, timeout_s, monitor, on_state)``, ``command(name)``.
-        arena: the flyable box (``sim.scene.Arena``); the geofence is it shrunk by ``geofence_margin_m``.
+        arena: the flyable box (``world.scene.Arena``); the geofence is it shrunk by ``geofence_margin_m``.
         obstacle_map: surveyed obstacles as vertical cylinders (cx, cy, r, h) and boxes, see :class:`ObstacleMap`.
         config: :class:`ToolConfig`.
         detector: a ready detector (tests inject one); None = build from config on first use.
@@ -377,9 +377,9 @@ class ObstacleMap:
         return self._cylinder_groups
 
     def grid(self, z_flight: float, inflate_m: float, resolution_m: float = 0.05, *, beyond_m: float = 0.0):
-        """``sim.occupancy.OccupancyGrid`` at ``z_flight`` (cached). ``beyond_m`` > 0 grows the grid past the
+        """``world.occupancy.OccupancyGrid`` at ``z_flight`` (cached). ``beyond_m`` > 0 grows the grid past the
         arena by that much, so the arena's edge stops counting as an obstacle (clearance to obstacles only)."""
-        from sim.occupancy import occupancy_grid
+        from world.occupancy import occupancy_grid
 
         key = (round(z_flight, 3), round(inflate_m, 3), round(resolution_m, 3), round(beyond_m, 3))
         if key not in self._grid_cache:
@@ -393,7 +393,7 @@ class ObstacleMap:
     def footprint_distances(self, xy) -> np.ndarray:
         """(N, M) horizontal distance [m] from world points (N, 2) to each obstacle footprint, low ones included
         (0 inside): which obstacle a point stands at."""
-        from sim.occupancy import footprint_distance
+        from world.occupancy import footprint_distance
 
         pts = np.atleast_2d(np.asarray(xy, float))
         objs = [o for o in self._scene.objects if o.obstacle]
@@ -403,7 +403,7 @@ class ObstacleMap:
 
     def clearance(self, xy: np.ndarray, z_flight: float) -> np.ndarray:
         """(N,) distance [m, >= 0] from world points (N, 2) to the nearest flight-band obstacle or the arena edge."""
-        from sim.occupancy import clearance_at
+        from world.occupancy import clearance_at
 
         return clearance_at(self._scene, np.atleast_2d(np.asarray(xy, float)), z_flight=z_flight)
 

@@ -21,8 +21,14 @@ from tools.context import ProgressFn, StandingDrone, ToolContext
 from tools.errors import Busy, ToolError
 from tools.look import face_point, fpv_sees_floor_point
 from tools.monitor import LegMonitor
-from tools.schemas import (AbortMissionInput, AbortMissionOutput, ExecuteMissionInput, FlownSummary, LegResult,
-                           MissionResult)
+from tools.schemas import (
+    AbortMissionInput,
+    AbortMissionOutput,
+    ExecuteMissionInput,
+    FlownSummary,
+    LegResult,
+    MissionResult,
+)
 from tools.trajectory import DIFFUSION_PATH, handover_point, plan_leg, planner_view
 
 

@@ -44,7 +44,7 @@ def phrase_category(ctx: ToolContext, phrase: str) -> tuple[bool, str | None, st
     cat = info.category
     if cat is None and info.known:  # open-vocabulary detector: a catalogue name only for the height prior
         try:
-            from sim.catalogue import resolve_name
+            from world.catalogue import resolve_name
             cat = resolve_name(phrase)
         except ImportError:  # pragma: no cover
             cat = None

@@ -26,9 +26,15 @@ import numpy as np
 from tools.context import ProgressFn, ToolContext
 from tools.errors import ToolError
 from tools.grounding import ground_view, not_found_error
+from tools.schemas import (
+    PLANNER_OF_VIEW,
+    GroundedCandidate,
+    LegRequest,
+    MissionLeg,
+    PlanMissionInput,
+    PlanMissionOutput,
+)
 from tools.trajectory import top_view_gap_m
-from tools.schemas import (PLANNER_OF_VIEW, GroundedCandidate, LegRequest, MissionLeg, PlanMissionInput,
-                           PlanMissionOutput)
 
 ORDER_WORDS = re.compile(r"\b(first|firstly|then|next|after that|afterwards|followed by|finally|lastly|before|"
                          r"second|third|and then)\b", re.I)
@@ -171,13 +177,14 @@ def _nearest_outside(ctx: ToolContext, grid, target_xy, altitude: float, fallbac
 
 def astar_length(grid, a_xy, b_xy) -> float:
     """A* path length [m] between two world points on the grid (inf if unreachable)."""
-    from sim.astar import astar, path_length
+    from world.astar import astar
+    from world.geometry import path_length
 
     s, g = _cell(grid, a_xy), _cell(grid, b_xy)
     free = grid.free.copy()
     free[s] = True  # the start may sit on an inflated margin (e.g. the drone on its pad)
     cells = astar(free, s, g)
-    return math.inf if cells is None else path_length(cells, grid.resolution_m)
+    return path_length(cells, grid.resolution_m)
 
 
 LAND_WORDS = re.compile(r"\b(land|landing|touch down|set down)\b", re.I)

@@ -28,7 +28,7 @@ def category_height(category: str | None) -> float | None:
     if not category:
         return None
     try:
-        from sim.catalogue import CATALOGUE
+        from world.catalogue import CATALOGUE
     except ImportError:  # pragma: no cover
         return None
     k = CATALOGUE.get(category)

@@ -24,7 +24,7 @@ def clutter(ctx: ToolContext, xy: tuple[float, float], radius_m: float, n: int =
     X, Y = np.meshgrid(g, g)
     disc = X ** 2 + Y ** 2 <= radius_m ** 2
     pts = np.stack([X[disc] + xy[0], Y[disc] + xy[1]], 1)
-    from sim.occupancy import footprint_distance
+    from world.occupancy import footprint_distance
 
     obstacles = ctx.obstacle_map.obstacle_footprints()
     covered = np.zeros(len(pts), bool)

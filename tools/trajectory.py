@@ -28,13 +28,13 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import replace
 
 import numpy as np
 
 from tools.context import ProgressFn, ToolContext
 from tools.errors import InvalidRequest, ToolError
 from tools.schemas import PLANNER_OF_VIEW, PlanTrajectoryInput, TrajectoryOutput
+from world.geometry import densify, path_length
 
 RELAY_MAX_M = 0.6          # a start or goal this far outside the top view is linked to a relay point inside it
 TOP_ENTRY_MARGIN_PX = 4.0  # relay points lie this far inside the top image (in 64-px units)
@@ -42,33 +42,13 @@ OUTSIDE_TOP_VIEW = "is outside the top camera's view"  # after "start" / "goal"
 DIFFUSION_PATH = "diffusion planner path"  # TrajectoryOutput.message of a diffusion path without notes
 GOAL_TOLERANCE_M = 0.3     # the planned path must end this close to the goal
 CLEARANCE_SLACK_M = 0.10   # a path may cut the inflated margin by this much (the NMPC keeps its own margin)
+CHECK_STEP_M = 0.05        # spacing of the points a world path is checked at on the obstacle grid (its cell size)
 
 
 def first_clause(message: str) -> str:
     """The reason a planner message leads with, without its details: 'diffusion planner found no valid candidate
     (decode: ...); flying the A* fallback' -> 'diffusion planner found no valid candidate'."""
     return message.split(";")[0].split(" (")[0]
-
-
-def resized_camera(cam, width: int, height: int):
-    """The same camera at another resolution (pixel-centre convention: centre of pixel (0, 0) at 0)."""
-    sx, sy = width / cam.width, height / cam.height
-    return replace(cam, width=width, height=height, fx=cam.fx * sx, fy=cam.fy * sy,
-                   cx=(cam.cx + 0.5) * sx - 0.5, cy=(cam.cy + 0.5) * sy - 0.5)
-
-
-def path_length(path: np.ndarray) -> float:
-    p = np.asarray(path, float)
-    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
-
-
-def densify(path: np.ndarray, step: float = 0.05) -> np.ndarray:
-    p = np.asarray(path, float)
-    out = [p[0]]
-    for a, b in zip(p[:-1], p[1:]):
-        n = max(1, int(math.ceil(np.linalg.norm(b - a) / step)))
-        out += [a + (b - a) * (k / n) for k in range(1, n + 1)]
-    return np.array(out)
 
 
 def check_path(ctx: ToolContext, path_world: np.ndarray, goal_xy, altitude: float) -> str | None:
@@ -78,7 +58,7 @@ def check_path(ctx: ToolContext, path_world: np.ndarray, goal_xy, altitude: floa
     end = float(np.hypot(*(np.asarray(path_world[-1][:2]) - np.asarray(goal_xy))))
     if end > GOAL_TOLERANCE_M:
         return f"path ends {end:.2f} m from the goal"
-    dense = densify(path_world)
+    dense = densify(path_world, CHECK_STEP_M)
     outside, clear, near = _known_limits(ctx, dense[:, :2], altitude)
     out = np.flatnonzero(outside)
     if len(out):  # the onboard node would refuse the whole leg
@@ -112,9 +92,9 @@ def known_blocked(ctx: ToolContext, altitude: float):
 
 def astar_path(ctx: ToolContext, start_xy, goal_xy, altitude: float) -> np.ndarray | None:
     """A* on the obstacle map -> (K, 3) world waypoints, or None."""
-    from sim.astar import astar
-    from tools.mission import _cell
     from planners.topview import simplify_polyline
+    from tools.mission import _cell
+    from world.astar import astar
 
     grid = ctx.obstacle_map.grid(altitude, ctx.config.obstacle_inflation_m, ctx.config.grid_resolution_m)
     s, g = _cell(grid, start_xy), _cell(grid, goal_xy)
@@ -203,7 +183,7 @@ def top_view_entry(obs, start_xy, goal_xy, size: int):
     A start or goal outside the image but within ``RELAY_MAX_M`` of its inner part (``TOP_ENTRY_MARGIN_PX`` off
     the border: the planner is poor at the very border) is planned through a relay point inside, linked to it
     by a straight, collision-checked segment (``_plan_top``); its pixel here is the nearest inner pixel."""
-    cam = resized_camera(obs.top_camera, size, size)
+    cam = obs.top_camera.resized(size, size)
     pts = np.array([np.asarray(start_xy, float)[:2], np.asarray(goal_xy, float)[:2]])
     px, depth = cam.project(np.column_stack([pts, np.zeros(2)]))
     gap = top_view_gap_m(cam, pts)  # inf behind the camera
@@ -280,13 +260,13 @@ def _plan_top(ctx: ToolContext, obs, start_xy, goal_xy, altitude, seed):
     import cv2
 
     size = int(getattr(planner, "size", obs.top_rgb.shape[0]))
-    cam = resized_camera(obs.top_camera, size, size)
+    cam = obs.top_camera.resized(size, size)
     img = obs.top_rgb if obs.top_rgb.shape[:2] == (size, size) else cv2.resize(obs.top_rgb, (size, size),
                                                                                interpolation=cv2.INTER_AREA)
     px, outside, why = top_view_entry(obs, start_xy, goal_xy, size)
     if why:
         return None, why, None
-    from sim.occupancy import image_occupancy
+    from world.occupancy import image_occupancy
 
     occ = image_occupancy(ctx.obstacle_map.scene_for_planning(), cam, z_flight=altitude,
                           inflate_m=ctx.config.obstacle_inflation_m)

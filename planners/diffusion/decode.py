@@ -20,6 +20,8 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from world.geometry import path_length
+
 _OFFSETS = np.array([(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)])
 _STEP_LEN = np.hypot(_OFFSETS[:, 0], _OFFSETS[:, 1])
 
@@ -33,12 +35,7 @@ class DecodeResult:
 
     @property
     def length_px(self) -> float:
-        return path_length(self.path_px) if self.path_px is not None else float("inf")
-
-
-def path_length(path: np.ndarray) -> float:
-    p = np.asarray(path, float)
-    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
+        return path_length(self.path_px)
 
 
 @lru_cache(maxsize=8)

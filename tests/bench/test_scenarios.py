@@ -10,10 +10,9 @@ import pytest
 
 from bench.oracle import footprint_distance, oracle_for_targets, oracle_view, view_visibility
 from bench.scenarios import Flight, LegTrack, assign_flights, fallback_cause, judge_request
-from sim.camera import fpv_camera
-from sim.generators import top_camera_for
 from sim.render import render_ids
-from sim.scene import Arena, Scene, SceneObject
+from world.camera import fpv_camera, top_camera_for
+from world.scene import Arena, Scene, SceneObject
 
 ARENA = Arena(xmin=-1.5, xmax=1.5, ymin=-1.5, ymax=1.5, ceiling=2.5)
 DRONE = np.array([0.0, -0.8, 1.0])

@@ -15,11 +15,22 @@ import numpy as np
 from drone_link.ground import DroneClient, LinkFaults
 from drone_link.keys import COMMANDS, Keys
 from drone_link.messages import (
-    MsgType, _pack, encode_body, Encoder, EventCode, EventMsg, Mode, PathMsg, RefFlags, RefMsg, StateFlags, StateMsg,
+    Encoder,
+    EventCode,
+    EventMsg,
+    Mode,
+    MsgType,
+    PathMsg,
+    RefFlags,
+    RefMsg,
+    StateFlags,
+    StateMsg,
+    _pack,
+    encode_body,
 )
 from drone_link.session import loopback_endpoint, open_session
-from sim.scene import Scene
 from tests.drone_link.conftest import EventLog, ground_result, new_drone_id, start_ground, start_node
+from world.scene import Scene
 
 START = (-1.0, 0.0, 0.6)
 LEG = "-1,0,0.6;1,0,0.6"

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from drone_link.ground import PathRefused, start_sim_drone
-from sim.scene import Scene
+from world.scene import Scene
 
 
 @pytest.fixture(scope="module")

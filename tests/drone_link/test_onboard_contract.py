@@ -8,8 +8,8 @@ from drone_link.ground import start_sim_drone
 from drone_link.vehicle import SimVehicleAdapter, VehicleAdapter, VehicleReading
 from server.cli import main
 from sim.mocap import MotionCapture
-from sim.scene import Scene
 from sim.vehicle import PlantConfig, SimulatedQuadrotor
+from world.scene import Scene
 
 
 def test_sim_adapter_meets_the_vehicle_interface():

@@ -2,8 +2,9 @@
 
 import numpy as np
 
-from planners.diffusion.decode import decode_mask, path_length
+from planners.diffusion.decode import decode_mask
 from planners.masks import rasterize_polyline, trajectory_mask
+from world.geometry import path_length
 
 
 def _l_shaped(h=32):

@@ -4,8 +4,16 @@ import math
 
 import numpy as np
 
-from planners.fpv import (FPV_HW, START_PX, candidate_tests, depth_check, depth_occupancy, floor_to_image,
-                          image_to_floor, planner_camera, resize_camera)
+from planners.fpv import (
+    FPV_HW,
+    START_PX,
+    candidate_tests,
+    depth_check,
+    depth_occupancy,
+    floor_to_image,
+    image_to_floor,
+    planner_camera,
+)
 from planners.masks import trajectory_mask
 
 
@@ -44,9 +52,9 @@ def test_mask_projection_of_a_known_straight_path():
 
 def test_resized_camera_sees_the_same_floor():
     big = planner_camera((0.0, 0.0, 1.0), 0.7)
-    from sim.camera import fpv_camera
+    from world.camera import fpv_camera
     full = fpv_camera(np.array([0.0, 0.0, 1.0]), 0.7)  # 128 x 85
-    small = resize_camera(full, FPV_HW)
+    small = full.resized(FPV_HW[1], FPV_HW[0])
     p = np.array([[1.5, 0.8], [2.5, 1.9]])
     a, _ = floor_to_image(small, p)
     b, _ = floor_to_image(big, p)

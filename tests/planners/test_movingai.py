@@ -33,9 +33,9 @@ def test_bad_file_is_a_typed_error(tmp_path):
 
 
 def test_scene_occupancy_matches_the_map():
-    from sim.generators import top_camera_for
-    from sim.occupancy import image_occupancy
     from sim.render import render_top
+    from world.camera import top_camera_for
+    from world.occupancy import image_occupancy
 
     grid = read_map(MAPS / "zigzag.map")
     scene = map_to_scene(grid)

@@ -1,12 +1,11 @@
 """The committed weights load and plan simple scenes validly (skipped, with the reason, only if absent)."""
 
-import math
 
 import numpy as np
 import pytest
 
 from planners import load_planner, weights_path
-from sim.scene import Arena, Scene, SceneObject, Wall
+from world.scene import Arena, Scene, SceneObject, Wall
 
 
 def _need(name):
@@ -27,9 +26,9 @@ def _two_rooms() -> Scene:
 
 
 def test_topview_weights_plan_through_a_doorway():
-    from sim.generators import top_camera_for
-    from sim.occupancy import image_occupancy
     from sim.render import render_top
+    from world.camera import top_camera_for
+    from world.occupancy import image_occupancy
 
     planner = _need("topview")
     scene = _two_rooms()
@@ -55,8 +54,8 @@ def test_topview_weights_plan_through_a_doorway():
 
 def test_fpv_weights_plan_to_a_visible_goal():
     from planners.fpv import planner_camera
-    from sim.occupancy import occupancy_grid
     from sim.render import render_fpv
+    from world.occupancy import occupancy_grid
 
     planner = _need("fpv")
     outer = tuple(Wall(x0=a, y0=b, x1=c, y1=d) for a, b, c, d in
@@ -72,8 +71,9 @@ def test_fpv_weights_plan_to_a_visible_goal():
     assert res.success, [c.reason for c in res.candidates]
     assert np.allclose(wp[0], pos) and np.hypot(*(wp[-1, :2] - goal)) < 0.2
     grid = occupancy_grid(scene, z_flight=1.0, resolution_m=0.05, inflate_m=0.25)
-    from planners.fpv import densify
-    dense = densify(wp[:, :2])
+    from planners.fpv import DENSIFY_STEP_M
+    from world.geometry import densify
+    dense = densify(wp[:, :2], DENSIFY_STEP_M)
     cells = grid.world_to_cell(dense)
     assert grid.free[cells[:, 0], cells[:, 1]].all()
 

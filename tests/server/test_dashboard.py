@@ -30,7 +30,7 @@ class TopCameraContext(FakeContext):
     """The fake world plus a top camera calibration, like tools.context.ToolContext.camera(view)."""
 
     def camera(self, view: str):
-        from sim.camera import top_view_camera
+        from world.camera import top_view_camera
 
         if view != "top":
             raise LookupError("no fpv observation")
@@ -147,7 +147,7 @@ def test_cameras_endpoint_projects_like_the_camera(tmp_path):
     assert cams["arena"] is None  # the fake world has no arena
     top = cams["views"]["top"]
     assert (top["width"], top["height"]) == (64, 64)
-    from sim.camera import top_view_camera
+    from world.camera import top_view_camera
 
     cam = top_view_camera(size_px=64)
     pts = np.array([[0.0, 0.0, 0.0], [0.7, -0.4, 0.0], [-0.9, 0.8, 1.0]])
@@ -162,7 +162,7 @@ def test_cameras_endpoint_projects_like_the_camera(tmp_path):
 
 
 def test_camera_matrix_of_a_tilted_camera():
-    from sim.camera import fpv_camera
+    from world.camera import fpv_camera
 
     cam = fpv_camera(np.array([0.2, -1.0, 0.8]), yaw=1.2)
     P = np.asarray(_camera_matrix(cam)["P"])

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 from scipy.sparse.csgraph import dijkstra
 
-from sim import astar as astar_mod
-from sim.astar import PathQueryError, astar, grid_graph, path_cost, path_length
-from sim.occupancy import clearance_px
+from world import astar as astar_mod
+from world.astar import PathQueryError, astar, grid_graph, path_cost
+from world.geometry import path_length
+from world.occupancy import clearance_px
 
 
 def _random_map(rng, H=48, W=48):

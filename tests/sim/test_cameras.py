@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from sim.camera import FPV_PITCH_DOWN_DEG, fpv_camera
-from sim.generators import generate_arena, top_camera_for
+from sim.generators import generate_arena
 from sim.render import render_fpv, render_ids
-from sim.scene import Scene, SceneObject, Shape
+from world.camera import FPV_PITCH_DOWN_DEG, fpv_camera, top_camera_for
+from world.scene import Scene, SceneObject, Shape
 
 
 def _all_pixels(cam, step=1):
@@ -72,7 +72,7 @@ def test_depth_assisted_projection_of_a_known_object_within_1cm():
         d_xy = obj.contains_xy(pts[:, :2], margin=0.01)
         assert d_xy.all()
         on_top = np.abs(pts[:, 2] - obj.top) < 0.01
-        from sim.occupancy import footprint_distance
+        from world.occupancy import footprint_distance
         on_side = np.abs(footprint_distance(obj, pts[:, :2])) < 0.01
         assert (on_top | on_side).all()
         assert (pts[:, 2] > -0.01).all() and (pts[:, 2] < obj.top + 0.01).all()

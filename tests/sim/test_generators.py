@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from sim.catalogue import CATALOGUE, PAPER_TARGETS, UnknownObjectKind, kind, make_object, resolve_name
-from sim.generators import (ARENA_START_XY, SCENARIO1_OBJECTS, generate_arena, generate_house, house_rooms,
-                            top_camera_for)
-from sim.occupancy import occupancy_grid
+from sim.generators import ARENA_START_XY, SCENARIO1_OBJECTS, generate_arena, generate_house, house_rooms
 from sim.render import render_fpv, render_top
-from sim.scene import Scene, SceneObject, Shape
 from sim.world import SimWorld
+from world.camera import top_camera_for
+from world.catalogue import CATALOGUE, PAPER_TARGETS, UnknownObjectKind, kind, make_object, resolve_name
+from world.occupancy import occupancy_grid
+from world.scene import Scene, SceneObject, Shape
 
 
 def test_catalogue_has_every_object_the_paper_names():
@@ -154,7 +154,7 @@ def test_scene_json_round_trip():
 @pytest.mark.parametrize("seed", range(4))
 def test_house_rooms_connected_on_the_64px_top_view_grid(seed):
     """What the top-view planner's labels use: the pixel occupancy of a 64 x 64 top image, 4-connected."""
-    from sim.occupancy import image_occupancy
+    from world.occupancy import image_occupancy
 
     scene = generate_house(seed)
     cam = top_camera_for(scene, 64)

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from sim.generators import generate_arena
-from sim.mocap import MotionCapture, pose_from_state
+from sim.mocap import MotionCapture
+from world.tracking import pose_from_state
 
 
 def _state(t):

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from sim.camera import top_view_camera
-from sim.occupancy import clearance_px, image_occupancy, occupancy_grid
-from sim.scene import Arena, Scene, SceneObject, Shape, Wall
+from world.camera import top_view_camera
+from world.occupancy import clearance_px, image_occupancy, occupancy_grid
+from world.scene import Arena, Scene, SceneObject, Shape, Wall
 
 
 def _box(x=0.0, y=0.0, h=1.5, yaw=0.0, **kw):
@@ -102,7 +102,7 @@ def test_covering_cylinders_contain_the_footprint_and_hug_long_boxes():
     row of small circles instead of one big one, a compact box or a cylinder one circle."""
     import math
 
-    from sim.scene import SceneObject, Shape
+    from world.scene import SceneObject, Shape
 
     shelf = SceneObject(id="s", category="shelf", x=0.3, y=-0.2, yaw=0.7, size=(1.2, 0.35, 1.1))
     cyl = shelf.covering_cylinders()

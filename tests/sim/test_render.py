@@ -5,11 +5,11 @@ import math
 
 import numpy as np
 
-from sim.camera import fpv_camera, top_view_camera
-from sim.generators import generate_arena, generate_house, top_camera_for
+from sim.generators import generate_arena, generate_house
 from sim.raycast import camera_rays
-from sim.render import (FLOOR_ID, NONE_ID, WALL_ID, DomainRandomization, render_fpv, render_ids, render_top)
-from sim.scene import Scene, SceneObject, Shape, Wall
+from sim.render import FLOOR_ID, NONE_ID, WALL_ID, DomainRandomization, render_fpv, render_ids, render_top
+from world.camera import fpv_camera, top_camera_for, top_view_camera
+from world.scene import Scene, SceneObject, Shape, Wall
 
 
 def analytic_box(o, d, obj):
@@ -217,8 +217,8 @@ def test_fpv_follows_the_full_attitude():
 
 def test_drawn_parts_stay_inside_the_bounding_box_occupancy_uses():
     """Furniture drawn from several boxes never pokes out of the box that occupancy and the NMPC see."""
-    from sim.catalogue import make_object
     from sim.raycast import render_parts
+    from world.catalogue import make_object
 
     rng = np.random.default_rng(0)
     for category in ("table", "chair", "sofa", "bed"):

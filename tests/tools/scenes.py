@@ -14,7 +14,7 @@ import numpy as np
 
 
 def obj(kind: str, x: float, y: float, yaw: float = 0.0, idx: int = 0, **kw):
-    from sim.catalogue import make_object
+    from world.catalogue import make_object
 
     # seeded from the text, not hash(): str hashes change with every process (PYTHONHASHSEED), which gave the
     # same test a different-looking object, and the detector a different picture, on every run

@@ -10,8 +10,7 @@ import pytest
 from tests.tools.scenes import arena, context, obj
 from tools.errors import UnknownId
 from tools.execute import execute_mission
-from tools.mission import explicit_order, has_order_words
-from tools.mission import plan_mission
+from tools.mission import explicit_order, has_order_words, plan_mission
 from tools.schemas import ExecuteMissionInput, LegRequest, PlanMissionInput
 from tools.trajectory import in_top_view
 
@@ -81,7 +80,7 @@ def test_refuses_goal_outside_geofence(detector):
 
 
 def test_refuses_unreachable_goal(detector):
-    from sim.scene import Wall
+    from world.scene import Wall
 
     scene = arena([obj("blue_box", 0.0, 0.7, size=(0.4, 0.4, 0.4))],
                   walls=[Wall(x0=-1.6, y0=0.2, x1=1.6, y1=0.2, thickness=0.1, height=1.3)])
@@ -186,8 +185,8 @@ def test_standoff_is_never_nearer_another_object_than_its_target(detector):
     """A low bin (under the flight altitude, so not in the flight grid) lies between the drone and a tall target:
     the nearest standoff towards the drone would hover over the bin, which anyone watching (and the scenario
     judge) would call the bin. The standoff goes beside the target instead, still clear of every obstacle."""
-    from sim.occupancy import footprint_distance
     from tools.mission import standoff_point
+    from world.occupancy import footprint_distance
 
     scene = arena([obj("vacuum_cleaner", 0.0, 0.0, size=(0.3, 0.3, 1.0)),
                    obj("bin", 0.0, -0.62, size=(0.35, 0.35, 0.45))])

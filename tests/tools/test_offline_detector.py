@@ -21,8 +21,8 @@ def held_out():
 
 
 def test_grounds_visible_paper_objects_in_both_views(detector, held_out):
-    from sim.catalogue import PAPER_TARGETS
     from tools.detection.dataset import grounding_queries
+    from world.catalogue import PAPER_TARGETS
 
     d = held_out
     cats = [str(c) for c in d["categories"]]
@@ -123,10 +123,10 @@ def test_training_data_files_concatenate_and_focus_sampling(tmp_path):
 
 def test_visibility_counts_the_image_border_as_an_occluder():
     """An object half outside the frame is about half visible (the benchmark's ">= 50 % visible" rule)."""
-    from sim.camera import top_view_camera
     from sim.render import render_ids
-    from sim.scene import Scene, SceneObject
     from tools.detection.dataset import _visible_fraction
+    from world.camera import top_view_camera
+    from world.scene import Scene, SceneObject
 
     cam = top_view_camera((0.0, 0.0), coverage_m=2.0)  # the frame spans x, y in [-1, 1] m on the floor
     for x, expected in ((0.0, 1.0), (1.0, 0.5), (1.15, 0.125)):

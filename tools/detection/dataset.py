@@ -24,13 +24,13 @@ MIN_PIXELS = 6      # fewer visible pixels than this: not labelled (and not coun
 
 
 def categories() -> list[str]:
-    from sim.catalogue import DISTRACTORS, PAPER_TARGETS
+    from world.catalogue import DISTRACTORS, PAPER_TARGETS
     return list(PAPER_TARGETS) + [d for d in DISTRACTORS if d not in PAPER_TARGETS]
 
 
 def vocabulary() -> dict[str, list[str]]:
     """Category -> names (display name first) for the phrase matcher."""
-    from sim.catalogue import CATALOGUE
+    from world.catalogue import CATALOGUE
     out = {}
     for c in categories():
         k = CATALOGUE[c]
@@ -39,8 +39,8 @@ def vocabulary() -> dict[str, list[str]]:
 
 
 def _scene(seed: int):
-    from sim.catalogue import DISTRACTORS, PAPER_TARGETS
     from sim.generators import SceneGenerationError, generate_arena
+    from world.catalogue import PAPER_TARGETS
 
     rng = np.random.default_rng([seed, 17])
     for attempt in range(6):
@@ -58,13 +58,13 @@ def _scene(seed: int):
 
 
 def _drone_object(x: float, y: float, z: float):
-    from sim.scene import SceneObject
+    from world.scene import SceneObject
     return SceneObject(id="drone", category="drone", x=x, y=y, size=(0.32, 0.32, 0.08), z0=z, color=(35, 35, 40),
                        obstacle=False)
 
 
 def _fpv_pose(scene, rng) -> tuple[np.ndarray, float] | None:
-    from sim.occupancy import clearance_at
+    from world.occupancy import clearance_at
 
     a = scene.arena
     for _ in range(40):
@@ -124,9 +124,8 @@ def build(n_scenes: int, seed0: int = 0, *, fpv_per_scene: int = 1, with_visibil
     objects or by the image border) and {view}_inframe (L,) its share inside the image (both only with
     ``with_visibility``, else -1).
     """
-    from sim.camera import fpv_camera
-    from sim.generators import top_camera_for
     from sim.render import DomainRandomization, render_fpv, render_ids, render_top
+    from world.camera import fpv_camera, top_camera_for
 
     cats = categories()
     dr = DomainRandomization()

@@ -25,7 +25,7 @@ class SceneObject(BaseModel):
     model_config = ConfigDict(frozen=True)
 
     id: str = Field(description="unique within the scene, e.g. 'blue_box_0'")
-    category: str = Field(description="catalogue key, e.g. 'blue_box' (see sim.catalogue)")
+    category: str = Field(description="catalogue key, e.g. 'blue_box' (see world.catalogue)")
     aliases: tuple[str, ...] = Field(default=(), description="names a person may use for it")
     shape: Shape = Shape.BOX
     x: float

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from world.scene import Scene
+
 
 @dataclass(frozen=True)
 class PinholeCamera:
@@ -32,6 +34,13 @@ class PinholeCamera:
     @property
     def shape(self) -> tuple[int, int]:
         return self.height, self.width
+
+    def resized(self, width: int, height: int) -> "PinholeCamera":
+        """The same camera sampled at ``width`` x ``height`` pixels (same pose and field of view; the pixel-centre
+        convention keeps the centre of pixel (0, 0) at image coordinate 0)."""
+        sx, sy = width / self.width, height / self.height
+        return PinholeCamera(int(width), int(height), self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5,
+                             (self.cy + 0.5) * sy - 0.5, self.R_wc, self.t_wc)
 
     @classmethod
     def from_fov(cls, width: int, height: int, hfov_deg: float, vfov_deg: float,
@@ -131,3 +140,26 @@ def fpv_camera(position: np.ndarray, yaw: float, *, pitch_down_deg: float = FPV_
     R_wc = R_wb @ fpv_mount_rotation(pitch_down_deg)
     t_wc = np.asarray(position, float) + R_wb @ np.asarray(mount_offset, float)
     return PinholeCamera.from_fov(width, height, FPV_HFOV_DEG, FPV_VFOV_DEG, R_wc, t_wc)
+
+
+# ---- the fixed top camera over a scene ----------------------------------------------------------------------
+ARENA_TOP_COVERAGE_M = 2.0   # paper: "effective top-view coverage is approximately 2 x 2 m^2"
+HOUSE_TOP_HEIGHT_PER_M = 2.0  # house top camera height = 2 x coverage (a ~28 deg lens; walls lean little)
+
+
+def top_camera_for(scene: Scene, size_px: int = 64, *, coverage_m: float | None = None,
+                   height_m: float | None = None) -> PinholeCamera:
+    """The fixed straight-down camera over ``scene``.
+
+    Arena: the paper's camera, ``TOP_CAMERA_HEIGHT_M`` (3 m) above the floor, covering
+    ``ARENA_TOP_COVERAGE_M`` (2 x 2 m) of floor around the arena centre. House (or anything else): centred on
+    the floor rectangle, covering its larger side plus 0.2 m, from ``HOUSE_TOP_HEIGHT_PER_M`` x coverage.
+    """
+    a = scene.arena
+    if scene.kind == "arena":
+        cov = ARENA_TOP_COVERAGE_M if coverage_m is None else coverage_m
+        h = TOP_CAMERA_HEIGHT_M if height_m is None else height_m
+        return top_view_camera((0.0, 0.0), cov, h, size_px)
+    cov = (max(a.width, a.depth) + 0.2) if coverage_m is None else coverage_m
+    h = HOUSE_TOP_HEIGHT_PER_M * cov if height_m is None else height_m
+    return top_view_camera(((a.xmin + a.xmax) / 2, (a.ymin + a.ymax) / 2), cov, h, size_px)

@@ -48,7 +48,7 @@ def astar(free: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *, cl
           clearance_weight: float = 0.0, clearance_scale: float = DEFAULT_CLEARANCE_SCALE) -> np.ndarray | None:
     """Shortest 8-connected path on ``free`` (H, W) bool from ``start`` to ``goal`` (row, col).
 
-    clearance: (H, W) distance to the nearest obstacle in cells (e.g. ``sim.occupancy.clearance_px``); with
+    clearance: (H, W) distance to the nearest obstacle in cells (e.g. ``world.occupancy.clearance_px``); with
     ``clearance_weight > 0`` paths keep away from obstacles. Returns (K, 2) int cells start -> goal inclusive,
     or None when no path exists (also when start or goal is not free).
     """
@@ -73,16 +73,6 @@ def astar(free: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *, cl
         cells.append(int(parent[cells[-1]]))
     flat = np.array(cells[::-1], np.int64)
     return np.stack([flat // W, flat % W], 1)
-
-
-def path_length(cells: np.ndarray | None, resolution: float = 1.0) -> float:
-    """Euclidean length of a cell path (K, 2), times ``resolution`` (m per cell); inf for None."""
-    if cells is None:
-        return math.inf
-    c = np.asarray(cells, float)
-    if len(c) < 2:
-        return 0.0
-    return float(np.hypot(*np.diff(c, axis=0).T).sum() * resolution)
 
 
 def path_cost(cells: np.ndarray, *, clearance: np.ndarray | None = None, clearance_weight: float = 0.0,

@@ -1,6 +1,6 @@
 """Catalogue of object kinds: every object the paper names, plus distractors and house furniture.
 
-A kind is the recipe for a :class:`sim.scene.SceneObject`: names a person may use for it, shape, a size range,
+A kind is the recipe for a :class:`world.scene.SceneObject`: names a person may use for it, shape, a size range,
 colours, a procedural texture (drawn by :mod:`sim.render`), and flags. ``make_object`` samples one instance.
 
 Sizes are ``(length, width, height)`` in metres for boxes and ``(diameter, diameter, height)`` for vertical
@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from sim.scene import SceneObject, Shape
+from world.scene import SceneObject, Shape
 
 
 class UnknownObjectKind(KeyError):

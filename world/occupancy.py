@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from sim.camera import PinholeCamera
-from sim.scene import Scene, SceneObject, Shape
+from world.camera import PinholeCamera
+from world.scene import Scene, SceneObject, Shape
 
 DEFAULT_Z_FLIGHT = 1.0
 DEFAULT_BAND = 0.3
