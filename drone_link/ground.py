@@ -23,6 +23,7 @@ Run as a process (fault-injection tests, manual flights)::
 from __future__ import annotations
 
 import argparse
+import enum
 import itertools
 import json
 import logging
@@ -40,8 +41,23 @@ from pydantic import BaseModel
 from control.reference import ArcLengthPath
 from drone_link.keys import COMMANDS, Keys
 from drone_link.messages import (
-    MAX_PATH_POINTS, CommandMsg, Encoder, EventCode, EventMsg, MessageError, MsgType, PathMsg, Reject,
-    RejectCounter, RefFlags, RefMsg, ReplyMsg, StateFlags, StateMsg, StreamGuard, decode,
+    MAX_PATH_POINTS,
+    CommandMsg,
+    Encoder,
+    EventCode,
+    EventMsg,
+    MessageError,
+    MsgType,
+    PathMsg,
+    RefFlags,
+    RefMsg,
+    Reject,
+    RejectCounter,
+    ReplyMsg,
+    StateFlags,
+    StateMsg,
+    StreamGuard,
+    decode,
 )
 from drone_link.session import REF_QOS, open_session
 
@@ -128,17 +144,28 @@ class CommandReply(BaseModel):
     mode: str = ""
 
 
+class FlightStatus(enum.StrEnum):
+    """How :meth:`DroneClient.fly_path` ended."""
+
+    REACHED = "reached"    # at the goal (the monitor's verdict, or within the goal tolerance and slow)
+    STALLED = "stalled"    # no progress: the caller may replan
+    FAILSAFE = "failsafe"  # the node landed, held too long, or the link was lost for good
+    ABORTED = "aborted"    # an abort command was accepted
+    TIMEOUT = "timeout"    # the leg was not done in time
+    FAILED = "failed"      # refused before or while flying (bad path, no node, take-off refused, monitor)
+
+
 @dataclass
 class FlightResult:
     """Outcome of :meth:`DroneClient.fly_path`.
 
-    status: 'reached' | 'stalled' | 'failsafe' | 'aborted' | 'timeout' | 'failed'; reason: a sentence;
+    status: a :class:`FlightStatus`; reason: a sentence;
     t: (T,) node times [s]; states: (T, 13); events: everything the node (and the link) reported meanwhile;
     collided: the simulated vehicle touched an obstacle; replans: onboard re-routes (NMPC escapes) on this leg;
     resumes: resume commands the client sent after failsafe holds; wall_s: wall time of the flight [s].
     """
 
-    status: str
+    status: FlightStatus
     t: np.ndarray
     states: np.ndarray
     events: list[LinkEvent]
@@ -536,6 +563,7 @@ class DroneClient:
         resumes = 0
 
         def finish(status: str, reason: str) -> FlightResult:
+            status = FlightStatus(status)
             with self._cond:
                 self._recording = None
                 self._flight_cb = None
