@@ -2,7 +2,7 @@
 
 Held-out renders (scene seeds from 100000, never used in training) of both views. A query is (image, category
 present in it with at least one instance >= 50 % visible and >= 20 px; the image border hides an object as an
-occluder does: before session 6 an object cut by the border to a sliver counted as fully visible); it succeeds
+occluder does, so an object cut by the border to a sliver is not asked for); it succeeds
 when the detector's best box for the phrase has IoU >= 0.5 with an instance of that category ("right object")
 and score >= 0.3. Run with the
 category's name and, separately, with held-out paraphrases (not in the detector's vocabulary unless marked).
@@ -26,7 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tools.detection.dataset import grounding_queries, view_images
+from bench.judging import grounding_queries
+from training.detector_dataset import view_images
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -52,7 +53,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", default=None, help="detector weights (default: the bundled file)")
     p.add_argument("--baseline-weights", default=None,
                    help="also score these weights (e.g. the previous file) on the same images, side by side")
-    p.add_argument("--data", default=None, help="a cached .npz from tools.detection.dataset.build(n, --seed0) "
+    p.add_argument("--data", default=None, help="a cached .npz from training.detector_dataset.build(n, --seed0) "
                    "(optional; its scene count replaces --scenes)")
     p.add_argument("--threshold", type=float, default=0.3)
     p.add_argument("--json", default=str(RESULTS / "detector.json"))
@@ -168,7 +169,7 @@ def score_view(det, d: dict, threshold: float, view: str, paper: set[str], *, al
            "paper_objects_paraphrases": evaluate(det, d, threshold, para, view, paper)}
     if all_categories:
         out["all_categories_names"] = evaluate(det, d, threshold, name, view, None)
-    if f"{view}_inframe" in d:  # the query set of sessions 2-5: objects cut by the border to a sliver count too
+    if f"{view}_inframe" in d:  # the looser query set: objects cut by the border to a sliver count too
         out["paper_objects_names_cut_by_border"] = evaluate(det, d, threshold, name, view, paper, border_hides=False)
     if view == "fpv" and det.uses_depth:  # what the depth channel is worth: the same weights, depth withheld
         out["paper_objects_names_without_depth"] = evaluate(det, d, threshold, name, view, paper, use_depth=False)
@@ -180,8 +181,8 @@ def run(args) -> int:
     import torch
 
     torch.set_num_threads(1)
-    from tools.detection.dataset import build
     from tools.detection.offline import OfflineDetector
+    from training.detector_dataset import build
     from world.catalogue import PAPER_TARGETS
 
     det = OfflineDetector.load(args.weights)

@@ -11,7 +11,8 @@ Top view, per query (image, start, goal, inflated occupancy the planner is also 
   baseline = with ``--baseline-weights``: those weights' fast sampler on the same queries (same seeds, same
              sampling policy), the side-by-side comparison of new weights with old
   A*       = world.astar.astar with the dataset's clearance cost (what the labels were made with), timed alike
-FPV: success in the world (collision-free on the metric grid, ends within 0.2 m of the goal), see planners/fpv.py.
+FPV: success in the world (collision-free on the metric grid, ends within 0.2 m of the goal). Both judges live in
+bench/judging.py.
 It plans as the tools do (``fpv.candidate_tests``: the depth image's obstacle map shapes sampling and decoding,
 candidates are checked against the depth and the known obstacle map); ``blind`` samples and decodes from the
 images alone and checks against the depth only.
@@ -27,15 +28,17 @@ import json
 import os
 import platform
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
+from bench.judging import Verdict, judge_px, judge_world
+from world.geometry import path_length
+
 RESULTS = Path(__file__).resolve().parent / "results"
-END_TOL_PX = 2.0
-MAX_LENGTH_RATIO = 1.5
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -62,7 +65,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 # ---- queries -----------------------------------------------------------------------------------------------
 def dataset_queries(data_root: str, planner: str, split: str, limit: int | None) -> list[dict]:
-    from planners.dataset import load_split, scene_kind
+    from bench.judging import fpv_query_world
+    from training.planner_dataset import load_split
+    from training.scenes import scene_kind
 
     d = load_split(data_root, planner, split, limit=limit)
     out = []
@@ -75,23 +80,18 @@ def dataset_queries(data_root: str, planner: str, split: str, limit: int | None)
             if len(v) == len(d):
                 q[k] = v[i]
         if planner == "fpv":
-            q.update(fpv_query_world(d, i))
+            q["world"] = fpv_query_world(d, i)
         out.append(q)
     return out
 
 
-def fpv_query_world(d, i: int) -> dict:
-    from planners.fpv import query_world
-
-    return query_world(d, i)
-
-
 def movingai_queries(directory: str, size_px: int, pairs_per_map: int, seed: int) -> list[dict]:
-    from planners.movingai import map_to_scene, read_map
-    from planners.topview import INFLATE_M, Z_FLIGHT_M, sample_start_goal
+    from bench.movingai import map_to_scene, read_map
+    from planners.topview import Z_FLIGHT_M
     from sim.render import render_top
+    from training.topview_samples import sample_start_goal
     from world.camera import top_camera_for
-    from world.occupancy import image_occupancy
+    from world.occupancy import DEFAULT_INFLATE_M, image_occupancy
 
     files = sorted(Path(directory).glob("*.map"))
     if not files:
@@ -101,7 +101,7 @@ def movingai_queries(directory: str, size_px: int, pairs_per_map: int, seed: int
         scene = map_to_scene(read_map(f), seed=fi, max_cells=size_px)
         cam = top_camera_for(scene, size_px=size_px)
         image = render_top(scene, cam, seed=seed + fi)
-        occ = image_occupancy(scene, cam, z_flight=Z_FLIGHT_M, inflate_m=INFLATE_M)
+        occ = image_occupancy(scene, cam, z_flight=Z_FLIGHT_M, inflate_m=DEFAULT_INFLATE_M)
         rng = np.random.default_rng([seed, fi])
         for j in range(pairs_per_map):
             sg = sample_start_goal(~occ, rng)
@@ -113,37 +113,26 @@ def movingai_queries(directory: str, size_px: int, pairs_per_map: int, seed: int
 
 
 # ---- metrics -----------------------------------------------------------------------------------------------
-def path_len(p) -> float:
-    p = np.asarray(p, float)
-    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
+@dataclass(frozen=True)
+class QueryRow:
+    """One method on one query: the selected plan's verdict, the first candidate's alone, the plan's latency."""
+
+    id: str
+    sel: Verdict
+    raw: Verdict
+    ms: float
+    scene_kind: str | None = None  # 'house' | 'arena' for dataset queries
 
 
-def judge_px(path, q: dict, astar_len: float, clearance: np.ndarray) -> dict:
-    """The issue's success test for a pixel path; returns ok + length ratio + min clearance (px)."""
-    if path is None or len(path) < 2:
-        return {"ok": False, "why": "no path", "ratio": None, "clear": None}
-    p = np.asarray(path, float)
-    h, w = q["occupancy"].shape
-    rc = np.rint(p).astype(int)
-    if (rc < 0).any() or (rc[:, 0] >= h).any() or (rc[:, 1] >= w).any():
-        return {"ok": False, "why": "leaves the image", "ratio": None, "clear": None}
-    ends = np.hypot(*(p[0] - q["start"])) <= END_TOL_PX and np.hypot(*(p[-1] - q["goal"])) <= END_TOL_PX
-    collide = bool(q["occupancy"][rc[:, 0], rc[:, 1]].any())
-    ratio = path_len(p) / max(astar_len, 1e-9)
-    ok = ends and not collide and ratio <= MAX_LENGTH_RATIO
-    why = "" if ok else ("misses an end" if not ends else "collides" if collide else f"too long ({ratio:.2f}x)")
-    return {"ok": bool(ok), "why": why, "ratio": ratio, "clear": float(clearance[rc[:, 0], rc[:, 1]].min())}
-
-
-def summarize(prefix: str, rows: list[dict]) -> dict:
+def summarize(prefix: str, rows: list[QueryRow]) -> dict:
     if not rows:
         return {}
-    ok = [r["sel"]["ok"] for r in rows]
-    ratios = [r["sel"]["ratio"] for r in rows if r["sel"]["ok"]]
-    clears = [r["sel"]["clear"] for r in rows if r["sel"]["ok"] and r["sel"]["clear"] is not None]
-    lat = [r["ms"] for r in rows]
+    ok = [r.sel.ok for r in rows]
+    ratios = [r.sel.ratio for r in rows if r.sel.ok]
+    clears = [r.sel.clear for r in rows if r.sel.ok and r.sel.clear is not None]
+    lat = [r.ms for r in rows]
     m = {f"{prefix}_success_rate": float(np.mean(ok)),
-         f"{prefix}_raw_success_rate": float(np.mean([r["raw"]["ok"] for r in rows])),
+         f"{prefix}_raw_success_rate": float(np.mean([r.raw.ok for r in rows])),
          f"{prefix}_length_ratio_median": float(np.median(ratios)) if ratios else None,
          f"{prefix}_length_ratio_p95": float(np.percentile(ratios, 95)) if ratios else None,
          f"{prefix}_min_clearance_median": float(np.median(clears)) if clears else None,
@@ -157,42 +146,34 @@ def summarize(prefix: str, rows: list[dict]) -> dict:
 # ---- the run -----------------------------------------------------------------------------------------------
 def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | None, steps, candidates, seed,
                 progress: bool, first_batch: int | None = None, fast_only: bool = False) -> dict:
-    from planners.topview import CLEARANCE_WEIGHT
-    from world.astar import astar
+    from bench.judging import grid_blocked, grid_check
+    from planners.fpv import candidate_tests, depth_check
+    from training.fpv_samples import label_astar
+    from training.topview_samples import label_path
     from world.occupancy import clearance_px
 
     fast, ddpm, blind, onepass, astar_ms, samples = [], [], [], [], [], []
     n_ddpm = len(queries) if ddpm_limit is None else min(ddpm_limit, len(queries))
     for qi, q in enumerate(tqdm(queries, desc=f"bench {kind}", disable=not progress, mininterval=5)):
         if kind == "fpv":  # A* in the world, from the drone to the goal, on the metric grid
-            from planners.fpv import (
-                CLEARANCE_SCALE_M,
-                GRID_RES_M,
-                candidate_tests,
-                depth_check,
-                grid_blocked,
-                grid_check,
-            )
-
-            grid = q["grid"]
-            s, g = tuple(grid.world_to_cell(q["position"][:2])), tuple(grid.world_to_cell(q["goal_xy"]))
+            world = q["world"]
+            grid = world.grid
+            s, g = grid.world_to_cell(world.position[:2]), grid.world_to_cell(world.goal_xy)
             t0 = time.perf_counter()
-            ref = astar(grid.free, s, g, clearance=grid.clearance_m / GRID_RES_M, clearance_weight=CLEARANCE_WEIGHT,
-                        clearance_scale=CLEARANCE_SCALE_M / GRID_RES_M)
+            ref = label_astar(grid, s, g)
             astar_ms.append((time.perf_counter() - t0) * 1e3)
-            sensed = depth_check(q["depth"], q["camera"], q["position"])  # the blind row's only test
-            tests = candidate_tests(q["depth"], q["camera"], q["position"], known_check=grid_check(grid),
+            sensed = depth_check(q["depth"], world.camera, world.position)  # the blind row's only test
+            tests = candidate_tests(q["depth"], world.camera, world.position, known_check=grid_check(grid),
                                     known_blocked=grid_blocked(grid))
             kw = dict(seed=seed + qi, candidates=candidates, depth=q["depth"], **tests)  # as plan_world plans
-            ref_len = q["astar_world_m"]
         else:
             s, g = tuple(int(v) for v in np.rint(q["start"])), tuple(int(v) for v in np.rint(q["goal"]))
             t0 = time.perf_counter()
             clear = clearance_px(q["occupancy"])  # part of A*'s cost, as the planner's own checks are of its
-            ref = astar(~q["occupancy"], s, g, clearance=clear, clearance_weight=CLEARANCE_WEIGHT)
+            ref = label_path(~q["occupancy"], clear, s, g)
             astar_ms.append((time.perf_counter() - t0) * 1e3)
             kw = dict(seed=seed + qi, candidates=candidates, occupancy=q["occupancy"])
-            ref_len = path_len(ref) if ref is not None else None
+            ref_len = path_length(ref) if ref is not None else None
         if ref is None:
             continue
         methods = [("fast", steps, fast)] + ([("ddpm", planner.schedule.T, ddpm)] if qi < n_ddpm else [])
@@ -207,15 +188,15 @@ def run_queries(planner, queries: list[dict], *, kind: str, ddpm_limit: int | No
                                first_batch=0 if name == "onepass" else first_batch, **mkw)
             ms = (time.perf_counter() - t0) * 1e3
             raw_path = res.candidates[0].path_px
+            chosen = res.path_px if res.success else None
             if kind == "fpv":
-                from planners.fpv import judge_world
-                sel, raw = judge_world(planner, res.path_px if res.success else None, q), judge_world(planner, raw_path, q)
+                sel, raw = judge_world(chosen, q["world"]), judge_world(raw_path, q["world"])
             else:
-                sel, raw = judge_px(res.path_px if res.success else None, q, ref_len, clear), judge_px(raw_path, q, ref_len, clear)
-            rows.append({"id": q["id"], "sel": sel, "raw": raw, "ms": ms, "scene_kind": q.get("scene_kind")})
+                sel, raw = judge_px(chosen, q, ref_len, clear), judge_px(raw_path, q, ref_len, clear)
+            rows.append(QueryRow(q["id"], sel, raw, ms, q.get("scene_kind")))
             if name == "fast" and len(samples) < 16:
                 samples.append({"q": q, "path": res.path_px, "astar": q.get("label_path") if kind == "fpv" else ref,
-                                "ok": sel["ok"], "mask": res.masks[0]})
+                                "ok": sel.ok, "mask": res.masks[0]})
     return {"fast": fast, "ddpm": ddpm, "blind": blind, "onepass": onepass, "astar_ms": astar_ms, "samples": samples}
 
 
@@ -294,16 +275,16 @@ def run(args: argparse.Namespace) -> int:
                "astar_latency_ms_median": float(np.median(r["astar_ms"])),
                "astar_latency_ms_p95": float(np.percentile(r["astar_ms"], 95)),
                "n_queries": len(r["fast"]), "n_queries_without_astar_path": len(queries) - len(r["fast"])}
-    for kind_name in sorted({x["scene_kind"] for x in r["fast"]} - {None}):  # houses vs flight arenas
-        rows = [x for x in r["fast"] if x["scene_kind"] == kind_name]
-        metrics[f"fast_success_rate_{kind_name}"] = float(np.mean([x["sel"]["ok"] for x in rows]))
-        metrics[f"fast_raw_success_rate_{kind_name}"] = float(np.mean([x["raw"]["ok"] for x in rows]))
+    for kind_name in sorted({x.scene_kind for x in r["fast"]} - {None}):  # houses vs flight arenas
+        rows = [x for x in r["fast"] if x.scene_kind == kind_name]
+        metrics[f"fast_success_rate_{kind_name}"] = float(np.mean([x.sel.ok for x in rows]))
+        metrics[f"fast_raw_success_rate_{kind_name}"] = float(np.mean([x.raw.ok for x in rows]))
         metrics[f"n_queries_{kind_name}"] = len(rows)
     if r["ddpm"]:
         # same-query comparison: fast on the DDPM subset
-        sub = {x["id"] for x in r["ddpm"]}
-        fs = [x for x in r["fast"] if x["id"] in sub]
-        metrics["fast_success_rate_on_ddpm_subset"] = float(np.mean([x["sel"]["ok"] for x in fs]))
+        sub = {x.id for x in r["ddpm"]}
+        fs = [x for x in r["fast"] if x.id in sub]
+        metrics["fast_success_rate_on_ddpm_subset"] = float(np.mean([x.sel.ok for x in fs]))
         metrics["speedup_fast_vs_ddpm"] = metrics["ddpm_latency_ms_median"] / metrics["fast_latency_ms_median"]
     sc = planner.cfg.sampling
     config = {"planner": args.planner, "weights": str(wpath), "source": args.movingai or f"{args.data}:{args.split}",
@@ -319,8 +300,8 @@ def run(args: argparse.Namespace) -> int:
     stem = f"planner_{args.planner}" + ("_movingai" if args.movingai else "")
     out = Path(args.json) if args.json else RESULTS / f"{stem}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
-    failures = [{"id": x["id"], "why": x["sel"]["why"], "min_clearance": x["sel"]["clear"],
-                 "raw_ok": x["raw"]["ok"]} for x in r["fast"] if not x["sel"]["ok"]][:50]
+    failures = [{"id": x.id, "why": x.sel.why, "min_clearance": x.sel.clear, "raw_ok": x.raw.ok}
+                for x in r["fast"] if not x.sel.ok][:50]
     out.write_text(json.dumps({"metrics": metrics, "config": config, "fast_failures": failures}, indent=1,
                               default=str))
     png = out.with_suffix(".png")

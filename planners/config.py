@@ -119,7 +119,7 @@ TOPVIEW = PlannerConfig(
 FPV = PlannerConfig(
     name="fpv",
     image_hw=(48, 64),  # the FPV camera's 87 x 58 deg field of view at 64 px across
-    # RGB-D; its obstacle map as a fifth channel was tried (session 5) and not taken: no better on validation
+    # RGB-D; no obstacle-map channel: its depth channel already carries that map (docs/planners.md)
     unet=UNetConfig(image_channels=4, patch=2, widths=(16, 32, 64, 128), enc_widths=(32, 48, 64, 128)),
     train=TrainConfig(augment="hflip"),
 )

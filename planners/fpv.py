@@ -12,24 +12,21 @@ Masks live in the FPV image plane:
 Decoding back-projects the image polyline onto the floor (z = 0) with the camera pose and lifts it to flight
 altitude, starting from the drone's position.
 
-Dataset extras (planners/dataset.py): ``pose`` (N, 4) x, y, z, yaw; ``goal_world`` (N, 3); ``entry_world``
-(N, 3); ``world_path_ragged`` (metres, x y), all from seeded poses in generated scenes (planners.dataset.training_scene) with goals 0.6-3 m away.
 The planner's own candidate tests (``candidate_tests``) use what the drone senses — an obstacle map from its
 depth image (``depth_occupancy``: inpainted as not-trajectory while sampling, kept off by the decoder, checked)
-and a clearance test on the depth points — plus the obstacles the system knows (``known_check``); the
-benchmark judges paths against the simulator's metric occupancy grid.
+and a clearance test on the depth points — plus the obstacles the system knows (``known_check``). Training
+samples come from ``training.fpv_samples``; the benchmark judges paths against the simulator's metric occupancy
+grid (``bench.judging``).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from planners.config import FPV
-from planners.masks import trajectory_mask
 from planners.planner import DiffusionPlanner, PlannerInputError, PlanResult
 from world.camera import PinholeCamera, fpv_camera
 from world.geometry import densify
@@ -37,17 +34,10 @@ from world.occupancy import DEFAULT_INFLATE_M
 
 FPV_HW = FPV.image_hw  # (rows, cols)
 START_PX = (FPV_HW[0] - 2, FPV_HW[1] // 2)
-SAMPLES_PER_SCENE = 4
-GOAL_RANGE_M = (0.6, 3.0)
 HIDDEN_GOAL_FRACTION = 0.1  # a goal pixel whose depth is this much nearer than its floor point is hidden
 GOAL_OWN_OCCLUDER_M = 0.35  # ... unless what hides it stands this near the goal (the target under a hover goal)
-GRID_RES_M = 0.05
 Z_FLIGHT_M = 1.0
-INFLATE_M = DEFAULT_INFLATE_M
 BAND_M = 0.3
-CLEARANCE_WEIGHT = 1.0
-CLEARANCE_SCALE_M = 0.3
-GOAL_TOL_M = 0.2
 DENSIFY_STEP_M = 0.02  # collision checks: a tenth of the inflation, so no obstacle corner slips between points
 
 
@@ -82,7 +72,7 @@ def depth_obstacles(depth: np.ndarray, camera: PinholeCamera, *, z_flight: float
 
 
 def depth_occupancy(depth: np.ndarray, camera: PinholeCamera, *, z_flight: float = Z_FLIGHT_M,
-                    band: float = BAND_M, inflate_m: float = INFLATE_M) -> np.ndarray:
+                    band: float = BAND_M, inflate_m: float = DEFAULT_INFLATE_M) -> np.ndarray:
     """(H, W) bool: pixels whose floor point lies within ``inflate_m`` of a depth-sensed obstacle in the flight
     band, or that see no floor (above the horizon). From the depth image only: what the drone knows."""
     h, w = depth.shape
@@ -101,7 +91,7 @@ def depth_occupancy(depth: np.ndarray, camera: PinholeCamera, *, z_flight: float
 SENSING_MARGIN_M = 0.05  # depth sees only front faces and pixels are ~0.1 m wide at 3 m: prefer a little more
 
 
-def depth_check(depth: np.ndarray, camera: PinholeCamera, position, *, inflate_m: float = INFLATE_M,
+def depth_check(depth: np.ndarray, camera: PinholeCamera, position, *, inflate_m: float = DEFAULT_INFLATE_M,
                 margin_m: float | None = None):
     """A candidate test for ``DiffusionPlanner.plan(check=...)``: the world path (drone -> back-projected
     image path) must keep ``inflate_m`` from every depth-sensed obstacle point. With ``margin_m``, returns the
@@ -159,84 +149,6 @@ def candidate_tests(depth: np.ndarray, camera: PinholeCamera, position, *,
     return {"occupancy": occupancy, "check": check, "prefer": prefer}
 
 
-# ---- dataset -------------------------------------------------------------------------------------------------
-def _furniture_under(scene, xy) -> bool:
-    return any(o.obstacle and o.contains_xy(np.asarray(xy)[None], 0.15)[0] for o in scene.objects)
-
-
-def build_scene_samples(scene_seed: int, rng: np.random.Generator, n: int, *, randomize: bool = True) -> list[dict]:
-    """Up to ``n`` FPV samples (one drone pose each) from one generated scene."""
-    from planners.dataset import training_scene
-    from sim.render import DomainRandomization, render_fpv
-    from world.astar import astar
-    from world.occupancy import occupancy_grid
-
-    scene = training_scene(scene_seed)
-    grid = occupancy_grid(scene, z_flight=Z_FLIGHT_M, resolution_m=GRID_RES_M, inflate_m=INFLATE_M)
-    clear_cells = grid.clearance_m / GRID_RES_M
-    spots = np.argwhere(grid.clearance_m >= INFLATE_M + 0.1)
-    free_cells = np.argwhere(grid.free)
-    if len(spots) == 0:
-        return []
-    free_xy = grid.cell_to_world(free_cells)
-    dr = DomainRandomization() if randomize else None
-    out = []
-    for _ in range(n * 6):
-        if len(out) == n:
-            break
-        xy = grid.cell_to_world(spots[rng.integers(len(spots))]) + rng.uniform(-0.02, 0.02, 2)
-        if _furniture_under(scene, xy):
-            continue  # hovering over furniture is not a planning situation (and the FPV sees only it)
-        yaw = float(rng.uniform(-math.pi, math.pi))
-        pos = np.array([xy[0], xy[1], Z_FLIGHT_M])
-        cam = planner_camera(pos, yaw)
-        entry = image_to_floor(cam, np.array([START_PX], float))[0]
-        e_cell = grid.world_to_cell(entry)
-        if not (grid.in_bounds(e_cell) and grid.free[e_cell[0], e_cell[1]]):
-            continue
-        lead = grid.world_to_cell(xy + (entry - xy) * np.linspace(0, 1, 20)[:, None])
-        if not (grid.in_bounds(lead).all() and grid.free[lead[:, 0], lead[:, 1]].all()):
-            continue  # the straight lead-in from the drone to the image's bottom edge must be free
-        # goal candidates: free floor cells 0.6-3 m away that the camera sees
-        dist = np.hypot(*(free_xy - xy).T)
-        cand = np.flatnonzero((dist >= GOAL_RANGE_M[0]) & (dist <= GOAL_RANGE_M[1]))
-        if len(cand) == 0:
-            continue
-        gpx, inside = floor_to_image(cam, free_xy[cand])
-        cand, gpx = cand[inside], gpx[inside]
-        if len(cand) == 0:
-            continue
-        rgb, depth = render_fpv(scene, cam, randomization=dr, seed=int(rng.integers(2**31)))
-        if np.median(depth) < 0.3:
-            continue  # something right in front of the lens
-        for _try in range(8):
-            j = int(rng.integers(len(cand)))
-            goal_xy, g_px = free_xy[cand[j]], gpx[j]
-            gr, gc = int(round(g_px[0])), int(round(g_px[1]))
-            expect = cam.world_to_camera(np.array([[*goal_xy, 0.0]]))[0, 2]
-            if abs(depth[gr, gc] - expect) > HIDDEN_GOAL_FRACTION * expect:
-                continue  # the goal's floor point is hidden behind something
-            path = astar(grid.free, tuple(e_cell), tuple(free_cells[cand[j]]), clearance=clear_cells,
-                         clearance_weight=CLEARANCE_WEIGHT, clearance_scale=CLEARANCE_SCALE_M / GRID_RES_M)
-            if path is None:
-                continue
-            world = grid.cell_to_world(path)
-            world[0], world[-1] = entry, goal_xy
-            ppx, ok = floor_to_image(cam, world)
-            if not ok.all():
-                continue  # the path leaves the field of view: not an FPV query
-            traj = trajectory_mask(FPV_HW, ppx, FPV.traj_halfwidth_px)
-            out.append({"image": rgb, "depth": depth, "start": START_PX, "goal": (float(g_px[0]), float(g_px[1])),
-                        "path": np.rint(ppx).astype(int), "traj": traj,
-                        "occupancy": depth_occupancy(depth, cam), "scene_seed": scene_seed,
-                        "extras": {"pose": np.array([*pos, yaw], np.float32),
-                                   "goal_world": np.array([*goal_xy, 0.0], np.float32),
-                                   "entry_world": np.array([*entry, 0.0], np.float32),
-                                   "world_path_ragged": np.concatenate([xy[None], world]).astype(np.float32)}})
-            break
-    return out
-
-
 # ---- the planner -----------------------------------------------------------------------------------------------
 class FPVPlanner(DiffusionPlanner):
     """``plan(rgb, START_PX, goal_px, depth=...)`` in the FPV image; ``plan_world`` does the whole round trip."""
@@ -276,7 +188,7 @@ class FPVPlanner(DiffusionPlanner):
             seen = camera.backproject(np.array([[gr, gc]], float), depth[gr, gc:gc + 1])[0]
             hidden = np.hypot(*(seen[:2] - np.asarray(goal_xy, float)[:2])) > GOAL_OWN_OCCLUDER_M
         if hidden:
-            # the training data has no hidden goals (``build_scene_samples`` skips them): the planner draws paths
+            # the training data has no hidden goals (``training.fpv_samples`` skips them): the planner draws paths
             # to floor it sees
             raise PlannerInputError(f"the goal's floor point is hidden behind something {depth[gr, gc]:.2f} m "
                                     f"away in the FPV image (the floor there is {floor_depth:.2f} m away); use the "
@@ -297,70 +209,3 @@ class FPVPlanner(DiffusionPlanner):
         floor = floor[np.isfinite(floor[:, 0])]
         pts = np.concatenate([np.asarray(position, float)[None, :2], floor])
         return np.concatenate([pts, np.full((len(pts), 1), z_flight)], 1)
-
-
-# ---- benchmark helpers -------------------------------------------------------------------------------------------
-_GRIDS: dict[int, object] = {}
-
-
-def _grid(scene_seed: int):
-    from planners.dataset import training_scene
-    from world.occupancy import occupancy_grid
-
-    if scene_seed not in _GRIDS:
-        if len(_GRIDS) > 64:
-            _GRIDS.clear()
-        _GRIDS[scene_seed] = occupancy_grid(training_scene(int(scene_seed)), z_flight=Z_FLIGHT_M,
-                                            resolution_m=GRID_RES_M, inflate_m=INFLATE_M)
-    return _GRIDS[scene_seed]
-
-
-def query_world(d, i: int) -> dict:
-    """World facts of dataset sample i for judging: camera, grid, goal, A* length from the drone (m)."""
-    from world.astar import astar
-
-    pose = d.extras["pose"][i].astype(float)
-    grid = _grid(int(d.scene_seed[i]))
-    goal = d.extras["goal_world"][i][:2].astype(float)
-    s_cell, g_cell = grid.world_to_cell(pose[:2]), grid.world_to_cell(goal)
-    ref = astar(grid.free, tuple(s_cell), tuple(g_cell), clearance=grid.clearance_m / GRID_RES_M,
-                clearance_weight=CLEARANCE_WEIGHT, clearance_scale=CLEARANCE_SCALE_M / GRID_RES_M)
-    ref_len = float("nan") if ref is None else float(np.linalg.norm(np.diff(grid.cell_to_world(ref), axis=0),
-                                                                    axis=1).sum())
-    return {"camera": planner_camera(pose[:3], float(pose[3])), "grid": grid, "goal_xy": goal,
-            "position": pose[:3], "astar_world_m": ref_len}
-
-
-def grid_blocked(grid) -> Callable[[np.ndarray], np.ndarray]:
-    """``known_blocked`` for ``plan_world`` from a metric occupancy grid (inflated): floor points off the grid or
-    on an occupied cell."""
-    return lambda xy: ~grid.is_free_xy(xy)
-
-
-def grid_check(grid) -> Callable[[np.ndarray], str]:
-    """``known_check`` for ``plan_world`` from a metric occupancy grid (inflated): the densified path must stay on
-    free cells (the benchmark's judge tests the same)."""
-    def check(world: np.ndarray) -> str:
-        return "" if grid.is_free_xy(densify(np.asarray(world, float)[:, :2], DENSIFY_STEP_M)).all() else "collides with a known obstacle"
-    return check
-
-
-def judge_world(planner, path_px, q: dict) -> dict:
-    """Success in the world: collision-free on the metric grid (inflated) and ending within 0.2 m of the goal."""
-    if path_px is None or len(path_px) < 2:
-        return {"ok": False, "why": "no path", "ratio": None, "clear": None}
-    wp = FPVPlanner.to_world(path_px, q["camera"], position=q["position"])[:, :2]
-    dense = densify(wp, DENSIFY_STEP_M)
-    grid = q["grid"]
-    cells = grid.world_to_cell(dense)
-    inb = grid.in_bounds(cells)
-    free = np.zeros(len(dense), bool)
-    free[inb] = grid.free[cells[inb, 0], cells[inb, 1]]
-    clear = np.zeros(len(dense))
-    clear[inb] = grid.clearance_m[cells[inb, 0], cells[inb, 1]]
-    end_err = float(np.hypot(*(wp[-1] - q["goal_xy"])))
-    length = float(np.linalg.norm(np.diff(wp, axis=0), axis=1).sum())
-    ratio = length / q["astar_world_m"] if np.isfinite(q["astar_world_m"]) and q["astar_world_m"] > 0 else None
-    ok = bool(free.all() and end_err <= GOAL_TOL_M)
-    why = "" if ok else ("collides" if not free.all() else f"ends {end_err:.2f} m from the goal")
-    return {"ok": ok, "why": why, "ratio": ratio, "clear": float(clear.min()), "end_err_m": end_err}

@@ -12,7 +12,6 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -76,13 +75,6 @@ class DiffusionPlanner:
         self.model, self.cfg, self.normalizer = model.eval(), cfg, normalizer
         self.schedule = NoiseSchedule(cfg.sampling.T)
         self.info = info or {}
-
-    @classmethod
-    def from_checkpoint(cls, path: str | Path):
-        from planners.diffusion.train import load_model
-
-        model, cfg, norm, info = load_model(path)
-        return cls(model, cfg, norm, info)
 
     @property
     def image_hw(self) -> tuple[int, int]:

@@ -11,7 +11,7 @@ from tools.detection.offline import DEFAULT_WEIGHTS
 @pytest.fixture(scope="session")
 def detector():
     if not DEFAULT_WEIGHTS.exists():
-        pytest.skip(f"offline detector weights missing at {DEFAULT_WEIGHTS} (train: python -m tools.detection.train)")
+        pytest.skip(f"offline detector weights missing at {DEFAULT_WEIGHTS} (train: python -m training.detector_train)")
     from tools.detection.offline import OfflineDetector
 
     return OfflineDetector.load()

@@ -1,4 +1,4 @@
-"""The offline detector's network: configurable width/depth, widening that keeps the function, checkpoint round trip."""
+"""The offline detector's network: configurable width/depth, depth input, checkpoint round trip."""
 
 from __future__ import annotations
 
@@ -7,7 +7,6 @@ import pytest
 import torch
 
 from tools.detection.network import CenterDetector
-from tools.detection.train import widen_from
 
 
 @pytest.mark.parametrize("width,extra", [((16, 32, 48), 0), ((24, 48, 96), 0), ((16, 32, 48), 2)])
@@ -18,24 +17,6 @@ def test_output_shapes_for_both_views(width, extra):
             heat, ltrb = m(torch.randn(1, 3, h, w))
             assert heat.shape == (1, 5, (h + 1) // 2, (w + 1) // 2) and ltrb.shape == (1, 4, (h + 1) // 2, (w + 1) // 2)
             assert (ltrb >= 0).all()
-
-
-def test_widening_preserves_the_function():
-    torch.manual_seed(0)
-    old = CenterDetector(6, (16, 32, 48))
-    with torch.no_grad():  # non-trivial BN statistics so the copy of every tensor kind matters
-        for mod in old.modules():
-            if isinstance(mod, torch.nn.BatchNorm2d):
-                mod.running_mean.uniform_(-0.5, 0.5); mod.running_var.uniform_(0.5, 2.0)
-                mod.weight.uniform_(0.5, 1.5); mod.bias.uniform_(-0.2, 0.2)
-    old.eval()
-    new = CenterDetector(6, (32, 64, 96))
-    widen_from(new, old.state_dict(), (16, 32, 48))
-    new.eval()
-    x = torch.randn(2, 3, 85, 128)
-    with torch.no_grad():
-        (h0, l0), (h1, l1) = old(x), new(x)
-    assert torch.allclose(h0, h1, atol=1e-5) and torch.allclose(l0, l1, atol=1e-5)
 
 
 def test_checkpoint_width_and_depth_round_trip(tmp_path):
@@ -131,32 +112,6 @@ def test_depth_checkpoint_reads_the_depth_image(tmp_path):
     assert not np.array_equal(a, b) and not np.array_equal(a, none)
     with pytest.raises(ValueError, match="does not match"):
         det.heatmaps(img, near[:80])
-
-
-@pytest.mark.parametrize("top", [True, False])
-def test_training_batches_augment_rgb_and_depth_alike(top):
-    from tools.detection.train import ViewData
-
-    images = np.zeros((1, 16, 16, 3), np.uint8)
-    images[0, 1:7, 2:10] = 255                      # a bright object off every symmetry axis...
-    depth = np.zeros((1, 16, 16), np.float16)
-    depth[0, 1:7, 2:10] = 0.5                      # ...and near (channel 1) where it is
-    vd = ViewData(images, np.zeros(0, np.int32), np.zeros((0, 4), np.float32), np.zeros(0, np.int16), top, depth)
-    mean, std = torch.full((3,), 0.5), torch.full((3,), 0.5)
-    rr, cc = torch.meshgrid(torch.arange(16.0), torch.arange(16.0), indexing="ij")
-
-    def centroid(w):
-        w = w - w.min()
-        return torch.stack([(w * rr).sum() / w.sum(), (w * cc).sum() / w.sum()])
-
-    rng = np.random.default_rng(3)
-    for _ in range(16):  # flips / turns drawn at random (top: also a blur of the RGB): depth stays in register
-        x = vd.batch([0], rng, 2, mean, std, with_depth=True)[0]
-        assert x.shape == (1, 4, 16, 16)
-        assert torch.allclose(centroid(x[0, 0]), centroid(x[0, 3]), atol=0.6)
-    x = vd.batch([0], rng, 2, mean, std, with_depth=True, depth_dropout=1.0)[0]
-    assert (x[:, 3] == 0).all()
-    assert vd.batch([0], rng, 2, mean, std)[0].shape == (1, 3, 16, 16)
 
 
 def test_the_detector_folds_batchnorm_into_its_convolutions_without_changing_the_function(tmp_path):

@@ -32,7 +32,7 @@ def obs(scene):
 
 def _gt_box(scene, camera, object_id):
     from sim.render import render_ids
-    from tools.detection.dataset import boxes_from_ids
+    from training.detector_dataset import boxes_from_ids
 
     ids = render_ids(scene, camera)
     k = [o.id for o in scene.objects].index(object_id)

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from tools.detection.dataset import vocabulary
 from tools.detection.text import PhraseMatcher, normalize_phrase
+from training.detector_dataset import vocabulary
 
 
 @pytest.fixture(scope="module")

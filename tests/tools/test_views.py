@@ -32,8 +32,8 @@ def test_near_clear_target_goes_to_fpv_and_occluded_to_top(ctx):
 def test_occlusion_measure_from_depth(views_scene, ctx):
     """The occlusion of the yellow box's (renderer) box is high; the blue box's is low."""
     from sim.render import render_ids
-    from tools.detection.dataset import boxes_from_ids
     from tools.schemas import PixelBox
+    from training.detector_dataset import boxes_from_ids
 
     obs = ctx.observation
     ids = render_ids(views_scene, obs.fpv_camera)

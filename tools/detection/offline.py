@@ -10,7 +10,7 @@ says why, so the tool can tell the user to rephrase.
 
 Weights (``tools/weights/offline_detector.pt``, ~3.5 MB) carry the network, its normaliser, the category list
 and the text vocabulary, so they never travel without what they need. Train with
-``python -m tools.detection.train`` (see docs/tools.md).
+``python -m training.detector_train`` (see docs/tools.md; its training data: ``training.detector_dataset``).
 """
 
 from __future__ import annotations
@@ -64,7 +64,7 @@ class OfflineDetector:
         path = Path(path or DEFAULT_WEIGHTS)
         if not path.exists():
             raise DependencyUnavailable(f"offline detector weights not found at {path}",
-                                        "train them with `python -m tools.detection.train` or set "
+                                        "train them with `python -m training.detector_train` or set "
                                         "AD_DETECTOR=grounding_dino with a local checkpoint")
         ckpt = torch.load(path, map_location="cpu", weights_only=False)
         model = CenterDetector(len(ckpt["categories"]), tuple(ckpt["width"]), int(ckpt.get("extra", 0)),

@@ -6,6 +6,9 @@
 The grid is first max-pooled down to at most ``size_px`` cells per side (a coarse cell is blocked if any fine
 cell in it is; walls stay closed), then every blocked run of a row becomes one wall box, in a house-sized
 scene (larger side ``side_m``) that the project's top-view renderer draws like the training houses.
+
+It lives in bench/ because its one user is ``bench planner --movingai``: maps nobody here drew, to test the
+top-view planner on; nothing trains on them and nothing at run time reads them.
 """
 
 from __future__ import annotations

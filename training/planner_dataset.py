@@ -1,11 +1,9 @@
 """Planner datasets: A* labels on generated scenes (``agentic-diffusion dataset build --planner topview|fpv``).
 
 Deterministic from a seed: sample i of a split comes from scene seed ``SPLIT_SCENE_SEED[split] + i // per_scene``
-and an RNG seeded with (seed, split, i // per_scene); train, val and test never share a scene. Scenes come from
-``training_scene``: mostly multi-room houses, and every scene seed ending in 0, 1 or 2 a flight arena like the
-one the system flies in (the paper's top camera sees a 2 x 2 m arena, nothing like a 6 m floor plan; a planner
-trained on houses alone fell back to A* on half the scenario legs). Split sizes are
-the paper's (10,000 / 1,500 / 1,647). Each split is one ``DIR/PLANNER/SPLIT.npz``:
+(``training.scenes.training_scene``) and an RNG seeded with (seed, split, i // per_scene); train, val and test
+never share a scene. Split sizes are the paper's (10,000 / 1,500 / 1,647). Each split is one
+``DIR/PLANNER/SPLIT.npz``:
 
     images     (N, H, W, 3) uint8   conditioning RGB
     depth      (N, H, W) float16    metres (FPV only)
@@ -15,7 +13,7 @@ the paper's (10,000 / 1,500 / 1,647). Each split is one ``DIR/PLANNER/SPLIT.npz`
     occupancy  (N, H, W) bool       inflated obstacles in the image plane (validity checks and metrics)
     path_flat, path_offsets         the A* label paths in pixels, ragged: path i = flat[off[i]:off[i+1]]
     scene_seed (N,) int64
-    + planner-specific arrays (FPV: pose, goal_world, world paths) documented in planners/fpv.py
+    + planner-specific arrays (FPV: pose, goal_world, world paths) documented in training/fpv_samples.py
 
 The data directory is not committed (``DIR/.gitignore`` ignores everything in it).
 """
@@ -34,34 +32,11 @@ from tqdm import tqdm
 
 from planners.config import PlannerConfig
 from planners.masks import endpoint_masks_torch, to_signed
+from training.scenes import ARENA_SEED_DIGITS
 
 SPLITS = {"train": 10_000, "val": 1_500, "test": 1_647}
 SPLIT_SCENE_SEED = {"train": 0, "val": 1_000_000, "test": 2_000_000}
 SPLIT_ID = {"train": 0, "val": 1, "test": 2}
-ARENA_SEED_DIGITS = (0, 1, 2)  # scene seeds ending in these are flight arenas (30 % of the scenes)
-
-
-def scene_kind(scene_seed: int) -> str:
-    return "arena" if int(scene_seed) % 10 in ARENA_SEED_DIGITS else "house"
-
-
-def training_scene(scene_seed: int):
-    """The scene behind a dataset scene seed (both planners, and their benchmarks, draw scenes here)."""
-    from sim.generators import SceneGenerationError, generate_arena, generate_house
-    from world.catalogue import PAPER_TARGETS
-
-    if scene_kind(scene_seed) == "house":
-        return generate_house(int(scene_seed))
-    rng = np.random.default_rng([int(scene_seed), 31])
-    for attempt in range(6):
-        objects = [str(o) for o in rng.choice(PAPER_TARGETS, size=int(rng.integers(2, 7)), replace=False)]
-        try:
-            return generate_arena(int(scene_seed) * 11 + attempt, objects=objects,
-                                  n_distractors=int(rng.integers(1, 6)) if attempt < 3 else 0,
-                                  min_gap_m=float(rng.uniform(0.3, 0.6)))
-        except SceneGenerationError:
-            continue
-    return generate_arena(int(scene_seed), n_distractors=0)
 
 
 class DatasetError(RuntimeError):
@@ -164,9 +139,9 @@ def build_split(planner: str, split: str, n: int, *, seed: int = 0, out: str | P
                 progress: bool = True, **kw) -> Path:
     """Build ``n`` samples of one split and save them; returns the file path."""
     if planner == "topview":
-        from planners.topview import SAMPLES_PER_SCENE, build_scene_samples
+        from training.topview_samples import SAMPLES_PER_SCENE, build_scene_samples
     elif planner == "fpv":
-        from planners.fpv import SAMPLES_PER_SCENE, build_scene_samples
+        from training.fpv_samples import SAMPLES_PER_SCENE, build_scene_samples
     else:
         raise DatasetError(f"unknown planner {planner!r}; use topview or fpv")
     samples: list[dict] = []

@@ -7,13 +7,14 @@ import numpy as np
 import pytest
 import torch
 
+from planners.checkpoint import load_model
 from planners.config import TOPVIEW, TrainConfig
-from planners.dataset import load_split, save_split
 from planners.diffusion.schedule import NoiseSchedule
-from planners.diffusion.train import export_weights, load_model, train, validation_loss
 from planners.diffusion.unet import ConditionalUNet, UNetConfig
 from planners.masks import ImageNormalizer
 from planners.planner import DiffusionPlanner
+from training.planner_dataset import load_split, save_split
+from training.planner_train import export_weights, train, validation_loss
 
 TINY = TOPVIEW.replace(image_hw=(16, 16), unet=UNetConfig(patch=2, widths=(8, 16), enc_widths=(8, 16), time_dim=16),
                        occupancy_channel=False,
@@ -70,7 +71,7 @@ def test_dataset_round_trip(tiny_data, tmp_path):
 
 
 def test_learning_rate_warms_up_holds_then_anneals_over_the_last_epochs():
-    from planners.diffusion.train import lr_factor
+    from training.planner_train import lr_factor
 
     tc = TrainConfig(epochs=30, anneal_epochs=10, anneal_floor=0.05)
     assert lr_factor(0, 0.0, 100, tc) == 0.01  # warm-up
@@ -84,7 +85,7 @@ def test_learning_rate_warms_up_holds_then_anneals_over_the_last_epochs():
 
 
 def test_withheld_obstacles_go_wholly_or_one_connected_obstacle_at_a_time():
-    from planners.diffusion.train import withhold_obstacles
+    from training.planner_train import withhold_obstacles
 
     occ = np.zeros((40, 6, 6), bool)
     occ[:, 0, 0:2] = True  # two separate obstacles per map
@@ -103,7 +104,7 @@ def test_withheld_obstacles_go_wholly_or_one_connected_obstacle_at_a_time():
 def test_a_run_started_from_a_checkpoint_with_a_new_occupancy_channel_begins_as_the_old_network(tiny_data, tmp_path):
     """``--init-from``: the encoder's new input channel starts at zero, so the network computes what the old
     one did whatever the map says; training then lowers the loss with the map in view."""
-    from planners.diffusion.train import condition_input, init_from_checkpoint
+    from training.planner_train import condition_input, init_from_checkpoint
 
     tr, va = tiny_data
     train(TINY.replace(train=replace(TINY.train, epochs=1)), tr, va, tmp_path / "old", progress=False,

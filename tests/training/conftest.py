@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from planners.dataset import PlannerSplit
 from planners.masks import trajectory_mask
+from training.planner_dataset import PlannerSplit
 
 
 def synthetic_split(n: int, seed: int = 0, hw=(16, 16)) -> PlannerSplit:

@@ -25,12 +25,11 @@ import torch
 from scipy import ndimage
 from tqdm import tqdm
 
+from planners.checkpoint import CHECKPOINT_FORMAT, read_checkpoint, weights_path
 from planners.config import LossWeights, PlannerConfig, get_config
 from planners.diffusion.schedule import NoiseSchedule
 from planners.diffusion.unet import ConditionalUNet
 from planners.masks import GOAL, START, TRAJ, ImageNormalizer, with_occupancy
-
-CHECKPOINT_FORMAT = "agentic-diffusion-planner/1"
 
 
 # ---- loss ----------------------------------------------------------------------------------------------
@@ -152,23 +151,6 @@ def export_weights(src: Path, dst: Path) -> Path:
     return dst
 
 
-def load_model(path: str | Path) -> tuple[ConditionalUNet, PlannerConfig, ImageNormalizer, dict]:
-    """Rebuild (EMA model in eval mode, config, normaliser, info) from a checkpoint or exported weights."""
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"no planner weights at {path}; train with `agentic-diffusion train --planner ...`"
-                                " --export, or pass the path of a checkpoint")
-    ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    if ckpt.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path} is not a planner checkpoint (format {ckpt.get('format')!r}, "
-                         f"expected {CHECKPOINT_FORMAT!r})")
-    cfg = PlannerConfig.from_dict(ckpt["config"])
-    model = ConditionalUNet(cfg.unet)
-    model.load_state_dict({k: v.float() for k, v in ckpt["model"].items()})
-    model.eval()
-    return model, cfg, ImageNormalizer.from_state_dict(ckpt["normalizer"]), ckpt.get("info", {})
-
-
 def _model_part(d: dict) -> dict:
     """What a resumed run must share with its checkpoint: everything but the training hyper-parameters
     (epochs, learning rate, timestep sampling ... may change; they are logged in the history) and the
@@ -182,9 +164,7 @@ def init_from_checkpoint(model: ConditionalUNet, normalizer: ImageNormalizer, pa
     same shape are copied; the encoder's input layer, when it has more input channels here, gets the old
     channels' weights and zeros for the new ones, so the network starts out computing exactly what the old one
     did. Returns the normaliser: the old channels' statistics, ``normalizer``'s for the new ones."""
-    ck = torch.load(path, map_location="cpu", weights_only=False)
-    if ck.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path} is not a planner checkpoint")
+    ck = read_checkpoint(path)
     old, own = {k: v.float() for k, v in ck["model"].items()}, model.state_dict()
     for k, v in own.items():
         w = old.get(k)
@@ -344,7 +324,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from planners.dataset import DatasetError, load_split
+    from training.planner_dataset import DatasetError, load_split
 
     torch.set_num_threads(max(1, args.threads))
     cfg = get_config(args.planner)
@@ -360,7 +340,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"error: {e}")
         return 2
     out = Path(args.out) if args.out else Path(args.data) / "runs" / args.planner
-    export_to = Path(__file__).resolve().parents[1] / "weights" / f"{args.planner}.pt" if args.export else None
+    export_to = weights_path(args.planner) if args.export else None
     hist = train(cfg, tr, va, out, resume=not args.no_resume, export_to=export_to, init_from=args.init_from,
                  progress=not args.no_progress)
     print(f"done: best val loss {hist['best_val']:.4f}; checkpoints in {out}"

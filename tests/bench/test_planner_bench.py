@@ -1,4 +1,5 @@
-"""bench/planner.py: the success test, the metric keys, and a smoke run on the MovingAI test maps."""
+"""bench planner: the top view's success test (bench/judging.py), the metric keys, and a smoke run on the MovingAI
+test maps."""
 
 import argparse
 import json
@@ -7,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.planner import add_arguments, judge_px, run, summarize
+from bench.judging import Verdict, judge_px
+from bench.planner import QueryRow, add_arguments, run, summarize
 from planners import weights_path
 
 MAPS = Path(__file__).parent / "data" / "movingai"
@@ -25,18 +27,18 @@ def test_judge_px_applies_the_issue_criteria():
     around = np.array([[2, 2], [2, 13], [13, 13], [13, 2]], float)  # around the wall's open end
     dense = np.concatenate([a + (b - a) * np.linspace(0, 1, 12)[:, None] for a, b in zip(around[:-1], around[1:])])
     ok = judge_px(dense, q, astar_len=33.0, clearance=clear)
-    assert ok["ok"] and ok["ratio"] == pytest.approx(1.0)
-    assert judge_px(dense, q, astar_len=20.0, clearance=clear)["why"].startswith("too long")
+    assert ok.ok and ok.ratio == pytest.approx(1.0)
+    assert judge_px(dense, q, astar_len=20.0, clearance=clear).why.startswith("too long")
     through = np.stack([np.linspace(2, 13, 12), np.full(12, 2.0)], 1)
-    assert judge_px(through, q, astar_len=11.0, clearance=clear)["why"] == "collides"
+    assert judge_px(through, q, astar_len=11.0, clearance=clear).why == "collides"
     short = dense[:-3]
-    assert judge_px(short, q, astar_len=33.0, clearance=clear)["why"] == "misses an end"
-    assert not judge_px(None, q, astar_len=33.0, clearance=clear)["ok"]
+    assert judge_px(short, q, astar_len=33.0, clearance=clear).why == "misses an end"
+    assert not judge_px(None, q, astar_len=33.0, clearance=clear).ok
 
 
 def test_summary_has_the_issue_keys():
-    rows = [{"id": str(i), "sel": {"ok": i != 3, "ratio": 1.0 + 0.01 * i, "clear": 2.0},
-             "raw": {"ok": i % 2 == 0}, "ms": 10.0 + i} for i in range(4)]
+    rows = [QueryRow(str(i), sel=Verdict(i != 3, "", ratio=1.0 + 0.01 * i, clear=2.0), raw=Verdict(i % 2 == 0, ""),
+                     ms=10.0 + i) for i in range(4)]
     m = summarize("fast", rows)
     assert m["fast_success_rate"] == 0.75 and m["fast_raw_success_rate"] == 0.5
     assert m["fast_length_ratio_median"] == pytest.approx(1.01) and m["fast_latency_ms_median"] == 11.5

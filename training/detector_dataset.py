@@ -9,6 +9,8 @@ used only for LABELS, never at inference.
 
     data = build(n_scenes=600, seed0=0)      # dict of numpy arrays, see ``build``
     np.savez_compressed(path, **data)
+
+The same renders of held-out seeds are ``bench detector``'s test images (``bench.judging.grounding_queries``).
 """
 
 from __future__ import annotations
@@ -175,30 +177,6 @@ def build(n_scenes: int, seed0: int = 0, *, fpv_per_scene: int = 1, with_visibil
         out[f"{v}_inframe"] = np.asarray(lab[v]["inframe"], np.float32)
     out["categories"] = np.asarray(cats)
     return out
-
-
-def grounding_queries(d: dict, view: str, cats: list[str], min_px: int = 20, min_vis: float = 0.5, *,
-                      border_hides: bool = True):
-    """The grounding queries of ``build()`` renders ``d`` in ``view``: [(image index, category, [boxes of that
-    category in the image])] for each category with an instance >= ``min_vis`` visible and >= ``min_px`` px
-    (``bench detector``'s definition; renders built without visibility count every instance as visible).
-    ``border_hides=False``: visibility of the part inside the image only (before session 6: an object cut by
-    the border to a sliver counted as fully visible)."""
-    vis_all = d[f"{view}_vis"]
-    if f"{view}_inframe" not in d and (vis_all >= 0).any():
-        raise ValueError("these renders' visibility ignores the image border (built before session 6): rebuild "
-                         "them with tools.detection.dataset.build(..., with_visibility=True)")
-    if not border_hides:
-        inframe = d[f"{view}_inframe"]
-        vis_all = np.where(inframe > 0, vis_all / np.maximum(inframe, 1e-9), vis_all)
-    out = {}
-    for i, box, c, px, vis in zip(d[f"{view}_img"], d[f"{view}_box"], d[f"{view}_cat"], d[f"{view}_px"], vis_all):
-        key = (int(i), cats[int(c)])
-        out.setdefault(key, {"boxes": [], "eligible": False})
-        out[key]["boxes"].append(tuple(map(float, box)))
-        if px >= min_px and (vis < 0 or vis >= min_vis):
-            out[key]["eligible"] = True
-    return [(i, c, v["boxes"]) for (i, c), v in sorted(out.items()) if v["eligible"]]
 
 
 def view_images(d: dict, view: str, use_depth: bool = True):

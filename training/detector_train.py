@@ -1,6 +1,6 @@
 """Train the offline detector on simulator renders (CPU, one thread, resumable).
 
-    python -m tools.detection.train --data /tmp/ad_det/train.npz --steps 1800 --out tools/weights/offline_detector.pt
+    python -m training.detector_train --data /tmp/ad_det/train.npz --steps 1800 --out tools/weights/offline_detector.pt
 
 Targets at stride 2 (CenterNet): a Gaussian peak per visible instance at its box centre in its category's
 heat map (penalty-reduced focal loss), and the distances from the cell centre to the box edges (ltrb, L1 on
@@ -27,6 +27,7 @@ import torch
 from tqdm import tqdm
 
 from tools.detection.network import STRIDE, CenterDetector, cell_centres, encode_depth, with_depth_input
+from tools.detection.offline import DEFAULT_WEIGHTS
 
 
 def _augment(img: np.ndarray, boxes: np.ndarray, rng: np.random.Generator, top: bool,
@@ -204,7 +205,7 @@ def widen_from(model: CenterDetector, old_sd: dict, old_width) -> int:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", nargs="+", default=["/tmp/ad_det/train.npz"], help="one or more build() .npz files")
-    ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "weights" / "offline_detector.pt"))
+    ap.add_argument("--out", default=str(DEFAULT_WEIGHTS))
     ap.add_argument("--steps", type=int, default=1800)
     ap.add_argument("--batch", type=int, default=16, help="images per view per step")
     ap.add_argument("--fpv-batch", type=int, default=None, help="FPV images per step (default: --batch)")
@@ -232,8 +233,8 @@ def main(argv=None) -> int:
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
 
-    from tools.detection.dataset import vocabulary
     from tools.detection.text import PhraseMatcher, embed
+    from training.detector_dataset import vocabulary
 
     d = _load_many(args.data)
     cats = [str(c) for c in d["categories"]]

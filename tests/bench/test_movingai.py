@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planners.movingai import MovingAIError, map_to_scene, pool_blocked, read_map
+from bench.movingai import MovingAIError, map_to_scene, pool_blocked, read_map
 
 MAPS = Path(__file__).parent / "data" / "movingai"
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from planners.dataset import build_split, load_split
+from training.planner_dataset import build_split, load_split
 
 
 @pytest.mark.parametrize("planner", ["topview", "fpv"])
