@@ -1,6 +1,6 @@
 """Pinhole cameras with a camera-to-world pose, and projection both ways.
 
-Conventions (DESIGN.md): OpenCV camera frame (x right, y down, z forward); pixels are (row, col) with the centre
+Conventions (docs/architecture.md): OpenCV camera frame (x right, y down, z forward); pixels are (row, col) with the centre
 of pixel (0, 0) at image coordinate (0, 0); ``R_wc, t_wc`` map camera to world: ``X_w = R_wc @ X_c + t_wc``.
 The same class serves the fixed top-view camera and the drone's FPV camera; a real deployment builds it from
 its calibration (intrinsics + extrinsics) instead of from the helpers below.

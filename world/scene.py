@@ -1,7 +1,7 @@
 """Scene model: the arena, its walls and the objects in it.
 
 A scene is plain data (pydantic, JSON round-trips), shared by the renderers, occupancy, motion capture, the
-planners' dataset builders and the scenario files. Geometry conventions (DESIGN.md): SI units, world ENU with
+planners' dataset builders and the scenario files. Geometry conventions (docs/architecture.md): SI units, world ENU with
 z up, origin at the arena centre on the floor; an object's ``x, y`` is the centre of its footprint on the floor.
 """
 
