@@ -13,8 +13,8 @@ Judging (``judge_request``, per request; a trial succeeds when all its requests 
 - each plan leg is attributed to the scene object its goal stands at: footprint distance <= ``MATCH_RADIUS_M``
   (the standoff of an obstacle target lies ~0.4 m outside it) and no other object more than ``MATCH_SLACK_M``
   nearer (flat non-obstacles such as pads only compete with flat targets); a leg "serves" an expected target when that object is the target (by id or category);
-- a target is reached when the plant's true horizontal position came within ``REACH_M`` (0.25 m) of its leg's
-  goal during that leg's flights;
+- a target is reached when the plant's true horizontal position came within ``REACH_TOLERANCE_M`` (0.25 m, the
+  leg monitor's default) of its leg's goal during that leg's flights;
 - every expected target reached, in the expected order (leg order); no collision (the plant's contact flag); no
   failsafe that ended a flight ('failsafe' status); for ``land: true`` the drone ends on the floor inside the
   expected pad's footprint.
@@ -40,13 +40,14 @@ from typing import Any
 
 import numpy as np
 
+from tools.navigation.monitor import REACH_TOLERANCE_M
+
 RESULTS_DIR = Path(__file__).with_name("results")
 DEFAULT_FILES = ["scenario1", "scenario2", "scenario3", "scenario4"]
 # 4 x 10 trials measured 394 s and 653 s of wall time on this 2-core machine under the team's load (9.8-16.3 s a
 # trial, most trials of scenarios 1 and 3 still stopping at detection); 8 keeps the default run under 10 minutes at
 # the slower rate. ``--trials 10`` is the paper's count.
 DEFAULT_TRIALS = 8
-REACH_M = 0.25          # the leg monitor's horizontal tolerance (ToolConfig.reach_tolerance_m)
 MATCH_RADIUS_M = 0.6    # a leg goal "at" an object: inflation 0.25 + standoff 0.15 + slack
 MATCH_SLACK_M = 0.15    # ...and no other object clearly nearer
 LANDED_Z_M = 0.08
@@ -136,7 +137,7 @@ def judge_request(scene, targets: list[str], legs: list[LegTrack], *, land: bool
             obj = _nearest_match(scene, leg.goal_xy, target)
             dist = np.hypot(*(leg.xy - leg.goal_xy[None, :2]).T) if len(leg.xy) else np.zeros(0)
             v = TargetVerdict(target=target, object_id=obj.id if obj is not None else None, leg=leg.index,
-                              view=leg.view, reached=bool(len(dist) and dist.min() <= REACH_M),
+                              view=leg.view, reached=bool(len(dist) and dist.min() <= REACH_TOLERANCE_M),
                               min_distance_m=round(float(dist.min()), 3) if len(dist) else None)
             used.add(leg.index)
             break
@@ -234,8 +235,8 @@ class RecordingDrone:
 
 
 def is_turn(f: Flight) -> bool:
-    """A turn in place (``tools.look``: a two-point path of ``NUDGE_M``), not a leg of the mission."""
-    from tools.look import NUDGE_M
+    """A turn in place (``tools.navigation.flight``: a two-point path of ``NUDGE_M``), not a leg of the mission."""
+    from tools.navigation.flight import NUDGE_M
 
     w = np.asarray(f.waypoints, float)
     return len(w) == 2 and float(np.linalg.norm(w[1, :2] - w[0, :2])) <= NUDGE_M * 1.01
@@ -247,7 +248,7 @@ HOP_END_M = 0.3  # a flight whose path ends farther than this from every leg goa
 def assign_flights(tracks: list[LegTrack], flights: list[Flight]) -> None:
     """Fill each leg's true track from the flights. Legs fly in order and a stall replan adds a flight to the same
     leg, so a flight belongs to the leg, at or after the current one, whose goal is nearest the flight's end. A
-    flight whose path ends at no leg goal (a hop to a handover point, ``tools.trajectory.handover_point``)
+    flight whose path ends at no leg goal (a hop to a handover point, ``tools.navigation.legs.handover_point``)
     belongs to the leg of the next flight that does. Turns in place (looking for a target, facing an FPV leg's
     goal) belong to no leg."""
     cur = 0
@@ -518,7 +519,7 @@ def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
 
 def fallback_cause(message: str | None) -> str:
     """The kind of reason a leg flew the A* fallback: the planner's message up to its details."""
-    from tools.trajectory import first_clause
+    from tools.navigation.legs import first_clause
 
     if not message:
         return "unknown"

@@ -27,11 +27,15 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from control.quadrotor import yaw_of
+from drone_link.drone import Drone
 from drone_link.geofence import SIDE_MARGIN_M
 from tools.errors import DependencyUnavailable, InvalidRequest, UnknownId
 from tools.schemas import DroneState, GroundedCandidate, PlanMissionOutput, TrackedObjectInfo
 
 ProgressFn = Callable[[float, str], None]
+# A leg is reached within this horizontal distance of its goal: the leg monitor's default, and what the scenario
+# benchmark judges a target reached by (``tools.navigation.monitor`` exports it to both).
+REACH_TOLERANCE_M = 0.25
 
 
 class ToolConfig(BaseModel):
@@ -57,7 +61,7 @@ class ToolConfig(BaseModel):
                                                  "onboard node's geofence; it refuses paths that leave it)")
     obstacle_inflation_m: float = Field(0.25, ge=0.0, description="drone radius + margin around obstacles [m]")
     standoff_m: float = Field(0.15, ge=0.0, description="extra clearance of a standoff goal beyond inflation [m]")
-    reach_tolerance_m: float = Field(0.25, gt=0.0, description="leg reached: horizontal distance <= this [m]")
+    reach_tolerance_m: float = Field(REACH_TOLERANCE_M, gt=0.0, description="leg reached: horizontal distance <= this [m]")
     reach_speed_mps: float = Field(0.25, gt=0.0, description="leg reached: speed <= this [m/s]")
     stall_window_s: float = Field(4.0, gt=0.0, description="stalled: less than stall_progress_m in this window [s]")
     stall_progress_m: float = Field(0.05, ge=0.0, description="progress that counts as moving [m]")
@@ -124,7 +128,8 @@ class ToolContext:
 
     Args:
         source: cameras + motion capture (``observe(drone_state, t)``, ``tracked_objects(t)``).
-        drone: client with ``state()``, ``fly_path(waypoints, *, timeout_s, monitor, on_state)``, ``command(name)``.
+        drone: the drone (``drone_link.drone.Drone``: ``state()``, ``fly_path(waypoints, *, timeout_s, monitor,
+            on_state)``, ``command(name)``, ...); :class:`StandingDrone` for perception and planning only.
         arena: the flyable box (``world.scene.Arena``); the geofence is it shrunk by ``geofence_margin_m``.
         obstacle_map: surveyed obstacles as vertical cylinders (cx, cy, r, h) and boxes, see :class:`ObstacleMap`.
         config: :class:`ToolConfig`.
@@ -132,12 +137,12 @@ class ToolContext:
         planner_loader: name -> planner; default ``planners.load_planner``.
     """
 
-    def __init__(self, *, source: ObservationSource, drone: Any, arena: Any, obstacle_map: "ObstacleMap",
+    def __init__(self, *, source: ObservationSource, drone: Drone, arena: Any, obstacle_map: "ObstacleMap",
                  config: ToolConfig | None = None, detector: Any = None,
                  planner_loader: Callable[[str], Any] | None = None, on_close: Callable[[], None] | None = None,
                  scene: Any = None) -> None:
         self.source = source
-        self.drone = drone
+        self.drone: Drone = drone
         self.arena = arena
         self.obstacle_map = obstacle_map
         self.config = config or ToolConfig()
@@ -174,7 +179,7 @@ class ToolContext:
             raise DependencyUnavailable(f"sim.world is not available ({exc})", "install/finish the sim package") from exc
         world = SimWorld(scene, seed=seed, **(world_kwargs or {}))
         handle = None
-        drone: Any
+        drone: Drone
         if fly:
             try:
                 from drone_link.ground import start_sim_drone
@@ -299,6 +304,8 @@ class ToolContext:
 class StandingDrone:
     """A drone that hovers in place and refuses to fly: for perception/planning tools without a drone link."""
 
+    drone_id = "standing"
+
     def __init__(self, position: tuple[float, float, float], yaw: float = 0.0) -> None:
         self.position = tuple(float(v) for v in position)
         self.yaw = float(yaw)
@@ -311,7 +318,14 @@ class StandingDrone:
         raise DependencyUnavailable("this context has no flying drone (StandingDrone)",
                                     "build the context with ToolContext.simulated(..., fly=True) and drone_link")
 
-    def command(self, name: str) -> None:
+    def command(self, name: str, timeout_s: float = 2.0, *, arg: float | None = None) -> None:
+        """No node to answer: None (it never leaves its spot, so 'hold' holds already)."""
+        return None
+
+    def subscribe_events(self, cb: Callable[[Any], None]) -> Callable[[], None]:
+        return lambda: None  # it never reports an event
+
+    def close(self) -> None:
         return None
 
 

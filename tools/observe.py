@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 from tools.context import ProgressFn, ToolContext
+from tools.errors import DependencyUnavailable
+from tools.navigation.flight import take_off_if_landed
 from tools.schemas import DroneState, GetDroneStateInput, ObserveInput, ObserveOutput, ViewInfo
 
 
@@ -11,9 +13,6 @@ def observe(ctx: ToolContext, inp: ObserveInput, progress: ProgressFn | None = N
     if inp.refresh and inp.hover_first:
         # On the floor the FPV camera sees the scene from 5 cm up (nothing like the flight-altitude views the
         # detector and FPV planner know) and the top camera sees the drone's own take-off spot: look from a hover.
-        from tools.errors import DependencyUnavailable
-        from tools.execute import take_off_if_landed
-
         why = take_off_if_landed(ctx)
         if why:
             raise DependencyUnavailable(f"could not take off to observe: {why}",

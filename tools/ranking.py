@@ -14,8 +14,9 @@ import numpy as np
 
 from tools.context import ProgressFn, ToolContext
 from tools.errors import InvalidRequest, TargetNotFound
-from tools.grounding import ground_view, not_found_error
+from tools.navigation.perception import ground_view, not_found_error, other_view, plausible_candidates
 from tools.schemas import RankCandidatesInput, RankCandidatesOutput, RankedCandidate
+from world.occupancy import footprint_distance
 
 
 def clutter(ctx: ToolContext, xy: tuple[float, float], radius_m: float, n: int = 41) -> tuple[float, float]:
@@ -24,8 +25,6 @@ def clutter(ctx: ToolContext, xy: tuple[float, float], radius_m: float, n: int =
     X, Y = np.meshgrid(g, g)
     disc = X ** 2 + Y ** 2 <= radius_m ** 2
     pts = np.stack([X[disc] + xy[0], Y[disc] + xy[1]], 1)
-    from world.occupancy import footprint_distance
-
     obstacles = ctx.obstacle_map.obstacle_footprints()
     covered = np.zeros(len(pts), bool)
     nearest = math.inf
@@ -36,42 +35,13 @@ def clutter(ctx: ToolContext, xy: tuple[float, float], radius_m: float, n: int =
     return float(covered.mean()), nearest
 
 
-UNDER_DRONE_M = 0.35  # a detection this close to the drone is the pad/spot it stands on (or the drone itself)
-
-
-def plausible_candidates(ctx: ToolContext, cands, category: str | None):
-    """Candidates worth choosing among, and a note per dropped one.
-
-    Dropped: a detection under the drone (the top camera sees the drone's own take-off spot, or the drone, as a
-    pad: flying "to" it is no mission), a detection whose associated tracked object is of another category (the
-    box is on the wrong object), and — when some detection is associated with a tracked object of the target's
-    category (or motion capture tracks objects of that category at all) — the detections that are not (the paper
-    associates targets with the tracked objects: a detection of a tracked kind away from all of them is not it)."""
-    drone = np.asarray(ctx.drone_state().position[:2], float)
-    keep, dropped = [], []
-    for c in cands:
-        if math.hypot(c.world[0] - drone[0], c.world[1] - drone[1]) <= UNDER_DRONE_M:
-            dropped.append(f"{c.grounding_id} at ({c.world[0]:.2f}, {c.world[1]:.2f}) is under the drone")
-        elif category and c.tracked_category and c.tracked_category != category:
-            dropped.append(f"{c.grounding_id} lies on the tracked {c.tracked_category} {c.tracked_object_id}")
-        else:
-            keep.append(c)
-    tracked_cats = {o.category for o in ctx.tracked_objects()}
-    if category and (category in tracked_cats or any(c.tracked_category == category for c in keep)):
-        for c in [c for c in keep if c.tracked_category != category]:
-            dropped.append(f"{c.grounding_id} at ({c.world[0]:.2f}, {c.world[1]:.2f}) is not within "
-                           f"{ctx.config.association_radius_m} m of a tracked {category}")
-        keep = [c for c in keep if c.tracked_category == category]
-    return keep, dropped
-
-
 def rank_candidates(ctx: ToolContext, inp: RankCandidatesInput, progress: ProgressFn | None = None
                     ) -> RankCandidatesOutput:
     if inp.criterion == "nearest_to" and not inp.reference:
         raise InvalidRequest("criterion 'nearest_to' needs a reference phrase", "pass reference='person'")
     g = ground_view(ctx, inp.target, inp.view, inp.threshold)
     if not g.candidates:
-        raise not_found_error(g, "fpv" if inp.view == "top" else "top")
+        raise not_found_error(g, other_view(inp.view))
     cands, dropped = plausible_candidates(ctx, g.candidates, g.category)
     if not cands:
         raise TargetNotFound(f"every detection of '{inp.target}' in the {inp.view} view was rejected: "
@@ -87,7 +57,7 @@ def rank_candidates(ctx: ToolContext, inp: RankCandidatesInput, progress: Progre
     else:
         ref = ground_view(ctx, inp.reference, inp.view, inp.threshold)
         if not ref.candidates:
-            raise not_found_error(ref, "fpv" if inp.view == "top" else "top")
+            raise not_found_error(ref, other_view(inp.view))
         r = ref.candidates[0]
         for c in cands:
             d = math.hypot(c.world[0] - r.world[0], c.world[1] - r.world[1])

@@ -31,7 +31,7 @@ from typing import Any
 
 from server.agents.base import AgentOutcome, ToolCallResult, ToolSession
 from server.agents.parsing import InstructionError, ParsedInstruction, parse_instruction
-from tools.trajectory import first_clause
+from tools.navigation.legs import first_clause
 
 OTHER_VIEW = {"top": "fpv", "fpv": "top"}
 RETRY_THRESHOLD = 0.2  # a target not found at the paper's 0.3 is looked for once more at this score

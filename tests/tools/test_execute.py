@@ -13,8 +13,15 @@ from tools.context import ToolContext
 from tools.execute import abort_mission, execute_mission
 from tools.mission import plan_mission
 from tools.observe import get_drone_state, observe
-from tools.schemas import (AbortMissionInput, ExecuteMissionInput, GetDroneStateInput, LegRequest, ObserveInput,
-                           PlanMissionInput, PlanTrajectoryInput)
+from tools.schemas import (
+    AbortMissionInput,
+    ExecuteMissionInput,
+    GetDroneStateInput,
+    LegRequest,
+    ObserveInput,
+    PlanMissionInput,
+    PlanTrajectoryInput,
+)
 from tools.trajectory import plan_trajectory
 
 pytest.importorskip("drone_link.ground", reason="drone_link.ground (the [link] package) is not available")
@@ -100,7 +107,7 @@ def test_simulated_context_starts_at_the_given_heading(detector):
 def test_diffusion_path_ends_on_the_goal(flying):
     """The flown path ends exactly on the leg goal (the NMPC stops at the path's end; a planner path that ends
     up to 0.3 m short would leave the drone outside the 0.25 m reach tolerance)."""
-    from tools.trajectory import plan_leg
+    from tools.navigation.legs import plan_leg
 
     scene, ctx = flying
     ctx.observe(refresh=True)
@@ -113,7 +120,8 @@ def test_diffusion_path_ends_on_the_goal(flying):
 def test_look_towards_turns_the_drone_and_the_fpv_camera(flying):
     """look_towards flies the turn through the link (taking off first if landed) and observes again: the FPV
     camera then sees the point it was asked to face."""
-    from tools.look import fpv_sees_floor_point, look_towards
+    from tools.look import look_towards
+    from tools.navigation.visibility import fpv_sees_floor_point
     from tools.schemas import LookTowardsInput
 
     scene, ctx = flying
@@ -157,8 +165,8 @@ def _as_fpv_leg(ctx, goal_xy):
 
 def _go_to(ctx, xy) -> None:
     """Fly the drone to ``xy`` at 1 m, so a test does not depend on where the earlier ones left it."""
-    from tools.execute import take_off_if_landed
-    from tools.monitor import LegMonitor
+    from tools.navigation.flight import take_off_if_landed
+    from tools.navigation.monitor import LegMonitor
 
     assert take_off_if_landed(ctx) is None
     p = get_drone_state(ctx, GetDroneStateInput()).position
@@ -186,7 +194,8 @@ def _free_point_at(ctx, scene, distance_m: float) -> np.ndarray:
 def test_fpv_leg_turns_to_a_goal_behind_the_drone(flying):
     """An FPV leg whose goal the camera does not see (the drone faces away) turns first, then plans on the FPV
     image: the leg is planned and flown instead of being refused as 'goal not in view'."""
-    from tools.look import face_heading, fpv_sees_floor_point
+    from tools.navigation.flight import face_heading
+    from tools.navigation.visibility import fpv_sees_floor_point
 
     scene, ctx = flying
     goal = _free_point_at(ctx, scene, 1.2)
@@ -200,7 +209,7 @@ def test_fpv_leg_turns_to_a_goal_behind_the_drone(flying):
                           progress=lambda f, m: seen.append(m))
     assert any("turning towards" in m for m in seen), seen
     assert res.legs[0].status == "reached", res.legs[0].cause
-    # a 180 deg turn (the NMPC once stalled facing away from such goals), so the FPV planner then sees the goal
+    # a 180 deg turn, after which the FPV planner sees the goal
     assert res.legs[0].planner == "fpv", seen
     assert "not in the FPV camera's view" not in (res.legs[0].planner_message or "")
 
@@ -208,7 +217,7 @@ def test_fpv_leg_turns_to_a_goal_behind_the_drone(flying):
 def test_fpv_leg_in_the_blind_zone_goes_to_the_top_view_planner(flying):
     """A goal nearer than the FPV camera's lowest floor row (~0.7 m) never shows in its image, whatever the
     heading: the leg is planned by the top-view planner (its camera covers the goal), not refused to A*."""
-    from tools.look import fpv_sees_floor_point
+    from tools.navigation.visibility import fpv_sees_floor_point
 
     scene, ctx = flying
     ctx.observe(refresh=True)
@@ -229,8 +238,8 @@ def test_a_goal_hidden_from_the_fpv_camera_is_planned_with_the_top_view(flying):
     """The floor just behind a low box (under the flight band, so free to fly over) is hidden from the FPV camera:
     the FPV planner refuses such a goal (it only draws paths to floor it sees), and ``plan_leg(alternate=True)``
     hands it to the top-view planner, whose camera shows it."""
-    from tools.look import face_point
-    from tools.trajectory import plan_leg
+    from tools.navigation.flight import face_point
+    from tools.navigation.legs import plan_leg
 
     scene, ctx = flying
     box = scene.object("blue_box_0")
@@ -253,8 +262,8 @@ def test_a_goal_hidden_from_the_fpv_camera_is_planned_with_the_top_view(flying):
 def test_a_top_view_leg_the_top_planner_cannot_plan_turns_for_the_fpv_planner(flying, monkeypatch):
     """When the top-view planner finds no path (forced here) and the goal is in the FPV planner's range, the drone
     turns to face it and the FPV planner tries before the A* fallback flies the leg."""
-    import tools.trajectory as T
-    from tools.look import face_heading
+    import tools.navigation.legs as T
+    from tools.navigation.flight import face_heading
 
     scene, ctx = flying
     goal = _free_point_at(ctx, scene, 1.2)
@@ -279,7 +288,8 @@ def test_a_goal_just_outside_the_top_view_is_linked_to_a_relay_point_inside(flyi
     """The top camera covers the middle 2 x 2 m. A goal a little outside it is planned by the top-view planner to
     the free point inside nearest the goal, then linked by a short straight segment that is collision-checked
     (as a start outside the view is); a goal farther out is refused."""
-    from tools.trajectory import RELAY_MAX_M, plan_leg, top_view_entry
+    from tools.navigation.legs import plan_leg
+    from tools.navigation.visibility import RELAY_MAX_M, top_view_entry
 
     scene, ctx = flying
     _go_to(ctx, (-0.15, -1.0))
@@ -299,11 +309,11 @@ def test_a_goal_just_outside_the_top_view_is_linked_to_a_relay_point_inside(flyi
 
 
 def test_paths_leaving_the_onboard_geofence_are_rejected_before_flying(flying):
-    """The onboard node refuses a whole leg with one waypoint outside its geofence (a diffusion path bulging
-    towards the wall did that in a scenario trial), so check_path rejects such paths and the planner chain
-    moves on; the tools' margin is the onboard geofence's."""
+    """The onboard node refuses a whole leg with one waypoint outside its geofence (a diffusion path may bulge
+    towards the wall), so check_path rejects such paths and the planner chain moves on; the tools' margin is the
+    onboard geofence's."""
     from drone_link.geofence import Geofence
-    from tools.trajectory import check_path
+    from tools.navigation.paths import check_path
 
     scene, ctx = flying
     fence = Geofence.from_arena(scene.arena)
@@ -318,7 +328,7 @@ def test_paths_leaving_the_onboard_geofence_are_rejected_before_flying(flying):
 def test_the_fpv_planner_is_kept_off_what_check_path_rejects(flying):
     """``known_blocked`` (which the FPV planner's samples are steered off) marks exactly the points where
     ``check_path`` would reject a path: outside the geofence, or too near a known obstacle."""
-    from tools.trajectory import check_path, known_blocked
+    from tools.navigation.paths import check_path, known_blocked
 
     scene, ctx = flying
     blocked = known_blocked(ctx, 1.0)
@@ -334,7 +344,8 @@ def test_the_fpv_planner_is_kept_off_what_check_path_rejects(flying):
 def test_handover_point_sees_a_goal_hidden_from_the_start(flying):
     """The floor straight behind the extinguisher (0.6 m tall) is hidden from the drone at 1 m; the handover
     point is in the FPV planner's range of it, shown by the top view, and has a clear line of sight to it."""
-    from tools.trajectory import HANDOVER_RANGE_M, handover_point, in_top_view
+    from tools.navigation.legs import HANDOVER_RANGE_M, handover_point
+    from tools.navigation.visibility import in_top_view
 
     scene, ctx = flying
     _go_to(ctx, (-0.15, -1.0))
@@ -355,8 +366,8 @@ def test_a_leg_no_planner_can_plan_whole_hands_over_from_the_top_view_to_the_fpv
     """When the first plan of a leg is the A* fallback, the drone flies a top-view diffusion path to a handover
     point and plans the rest from there (the FPV camera then sees the goal); the discarded A* plan is not
     counted against the leg."""
-    import tools.execute as E
-    import tools.trajectory as T
+    import tools.navigation.executor as E
+    import tools.navigation.legs as T
 
     scene, ctx = flying
     goal = _free_point_at(ctx, scene, 1.3)
@@ -388,7 +399,8 @@ def test_look_towards_can_approach_a_point_before_facing_it(flying):
     """approach_m: the drone flies to a free point about that far from the target with a clear line of sight to
     it, then faces it; without target_world it is refused."""
     from tools.errors import InvalidRequest
-    from tools.look import APPROACH_SIGHT_Z_M, APPROACH_SLACK_M, APPROACH_SPARE_M, look_towards
+    from tools.look import look_towards
+    from tools.navigation.flight import APPROACH_SIGHT_Z_M, APPROACH_SLACK_M, APPROACH_SPARE_M
     from tools.schemas import LookTowardsInput
 
     scene, ctx = flying

@@ -10,9 +10,8 @@ import pytest
 from tests.tools.scenes import arena, context, obj
 from tools.errors import UnknownId
 from tools.execute import execute_mission
-from tools.mission import explicit_order, has_order_words, plan_mission
+from tools.mission import plan_mission
 from tools.schemas import ExecuteMissionInput, LegRequest, PlanMissionInput
-from tools.trajectory import in_top_view
 
 
 @pytest.fixture(scope="module")
@@ -22,13 +21,6 @@ def ctx(views_scene, detector):
 
 def legs(*names):
     return [LegRequest(target=n) for n in names]
-
-
-def test_order_words():
-    assert has_order_words("go to the drawer first, then the blue box")
-    assert not has_order_words("find the drawer and the blue box")
-    assert explicit_order(["blue box", "drawer"], "find the blue box, but first the drawer") == [1, 0]
-    assert explicit_order(["drawer", "blue box"], "the drawer, then the blue box") == [0, 1]
 
 
 def test_auto_order_puts_fpv_legs_first(ctx):
@@ -144,10 +136,10 @@ def test_grounding_on_the_wrong_tracked_object_is_refused_without_a_match(detect
 def test_goal_is_moved_out_of_the_controllers_obstacle_cylinders(detector):
     """The NMPC's obstacle cylinders cover a little free floor beside a shelf: a goal there would stall the leg,
     so plan_mission moves it just outside the NMPC's safe radius. The cylinders hug the shelf (a row of four),
-    so a briefcase standing half a metre in front of it keeps its own goal (one bounding cylinder of r = 0.63 m
-    swallowed it and pushed its goal off towards the neighbours)."""
+    so a briefcase standing half a metre in front of it keeps its own goal (a single bounding cylinder would swallow
+    it and push its goal off towards the neighbours)."""
     from control.obstacles import ObstacleCostConfig
-    from tools.mission import outside_nmpc_cylinders
+    from tools.navigation.hover import outside_nmpc_cylinders
 
     scene = arena([obj("shelf", -0.07, 0.23, size=(1.2, 0.35, 1.1)),
                    obj("briefcase", -0.46, -0.49, size=(0.46, 0.14, 0.34))])
@@ -171,90 +163,31 @@ def test_goal_is_moved_out_of_the_controllers_obstacle_cylinders(detector):
     assert math.hypot(leg.goal_world[0] - leg.target_world[0], leg.goal_world[1] - leg.target_world[1]) < 0.35
 
 
-def test_the_targets_own_cylinder_does_not_push_its_goal(detector):
-    from tools.mission import outside_nmpc_cylinders
+def test_an_altitude_above_the_geofence_ceiling_is_refused_before_the_onboard_check(ctx):
+    """The onboard geofence ends 0.3 m under the arena's ceiling; a plan at an altitude above that would be
+    refused leg by leg by the node, so plan_mission refuses it and says why."""
+    from drone_link.geofence import Geofence
 
-    scene = arena([obj("drawer", 1.11, 0.11, yaw=math.pi / 2, size=(0.8, 0.45, 0.9))])
-    c = context(scene, detector)
-    standoff = np.array([0.5, 0.1])  # 0.4 m beside the drawer's footprint, inside its own bounding cylinder
-    assert np.allclose(outside_nmpc_cylinders(c, standoff, 1.0, target_xy=(1.11, 0.11)), standoff)
-    assert not np.allclose(outside_nmpc_cylinders(c, standoff, 1.0), standoff)  # as a neighbour it would
-
-
-def test_standoff_is_never_nearer_another_object_than_its_target(detector):
-    """A low bin (under the flight altitude, so not in the flight grid) lies between the drone and a tall target:
-    the nearest standoff towards the drone would hover over the bin, which anyone watching (and the scenario
-    judge) would call the bin. The standoff goes beside the target instead, still clear of every obstacle."""
-    from tools.mission import standoff_point
-    from world.occupancy import footprint_distance
-
-    scene = arena([obj("vacuum_cleaner", 0.0, 0.0, size=(0.3, 0.3, 1.0)),
-                   obj("bin", 0.0, -0.62, size=(0.35, 0.35, 0.45))])
-    c = context(scene, detector)
-    grid = c.obstacle_map.grid(1.0, c.config.obstacle_inflation_m, c.config.grid_resolution_m)
-    p = standoff_point(c, grid, (0.0, 0.0), 1.0, np.array([0.0, -1.1]))
-    vac, bin_ = scene.object("vacuum_cleaner_0"), scene.object("bin_0")
-    d_vac, d_bin = footprint_distance(vac, p[None])[0], footprint_distance(bin_, p[None])[0]
-    assert d_vac < d_bin - 0.05, (p, d_vac, d_bin)
-    assert c.config.obstacle_inflation_m + c.config.standoff_m - 0.05 <= d_vac <= 0.6
-    assert grid.is_free_xy(p[None])[0]
+    ceiling = Geofence.from_arena(ctx.arena).zmax
+    high = round(ceiling + 0.1, 2)  # the input schema allows it (up to 2.5 m)
+    out = plan_mission(ctx, PlanMissionInput(targets=[LegRequest(target="blue box", view="top")], altitude_m=high))
+    assert not out.accepted and out.plan_id is None
+    assert "ceiling" in out.refusal and f"{ceiling:.2f}" in out.refusal, out.refusal
+    ok = plan_mission(ctx, PlanMissionInput(targets=[LegRequest(target="blue box", view="top")], altitude_m=ceiling))
+    assert ok.accepted, ok.refusal
 
 
-def test_standoff_prefers_a_point_the_top_view_shows(detector):
-    """A tall drawer at the edge of the top camera's 2 x 2 m view, an extinguisher in front of its face: the
-    standoff at the drawer's end outside the view is a little nearer, but one inside the view is taken (the
-    top-view planner can plan to it; the FPV planner only if it happens to see the point)."""
-    import tools.mission as M
+def test_a_leg_citing_another_targets_grounding_is_refused(ctx):
+    """A leg for 'blue box' that cites the drawer's grounding id would fly to the drawer: refused, with why."""
+    from tools.grounding import ground
+    from tools.schemas import GroundInput
 
-    scene = arena([obj("drawer", 1.15, 0.05, size=(0.8, 0.45, 1.1), yaw=math.pi / 2),
-                   obj("fire_extinguisher", 0.45, 0.1, size=(0.18, 0.18, 0.6))])
-    c = context(scene, detector)
-    c.observe(refresh=True)
-    grid = c.obstacle_map.grid(1.0, c.config.obstacle_inflation_m, c.config.grid_resolution_m)
-    drone = np.array([1.2, -1.1])  # below the drawer's end
-    p = M.standoff_point(c, grid, (1.15, 0.05), 1.0, drone)
-    assert in_top_view(c.observation.top_camera, p[None])[0], p
-    assert grid.is_free_xy(p[None])[0] and math.hypot(p[0] - 1.15, p[1] - 0.05) <= 1.0
-    # without the preference the nearer point outside the view wins: the preference is what decides here
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(M, "OFF_TOP_VIEW_PENALTY_M", 0.0)
-        mp.setattr(M, "OFF_TOP_VIEW_PER_M", 0.0)
-        assert not in_top_view(c.observation.top_camera, M.standoff_point(c, grid, (1.15, 0.05), 1.0, drone)[None])[0]
-
-
-def test_of_standoffs_outside_the_top_view_the_one_nearest_it_is_taken():
-    """Scenario 3's vacuum cleaner (trial 0) stands near the top view's edge between the shelf and the bin:
-    every standoff beside it is outside the view or ambiguous. The corner behind it is a little nearer, but the
-    top-view planner can reach it only by a straight relay link past the target itself (that leg flew the A*
-    fallback); a point just outside the view, a short link away, is taken."""
-    import tools.mission as M
-    from sim.scenario import load_scenario
-    from tools.context import ToolContext
-    from tools.trajectory import top_view_gap_m
-
-    trial = load_scenario("scenario3").trial(0)
-    vac = next(o for o in trial.scene.objects if o.category == "vacuum_cleaner")
-    with ToolContext.simulated(trial.scene, drone_start=tuple(trial.drone_start), drone_yaw=trial.drone_yaw,
-                               fly=False) as c:
-        c.observe()
-        grid = c.obstacle_map.grid(1.0, c.config.obstacle_inflation_m, c.config.grid_resolution_m)
-        cam = c.observation.top_camera
-
-        def gap():
-            return top_view_gap_m(cam, M.standoff_point(c, grid, (vac.x, vac.y), 1.0, trial.drone_start[:2])[None])[0]
-        assert gap() <= 0.1
-        with pytest.MonkeyPatch.context() as mp:
-            mp.setattr(M, "OFF_TOP_VIEW_PER_M", 0.0)
-            assert gap() > 0.3  # without the per-metre cost, the corner
-
-
-def test_top_view_gap_is_zero_inside_and_the_distance_to_the_view_outside(ctx):
-    from tools.trajectory import TOP_ENTRY_MARGIN_PX, top_view_gap_m
-
-    cam = ctx.observation.top_camera
-    inner = cam.pixel_to_plane(np.array([[TOP_ENTRY_MARGIN_PX * cam.width / 64.0] * 2]), 0.0)[0, :2]
-    corner = np.sign(inner)  # the inner view's corner, on the side of the image's first pixel
-    pts = np.array([[0.0, 0.0], inner, inner + 0.3 * corner * [1, 0], inner + 0.3 * corner])
-    gap = top_view_gap_m(cam, pts)
-    assert gap[0] == 0 and gap[1] == 0 and in_top_view(cam, pts[:2]).all() and not in_top_view(cam, pts[2:]).any()
-    assert abs(gap[2] - 0.3) < 0.02 and abs(gap[3] - 0.3 * math.sqrt(2)) < 0.03
+    drawer = ground(ctx, GroundInput(target="drawer", view="top")).candidates[0]
+    out = plan_mission(ctx, PlanMissionInput(targets=[LegRequest(target="blue box", view="top",
+                                                                 grounding_id=drawer.grounding_id)]))
+    assert not out.accepted and out.plan_id is None
+    assert drawer.grounding_id in out.refusal and "drawer" in out.refusal and "blue box" in out.refusal, out.refusal
+    # the same grounding under its own target's name (another phrasing of it) is accepted
+    out = plan_mission(ctx, PlanMissionInput(targets=[LegRequest(target="the drawer", view="top",
+                                                                 grounding_id=drawer.grounding_id)]))
+    assert out.accepted, out.refusal

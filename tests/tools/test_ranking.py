@@ -62,7 +62,7 @@ def test_detection_under_the_drone_is_not_a_landing_candidate(detector):
 
 
 def test_plausible_candidates_drops_wrong_category_and_untracked(landing_ctx):
-    from tools.ranking import plausible_candidates
+    from tools.navigation.perception import plausible_candidates
     from tools.schemas import GroundedCandidate, PixelBox
 
     scene, ctx = landing_ctx

@@ -1,6 +1,7 @@
 """Leg monitor: decides, from each tracked drone state, whether a leg is reached, stalled or failed.
 
-    reached: horizontal distance to the leg goal <= reach_tolerance_m (0.25 m) and speed <= reach_speed_mps
+    reached: horizontal distance to the leg goal <= reach_tolerance_m (``REACH_TOLERANCE_M``, 0.25 m) and speed
+             <= reach_speed_mps
     stalled: the distance to the goal has not improved by stall_progress_m within stall_window_s (or the
              onboard node flags a stall) -> the executor replans from the current position (counted)
     failed:  a collision, the abort flag, or a lost state stream; the verdict carries the cause
@@ -19,10 +20,14 @@ from typing import Any, Callable
 
 import numpy as np
 
-from tools.context import ToolConfig, to_drone_state
+from tools.context import REACH_TOLERANCE_M, ToolConfig, to_drone_state
+
+__all__ = ["REACH_TOLERANCE_M", "LegMonitor"]  # REACH_TOLERANCE_M: the default the benchmark judges with too
 
 
 class LegMonitor:
+    """Watches one flight towards ``goal_xy``; ``verdict`` keeps its last answer, ``last_distance`` the distance."""
+
     def __init__(self, goal_xy, config: ToolConfig, *, abort: threading.Event | None = None,
                  target_fn: Callable[[], tuple[float, float] | None] | None = None) -> None:
         self.goal = np.asarray(goal_xy, float)[:2].copy()

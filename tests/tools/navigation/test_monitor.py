@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tools.context import ToolConfig
-from tools.monitor import LegMonitor
+from tools.navigation.monitor import LegMonitor
 
 
 @dataclass

@@ -1,0 +1,180 @@
+"""Flight primitives: take off, land, turn in place, face a point, fly to a hover point, approach a point.
+
+Everything flies through the same link as a mission leg (``Drone.fly_path`` / ``Drone.command``). A turn is a
+``NUDGE_M`` path in the new heading: the NMPC's yaw reference is the path tangent, so it turns the drone while it
+creeps forward, watched until the heading is within ``YAW_TOLERANCE_DEG`` and the drone is still.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from control.quadrotor import yaw_of
+from drone_link.ground import FlightResult, FlightStatus
+from drone_link.messages import Mode
+from tools.context import StandingDrone, ToolContext
+from tools.errors import DependencyUnavailable, ToolError
+from tools.navigation.legs import plan_leg
+from tools.navigation.monitor import LegMonitor
+from tools.navigation.visibility import heading_to, vantage_point, wrap_angle
+from tools.schemas import TrajectoryOutput
+
+LAND_TIMEOUT_S = 20.0     # sim seconds a commanded landing may take (1 m at the node's 0.4 m/s, plus margin)
+TAKEOFF_TIMEOUT_S = 15.0  # sim seconds a take-off may take
+AIRBORNE_Z_M = 0.5        # below this the drone is on (or near) the floor: the FPV camera sees no flight scene
+LOW_ALTITUDE_M = 0.3      # a drone reading lower than this flies at the configured altitude, not its own
+
+NUDGE_M = 0.05           # length of the path that carries the new heading
+YAW_TOLERANCE_DEG = 8.0  # turned when the heading is this close to the wanted one
+STILL_MPS = 0.15         # ... and the drone is this slow
+ALREADY_FACING_DEG = YAW_TOLERANCE_DEG  # a turn ends within its tolerance: asking again does nothing
+TURN_END_M = 0.1         # ... and within this of the nudge path's end
+
+APPROACH_SLACK_M = 0.3      # an approach ends within approach_m +- this of the point
+APPROACH_SIGHT_Z_M = 0.3    # ... and sees it at this height (low objects' bodies)
+APPROACH_SPARE_M = 0.45     # the point is inside the object: its own body does not block the view
+
+
+def _refusal(reply) -> str | None:
+    """Why the node refused a command, None when it accepted (a drone that cannot fly answers None)."""
+    if reply is None or reply.accepted:
+        return None
+    return reply.reason
+
+
+def mode_name(mode) -> str:
+    """A link state's mode as the tools name it ('landed', 'hover', ...): the wire's :class:`Mode` or its label."""
+    return mode.label if isinstance(mode, Mode) else str(mode)
+
+
+def wait_mode(ctx: ToolContext, modes: tuple[str, ...], sim_timeout_s: float) -> bool:
+    """Block until the drone reports one of ``modes`` (stepping a sim-clock node), False on timeout."""
+    wait_for = getattr(ctx.drone, "wait_for", None)
+    if wait_for is None:  # a drone without the link's wait: poll its state
+        deadline = time.monotonic() + sim_timeout_s
+        while time.monotonic() < deadline:
+            if ctx.drone_state().mode in modes:
+                return True
+            time.sleep(0.05)
+        return False
+    reached = wait_for(lambda st: mode_name(st.mode) in modes, sim_timeout_s + 30.0, sim_timeout_s=sim_timeout_s)
+    return reached is not None
+
+
+def land(ctx: ToolContext) -> tuple[bool, str]:
+    """Command a landing in place through the drone link and wait for mode 'landed'; (landed, why not)."""
+    refused = _refusal(ctx.drone.command("land"))
+    if refused is not None:
+        return False, f"land command refused: {refused}"
+    if not wait_mode(ctx, ("landed",), LAND_TIMEOUT_S):
+        return False, f"the drone did not report 'landed' within {LAND_TIMEOUT_S:.0f} s"
+    return True, ""
+
+
+def take_off_if_landed(ctx: ToolContext) -> str | None:
+    """Take off (to the node's take-off altitude, the flight altitude) when the drone stands on the floor, before
+    an observation: the FPV planner and the detector work on images from flight altitude (a camera on the floor
+    sees no flight band). None when airborne (or a drone that cannot fly), else why the take-off failed."""
+    if isinstance(ctx.drone, StandingDrone):
+        return None
+    st = ctx.drone_state()
+    if st.position[2] >= AIRBORNE_Z_M and st.mode != "landed":
+        return None
+    refused = _refusal(ctx.drone.command("takeoff"))
+    if refused is not None:
+        return f"take-off refused: {refused}"
+    if not wait_mode(ctx, ("hover", "track", "hold"), TAKEOFF_TIMEOUT_S):
+        return f"take-off did not finish within {TAKEOFF_TIMEOUT_S:.0f} s"
+    return None
+
+
+def airborne_altitude(ctx: ToolContext, action: str) -> float:
+    """Take off if on the floor; the altitude to fly at (the drone's, or the configured one if it reads low).
+    ToolError (``action``: what could not be done) when the drone cannot fly."""
+    if isinstance(ctx.drone, StandingDrone):
+        raise DependencyUnavailable(f"this context has no flying drone, so it cannot {action}",
+                                    "run with a simulated or real drone link")
+    why = take_off_if_landed(ctx)
+    if why:
+        raise ToolError(f"cannot {action}: {why}", "check the drone's state with get_drone_state")
+    z = ctx.drone_state().position[2]
+    return z if z > LOW_ALTITUDE_M else ctx.config.altitude_m
+
+
+class TurnMonitor:
+    """The ``fly_path`` monitor of a turn: reached when the heading is within ``YAW_TOLERANCE_DEG`` of ``yaw``,
+    the drone is within ``TURN_END_M`` of the nudge's end and still."""
+
+    def __init__(self, yaw: float, end_xy, abort) -> None:
+        self.yaw, self.end_xy, self.abort = yaw, np.asarray(end_xy, float), abort
+
+    def __call__(self, st) -> str | None:
+        if self.abort.is_set():
+            return "failed:aborted by the operator"
+        x = np.asarray(st.x, float)
+        err = abs(wrap_angle(float(yaw_of(x[6:10])) - self.yaw))
+        near = math.hypot(x[0] - self.end_xy[0], x[1] - self.end_xy[1]) <= TURN_END_M
+        if math.degrees(err) <= YAW_TOLERANCE_DEG and near and float(np.linalg.norm(x[3:6])) <= STILL_MPS:
+            return "reached"
+        return None
+
+
+def face_heading(ctx: ToolContext, yaw: float, *, timeout_s: float = 15.0) -> tuple[bool, str]:
+    """Turn the drone to heading ``yaw`` [rad]; (turned, message). Raises ToolError when it cannot fly."""
+    alt = airborne_altitude(ctx, "turn")
+    st = ctx.drone_state()
+    err = wrap_angle(yaw - st.yaw)
+    if math.degrees(abs(err)) <= ALREADY_FACING_DEG:
+        return False, f"already facing {math.degrees(st.yaw):.0f} deg"
+    p = np.asarray(st.position, float)
+    end = p[:2] + NUDGE_M * np.array([math.cos(yaw), math.sin(yaw)])
+    path = np.array([[p[0], p[1], alt], [end[0], end[1], alt]])
+    res = ctx.drone.fly_path(path, timeout_s=timeout_s, monitor=TurnMonitor(yaw, end, ctx.abort_event))
+    if res.status != FlightStatus.REACHED:
+        return False, f"the turn did not finish: {res.status} ({res.reason})"
+    return True, f"turned from {math.degrees(st.yaw):.0f} to {math.degrees(yaw):.0f} deg"
+
+
+def face_point(ctx: ToolContext, target_xy, *, timeout_s: float = 15.0) -> tuple[bool, str]:
+    """Turn the drone in place to face the floor point ``target_xy``; (turned, message)."""
+    return face_heading(ctx, heading_to(ctx, target_xy), timeout_s=timeout_s)
+
+
+def fly_to_point(ctx: ToolContext, xy, altitude: float, *, timeout_s: float, allow_fallback: bool, purpose: str,
+                 say, seed: int = 0) -> tuple[TrajectoryOutput, FlightResult | None]:
+    """Fly a top-view plan to the hover point ``xy`` (the A* fallback too with ``allow_fallback``), watched until
+    it is reached; ``say`` hears where it flies and ``purpose`` (why there). (the plan, the flight's result), the
+    result None when there was no path."""
+    traj = plan_leg(ctx, "top", (float(xy[0]), float(xy[1]), altitude), seed=seed, allow_fallback=allow_fallback)
+    if not traj.path_world:
+        return traj, None
+    say(f"flying {traj.length_m:.2f} m to ({xy[0]:.2f}, {xy[1]:.2f}), {purpose}"
+        + (" (A* fallback)" if traj.fallback else ""))
+    return traj, ctx.drone.fly_path(np.asarray(traj.path_world, float), timeout_s=timeout_s,
+                                    monitor=LegMonitor(xy, ctx.config, abort=ctx.abort_event))
+
+
+def approach(ctx: ToolContext, target_xy, distance_m: float, *, timeout_s: float, say) -> str:
+    """Fly to a free point ``distance_m`` (± ``APPROACH_SLACK_M``) from ``target_xy`` from which a camera at
+    flight altitude sees it past the known obstacles (``visibility.vantage_point``); what was flown.
+    Raises ToolError when there is no such point or the flight fails."""
+    altitude = airborne_altitude(ctx, "approach")
+    ctx.observe(refresh=True)  # the vantage point and the path to it come from a fresh observation
+    st = ctx.drone_state()
+    target = (float(target_xy[0]), float(target_xy[1]), APPROACH_SIGHT_Z_M)
+    p = vantage_point(ctx, st.position[:2], target, altitude, spare_m=APPROACH_SPARE_M,
+                      range_m=(distance_m - APPROACH_SLACK_M, distance_m + APPROACH_SLACK_M))
+    if p is None:
+        raise ToolError(f"no free point {distance_m:.1f} m from ({target[0]:.2f}, {target[1]:.2f}) sees it past "
+                        "the known obstacles", "try another approach_m, or look from where the drone is")
+    traj, res = fly_to_point(ctx, p, altitude, timeout_s=timeout_s, allow_fallback=True, say=say,
+                             purpose="which sees the point")
+    if res is None:
+        raise ToolError(f"no path to the vantage point ({p[0]:.2f}, {p[1]:.2f}): {traj.message}",
+                        "try another approach_m")
+    if res.status not in (FlightStatus.REACHED, FlightStatus.STALLED):
+        raise ToolError(f"the approach did not finish: {res.status} ({res.reason})", "check get_drone_state")
+    return f"moved {traj.length_m:.2f} m to ({p[0]:.2f}, {p[1]:.2f})"

@@ -1,0 +1,94 @@
+"""Whether a world path is flyable on the arena's obstacle map, and A* routes and lengths on its grid.
+
+``check_path`` is the last word before a path goes to the drone: clearance along it, end near the goal, inside
+the onboard geofence (the node refuses a whole leg with one waypoint outside).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tools.context import ToolContext
+from world.astar import astar
+from world.geometry import densify, path_length
+
+GOAL_TOLERANCE_M = 0.3     # the planned path must end this close to the goal
+CLEARANCE_SLACK_M = 0.10   # a path may cut the inflated margin by this much (the NMPC keeps its own margin)
+CHECK_STEP_M = 0.05        # spacing of the points a world path is checked at on the obstacle grid (its cell size)
+
+
+def check_path(ctx: ToolContext, path_world: np.ndarray, goal_xy, altitude: float) -> str | None:
+    """None if the world path is flyable on the obstacle map, else why not."""
+    if len(path_world) < 2:
+        return "empty path"
+    end = float(np.hypot(*(np.asarray(path_world[-1][:2]) - np.asarray(goal_xy))))
+    if end > GOAL_TOLERANCE_M:
+        return f"path ends {end:.2f} m from the goal"
+    dense = densify(path_world, CHECK_STEP_M)
+    outside, clear, near = _known_limits(ctx, dense[:, :2], altitude)
+    out = np.flatnonzero(outside)
+    if len(out):  # the onboard node would refuse the whole leg
+        p = dense[out[0]]
+        return f"path leaves the geofence at ({p[0]:.2f}, {p[1]:.2f})"
+    # the first few centimetres may start inside the margin (the drone's own start position)
+    bad = np.flatnonzero(near[3:])
+    if len(bad):
+        p = dense[3 + bad[0]]
+        return f"path passes {clear[3 + bad[0]]:.2f} m from an obstacle at ({p[0]:.2f}, {p[1]:.2f})"
+    return None
+
+
+def _known_limits(ctx: ToolContext, xy: np.ndarray, altitude: float):
+    """For world points (N, 2): (outside the geofence's margin, clearance [m] to the known obstacles, closer to
+    them than a path may pass) — what ``check_path`` rejects."""
+    xy = np.atleast_2d(np.asarray(xy, float))
+    outside = ~ctx.arena.contains_xy(xy[:, 0], xy[:, 1], ctx.config.geofence_margin_m)
+    clear = ctx.obstacle_map.clearance(xy, altitude)
+    return outside, clear, clear < ctx.config.obstacle_inflation_m - CLEARANCE_SLACK_M
+
+
+def known_blocked(ctx: ToolContext, altitude: float):
+    """Floor points (N, 2) -> (N,) bool: where ``check_path`` would reject a path (outside the geofence, too near
+    a known obstacle). The FPV planner steers its samples off these points as off its depth image's obstacles."""
+    def blocked(xy: np.ndarray) -> np.ndarray:
+        outside, _, near = _known_limits(ctx, xy, altitude)
+        return outside | near
+    return blocked
+
+
+def grid_cell(grid, xy) -> tuple[int, int]:
+    """The grid cell of the world point ``xy``, clipped into the grid."""
+    rc = grid.world_to_cell(np.asarray(xy, float))
+    return int(np.clip(rc[0], 0, grid.shape[0] - 1)), int(np.clip(rc[1], 0, grid.shape[1] - 1))
+
+
+def astar_path(ctx: ToolContext, start_xy, goal_xy, altitude: float) -> np.ndarray | None:
+    """A* on the obstacle map -> (K, 3) world waypoints, or None."""
+    from planners.topview import simplify_polyline
+
+    grid = ctx.obstacle_map.grid(altitude, ctx.config.obstacle_inflation_m, ctx.config.grid_resolution_m)
+    s, g = grid_cell(grid, start_xy), grid_cell(grid, goal_xy)
+    free = grid.free.copy()
+    # let the search leave a start that sits on the inflated margin (e.g. the take-off pad beside a wall)
+    if not free[s]:
+        r = 4
+        free[max(0, s[0] - r):s[0] + r + 1, max(0, s[1] - r):s[1] + r + 1] |= grid.clearance_m[
+            max(0, s[0] - r):s[0] + r + 1, max(0, s[1] - r):s[1] + r + 1] > 0.12
+        free[s] = True
+    clearance_cells = grid.clearance_m / grid.resolution_m
+    cells = astar(free, s, g, clearance=clearance_cells, clearance_weight=2.0, clearance_scale=4.0)
+    if cells is None:
+        return None
+    cells = simplify_polyline(cells.astype(float), 0.7)
+    xy = grid.cell_to_world(cells)
+    xy[0], xy[-1] = start_xy, goal_xy
+    return np.column_stack([xy, np.full(len(xy), altitude)])
+
+
+def astar_length(grid, a_xy, b_xy) -> float:
+    """A* path length [m] between two world points on the grid (inf if unreachable)."""
+    s, g = grid_cell(grid, a_xy), grid_cell(grid, b_xy)
+    free = grid.free.copy()
+    free[s] = True  # the start may sit on an inflated margin (e.g. the drone on its pad)
+    cells = astar(free, s, g)
+    return path_length(cells, grid.resolution_m)
