@@ -46,9 +46,10 @@ class ScriptedDrone:
         pass
 
 
-@pytest.fixture
-def ctx(views_scene, monkeypatch):
+@pytest.fixture(scope="module")
+def ctx(views_scene):
     c = context(views_scene)
+    mp = pytest.MonkeyPatch()
     seeds = []
 
     def plan_leg(ctx, view, goal, *, seed, **kw):
@@ -56,11 +57,12 @@ def ctx(views_scene, monkeypatch):
         return TrajectoryOutput(view=view, planner="topview", planner_success=True, path_px=[],
                                 path_world=[(0.0, -1.1, 1.0), tuple(goal)], length_m=1.0, planning_time_s=0.0,
                                 message="diffusion planner path")
-    monkeypatch.setattr(X, "plan_leg", plan_leg)
-    monkeypatch.setattr(X, "planner_view", lambda ctx, view, goal, can_turn: (view, None))
-    monkeypatch.setattr(X, "fpv_sees_floor_point", lambda ctx, xy: True)
+    mp.setattr(X, "plan_leg", plan_leg)
+    mp.setattr(X, "planner_view", lambda ctx, view, goal, can_turn: (view, None))
+    mp.setattr(X, "fpv_sees_floor_point", lambda ctx, xy: True)
     c.seeds = seeds
-    return c
+    yield c
+    mp.undo()
 
 
 def leg(i: int, action: str = "none") -> MissionLeg:
@@ -70,7 +72,10 @@ def leg(i: int, action: str = "none") -> MissionLeg:
 
 
 def run(ctx, legs, script, **inp):
+    t = ctx.drone.t if isinstance(ctx.drone, ScriptedDrone) else 0.0  # motion capture's clock only runs forward
     ctx.drone = ScriptedDrone(script)
+    ctx.drone.t = t
+    ctx.seeds.clear()
     plan_id = ctx.missions.add(PlanMissionOutput(accepted=True, plan_id=None, legs=legs, order_reason="test"))
     seen = []
     res = execute_mission(ctx, ExecuteMissionInput(plan_id=plan_id, **inp), progress=lambda f, m: seen.append(m))
@@ -88,7 +93,7 @@ def test_stalls_replan_until_reached_and_a_failed_leg_skips_the_rest(ctx):
     assert (second.status, second.cause) == ("failed", "failsafe: scripted failsafe")
     assert third.status == "skipped" and third.cause == "mission stopped at leg 1: failsafe: scripted failsafe"
     assert not res.success and res.message.startswith("1/3 legs reached")
-    assert res.duration_s == pytest.approx(4.0)
+    assert res.duration_s == pytest.approx(4.0)  # sim seconds from the first flown state to the last
 
 
 def test_a_leg_that_keeps_stalling_ends_stalled_after_the_replan_limit(ctx):
