@@ -42,8 +42,8 @@ def test_recommend_rules():
 def test_fpv_truncation_ignores_the_top_border():
     """The pitched-down FPV camera cuts tall objects at the top while their base is in view: not truncated
     there; the left, right and bottom borders (and every border of the top view) still count."""
-    from tools.schemas import PixelBox
     from tools.navigation.view_choice import truncated
+    from tools.schemas import PixelBox
 
     shape = (120, 160, 3)
     cut_at_top = PixelBox(row_min=0.0, col_min=40.0, row_max=80.0, col_max=70.0)
