@@ -19,14 +19,32 @@ from __future__ import annotations
 import heapq
 import math
 from collections import deque
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
+from control.obstacles import ObstacleCostConfig
+from control.quadrotor import P
 from control.reference import ArcLengthPath
 
-if TYPE_CHECKING:
-    from control.nmpc import NMPCConfig
+
+class DetourConfig(Protocol):
+    """What :func:`plan_detour` reads of the controller's configuration (``control.nmpc.NMPCConfig`` is one).
+
+    A protocol rather than the NMPC's config class so that this module sits below control.nmpc, which
+    calls it, instead of both importing each other."""
+
+    @property
+    def obstacle(self) -> ObstacleCostConfig: ...   # inflation and m_z of the obstacle cost
+
+    @property
+    def detour_margin(self) -> float: ...            # extra radius of a detour around r_safe [m]
+
+    @property
+    def geofence_min(self) -> tuple[float, float, float]: ...
+
+    @property
+    def geofence_max(self) -> tuple[float, float, float]: ...
 
 
 class StallMonitor:
@@ -124,7 +142,7 @@ def _shortcut(points: np.ndarray, obs: np.ndarray, radius_extra: float) -> np.nd
     return np.asarray(out)
 
 
-def plan_detour(path: ArcLengthPath, s_k: float, x: np.ndarray, obstacles: np.ndarray, cfg: "NMPCConfig",
+def plan_detour(path: ArcLengthPath, s_k: float, x: np.ndarray, obstacles: np.ndarray, cfg: DetourConfig,
                 *, lookahead: float = 2.5, res: float = 0.05) -> np.ndarray | None:
     """Waypoints (M, 3) of a re-routed path from the vehicle around the obstacles blocking ``path`` ahead of
     progress s_k, rejoining it behind them; None when nothing blocks (the stall has another cause) or no
@@ -135,7 +153,7 @@ def plan_detour(path: ArcLengthPath, s_k: float, x: np.ndarray, obstacles: np.nd
         cfg: NMPC config (inflation, margins, geofence); lookahead: how far along the path to look [m];
         res: grid resolution [m].
     """
-    p = np.asarray(x[:3], float)
+    p = np.asarray(x[P], float)
     infl = cfg.obstacle.inflation
     obs = _relevant(np.asarray(obstacles, float).reshape(-1, 4), p[2], cfg.obstacle.m_z)
     if len(obs) == 0:

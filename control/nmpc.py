@@ -31,13 +31,26 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from control.deadlock import StallMonitor, plan_detour
 from control.obstacles import PARKED_OBSTACLE, ObstacleCostConfig, casadi_obstacle_residuals
-from control.quadrotor import NU, NX, QuadrotorParams, casadi_dynamics, dynamics, quat_multiply_generic, yaw_of
+from control.quadrotor import (
+    NU,
+    NX,
+    P,
+    Q,
+    QuadrotorParams,
+    V,
+    W,
+    casadi_dynamics,
+    dynamics,
+    quat_multiply_generic,
+    yaw_of,
+)
 from control.reference import ArcLengthPath, ProgressTracker, horizon_reference
 
 log = logging.getLogger(__name__)
 
 NZ = NX + NU          # variables per stage (x_i, u_i)
-NP_STAGE = 17          # per-node reference: p(3) v(3) q(4) ω(3) u(4)
+NP_STAGE = NX + NU     # per-node reference: p(3) v(3) q(4) ω(3) u(4); the state slices, then U_REF
+U_REF = slice(NX, NX + NU)  # the reference thrusts inside a node's reference
 
 
 class NMPCConfig(BaseModel):
@@ -114,7 +127,7 @@ def hover_command(params: QuadrotorParams, x: np.ndarray | None = None) -> np.nd
     u = np.full(4, params.hover_thrust)
     if x is None or not np.all(np.isfinite(x)):
         return u
-    q = np.asarray(x[6:10], float)
+    q = np.asarray(x[Q], float)
     q = q / max(np.linalg.norm(q), 1e-9)
     psi = yaw_of(q)
     q_level = np.array([math.cos(psi / 2), 0.0, 0.0, math.sin(psi / 2)])
@@ -123,7 +136,7 @@ def hover_command(params: QuadrotorParams, x: np.ndarray | None = None) -> np.nd
         qe = -qe
     kp, kd = 8.0, 0.6
     jx, jy, jz = params.J
-    tau = -np.array([jx, jy, jz]) * (kp * 2.0 * qe[1:] * np.array([1.0, 1.0, 0.0]) + kd * np.asarray(x[10:13]))
+    tau = -np.array([jx, jy, jz]) * (kp * 2.0 * qe[1:] * np.array([1.0, 1.0, 0.0]) + kd * np.asarray(x[W]))
     # thrust tilted back to vertical: T = m g / cos(tilt), limited
     tilt_cos = max(1.0 - 2.0 * (q[1] ** 2 + q[2] ** 2), 0.5)
     mix = np.vstack([np.ones(4), params.mixing])
@@ -185,10 +198,10 @@ class OCPFunctions:
         x_next = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
         self.f_disc = ca.Function("f_disc", [x, u, a], [x_next])
 
-        h_obs = casadi_obstacle_residuals(x[0:3], obs_m, cfg.obstacle)
-        e_q = _attitude_error(x[6:10], pref[6:10], ca)
-        common = [x[0:3] - pref[0:3], x[3:6] - pref[3:6], e_q, x[10:13] - pref[10:13]]
-        r_stage = ca.vertcat(*common, u - pref[13:17], h_obs)
+        h_obs = casadi_obstacle_residuals(x[P], obs_m, cfg.obstacle)
+        e_q = _attitude_error(x[Q], pref[Q], ca)
+        common = [x[P] - pref[P], x[V] - pref[V], e_q, x[W] - pref[W]]
+        r_stage = ca.vertcat(*common, u - pref[U_REF], h_obs)
         r_term = ca.vertcat(*common, h_obs)
         self.r_stage = ca.Function("r_stage", [x, u, pref, obs], [r_stage])
         self.r_term = ca.Function("r_term", [x, pref, obs], [r_term])
@@ -315,10 +328,10 @@ class NMPCController:
         cfg, p = self.cfg, self.params
         x_lo = np.full(NX, -np.inf)
         x_hi = np.full(NX, np.inf)
-        x_lo[0:3], x_hi[0:3] = cfg.geofence_min, cfg.geofence_max
-        x_lo[3:6], x_hi[3:6] = -cfg.v_max, cfg.v_max
-        x_lo[6:10], x_hi[6:10] = -1.5, 1.5
-        x_lo[10:13], x_hi[10:13] = -np.asarray(cfg.w_max), cfg.w_max
+        x_lo[P], x_hi[P] = cfg.geofence_min, cfg.geofence_max
+        x_lo[V], x_hi[V] = -cfg.v_max, cfg.v_max
+        x_lo[Q], x_hi[Q] = -1.5, 1.5
+        x_lo[W], x_hi[W] = -np.asarray(cfg.w_max), cfg.w_max
         u_lo, u_hi = np.full(NU, p.u_min), np.full(NU, p.u_max)
         lb = np.concatenate([np.tile(np.concatenate([x_lo, u_lo]), self.N), x_lo])
         ub = np.concatenate([np.tile(np.concatenate([x_hi, u_hi]), self.N), x_hi])
@@ -455,16 +468,16 @@ class NMPCController:
                                      f"{' with NaN/inf' if x.shape == (NX,) else ''}", t0)
         if self._path is None:
             # no path: hold the current position
-            self._goal_path = ArcLengthPath(x[None, :3])
+            self._goal_path = ArcLengthPath(x[None, P])
             self._activate_path(self._goal_path)
-        q_norm = float(np.linalg.norm(x[6:10]))
+        q_norm = float(np.linalg.norm(x[Q]))
         if not 0.5 < q_norm < 1.5:
             self._last_t = t
             return self._fallback(x, f"invalid state: quaternion norm {q_norm:.3g}, expected ≈ 1", t0)
         x = x.copy()
-        x[6:10] /= q_norm
+        x[Q] /= q_norm
         cfg, N = self.cfg, self.N
-        p = x[:3]
+        p = x[P]
 
         # progress and stall handling
         if self._tracker_needs_reset:
@@ -493,7 +506,7 @@ class NMPCController:
             self._update_disturbance(t, x)
 
         ref = horizon_reference(self._path, s_k, cfg.speed * cfg.dt, N, cfg.dt, self.params.hover_thrust,
-                                yaw_fallback=yaw_of(x[6:10]))
+                                yaw_fallback=yaw_of(x[Q]))
         Pref = np.concatenate([ref.p, ref.v, ref.q, ref.w, np.tile(ref.u, (N + 1, 1))], axis=1).T  # (17, N+1)
         obs = self._select_obstacles(p)
 
@@ -528,8 +541,8 @@ class NMPCController:
         if not 0.0 < h <= 0.1:
             self._prev_meas = None
             return
-        a_meas = (x[3:6] - x_prev[3:6]) / h
-        a_model = dynamics(x_prev, u_prev, self.params)[3:6]
+        a_meas = (x[V] - x_prev[V]) / h
+        a_model = dynamics(x_prev, u_prev, self.params)[V]
         innovation = a_meas - a_model
         k = min(1.0, h / self.cfg.dob_time_constant)
         self.a_ext = np.clip(self.a_ext + k * (innovation - self.a_ext), -self.cfg.dob_max, self.cfg.dob_max)
@@ -552,7 +565,7 @@ class NMPCController:
             frac = (grid - idx)[:, None]
             idx1 = np.minimum(idx + 1, N)
             Xs = X[idx] * (1 - frac) + X[idx1] * frac
-            Xs[:, 6:10] /= np.linalg.norm(Xs[:, 6:10], axis=1, keepdims=True)
+            Xs[:, Q] /= np.linalg.norm(Xs[:, Q], axis=1, keepdims=True)
             Ue = np.vstack([U, U[-1:]])
             Us = Ue[idx] * (1 - frac) + Ue[idx1] * frac
             Z = np.concatenate([Xs[:N], Us[:N]], axis=1)
@@ -561,7 +574,7 @@ class NMPCController:
         return w
 
     def _solve_rti(self, w: np.ndarray, x: np.ndarray, Pref: np.ndarray, obs: np.ndarray):
-        # x_0 = x(t) is imposed by Δx_0 = 0 (w[:13] is the measured state); node-0 state bounds are not
+        # x_0 = x(t) is imposed by Δx_0 = 0 (w[:NX] is the measured state); node-0 state bounds are not
         # imposed — the vehicle is where it is.
         for _ in range(self.cfg.rti_iterations):
             H, g, A, b, _cost = self._qp_data(w, Pref, obs, self.a_ext, self._w_st, self._w_tm)

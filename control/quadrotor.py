@@ -99,6 +99,12 @@ class QuadrotorParams:
 
 # ---- the one definition, generic over a namespace ------------------------------------------------------------
 
+def components(x, part: slice) -> list:
+    """The scalar components of one state slice (e.g. ``components(x, Q)``) as a list, so the generic math
+    below reads the same for a numpy array and a CasADi column."""
+    return [x[i] for i in range(part.start, part.stop)]
+
+
 NUMPY = SimpleNamespace(stack=lambda xs: np.array(xs, dtype=float))
 
 
@@ -149,9 +155,9 @@ def dynamics_generic(x, u, params: QuadrotorParams, ns, *, mass=None, inertia=No
     m = params.mass if mass is None else mass
     jx, jy, jz = params.J if inertia is None else inertia
     lx, ly, kt = params.l_x, params.l_y, params.k_t
-    vx, vy, vz = x[3], x[4], x[5]
-    q = [x[6], x[7], x[8], x[9]]
-    wx, wy, wz = x[10], x[11], x[12]
+    vx, vy, vz = components(x, V)
+    q = components(x, Q)
+    wx, wy, wz = components(x, W)
     u1, u2, u3, u4 = u[0], u[1], u[2], u[3]
 
     thrust = (u1 + u2 + u3 + u4) if thrust_body is None else thrust_body

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from control.quadrotor import P
 from control.reference import ArcLengthPath, PathError, ProgressTracker
 from drone_link.clock import SimClock, WallClock, make_clock
 from drone_link.geofence import Geofence
@@ -155,7 +156,7 @@ class OnboardNode:
         self._leg_id = -1
         self._tracker: ProgressTracker | None = None
         self._truncated = False
-        self._hold_point = None if x0 is None else self.cfg.geofence.clamp(x0[:3])
+        self._hold_point = None if x0 is None else self.cfg.geofence.clamp(x0[P])
         self._land_z = 0.0
         self._last_x = x0
         self._last_cmd = None
@@ -403,7 +404,7 @@ class OnboardNode:
         # geofence, on the estimate (the vehicle can be pushed out by wind or a bad path)
         if x is not None and state_age <= self.cfg.watchdog.state_stale_after and mode in (
                 Mode.TRACK, Mode.COAST, Mode.HOVER, Mode.TAKEOFF):
-            if not self.cfg.geofence.contains(x[:3], self.cfg.geofence_tolerance):
+            if not self.cfg.geofence.contains(x[P], self.cfg.geofence_tolerance):
                 self._enter(self.watchdog.force(t, Mode.HOLD, "geofence breach: holding inside the fence"),
                             t, x, reading)
 
@@ -438,7 +439,7 @@ class OnboardNode:
         """Entry actions of each new mode, and its event."""
         for tr in transitions:
             to = tr.to_mode
-            p = x[:3] if x is not None else (self._last_x[:3] if self._last_x is not None else np.zeros(3))
+            p = x[P] if x is not None else (self._last_x[P] if self._last_x is not None else np.zeros(3))
             if to in (Mode.HOLD, Mode.HOVER):
                 self._hold_at(self.cfg.geofence.clamp(p))
             elif to is Mode.TAKEOFF:
@@ -467,7 +468,7 @@ class OnboardNode:
         path = self._legs[leg_id]
         if not keep_progress or self._tracker is None or self._leg_id != leg_id:
             self._tracker = ProgressTracker(path)
-            self._tracker.reset(x[:3] if x is not None else None)
+            self._tracker.reset(x[P] if x is not None else None)
         self._leg_id = leg_id
         self._abandoned_leg = None
         self._set_leg_path(self._tracker.s, None)
@@ -490,7 +491,7 @@ class OnboardNode:
         if mode is Mode.DESCEND or x is None:
             return self.descent.command(reading, self.cfg.period)
         if mode in (Mode.TRACK, Mode.COAST) and self._tracker is not None and self._leg_id in self._legs:
-            s_now = self._tracker.update(x[:3])
+            s_now = self._tracker.update(x[P])
             if mode is Mode.COAST and ref is not None and not self._truncated:
                 lookahead = self._nmpc_lookahead()
                 if s_now + lookahead >= ref[0].s_auth:

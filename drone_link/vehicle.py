@@ -19,7 +19,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from control.quadrotor import QuadrotorParams, quat_multiply_generic, yaw_of
+from control.quadrotor import P, Q, QuadrotorParams, V, W, quat_multiply_generic, yaw_of
 
 
 @dataclass(frozen=True)
@@ -66,8 +66,8 @@ def _pose_of(sample) -> tuple[np.ndarray, np.ndarray, float | None, np.ndarray |
     (position, quaternion, t = capture time), a dict with such keys, or a 13-state array."""
     if isinstance(sample, np.ndarray):
         a = sample.reshape(-1)
-        return a[0:3].copy(), a[6:10].copy() if a.size >= 10 else np.array([1.0, 0, 0, 0]), None, (
-            a[3:6].copy() if a.size >= 6 else None)
+        return a[P].copy(), a[Q].copy() if a.size >= Q.stop else np.array([1.0, 0, 0, 0]), None, (
+            a[V].copy() if a.size >= V.stop else None)
     d = sample if isinstance(sample, dict) else getattr(sample, "__dict__", {})
     p, q = d.get("position"), d.get("quaternion")
     if p is None or q is None:
@@ -89,8 +89,8 @@ class MocapStateEstimator:
         self.x: np.ndarray | None = None
 
     def reset(self, x0: np.ndarray, stamp: float) -> None:
-        self._last = (stamp, x0[:3].copy())
-        self.v = x0[3:6].copy()
+        self._last = (stamp, x0[P].copy())
+        self.v = x0[V].copy()
         self.stamp = stamp
         self.x = x0.copy()
 
@@ -145,9 +145,9 @@ class SimVehicleAdapter:
     def _imu(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = self._rng.standard_normal(9)  # one draw per step: attitude, gyro, accelerometer noise
         dq = np.array([1.0, *(0.5 * self.ATT_STD * n[:3])])
-        q = np.array(quat_multiply_generic(list(x[6:10]), list(dq)))
+        q = np.array(quat_multiply_generic(list(x[Q]), list(dq)))
         q /= math.sqrt(float(q @ q))
-        return q, x[10:13] + self.GYRO_STD * n[3:6], self._acc + self.ACC_STD * n[6:9]
+        return q, x[W] + self.GYRO_STD * n[3:6], self._acc + self.ACC_STD * n[6:9]
 
     def read(self, t: float) -> VehicleReading:
         # on the wall clock a late step skips periods: the real vehicle would have flown on meanwhile with the
@@ -166,16 +166,16 @@ class SimVehicleAdapter:
         est = self.estimator
         state = None if est.x is None else est.x.copy()
         if state is not None:
-            state[10:13] = w_imu
+            state[W] = w_imu
         on_ground = bool(x[2] <= 0.02 and abs(x[5]) < 0.05)  # contact switch / landing detector of the FC
         return VehicleReading(t=t, state=state, state_stamp=est.stamp, imu_q=q_imu, imu_w=w_imu,
                               imu_acc=acc, on_ground=on_ground)
 
     def write(self, u: np.ndarray, t: float, dt: float) -> None:
-        v0 = self.plant.state[3:6]
+        v0 = self.plant.state[V]
         self._u_last = np.asarray(u, float).copy()
         x1 = self.plant.step(self._u_last, dt)
-        self._acc = (x1[3:6] - v0) / dt
+        self._acc = (x1[V] - v0) / dt
         self._t_plant = t + dt
 
     def close(self) -> None:

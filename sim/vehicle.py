@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from control.quadrotor import NX, NUMPY, QuadrotorParams, dynamics_generic
+from control.quadrotor import NUMPY, NX, P, Q, QuadrotorParams, V, dynamics_generic
 
 
 class PlantConfig(BaseModel):
@@ -134,7 +134,7 @@ class SimulatedQuadrotor:
         if x0.shape != (NX,) or not np.all(np.isfinite(x0)):
             raise ValueError(f"x0 must be a finite (13,) state, got shape {x0.shape}")
         self._x = x0.copy()
-        self._x[6:10] /= np.linalg.norm(self._x[6:10])
+        self._x[Q] /= np.linalg.norm(self._x[Q])
         self._motors = np.full(4, self.mass * self.params.gravity / 4.0)
         self._rng = np.random.default_rng(self.seed)
         self._wind = np.array(self.config.wind_mean, float) + self.config.wind_std * self._rng.standard_normal(3)
@@ -168,7 +168,7 @@ class SimulatedQuadrotor:
     # ---- simulation --------------------------------------------------------------------------------------------
     def _deriv(self, z: np.ndarray, u_cmd: np.ndarray, wind: np.ndarray) -> np.ndarray:
         x, f = z[:NX], z[NX:]
-        a_drag = np.asarray(self.config.drag) * (wind - x[3:6]) / self.mass
+        a_drag = np.asarray(self.config.drag) * (wind - x[V]) / self.mass
         xdot = dynamics_generic(x, f, self.params, NUMPY, mass=self.mass, inertia=self.inertia, a_ext=a_drag)
         tau = self.config.motor_tau
         fdot = (u_cmd - f) / tau if tau > 0 else np.zeros(4)
@@ -198,10 +198,10 @@ class SimulatedQuadrotor:
             k4 = self._deriv(z + h * k3, u, self._wind)
             z = z + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
             self._x, self._motors = z[:NX], z[NX:]
-            self._x[6:10] /= np.linalg.norm(self._x[6:10])
-            if cfg.floor and self._x[2] < 0.0:
-                self._x[2] = 0.0
-                self._x[3:6] = np.where(np.arange(3) == 2, max(self._x[5], 0.0), self._x[3:6] * 0.5)
+            self._x[Q] /= np.linalg.norm(self._x[Q])
+            if cfg.floor and self._x[P][2] < 0.0:
+                self._x[P][2] = 0.0
+                self._x[V] = np.where(np.arange(3) == 2, max(self._x[V][2], 0.0), self._x[V] * 0.5)
             # exact discretisation of the OU gust process
             self._wind = wind_mean + decay * (self._wind - wind_mean) + gust_scale * self._rng.standard_normal(3)
             self.t += h
@@ -210,12 +210,12 @@ class SimulatedQuadrotor:
 
     def clearance(self) -> float:
         """Smallest signed distance [m] between the vehicle sphere and any obstacle now (inf if none)."""
-        cyl_d, box_d = sphere_clearances(self._x[:3], self.params.arm_radius, self.obstacles.cylinders,
+        cyl_d, box_d = sphere_clearances(self._x[P], self.params.arm_radius, self.obstacles.cylinders,
                                          self.obstacles.boxes)
         return float(min(np.min(cyl_d, initial=math.inf), np.min(box_d, initial=math.inf)))
 
     def _check_collisions(self) -> None:
-        cyl_d, box_d = sphere_clearances(self._x[:3], self.params.arm_radius, self.obstacles.cylinders,
+        cyl_d, box_d = sphere_clearances(self._x[P], self.params.arm_radius, self.obstacles.cylinders,
                                          self.obstacles.boxes)
         self.min_clearance = min(self.min_clearance, float(np.min(cyl_d, initial=math.inf)),
                                  float(np.min(box_d, initial=math.inf)))
