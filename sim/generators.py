@@ -58,13 +58,35 @@ def generate_house(seed: int, *, n_rooms: int | None = None, size_m: float | tup
     5..8 m per side. Furniture (``furniture_per_room`` items per room) comes from ``HOUSE_FURNITURE``; with
     probability ``target_prob`` a room also holds one of the paper's targets, so planners see them in training.
     """
+    # One generator drawn from in a fixed order (size, rooms, walls and doors, floors, furniture): the same
+    # seed gives the same house only as long as that order stays.
     rng = np.random.default_rng(seed)
+    W, D = _house_size(rng, size_m)
+    n_rooms, strict = _room_count(rng, n_rooms, W, D)
+    x0, x1, y0, y1 = -W / 2, W / 2, -D / 2, D / 2
+    rooms, splits = _partition(rng, (x0, x1, y0, y1), n_rooms, strict)
+    walls, doors = _house_walls(rng, (x0, x1, y0, y1), rooms, splits)
+    objects, materials = _room_floors(rng, rooms)
+    arena = Arena(xmin=x0, xmax=x1, ymin=y0, ymax=y1, ceiling=WALL_HEIGHT)
+    scene = Scene(kind="house", seed=seed, arena=arena, walls=tuple(walls), objects=tuple(objects),
+                  floor_material=max(set(materials), key=materials.count), floor_color=(150, 150, 145),
+                  wall_boundary=True)
+    return _furnish(rng, scene, rooms, doors, furniture_per_room, target_prob)
+
+
+def _house_size(rng, size_m: float | tuple[float, float] | None) -> tuple[float, float]:
+    """(width, depth) [m]: drawn 5..8 m per side, or the caller's."""
     if size_m is None:
         W, D = (float(v) for v in rng.uniform(5.0, 8.0, 2).round(1))
     elif isinstance(size_m, (int, float)):
         W = D = float(size_m)
     else:
         W, D = (float(v) for v in size_m)
+    return W, D
+
+
+def _room_count(rng, n_rooms: int | None, W: float, D: float) -> tuple[int, bool]:
+    """(room count, strict): an explicit count must fit or it raises; a drawn one shrinks to what fits."""
     strict = n_rooms is not None
     if n_rooms is None:
         n_rooms = int(rng.integers(3, 7))
@@ -77,19 +99,28 @@ def generate_house(seed: int, *, n_rooms: int | None = None, size_m: float | tup
         n_rooms = min(n_rooms, max_rooms)
     if n_rooms > max_rooms:
         raise ValueError(f"{n_rooms} rooms do not fit in {W}x{D} m (at most {max_rooms}); enlarge size_m")
+    return n_rooms, strict
 
-    x0, x1, y0, y1 = -W / 2, W / 2, -D / 2, D / 2
+
+def _partition(rng, rect, n_rooms: int, strict: bool):
+    """(rooms, splits) of a BSP partition of ``rect``."""
     for attempt in range(20):  # explicit n_rooms: retry unlucky partitions; default: accept fewer rooms
         try:
-            rooms, splits = _bsp_rooms(rng, (x0, x1, y0, y1), n_rooms, strict=strict or attempt < 19)
-            break
+            return _bsp_rooms(rng, rect, n_rooms, strict=strict or attempt < 19)
         except SceneGenerationError:
             if attempt == 19:
                 raise
+    raise AssertionError("unreachable: the last attempt either returns or raises")
+
+
+def _house_walls(rng, rect, rooms, splits) -> tuple[list[Wall], list[tuple[str, float, float, float]]]:
+    """The outer walls and the inner walls along each split line, with door gaps; returns (walls, doors),
+    a door being (axis of the wall line, coord, lo, hi) of its gap."""
+    x0, x1, y0, y1 = rect
     wall_color = WALL_COLORS[int(rng.integers(len(WALL_COLORS)))]
     walls = [Wall(x0=a, y0=b, x1=c, y1=d, thickness=WALL_THICKNESS, height=WALL_HEIGHT, color=wall_color)
              for a, b, c, d in ((x0, y0, x1, y0), (x1, y0, x1, y1), (x1, y1, x0, y1), (x0, y1, x0, y0))]
-    doors: list[tuple[str, float, float, float]] = []  # (axis of the wall line, coord, lo, hi) of each gap
+    doors: list[tuple[str, float, float, float]] = []
     for axis, coord, lo, hi in splits:
         gaps = _choose_doors(rng, rooms, axis, coord)
         doors += [(axis, coord, g0, g1) for g0, g1 in gaps]
@@ -104,7 +135,11 @@ def generate_house(seed: int, *, n_rooms: int | None = None, size_m: float | tup
             seg = (coord, p0i, coord, p1i) if axis == "x" else (p0i, coord, p1i, coord)
             walls.append(Wall(x0=seg[0], y0=seg[1], x1=seg[2], y1=seg[3], thickness=WALL_THICKNESS,
                               height=WALL_HEIGHT, color=wall_color))
+    return walls, doors
 
+
+def _room_floors(rng, rooms) -> tuple[list[SceneObject], list[str]]:
+    """One floor patch per room (material and colour drawn); returns (patches, materials)."""
     objects: list[SceneObject] = []
     materials = []
     for i, (rx0, rx1, ry0, ry1) in enumerate(rooms):
@@ -115,13 +150,15 @@ def generate_house(seed: int, *, n_rooms: int | None = None, size_m: float | tup
             id=f"room_{i}", category="room_floor", x=(rx0 + rx1) / 2, y=(ry0 + ry1) / 2,
             size=(rx1 - rx0, ry1 - ry0, 0.002), color=cols[int(rng.integers(len(cols)))], texture=f"floor:{mat}",
             obstacle=False))
+    return objects, materials
 
-    arena = Arena(xmin=x0, xmax=x1, ymin=y0, ymax=y1, ceiling=WALL_HEIGHT)
-    scene = Scene(kind="house", seed=seed, arena=arena, walls=tuple(walls), objects=tuple(objects),
-                  floor_material=max(set(materials), key=materials.count), floor_color=(150, 150, 145),
-                  wall_boundary=True)
+
+def _furnish(rng, scene: Scene, rooms, doors, furniture_per_room: tuple[int, int], target_prob: float) -> Scene:
+    """``scene`` with furniture (and sometimes a target) placed in every room; an obstacle that would cut
+    the rooms apart is left out."""
+    objects = list(scene.objects)
     counts: dict[str, int] = {}
-    for i, room in enumerate(rooms):
+    for room in rooms:
         n = int(rng.integers(furniture_per_room[0], furniture_per_room[1] + 1))
         names = list(rng.choice(HOUSE_FURNITURE, size=n, replace=True))
         if rng.random() < target_prob:

@@ -325,72 +325,69 @@ def _details(O, D, P, t, prim, out: Hits, sl):
     normal[fl] = (0, 0, 1)
     local[fl] = point[fl] * (1, 1, 0)
 
-    # boxes: recompute the slab entry in float64 to get t, face and local coordinates
     is_cyl = P.is_cyl[np.maximum(prim, 0)] if P.n else np.zeros(n, bool)
-    bm = (prim >= 0) & ~is_cyl
-    if bm.any():
-        p = prim[bm]
-        o, d = Ofull[bm], D[bm]
-        c, s = P.cos[p], P.sin[p]
-        ox, oy = o[:, 0] - P.cx[p], o[:, 1] - P.cy[p]
-        lo = np.stack([c * ox + s * oy, -s * ox + c * oy, o[:, 2]], 1)
-        ld = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], 1)
-        lo_b = np.stack([-P.half[p, 0], -P.half[p, 1], P.z0[p]], 1)
-        hi_b = np.stack([P.half[p, 0], P.half[p, 1], P.z1[p]], 1)
-        ldx = np.where(np.abs(ld) < 1e-12, 1e-12, ld)
-        a1, a2 = (lo_b - lo) / ldx, (hi_b - lo) / ldx
-        tn_axis = np.minimum(a1, a2)
-        ax = np.argmax(tn_axis, axis=1)
-        tb = tn_axis[np.arange(len(p)), ax]
-        lp = lo + ld * tb[:, None]
-        sign = -np.sign(ld[np.arange(len(p)), ax])  # the entered face's outward normal
-        f = np.where(ax == 0, np.where(sign > 0, FACE_PX, FACE_NX),
-                     np.where(ax == 1, np.where(sign > 0, FACE_PY, FACE_NY),
-                              np.where(sign > 0, FACE_TOP, FACE_BOTTOM)))
-        ln = np.zeros((len(p), 3))
-        ln[np.arange(len(p)), ax] = sign
-        wn = np.stack([c * ln[:, 0] - s * ln[:, 1], s * ln[:, 0] + c * ln[:, 1], ln[:, 2]], 1)
-        t[bm] = tb
-        face[bm] = f
-        normal[bm] = wn
-        local[bm] = np.stack([lp[:, 0], lp[:, 1], lp[:, 2] - P.z0[p]], 1)
-        point[bm] = o + d * tb[:, None]
-
-    cm = (prim >= 0) & is_cyl
-    if cm.any():
-        p = prim[cm]
-        o, d = Ofull[cm], D[cm]
-        ox, oy = o[:, 0] - P.cx[p], o[:, 1] - P.cy[p]
-        r, z0, z1 = P.half[p, 0], P.z0[p], P.z1[p]
-        a = np.maximum(d[:, 0] ** 2 + d[:, 1] ** 2, 1e-24)
-        b = d[:, 0] * ox + d[:, 1] * oy
-        disc = b * b - a * (ox * ox + oy * oy - r * r)
-        ts = (-b - np.sqrt(np.maximum(disc, 0))) / a
-        zs = o[:, 2] + ts * d[:, 2]
-        side_ok = (disc >= 0) & (ts > _EPS) & (zs >= z0 - 1e-9) & (zs <= z1 + 1e-9)
-        dz = np.where(np.abs(d[:, 2]) < 1e-12, 1e-12, d[:, 2])
-        tt = (z1 - o[:, 2]) / dz
-        tbt = (z0 - o[:, 2]) / dz
-        top_ok = (tt > _EPS) & ((ox + tt * d[:, 0]) ** 2 + (oy + tt * d[:, 1]) ** 2 <= r * r * (1 + 1e-9))
-        bot_ok = (tbt > _EPS) & ((ox + tbt * d[:, 0]) ** 2 + (oy + tbt * d[:, 1]) ** 2 <= r * r * (1 + 1e-9))
-        cand = np.stack([np.where(side_ok, ts, np.inf), np.where(top_ok, tt, np.inf), np.where(bot_ok, tbt, np.inf)], 1)
-        which = np.argmin(cand, axis=1)
-        tc = cand[np.arange(len(p)), which]
-        # float32 pass-1 said "hit"; if float64 disagrees at a grazing edge, fall back to pass-1's t
-        tc = np.where(np.isfinite(tc), tc, t[cm])
-        hp = o + d * tc[:, None]
-        lx, ly = hp[:, 0] - P.cx[p], hp[:, 1] - P.cy[p]
-        nn = np.stack([lx / r, ly / r, np.zeros_like(lx)], 1)
-        nn[which == 1] = (0, 0, 1)
-        nn[which == 2] = (0, 0, -1)
-        t[cm] = tc
-        face[cm] = np.where(which == 0, FACE_CYL, np.where(which == 1, FACE_TOP, FACE_BOTTOM))
-        normal[cm] = nn
-        local[cm] = np.stack([lx, ly, hp[:, 2] - z0], 1)
-        point[cm] = hp
+    for m, surface_hit in (((prim >= 0) & ~is_cyl, _box_hit), ((prim >= 0) & is_cyl, _cylinder_hit)):
+        if m.any():
+            t[m], face[m], normal[m], local[m], point[m] = surface_hit(Ofull[m], D[m], P, prim[m], t[m])
 
     out.t[sl], out.prim[sl], out.face[sl] = t, prim, face
     out.point[sl], out.normal[sl], out.local[sl] = point, normal, local
+
+
+def _box_hit(o, d, P, p, _t_pass1):
+    """(t, face, world normal, local coords, point) of rays o + t d entering boxes p: the slab entry
+    recomputed in float64 (pass 1 ran in float32)."""
+    c, s = P.cos[p], P.sin[p]
+    ox, oy = o[:, 0] - P.cx[p], o[:, 1] - P.cy[p]
+    lo = np.stack([c * ox + s * oy, -s * ox + c * oy, o[:, 2]], 1)
+    ld = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], 1)
+    lo_b = np.stack([-P.half[p, 0], -P.half[p, 1], P.z0[p]], 1)
+    hi_b = np.stack([P.half[p, 0], P.half[p, 1], P.z1[p]], 1)
+    ldx = np.where(np.abs(ld) < 1e-12, 1e-12, ld)
+    a1, a2 = (lo_b - lo) / ldx, (hi_b - lo) / ldx
+    tn_axis = np.minimum(a1, a2)
+    ax = np.argmax(tn_axis, axis=1)
+    tb = tn_axis[np.arange(len(p)), ax]
+    lp = lo + ld * tb[:, None]
+    sign = -np.sign(ld[np.arange(len(p)), ax])  # the entered face's outward normal
+    f = np.where(ax == 0, np.where(sign > 0, FACE_PX, FACE_NX),
+                 np.where(ax == 1, np.where(sign > 0, FACE_PY, FACE_NY),
+                          np.where(sign > 0, FACE_TOP, FACE_BOTTOM)))
+    ln = np.zeros((len(p), 3))
+    ln[np.arange(len(p)), ax] = sign
+    wn = np.stack([c * ln[:, 0] - s * ln[:, 1], s * ln[:, 0] + c * ln[:, 1], ln[:, 2]], 1)
+    local = np.stack([lp[:, 0], lp[:, 1], lp[:, 2] - P.z0[p]], 1)
+    return tb, f, wn, local, o + d * tb[:, None]
+
+
+def _cylinder_hit(o, d, P, p, t_pass1):
+    """(t, face, world normal, local coords, point) of rays o + t d hitting cylinders p (side, top or bottom
+    disc, whichever comes first), in float64; ``t_pass1`` is pass 1's float32 distance."""
+    ox, oy = o[:, 0] - P.cx[p], o[:, 1] - P.cy[p]
+    r, z0, z1 = P.half[p, 0], P.z0[p], P.z1[p]
+    a = np.maximum(d[:, 0] ** 2 + d[:, 1] ** 2, 1e-24)
+    b = d[:, 0] * ox + d[:, 1] * oy
+    disc = b * b - a * (ox * ox + oy * oy - r * r)
+    ts = (-b - np.sqrt(np.maximum(disc, 0))) / a
+    zs = o[:, 2] + ts * d[:, 2]
+    side_ok = (disc >= 0) & (ts > _EPS) & (zs >= z0 - 1e-9) & (zs <= z1 + 1e-9)
+    dz = np.where(np.abs(d[:, 2]) < 1e-12, 1e-12, d[:, 2])
+    tt = (z1 - o[:, 2]) / dz
+    tbt = (z0 - o[:, 2]) / dz
+    top_ok = (tt > _EPS) & ((ox + tt * d[:, 0]) ** 2 + (oy + tt * d[:, 1]) ** 2 <= r * r * (1 + 1e-9))
+    bot_ok = (tbt > _EPS) & ((ox + tbt * d[:, 0]) ** 2 + (oy + tbt * d[:, 1]) ** 2 <= r * r * (1 + 1e-9))
+    cand = np.stack([np.where(side_ok, ts, np.inf), np.where(top_ok, tt, np.inf), np.where(bot_ok, tbt, np.inf)], 1)
+    which = np.argmin(cand, axis=1)
+    tc = cand[np.arange(len(p)), which]
+    # float32 pass-1 said "hit"; if float64 disagrees at a grazing edge, fall back to pass-1's t
+    tc = np.where(np.isfinite(tc), tc, t_pass1)
+    hp = o + d * tc[:, None]
+    lx, ly = hp[:, 0] - P.cx[p], hp[:, 1] - P.cy[p]
+    nn = np.stack([lx / r, ly / r, np.zeros_like(lx)], 1)
+    nn[which == 1] = (0, 0, 1)
+    nn[which == 2] = (0, 0, -1)
+    face = np.where(which == 0, FACE_CYL, np.where(which == 1, FACE_TOP, FACE_BOTTOM))
+    return tc, face, nn, np.stack([lx, ly, hp[:, 2] - z0], 1), hp
 
 
 def camera_rays(camera: PinholeCamera) -> np.ndarray:

@@ -18,6 +18,7 @@ for *labels* (detector training, visibility oracles in tests) only; the system's
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Union
 
@@ -192,132 +193,238 @@ def _floor_material(name: str, base: np.ndarray, u: np.ndarray, v: np.ndarray) -
     return rgb * np.asarray(g, float)[:, None]
 
 
+@dataclass(frozen=True)
+class _Surface:
+    """K hits on primitives sharing one texture, with the surface coordinates the procedural patterns use.
+
+    base (K, 3) colour, sz (K, 3) primitive size, is_cyl (K,), key (K,) a per-primitive number that
+    decorrelates noise, cxy (K, 2) primitive centre, face (K,) face codes; lx, ly, lz the local coordinates
+    (along length, along width, height); u runs along a side face horizontally (around a cylinder); uo, vo
+    (sides) and top_u, top_v (tops) are the coordinates offset per object so that noise differs between them.
+    """
+
+    base: np.ndarray
+    sz: np.ndarray
+    is_cyl: np.ndarray
+    key: np.ndarray
+    cxy: np.ndarray
+    face: np.ndarray
+    lx: np.ndarray
+    ly: np.ndarray
+    lz: np.ndarray
+    h: np.ndarray
+    side: np.ndarray
+    u: np.ndarray
+    uo: np.ndarray
+    vo: np.ndarray
+    top_u: np.ndarray
+    top_v: np.ndarray
+
+    @classmethod
+    def of(cls, base, sz, is_cyl, key, cxy, face, L) -> _Surface:
+        lx, ly, lz = L[:, 0], L[:, 1], L[:, 2]
+        u = np.where((face == FACE_PX) | (face == FACE_NX), ly, lx)
+        u = np.where(is_cyl, np.arctan2(ly, lx) * sz[:, 0] / 2, u)
+        return cls(base=base, sz=sz, is_cyl=is_cyl, key=key, cxy=cxy, face=face, lx=lx, ly=ly, lz=lz,
+                   h=sz[:, 2], side=face != FACE_TOP, u=u, uo=u + 3.1 * key, vo=lz + 1.7 * key,
+                   top_u=lx + 3.1 * key, top_v=ly + 1.7 * key)
+
+    def rgb(self) -> np.ndarray:
+        """A fresh (K, 3) float copy of the base colour, for a pattern to paint into."""
+        return np.array(self.base, float)
+
+    def face_uv(self) -> tuple[np.ndarray, np.ndarray]:
+        """(u, v) of a 2-D pattern laid on every face: the side coordinates on sides, the top's on top."""
+        return np.where(self.side, self.uo, self.top_u), np.where(self.side, self.vo, self.top_v)
+
+
+def _tex_wood(s: _Surface) -> np.ndarray:
+    """Furniture wood: grain along the length, no floorboard seams."""
+    uo, vo = s.uo, s.vo
+    g = 1 + 0.07 * np.sin(2 * np.pi * (np.where(s.side, vo, s.top_v) * 30 + 2.0 * _noise(uo * 0.2, vo, 0.02)))
+    return s.rgb() * (g * (1 + 0.03 * _noise(uo, vo, 0.01)))[:, None]
+
+
+def _tex_wall(s: _Surface) -> np.ndarray:
+    g = 1 + 0.025 * _noise(s.uo, s.vo, 0.02)
+    g = np.where(s.side & (s.lz < 0.08), 0.62, g)  # skirting board
+    g = np.where(s.face == FACE_TOP, 0.9, g)
+    return s.rgb() * g[:, None]
+
+
+def _tex_plain(s: _Surface) -> np.ndarray:
+    return s.rgb() * (1 + 0.025 * _noise(*s.face_uv(), 0.01))[:, None]
+
+
+def _tex_cardboard(s: _Surface) -> np.ndarray:
+    """Cardboard with a tape strip over the top."""
+    rgb = s.rgb()
+    g = 1 + 0.08 * _noise(*s.face_uv(), 0.008)
+    face = s.face
+    tape = (np.abs(s.ly) < 0.03) & ((face == FACE_TOP) | (face == FACE_PY) | (face == FACE_NY))
+    rgb[tape] = (205, 180, 140)
+    return rgb * g[:, None]
+
+
+def _tex_stripes(s: _Surface) -> np.ndarray:
+    """Radiator fins on the long faces, grill on top."""
+    lx, face = s.lx, s.face
+    fins = (_frac(lx / 0.06) < 0.35) & ((face == FACE_PY) | (face == FACE_NY))
+    grill = (face == FACE_TOP) & (_frac(lx / 0.03) < 0.4)
+    return s.rgb() * np.where(fins | grill, 0.72, 1.0)[:, None]
+
+
+def _tex_checker(s: _Surface) -> np.ndarray:
+    """Rug: border + checker."""
+    lx, ly, sz = s.lx, s.ly, s.sz
+    hx, hy = sz[:, 0] / 2, sz[:, 1] / 2
+    border = (np.abs(lx) > hx - 0.1) | (np.abs(ly) > hy - 0.1)
+    chk = ((np.floor(lx / 0.2) + np.floor(ly / 0.2)) % 2) == 0
+    g = np.where(border, 0.55, np.where(chk, 1.0, 1.25)) * (1 + 0.06 * _noise(s.top_u, s.top_v, 0.004))
+    return np.clip(s.rgb() * g[:, None], 0, 255)
+
+
+def _tex_label(s: _Surface) -> np.ndarray:
+    """Fire extinguisher: white label band, black hose/nozzle cap, darker base ring."""
+    lx, ly, lz, h, u, side, sz = s.lx, s.ly, s.lz, s.h, s.u, s.side, s.sz
+    rgb = s.rgb()
+    band = side & (lz > 0.35 * h) & (lz < 0.6 * h)
+    text = band & (_frac(u / 0.02) < 0.5) & (_frac(lz / 0.025) < 0.45) & (lz > 0.42 * h) & (lz < 0.52 * h)
+    rgb[band] = (235, 235, 230)
+    rgb[text] = (40, 40, 40)
+    cap = ((s.face == FACE_TOP) & (np.hypot(lx, ly) < 0.55 * sz[:, 0] / 2)) | (side & (lz > 0.93 * h))
+    rgb[cap] = (25, 25, 25)
+    hl = side & ~band & ~cap  # a specular-looking highlight stripe gives the cylinder some gloss
+    return np.where(hl[:, None], rgb * (1 + 0.12 * np.exp(-((u / (sz[:, 0] / 2) - 0.3) ** 2) * 8))[:, None], rgb)
+
+
+def _tex_drawers(s: _Surface) -> np.ndarray:
+    """Front (local +y) has drawer fronts with handles; elsewhere plain wood."""
+    lx, lz, h, sz, face = s.lx, s.lz, s.h, s.sz, s.face
+    front = face == FACE_PY
+    n_dr = np.maximum(2, np.round(h / 0.26))
+    dh = h / n_dr
+    seam = front & ((_frac(lz / dh) < 0.05) | (np.abs(lx) > sz[:, 0] / 2 - 0.02))
+    k = np.floor(lz / dh)
+    handle = front & (np.abs(lx) < 0.08) & (np.abs(lz - (k + 0.55) * dh) < 0.018)
+    g = 1 + 0.05 * np.sin(2 * np.pi * (lx * 25 + 1.5 * _noise(s.uo * 0.2, s.vo, 0.02)))
+    g = np.where(seam, 0.6, g)
+    g = np.where(face == FACE_TOP, 1.08, g)
+    rgb = s.rgb() * g[:, None]
+    rgb[handle] = (60, 60, 62)
+    return rgb
+
+
+def _tex_books(s: _Surface) -> np.ndarray:
+    """Shelf: boards every 0.4 m, coloured book spines on the front."""
+    lx, lz = s.lx, s.lz
+    rgb = s.rgb()
+    front = s.face == FACE_PY
+    board = front & (_frac(lz / 0.4) < 0.08)
+    slot = np.floor(lx / 0.035)
+    shelf_i = np.floor(lz / 0.4)
+    hb = _hash(slot + 17 * s.key, shelf_i)
+    gap = front & ~board & (_frac(lz / 0.4) > 0.08 + 0.55 + 0.3 * hb)  # books of different heights
+    book_rgb = np.stack([60 + 170 * _hash(slot, shelf_i + 1), 50 + 150 * _hash(slot + 3, shelf_i),
+                         50 + 150 * _hash(slot + 7, shelf_i + 2)], 1)
+    out = np.where((front & ~board)[:, None], book_rgb, rgb)
+    out[gap] = rgb[gap] * 0.45
+    return out
+
+
+def _tex_helipad(s: _Surface) -> np.ndarray:
+    """Landing pad: dark square, white ring, white 'H'."""
+    lx, ly, sz = s.lx, s.ly, s.sz
+    r = np.minimum(sz[:, 0], sz[:, 1]) / 2
+    rr = np.hypot(lx, ly) / r
+    ring = (rr > 0.78) & (rr < 0.9)
+    H = ((np.abs(np.abs(lx) - 0.26 * r) < 0.07 * r) & (np.abs(ly) < 0.42 * r)) | \
+        ((np.abs(lx) < 0.26 * r) & (np.abs(ly) < 0.065 * r))
+    mark = (s.face == FACE_TOP) & (ring | H)
+    rgb = s.rgb() * (1 + 0.04 * _noise(s.top_u, s.top_v, 0.005))[:, None]
+    rgb[mark] = (240, 240, 235)
+    return rgb
+
+
+def _tex_cross(s: _Surface) -> np.ndarray:
+    """Medical bag: white cross on every face."""
+    h, face = s.h, s.face
+    rgb = s.rgb()
+    a, b = (s.u, s.lz - h / 2)
+    a = np.where(face == FACE_TOP, s.lx, a)
+    b = np.where(face == FACE_TOP, s.ly, b)
+    w = 0.25 * np.minimum(s.sz[:, 1], h)
+    cross = ((np.abs(a) < w / 3) & (np.abs(b) < w)) | ((np.abs(a) < w) & (np.abs(b) < w / 3))
+    rgb[cross] = (245, 245, 245)
+    return rgb
+
+
+def _tex_person(s: _Surface) -> np.ndarray:
+    """Legs, shirt (base colour), skin, hair on top."""
+    lz, h, side, face = s.lz, s.h, s.side, s.face
+    rgb = s.rgb()
+    legs = side & (lz < 0.47 * h)
+    skin = side & (lz > 0.84 * h)
+    hair = (face == FACE_TOP) & (np.hypot(s.lx, s.ly) < 0.5 * s.sz[:, 0] / 2) | (side & (lz > 0.95 * h))
+    shoulders = (face == FACE_TOP) & ~hair
+    rgb[legs] = (45, 55, 90)
+    rgb[skin] = (222, 182, 155)
+    rgb[hair] = (55, 38, 28)
+    rgb[shoulders] = s.base[shoulders]
+    return rgb * (1 + 0.04 * _noise(s.uo, s.vo, 0.01))[:, None]
+
+
+def _tex_leaves(s: _Surface) -> np.ndarray:
+    """Potted plant: terracotta pot, clumpy foliage."""
+    uo, vo = s.uo, s.vo
+    pot = s.side & (s.lz < 0.3 * s.h)
+    g = np.clip(0.8 + 0.45 * _noise(*s.face_uv(), 0.012), 0.3, 1.6)
+    out = s.rgb() * g[:, None]
+    out[pot] = np.array([165, 85, 55]) * (1 + 0.03 * _noise(uo[pot], vo[pot], 0.01))[:, None]
+    return out
+
+
+def _tex_fabric(s: _Surface) -> np.ndarray:
+    g = 1 + 0.08 * _noise(*s.face_uv(), 0.003)
+    seam = (s.face == FACE_TOP) & (np.abs(s.ly) > s.sz[:, 1] / 2 - 0.04)
+    return s.rgb() * np.where(seam, 0.8 * g, g)[:, None]
+
+
+def _tex_drone(s: _Surface) -> np.ndarray:
+    """Quadrotor seen from above: dark X frame, light propeller discs."""
+    lx, ly = s.lx, s.ly
+    rgb = s.rgb()
+    r = s.sz[:, 0] / 2
+    arm = (np.abs(np.abs(lx) - np.abs(ly)) < 0.12 * r)
+    prop = np.hypot(np.abs(lx) - 0.62 * r, np.abs(ly) - 0.62 * r) < 0.36 * r
+    rgb[:] = (35, 35, 38)
+    rgb[prop & ~arm] = (175, 175, 180)
+    rgb[~arm & ~prop & (s.face == FACE_TOP)] = (80, 80, 85)
+    return rgb
+
+
+_TEXTURES: dict[str, Callable[[_Surface], np.ndarray]] = {
+    "wood": _tex_wood, "wall": _tex_wall, "plain": _tex_plain, "noise": _tex_cardboard, "stripes": _tex_stripes,
+    "checker": _tex_checker, "label": _tex_label, "drawers": _tex_drawers, "books": _tex_books,
+    "helipad": _tex_helipad, "cross": _tex_cross, "person": _tex_person, "leaves": _tex_leaves,
+    "fabric": _tex_fabric, "drone": _tex_drone,
+}
+_FLOOR_TEXTURES = ("tiles", "carpet", "concrete", "mat")  # floor materials that objects (mats, rugs) reuse
+
+
 def _albedo(tex: str, base: np.ndarray, sz: np.ndarray, is_cyl: np.ndarray, key: np.ndarray, cxy: np.ndarray,
             face: np.ndarray, L: np.ndarray) -> np.ndarray:
     """(K, 3) albedo in 0..255 for K hits on primitives sharing one texture. Per hit: base colour (K, 3), the
     primitive's size (K, 3), cylinder flag (K,), a per-primitive key (K,) that decorrelates noise, the
-    primitive's centre (K, 2); face codes (K,) and local coords L (K, 3): (along length, along width, height)."""
-    n = len(face)
-    lx, ly, lz = L[:, 0], L[:, 1], L[:, 2]
-    h = sz[:, 2]
-    rgb = np.array(base, float)
-    side = face != FACE_TOP
-    # surface (u, v) for 2-D patterns: along the face horizontally, and height
-    u = np.where((face == FACE_PX) | (face == FACE_NX), ly, lx)
-    u = np.where(is_cyl, np.arctan2(ly, lx) * sz[:, 0] / 2, u)
-    uo, vo = u + 3.1 * key, lz + 1.7 * key  # per-object offset so noise differs between objects
-    top_u, top_v = lx + 3.1 * key, ly + 1.7 * key
-
-    if tex == "wood":  # furniture wood: grain along the length, no floorboard seams
-        g = 1 + 0.07 * np.sin(2 * np.pi * (np.where(side, vo, top_v) * 30 + 2.0 * _noise(uo * 0.2, vo, 0.02)))
-        return rgb * (g * (1 + 0.03 * _noise(uo, vo, 0.01)))[:, None]
+    primitive's centre (K, 2); face codes (K,) and local coords L (K, 3): (along length, along width, height).
+    Unknown texture names render plain."""
+    s = _Surface.of(base, sz, is_cyl, key, cxy, face, L)
     if tex.startswith("floor:"):  # a room's floor patch: the material in world-aligned coordinates
-        return _floor_material(tex[6:], base, lx + cxy[:, 0], ly + cxy[:, 1])
-    if tex in ("tiles", "carpet", "concrete", "mat"):
-        return _floor_material(tex, base, np.where(side, uo, top_u), np.where(side, vo, top_v))
-    if tex == "wall":
-        g = 1 + 0.025 * _noise(uo, vo, 0.02)
-        g = np.where(side & (lz < 0.08), 0.62, g)  # skirting board
-        g = np.where(face == FACE_TOP, 0.9, g)
-        return rgb * g[:, None]
-    if tex == "plain":
-        return rgb * (1 + 0.025 * _noise(np.where(side, uo, top_u), np.where(side, vo, top_v), 0.01))[:, None]
-    if tex == "noise":  # cardboard with a tape strip over the top
-        g = 1 + 0.08 * _noise(np.where(side, uo, top_u), np.where(side, vo, top_v), 0.008)
-        tape = (np.abs(ly) < 0.03) & ((face == FACE_TOP) | (face == FACE_PY) | (face == FACE_NY))
-        rgb[tape] = (205, 180, 140)
-        return rgb * g[:, None]
-    if tex == "stripes":  # radiator fins on the long faces, grill on top
-        fins = (_frac(lx / 0.06) < 0.35) & ((face == FACE_PY) | (face == FACE_NY))
-        grill = (face == FACE_TOP) & (_frac(lx / 0.03) < 0.4)
-        return rgb * np.where(fins | grill, 0.72, 1.0)[:, None]
-    if tex == "checker":  # rug: border + checker
-        hx, hy = sz[:, 0] / 2, sz[:, 1] / 2
-        border = (np.abs(lx) > hx - 0.1) | (np.abs(ly) > hy - 0.1)
-        chk = ((np.floor(lx / 0.2) + np.floor(ly / 0.2)) % 2) == 0
-        g = np.where(border, 0.55, np.where(chk, 1.0, 1.25)) * (1 + 0.06 * _noise(top_u, top_v, 0.004))
-        return np.clip(rgb * g[:, None], 0, 255)
-    if tex == "label":  # fire extinguisher: white label band, black hose/nozzle cap, darker base ring
-        band = side & (lz > 0.35 * h) & (lz < 0.6 * h)
-        text = band & (_frac(u / 0.02) < 0.5) & (_frac(lz / 0.025) < 0.45) & (lz > 0.42 * h) & (lz < 0.52 * h)
-        rgb[band] = (235, 235, 230)
-        rgb[text] = (40, 40, 40)
-        cap = ((face == FACE_TOP) & (np.hypot(lx, ly) < 0.55 * sz[:, 0] / 2)) | (side & (lz > 0.93 * h))
-        rgb[cap] = (25, 25, 25)
-        hl = side & ~band & ~cap  # a specular-looking highlight stripe gives the cylinder some gloss
-        return np.where(hl[:, None], rgb * (1 + 0.12 * np.exp(-((u / (sz[:, 0] / 2) - 0.3) ** 2) * 8))[:, None], rgb)
-    if tex == "drawers":  # front (local +y) has drawer fronts with handles; elsewhere plain wood
-        front = face == FACE_PY
-        n_dr = np.maximum(2, np.round(h / 0.26))
-        dh = h / n_dr
-        seam = front & ((_frac(lz / dh) < 0.05) | (np.abs(lx) > sz[:, 0] / 2 - 0.02))
-        k = np.floor(lz / dh)
-        handle = front & (np.abs(lx) < 0.08) & (np.abs(lz - (k + 0.55) * dh) < 0.018)
-        g = 1 + 0.05 * np.sin(2 * np.pi * (lx * 25 + 1.5 * _noise(uo * 0.2, vo, 0.02)))
-        g = np.where(seam, 0.6, g)
-        g = np.where(face == FACE_TOP, 1.08, g)
-        rgb = rgb * g[:, None]
-        rgb[handle] = (60, 60, 62)
-        return rgb
-    if tex == "books":  # shelf: boards every 0.4 m, coloured book spines on the front
-        front = face == FACE_PY
-        board = front & (_frac(lz / 0.4) < 0.08)
-        slot = np.floor(lx / 0.035)
-        shelf_i = np.floor(lz / 0.4)
-        hb = _hash(slot + 17 * key, shelf_i)
-        gap = front & ~board & (_frac(lz / 0.4) > 0.08 + 0.55 + 0.3 * hb)  # books of different heights
-        book_rgb = np.stack([60 + 170 * _hash(slot, shelf_i + 1), 50 + 150 * _hash(slot + 3, shelf_i),
-                             50 + 150 * _hash(slot + 7, shelf_i + 2)], 1)
-        out = np.where((front & ~board)[:, None], book_rgb, rgb)
-        out[gap] = rgb[gap] * 0.45
-        return out
-    if tex == "helipad":  # landing pad: dark square, white ring, white 'H'
-        s = np.minimum(sz[:, 0], sz[:, 1]) / 2
-        rr = np.hypot(lx, ly) / s
-        ring = (rr > 0.78) & (rr < 0.9)
-        H = ((np.abs(np.abs(lx) - 0.26 * s) < 0.07 * s) & (np.abs(ly) < 0.42 * s)) | \
-            ((np.abs(lx) < 0.26 * s) & (np.abs(ly) < 0.065 * s))
-        mark = (face == FACE_TOP) & (ring | H)
-        rgb = rgb * (1 + 0.04 * _noise(top_u, top_v, 0.005))[:, None]
-        rgb[mark] = (240, 240, 235)
-        return rgb
-    if tex == "cross":  # medical bag: white cross on every face
-        a, b = (u, lz - h / 2)
-        a = np.where(face == FACE_TOP, lx, a)
-        b = np.where(face == FACE_TOP, ly, b)
-        w = 0.25 * np.minimum(sz[:, 1], h)
-        cross = ((np.abs(a) < w / 3) & (np.abs(b) < w)) | ((np.abs(a) < w) & (np.abs(b) < w / 3))
-        rgb[cross] = (245, 245, 245)
-        return rgb
-    if tex == "person":  # legs, shirt (base colour), skin, hair on top
-        legs = side & (lz < 0.47 * h)
-        skin = side & (lz > 0.84 * h)
-        hair = (face == FACE_TOP) & (np.hypot(lx, ly) < 0.5 * sz[:, 0] / 2) | (side & (lz > 0.95 * h))
-        shoulders = (face == FACE_TOP) & ~hair
-        rgb[legs] = (45, 55, 90)
-        rgb[skin] = (222, 182, 155)
-        rgb[hair] = (55, 38, 28)
-        rgb[shoulders] = base[shoulders]
-        return rgb * (1 + 0.04 * _noise(uo, vo, 0.01))[:, None]
-    if tex == "leaves":  # potted plant: terracotta pot, clumpy foliage
-        pot = side & (lz < 0.3 * h)
-        g = np.clip(0.8 + 0.45 * _noise(np.where(side, uo, top_u), np.where(side, vo, top_v), 0.012), 0.3, 1.6)
-        out = rgb * g[:, None]
-        out[pot] = np.array([165, 85, 55]) * (1 + 0.03 * _noise(uo[pot], vo[pot], 0.01))[:, None]
-        return out
-    if tex == "fabric":
-        g = 1 + 0.08 * _noise(np.where(side, uo, top_u), np.where(side, vo, top_v), 0.003)
-        seam = (face == FACE_TOP) & (np.abs(ly) > sz[:, 1] / 2 - 0.04)
-        return rgb * np.where(seam, 0.8 * g, g)[:, None]
-    if tex == "drone":  # quadrotor seen from above: dark X frame, light propeller discs
-        s = sz[:, 0] / 2
-        arm = (np.abs(np.abs(lx) - np.abs(ly)) < 0.12 * s)
-        prop = np.hypot(np.abs(lx) - 0.62 * s, np.abs(ly) - 0.62 * s) < 0.36 * s
-        rgb[:] = (35, 35, 38)
-        rgb[prop & ~arm] = (175, 175, 180)
-        rgb[~arm & ~prop & (face == FACE_TOP)] = (80, 80, 85)
-        return rgb
-    return rgb  # unknown texture names render plain
+        return _floor_material(tex[6:], base, s.lx + cxy[:, 0], s.ly + cxy[:, 1])
+    if tex in _FLOOR_TEXTURES:
+        return _floor_material(tex, base, *s.face_uv())
+    paint = _TEXTURES.get(tex)
+    return s.rgb() if paint is None else paint(s)
 
 
 # ---- shading --------------------------------------------------------------------------------------------------

@@ -140,6 +140,89 @@ def _astar_python(free, pen, H, W, s, g):
     return parent, False
 
 
+def _jit(fn):
+    """Compile a kernel helper with numba (inlined into its caller, so splitting the kernel costs nothing);
+    without numba the helper stays plain Python (unused: the pure-Python search is ``_astar_python``)."""
+    return numba.njit(cache=True, nogil=True, inline="always")(fn) if numba is not None else fn
+
+
+@_jit
+def _heap_pop(hk, hv, n):
+    """Remove the root of the binary min-heap (keys hk, values hv, size n): move the last entry to the root
+    and sift it down. Returns the new size; read the root's value before calling."""
+    n -= 1
+    lk = hk[n]
+    lv = hv[n]
+    i = 0
+    while True:
+        l = 2 * i + 1
+        if l >= n:
+            break
+        r = l + 1
+        m = l
+        if r < n and hk[r] < hk[l]:
+            m = r
+        if hk[m] < lk:
+            hk[i] = hk[m]
+            hv[i] = hv[m]
+            i = m
+        else:
+            break
+    if n > 0:
+        hk[i] = lk
+        hv[i] = lv
+    return n
+
+
+@_jit
+def _heap_push(hk, hv, n, key, value):
+    """Insert (key, value) into the binary min-heap of size n (sift up); returns the new size."""
+    j = n
+    while j > 0:
+        p = (j - 1) // 2
+        if hk[p] > key:
+            hk[j] = hk[p]
+            hv[j] = hv[p]
+            j = p
+        else:
+            break
+    hk[j] = key
+    hv[j] = value
+    return n + 1
+
+
+@_jit
+def _expand(u, free, pen, H, W, gr, gc, gcost, parent, closed, hk, hv, n):
+    """Relax the 8 neighbours of cell u (no corner cutting), pushing improved ones with their octile
+    heuristic to goal (gr, gc); returns the new heap size."""
+    ur = u // W
+    uc = u - ur * W
+    gu = gcost[u]
+    for k in range(8):
+        vr = ur + _DR[k]
+        vc = uc + _DC[k]
+        if vr < 0 or vr >= H or vc < 0 or vc >= W:
+            continue
+        v = vr * W + vc
+        if free[v] == 0 or closed[v]:
+            continue
+        if k >= 4:
+            if free[ur * W + vc] == 0 or free[vr * W + uc] == 0:
+                continue
+            step = SQRT2
+        else:
+            step = 1.0
+        nv = gu + step * (1.0 + 0.5 * (pen[u] + pen[v]))
+        if nv < gcost[v]:
+            gcost[v] = nv
+            parent[v] = u
+            ddr = abs(vr - gr)
+            ddc = abs(vc - gc)
+            h = (ddr + ddc) + (SQRT2 - 2.0) * min(ddr, ddc)
+            n = _heap_push(hk, hv, n, nv + h, v)
+    return n
+
+
 def _astar_flat(free, pen, H, W, s, g):  # numba-compiled below; a binary heap on flat arrays
     N = H * W
     gr = g // W
@@ -147,81 +230,22 @@ def _astar_flat(free, pen, H, W, s, g):  # numba-compiled below; a binary heap o
     gcost = np.full(N, np.inf)
     parent = np.full(N, -1, np.int64)
     closed = np.zeros(N, np.uint8)
-    cap = 8 * N + 8
+    cap = 8 * N + 8  # every relaxation pushes at most once: 8 per closed cell
     hk = np.empty(cap)
     hv = np.empty(cap, np.int64)
-    n = 0
     gcost[s] = 0.0
     hk[0] = 0.0
     hv[0] = s
     n = 1
     while n > 0:
         u = hv[0]
-        # pop: move last to root, sift down
-        n -= 1
-        lk = hk[n]
-        lv = hv[n]
-        i = 0
-        while True:
-            l = 2 * i + 1
-            if l >= n:
-                break
-            r = l + 1
-            m = l
-            if r < n and hk[r] < hk[l]:
-                m = r
-            if hk[m] < lk:
-                hk[i] = hk[m]
-                hv[i] = hv[m]
-                i = m
-            else:
-                break
-        if n > 0:
-            hk[i] = lk
-            hv[i] = lv
+        n = _heap_pop(hk, hv, n)
         if closed[u]:
             continue
         if u == g:
             return parent, True
         closed[u] = 1
-        ur = u // W
-        uc = u - ur * W
-        gu = gcost[u]
-        for k in range(8):
-            vr = ur + _DR[k]
-            vc = uc + _DC[k]
-            if vr < 0 or vr >= H or vc < 0 or vc >= W:
-                continue
-            v = vr * W + vc
-            if free[v] == 0 or closed[v]:
-                continue
-            if k >= 4:
-                if free[ur * W + vc] == 0 or free[vr * W + uc] == 0:
-                    continue
-                step = SQRT2
-            else:
-                step = 1.0
-            nv = gu + step * (1.0 + 0.5 * (pen[u] + pen[v]))
-            if nv < gcost[v]:
-                gcost[v] = nv
-                parent[v] = u
-                ddr = abs(vr - gr)
-                ddc = abs(vc - gc)
-                h = (ddr + ddc) + (SQRT2 - 2.0) * min(ddr, ddc)
-                # push, sift up
-                key = nv + h
-                j = n
-                n += 1
-                while j > 0:
-                    p = (j - 1) // 2
-                    if hk[p] > key:
-                        hk[j] = hk[p]
-                        hv[j] = hv[p]
-                        j = p
-                    else:
-                        break
-                hk[j] = key
-                hv[j] = v
+        n = _expand(u, free, pen, H, W, gr, gc, gcost, parent, closed, hk, hv, n)
     return parent, False
 
 
