@@ -21,6 +21,7 @@ from mcp.server.transport_security import TransportSecuritySettings
 from starlette.routing import Route
 
 from server.auth import BearerGuard, BodyLimit
+from server.capabilities import close_context
 from server.dashboard import mount_dashboard
 from server.mcp_server import _version, build_mcp_server
 from server.missions import AgentFactory, MissionService, default_agent_factory
@@ -94,9 +95,8 @@ def create_app(settings: Settings | None = None, *, tools: Sequence[Any] | None 
         finally:
             await service.shutdown()
             runtime.close()
-            close = getattr(runtime.context, "close", None)
-            if callable(close) and context is None:  # we built it, we close it
-                await asyncio.to_thread(close)
+            if context is None:  # we built it, we close it
+                await asyncio.to_thread(close_context, runtime.context)
             store.close()
 
     app = FastAPI(title="AgenticDiffusion", version=_version(), lifespan=lifespan,

@@ -33,18 +33,35 @@ import logging
 import time
 from collections import deque
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from fastapi import APIRouter, FastAPI, HTTPException, Request, status
 from fastapi.responses import FileResponse, Response, StreamingResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.routing import Mount
 
+from server.capabilities import (
+    CalibratedCameras,
+    FlyableBox,
+    HasArena,
+    HasDrone,
+    LinkEventSource,
+    ObservesWithIds,
+    ReportsDroneState,
+)
 from server.deps import AuthDep
 from server.images import ImageTooLarge, ImageUnavailable, view_png
+
+if TYPE_CHECKING:
+    from drone_link.ground import LinkEvent
+    from server.missions import MissionService
+    from server.store import MissionStore
+    from server.tool_runtime import ToolRuntime
 
 log = logging.getLogger(__name__)
 
 STATIC_DIR = Path(__file__).resolve().parent / "static"
+STATIC_MOUNT = "dashboard-static"  # the name of the /static mount; its presence means the dashboard is mounted
 POLL_S = 0.2  # the drone state (5 Hz on the stream: the page only needs to look smooth) and the store's new events
 KEEPALIVE_S = 15.0  # an SSE comment this often keeps proxies from closing an idle stream
 TRACK_MAX_POINTS = 5000  # flown track kept per running mission (5 Hz: over 15 minutes of flight)
@@ -86,11 +103,10 @@ def _frame(ctx: Any, view: str, max_bytes: int) -> tuple[str | None, bytes]:
     import cv2
     import numpy as np
 
-    observe = getattr(ctx, "observe", None)
-    if callable(observe):
+    if isinstance(ctx, ObservesWithIds):
         try:
-            obs_id, obs = observe(refresh=False)
-            rgb = getattr(obs, f"{view}_rgb")
+            obs_id, obs = ctx.observe(refresh=False)
+            rgb = obs.top_rgb if view == "top" else obs.fpv_rgb
         except (AttributeError, TypeError, ValueError):
             pass
         else:
@@ -146,11 +162,23 @@ class LiveHub:
                 q.put_nowait(("_closed", None))
                 self.subscribers.discard(q)
 
+    # What create_app puts on app.state: runtime at build time, store and service at start-up (before any
+    # request, so before any stream starts this hub).
+    @property
+    def runtime(self) -> ToolRuntime:
+        return self.app.state.runtime
+
+    @property
+    def service(self) -> MissionService:
+        return self.app.state.service
+
+    @property
+    def store(self) -> MissionStore:
+        return self.app.state.store
+
     def snapshot(self) -> dict[str, Any]:
-        runtime = getattr(self.app.state, "runtime", None)
-        service = getattr(self.app.state, "service", None)
-        return {"drone_id": getattr(runtime, "drone_id", None),
-                "world": service.world.model_dump() if service is not None else None,
+        return {"drone_id": self.runtime.drone_id,
+                "world": self.service.world.model_dump(),
                 "state": self.state, "mode": self.mode,
                 "missions": sorted(self.missions.values(), key=lambda m: m["created_at"], reverse=True),
                 "track": {"mission_id": self.track_mission, "points": list(self.track)},
@@ -171,15 +199,13 @@ class LiveHub:
             await asyncio.sleep(POLL_S)
 
     async def _poll_state(self) -> None:
-        runtime = getattr(self.app.state, "runtime", None)
-        ctx = getattr(runtime, "context", None)
-        get = getattr(ctx, "drone_state", None)
-        if not callable(get):
+        ctx = self.runtime.context
+        if not isinstance(ctx, ReportsDroneState):
             return
         self._ensure_link(ctx)
-        s = await asyncio.to_thread(get)
-        data = s.model_dump(mode="json") if hasattr(s, "model_dump") else dict(s)
-        data["executing"] = bool(runtime.executing)
+        s = await asyncio.to_thread(ctx.drone_state)
+        data = s.model_dump(mode="json")
+        data["executing"] = bool(self.runtime.executing)
         self.state = data
         self.publish("state", data)
         running = next((m["id"] for m in self.missions.values() if m["status"] == "running"), None)
@@ -197,9 +223,7 @@ class LiveHub:
             self.mode = mode
 
     def _poll_missions(self, first: bool) -> None:
-        store = getattr(self.app.state, "store", None)
-        if store is None:
-            return
+        store = self.store
         for rec in store.list_missions(limit=RECENT_MISSIONS):
             old = self.missions.get(rec.id)
             summary = _summary(rec)
@@ -226,18 +250,18 @@ class LiveHub:
             return
         self._drop_link()
         self._link_ctx = ctx
-        sub = getattr(getattr(ctx, "drone", None), "subscribe_events", None)
-        if not callable(sub):
+        drone = ctx.drone if isinstance(ctx, HasDrone) else None
+        if not isinstance(drone, LinkEventSource):
             return
         loop = self._loop
 
-        def on_event(ev: Any) -> None:  # called on a zenoh thread
-            data = ev.as_dict() if hasattr(ev, "as_dict") else dict(ev)
+        def on_event(ev: LinkEvent) -> None:  # called on a zenoh thread
+            data = ev.as_dict()
             if loop is not None and not loop.is_closed():
                 loop.call_soon_threadsafe(self.publish, "watchdog", data)
 
         try:
-            self._unsubscribe_link = sub(on_event)
+            self._unsubscribe_link = drone.subscribe_events(on_event)
         except Exception:
             log.exception("could not subscribe to the drone link's events")
 
@@ -249,14 +273,45 @@ class LiveHub:
         self._link_ctx = None
 
 
-def _hub(app: FastAPI) -> LiveHub:
-    hub = getattr(app.state, "dashboard_hub", None)
-    if hub is None:
-        hub = app.state.dashboard_hub = LiveHub(app)
-    return hub
+def _calibration(ctx: CalibratedCameras) -> dict[str, Any]:
+    """Both views' projection matrices (a view without an observation yet is left out) and the arena."""
+    views = {}
+    for view in ("top", "fpv"):
+        with contextlib.suppress(Exception):
+            views[view] = _camera_matrix(ctx.camera(view))
+    a = ctx.arena if isinstance(ctx, HasArena) else None
+    arena = ({"xmin": float(a.xmin), "xmax": float(a.xmax), "ymin": float(a.ymin), "ymax": float(a.ymax)}
+             if isinstance(a, FlyableBox) else None)
+    return {"views": views, "arena": arena}
 
 
-def _router() -> APIRouter:
+async def _event_stream(hub: LiveHub, request: Request):
+    """The SSE body of one page: the hello snapshot, then the hub's news until the page goes away."""
+    q = hub.subscribe()
+    try:
+        for _ in range(40):  # the first watcher: give the hub up to 2 s for a state for the snapshot
+            if hub.state is not None:
+                break
+            await asyncio.sleep(0.05)
+        yield _sse("hello", hub.snapshot())
+        last_sent = time.monotonic()
+        while not await request.is_disconnected():
+            try:
+                kind, data = await asyncio.wait_for(q.get(), 1.0)
+            except asyncio.TimeoutError:
+                if time.monotonic() - last_sent > KEEPALIVE_S:
+                    yield ": keepalive\n\n"
+                    last_sent = time.monotonic()
+                continue
+            if kind == "_closed":
+                return
+            yield _sse(kind, data)
+            last_sent = time.monotonic()
+    finally:
+        hub.unsubscribe(q)
+
+
+def _router(hub: LiveHub) -> APIRouter:
     router = APIRouter(tags=["dashboard"])
 
     @router.get("/", include_in_schema=False)
@@ -268,28 +323,16 @@ def _router() -> APIRouter:
                 summary="Calibration of both views as 3x4 projection matrices, world [m] -> [col, row] [px], "
                         "and the arena's bounds [m]")
     async def cameras(request: Request) -> dict[str, Any]:
-        ctx = getattr(request.app.state.runtime, "context", None)
-        get = getattr(ctx, "camera", None)
-        if not callable(get):
+        ctx = request.app.state.runtime.context
+        if not isinstance(ctx, CalibratedCameras):
             raise HTTPException(status.HTTP_404_NOT_FOUND, "this drone's context has no camera calibration")
-
-        def read() -> dict[str, Any]:
-            views = {}
-            for view in ("top", "fpv"):
-                with contextlib.suppress(Exception):  # a view without an observation yet is left out
-                    views[view] = _camera_matrix(get(view))
-            a = getattr(ctx, "arena", None)
-            arena = ({k: float(getattr(a, k)) for k in ("xmin", "xmax", "ymin", "ymax")}
-                     if all(hasattr(a, k) for k in ("xmin", "xmax", "ymin", "ymax")) else None)
-            return {"views": views, "arena": arena}
-
-        return await asyncio.to_thread(read)
+        return await asyncio.to_thread(_calibration, ctx)
 
     @router.get("/dashboard/frame/{view}.png", dependencies=[AuthDep],
                 summary="PNG of a view of the latest observation, with its id in the X-Observation-Id header",
                 responses={200: {"content": {"image/png": {}}}})
     async def frame(view: Literal["fpv", "top"], request: Request) -> Response:
-        ctx = getattr(request.app.state.runtime, "context", None)
+        ctx = request.app.state.runtime.context
         if ctx is None:
             raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "the world is still starting; retry in a moment")
         try:
@@ -307,51 +350,30 @@ def _router() -> APIRouter:
                 summary="Live drone state, watchdog mode and mission events as server-sent events",
                 responses={200: {"content": {"text/event-stream": {}}}})
     async def events_stream(request: Request) -> StreamingResponse:
-        hub = _hub(request.app)
-
-        async def stream():
-            q = hub.subscribe()
-            try:
-                for _ in range(40):  # the first watcher: give the hub up to 2 s for a state for the snapshot
-                    if hub.state is not None:
-                        break
-                    await asyncio.sleep(0.05)
-                yield _sse("hello", hub.snapshot())
-                last_sent = time.monotonic()
-                while not await request.is_disconnected():
-                    try:
-                        kind, data = await asyncio.wait_for(q.get(), 1.0)
-                    except asyncio.TimeoutError:
-                        if time.monotonic() - last_sent > KEEPALIVE_S:
-                            yield ": keepalive\n\n"
-                            last_sent = time.monotonic()
-                        continue
-                    if kind == "_closed":
-                        return
-                    yield _sse(kind, data)
-                    last_sent = time.monotonic()
-            finally:
-                hub.unsubscribe(q)
-
-        return StreamingResponse(stream(), media_type="text/event-stream",
+        return StreamingResponse(_event_stream(hub, request), media_type="text/event-stream",
                                  headers={"Cache-Control": "no-store", "X-Accel-Buffering": "no"})
 
     return router
 
 
+def _is_mounted(app: FastAPI) -> bool:
+    return any(isinstance(r, Mount) and r.name == STATIC_MOUNT for r in app.router.routes)
+
+
 def mount_dashboard(app: FastAPI) -> None:
     """Serve the dashboard on ``app``: the page at ``/``, files at ``/static``, the live feed at
-    ``/events/stream`` and camera calibration at ``/dashboard/cameras``. Call once, in the app factory."""
-    if getattr(app.state, "dashboard_mounted", False):
+    ``/events/stream`` and camera calibration at ``/dashboard/cameras``. Call once, in the app factory (a
+    second call does nothing)."""
+    if _is_mounted(app):
         return
-    app.state.dashboard_mounted = True
-    router = _router()
+    hub = app.state.dashboard_hub = LiveHub(app)  # one per app, however many pages watch
+    router = _router(hub)
     # Before any catch-all mount at '/' (settings.dashboard_dir), so our routes are matched first.
     routes = app.router.routes
     n_before = len(routes)
     app.include_router(router)
-    app.mount("/static", StaticFiles(directory=str(STATIC_DIR)), name="dashboard-static")
+    app.mount("/static", StaticFiles(directory=str(STATIC_DIR)), name=STATIC_MOUNT)
     added = routes[n_before:]
     del routes[n_before:]
-    first_catch_all = next((i for i, r in enumerate(routes) if getattr(r, "path", None) == ""), len(routes))
+    first_catch_all = next((i for i, r in enumerate(routes) if isinstance(r, Mount) and r.path == ""), len(routes))
     routes[first_catch_all:first_catch_all] = added

@@ -77,6 +77,7 @@ async def run_demo(instructions: list[str], *, scenario: str | None, seed: int, 
     from mcp import Client
 
     from server.agents.base import ToolSession
+    from server.capabilities import close_context
     from server.mcp_server import build_mcp_server
     from server.missions import default_agent_factory
     from server.report import DroneTrack, write_artifacts
@@ -129,8 +130,8 @@ async def run_demo(instructions: list[str], *, scenario: str | None, seed: int, 
                                   "usage": outcome.usage.model_dump()})
     finally:
         runtime.close()
-        if own_context and callable(getattr(context, "close", None)):
-            await asyncio.to_thread(context.close)
+        if own_context:
+            await asyncio.to_thread(close_context, context)
     _write_index(out, summaries, scenario, seed, agent_name)
     return summaries
 

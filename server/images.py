@@ -1,7 +1,8 @@
 """PNG images of the camera views, taken from the tool context.
 
-The ``ToolContext`` (tools/) renders its latest observation; this module only finds that method, encodes and
-bounds the result, so the MCP server, the REST routes and the agents share one way to get an image.
+The ``ToolContext`` (tools/) renders its latest observation (``view_png``, see ``server.capabilities``); this
+module only checks and bounds the result, so the MCP server, the REST routes and the agents share one way to
+get an image.
 """
 
 from __future__ import annotations
@@ -9,6 +10,8 @@ from __future__ import annotations
 import base64
 from collections.abc import Iterable
 from typing import Any
+
+from server.capabilities import RendersViews
 
 VIEWS = ("fpv", "top")
 
@@ -25,16 +28,7 @@ def view_png(ctx: Any, view: str, max_bytes: int = 8_000_000) -> bytes:
     """PNG bytes of ``view`` ('fpv' | 'top') of the context's latest observation."""
     if view not in VIEWS:
         raise ImageUnavailable(f"unknown view {view!r}; use one of {VIEWS}")
-    data: bytes | None = None
-    for attr in ("view_png", "png", "observation_png", "render_png"):
-        fn = getattr(ctx, attr, None)
-        if callable(fn):
-            data = fn(view)
-            break
-    else:
-        fn = getattr(ctx, "view_pngs", None)
-        if callable(fn):
-            data = fn().get(view)
+    data = ctx.view_png(view) if isinstance(ctx, RendersViews) else None
     if not data:
         raise ImageUnavailable(f"no {view} image available; call observe first")
     if len(data) > max_bytes:

@@ -18,7 +18,7 @@ from __future__ import annotations
 import inspect
 import json
 import logging
-from typing import Annotated, Any
+from typing import Annotated, Any, Protocol
 
 from mcp.server.mcpserver import AssistantMessage, Context, MCPServer, UserMessage
 from mcp.server.mcpserver.exceptions import ToolError as MCPToolError
@@ -31,6 +31,13 @@ from server.tool_runtime import ToolCancelled, ToolRuntime, ToolSpecLike
 log = logging.getLogger(__name__)
 
 SERVER_NAME = "agentic-diffusion"
+
+
+class ServedToolSpec(ToolSpecLike, Protocol):
+    """A tool as the MCP server serves it: the runtime's spec plus whether its result carries the views'
+    pictures (``tools.registry.ToolSpec.returns_images``)."""
+
+    returns_images: bool
 
 
 def _format_validation(exc: ValidationError) -> str:
@@ -56,11 +63,12 @@ def tool_error_text(exc: BaseException) -> str | None:
     return None
 
 
-def _result_for(spec: ToolSpecLike, out: BaseModel, runtime: ToolRuntime, max_image_bytes: int) -> CallToolResult:
+def _result_for(spec: ServedToolSpec, out: BaseModel, runtime: ToolRuntime, max_image_bytes: int) -> CallToolResult:
     structured = out.model_dump(mode="json")
     content: list[Any] = [TextContent(type="text", text=json.dumps(structured, separators=(",", ":")))]
-    if getattr(spec, "returns_images", False):
-        views = getattr(out, "views", None)
+    if spec.returns_images:
+        # the views the output names (observe's ``views``), else both
+        views = out.views if "views" in type(out).model_fields else None
         names = [v.view for v in views] if isinstance(views, list) and views else ["fpv", "top"]
         for view_name, b64 in view_pngs_b64(runtime.context, names, max_image_bytes).items():
             content.append(TextContent(type="text", text=f"image of the {view_name} view follows"))
@@ -68,7 +76,7 @@ def _result_for(spec: ToolSpecLike, out: BaseModel, runtime: ToolRuntime, max_im
     return CallToolResult(content=content, structured_content=structured)
 
 
-def _make_tool_function(spec: ToolSpecLike, runtime: ToolRuntime, max_image_bytes: int):
+def _make_tool_function(spec: ServedToolSpec, runtime: ToolRuntime, max_image_bytes: int):
     """An async function whose signature is the input model's fields (so MCP derives the argument schema)."""
 
     async def call(ctx: Context, **arguments: Any) -> CallToolResult:

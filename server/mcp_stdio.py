@@ -22,6 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr)
+    from server.capabilities import close_context
     from server.mcp_server import build_mcp_server
     from server.settings import get_settings
     from server.tool_runtime import ToolRuntime
@@ -42,7 +43,5 @@ def run(args: argparse.Namespace) -> int:
         pass
     finally:
         runtime.close()
-        close = getattr(ctx, "close", None)
-        if callable(close):
-            close()
+        close_context(ctx)
     return 0

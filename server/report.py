@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from server.capabilities import HasScene, ReportsDroneState
 from server.images import ImageUnavailable, view_png
 
 ARTIFACT_NAME = re.compile(r"^[a-z0-9_\-]{1,64}\.(png|md|jsonl|json)$")
@@ -137,7 +138,7 @@ def write_artifacts(outcome: dict[str, Any], ctx: Any, out_dir: Path, events: li
         if img is not None:
             cv2.imwrite(str(out_dir / f"{view}.png"), img[..., ::-1])
             names.append(f"{view}.png")
-    paths_figure(outcome, getattr(ctx, "scene", None), out_dir / "paths.png")
+    paths_figure(outcome, ctx.scene if isinstance(ctx, HasScene) else None, out_dir / "paths.png")
     names.append("paths.png")
     if events is not None:
         with open(out_dir / "events.jsonl", "w", encoding="utf-8") as f:
@@ -206,9 +207,8 @@ class DroneTrack:
         self._task = None
 
     def _sample(self) -> None:
-        get = getattr(self.ctx, "drone_state", None)
-        if callable(get):
-            p = tuple(float(v) for v in get().position)
+        if isinstance(self.ctx, ReportsDroneState):
+            p = tuple(float(v) for v in self.ctx.drone_state().position)
             if not self.points or max(abs(a - b) for a, b in zip(p, self.points[-1], strict=True)) > 1e-3:
                 self.points.append(p)
 

@@ -79,18 +79,21 @@ class ClaudeAgent:
                 resp = await self.client.messages.create(model=self.model, max_tokens=self.max_tokens,
                                                          system=system, tools=tools, messages=messages)
             except anthropic.APIError as exc:  # the API is down / refuses: a clear failure, not a crash
-                status = getattr(exc, "status_code", None)
-                out.error = (f"Anthropic API error{f' {status}' if status else ''}: {exc.message if hasattr(exc, 'message') else exc}"
+                # only an HTTP answer has a status code; a connection error or timeout has none
+                status = exc.status_code if isinstance(exc, anthropic.APIStatusError) else None
+                out.error = (f"Anthropic API error{f' {status}' if status else ''}: {exc.message}"
                              " — retry later, check ANTHROPIC_API_KEY, or use agent='offline'")
                 session.on_event("llm_error", {"error": out.error})
                 reply_parts = [out.error]
                 break
             usage.iterations += 1
             u = resp.usage
-            usage.input_tokens += int(getattr(u, "input_tokens", 0) or 0)
-            usage.output_tokens += int(getattr(u, "output_tokens", 0) or 0)
-            usage.cache_read_input_tokens += int(getattr(u, "cache_read_input_tokens", 0) or 0)
-            usage.cache_creation_input_tokens += int(getattr(u, "cache_creation_input_tokens", 0) or 0)
+            # The SDK declares every field of Usage but leaves a field the API did not send as None (the
+            # cache counts are absent without prompt caching), hence the ``or 0``.
+            usage.input_tokens += int(u.input_tokens or 0)
+            usage.output_tokens += int(u.output_tokens or 0)
+            usage.cache_read_input_tokens += int(u.cache_read_input_tokens or 0)
+            usage.cache_creation_input_tokens += int(u.cache_creation_input_tokens or 0)
             blocks = [_block_dict(b) for b in resp.content]
             messages.append({"role": "assistant", "content": blocks})
             texts = [b["text"] for b in blocks if b.get("type") == "text" and b.get("text")]
