@@ -151,9 +151,9 @@ def _attitude_error(q, q_ref, ca):
 
     The paper maps q_e to the hemisphere q_e0 ≥ 0 first (eq. quat_hemisphere). That flips the residual's sign
     and nothing else: its square, the Gauss-Newton Hessian JᵀWJ and gradient JᵀWr are the same either way, so
-    the map is left out here and the OCP is the paper's. Smoothing the map instead (tanh(q_e0/σ) for the sign,
-    as this code once did) is wrong: the residual then vanishes at a 180 deg error, a false minimum that
-    pulled turns of 165 deg or more to facing exactly away (tests/control/test_nmpc.py)."""
+    the map is left out here and the OCP is the paper's. Smoothing the map instead (tanh(q_e0/σ) for the sign)
+    would be wrong: the residual then vanishes at a 180 deg error, a false minimum that pulls turns of 165 deg
+    or more to facing exactly away (tests/control/test_nmpc.py)."""
     qr_inv = [q_ref[0], -q_ref[1], -q_ref[2], -q_ref[3]]
     qe = quat_multiply_generic(qr_inv, [q[0], q[1], q[2], q[3]])
     return ca.vertcat(qe[1], qe[2], qe[3])

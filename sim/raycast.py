@@ -85,7 +85,7 @@ def render_parts(obj: SceneObject) -> list[SceneObject]:
         return [part(0, 0.1, (L - 0.3, W - 0.2, seat), 0.0), part(0, -W / 2 + 0.1, (L, 0.2, H), 0.0),
                 part(-L / 2 + 0.075, 0.1, (0.15, W - 0.2, 0.62), 0.0), part(L / 2 - 0.075, 0.1, (0.15, W - 0.2, 0.62), 0.0)]
     # bed: mattress + headboard on the -x end; the headboard is the bed's top, so no part leaves the bounding box
-    # that occupancy and the NMPC use (a taller headboard once swallowed an FPV camera "above" the bed)
+    # that occupancy and the NMPC use (a taller headboard would swallow an FPV camera "above" the bed)
     return [part(0.03, 0, (L - 0.06, W, 0.7 * H), 0.0), part(-L / 2 + 0.03, 0, (0.06, W, H), 0.0)]
 
 

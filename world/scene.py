@@ -57,7 +57,7 @@ class SceneObject(BaseModel):
     def covering_cylinders(self, max_circles: int = 4) -> list[tuple[float, float, float, float]]:
         """Vertical cylinders (cx, cy, r, h) whose union contains the object: the NMPC's obstacle model. A long box
         gets a row of up to ``max_circles`` circles along its length (a 1.2 x 0.35 m shelf: four of r = 0.23 m
-        instead of one of r = 0.63 m, which swallowed the floor in front of it and everything standing there)."""
+        instead of one of r = 0.63 m, which would swallow the floor in front of it and everything standing there)."""
         length, width = max(self.size[0], self.size[1]), min(self.size[0], self.size[1])  # a cylinder: n = 1
         n = 1 if length < 1.5 * width else min(max_circles, math.ceil(length / width))
         if n == 1:
