@@ -141,37 +141,10 @@ def _astar_python(free, pen, H, W, s, g):
 
 
 def _jit(fn):
-    """Compile a kernel helper with numba (inlined into its caller, so splitting the kernel costs nothing);
-    without numba the helper stays plain Python (unused: the pure-Python search is ``_astar_python``)."""
+    """Compile a kernel helper with numba, inlined into its caller at numba's level (as separately compiled
+    calls, helpers cost the search about 10 %). Without numba the helper stays plain Python (unused then: the
+    pure-Python search is ``_astar_python``)."""
     return numba.njit(cache=True, nogil=True, inline="always")(fn) if numba is not None else fn
-
-
-@_jit
-def _heap_pop(hk, hv, n):
-    """Remove the root of the binary min-heap (keys hk, values hv, size n): move the last entry to the root
-    and sift it down. Returns the new size; read the root's value before calling."""
-    n -= 1
-    lk = hk[n]
-    lv = hv[n]
-    i = 0
-    while True:
-        l = 2 * i + 1
-        if l >= n:
-            break
-        r = l + 1
-        m = l
-        if r < n and hk[r] < hk[l]:
-            m = r
-        if hk[m] < lk:
-            hk[i] = hk[m]
-            hv[i] = hv[m]
-            i = m
-        else:
-            break
-    if n > 0:
-        hk[i] = lk
-        hv[i] = lv
-    return n
 
 
 @_jit
@@ -191,38 +164,6 @@ def _heap_push(hk, hv, n, key, value):
     return n + 1
 
 
-@_jit
-def _expand(u, free, pen, H, W, gr, gc, gcost, parent, closed, hk, hv, n):
-    """Relax the 8 neighbours of cell u (no corner cutting), pushing improved ones with their octile
-    heuristic to goal (gr, gc); returns the new heap size."""
-    ur = u // W
-    uc = u - ur * W
-    gu = gcost[u]
-    for k in range(8):
-        vr = ur + _DR[k]
-        vc = uc + _DC[k]
-        if vr < 0 or vr >= H or vc < 0 or vc >= W:
-            continue
-        v = vr * W + vc
-        if free[v] == 0 or closed[v]:
-            continue
-        if k >= 4:
-            if free[ur * W + vc] == 0 or free[vr * W + uc] == 0:
-                continue
-            step = SQRT2
-        else:
-            step = 1.0
-        nv = gu + step * (1.0 + 0.5 * (pen[u] + pen[v]))
-        if nv < gcost[v]:
-            gcost[v] = nv
-            parent[v] = u
-            ddr = abs(vr - gr)
-            ddc = abs(vc - gc)
-            h = (ddr + ddc) + (SQRT2 - 2.0) * min(ddr, ddc)
-            n = _heap_push(hk, hv, n, nv + h, v)
-    return n
-
-
 def _astar_flat(free, pen, H, W, s, g):  # numba-compiled below; a binary heap on flat arrays
     N = H * W
     gr = g // W
@@ -238,14 +179,60 @@ def _astar_flat(free, pen, H, W, s, g):  # numba-compiled below; a binary heap o
     hv[0] = s
     n = 1
     while n > 0:
+        # pop the root: the last entry moves to the root and sifts down (written out: even inlined, a helper
+        # for this loop makes the search 2-3 % slower)
         u = hv[0]
-        n = _heap_pop(hk, hv, n)
+        n -= 1
+        lk = hk[n]
+        lv = hv[n]
+        i = 0
+        while True:
+            l = 2 * i + 1
+            if l >= n:
+                break
+            r = l + 1
+            m = l
+            if r < n and hk[r] < hk[l]:
+                m = r
+            if hk[m] < lk:
+                hk[i] = hk[m]
+                hv[i] = hv[m]
+                i = m
+            else:
+                break
+        if n > 0:
+            hk[i] = lk
+            hv[i] = lv
         if closed[u]:
             continue
         if u == g:
             return parent, True
         closed[u] = 1
-        n = _expand(u, free, pen, H, W, gr, gc, gcost, parent, closed, hk, hv, n)
+        ur = u // W
+        uc = u - ur * W
+        gu = gcost[u]
+        for k in range(8):  # the 8 neighbours, no corner cutting
+            vr = ur + _DR[k]
+            vc = uc + _DC[k]
+            if vr < 0 or vr >= H or vc < 0 or vc >= W:
+                continue
+            v = vr * W + vc
+            if free[v] == 0 or closed[v]:
+                continue
+            if k >= 4:
+                if free[ur * W + vc] == 0 or free[vr * W + uc] == 0:
+                    continue
+                step = SQRT2
+            else:
+                step = 1.0
+            nv = gu + step * (1.0 + 0.5 * (pen[u] + pen[v]))
+            if nv < gcost[v]:
+                gcost[v] = nv
+                parent[v] = u
+                ddr = abs(vr - gr)
+                ddc = abs(vc - gc)
+                h = (ddr + ddc) + (SQRT2 - 2.0) * min(ddr, ddc)  # octile distance to the goal
+                n = _heap_push(hk, hv, n, nv + h, v)
     return parent, False
 
 
