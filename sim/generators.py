@@ -68,8 +68,9 @@ def generate_house(seed: int, *, n_rooms: int | None = None, size_m: float | tup
     walls, doors = _house_walls(rng, (x0, x1, y0, y1), rooms, splits)
     objects, materials = _room_floors(rng, rooms)
     arena = Arena(xmin=x0, xmax=x1, ymin=y0, ymax=y1, ceiling=WALL_HEIGHT)
+    # the most common room floor; ties go to the first name in sorted order (a set alone would let the hash seed pick)
     scene = Scene(kind="house", seed=seed, arena=arena, walls=tuple(walls), objects=tuple(objects),
-                  floor_material=max(set(materials), key=materials.count), floor_color=(150, 150, 145),
+                  floor_material=max(sorted(set(materials)), key=materials.count), floor_color=(150, 150, 145),
                   wall_boundary=True)
     return _furnish(rng, scene, rooms, doors, furniture_per_room, target_prob)
 

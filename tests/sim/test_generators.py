@@ -163,3 +163,18 @@ def test_house_rooms_connected_on_the_64px_top_view_grid(seed):
     for x0, x1, y0, y1 in house_rooms(scene):
         (r0, c0), (r1, c1) = cam.project(np.array([[x0, y1, 0.0], [x1, y0, 0.0]]))[0].round().astype(int)
         assert (labels[r0:r1, c0:c1] == big).any()
+
+
+def test_house_floor_material_does_not_depend_on_the_hash_seed():
+    """Room floors can tie for the most common material; the scene's choice must come from the seed alone."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    code = ("import json; from sim.generators import generate_house; "
+            "print(json.dumps([generate_house(s).floor_material for s in range(8)]))")
+    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120,
+                           env={**os.environ, "PYTHONHASHSEED": h}).stdout for h in ("1", "2", "3")]
+    assert len(set(runs)) == 1, runs
+    assert len(set(json.loads(runs[0]))) > 1  # the seeds do pick different floors
