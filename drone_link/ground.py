@@ -43,6 +43,8 @@ from drone_link.messages import (
     MAX_PATH_POINTS, CommandMsg, Encoder, EventCode, EventMsg, MessageError, MsgType, PathMsg, Reject,
     RejectCounter, RefFlags, RefMsg, ReplyMsg, StateFlags, StateMsg, StreamGuard, decode,
 )
+from drone_link.link_guard import LinkGuard, ZenohLogTap
+from drone_link.security import LinkSecurity, add_certificate_arguments, security_from_args
 from drone_link.session import REF_QOS, open_session
 
 log = logging.getLogger(__name__)
@@ -198,11 +200,14 @@ class DroneClient:
         observer: watch only: no liveliness token, no reference stream (dashboards, tests).
         ref_window: [m] how far past the reported progress each reference authorises the node to fly.
         faults: :class:`LinkFaults` to inject (tests, benchmarks).
+        security: the ground :class:`~drone_link.security.LinkSecurity` (mutual TLS + access control; required for
+            endpoints beyond loopback); log_tap: count refused TLS handshakes from zenoh's log (CLI process only).
     """
 
     def __init__(self, drone_id: str = "sim0", *, connect: list[str] | None = None, listen: list[str] | None = None,
                  session=None, observer: bool = False, ref_window: float = 1.0, ref_rate_hz: float = 100.0,
-                 idle_rate_hz: float = 20.0, faults: LinkFaults | None = None) -> None:
+                 idle_rate_hz: float = 20.0, faults: LinkFaults | None = None, security: LinkSecurity | None = None,
+                 log_tap: ZenohLogTap | None = None) -> None:
         self.keys = Keys(drone_id)
         self.drone_id = drone_id
         self.observer = observer
@@ -212,7 +217,9 @@ class DroneClient:
         self.faults = faults or LinkFaults()
         self._rng = np.random.default_rng(self.faults.seed)
         self._own_session = session is None
-        self.session = session if session is not None else open_session(listen=listen, connect=connect)
+        self.session = session if session is not None else open_session(listen=listen, connect=connect,
+                                                                          security=security)
+        self.guard = LinkGuard(self.session, security, tap=log_tap)
         self.enc = Encoder()
         self._enc_lockstep: bool | None = None
         self.counters = {"state": RejectCounter(), "events": RejectCounter()}
@@ -483,7 +490,7 @@ class DroneClient:
 
     def link_stats(self) -> dict:
         return {"ground": {k: c.as_dict() for k, c in self.counters.items()}, "refs_sent": self.refs_sent,
-                "refs_dropped": self.refs_dropped}
+                "refs_dropped": self.refs_dropped, "security": self.guard.as_dict()}
 
     def _stamp_now(self) -> float:
         st = self._latest
@@ -669,6 +676,7 @@ class DroneClient:
                     ent.undeclare()
         except Exception:  # noqa: BLE001
             pass
+        self.guard.close()
         if self._own_session:
             try:
                 self.session.close()
@@ -820,9 +828,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--drop-refs", type=float, default=0.0, help="fraction of references to drop (fault injection)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-auto-resume", action="store_true")
+    add_certificate_arguments(ap)
     args = ap.parse_args(argv)
-    client = DroneClient(args.drone_id, connect=args.connect, listen=args.listen,
-                         faults=LinkFaults(drop_refs=args.drop_refs, seed=args.seed))
+    try:
+        security = security_from_args(args, "ground", args.drone_id)
+        client = DroneClient(args.drone_id, connect=args.connect, listen=args.listen,
+                             faults=LinkFaults(drop_refs=args.drop_refs, seed=args.seed), security=security,
+                             log_tap=ZenohLogTap.install() if security is not None else None)
+    except ValueError as e:  # fail closed: no certificates beyond loopback, unusable certificate files
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     try:
         print(json.dumps({"event": "ready"}), flush=True)
         res = client.fly_path(_parse_path(args.path), timeout_s=args.timeout, auto_resume=not args.no_auto_resume)

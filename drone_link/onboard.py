@@ -15,7 +15,9 @@ The reference stream carries (leg_id, s_auth, FOLLOW): "fly leg ``leg_id`` (sent
 ``cmd/path`` queryable) but not past arc length ``s_auth``". While references are fresh the NMPC follows the
 whole leg; in COAST it keeps going only to the last ``s_auth`` (the rest of the last horizon), then holds.
 
-CLI: ``agentic-diffusion onboard [--sim] [--drone-id ID] [--connect/--listen ENDPOINT] [--clock sim|wall]``.
+CLI: ``agentic-diffusion onboard [--sim] [--drone-id ID] [--connect/--listen ENDPOINT] [--clock sim|wall]
+[--certs DIR]``. With certificates the link is mutual TLS + access control (only the ground identity may send
+references and commands); without them only loopback endpoints are accepted (see docs/link.md).
 """
 
 from __future__ import annotations
@@ -38,11 +40,13 @@ import zenoh
 from control.reference import ArcLengthPath, PathError, ProgressTracker
 from drone_link.clock import SimClock, WallClock, make_clock
 from drone_link.geofence import Geofence
+from drone_link.link_guard import LinkGuard, ZenohLogTap
 from drone_link.keys import COMMANDS, Keys
 from drone_link.messages import (
     MAX_MESSAGE_BYTES, Encoder, EventCode, EventMsg, MessageError, Mode, MsgType, PathMsg, Reject,
     RejectCounter, ReplyMsg, StateFlags, StateMsg, StreamGuard, decode, RefFlags,
 )
+from drone_link.security import LinkSecurity, add_certificate_arguments, security_from_args
 from drone_link.session import EVENT_QOS, STATE_QOS, open_session
 from drone_link.vehicle import BlindDescentController, VehicleAdapter, VehicleReading
 from drone_link.watchdog import AIRBORNE, Transition, Watchdog, WatchdogConfig
@@ -105,10 +109,14 @@ class OnboardNode:
         session: an open zenoh session to use (else one is opened with ``listen``/``connect``).
         controller: anything with ``set_path``, ``set_obstacles``, ``step(t, x) -> ControlCommand`` (default:
             the NMPC).
+        security: the onboard :class:`~drone_link.security.LinkSecurity` (mutual TLS + access control) of the
+            session the node opens, or of ``session``; log_tap: a :class:`~drone_link.link_guard.ZenohLogTap` to
+            count refused TLS handshakes from (CLI process only).
     """
 
     def __init__(self, vehicle: VehicleAdapter, config: OnboardConfig | None = None, *, session=None,
-                 listen: list[str] | None = None, connect: list[str] | None = None, controller=None) -> None:
+                 listen: list[str] | None = None, connect: list[str] | None = None, controller=None,
+                 security: LinkSecurity | None = None, log_tap: ZenohLogTap | None = None) -> None:
         self.vehicle = vehicle
         self.cfg = config or OnboardConfig()
         self.keys = Keys(self.cfg.drone_id)
@@ -135,7 +143,10 @@ class OnboardNode:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._own_session = session is None
-        self.session = session if session is not None else open_session(listen=listen, connect=connect)
+        self.session = session if session is not None else open_session(listen=listen, connect=connect,
+                                                                          security=security)
+        # refused handshakes and wrong-role sessions: counted here, reported with the message rejections
+        self.guard = LinkGuard(self.session, security, tap=log_tap)
         # what the NMPC follows now
         self._target: tuple = ("none",)
         self._leg_id = -1
@@ -263,6 +274,7 @@ class OnboardNode:
             "geofence": self.cfg.geofence.as_dict(), "takeoff_altitude": self.cfg.takeoff_altitude,
             "counters": {k: c.as_dict() for k, c in self.counters.items()},
             "steps": self.steps, "overruns": self.overruns, "ground_alive": self.ground_alive,
+            "security": self.guard.as_dict(),
         }
 
     def _reply(self, query: zenoh.Query, accepted: bool, reason: str) -> None:
@@ -298,6 +310,7 @@ class OnboardNode:
         if getattr(self, "_closed", False):
             return
         self._closed = True
+        self.guard.close()
         try:
             self.vehicle.close()
         finally:
@@ -527,13 +540,17 @@ class OnboardNode:
             log.debug("state publish failed", exc_info=True)
 
     def _report_rejections(self) -> None:
-        total = sum(c.rejected for c in self.counters.values())
+        total = sum(c.rejected for c in self.counters.values()) + self.guard.rejected
         n_last, t_last = self._last_reject_report
         now = time.monotonic()
         if total > n_last and now - t_last >= 1.0:
             self._last_reject_report = (total, now)
-            text = "; ".join(f"{k}: {json.dumps({r: n for r, n in c.as_dict().items() if r != 'accepted'})}"
-                             for k, c in self.counters.items() if c.rejected)
+            parts = [f"{k}: {json.dumps({r: n for r, n in c.as_dict().items() if r != 'accepted'})}"
+                     for k, c in self.counters.items() if c.rejected]
+            if self.guard.rejected:
+                g = self.guard.as_dict()
+                parts.append(f"link: {json.dumps({'tls_refused': g['tls_refused'], 'unauthorised_sessions': g['unauthorised_sessions']})}")
+            text = "; ".join(parts)
             m = self.watchdog.mode
             self._publish_event(EventCode.REJECT, m, m, f"rejected messages so far: {text}")
 
@@ -543,7 +560,8 @@ class OnboardNode:
 def build_sim_node(scene, start_xyz, *, drone_id: str = "sim0", clock: str = "sim", seed: int = 0,
                    plant_config=None, mocap=None, listen=None, connect=None, session=None,
                    mocap_dropouts: list[tuple[float, float]] | None = None,
-                   lockstep_timeout: float = 0.05, nmpc=None, start_yaw: float = 0.0) -> OnboardNode:
+                   lockstep_timeout: float = 0.05, nmpc=None, start_yaw: float = 0.0,
+                   security: LinkSecurity | None = None, log_tap: ZenohLogTap | None = None) -> OnboardNode:
     """An onboard node flying the simulated plant in ``scene`` from ``start_xyz`` (z < 0.1: on the floor), heading
     ``start_yaw`` [rad]."""
     from control.quadrotor import QuadrotorParams, hover_state
@@ -563,7 +581,8 @@ def build_sim_node(scene, start_xyz, *, drone_id: str = "sim0", clock: str = "si
     vehicle = SimVehicleAdapter(plant, mocap, seed=seed)
     cfg = OnboardConfig(drone_id=drone_id, clock=clock, geofence=Geofence.from_arena(scene.arena), obstacles=cyl,
                         lockstep_timeout=lockstep_timeout, nmpc=nmpc)
-    return OnboardNode(vehicle, cfg, session=session, listen=listen, connect=connect)
+    return OnboardNode(vehicle, cfg, session=session, listen=listen, connect=connect, security=security,
+                       log_tap=log_tap)
 
 
 def _box_of(obj) -> tuple[float, float, float, float, float, float]:
@@ -589,9 +608,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sim", action="store_true", help="fly the simulated vehicle (the only adapter so far)")
     parser.add_argument("--drone-id", default="sim0", help="key chunk of this drone (default sim0)")
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                        help="zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
+                        help="zenoh endpoint to listen on (repeatable); default tls/0.0.0.0:7447 with "
+                             "certificates, beyond loopback only with them")
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                        help="zenoh endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable)")
+                        help="zenoh endpoint to connect to, e.g. tls/192.168.1.10:7447 (repeatable)")
+    add_certificate_arguments(parser)
     parser.add_argument("--clock", choices=("sim", "wall"), default="wall",
                         help="sim: simulated clock, lock-step with the references; wall: real time (default)")
     parser.add_argument("--scene", type=Path, help="scene JSON (sim.scene.Scene); default: the empty arena")
@@ -637,16 +658,28 @@ def run(args: argparse.Namespace) -> int:
             print(f"--mocap-dropout must look like T0:T1, got {d!r}", file=sys.stderr)
             return 2
         dropouts.append((a, b))
-    listen = args.listen or ([] if args.connect else ["tcp/0.0.0.0:7447"])
+    from server.settings import get_settings
+
+    try:
+        security = security_from_args(args, "onboard", args.drone_id, get_settings().link_certs)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    listen = args.listen or ([] if args.connect else [f"{'tls' if security else 'tcp'}/0.0.0.0:7447"])
     if args.realtime:
         from drone_link.session import enable_realtime
 
         log.warning("scheduling: %s", enable_realtime())  # before the session: zenoh's threads inherit it
-    node = build_sim_node(scene, _parse_xyz(args.start), drone_id=args.drone_id, clock=args.clock, seed=args.seed,
-                          plant_config=PlantConfig.ideal().model_copy(update={"rate_hz": 500.0})
-                          if args.ideal_plant else None,
-                          listen=listen, connect=args.connect, mocap_dropouts=dropouts,
-                          lockstep_timeout=args.lockstep_timeout, start_yaw=args.start_yaw)
+    try:
+        node = build_sim_node(scene, _parse_xyz(args.start), drone_id=args.drone_id, clock=args.clock,
+                              seed=args.seed, plant_config=PlantConfig.ideal().model_copy(update={"rate_hz": 500.0})
+                              if args.ideal_plant else None,
+                              listen=listen, connect=args.connect, mocap_dropouts=dropouts,
+                              lockstep_timeout=args.lockstep_timeout, start_yaw=args.start_yaw, security=security,
+                              log_tap=ZenohLogTap.install() if security is not None else None)
+    except ValueError as e:  # no certificates beyond loopback, unusable certificate files: fail closed
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     stop = threading.Event()
 
     def _term(signum, frame):  # clean exit: the session closes, the ground sees the token go at once
@@ -657,7 +690,7 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _term)
     signal.signal(signal.SIGINT, _term)
     print(json.dumps({"event": "ready", "drone_id": args.drone_id, "listen": listen, "connect": args.connect,
-                      "clock": args.clock}), flush=True)
+                      "clock": args.clock, "tls": security is not None}), flush=True)
     try:
         node.run()
     finally:

@@ -6,7 +6,9 @@
   declared gone after one lease, which drops its liveliness token on the other side;
 - QoS per stream: references are REAL_TIME priority, express (no batching) and DROP on congestion; state and
   are INTERACTIVE_HIGH, express, DROP (a newer one follows); events are DATA_HIGH, express, BLOCK (each one
-  matters); commands and paths are queries, answered by the node.
+  matters); commands and paths are queries, answered by the node;
+- security (``security=``, :mod:`drone_link.security`): mutual TLS + access control, TLS endpoints only; without
+  it only loopback endpoints are accepted (:func:`drone_link.security.check_endpoints`).
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ import json
 import socket
 
 import zenoh
+
+from drone_link.security import LinkSecurity, check_endpoints
 
 TX_QUEUE_BATCHES = 16
 LEASE_MS = 900  # ≈ 1 s; a little under so that a silent peer is noticed within 1 s
@@ -37,11 +41,18 @@ def loopback_endpoint(port: int | None = None) -> str:
 
 
 def make_config(*, listen: list[str] | None = None, connect: list[str] | None = None,
-                lease_ms: int = LEASE_MS, multicast_scouting: bool = False) -> zenoh.Config:
-    """A peer-mode zenoh config. Endpoints look like ``tcp/192.168.1.20:7447``."""
+                lease_ms: int = LEASE_MS, multicast_scouting: bool = False,
+                security: LinkSecurity | None = None) -> zenoh.Config:
+    """A peer-mode zenoh config. Endpoints look like ``tcp/127.0.0.1:7447`` or, with ``security``,
+    ``tls/192.168.1.20:7447``. Raises :class:`LinkConfigError` (bad endpoint),
+    :class:`~drone_link.security.InsecureLinkError` (plain beyond loopback) or
+    :class:`~drone_link.certs.CertificateError` (unusable certificate files)."""
     for ep in (listen or []) + (connect or []):
         if not isinstance(ep, str) or "/" not in ep:
             raise LinkConfigError(f"zenoh endpoint {ep!r} is not valid; write it as 'tcp/HOST:PORT'")
+    check_endpoints(listen or [], connect or [], security)
+    if security is not None:
+        security.check()
     cfg = zenoh.Config()
     try:
         cfg.insert_json5("mode", json.dumps("peer"))
@@ -58,9 +69,18 @@ def make_config(*, listen: list[str] | None = None, connect: list[str] | None = 
         # keep trying a peer that is not up yet (the onboard node may start after the ground, or reboot)
         cfg.insert_json5("connect/timeout_ms", json.dumps(-1))
         cfg.insert_json5("connect/exit_on_failure", json.dumps(False))
+        if security is not None:
+            _insert_security(cfg, security)
     except zenoh.ZError as e:  # pragma: no cover - only with an incompatible zenoh
         raise LinkConfigError(f"zenoh rejected the link configuration: {e}") from e
     return cfg
+
+
+def _insert_security(cfg: zenoh.Config, security: LinkSecurity) -> None:
+    # TLS is the only protocol this session may use: a tcp/ endpoint cannot slip in beside it
+    cfg.insert_json5("transport/link/protocols", json.dumps(["tls"]))
+    cfg.insert_json5("transport/link/tls", json.dumps(security.tls_config()))
+    cfg.insert_json5("access_control", json.dumps(security.acl_config()))
 
 
 def enable_realtime(priority: int = 20) -> str:
@@ -79,9 +99,10 @@ def enable_realtime(priority: int = 20) -> str:
 
 
 def open_session(*, listen: list[str] | None = None, connect: list[str] | None = None,
-                 lease_ms: int = LEASE_MS) -> zenoh.Session:
+                 lease_ms: int = LEASE_MS, security: LinkSecurity | None = None) -> zenoh.Session:
+    cfg = make_config(listen=listen, connect=connect, lease_ms=lease_ms, security=security)
     try:
-        return zenoh.open(make_config(listen=listen, connect=connect, lease_ms=lease_ms))
+        return zenoh.open(cfg)
     except zenoh.ZError as e:
         raise LinkConfigError(f"could not open a zenoh session (listen={listen}, connect={connect}): {e}; "
                               "check that the port is free and the address is right") from e

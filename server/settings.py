@@ -55,6 +55,11 @@ class Settings(BaseSettings):
     seed: int = Field(default=0, description="seed of the simulated world")
     drone_id: str = Field(default="drone0")
 
+    # ---- drone link ---------------------------------------------------------------------------------------
+    link_certs: Path | None = Field(default=None, description="certificate folder of the drone link (made by "
+                                    "`agentic-diffusion keys init`): mutual TLS + access control for `onboard` "
+                                    "and `serve`; required for any link beyond loopback")
+
     # ---- safety -------------------------------------------------------------------------------------------
     fly_real_vehicle: bool = Field(default=False, description="allow commands to reach a real vehicle; off by "
                                                               "default so nothing flies by accident")
