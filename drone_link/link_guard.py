@@ -106,7 +106,9 @@ class ZenohLogTap:
                 zlog.info("%s", line)
             return
         level, target, text = m["level"], m["target"], m["text"]
-        zlog.log(_LEVELS[level], "%s: %s", target, text)
+        # expected with verify_name_on_connect off (see drone_link.security): not worth a warning per connect
+        quiet = "Skipping name verification" in text
+        zlog.log(logging.DEBUG if quiet else _LEVELS[level], "%s: %s", target, text)
         for fn in list(self._listeners):
             try:
                 fn(level, target, text)
