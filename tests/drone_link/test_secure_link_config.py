@@ -1,0 +1,137 @@
+"""Certificates, the fail-closed rule and the ground side's access control (real zenoh sessions, the real CLI)."""
+
+import datetime as dt
+import os
+import stat
+import subprocess
+import sys
+import time
+
+import json
+
+import numpy as np
+import pytest
+import zenoh
+
+from drone_link.certs import (
+    GROUND_CN, CertificateError, Identity, check_identity, init_keys, make_ca, make_leaf, onboard_cn, write_pair,
+)
+from drone_link.ground import DroneClient
+from drone_link.keys import Keys
+from drone_link.messages import Encoder, Mode, StateFlags, StateMsg
+from drone_link.security import InsecureLinkError, LinkSecurity, check_endpoints, endpoint_is_loopback
+from drone_link.session import free_tcp_port, open_session
+from tests.drone_link.conftest import REPO
+
+
+@pytest.fixture
+def link_keys(tmp_path):
+    folder = tmp_path / "keys"
+    init_keys(folder, ["d1"])
+    return folder
+
+
+def test_keys_init_cli_writes_a_ca_and_both_roles_with_safe_modes(tmp_path):
+    out = tmp_path / "k"
+    r = subprocess.run([sys.executable, "-m", "server.cli", "keys", "init", "--out", str(out), "--drone-id", "d1",
+                        "--drone-id", "d2"], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert stat.S_IMODE(os.stat(out).st_mode) == 0o700
+    for stem in ("ca", "ground", "onboard-d1", "onboard-d2"):
+        assert stat.S_IMODE(os.stat(out / f"{stem}.key").st_mode) == 0o600
+        assert (out / f"{stem}.pem").exists()
+    check_identity(Identity.in_dir(out, "ground"), GROUND_CN)
+    check_identity(Identity.in_dir(out, "onboard", "d2"), onboard_cn("d2"))
+    again = subprocess.run([sys.executable, "-m", "server.cli", "keys", "init", "--out", str(out)], cwd=REPO,
+                           capture_output=True, text=True, timeout=60)
+    assert again.returncode == 2 and "--force" in again.stdout  # never replaces a CA silently
+
+
+def test_unusable_certificates_fail_with_the_reason(link_keys, tmp_path):
+    ground = Identity.in_dir(link_keys, "ground")
+    with pytest.raises(CertificateError, match="is for 'ad-ground'"):
+        check_identity(ground, onboard_cn("d1"))  # right CA, wrong role
+    with pytest.raises(CertificateError, match="cannot read"):
+        check_identity(Identity(ground.ca, tmp_path / "missing.pem", ground.key), GROUND_CN)
+    later = dt.datetime.now(dt.timezone.utc) + dt.timedelta(days=2000)
+    with pytest.raises(CertificateError, match="valid only from"):
+        check_identity(ground, GROUND_CN, now=later)  # expired
+    o_key, o_ca = make_ca("other")
+    write_pair(tmp_path, "otherca", o_key, o_ca)
+    with pytest.raises(CertificateError, match="not signed by the CA"):
+        check_identity(Identity(tmp_path / "otherca.pem", ground.cert, ground.key), GROUND_CN)
+    onboard = Identity.in_dir(link_keys, "onboard", "d1")
+    with pytest.raises(CertificateError, match="does not belong"):
+        check_identity(Identity(ground.ca, ground.cert, onboard.key), GROUND_CN)
+    os.chmod(ground.key, 0o644)
+    with pytest.raises(CertificateError, match="readable by other users"):
+        check_identity(ground, GROUND_CN)
+    (tmp_path / "garbage.pem").write_text("not a certificate")
+    with pytest.raises(CertificateError, match="not a PEM certificate"):
+        check_identity(Identity(tmp_path / "garbage.pem", ground.cert, ground.key), GROUND_CN)
+
+
+def test_fail_closed_rule(link_keys):
+    sec = LinkSecurity.from_dir(link_keys, "onboard", "d1")
+    assert endpoint_is_loopback("tcp/127.0.0.1:7447") and endpoint_is_loopback("tcp/[::1]:7447")
+    assert not endpoint_is_loopback("tcp/0.0.0.0:7447") and not endpoint_is_loopback("tcp/[::]:7447")
+    check_endpoints(["tcp/127.0.0.1:7447"], ["tcp/localhost:7448"], None)  # loopback: zero-config
+    check_endpoints(["tls/0.0.0.0:7447"], ["tls/192.168.1.20:7447"], sec)
+    for listen, connect, security, match in [
+        (["tcp/0.0.0.0:7447"], [], None, "keys init"),
+        ([], ["tcp/192.168.1.20:7447"], None, "keys init"),
+        ([], ["tls/192.168.1.20:7447"], None, "no certificates"),
+        (["tcp/0.0.0.0:7447"], [], sec, "TLS only"),
+        ([], ["tcp/127.0.0.1:7447"], sec, "TLS only"),  # with keys, never a plain side door, not even loopback
+    ]:
+        with pytest.raises(InsecureLinkError, match=match):
+            check_endpoints(listen, connect, security)
+    with pytest.raises(InsecureLinkError):
+        open_session(listen=["tcp/0.0.0.0:0"])  # nothing is opened
+
+
+def test_onboard_cli_refuses_the_network_without_certificates_and_bad_certificates(link_keys, tmp_path):
+    base = [sys.executable, "-m", "server.cli", "onboard", "--sim", "--drone-id", "d1"]
+    env = {k: v for k, v in os.environ.items() if k != "AD_LINK_CERTS"}
+    r = subprocess.run(base, cwd=REPO, capture_output=True, text=True, timeout=120, env=env)
+    assert r.returncode == 2 and "agentic-diffusion keys init" in r.stderr, r.stderr[-2000:]
+    os.chmod(link_keys / "onboard-d1.key", 0o640)
+    r = subprocess.run(base + ["--certs", str(link_keys), "--listen", f"tls/127.0.0.1:{free_tcp_port()}"],
+                       cwd=REPO, capture_output=True, text=True, timeout=120, env=env)
+    assert r.returncode == 2 and "chmod 600" in r.stderr, r.stderr[-2000:]
+
+
+def _impostor_config(ep: str, sec: LinkSecurity) -> zenoh.Config:
+    """TLS with a CA-signed certificate but no access control of its own: it sends whatever it likes."""
+    cfg = zenoh.Config()
+    for path, value in [("mode", "peer"), ("scouting/multicast/enabled", False), ("connect/endpoints", [ep]),
+                        ("transport/link/tls", sec.tls_config())]:
+        cfg.insert_json5(path, json.dumps(value))
+    return cfg
+
+
+def test_ground_accepts_state_only_from_the_onboard_identity(link_keys):
+    """An authenticated peer of the wrong role (a ground certificate) publishing state to a listening ground:
+    zenoh drops it, the ground never decodes it, and the session is counted."""
+    ep = f"tls/127.0.0.1:{free_tcp_port()}"
+    ground = DroneClient("d1", listen=[ep], observer=True, security=LinkSecurity.from_dir(link_keys, "ground", "d1"))
+    # an impostor "onboard" that holds the ground's own certificate (any CA-signed name but ad-onboard-d1)
+    impostor = zenoh.open(_impostor_config(ep, LinkSecurity.from_dir(link_keys, "ground", "d1")))
+    try:
+        keys, enc = Keys("d1"), Encoder()
+        x = np.zeros(13)
+        x[6] = 1.0
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and not ground.guard.unauthorised:
+            time.sleep(0.05)
+        for _ in range(50):
+            impostor.put(keys.state, enc.encode(StateMsg(0.0, x, Mode.TRACK, StateFlags(0), 1, 0.0, 0, 0.0, 0.0),
+                                                time.monotonic()))
+            time.sleep(0.01)
+        time.sleep(0.5)
+        assert ground.state() is None and ground.counters["state"].as_dict() == {}
+        stats = ground.link_stats()["security"]
+        assert stats["unauthorised_by_name"] == {GROUND_CN: 1}, stats
+    finally:
+        impostor.close()
+        ground.close()
