@@ -17,7 +17,15 @@
    - kill -9: the peer is SIGKILLed (the kernel closes its socket);
    - clean loss: the peer closes its session (SIGTERM handler) → its liveliness token goes.
    Times run from the signal to the detection in this process; the worst trial is reported.
-3. Simulated clock: a 3 m leg flown through the whole link (in-process node) against the same NMPC and plant
+3. Plain vs TLS (``--tls``, on by default): the same round trip with the deployment's topology (the peer — the
+   onboard side — listens, this process connects), plain TCP and mutual TLS + access control alternated in
+   ``--tls-segments`` fresh-peer segments of ``--duration / segments`` s each, so both see the same machine load.
+   Then an attack phase of ``ATTACK_S`` per link: while the ground streams, four intruder sessions
+   (:mod:`bench.intruders`) publish references for leg 666 at the peer's endpoint; the peer echoes whatever
+   reaches it, so ``intruder_messages_delivered`` counts echoes of leg 666 (TLS; must be 0) beside
+   ``plain_intruder_messages_delivered`` (the same attack on the plain link). Loss detection is rerun over TLS
+   (``--tls-trials`` per kind).
+4. Simulated clock: a 3 m leg flown through the whole link (in-process node) against the same NMPC and plant
    stepped directly, in simulated seconds per wall second and per CPU second.
 
 Writes JSON (``{"metrics": ..., "link": ..., "loss_trials": ...}``) to ``bench/results/link.json`` by default and
@@ -39,9 +47,12 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.intruders import INTRUDER_LEG
+
 RESULTS = Path(__file__).resolve().parent / "results" / "link.json"
 REPO = Path(__file__).resolve().parents[1]
 WATCHDOG_S = 0.5
+ATTACK_S = 5.0  # intruder phase per link kind [s]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -53,11 +64,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-realtime", action="store_true",
                         help="skip the round trip under SCHED_FIFO (the onboard deployment setting)")
     parser.add_argument("--no-sim-speed", action="store_true", help="skip the simulated-clock leg")
+    parser.add_argument("--no-tls", action="store_true", help="skip the plain-vs-TLS comparison")
+    parser.add_argument("--tls-segments", type=int, default=4, help="alternating plain/TLS segments")
+    parser.add_argument("--tls-trials", type=int, default=2, help="loss-detection trials per kind over TLS")
     # internal: the echo peer and the real-time round-trip child
     parser.add_argument("--echo-peer", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--rtt-phase", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--realtime", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--connect", default="", help=argparse.SUPPRESS)
+    parser.add_argument("--listen", default="", help=argparse.SUPPRESS)
+    parser.add_argument("--certs", type=Path, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--drone-id", default="bench", help=argparse.SUPPRESS)
     parser.add_argument("--qos", default="link", help=argparse.SUPPRESS)
 
@@ -83,12 +99,15 @@ def run_echo_peer(args) -> int:
 
     from drone_link.keys import Keys
     from drone_link.messages import Encoder, MessageError, Mode, MsgType, StateFlags, StateMsg, decode
+    from drone_link.security import LinkSecurity
     from drone_link.session import enable_realtime, open_session
 
     if args.realtime:
         enable_realtime()  # before the session: zenoh's threads inherit the policy
     keys = Keys(args.drone_id)
-    session = open_session(connect=[args.connect])
+    security = LinkSecurity.from_dir(args.certs, "onboard", args.drone_id) if args.certs else None
+    session = (open_session(listen=[args.listen], security=security) if args.listen
+               else open_session(connect=[args.connect], security=security))
     _, state_qos = _qos(args.qos)
     pub = session.declare_publisher(keys.state, **state_qos)
     enc = Encoder()
@@ -121,9 +140,11 @@ def run_echo_peer(args) -> int:
     return 0
 
 
-def _spawn_peer(endpoint: str, drone_id: str, qos: str, realtime: bool = False) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "server.cli", "bench", "link", "--echo-peer", "--connect", endpoint,
-           "--drone-id", drone_id, "--qos", qos] + (["--realtime"] if realtime else [])
+def _spawn_peer(endpoint: str, drone_id: str, qos: str, realtime: bool = False, *, listen: bool = False,
+                certs: Path | None = None) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "server.cli", "bench", "link", "--echo-peer", "--listen" if listen else "--connect",
+           endpoint, "--drone-id", drone_id, "--qos", qos] + (["--realtime"] if realtime else [])
+    cmd += ["--certs", str(certs)] if certs is not None else []
     return subprocess.Popen(cmd, cwd=str(REPO), env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             text=True)
 
@@ -133,22 +154,26 @@ def _spawn_peer(endpoint: str, drone_id: str, qos: str, realtime: bool = False) 
 class Ground:
     """Streams references, collects echoes, watches the peer's liveliness token."""
 
-    def __init__(self, drone_id: str, qos: str) -> None:
+    def __init__(self, drone_id: str, qos: str, *, connect: str | None = None, certs: Path | None = None) -> None:
         import zenoh
 
         from drone_link.keys import Keys
         from drone_link.messages import Encoder
+        from drone_link.security import LinkSecurity
         from drone_link.session import loopback_endpoint, open_session
 
         self.zenoh = zenoh
         self.keys = Keys(drone_id)
-        self.endpoint = loopback_endpoint()
-        self.session = open_session(listen=[self.endpoint])
+        security = LinkSecurity.from_dir(certs, "ground", drone_id) if certs is not None else None
+        self.endpoint = connect or loopback_endpoint()
+        self.session = (open_session(connect=[connect], security=security) if connect
+                        else open_session(listen=[self.endpoint]))
         ref_qos, _ = _qos(qos)
         self.pub = self.session.declare_publisher(self.keys.ref, **ref_qos)
         self.enc = Encoder()
         self.rtts: dict[int, float] = {}
         self.last_rx = 0.0
+        self.intruder_echoes = 0
         self.alive = threading.Event()
         self.gone_at: float | None = None
         self._gone = threading.Event()
@@ -162,6 +187,9 @@ class Ground:
         try:
             msg = decode(sample.payload.to_bytes(), MsgType.STATE)
         except MessageError:
+            return
+        if msg.body.leg_id == INTRUDER_LEG:  # an intruder's reference reached the peer
+            self.intruder_echoes += 1
             return
         self.last_rx = now
         self.rtts.setdefault(msg.body.ref_seq, now - msg.body.ref_stamp)
@@ -187,9 +215,19 @@ class Ground:
         self.session.close()
 
 
-def _start(drone_id: str, qos: str, realtime: bool = False) -> tuple[Ground, subprocess.Popen]:
-    g = Ground(drone_id, qos)
-    p = _spawn_peer(g.endpoint, drone_id, qos, realtime)
+def _start(drone_id: str, qos: str, realtime: bool = False, link: str = "") -> tuple[Ground, subprocess.Popen]:
+    """A ground and its echo peer. ``link`` '' : the ground listens (the first rows); 'plain' / TLS certificate
+    folder: the peer listens on a loopback port as the onboard node does, plain or with mutual TLS."""
+    if link:
+        from drone_link.session import free_tcp_port
+
+        certs = None if link == "plain" else Path(link)
+        ep = f"{'tcp' if certs is None else 'tls'}/127.0.0.1:{free_tcp_port()}"
+        p = _spawn_peer(ep, drone_id, qos, realtime, listen=True, certs=certs)
+        g = Ground(drone_id, qos, connect=ep, certs=certs)
+    else:
+        g = Ground(drone_id, qos)
+        p = _spawn_peer(g.endpoint, drone_id, qos, realtime)
     if not g.alive.wait(30):
         p.kill()
         raise RuntimeError(f"echo peer did not come up: {p.stderr.read() if p.poll() is not None else ''}")
@@ -213,32 +251,91 @@ def _stop(p: subprocess.Popen) -> None:
     p.wait(5)
 
 
-def round_trip(duration: float, rate: float, qos: str, drone_id: str, realtime: bool = False) -> dict:
+def _stream(g: Ground, duration: float, rate: float, label: str, quiet: bool = False) -> tuple[int, np.ndarray]:
+    """References at ``rate`` for ``duration`` s; (sent, RTTs [ms] of those echoed)."""
     from tqdm import tqdm
 
+    period = 1.0 / rate
+    sent: list[int] = []
+    t_next = time.monotonic()
+    for _ in tqdm(range(int(round(duration * rate))), desc=label, unit="ref", mininterval=2.0, leave=False,
+                  disable=quiet):
+        sent.append(g.send(1))
+        t_next += period
+        d = t_next - time.monotonic()
+        if d > 0:
+            time.sleep(d)
+    time.sleep(0.3)  # the last echoes
+    return len(sent), np.array([g.rtts[s] for s in sent if s in g.rtts]) * 1e3
+
+
+def _rtt_stats(sent: int, rtt: np.ndarray) -> dict:
+    return {"sent": sent, "echoed": int(len(rtt)), "delivery_rate": len(rtt) / sent,
+            "rtt_ms_p50": float(np.percentile(rtt, 50)), "rtt_ms_p90": float(np.percentile(rtt, 90)),
+            "rtt_ms_p99": float(np.percentile(rtt, 99)), "rtt_ms_max": float(rtt.max()),
+            "rtt_ms_mean": float(rtt.mean())}
+
+
+def round_trip(duration: float, rate: float, qos: str, drone_id: str, realtime: bool = False) -> dict:
     g, p = _start(drone_id, qos, realtime)
     try:
-        period = 1.0 / rate
-        n = int(round(duration * rate))
-        sent: list[int] = []
-        t_next = time.monotonic()
         label = f"round trip ({qos} QoS{', SCHED_FIFO' if realtime else ''})"
-        for _ in tqdm(range(n), desc=label, unit="ref", mininterval=2.0, leave=False, disable=realtime):
-            sent.append(g.send(1))
-            t_next += period
-            d = t_next - time.monotonic()
-            if d > 0:
-                time.sleep(d)
-        time.sleep(0.3)  # the last echoes
-        rtt = np.array([g.rtts[s] for s in sent if s in g.rtts]) * 1e3
-        return {"qos": qos, "realtime": realtime, "sent": len(sent), "echoed": int(len(rtt)),
-                "delivery_rate": len(rtt) / len(sent),
-                "rtt_ms_p50": float(np.percentile(rtt, 50)), "rtt_ms_p90": float(np.percentile(rtt, 90)),
-                "rtt_ms_p99": float(np.percentile(rtt, 99)), "rtt_ms_max": float(rtt.max()),
-                "rtt_ms_mean": float(rtt.mean())}
+        return {"qos": qos, "realtime": realtime, **_rtt_stats(*_stream(g, duration, rate, label, realtime))}
     finally:
         _stop(p)
         g.close()
+
+
+def tls_comparison(duration: float, rate: float, segments: int, trials: int, drone_id: str) -> dict:
+    """Plain vs mutual TLS + ACL, alternated segment by segment under the same intruders; then TLS loss trials."""
+    import tempfile
+
+    from drone_link.certs import init_keys
+    from bench.intruders import make_intruder_certs
+
+    with tempfile.TemporaryDirectory(prefix="ad_bench_keys_") as tmp:
+        link_dir = init_keys(Path(tmp) / "link", [drone_id])["ca"].parent
+        intruder_dir = make_intruder_certs(link_dir, Path(tmp) / "intruders")
+        dirs = {"plain": None, "tls": link_dir}
+        pooled: dict[str, list[dict]] = {"plain": [], "tls": []}
+        for i in range(segments):  # round trip without intruders: the two links under the same load
+            for kind in ("plain", "tls"):
+                pooled[kind].append(_segment(duration / segments, rate, drone_id, dirs[kind], None,
+                                             f"{kind} {i + 1}/{segments}"))
+        # then the same attack on each: the legitimate stream keeps flowing while the intruders send
+        attack = {k: _segment(ATTACK_S, rate, drone_id, dirs[k], intruder_dir, f"{k} under attack") for k in dirs}
+        rows = {k: {"link": k, "segments": segments,
+                    **_rtt_stats(sum(s["sent"] for s in v), np.concatenate([s["rtt"] for s in v])),
+                    "intruder_messages_sent": attack[k]["intruder_sent"],
+                    "intruder_messages_delivered": attack[k]["intruder_delivered"],
+                    "delivery_rate_under_attack": len(attack[k]["rtt"]) / attack[k]["sent"]}
+                for k, v in pooled.items()}
+        loss = {kind: [loss_trial(kind, drone_id, link=str(link_dir)) for _ in range(trials)]
+                for kind in ("silent", "kill9", "clean")}
+    return {"plain": rows["plain"], "tls": rows["tls"], "tls_loss_trials": loss,
+            "tls_p99_over_plain": rows["tls"]["rtt_ms_p99"] / rows["plain"]["rtt_ms_p99"]}
+
+
+def _segment(duration: float, rate: float, drone_id: str, link_dir: Path | None, intruder_dir: Path | None,
+             label: str) -> dict:
+    """One round-trip segment (plain when ``link_dir`` is None), with the four intruders at the peer's endpoint
+    when ``intruder_dir`` is given."""
+    from bench.intruders import KINDS, Intruder, intruder_config
+
+    g, p = _start(drone_id, "link", link="plain" if link_dir is None else str(link_dir))
+    host_port = g.endpoint.partition("/")[2]
+    intruders = [] if intruder_dir is None else [
+        Intruder(intruder_config(k, host_port, link_dir, intruder_dir), g.keys, commands=False).start() for k in KINDS]
+    try:
+        sent, rtt = _stream(g, duration, rate, f"round trip, {label}")
+    finally:
+        for it in intruders:
+            it.stop()
+        time.sleep(0.2)
+        _stop(p)
+        g.close()
+    return {"sent": sent, "rtt": rtt, "intruder_sent": sum(it.sent for it in intruders),
+            "intruder_delivered": g.intruder_echoes}
 
 
 def round_trip_realtime(duration: float, rate: float, drone_id: str) -> dict:
@@ -250,9 +347,10 @@ def round_trip_realtime(duration: float, rate: float, drone_id: str) -> dict:
     return json.loads(lines[-1]) if lines else {"error": out.stderr[-2000:]}
 
 
-def loss_trial(kind: str, drone_id: str) -> dict:
-    """One loss: 'silent' (SIGSTOP), 'kill9' (SIGKILL) or 'clean' (SIGTERM → session closed)."""
-    g, p = _start(drone_id, "link")
+def loss_trial(kind: str, drone_id: str, link: str = "") -> dict:
+    """One loss: 'silent' (SIGSTOP), 'kill9' (SIGKILL) or 'clean' (SIGTERM → session closed); ``link``: as
+    :func:`_start`."""
+    g, p = _start(drone_id, "link", link=link)
     stop_stream = threading.Event()
 
     def stream():  # references keep flowing, as the ground's stream does
@@ -364,11 +462,12 @@ def run(args: argparse.Namespace) -> int:
     for i in range(args.trials):
         for kind in trials:
             trials[kind].append(loss_trial(kind, f"{drone_id}l{i}{kind}"))
+    tls = None if args.no_tls else tls_comparison(args.duration, args.rate, args.tls_segments, args.tls_trials,
+                                                  drone_id + "t")
     speed = None if args.no_sim_speed else sim_speed()
 
     def worst(kind: str, key: str) -> float | None:
-        vals = [t[key] for t in trials[kind] if t[key] is not None]
-        return float(max(vals)) if vals else None
+        return _worst(trials, kind, key)
 
     # headline: the onboard deployment setting (link QoS, both sides SCHED_FIFO) when it ran; the same link under
     # normal scheduling, sharing two cores with everyone's jobs, is reported beside it
@@ -385,13 +484,15 @@ def run(args: argparse.Namespace) -> int:
         "kill9_detect_s": worst("kill9", "detect_s"),
         "sim_speedup_3m_leg": speed and speed["speedup"],
         "sim_speedup_3m_leg_per_cpu_s": speed and speed["speedup_cpu"],
+        **_tls_metrics(tls),
     }
     out = {
         "metrics": metrics,
         "targets": {"rtt_ms_p99": 1.0, "delivery_rate": 1.0, "silent_loss_detect_s": 1.0,
-                    "clean_loss_detect_s": 0.05, "sim_speedup_3m_leg": 5.0},
+                    "clean_loss_detect_s": 0.05, "sim_speedup_3m_leg": 5.0, "tls_p99_over_plain": 1.5,
+                    "tls_delivery_rate": 1.0, "intruder_messages_delivered": 0},
         "link": link, "link_realtime": rt, "baseline_default_qos": base, "loss_trials": trials,
-        "sim_clock_leg": speed,
+        "plain_vs_tls": tls, "sim_clock_leg": speed,
         "config": {"duration_s": args.duration, "rate_hz": args.rate, "trials": args.trials, "lease_ms": LEASE_MS,
                    "keep_alive": KEEP_ALIVE, "tx_queue_batches": TX_QUEUE_BATCHES, "watchdog_s": WATCHDOG_S},
         "machine": {"cpus": os.cpu_count(), "loadavg_start": load0, "loadavg_end": os.getloadavg()},
@@ -399,9 +500,60 @@ def run(args: argparse.Namespace) -> int:
     }
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(out, indent=2))
+    _print_report(args, out)
+    return 0
 
-    def fmt(v):
-        return "—" if v is None else f"{v:.3f}"
+
+def _worst(trials: dict[str, list[dict]], kind: str, key: str) -> float | None:
+    vals = [t[key] for t in trials.get(kind, []) if t[key] is not None]
+    return float(max(vals)) if vals else None
+
+
+def _tls_metrics(tls: dict | None) -> dict:
+    """The TLS metrics beside the plain ones (None where the comparison was skipped)."""
+    if tls is None:
+        return {k: None for k in ("tls_rtt_ms_p50", "tls_rtt_ms_p99", "tls_delivery_rate",
+                                  "intruder_messages_delivered")}
+    t, p = tls["tls"], tls["plain"]
+    return {"tls_rtt_ms_p50": t["rtt_ms_p50"], "tls_rtt_ms_p99": t["rtt_ms_p99"],
+            "tls_delivery_rate": t["delivery_rate"], "intruder_messages_delivered": t["intruder_messages_delivered"],
+            "plain_side_by_side_rtt_ms_p50": p["rtt_ms_p50"], "plain_side_by_side_rtt_ms_p99": p["rtt_ms_p99"],
+            "plain_side_by_side_delivery_rate": p["delivery_rate"],
+            "plain_intruder_messages_delivered": p["intruder_messages_delivered"],
+            "tls_p99_over_plain": tls["tls_p99_over_plain"],
+            "tls_silent_loss_detect_s": _worst(tls["tls_loss_trials"], "silent", "detect_s"),
+            "tls_kill9_detect_s": _worst(tls["tls_loss_trials"], "kill9", "detect_s"),
+            "tls_clean_loss_detect_s": _worst(tls["tls_loss_trials"], "clean", "detect_s")}
+
+
+def _fmt(v) -> str:
+    return "—" if v is None else f"{v:.3f}"
+
+
+def _print_tls(tls: dict, metrics: dict) -> None:
+    p, t = tls["plain"], tls["tls"]
+    print(f"\nplain vs mutual TLS + ACL, peer listening as the onboard node does ({p['segments']} alternating "
+          "segments each; then 5 s each with four intruders at the endpoint)")
+    print(f"{'metric':<34}{'plain':>11}{'TLS':>11}{'target':>22}")
+    for name, key in [("rtt p50 [ms]", "rtt_ms_p50"), ("rtt p99 [ms]", "rtt_ms_p99"), ("rtt max [ms]", "rtt_ms_max"),
+                      ("delivery", "delivery_rate")]:
+        tgt = {"rtt_ms_p99": "TLS ≤ 1.5 × plain", "delivery_rate": "1.000"}.get(key, "—")
+        print(f"{name:<34}{_fmt(p[key]):>11}{_fmt(t[key]):>11}{tgt:>22}")
+    print(f"{'intruder messages delivered':<34}{p['intruder_messages_delivered']:>11}"
+          f"{t['intruder_messages_delivered']:>11}{'TLS: 0':>22}")
+    print(f"{'  (intruder messages sent)':<34}{p['intruder_messages_sent']:>11}{t['intruder_messages_sent']:>11}")
+    print(f"{'  delivery of the ground meanwhile':<34}{_fmt(p['delivery_rate_under_attack']):>11}"
+          f"{_fmt(t['delivery_rate_under_attack']):>11}")
+    print(f"TLS p99 / plain p99 = {tls['tls_p99_over_plain']:.2f}; over TLS: silent loss "
+          f"{_fmt(metrics['tls_silent_loss_detect_s'])} s, kill -9 {_fmt(metrics['tls_kill9_detect_s'])} s, "
+          f"clean {_fmt(metrics['tls_clean_loss_detect_s'])} s (worst of {len(tls['tls_loss_trials']['silent'])})")
+
+
+def _print_report(args: argparse.Namespace, out: dict) -> None:
+    metrics, link, speed = out["metrics"], out["link"], out["sim_clock_leg"]
+    rt, base, load0 = out["link_realtime"], out["baseline_default_qos"], out["machine"]["loadavg_start"]
+    rt_ok = rt is not None and "rtt_ms_p99" in rt
+    fmt = _fmt
 
     rtv = rt if rt_ok else {}
     bv = base or {}
@@ -426,8 +578,9 @@ def run(args: argparse.Namespace) -> int:
               f"{speed['direct_speedup_cpu']:>16.2f}")
         print(f"  NMPC median {speed['nmpc_solve_ms_median']:.2f} ms/step; link + node cost "
               f"{speed['link_cpu_ms_per_step']:.2f} CPU ms/step; legs: {', '.join(speed['statuses'])}")
+    if out["plain_vs_tls"] is not None:
+        _print_tls(out["plain_vs_tls"], metrics)
     print(f"wrote {args.json}")
-    return 0
 
 
 if __name__ == "__main__":

@@ -7,115 +7,30 @@ another CA, a certificate of the link's CA with the wrong role (an onboard name)
 Each sends well-formed references (FOLLOW leg 666) and commands (takeoff, land, abort, a path for leg 666).
 """
 
-import json
-import threading
 import time
 
-import numpy as np
 import pytest
-import zenoh
 
-from drone_link.certs import GROUND_CN, init_keys, make_ca, make_leaf, onboard_cn, write_pair
+from bench.intruders import INTRUDER_LEG, KINDS, WRONG_ROLE_CN, Intruder, intruder_config, make_intruder_certs
+from drone_link.certs import init_keys, onboard_cn
 from drone_link.ground import DroneClient, spawn_onboard
 from drone_link.keys import Keys
-from drone_link.messages import CommandMsg, Encoder, PathMsg, RefFlags, RefMsg
 from drone_link.security import LinkSecurity
 from drone_link.session import free_tcp_port
 from sim.scene import Scene
 from tests.drone_link.conftest import EventLog, ground_result, new_drone_id, start_ground
 
-from cryptography import x509
-from cryptography.hazmat.primitives import serialization
-
 START = (-1.0, 0.0, 0.0)  # on the floor: only an accepted take-off could lift it
 LEG = "-1,0,0.6;1,0,0.6"
-INTRUDER_LEG = 666
-
-
-def _load_ca(folder):
-    key = serialization.load_pem_private_key((folder / "ca.key").read_bytes(), password=None)
-    return key, x509.load_pem_x509_certificate((folder / "ca.pem").read_bytes())
 
 
 @pytest.fixture
 def pki(tmp_path):
-    """The link's keys (``keys init``) plus an other-CA ground certificate and a wrong-role certificate."""
+    """The link's keys (``keys init``) plus the intruders' other-CA and wrong-role certificates."""
     did = new_drone_id()
-    link = tmp_path / "link"
-    init_keys(link, [did])
-    other = tmp_path / "other"
-    other.mkdir()
-    o_key, o_ca = make_ca("someone-else-ca")
-    write_pair(other, "ca", o_key, o_ca)
-    write_pair(other, "ground", *make_leaf(o_key, o_ca, GROUND_CN))  # the right name, the wrong CA
-    wrong = tmp_path / "wrong"
-    wrong.mkdir()
-    write_pair(wrong, "peer", *make_leaf(*_load_ca(link), onboard_cn("elsewhere")))  # the right CA, the wrong role
-    return {"did": did, "link": link, "other": other, "wrong": wrong}
-
-
-def _intruder_config(ep: str, tls: dict | None) -> zenoh.Config:
-    cfg = zenoh.Config()
-    for path, value in [("mode", "peer"), ("scouting/multicast/enabled", False), ("connect/endpoints", [ep]),
-                        ("connect/timeout_ms", -1), ("connect/exit_on_failure", False)]:
-        cfg.insert_json5(path, json.dumps(value))
-    if tls is not None:
-        cfg.insert_json5("transport/link/tls", json.dumps({**tls, "verify_name_on_connect": False}))
-    return cfg
-
-
-def _intruders(pki, port: int) -> dict[str, zenoh.Config]:
-    ep = f"tls/127.0.0.1:{port}"
-    ca = str(pki["link"] / "ca.pem")
-
-    def client_cert(folder, stem):
-        return {"root_ca_certificate": ca, "enable_mtls": True,
-                "connect_certificate": str(folder / f"{stem}.pem"), "connect_private_key": str(folder / f"{stem}.key")}
-
-    return {"no_certificate": _intruder_config(ep, {"root_ca_certificate": ca}),
-            "other_ca": _intruder_config(ep, client_cert(pki["other"], "ground")),
-            "wrong_role": _intruder_config(ep, client_cert(pki["wrong"], "peer")),
-            "plain_tcp": _intruder_config(f"tcp/127.0.0.1:{port}", None)}
-
-
-class Intruder:
-    """One intruder session that keeps sending references and commands until stopped."""
-
-    def __init__(self, cfg: zenoh.Config, keys: Keys) -> None:
-        self.session = zenoh.open(cfg)
-        self.keys = keys
-        self.enc = Encoder()
-        self.pub = self.session.declare_publisher(keys.ref)
-        self.sent = 0
-        self.replies = 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def burst(self) -> None:
-        now = time.monotonic()
-        for _ in range(10):
-            self.pub.put(self.enc.encode(RefMsg(INTRUDER_LEG, 5.0, RefFlags.FOLLOW), now))
-            self.sent += 1
-        path = self.enc.encode(PathMsg(INTRUDER_LEG, np.array([[0.0, 0.0, 1.0], [1.0, 1.0, 1.0]])), now)
-        queries = [("path", path)] + [(n, self.enc.encode(CommandMsg(None), now)) for n in ("takeoff", "land", "abort")]
-        for name, payload in queries:
-            self.replies += sum(1 for r in self.session.get(self.keys.cmd(name), payload=payload, timeout=0.2)
-                                if r.ok is not None)
-            self.sent += 1
-
-    def _run(self) -> None:
-        while not self._stop.wait(0.05):
-            self.burst()
-
-    def start(self) -> "Intruder":
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(5)
-        self.session.close()
+    init_keys(tmp_path / "link", [did])
+    make_intruder_certs(tmp_path / "link", tmp_path / "intruders")
+    return {"did": did, "link": tmp_path / "link", "intruders": tmp_path / "intruders"}
 
 
 def _start_secure_node(procs, pki, port: int):
@@ -140,7 +55,8 @@ def test_intruders_never_reach_the_controller_and_the_ground_still_flies(procs, 
     keys = Keys(did)
 
     # phase 1: intruders alone, each for ~2 s (zenoh retries a refused handshake about once a second)
-    intruders = {name: Intruder(cfg, keys) for name, cfg in _intruders(pki, port).items()}
+    intruders = {kind: Intruder(intruder_config(kind, f"127.0.0.1:{port}", pki["link"], pki["intruders"]), keys)
+                 for kind in KINDS}
     for it in intruders.values():
         t_end = time.monotonic() + 2.0
         while time.monotonic() < t_end:
@@ -157,7 +73,7 @@ def test_intruders_never_reach_the_controller_and_the_ground_still_flies(procs, 
     assert sec["tls_refused_by_reason"].get("no_certificate", 0) >= 1, sec
     assert sec["tls_refused_by_reason"].get("untrusted_certificate", 0) >= 1, sec
     assert sec["tls_refused_by_reason"].get("not_tls", 0) >= 1, sec
-    assert sec["unauthorised_by_name"].get(onboard_cn("elsewhere"), 0) >= 1, sec
+    assert sec["unauthorised_by_name"].get(WRONG_ROLE_CN, 0) >= 1, sec
     assert sec["authorised_sessions"] >= 1  # the observer
 
     # phase 2: the legitimate ground flies a leg through the same endpoint while the intruders keep at it
