@@ -488,6 +488,17 @@ class DroneClient:
             log.debug("info query failed", exc_info=True)
         return None
 
+    def security_summary(self, timeout_s: float = 1.0) -> dict:
+        """What the link refused, on both sides: the node's refused handshakes, wrong-role sessions and rejected
+        messages (None when it does not answer), and this client's own."""
+        info = self.onboard_info(timeout_s)
+        node = None
+        if info is not None:
+            node = {**info.get("security", {}),
+                    "messages_rejected": {k: sum(n for r, n in c.items() if r != "accepted")
+                                          for k, c in info.get("counters", {}).items()}}
+        return {"onboard": node, "ground": self.guard.as_dict()}
+
     def link_stats(self) -> dict:
         return {"ground": {k: c.as_dict() for k, c in self.counters.items()}, "refs_sent": self.refs_sent,
                 "refs_dropped": self.refs_dropped, "security": self.guard.as_dict()}

@@ -13,7 +13,8 @@
   (``state``, ~5 Hz), watchdog mode changes and onboard link events (``watchdog``), mission status changes
   (``mission``) and every stored mission event (``mission_event``: tool calls, results, progress, ...).
   The first event, ``hello``, is a snapshot: server facts, the latest state, recent missions, the flown track
-  of the running mission so far.
+  of the running mission so far; and ``link_security`` whenever the link's rejection counts change (refused TLS
+  handshakes, wrong-role sessions, rejected messages, on the node and on the ground; see docs/link.md).
 
 Everything is read through what the server already has: ``app.state.runtime`` (the tool context's
 ``drone_state()`` / ``camera(view)``, the link client's ``subscribe_events`` where it exists) and
@@ -49,6 +50,7 @@ POLL_S = 0.2  # the drone state (5 Hz on the stream: the page only needs to look
 KEEPALIVE_S = 15.0  # an SSE comment this often keeps proxies from closing an idle stream
 TRACK_MAX_POINTS = 5000  # flown track kept per running mission (5 Hz: over 15 minutes of flight)
 RECENT_MISSIONS = 10
+LINK_SECURITY_POLL_S = 2.0  # the node's rejection counters (one query to the node each time)
 QUEUE_MAX = 1000  # per subscriber; a page that stops reading loses its stream rather than the server's memory
 
 
@@ -119,6 +121,8 @@ class LiveHub:
         self._link_ctx: Any = None
         self._unsubscribe_link: Any = None
         self._loop: asyncio.AbstractEventLoop | None = None
+        self.link_security: dict[str, Any] | None = None
+        self._security_due = 0.0
 
     # ---- subscribers ----------------------------------------------------------------------------------
     def subscribe(self) -> asyncio.Queue:
@@ -154,6 +158,7 @@ class LiveHub:
                 "state": self.state, "mode": self.mode,
                 "missions": sorted(self.missions.values(), key=lambda m: m["created_at"], reverse=True),
                 "track": {"mission_id": self.track_mission, "points": list(self.track)},
+                "link_security": self.link_security,
                 "server_time": time.time()}
 
     # ---- polling --------------------------------------------------------------------------------------
@@ -164,6 +169,7 @@ class LiveHub:
                 await asyncio.to_thread(self._poll_missions, first)
                 first = False
                 await self._poll_state()
+                await self._poll_link_security()
             except asyncio.CancelledError:
                 raise
             except Exception:  # a hiccup (world being swapped, store busy) must not end everyone's stream
@@ -195,6 +201,19 @@ class LiveHub:
                 self.publish("watchdog", {"kind": "mode", "from": self.mode, "to": mode, "t": data.get("t"),
                                           "link_ok": data.get("link_ok"), "text": ""})
             self.mode = mode
+
+    async def _poll_link_security(self) -> None:
+        if time.monotonic() < self._security_due:
+            return
+        self._security_due = time.monotonic() + LINK_SECURITY_POLL_S
+        ctx = getattr(getattr(self.app.state, "runtime", None), "context", None)
+        get = getattr(getattr(ctx, "drone", None), "security_summary", None)
+        if not callable(get):
+            return
+        summary = await asyncio.to_thread(get)
+        if summary != self.link_security:
+            self.link_security = summary
+            self.publish("link_security", summary)
 
     def _poll_missions(self, first: bool) -> None:
         store = getattr(self.app.state, "store", None)

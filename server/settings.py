@@ -57,8 +57,9 @@ class Settings(BaseSettings):
 
     # ---- drone link ---------------------------------------------------------------------------------------
     link_certs: Path | None = Field(default=None, description="certificate folder of the drone link (made by "
-                                    "`agentic-diffusion keys init`): mutual TLS + access control for `onboard` "
-                                    "and `serve`; required for any link beyond loopback")
+                                    "`agentic-diffusion keys init`): the default of `onboard --certs`; mutual "
+                                    "TLS + access control, required for any link beyond loopback (serve's "
+                                    "embedded simulated drone stays on loopback and needs none)")
 
     # ---- safety -------------------------------------------------------------------------------------------
     fly_real_vehicle: bool = Field(default=False, description="allow commands to reach a real vehicle; off by "

@@ -143,12 +143,15 @@ function onLive(kind, d) {
     for (const m of d.missions || []) S.missions.set(m.id, m);
     if (d.track && d.track.mission_id) S.tracks.set(d.track.mission_id, d.track.points.slice());
     if (d.state) onState(d.state);
+    onLinkSecurity(d.link_security);
     renderMissionList();
     const newest = [...S.missions.values()].sort((a, b) => b.created_at - a.created_at)[0];
     if (newest && !S.current) selectMission(newest.id);
     refreshViews();
   } else if (kind === "state") {
     onState(d);
+  } else if (kind === "link_security") {
+    onLinkSecurity(d);
   } else if (kind === "watchdog") {
     const change = d.from && d.from !== d.to ? `${d.from} → ${d.to}` : d.to || "";
     addLog("wd", `watchdog ${d.kind}`, [change, d.kind === "mode" ? "" : d.text].filter(Boolean).join(": "));
@@ -172,6 +175,22 @@ function onLive(kind, d) {
       renderMission();
     }
   }
+}
+
+// refused handshakes · wrong-role sessions · rejected messages, as the onboard node counts them
+function onLinkSecurity(d) {
+  const el = $("st-sec");
+  const n = d && d.onboard;
+  if (!n) { el.textContent = "–"; el.className = ""; return; }
+  const msgs = Object.values(n.messages_rejected || {}).reduce((a, b) => a + b, 0);
+  if (!n.tls) {
+    el.textContent = `plain loopback · ${msgs} rejected messages`;
+  } else {
+    el.textContent = `TLS · ${n.tls_refused} refused handshakes · ${n.unauthorised_sessions} wrong-role sessions · ` +
+      `${msgs} rejected messages`;
+  }
+  el.className = n.tls_refused || n.unauthorised_sessions || msgs ? "badge bad" : "badge ok";
+  el.title = (n.recent || []).map((r) => r.text).join("\n");
 }
 
 function setConn(on) {

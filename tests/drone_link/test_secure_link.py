@@ -97,6 +97,8 @@ def test_intruders_never_reach_the_controller_and_the_ground_still_flies(procs, 
     assert info["counters"]["path"] == {"accepted": 1}, info["counters"]  # the ground's leg, nothing else
     assert info["security"]["unauthorised_sessions"] >= 1 and info["security"]["tls_refused"] >= 3
     assert info["security"]["authorised_sessions"] >= 2  # observer + ground
+    summary = obs.security_summary()  # what the dashboard shows
+    assert summary["onboard"]["unauthorised_sessions"] >= 1 and summary["onboard"]["messages_rejected"]["ref"] == 0
     st = obs.state()
     assert st is not None and st.leg_id != INTRUDER_LEG
     # the node reported the refusals on its event stream too
