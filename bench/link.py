@@ -17,9 +17,10 @@
    - kill -9: the peer is SIGKILLed (the kernel closes its socket);
    - clean loss: the peer closes its session (SIGTERM handler) → its liveliness token goes.
    Times run from the signal to the detection in this process; the worst trial is reported.
-3. Plain vs TLS (``--tls``, on by default): the same round trip with the deployment's topology (the peer — the
-   onboard side — listens, this process connects), plain TCP and mutual TLS + access control alternated in
-   ``--tls-segments`` fresh-peer segments of ``--duration / segments`` s each, so both see the same machine load.
+3. Plain vs TLS (skip with ``--no-tls``): the same round trip with the deployment's topology (the peer — the
+   onboard side — listens, this process connects), a plain TCP link and a mutual TLS + access control link up
+   at the same time and streamed in alternating ``--tls-chunk`` s chunks for ``--duration`` s each, so both
+   see the same machine load (the median of the per-chunk p99s is reported beside the pooled p99).
    Then an attack phase of ``ATTACK_S`` per link: while the ground streams, four intruder sessions
    (:mod:`bench.intruders`) publish references for leg 666 at the peer's endpoint; the peer echoes whatever
    reaches it, so ``intruder_messages_delivered`` counts echoes of leg 666 (TLS; must be 0) beside
@@ -53,6 +54,7 @@ RESULTS = Path(__file__).resolve().parent / "results" / "link.json"
 REPO = Path(__file__).resolve().parents[1]
 WATCHDOG_S = 0.5
 ATTACK_S = 5.0  # intruder phase per link kind [s]
+WARMUP_S = 2.0  # plain/TLS: streamed on both links before measuring
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -65,11 +67,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="skip the round trip under SCHED_FIFO (the onboard deployment setting)")
     parser.add_argument("--no-sim-speed", action="store_true", help="skip the simulated-clock leg")
     parser.add_argument("--no-tls", action="store_true", help="skip the plain-vs-TLS comparison")
-    parser.add_argument("--tls-segments", type=int, default=4, help="alternating plain/TLS segments")
+    parser.add_argument("--tls-chunk", type=float, default=2.0, help="plain/TLS alternation period [s]")
     parser.add_argument("--tls-trials", type=int, default=2, help="loss-detection trials per kind over TLS")
     # internal: the echo peer and the real-time round-trip child
     parser.add_argument("--echo-peer", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--rtt-phase", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--tls-phase", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--realtime", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--connect", default="", help=argparse.SUPPRESS)
     parser.add_argument("--listen", default="", help=argparse.SUPPRESS)
@@ -251,8 +254,8 @@ def _stop(p: subprocess.Popen) -> None:
     p.wait(5)
 
 
-def _stream(g: Ground, duration: float, rate: float, label: str, quiet: bool = False) -> tuple[int, np.ndarray]:
-    """References at ``rate`` for ``duration`` s; (sent, RTTs [ms] of those echoed)."""
+def _send_for(g: Ground, duration: float, rate: float, label: str = "", quiet: bool = True) -> list[int]:
+    """References at ``rate`` for ``duration`` s; their sequence numbers (echoes land in ``g.rtts``)."""
     from tqdm import tqdm
 
     period = 1.0 / rate
@@ -265,8 +268,11 @@ def _stream(g: Ground, duration: float, rate: float, label: str, quiet: bool = F
         d = t_next - time.monotonic()
         if d > 0:
             time.sleep(d)
-    time.sleep(0.3)  # the last echoes
-    return len(sent), np.array([g.rtts[s] for s in sent if s in g.rtts]) * 1e3
+    return sent
+
+
+def _rtts(g: Ground, seqs: list[int]) -> np.ndarray:
+    return np.array([g.rtts[s] for s in seqs if s in g.rtts]) * 1e3
 
 
 def _rtt_stats(sent: int, rtt: np.ndarray) -> dict:
@@ -280,62 +286,92 @@ def round_trip(duration: float, rate: float, qos: str, drone_id: str, realtime: 
     g, p = _start(drone_id, qos, realtime)
     try:
         label = f"round trip ({qos} QoS{', SCHED_FIFO' if realtime else ''})"
-        return {"qos": qos, "realtime": realtime, **_rtt_stats(*_stream(g, duration, rate, label, realtime))}
+        seqs = _send_for(g, duration, rate, label, quiet=realtime)
+        time.sleep(0.3)  # the last echoes
+        return {"qos": qos, "realtime": realtime, **_rtt_stats(len(seqs), _rtts(g, seqs))}
     finally:
         _stop(p)
         g.close()
 
 
-def tls_comparison(duration: float, rate: float, segments: int, trials: int, drone_id: str) -> dict:
-    """Plain vs mutual TLS + ACL, alternated segment by segment under the same intruders; then TLS loss trials."""
+def tls_comparison(duration: float, rate: float, chunk_s: float, trials: int, drone_id: str,
+                   realtime: bool = False) -> dict:
+    """Plain vs mutual TLS + ACL: both links up at once, warmed up, streamed in alternating ``chunk_s`` chunks (so
+    both see the same machine load), then the same intruder attack on each; then loss trials over TLS."""
     import tempfile
 
-    from drone_link.certs import init_keys
     from bench.intruders import make_intruder_certs
+    from drone_link.certs import init_keys
 
+    ids = {"plain": drone_id + "p", "tls": drone_id + "s"}
     with tempfile.TemporaryDirectory(prefix="ad_bench_keys_") as tmp:
-        link_dir = init_keys(Path(tmp) / "link", [drone_id])["ca"].parent
+        link_dir = init_keys(Path(tmp) / "link", [ids["tls"]])["ca"].parent
         intruder_dir = make_intruder_certs(link_dir, Path(tmp) / "intruders")
         dirs = {"plain": None, "tls": link_dir}
-        pooled: dict[str, list[dict]] = {"plain": [], "tls": []}
-        for i in range(segments):  # round trip without intruders: the two links under the same load
-            for kind in ("plain", "tls"):
-                pooled[kind].append(_segment(duration / segments, rate, drone_id, dirs[kind], None,
-                                             f"{kind} {i + 1}/{segments}"))
-        # then the same attack on each: the legitimate stream keeps flowing while the intruders send
-        attack = {k: _segment(ATTACK_S, rate, drone_id, dirs[k], intruder_dir, f"{k} under attack") for k in dirs}
-        rows = {k: {"link": k, "segments": segments,
-                    **_rtt_stats(sum(s["sent"] for s in v), np.concatenate([s["rtt"] for s in v])),
-                    "intruder_messages_sent": attack[k]["intruder_sent"],
-                    "intruder_messages_delivered": attack[k]["intruder_delivered"],
-                    "delivery_rate_under_attack": len(attack[k]["rtt"]) / attack[k]["sent"]}
-                for k, v in pooled.items()}
-        loss = {kind: [loss_trial(kind, drone_id, link=str(link_dir)) for _ in range(trials)]
+        links = {k: _start(ids[k], "link", realtime, link="plain" if d is None else str(d)) for k, d in dirs.items()}
+        try:
+            grounds = {k: g for k, (g, _) in links.items()}
+            _alternate(grounds, WARMUP_S, rate, WARMUP_S / 2, quiet=True)  # not measured: both links settle
+            chunks = _alternate(grounds, duration, rate, chunk_s, quiet=realtime)
+            attack = {k: _attack(links[k][0], dirs[k], intruder_dir, rate) for k in dirs}
+            time.sleep(0.3)  # the last echoes
+            rows = {k: _comparison_row(k, links[k][0], chunks[k], attack[k]) for k in dirs}
+        finally:
+            for g, p in links.values():
+                _stop(p)
+                g.close()
+        loss = {kind: [loss_trial(kind, ids["tls"], link=str(link_dir)) for _ in range(trials)]
                 for kind in ("silent", "kill9", "clean")}
-    return {"plain": rows["plain"], "tls": rows["tls"], "tls_loss_trials": loss,
+    return {"plain": rows["plain"], "tls": rows["tls"], "tls_loss_trials": loss, "realtime": realtime,
             "tls_p99_over_plain": rows["tls"]["rtt_ms_p99"] / rows["plain"]["rtt_ms_p99"]}
 
 
-def _segment(duration: float, rate: float, drone_id: str, link_dir: Path | None, intruder_dir: Path | None,
-             label: str) -> dict:
-    """One round-trip segment (plain when ``link_dir`` is None), with the four intruders at the peer's endpoint
-    when ``intruder_dir`` is given."""
+def tls_comparison_realtime(duration: float, rate: float, chunk_s: float, drone_id: str) -> dict:
+    """:func:`tls_comparison` (no loss trials) in a child process whose threads and peers run under SCHED_FIFO."""
+    out = subprocess.run([sys.executable, "-m", "server.cli", "bench", "link", "--tls-phase", "--duration",
+                          str(duration), "--rate", str(rate), "--tls-chunk", str(chunk_s), "--drone-id", drone_id],
+                         cwd=str(REPO), env=_env(), capture_output=True, text=True, timeout=2 * duration + 180)
+    lines = [ln for ln in out.stdout.splitlines() if ln.startswith("{")]
+    return json.loads(lines[-1]) if lines else {"error": out.stderr[-2000:]}
+
+
+def _alternate(grounds: dict[str, Ground], duration: float, rate: float, chunk_s: float,
+               quiet: bool = False) -> dict[str, list]:
+    """{kind: [sequence numbers of each chunk]}; which link goes first alternates from chunk to chunk."""
+    from tqdm import tqdm
+
+    kinds = list(grounds)
+    chunks: dict[str, list] = {k: [] for k in kinds}
+    for i in tqdm(range(max(1, int(round(duration / chunk_s)))), desc="round trip, plain/TLS", unit="chunk",
+                  leave=False, disable=quiet):
+        for k in (kinds if i % 2 == 0 else kinds[::-1]):
+            chunks[k].append(_send_for(grounds[k], chunk_s, rate))
+    return chunks
+
+
+def _attack(g: Ground, link_dir: Path | None, intruder_dir: Path, rate: float) -> dict:
+    """``ATTACK_S`` of references while the four intruders send at the peer's endpoint (plain: as plain sessions)."""
     from bench.intruders import KINDS, Intruder, intruder_config
 
-    g, p = _start(drone_id, "link", link="plain" if link_dir is None else str(link_dir))
     host_port = g.endpoint.partition("/")[2]
-    intruders = [] if intruder_dir is None else [
-        Intruder(intruder_config(k, host_port, link_dir, intruder_dir), g.keys, commands=False).start() for k in KINDS]
+    intruders = [Intruder(intruder_config(k, host_port, link_dir, intruder_dir), g.keys, commands=False).start()
+                 for k in KINDS]
     try:
-        sent, rtt = _stream(g, duration, rate, f"round trip, {label}")
+        time.sleep(1.0)  # let them connect (or be refused)
+        seqs = _send_for(g, ATTACK_S, rate)
     finally:
         for it in intruders:
             it.stop()
-        time.sleep(0.2)
-        _stop(p)
-        g.close()
-    return {"sent": sent, "rtt": rtt, "intruder_sent": sum(it.sent for it in intruders),
-            "intruder_delivered": g.intruder_echoes}
+    return {"seqs": seqs, "intruder_sent": sum(it.sent for it in intruders)}
+
+
+def _comparison_row(kind: str, g: Ground, chunks: list[list[int]], attack: dict) -> dict:
+    seqs = [s for c in chunks for s in c]
+    chunk_p99 = [float(np.percentile(r, 99)) for r in (_rtts(g, c) for c in chunks) if len(r)]
+    return {"link": kind, "chunks": len(chunks), **_rtt_stats(len(seqs), _rtts(g, seqs)),
+            "chunk_p99_ms_median": float(np.median(chunk_p99)), "chunk_p99_ms": [round(v, 3) for v in chunk_p99],
+            "intruder_messages_sent": attack["intruder_sent"], "intruder_messages_delivered": g.intruder_echoes,
+            "delivery_rate_under_attack": len(_rtts(g, attack["seqs"])) / len(attack["seqs"])}
 
 
 def round_trip_realtime(duration: float, rate: float, drone_id: str) -> dict:
@@ -450,6 +486,13 @@ def run(args: argparse.Namespace) -> int:
         res["scheduling"] = how
         print(json.dumps(res), flush=True)
         return 0
+    if args.tls_phase:
+        from drone_link.session import enable_realtime
+
+        how = enable_realtime()
+        res = tls_comparison(args.duration, args.rate, args.tls_chunk, 0, args.drone_id, realtime=True)
+        print(json.dumps({**res, "scheduling": how}), flush=True)
+        return 0
     from drone_link.session import KEEP_ALIVE, LEASE_MS, TX_QUEUE_BATCHES
 
     load0 = os.getloadavg()
@@ -462,8 +505,10 @@ def run(args: argparse.Namespace) -> int:
     for i in range(args.trials):
         for kind in trials:
             trials[kind].append(loss_trial(kind, f"{drone_id}l{i}{kind}"))
-    tls = None if args.no_tls else tls_comparison(args.duration, args.rate, args.tls_segments, args.tls_trials,
+    tls = None if args.no_tls else tls_comparison(args.duration, args.rate, args.tls_chunk, args.tls_trials,
                                                   drone_id + "t")
+    tls_rt = None if args.no_tls or args.no_realtime else tls_comparison_realtime(args.duration, args.rate,
+                                                                                  args.tls_chunk, drone_id + "u")
     speed = None if args.no_sim_speed else sim_speed()
 
     def worst(kind: str, key: str) -> float | None:
@@ -484,7 +529,7 @@ def run(args: argparse.Namespace) -> int:
         "kill9_detect_s": worst("kill9", "detect_s"),
         "sim_speedup_3m_leg": speed and speed["speedup"],
         "sim_speedup_3m_leg_per_cpu_s": speed and speed["speedup_cpu"],
-        **_tls_metrics(tls),
+        **_tls_metrics(tls, tls_rt),
     }
     out = {
         "metrics": metrics,
@@ -492,7 +537,7 @@ def run(args: argparse.Namespace) -> int:
                     "clean_loss_detect_s": 0.05, "sim_speedup_3m_leg": 5.0, "tls_p99_over_plain": 1.5,
                     "tls_delivery_rate": 1.0, "intruder_messages_delivered": 0},
         "link": link, "link_realtime": rt, "baseline_default_qos": base, "loss_trials": trials,
-        "plain_vs_tls": tls, "sim_clock_leg": speed,
+        "plain_vs_tls": tls, "plain_vs_tls_realtime": tls_rt, "sim_clock_leg": speed,
         "config": {"duration_s": args.duration, "rate_hz": args.rate, "trials": args.trials, "lease_ms": LEASE_MS,
                    "keep_alive": KEEP_ALIVE, "tx_queue_batches": TX_QUEUE_BATCHES, "watchdog_s": WATCHDOG_S},
         "machine": {"cpus": os.cpu_count(), "loadavg_start": load0, "loadavg_end": os.getloadavg()},
@@ -509,44 +554,54 @@ def _worst(trials: dict[str, list[dict]], kind: str, key: str) -> float | None:
     return float(max(vals)) if vals else None
 
 
-def _tls_metrics(tls: dict | None) -> dict:
-    """The TLS metrics beside the plain ones (None where the comparison was skipped)."""
+def _tls_metrics(tls: dict | None, tls_rt: dict | None) -> dict:
+    """TLS metrics beside the plain ones: the headline from the SCHED_FIFO comparison when it ran (as for
+    ``rtt_ms_*``), the normal-scheduling one as ``*_normal_sched``; loss detection over TLS from the latter."""
+    keys = ("tls_rtt_ms_p50", "tls_rtt_ms_p99", "tls_delivery_rate", "intruder_messages_delivered")
     if tls is None:
-        return {k: None for k in ("tls_rtt_ms_p50", "tls_rtt_ms_p99", "tls_delivery_rate",
-                                  "intruder_messages_delivered")}
-    t, p = tls["tls"], tls["plain"]
+        return {k: None for k in keys}
+    rt_ok = tls_rt is not None and "tls" in tls_rt
+    out = _tls_row_metrics(tls_rt if rt_ok else tls)
+    out["tls_headline_scheduling"] = "SCHED_FIFO" if rt_ok else "normal"
+    out.update({f"{k}_normal_sched": v for k, v in _tls_row_metrics(tls).items()})
+    # the attack is the same in both runs: no intruder message may get through in either
+    out["intruder_messages_delivered"] = max(out["intruder_messages_delivered"],
+                                             tls["tls"]["intruder_messages_delivered"])
+    names = {"silent": "tls_silent_loss_detect_s", "kill9": "tls_kill9_detect_s", "clean": "tls_clean_loss_detect_s"}
+    out.update({name: _worst(tls["tls_loss_trials"], kind, "detect_s") for kind, name in names.items()})
+    return out
+
+
+def _tls_row_metrics(c: dict) -> dict:
+    t, p = c["tls"], c["plain"]
     return {"tls_rtt_ms_p50": t["rtt_ms_p50"], "tls_rtt_ms_p99": t["rtt_ms_p99"],
             "tls_delivery_rate": t["delivery_rate"], "intruder_messages_delivered": t["intruder_messages_delivered"],
             "plain_side_by_side_rtt_ms_p50": p["rtt_ms_p50"], "plain_side_by_side_rtt_ms_p99": p["rtt_ms_p99"],
             "plain_side_by_side_delivery_rate": p["delivery_rate"],
             "plain_intruder_messages_delivered": p["intruder_messages_delivered"],
-            "tls_p99_over_plain": tls["tls_p99_over_plain"],
-            "tls_silent_loss_detect_s": _worst(tls["tls_loss_trials"], "silent", "detect_s"),
-            "tls_kill9_detect_s": _worst(tls["tls_loss_trials"], "kill9", "detect_s"),
-            "tls_clean_loss_detect_s": _worst(tls["tls_loss_trials"], "clean", "detect_s")}
+            "tls_p99_over_plain": c["tls_p99_over_plain"],
+            "tls_chunk_p99_median_over_plain": t["chunk_p99_ms_median"] / p["chunk_p99_ms_median"]}
 
 
 def _fmt(v) -> str:
     return "—" if v is None else f"{v:.3f}"
 
 
-def _print_tls(tls: dict, metrics: dict) -> None:
+def _print_tls(tls: dict, scheduling: str) -> None:
     p, t = tls["plain"], tls["tls"]
-    print(f"\nplain vs mutual TLS + ACL, peer listening as the onboard node does ({p['segments']} alternating "
-          "segments each; then 5 s each with four intruders at the endpoint)")
+    print(f"\nplain vs mutual TLS + ACL, {scheduling}; the peer listens as the onboard node does ({p['chunks']} "
+          f"alternating chunks each, then {ATTACK_S:.0f} s each with four intruders at the endpoint)")
     print(f"{'metric':<34}{'plain':>11}{'TLS':>11}{'target':>22}")
     for name, key in [("rtt p50 [ms]", "rtt_ms_p50"), ("rtt p99 [ms]", "rtt_ms_p99"), ("rtt max [ms]", "rtt_ms_max"),
-                      ("delivery", "delivery_rate")]:
+                      ("delivery", "delivery_rate"), ("median of the chunks' p99 [ms]", "chunk_p99_ms_median")]:
         tgt = {"rtt_ms_p99": "TLS ≤ 1.5 × plain", "delivery_rate": "1.000"}.get(key, "—")
         print(f"{name:<34}{_fmt(p[key]):>11}{_fmt(t[key]):>11}{tgt:>22}")
-    print(f"{'intruder messages delivered':<34}{p['intruder_messages_delivered']:>11}"
-          f"{t['intruder_messages_delivered']:>11}{'TLS: 0':>22}")
-    print(f"{'  (intruder messages sent)':<34}{p['intruder_messages_sent']:>11}{t['intruder_messages_sent']:>11}")
+    for name, key in [("intruder messages delivered", "intruder_messages_delivered"),
+                      ("  (intruder messages sent)", "intruder_messages_sent")]:
+        print(f"{name:<34}{p[key]:>11}{t[key]:>11}{'TLS: 0' if 'deliv' in key else '':>22}")
     print(f"{'  delivery of the ground meanwhile':<34}{_fmt(p['delivery_rate_under_attack']):>11}"
           f"{_fmt(t['delivery_rate_under_attack']):>11}")
-    print(f"TLS p99 / plain p99 = {tls['tls_p99_over_plain']:.2f}; over TLS: silent loss "
-          f"{_fmt(metrics['tls_silent_loss_detect_s'])} s, kill -9 {_fmt(metrics['tls_kill9_detect_s'])} s, "
-          f"clean {_fmt(metrics['tls_clean_loss_detect_s'])} s (worst of {len(tls['tls_loss_trials']['silent'])})")
+    print(f"TLS p99 / plain p99 = {tls['tls_p99_over_plain']:.3g}")
 
 
 def _print_report(args: argparse.Namespace, out: dict) -> None:
@@ -578,8 +633,16 @@ def _print_report(args: argparse.Namespace, out: dict) -> None:
               f"{speed['direct_speedup_cpu']:>16.2f}")
         print(f"  NMPC median {speed['nmpc_solve_ms_median']:.2f} ms/step; link + node cost "
               f"{speed['link_cpu_ms_per_step']:.2f} CPU ms/step; legs: {', '.join(speed['statuses'])}")
+    tls_rt = out["plain_vs_tls_realtime"]
+    if tls_rt is not None and "tls" in tls_rt:
+        _print_tls(tls_rt, "both sides under SCHED_FIFO (the deployment setting)")
+    elif tls_rt is not None:
+        print(f"\nplain vs TLS under SCHED_FIFO failed: {tls_rt.get('error', '')[-500:]}")
     if out["plain_vs_tls"] is not None:
-        _print_tls(out["plain_vs_tls"], metrics)
+        _print_tls(out["plain_vs_tls"], "normal scheduling")
+        print(f"over TLS: silent loss {_fmt(metrics['tls_silent_loss_detect_s'])} s, kill -9 "
+              f"{_fmt(metrics['tls_kill9_detect_s'])} s, clean {_fmt(metrics['tls_clean_loss_detect_s'])} s (worst "
+              f"of {len(out['plain_vs_tls']['tls_loss_trials']['silent'])})")
     print(f"wrote {args.json}")
 
 

@@ -31,6 +31,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -755,18 +756,20 @@ class SimDroneHandle:
 def start_sim_drone(scene, start_xyz, *, drone_id: str = "sim0", clock: str = "sim", seed: int = 0,
                     plant_config=None, mocap=None, in_process: bool = True, connect_timeout_s: float = 60.0,
                     mocap_dropouts: list[tuple[float, float]] | None = None, faults: LinkFaults | None = None,
-                    start_yaw: float = 0.0) -> SimDroneHandle:
+                    start_yaw: float = 0.0, certs: Path | None = None) -> SimDroneHandle:
     """An onboard node flying the simulated vehicle in ``scene`` from ``start_xyz`` [m] (z < 0.1: on the floor),
     heading ``start_yaw`` [rad], linked over zenoh on a free loopback port, and a connected client
     (``handle.client``).
 
     ``in_process=True`` runs the node in a thread of this process; ``False`` starts the
     ``agentic-diffusion onboard --sim`` subprocess (then ``plant_config``/``mocap`` objects cannot be passed:
-    the process builds its defaults; ``mocap_dropouts`` still can).
+    the process builds its defaults; ``mocap_dropouts`` still can). ``certs``: a ``keys init`` folder; the
+    loopback port is then mutual TLS + access control (other processes join it with the ground certificate);
+    without it the port is plain, which loopback allows.
     """
-    from drone_link.session import loopback_endpoint
+    from drone_link.session import free_tcp_port
 
-    endpoint = loopback_endpoint()
+    endpoint = f"{'tls' if certs is not None else 'tcp'}/127.0.0.1:{free_tcp_port()}"
     if in_process:
         from drone_link.onboard import build_sim_node
         from drone_link.session import open_session
@@ -774,16 +777,20 @@ def start_sim_drone(scene, start_xyz, *, drone_id: str = "sim0", clock: str = "s
         # One zenoh session for both sides: samples are delivered inside the process, in the publisher's
         # thread, with no socket and no thread hand-over per step (what makes the sim clock fast). It still
         # listens on loopback, so other processes (dashboard, observers) can join the link.
-        session = open_session(listen=[endpoint])
+        # With certificates the shared session holds the onboard identity: its ACL is what remote peers meet.
+        security = LinkSecurity.from_dir(certs, "onboard", drone_id) if certs is not None else None
+        session = open_session(listen=[endpoint], security=security)
         node = build_sim_node(scene, start_xyz, drone_id=drone_id, clock=clock, seed=seed, plant_config=plant_config,
                               mocap=mocap, session=session, mocap_dropouts=mocap_dropouts,
-                              start_yaw=start_yaw).start()
+                              start_yaw=start_yaw, security=security).start()
         client = DroneClient(drone_id, session=session, faults=faults)
         handle = SimDroneHandle(client, node=node, endpoint=endpoint, session=session)
     else:
+        extra = [f"--start-yaw={float(start_yaw):.6f}"] + (["--certs", str(certs)] if certs is not None else [])
         proc = spawn_onboard(scene, start_xyz, drone_id=drone_id, clock=clock, seed=seed, listen=endpoint,
-                             mocap_dropouts=mocap_dropouts, extra=[f"--start-yaw={float(start_yaw):.6f}"])
-        client = DroneClient(drone_id, connect=[endpoint], faults=faults)
+                             mocap_dropouts=mocap_dropouts, extra=extra)
+        client = DroneClient(drone_id, connect=[endpoint], faults=faults,
+                             security=LinkSecurity.from_dir(certs, "ground", drone_id) if certs else None)
         handle = SimDroneHandle(client, process=proc, endpoint=endpoint)
     if not client.wait_connected(connect_timeout_s):
         handle.stop()
@@ -798,7 +805,6 @@ def spawn_onboard(scene, start_xyz, *, drone_id: str, clock: str, seed: int, lis
     import os
     import subprocess
     import tempfile
-    from pathlib import Path
 
     fd, scene_file = tempfile.mkstemp(prefix="ad_scene_", suffix=".json")
     with os.fdopen(fd, "w") as f:

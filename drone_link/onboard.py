@@ -549,7 +549,8 @@ class OnboardNode:
                      for k, c in self.counters.items() if c.rejected]
             if self.guard.rejected:
                 g = self.guard.as_dict()
-                parts.append(f"link: {json.dumps({'tls_refused': g['tls_refused'], 'unauthorised_sessions': g['unauthorised_sessions']})}")
+                link = {k: g[k] for k in ("tls_refused", "unauthorised_sessions")}
+                parts.append(f"link: {json.dumps(link)}")
             text = "; ".join(parts)
             m = self.watchdog.mode
             self._publish_event(EventCode.REJECT, m, m, f"rejected messages so far: {text}")

@@ -66,7 +66,7 @@ def create_app(settings: Settings | None = None, *, tools: Sequence[Any] | None 
         def context_factory(spec: WorldSpec) -> Any:
             return build_context(spec, detector_backend=settings.detector_backend,
                                  detector_model_dir=settings.detector_model_dir,
-                                 allow_downloads=settings.allow_downloads)
+                                 allow_downloads=settings.allow_downloads, link_certs=settings.link_certs)
 
     runtime = ToolRuntime(list(tools if tools is not None else _default_tools()), context,
                           workers=settings.workers, drone_id=settings.drone_id,
@@ -127,6 +127,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", help="scenario the simulated world starts with (name or file)")
     parser.add_argument("--seed", type=int, help="seed of the simulated world")
     parser.add_argument("--db", help="SQLite file of missions (default AD_DB_PATH)")
+    parser.add_argument("--link-certs", help="drone-link certificate folder (`keys init`; default AD_LINK_CERTS): "
+                                             "the simulated drone's loopback link runs mutual TLS + access control")
     parser.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
 
 
@@ -134,7 +136,8 @@ def run(args: argparse.Namespace) -> int:
     import uvicorn
 
     overrides = {k: v for k, v in {"host": args.host, "port": args.port, "workers": args.workers,
-                                   "scenario": args.scenario, "seed": args.seed, "db_path": args.db}.items()
+                                   "scenario": args.scenario, "seed": args.seed, "db_path": args.db,
+                                   "link_certs": args.link_certs}.items()
                  if v is not None}
     settings = Settings(**overrides) if overrides else get_settings()
     try:

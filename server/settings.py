@@ -57,9 +57,9 @@ class Settings(BaseSettings):
 
     # ---- drone link ---------------------------------------------------------------------------------------
     link_certs: Path | None = Field(default=None, description="certificate folder of the drone link (made by "
-                                    "`agentic-diffusion keys init`): the default of `onboard --certs`; mutual "
-                                    "TLS + access control, required for any link beyond loopback (serve's "
-                                    "embedded simulated drone stays on loopback and needs none)")
+                                    "`agentic-diffusion keys init`): the default of `onboard --certs` and "
+                                    "`serve --link-certs`; mutual TLS + access control, required for any link "
+                                    "beyond loopback (serve's embedded simulated drone needs none: loopback)")
 
     # ---- safety -------------------------------------------------------------------------------------------
     fly_real_vehicle: bool = Field(default=False, description="allow commands to reach a real vehicle; off by "

@@ -40,14 +40,17 @@ def load_scene(spec: WorldSpec) -> tuple[Any, tuple[float, float, float], float 
 
 
 def build_context(spec: WorldSpec, *, detector_backend: str = "offline", detector_model_dir: Path | None = None,
-                  allow_downloads: bool = False, fly: bool = True) -> Any:
-    """A simulated ``ToolContext`` for ``spec``."""
+                  allow_downloads: bool = False, fly: bool = True, link_certs: Path | None = None) -> Any:
+    """A simulated ``ToolContext`` for ``spec``; ``link_certs`` (a ``keys init`` folder) puts the simulated
+    drone's loopback link behind mutual TLS + access control."""
     from tools.context import ToolConfig, ToolContext
 
     scene, start, yaw = load_scene(spec)
     cfg = ToolConfig(detector=detector_backend, allow_download=allow_downloads,
                      **({"grounding_dino_model": str(detector_model_dir)} if detector_model_dir else {}))
     extra = {} if yaw is None else {"drone_yaw": yaw}  # a scenario's start heading; generated arenas have none
+    if link_certs is not None:
+        extra["drone_kwargs"] = {"certs": link_certs}
     return ToolContext.simulated(scene, seed=spec.seed, drone_start=start, config=cfg, fly=fly, **extra)
 
 

@@ -89,7 +89,8 @@ def test_intruders_never_reach_the_controller_and_the_ground_still_flies(procs, 
     assert res["status"] == "reached", res
     assert res["counters"]["security"]["tls"] is True
     texts = [e["text"] for e in res["events"]]
-    assert not any(f"path {INTRUDER_LEG}" in t or t.startswith(("land accepted", "abort accepted")) for t in texts), texts
+    intruder_effects = [t for t in texts if f"path {INTRUDER_LEG}" in t or t.startswith(("land acc", "abort acc"))]
+    assert intruder_effects == [], texts
     assert sum(it.sent for it in intruders.values()) > 200
     assert sum(it.replies for it in intruders.values()) == 0
 

@@ -14,13 +14,15 @@ import pytest
 import zenoh
 
 from drone_link.certs import (
-    GROUND_CN, CertificateError, Identity, check_identity, init_keys, make_ca, make_leaf, onboard_cn, write_pair,
+    GROUND_CN, CertificateError, Identity, check_identity, init_keys, make_ca, onboard_cn, write_pair,
 )
-from drone_link.ground import DroneClient
+from bench.intruders import WRONG_ROLE_CN, Intruder, intruder_config, make_intruder_certs
+from drone_link.ground import DroneClient, start_sim_drone
 from drone_link.keys import Keys
 from drone_link.messages import Encoder, Mode, StateFlags, StateMsg
 from drone_link.security import InsecureLinkError, LinkSecurity, check_endpoints, endpoint_is_loopback
 from drone_link.session import free_tcp_port, open_session
+from sim.scene import Scene
 from tests.drone_link.conftest import REPO
 
 
@@ -135,3 +137,27 @@ def test_ground_accepts_state_only_from_the_onboard_identity(link_keys):
     finally:
         impostor.close()
         ground.close()
+
+
+def test_embedded_sim_drone_with_certificates_flies_and_admits_only_the_ground(link_keys, tmp_path):
+    """``serve --link-certs``: the in-process drone's loopback port becomes mutual TLS + access control."""
+    init_keys(link_keys, ["sim0"], force=True)
+    h = start_sim_drone(Scene(), (-1.0, 0.0, 0.6), drone_id="sim0", certs=link_keys)
+    intruder = None
+    try:
+        assert h.endpoint.startswith("tls/")
+        obs = DroneClient("sim0", connect=[h.endpoint], observer=True,
+                          security=LinkSecurity.from_dir(link_keys, "ground", "sim0"))
+        assert obs.wait_connected(30), "a ground-certified process could not join the embedded link"
+        obs.close()
+        make_intruder_certs(link_keys, tmp_path / "intruders")
+        intruder = Intruder(intruder_config("wrong_role", h.endpoint.partition("/")[2], link_keys,
+                                            tmp_path / "intruders"), Keys("sim0")).start()
+        res = h.client.fly_path(np.array([[-1.0, 0.0, 0.6], [0.0, 0.0, 0.6]]), timeout_s=20)
+        assert res.status == "reached", res.reason
+        sec = h.node.info()["security"]
+        assert sec["unauthorised_by_name"] == {WRONG_ROLE_CN: 1} and sec["authorised_sessions"] >= 1, sec
+    finally:
+        if intruder is not None:
+            intruder.stop()
+        h.stop()
