@@ -213,7 +213,7 @@ def check_identity(ident: Identity, expected_cn: str, *, now: dt.datetime | None
                                    f"{c.not_valid_after_utc:%Y-%m-%d}; renew it ({KEYS_INIT_HINT})")
     try:
         cert.verify_directly_issued_by(ca)
-    except (ValueError, TypeError, Exception) as e:  # noqa: BLE001 - InvalidSignature has no common base
+    except Exception as e:  # noqa: BLE001 - InvalidSignature, ValueError, TypeError: all mean "not this CA"
         raise CertificateError(f"{ident.cert} is not signed by the CA {ident.ca} ({type(e).__name__})") from None
     if key.public_key().public_numbers() != cert.public_key().public_numbers():
         raise CertificateError(f"the private key {ident.key} does not belong to {ident.cert}")

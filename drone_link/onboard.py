@@ -659,10 +659,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"--mocap-dropout must look like T0:T1, got {d!r}", file=sys.stderr)
             return 2
         dropouts.append((a, b))
-    from server.settings import get_settings
-
     try:
-        security = security_from_args(args, "onboard", args.drone_id, get_settings().link_certs)
+        security = security_from_args(args, "onboard", args.drone_id)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

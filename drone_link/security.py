@@ -16,6 +16,7 @@ them, and the identity that matters — the peer's role — is enforced on the c
 from __future__ import annotations
 
 import ipaddress
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,6 +24,8 @@ from drone_link.certs import GROUND_CN, KEYS_INIT_HINT, Identity, check_identity
 from drone_link.keys import Keys
 
 ROLES = ("ground", "onboard")
+# the certificate folder when no option names one; the same variable as server.settings.Settings.link_certs
+LINK_CERTS_ENV = "AD_LINK_CERTS"
 # declarations that let each side route to the other (subscribers, queryables, liveliness): both directions
 _DECLARATIONS = ["declare_subscriber", "declare_queryable", "liveliness_token", "declare_liveliness_subscriber",
                  "liveliness_query"]
@@ -155,11 +158,15 @@ def add_certificate_arguments(parser) -> None:
     parser.add_argument("--key", type=Path, metavar="FILE", help="this side's private key (instead of DIR/...)")
 
 
-def security_from_args(args, role: str, drone_ids: str | list[str],
-                       default_dir: Path | None = None) -> LinkSecurity | None:
-    """The :class:`LinkSecurity` the options ask for (None: no certificates given anywhere)."""
+def default_certs_dir() -> Path | None:
+    value = os.environ.get(LINK_CERTS_ENV, "").strip()
+    return Path(value) if value else None
+
+
+def security_from_args(args, role: str, drone_ids: str | list[str]) -> LinkSecurity | None:
+    """The :class:`LinkSecurity` the options (else ``AD_LINK_CERTS``) ask for; None: no certificates anywhere."""
     ids = [drone_ids] if isinstance(drone_ids, str) else list(drone_ids)
-    folder = getattr(args, "certs", None) or default_dir
+    folder = getattr(args, "certs", None) or default_certs_dir()
     files = [getattr(args, n, None) for n in ("ca", "cert", "key")]
     if folder is None and not any(files):
         return None

@@ -161,3 +161,12 @@ def test_embedded_sim_drone_with_certificates_flies_and_admits_only_the_ground(l
         if intruder is not None:
             intruder.stop()
         h.stop()
+
+
+def test_the_certificate_folder_setting_is_one_variable(monkeypatch, tmp_path):
+    from server.settings import Settings
+
+    from drone_link.security import default_certs_dir
+
+    monkeypatch.setenv("AD_LINK_CERTS", str(tmp_path))
+    assert Settings().link_certs == default_certs_dir() == tmp_path
