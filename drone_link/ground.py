@@ -41,6 +41,7 @@ from pydantic import BaseModel
 
 from control.reference import ArcLengthPath
 from drone_link.keys import COMMANDS, Keys
+from drone_link.link_guard import LinkGuard, ZenohLogTap
 from drone_link.messages import (
     MAX_PATH_POINTS,
     CommandMsg,
@@ -60,7 +61,6 @@ from drone_link.messages import (
     StreamGuard,
     decode,
 )
-from drone_link.link_guard import LinkGuard, ZenohLogTap
 from drone_link.security import LinkSecurity, add_certificate_arguments, security_from_args
 from drone_link.session import REF_QOS, open_session
 

@@ -40,8 +40,8 @@ import zenoh
 from control.reference import ArcLengthPath, PathError, ProgressTracker
 from drone_link.clock import SimClock, WallClock, make_clock
 from drone_link.geofence import Geofence
-from drone_link.link_guard import LinkGuard, ZenohLogTap
 from drone_link.keys import COMMANDS, Keys
+from drone_link.link_guard import LinkGuard, ZenohLogTap
 from drone_link.messages import (
     MAX_MESSAGE_BYTES,
     Encoder,

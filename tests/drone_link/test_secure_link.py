@@ -17,8 +17,8 @@ from drone_link.ground import DroneClient, spawn_onboard
 from drone_link.keys import Keys
 from drone_link.security import LinkSecurity
 from drone_link.session import free_tcp_port
-from sim.scene import Scene
 from tests.drone_link.conftest import EventLog, ground_result, new_drone_id, start_ground
+from world.scene import Scene
 
 START = (-1.0, 0.0, 0.0)  # on the floor: only an accepted take-off could lift it
 LEG = "-1,0,0.6;1,0,0.6"

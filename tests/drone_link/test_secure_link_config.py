@@ -1,29 +1,35 @@
 """Certificates, the fail-closed rule and the ground side's access control (real zenoh sessions, the real CLI)."""
 
 import datetime as dt
+import json
 import os
 import stat
 import subprocess
 import sys
 import time
 
-import json
-
 import numpy as np
 import pytest
 import zenoh
 
-from drone_link.certs import (
-    GROUND_CN, CertificateError, Identity, check_identity, init_keys, make_ca, onboard_cn, write_pair,
-)
 from bench.intruders import WRONG_ROLE_CN, Intruder, intruder_config, make_intruder_certs
+from drone_link.certs import (
+    GROUND_CN,
+    CertificateError,
+    Identity,
+    check_identity,
+    init_keys,
+    make_ca,
+    onboard_cn,
+    write_pair,
+)
 from drone_link.ground import DroneClient, start_sim_drone
 from drone_link.keys import Keys
 from drone_link.messages import Encoder, Mode, StateFlags, StateMsg
 from drone_link.security import InsecureLinkError, LinkSecurity, check_endpoints, endpoint_is_loopback
 from drone_link.session import free_tcp_port, open_session
-from sim.scene import Scene
 from tests.drone_link.conftest import REPO
+from world.scene import Scene
 
 
 @pytest.fixture
@@ -164,9 +170,8 @@ def test_embedded_sim_drone_with_certificates_flies_and_admits_only_the_ground(l
 
 
 def test_the_certificate_folder_setting_is_one_variable(monkeypatch, tmp_path):
-    from server.settings import Settings
-
     from drone_link.security import default_certs_dir
+    from server.settings import Settings
 
     monkeypatch.setenv("AD_LINK_CERTS", str(tmp_path))
     assert Settings().link_certs == default_certs_dir() == tmp_path

@@ -9,8 +9,8 @@ from dataclasses import dataclass, field
 import httpx
 
 from tests.server.conftest import RunningServer, free_port
-from tests.server.test_dashboard import AUTH, dashboard_app, sse_events
 from tests.server.fakes import FakeContext
+from tests.server.test_dashboard import AUTH, dashboard_app, sse_events
 
 
 class CountingDrone:
