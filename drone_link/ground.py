@@ -32,6 +32,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -40,6 +41,7 @@ from pydantic import BaseModel
 
 from control.reference import ArcLengthPath
 from drone_link.keys import COMMANDS, Keys
+from drone_link.link_guard import LinkGuard, ZenohLogTap
 from drone_link.messages import (
     MAX_PATH_POINTS,
     CommandMsg,
@@ -59,6 +61,7 @@ from drone_link.messages import (
     StreamGuard,
     decode,
 )
+from drone_link.security import LinkSecurity, add_certificate_arguments, security_from_args
 from drone_link.session import REF_QOS, open_session
 
 log = logging.getLogger(__name__)
@@ -225,11 +228,14 @@ class DroneClient:
         observer: watch only: no liveliness token, no reference stream (dashboards, tests).
         ref_window: [m] how far past the reported progress each reference authorises the node to fly.
         faults: :class:`LinkFaults` to inject (tests, benchmarks).
+        security: the ground :class:`~drone_link.security.LinkSecurity` (mutual TLS + access control; required for
+            endpoints beyond loopback); log_tap: count refused TLS handshakes from zenoh's log (CLI process only).
     """
 
     def __init__(self, drone_id: str = "sim0", *, connect: list[str] | None = None, listen: list[str] | None = None,
                  session=None, observer: bool = False, ref_window: float = 1.0, ref_rate_hz: float = 100.0,
-                 idle_rate_hz: float = 20.0, faults: LinkFaults | None = None) -> None:
+                 idle_rate_hz: float = 20.0, faults: LinkFaults | None = None, security: LinkSecurity | None = None,
+                 log_tap: ZenohLogTap | None = None) -> None:
         self.keys = Keys(drone_id)
         self.drone_id = drone_id
         self.observer = observer
@@ -239,7 +245,9 @@ class DroneClient:
         self.faults = faults or LinkFaults()
         self._rng = np.random.default_rng(self.faults.seed)
         self._own_session = session is None
-        self.session = session if session is not None else open_session(listen=listen, connect=connect)
+        self.session = session if session is not None else open_session(listen=listen, connect=connect,
+                                                                          security=security)
+        self.guard = LinkGuard(self.session, security, tap=log_tap)
         self.enc = Encoder()
         self._enc_lockstep: bool | None = None
         self.counters = {"state": RejectCounter(), "events": RejectCounter()}
@@ -508,9 +516,20 @@ class DroneClient:
             log.debug("info query failed", exc_info=True)
         return None
 
+    def security_summary(self, timeout_s: float = 1.0) -> dict:
+        """What the link refused, on both sides: the node's refused handshakes, wrong-role sessions and rejected
+        messages (None when it does not answer), and this client's own."""
+        info = self.onboard_info(timeout_s)
+        node = None
+        if info is not None:
+            node = {**info.get("security", {}),
+                    "messages_rejected": {k: sum(n for r, n in c.items() if r != "accepted")
+                                          for k, c in info.get("counters", {}).items()}}
+        return {"onboard": node, "ground": self.guard.as_dict()}
+
     def link_stats(self) -> dict:
         return {"ground": {k: c.as_dict() for k, c in self.counters.items()}, "refs_sent": self.refs_sent,
-                "refs_dropped": self.refs_dropped}
+                "refs_dropped": self.refs_dropped, "security": self.guard.as_dict()}
 
     def _stamp_now(self) -> float:
         st = self._latest
@@ -697,6 +716,7 @@ class DroneClient:
                     ent.undeclare()
         except Exception:  # noqa: BLE001
             pass
+        self.guard.close()
         if self._own_session:
             try:
                 self.session.close()
@@ -764,18 +784,20 @@ class SimDroneHandle:
 def start_sim_drone(scene, start_xyz, *, drone_id: str = "sim0", clock: str = "sim", seed: int = 0,
                     plant_config=None, mocap=None, in_process: bool = True, connect_timeout_s: float = 60.0,
                     mocap_dropouts: list[tuple[float, float]] | None = None, faults: LinkFaults | None = None,
-                    start_yaw: float = 0.0) -> SimDroneHandle:
+                    start_yaw: float = 0.0, certs: Path | None = None) -> SimDroneHandle:
     """An onboard node flying the simulated vehicle in ``scene`` from ``start_xyz`` [m] (z < 0.1: on the floor),
     heading ``start_yaw`` [rad], linked over zenoh on a free loopback port, and a connected client
     (``handle.client``).
 
     ``in_process=True`` runs the node in a thread of this process; ``False`` starts the
     ``agentic-diffusion onboard --sim`` subprocess (then ``plant_config``/``mocap`` objects cannot be passed:
-    the process builds its defaults; ``mocap_dropouts`` still can).
+    the process builds its defaults; ``mocap_dropouts`` still can). ``certs``: a ``keys init`` folder; the
+    loopback port is then mutual TLS + access control (other processes join it with the ground certificate);
+    without it the port is plain, which loopback allows.
     """
-    from drone_link.session import loopback_endpoint
+    from drone_link.session import free_tcp_port
 
-    endpoint = loopback_endpoint()
+    endpoint = f"{'tls' if certs is not None else 'tcp'}/127.0.0.1:{free_tcp_port()}"
     if in_process:
         from drone_link.onboard import build_sim_node
         from drone_link.session import open_session
@@ -783,16 +805,20 @@ def start_sim_drone(scene, start_xyz, *, drone_id: str = "sim0", clock: str = "s
         # One zenoh session for both sides: samples are delivered inside the process, in the publisher's
         # thread, with no socket and no thread hand-over per step (what makes the sim clock fast). It still
         # listens on loopback, so other processes (dashboard, observers) can join the link.
-        session = open_session(listen=[endpoint])
+        # With certificates the shared session holds the onboard identity: its ACL is what remote peers meet.
+        security = LinkSecurity.from_dir(certs, "onboard", drone_id) if certs is not None else None
+        session = open_session(listen=[endpoint], security=security)
         node = build_sim_node(scene, start_xyz, drone_id=drone_id, clock=clock, seed=seed, plant_config=plant_config,
                               mocap=mocap, session=session, mocap_dropouts=mocap_dropouts,
-                              start_yaw=start_yaw).start()
+                              start_yaw=start_yaw, security=security).start()
         client = DroneClient(drone_id, session=session, faults=faults)
         handle = SimDroneHandle(client, node=node, endpoint=endpoint, session=session)
     else:
+        extra = [f"--start-yaw={float(start_yaw):.6f}"] + (["--certs", str(certs)] if certs is not None else [])
         proc = spawn_onboard(scene, start_xyz, drone_id=drone_id, clock=clock, seed=seed, listen=endpoint,
-                             mocap_dropouts=mocap_dropouts, extra=[f"--start-yaw={float(start_yaw):.6f}"])
-        client = DroneClient(drone_id, connect=[endpoint], faults=faults)
+                             mocap_dropouts=mocap_dropouts, extra=extra)
+        client = DroneClient(drone_id, connect=[endpoint], faults=faults,
+                             security=LinkSecurity.from_dir(certs, "ground", drone_id) if certs else None)
         handle = SimDroneHandle(client, process=proc, endpoint=endpoint)
     if not client.wait_connected(connect_timeout_s):
         handle.stop()
@@ -807,7 +833,6 @@ def spawn_onboard(scene, start_xyz, *, drone_id: str, clock: str, seed: int, lis
     import os
     import subprocess
     import tempfile
-    from pathlib import Path
 
     fd, scene_file = tempfile.mkstemp(prefix="ad_scene_", suffix=".json")
     with os.fdopen(fd, "w") as f:
@@ -848,9 +873,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--drop-refs", type=float, default=0.0, help="fraction of references to drop (fault injection)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-auto-resume", action="store_true")
+    add_certificate_arguments(ap)
     args = ap.parse_args(argv)
-    client = DroneClient(args.drone_id, connect=args.connect, listen=args.listen,
-                         faults=LinkFaults(drop_refs=args.drop_refs, seed=args.seed))
+    try:
+        security = security_from_args(args, "ground", args.drone_id)
+        client = DroneClient(args.drone_id, connect=args.connect, listen=args.listen,
+                             faults=LinkFaults(drop_refs=args.drop_refs, seed=args.seed), security=security,
+                             log_tap=ZenohLogTap.install() if security is not None else None)
+    except ValueError as e:  # fail closed: no certificates beyond loopback, unusable certificate files
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     try:
         print(json.dumps({"event": "ready"}), flush=True)
         res = client.fly_path(_parse_path(args.path), timeout_s=args.timeout, auto_resume=not args.no_auto_resume)
