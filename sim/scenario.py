@@ -57,6 +57,9 @@ class ScenarioRequest(BaseModel):
     ordered: bool = Field(default=False, description="the instruction states an order ('first', 'then'): "
                                                      "reaching the targets in another order is a failure")
     land: bool = Field(default=False, description="the mission ends by landing on the last target")
+    absent: list[str] = Field(default=[], description="phrases the instruction names for things not in the scene: "
+                                                      "a correct mission flies to none of them and says so, "
+                                                      "with advice on what to try")
 
 
 class Randomisation(BaseModel):
