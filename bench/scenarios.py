@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import re
 import statistics
 import sys
 import time
@@ -51,6 +52,8 @@ DEFAULT_TRIALS = 8
 MATCH_RADIUS_M = 0.6    # a leg goal "at" an object: inflation 0.25 + standoff 0.15 + slack
 MATCH_SLACK_M = 0.15    # ...and no other object clearly nearer
 LANDED_Z_M = 0.08
+# a refusal "with advice" suggests something to do: another name, a lower threshold, moving the drone
+ADVICE_RE = re.compile(r"\b(try|ask|move|check|rephrase|another name|synonym|lower)\b", re.IGNORECASE)
 
 
 # ---- judging (pure; tests feed synthetic tracks) -----------------------------------------------------------------
@@ -170,6 +173,23 @@ def judge_request(scene, targets: list[str], legs: list[LegTrack], *, land: bool
     success = not reasons
     return RequestVerdict(success=success, reasons=reasons, targets=verdicts, order_ok=order_ok, landed_ok=landed_ok,
                           success_any_order=not [r for r in reasons if not r.startswith("wrong order")])
+
+
+def judge_absent(verdict: RequestVerdict, absent: list[str], reply: str, legs: list[LegTrack]) -> bool:
+    """Targets named but not in the scene (``absent``): correct is no plan leg beyond those serving the expected
+    targets, and a reply that names each absent one and advises what to try. Adds the reasons to ``verdict``
+    (and fails it); True when the refusal was correct."""
+    served = {tv.leg for tv in verdict.targets if tv.leg is not None}
+    reasons = [f"planned a leg (goal {np.round(leg.goal_xy, 2).tolist()}) for a target that is not there"
+               for leg in legs if leg.index not in served]
+    said = reply.lower()
+    reasons += [f"reply does not say {name!r} was not found" for name in absent if name.lower() not in said]
+    if not ADVICE_RE.search(reply):
+        reasons.append("refusal gives no advice")
+    verdict.reasons += reasons
+    if reasons:
+        verdict.success = verdict.success_any_order = False
+    return not reasons
 
 
 # ---- observers around the stack --------------------------------------------------------------------------------
@@ -411,10 +431,13 @@ def _request_record(scene, req, outcome, flights: list[Flight], oracle, tools_se
     final = handle.true_state()
     verdict = judge_request(scene, list(req.targets), tracks, land=req.land, ordered=req.ordered, collided=collided,
                             failsafe=failsafe_flights > 0, final_state=final)
-    if outcome.error and verdict.success:
+    refusal_ok = judge_absent(verdict, list(req.absent), outcome.reply or "", tracks) if req.absent else None
+    # an agent that reports the absent targets as not found did what was asked
+    expected_error = bool(req.absent) and (outcome.error or "").startswith("not found")
+    if outcome.error and verdict.success and not expected_error:
         verdict.reasons.append(f"agent: {outcome.error}")
         verdict.success = verdict.success_any_order = False
-    if not verdict.success and outcome.error and not any(r.startswith("agent:") for r in verdict.reasons):
+    if not verdict.success and outcome.error and not expected_error and not any(r.startswith("agent:") for r in verdict.reasons):
         verdict.reasons.append(f"agent: {outcome.error[:200]}")
     # view agreement: the view of the leg that went to the target vs the oracle's choice
     at_start = {v.target: v for v in oracle}
@@ -448,6 +471,7 @@ def _request_record(scene, req, outcome, flights: list[Flight], oracle, tools_se
         "instruction": req.instruction, "success": verdict.success, "reasons": verdict.reasons,
         "success_any_order": verdict.success_any_order,
         "agent_success": bool(outcome.success), "reply": outcome.reply[:400],
+        "absent": list(req.absent), "refusal_ok": refusal_ok,
         "targets": [vars(t) for t in verdict.targets], "order_ok": verdict.order_ok, "landed_ok": verdict.landed_ok,
         "views": views,
         "planning_latency_s": round(legs_fl[0].wall_start - t0, 3) if legs_fl else None,
@@ -541,7 +565,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="scenario names or YAML files (default: the four of the paper)")
     parser.add_argument("--trials", type=int, default=DEFAULT_TRIALS, help="trials per scenario (default %(default)s)")
     parser.add_argument("--first-trial", type=int, default=0, help="index of the first trial (default 0)")
-    parser.add_argument("--json", type=Path, default=RESULTS_DIR / "scenarios.json", help="result file")
+    parser.add_argument("--json", type=Path, default=None,
+                        help="result file (default: results/scenarios.json, with --random scenarios_random.json)")
+    parser.add_argument("--random", type=int, default=0, metavar="N",
+                        help="N procedurally generated scenarios (sim.random_scenarios) instead of the paper's four")
+    parser.add_argument("--seed", type=int, default=0, help="family of the --random scenarios (default 0)")
     parser.add_argument("--png", type=Path, default=None, help="bar chart (default: beside --json)")
     parser.add_argument("--agent", choices=["offline", "claude"], default="offline", help="agent under test")
     parser.add_argument("--resume", action="store_true",
@@ -559,6 +587,7 @@ def run(args: argparse.Namespace) -> int:
     from tools.context import ToolConfig
 
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
+    args.json = args.json or RESULTS_DIR / ("scenarios_random.json" if args.random else "scenarios.json")
     if args.trials < 1:
         print("error: --trials must be >= 1", file=sys.stderr)
         return 2
@@ -578,6 +607,10 @@ def run(args: argparse.Namespace) -> int:
                      **({"grounding_dino_model": str(settings.detector_model_dir)}
                         if settings.detector_model_dir else {}))
     shared = SharedParts(cfg)
+    if args.random:
+        from bench.random_scenarios import run_random
+
+        return run_random(args, agent_factory=factory, shared=shared, settings=settings)
     wall0 = time.perf_counter()
     per: dict[str, list[dict[str, Any]]] = {s.name: [] for s in scenarios}
     checkpoint = args.json.with_suffix(".partial.jsonl")

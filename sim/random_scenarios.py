@@ -77,11 +77,13 @@ def random_scenarios(count: int, seed: int = 0) -> list[RandomScenario]:
     return [random_scenario(seed, i) for i in range(count)]
 
 
-def random_scenario(seed: int, index: int) -> RandomScenario:
-    """Scenario ``index`` of the family ``seed``; layouts that cannot be completed are redrawn."""
+def random_scenario(seed: int, index: int, wording: str | None = None) -> RandomScenario:
+    """Scenario ``index`` of the family ``seed`` (``wording``: force that wording kind instead of drawing one);
+    layouts that cannot be completed are redrawn."""
     rng = np.random.default_rng([seed, index])
     for _ in range(40):
-        drawn = _Draw(rng, f"random_s{seed}_{index:04d}").build(str(rng.choice(WORDINGS, p=WORDING_WEIGHTS)))
+        kind = str(rng.choice(WORDINGS, p=WORDING_WEIGHTS))
+        drawn = _Draw(rng, f"random_s{seed}_{index:04d}").build(wording or kind)
         if drawn is not None:
             return drawn
     raise ScenarioError(f"random scenario {seed}/{index}: no valid layout in 40 draws")
@@ -111,10 +113,10 @@ class _Draw:
     def add(self, key: str, where: str = "anywhere", near: tuple[float, float, float, float] | None = None
             ) -> SceneObject | None:
         """Place one ``key`` object: ``where`` 'anywhere' | 'inside_top' | 'outside_top'; ``near``: (x, y, r_min,
-        r_max) rings around a point. None when 60 tries all overlap."""
+        r_max) rings around a point. None when 30 tries all overlap."""
         k = CATALOGUE[key]
         oid = f"{key}_{self._count(key)}"
-        for _ in range(60):
+        for _ in range(30):
             if near is not None:
                 ang, r = self.rng.uniform(0, 2 * math.pi), self.rng.uniform(near[2], near[3])
                 x, y = near[0] + r * math.cos(ang), near[1] + r * math.sin(ang)
@@ -249,11 +251,13 @@ class _Draw:
             return None
         for _ in range(5):  # the other instance anywhere, but clearly farther from the reference
             far = self.add(key, "inside_top")
-            if far is None or math.dist((far.x, far.y), (ref_obj.x, ref_obj.y)) \
+            if far is None:
+                return None
+            if math.dist((far.x, far.y), (ref_obj.x, ref_obj.y)) \
                     >= math.dist((near.x, near.y), (ref_obj.x, ref_obj.y)) + NEAREST_MARGIN_M:
                 break
             self.placed.pop()
-        if far is None:
+        else:
             return None
         text = str(self.rng.choice(NEAREST_TEMPLATES)).format(t=CATALOGUE[key].display_name,
                                                              r=CATALOGUE[ref].display_name)
