@@ -163,7 +163,7 @@ class _Draw:
                                                       ordered=request.ordered, land=request.land,
                                                       absent=request.absent)],
                             randomisation=Randomisation(object_jitter_m=0.0, object_yaw_jitter_deg=0.0,
-                                                        min_gap_m=MIN_GAP_M))
+                                                        start_jitter_m=0.0, min_gap_m=MIN_GAP_M))
         objects = self._objects(requested)
         kinds = sorted({self._target_kind(o) for o in objects} | {"outside_top" for o in objects if self._outside_top(o)})
         return RandomScenario(scenario=scenario, wording=wording, target_kinds=tuple(kinds))
