@@ -31,20 +31,22 @@ class ParsedInstruction(BaseModel):
     then_land: bool = Field(default=False, description="after the targets, go to the least cluttered landing site")
 
 
-_ORDER_WORDS = re.compile(r"\b(first|firstly|then|next|after that|afterwards|afterward|followed by|finally|"
-                          r"lastly|before|after|second|third|last)\b")
+# whole words only: "first-aid bag" names a thing, it does not order it
+_ORDER_WORDS = re.compile(r"(?<![\w-])(first|firstly|then|next|after that|afterwards|afterward|followed by|finally|"
+                          r"lastly|before|after|second|third|last|start with|begin with)(?![\w-])")
 
 # Leading request phrases, longest first; matched repeatedly at the start of each item.
 _LEAD = [
     "can you please", "could you please", "would you please", "i want you to", "i'd like you to",
     "i would like you to", "can you", "could you", "would you", "please", "now", "also", "and then", "and",
     "then", "next", "after that", "afterwards", "finally", "lastly", "first", "firstly", "second", "third",
-    "followed by", "fly over to", "fly to", "go over to", "go to", "head over to", "head to", "navigate to",
+    "followed by", "start with", "begin with", "fly over to", "fly to", "go over to", "go to", "head over to", "head to", "navigate to",
     "move to", "travel to", "proceed to", "take me to", "bring the drone to", "visit", "reach", "approach",
     "search for", "look for", "find me", "find", "locate", "spot", "identify", "fly towards", "fly toward",
     "go towards", "go toward", "towards", "toward", "to",
 ]
-_LEAD_RE = re.compile(r"^(?:" + "|".join(re.escape(p) for p in sorted(_LEAD, key=len, reverse=True)) + r")\b\s*")
+_LEAD_RE = re.compile(r"^(?:" + "|".join(re.escape(p) for p in sorted(_LEAD, key=len, reverse=True))
+                      + r")(?![\w-])\s*")  # "first-aid bag" keeps its "first"
 _ARTICLES_RE = re.compile(r"^(?:the|a|an|that|this|my|our|some|one)\s+")
 _TRAILING_RE = re.compile(r"\s*\b(?:too|as well|also|please|for me|for the drone|for the uav|now|"
                           r"next|first|last|afterwards|afterward|in the room|in the arena|again)$")

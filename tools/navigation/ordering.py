@@ -18,8 +18,9 @@ import numpy as np
 
 from tools.navigation.paths import astar_length
 
-ORDER_WORDS = re.compile(r"\b(first|firstly|then|next|after that|afterwards|followed by|finally|lastly|before|"
-                         r"second|third|and then)\b", re.I)
+# whole words only: "first-aid bag" names a thing, it does not order it
+ORDER_WORDS = re.compile(r"(?<![\w-])(first|firstly|then|next|after that|afterwards|followed by|finally|lastly|"
+                         r"before|second|third|and then|start with|begin with)(?![\w-])", re.I)
 LAND_WORDS = re.compile(r"\b(land|landing|touch down|set down)\b", re.I)
 MAX_EXHAUSTIVE = 7
 
@@ -42,7 +43,7 @@ def explicit_order(targets: list[str], instruction: str) -> list[int]:
         key = t.lower().strip()
         key = re.sub(r"^(the|a|an)\s+", "", key)
         for c in clauses:
-            if key and key in c and re.search(r"\bfirst(ly)?\b", c):
+            if key and key in c and re.search(r"(?<![\w-])(first(ly)?|start with|begin with)(?![\w-])", c):
                 first.append(i)
                 break
     return first + [i for i in range(len(targets)) if i not in first]

@@ -140,7 +140,8 @@ def hover_goal(ctx: ToolContext, draft: MissionDraft, req: LegRequest, target: n
         p = standoff_point(ctx, grid, goal, alt, draft.drone_xy)
         if p is None or not draft.inside_fence(ctx, p):
             raise Refusal(f"leg {k} ('{req.target}'): the target stands inside an obstacle at {alt:.1f} m and no "
-                          "free standoff point exists nearby")
+                          "free standoff point exists nearby that is clearly nearer it than any other object; "
+                          "move the clutter beside it or fly a lower altitude")
         goal, standoff = np.asarray(p, float), True
     pushed = outside_nmpc_cylinders(ctx, goal, alt, target_xy=target[:2])
     if np.hypot(*(pushed - goal)) > GOAL_MOVED_M:

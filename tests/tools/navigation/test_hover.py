@@ -25,6 +25,7 @@ def test_standoff_is_never_nearer_another_object_than_its_target(detector):
     """A low bin (under the flight altitude, so not in the flight grid) lies between the drone and a tall target:
     the nearest standoff towards the drone would hover over the bin, which anyone watching (and the scenario
     judge) would call the bin. The standoff goes beside the target instead, still clear of every obstacle."""
+    import tools.navigation.hover as M
     from tools.navigation.hover import standoff_point
     from world.occupancy import footprint_distance
 
@@ -35,7 +36,7 @@ def test_standoff_is_never_nearer_another_object_than_its_target(detector):
     p = standoff_point(c, grid, (0.0, 0.0), 1.0, np.array([0.0, -1.1]))
     vac, bin_ = scene.object("vacuum_cleaner_0"), scene.object("bin_0")
     d_vac, d_bin = footprint_distance(vac, p[None])[0], footprint_distance(bin_, p[None])[0]
-    assert d_vac < d_bin - 0.05, (p, d_vac, d_bin)
+    assert d_vac <= d_bin - M.STANDOFF_SLACK_M, (p, d_vac, d_bin)
     assert c.config.obstacle_inflation_m + c.config.standoff_m - 0.05 <= d_vac <= 0.6
     assert grid.is_free_xy(p[None])[0]
 
@@ -82,7 +83,7 @@ def test_of_standoffs_outside_the_top_view_the_one_nearest_it_is_taken():
 
         def gap():
             return top_view_gap_m(cam, M.standoff_point(c, grid, (vac.x, vac.y), 1.0, trial.drone_start[:2])[None])[0]
-        assert gap() <= 0.1
+        assert gap() <= 0.2  # the unambiguous points nearest the view lie ~0.16 m outside it
         with pytest.MonkeyPatch.context() as mp:
             mp.setattr(M, "OFF_TOP_VIEW_PER_M", 0.0)
             assert gap() > 0.3  # without the per-metre cost, the corner

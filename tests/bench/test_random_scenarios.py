@@ -1,0 +1,50 @@
+"""``bench scenarios --random``: the refusal judge on synthetic records, and one generated trial end to end."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from bench.scenarios import LegTrack, RequestVerdict, TargetVerdict, add_arguments, judge_absent, run
+
+
+def _verdict(*legs: int) -> RequestVerdict:
+    return RequestVerdict(success=True, reasons=[], order_ok=True, landed_ok=None,
+                          targets=[TargetVerdict(target=f"t{i}", leg=i, reached=True) for i in legs])
+
+
+def test_a_refusal_that_names_the_absent_target_and_advises_is_correct():
+    v = _verdict()
+    reply = "I could not find heater in either view. Try another name for it."
+    assert judge_absent(v, ["heater"], reply, []) and v.success
+
+
+def test_a_refusal_without_advice_or_without_the_name_fails():
+    v = _verdict()
+    assert not judge_absent(v, ["heater"], "I could not find it.", [])
+    assert not v.success and "refusal gives no advice" in v.reasons
+    assert any("'heater' was not found" in r for r in v.reasons)
+
+
+def test_a_leg_flown_for_an_absent_target_fails_even_with_a_good_reply():
+    v = _verdict(0)
+    legs = [LegTrack(0, "blue box", "top", np.zeros(2)), LegTrack(1, "heater", "top", np.ones(2))]
+    assert not judge_absent(v, ["heater"], "heater: not found; try a synonym", legs)
+    assert not v.success and v.reasons[0].startswith("planned a leg")
+
+
+def test_one_generated_trial_runs_end_to_end_with_category_tables(tmp_path):
+    out = tmp_path / "r.json"
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert run(parser.parse_args(["--random", "1", "--seed", "0", "--json", str(out)])) == 0
+    report = json.loads(out.read_text())
+    (trial,) = report["trials"]
+    assert trial["requests"], trial.get("error")  # it ran, rather than crashing
+    m = report["metrics"]
+    assert m["random_trials"] == 1 and m["random_success_rate"] == float(trial["success"])
+    assert m[f"random_success_rate_wording_{trial['wording']}"] == float(trial["success"])
+    assert set(report["categories"]["target_kind"]) == set(trial["target_kinds"])
+    assert out.with_suffix(".png").stat().st_size > 0
