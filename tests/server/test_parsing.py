@@ -53,6 +53,9 @@ def test_landing_site_is_a_least_cluttered_ranking(text):
     ("go to the blue box after the drawer", True, ["drawer", "blue box"]),  # "after" reverses the spoken order
     ("fly to the heater, then the briefcase", True, ["heater", "briefcase"]),
     ("find the drawer and the blue box", False, ["drawer", "blue box"]),
+    # wordings from the generated scenarios (sim.random_scenarios): "first-aid" orders nothing
+    ("find the first-aid bag and the heater", False, ["first-aid bag", "heater"]),
+    ("start with the upright vacuum, next the first-aid bag", True, ["upright vacuum", "first-aid bag"]),
 ])
 def test_explicit_order_words(text, ordered, targets):
     p = parse_instruction(text)
