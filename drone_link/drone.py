@@ -1,8 +1,9 @@
 """What the tools and the server need of one drone, as a protocol: :class:`drone_link.ground.DroneClient` implements
-it over zenoh; test doubles implement it in memory.
+it over zenoh; ``tools.context.StandingDrone`` (no link: it never moves) and test doubles implement it in memory.
 
 Modes are the wire's :class:`drone_link.messages.Mode`; a flight ends with a
-:class:`drone_link.ground.FlightStatus`.
+:class:`drone_link.ground.FlightStatus`. tests/drone_link/test_drone_contract.py checks every implementation's
+method signatures against this protocol.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ if TYPE_CHECKING:
 class FlightMonitor(Protocol):
     """Called on the latest state while a leg flies: None to go on, or 'reached' | 'stalled' | 'failed:<why>'."""
 
-    def __call__(self, state: "DroneState") -> str | None: ...
+    def __call__(self, state: DroneState) -> str | None: ...
 
 
 @runtime_checkable
@@ -28,13 +29,16 @@ class Drone(Protocol):
 
     drone_id: str
 
-    def state(self) -> "DroneState | None": ...
+    def state(self) -> DroneState | None: ...
+
+    def wait_for(self, pred: Callable[[DroneState], bool], timeout_s: float, *,
+                 sim_timeout_s: float | None = None) -> DroneState | None: ...
 
     def fly_path(self, waypoints: np.ndarray, *, timeout_s: float, monitor: FlightMonitor | None = None,
-                 on_state: Callable[["DroneState"], None] | None = None) -> "FlightResult": ...
+                 on_state: Callable[[DroneState], None] | None = None) -> FlightResult: ...
 
-    def command(self, name: str, timeout_s: float = 2.0, *, arg: float | None = None) -> "CommandReply": ...
+    def command(self, name: str, timeout_s: float = 2.0, *, arg: float | None = None) -> CommandReply: ...
 
-    def subscribe_events(self, cb: Callable[["LinkEvent"], None]) -> Callable[[], None]: ...
+    def subscribe_events(self, cb: Callable[[LinkEvent], None]) -> Callable[[], None]: ...
 
     def close(self) -> None: ...

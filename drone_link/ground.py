@@ -31,7 +31,7 @@ import math
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -47,6 +47,7 @@ from drone_link.messages import (
     EventCode,
     EventMsg,
     MessageError,
+    Mode,
     MsgType,
     PathMsg,
     RefFlags,
@@ -75,12 +76,12 @@ class PathRefused(ValueError):
 @dataclass(frozen=True)
 class DroneState:
     """One state message. t: node time [s] (simulated time on a sim-clock node); x: (13,) [p, v, q(w,x,y,z), ω];
-    mode: watchdog mode ('landed', 'takeoff', 'hover', 'track', 'coast', 'hold', 'land', 'descend'); seq: message
-    number; progress: arc length flown along leg ``leg_id`` [m]; received: ground monotonic time of arrival."""
+    mode: the onboard watchdog's :class:`Mode` (``mode.label`` for people and JSON); seq: message number;
+    progress: arc length flown along leg ``leg_id`` [m]; received: ground monotonic time of arrival."""
 
     t: float
     x: np.ndarray
-    mode: str
+    mode: Mode
     seq: int
     flags: int = 0
     leg_id: int = 0
@@ -137,11 +138,11 @@ class LinkEvent:
 
 
 class CommandReply(BaseModel):
-    """Answer of the onboard node to a command."""
+    """Answer of the onboard node to a command. mode: the node's mode after it; None when no node answered."""
 
     accepted: bool
     reason: str
-    mode: str = ""
+    mode: Mode | None = None
 
 
 class FlightStatus(enum.StrEnum):
@@ -192,6 +193,17 @@ class LinkFaults:
 
     drop_refs: float = 0.0
     seed: int = 0
+
+
+Monitor = Callable[[DroneState], "str | None"]  # see DroneClient.fly_path: None | 'reached' | 'stalled' | 'failed:<why>'
+Verdict = tuple[FlightStatus, str]  # how a leg ends, and why
+IN_LEG = (Mode.TRACK, Mode.COAST, Mode.HOVER)  # flying (or done flying) the current leg
+TAKEN_OFF = (Mode.HOVER, Mode.TRACK, Mode.HOLD)  # a take-off has finished
+LANDING = (Mode.LAND, Mode.LANDED)
+RESUME_EVERY_S = 0.3     # wall seconds between two resume commands while a failsafe hold lasts
+FRESH_STATE_S = 0.2      # a wall-clock node's state is fresh enough to resume on when younger than this
+LINK_LOST_AFTER_S = 2.0  # onboard liveliness gone this long (wall seconds): the flight is given up
+WALL_GUARD_S = 10.0      # extra wall seconds on top of the leg's node-clock timeout
 
 
 def resample_path(waypoints: np.ndarray, max_points: int = MAX_PATH_POINTS) -> np.ndarray:
@@ -286,7 +298,7 @@ class DroneClient:
             self._onboard_tokens = max(0, self._onboard_tokens - 1)
             text = "onboard liveliness lost"
         st = self._latest
-        mode = st.mode if st is not None else ""
+        mode = st.mode.label if st is not None else ""
         self._emit_event(LinkEvent(st.t if st is not None else 0.0, "link", mode, mode, text))
         with self._cond:
             self._cond.notify_all()
@@ -311,7 +323,7 @@ class DroneClient:
             ctr.reject(MessageError(Reject.MALFORMED, repr(e)))
             return
         ctr.accept()
-        st = DroneState(t=body.t, x=body.x, mode=body.mode.label, seq=msg.header.seq, flags=int(body.flags),
+        st = DroneState(t=body.t, x=body.x, mode=body.mode, seq=msg.header.seq, flags=int(body.flags),
                         leg_id=body.leg_id, progress=body.progress, solve_ms=body.solve_ms, escapes=body.escapes,
                         ref_seq=body.ref_seq, ref_stamp=body.ref_stamp, received=now)
         with self._cond:
@@ -495,7 +507,7 @@ class DroneClient:
         reply = self._query(self.keys.cmd(name), payload, timeout_s)
         if reply is None:
             return CommandReply(accepted=False, reason=f"no reply within {timeout_s} s (link down?)")
-        return CommandReply(accepted=reply.accepted, reason=reply.reason, mode=reply.mode.label)
+        return CommandReply(accepted=reply.accepted, reason=reply.reason, mode=reply.mode)
 
     def onboard_info(self, timeout_s: float = 2.0) -> dict | None:
         """The node's self-description: geofence, clock, mode, rejection counters (JSON dict)."""
@@ -536,9 +548,10 @@ class DroneClient:
         return None
 
     # ---- flying a leg ----------------------------------------------------------------------------------------------
-    def fly_path(self, waypoints: np.ndarray, *, timeout_s: float, monitor=None, on_state=None,
-                 leg_id: int | None = None, auto_resume: bool = True, goal_tolerance: float = 0.15,
-                 stall_timeout_s: float = 6.0, hold_timeout_s: float = 6.0) -> FlightResult:
+    def fly_path(self, waypoints: np.ndarray, *, timeout_s: float, monitor: Monitor | None = None,
+                 on_state: Callable[[DroneState], None] | None = None, leg_id: int | None = None,
+                 auto_resume: bool = True, goal_tolerance: float = 0.15, stall_timeout_s: float = 6.0,
+                 hold_timeout_s: float = 6.0) -> FlightResult:
         """Fly one leg and watch it. Takes off first when the drone is on the floor.
 
         Args:
@@ -556,131 +569,21 @@ class DroneClient:
             :class:`FlightResult`; 'failsafe' when the node landed or held for longer than ``hold_timeout_s``
             or the link was lost for good, 'aborted' after an abort command.
         """
-        t_wall0 = time.monotonic()
-        leg = next(self._leg_ids) if leg_id is None else int(leg_id)
-        states: list[DroneState] = []
-        events: list[LinkEvent] = []
-        resumes = 0
-
-        def finish(status: str, reason: str) -> FlightResult:
-            status = FlightStatus(status)
-            with self._cond:
-                self._recording = None
-                self._flight_cb = None
-            if status in ("reached", "stalled", "timeout", "failed"):
-                self.clear_path()
-            escapes = max((s.escapes for s in states if s.leg_id == leg), default=0)
-            return FlightResult(status=status, reason=reason,
-                                t=np.array([s.t for s in states]), states=np.array([s.x for s in states]).reshape(-1, 13),
-                                events=list(events), collided=any(s.collided for s in states), replans=escapes,
-                                resumes=resumes, leg_id=leg, wall_s=time.monotonic() - t_wall0)
-
+        flight = _LegFlight(self, next(self._leg_ids) if leg_id is None else int(leg_id), timeout_s=timeout_s,
+                            monitor=monitor, auto_resume=auto_resume, goal_tolerance=goal_tolerance,
+                            stall_timeout_s=stall_timeout_s, hold_timeout_s=hold_timeout_s)
         try:
             w = _check_waypoints(waypoints)
         except PathRefused as e:
-            return finish("failed", str(e))
+            return flight.finish((FlightStatus.FAILED, str(e)))
         with self._cond:
-            self._recording = (states, events)
+            self._recording = (flight.states, flight.events)
             self._flight_cb = on_state
         self._busy += 1
         try:
-            if not self.wait_connected(min(10.0, timeout_s + 10.0)):
-                return finish("failed", f"no onboard node {self.drone_id!r} on the link")
-            st = self._latest
-            t_start = st.t
-            if st.mode == "landed":
-                rep = self.command("takeoff")
-                if not rep.accepted:
-                    return finish("failed", f"take-off refused: {rep.reason}")
-                if self.wait_for(lambda s: s.mode in ("hover", "track", "hold"), timeout_s + 10.0,
-                                 sim_timeout_s=timeout_s) is None:
-                    return finish("timeout", "take-off did not finish in time")
-            try:
-                self.send_path(w, leg_id=leg)
-            except (PathRefused, LinkError) as e:
-                return finish("failed", str(e))
-            goal = w[-1]
-            wall_deadline = time.monotonic() + timeout_s + 10.0
-            last_resume = -math.inf
-            hold_since: float | None = None
-            lost_since: float | None = None
-            best_progress, best_progress_t = -math.inf, t_start
-            seen_seq = -1
-            with self._cond:
-                while True:
-                    self._cond.wait(0.01)
-                    st = self._latest
-                    if st is None or st.seq == seen_seq and self.onboard_alive:
-                        if time.monotonic() > wall_deadline:
-                            return finish("timeout", f"wall-clock guard: {timeout_s + 10:.0f} s")
-                        continue
-                    new = st.seq != seen_seq
-                    seen_seq = st.seq
-                    self._cond.release()
-                    try:
-                        verdict = None
-                        if monitor is not None and new:
-                            try:
-                                verdict = monitor(st)
-                            except Exception as e:  # noqa: BLE001
-                                verdict = f"failed:monitor raised {type(e).__name__}: {e}"
-                        if any(e.kind == "command" and e.text.startswith("abort accepted") for e in events):
-                            return finish("aborted", "abort command accepted by the node")
-                        if verdict == "reached":
-                            return finish("reached", "monitor: reached")
-                        if verdict == "stalled":
-                            return finish("stalled", "monitor: stalled")
-                        if isinstance(verdict, str) and verdict.startswith("failed"):
-                            return finish("failed", verdict.partition(":")[2] or "monitor: failed")
-                        in_leg = st.leg_id == leg and st.mode in ("track", "coast", "hover")
-                        if monitor is None and in_leg:
-                            if (np.linalg.norm(st.p - goal) < goal_tolerance and np.linalg.norm(st.v) < 0.3):
-                                return finish("reached", f"within {goal_tolerance} m of the goal")
-                            if st.progress > best_progress + 0.05:
-                                best_progress, best_progress_t = st.progress, st.t
-                            elif st.t - best_progress_t > stall_timeout_s:
-                                return finish("stalled", f"no progress for {stall_timeout_s:.0f} s at "
-                                                         f"s = {st.progress:.2f} m")
-                        if st.mode in ("land", "landed"):
-                            return finish("failsafe", f"node is {st.mode}: {self._last_cause(events)}")
-                        if st.mode == "hold":
-                            hold_since = st.t if hold_since is None else hold_since
-                            operator = self._last_cause(events) == "hold commanded"
-                            fresh = self.onboard_alive and (st.lockstep or time.monotonic() - st.received < 0.2)
-                            if (auto_resume and not operator and fresh and not st.state_stale
-                                    and time.monotonic() - last_resume > 0.3):
-                                last_resume = time.monotonic()
-                                rep = self.command("resume", timeout_s=1.0)
-                                if rep.accepted:
-                                    resumes += 1
-                                    self._emit_event(LinkEvent(st.t, "link", "hold", rep.mode, "resume sent: "
-                                                               + rep.reason))
-                            if st.t - hold_since > hold_timeout_s:
-                                return finish("failsafe", f"held for {hold_timeout_s:.0f} s: "
-                                                          f"{self._last_cause(events)}")
-                        elif st.mode != "descend":
-                            hold_since = None
-                        if not self.onboard_alive:
-                            lost_since = time.monotonic() if lost_since is None else lost_since
-                            if time.monotonic() - lost_since > 2.0:
-                                return finish("failsafe", "onboard liveliness lost for 2 s")
-                        else:
-                            lost_since = None
-                        if st.t - t_start > timeout_s:
-                            return finish("timeout", f"leg not done after {timeout_s:.0f} s")
-                        if time.monotonic() > wall_deadline:
-                            return finish("timeout", f"wall-clock guard: {timeout_s + 10:.0f} s")
-                    finally:
-                        self._cond.acquire()
+            return flight.finish(flight.connect() or flight.take_off() or flight.send(w) or flight.watch())
         finally:
             self._busy -= 1
-
-    @staticmethod
-    def _last_cause(events: list[LinkEvent]) -> str:
-        for e in reversed(events):
-            if e.kind == "transition":
-                return e.text
-        return ""
 
     def close(self) -> None:
         if self._closed:
@@ -708,6 +611,203 @@ class DroneClient:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _last_cause(events: list[LinkEvent]) -> str:
+    """The cause the node gave for its latest mode change."""
+    for e in reversed(events):
+        if e.kind == "transition":
+            return e.text
+    return ""
+
+
+def _monitor_verdict(said: str | None) -> Verdict | None:
+    if said == "reached":
+        return FlightStatus.REACHED, "monitor: reached"
+    if said == "stalled":
+        return FlightStatus.STALLED, "monitor: stalled"
+    if isinstance(said, str) and said.startswith("failed"):
+        return FlightStatus.FAILED, said.partition(":")[2] or "monitor: failed"
+    return None
+
+
+@dataclass
+class _LegFlight:
+    """One leg flown by :meth:`DroneClient.fly_path`: its settings, what it recorded, and what the watch loop
+    remembers between states.
+
+    Phases, each returning None to go on or the :data:`Verdict` that ends the flight: :meth:`connect` ->
+    :meth:`take_off` (only when on the floor) -> :meth:`send` the path -> :meth:`watch` each new state
+    (monitor, goal, failsafe hold / resume, link, time) -> :meth:`finish` builds the :class:`FlightResult`.
+    """
+
+    client: DroneClient
+    leg: int
+    timeout_s: float
+    monitor: Monitor | None
+    auto_resume: bool
+    goal_tolerance: float
+    stall_timeout_s: float
+    hold_timeout_s: float
+    t_wall0: float = field(default_factory=time.monotonic)
+    states: list[DroneState] = field(default_factory=list)
+    events: list[LinkEvent] = field(default_factory=list)
+    resumes: int = 0
+    start: DroneState | None = None      # the state the flight connected on
+    goal: np.ndarray | None = None
+    wall_deadline: float = math.inf
+    seen_seq: int = -1                   # the last state judged
+    last_resume: float = -math.inf       # monotonic time of the last resume sent
+    hold_since: float | None = None      # node time the current hold began
+    lost_since: float | None = None      # monotonic time the onboard token went away
+    best_progress: float = -math.inf     # [m] along the leg, and its node time
+    best_progress_t: float = 0.0
+
+    # ---- phases --------------------------------------------------------------------------------------------
+    def connect(self) -> Verdict | None:
+        c = self.client
+        if not c.wait_connected(min(10.0, self.timeout_s + 10.0)):
+            return FlightStatus.FAILED, f"no onboard node {c.drone_id!r} on the link"
+        self.start = c.state()
+        self.best_progress_t = self.start.t
+        return None
+
+    def take_off(self) -> Verdict | None:
+        if self.start.mode is not Mode.LANDED:
+            return None
+        rep = self.client.command("takeoff")
+        if not rep.accepted:
+            return FlightStatus.FAILED, f"take-off refused: {rep.reason}"
+        if self.client.wait_for(lambda s: s.mode in TAKEN_OFF, self.timeout_s + WALL_GUARD_S,
+                                sim_timeout_s=self.timeout_s) is None:
+            return FlightStatus.TIMEOUT, "take-off did not finish in time"
+        return None
+
+    def send(self, waypoints: np.ndarray) -> Verdict | None:
+        try:
+            self.client.send_path(waypoints, leg_id=self.leg)
+        except (PathRefused, LinkError) as e:
+            return FlightStatus.FAILED, str(e)
+        self.goal = waypoints[-1]
+        self.wall_deadline = time.monotonic() + self.timeout_s + WALL_GUARD_S
+        return None
+
+    def watch(self) -> Verdict:
+        """Judge every new state (and, while the link is down, keep judging the last one) until a verdict.
+        The client's condition is held only while waiting: judging may send commands."""
+        c = self.client
+        with c._cond:
+            while True:
+                c._cond.wait(0.01)
+                st = c._latest
+                if st is None or (st.seq == self.seen_seq and c.onboard_alive):
+                    if time.monotonic() > self.wall_deadline:
+                        return self._wall_guard()
+                    continue
+                new = st.seq != self.seen_seq
+                self.seen_seq = st.seq
+                c._cond.release()
+                try:
+                    verdict = self.judge(st, new)
+                finally:
+                    c._cond.acquire()
+                if verdict is not None:
+                    return verdict
+
+    def finish(self, verdict: Verdict) -> FlightResult:
+        status, reason = verdict
+        c, states = self.client, self.states
+        with c._cond:
+            c._recording = None
+            c._flight_cb = None
+        if status in (FlightStatus.REACHED, FlightStatus.STALLED, FlightStatus.TIMEOUT, FlightStatus.FAILED):
+            c.clear_path()  # aborted / failsafe: the node is holding or landing; leave its leg alone
+        escapes = max((s.escapes for s in states if s.leg_id == self.leg), default=0)
+        return FlightResult(status=status, reason=reason, t=np.array([s.t for s in states]),
+                            states=np.array([s.x for s in states]).reshape(-1, 13), events=list(self.events),
+                            collided=any(s.collided for s in states), replans=escapes, resumes=self.resumes,
+                            leg_id=self.leg, wall_s=time.monotonic() - self.t_wall0)
+
+    # ---- judging one state ---------------------------------------------------------------------------------
+    def judge(self, st: DroneState, new: bool) -> Verdict | None:
+        said = self._ask_monitor(st) if new else None
+        if any(e.kind == "command" and e.text.startswith("abort accepted") for e in self.events):
+            return FlightStatus.ABORTED, "abort command accepted by the node"
+        return (_monitor_verdict(said) or self._at_goal_or_stalled(st) or self._failsafe(st) or self._link_lost()
+                or self._out_of_time(st))
+
+    def _ask_monitor(self, st: DroneState) -> str | None:
+        if self.monitor is None:
+            return None
+        try:
+            return self.monitor(st)
+        except Exception as e:  # noqa: BLE001 - a monitor's bug ends the leg, not the link
+            return f"failed:monitor raised {type(e).__name__}: {e}"
+
+    def _at_goal_or_stalled(self, st: DroneState) -> Verdict | None:
+        """The client's own judgement, used only without a monitor."""
+        if self.monitor is not None or st.leg_id != self.leg or st.mode not in IN_LEG:
+            return None
+        if np.linalg.norm(st.p - self.goal) < self.goal_tolerance and np.linalg.norm(st.v) < 0.3:
+            return FlightStatus.REACHED, f"within {self.goal_tolerance} m of the goal"
+        if st.progress > self.best_progress + 0.05:
+            self.best_progress, self.best_progress_t = st.progress, st.t
+        elif st.t - self.best_progress_t > self.stall_timeout_s:
+            return FlightStatus.STALLED, f"no progress for {self.stall_timeout_s:.0f} s at s = {st.progress:.2f} m"
+        return None
+
+    def _failsafe(self, st: DroneState) -> Verdict | None:
+        if st.mode in LANDING:
+            return FlightStatus.FAILSAFE, f"node is {st.mode.label}: {_last_cause(self.events)}"
+        if st.mode is Mode.HOLD:
+            return self._hold(st)
+        if st.mode is not Mode.DESCEND:  # a blind descent usually ends in a hold: it does not restart the count
+            self.hold_since = None
+        return None
+
+    def _hold(self, st: DroneState) -> Verdict | None:
+        """A failsafe hold: ask to resume while it is safe to, give up when it lasts too long."""
+        self.hold_since = st.t if self.hold_since is None else self.hold_since
+        if self._may_resume(st):
+            self._resume(st)
+        if st.t - self.hold_since > self.hold_timeout_s:
+            return FlightStatus.FAILSAFE, f"held for {self.hold_timeout_s:.0f} s: {_last_cause(self.events)}"
+        return None
+
+    def _may_resume(self, st: DroneState) -> bool:
+        c = self.client
+        operator = _last_cause(self.events) == "hold commanded"  # an operator's hold is theirs to end
+        fresh = c.onboard_alive and (st.lockstep or time.monotonic() - st.received < FRESH_STATE_S)
+        return (self.auto_resume and not operator and fresh and not st.state_stale
+                and time.monotonic() - self.last_resume > RESUME_EVERY_S)
+
+    def _resume(self, st: DroneState) -> None:
+        c = self.client
+        self.last_resume = time.monotonic()
+        rep = c.command("resume", timeout_s=1.0)
+        if rep.accepted:
+            self.resumes += 1
+            to = rep.mode.label if rep.mode is not None else ""
+            c._emit_event(LinkEvent(st.t, "link", Mode.HOLD.label, to, "resume sent: " + rep.reason))
+
+    def _link_lost(self) -> Verdict | None:
+        if self.client.onboard_alive:
+            self.lost_since = None
+            return None
+        self.lost_since = time.monotonic() if self.lost_since is None else self.lost_since
+        if time.monotonic() - self.lost_since > LINK_LOST_AFTER_S:
+            return FlightStatus.FAILSAFE, f"onboard liveliness lost for {LINK_LOST_AFTER_S:.0f} s"
+        return None
+
+    def _out_of_time(self, st: DroneState) -> Verdict | None:
+        if st.t - self.start.t > self.timeout_s:
+            return FlightStatus.TIMEOUT, f"leg not done after {self.timeout_s:.0f} s"
+        if time.monotonic() > self.wall_deadline:
+            return self._wall_guard()
+        return None
+
+    def _wall_guard(self) -> Verdict:
+        return FlightStatus.TIMEOUT, f"wall-clock guard: {self.timeout_s + WALL_GUARD_S:.0f} s"
 
 
 # ---- simulated drone on loopback -------------------------------------------------------------------------------
@@ -858,7 +958,7 @@ def main(argv: list[str] | None = None) -> int:
         out.update(final_state=res.states[-1].tolist() if len(res.states) else None,
                    refs_sent=client.refs_sent, refs_dropped=client.refs_dropped, counters=client.link_stats())
         print(json.dumps(out), flush=True)
-        return 0 if res.status == "reached" else 1
+        return 0 if res.status is FlightStatus.REACHED else 1
     finally:
         client.close()
 

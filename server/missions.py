@@ -89,16 +89,10 @@ class MissionService:
         self.context_factory = context_factory
         self.world = world or WorldSpec()
         self.artifacts_dir = Path(settings.artifacts_dir)
-        self._drone_lock: asyncio.Lock | None = None
         self._tasks: dict[str, asyncio.Task] = {}
         self._shutting_down = False
 
     # ---- helpers --------------------------------------------------------------------------------------
-    def _lock(self) -> asyncio.Lock:
-        if self._drone_lock is None:  # created inside the running loop
-            self._drone_lock = asyncio.Lock()
-        return self._drone_lock
-
     def artifact_dir(self, mission_id: str) -> Path:
         return self.artifacts_dir / mission_id
 
@@ -143,7 +137,7 @@ class MissionService:
         sink = self._event(mission_id)
         outcome: AgentOutcome | None = None
         try:
-            async with self._lock():
+            async with self.runtime.lease.missions():  # one mission per drone, in submission order
                 current = self.store.get_mission(mission_id)
                 if current is None or current.status not in ACTIVE:
                     return None  # aborted while queued

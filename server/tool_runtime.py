@@ -5,17 +5,18 @@ plain blocking functions (detector inference, diffusion sampling, a flight that 
 hands them to a pool of worker threads. Threads, not processes: the detector and planner weights live in the
 ``ToolContext`` and are loaded once, on first use, then shared by every worker; torch releases the GIL inside its
 kernels. One world per server (one simulated arena, one drone link), so scaling across machines is zenoh's job
-(planner workers as queryables, DESIGN.md), not uvicorn's process workers.
+(planner workers as queryables, docs/architecture.md), not uvicorn's process workers.
 
 Safety: a context whose ``real_vehicle`` attribute is true (a real drone adapter sets it) only runs
 destructive tools when the server was started with ``AD_FLY_REAL_VEHICLE=true``; the simulator is always allowed.
 
-Concurrency rules:
-- destructive tools (those that move the drone) take the drone's execution lock without waiting: a second
+Concurrency rules (``drone_link.lease.DroneLease``: the drone's one lock, which the runtime owns and hands to
+every context it serves, so a world swap keeps it):
+- destructive tools (those that move the drone) take the lease's flight slot without waiting: a second
   mission on the same drone is refused with ``tools.errors.Busy`` rather than queued behind a flight;
 - a caller that gives up (MCP cancellation, REST abort) sets the call's cancel event: a non-destructive tool
-  gets ``ToolCancelled`` at its next progress report; for a destructive one the context's abort hook
-  (``ctx.abort_event``) tells the flight loop to stop and hold, and the tool returns on its own.
+  gets ``ToolCancelled`` at its next progress report; for a destructive one the lease's abort signal tells
+  the flight loop to stop and hold, and the tool returns on its own.
 """
 
 from __future__ import annotations
@@ -29,6 +30,8 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from pydantic import BaseModel
+
+from drone_link.lease import DroneLease
 
 log = logging.getLogger(__name__)
 PROGRESS_FLUSH_S = 5.0  # how long a finished call waits for its progress notifications to go out
@@ -64,18 +67,6 @@ class CallHandle:
     cancel: threading.Event = field(default_factory=threading.Event)
 
 
-def _abort_hook(ctx: Any) -> Callable[[], Any] | None:
-    """The context's way to stop the drone now, whatever the tools engineer called it."""
-    for attr in ("request_abort", "abort", "cancel"):
-        hook = getattr(ctx, attr, None)
-        if callable(hook):
-            return hook
-    event = getattr(ctx, "abort_event", None)  # tools.context.ToolContext: the flight loop watches this event
-    if isinstance(event, threading.Event):
-        return event.set
-    return None
-
-
 def _collect_orphan(future: "asyncio.Future") -> None:
     """Retrieve the outcome of a call whose caller left, so nothing is reported as 'never retrieved'."""
     if future.cancelled():
@@ -97,19 +88,30 @@ class ToolRuntime:
         if len(set(names)) != len(names):
             raise ValueError(f"duplicate tool names: {names}")
         self.tools: dict[str, ToolSpecLike] = {t.name: t for t in tools}
+        self.lease = DroneLease()
         self.context = context
         self.drone_id = drone_id
         self.workers = workers
         self.allow_real_vehicle = allow_real_vehicle
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix=f"tools-{drone_id}")
-        self._execution_lock = threading.Lock()  # held while a destructive tool moves the drone
         self._active: set[CallHandle] = set()
         self._active_lock = threading.Lock()
 
     # ---- lifecycle ------------------------------------------------------------------------------------
+    @property
+    def context(self) -> Any:
+        return self._context
+
+    @context.setter
+    def context(self, context: Any) -> None:
+        """Every context this runtime serves flies the same drone, under the runtime's lease."""
+        if context is not None:
+            context.lease = self.lease
+        self._context = context
+
     def reset(self, context: Any) -> None:
         """Swap the world (another scenario / seed). Refused while the drone is executing."""
-        if self._execution_lock.locked():
+        if self.executing:
             from tools.errors import Busy
 
             raise Busy("the drone is executing a mission", hint="abort it or wait before changing the scenario")
@@ -121,7 +123,7 @@ class ToolRuntime:
 
     @property
     def executing(self) -> bool:
-        return self._execution_lock.locked()
+        return self.lease.flying
 
     def cancel_all(self) -> int:
         """Cancel every running call (REST abort, shutdown). Returns how many were running."""
@@ -134,12 +136,7 @@ class ToolRuntime:
         return len(handles)
 
     def _stop_drone(self) -> None:
-        hook = _abort_hook(self.context)
-        if hook is not None:
-            try:
-                hook()
-            except Exception:  # the abort path must never raise into a cancellation
-                log.exception("abort hook of the tool context failed")
+        self.lease.abort.set()  # the flight loop holds the drone at its next state
 
     # ---- calls ----------------------------------------------------------------------------------------
     def spec(self, name: str) -> ToolSpecLike:
@@ -180,7 +177,7 @@ class ToolRuntime:
                 raise InvalidRequest("this drone is a real vehicle and flying real vehicles is disabled",
                                      hint="an operator must set AD_FLY_REAL_VEHICLE=true on the server")
             if spec.destructive:
-                if not self._execution_lock.acquire(blocking=False):
+                if not self.lease.flight.acquire():
                     from tools.errors import Busy
 
                     raise Busy(f"drone {self.drone_id} is already executing a mission",
@@ -188,7 +185,7 @@ class ToolRuntime:
                 try:
                     return spec.func(self.context, inp, progress=report)
                 finally:
-                    self._execution_lock.release()
+                    self.lease.flight.release()
             return spec.func(self.context, inp, progress=report)
 
         with self._active_lock:

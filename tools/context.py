@@ -17,6 +17,7 @@ avoids — and is used only to validate goals and measure clutter. Detection rea
 from __future__ import annotations
 
 import itertools
+import math
 import threading
 import time
 import uuid
@@ -27,7 +28,12 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from control.quadrotor import yaw_of
+from drone_link.drone import Drone
 from drone_link.geofence import SIDE_MARGIN_M
+from drone_link.ground import CommandReply, FlightResult, LinkEvent
+from drone_link.ground import DroneState as LinkState
+from drone_link.lease import DroneLease, FlightSlot
+from drone_link.messages import Mode, StateFlags
 from tools.errors import DependencyUnavailable, InvalidRequest, UnknownId
 from tools.schemas import DroneState, GroundedCandidate, PlanMissionOutput, TrackedObjectInfo
 
@@ -124,7 +130,7 @@ class ToolContext:
 
     Args:
         source: cameras + motion capture (``observe(drone_state, t)``, ``tracked_objects(t)``).
-        drone: client with ``state()``, ``fly_path(waypoints, *, timeout_s, monitor, on_state)``, ``command(name)``.
+        drone: a :class:`drone_link.drone.Drone` (the link's ``DroneClient``, or a :class:`StandingDrone`).
         arena: the flyable box (``world.scene.Arena``); the geofence is it shrunk by ``geofence_margin_m``.
         obstacle_map: surveyed obstacles as vertical cylinders (cx, cy, r, h) and boxes, see :class:`ObstacleMap`.
         config: :class:`ToolConfig`.
@@ -132,7 +138,7 @@ class ToolContext:
         planner_loader: name -> planner; default ``planners.load_planner``.
     """
 
-    def __init__(self, *, source: ObservationSource, drone: Any, arena: Any, obstacle_map: "ObstacleMap",
+    def __init__(self, *, source: ObservationSource, drone: Drone, arena: Any, obstacle_map: "ObstacleMap",
                  config: ToolConfig | None = None, detector: Any = None,
                  planner_loader: Callable[[str], Any] | None = None, on_close: Callable[[], None] | None = None,
                  scene: Any = None) -> None:
@@ -144,8 +150,7 @@ class ToolContext:
         self.scene = scene  # kept for reports/plots only; tools never read object truth from it
         self.missions = MissionStore()
         self.groundings: dict[str, GroundingRecord] = {}
-        self.abort_event = threading.Event()
-        self.execution_lock = threading.Lock()
+        self.lease = DroneLease()  # who may move the drone; a server's tool runtime gives it the drone's own
         self._detector = detector
         self._planner_loader = planner_loader
         self._planners: dict[str, Any] = {}
@@ -174,7 +179,7 @@ class ToolContext:
             raise DependencyUnavailable(f"sim.world is not available ({exc})", "install/finish the sim package") from exc
         world = SimWorld(scene, seed=seed, **(world_kwargs or {}))
         handle = None
-        drone: Any
+        drone: Drone
         if fly:
             try:
                 from drone_link.ground import start_sim_drone
@@ -233,6 +238,16 @@ class ToolContext:
         return self._planners[name]
 
     # ---- drone ----------------------------------------------------------------------------------------------
+    @property
+    def abort_event(self) -> threading.Event:
+        """Set: the running flight stops and holds (the lease's stop signal)."""
+        return self.lease.abort
+
+    @property
+    def execution_lock(self) -> FlightSlot:
+        """Held while a tool moves the drone (the lease's flight slot): ``acquire()`` is non-blocking."""
+        return self.lease.flight
+
     def drone_state(self) -> DroneState:
         return to_drone_state(self.drone.state())
 
@@ -296,53 +311,65 @@ class ToolContext:
 
 
 # ---- helpers ------------------------------------------------------------------------------------------------
-class StandingDrone:
-    """A drone that hovers in place and refuses to fly: for perception/planning tools without a drone link."""
+ON_FLOOR_Z_M = 0.1  # a standing drone lower than this reports itself landed
 
-    def __init__(self, position: tuple[float, float, float], yaw: float = 0.0) -> None:
+
+class StandingDrone:
+    """A :class:`drone_link.drone.Drone` that stays where it was put and refuses to fly: for the perception and
+    planning tools without a drone link. It is holding already, so ``hold`` and ``abort`` are accepted."""
+
+    def __init__(self, position: tuple[float, float, float], yaw: float = 0.0, drone_id: str = "standing") -> None:
+        self.drone_id = drone_id
         self.position = tuple(float(v) for v in position)
         self.yaw = float(yaw)
         self.t = 0.0
 
-    def state(self) -> DroneState:
-        return DroneState(t=self.t, position=self.position, yaw=self.yaw, mode="idle")
+    def state(self) -> LinkState:
+        h = self.yaw / 2
+        x = np.array([*self.position, 0.0, 0.0, 0.0, math.cos(h), 0.0, 0.0, math.sin(h), 0.0, 0.0, 0.0])
+        on_floor = self.position[2] < ON_FLOOR_Z_M
+        return LinkState(t=self.t, x=x, mode=Mode.LANDED if on_floor else Mode.HOVER, seq=0,
+                         flags=0 if on_floor else int(StateFlags.AIRBORNE))
 
-    def fly_path(self, *args, **kwargs):
+    def wait_for(self, pred: Callable[[LinkState], bool], timeout_s: float, *,
+                 sim_timeout_s: float | None = None) -> LinkState | None:
+        st = self.state()  # it never changes: waiting longer would not help
+        return st if pred(st) else None
+
+    def fly_path(self, waypoints: np.ndarray, *, timeout_s: float, monitor: Any = None,
+                 on_state: Callable[[LinkState], None] | None = None) -> FlightResult:
         raise DependencyUnavailable("this context has no flying drone (StandingDrone)",
                                     "build the context with ToolContext.simulated(..., fly=True) and drone_link")
 
-    def command(self, name: str) -> None:
-        return None
+    def command(self, name: str, timeout_s: float = 2.0, *, arg: float | None = None) -> CommandReply:
+        mode = self.state().mode
+        if name in ("hold", "abort"):
+            return CommandReply(accepted=True, reason="standing still", mode=mode)
+        return CommandReply(accepted=False, reason=f"{name}: this drone has no flight link", mode=mode)
+
+    def subscribe_events(self, cb: Callable[[LinkEvent], None]) -> Callable[[], None]:
+        return lambda: None  # nothing ever happens to it
+
+    def close(self) -> None:
+        pass
 
 
-def to_drone_state(s: Any) -> DroneState:
-    """Normalise what the drone link reports into :class:`DroneState`: ``drone_link.ground.DroneState`` (t, x
-    (13,) = [p, v, q(w,x,y,z), ω], mode, flags), a (13,) state vector, or a DroneState already."""
-    if isinstance(s, DroneState):
-        return s
+def to_drone_state(s: LinkState | None) -> DroneState:
+    """What the tools report of the link's :class:`drone_link.ground.DroneState` (t, x (13,) = [p, v,
+    q(w,x,y,z), ω], mode, flags): position, velocity, yaw, speed, the mode's label and whether the state is fresh."""
     if s is None:
         raise DependencyUnavailable("the drone has not reported a state yet", "wait for the link to connect")
-    if isinstance(s, np.ndarray):
-        x, t, mode, link_ok = np.asarray(s, float), 0.0, "unknown", True
-    else:
-        x = np.asarray(getattr(s, "x"), float)
-        t = float(getattr(s, "t", 0.0))
-        mode = str(getattr(s, "mode", "unknown"))
-        link_ok = not bool(getattr(s, "state_stale", False))
+    x = np.asarray(s.x, float)
     if x.shape[-1] < 10:
         raise InvalidRequest(f"drone state vector has {x.shape[-1]} entries, expected 13")
     p, v, q = x[:3], x[3:6], x[6:10]
-    return DroneState(t=t, position=tuple(map(float, p)), velocity=tuple(map(float, v)), yaw=yaw_of(q[:4]),
-                      speed=float(np.linalg.norm(v)), mode=mode, link_ok=link_ok)
+    return DroneState(t=float(s.t), position=tuple(map(float, p)), velocity=tuple(map(float, v)), yaw=yaw_of(q[:4]),
+                      speed=float(np.linalg.norm(v)), mode=s.mode.label, link_ok=not s.state_stale)
 
 
-def state_vector(s: Any) -> np.ndarray:
-    """What ``SimWorld.observe`` takes: the (13,) state when the link gives one, else the pose (x, y, z, yaw)."""
-    if isinstance(s, DroneState):
-        return np.array([*s.position, s.yaw], float)
-    if isinstance(s, np.ndarray):
-        return s.astype(float)
-    return np.asarray(getattr(s, "x"), float)
+def state_vector(s: LinkState) -> np.ndarray:
+    """What ``SimWorld.observe`` takes: the (13,) state."""
+    return np.asarray(s.x, float)
 
 
 class ObstacleMap:

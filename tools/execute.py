@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 
+from drone_link.messages import Mode
 from tools.context import ProgressFn, StandingDrone, ToolContext
 from tools.errors import Busy, ToolError
 from tools.look import face_point, fpv_sees_floor_point
@@ -60,26 +61,18 @@ TAKEOFF_TIMEOUT_S = 15.0  # sim seconds a take-off may take
 AIRBORNE_Z_M = 0.5        # below this the drone is on (or near) the floor: the FPV camera sees no flight scene
 
 
-def _wait_mode(ctx: ToolContext, modes: tuple[str, ...], sim_timeout_s: float) -> bool:
+def _wait_mode(ctx: ToolContext, modes: tuple[Mode, ...], sim_timeout_s: float) -> bool:
     """Block until the drone reports one of ``modes`` (stepping a sim-clock node), False on timeout."""
-    wait_for = getattr(ctx.drone, "wait_for", None)
-    if wait_for is None:  # a drone without the link's wait: poll its state
-        deadline = time.monotonic() + sim_timeout_s
-        while time.monotonic() < deadline:
-            if ctx.drone_state().mode in modes:
-                return True
-            time.sleep(0.05)
-        return False
-    return wait_for(lambda st: str(getattr(st, "mode", "")) in modes, sim_timeout_s + 30.0,
-                    sim_timeout_s=sim_timeout_s) is not None
+    return ctx.drone.wait_for(lambda st: st.mode in modes, sim_timeout_s + 30.0,
+                              sim_timeout_s=sim_timeout_s) is not None
 
 
 def land(ctx: ToolContext) -> tuple[bool, str]:
     """Command a landing in place through the drone link and wait for mode 'landed'; (landed, why not)."""
     reply = ctx.drone.command("land")
-    if reply is not None and not getattr(reply, "accepted", True):
-        return False, f"land command refused: {getattr(reply, 'reason', '')}"
-    if not _wait_mode(ctx, ("landed",), LAND_TIMEOUT_S):
+    if not reply.accepted:
+        return False, f"land command refused: {reply.reason}"
+    if not _wait_mode(ctx, (Mode.LANDED,), LAND_TIMEOUT_S):
         return False, f"the drone did not report 'landed' within {LAND_TIMEOUT_S:.0f} s"
     return True, ""
 
@@ -91,12 +84,12 @@ def take_off_if_landed(ctx: ToolContext) -> str | None:
     if isinstance(ctx.drone, StandingDrone):
         return None
     st = ctx.drone_state()
-    if st.position[2] >= AIRBORNE_Z_M and st.mode != "landed":
+    if st.position[2] >= AIRBORNE_Z_M and st.mode != Mode.LANDED.label:
         return None
     reply = ctx.drone.command("takeoff")
-    if reply is not None and not getattr(reply, "accepted", True):
-        return f"take-off refused: {getattr(reply, 'reason', '')}"
-    if not _wait_mode(ctx, ("hover", "track", "hold"), TAKEOFF_TIMEOUT_S):
+    if not reply.accepted:
+        return f"take-off refused: {reply.reason}"
+    if not _wait_mode(ctx, (Mode.HOVER, Mode.TRACK, Mode.HOLD), TAKEOFF_TIMEOUT_S):
         return f"take-off did not finish within {TAKEOFF_TIMEOUT_S:.0f} s"
     return None
 
@@ -289,8 +282,6 @@ def abort_mission(ctx: ToolContext, inp: AbortMissionInput, progress: ProgressFn
     running = ctx.execution_lock.locked()
     ctx.abort_event.set()
     reply = ctx.drone.command("hold")
-    accepted = getattr(reply, "accepted", True) if reply is not None else True
-    why = getattr(reply, "reason", "") if reply is not None else ""
     msg = ("the running mission stops after this state; " if running else "no mission was running; ") + \
-        (f"hover commanded ({why})" if accepted else f"hover command not accepted: {why}")
+        (f"hover commanded ({reply.reason})" if reply.accepted else f"hover command not accepted: {reply.reason}")
     return AbortMissionOutput(aborted=running, command_sent="hold", message=msg + f" — reason: {inp.reason}")

@@ -49,12 +49,12 @@ def test_sigkill_ground_mid_flight_holds_then_lands(procs, clients):
     _, ep = start_node(procs, Scene(), START, clock="wall", drone_id=did)
     obs, log = _observer(clients, ep, did)
     ground = start_ground(procs, ep, did, LEG)
-    st = obs.wait_for(lambda s: s.mode == "track" and s.progress > 0.3, 30)
+    st = obs.wait_for(lambda s: s.mode is Mode.TRACK and s.progress > 0.3, 30)
     assert st is not None, log.dump()
     ground.send_signal(signal.SIGKILL)
     t_kill = time.monotonic()
     p_kill = st.p.copy()
-    landed = obs.wait_for(lambda s: s.mode == "landed", 15)
+    landed = obs.wait_for(lambda s: s.mode is Mode.LANDED, 15)
     assert landed is not None, log.dump()
     hold = log.first(lambda e: e.kind == "transition" and e.to_mode == "hold", after=t_kill)
     land = log.first(lambda e: e.kind == "transition" and e.to_mode == "land", after=t_kill)
@@ -72,7 +72,7 @@ def test_sigstop_ground_holds_then_resumes_after_sigcont(procs, clients):
     _, ep = start_node(procs, Scene(), START, clock="wall", drone_id=did)
     obs, log = _observer(clients, ep, did)
     ground = start_ground(procs, ep, did, LEG)
-    assert obs.wait_for(lambda s: s.mode == "track" and s.progress > 0.3, 30) is not None, log.dump()
+    assert obs.wait_for(lambda s: s.mode is Mode.TRACK and s.progress > 0.3, 30) is not None, log.dump()
     ground.send_signal(signal.SIGSTOP)
     t_stop = time.monotonic()
     time.sleep(2.0)
@@ -83,7 +83,7 @@ def test_sigstop_ground_holds_then_resumes_after_sigcont(procs, clients):
     hold = log.first(lambda e: e.kind == "transition" and e.to_mode == "hold", after=t_stop)
     resumed = log.first(lambda e: e.kind == "command" and e.text.startswith("resume accepted"), after=t_cont)
     assert hold is not None and 0.4 < hold[0] - t_stop < 1.0, log.dump()
-    assert during.mode == "hold"
+    assert during.mode is Mode.HOLD
     assert resumed is not None and resumed[0] - t_cont < 3.0, log.dump()
     assert res["status"] == "reached", res
     assert log.first(lambda e: e.kind == "transition" and e.to_mode == "land") is None, log.dump()
@@ -152,7 +152,7 @@ def test_garbage_on_every_key_is_counted_and_ignored(procs, clients):
                                                                       timeout_s=25)))
     th.start()
     try:
-        assert client.wait_for(lambda s: s.mode == "track", 30)
+        assert client.wait_for(lambda s: s.mode is Mode.TRACK, 30)
         enc = Encoder()
         bad = _garbage_payloads(enc)
         replies = []

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from drone_link.ground import PathRefused, start_sim_drone
+from drone_link.messages import Mode
 from world.scene import Scene
 
 
@@ -49,15 +50,15 @@ def test_commands_answer_accepted_or_refused_with_why(drone):
     r = c.command("takeoff")
     assert not r.accepted and "airborne" in r.reason
     r = c.command("hold")
-    assert r.accepted and r.mode == "hold"
-    assert c.wait_for(lambda s: s.mode == "hold", 5)
+    assert r.accepted and r.mode is Mode.HOLD
+    assert c.wait_for(lambda s: s.mode is Mode.HOLD, 5)
     r = c.command("resume")
     assert r.accepted, r.reason
-    assert c.wait_for(lambda s: s.mode == "hover", 5)
+    assert c.wait_for(lambda s: s.mode is Mode.HOVER, 5)
     assert not c.command("warp").accepted
     r = c.command("land")
     assert r.accepted
-    st = c.wait_for(lambda s: s.mode == "landed", 20, sim_timeout_s=10)
+    st = c.wait_for(lambda s: s.mode is Mode.LANDED, 20, sim_timeout_s=10)
     assert st is not None and st.p[2] < 0.05
     r = c.command("land")
     assert not r.accepted and "landed" in r.reason
@@ -73,11 +74,11 @@ def test_abort_mid_leg_lands(drone):
     th = threading.Thread(target=lambda: box.update(r=c.fly_path(np.array([[0.0, 0.5, 1.0], [-0.8, -0.5, 1.0]]),
                                                                   timeout_s=20)))
     th.start()
-    assert c.wait_for(lambda s: s.mode == "track" and s.progress > 0.2, 20)
+    assert c.wait_for(lambda s: s.mode is Mode.TRACK and s.progress > 0.2, 20)
     assert c.command("abort").accepted
     th.join(20)
     assert box["r"].status == "aborted"
-    assert c.wait_for(lambda s: s.mode == "landed", 20, sim_timeout_s=10) is not None
+    assert c.wait_for(lambda s: s.mode is Mode.LANDED, 20, sim_timeout_s=10) is not None
 
 
 def _yaw(x):
@@ -89,7 +90,7 @@ def test_sim_drone_starts_at_the_given_heading():
     h = start_sim_drone(Scene(), (0.3, -0.2, 0.0), drone_id="simyaw", clock="sim", start_yaw=1.2)
     try:
         st = h.client.state()
-        assert st.mode == "landed" and _yaw(st.x) == pytest.approx(1.2, abs=0.02)
+        assert st.mode is Mode.LANDED and _yaw(st.x) == pytest.approx(1.2, abs=0.02)
     finally:
         h.stop()
 
@@ -98,7 +99,7 @@ def test_sim_drone_as_a_subprocess():
     h = start_sim_drone(Scene(), (0.0, 0.0, 0.0), drone_id="simproc", clock="sim", in_process=False,
                         start_yaw=-0.7)
     try:
-        assert h.client.state().mode == "landed"
+        assert h.client.state().mode is Mode.LANDED
         assert _yaw(h.client.state().x) == pytest.approx(-0.7, abs=0.02)
         res = h.client.fly_path(np.array([[0.0, 0.0, 1.0], [0.5, 0.0, 1.0]]), timeout_s=20)
         assert res.status == "reached", res.reason

@@ -5,6 +5,7 @@ import numpy as np
 from control.quadrotor import QuadrotorParams, hover_state
 from drone_link.geofence import Geofence
 from drone_link.ground import start_sim_drone
+from drone_link.messages import Mode
 from drone_link.vehicle import SimVehicleAdapter, VehicleAdapter, VehicleReading
 from server.cli import main
 from sim.mocap import MotionCapture
@@ -33,10 +34,10 @@ def test_geofence_breach_holds_inside_the_fence():
     assert "outside the geofence" in fence.first_violation(np.array([[0, 0, 1], [0, 3, 1]]))
     h = start_sim_drone(Scene(), (fence.xmax + 0.25, 0.0, 1.0), drone_id="fence", clock="sim")
     try:
-        st = h.client.wait_for(lambda s: s.mode == "hold", 10)
+        st = h.client.wait_for(lambda s: s.mode is Mode.HOLD, 10)
         assert st is not None
         st = h.client.wait_for(lambda s: fence.contains(s.p) and np.linalg.norm(s.v) < 0.1, 20, sim_timeout_s=8)
-        assert st is not None and st.mode == "hold"
+        assert st is not None and st.mode is Mode.HOLD
         assert "geofence" in h.client.onboard_info()["cause"]
     finally:
         h.stop()

@@ -17,6 +17,10 @@ import cv2
 import numpy as np
 from pydantic import BaseModel
 
+from drone_link.ground import CommandReply, FlightResult, LinkEvent
+from drone_link.ground import DroneState as LinkState
+from drone_link.lease import DroneLease
+from drone_link.messages import Mode, StateFlags
 from tools import schemas as S
 from tools.errors import TargetNotFound, UnknownId
 
@@ -51,17 +55,21 @@ LANDING_SITES = [("landing site", (0.9, -1.0), 0.35), ("landing site", (-0.9, 1.
 
 @dataclass
 class FakeContext:
-    """What the fake tools share (like tools.context.ToolContext): drone position, plans, abort flag."""
+    """What the fake tools share (like tools.context.ToolContext): drone position, plans, the drone's lease."""
 
     leg_time_s: float = 0.02
     position: list[float] = field(default_factory=lambda: [*START, 0.0])
     plans: dict = field(default_factory=dict)
     groundings: dict = field(default_factory=dict)
-    abort_event: threading.Event = field(default_factory=threading.Event)
+    lease: DroneLease = field(default_factory=DroneLease)
     observed: int = 0
     looks: int = 0
     approached: bool = False
     closed: bool = False
+
+    @property
+    def abort_event(self) -> threading.Event:
+        return self.lease.abort
 
     def view_png(self, view: str) -> bytes:
         img = np.zeros((48, 64, 3), np.uint8)
@@ -75,6 +83,39 @@ class FakeContext:
 
     def close(self) -> None:
         self.closed = True
+
+
+class FakeDrone:
+    """An in-memory ``drone_link.drone.Drone``: hovers at the start, refuses to fly (the fake tools move
+    ``FakeContext.position`` themselves) and keeps its event subscribers, so a test can play link events."""
+
+    drone_id = "fake0"
+
+    def __init__(self) -> None:
+        self.callbacks: list[Callable[[LinkEvent], None]] = []
+
+    def state(self) -> LinkState:
+        x = np.array([*START, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+        return LinkState(t=0.0, x=x, mode=Mode.HOVER, seq=0, flags=int(StateFlags.AIRBORNE))
+
+    def wait_for(self, pred: Callable[[LinkState], bool], timeout_s: float, *,
+                 sim_timeout_s: float | None = None) -> LinkState | None:
+        st = self.state()
+        return st if pred(st) else None
+
+    def fly_path(self, waypoints: np.ndarray, *, timeout_s: float, monitor=None,
+                 on_state: Callable[[LinkState], None] | None = None) -> FlightResult:
+        raise NotImplementedError("the fake tools fly without a link")
+
+    def command(self, name: str, timeout_s: float = 2.0, *, arg: float | None = None) -> CommandReply:
+        return CommandReply(accepted=name == "hold", reason="fake", mode=Mode.HOVER)
+
+    def subscribe_events(self, cb: Callable[[LinkEvent], None]) -> Callable[[], None]:
+        self.callbacks.append(cb)
+        return lambda: self.callbacks.remove(cb)
+
+    def close(self) -> None:
+        pass
 
 
 def _box(xy) -> S.PixelBox:

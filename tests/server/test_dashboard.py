@@ -15,7 +15,7 @@ import pytest
 from server.app import create_app
 from server.dashboard import _camera_matrix, mount_dashboard
 from tests.server.conftest import TOKEN, RunningServer, free_port, make_settings
-from tests.server.fakes import FAKE_TOOLS, FakeContext
+from tests.server.fakes import FAKE_TOOLS, FakeContext, FakeDrone
 
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
@@ -235,24 +235,13 @@ def test_frame_carries_its_observation_id_and_never_takes_a_new_one(tmp_path):
     assert r.status_code == 200 and r.content[:4] == b"\x89PNG" and "x-observation-id" not in r.headers
 
 
-class LinkEventsDrone:
-    """The part of drone_link.ground.DroneClient the hub uses: subscribe_events(cb) -> unsubscribe."""
-
-    def __init__(self) -> None:
-        self.callbacks: list = []
-
-    def subscribe_events(self, cb):
-        self.callbacks.append(cb)
-        return lambda: self.callbacks.remove(cb)
-
-
 def test_onboard_link_events_reach_the_stream_and_are_unsubscribed(tmp_path):
     import threading
 
     from drone_link.ground import LinkEvent
 
     ctx = FakeContext()
-    ctx.drone = LinkEventsDrone()
+    ctx.drone = FakeDrone()
     with RunningServer(dashboard_app(tmp_path, ctx), free_port()) as srv, \
             httpx.Client(base_url=srv.url, headers=AUTH, timeout=30) as client, \
             client.stream("GET", "/events/stream") as stream:

@@ -1,28 +1,21 @@
-"""Leg monitor verdicts on synthetic tracked-state streams (the link's DroneState shape)."""
+"""Leg monitor verdicts on synthetic tracked-state streams (the link's DroneState)."""
 
 from __future__ import annotations
 
 import threading
-from dataclasses import dataclass
 
 import numpy as np
 
+from drone_link.ground import DroneState
+from drone_link.messages import Mode, StateFlags
 from tools.context import ToolConfig
 from tools.monitor import LegMonitor
 
 
-@dataclass
-class St:  # the fields of drone_link.ground.DroneState the monitor reads
-    t: float
-    x: np.ndarray
-    mode: str = "track"
-    collided: bool = False
-    stalled: bool = False
-    state_stale: bool = False
-
-
-def state(t, p, v=(0, 0, 0), **kw):
-    return St(t, np.array([*p, *v, 1, 0, 0, 0, 0, 0, 0], float), **kw)
+def state(t, p, v=(0, 0, 0), *, collided: bool = False) -> DroneState:
+    flags = StateFlags.AIRBORNE | (StateFlags.COLLIDED if collided else 0)
+    return DroneState(t=t, x=np.array([*p, *v, 1, 0, 0, 0, 0, 0, 0], float), mode=Mode.TRACK, seq=0,
+                      flags=int(flags))
 
 
 def run(mon, states):
