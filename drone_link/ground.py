@@ -639,6 +639,8 @@ class _LegFlight:
     Phases, each returning None to go on or the :data:`Verdict` that ends the flight: :meth:`connect` ->
     :meth:`take_off` (only when on the floor) -> :meth:`send` the path -> :meth:`watch` each new state
     (monitor, goal, failsafe hold / resume, link, time) -> :meth:`finish` builds the :class:`FlightResult`.
+    A part of the client, kept apart so one leg's memory does not live on the client: it waits on the client's
+    condition and records into the client's recording directly.
     """
 
     client: DroneClient
