@@ -8,7 +8,6 @@ creeps forward, watched until the heading is within ``YAW_TOLERANCE_DEG`` and th
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 
@@ -38,38 +37,18 @@ APPROACH_SIGHT_Z_M = 0.3    # ... and sees it at this height (low objects' bodie
 APPROACH_SPARE_M = 0.45     # the point is inside the object: its own body does not block the view
 
 
-def _refusal(reply) -> str | None:
-    """Why the node refused a command, None when it accepted (a drone that cannot fly answers None)."""
-    if reply is None or reply.accepted:
-        return None
-    return reply.reason
-
-
-def mode_name(mode) -> str:
-    """A link state's mode as the tools name it ('landed', 'hover', ...): the wire's :class:`Mode` or its label."""
-    return mode.label if isinstance(mode, Mode) else str(mode)
-
-
-def wait_mode(ctx: ToolContext, modes: tuple[str, ...], sim_timeout_s: float) -> bool:
+def wait_mode(ctx: ToolContext, modes: tuple[Mode, ...], sim_timeout_s: float) -> bool:
     """Block until the drone reports one of ``modes`` (stepping a sim-clock node), False on timeout."""
-    wait_for = getattr(ctx.drone, "wait_for", None)
-    if wait_for is None:  # a drone without the link's wait: poll its state
-        deadline = time.monotonic() + sim_timeout_s
-        while time.monotonic() < deadline:
-            if ctx.drone_state().mode in modes:
-                return True
-            time.sleep(0.05)
-        return False
-    reached = wait_for(lambda st: mode_name(st.mode) in modes, sim_timeout_s + 30.0, sim_timeout_s=sim_timeout_s)
-    return reached is not None
+    return ctx.drone.wait_for(lambda st: st.mode in modes, sim_timeout_s + 30.0,
+                              sim_timeout_s=sim_timeout_s) is not None
 
 
 def land(ctx: ToolContext) -> tuple[bool, str]:
     """Command a landing in place through the drone link and wait for mode 'landed'; (landed, why not)."""
-    refused = _refusal(ctx.drone.command("land"))
-    if refused is not None:
-        return False, f"land command refused: {refused}"
-    if not wait_mode(ctx, ("landed",), LAND_TIMEOUT_S):
+    reply = ctx.drone.command("land")
+    if not reply.accepted:
+        return False, f"land command refused: {reply.reason}"
+    if not wait_mode(ctx, (Mode.LANDED,), LAND_TIMEOUT_S):
         return False, f"the drone did not report 'landed' within {LAND_TIMEOUT_S:.0f} s"
     return True, ""
 
@@ -81,12 +60,12 @@ def take_off_if_landed(ctx: ToolContext) -> str | None:
     if isinstance(ctx.drone, StandingDrone):
         return None
     st = ctx.drone_state()
-    if st.position[2] >= AIRBORNE_Z_M and st.mode != "landed":
+    if st.position[2] >= AIRBORNE_Z_M and st.mode != Mode.LANDED.label:
         return None
-    refused = _refusal(ctx.drone.command("takeoff"))
-    if refused is not None:
-        return f"take-off refused: {refused}"
-    if not wait_mode(ctx, ("hover", "track", "hold"), TAKEOFF_TIMEOUT_S):
+    reply = ctx.drone.command("takeoff")
+    if not reply.accepted:
+        return f"take-off refused: {reply.reason}"
+    if not wait_mode(ctx, (Mode.HOVER, Mode.TRACK, Mode.HOLD), TAKEOFF_TIMEOUT_S):
         return f"take-off did not finish within {TAKEOFF_TIMEOUT_S:.0f} s"
     return None
 
