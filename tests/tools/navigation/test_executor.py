@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 
 import tools.navigation.executor as X
-from drone_link.ground import CommandReply, FlightResult, FlightStatus
+from drone_link.ground import CommandReply, DroneState, FlightResult, FlightStatus
+from drone_link.messages import Mode, StateFlags
 from tests.tools.scenes import context
 from tools.execute import execute_mission
-from tools.schemas import DroneState, ExecuteMissionInput, MissionLeg, PlanMissionOutput, TrajectoryOutput
+from tools.schemas import ExecuteMissionInput, MissionLeg, PlanMissionOutput, TrajectoryOutput
 
 
 class ScriptedDrone:
@@ -19,10 +20,16 @@ class ScriptedDrone:
     drone_id = "scripted"
 
     def __init__(self, script: list[FlightStatus]) -> None:
-        self.script, self.mode, self.commands, self.t = list(script), "hover", [], 0.0
+        self.script, self.mode, self.commands, self.t = list(script), Mode.HOVER, [], 0.0
 
     def state(self) -> DroneState:
-        return DroneState(t=self.t, position=(0.0, -1.1, 1.0), yaw=0.0, mode=self.mode)
+        x = np.zeros(13)
+        x[:3], x[6] = (0.0, -1.1, 1.0), 1.0  # hovering at the start, facing +x
+        return DroneState(t=self.t, x=x, mode=self.mode, seq=0, flags=int(StateFlags.AIRBORNE))
+
+    def wait_for(self, pred, timeout_s: float, *, sim_timeout_s=None) -> DroneState | None:
+        st = self.state()
+        return st if pred(st) else None
 
     def fly_path(self, waypoints, *, timeout_s, monitor=None, on_state=None) -> FlightResult:
         status = self.script.pop(0)
@@ -36,8 +43,8 @@ class ScriptedDrone:
     def command(self, name: str, timeout_s: float = 2.0, *, arg=None) -> CommandReply:
         self.commands.append(name)
         if name == "land":
-            self.mode = "landed"
-        return CommandReply(accepted=True, reason="")
+            self.mode = Mode.LANDED
+        return CommandReply(accepted=True, reason="", mode=self.mode)
 
     def subscribe_events(self, cb):
         return lambda: None
