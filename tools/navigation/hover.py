@@ -42,13 +42,13 @@ def nearest_free(grid, xy, min_clearance: float | None = None, prefer_xy=None) -
     return pts[int(np.argmin(d))]
 
 
-def unambiguous(ctx: ToolContext, pts, target_xy) -> np.ndarray:
-    """(N,) bool: which world points (N, 2) stand ``STANDOFF_SLACK_M`` nearer the footprint of the obstacle at
-    ``target_xy`` than any other obstacle's (every point, when the target is no obstacle or the only one)."""
+def hover_margin(ctx: ToolContext, pts, target_xy) -> np.ndarray:
+    """(N,) how much nearer [m] world points (N, 2) stand to the footprint of the obstacle at ``target_xy`` (or
+    to ``target_xy`` itself when no obstacle stands there) than to any other obstacle's; inf without others."""
     pts = np.atleast_2d(np.asarray(pts, float))
     foot = ctx.obstacle_map.footprint_distances(pts)
     if foot.shape[1] < 2:
-        return np.ones(len(pts), bool)
+        return np.full(len(pts), np.inf)
     t = np.asarray(target_xy, float)[:2]
     at_target = ctx.obstacle_map.footprint_distances(t[None])[0]
     own = int(np.argmin(at_target))
@@ -58,7 +58,12 @@ def unambiguous(ctx: ToolContext, pts, target_xy) -> np.ndarray:
     else:
         others = np.delete(foot, own, axis=1)
         own_d = foot[:, own]
-    return others.min(axis=1) >= own_d + STANDOFF_SLACK_M
+    return others.min(axis=1) - own_d
+
+
+def unambiguous(ctx: ToolContext, pts, target_xy) -> np.ndarray:
+    """(N,) bool: which world points stand ``STANDOFF_SLACK_M`` nearer their target than any other obstacle."""
+    return hover_margin(ctx, pts, target_xy) >= STANDOFF_SLACK_M
 
 
 def standoff_point(ctx: ToolContext, grid, target_xy, altitude: float, drone_xy) -> np.ndarray | None:
@@ -66,7 +71,7 @@ def standoff_point(ctx: ToolContext, grid, target_xy, altitude: float, drone_xy)
     towards the drone) that keeps ``obstacle_inflation_m + standoff_m`` from every obstacle, is free on the
     flight grid and inside the geofence, and stands nearer the target's footprint than any other obstacle's
     (low ones included: a goal over a bin beside the vacuum cleaner is the bin's to anyone watching) by
-    ``STANDOFF_SLACK_M`` (``unambiguous``; none of the others is ever chosen). The
+    ``STANDOFF_SLACK_M`` (``unambiguous``; when none is, the clearest of those nearer it than anything else). The
     arena's edge needs only the grid's margin, not the standoff (it is not an obstacle). Points the top view
     shows are preferred, and of the others those nearer the view (``OFF_TOP_VIEW_PENALTY_M``,
     ``OFF_TOP_VIEW_PER_M``). None if no point qualifies within ``STANDOFF_REACH_M``."""
@@ -83,7 +88,12 @@ def standoff_point(ctx: ToolContext, grid, target_xy, altitude: float, drone_xy)
         pts, d_t = pts[free], d_t[free]
     if not len(pts):
         return None
-    clear = unambiguous(ctx, pts, t)
+    margin = hover_margin(ctx, pts, t)
+    clear = margin >= STANDOFF_SLACK_M
+    if not clear.any():
+        # cramped (a target in a corner between low boxes): the clearest points there are, if nearer the target
+        # than anything else at all; ``hover_goal`` warns that the hover point is not clearly the target's
+        clear = (margin > 0) & (margin >= margin.max() - 0.05)
     pts, d_t = pts[clear], d_t[clear]
     if not len(pts):
         return None

@@ -21,7 +21,8 @@ import numpy as np
 from drone_link.geofence import Geofence
 from tools.context import ToolContext
 from tools.errors import ToolError
-from tools.navigation.hover import nearest_free, nearest_outside_cylinders, outside_nmpc_cylinders, standoff_point
+from tools.navigation.hover import (nearest_free, nearest_outside_cylinders, outside_nmpc_cylinders, standoff_point,
+                                    unambiguous)
 from tools.navigation.ordering import asks_to_land, leg_order
 from tools.navigation.paths import astar_length
 from tools.navigation.perception import ground_view, not_found_error, other_view, phrase_category, plausible_candidates
@@ -140,9 +141,12 @@ def hover_goal(ctx: ToolContext, draft: MissionDraft, req: LegRequest, target: n
         p = standoff_point(ctx, grid, goal, alt, draft.drone_xy)
         if p is None or not draft.inside_fence(ctx, p):
             raise Refusal(f"leg {k} ('{req.target}'): the target stands inside an obstacle at {alt:.1f} m and no "
-                          "free standoff point exists nearby that is clearly nearer it than any other object; "
-                          "move the clutter beside it or fly a lower altitude")
+                          "free standoff point nearer it than any other object exists nearby; move the clutter "
+                          "beside it or fly a lower altitude")
         goal, standoff = np.asarray(p, float), True
+        if not unambiguous(ctx, goal, target[:2])[0]:
+            draft.warnings.append(f"'{req.target}': no free point beside it is clearly nearer it than the objects "
+                                  f"around it; hovering at ({goal[0]:.2f}, {goal[1]:.2f}), the clearest there is")
     pushed = outside_nmpc_cylinders(ctx, goal, alt, target_xy=target[:2])
     if np.hypot(*(pushed - goal)) > GOAL_MOVED_M:
         # of the free points outside the neighbours' cylinders, the one nearest the target (a radial push
