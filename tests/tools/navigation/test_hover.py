@@ -87,3 +87,23 @@ def test_of_standoffs_outside_the_top_view_the_one_nearest_it_is_taken():
         with pytest.MonkeyPatch.context() as mp:
             mp.setattr(M, "OFF_TOP_VIEW_PER_M", 0.0)
             assert gap() > 0.3  # without the per-metre cost, the corner
+
+
+def test_a_cramped_target_gets_the_clearest_hover_point_nearer_it_than_anything_else(detector):
+    """A tall target ringed by low boxes 1.05 m away: no free point beside it is 0.16 m nearer it than every box,
+    so the clearest one that is nearer it at all is taken (hover_goal warns); with the ring 0.75 m away there is
+    none, and no point is returned (plan_mission refuses and says why) rather than one beside a box."""
+    import tools.navigation.hover as M
+
+    def ring(r):
+        objs = [obj("vacuum_cleaner", 0.0, 0.0, size=(0.3, 0.3, 1.0))] + [
+            obj("red_box", x, y, idx=i, size=(0.35, 0.35, 0.35))
+            for i, (x, y) in enumerate(((r, 0.0), (-r, 0.0), (0.0, r), (0.0, -r)))]
+        c = context(arena(objs), detector)
+        grid = c.obstacle_map.grid(1.0, c.config.obstacle_inflation_m, c.config.grid_resolution_m)
+        return c, M.standoff_point(c, grid, (0.0, 0.0), 1.0, np.array([0.0, -1.1]))
+
+    c, p = ring(1.05)
+    margin = M.hover_margin(c, p, (0.0, 0.0))[0]
+    assert 0.0 < margin < M.STANDOFF_SLACK_M and not M.unambiguous(c, p, (0.0, 0.0))[0]
+    assert ring(0.75)[1] is None
