@@ -1,0 +1,230 @@
+"""Betaflight behind :class:`drone_link.vehicle.VehicleAdapter`: the NMPC flies through a real flight controller.
+
+    adapter = BetaflightVehicleAdapter.for_sitl(params, ports, mocap_port)     # SITL: RC over UDP, MSP over TCP
+    adapter = BetaflightVehicleAdapter.for_serial(params, "/dev/ttyACM0", poses) # board: RC and MSP on one port
+    ok, why = adapter.arm()          # refuses with Betaflight's own arming-block names
+    adapter.read(t) / adapter.write(u, t, dt) / adapter.close()
+
+``write`` turns the NMPC's motor thrusts into ACRO sticks (:class:`~drone_link.betaflight.rc.AcroMapper`); a
+thread sends the newest sticks at ``rc_hz`` (>= 100 Hz) so the link rate does not depend on the control loop,
+and stops sending when the loop has not written for ``stale_after`` s — a hung node then looks like RX loss to
+Betaflight, whose failsafe lands the vehicle. A second thread polls MSP (status, attitude, IMU); if the flight
+controller stops answering, ``fault`` says why and ``read`` raises :class:`FlightControllerLost`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+
+import numpy as np
+
+from control.quadrotor import GRAVITY, QuadrotorParams, quat_to_rotmat
+from drone_link.betaflight.links import MspRcLink, PoseReceiver, UdpRcLink
+from drone_link.betaflight.msp import Attitude, MspError, RawImu, StatusEx
+from drone_link.betaflight.msp_client import MspClient, MspPortError
+from drone_link.betaflight.rc import AcroMapper, Sticks
+from drone_link.vehicle import MocapStateEstimator, VehicleReading
+
+log = logging.getLogger(__name__)
+
+ACC_1G = 256.0  # counts per g of the SITL's virtual accelerometer (sitl.c ACC_SCALE)
+# blocks that clear by themselves within a few seconds of boot and are worth waiting for before refusing
+TRANSIENT_BLOCKS = {"BOOTGRACE", "CALIB", "RXLOSS", "ARM_SWITCH", "FAILSAFE"}
+
+
+class FlightControllerLost(RuntimeError):
+    """The flight controller stopped answering (process gone, cable pulled)."""
+
+
+def quat_from_attitude(att: Attitude) -> np.ndarray:
+    """Our q (w, x, y, z) from MSP_ATTITUDE: roll about +x, pitch positive nose up (= -y ours), heading
+    clockwise from +x (= -yaw ours); ZYX order."""
+    r, p, y = math.radians(att.roll_deg), -math.radians(att.pitch_deg), -math.radians(att.yaw_deg)
+    cr, sr, cp, sp, cy, sy = (math.cos(r / 2), math.sin(r / 2), math.cos(p / 2), math.sin(p / 2),
+                              math.cos(y / 2), math.sin(y / 2))
+    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
+
+
+class _Telemetry:
+    """Newest MSP readings, polled in a thread."""
+
+    def __init__(self, msp: MspClient, hz: float) -> None:
+        self.msp, self.period = msp, 1.0 / hz
+        self.status: StatusEx | None = None
+        self.attitude: Attitude | None = None
+        self.imu: RawImu | None = None
+        self.stamp = -math.inf
+        self.fault: str | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="msp-telemetry", daemon=True)
+
+    def start(self) -> "_Telemetry":
+        self.status, self.attitude, self.imu = self.msp.telemetry()  # fails fast on a silent port
+        self.stamp = time.monotonic()
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        misses = 0
+        while not self._stop.wait(self.period):
+            try:
+                self.status, self.attitude, self.imu = self.msp.telemetry()
+                self.stamp, misses = time.monotonic(), 0
+            except (MspPortError, MspError, OSError) as e:
+                misses += 1
+                if misses >= 2 or not isinstance(e, MspError):
+                    self.fault = f"flight controller lost on {self.msp.url}: {e}"
+                    log.error(self.fault)
+                    return
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(1.0)
+
+
+class BetaflightVehicleAdapter:
+    """See the module docstring. ``poses``: a :class:`PoseReceiver` (or anything with ``latest()``)."""
+
+    def __init__(self, params: QuadrotorParams, msp: MspClient, rc_link, poses, *, rc_hz: float = 200.0,
+                 telemetry_hz: float = 100.0, stale_after: float = 0.3, lead: float = 0.05) -> None:
+        self.params = params
+        self.msp, self.rc_link, self.poses = msp, rc_link, poses
+        self.mapper = AcroMapper(params, lead=lead)
+        self.estimator = MocapStateEstimator()
+        self.telemetry = _Telemetry(msp, telemetry_hz).start()
+        self.stale_after = stale_after
+        self._sticks = Sticks()
+        self._want_arm = False
+        self._last_write = time.monotonic()
+        self._last_pose_t = -math.inf
+        self._x: np.ndarray | None = None
+        self._closed = threading.Event()
+        self.rc_hz = rc_hz
+        self._rc_thread = threading.Thread(target=self._rc_loop, name="rc-out", daemon=True)
+        self._rc_thread.start()
+
+    @classmethod
+    def for_sitl(cls, params: QuadrotorParams, ports, mocap_port: int, **kw) -> "BetaflightVehicleAdapter":
+        msp = MspClient(ports.msp_url)
+        return cls(params, msp, UdpRcLink("127.0.0.1", ports.rc), PoseReceiver(mocap_port), **kw)
+
+    @classmethod
+    def for_serial(cls, params: QuadrotorParams, port: str, poses, *, baudrate: int = 115200,
+                   **kw) -> "BetaflightVehicleAdapter":
+        msp = MspClient(port, baudrate=baudrate)
+        return cls(params, msp, MspRcLink(msp), poses, **kw)
+
+    # ---- RC out --------------------------------------------------------------------------------------------------
+    def _rc_loop(self) -> None:
+        period = 1.0 / self.rc_hz
+        next_t = time.monotonic()
+        while not self._closed.is_set():
+            if time.monotonic() - self._last_write <= self.stale_after:
+                try:
+                    self.rc_link.send(self._sticks.channels())
+                except (OSError, MspPortError) as e:
+                    log.error("RC link failed: %s", e)
+            next_t += period
+            self._closed.wait(max(0.0, next_t - time.monotonic()))
+
+    def _hold_sticks(self, sticks: Sticks) -> None:
+        self._sticks = sticks
+        self._last_write = time.monotonic()
+
+    # ---- arming ----------------------------------------------------------------------------------------------------
+    @property
+    def fault(self) -> str | None:
+        return self.telemetry.fault
+
+    @property
+    def armed(self) -> bool:
+        st = self.telemetry.status
+        return bool(st and st.armed)
+
+    def arming_blocks(self) -> list[str]:
+        return [] if self.telemetry.status is None else self.telemetry.status.arming_blocks
+
+    def arm(self, timeout: float = 8.0) -> tuple[bool, str]:
+        """Arm in ACRO with throttle low. Waits up to ``timeout`` for the start-up blocks (boot grace, gyro
+        calibration, RX) to clear; any other block refuses at once, naming Betaflight's flags."""
+        if self.armed:
+            return True, "already armed"
+        self._want_arm = False
+        deadline = time.monotonic() + timeout
+        while True:
+            self._hold_sticks(Sticks())
+            blocks = [b for b in self.arming_blocks() if b != "ARM_SWITCH"]
+            if self.fault:
+                return False, self.fault
+            if not blocks:
+                break
+            if set(blocks) - TRANSIENT_BLOCKS or time.monotonic() > deadline:
+                return False, f"Betaflight refuses to arm: {', '.join(blocks)}"
+            time.sleep(0.02)
+        self._want_arm = True
+        self._hold_sticks(Sticks(arm=True))
+        while time.monotonic() < deadline + 1.0:
+            if self.armed:
+                return True, "armed"
+            time.sleep(0.02)
+            self._hold_sticks(Sticks(arm=True))
+        self._want_arm = False
+        return False, f"Betaflight did not arm: {', '.join(self.arming_blocks()) or 'no block reported'}"
+
+    def disarm(self) -> None:
+        self._want_arm = False
+        self._hold_sticks(Sticks())
+
+    # ---- VehicleAdapter ------------------------------------------------------------------------------------------
+    def read(self, t: float) -> VehicleReading:
+        if self.fault:
+            raise FlightControllerLost(self.fault)
+        offset = time.monotonic() - t  # node time = monotonic - offset
+        tel = self.telemetry
+        gyro = np.radians(np.asarray(tel.imu.gyro_dps, float)) if tel.imu else np.zeros(3)
+        pose = self.poses.latest()
+        if pose is not None and pose.t != self._last_pose_t:
+            self._last_pose_t = pose.t
+            self.estimator.update({"position": pose.position, "quaternion": pose.quaternion,
+                                   "t": pose.t - offset}, t, gyro)
+        x = None if self.estimator.x is None else self.estimator.x.copy()
+        if x is not None:
+            x[10:13] = gyro
+        self._x = x
+        imu_q = quat_from_attitude(tel.attitude) if tel.attitude else np.array([1.0, 0, 0, 0])
+        acc = self._world_acc(imu_q, tel.imu)
+        on_ground = x is not None and x[2] <= 0.03 and abs(x[5]) < 0.05
+        return VehicleReading(t=t, state=x, state_stamp=self.estimator.stamp, imu_q=imu_q, imu_w=gyro,
+                              imu_acc=acc, on_ground=bool(on_ground))
+
+    @staticmethod
+    def _world_acc(q: np.ndarray, imu: RawImu | None) -> np.ndarray:
+        if imu is None:
+            return np.zeros(3)
+        f_body = np.asarray(imu.acc, float) * GRAVITY / ACC_1G
+        return quat_to_rotmat(q) @ f_body - np.array([0.0, 0.0, GRAVITY])
+
+    def write(self, u: np.ndarray, t: float, dt: float) -> None:
+        if not self._want_arm:
+            self._hold_sticks(Sticks())
+            return
+        self._hold_sticks(self.mapper.sticks(self._x, u, arm=True))
+
+    def close(self) -> None:
+        if self._closed.is_set():
+            return
+        self.disarm()
+        time.sleep(3.0 / self.rc_hz)  # let the disarm frame go out
+        self._closed.set()
+        self._rc_thread.join(1.0)
+        self.telemetry.stop()
+        for part in (self.rc_link, self.poses, self.msp):
+            try:
+                part.close()
+            except Exception:  # noqa: BLE001
+                pass
