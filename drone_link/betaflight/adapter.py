@@ -69,10 +69,14 @@ class _Telemetry:
         return self
 
     def _run(self) -> None:
-        misses = 0
+        misses, k = 0, 0
         while not self._stop.wait(self.period):
+            k += 1
             try:
-                self.status, self.attitude, self.imu = self.msp.telemetry()
+                if k % 5 == 0:  # status and attitude change slowly; the gyro feeds the state every step
+                    self.status, self.attitude, self.imu = self.msp.telemetry()
+                else:
+                    self.imu = self.msp.raw_imu()
                 self.stamp, misses = time.monotonic(), 0
             except (MspPortError, MspError, OSError) as e:
                 misses += 1
@@ -91,7 +95,7 @@ class BetaflightVehicleAdapter:
     """See the module docstring. ``poses``: a :class:`PoseReceiver` (or anything with ``latest()``)."""
 
     def __init__(self, params: QuadrotorParams, msp: MspClient, rc_link, poses, *, rc_hz: float = 200.0,
-                 telemetry_hz: float = 100.0, stale_after: float = 0.3, lead: float = 0.05) -> None:
+                 telemetry_hz: float = 250.0, stale_after: float = 0.3, lead: float = 0.05) -> None:
         self.params = params
         self.msp, self.rc_link, self.poses = msp, rc_link, poses
         self.mapper = AcroMapper(params, lead=lead)

@@ -182,19 +182,24 @@ def parse_attitude(p: bytes) -> Attitude:
     return Attitude(r / 10.0, pt / 10.0, float(y))
 
 
+# MSP_RAW_IMU's gyro is gyroRateDps() = filtered rate / the driver's scale, i.e. counts of a ±2000 deg/s sensor
+# (GYRO_SCALE_2000DPS, the scale of the SITL's virtual gyro and of the MPU/ICM/BMI drivers)
+GYRO_DPS_PER_COUNT = 2000.0 / 32768.0
+
+
 @dataclass(frozen=True)
 class RawImu:
-    """MSP_RAW_IMU: accelerometer (raw counts), gyro [deg/s] on Betaflight's roll/pitch/yaw axes."""
+    """MSP_RAW_IMU: accelerometer (counts, acc_1G per g), gyro [deg/s] on Betaflight's roll/pitch/yaw axes."""
 
     acc: tuple[int, int, int]
-    gyro_dps: tuple[int, int, int]
+    gyro_dps: tuple[float, float, float]
 
 
 def parse_raw_imu(p: bytes) -> RawImu:
     if len(p) < 12:
         raise MspError(f"MSP_RAW_IMU payload of {len(p)} bytes is too short")
     v = struct.unpack_from("<6h", p, 0)
-    return RawImu(acc=v[0:3], gyro_dps=v[3:6])
+    return RawImu(acc=v[0:3], gyro_dps=tuple(c * GYRO_DPS_PER_COUNT for c in v[3:6]))
 
 
 def pack_set_raw_rc(channels_us) -> bytes:
