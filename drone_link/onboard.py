@@ -150,6 +150,7 @@ class OnboardNode:
         self._t_start = 0.0
         self.steps = 0
         self.overruns = 0
+        self.vehicle_fault: str | None = None
         self._last_reject_report = (0, -math.inf)
         self._declare()
 
@@ -331,6 +332,13 @@ class OnboardNode:
                     self.overruns += 1
                     t_next = now  # late: skip the missed periods instead of bursting
             t = self.clock.now()
+            fault = getattr(self.vehicle, "fault", None)
+            if fault:  # the flight controller is gone: nothing to fly; report and stop
+                self.vehicle_fault = fault
+                log.error("vehicle lost: %s", fault)
+                m = self.watchdog.mode
+                self._publish_event(EventCode.INFO, m, m, f"vehicle lost: {fault}")
+                break
             try:
                 self.step(t)
             except Exception:  # noqa: BLE001 - the loop keeps the vehicle safe whatever happens
@@ -374,8 +382,12 @@ class OnboardNode:
                 name, body, query = self._commands.get_nowait()
             except queue.Empty:
                 break
-            ok, why, trs = self.watchdog.command(t, name, ref_age=ref_age, state_age=state_age,
-                                                 ground_alive=self.ground_alive, follow=follow)
+            refused = self._arm_for(name, mode)
+            if refused is not None:
+                ok, why, trs = False, refused, []
+            else:
+                ok, why, trs = self.watchdog.command(t, name, ref_age=ref_age, state_age=state_age,
+                                                     ground_alive=self.ground_alive, follow=follow)
             if ok and name == "abort" and ref is not None:
                 self._abandoned_leg = ref[0].leg_id
             if ok and name == "takeoff" and body.arg is not None:
@@ -410,6 +422,15 @@ class OnboardNode:
             self._last_x = x
         self.steps += 1
 
+    def _arm_for(self, name: str, mode: Mode) -> str | None:
+        """A flight controller (``vehicle.arm``) arms before a takeoff from the ground; its refusal (e.g.
+        Betaflight's arming-block names) refuses the command. None = go ahead."""
+        arm = getattr(self.vehicle, "arm", None)
+        if name != "takeoff" or mode is not Mode.LANDED or arm is None:
+            return None
+        ok, why = arm()
+        return None if ok else why
+
     def _target_z(self) -> float:
         return getattr(self, "_takeoff_alt", self.cfg.takeoff_altitude)
 
@@ -434,6 +455,8 @@ class OnboardNode:
                 self._land_xy = np.array(p[:2])
             elif to is Mode.DESCEND:
                 self.descent.start(self._last_x if x is None else x, reading.imu_q)
+            elif to is Mode.LANDED and hasattr(self.vehicle, "disarm"):
+                self.vehicle.disarm()
             elif to is Mode.TRACK:
                 with self._ref_lock:
                     ref = self._ref
@@ -586,7 +609,13 @@ def default_mocap(seed: int, dropouts: list[tuple[float, float]] | None = None):
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--sim", action="store_true", help="fly the simulated vehicle (the only adapter so far)")
+    parser.add_argument("--sim", action="store_true", help="fly the simulated vehicle (with --vehicle sim)")
+    parser.add_argument("--vehicle", choices=("sim", "betaflight-sitl"), default="sim",
+                        help="sim: NMPC motor thrusts straight into the plant (default, fast); betaflight-sitl: "
+                             "through Betaflight 4.6 SITL in ACRO, the plant as its physics (wall clock)")
+    parser.add_argument("--sitl-offset", type=int, default=None,
+                        help="betaflight-sitl: attach to a running flight sim with this port offset")
+    parser.add_argument("--mocap-port", type=int, default=None, help="betaflight-sitl: its motion-capture port")
     parser.add_argument("--drone-id", default="sim0", help="key chunk of this drone (default sim0)")
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                         help="zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
@@ -621,9 +650,9 @@ def _parse_xyz(text: str) -> tuple[float, float, float]:
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.WARNING),
                         format="%(asctime)s onboard %(levelname)s %(message)s")
-    if not args.sim:
-        print("only the simulated vehicle adapter exists so far: pass --sim (see docs/link.md for the "
-              "flight-controller adapter interface)", file=sys.stderr)
+    if not args.sim and args.vehicle == "sim":
+        print("pass --sim (the simulated vehicle) or --vehicle betaflight-sitl (see docs/link.md and docs/fc.md "
+              "for the flight-controller adapter)", file=sys.stderr)
         return 2
     from sim.scene import Scene
     from sim.vehicle import PlantConfig
@@ -642,11 +671,19 @@ def run(args: argparse.Namespace) -> int:
         from drone_link.session import enable_realtime
 
         log.warning("scheduling: %s", enable_realtime())  # before the session: zenoh's threads inherit it
-    node = build_sim_node(scene, _parse_xyz(args.start), drone_id=args.drone_id, clock=args.clock, seed=args.seed,
-                          plant_config=PlantConfig.ideal().model_copy(update={"rate_hz": 500.0})
-                          if args.ideal_plant else None,
-                          listen=listen, connect=args.connect, mocap_dropouts=dropouts,
-                          lockstep_timeout=args.lockstep_timeout, start_yaw=args.start_yaw)
+    owned_sim = None
+    if args.vehicle == "betaflight-sitl":
+        from drone_link.betaflight.node import build_betaflight_sitl_node
+
+        node, owned_sim = build_betaflight_sitl_node(
+            scene, _parse_xyz(args.start), drone_id=args.drone_id, seed=args.seed, start_yaw=args.start_yaw,
+            listen=listen, connect=args.connect, sitl_offset=args.sitl_offset, mocap_port=args.mocap_port)
+    else:
+        node = build_sim_node(scene, _parse_xyz(args.start), drone_id=args.drone_id, clock=args.clock,
+                              seed=args.seed, plant_config=PlantConfig.ideal().model_copy(update={"rate_hz": 500.0})
+                              if args.ideal_plant else None,
+                              listen=listen, connect=args.connect, mocap_dropouts=dropouts,
+                              lockstep_timeout=args.lockstep_timeout, start_yaw=args.start_yaw)
     stop = threading.Event()
 
     def _term(signum, frame):  # clean exit: the session closes, the ground sees the token go at once
@@ -657,9 +694,14 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _term)
     signal.signal(signal.SIGINT, _term)
     print(json.dumps({"event": "ready", "drone_id": args.drone_id, "listen": listen, "connect": args.connect,
-                      "clock": args.clock}), flush=True)
+                      "clock": node.cfg.clock, "vehicle": args.vehicle}), flush=True)
     try:
         node.run()
     finally:
         node.close()
+        if owned_sim is not None:
+            owned_sim.close()
+    if node.vehicle_fault:
+        print(json.dumps({"event": "vehicle_lost", "reason": node.vehicle_fault}), flush=True)
+        return 3
     return 0

@@ -95,13 +95,16 @@ class BetaflightVehicleAdapter:
     """See the module docstring. ``poses``: a :class:`PoseReceiver` (or anything with ``latest()``)."""
 
     def __init__(self, params: QuadrotorParams, msp: MspClient, rc_link, poses, *, rc_hz: float = 200.0,
-                 telemetry_hz: float = 250.0, stale_after: float = 0.3, lead: float = 0.05) -> None:
+                 telemetry_hz: float = 250.0, stale_after: float = 0.3, lead: float = 0.05,
+                 state_rates: str = "setpoint") -> None:
         self.params = params
         self.msp, self.rc_link, self.poses = msp, rc_link, poses
         self.mapper = AcroMapper(params, lead=lead)
         self.estimator = MocapStateEstimator()
         self.telemetry = _Telemetry(msp, telemetry_hz).start()
         self.stale_after = stale_after
+        self.state_rates = state_rates
+        self._rate_sp = np.zeros(3)
         self._sticks = Sticks()
         self._want_arm = False
         self._last_write = time.monotonic()
@@ -184,6 +187,15 @@ class BetaflightVehicleAdapter:
         self._want_arm = False
         self._hold_sticks(Sticks())
 
+    def wait_for_pose(self, timeout: float = 3.0) -> None:
+        """Until the first motion-capture pose arrives (the node reads its start state at construction)."""
+        deadline = time.monotonic() + timeout
+        while self.poses.latest() is None:
+            if time.monotonic() > deadline:
+                raise FlightControllerLost(f"no motion-capture pose within {timeout:.0f} s")
+            time.sleep(0.01)
+        self.read(0.0)
+
     # ---- VehicleAdapter ------------------------------------------------------------------------------------------
     def read(self, t: float) -> VehicleReading:
         if self.fault:
@@ -198,7 +210,9 @@ class BetaflightVehicleAdapter:
                                    "t": pose.t - offset}, t, gyro)
         x = None if self.estimator.x is None else self.estimator.x.copy()
         if x is not None:
-            x[10:13] = gyro
+            # "setpoint": Betaflight's rate loop owns ω, so the NMPC starts from the rates it asked for (the
+            # measured gyro, 2-5 ms late over MSP, made the two rate loops fight); "gyro": the measurement
+            x[10:13] = self._rate_sp if self.state_rates == "setpoint" and self.armed else gyro
         self._x = x
         imu_q = quat_from_attitude(tel.attitude) if tel.attitude else np.array([1.0, 0, 0, 0])
         acc = self._world_acc(imu_q, tel.imu)
@@ -217,7 +231,9 @@ class BetaflightVehicleAdapter:
         if not self._want_arm:
             self._hold_sticks(Sticks())
             return
-        self._hold_sticks(self.mapper.sticks(self._x, u, arm=True))
+        sticks = self.mapper.sticks(self._x, u, arm=True)
+        self._rate_sp = self.mapper.last_rates if self._x is not None else np.zeros(3)
+        self._hold_sticks(sticks)
 
     def close(self) -> None:
         if self._closed.is_set():

@@ -76,6 +76,7 @@ class AcroMapper:
         self.motor = motor or MotorEscConfig.for_params(params)
         self.lead = lead
         self._f = lambda x, u: dynamics(x, u, params)
+        self.last_rates = np.zeros(3)
 
     def rates(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         return rk4_step(self._f, np.asarray(x, float), np.asarray(u, float), self.lead)[10:13]
@@ -86,5 +87,6 @@ class AcroMapper:
         if x is None:
             return Sticks(throttle=throttle, arm=arm)
         w = self.rates(x, u)
+        self.last_rates = w
         return Sticks(roll=rate_to_stick(w[0], +1), pitch=rate_to_stick(w[1], +1), throttle=throttle,
                       yaw=rate_to_stick(w[2], -1), arm=arm)
