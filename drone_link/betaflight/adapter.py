@@ -156,7 +156,7 @@ class BetaflightVehicleAdapter:
     def arming_blocks(self) -> list[str]:
         return [] if self.telemetry.status is None else self.telemetry.status.arming_blocks
 
-    def arm(self, timeout: float = 8.0) -> tuple[bool, str]:
+    def arm(self, timeout: float = 12.0) -> tuple[bool, str]:
         """Arm in ACRO with throttle low. Waits up to ``timeout`` for the start-up blocks (boot grace, gyro
         calibration, RX) to clear; any other block refuses at once, naming Betaflight's flags."""
         if self.armed:
