@@ -24,7 +24,7 @@ import numpy as np
 from control.quadrotor import GRAVITY, QuadrotorParams, quat_to_rotmat
 from drone_link.betaflight.links import MspRcLink, PoseReceiver, UdpRcLink
 from drone_link.betaflight.msp import Attitude, MspError, RawImu, StatusEx
-from drone_link.betaflight.msp_client import MspClient, MspPortError
+from drone_link.betaflight.msp_client import MspClient, MspPortError, MspTimeout
 from drone_link.betaflight.rc import AcroMapper, Sticks
 from drone_link.vehicle import MocapStateEstimator, VehicleReading
 
@@ -63,7 +63,13 @@ class _Telemetry:
         self._thread = threading.Thread(target=self._run, name="msp-telemetry", daemon=True)
 
     def start(self) -> "_Telemetry":
-        self.status, self.attitude, self.imu = self.msp.telemetry()  # fails fast on a silent port
+        for attempt in range(3):  # a silent port fails within 3 timeouts; a fresh TCP client may lose the first
+            try:
+                self.status, self.attitude, self.imu = self.msp.telemetry()
+                break
+            except MspTimeout:
+                if attempt == 2:
+                    raise
         self.stamp = time.monotonic()
         self._thread.start()
         return self
@@ -80,7 +86,8 @@ class _Telemetry:
                 self.stamp, misses = time.monotonic(), 0
             except (MspPortError, MspError, OSError) as e:
                 misses += 1
-                if misses >= 2 or not isinstance(e, MspError):
+                # a dead port (reset, EOF) is lost at once; late replies (a loaded host) only after three
+                if misses >= 3 or not isinstance(e, (MspError, MspTimeout)):
                     self.fault = f"flight controller lost on {self.msp.url}: {e}"
                     log.error(self.fault)
                     return

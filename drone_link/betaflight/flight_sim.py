@@ -160,17 +160,71 @@ def _serve(conn, cfg: FlightSimConfig, mocap_port: int) -> None:
     """Child process entry: own the SITL, run the bridge until told to stop or the parent vanishes."""
     from drone_link.betaflight.sitl import SitlProcess
 
+    sitl = None
     try:
-        sitl = SitlProcess.configured()
+        for attempt in range(WARM_UP_ATTEMPTS):
+            sitl = SitlProcess.configured()
+            bridge = _Bridge(cfg, sitl.ports, mocap_port)
+            why = _warm_up(bridge)
+            if why is None:
+                break
+            bridge.sock.close()
+            sitl.close()
+            sitl = None
+            print(f"flight sim: SITL start-up {attempt + 1} unhealthy ({why}); restarting it", flush=True)
+        if sitl is None:
+            conn.send(("error", f"the SITL stayed unhealthy over {WARM_UP_ATTEMPTS} start-ups: {why}"))
+            return
     except Exception as e:  # noqa: BLE001 - report to the parent instead of dying silently
         conn.send(("error", f"{type(e).__name__}: {e}"))
+        if sitl is not None:
+            sitl.close()
         return
     try:
-        bridge = _Bridge(cfg, sitl.ports, mocap_port)
         conn.send(("ready", sitl.ports.offset))
         _loop(conn, bridge, sitl)
     finally:
         sitl.close()
+
+
+WARM_UP_ATTEMPTS = 3
+START_UP_BLOCKS = {"BOOTGRACE", "CALIB", "RXLOSS"}
+
+
+def _warm_up(bridge: _Bridge, timeout: float = 9.0) -> str | None:
+    """Run the bridge with idle RC frames until Betaflight's start-up arming blocks clear (boot grace 5 s, gyro
+    calibration, RX). They clear only if the firmware's gyro/PID/RX tasks run: the scheduler defect of the stock
+    SITL (tasks parked at 0 Hz after a preempted start, docs/fc.md) shows up here, and then the SITL is
+    restarted. Returns None when healthy, else why not."""
+    from drone_link.betaflight.links import UdpRcLink
+    from drone_link.betaflight.msp_client import MspClient, MspPortError
+    from drone_link.betaflight.rc import Sticks
+
+    msp = MspClient(bridge.ports.msp_url, timeout=0.5)
+    rc = UdpRcLink(HOST, bridge.ports.rc)
+    idle = Sticks().channels()
+    deadline, next_rc, next_poll = time.monotonic() + timeout, 0.0, 0.0
+    blocks: list[str] = ["no status yet"]
+    try:
+        while time.monotonic() < deadline:
+            now = time.monotonic()
+            bridge.tick()
+            if now >= next_rc:
+                rc.send(idle)
+                next_rc = now + 0.01
+            if now >= next_poll:
+                next_poll = now + 0.2
+                try:
+                    blocks = msp.status_ex().arming_blocks
+                except MspPortError as e:
+                    blocks = [str(e)]
+                if not START_UP_BLOCKS & set(blocks) and bridge.replies > 0.5 * bridge.steps:
+                    return None
+            time.sleep(0.0008)
+    finally:
+        msp.close()
+        rc.close()
+    return f"after {timeout:.0f} s: blocks {', '.join(blocks)}, motor replies {bridge.replies}/{bridge.steps}"
 
 
 def _loop(conn, bridge: _Bridge, sitl) -> None:

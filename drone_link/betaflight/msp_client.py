@@ -40,7 +40,7 @@ def open_port(url: str, baudrate: int, write_timeout: float):
 class MspClient:
     """MSP v1 (or v2 with ``version=2``) client. ``timeout``: seconds to wait for each reply."""
 
-    def __init__(self, url: str, *, baudrate: int = 115200, timeout: float = 0.5, version: int = 1) -> None:
+    def __init__(self, url: str, *, baudrate: int = 115200, timeout: float = 1.0, version: int = 1) -> None:
         self.url = url
         self.timeout = timeout
         self._encode = encode_v1 if version == 1 else encode_v2

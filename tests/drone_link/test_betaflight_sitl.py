@@ -22,7 +22,7 @@ pytestmark = pytest.mark.skipif(not ok, reason=f"Betaflight SITL cannot be built
 
 from drone_link.betaflight.flight_sim import FlightSim, FlightSimConfig  # noqa: E402
 from drone_link.ground import DroneClient  # noqa: E402
-from sim.scene import Scene  # noqa: E402
+from world.scene import Scene  # noqa: E402
 from tests.drone_link.conftest import new_drone_id, start_node  # noqa: E402
 
 
@@ -62,7 +62,7 @@ def test_node_flies_through_sitl_and_betaflight_failsafe_lands_when_the_node_is_
     assert reply.accepted, f"{reply.reason}\n{_log(proc)}"
     st = client.wait_for(lambda s: abs(s.p[2] - 1.0) < 0.1, timeout_s=15.0)
     assert st is not None, f"did not reach 1 m through Betaflight:\n{_log(proc)}"
-    time.sleep(2.0)
+    time.sleep(3.0)
     flight_sim.history()  # start the hover window now
     time.sleep(2.0)
     hover = flight_sim.history()
