@@ -165,6 +165,7 @@ class OnboardNode:
         self.steps = 0
         self.overruns = 0
         self.vehicle_fault: str | None = None
+        self._arming = threading.Lock()
         self._last_reject_report = (0, -math.inf)
         self._declare()
 
@@ -246,8 +247,33 @@ class OnboardNode:
             self._reply(query, ok, why)
             return
         ctr.accept()
+        if name == "takeoff" and getattr(self.vehicle, "arm", None) is not None and self.watchdog.mode is Mode.LANDED:
+            # a flight controller arms first; that waits on it (up to seconds), so it runs beside the control
+            # loop, which keeps stepping (and its watchdog keeps ticking) until the armed takeoff is queued
+            if not self._arming.acquire(blocking=False):
+                self._reply(query, False, "arming already in progress")
+                return
+            threading.Thread(target=self._arm_then_queue, args=(name, msg.body, query), name="arming",
+                             daemon=True).start()
+            return
         self._commands.put((name, msg.body, query))
         self._tick.set()
+
+    def _arm_then_queue(self, name: str, body, query) -> None:
+        try:
+            try:
+                ok, why = self.vehicle.arm()
+            except Exception as e:  # noqa: BLE001 - a failed arm refuses the takeoff, it must not kill the node
+                ok, why = False, f"arming failed: {e}"
+            if not ok:
+                mode = self.watchdog.mode
+                self._reply(query, False, why)
+                self._publish_event(EventCode.COMMAND, mode, mode, f"{name} refused: {why}")
+                return
+            self._commands.put((name, body, query))
+            self._tick.set()
+        finally:
+            self._arming.release()
 
     def _accept_path(self, body: PathMsg) -> tuple[bool, str]:
         why = self.cfg.geofence.first_violation(body.points)
@@ -396,12 +422,10 @@ class OnboardNode:
                 name, body, query = self._commands.get_nowait()
             except queue.Empty:
                 break
-            refused = self._arm_for(name, mode)
-            if refused is not None:
-                ok, why, trs = False, refused, []
-            else:
-                ok, why, trs = self.watchdog.command(t, name, ref_age=ref_age, state_age=state_age,
-                                                     ground_alive=self.ground_alive, follow=follow)
+            ok, why, trs = self.watchdog.command(t, name, ref_age=ref_age, state_age=state_age,
+                                                 ground_alive=self.ground_alive, follow=follow)
+            if not ok and name == "takeoff" and self.watchdog.mode is Mode.LANDED and hasattr(self.vehicle, "disarm"):
+                self.vehicle.disarm()  # armed for a takeoff the watchdog refused
             if ok and name == "abort" and ref is not None:
                 self._abandoned_leg = ref[0].leg_id
             if ok and name == "takeoff" and body.arg is not None:
@@ -435,15 +459,6 @@ class OnboardNode:
         if x is not None:
             self._last_x = x
         self.steps += 1
-
-    def _arm_for(self, name: str, mode: Mode) -> str | None:
-        """A flight controller (``vehicle.arm``) arms before a takeoff from the ground; its refusal (e.g.
-        Betaflight's arming-block names) refuses the command. None = go ahead."""
-        arm = getattr(self.vehicle, "arm", None)
-        if name != "takeoff" or mode is not Mode.LANDED or arm is None:
-            return None
-        ok, why = arm()
-        return None if ok else why
 
     def _target_z(self) -> float:
         return getattr(self, "_takeoff_alt", self.cfg.takeoff_altitude)

@@ -22,6 +22,7 @@ COMMANDS: list[tuple[tuple[str, ...], str, str]] = [
     (("train",), "planners.train", "train a diffusion planner"),
     (("bench", "planner"), "bench.planner", "diffusion planners vs A*: success, length, latency"),
     (("bench", "nmpc"), "bench.nmpc", "NMPC: solve time (RTI vs IPOPT), tracking, clutter suite"),
+    (("bench", "fc"), "bench.fc", "NMPC through Betaflight SITL vs direct motors: tracking, clutter, RC latency"),
     (("bench", "link"), "bench.link", "zenoh link: round trip, delivery, loss detection"),
     (("bench", "detector"), "bench.detector", "offline detector: grounding accuracy and latency"),
     (("bench", "scenarios"), "bench.scenarios", "the paper's four scenarios end to end"),

@@ -114,6 +114,7 @@ class BetaflightVehicleAdapter:
         self._rate_sp = np.zeros(3)
         self._sticks = Sticks()
         self._want_arm = False
+        self._arming = False  # arm() owns the sticks while it runs (it runs beside the control loop)
         self._last_write = time.monotonic()
         self._last_pose_t = -math.inf
         self._x: np.ndarray | None = None
@@ -167,7 +168,15 @@ class BetaflightVehicleAdapter:
         """Arm in ACRO with throttle low. Waits up to ``timeout`` for the start-up blocks (boot grace, gyro
         calibration, RX) to clear; any other block refuses at once, naming Betaflight's flags."""
         if self.armed:
+            self._want_arm = True
             return True, "already armed"
+        self._arming = True
+        try:
+            return self._arm(timeout)
+        finally:
+            self._arming = False
+
+    def _arm(self, timeout: float) -> tuple[bool, str]:
         self._want_arm = False
         deadline = time.monotonic() + timeout
         while True:
@@ -235,6 +244,8 @@ class BetaflightVehicleAdapter:
         return quat_to_rotmat(q) @ f_body - np.array([0.0, 0.0, GRAVITY])
 
     def write(self, u: np.ndarray, t: float, dt: float) -> None:
+        if self._arming:  # arm() holds the sticks (throttle low, AUX1 high) until Betaflight reports armed
+            return
         if not self._want_arm:
             self._hold_sticks(Sticks())
             return

@@ -37,6 +37,11 @@ class FlightSimConfig:
     mocap_period: float = 0.005
     mocap_noise: bool = True
     ideal_plant: bool = False
+    # SCHED_FIFO for the bridge and the SITL it spawns (inherited), where permitted: they stand in for physics and
+    # for the flight controller's own microcontroller, neither of which shares a CPU with other jobs. The onboard
+    # node is not raised (its loaded computer is part of what is tested). AD_SITL_REALTIME=0 turns it off.
+    realtime: bool = True
+    realtime_priority: int = 30  # above the onboard node's --realtime (20): physics is never late
 
 
 def _make_plant(cfg: FlightSimConfig):
@@ -141,7 +146,8 @@ class _Bridge:
         return {"t": time.monotonic() - self.t0, "x": p.state, "motor_command": self.command.copy(),
                 "thrust": self.motors.thrust.copy(), "contacts": len(p.contacts), "collided": p.collided,
                 "min_clearance": float(p.min_clearance), "steps": self.steps, "replies": self.replies,
-                "loop_hz": self.steps / elapsed, "reply_ratio": self.replies / max(self.steps, 1)}
+                "loop_hz": self.steps / elapsed, "reply_ratio": self.replies / max(self.steps, 1),
+                "realtime": _is_realtime()}
 
     def reset(self, x0: np.ndarray, cylinders=None, boxes=None) -> None:
         from sim.vehicle import _as_rows
@@ -156,10 +162,26 @@ class _Bridge:
         self.history.clear()
 
 
+def _is_realtime() -> bool:
+    import os
+
+    try:
+        return os.sched_getscheduler(0) == os.SCHED_FIFO
+    except (AttributeError, OSError):
+        return False
+
+
 def _serve(conn, cfg: FlightSimConfig, mocap_port: int) -> None:
     """Child process entry: own the SITL, run the bridge until told to stop or the parent vanishes."""
+    import os
+
     from drone_link.betaflight.sitl import SitlProcess
 
+    if cfg.realtime and os.environ.get("AD_SITL_REALTIME", "1") != "0":
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(cfg.realtime_priority))
+        except (AttributeError, PermissionError, OSError) as e:
+            print(f"flight sim: real-time scheduling not available ({e}); normal priority", flush=True)
     sitl = None
     try:
         for attempt in range(WARM_UP_ATTEMPTS):

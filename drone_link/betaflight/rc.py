@@ -26,6 +26,10 @@ MIN_CHECK_US = 1050
 MOTOR_IDLE = 0.055
 AUX_LOW, AUX_HIGH = 1000, 2000
 RC_MID = 1500
+# largest body rate the adapter asks for [rad/s] (~170 deg/s): tracking at <= 1 m/s needs well under 1 rad/s, and
+# Betaflight holds the last sticks until it declares RX loss (150 ms, RXLOSS_TRIGGER_INTERVAL in rx.c) when the
+# node dies, so this bounds the attitude change before its failsafe levels the vehicle to 3 * 0.15 s = 26 deg
+MAX_CMD_RATE = 3.0
 N_CHANNELS = 8          # roll, pitch, throttle, yaw, AUX1 (arm), AUX2 (angle), AUX3, AUX4
 
 
@@ -86,7 +90,7 @@ class AcroMapper:
         throttle = throttle_for_commands(np.sqrt(u / self.motor.thrust_max))
         if x is None:
             return Sticks(throttle=throttle, arm=arm)
-        w = self.rates(x, u)
+        w = np.clip(self.rates(x, u), -MAX_CMD_RATE, MAX_CMD_RATE)
         self.last_rates = w
         return Sticks(roll=rate_to_stick(w[0], +1), pitch=rate_to_stick(w[1], +1), throttle=throttle,
                       yaw=rate_to_stick(w[2], -1), arm=arm)

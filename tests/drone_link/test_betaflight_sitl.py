@@ -37,7 +37,10 @@ def _node_on(procs, clients, sim):
     did = new_drone_id()
     proc, ep = start_node(procs, Scene(), (0.0, 0.0, 0.0), clock="wall", drone_id=did,
                           extra=["--vehicle", "betaflight-sitl", "--sitl-offset", str(sim.ports.offset),
-                                 "--mocap-port", str(sim.mocap_port), "--log-level", "INFO"])
+                                 "--mocap-port", str(sim.mocap_port), "--log-level", "INFO",
+                                 # as on the vehicle (docs/link.md): SCHED_FIFO for the control loop, so a loaded
+                                 # 2-core host does not starve it
+                                 "--realtime"])
     client = DroneClient(did, connect=[ep])
     clients.append(client)
     assert client.wait_connected(60), f"onboard node did not come up:\n{_log(proc)}"
@@ -68,11 +71,15 @@ def test_node_flies_through_sitl_and_betaflight_failsafe_lands_when_the_node_is_
     hover = flight_sim.history()
     # the node holds where the take-off ended: steady around one point, at the take-off altitude
     spread = np.linalg.norm(hover[:, 1:4] - hover[:, 1:4].mean(axis=0), axis=1)
-    # (loose: this 2-core machine runs the plant, the SITL and the NMPC in real time beside other jobs)
-    assert spread.mean() < 0.10, f"hover wanders {spread.mean():.3f} m through Betaflight"
-    assert abs(hover[:, 3].mean() - 1.0) < 0.15
     truth = flight_sim.truth()
+    print(f"\nhover spread mean {spread.mean():.3f} m, max {spread.max():.3f} m, z {hover[:, 3].mean():.3f} m, "
+          f"bridge {truth['loop_hz']:.0f} Hz, reply ratio {truth['reply_ratio']:.2f}")
+    assert spread.mean() < 0.05, f"hover wanders {spread.mean():.3f} m through Betaflight:\n{_log(proc)}"
+    assert abs(hover[:, 3].mean() - 1.0) < 0.15  # the take-off ends within 0.1 m of 1 m; the node holds there
     assert truth["loop_hz"] > 300 and truth["reply_ratio"] > 0.5, truth
+    # arming runs beside the control loop: the watchdog never saw a stale loop around the take-off
+    log = _log(proc)
+    assert "takeoff -> hover" in log and "-> hold" not in log and "-> coast" not in log, log
 
     # the node dies: RC stops, Betaflight's RX-loss failsafe levels and sinks the plant to the floor
     proc.send_signal(signal.SIGKILL)
@@ -84,10 +91,14 @@ def test_node_flies_through_sitl_and_betaflight_failsafe_lands_when_the_node_is_
     truth = flight_sim.truth()
     assert truth["x"][2] <= 0.02, f"still at z = {truth['x'][2]:.2f} m 12 s after the node died"
     assert not truth["collided"], "the failsafe landing hit something"
-    # stage 1 (0.2 s + RX-loss detection) holds the last sticks in ACRO, then stage 2 levels in ANGLE mode
+    # Betaflight holds the last sticks until it declares RX loss (150 ms; the adapter bounds the rates it asks
+    # for), then stage 2 (failsafe_delay 0.1 s has passed by then) levels in ANGLE mode and sinks to the floor
     tilts = [_tilt_deg(r[7:11]) for r in fall]
-    assert max(tilts) < 45.0 and tilts[-1] < 10.0, f"tilt max {max(tilts):.0f} deg, at rest {tilts[-1]:.0f} deg"
-    assert max(abs(r[6]) for r in fall) < 2.5, "touched down too fast"
+    vz = max(abs(r[6]) for r in fall)
+    print(f"failsafe landing: tilt max {max(tilts):.1f} deg, at rest {tilts[-1]:.1f} deg, |vz| max {vz:.2f} m/s, "
+          f"rest at ({truth['x'][0]:.2f}, {truth['x'][1]:.2f}, {truth['x'][2]:.2f})")
+    assert max(tilts) < 30.0 and tilts[-1] < 5.0, f"tilt max {max(tilts):.0f} deg, at rest {tilts[-1]:.0f} deg"
+    assert vz < 2.5, "touched down too fast"
 
 
 def test_sitl_killed_mid_flight_the_node_reports_and_exits(procs, clients, flight_sim):
