@@ -44,6 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--png", type=Path, default=RESULTS / "fc.png", help="where to write the plot")
     parser.add_argument("--scenes", type=int, default=50, help="clutter scenes (default 50)")
     parser.add_argument("--seed", type=int, default=0, help="base seed of scenes and wind (as bench nmpc)")
+    parser.add_argument("--no-realtime", action="store_true",
+                        help="run the SITL-side control loop at normal priority (default: SCHED_FIFO where "
+                             "permitted, as the onboard node's --realtime)")
     parser.add_argument("--latency-steps", type=int, default=30, help="throttle steps for the RC -> motor latency")
 
 
@@ -55,7 +58,7 @@ class SitlFlyer:
     """One FlightSim + adapter + NMPC, flown in a 100 Hz wall-clock loop that never stops between runs (a stop
     longer than the adapter's 0.3 s would be RX loss to Betaflight)."""
 
-    def __init__(self, params, seed: int) -> None:
+    def __init__(self, params, seed: int) -> None:  # noqa: D107
         from control.nmpc import NMPCConfig, NMPCController
         from drone_link.betaflight.adapter import BetaflightVehicleAdapter
         from drone_link.betaflight.flight_sim import FlightSim, FlightSimConfig
@@ -286,6 +289,11 @@ def run(args: argparse.Namespace) -> int:
                                         "level (bridge's motor log), armed on the floor"}
     lem_d, runs_d = _direct(params, args.seed, scenes)
     _say(f"direct: lemniscate error mean {lem_d['err'].mean() * 100:.2f} cm; starting the SITL")
+    if not args.no_realtime:  # as `onboard --realtime` on the vehicle; the flight sim raises itself above it
+        from drone_link.session import enable_realtime
+
+        config["sitl_control_scheduling"] = enable_realtime()
+        _say(f"control loop scheduling: {config['sitl_control_scheduling']}")
     fl = SitlFlyer(params, args.seed)
     lem_s, runs_s, lat = None, [], []
     try:

@@ -77,9 +77,12 @@ def test_node_flies_through_sitl_and_betaflight_failsafe_lands_when_the_node_is_
     assert spread.mean() < 0.05, f"hover wanders {spread.mean():.3f} m through Betaflight:\n{_log(proc)}"
     assert abs(hover[:, 3].mean() - 1.0) < 0.15  # the take-off ends within 0.1 m of 1 m; the node holds there
     assert truth["loop_hz"] > 300 and truth["reply_ratio"] > 0.5, truth
-    # arming runs beside the control loop: the watchdog never saw a stale loop around the take-off
+    # arming runs beside the control loop: the take-off went straight to hover and the node's own state estimate
+    # was never stale (a HOLD later is allowed: that is the ground's reference stream, this loaded test process)
     log = _log(proc)
-    assert "takeoff -> hover" in log and "-> hold" not in log and "-> coast" not in log, log
+    transitions = [ln.split(": ")[0].split()[-3:] for ln in log.splitlines() if " -> " in ln and " t=" in ln]
+    assert transitions[:2] == [["landed", "->", "takeoff"], ["takeoff", "->", "hover"]], log
+    assert "state estimate" not in log, log
 
     # the node dies: RC stops, Betaflight's RX-loss failsafe levels and sinks the plant to the floor
     proc.send_signal(signal.SIGKILL)
