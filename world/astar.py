@@ -140,6 +140,30 @@ def _astar_python(free, pen, H, W, s, g):
     return parent, False
 
 
+def _jit(fn):
+    """Compile a kernel helper with numba, inlined into its caller at numba's level (as separately compiled
+    calls, helpers cost the search about 10 %). Without numba the helper stays plain Python (unused then: the
+    pure-Python search is ``_astar_python``)."""
+    return numba.njit(cache=True, nogil=True, inline="always")(fn) if numba is not None else fn
+
+
+@_jit
+def _heap_push(hk, hv, n, key, value):
+    """Insert (key, value) into the binary min-heap of size n (sift up); returns the new size."""
+    j = n
+    while j > 0:
+        p = (j - 1) // 2
+        if hk[p] > key:
+            hk[j] = hk[p]
+            hv[j] = hv[p]
+            j = p
+        else:
+            break
+    hk[j] = key
+    hv[j] = value
+    return n + 1
+
+
 def _astar_flat(free, pen, H, W, s, g):  # numba-compiled below; a binary heap on flat arrays
     N = H * W
     gr = g // W
@@ -147,17 +171,17 @@ def _astar_flat(free, pen, H, W, s, g):  # numba-compiled below; a binary heap o
     gcost = np.full(N, np.inf)
     parent = np.full(N, -1, np.int64)
     closed = np.zeros(N, np.uint8)
-    cap = 8 * N + 8
+    cap = 8 * N + 8  # every relaxation pushes at most once: 8 per closed cell
     hk = np.empty(cap)
     hv = np.empty(cap, np.int64)
-    n = 0
     gcost[s] = 0.0
     hk[0] = 0.0
     hv[0] = s
     n = 1
     while n > 0:
+        # pop the root: the last entry moves to the root and sifts down (written out: even inlined, a helper
+        # for this loop makes the search 2-3 % slower)
         u = hv[0]
-        # pop: move last to root, sift down
         n -= 1
         lk = hk[n]
         lv = hv[n]
@@ -187,7 +211,7 @@ def _astar_flat(free, pen, H, W, s, g):  # numba-compiled below; a binary heap o
         ur = u // W
         uc = u - ur * W
         gu = gcost[u]
-        for k in range(8):
+        for k in range(8):  # the 8 neighbours, no corner cutting
             vr = ur + _DR[k]
             vc = uc + _DC[k]
             if vr < 0 or vr >= H or vc < 0 or vc >= W:
@@ -207,21 +231,8 @@ def _astar_flat(free, pen, H, W, s, g):  # numba-compiled below; a binary heap o
                 parent[v] = u
                 ddr = abs(vr - gr)
                 ddc = abs(vc - gc)
-                h = (ddr + ddc) + (SQRT2 - 2.0) * min(ddr, ddc)
-                # push, sift up
-                key = nv + h
-                j = n
-                n += 1
-                while j > 0:
-                    p = (j - 1) // 2
-                    if hk[p] > key:
-                        hk[j] = hk[p]
-                        hv[j] = hv[p]
-                        j = p
-                    else:
-                        break
-                hk[j] = key
-                hv[j] = v
+                h = (ddr + ddc) + (SQRT2 - 2.0) * min(ddr, ddc)  # octile distance to the goal
+                n = _heap_push(hk, hv, n, nv + h, v)
     return parent, False
 
 
