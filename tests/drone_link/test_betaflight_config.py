@@ -90,3 +90,20 @@ def test_state_packet_frames_and_motor_order():
     import struct
 
     assert list(unpack_motors(struct.pack("<4f", 0.1, 0.2, 0.3, 0.4))) == pytest.approx([0.1, 0.3, 0.2, 0.4])
+
+
+def test_failsafe_levels_at_once_and_commanded_rates_are_bounded():
+    """Betaflight holds the last sticks until it declares RX loss (150 ms); the failsafe must start stage 2 then
+    (delay at the 0.1 s minimum, stage 1 centred) and the held rate can never be large (docs/fc.md)."""
+    s = _settings()
+    assert int(s["failsafe_delay"]) == 1
+    rxfail = [ln.split() for ln in config_lines(CONFIG_FILE) if ln.startswith("rxfail ")]
+    assert {(r[1], r[2]) for r in rxfail} == {("0", "a"), ("1", "a"), ("2", "h"), ("3", "a")}
+    params = QuadrotorParams()
+    mapper = rc.AcroMapper(params)
+    u = np.array([params.u_max, 0.0, params.u_max, 0.0])  # the largest torque the NMPC could ask for
+    st = mapper.sticks(hover_state((0.0, 0.0, 1.0)), u, arm=True)
+    for stick in (st.roll, st.pitch, st.yaw):
+        assert abs(stick - rc.RC_MID) <= math.degrees(rc.MAX_CMD_RATE) * 500 / rc.MAX_RATE_DPS + 1e-6
+    assert np.all(np.abs(mapper.last_rates) <= rc.MAX_CMD_RATE)
+    assert 3.0 * 0.15 < math.radians(30)  # worst tilt change before the failsafe levels, < the test's 30 deg
