@@ -25,7 +25,7 @@ def flight_sim_config(scene, start, *, seed: int = 0, start_yaw: float = 0.0) ->
 
 def build_betaflight_sitl_node(scene, start, *, drone_id: str = "sim0", seed: int = 0, start_yaw: float = 0.0,
                                listen=None, connect=None, session=None, sitl_offset: int | None = None,
-                               mocap_port: int | None = None):
+                               mocap_port: int | None = None, security=None, log_tap=None):
     """(node, owned flight sim or None). The vehicle starts on the floor at ``start`` (x, y)."""
     from control.quadrotor import QuadrotorParams
     from drone_link.geofence import Geofence
@@ -47,7 +47,8 @@ def build_betaflight_sitl_node(scene, start, *, drone_id: str = "sim0", seed: in
         vehicle.wait_for_pose()
         cfg = OnboardConfig(drone_id=drone_id, clock="wall", geofence=Geofence.from_arena(scene.arena),
                             obstacles=scene.obstacle_cylinders())
-        node = OnboardNode(vehicle, cfg, session=session, listen=listen, connect=connect)
+        node = OnboardNode(vehicle, cfg, session=session, listen=listen, connect=connect, security=security,
+                           log_tap=log_tap)
     except Exception:
         if owned is not None:
             owned.close()
