@@ -27,6 +27,22 @@ from world.scene import Scene  # noqa: E402
 from tests.drone_link.conftest import new_drone_id, start_node  # noqa: E402
 
 
+@pytest.fixture(autouse=True)
+def _realtime_test_thread():
+    """The test's ground side at SCHED_FIFO where permitted, like the node: its reference stream (which shares
+    locks with this thread's waits) must stay on time, or the node's watchdog holds after 0.5 s - correctly, but
+    then the take-off never ends (seen on this loaded 2-core host). Threads started meanwhile inherit it."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(15))
+    except (AttributeError, PermissionError, OSError):
+        yield
+        return
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 @pytest.fixture
 def flight_sim():
     sim = FlightSim.start(FlightSimConfig(start=(0.0, 0.0, 0.0)))
@@ -42,24 +58,10 @@ def _node_on(procs, clients, sim):
                                  # as on the vehicle (docs/link.md): SCHED_FIFO for the control loop, so a loaded
                                  # 2-core host does not starve it
                                  "--realtime"])
-    client = _realtime_client(did, ep)
+    client = DroneClient(did, connect=[ep])
     clients.append(client)
     assert client.wait_connected(60), f"onboard node did not come up:\n{_log(proc)}"
     return proc, client
-
-
-def _realtime_client(did: str, ep: str) -> DroneClient:
-    """The test's ground side at SCHED_FIFO where permitted, like the node: its reference stream (20 Hz idle) must
-    stay on time, or the node's watchdog holds after 0.5 s - correctly, but then the take-off never ends (seen on
-    this loaded 2-core host). The threads it starts inherit the policy; the pytest thread goes back to normal."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(15))
-    except (AttributeError, PermissionError, OSError):
-        return DroneClient(did, connect=[ep])
-    try:
-        return DroneClient(did, connect=[ep])
-    finally:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
 def _log(proc) -> str:
