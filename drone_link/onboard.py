@@ -731,12 +731,21 @@ def run(args: argparse.Namespace) -> int:
     log_tap = ZenohLogTap.install() if security is not None else None
     try:
         if args.vehicle == "betaflight-sitl":
-            from drone_link.betaflight.node import build_betaflight_sitl_node
+            from drone_link.betaflight.node import open_betaflight_sitl_vehicle
 
-            node, owned_sim = build_betaflight_sitl_node(
-                scene, _parse_xyz(args.start), drone_id=args.drone_id, seed=args.seed, start_yaw=args.start_yaw,
-                listen=listen, connect=args.connect, sitl_offset=args.sitl_offset, mocap_port=args.mocap_port,
-                security=security, log_tap=log_tap)
+            vehicle, owned_sim = open_betaflight_sitl_vehicle(
+                scene, _parse_xyz(args.start), seed=args.seed, start_yaw=args.start_yaw,
+                sitl_offset=args.sitl_offset, mocap_port=args.mocap_port)
+            try:  # through Betaflight the node runs on the wall clock: the SITL free-runs in real time
+                cfg = OnboardConfig(drone_id=args.drone_id, clock="wall", geofence=Geofence.from_arena(scene.arena),
+                                    obstacles=scene.obstacle_cylinders())
+                node = OnboardNode(vehicle, cfg, listen=listen, connect=args.connect, security=security,
+                                   log_tap=log_tap)
+            except Exception:
+                vehicle.close()
+                if owned_sim is not None:
+                    owned_sim.close()
+                raise
         else:
             node = build_sim_node(scene, _parse_xyz(args.start), drone_id=args.drone_id, clock=args.clock,
                                   seed=args.seed, plant_config=PlantConfig.ideal().model_copy(update={"rate_hz": 500.0})

@@ -23,7 +23,7 @@ import numpy as np
 
 from drone_link.betaflight.sitl import HOST, SitlPorts
 
-MOCAP = struct.Struct("<d3d4d")   # capture time (time.monotonic) [s], position [m], quaternion (w, x, y, z)
+from drone_link.betaflight.sitl_packets import MOCAP, mocap_unpack  # noqa: E402,F401 (re-exported)
 
 
 @dataclass
@@ -373,11 +373,3 @@ def _free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind((HOST, 0))
         return s.getsockname()[1]
-
-
-def mocap_unpack(data: bytes) -> tuple[float, np.ndarray, np.ndarray]:
-    v = MOCAP.unpack(data[: MOCAP.size])
-    return v[0], np.array(v[1:4]), np.array(v[4:8])
-
-
-

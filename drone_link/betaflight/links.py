@@ -15,9 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drone_link.betaflight.flight_sim import MOCAP, mocap_unpack
 from drone_link.betaflight.msp_client import MspClient
-from drone_link.betaflight.sitl_packets import pack_rc
+from drone_link.betaflight.sitl_packets import MOCAP, mocap_unpack, pack_rc
 
 
 class UdpRcLink:

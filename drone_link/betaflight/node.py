@@ -15,21 +15,24 @@ from drone_link.betaflight.flight_sim import FlightSim, FlightSimConfig
 from drone_link.betaflight.sitl import SitlPorts
 
 
-def flight_sim_config(scene, start, *, seed: int = 0, start_yaw: float = 0.0) -> FlightSimConfig:
-    from drone_link.onboard import _box_of
+def _box_of(obj) -> tuple[float, float, float, float, float, float]:
+    """Axis-aligned bounding box (x_min, y_min, z_min, x_max, y_max, z_max) of a scene box object."""
+    poly = obj.footprint_polygon()
+    return (float(poly[:, 0].min()), float(poly[:, 1].min()), obj.z0, float(poly[:, 0].max()),
+            float(poly[:, 1].max()), obj.top)
 
+
+def flight_sim_config(scene, start, *, seed: int = 0, start_yaw: float = 0.0) -> FlightSimConfig:
     return FlightSimConfig(start=tuple(float(v) for v in start), start_yaw=float(start_yaw), seed=seed,
                            cylinders=[tuple(c) for c in scene.obstacle_cylinders()],
                            boxes=[_box_of(w.as_box()) for w in scene.walls])
 
 
-def build_betaflight_sitl_node(scene, start, *, drone_id: str = "sim0", seed: int = 0, start_yaw: float = 0.0,
-                               listen=None, connect=None, session=None, sitl_offset: int | None = None,
-                               mocap_port: int | None = None, security=None, log_tap=None):
-    """(node, owned flight sim or None). The vehicle starts on the floor at ``start`` (x, y)."""
+def open_betaflight_sitl_vehicle(scene, start, *, seed: int = 0, start_yaw: float = 0.0,
+                                 sitl_offset: int | None = None, mocap_port: int | None = None):
+    """(vehicle adapter, owned flight sim or None); the caller builds the onboard node on the adapter
+    (drone_link.onboard.run). The vehicle starts on the floor at ``start`` (x, y)."""
     from control.quadrotor import QuadrotorParams
-    from drone_link.geofence import Geofence
-    from drone_link.onboard import OnboardConfig, OnboardNode
 
     start = np.asarray(start, float).reshape(3)
     if start[2] > 0.1:
@@ -45,12 +48,8 @@ def build_betaflight_sitl_node(scene, start, *, drone_id: str = "sim0", seed: in
     try:
         vehicle = BetaflightVehicleAdapter.for_sitl(QuadrotorParams(), ports, mocap_port)
         vehicle.wait_for_pose()
-        cfg = OnboardConfig(drone_id=drone_id, clock="wall", geofence=Geofence.from_arena(scene.arena),
-                            obstacles=scene.obstacle_cylinders())
-        node = OnboardNode(vehicle, cfg, session=session, listen=listen, connect=connect, security=security,
-                           log_tap=log_tap)
     except Exception:
         if owned is not None:
             owned.close()
         raise
-    return node, owned
+    return vehicle, owned

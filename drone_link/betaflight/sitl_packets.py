@@ -71,3 +71,12 @@ def unpack_motors(data: bytes) -> np.ndarray:
     """Motor values 0..1 in our motor order (4,)."""
     m = MOTORS.unpack(data[: MOTORS.size])
     return np.array([m[i] for i in MOTOR_ORDER])
+
+
+# our motion-capture sample (flight sim -> adapter): capture time (time.monotonic) [s], position [m], q (w, x, y, z)
+MOCAP = struct.Struct("<d3d4d")
+
+
+def mocap_unpack(data: bytes) -> tuple[float, np.ndarray, np.ndarray]:
+    v = MOCAP.unpack(data[: MOCAP.size])
+    return v[0], np.array(v[1:4]), np.array(v[4:8])
