@@ -1,6 +1,6 @@
 """Ground side of one drone's link: send a leg, stream its references, watch state and events, command.
 
-    client = DroneClient("sim0", connect=["tcp/192.168.1.20:7447"])
+    client = DroneClient("drone0", connect=["tcp/192.168.1.20:7447"])
     result = client.fly_path(waypoints, timeout_s=30)        # (M, 3) world [m]
     result.status, result.states[-1], result.events
 
@@ -17,7 +17,7 @@ How a leg is flown:
 
 Run as a process (fault-injection tests, manual flights)::
 
-    python -m drone_link.ground --drone-id sim0 --connect tcp/127.0.0.1:7447 --path "0,0,1;1,0,1" --timeout 30
+    python -m drone_link.ground --drone-id drone0 --connect tcp/127.0.0.1:7447 --path "0,0,1;1,0,1" --timeout 30
 """
 
 from __future__ import annotations
@@ -227,7 +227,7 @@ class DroneClient:
         faults: :class:`LinkFaults` to inject (tests, benchmarks).
     """
 
-    def __init__(self, drone_id: str = "sim0", *, connect: list[str] | None = None, listen: list[str] | None = None,
+    def __init__(self, drone_id: str = "drone0", *, connect: list[str] | None = None, listen: list[str] | None = None,
                  session=None, observer: bool = False, ref_window: float = 1.0, ref_rate_hz: float = 100.0,
                  idle_rate_hz: float = 20.0, faults: LinkFaults | None = None) -> None:
         self.keys = Keys(drone_id)
@@ -761,7 +761,7 @@ class SimDroneHandle:
         self.stop()
 
 
-def start_sim_drone(scene, start_xyz, *, drone_id: str = "sim0", clock: str = "sim", seed: int = 0,
+def start_sim_drone(scene, start_xyz, *, drone_id: str = "drone0", clock: str = "sim", seed: int = 0,
                     plant_config=None, mocap=None, in_process: bool = True, connect_timeout_s: float = 60.0,
                     mocap_dropouts: list[tuple[float, float]] | None = None, faults: LinkFaults | None = None,
                     start_yaw: float = 0.0) -> SimDroneHandle:
@@ -840,7 +840,7 @@ def _parse_path(text: str) -> np.ndarray:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m drone_link.ground", description="fly one leg from a ground process")
-    ap.add_argument("--drone-id", default="sim0")
+    ap.add_argument("--drone-id", default="drone0")
     ap.add_argument("--connect", action="append", default=[])
     ap.add_argument("--listen", action="append", default=[])
     ap.add_argument("--path", required=True, help="waypoints 'x,y,z;x,y,z;...' [m]")

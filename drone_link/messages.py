@@ -41,6 +41,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tools.validation import clean_text
+
 MAGIC = b"AD"
 WIRE_VERSION = 1
 MAX_PATH_POINTS = 256
@@ -269,9 +271,11 @@ def _mode(v: int) -> Mode:
 
 def _utf8(b: bytes) -> str:
     try:
-        return b.decode("utf-8")
+        text = b.decode("utf-8")
     except UnicodeDecodeError:
         raise MessageError(Reject.MALFORMED, "text field is not UTF-8") from None
+    # the text reaches mission events, logs and the dashboard: no ESC sequences, NUL or bidi overrides
+    return clean_text(text)
 
 
 def _decode_body(mtype: MsgType, b: bytes) -> Body:

@@ -80,7 +80,7 @@ class OnboardConfig:
         nmpc: optional ``control.nmpc.NMPCConfig`` (geofence bounds are filled in from ``geofence``).
     """
 
-    drone_id: str = "sim0"
+    drone_id: str = "drone0"
     clock: str = "sim"
     period: float = 0.01
     geofence: Geofence = field(default_factory=lambda: Geofence(-1.3, 1.3, -1.3, 1.3, 0.0, 2.2))
@@ -554,7 +554,7 @@ class OnboardNode:
 
 # ---- the simulated vehicle and the CLI ---------------------------------------------------------------------------
 
-def build_sim_node(scene, start_xyz, *, drone_id: str = "sim0", clock: str = "sim", seed: int = 0,
+def build_sim_node(scene, start_xyz, *, drone_id: str = "drone0", clock: str = "sim", seed: int = 0,
                    plant_config=None, mocap=None, listen=None, connect=None, session=None,
                    mocap_dropouts: list[tuple[float, float]] | None = None,
                    lockstep_timeout: float = 0.05, nmpc=None, start_yaw: float = 0.0) -> OnboardNode:
@@ -600,7 +600,7 @@ def default_mocap(seed: int, dropouts: list[tuple[float, float]] | None = None):
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sim", action="store_true", help="fly the simulated vehicle (the only adapter so far)")
-    parser.add_argument("--drone-id", default="sim0", help="key chunk of this drone (default sim0)")
+    parser.add_argument("--drone-id", default="drone0", help="key chunk of this drone (default drone0, the server's AD_DRONE_ID)")
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                         help="zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",

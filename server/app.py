@@ -13,6 +13,7 @@ import asyncio
 import contextlib
 import logging
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI
@@ -107,10 +108,9 @@ def create_app(settings: Settings | None = None, *, tools: Sequence[Any] | None 
     app.state.runtime = runtime
     app.state.mcp_server = mcp_server
 
-    from server.routes import chat, drone, health, missions, observations
+    from server import routes
 
-    for module in (health, missions, chat, observations, drone):
-        app.include_router(module.router)
+    routes.install(app)
     app.router.routes.append(Route("/mcp", endpoint=BearerGuard(StreamableHTTPASGIApp(session_manager),
                                                                 settings.token())))
     mount_dashboard(app)  # the operator's page at '/' and its live feed
@@ -126,7 +126,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, help="threads for heavy tool work (default AD_WORKERS or 2)")
     parser.add_argument("--scenario", help="scenario the simulated world starts with (name or file)")
     parser.add_argument("--seed", type=int, help="seed of the simulated world")
-    parser.add_argument("--db", help="SQLite file of missions (default AD_DB_PATH)")
+    parser.add_argument("--db", type=lambda p: Path(p).absolute(),
+                        help="SQLite file of missions (default AD_DB_PATH, under AD_DATA_DIR)")
     parser.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
 
 

@@ -27,6 +27,7 @@ from pydantic import BaseModel, Field, ValidationError
 
 from server.images import view_pngs_b64
 from server.tool_runtime import ToolCancelled, ToolRuntime, ToolSpecLike
+from tools.validation import error_summary
 
 log = logging.getLogger(__name__)
 
@@ -34,11 +35,35 @@ SERVER_NAME = "agentic-diffusion"
 
 
 def _format_validation(exc: ValidationError) -> str:
-    parts = []
-    for err in exc.errors():
-        loc = ".".join(str(p) for p in err.get("loc", ())) or "(arguments)"
-        parts.append(f"{loc}: {err.get('msg')}")
-    return "invalid arguments: " + "; ".join(parts) + " — check the tool's input schema and call again"
+    return f"invalid arguments: {error_summary(exc)} — check the tool's input schema and call again"
+
+
+class DroneToolServer(MCPServer):
+    """An MCPServer whose tools take exactly their input model, as REST bodies do (``tools.validation``).
+
+    MCP derives each tool's argument model from the function signature and that model ignores unknown
+    arguments; here the raw arguments are validated against ``spec.input_model`` first, so an unknown argument,
+    NaN / Infinity (also as strings) or a control character is refused with the reason before any tool runs,
+    and the published input schema says ``additionalProperties: false``.
+    """
+
+    def __init__(self, *args: Any, input_models: dict[str, type[BaseModel]], **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._input_models = input_models
+
+    async def call_tool(self, name: str, arguments: dict[str, Any], context: Context | None = None) -> Any:
+        model = self._input_models.get(name)
+        if model is not None:
+            try:
+                model.model_validate(arguments)
+            except ValidationError as exc:
+                raise MCPToolError(_format_validation(exc)) from exc
+        return await super().call_tool(name, arguments, context)
+
+    async def list_tools(self) -> list[Any]:
+        tools = await super().list_tools()
+        return [t.model_copy(update={"input_schema": {**t.input_schema, "additionalProperties": False}})
+                if t.name in self._input_models else t for t in tools]
 
 
 def tool_error_text(exc: BaseException) -> str | None:
@@ -113,8 +138,9 @@ def build_mcp_server(runtime: ToolRuntime, *, instructions: str | None = None,
         from prompts import load_prompt
 
         instructions = load_prompt("tool_guidance")
-    server = MCPServer(SERVER_NAME, title="AgenticDiffusion drone tools", instructions=instructions,
-                       version=_version(), log_level="WARNING")
+    server = DroneToolServer(SERVER_NAME, title="AgenticDiffusion drone tools", instructions=instructions,
+                             version=_version(), log_level="WARNING",
+                             input_models={spec.name: spec.input_model for spec in runtime.tools.values()})
     for spec in runtime.tools.values():
         server.add_tool(
             _make_tool_function(spec, runtime, max_image_bytes),

@@ -106,6 +106,17 @@ class MissionService:
         d = self.artifact_dir(mission_id)
         return sorted(p.name for p in d.iterdir() if p.is_file()) if d.is_dir() else []
 
+    def _scenario_ref(self, name: str) -> str:
+        """What the world loads for a client's scenario name: a built-in scenario by name, or the file
+        ``<AD_SCENARIO_DIR>/<name>.yaml``; never a path the client chose."""
+        from sim.scenario import SCENARIO_DIR, ScenarioError, find_scenario
+
+        try:
+            path = find_scenario(name, self.settings.scenario_dir)
+        except ScenarioError as exc:
+            raise AgentUnavailable(str(exc)) from None
+        return name if path.parent == SCENARIO_DIR else str(path)
+
     def _event(self, mission_id: str) -> Callable[[str, dict], None]:
         def sink(kind: str, data: dict) -> None:
             try:
@@ -123,7 +134,8 @@ class MissionService:
             from server.world import UnknownScenario, load_scene
 
             try:  # a typo in the scenario name is the caller's mistake: say so now
-                await asyncio.to_thread(load_scene, WorldSpec(scenario=req.scenario, seed=req.seed or 0))
+                spec = WorldSpec(scenario=self._scenario_ref(req.scenario), seed=req.seed or 0)
+                await asyncio.to_thread(load_scene, spec)
             except UnknownScenario as exc:
                 raise AgentUnavailable(str(exc)) from None
         drone_id = req.drone_id or self.runtime.drone_id
@@ -196,9 +208,12 @@ class MissionService:
             await asyncio.sleep(0.05)
 
     async def _maybe_switch_world(self, req: MissionCreate, sink: Callable[[str, dict], None]) -> None:
-        wanted = WorldSpec(scenario=req.scenario if req.scenario is not None else self.world.scenario,
+        if self.context_factory is None:
+            return
+        wanted = WorldSpec(scenario=self._scenario_ref(req.scenario) if req.scenario is not None
+                           else self.world.scenario,
                            seed=req.seed if req.seed is not None else self.world.seed)
-        if wanted == self.world or self.context_factory is None:
+        if wanted == self.world:
             return
         new_ctx = await asyncio.to_thread(self.context_factory, wanted)
         old = self.runtime.context

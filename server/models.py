@@ -4,25 +4,30 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, Field
+
+from tools.validation import FINITE, DroneId, Identifier, ScenarioName, Seed, Text
 
 MissionStatus = Literal["queued", "running", "succeeded", "failed", "aborted", "interrupted"]
 AgentName = Literal["auto", "claude", "offline"]
 
 
 class _Body(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    """A request body: unknown fields, NaN/inf and control characters are refused (tools.validation)."""
+
+    model_config = FINITE
 
 
 class MissionCreate(_Body):
-    instruction: str = Field(min_length=1, max_length=2000,
+    instruction: Text = Field(min_length=1, max_length=2000,
                              description="what to do, e.g. 'find the drawer and the blue box'")
     agent: AgentName = Field(default="auto", description="'auto' = Claude when ANTHROPIC_API_KEY is set, else offline")
-    scenario: str | None = Field(default=None, max_length=200,
-                                 description="simulated scenario to load first (name or file); None = keep the "
-                                             "current world")
-    seed: int | None = Field(default=None, ge=0, le=2**31 - 1, description="seed of that world; None = keep")
-    drone_id: str | None = Field(default=None, max_length=64, description="drone to fly; default the server's")
+    scenario: ScenarioName | None = Field(
+        default=None, description="simulated scenario to load first, by name: a built-in one (e.g. 'scenario1') "
+                                  "or a file <name>.yaml in the server's AD_SCENARIO_DIR; None = keep the current "
+                                  "world")
+    seed: Seed | None = Field(default=None, description="seed of that world (0 … 2^31-1); None = keep")
+    drone_id: DroneId | None = Field(default=None, description="drone to fly; default the server's")
 
 
 class EventPublic(BaseModel):
@@ -61,8 +66,8 @@ class MissionList(BaseModel):
 
 
 class ChatCreate(_Body):
-    message: str = Field(min_length=1, max_length=2000, description="the user's message, e.g. 'find the drawer'")
-    session_id: str | None = Field(default=None, max_length=64, description="continue this session; None = new")
+    message: Text = Field(min_length=1, max_length=2000, description="the user's message, e.g. 'find the drawer'")
+    session_id: Identifier | None = Field(default=None, description="continue this session; None = new")
     agent: AgentName = Field(default="auto", description="agent of a new session")
 
 
@@ -75,7 +80,25 @@ class ChatPublic(BaseModel):
 
 
 class AbortCreate(_Body):
-    reason: str = Field(default="user request", max_length=500)
+    reason: Text = Field(default="user request", max_length=500)
+
+
+class ErrorPublic(BaseModel):
+    """A refusal: what was wrong and what to try."""
+
+    detail: str
+
+
+class FieldErrorPublic(BaseModel):
+    loc: list[str | int] = Field(description="where, e.g. ['body', 'seed']")
+    msg: str = Field(description="what was wrong (the rejected value is never echoed)")
+    type: str
+
+
+class RefusalPublic(BaseModel):
+    """422: the fields that were wrong, or (a request that validated but cannot run as asked) one sentence."""
+
+    detail: list[FieldErrorPublic] | str
 
 
 class HealthPublic(BaseModel):

@@ -8,14 +8,23 @@ here on purpose: they belong to the onboard node's configuration and no tool or 
 from __future__ import annotations
 
 import ipaddress
+import os
 from functools import lru_cache
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
-from pydantic import AliasChoices, Field, SecretStr
+from pydantic import AliasChoices, Field, SecretStr, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 DEFAULT_MODEL = "claude-sonnet-4-6"  # the paper's Claude Sonnet 4.6
+DEFAULT_DRONE_ID = "drone0"  # the same name on the link (drone_link.ground) and over REST
+
+
+def default_data_dir() -> Path:
+    """``$XDG_DATA_HOME/agentic-diffusion`` (``~/.local/share/agentic-diffusion``): the same place whatever the
+    working directory the server starts in."""
+    base = os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share"
+    return Path(base) / "agentic-diffusion"
 
 
 class Settings(BaseSettings):
@@ -33,8 +42,15 @@ class Settings(BaseSettings):
     max_image_bytes: int = Field(default=8_000_000, ge=1024, description="largest image served or attached [bytes]")
 
     # ---- storage ------------------------------------------------------------------------------------------
-    db_path: Path = Field(default=Path("var/agentic_diffusion.sqlite3"), description="SQLite file of missions")
-    artifacts_dir: Path = Field(default=Path("var/artifacts"), description="PNG plots per mission")
+    data_dir: Path = Field(default_factory=default_data_dir,
+                           description="where everything the server keeps lives (AD_DATA_DIR): the missions "
+                                       "database and each mission's artefacts")
+    db_path: Path = Field(default=Path("missions.sqlite3"),
+                          description="SQLite file of missions; a relative path is under data_dir")
+    artifacts_dir: Path = Field(default=Path("artifacts"),
+                                description="PNG plots per mission; a relative path is under data_dir")
+    scenario_dir: Path | None = Field(default=None, description="folder of extra scenario files clients may name "
+                                                                "(<name>.yaml); None = the built-in ones only")
 
     # ---- agents -------------------------------------------------------------------------------------------
     anthropic_api_key: SecretStr | None = Field(
@@ -52,14 +68,28 @@ class Settings(BaseSettings):
     detector_model_dir: Path | None = Field(default=None, description="local Grounding DINO checkpoint directory")
     allow_downloads: bool = Field(default=False, description="let a backend download weights from a model hub")
     scenario: str | None = Field(default=None, description="scenario the simulated world starts with")
-    seed: int = Field(default=0, description="seed of the simulated world")
-    drone_id: str = Field(default="drone0")
+    seed: int = Field(default=0, ge=0, le=2**31 - 1, description="seed of the simulated world")
+    drone_id: str = Field(default=DEFAULT_DRONE_ID, pattern=r"^[A-Za-z0-9_-]{1,32}$",
+                          description="the drone's id over REST and its key on the link")
 
     # ---- safety -------------------------------------------------------------------------------------------
     fly_real_vehicle: bool = Field(default=False, description="allow commands to reach a real vehicle; off by "
                                                               "default so nothing flies by accident")
 
     # ------------------------------------------------------------------------------------------------------
+    @model_validator(mode="before")
+    @classmethod
+    def _storage_under_data_dir(cls, values: Any) -> Any:
+        # relative storage paths follow AD_DATA_DIR, never the working directory the server started in
+        if not isinstance(values, dict):
+            return values
+        data_dir = Path(values.get("data_dir") or default_data_dir()).expanduser().absolute()
+        placed = {"data_dir": data_dir}
+        for name in ("db_path", "artifacts_dir"):
+            path = Path(values.get(name) or cls.model_fields[name].default).expanduser()
+            placed[name] = path if path.is_absolute() else data_dir / path
+        return {**values, **placed}
+
     def token(self) -> str | None:
         return self.api_token.get_secret_value() if self.api_token else None
 

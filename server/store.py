@@ -174,9 +174,14 @@ class MissionStore:
             rows = self._db.execute(sql, args).fetchall()
         return [self._mission(r) for r in rows]
 
-    def count_missions(self) -> int:
+    def count_missions(self, *, status: str | None = None) -> int:
+        """How many missions ``list_missions`` pages through with the same filter."""
+        sql, args = "SELECT COUNT(*) FROM missions", []
+        if status is not None:
+            sql += " WHERE status = ?"
+            args.append(status)
         with self._lock:
-            return int(self._db.execute("SELECT COUNT(*) FROM missions").fetchone()[0])
+            return int(self._db.execute(sql, args).fetchone()[0])
 
     def update_mission(self, mission_id: str, *, status: str | None = None, plan: dict | None = None,
                        result: dict | None = None, reply: str | None = None, error: str | None = None,

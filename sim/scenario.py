@@ -9,6 +9,7 @@ a scenario is the same on every machine; so is every other trial.
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -16,10 +17,12 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from sim.generators import ARENA_HALF_M
+from tools.validation import SCENARIO_NAME_PATTERN, error_summary
 from world.catalogue import kind, make_object
 from world.scene import Arena, Scene, SceneObject, Wall
 
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
+_SCENARIO_NAME = re.compile(SCENARIO_NAME_PATTERN)
 
 
 class ScenarioError(ValueError):
@@ -152,35 +155,71 @@ def _inner_radius(o: SceneObject) -> float:
     return 0.5 * (o.radius + min(o.size[0], o.size[1]) / 2)
 
 
-def list_scenarios() -> list[str]:
-    return sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
+def list_scenarios(folder: Path | None = None) -> list[str]:
+    """Names a client may ask for: the built-in scenarios, and ``<folder>/<name>.yaml`` files."""
+    found = {p.stem for p in SCENARIO_DIR.glob("*.yaml")}
+    if folder is not None and folder.is_dir():
+        found |= {p.stem for p in folder.glob("*.yaml") if _SCENARIO_NAME.match(p.stem)}
+    return sorted(found)
 
 
-def load_scenario(name_or_path: str | Path) -> Scenario:
-    """By name ('scenario1') or path to a YAML file. Raises ScenarioError with what was wrong."""
-    path = Path(name_or_path)
-    if not path.suffix:
-        path = SCENARIO_DIR / f"{name_or_path}.yaml"
-    if not path.exists():
-        raise ScenarioError(f"no scenario {str(name_or_path)!r}; known: {list_scenarios()} (or give a .yaml path)")
+def is_scenario_name(ref: str | Path) -> bool:
+    return isinstance(ref, str) and bool(_SCENARIO_NAME.match(ref))
+
+
+def find_scenario(name: str, folder: Path | None = None) -> Path:
+    """The file of scenario ``name``: built-in, else ``<folder>/<name>.yaml``. A name is never a path, so no
+    request can make the server read a file outside those two folders."""
+    if not is_scenario_name(name):
+        raise ScenarioError("a scenario is named by 1-64 letters, digits, '_' or '-' (no path, no extension); "
+                            f"known: {list_scenarios(folder)}")
+    for base in (SCENARIO_DIR, folder):
+        if base is not None and (base / f"{name}.yaml").is_file():
+            return base / f"{name}.yaml"
+    raise ScenarioError(f"no scenario {name!r}; known: {list_scenarios(folder)}")
+
+
+def load_scenario(ref: str | Path, folder: Path | None = None) -> Scenario:
+    """By name ('scenario1', see ``find_scenario``) or, for an operator (CLI, ``AD_SCENARIO``), a path to a YAML
+    file. Raises ScenarioError saying what was wrong; the message never quotes the file."""
+    path = find_scenario(ref, folder) if is_scenario_name(ref) else Path(ref)
+    if not path.is_file():
+        raise ScenarioError(f"no scenario file {str(ref)!r}; known names: {list_scenarios(folder)}")
+    scenario = _parse_scenario(path)
+    _check_references(scenario, path)
+    return scenario
+
+
+def _parse_scenario(path: Path) -> Scenario:
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{path.name}: cannot be read as UTF-8 text ({type(exc).__name__})") from None
     except yaml.YAMLError as exc:
-        raise ScenarioError(f"{path}: not valid YAML ({exc})") from exc
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        raise ScenarioError(f"{path.name}: not valid YAML{where}") from None
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{path.name}: a scenario file is a YAML mapping (name, title, drone_start, objects, "
+                            "requests); see sim/scenarios/scenario1.yaml")
     try:
-        scenario = Scenario.model_validate(data)
+        return Scenario.model_validate(data)
     except ValidationError as exc:
-        raise ScenarioError(f"{path}: {exc}") from exc
+        raise ScenarioError(f"{path.name}: {error_summary(exc)}") from None
+
+
+def _check_references(scenario: Scenario, path: Path) -> None:
+    """Every object kind is in the catalogue and every request's target is in the scene."""
     for o in scenario.objects:
         try:
             kind(o.kind)
-        except KeyError as exc:
-            raise ScenarioError(f"{path}: object {o.id!r}: {exc}") from exc
+        except KeyError:
+            raise ScenarioError(f"{path.name}: object {o.id!r} has a kind that is not in the catalogue "
+                                "(world.catalogue)") from None
     ids = {o.id for o in scenario.objects}
     categories = {kind(o.kind).key for o in scenario.objects}
-    for req in scenario.requests:
+    for i, req in enumerate(scenario.requests):
         missing = [t for t in req.targets if t not in ids and t not in categories]
         if missing:
-            raise ScenarioError(f"{path}: request {req.instruction!r} expects targets {missing} that are not in "
-                                f"the scene (objects: {sorted(ids)})")
-    return scenario
+            raise ScenarioError(f"{path.name}: request {i} expects targets {missing} that are not in the scene "
+                                f"(objects: {sorted(ids)})")

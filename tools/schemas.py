@@ -14,16 +14,25 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from tools.validation import FINITE, Identifier, Metres, Phrase, Seed, Text
+
 View = Literal["top", "fpv"]
 PlannerName = Literal["topview", "fpv"]
 Vec3 = tuple[float, float, float]
 Pixel = tuple[float, float]
+WorldPoint = tuple[Metres, Metres, Metres]  # what a client may send: finite and within a kilometre
 
 PLANNER_OF_VIEW: dict[str, str] = {"top": "topview", "fpv": "fpv"}
 
 
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid")
+
+
+class _Input(_Model):
+    """A tool's arguments: what an LLM or any MCP client sends (tools.validation's rules)."""
+
+    model_config = FINITE
 
 
 # ---- shared pieces ------------------------------------------------------------------------------------------
@@ -82,7 +91,7 @@ class ViewInfo(_Model):
 
 
 # ---- observe ------------------------------------------------------------------------------------------------
-class ObserveInput(_Model):
+class ObserveInput(_Input):
     refresh: bool = Field(default=True, description="take a new observation now; False returns the latest one")
     hover_first: bool = Field(default=True, description="when the drone stands on the floor, take off and hover at "
                                                         "flight altitude before taking the images (the views the "
@@ -99,9 +108,9 @@ class ObserveOutput(_Model):
 
 
 # ---- select_views -------------------------------------------------------------------------------------------
-class SelectViewsInput(_Model):
-    targets: list[str] = Field(min_length=1, max_length=12,
-                               description="target phrases from the instruction, e.g. ['blue box', 'drawer']")
+class SelectViewsInput(_Input):
+    targets: list[Phrase] = Field(min_length=1, max_length=12,
+                                  description="target phrases from the instruction, e.g. ['blue box', 'drawer']")
     threshold: float | None = Field(default=None, ge=0.0, le=1.0,
                                     description="detection score threshold; default 0.3 (the paper)")
 
@@ -140,8 +149,8 @@ class SelectViewsOutput(_Model):
 
 
 # ---- ground -------------------------------------------------------------------------------------------------
-class GroundInput(_Model):
-    target: str = Field(min_length=1, max_length=200, description="target phrase, e.g. 'the fire extinguisher'")
+class GroundInput(_Input):
+    target: Phrase = Field(description="target phrase, e.g. 'the fire extinguisher'")
     view: View = Field(description="which view to ground in ('top' or 'fpv'), usually select_views' recommendation")
     threshold: float | None = Field(default=None, ge=0.0, le=1.0,
                                     description="detection score threshold; default 0.3 (the paper). Lower it "
@@ -174,12 +183,12 @@ class GroundOutput(_Model):
 
 
 # ---- rank_candidates ----------------------------------------------------------------------------------------
-class RankCandidatesInput(_Model):
-    target: str = Field(description="phrase of the candidates, e.g. 'landing pad' or 'medical bag'")
+class RankCandidatesInput(_Input):
+    target: Phrase = Field(description="phrase of the candidates, e.g. 'landing pad' or 'medical bag'")
     criterion: Literal["least_cluttered", "nearest_to"] = Field(
         description="'least_cluttered': fewest obstacles around the candidate (landing sites); 'nearest_to': "
                     "closest to the `reference` target (e.g. medical bag nearest the person)")
-    reference: str | None = Field(default=None, description="phrase of the reference target for 'nearest_to'")
+    reference: Phrase | None = Field(default=None, description="phrase of the reference target for 'nearest_to'")
     view: View = Field(default="top", description="view to ground candidates in; 'top' sees the whole arena")
     radius_m: float = Field(default=0.6, gt=0.0, le=3.0, description="clutter radius around each candidate [m]")
     threshold: float | None = Field(default=None, ge=0.0, le=1.0, description="detection score threshold")
@@ -201,21 +210,23 @@ class RankCandidatesOutput(_Model):
 
 
 # ---- plan_mission -------------------------------------------------------------------------------------------
-class LegRequest(_Model):
-    target: str = Field(description="target phrase")
+class LegRequest(_Input):
+    target: Phrase = Field(description="target phrase")
     view: View | None = Field(default=None, description="view to navigate with; None = select_views' recommendation")
-    grounding_id: str | None = Field(default=None, description="a candidate from ground/rank_candidates; None = "
-                                                               "ground the target now and take the best detection")
+    grounding_id: Identifier | None = Field(default=None, description="a candidate from ground/rank_candidates; "
+                                                                      "None = ground the target now and take the "
+                                                                      "best detection")
     action: Literal["auto", "none", "land"] = Field(
         default="auto", description="what to do at the leg's goal: 'land' touches down there; 'auto' lands when "
                                     "the target is a landing site (or the instruction asks to land and this is "
                                     "the last leg); 'none' hovers")
 
 
-class PlanMissionInput(_Model):
+class PlanMissionInput(_Input):
     targets: list[LegRequest] = Field(min_length=1, max_length=12, description="targets in the order the user named them")
-    instruction: str | None = Field(default=None, description="the user's instruction; explicit order words "
-                                                              "('first', 'then', 'after that') keep the given order")
+    instruction: Text | None = Field(default=None, max_length=2000,
+                                     description="the user's instruction; explicit order words ('first', 'then', "
+                                                 "'after that') keep the given order")
     order: Literal["auto", "as_given", "optimize"] = Field(
         default="auto", description="'auto': keep the given order if the instruction has order words, else FPV "
                                     "legs first then shortest flight order; 'as_given'; 'optimize'")
@@ -247,13 +258,14 @@ class PlanMissionOutput(_Model):
 
 
 # ---- plan_trajectory ----------------------------------------------------------------------------------------
-class PlanTrajectoryInput(_Model):
-    plan_id: str | None = Field(default=None, description="plan whose leg to preview; with leg_index")
-    leg_index: int | None = Field(default=None, ge=0, description="leg of plan_id to plan")
+class PlanTrajectoryInput(_Input):
+    plan_id: Identifier | None = Field(default=None, description="plan whose leg to preview; with leg_index")
+    leg_index: int | None = Field(default=None, ge=0, le=1000, description="leg of plan_id to plan")
     view: View | None = Field(default=None, description="without a plan: the view (planner) to use")
-    goal_world: Vec3 | None = Field(default=None, description="without a plan: goal [m]")
-    start_world: Vec3 | None = Field(default=None, description="start [m]; default the drone's current position")
-    seed: int = Field(default=0, description="sampling seed of the diffusion planner")
+    goal_world: WorldPoint | None = Field(default=None, description="without a plan: goal [m]")
+    start_world: WorldPoint | None = Field(default=None, description="start [m]; default the drone's current "
+                                                                     "position")
+    seed: Seed = Field(default=0, description="sampling seed of the diffusion planner (0 … 2^31-1)")
 
 
 class TrajectoryOutput(_Model):
@@ -269,12 +281,12 @@ class TrajectoryOutput(_Model):
 
 
 # ---- execute_mission ----------------------------------------------------------------------------------------
-class ExecuteMissionInput(_Model):
-    plan_id: str = Field(description="id of an accepted plan from plan_mission")
+class ExecuteMissionInput(_Input):
+    plan_id: Identifier = Field(description="id of an accepted plan from plan_mission")
     leg_timeout_s: float = Field(default=60.0, gt=0.0, le=600.0, description="flight time limit per leg [s]")
     allow_astar_fallback: bool = Field(default=True, description="fly an A* path when the diffusion planner fails "
                                                                   "(recorded as a planner failure)")
-    seed: int = Field(default=0, description="planner sampling seed")
+    seed: Seed = Field(default=0, description="planner sampling seed (0 … 2^31-1)")
 
 
 class FlownSummary(_Model):
@@ -315,8 +327,8 @@ class MissionResult(_Model):
 
 
 # ---- look_towards -------------------------------------------------------------------------------------------
-class LookTowardsInput(_Model):
-    target_world: tuple[float, float] | None = Field(
+class LookTowardsInput(_Input):
+    target_world: tuple[Metres, Metres] | None = Field(
         default=None, description="world point (x, y) [m] to face, e.g. the world point of a target the top view "
                                   "sees only cut off at its border")
     yaw_deg: float | None = Field(default=None, ge=-360.0, le=360.0,
@@ -341,12 +353,12 @@ class LookTowardsOutput(_Model):
 
 
 # ---- drone state / abort ------------------------------------------------------------------------------------
-class GetDroneStateInput(_Model):
+class GetDroneStateInput(_Input):
     pass
 
 
-class AbortMissionInput(_Model):
-    reason: str = Field(default="user request", max_length=500, description="why the mission is aborted")
+class AbortMissionInput(_Input):
+    reason: Text = Field(default="user request", max_length=500, description="why the mission is aborted")
 
 
 class AbortMissionOutput(_Model):

@@ -6,12 +6,14 @@ from fastapi import APIRouter, HTTPException, status
 
 from server.deps import AuthDep, ServiceDep
 from server.missions import AgentUnavailable, MissionNotFound
-from server.models import ChatCreate, ChatPublic
+from server.models import ChatCreate, ChatPublic, ErrorPublic
+from server.routes import REFUSED
 
 router = APIRouter(prefix="/chat", tags=["chat"], dependencies=[AuthDep])
 
 
-@router.post("", response_model=ChatPublic, summary="Send a message; waits for the mission it starts")
+@router.post("", response_model=ChatPublic, summary="Send a message; waits for the mission it starts",
+             responses={404: {"model": ErrorPublic, "description": "no such chat session"}, **REFUSED})
 async def chat(body: ChatCreate, service: ServiceDep):
     try:
         return await service.chat(body)

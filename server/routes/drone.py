@@ -10,6 +10,7 @@ from fastapi import APIRouter, HTTPException, Query, Request, status
 from fastapi.responses import StreamingResponse
 
 from server.deps import AuthDep, RuntimeDep
+from server.models import ErrorPublic
 
 router = APIRouter(prefix="/drone", tags=["drone"], dependencies=[AuthDep])
 
@@ -26,7 +27,8 @@ def _state(runtime) -> dict:
 
 
 @router.get("/state", summary="The drone's current state (position, velocity, yaw, mode, link) and whether it "
-                              "is executing a mission")
+                              "is executing a mission",
+            responses={503: {"model": ErrorPublic, "description": "no drone state yet"}})
 async def drone_state(runtime: RuntimeDep):
     return await asyncio.to_thread(_state, runtime)
 
@@ -34,7 +36,7 @@ async def drone_state(runtime: RuntimeDep):
 @router.get("/state/stream", summary="The drone's state as server-sent events",
             responses={200: {"content": {"text/event-stream": {}}}})
 async def drone_state_stream(request: Request, runtime: RuntimeDep,
-                             hz: Annotated[float, Query(gt=0, le=20)] = 5.0):
+                             hz: Annotated[float, Query(gt=0, le=20, allow_inf_nan=False)] = 5.0):
     async def events():
         while not await request.is_disconnected():
             try:

@@ -7,16 +7,30 @@ import json
 from typing import Annotated
 
 from fastapi import APIRouter, Header, HTTPException, Query, Request, status
-from fastapi.responses import StreamingResponse
-from fastapi.responses import FileResponse, JSONResponse
+from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 
 from server.deps import AuthDep, ServiceDep, StoreDep
 from server.missions import AgentUnavailable, MissionNotActive, MissionNotFound
-from server.models import AbortCreate, EventPublic, MissionCreate, MissionList, MissionPublic, MissionSummary
+from server.models import (
+    AbortCreate,
+    ErrorPublic,
+    EventPublic,
+    MissionCreate,
+    MissionList,
+    MissionPublic,
+    MissionStatus,
+    MissionSummary,
+)
 from server.report import ARTIFACT_NAME
+from server.routes import REFUSED
 from server.store import ACTIVE, IdempotencyConflict, MissionRecord
+from tools.validation import SQLITE_INT_MAX
 
 router = APIRouter(prefix="/missions", tags=["missions"], dependencies=[AuthDep])
+
+NOT_FOUND = {404: {"model": ErrorPublic, "description": "no such mission"}}
+# Positions SQLite can bind: a larger offset would raise OverflowError inside the query (a 500).
+Position = Annotated[int, Query(ge=0, le=SQLITE_INT_MAX)]
 
 IdempotencyKey = Annotated[str | None, Header(alias="Idempotency-Key", max_length=200,
                                               description="repeat a POST safely: the same key returns the same "
@@ -30,7 +44,10 @@ def _public(rec: MissionRecord, service, *, events: bool = True) -> MissionPubli
 
 
 @router.post("", status_code=status.HTTP_202_ACCEPTED, response_model=MissionPublic,
-             summary="Submit a mission (runs in the background)")
+             summary="Submit a mission (runs in the background)",
+             responses={200: {"model": MissionPublic, "description": "the mission an Idempotency-Key already made"},
+                        409: {"model": ErrorPublic, "description": "Idempotency-Key used for another request"},
+                        **REFUSED})
 async def create_mission(body: MissionCreate, service: ServiceDep, idempotency_key: IdempotencyKey = None):
     try:
         rec, created = await service.submit(body, idempotency_key=idempotency_key)
@@ -46,14 +63,15 @@ async def create_mission(body: MissionCreate, service: ServiceDep, idempotency_k
 
 
 @router.get("", response_model=MissionList, summary="List missions, newest first")
-async def list_missions(store: StoreDep, limit: Annotated[int, Query(ge=1, le=500)] = 50,
-                        offset: Annotated[int, Query(ge=0)] = 0, status_: Annotated[str | None, Query(alias="status")] = None):
+async def list_missions(store: StoreDep, limit: Annotated[int, Query(ge=1, le=500)] = 50, offset: Position = 0,
+                        status_: Annotated[MissionStatus | None, Query(alias="status")] = None):
     recs = store.list_missions(limit=limit, offset=offset, status=status_)
     return MissionList(missions=[MissionSummary(**r.model_dump(include=set(MissionSummary.model_fields)))
-                                 for r in recs], total=store.count_missions())
+                                 for r in recs], total=store.count_missions(status=status_))
 
 
-@router.get("/{mission_id}", response_model=MissionPublic, summary="A mission: status, plan, events, result")
+@router.get("/{mission_id}", response_model=MissionPublic, summary="A mission: status, plan, events, result",
+            responses=NOT_FOUND)
 async def get_mission(mission_id: str, service: ServiceDep):
     rec = service.store.get_mission(mission_id)
     if rec is None:
@@ -61,17 +79,17 @@ async def get_mission(mission_id: str, service: ServiceDep):
     return _public(rec, service)
 
 
-@router.get("/{mission_id}/events", response_model=list[EventPublic], summary="Events after a sequence number")
-async def mission_events(mission_id: str, store: StoreDep, after: Annotated[int, Query(ge=0)] = 0):
+@router.get("/{mission_id}/events", response_model=list[EventPublic], summary="Events after a sequence number",
+            responses=NOT_FOUND)
+async def mission_events(mission_id: str, store: StoreDep, after: Position = 0):
     if store.get_mission(mission_id) is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no mission {mission_id!r}")
     return [EventPublic(**e.model_dump()) for e in store.events(mission_id, after=after)]
 
 
 @router.get("/{mission_id}/events/stream", summary="A mission's events as server-sent events, until it ends",
-            responses={200: {"content": {"text/event-stream": {}}}})
-async def mission_events_stream(mission_id: str, request: Request, store: StoreDep,
-                                after: Annotated[int, Query(ge=0)] = 0):
+            responses={200: {"content": {"text/event-stream": {}}}, **NOT_FOUND})
+async def mission_events_stream(mission_id: str, request: Request, store: StoreDep, after: Position = 0):
     if store.get_mission(mission_id) is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no mission {mission_id!r}")
 
@@ -91,7 +109,8 @@ async def mission_events_stream(mission_id: str, request: Request, store: StoreD
     return StreamingResponse(stream(), media_type="text/event-stream", headers={"Cache-Control": "no-store"})
 
 
-@router.post("/{mission_id}/abort", response_model=MissionPublic, summary="Abort a queued or running mission")
+@router.post("/{mission_id}/abort", response_model=MissionPublic, summary="Abort a queued or running mission",
+             responses={**NOT_FOUND, 409: {"model": ErrorPublic, "description": "the mission already ended"}})
 async def abort_mission(mission_id: str, service: ServiceDep, body: AbortCreate | None = None):
     try:
         rec = await service.abort(mission_id, (body or AbortCreate()).reason)
@@ -103,7 +122,9 @@ async def abort_mission(mission_id: str, service: ServiceDep, body: AbortCreate 
 
 
 @router.get("/{mission_id}/artifacts/{name}", summary="An artefact of a mission (PNG plots, report, events)",
-            responses={200: {"content": {"image/png": {}}}})
+            responses={200: {"content": {"image/png": {}, "text/markdown": {}, "application/x-ndjson": {},
+                                         "application/json": {}}},
+                       404: {"model": ErrorPublic, "description": "no such mission or artefact"}})
 async def get_artifact(mission_id: str, name: str, service: ServiceDep):
     if not ARTIFACT_NAME.match(name):
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no artefact {name!r}")

@@ -10,13 +10,17 @@ from fastapi.responses import Response
 
 from server.deps import AuthDep, RuntimeDep, SettingsDep
 from server.images import ImageTooLarge, ImageUnavailable, view_png
+from server.models import ErrorPublic
 from tools.errors import ToolError
 
 router = APIRouter(prefix="/observations", tags=["observations"], dependencies=[AuthDep])
 
 
 @router.get("/{view}.png", summary="PNG of a camera view of the latest observation",
-            responses={200: {"content": {"image/png": {}}}})
+            responses={200: {"content": {"image/png": {}}},
+                       404: {"model": ErrorPublic, "description": "no image of that view yet"},
+                       503: {"model": ErrorPublic, "description": "the world or its cameras are not ready"},
+                       507: {"model": ErrorPublic, "description": "the image is larger than AD_MAX_IMAGE_BYTES"}})
 async def observation_png(view: Literal["fpv", "top"], runtime: RuntimeDep, settings: SettingsDep,
                           refresh: bool = False):
     ctx = runtime.context
