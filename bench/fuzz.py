@@ -26,8 +26,10 @@ import asyncio
 import json
 import math
 import struct
+import subprocess
 import sys
 import tempfile
+import threading
 import time
 import zlib
 from collections import Counter
@@ -47,6 +49,7 @@ RESULTS = REPO / "bench" / "results" / "fuzz.json"
 TOKEN = "fuzz-token-0123456789abcdef"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 MAX_FAILURES_KEPT = 20
+OUTSIDE_LOG = "opened_outside_allowed.txt"
 
 # ---- hostile values -------------------------------------------------------------------------------------------
 HOSTILE_STRINGS = ["NaN", "Infinity", "-Infinity", "inf", "1e999", "\ud800", "a\udfffb", "\x1b[2J", "\u202eabc",
@@ -186,29 +189,27 @@ HOSTILE_REQUESTS: list[tuple[str, str, dict[str, Any]]] = [
 ]
 
 
-@contextmanager
-def file_opens_outside(allowed: list[Path], tally: Tally) -> Iterator[None]:
-    """Count files opened outside ``allowed`` folders while the block runs (any thread)."""
+def audit_file_opens(allowed: list[Path], log_path: Path) -> None:
+    """From now on, append every file this process opens outside ``allowed`` folders to ``log_path``."""
     roots = [str(p.resolve()) for p in allowed]
-    active = [True]
+    log_file = open(log_path, "a", buffering=1)  # noqa: SIM115 - open for the process's life
+    busy = threading.local()
 
     def hook(event: str, args: tuple) -> None:
-        if event != "open" or not active[0] or not isinstance(args[0], (str, bytes, Path)):
+        if event != "open" or getattr(busy, "on", False) or not isinstance(args[0], (str, bytes, Path)):
             return
         name = args[0].decode() if isinstance(args[0], bytes) else str(args[0])
         if name.startswith("<"):  # a pseudo file name ('<unknown>', '<string>'): nothing is read
             return
         path = str(Path(name).resolve())
         if not any(path == r or path.startswith(r + "/") for r in roots):
-            active[0] = False  # the tally itself must not re-enter the hook
-            tally.fail("file_reads_outside_allowed", path)
-            active[0] = True
+            busy.on = True  # writing the log must not re-enter the hook
+            try:
+                log_file.write(path + "\n")
+            finally:
+                busy.on = False
 
-    sys.addaudithook(hook)  # hooks cannot be removed: this one switches itself off after the block
-    try:
-        yield
-    finally:
-        active[0] = False
+    sys.addaudithook(hook)
 
 
 def _allowed_folders(data_dir: Path) -> list[Path]:
@@ -226,16 +227,52 @@ def _allowed_folders(data_dir: Path) -> list[Path]:
             Path("/proc/self"), Path("/sys/fs/cgroup"), Path("/etc/localtime")]
 
 
-def start_fuzz_server(data_dir: Path):
-    """A real uvicorn on a free loopback port serving the stand-in tools (``tests/server/fakes.py``)."""
+@contextmanager
+def fuzz_server(data_dir: Path) -> Iterator[str]:
+    """A real uvicorn on a free loopback port in a child process (hypothesis in this process changes the
+    recursion limit, which CPython 3.11 does not tolerate in a thread compiling code at the time), serving the
+    stand-in tools of ``tests/server/fakes.py``; it logs its own file opens outside the allowed folders to
+    ``data_dir / OUTSIDE_LOG``. Yields the base URL."""
+    import httpx
+
+    from tests.server.conftest import free_port
+
+    port = free_port()
+    cmd = [sys.executable, "-m", "server.cli", "bench", "fuzz", "--serve", str(port), "--data-dir", str(data_dir)]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 120
+        while True:
+            try:
+                if httpx.get(f"{url}/healthz", timeout=2).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            if proc.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"the fuzz server did not start (exit {proc.poll()}); run {' '.join(cmd)}")
+            time.sleep(0.2)
+        yield url
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def serve_fuzz_target(port: int, data_dir: Path) -> int:
+    import uvicorn
+
     from server.app import create_app
     from server.settings import Settings
-    from tests.server.conftest import RunningServer, free_port
     from tests.server.fakes import FAKE_TOOLS, FakeContext
 
-    settings = Settings(api_token=TOKEN, data_dir=data_dir, workers=2)
+    settings = Settings(api_token=TOKEN, data_dir=data_dir, workers=2, port=port)
     app = create_app(settings, tools=FAKE_TOOLS, context=FakeContext())
-    return RunningServer(app, free_port())
+    audit_file_opens(_allowed_folders(data_dir), data_dir / OUTSIDE_LOG)
+    uvicorn.run(app, host="127.0.0.1", port=port, log_level="warning")
+    return 0
 
 
 def _check_rest_case(case: Any, url: str, tally: Tally, per_route: Counter[str]) -> None:
@@ -265,23 +302,27 @@ def fuzz_rest(per_route: int, tally: Tally) -> dict[str, int]:
     from schemathesis import GenerationMode
 
     counts: Counter[str] = Counter()
-    with tempfile.TemporaryDirectory(prefix="ad-fuzz-") as tmp, start_fuzz_server(Path(tmp)) as srv:
-        schema = schemathesis.openapi.from_url(f"{srv.url}/openapi.json")
-        with file_opens_outside(_allowed_folders(Path(tmp)), tally):
+    with tempfile.TemporaryDirectory(prefix="ad-fuzz-") as tmp:
+        data_dir = Path(tmp)
+        with fuzz_server(data_dir) as url:
+            schema = schemathesis.openapi.from_url(f"{url}/openapi.json")
             for result in schema.get_all_operations():
                 op = result.ok()
-                if op.path == "/drone/state/stream":  # an endless stream: its one parameter is checked below
+                if op.path == "/drone/state/stream":  # an endless stream: its one parameter is a hostile request
                     continue
                 for mode, n in ((GenerationMode.POSITIVE, per_route - per_route // 2),
                                 (GenerationMode.NEGATIVE, per_route // 2)):
                     drive(op.as_strategy(generation_mode=mode), n,
-                          lambda case: _check_rest_case(case, srv.url, tally, counts))
-            with httpx.Client(base_url=srv.url, headers=AUTH, timeout=20) as client:
+                          lambda case: _check_rest_case(case, url, tally, counts))
+            with httpx.Client(base_url=url, headers=AUTH, timeout=20) as client:
                 for method, path, kwargs in HOSTILE_REQUESTS:
                     tally.counts["rest_hostile_requests"] += 1
                     r = client.request(method, path, **kwargs)
                     if not 400 <= r.status_code < 500:
                         tally.fail("rest_hostile_not_refused", f"{method} {path} {kwargs} -> {r.status_code}")
+        outside = data_dir / OUTSIDE_LOG
+        for path in outside.read_text().splitlines() if outside.exists() else []:
+            tally.fail("file_reads_outside_allowed", path)
     return dict(counts)
 
 
@@ -447,9 +488,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--per-route", type=int, default=200, help="requests per REST operation")
     parser.add_argument("--per-tool", type=int, default=500, help="argument sets per MCP tool")
     parser.add_argument("--per-decoder", type=int, default=2000, help="payloads per link message type")
+    parser.add_argument("--serve", type=int, metavar="PORT", help=argparse.SUPPRESS)  # the REST target (child)
+    parser.add_argument("--data-dir", type=Path, help=argparse.SUPPRESS)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.serve is not None:
+        return serve_fuzz_target(args.serve, args.data_dir)
     tally = Tally()
     t0 = time.perf_counter()
     per_route = fuzz_rest(args.per_route, tally)
