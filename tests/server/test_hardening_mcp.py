@@ -44,7 +44,8 @@ async def test_unknown_arguments_are_refused_as_rest_refuses_them(mcp_server, fa
 @pytest.mark.parametrize("target", ["blue\x1b[2Jbox", "blue \u202exob", "box\x00", "x" * 300])
 async def test_tool_text_is_clean_and_bounded(mcp_server, target):
     res = await _call(mcp_server, "ground", {"target": target, "view": "top"})
-    assert res.is_error and "target" in res.content[0].text
+    text = res.content[0].text
+    assert res.is_error and "target" in text and ("control character" in text or "at most 200" in text), text
     assert "\x1b" not in res.content[0].text and "\u202e" not in res.content[0].text
 
 
