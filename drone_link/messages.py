@@ -296,7 +296,8 @@ def _decode_body(mtype: MsgType, b: bytes) -> Body:
         mode, flags, leg, prog, ref_seq, ref_stamp, solve_ms, escapes = v[14:]
         if not (_finite(t, prog, ref_stamp, solve_ms) and np.all(np.isfinite(x))):
             raise MessageError(Reject.NON_FINITE, "STATE has NaN/inf")
-        qn = float(np.linalg.norm(x[6:10]))
+        with np.errstate(over="ignore"):  # a finite 1e308 squares to inf: rejected below, not a warning per message
+            qn = float(np.linalg.norm(x[6:10]))
         if not 0.9 < qn < 1.1:
             raise MessageError(Reject.MALFORMED, f"STATE quaternion norm {qn:.3f} is not ≈ 1")
         return StateMsg(t, x, _mode(mode), StateFlags(flags & 0x3F), leg, float(prog), ref_seq, ref_stamp,
