@@ -133,7 +133,7 @@ def drive(strategy: st.SearchStrategy, n: int, check: Callable[[Any], None]) -> 
 
 def non_finite_or_unclean(value: Any) -> str | None:
     """Where a validated input still holds a non-finite number or refused text (None: clean)."""
-    from tools.validation import check_text
+    from world.validation import check_text
 
     if isinstance(value, BaseModel):
         value = value.model_dump()

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tools.validation import clean_text
+from world.validation import clean_text
 
 MAGIC = b"AD"
 WIRE_VERSION = 1

@@ -27,7 +27,7 @@ from pydantic import BaseModel, Field, ValidationError
 
 from server.images import view_pngs_b64
 from server.tool_runtime import ToolCancelled, ToolRuntime, ToolSpecLike
-from tools.validation import error_summary
+from world.validation import error_summary
 
 log = logging.getLogger(__name__)
 
@@ -46,7 +46,7 @@ def _format_validation(exc: ValidationError) -> str:
 
 
 class DroneToolServer(MCPServer):
-    """An MCPServer whose tools take exactly their input model, as REST bodies do (``tools.validation``).
+    """An MCPServer whose tools take exactly their input model, as REST bodies do (``world.validation``).
 
     MCP derives each tool's argument model from the function signature and that model ignores unknown
     arguments; here the raw arguments are validated against ``spec.input_model`` first, so an unknown argument,

@@ -6,14 +6,14 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
-from tools.validation import FINITE, DroneId, Identifier, ScenarioName, Seed, Text
+from world.validation import FINITE, DroneId, Identifier, ScenarioName, Seed, Text
 
 MissionStatus = Literal["queued", "running", "succeeded", "failed", "aborted", "interrupted"]
 AgentName = Literal["auto", "claude", "offline"]
 
 
 class _Body(BaseModel):
-    """A request body: unknown fields, NaN/inf and control characters are refused (tools.validation)."""
+    """A request body: unknown fields, NaN/inf and control characters are refused (world.validation)."""
 
     model_config = FINITE
 
@@ -99,6 +99,10 @@ class RefusalPublic(BaseModel):
     """422: the fields that were wrong, or (a request that validated but cannot run as asked) one sentence."""
 
     detail: list[FieldErrorPublic] | str
+
+
+# The documented 422 of routes whose refusal may also be a sentence (unknown scenario, agent or drone).
+REFUSED = {422: {"model": RefusalPublic, "description": "invalid fields, or a request that cannot run as asked"}}
 
 
 class HealthPublic(BaseModel):

@@ -17,9 +17,9 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from sim.generators import ARENA_HALF_M
-from tools.validation import SCENARIO_NAME_PATTERN, error_summary
 from world.catalogue import kind, make_object
 from world.scene import Arena, Scene, SceneObject, Wall
+from world.validation import SCENARIO_NAME_PATTERN, error_summary
 
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
 _SCENARIO_NAME = re.compile(SCENARIO_NAME_PATTERN)

@@ -14,7 +14,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from tools.validation import FINITE, Identifier, Metres, Phrase, Seed, Text
+from world.validation import FINITE, Identifier, Metres, Phrase, Seed, Text
 
 View = Literal["top", "fpv"]
 PlannerName = Literal["topview", "fpv"]
@@ -30,7 +30,7 @@ class _Model(BaseModel):
 
 
 class _Input(_Model):
-    """A tool's arguments: what an LLM or any MCP client sends (tools.validation's rules)."""
+    """A tool's arguments: what an LLM or any MCP client sends (world.validation's rules)."""
 
     model_config = FINITE
 

@@ -6,11 +6,7 @@ from fastapi import FastAPI, Request, status
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
-from server.models import RefusalPublic
-from tools.validation import describe_errors
-
-# For the routes whose 422 may also be a sentence (a valid request that cannot run: unknown scenario, agent).
-REFUSED = {422: {"model": RefusalPublic, "description": "invalid fields, or a request that cannot run as asked"}}
+from world.validation import describe_errors
 
 
 async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:

@@ -6,8 +6,7 @@ from fastapi import APIRouter, HTTPException, status
 
 from server.deps import AuthDep, ServiceDep
 from server.missions import AgentUnavailable, MissionNotFound
-from server.models import ChatCreate, ChatPublic, ErrorPublic
-from server.routes import REFUSED
+from server.models import REFUSED, ChatCreate, ChatPublic, ErrorPublic
 
 router = APIRouter(prefix="/chat", tags=["chat"], dependencies=[AuthDep])
 

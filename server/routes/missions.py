@@ -12,6 +12,7 @@ from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 from server.deps import AuthDep, ServiceDep, StoreDep
 from server.missions import AgentUnavailable, MissionNotActive, MissionNotFound
 from server.models import (
+    REFUSED,
     AbortCreate,
     ErrorPublic,
     EventPublic,
@@ -22,9 +23,8 @@ from server.models import (
     MissionSummary,
 )
 from server.report import ARTIFACT_NAME
-from server.routes import REFUSED
 from server.store import ACTIVE, IdempotencyConflict, MissionRecord
-from tools.validation import SQLITE_INT_MAX
+from world.validation import SQLITE_INT_MAX
 
 router = APIRouter(prefix="/missions", tags=["missions"], dependencies=[AuthDep])
 

@@ -1,7 +1,7 @@
 """The hostile-input reproductions of issue #23 over REST, and the settings that now mean what they say.
 
 Each test is one reproduction from the issue: it failed (a 500, a file read, a wrong number) before the
-validation layer (tools.validation) and passes after it.
+validation layer (world.validation) and passes after it.
 """
 
 from __future__ import annotations

@@ -1,5 +1,6 @@
 """The one validation layer for everything that crosses a boundary: REST bodies and queries, MCP tool arguments,
-zenoh message text, scenario files.
+zenoh message text, scenario files. It lives in ``world`` (the package that imports nothing of ours) so that
+every layer that meets outside input can use it: ``server``, ``tools``, ``drone_link`` and ``sim``.
 
 The rules, and the types that carry them (use these instead of bare ``float`` / ``int`` / ``str`` in a model a
 client fills in):
