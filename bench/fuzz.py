@@ -223,7 +223,8 @@ def _allowed_folders(data_dir: Path) -> list[Path]:
                                          "bench", "prompts", "tests")]
     prefixes = {Path(sys.prefix), Path(sys.base_prefix), Path(sys.exec_prefix)}
     return [data_dir, SCENARIO_DIR, *packages, REPO / ".hypothesis", *prefixes, Path(matplotlib.get_cachedir()),
-            Path("/dev/urandom"), Path("/proc/self"), Path("/sys/fs/cgroup"), Path("/etc/localtime")]
+            Path("/dev/urandom"), Path("/proc/self"), Path("/proc/cpuinfo"), Path("/proc/meminfo"),
+            Path("/sys/fs/cgroup"), Path("/sys/devices/system/cpu"), Path("/etc/localtime")]
 
 
 @contextmanager

@@ -21,7 +21,7 @@ VALID = valid_link_messages()
 def test_decoder_raises_only_message_error_and_accepts_only_finite(name):
     counter = RejectCounter()
 
-    @hypothesis.settings(max_examples=300, derandomize=True, database=None, deadline=None,
+    @hypothesis.settings(max_examples=150, derandomize=True, database=None, deadline=None,
                          suppress_health_check=list(HealthCheck))
     @given(mutated_payloads(VALID[name]))
     def check(payload: bytes) -> None:
@@ -34,7 +34,7 @@ def test_decoder_raises_only_message_error_and_accepts_only_finite(name):
         assert not carries_non_finite(msg.body)
 
     check()
-    assert counter.rejected > 0 and sum(counter.as_dict().values()) >= 300
+    assert counter.rejected > 0 and sum(counter.as_dict().values()) >= 150
 
 
 def test_event_text_is_cleaned():

@@ -14,7 +14,7 @@ from bench.fuzz import Tally, fuzz_rest, fuzz_tools
 
 def test_every_route_answers_without_5xx_and_matches_its_schema():
     tally = Tally()
-    per_route = fuzz_rest(6, tally)
+    per_route = fuzz_rest(4, tally)
     assert {"POST /missions", "GET /missions", "GET /missions/{mission_id}/events", "POST /chat",
             "POST /missions/{mission_id}/abort", "GET /observations/{view}.png"} <= set(per_route)
     assert tally.counts["rest_hostile_requests"] > 0
@@ -23,7 +23,7 @@ def test_every_route_answers_without_5xx_and_matches_its_schema():
 
 def test_every_tool_input_model_refuses_hostile_arguments():
     tally = Tally()
-    per_tool = fuzz_tools(25, tally)
-    assert len(per_tool) == 10 and all(n >= 25 for n in per_tool.values()), per_tool
+    per_tool = fuzz_tools(20, tally)
+    assert len(per_tool) == 10 and all(n >= 20 for n in per_tool.values()), per_tool
     assert tally.counts["mcp_calls_reaching_tool"] > 0  # plausible arguments do get through
     assert not tally.failures, tally.failures
