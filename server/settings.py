@@ -72,6 +72,12 @@ class Settings(BaseSettings):
     drone_id: str = Field(default=DEFAULT_DRONE_ID, pattern=r"^[A-Za-z0-9_-]{1,32}$",
                           description="the drone's id over REST and its key on the link")
 
+    # ---- drone link ---------------------------------------------------------------------------------------
+    link_certs: Path | None = Field(default=None, description="certificate folder of the drone link (made by "
+                                    "`agentic-diffusion keys init`): the default of `onboard --certs` and "
+                                    "`serve --link-certs`; mutual TLS + access control, required for any link "
+                                    "beyond loopback (serve's embedded simulated drone needs none: loopback)")
+
     # ---- safety -------------------------------------------------------------------------------------------
     fly_real_vehicle: bool = Field(default=False, description="allow commands to reach a real vehicle; off by "
                                                               "default so nothing flies by accident")

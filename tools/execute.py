@@ -82,8 +82,6 @@ def abort_mission(ctx: ToolContext, inp: AbortMissionInput, progress: ProgressFn
     running = ctx.execution_lock.locked()
     ctx.abort_event.set()
     reply = ctx.drone.command("hold")
-    accepted = reply is None or reply.accepted  # a drone that cannot fly answers None: it hovers already
-    why = "" if reply is None else reply.reason
     msg = ("the running mission stops after this state; " if running else "no mission was running; ") + \
-        (f"hover commanded ({why})" if accepted else f"hover command not accepted: {why}")
+        (f"hover commanded ({reply.reason})" if reply.accepted else f"hover command not accepted: {reply.reason}")
     return AbortMissionOutput(aborted=running, command_sent="hold", message=msg + f" — reason: {inp.reason}")
