@@ -621,7 +621,8 @@ def default_mocap(seed: int, dropouts: list[tuple[float, float]] | None = None):
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sim", action="store_true", help="fly the simulated vehicle (the only adapter so far)")
-    parser.add_argument("--drone-id", default="drone0", help="key chunk of this drone (default drone0, the server's AD_DRONE_ID)")
+    parser.add_argument("--drone-id", default="drone0",
+                        help="key chunk of this drone (default drone0, the server's AD_DRONE_ID)")
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                         help="zenoh endpoint to listen on (repeatable); default tls/0.0.0.0:7447 with "
                              "certificates, beyond loopback only with them")
