@@ -36,6 +36,7 @@ from collections import Counter
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import hypothesis
@@ -351,7 +352,7 @@ def fuzz_tools(per_tool: int, tally: Tally) -> dict[str, int]:
     from server.tool_runtime import ToolRuntime
 
     reached: list[tuple[str, Any]] = []
-    runtime = ToolRuntime(recording_tools(reached), context=object(), workers=1)
+    runtime = ToolRuntime(recording_tools(reached), context=SimpleNamespace(), workers=1)  # stubs need no world
     server = build_mcp_server(runtime, instructions="fuzz")
     loop = asyncio.new_event_loop()
     counts: Counter[str] = Counter()
