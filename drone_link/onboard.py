@@ -85,7 +85,7 @@ class OnboardConfig:
         nmpc: optional ``control.nmpc.NMPCConfig`` (geofence bounds are filled in from ``geofence``).
     """
 
-    drone_id: str = "sim0"
+    drone_id: str = "drone0"
     clock: str = "sim"
     period: float = 0.01
     geofence: Geofence = field(default_factory=lambda: Geofence(-1.3, 1.3, -1.3, 1.3, 0.0, 2.2))
@@ -611,7 +611,7 @@ class OnboardNode:
 
 # ---- the simulated vehicle and the CLI ---------------------------------------------------------------------------
 
-def build_sim_node(scene, start_xyz, *, drone_id: str = "sim0", clock: str = "sim", seed: int = 0,
+def build_sim_node(scene, start_xyz, *, drone_id: str = "drone0", clock: str = "sim", seed: int = 0,
                    plant_config=None, mocap=None, listen=None, connect=None, session=None,
                    mocap_dropouts: list[tuple[float, float]] | None = None,
                    lockstep_timeout: float = 0.05, nmpc=None, start_yaw: float = 0.0,
@@ -665,7 +665,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sitl-offset", type=int, default=None,
                         help="betaflight-sitl: attach to a running flight sim with this port offset")
     parser.add_argument("--mocap-port", type=int, default=None, help="betaflight-sitl: its motion-capture port")
-    parser.add_argument("--drone-id", default="sim0", help="key chunk of this drone (default sim0)")
+    parser.add_argument("--drone-id", default="drone0",
+                        help="key chunk of this drone (default drone0, the server's AD_DRONE_ID)")
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                         help="zenoh endpoint to listen on (repeatable); default tls/0.0.0.0:7447 with "
                              "certificates, beyond loopback only with them")
