@@ -28,8 +28,11 @@ demo: $(STAMP)
 sitl: $(STAMP)
 	$(PY) -m drone_link.betaflight.build
 
+# Tests marked realtime raise the test process to SCHED_FIFO (threads started meanwhile keep it): they run last, in a
+# pytest process of their own, so the wall-clock tests before them see a normal scheduler.
 test: $(STAMP)
-	$(VENV)/bin/pytest -q
+	$(VENV)/bin/pytest -q -m "not realtime"
+	$(VENV)/bin/pytest -q -m realtime
 
 bench: $(STAMP)
 	$(VENV)/bin/agentic-diffusion bench astar

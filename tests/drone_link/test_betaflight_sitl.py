@@ -19,7 +19,9 @@ from control.quadrotor import hover_state
 from drone_link.betaflight.sitl import sitl_available
 
 ok, why = sitl_available()
-pytestmark = pytest.mark.skipif(not ok, reason=f"Betaflight SITL cannot be built here: {why}")
+# realtime: the test thread runs SCHED_FIFO and threads started meanwhile keep it, so `make test` runs this file in
+# a pytest process of its own, after the rest
+pytestmark = [pytest.mark.realtime, pytest.mark.skipif(not ok, reason=f"Betaflight SITL cannot be built here: {why}")]
 
 from drone_link.betaflight.flight_sim import FlightSim, FlightSimConfig  # noqa: E402
 from drone_link.ground import DroneClient  # noqa: E402
