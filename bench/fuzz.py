@@ -221,7 +221,9 @@ def _allowed_folders(data_dir: Path) -> list[Path]:
     # the project's own code and data (imports, prompts, the dashboard's static files), Python's, the
     # harness's own state; nothing else: no /etc, no home directory, no file a request names
     packages = [REPO / name for name in ("server", "tools", "planners", "control", "drone_link", "sim", "world",
-                                         "bench", "prompts", "tests")]
+                                         "training", "bench", "prompts", "tests")]
+    # an editable install keeps the distribution's metadata beside the code; importlib.metadata reads it
+    packages.append(REPO / "agentic_diffusion.egg-info")
     prefixes = {Path(sys.prefix), Path(sys.base_prefix), Path(sys.exec_prefix)}
     return [data_dir, SCENARIO_DIR, *packages, REPO / ".hypothesis", *prefixes, Path(matplotlib.get_cachedir()),
             Path("/dev/urandom"), Path("/proc/self"), Path("/proc/cpuinfo"), Path("/proc/meminfo"),
