@@ -85,7 +85,7 @@ class OnboardConfig:
         nmpc: optional ``control.nmpc.NMPCConfig`` (geofence bounds are filled in from ``geofence``).
     """
 
-    drone_id: str = "sim0"
+    drone_id: str = "drone0"
     clock: str = "sim"
     period: float = 0.01
     geofence: Geofence = field(default_factory=lambda: Geofence(-1.3, 1.3, -1.3, 1.3, 0.0, 2.2))
@@ -176,6 +176,8 @@ class OnboardNode:
         self._t_start = 0.0
         self.steps = 0
         self.overruns = 0
+        self.vehicle_fault: str | None = None
+        self._arming = threading.Lock()
         self._last_reject_report = (0, -math.inf)
         self._declare()
 
@@ -257,8 +259,33 @@ class OnboardNode:
             self._reply(query, ok, why)
             return
         ctr.accept()
+        if name == "takeoff" and getattr(self.vehicle, "arm", None) is not None and self.watchdog.mode is Mode.LANDED:
+            # a flight controller arms first; that waits on it (up to seconds), so it runs beside the control
+            # loop, which keeps stepping (and its watchdog keeps ticking) until the armed takeoff is queued
+            if not self._arming.acquire(blocking=False):
+                self._reply(query, False, "arming already in progress")
+                return
+            threading.Thread(target=self._arm_then_queue, args=(name, msg.body, query), name="arming",
+                             daemon=True).start()
+            return
         self._commands.put((name, msg.body, query))
         self._tick.set()
+
+    def _arm_then_queue(self, name: str, body, query) -> None:
+        try:
+            try:
+                ok, why = self.vehicle.arm()
+            except Exception as e:  # noqa: BLE001 - a failed arm refuses the takeoff, it must not kill the node
+                ok, why = False, f"arming failed: {e}"
+            if not ok:
+                mode = self.watchdog.mode
+                self._reply(query, False, why)
+                self._publish_event(EventCode.COMMAND, mode, mode, f"{name} refused: {why}")
+                return
+            self._commands.put((name, body, query))
+            self._tick.set()
+        finally:
+            self._arming.release()
 
     def _accept_path(self, body: PathMsg) -> tuple[bool, str]:
         why = self.cfg.geofence.first_violation(body.points)
@@ -359,6 +386,13 @@ class OnboardNode:
                     self.overruns += 1
                     t_next = now  # late: skip the missed periods instead of bursting
             t = self.clock.now()
+            fault = getattr(self.vehicle, "fault", None)
+            if fault:  # the flight controller is gone: nothing to fly; report and stop
+                self.vehicle_fault = fault
+                log.error("vehicle lost: %s", fault)
+                m = self.watchdog.mode
+                self._publish_event(EventCode.INFO, m, m, f"vehicle lost: {fault}")
+                break
             try:
                 self.step(t)
             except Exception:  # noqa: BLE001 - the loop keeps the vehicle safe whatever happens
@@ -404,6 +438,8 @@ class OnboardNode:
                 break
             ok, why, trs = self.watchdog.command(t, name, ref_age=ref_age, state_age=state_age,
                                                  ground_alive=self.ground_alive, follow=follow)
+            if not ok and name == "takeoff" and self.watchdog.mode is Mode.LANDED and hasattr(self.vehicle, "disarm"):
+                self.vehicle.disarm()  # armed for a takeoff the watchdog refused
             if ok and name == "abort" and ref is not None:
                 self._abandoned_leg = ref[0].leg_id
             if ok and name == "takeoff" and body.arg is not None:
@@ -462,6 +498,8 @@ class OnboardNode:
                 self._land_xy = np.array(p[:2])
             elif to is Mode.DESCEND:
                 self.descent.start(self._last_x if x is None else x, reading.imu_q)
+            elif to is Mode.LANDED and hasattr(self.vehicle, "disarm"):
+                self.vehicle.disarm()
             elif to is Mode.TRACK:
                 with self._ref_lock:
                     ref = self._ref
@@ -573,7 +611,7 @@ class OnboardNode:
 
 # ---- the simulated vehicle and the CLI ---------------------------------------------------------------------------
 
-def build_sim_node(scene, start_xyz, *, drone_id: str = "sim0", clock: str = "sim", seed: int = 0,
+def build_sim_node(scene, start_xyz, *, drone_id: str = "drone0", clock: str = "sim", seed: int = 0,
                    plant_config=None, mocap=None, listen=None, connect=None, session=None,
                    mocap_dropouts: list[tuple[float, float]] | None = None,
                    lockstep_timeout: float = 0.05, nmpc=None, start_yaw: float = 0.0,
@@ -620,8 +658,15 @@ def default_mocap(seed: int, dropouts: list[tuple[float, float]] | None = None):
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--sim", action="store_true", help="fly the simulated vehicle (the only adapter so far)")
-    parser.add_argument("--drone-id", default="sim0", help="key chunk of this drone (default sim0)")
+    parser.add_argument("--sim", action="store_true", help="fly the simulated vehicle (with --vehicle sim)")
+    parser.add_argument("--vehicle", choices=("sim", "betaflight-sitl"), default="sim",
+                        help="sim: NMPC motor thrusts straight into the plant (default, fast); betaflight-sitl: "
+                             "through Betaflight 4.6 SITL in ACRO, the plant as its physics (wall clock)")
+    parser.add_argument("--sitl-offset", type=int, default=None,
+                        help="betaflight-sitl: attach to a running flight sim with this port offset")
+    parser.add_argument("--mocap-port", type=int, default=None, help="betaflight-sitl: its motion-capture port")
+    parser.add_argument("--drone-id", default="drone0",
+                        help="key chunk of this drone (default drone0, the server's AD_DRONE_ID)")
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                         help="zenoh endpoint to listen on (repeatable); default tls/0.0.0.0:7447 with "
                              "certificates, beyond loopback only with them")
@@ -657,9 +702,9 @@ def _parse_xyz(text: str) -> tuple[float, float, float]:
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.WARNING),
                         format="%(asctime)s onboard %(levelname)s %(message)s")
-    if not args.sim:
-        print("only the simulated vehicle adapter exists so far: pass --sim (see docs/link.md for the "
-              "flight-controller adapter interface)", file=sys.stderr)
+    if not args.sim and args.vehicle == "sim":
+        print("pass --sim (the simulated vehicle) or --vehicle betaflight-sitl (see docs/link.md and docs/fc.md "
+              "for the flight-controller adapter)", file=sys.stderr)
         return 2
     from sim.vehicle import PlantConfig
     from world.scene import Scene
@@ -683,13 +728,32 @@ def run(args: argparse.Namespace) -> int:
         from drone_link.session import enable_realtime
 
         log.warning("scheduling: %s", enable_realtime())  # before the session: zenoh's threads inherit it
+    owned_sim = None
+    log_tap = ZenohLogTap.install() if security is not None else None
     try:
-        node = build_sim_node(scene, _parse_xyz(args.start), drone_id=args.drone_id, clock=args.clock,
-                              seed=args.seed, plant_config=PlantConfig.ideal().model_copy(update={"rate_hz": 500.0})
-                              if args.ideal_plant else None,
-                              listen=listen, connect=args.connect, mocap_dropouts=dropouts,
-                              lockstep_timeout=args.lockstep_timeout, start_yaw=args.start_yaw, security=security,
-                              log_tap=ZenohLogTap.install() if security is not None else None)
+        if args.vehicle == "betaflight-sitl":
+            from drone_link.betaflight.node import open_betaflight_sitl_vehicle
+
+            vehicle, owned_sim = open_betaflight_sitl_vehicle(
+                scene, _parse_xyz(args.start), seed=args.seed, start_yaw=args.start_yaw,
+                sitl_offset=args.sitl_offset, mocap_port=args.mocap_port)
+            try:  # through Betaflight the node runs on the wall clock: the SITL free-runs in real time
+                cfg = OnboardConfig(drone_id=args.drone_id, clock="wall", geofence=Geofence.from_arena(scene.arena),
+                                    obstacles=scene.obstacle_cylinders())
+                node = OnboardNode(vehicle, cfg, listen=listen, connect=args.connect, security=security,
+                                   log_tap=log_tap)
+            except Exception:
+                vehicle.close()
+                if owned_sim is not None:
+                    owned_sim.close()
+                raise
+        else:
+            node = build_sim_node(scene, _parse_xyz(args.start), drone_id=args.drone_id, clock=args.clock,
+                                  seed=args.seed, plant_config=PlantConfig.ideal().model_copy(update={"rate_hz": 500.0})
+                                  if args.ideal_plant else None,
+                                  listen=listen, connect=args.connect, mocap_dropouts=dropouts,
+                                  lockstep_timeout=args.lockstep_timeout, start_yaw=args.start_yaw, security=security,
+                                  log_tap=log_tap)
     except ValueError as e:  # no certificates beyond loopback, unusable certificate files: fail closed
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -703,9 +767,14 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _term)
     signal.signal(signal.SIGINT, _term)
     print(json.dumps({"event": "ready", "drone_id": args.drone_id, "listen": listen, "connect": args.connect,
-                      "clock": args.clock, "tls": security is not None}), flush=True)
+                      "clock": node.cfg.clock, "vehicle": args.vehicle, "tls": security is not None}), flush=True)
     try:
         node.run()
     finally:
         node.close()
+        if owned_sim is not None:
+            owned_sim.close()
+    if node.vehicle_fault:
+        print(json.dumps({"event": "vehicle_lost", "reason": node.vehicle_fault}), flush=True)
+        return 3
     return 0

@@ -23,11 +23,13 @@ COMMANDS: list[tuple[tuple[str, ...], str, str]] = [
     (("train",), "training.planner_train", "train a diffusion planner"),
     (("bench", "planner"), "bench.planner", "diffusion planners vs A*: success, length, latency"),
     (("bench", "nmpc"), "bench.nmpc", "NMPC: solve time (RTI vs IPOPT), tracking, clutter suite"),
+    (("bench", "fc"), "bench.fc", "NMPC through Betaflight SITL vs direct motors: tracking, clutter, RC latency"),
     (("bench", "link"), "bench.link", "zenoh link: round trip, delivery, loss detection"),
     (("bench", "detector"), "bench.detector", "offline detector: grounding accuracy and latency"),
     (("bench", "scenarios"), "bench.scenarios", "the paper's four scenarios end to end"),
     (("bench", "astar"), "bench.astar", "A* query time on 128 x 128 grids vs scipy Dijkstra"),
     (("bench", "render"), "bench.render", "renderer throughput for training-image generation"),
+    (("bench", "fuzz"), "bench.fuzz", "hostile input at every boundary: REST, MCP tools, link decoders"),
 ]
 
 
