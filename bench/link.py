@@ -432,8 +432,8 @@ def sim_speed(seed: int = 0, repeats: int = 3) -> dict:
     other users put on the machine."""
     from control.closed_loop import run_closed_loop
     from control.quadrotor import QuadrotorParams, hover_state
-    from drone_link.ground import start_sim_drone
     from drone_link.onboard import OnboardConfig, build_controller
+    from drone_link.sim_drone import start_sim_drone
     from sim.vehicle import PlantConfig, SimulatedQuadrotor
     from world.scene import Scene
 

@@ -293,9 +293,9 @@ def assign_flights(tracks: list[LegTrack], flights: list[Flight]) -> None:
 
 def start_drone(scene, start, yaw: float, seed: int):
     """The trial's simulated drone (sim clock), at its start heading."""
-    from drone_link import ground
+    from drone_link import sim_drone
 
-    return ground.start_sim_drone(scene, tuple(start), clock="sim", seed=seed, start_yaw=float(yaw))
+    return sim_drone.start_sim_drone(scene, tuple(start), clock="sim", seed=seed, start_yaw=float(yaw))
 
 
 class SharedParts:

@@ -32,7 +32,6 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -830,130 +829,6 @@ class _LegFlight:
 
     def _wall_guard(self) -> Verdict:
         return FlightStatus.TIMEOUT, f"wall-clock guard: {self.timeout_s + WALL_GUARD_S:.0f} s"
-
-
-# ---- simulated drone on loopback -------------------------------------------------------------------------------
-
-class SimDroneHandle:
-    """A simulated drone and a connected :class:`DroneClient`. ``stop()`` ends both."""
-
-    def __init__(self, client: DroneClient, *, node=None, process=None, endpoint: str = "", session=None) -> None:
-        self.client = client
-        self.session = session
-        self.node = node
-        self.process = process
-        self.endpoint = endpoint
-
-    def true_state(self) -> np.ndarray | None:
-        """The plant's ground-truth state (in-process only; for benchmarks, never for control)."""
-        return None if self.node is None else self.node.vehicle.true_state()
-
-    @property
-    def collided(self) -> bool:
-        if self.node is not None:
-            return bool(self.node.vehicle.collided)
-        st = self.client.state()
-        return bool(st is not None and st.collided)
-
-    def stop(self) -> None:
-        try:
-            self.client.close()
-        finally:
-            if self.node is not None:
-                self.node.stop()
-            if self.session is not None:
-                try:
-                    self.session.close()
-                except Exception:  # noqa: BLE001
-                    pass
-            if self.process is not None:
-                import signal
-
-                if self.process.poll() is None:
-                    self.process.send_signal(signal.SIGTERM)
-                    try:
-                        self.process.wait(5.0)
-                    except Exception:  # noqa: BLE001
-                        self.process.kill()
-
-    def __enter__(self) -> "SimDroneHandle":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
-
-
-def start_sim_drone(scene, start_xyz, *, drone_id: str = "drone0", clock: str = "sim", seed: int = 0,
-                    plant_config=None, mocap=None, in_process: bool = True, connect_timeout_s: float = 60.0,
-                    mocap_dropouts: list[tuple[float, float]] | None = None, faults: LinkFaults | None = None,
-                    start_yaw: float = 0.0, certs: Path | None = None) -> SimDroneHandle:
-    """An onboard node flying the simulated vehicle in ``scene`` from ``start_xyz`` [m] (z < 0.1: on the floor),
-    heading ``start_yaw`` [rad], linked over zenoh on a free loopback port, and a connected client
-    (``handle.client``).
-
-    ``in_process=True`` runs the node in a thread of this process; ``False`` starts the
-    ``agentic-diffusion onboard --sim`` subprocess (then ``plant_config``/``mocap`` objects cannot be passed:
-    the process builds its defaults; ``mocap_dropouts`` still can). ``certs``: a ``keys init`` folder; the
-    loopback port is then mutual TLS + access control (other processes join it with the ground certificate);
-    without it the port is plain, which loopback allows.
-    """
-    from drone_link.session import free_tcp_port
-
-    endpoint = f"{'tls' if certs is not None else 'tcp'}/127.0.0.1:{free_tcp_port()}"
-    if in_process:
-        from drone_link.onboard import build_sim_node
-        from drone_link.session import open_session
-
-        # One zenoh session for both sides: samples are delivered inside the process, in the publisher's
-        # thread, with no socket and no thread hand-over per step (what makes the sim clock fast). It still
-        # listens on loopback, so other processes (dashboard, observers) can join the link.
-        # With certificates the shared session holds the onboard identity: its ACL is what remote peers meet.
-        security = LinkSecurity.from_dir(certs, "onboard", drone_id) if certs is not None else None
-        session = open_session(listen=[endpoint], security=security)
-        node = build_sim_node(scene, start_xyz, drone_id=drone_id, clock=clock, seed=seed, plant_config=plant_config,
-                              mocap=mocap, session=session, mocap_dropouts=mocap_dropouts,
-                              start_yaw=start_yaw, security=security).start()
-        client = DroneClient(drone_id, session=session, faults=faults)
-        handle = SimDroneHandle(client, node=node, endpoint=endpoint, session=session)
-    else:
-        extra = [f"--start-yaw={float(start_yaw):.6f}"] + (["--certs", str(certs)] if certs is not None else [])
-        proc = spawn_onboard(scene, start_xyz, drone_id=drone_id, clock=clock, seed=seed, listen=endpoint,
-                             mocap_dropouts=mocap_dropouts, extra=extra)
-        client = DroneClient(drone_id, connect=[endpoint], faults=faults,
-                             security=LinkSecurity.from_dir(certs, "ground", drone_id) if certs else None)
-        handle = SimDroneHandle(client, process=proc, endpoint=endpoint)
-    if not client.wait_connected(connect_timeout_s):
-        handle.stop()
-        raise LinkError(f"simulated drone {drone_id!r} did not come up on {endpoint} within {connect_timeout_s} s")
-    return handle
-
-
-def spawn_onboard(scene, start_xyz, *, drone_id: str, clock: str, seed: int, listen: str,
-                  mocap_dropouts=None, extra: list[str] | None = None):
-    """Start ``agentic-diffusion onboard --sim`` as a subprocess (scene passed as a JSON file; its output goes to
-    ``proc.log_path``)."""
-    import os
-    import subprocess
-    import tempfile
-
-    fd, scene_file = tempfile.mkstemp(prefix="ad_scene_", suffix=".json")
-    with os.fdopen(fd, "w") as f:
-        f.write(scene.model_dump_json())
-    repo_root = str(Path(__file__).resolve().parents[1])
-    cmd = [sys.executable, "-m", "server.cli", "onboard", "--sim", "--drone-id", drone_id, "--listen", listen,
-           "--clock", clock, "--seed", str(seed), "--scene", scene_file,
-           "--start=" + ",".join(f"{v:.4f}" for v in np.asarray(start_xyz, float).reshape(3))]
-    for a, b in mocap_dropouts or []:
-        cmd += [f"--mocap-dropout={a}:{b}"]
-    cmd += list(extra or [])
-    env = dict(os.environ)
-    env["PYTHONPATH"] = repo_root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-    # output to a log file, never a pipe nobody reads (a full pipe would block the node mid-flight)
-    log_path = scene_file[:-5] + ".log"
-    with open(log_path, "w") as log_file:
-        proc = subprocess.Popen(cmd, cwd=repo_root, env=env, stdout=log_file, stderr=subprocess.STDOUT, text=True)
-    proc.log_path = log_path  # type: ignore[attr-defined]
-    return proc
 
 
 # ---- CLI: a ground process (fault-injection tests, manual flights) -----------------------------------------------

@@ -14,6 +14,7 @@ from typing import Any
 
 from pydantic import BaseModel, Field
 
+
 class WorldSpec(BaseModel):
     scenario: str | None = Field(default=None, description="scenario name or file; None = generated arena")
     seed: int = Field(default=0, description="seed of the scene and the simulated sensors")
@@ -43,7 +44,8 @@ def build_context(spec: WorldSpec, *, detector_backend: str = "offline", detecto
                   allow_downloads: bool = False, fly: bool = True, link_certs: Path | None = None) -> Any:
     """A simulated ``ToolContext`` for ``spec``; ``link_certs`` (a ``keys init`` folder) puts the simulated
     drone's loopback link behind mutual TLS + access control."""
-    from tools.context import ToolConfig, ToolContext
+    from tools.context import ToolConfig
+    from tools.simulated import simulated_context
 
     scene, start, yaw = load_scene(spec)
     cfg = ToolConfig(detector=detector_backend, allow_download=allow_downloads,
@@ -51,7 +53,7 @@ def build_context(spec: WorldSpec, *, detector_backend: str = "offline", detecto
     extra = {} if yaw is None else {"drone_yaw": yaw}  # a scenario's start heading; generated arenas have none
     if link_certs is not None:
         extra["drone_kwargs"] = {"certs": link_certs}
-    return ToolContext.simulated(scene, seed=spec.seed, drone_start=start, config=cfg, fly=fly, **extra)
+    return simulated_context(scene, seed=spec.seed, drone_start=start, config=cfg, fly=fly, **extra)
 
 
 ContextFactory = Callable[[WorldSpec], Any]

@@ -5,7 +5,7 @@ One context per drone. It owns the observation source (cameras + motion capture)
 the arena's obstacle map, the latest observation, the groundings handed out so far and the store of validated
 mission plans. Tools never build these themselves, so tests, MCP and REST share one code path.
 
-    ctx = ToolContext.simulated(scene, seed=0, drone_start=(-1.0, -1.0, 0.0))
+    ctx = simulated_context(scene, seed=0, drone_start=(-1.0, -1.0, 0.0))  # tools.simulated
     out = observe(ctx, ObserveInput())            # tools.registry for the full list
     png = ctx.view_png("top")                    # what the server attaches as MCP image content
     ctx.close()
@@ -129,7 +129,7 @@ class MissionStore:
 
 
 class ToolContext:
-    """Shared resources of the tools. Build with :meth:`simulated` for the embedded default.
+    """Shared resources of the tools. ``tools.simulated.simulated_context`` builds the embedded default.
 
     Args:
         source: cameras + motion capture (``observe(drone_state, t)``, ``tracked_objects(t)``).
@@ -167,36 +167,6 @@ class ToolContext:
         self.detection_cache: dict[tuple, Any] = {}
 
     # ---- construction ---------------------------------------------------------------------------------------
-    @classmethod
-    def simulated(cls, scene: Any, *, seed: int = 0, drone_start: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                  drone_yaw: float = 0.0, config: ToolConfig | None = None, detector: Any = None, fly: bool = True,
-                  planner_loader: Callable[[str], Any] | None = None,
-                  world_kwargs: dict | None = None, drone_kwargs: dict | None = None) -> "ToolContext":
-        """The embedded default: ``sim.world.SimWorld`` for cameras + motion capture and a simulated drone
-        behind the real ground link (``drone_link.ground.start_sim_drone``). ``fly=False`` (or a missing
-        drone_link) gives a drone that stands still at ``drone_start`` and refuses to fly — enough for the
-        perception and planning tools."""
-        try:
-            from sim.world import SimWorld
-        except ImportError as exc:  # pragma: no cover - depends on the [world] package landing
-            raise DependencyUnavailable(f"sim.world is not available ({exc})", "install/finish the sim package") from exc
-        world = SimWorld(scene, seed=seed, **(world_kwargs or {}))
-        handle = None
-        drone: Drone
-        if fly:
-            try:
-                from drone_link.ground import start_sim_drone
-                handle = start_sim_drone(scene, tuple(drone_start), clock="sim", seed=seed,
-                                         start_yaw=float(drone_yaw), **(drone_kwargs or {}))
-                drone = handle.client
-            except ImportError:
-                drone = StandingDrone(drone_start, yaw=drone_yaw)
-        else:
-            drone = StandingDrone(drone_start, yaw=drone_yaw)
-        return cls(source=world, drone=drone, arena=scene.arena, obstacle_map=ObstacleMap.from_scene(scene),
-                   config=config, detector=detector, planner_loader=planner_loader,
-                   on_close=handle.stop if handle is not None else None, scene=scene)
-
     def close(self) -> None:
         if self._on_close is not None:
             self._on_close()
@@ -342,7 +312,7 @@ class StandingDrone:
     def fly_path(self, waypoints: np.ndarray, *, timeout_s: float, monitor: Any = None,
                  on_state: Callable[[LinkState], None] | None = None) -> FlightResult:
         raise DependencyUnavailable("this context has no flying drone (StandingDrone)",
-                                    "build the context with ToolContext.simulated(..., fly=True) and drone_link")
+                                    "build the context with tools.simulated.simulated_context(..., fly=True)")
 
     def command(self, name: str, timeout_s: float = 2.0, *, arg: float | None = None) -> CommandReply:
         mode = self.state().mode

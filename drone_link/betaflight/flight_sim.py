@@ -15,14 +15,12 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import socket
-import struct
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from drone_link.betaflight.sitl import HOST, SitlPorts
-
 from drone_link.betaflight.sitl_packets import MOCAP, mocap_unpack  # noqa: E402,F401 (re-exported)
 
 

@@ -14,8 +14,19 @@ import threading
 import time
 
 from drone_link.betaflight.msp import (
-    Attitude, MspCode, MspDecoder, MspError, MspFrame, RawImu, StatusEx, encode_v1, encode_v2, pack_set_raw_rc,
-    parse_attitude, parse_raw_imu, parse_status_ex,
+    Attitude,
+    MspCode,
+    MspDecoder,
+    MspError,
+    MspFrame,
+    RawImu,
+    StatusEx,
+    encode_v1,
+    encode_v2,
+    pack_set_raw_rc,
+    parse_attitude,
+    parse_raw_imu,
+    parse_status_ex,
 )
 
 

@@ -13,8 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from drone_link.ground import DroneClient, spawn_onboard
+from drone_link.ground import DroneClient
 from drone_link.session import loopback_endpoint
+from drone_link.sim_drone import spawn_onboard
 
 REPO = Path(__file__).resolve().parents[2]
 _ids = itertools.count()

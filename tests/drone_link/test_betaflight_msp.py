@@ -11,8 +11,17 @@ import tty
 import pytest
 
 from drone_link.betaflight.msp import (
-    ARMING_DISABLE_NAMES, GYRO_DPS_PER_COUNT, MspCode, MspDecoder, crc8_dvb_s2, encode_v1, encode_v2,
-    pack_set_raw_rc, parse_attitude, parse_raw_imu, parse_status_ex,
+    ARMING_DISABLE_NAMES,
+    GYRO_DPS_PER_COUNT,
+    MspCode,
+    MspDecoder,
+    crc8_dvb_s2,
+    encode_v1,
+    encode_v2,
+    pack_set_raw_rc,
+    parse_attitude,
+    parse_raw_imu,
+    parse_status_ex,
 )
 from drone_link.betaflight.msp_client import MspClient, MspPortError, MspTimeout
 

@@ -25,8 +25,8 @@ pytestmark = [pytest.mark.realtime, pytest.mark.skipif(not ok, reason=f"Betaflig
 
 from drone_link.betaflight.flight_sim import FlightSim, FlightSimConfig  # noqa: E402
 from drone_link.ground import DroneClient  # noqa: E402
-from world.scene import Scene  # noqa: E402
 from tests.drone_link.conftest import new_drone_id, start_node  # noqa: E402
+from world.scene import Scene  # noqa: E402
 
 
 @pytest.fixture(autouse=True)

@@ -5,8 +5,9 @@ import threading
 import numpy as np
 import pytest
 
-from drone_link.ground import PathRefused, start_sim_drone
+from drone_link.ground import PathRefused
 from drone_link.messages import Mode
+from drone_link.sim_drone import start_sim_drone
 from world.scene import Scene
 
 

@@ -9,8 +9,23 @@ import pytest
 
 from control.quadrotor import hover_state
 from drone_link.messages import (
-    MAX_PATH_POINTS, CommandMsg, Encoder, EventCode, EventMsg, MessageError, Mode, MsgType, PathMsg, Reject,
-    RefFlags, RefMsg, ReplyMsg, StateFlags, StateMsg, StreamGuard, decode,
+    MAX_PATH_POINTS,
+    CommandMsg,
+    Encoder,
+    EventCode,
+    EventMsg,
+    MessageError,
+    Mode,
+    MsgType,
+    PathMsg,
+    RefFlags,
+    RefMsg,
+    Reject,
+    ReplyMsg,
+    StateFlags,
+    StateMsg,
+    StreamGuard,
+    decode,
 )
 
 

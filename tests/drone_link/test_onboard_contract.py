@@ -4,8 +4,8 @@ import numpy as np
 
 from control.quadrotor import QuadrotorParams, hover_state
 from drone_link.geofence import Geofence
-from drone_link.ground import start_sim_drone
 from drone_link.messages import Mode
+from drone_link.sim_drone import start_sim_drone
 from drone_link.vehicle import SimVehicleAdapter, VehicleAdapter, VehicleReading
 from server.cli import main
 from sim.mocap import MotionCapture

@@ -13,10 +13,11 @@ import pytest
 
 from bench.intruders import INTRUDER_LEG, KINDS, WRONG_ROLE_CN, Intruder, intruder_config, make_intruder_certs
 from drone_link.certs import init_keys, onboard_cn
-from drone_link.ground import DroneClient, spawn_onboard
+from drone_link.ground import DroneClient
 from drone_link.keys import Keys
 from drone_link.security import LinkSecurity
 from drone_link.session import free_tcp_port
+from drone_link.sim_drone import spawn_onboard
 from tests.drone_link.conftest import EventLog, ground_result, new_drone_id, start_ground
 from world.scene import Scene
 

@@ -23,11 +23,12 @@ from drone_link.certs import (
     onboard_cn,
     write_pair,
 )
-from drone_link.ground import DroneClient, start_sim_drone
+from drone_link.ground import DroneClient
 from drone_link.keys import Keys
 from drone_link.messages import Encoder, Mode, StateFlags, StateMsg
 from drone_link.security import InsecureLinkError, LinkSecurity, check_endpoints, endpoint_is_loopback
 from drone_link.session import free_tcp_port, open_session
+from drone_link.sim_drone import start_sim_drone
 from tests.drone_link.conftest import REPO
 from world.scene import Scene
 

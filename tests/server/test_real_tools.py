@@ -111,15 +111,15 @@ async def test_cancelling_a_real_flight_makes_the_drone_hover():
     import anyio
 
     from sim.scenario import load_scenario
-    from tools.context import ToolContext
     from tools.errors import DependencyUnavailable
     from tools.registry import TOOLS
+    from tools.simulated import simulated_context
 
     def no_weights(name):
         raise DependencyUnavailable(f"{name} weights not loaded in this test")
 
     trial = load_scenario("scenario1").trial(0)
-    ctx = ToolContext.simulated(trial.scene, seed=0, drone_start=tuple(trial.drone_start), planner_loader=no_weights)
+    ctx = simulated_context(trial.scene, seed=0, drone_start=tuple(trial.drone_start), planner_loader=no_weights)
     runtime = ToolRuntime(TOOLS, ctx, workers=2)
     try:
         async with Client(build_mcp_server(runtime)) as client:

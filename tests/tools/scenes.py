@@ -34,7 +34,8 @@ def arena(objects, seed: int = 0, walls=()):
 
 def context(scene, detector=None, drone_start=(0.0, -1.1, 1.0), yaw: float = math.pi / 2, **cfg):
     """A perception/planning context (drone standing still at ``drone_start`` facing ``yaw``)."""
-    from tools.context import ToolConfig, ToolContext
+    from tools.context import ToolConfig
+    from tools.simulated import simulated_context
 
-    return ToolContext.simulated(scene, seed=0, drone_start=drone_start, drone_yaw=yaw, fly=False,
+    return simulated_context(scene, seed=0, drone_start=drone_start, drone_yaw=yaw, fly=False,
                                  config=ToolConfig(**cfg), detector=detector)

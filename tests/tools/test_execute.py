@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from tests.tools.scenes import arena, obj
-from tools.context import ToolContext
 from tools.execute import abort_mission, execute_mission
 from tools.mission import plan_mission
 from tools.observe import get_drone_state, observe
@@ -22,6 +21,7 @@ from tools.schemas import (
     PlanMissionInput,
     PlanTrajectoryInput,
 )
+from tools.simulated import simulated_context
 from tools.trajectory import plan_trajectory
 
 pytest.importorskip("drone_link.ground", reason="drone_link.ground (the [link] package) is not available")
@@ -31,7 +31,7 @@ pytest.importorskip("drone_link.ground", reason="drone_link.ground (the [link] p
 def flying(detector):
     scene = arena([obj("blue_box", 0.3, -0.2, size=(0.4, 0.4, 0.4)),
                    obj("fire_extinguisher", -0.5, 0.4, size=(0.18, 0.18, 0.6))])
-    ctx = ToolContext.simulated(scene, seed=0, drone_start=(0.0, -1.1, 0.0), detector=detector)
+    ctx = simulated_context(scene, seed=0, drone_start=(0.0, -1.1, 0.0), detector=detector)
     yield scene, ctx
     ctx.close()
 
@@ -91,10 +91,10 @@ def test_land_leg_lands_through_the_link(flying):
 
 
 def test_simulated_context_starts_at_the_given_heading(detector):
-    """ToolContext.simulated passes drone_yaw to the simulated drone: the link reports that heading (and the FPV
+    """simulated_context passes drone_yaw to the simulated drone: the link reports that heading (and the FPV
     camera looks that way)."""
     scene = arena([obj("blue_box", 0.3, -0.2, size=(0.4, 0.4, 0.4))])
-    with ToolContext.simulated(scene, seed=1, drone_start=(0.0, -1.1, 0.0), drone_yaw=math.pi / 2,
+    with simulated_context(scene, seed=1, drone_start=(0.0, -1.1, 0.0), drone_yaw=math.pi / 2,
                                detector=detector) as c:
         assert c.drone.wait_for(lambda s: True, 10.0) is not None
         st = get_drone_state(c, GetDroneStateInput())

@@ -70,12 +70,12 @@ def test_of_standoffs_outside_the_top_view_the_one_nearest_it_is_taken():
     fallback); a point just outside the view, a short link away, is taken."""
     import tools.navigation.hover as M
     from sim.scenario import load_scenario
-    from tools.context import ToolContext
     from tools.navigation.visibility import top_view_gap_m
+    from tools.simulated import simulated_context
 
     trial = load_scenario("scenario3").trial(0)
     vac = next(o for o in trial.scene.objects if o.category == "vacuum_cleaner")
-    with ToolContext.simulated(trial.scene, drone_start=tuple(trial.drone_start), drone_yaw=trial.drone_yaw,
+    with simulated_context(trial.scene, drone_start=tuple(trial.drone_start), drone_yaw=trial.drone_yaw,
                                fly=False) as c:
         c.observe()
         grid = c.obstacle_map.grid(1.0, c.config.obstacle_inflation_m, c.config.grid_resolution_m)
