@@ -59,6 +59,18 @@ def _maps(family: str, n: int, size: int, rng: np.random.Generator):
             yield image_occupancy(scene, top_camera_for(scene, size))
 
 
+def metrics_of(out: dict) -> dict:
+    """The flat headline figures of a result (the ``"metrics"`` object every benchmark JSON carries)."""
+    m = {"cost_agreement_rate": out["cost_agreement"]["agree"] / max(1, out["cost_agreement"]["checked"]),
+         "target_ms_per_query": out["target_ms_per_query"]}
+    for family, rows in out["families"].items():
+        for method, stats in rows.items():
+            if isinstance(stats, dict):
+                m[f"{family}_{method}_ms_p50"] = stats["p50_ms"]
+                m[f"{family}_{method}_ms_max"] = stats["max_ms"]
+    return m
+
+
 def run(args: argparse.Namespace) -> int:
     from scipy import ndimage
     from scipy.sparse.csgraph import dijkstra
@@ -146,6 +158,7 @@ def run(args: argparse.Namespace) -> int:
         "machine": {"platform": platform.platform(), "python": platform.python_version(),
                     "note": "shared 2-core CPU machine; timings include load from other processes"},
     }
+    out = {"metrics": metrics_of(out), **out}
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(out, indent=2))
     print(f"wrote {args.json}")

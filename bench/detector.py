@@ -177,6 +177,28 @@ def score_view(det, d: dict, threshold: float, view: str, paper: set[str], *, al
     return out
 
 
+def metrics_of(res: dict) -> dict:
+    """The flat headline figures of a result (the ``"metrics"`` object every benchmark JSON carries): per view and
+    query set, accuracy and mean latency; the rate of boxes for absent objects; whether the targets are met."""
+    m = {"meets_targets": res["meets_targets"]}
+    for view in ("top", "fpv"):
+        for name, row in res[view].items():
+            if not isinstance(row, dict):
+                continue
+            if "accuracy" in row:
+                m[f"{view}_{name}_accuracy"] = row["accuracy"]
+            if "latency_ms_mean" in row:
+                m[f"{view}_{name}_latency_ms_mean"] = row["latency_ms_mean"]
+            if "false_positive_rate" in row:
+                m[f"{view}_{name}_false_positive_rate"] = row["false_positive_rate"]
+        if "baseline" in res and view in res["baseline"]:
+            for name, row in res["baseline"][view].items():
+                for k in ("accuracy", "false_positive_rate"):
+                    if isinstance(row, dict) and k in row:
+                        m[f"baseline_{view}_{name}_{k}"] = row[k]
+    return m
+
+
 def run(args) -> int:
     import torch
 
@@ -238,6 +260,7 @@ def run(args) -> int:
             print(f"{view:<5} {'absent object -> a box':<34} {b[view]['absent_paper_objects']['false_positive_rate']:>9.3f} "
                   f"{res[view]['absent_paper_objects']['false_positive_rate']:>7.3f}")
     print("meets targets:", res["meets_targets"])
+    res = {"metrics": metrics_of(res), **res}
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(res, indent=1))
     if args.png:

@@ -67,6 +67,18 @@ def _init_worker(n_scenes):
     _setup(n_scenes)
 
 
+def metrics_of(out: dict) -> dict:
+    """The flat headline figures of a result (the ``"metrics"`` object every benchmark JSON carries): per row,
+    wall and CPU milliseconds per image."""
+    m = {}
+    for r in out["rows"]:
+        key = f"{r['view']}_{r['family']}_{r['size']}_{'shadows' if r['shadows'] else 'flat'}_p{r['processes']}"
+        m[f"{key}_ms_per_image"] = r["ms_per_image"]
+        if r.get("cpu_ms_per_image"):
+            m[f"{key}_cpu_ms_per_image"] = r["cpu_ms_per_image"]
+    return m
+
+
 def run(args: argparse.Namespace) -> int:
     if args.quick:
         args.images = 30
@@ -109,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
     out = {"rows": rows, "images_per_row": args.images, "scenes_per_family": args.scenes,
            "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                        "note": "shared 2-core CPU machine; other engineers' jobs ran at the same time"}}
+    out = {"metrics": metrics_of(out), **out}
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(out, indent=2))
     print(f"wrote {args.json}")
