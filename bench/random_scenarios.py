@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench.scenarios import _json_default, summarize
+from bench.scenarios import _json_default, checkpoint_rows, summarize, write_report
 
 
 def run_random(args, *, agent_factory, shared, settings) -> int:
@@ -50,26 +50,11 @@ def run_random(args, *, agent_factory, shared, settings) -> int:
         print(f"[{i + 1}/{args.random}] {name} {drawn.wording:<10} {'ok  ' if rec['success'] else 'FAIL'} "
               f"{rec.get('wall_s')} s  {rec['instruction']!r} {why[:160]}", file=sys.stderr, flush=True)
     report = random_report(records, args, wall=time.perf_counter() - wall0)
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(report, indent=2, default=_json_default), encoding="utf-8")
-    png = args.png or args.json.with_suffix(".png")
-    plot_categories(report, png)
-    checkpoint.unlink(missing_ok=True)
-    print(random_table(report))
-    print(f"json: {args.json}   png: {png}")
-    return 0
+    return write_report(report, args, checkpoint, plot=plot_categories, table=random_table)
 
 
 def _load_checkpoint(path: Path) -> dict[str, dict[str, Any]]:
-    out: dict[str, dict[str, Any]] = {}
-    if path.exists():
-        for line in path.read_text(encoding="utf-8").splitlines():
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError:  # a line cut by the interruption
-                continue
-            out[rec["scenario"]] = rec
-    return out
+    return {rec["scenario"]: rec for rec in checkpoint_rows(path)}
 
 
 def _rate(xs: list[bool]) -> float | None:

@@ -637,28 +637,37 @@ def run(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - wall0
     if done:  # the wall time of an interrupted run is the sum of its trials
         wall = sum(t["wall_s"] or 0.0 for ts in per.values() for t in ts)
-    report = _report(scenarios, per, wall, args)
+    return write_report(_report(scenarios, per, wall, args), args, checkpoint, plot=_plot, table=_table)
+
+
+def write_report(report: dict, args, checkpoint: Path, *, plot, table) -> int:
+    """The finished run: the JSON (``args.json``), its plot (``args.png`` or beside the JSON), the checkpoint
+    removed, the table printed."""
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(report, indent=2, default=_json_default), encoding="utf-8")
     png = args.png or args.json.with_suffix(".png")
-    _plot(report, png)
+    plot(report, png)
     checkpoint.unlink(missing_ok=True)
-    print(_table(report))
+    print(table(report))
     print(f"json: {args.json}   png: {png}")
     return 0
 
 
-def _load_checkpoint(path: Path, agent: str) -> dict[tuple[str, int], dict[str, Any]]:
-    out: dict[tuple[str, int], dict[str, Any]] = {}
+def checkpoint_rows(path: Path) -> list[dict[str, Any]]:
+    """The rows of an interrupted run's checkpoint (JSON lines); a line the interruption cut is skipped."""
+    rows = []
     if path.exists():
         for line in path.read_text(encoding="utf-8").splitlines():
             try:
-                row = json.loads(line)
-            except json.JSONDecodeError:  # a line cut by the interruption
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
                 continue
-            if row.get("agent") == agent:
-                out[(row["scenario"], int(row["record"]["trial"]))] = row["record"]
-    return out
+    return rows
+
+
+def _load_checkpoint(path: Path, agent: str) -> dict[tuple[str, int], dict[str, Any]]:
+    return {(row["scenario"], int(row["record"]["trial"])): row["record"]
+            for row in checkpoint_rows(path) if row.get("agent") == agent}
 
 
 def _json_default(o: Any) -> Any:
