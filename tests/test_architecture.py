@@ -12,6 +12,7 @@ import json
 import shutil
 import subprocess
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 import grimp
@@ -94,26 +95,27 @@ def test_no_module_imports_another_that_imports_it_back():
     assert module_cycles(ROOT) == []
 
 
-def test_a_back_edge_breaks_the_contract(tree_copy):
-    scene = tree_copy / "world" / "scene.py"
-    original = scene.read_text()
-    scene.write_text(original + "\n\ndef _back_edge():\n    from server import settings  # noqa: F401\n")
+@contextmanager
+def function_import_added(module: Path, statement: str):
+    """``module`` with one function holding ``statement`` appended, for the duration of the block."""
+    original = module.read_text()
+    module.write_text(original + f"\n\ndef _added():\n    {statement}  # noqa: F401\n")
     try:
-        result = lint_imports(tree_copy)
+        yield
     finally:
-        scene.write_text(original)
+        module.write_text(original)
+
+
+def test_a_back_edge_breaks_the_contract(tree_copy):
+    with function_import_added(tree_copy / "world" / "scene.py", "from server import settings"):
+        result = lint_imports(tree_copy)
     assert result.returncode != 0
     assert "world.scene -> server.settings" in result.stdout
 
 
 def test_a_cycle_is_found(tree_copy):
-    scene = tree_copy / "world" / "scene.py"
-    original = scene.read_text()
-    scene.write_text(original + "\n\ndef _cycle():\n    from world import camera  # noqa: F401\n")
-    try:
+    with function_import_added(tree_copy / "world" / "scene.py", "from world import camera"):
         cycles = module_cycles(tree_copy)
-    finally:
-        scene.write_text(original)
     assert ["world.camera", "world.scene"] in cycles  # world.camera already imports world.scene
 
 
