@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from tools.navigation.monitor import REACH_TOLERANCE_M
+from tools.context import REACH_TOLERANCE_M
 
 RESULTS_DIR = Path(__file__).with_name("results")
 DEFAULT_FILES = ["scenario1", "scenario2", "scenario3", "scenario4"]

@@ -1,6 +1,6 @@
 """Leg monitor: decides, from each tracked drone state, whether a leg is reached, stalled or failed.
 
-    reached: horizontal distance to the leg goal <= reach_tolerance_m (``REACH_TOLERANCE_M``, 0.25 m) and speed
+    reached: horizontal distance to the leg goal <= reach_tolerance_m (``tools.context.REACH_TOLERANCE_M``, 0.25 m) and speed
              <= reach_speed_mps
     stalled: the distance to the goal has not improved by stall_progress_m within stall_window_s (or the
              onboard node flags a stall) -> the executor replans from the current position (counted)
@@ -20,9 +20,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from tools.context import REACH_TOLERANCE_M, ToolConfig, to_drone_state
-
-__all__ = ["REACH_TOLERANCE_M", "LegMonitor"]  # REACH_TOLERANCE_M: the default the benchmark judges with too
+from tools.context import ToolConfig, to_drone_state
 
 
 class LegMonitor:
