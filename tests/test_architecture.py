@@ -19,7 +19,7 @@ import grimp
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("server", "tools", "planners", "control", "drone_link", "sim", "world", "training", "prompts")
+PACKAGES = ("server", "tools", "planners", "control", "drone_link", "sim", "world", "training", "prompts", "sensors")
 
 
 def module_cycles(root: Path) -> list[list[str]]:
