@@ -123,6 +123,41 @@ def _serves(scene, goal_xy, target: str) -> bool:
     return not others or min(own) <= min(others) + MATCH_SLACK_M
 
 
+def _leg_distances(leg: LegTrack) -> np.ndarray:
+    """(T,) true horizontal distances [m] of the leg's track to its goal."""
+    return np.hypot(*(leg.xy - leg.goal_xy[None, :2]).T) if len(leg.xy) else np.zeros(0)
+
+
+def assign_legs(scene, targets: list[str], legs: list[LegTrack]) -> list[LegTrack | None]:
+    """The leg credited to each target (None: no leg went to it), at most one target per leg: of the assignments
+    of legs to the targets they serve (``_serves``), one that credits the most targets, then the most reached ones,
+    then the goals nearest their objects' footprints. Targets close together can each be served by a leg goal
+    between them; giving each target the first serving leg in visit order would let one take the leg that went
+    to its neighbour and leave the neighbour's own leg to nobody."""
+    from scipy.optimize import linear_sum_assignment
+
+    from bench.oracle import footprint_distance
+
+    if not targets or not legs:
+        return [None] * len(targets)
+    cost = np.zeros((len(targets), len(legs)))
+    serves = np.zeros_like(cost, dtype=bool)
+    for i, target in enumerate(targets):
+        for j, leg in enumerate(legs):
+            if _serves(scene, leg.goal_xy, target):
+                dist = _leg_distances(leg)
+                reached = bool(len(dist) and dist.min() <= REACH_TOLERANCE_M)
+                near = footprint_distance(_nearest_match(scene, leg.goal_xy, target), leg.goal_xy)
+                # lexicographic: any credit outweighs every reached bonus, which outweighs any distance (< 1 m)
+                cost[i, j] = -100.0 - 10.0 * reached + min(float(near), 1.0)
+                serves[i, j] = True
+    out: list[LegTrack | None] = [None] * len(targets)
+    for i, j in zip(*linear_sum_assignment(cost)):
+        if serves[i, j]:
+            out[i] = legs[j]
+    return out
+
+
 def judge_request(scene, targets: list[str], legs: list[LegTrack], *, land: bool = False, collided: bool = False,
                   failsafe: bool = False, final_state: np.ndarray | None = None,
                   ordered: bool = True) -> RequestVerdict:
@@ -131,19 +166,14 @@ def judge_request(scene, targets: list[str], legs: list[LegTrack], *, land: bool
     order is only reported in ``order_ok``); ``final_state``: the plant's true (13,) state (for ``land``)."""
     reasons: list[str] = []
     verdicts: list[TargetVerdict] = []
-    used: set[int] = set()
-    for target in targets:
+    for target, leg in zip(targets, assign_legs(scene, targets, legs)):
         v = TargetVerdict(target=target)
-        for leg in legs:
-            if leg.index in used or not _serves(scene, leg.goal_xy, target):
-                continue
+        if leg is not None:
             obj = _nearest_match(scene, leg.goal_xy, target)
-            dist = np.hypot(*(leg.xy - leg.goal_xy[None, :2]).T) if len(leg.xy) else np.zeros(0)
+            dist = _leg_distances(leg)
             v = TargetVerdict(target=target, object_id=obj.id if obj is not None else None, leg=leg.index,
                               view=leg.view, reached=bool(len(dist) and dist.min() <= REACH_TOLERANCE_M),
                               min_distance_m=round(float(dist.min()), 3) if len(dist) else None)
-            used.add(leg.index)
-            break
         if v.leg is None:
             reasons.append(f"{target}: no leg went to it")
         elif not v.reached:

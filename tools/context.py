@@ -59,6 +59,10 @@ class ToolConfig(BaseModel):
     detection_threshold: float = Field(0.3, ge=0.0, le=1.0, description="box score threshold (the paper: 0.3)")
     text_threshold: float = Field(0.25, ge=0.0, le=1.0, description="Grounding DINO text-token threshold")
     association_radius_m: float = Field(0.5, gt=0.0, description="projected target -> tracked object radius [m]")
+    marked_kinds: tuple[str, ...] | None = Field(
+        None, description="catalogue categories whose objects carry motion-capture markers at this site, so that "
+                          "one present is among the tracked objects; None: the catalogue's tracked kinds (the "
+                          "paper's VICON tracks the targets); () where motion capture tracks no objects")
     fpv_range_m: float = Field(3.0, gt=0.0, description="FPV planner range: targets farther go to the top view [m]")
     altitude_m: float = Field(1.0, gt=0.0, description="default flight altitude [m]")
     geofence_margin_m: float = Field(SIDE_MARGIN_M, ge=0.0,

@@ -4,7 +4,7 @@ nearest motion-capture object (``tools.navigation.perception.ground_view``, whic
 from __future__ import annotations
 
 from tools.context import ProgressFn, ToolContext
-from tools.navigation.perception import ground_view, not_found_error, other_view
+from tools.navigation.perception import candidate_doubts, ground_view, not_found_error, other_view
 from tools.schemas import GroundInput, GroundOutput
 
 
@@ -13,4 +13,6 @@ def ground(ctx: ToolContext, inp: GroundInput, progress: ProgressFn | None = Non
     if not g.candidates:
         raise not_found_error(g, other_view(inp.view))
     return GroundOutput(observation_id=ctx.observation_id, view=inp.view, target=inp.target,
-                        matched_category=g.category, candidates=g.candidates)
+                        matched_category=g.category,
+                        candidates=[c.model_copy(update={"doubt": d})
+                                    for c, d in zip(g.candidates, candidate_doubts(ctx, g.candidates, g.category))])

@@ -172,6 +172,10 @@ class GroundedCandidate(_Model):
                                                                    "differs from `category` the box is likely the "
                                                                    "wrong object")
     association_distance_m: float | None = Field(description="distance projected point -> tracked object [m]")
+    doubt: str | None = Field(default=None, description="why this detection is likely not the target (under the "
+                                                        "drone, on a tracked object of another category, or a kind "
+                                                        "motion capture tracks with none tracked: a look-alike); "
+                                                        "plan_mission refuses it. None: plausible")
 
 
 class GroundOutput(_Model):

@@ -76,19 +76,27 @@ def look_arguments(tv: dict[str, Any], tracked_at: dict[str, list[list[float]]] 
 
 
 def plausible(g: dict[str, Any], tv: dict[str, Any] | None, tracked: set[str]) -> bool:
-    """Some candidate lies on a tracked object of the target's category — or motion capture tracks nothing of
-    that category, so there is nothing to check against (plan_mission applies the same test and refuses a
-    detection that sits on another tracked object)."""
+    """Some candidate is plausibly the target: ``ground`` found no doubt about it (it is not under the drone, not
+    on a tracked object of another category, on a tracked object of the target's category when motion capture
+    tracks that category, and not a likely look-alike of a marked kind none of which is tracked) —
+    plan_mission applies the same test and refuses a doubted detection. ``tracked``: the categories motion
+    capture tracks, for ground outputs without doubts."""
+    cands = g.get("candidates", [])
+    if any("doubt" in c for c in cands):
+        return any(c.get("doubt") is None for c in cands)
     cat = (tv or {}).get("matched_category")
     if not cat or cat not in tracked:
         return True
-    return any(c.get("tracked_category") == cat for c in g.get("candidates", []))
+    return any(c.get("tracked_category") == cat for c in cands)
 
 
 def best_candidate(g: dict[str, Any], tv: dict[str, Any] | None) -> dict[str, Any]:
-    """The best-scoring candidate on a tracked object of the target's category, else the best-scoring one."""
+    """The best-scoring candidate ``ground`` has no doubt about (on a tracked object of the target's category
+    where motion capture tracks it), else the best-scoring one."""
     cat = (tv or {}).get("matched_category")
-    return next((c for c in g["candidates"] if cat and c.get("tracked_category") == cat), g["candidates"][0])
+    cands = g["candidates"]
+    return next((c for c in cands if "doubt" in c and c["doubt"] is None),
+                next((c for c in cands if cat and c.get("tracked_category") == cat), cands[0]))
 
 
 def _evidence(views: ToolCallResult) -> dict[str, dict[str, Any]]:
@@ -173,7 +181,8 @@ class OfflineAgent:
                     if refusal is not None:
                         out.success = False
                         notes.append(refusal)
-        reply = self._describe_result(out.plan, out.result, missing, notes) if out.plan else ""
+        reply = self._describe_result(out.plan, out.result, missing, notes) if out.plan else \
+            "".join(f"Note: {n}. " for n in notes if "doubtful" in n)
         if missing:
             out.success = False
             reply = (reply + " " + self._not_found_reply(missing, [], flown=bool(legs),
@@ -338,7 +347,8 @@ class OfflineAgent:
                     grounded = low  # None, or implausible too: reported below
             if grounded is not None and not plausible(grounded[1], tv, tracked):
                 # plan_mission would refuse the whole plan for it: treat it as not found (searched again later)
-                notes.append(f"the only detections of '{target}' sat on tracked objects of other categories")
+                notes.append(f"the only detections of '{target}' were doubtful: "
+                             + "; ".join(c["doubt"] for c in grounded[1]["candidates"][:2] if c.get("doubt")))
                 grounded = None
             if grounded is None:
                 missing.append(target)

@@ -128,6 +128,24 @@ def test_leg_to_the_wrong_object_does_not_count():
     assert not v.success and v.targets[0].leg is None
 
 
+def test_legs_to_targets_close_together_are_credited_to_the_target_each_went_to():
+    """Two boxes 0.3 m apart; the first leg hovers between them, nearer the second box (it went there), yet within
+    the judge's slack of the first one too; the second leg went to the first box. Crediting each target with the
+    first serving leg in visit order gave the first box the first leg and left the second box with none; the
+    assignment credits each box with its own leg."""
+    x, y = _box("white_box_0", "white_box", 0.0, 0.0), _box("green_box_0", "green_box", 0.6, 0.0)
+    scene = _scene(x, y)
+    to_y, to_x = np.array([0.33, -0.30]), np.array([-0.40, 0.0])
+    assert footprint_distance(y, to_y) < footprint_distance(x, to_y) <= footprint_distance(y, to_y) + 0.15
+    legs = [_track(0, "green box", to_y), _track(1, "white box", to_x, start=to_y)]
+    v = judge_request(scene, ["white_box", "green_box"], legs, ordered=False)
+    assert v.success, v.reasons
+    assert [(t.object_id, t.leg) for t in v.targets] == [("white_box_0", 1), ("green_box_0", 0)]
+    # stated in that order, the same legs are the wrong order, not a missing target
+    v = judge_request(scene, ["white_box", "green_box"], legs)
+    assert not v.success and not v.order_ok and v.success_any_order
+
+
 def test_collision_or_failsafe_fails_an_otherwise_good_request():
     legs = [_track(0, "fire extinguisher", GOAL_A)]
     assert judge_request(SCENE, ["fire_extinguisher"], legs).success

@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from tools.context import ToolContext
-from tools.navigation.visibility import top_view_gap_m
+from tools.navigation.visibility import fpv_sees_goal, top_view_gap_m
 
 NMPC_GOAL_MARGIN_M = 0.05      # a goal keeps this much beyond the NMPC's safe radius of a neighbouring obstacle
 # a hover point must be this much nearer its target's footprint than any other obstacle's: anyone watching (the
@@ -27,6 +27,7 @@ OFF_TOP_VIEW_PENALTY_M = 0.3
 # ... plus this much per metre outside: the top-view planner needs a straight relay link that long (none beyond
 # ``visibility.RELAY_MAX_M``), and the farther out, the likelier the target itself blocks it
 OFF_TOP_VIEW_PER_M = 1.0
+FPV_SIGHT_CHECKS = 300         # hover points tested for the FPV camera's sight, best-scored first (each walks a ray)
 
 
 def nearest_free(grid, xy, min_clearance: float | None = None, prefer_xy=None) -> np.ndarray | None:
@@ -66,15 +67,22 @@ def unambiguous(ctx: ToolContext, pts, target_xy) -> np.ndarray:
     return hover_margin(ctx, pts, target_xy) >= STANDOFF_SLACK_M
 
 
-def standoff_point(ctx: ToolContext, grid, target_xy, altitude: float, drone_xy) -> np.ndarray | None:
+def standoff_point(ctx: ToolContext, grid, target_xy, altitude: float, drone_xy,
+                   view: str | None = None) -> np.ndarray | None:
     """Where to hover beside a target that stands in the flight band: the point nearest the target (a little
     towards the drone) that keeps ``obstacle_inflation_m + standoff_m`` from every obstacle, is free on the
     flight grid and inside the geofence, and stands nearer the target's footprint than any other obstacle's
     (low ones included: a goal over a bin beside the vacuum cleaner is the bin's to anyone watching) by
     ``STANDOFF_SLACK_M`` (``unambiguous``; when none is, the clearest of those nearer it than anything else). The
-    arena's edge needs only the grid's margin, not the standoff (it is not an obstacle). Points the top view
-    shows are preferred, and of the others those nearer the view (``OFF_TOP_VIEW_PENALTY_M``,
-    ``OFF_TOP_VIEW_PER_M``). None if no point qualifies within ``STANDOFF_REACH_M``."""
+    arena's edge needs only the grid's margin, not the standoff (it is not an obstacle). None if no point
+    qualifies within ``STANDOFF_REACH_M``.
+
+    Of those, one the leg's planner can plan to (``view``): for the top view a point inside the top view; for the
+    FPV one a point the FPV camera sees from where the drone is (``visibility.fpv_sees_goal``: not behind the
+    target or anything else), best one both cameras show. When the leg's own camera shows none, one the other
+    camera shows (the other planner flies the leg, ``planning.hover_goal`` says so); else the nearest to the top
+    view (``OFF_TOP_VIEW_PENALTY_M``, ``OFF_TOP_VIEW_PER_M``: a short relay link). ``view=None``: the last rule
+    only."""
     cfg, arena = ctx.config, ctx.arena
     wide = ctx.obstacle_map.grid(altitude, cfg.obstacle_inflation_m, cfg.grid_resolution_m, beyond_m=0.5)
     rr, cc = np.nonzero(wide.clearance_m >= cfg.obstacle_inflation_m + cfg.standoff_m)
@@ -98,9 +106,23 @@ def standoff_point(ctx: ToolContext, grid, target_xy, altitude: float, drone_xy)
     if not len(pts):
         return None
     gap = top_view_gap_m(ctx.observation.top_camera, pts)
-    score = d_t + 0.05 * np.hypot(pts[:, 0] - drone_xy[0], pts[:, 1] - drone_xy[1]) \
-        + OFF_TOP_VIEW_PENALTY_M * (gap > 0) + OFF_TOP_VIEW_PER_M * np.minimum(gap, 10.0)
-    return pts[int(np.argmin(score))]
+    near = d_t + 0.05 * np.hypot(pts[:, 0] - drone_xy[0], pts[:, 1] - drone_xy[1])
+    order = np.argsort(near + OFF_TOP_VIEW_PENALTY_M * (gap > 0) + OFF_TOP_VIEW_PER_M * np.minimum(gap, 10.0))
+    if view is None:
+        return pts[order[0]]
+    in_top = [i for i in order if gap[i] == 0.0]
+
+    def first_fpv_sees(idx):
+        return next((pts[i] for i in idx[:FPV_SIGHT_CHECKS] if fpv_sees_goal(ctx, pts[i])), None)
+    if view == "top":
+        choice = pts[in_top[0]] if in_top else first_fpv_sees(order)
+    else:
+        choice = first_fpv_sees(in_top)
+        if choice is None:
+            choice = first_fpv_sees(order)
+        if choice is None and in_top:
+            choice = pts[in_top[0]]
+    return pts[order[0]] if choice is None else choice
 
 
 def outside_nmpc_cylinders(ctx: ToolContext, xy, altitude: float, target_xy=None) -> np.ndarray:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tools.context import GroundingRecord, ToolContext
-from tools.detection.base import Detection
+from tools.detection.base import Detection, box_iou
 from tools.errors import InvalidRequest, TargetNotFound, UnknownTarget
 from tools.projection import associate, project_fpv, project_top
 from tools.schemas import GroundedCandidate, PixelBox
@@ -22,6 +22,14 @@ from tools.schemas import GroundedCandidate, PixelBox
 DUPLICATE_M = 0.25      # detections whose world points are closer than this are one object
 LOW_SCORE_PROBE = 0.05  # detections down to this score are looked at only to tell the user what almost matched
 UNDER_DRONE_M = 0.35    # a detection this close to the drone is the pad/spot it stands on (or the drone itself)
+# A target of a kind motion capture tracks, while it tracks none of that kind, is taken on the detector's word
+# only when the detector is sure of it and it looks like nothing else: this score or more, and every other
+# category's score on the same box at least ``LOOK_ALIKE_MARGIN`` lower. In generated scenes a "water can"
+# asked for where there is none was grounded on a blue bin, and "the chest of drawers" on a shelf (0.52 against
+# the shelf's own 0.48); the targets that are there are tracked, and never meet this rule
+UNTRACKED_MIN_SCORE = 0.7
+LOOK_ALIKE_MARGIN = 0.2
+LOOK_ALIKE_IOU = 0.3    # another category's box overlapping this much is a reading of the same object
 
 
 @dataclass
@@ -128,27 +136,100 @@ def not_found_error(g: ViewGrounding, other_view: str | None = None) -> TargetNo
                           "; ".join(tips))
 
 
-def plausible_candidates(ctx: ToolContext, cands, category: str | None):
-    """Candidates worth choosing among, and a note per dropped one.
+def mocap_tracks_kind(ctx: ToolContext, category: str | None) -> bool:
+    """Whether objects of ``category`` carry motion-capture markers at this site (``ToolConfig.marked_kinds``, by
+    default the catalogue's ``tracked`` kinds), so that one present would be among the tracked objects."""
+    if not category:
+        return False
+    if ctx.config.marked_kinds is not None:
+        return category in ctx.config.marked_kinds
+    try:
+        from world.catalogue import CATALOGUE
+    except ImportError:  # pragma: no cover
+        return False
+    kind = CATALOGUE.get(category)
+    return bool(kind is not None and kind.tracked)
 
-    Dropped: a detection under the drone (the top camera sees the drone's own take-off spot, or the drone, as a
+
+def look_alike(ctx: ToolContext, cand: GroundedCandidate) -> tuple[str, float] | None:
+    """The best-scoring other category the detector reads on ``cand``'s box (overlap >= ``LOOK_ALIKE_IOU``), with
+    its score; None when it reads none there. Asks the detector about every catalogue kind it understands, on the
+    image the candidate was grounded in (one cached call per image and view)."""
+    try:
+        from world.catalogue import CATALOGUE
+    except ImportError:  # pragma: no cover
+        return None
+    rec = ctx.groundings.get(cand.grounding_id)
+    view = rec.view if rec is not None else "top"
+    names = []
+    for k in CATALOGUE.values():
+        info = ctx.detector.understand(k.display_name)
+        if info.known and (info.category or k.key) != cand.category:
+            names.append(k.display_name)
+    obs_id, _ = ctx.observe(refresh=False)
+    key = (obs_id, view, "look-alikes", cand.category)
+    if key not in ctx.detection_cache:
+        depth = ctx.observation.fpv_depth if view == "fpv" else None
+        ctx.detection_cache[key] = ctx.detector.detect(ctx.image(view), names, threshold=LOW_SCORE_PROBE,
+                                                       depth=depth)
+    box = (cand.box.row_min, cand.box.col_min, cand.box.row_max, cand.box.col_max)
+    best = None
+    for d in ctx.detection_cache[key]:
+        cat = d.category or d.phrase
+        if cat != cand.category and box_iou(d.box, box) >= LOOK_ALIKE_IOU and (best is None or d.score > best[1]):
+            best = (cat, float(d.score))
+    return best
+
+
+def untracked_doubt(ctx: ToolContext, cand: GroundedCandidate, category: str | None,
+                    tracked_cats: set[str]) -> str | None:
+    """Why a detection of a kind that carries markers (``mocap_tracks_kind``), while motion capture tracks none of
+    that kind, is not taken for the target (None when the detector is sure enough: ``UNTRACKED_MIN_SCORE``, ``LOOK_ALIKE_MARGIN``).
+    A target that is there carries markers; a box without any is most likely a look-alike (a bin for a water
+    can, a shelf for a chest of drawers)."""
+    if category in tracked_cats or not mocap_tracks_kind(ctx, category):
+        return None
+    where = f"{cand.grounding_id} at ({cand.world[0]:.2f}, {cand.world[1]:.2f})"
+    other = look_alike(ctx, cand)
+    if other is not None and other[1] > cand.score - LOOK_ALIKE_MARGIN:
+        return (f"{where} looks as much like a {other[0].replace('_', ' ')} ({other[1]:.2f}) as a "
+                f"{category.replace('_', ' ')} ({cand.score:.2f}), and motion capture tracks no {category}")
+    if cand.score < UNTRACKED_MIN_SCORE:
+        return (f"{where} scores only {cand.score:.2f} and motion capture tracks no {category} (a {category} "
+                f"there would carry markers)")
+    return None
+
+
+def candidate_doubts(ctx: ToolContext, cands, category: str | None) -> list[str | None]:
+    """Per candidate (same order), why it is not plausibly the target, or None when it is.
+
+    Doubted: a detection under the drone (the top camera sees the drone's own take-off spot, or the drone, as a
     pad: flying "to" it is no mission), a detection whose associated tracked object is of another category (the
-    box is on the wrong object), and — when some detection is associated with a tracked object of the target's
-    category (or motion capture tracks objects of that category at all) — the detections that are not (the paper
-    associates targets with the tracked objects: a detection of a tracked kind away from all of them is not it)."""
+    box is on the wrong object), when some detection is associated with a tracked object of the target's
+    category (or motion capture tracks objects of that category at all) the detections that are not (the paper
+    associates targets with the tracked objects: a detection of a tracked kind away from all of them is not it),
+    and a detection of a kind that carries markers when motion capture tracks none of it, unless the detector is
+    sure and it looks like nothing else (``untracked_doubt``: the target is most likely absent)."""
     drone = np.asarray(ctx.drone_state().position[:2], float)
-    keep, dropped = [], []
+    tracked_cats = {o.category for o in ctx.tracked_objects()}
+    doubts: list[str | None] = []
     for c in cands:
         if math.hypot(c.world[0] - drone[0], c.world[1] - drone[1]) <= UNDER_DRONE_M:
-            dropped.append(f"{c.grounding_id} at ({c.world[0]:.2f}, {c.world[1]:.2f}) is under the drone")
+            doubts.append(f"{c.grounding_id} at ({c.world[0]:.2f}, {c.world[1]:.2f}) is under the drone")
         elif category and c.tracked_category and c.tracked_category != category:
-            dropped.append(f"{c.grounding_id} lies on the tracked {c.tracked_category} {c.tracked_object_id}")
+            doubts.append(f"{c.grounding_id} lies on the tracked {c.tracked_category} {c.tracked_object_id}")
         else:
-            keep.append(c)
-    tracked_cats = {o.category for o in ctx.tracked_objects()}
-    if category and (category in tracked_cats or any(c.tracked_category == category for c in keep)):
-        for c in [c for c in keep if c.tracked_category != category]:
-            dropped.append(f"{c.grounding_id} at ({c.world[0]:.2f}, {c.world[1]:.2f}) is not within "
-                           f"{ctx.config.association_radius_m} m of a tracked {category}")
-        keep = [c for c in keep if c.tracked_category == category]
-    return keep, dropped
+            doubts.append(untracked_doubt(ctx, c, category, tracked_cats))
+    if category and (category in tracked_cats or any(c.tracked_category == category
+                                                     for c, d in zip(cands, doubts) if d is None)):
+        for i, c in enumerate(cands):
+            if doubts[i] is None and c.tracked_category != category:
+                doubts[i] = (f"{c.grounding_id} at ({c.world[0]:.2f}, {c.world[1]:.2f}) is not within "
+                             f"{ctx.config.association_radius_m} m of a tracked {category}")
+    return doubts
+
+
+def plausible_candidates(ctx: ToolContext, cands, category: str | None):
+    """Candidates worth choosing among (``candidate_doubts`` finds none), and the doubt about each dropped one."""
+    doubts = candidate_doubts(ctx, cands, category)
+    return [c for c, d in zip(cands, doubts) if d is None], [d for d in doubts if d is not None]

@@ -21,12 +21,18 @@ import numpy as np
 from drone_link.geofence import Geofence
 from tools.context import ToolContext
 from tools.errors import ToolError
-from tools.navigation.hover import (nearest_free, nearest_outside_cylinders, outside_nmpc_cylinders, standoff_point,
-                                    unambiguous)
+from tools.navigation.hover import (
+    nearest_free,
+    nearest_outside_cylinders,
+    outside_nmpc_cylinders,
+    standoff_point,
+    unambiguous,
+)
 from tools.navigation.ordering import asks_to_land, leg_order
 from tools.navigation.paths import astar_length
 from tools.navigation.perception import ground_view, not_found_error, other_view, phrase_category, plausible_candidates
 from tools.navigation.view_choice import recommend, view_evidence
+from tools.navigation.visibility import fpv_sees_goal, in_top_view, top_view_gap_m
 from tools.schemas import (
     PLANNER_OF_VIEW,
     GroundedCandidate,
@@ -126,19 +132,22 @@ def resolve_targets(ctx: ToolContext, inp: PlanMissionInput, draft: MissionDraft
             raise Refusal(f"leg {k} ('{req.target}'): its goal ({target[0]:.2f}, {target[1]:.2f}) m is outside the "
                           f"geofence (arena x [{a.xmin}, {a.xmax}], y [{a.ymin}, {a.ymax}] m less "
                           f"{cfg.geofence_margin_m} m); it cannot be flown to — pick another target or candidate")
-        goal, standoff = hover_goal(ctx, draft, req, target, k)
+        goal, standoff = hover_goal(ctx, draft, req, target, k, view)
+        if standoff:
+            view = view_for_hover_point(ctx, draft, req, view, goal)
         draft.targets.append(PlannedTarget(request=req, view=view, candidate=cand, target=target, goal=goal,
                                            standoff=standoff))
 
 
 def hover_goal(ctx: ToolContext, draft: MissionDraft, req: LegRequest, target: np.ndarray,
-               k: int) -> tuple[np.ndarray, bool]:
+               k: int, view: str | None = None) -> tuple[np.ndarray, bool]:
     """(where the drone hovers for ``target``, whether it was moved off it): a standoff beside a target that
-    stands in the flight band, then out of the NMPC's cylinders of its neighbours."""
+    stands in the flight band, one the ``view`` leg's planner can plan to where there is one, then out of the
+    NMPC's cylinders of its neighbours."""
     alt, grid = draft.altitude, draft.grid
     goal, standoff = target[:2].copy(), False
     if not grid.is_free_xy(goal[None])[0]:
-        p = standoff_point(ctx, grid, goal, alt, draft.drone_xy)
+        p = standoff_point(ctx, grid, goal, alt, draft.drone_xy, view=view)
         if p is None or not draft.inside_fence(ctx, p):
             raise Refusal(f"leg {k} ('{req.target}'): the target stands inside an obstacle at {alt:.1f} m and no "
                           "free standoff point nearer it than any other object exists nearby; move the clutter "
@@ -163,6 +172,28 @@ def hover_goal(ctx: ToolContext, draft: MissionDraft, req: LegRequest, target: n
                               "obstacle")
         goal, standoff = pushed, True
     return goal, standoff
+
+
+def view_for_hover_point(ctx: ToolContext, draft: MissionDraft, req: LegRequest, view: str, goal) -> str:
+    """The view whose planner flies the leg to a standoff ``goal``: the leg's own when its camera shows the goal
+    (top: inside the top view; FPV: seen from where the drone is), else the other one when that camera does —
+    with a warning that says so — else the own one, warned that the leg needs a relay link or the A* fallback."""
+    in_top = bool(in_top_view(ctx.observation.top_camera, np.asarray(goal, float)[None])[0])
+    shows = {"top": in_top, "fpv": fpv_sees_goal(ctx, goal)}
+    if shows[view]:
+        return view
+    where = f"({goal[0]:.2f}, {goal[1]:.2f})"
+    own = "inside the top view" if view == "top" else "that the FPV camera sees from here"
+    other = other_view(view)
+    if shows[other]:
+        draft.warnings.append(f"'{req.target}': no hover point beside it that is clearly its own lies {own}; "
+                              f"hovering at {where}, planned by the {PLANNER_OF_VIEW[other]} planner")
+        return other
+    gap = float(top_view_gap_m(ctx.observation.top_camera, np.asarray(goal, float)[None])[0])
+    draft.warnings.append(f"'{req.target}': no hover point beside it that is clearly its own is shown by either "
+                          f"camera; hovering at {where}, {gap:.2f} m outside the top view (a relay link if it is "
+                          "short and clear, else the A* fallback)")
+    return view
 
 
 def resolve(ctx: ToolContext, req: LegRequest, warnings: list[str]) -> tuple[str, GroundedCandidate]:

@@ -52,6 +52,18 @@ def fpv_sees_floor_point(ctx: ToolContext, xy, *, margin_px: float = 2.0, after_
                 and margin_px <= c <= cam.width - 1 - margin_px)
 
 
+def fpv_sees_goal(ctx: ToolContext, xy) -> bool:
+    """Whether the FPV planner could plan to the floor point ``xy`` from where the drone is: the point is in the FPV
+    image once the drone faces it (``fpv_sees_floor_point``) and no known obstacle hides it from the camera
+    (what stands at the point itself does not count, as in the planner's own check)."""
+    from planners.fpv import GOAL_OWN_OCCLUDER_M
+
+    if not fpv_sees_floor_point(ctx, xy, after_facing=True):
+        return False
+    eye = np.asarray(ctx.observation.fpv_camera.t_wc, float)
+    return not ctx.obstacle_map.blocks_sight(eye, (float(xy[0]), float(xy[1]), 0.0), spare_m=GOAL_OWN_OCCLUDER_M)
+
+
 def top_view_gap_m(cam, pts: np.ndarray) -> np.ndarray:
     """(N,) distance [m] from floor points (N, 2) to the floor the top-view planner can plan to with camera
     ``cam`` (its image, ``TOP_ENTRY_MARGIN_PX`` off the border): 0 inside, about the straight relay link a point

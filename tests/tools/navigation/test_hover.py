@@ -107,3 +107,28 @@ def test_a_cramped_target_gets_the_clearest_hover_point_nearer_it_than_anything_
     margin = M.hover_margin(c, p, (0.0, 0.0))[0]
     assert 0.0 < margin < M.STANDOFF_SLACK_M and not M.unambiguous(c, p, (0.0, 0.0))[0]
     assert ring(0.75)[1] is None
+
+
+def test_a_hover_point_is_one_the_legs_own_planner_can_plan_to(detector):
+    """The drawer at the top view's edge again, without the soft preference for the view: a top-view leg still
+    gets a hover point inside the top view, an FPV leg one the FPV camera sees from where the drone is (not
+    behind the drawer), and with no view the nearer point outside the view wins (what decided before)."""
+    import tools.navigation.hover as M
+    from tools.navigation.visibility import fpv_sees_goal
+
+    scene = arena([obj("drawer", 1.15, 0.05, size=(0.8, 0.45, 1.1), yaw=math.pi / 2),
+                   obj("fire_extinguisher", 0.45, 0.1, size=(0.18, 0.18, 0.6))])
+    drone = np.array([0.2, -1.1])  # south-west of the drawer, facing it
+    c = context(scene, detector, drone_start=(0.2, -1.1, 1.0), yaw=math.atan2(1.15, 0.95))
+    c.observe(refresh=True)
+    grid = c.obstacle_map.grid(1.0, c.config.obstacle_inflation_m, c.config.grid_resolution_m)
+    cam = c.observation.top_camera
+    assert not fpv_sees_goal(c, M.standoff_point(c, grid, (1.15, 0.05), 1.0, drone))  # in the camera's blind zone
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(M, "OFF_TOP_VIEW_PENALTY_M", 0.0)
+        mp.setattr(M, "OFF_TOP_VIEW_PER_M", 0.0)
+        assert not in_top_view(cam, M.standoff_point(c, grid, (1.15, 0.05), 1.0, drone)[None])[0]
+        top = M.standoff_point(c, grid, (1.15, 0.05), 1.0, drone, view="top")
+        assert in_top_view(cam, top[None])[0] and M.unambiguous(c, top, (1.15, 0.05))[0]
+        fpv = M.standoff_point(c, grid, (1.15, 0.05), 1.0, drone, view="fpv")
+        assert fpv_sees_goal(c, fpv) and M.unambiguous(c, fpv, (1.15, 0.05))[0]
