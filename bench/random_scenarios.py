@@ -29,7 +29,8 @@ def run_random(args, *, agent_factory, shared, settings) -> int:
     if not args.resume:
         checkpoint.unlink(missing_ok=True)
     checkpoint.parent.mkdir(parents=True, exist_ok=True)
-    for i in range(args.random):
+    first = getattr(args, "first_trial", 0)  # a shard of a long run: scenarios first .. first + N - 1
+    for i in range(first, first + args.random):
         drawn = random_scenario(args.seed, i)
         name = drawn.scenario.name
         if name in done:
@@ -47,9 +48,12 @@ def run_random(args, *, agent_factory, shared, settings) -> int:
         with checkpoint.open("a", encoding="utf-8") as f:
             f.write(json.dumps(rec, default=_json_default) + "\n")
         why = "; ".join(r for q in rec["requests"] for r in q["reasons"]) or rec.get("error", "")
-        print(f"[{i + 1}/{args.random}] {name} {drawn.wording:<10} {'ok  ' if rec['success'] else 'FAIL'} "
+        print(f"[{i + 1 - first}/{args.random}] {name} {drawn.wording:<10} {'ok  ' if rec['success'] else 'FAIL'} "
               f"{rec.get('wall_s')} s  {rec['instruction']!r} {why[:160]}", file=sys.stderr, flush=True)
-    report = random_report(records, args, wall=time.perf_counter() - wall0)
+    wall = time.perf_counter() - wall0
+    if done:  # resumed (or merged shards): the wall time is the sum of the trials'
+        wall = sum(r.get("wall_s") or 0.0 for r in records)
+    report = random_report(records, args, wall=wall)
     return write_report(report, args, checkpoint, plot=plot_categories, table=random_table)
 
 

@@ -594,7 +594,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--file", nargs="+", default=None, metavar="F",
                         help="scenario names or YAML files (default: the four of the paper)")
     parser.add_argument("--trials", type=int, default=DEFAULT_TRIALS, help="trials per scenario (default %(default)s)")
-    parser.add_argument("--first-trial", type=int, default=0, help="index of the first trial (default 0)")
+    parser.add_argument("--first-trial", type=int, default=0,
+                        help="index of the first trial (default 0); with --random, of the first generated scenario "
+                             "(a shard of a long run)")
     parser.add_argument("--json", type=Path, default=None,
                         help="result file (default: results/scenarios.json, with --random scenarios_random.json)")
     parser.add_argument("--random", type=int, default=0, metavar="N",
