@@ -27,6 +27,7 @@ COMMANDS: list[tuple[tuple[str, ...], str, str]] = [
     (("bench", "link"), "bench.link", "zenoh link: round trip, delivery, loss detection"),
     (("bench", "detector"), "bench.detector", "offline detector: grounding accuracy and latency"),
     (("bench", "scenarios"), "bench.scenarios", "the paper's four scenarios end to end"),
+    (("bench", "wording"), "bench.wording", "the offline agent's reading of generated requests (no flying)"),
     (("bench", "astar"), "bench.astar", "A* query time on 128 x 128 grids vs scipy Dijkstra"),
     (("bench", "render"), "bench.render", "renderer throughput for training-image generation"),
     (("bench", "fuzz"), "bench.fuzz", "hostile input at every boundary: REST, MCP tools, link decoders"),

@@ -65,12 +65,29 @@ THEN_LAND_TEMPLATES = ("{lead} {targets}, then land on the clearest landing pad"
 
 
 @dataclass(frozen=True)
+class IntendedParse:
+    """What the request says, as the generator wrote it: what a correct reading of its text gives (the offline
+    agent's parser is measured against it, ``bench wording``). ``targets``: the target phrases in the order they
+    are to be visited (absent ones included), without articles; ``kinds``: the catalogue kind each one names;
+    ``task``: 'navigate' | 'landing_site' |
+    'nearest_to'; ``then_land``: a landing on the clearest pad after the targets."""
+
+    task: str
+    targets: tuple[str, ...]
+    kinds: tuple[str, ...]
+    ordered: bool = False
+    then_land: bool = False
+    reference: str | None = None
+
+
+@dataclass(frozen=True)
 class RandomScenario:
-    """One generated scenario and the categories it counts under."""
+    """One generated scenario, the categories it counts under, and what its request means."""
 
     scenario: Scenario
     wording: str
     target_kinds: tuple[str, ...]
+    intended: IntendedParse
 
 
 def random_scenarios(count: int, seed: int = 0) -> list[RandomScenario]:
@@ -166,7 +183,8 @@ class _Draw:
                                                         start_jitter_m=0.0, min_gap_m=MIN_GAP_M))
         objects = self._objects(requested)
         kinds = sorted({self._target_kind(o) for o in objects} | {"outside_top" for o in objects if self._outside_top(o)})
-        return RandomScenario(scenario=scenario, wording=wording, target_kinds=tuple(kinds))
+        return RandomScenario(scenario=scenario, wording=wording, target_kinds=tuple(kinds),
+                              intended=request.intended())
 
     def _objects(self, targets: set[str]) -> list[SceneObject]:
         return [o for _, o in self.placed if o.id in targets or o.category in targets]
@@ -212,8 +230,9 @@ class _Draw:
         keys = self._pick(int(self.rng.integers(1, 5)))
         if not self._place_targets(keys):
             return None
-        text = f"{self._lead()} {self._join([self._phrase(k, style) for k in keys])}"
-        return _Request(text=text, targets=keys)
+        lead = self._lead()
+        phrases = [self._phrase(k, style) for k in keys]
+        return _Request(text=f"{lead} {self._join(phrases)}", targets=keys, phrases=phrases, kinds=keys)
 
     def _request_name(self) -> "_Request | None":
         return self._plain("name")
@@ -231,7 +250,7 @@ class _Draw:
         for k in keys:
             colour, nouns = COLOUR_NAMED[k]
             phrases.append(f"the {self.rng.choice(COLOUR_SYNONYMS[colour])} {self.rng.choice(nouns)}")
-        return _Request(text=f"{self._lead()} {self._join(phrases)}", targets=keys)
+        return _Request(text=f"{self._lead()} {self._join(phrases)}", targets=keys, phrases=phrases, kinds=keys)
 
     def _request_ordered(self) -> "_Request | None":
         keys = self._pick(int(self.rng.integers(2, 4)))
@@ -241,7 +260,7 @@ class _Draw:
         phrases = [self._phrase(k, str(self.rng.choice(["name", "alias"]))) for k in keys]
         parts = [template[0].format(phrases[0])] + [template[min(i, 2)].format(p) for i, p in enumerate(phrases[1:], 1)]
         lead = f"{self._lead()} " if template[0].startswith("{") else ""
-        return _Request(text=lead + ", ".join(parts), targets=keys, ordered=True)
+        return _Request(text=lead + ", ".join(parts), targets=keys, ordered=True, phrases=phrases, kinds=keys)
 
     def _request_nearest_to(self) -> "_Request | None":
         key, ref = self._pick(2)
@@ -259,9 +278,10 @@ class _Draw:
             self.placed.pop()
         else:
             return None
-        text = str(self.rng.choice(NEAREST_TEMPLATES)).format(t=CATALOGUE[key].display_name,
-                                                             r=CATALOGUE[ref].display_name)
-        return _Request(text=text, targets=[near.id])
+        t, r = CATALOGUE[key].display_name, CATALOGUE[ref].display_name
+        text = str(self.rng.choice(NEAREST_TEMPLATES)).format(t=t, r=r)
+        return _Request(text=text, targets=[near.id], task="nearest_to", phrases=[t], reference=r,
+                        kinds=[key])
 
     def _request_landing(self) -> "_Request | None":
         keys = self._pick(int(self.rng.integers(0, 3)))
@@ -277,11 +297,13 @@ class _Draw:
                 or not self._place_targets(keys):
             return None
         if keys:
-            phrases = self._join([self._phrase(k, str(self.rng.choice(["name", "alias"]))) for k in keys])
-            text = str(self.rng.choice(THEN_LAND_TEMPLATES)).format(lead=self._lead(), targets=phrases)
-        else:
-            text = str(self.rng.choice(LANDING_TEMPLATES))
-        return _Request(text=text, targets=keys + [clear.id], land=True)
+            phrases = [self._phrase(k, str(self.rng.choice(["name", "alias"]))) for k in keys]
+            text = str(self.rng.choice(THEN_LAND_TEMPLATES)).format(lead=self._lead(), targets=self._join(phrases))
+            return _Request(text=text, targets=keys + [clear.id], land=True, phrases=phrases, then_land=True,
+                            kinds=keys)
+        text = str(self.rng.choice(LANDING_TEMPLATES))
+        return _Request(text=text, targets=[clear.id], land=True, task="landing_site", phrases=["landing site"],
+                        kinds=["landing_site"])
 
     def _request_absent(self) -> "_Request | None":
         present = self._pick(int(self.rng.integers(0, 3)))
@@ -290,9 +312,11 @@ class _Draw:
             return None
         keys = present + missing
         order = [keys[i] for i in self.rng.permutation(len(keys))]
-        text = f"{self._lead()} {self._join([self._phrase(k, 'name') for k in order])}"
-        return _Request(text=text, targets=present, absent=[CATALOGUE[k].display_name for k in missing],
-                        absent_keys=tuple(missing))
+        lead = self._lead()
+        phrases = [self._phrase(k, 'name') for k in order]
+        return _Request(text=f"{lead} {self._join(phrases)}", targets=present,
+                        absent=[CATALOGUE[k].display_name for k in missing], absent_keys=tuple(missing),
+                        phrases=phrases, kinds=order)
 
 
 @dataclass
@@ -303,9 +327,18 @@ class _Request:
     land: bool = False
     absent: list[str] | None = None
     absent_keys: tuple[str, ...] = ()
+    phrases: list[str] | None = None  # the target phrases as written, in visiting order
+    kinds: list[str] | None = None    # the catalogue kind of each phrase
+    task: str = "navigate"
+    then_land: bool = False
+    reference: str | None = None
 
     def __post_init__(self) -> None:
         self.absent = list(self.absent or [])
+
+    def intended(self) -> IntendedParse:
+        return IntendedParse(task=self.task, targets=tuple(p.removeprefix("the ") for p in self.phrases or []),
+                             kinds=tuple(self.kinds or []), ordered=self.ordered, then_land=self.then_land, reference=self.reference)
 
 
 def _edge_gap(pad: SceneObject, other: SceneObject) -> float:

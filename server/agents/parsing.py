@@ -43,6 +43,7 @@ _LEAD = [
     "followed by", "start with", "begin with", "fly over to", "fly to", "go over to", "go to", "head over to", "head to", "navigate to",
     "move to", "travel to", "proceed to", "take me to", "bring the drone to", "visit", "reach", "approach",
     "search for", "look for", "find me", "find", "locate", "spot", "identify", "fly towards", "fly toward",
+    "pick out", "pick", "choose", "select",
     "go towards", "go toward", "towards", "toward", "to",
 ]
 _LEAD_RE = re.compile(r"^(?:" + "|".join(re.escape(p) for p in sorted(_LEAD, key=len, reverse=True))
@@ -56,6 +57,8 @@ _SPLIT_RE = re.compile(r"\s*(?:,|;|\band then\b|\bthen\b|\bafter that\b|\bfollow
 _LANDING_RE = re.compile(r"\b(land|landing|touch down|set down)\b")
 _LEAST_CLUTTER_RE = re.compile(r"\b(clean|cleanest|clear|clearest|least cluttered|less cluttered|uncluttered|"
                                r"safest|safe|emptiest|empty|free|freest|most open|open|tidiest|best)\b")
+# an item that names a pad by how clear it is ("the least cluttered pad") is the landing choice itself
+_PAD_RE = re.compile(r"\b(pad|helipad|landing site|landing spot|landing zone|landing area|site|spot|zone)\b")
 _NEAREST_RE = re.compile(r"^(?P<target>.+?)\s+(?:that is |which is |that's )?(?:nearest|closest)(?: to)?\s+"
                          r"(?P<ref>.+)$")
 
@@ -108,7 +111,8 @@ def parse_instruction(instruction: str) -> ParsedInstruction:
     # Landing-site selection: "find the cleanest landing site for the drone", "land on the clearest pad";
     # with other targets ("find the drawer, then land on the cleanest pad") the landing site is the last leg.
     if _LANDING_RE.search(s):
-        others = [t for t in _split_targets(s) if not _LANDING_RE.search(t)]
+        others = [t for t in _split_targets(s) if not _LANDING_RE.search(t)
+                  and not (_PAD_RE.search(t) and _LEAST_CLUTTER_RE.search(t))]
         if not others:
             return ParsedInstruction(instruction=instruction, task="landing_site", targets=["landing site"],
                                      criterion="least_cluttered")

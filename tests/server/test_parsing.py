@@ -81,3 +81,24 @@ def test_duplicates_are_dropped_but_order_kept():
 def test_targets_then_landing():
     p = parse_instruction("find the drawer and the blue box, then land on the cleanest landing pad")
     assert p.task == "navigate" and p.targets == ["drawer", "blue box"] and p.then_land and p.ordered
+
+
+@pytest.mark.parametrize("text", ["pick the least cluttered pad and land on it", "choose the clearest pad, then land",
+                                  "select the safest landing spot and land there"])
+def test_a_pad_picked_by_how_clear_it_is_is_the_landing_choice_not_a_target(text):
+    """The split on "and" used to leave "pick the least cluttered pad" as a target to visit before landing
+    (``bench wording`` found it in 4 of 200 generated requests)."""
+    p = parse_instruction(text)
+    assert p.task == "landing_site" and p.targets == ["landing site"] and not p.then_land
+
+
+def test_the_wording_bench_compares_the_parse_with_what_the_generator_meant():
+    from bench.wording import read_request
+    from sim.random_scenarios import random_scenario
+
+    drawn = random_scenario(0, 64)  # "pick the least cluttered pad and land on it"
+    assert drawn.intended.task == "landing_site"
+    got = read_request(drawn, lambda phrase: "landing_site" if "landing" in phrase else None)
+    assert got.parse_ok and got.understood_ok, got.why
+    wrong = read_request(drawn, lambda phrase: None)  # a text side that understands nothing
+    assert got.parse_ok and not wrong.understood_ok and "understood as None" in wrong.why
