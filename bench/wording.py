@@ -104,9 +104,9 @@ def table_text(rep: dict[str, Any]) -> str:
     def pct(v):
         return "-" if v is None else f"{100 * v:.1f} %"
     m = rep["metrics"]
-    lines = [f"bench wording: {m['wording_requests']} generated requests (seed {m['wording_seed']}), offline parser, "
-             f"{rep['detector']} detector's text side",
-             f"{'wording kind':<14}{'requests':>9}{'parse':>9}{'understood':>12}"]
+    head = (f"bench wording: {m['wording_requests']} generated requests (seed {m['wording_seed']}), offline parser, "
+            f"{rep['detector']} detector's text side")
+    lines = [head, f"{'wording kind':<14}{'requests':>9}{'parse':>9}{'understood':>12}"]
     lines += [f"  {k:<12}{v['requests']:>9}{pct(v['parse_rate']):>9}{pct(v['understood_rate']):>12}"
               for k, v in rep["wording_kinds"].items()]
     lines.append(f"  {'all':<12}{m['wording_requests']:>9}{pct(m['wording_parse_rate']):>9}"
@@ -123,8 +123,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from sim.random_scenarios import random_scenario
-    from tools.detection import make_detector
     from tools.context import ToolConfig
+    from tools.detection import make_detector
 
     if args.random < 1:
         print("error: --random must be >= 1", file=sys.stderr)

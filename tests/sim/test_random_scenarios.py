@@ -72,3 +72,24 @@ def test_every_wording_can_be_drawn_and_outside_top_targets_lie_outside():
             scene = d.scenario.trial(0).scene
             wanted = [o for o in scene.objects if any(o.id == t or o.category == t for t in d.scenario.requests[0].targets)]
             assert any(max(abs(o.x), abs(o.y)) > TOP_HALF_M for o in wanted)
+
+
+def test_what_a_request_means_is_what_its_text_says():
+    """``intended`` (what ``bench wording`` measures the parser against): each target phrase is in the text, in
+    visiting order, with the kind the scene has (absent ones are the absent kinds), for every wording kind."""
+    for wording in WORDINGS:
+        for i in range(3):
+            d = random_scenario(11, i, wording=wording)
+            text, want = d.scenario.requests[0].instruction, d.intended
+            assert len(want.targets) == len(want.kinds) >= 1, (text, want)
+            if want.task == "landing_site":
+                assert want.targets == ("landing site",) and want.kinds == ("landing_site",)
+                continue
+            at = [text.index(p) for p in want.targets]
+            assert at == sorted(at), (text, want.targets)
+            absent = {resolve_name(p) for p in d.scenario.requests[0].absent}
+            scene = d.scenario.trial(0).scene
+            for kind in want.kinds:
+                assert (kind in absent) != bool(scene.by_category(kind)), (text, kind)
+            assert want.ordered == d.scenario.requests[0].ordered and (want.reference is not None) == (
+                wording == "nearest_to")

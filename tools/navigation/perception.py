@@ -22,11 +22,12 @@ from tools.schemas import GroundedCandidate, PixelBox
 DUPLICATE_M = 0.25      # detections whose world points are closer than this are one object
 LOW_SCORE_PROBE = 0.05  # detections down to this score are looked at only to tell the user what almost matched
 UNDER_DRONE_M = 0.35    # a detection this close to the drone is the pad/spot it stands on (or the drone itself)
-# A target of a kind motion capture tracks, while it tracks none of that kind, is taken on the detector's word
-# only when the detector is sure of it and it looks like nothing else: this score or more, and every other
-# category's score on the same box at least ``LOOK_ALIKE_MARGIN`` lower. In generated scenes a "water can"
-# asked for where there is none was grounded on a blue bin, and "the chest of drawers" on a shelf (0.52 against
-# the shelf's own 0.48); the targets that are there are tracked, and never meet this rule
+# A target of a kind that carries markers, while motion capture tracks none of that kind, is taken on the
+# detector's word only when the detector is sure of it and it looks like nothing else: this score or more, and
+# every other category's score on the same box at least ``LOOK_ALIKE_MARGIN`` lower. In generated scenes a
+# "water can" asked for where there is none was grounded on a blue bin, and "the chest of drawers" on a shelf,
+# each scoring about as high as (or lower than) the detector's own reading of the object; targets that are there
+# are tracked, and never meet this rule
 UNTRACKED_MIN_SCORE = 0.7
 LOOK_ALIKE_MARGIN = 0.2
 LOOK_ALIKE_IOU = 0.3    # another category's box overlapping this much is a reading of the same object
@@ -154,19 +155,22 @@ def mocap_tracks_kind(ctx: ToolContext, category: str | None) -> bool:
 def look_alike(ctx: ToolContext, cand: GroundedCandidate) -> tuple[str, float] | None:
     """The best-scoring other category the detector reads on ``cand``'s box (overlap >= ``LOOK_ALIKE_IOU``), with
     its score; None when it reads none there. Asks the detector about every catalogue kind it understands, on the
-    image the candidate was grounded in (one cached call per image and view)."""
+    image the candidate was grounded in (one cached call per image and view); None as well when that image is no
+    longer the current one (its box would be read on another picture)."""
     try:
         from world.catalogue import CATALOGUE
     except ImportError:  # pragma: no cover
         return None
     rec = ctx.groundings.get(cand.grounding_id)
-    view = rec.view if rec is not None else "top"
+    obs_id, _ = ctx.observe(refresh=False)
+    if rec is None or rec.observation_id != obs_id:
+        return None
+    view = rec.view
     names = []
     for k in CATALOGUE.values():
         info = ctx.detector.understand(k.display_name)
         if info.known and (info.category or k.key) != cand.category:
             names.append(k.display_name)
-    obs_id, _ = ctx.observe(refresh=False)
     key = (obs_id, view, "look-alikes", cand.category)
     if key not in ctx.detection_cache:
         depth = ctx.observation.fpv_depth if view == "fpv" else None
@@ -184,9 +188,9 @@ def look_alike(ctx: ToolContext, cand: GroundedCandidate) -> tuple[str, float] |
 def untracked_doubt(ctx: ToolContext, cand: GroundedCandidate, category: str | None,
                     tracked_cats: set[str]) -> str | None:
     """Why a detection of a kind that carries markers (``mocap_tracks_kind``), while motion capture tracks none of
-    that kind, is not taken for the target (None when the detector is sure enough: ``UNTRACKED_MIN_SCORE``, ``LOOK_ALIKE_MARGIN``).
-    A target that is there carries markers; a box without any is most likely a look-alike (a bin for a water
-    can, a shelf for a chest of drawers)."""
+    that kind, is not taken for the target; None when the detector is sure enough (``UNTRACKED_MIN_SCORE``,
+    ``LOOK_ALIKE_MARGIN``). A target that is there carries markers; a box without any is most likely a
+    look-alike (a bin for a water can, a shelf for a chest of drawers)."""
     if category in tracked_cats or not mocap_tracks_kind(ctx, category):
         return None
     where = f"{cand.grounding_id} at ({cand.world[0]:.2f}, {cand.world[1]:.2f})"
