@@ -14,7 +14,7 @@ import math
 
 from tools.context import ProgressFn, ToolContext
 from tools.errors import Busy, InvalidRequest
-from tools.navigation.flight import approach, face_heading
+from tools.navigation.flight import approach, bearing_slack_deg, face_heading
 from tools.navigation.visibility import heading_to, wrap_angle
 from tools.schemas import LookTowardsInput, LookTowardsOutput
 
@@ -43,6 +43,14 @@ def _wanted_yaw(ctx: ToolContext, inp: LookTowardsInput, before: float) -> float
     return before + math.radians(float(inp.turn_deg))
 
 
+def _bearing_slack(ctx: ToolContext, inp: LookTowardsInput) -> float:
+    """Facing a point (not a heading) tolerates the bearing swing a previous turn's end position causes."""
+    if inp.target_world is None:
+        return 0.0
+    p = ctx.drone_state().position
+    return bearing_slack_deg(math.hypot(inp.target_world[0] - p[0], inp.target_world[1] - p[1]))
+
+
 def look_towards(ctx: ToolContext, inp: LookTowardsInput, progress: ProgressFn | None = None) -> LookTowardsOutput:
     _validate(inp)
     if not ctx.execution_lock.acquire(blocking=False):
@@ -59,7 +67,7 @@ def look_towards(ctx: ToolContext, inp: LookTowardsInput, progress: ProgressFn |
         yaw = wrap_angle(_wanted_yaw(ctx, inp, before))
         if progress:
             progress(0.1, f"turning to {math.degrees(yaw):.0f} deg")
-        turned, msg = face_heading(ctx, yaw, timeout_s=inp.timeout_s)
+        turned, msg = face_heading(ctx, yaw, timeout_s=inp.timeout_s, slack_deg=_bearing_slack(ctx, inp))
         ctx.observe(refresh=True)
         st = ctx.drone_state()
         if progress:

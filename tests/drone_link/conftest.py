@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 import os
 import subprocess
 import sys
@@ -26,16 +27,26 @@ def new_drone_id() -> str:
 
 
 class EventLog:
-    """Events seen by an observer, with the observer's monotonic arrival time."""
+    """Events seen by an observer, timed on this process's monotonic clock: at arrival, or, for a node on the wall
+    clock (``node_on_wall_clock``), from the node's own timestamp: node time + the node clock's offset, the
+    smallest (arrival - node t) over the state stream. So a wall-clock fault test measures when the node acted,
+    not how late a loaded machine delivered the news."""
 
-    def __init__(self, client: DroneClient) -> None:
+    def __init__(self, client: DroneClient, *, node_on_wall_clock: bool = False) -> None:
         self.items: list[tuple[float, object]] = []
         self._lock = threading.Lock()
+        self._offset = math.inf
+        if node_on_wall_clock:
+            client.subscribe_state(self._on_state)
         client.subscribe_events(self._add)
 
+    def _on_state(self, st) -> None:
+        self._offset = min(self._offset, st.received - st.t)
+
     def _add(self, ev) -> None:
+        arrival = time.monotonic()
         with self._lock:
-            self.items.append((time.monotonic(), ev))
+            self.items.append((min(arrival, ev.t + self._offset), ev))
 
     def first(self, pred, after: float = 0.0):
         with self._lock:

@@ -39,7 +39,7 @@ LEG = "-1,0,0.6;1,0,0.6"
 def _observer(clients, ep, drone_id):
     obs = DroneClient(drone_id, connect=[ep], observer=True)
     clients.append(obs)
-    log = EventLog(obs)
+    log = EventLog(obs, node_on_wall_clock=True)  # both callers run the node on the wall clock
     assert obs.wait_connected(60), "onboard node did not come up"
     return obs, log
 

@@ -140,6 +140,19 @@ def test_look_towards_turns_the_drone_and_the_fpv_camera(flying):
                                               2 * math.pi)) < math.radians(10)
 
 
+def test_facing_a_point_again_tolerates_where_the_last_turn_ended(flying):
+    """A turn ends within YAW_TOLERANCE_DEG and up to NUDGE_M + TURN_END_M from where it began, so the bearing to
+    a point 1 m away can be off by more than the tolerance when asked again: that is still facing it."""
+    from tools.navigation.flight import ALREADY_FACING_DEG, bearing_slack_deg, face_point
+
+    scene, ctx = flying
+    st = get_drone_state(ctx, GetDroneStateInput())
+    off = math.radians(ALREADY_FACING_DEG + 0.8 * bearing_slack_deg(1.0))  # beyond the bare tolerance
+    point = (st.position[0] + math.cos(st.yaw + off), st.position[1] + math.sin(st.yaw + off))
+    turned, message = face_point(ctx, point)
+    assert turned is False and "already facing" in message
+
+
 def test_look_towards_needs_exactly_one_direction(flying):
     from tools.errors import InvalidRequest
     from tools.look import look_towards

@@ -101,12 +101,19 @@ class TurnMonitor:
         return None
 
 
-def face_heading(ctx: ToolContext, yaw: float, *, timeout_s: float = 15.0) -> tuple[bool, str]:
-    """Turn the drone to heading ``yaw`` [rad]; (turned, message). Raises ToolError when it cannot fly."""
+def bearing_slack_deg(distance_m: float) -> float:
+    """How far the bearing to a point ``distance_m`` away can swing between two turns towards it: a turn may end
+    up to ``NUDGE_M + TURN_END_M`` from where it started, so asking again from there must not turn again."""
+    return math.degrees(math.asin(min(1.0, (NUDGE_M + TURN_END_M) / max(distance_m, 1e-6))))
+
+
+def face_heading(ctx: ToolContext, yaw: float, *, timeout_s: float = 15.0, slack_deg: float = 0.0) -> tuple[bool, str]:
+    """Turn the drone to heading ``yaw`` [rad]; (turned, message). A heading within ``ALREADY_FACING_DEG +
+    slack_deg`` is already faced. Raises ToolError when it cannot fly."""
     alt = airborne_altitude(ctx, "turn")
     st = ctx.drone_state()
     err = wrap_angle(yaw - st.yaw)
-    if math.degrees(abs(err)) <= ALREADY_FACING_DEG:
+    if math.degrees(abs(err)) <= ALREADY_FACING_DEG + slack_deg:
         return False, f"already facing {math.degrees(st.yaw):.0f} deg"
     p = np.asarray(st.position, float)
     end = p[:2] + NUDGE_M * np.array([math.cos(yaw), math.sin(yaw)])
@@ -119,7 +126,9 @@ def face_heading(ctx: ToolContext, yaw: float, *, timeout_s: float = 15.0) -> tu
 
 def face_point(ctx: ToolContext, target_xy, *, timeout_s: float = 15.0) -> tuple[bool, str]:
     """Turn the drone in place to face the floor point ``target_xy``; (turned, message)."""
-    return face_heading(ctx, heading_to(ctx, target_xy), timeout_s=timeout_s)
+    p = ctx.drone_state().position
+    slack = bearing_slack_deg(math.hypot(target_xy[0] - p[0], target_xy[1] - p[1]))
+    return face_heading(ctx, heading_to(ctx, target_xy), timeout_s=timeout_s, slack_deg=slack)
 
 
 def fly_to_point(ctx: ToolContext, xy, altitude: float, *, timeout_s: float, allow_fallback: bool, purpose: str,
