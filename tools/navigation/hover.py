@@ -77,12 +77,11 @@ def standoff_point(ctx: ToolContext, grid, target_xy, altitude: float, drone_xy,
     arena's edge needs only the grid's margin, not the standoff (it is not an obstacle). None if no point
     qualifies within ``STANDOFF_REACH_M``.
 
-    Of those, one the leg's planner can plan to (``view``): for the top view a point inside the top view; for the
-    FPV one a point the FPV camera sees from where the drone is (``visibility.fpv_sees_goal``: not behind the
-    target or anything else), best one both cameras show. When the leg's own camera shows none, one the other
-    camera shows (the other planner flies the leg, ``planning.hover_goal`` says so); else the nearest to the top
-    view (``OFF_TOP_VIEW_PENALTY_M``, ``OFF_TOP_VIEW_PER_M``: a short relay link). ``view=None``: the last rule
-    only."""
+    Of those, one a planner can plan to (``view``: the leg's own): a point inside the top view — for an FPV leg
+    best one the FPV camera also sees from where the drone is (``visibility.fpv_sees_goal``: in its image, not
+    behind the target or anything else) — else one the FPV camera sees (the FPV planner flies the leg,
+    ``planning.view_for_hover_point`` says so); else the nearest to the top view (``OFF_TOP_VIEW_PENALTY_M``,
+    ``OFF_TOP_VIEW_PER_M``: a short relay link). ``view=None``: the last rule only."""
     cfg, arena = ctx.config, ctx.arena
     wide = ctx.obstacle_map.grid(altitude, cfg.obstacle_inflation_m, cfg.grid_resolution_m, beyond_m=0.5)
     rr, cc = np.nonzero(wide.clearance_m >= cfg.obstacle_inflation_m + cfg.standoff_m)
@@ -114,14 +113,14 @@ def standoff_point(ctx: ToolContext, grid, target_xy, altitude: float, drone_xy,
 
     def first_fpv_sees(idx):
         return next((pts[i] for i in idx[:FPV_SIGHT_CHECKS] if fpv_sees_goal(ctx, pts[i])), None)
-    if view == "top":
-        choice = pts[in_top[0]] if in_top else first_fpv_sees(order)
-    else:
-        choice = first_fpv_sees(in_top)
-        if choice is None:
-            choice = first_fpv_sees(order)
-        if choice is None and in_top:
-            choice = pts[in_top[0]]
+    # a point inside the top view before one only the FPV camera sees, for an FPV leg too: the next leg starts
+    # there, and the top-view planner cannot start outside its view (an FPV leg to the corner behind scenario 3's
+    # vacuum cleaner left the next, top-view leg to the A* fallback)
+    choice = first_fpv_sees(in_top) if view == "fpv" else None
+    if choice is None and in_top:
+        choice = pts[in_top[0]]
+    if choice is None:
+        choice = first_fpv_sees(order)
     return pts[order[0]] if choice is None else choice
 
 
