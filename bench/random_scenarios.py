@@ -78,6 +78,19 @@ def category_table(records: list[dict[str, Any]], key: str) -> dict[str, dict[st
     return out
 
 
+# what a trial's record says when a limit on the wall clock, not on the simulated one, ended it: the machine was
+# too loaded for the sim to keep pace (the leg's wall-clock guard, the take-off wait of ``observe``)
+WALL_CLOCK_LIMITS = ("wall-clock guard", "did not finish within")
+
+
+def ended_by_wall_clock(rec: dict[str, Any]) -> bool:
+    """A failed trial that a wall-clock limit ended (counted apart: it measures the machine's load)."""
+    if rec["success"]:
+        return False
+    text = json.dumps([rec.get("error"), [(q.get("reply"), q.get("reasons")) for q in rec["requests"]]])
+    return any(s in text for s in WALL_CLOCK_LIMITS)
+
+
 def random_report(records: list[dict[str, Any]], args, *, wall: float) -> dict[str, Any]:
     ran = [r for r in records if r["requests"]]
     overall = summarize(ran)
@@ -91,6 +104,9 @@ def random_report(records: list[dict[str, Any]], args, *, wall: float) -> dict[s
         "random_diffusion_leg_rate": overall.get("trajectory_generation_rate"),
         "random_refusals_correct_rate": _rate(refusals),
         "random_trials_crashed": len(records) - len(ran),
+        "random_failures_wall_clock": sum(ended_by_wall_clock(r) for r in records),
+        "random_success_rate_without_wall_clock_failures": _rate([r["success"] for r in records
+                                                                  if not ended_by_wall_clock(r)]),
         **{f"random_success_rate_wording_{k}": v["success_rate"] for k, v in by_wording.items()},
         **{f"random_success_rate_target_{k}": v["success_rate"] for k, v in by_target.items()},
         "wall_s": round(wall, 1),
@@ -112,7 +128,9 @@ def random_table(report: dict[str, Any]) -> str:
              "one request per generated scenario, simulated clock",
              f"success {pct(m['random_success_rate'])}; collisions {m['random_collisions']}; diffusion-planned legs "
              f"{pct(m['random_diffusion_leg_rate'])}; refusals correct {pct(m['random_refusals_correct_rate'])}; "
-             f"crashed {m['random_trials_crashed']}; wall {m['wall_s']} s"]
+             f"crashed {m['random_trials_crashed']}; wall {m['wall_s']} s",
+             f"failures a wall-clock limit ended (load): {m['random_failures_wall_clock']}; success without them "
+             f"{pct(m['random_success_rate_without_wall_clock_failures'])}"]
     for title, table in (("wording kind", report["categories"]["wording"]),
                          ("target kind", report["categories"]["target_kind"])):
         lines.append(f"{title:<14}{'trials':>8}{'success':>9}")

@@ -48,3 +48,14 @@ def test_one_generated_trial_runs_end_to_end_with_category_tables(tmp_path):
     assert m[f"random_success_rate_wording_{trial['wording']}"] == float(trial["success"])
     assert set(report["categories"]["target_kind"]) == set(trial["target_kinds"])
     assert out.with_suffix(".png").stat().st_size > 0
+
+
+def test_failures_a_wall_clock_limit_ended_are_counted_apart():
+    from bench.random_scenarios import ended_by_wall_clock
+
+    def rec(success, reply="", reasons=(), error=None):
+        return {"success": success, "error": error, "requests": [{"reply": reply, "reasons": list(reasons)}]}
+    assert ended_by_wall_clock(rec(False, "blue box: failed (timeout: wall-clock guard: 70 s)"))
+    assert ended_by_wall_clock(rec(False, reasons=["agent: could not take off: take-off did not finish within 15 s"]))
+    assert not ended_by_wall_clock(rec(False, reasons=["blue_box: no leg went to it"]))
+    assert not ended_by_wall_clock(rec(True, "wall-clock guard"))  # a success is a success
