@@ -79,8 +79,8 @@ def category_table(records: list[dict[str, Any]], key: str) -> dict[str, dict[st
 
 
 # what a trial's record says when a limit on the wall clock, not on the simulated one, ended it: the machine was
-# too loaded for the sim to keep pace (the leg's wall-clock guard, the take-off wait of ``observe``)
-WALL_CLOCK_LIMITS = ("wall-clock guard", "did not finish within")
+# too loaded for the sim to keep pace (the leg's wall-clock guard, the take-off wait of ``observe``, a reply wait)
+WALL_CLOCK_LIMITS = ("wall-clock guard", "did not finish within", "no reply within")
 
 
 def ended_by_wall_clock(rec: dict[str, Any]) -> bool:

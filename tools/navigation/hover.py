@@ -27,6 +27,9 @@ OFF_TOP_VIEW_PENALTY_M = 0.3
 # ... plus this much per metre outside: the top-view planner needs a straight relay link that long (none beyond
 # ``visibility.RELAY_MAX_M``), and the farther out, the likelier the target itself blocks it
 OFF_TOP_VIEW_PER_M = 1.0
+# outside the top view, a hover point the FPV camera sees may need this much more relay link than the shortest:
+# the next leg starts there (scenario 3's vacuum cleaner: the FPV-visible corner left the next leg to A*)
+RELAY_SLACK_M = 0.1
 FPV_SIGHT_CHECKS = 300         # hover points tested for the FPV camera's sight, best-scored first (each walks a ray)
 
 
@@ -79,9 +82,10 @@ def standoff_point(ctx: ToolContext, grid, target_xy, altitude: float, drone_xy,
 
     Of those, one a planner can plan to (``view``: the leg's own): a point inside the top view — for an FPV leg
     best one the FPV camera also sees from where the drone is (``visibility.fpv_sees_goal``: in its image, not
-    behind the target or anything else) — else one the FPV camera sees (the FPV planner flies the leg,
-    ``planning.view_for_hover_point`` says so); else the nearest to the top view (``OFF_TOP_VIEW_PENALTY_M``,
-    ``OFF_TOP_VIEW_PER_M``: a short relay link). ``view=None``: the last rule only."""
+    behind the target or anything else) — else the nearest to the top view (``OFF_TOP_VIEW_PENALTY_M``,
+    ``OFF_TOP_VIEW_PER_M``: a short relay link), one the FPV camera sees when its link is at most
+    ``RELAY_SLACK_M`` longer (the FPV planner can fly the leg: ``planning.view_for_hover_point``).
+    ``view=None``: the nearest to the top view only."""
     cfg, arena = ctx.config, ctx.arena
     wide = ctx.obstacle_map.grid(altitude, cfg.obstacle_inflation_m, cfg.grid_resolution_m, beyond_m=0.5)
     rr, cc = np.nonzero(wide.clearance_m >= cfg.obstacle_inflation_m + cfg.standoff_m)
@@ -119,8 +123,8 @@ def standoff_point(ctx: ToolContext, grid, target_xy, altitude: float, drone_xy,
     choice = first_fpv_sees(in_top) if view == "fpv" else None
     if choice is None and in_top:
         choice = pts[in_top[0]]
-    if choice is None:
-        choice = first_fpv_sees(order)
+    if choice is None:  # none inside: one the FPV camera sees, if its relay link is no longer than the shortest's
+        choice = first_fpv_sees([i for i in order if gap[i] <= gap[order[0]] + RELAY_SLACK_M])
     return pts[order[0]] if choice is None else choice
 
 
