@@ -18,6 +18,8 @@ COMMANDS: list[tuple[tuple[str, ...], str, str]] = [
     (("mcp",), "server.mcp_stdio", "MCP over stdio, for desktop clients"),
     (("onboard",), "drone_link.onboard", "the onboard node: NMPC loop, watchdog, vehicle adapter"),
     (("keys", "init"), "server.keys_cli", "create the drone link's CA and ground/onboard certificates"),
+    (("calibrate",), "sensors.calibration_cli", "calibrate a camera: intrinsics (board images) or top-view (floor "
+                                                "markers)"),
     (("scene", "show"), "sim.show", "render both camera views and the occupancy of a generated scene"),
     (("dataset", "build"), "training.planner_dataset", "build a planner dataset (A* labels on generated scenes)"),
     (("train",), "training.planner_train", "train a diffusion planner"),

@@ -1,0 +1,354 @@
+"""The site file: where a deployment's arena, cameras, motion capture and drone are (YAML, docs/site.md).
+
+``load_site(path)`` reads and validates one; every error is a :class:`SiteError` whose lines name the field path
+(``top_camera.source``) and say what to try. Relative paths resolve against the site file's folder. Two kinds:
+
+- ``kind: sim`` — the embedded default, the simulated arena (a scenario name or file and a seed); nothing else.
+- ``kind: lab`` — a real site: the arena box and geofence margins, the surveyed obstacles, the fixed top camera
+  (device index, URL, video file or image folder + its ``calibrate top-view`` file), the drone's FPV camera
+  (zenoh stream or image folders + intrinsics + mount), motion capture (NatNet or zenoh; the drone's rigid body
+  and the tracked objects by rigid-body name) and the drone's onboard endpoint and certificate folder.
+
+This module only describes the site; ``sensors/`` opens its devices and ``tools/site.py`` assembles the tools'
+context from it.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import (AfterValidator, BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator,
+                      model_validator)
+
+from world import catalogue
+from world.scene import Arena, SceneObject, Shape
+
+DOCS_HINT = "see docs/site.md for every field"
+CALIBRATE_TOP_HINT = ("make it with `agentic-diffusion calibrate top-view --image F --markers markers.yaml "
+                      "--intrinsics F --out PATH`")
+_URL = re.compile(r"^[a-zA-Z][a-zA-Z0-9+.-]*://")
+_DRONE_ID = r"^[A-Za-z0-9_-]{1,32}$"  # the same rule as server.settings.Settings.drone_id
+
+
+class SiteError(ValueError):
+    """A site file that cannot be used; the message names each bad field and what to try."""
+
+
+def _resolve(value: Path, info: ValidationInfo) -> Path:
+    """A relative path is relative to the site file's folder (``context={'base': folder}``)."""
+    value = Path(value).expanduser()
+    base = (info.context or {}).get("base")
+    return value if value.is_absolute() or base is None else (Path(base) / value).resolve()
+
+
+def _existing_file(value: Path, info: ValidationInfo) -> Path:
+    value = _resolve(value, info)
+    if not value.is_file():
+        raise ValueError(f"no file {str(value)!r}")
+    return value
+
+
+def _existing_dir(value: Path, info: ValidationInfo) -> Path:
+    value = _resolve(value, info)
+    if not value.is_dir():
+        raise ValueError(f"no folder {str(value)!r}")
+    return value
+
+
+SitePath = Annotated[Path, AfterValidator(_resolve)]
+ExistingFile = Annotated[Path, AfterValidator(_existing_file)]
+ExistingDir = Annotated[Path, AfterValidator(_existing_dir)]
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+# ---- arena ----------------------------------------------------------------------------------------------------
+class Geofence(_Section):
+    """How far inside the arena the drone must stay: the ground validates goals against it and the onboard node
+    enforces the same box (``drone_link.geofence.Geofence.from_arena``)."""
+
+    margin_m: float = Field(0.2, ge=0.0, description="sideways margin inside the arena's walls [m]")
+    ceiling_margin_m: float = Field(0.3, ge=0.0, description="margin below the ceiling [m]")
+
+
+class SurveyedObstacle(_Section):
+    """An obstacle measured on the floor (the NMPC and the goal checks avoid it; it carries no name on purpose:
+    the tools find targets in pixels, never from this list). Boxes: size (length along yaw, width, height);
+    cylinders: (diameter, diameter, height)."""
+
+    shape: Shape = Shape.BOX
+    x: float
+    y: float
+    yaw: float = 0.0
+    size: tuple[float, float, float]
+
+    @field_validator("size")
+    @classmethod
+    def _positive(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        if min(v) <= 0:
+            raise ValueError("every size must be > 0 m (length, width, height)")
+        return v
+
+
+# ---- cameras --------------------------------------------------------------------------------------------------
+class CameraSource(_Section):
+    """Where frames come from: exactly one of an OpenCV device index, a URL (RTSP/HTTP, anything OpenCV's FFmpeg
+    opens), a video file, or a folder of images (read sorted by name)."""
+
+    kind: Literal["device", "url", "file", "folder"]
+    device: int | None = None
+    url: str | None = None
+    path: Path | None = None
+
+    @property
+    def label(self) -> str:
+        return str(self.device if self.kind == "device" else self.url if self.kind == "url" else self.path)
+
+
+def _camera_source(value: Any, info: ValidationInfo) -> CameraSource:
+    if isinstance(value, CameraSource):
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, str)):
+        raise ValueError("give an OpenCV device index (0), a URL (rtsp://...), a video file or an image folder")
+    if isinstance(value, int):
+        if value < 0:
+            raise ValueError("a device index is >= 0 (0 is the first camera, /dev/video0)")
+        return CameraSource(kind="device", device=value)
+    if _URL.match(value):
+        return CameraSource(kind="url", url=value)
+    path = _resolve(Path(value), info)
+    if path.is_dir():
+        return CameraSource(kind="folder", path=path)
+    if path.is_file():
+        return CameraSource(kind="file", path=path)
+    raise ValueError(f"{str(path)!r} is neither a folder of images nor a video file, and not a URL (scheme://...)")
+
+
+class TopCamera(_Section):
+    """The fixed camera over the arena. Its frames are undistorted with the calibration before the tools see
+    them, so the tools' pinhole model (``world.camera.PinholeCamera``) is exact."""
+
+    source: Annotated[CameraSource, Field(description="device index, URL, video file or image folder")]
+    calibration: SitePath = Field(description="the `calibrate top-view` file (intrinsics, distortion, pose)")
+    width: int = Field(gt=0, le=8192, description="image width the camera delivers and was calibrated at [px]")
+    height: int = Field(gt=0, le=8192, description="image height [px]")
+    timeout_s: float = Field(2.0, gt=0.0, le=60.0, description="no frame for this long = the camera is silent")
+    loop: bool = Field(True, description="image folder: start again after the last image")
+
+    @field_validator("source", mode="before")
+    @classmethod
+    def _source(cls, v: Any, info: ValidationInfo) -> CameraSource:
+        return _camera_source(v, info)
+
+    @field_validator("calibration")
+    @classmethod
+    def _calibration_exists(cls, v: Path) -> Path:
+        if not v.is_file():
+            raise ValueError(f"no calibration file {str(v)!r}; {CALIBRATE_TOP_HINT}")
+        return v
+
+
+class Intrinsics(_Section):
+    """A pinhole camera's intrinsics at ``width`` x ``height`` (OpenCV pixel convention)."""
+
+    width: int = Field(gt=0, le=8192)
+    height: int = Field(gt=0, le=8192)
+    fx: float = Field(gt=0.0)
+    fy: float = Field(gt=0.0)
+    cx: float
+    cy: float
+
+
+class Mount(_Section):
+    """Where the FPV camera sits on the body (FLU: x forward, y left, z up) and how far it looks down."""
+
+    offset_m: tuple[float, float, float] = (0.06, 0.0, 0.0)
+    pitch_down_deg: float = Field(25.0, ge=-90.0, le=90.0)
+
+
+class FpvZenoh(_Section):
+    """Colour + aligned depth published by the onboard computer (the RealSense publisher) on ``key_expr``."""
+
+    kind: Literal["zenoh"]
+    key_expr: str = Field(min_length=1, description="e.g. 'ad/drone0/fpv'")
+    connect: list[str] = Field(default_factory=list, description="zenoh endpoints to reach the publisher; empty = "
+                                                                 "the drone link's endpoint")
+    intrinsics: Intrinsics
+    mount: Mount = Mount()
+    timeout_s: float = Field(1.0, gt=0.0, le=60.0)
+
+
+class FpvFolder(_Section):
+    """Recorded FPV frames: colour images in ``rgb`` and, under the same file stem, 16-bit depth PNGs in
+    ``depth`` (``depth_scale_m`` metres per unit: 0.001 is the RealSense's millimetres; 0 = no reading)."""
+
+    kind: Literal["folder"]
+    rgb: ExistingDir
+    depth: ExistingDir | None = None
+    depth_scale_m: float = Field(0.001, gt=0.0)
+    loop: bool = True
+    intrinsics: Intrinsics
+    mount: Mount = Mount()
+
+
+# ---- motion capture ---------------------------------------------------------------------------------------------
+class _MocapCommon(_Section):
+    drone_body: str = Field(min_length=1, description="rigid-body name of the drone")
+    tracked_objects: dict[str, str] = Field(default_factory=dict,
+                                            description="rigid-body name -> catalogue category (world.catalogue)")
+    stale_timeout_s: float = Field(0.5, gt=0.0, le=10.0, description="a body older than this is not reported")
+
+    @field_validator("tracked_objects")
+    @classmethod
+    def _known_categories(cls, v: dict[str, str]) -> dict[str, str]:
+        keys = {}
+        for body, category in v.items():
+            try:
+                keys[body] = catalogue.kind(category).key  # an alias ('suitcase') stands for its key
+            except catalogue.UnknownObjectKind:
+                known = ", ".join(sorted(catalogue.CATALOGUE)[:12])
+                raise ValueError(f"rigid body {body!r}: unknown category {category!r}; use a catalogue key "
+                                 f"({known}, ...; world/catalogue.py)") from None
+        return keys
+
+    @model_validator(mode="after")
+    def _drone_not_an_object(self):
+        if self.drone_body in self.tracked_objects:
+            raise ValueError(f"{self.drone_body!r} is the drone's body; remove it from tracked_objects")
+        return self
+
+
+class MocapNatNet(_MocapCommon):
+    """OptiTrack Motive streaming over NatNet (Motive's defaults: command 1510, data 1511, multicast
+    239.255.42.99)."""
+
+    kind: Literal["natnet"]
+    server: str = Field(min_length=1, description="the Motive PC's address")
+    local: str = Field("0.0.0.0", description="this machine's address on the mocap network")
+    command_port: int = Field(1510, ge=1, le=65535)
+    data_port: int = Field(1511, ge=1, le=65535)
+    multicast: str | None = Field("239.255.42.99", description="multicast group; null = unicast")
+
+
+class MocapZenoh(_MocapCommon):
+    """Poses published on zenoh (e.g. by a VICON bridge), one rigid body per key under ``key_expr``."""
+
+    kind: Literal["zenoh"]
+    key_expr: str = Field(min_length=1, description="e.g. 'mocap/**'")
+    connect: list[str] = Field(default_factory=list)
+
+
+# ---- the drone ----------------------------------------------------------------------------------------------------
+class DroneEndpoint(_Section):
+    """The onboard computer (``agentic-diffusion onboard --listen ENDPOINT --certs DIR`` runs there). ``certs`` is a
+    `keys init` folder with the ground identity — the same folder ``serve --link-certs`` / AD_LINK_CERTS take;
+    beyond loopback it is required and the endpoint must be ``tls/``."""
+
+    id: str = Field("drone0", pattern=_DRONE_ID)
+    endpoint: str = Field(pattern=r"^[a-z-]+/.+", description="zenoh endpoint, e.g. tls/192.168.1.20:7447")
+    certs: ExistingDir | None = None
+
+
+# ---- the site -----------------------------------------------------------------------------------------------------
+class SimSite(_Section):
+    """The embedded default: the simulated arena, exactly as ``serve`` with no site."""
+
+    name: str = "simulated arena"
+    kind: Literal["sim"]
+    scenario: str | None = Field(None, description="scenario name or file; null = the generated arena")
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+
+
+class LabSite(_Section):
+    """A real site."""
+
+    name: str = Field(min_length=1)
+    kind: Literal["lab"]
+    arena: Arena
+    geofence: Geofence = Geofence()
+    obstacles: list[SurveyedObstacle] = Field(default_factory=list)
+    top_camera: TopCamera
+    fpv: Annotated[FpvZenoh | FpvFolder, Field(discriminator="kind")]
+    mocap: Annotated[MocapNatNet | MocapZenoh, Field(discriminator="kind")]
+    drone: DroneEndpoint
+
+    @field_validator("arena")
+    @classmethod
+    def _arena_not_empty(cls, a: Arena) -> Arena:
+        if a.xmax <= a.xmin or a.ymax <= a.ymin or a.ceiling <= 0:
+            raise ValueError("need xmin < xmax, ymin < ymax and ceiling > 0 [m]")
+        return a
+
+    @model_validator(mode="after")
+    def _geofence_fits(self):
+        a, g = self.arena, self.geofence
+        if 2 * g.margin_m >= min(a.xmax - a.xmin, a.ymax - a.ymin) or g.ceiling_margin_m >= a.ceiling:
+            raise ValueError("geofence: the margins leave no room inside the arena; make them smaller")
+        return self
+
+    def obstacle_objects(self) -> tuple[SceneObject, ...]:
+        """The surveyed obstacles as scene objects (anonymous: 'obstacle_i', category 'obstacle')."""
+        return tuple(SceneObject(id=f"obstacle_{i}", category="obstacle", shape=o.shape, x=o.x, y=o.y, yaw=o.yaw,
+                                 size=o.size) for i, o in enumerate(self.obstacles))
+
+
+Site = Annotated[SimSite | LabSite, Field(discriminator="kind")]
+
+
+class _SiteFile(BaseModel):
+    site: Site
+
+
+def _where(loc: tuple) -> str:
+    parts = [str(p) for p in loc[1:] if p not in ("sim", "lab", "zenoh", "folder", "natnet")
+             and not str(p).startswith("function-")]
+    return ".".join(parts) or "(top level)"
+
+
+_HINTS = {
+    "missing": "add it",
+    "extra_forbidden": "not a field here: check its spelling or remove it",
+    "union_tag_invalid": "use one of the kinds listed",
+    "union_tag_not_found": "add 'kind:'",
+}
+
+
+def format_errors(exc: ValidationError, source: str) -> str:
+    lines = [f"{source}: {exc.error_count()} problem(s) ({DOCS_HINT}):"]
+    for err in exc.errors(include_url=False, include_input=False):
+        msg = err["msg"].removeprefix("Value error, ")
+        hint = _HINTS.get(err["type"])
+        lines.append(f"  {_where(err['loc'])}: {msg}" + (f" — {hint}" if hint else ""))
+    return "\n".join(lines)
+
+
+def parse_site(data: Any, *, base: Path | None = None, source: str = "site") -> SimSite | LabSite:
+    """Validate an already-parsed site mapping; relative paths resolve against ``base``."""
+    if not isinstance(data, dict):
+        raise SiteError(f"{source}: a site file is a mapping (name:, kind: sim|lab, ...); {DOCS_HINT}")
+    try:
+        return _SiteFile.model_validate({"site": data}, context={"base": base}).site
+    except ValidationError as exc:
+        raise SiteError(format_errors(exc, source)) from None
+
+
+def load_site(path: Path | str) -> SimSite | LabSite:
+    """Read and validate the site file at ``path``."""
+    path = Path(path).expanduser()
+    if not path.is_file():
+        raise SiteError(f"no site file {str(path)!r}; write one ({DOCS_HINT}, sites/ has examples)")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        raise SiteError(f"{path}:{where} is not valid YAML ({getattr(exc, 'problem', exc)}); fix the "
+                        "indentation or quoting there") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SiteError(f"cannot read site file {str(path)!r}: {exc}") from None
+    return parse_site(data, base=path.resolve().parent, source=str(path))
