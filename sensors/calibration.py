@@ -158,10 +158,11 @@ def load_top_view(path: Path | str) -> TopViewCalibration:
         if abs(np.linalg.det(R) - 1.0) > 1e-6:
             raise CalibrationError(f"{str(path)!r}: R_wc is not a rotation; regenerate with calibrate top-view")
         ids = fs.getNode("marker_ids")
+        ids = None if ids.empty() else ids.mat()  # an empty matrix reads back as None
         return TopViewCalibration(intr, R, _matrix(fs, "t_wc", (3,), path),
                                   _matrix(fs, "homography_pixel_to_floor", (3, 3), path),
                                   float(fs.getNode("top_view_rms_px").real()),
-                                  tuple(int(v) for v in ([] if ids.empty() else ids.mat().ravel())))
+                                  tuple(int(v) for v in ([] if ids is None else ids.ravel())))
     finally:
         fs.release()
 
@@ -248,16 +249,17 @@ def find_board(gray: np.ndarray, board: BoardSpec) -> tuple[np.ndarray, np.ndarr
 
 
 def calibrate_intrinsics(images: list[Path], board: BoardSpec, *, min_views: int = MIN_VIEWS,
-                         max_rms_px: float = MAX_RMS_PX) -> tuple[Intrinsics, int]:
-    """K, distortion and RMS reprojection error from board images; (intrinsics, views used)."""
+                         max_rms_px: float = MAX_RMS_PX, free_k3: bool = False) -> tuple[Intrinsics, int]:
+    """K, distortion and RMS reprojection error from board images; (intrinsics, views used). k3 stays 0 unless
+    ``free_k3``: with an ordinary lens it only fits noise and bends the image corners the boards did not reach."""
     obj_pts, img_pts, missed, size = [], [], [], None
     for path in images:
         gray = _gray(path)
         if size is None:
             size = gray.shape[::-1]
         elif gray.shape[::-1] != size:
-            raise CalibrationError(f"{path.name} is {gray.shape[1]}x{gray.shape[0]} px, the others {size[0]}x{size[1]}; "
-                                   "calibrate one camera mode at a time")
+            raise CalibrationError(f"{path.name} is {gray.shape[1]}x{gray.shape[0]} px, the others "
+                                   f"{size[0]}x{size[1]}; calibrate one camera mode at a time")
         found = find_board(gray, board)
         if found is None:
             missed.append(path.name)
@@ -272,7 +274,8 @@ def calibrate_intrinsics(images: list[Path], board: BoardSpec, *, min_views: int
         raise CalibrationError(f"the {what} was found in only {len(obj_pts)} of {len(images)} images, {min_views} are "
                                f"needed; take more views at different angles and distances (not found in: "
                                f"{', '.join(missed[:8])}{' ...' if len(missed) > 8 else ''})")
-    rms, K, dist, _, _ = cv2.calibrateCamera(obj_pts, img_pts, size, None, None)
+    flags = 0 if free_k3 else cv2.CALIB_FIX_K3
+    rms, K, dist, _, _ = cv2.calibrateCamera(obj_pts, img_pts, size, None, None, flags=flags)
     if not math.isfinite(rms) or rms > max_rms_px:
         raise CalibrationError(f"RMS reprojection error {rms:.2f} px is above {max_rms_px:g} px; remove blurred or "
                                "badly lit views, check --square-mm and that the board is flat")
@@ -371,7 +374,9 @@ def calibrate_top_view(image: Path | str, survey: MarkerSurvey, intr: Intrinsics
                                "are in view")
     obj = np.concatenate([survey.corners(surveyed[i]) for i in used])
     img = np.concatenate([found[i] for i in used]).astype(np.float64)
-    if np.linalg.matrix_rank(obj[:, :2] - obj[:, :2].mean(0), tol=survey.marker_size_m) < 2:
+    centres = np.array([[surveyed[i].x, surveyed[i].y] for i in used])
+    narrow = np.linalg.svd(centres - centres.mean(0), compute_uv=False)[-1] / math.sqrt(len(used))
+    if narrow < survey.marker_size_m:  # a line of markers leaves the tilt about that line to noise
         raise CalibrationError("the markers found lie on one line; spread them over the floor")
     ok, rvec, tvec = cv2.solvePnP(obj, img, intr.K, intr.dist, flags=cv2.SOLVEPNP_IPPE)
     if not ok:

@@ -11,9 +11,21 @@ import math
 import sys
 from pathlib import Path
 
-from sensors.calibration import (DEFAULT_DICTIONARY, MAX_RMS_PX, MAX_TOP_RMS_PX, MIN_VIEWS, BoardSpec,
-                                 CalibrationError, calibrate_intrinsics, calibrate_top_view, list_images,
-                                 load_intrinsics, load_markers, write_intrinsics, write_top_view)
+from sensors.calibration import (
+    DEFAULT_DICTIONARY,
+    MAX_RMS_PX,
+    MAX_TOP_RMS_PX,
+    MIN_VIEWS,
+    BoardSpec,
+    CalibrationError,
+    calibrate_intrinsics,
+    calibrate_top_view,
+    list_images,
+    load_intrinsics,
+    load_markers,
+    write_intrinsics,
+    write_top_view,
+)
 
 
 def _squares(text: str) -> tuple[int, int]:
@@ -35,6 +47,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--dictionary", default="DICT_5X5_100", help="ChArUco: ArUco dictionary of the board")
     p.add_argument("--min-views", type=int, default=MIN_VIEWS)
     p.add_argument("--max-rms", type=float, default=MAX_RMS_PX, help="refuse above this RMS error [px]")
+    p.add_argument("--free-k3", action="store_true", help="fit k3 too (wide-angle lenses; needs boards in the "
+                                                          "image corners)")
     p.add_argument("--out", type=Path, default=Path("intrinsics.yaml"))
     t = sub.add_parser("top-view", help="the top camera's pose from ArUco markers at surveyed floor positions")
     t.add_argument("--image", type=Path, required=True, help="one image of the floor with the markers")
@@ -53,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
                               (args.marker_mm or 0.75 * args.square_mm) / 1000.0, args.dictionary)
             images = list_images(args.images)
             print(f"calibrating from {len(images)} images ...", file=sys.stderr)
-            intr, views = calibrate_intrinsics(images, board, min_views=args.min_views, max_rms_px=args.max_rms)
+            intr, views = calibrate_intrinsics(images, board, min_views=args.min_views, max_rms_px=args.max_rms,
+                                               free_k3=args.free_k3)
             write_intrinsics(args.out, intr, board=f"{args.board} {args.squares[0]}x{args.squares[1]} "
                                                     f"{args.square_mm:g} mm", views=views)
             K = intr.K

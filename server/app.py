@@ -3,7 +3,7 @@
 ``create_app`` only builds the app; every part can be injected (tests pass small tool lists, a fake world, a
 mocked Anthropic client). ``agentic-diffusion serve`` runs it under uvicorn.
 
-    agentic-diffusion serve [--host 127.0.0.1] [--port 8000] [--workers 2] [--scenario NAME] [--seed N]
+    agentic-diffusion serve [--host 127.0.0.1] [--port 8000] [--workers 2] [--site F | --scenario NAME] [--seed N]
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from server.missions import AgentFactory, MissionService, default_agent_factory
 from server.settings import Settings, check_binding, get_settings, is_loopback
 from server.store import MissionStore
 from server.tool_runtime import ToolRuntime
-from server.world import ContextFactory, WorldSpec, build_context
+from server.world import ContextFactory, WorldSpec, build_context, world_spec
 
 log = logging.getLogger(__name__)
 
@@ -63,7 +63,7 @@ def create_app(settings: Settings | None = None, *, tools: Sequence[Any] | None 
     """
     settings = settings or get_settings()
     check_binding(settings)
-    world = world or WorldSpec(scenario=settings.scenario, seed=settings.seed)
+    world = world or world_spec(site=settings.site, scenario=settings.scenario, seed=settings.seed)
     if context_factory is None and context is None:
         def context_factory(spec: WorldSpec) -> Any:
             return build_context(spec, detector_backend=settings.detector_backend,
@@ -124,6 +124,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                        "AD_API_TOKEN")
     parser.add_argument("--port", type=int, help="port (default AD_PORT or 8000)")
     parser.add_argument("--workers", type=int, help="threads for heavy tool work (default AD_WORKERS or 2)")
+    parser.add_argument("--site", type=lambda p: Path(p).absolute(),
+                        help="site file (default AD_SITE; docs/site.md): a real site's cameras, motion capture and "
+                             "drone; kind: sim or none = the simulated arena")
     parser.add_argument("--scenario", help="scenario the simulated world starts with (name or file)")
     parser.add_argument("--seed", type=int, help="seed of the simulated world")
     parser.add_argument("--db", type=lambda p: Path(p).absolute(),
@@ -137,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
     import uvicorn
 
     overrides = {k: v for k, v in {"host": args.host, "port": args.port, "workers": args.workers,
-                                   "scenario": args.scenario, "seed": args.seed, "db_path": args.db,
+                                   "scenario": args.scenario, "seed": args.seed, "db_path": args.db, "site": args.site,
                                    "link_certs": args.link_certs}.items()
                  if v is not None}
     settings = Settings(**overrides) if overrides else get_settings()

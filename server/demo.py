@@ -29,6 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", default=None, help=f"scenario name or YAML file (default {DEFAULT_SCENARIO}; "
                                                          "'arena' = a generated arena with scenario 1's objects)")
     parser.add_argument("--seed", type=int, default=0, help="trial / scene seed")
+    parser.add_argument("--site", type=Path, default=None, help="site file (docs/site.md): fly a real site's drone "
+                                                                "instead (give the instruction; kind: sim = the "
+                                                                "simulated arena it names)")
     parser.add_argument("--out", type=Path, default=Path("out/demo"), help="report directory (out/ is git-ignored)")
     parser.add_argument("--agent", choices=["auto", "claude", "offline"], default="auto",
                         help="'auto' = Claude when ANTHROPIC_API_KEY is set, else the offline agent")
@@ -72,7 +75,8 @@ class _ProgressBar:
 
 
 async def run_demo(instructions: list[str], *, scenario: str | None, seed: int, out: Path, agent_name: str,
-                   context: Any = None, tools: Any = None, agent_factory: Any = None) -> list[dict[str, Any]]:
+                   context: Any = None, tools: Any = None, agent_factory: Any = None,
+                   site: Path | None = None) -> list[dict[str, Any]]:
     """Run ``instructions`` in one conversation; returns one summary dict per instruction."""
     from mcp import Client
 
@@ -83,13 +87,14 @@ async def run_demo(instructions: list[str], *, scenario: str | None, seed: int, 
     from server.report import DroneTrack, write_artifacts
     from server.settings import get_settings
     from server.tool_runtime import ToolRuntime
-    from server.world import WorldSpec, build_context
+    from server.world import build_context, world_spec
 
     settings = get_settings()
     agent_name = settings.resolve_agent(agent_name)
     own_context = context is None
     if own_context:
-        context = await asyncio.to_thread(build_context, WorldSpec(scenario=scenario, seed=seed),
+        spec = world_spec(site=site, scenario=scenario, seed=seed)
+        context = await asyncio.to_thread(build_context, spec,
                                           detector_backend=settings.detector_backend,
                                           detector_model_dir=settings.detector_model_dir,
                                           allow_downloads=settings.allow_downloads)
@@ -159,14 +164,30 @@ def run(args: argparse.Namespace) -> int:
     scenario = args.scenario or DEFAULT_SCENARIO
     if scenario == "arena":
         scenario = None
+    seed, site = args.seed, None
+    if args.site is not None:
+        from server.world import world_spec
+        from world.site import SiteError
+
+        try:
+            spec = world_spec(site=args.site)
+        except SiteError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        scenario, seed, site = (spec.scenario, spec.seed, None) if spec.site is None else (None, 0, spec.site)
+        if site is not None and not args.instruction:
+            print("error: with a kind: lab site give the instruction to fly (a real site has no scenario "
+                  "requests)", file=sys.stderr)
+            return 2
     instructions = args.instruction and [" ".join(args.instruction)] or _scenario_requests(scenario)
     try:
-        summaries = asyncio.run(run_demo(instructions, scenario=scenario, seed=args.seed, out=args.out,
-                                         agent_name=args.agent))
+        summaries = asyncio.run(run_demo(instructions, scenario=scenario, seed=seed, out=args.out,
+                                         agent_name=args.agent, site=site))
     except Exception as exc:  # a clear message instead of a traceback for a user's mistake
+        from sensors.base import SensorError
         from server.world import UnknownScenario
 
-        if isinstance(exc, (UnknownScenario, ValueError)):
+        if isinstance(exc, (UnknownScenario, ValueError, SensorError)):
             print(f"error: {exc}", file=sys.stderr)
             return 2
         raise

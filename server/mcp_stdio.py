@@ -1,7 +1,8 @@
 """``agentic-diffusion mcp``: the MCP tools over stdio, for desktop clients (Claude Desktop, Claude Code, OpenClaw).
 
 stdout carries the protocol, so everything else (logs, progress bars) goes to stderr. The world is the simulated
-arena by default (``--scenario``, ``--seed``); flying a real vehicle stays off unless ``AD_FLY_REAL_VEHICLE``.
+arena by default (``--scenario``, ``--seed``), a real site's with ``--site F`` (or AD_SITE); flying a real vehicle
+stays off unless ``AD_FLY_REAL_VEHICLE``.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import anyio
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--site", help="site file (default AD_SITE; docs/site.md); none = the simulated arena")
     parser.add_argument("--scenario", help="scenario the simulated world starts with (name or file)")
     parser.add_argument("--seed", type=int, default=None, help="seed of the simulated world")
     parser.add_argument("--workers", type=int, default=None, help="threads for heavy tool work")
@@ -26,12 +28,12 @@ def run(args: argparse.Namespace) -> int:
     from server.mcp_server import build_mcp_server
     from server.settings import get_settings
     from server.tool_runtime import ToolRuntime
-    from server.world import WorldSpec, build_context
+    from server.world import build_context, world_spec
     from tools.registry import TOOLS
 
     settings = get_settings()
-    spec = WorldSpec(scenario=args.scenario or settings.scenario,
-                     seed=args.seed if args.seed is not None else settings.seed)
+    spec = world_spec(site=args.site or settings.site, scenario=args.scenario or settings.scenario,
+                      seed=args.seed if args.seed is not None else settings.seed)
     ctx = build_context(spec, detector_backend=settings.detector_backend,
                         detector_model_dir=settings.detector_model_dir, allow_downloads=settings.allow_downloads)
     runtime = ToolRuntime(TOOLS, ctx, workers=args.workers or settings.workers, drone_id=settings.drone_id,

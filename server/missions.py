@@ -124,6 +124,9 @@ class MissionService:
                      session_id: str | None = None, history: list[Any] | None = None) -> tuple[MissionRecord, bool]:
         agent = self.settings.resolve_agent(req.agent)
         self.agent_factory(agent)  # fail now (422) rather than in the background if the agent cannot run
+        if self.world.site is not None and (req.scenario is not None or req.seed is not None):
+            raise AgentUnavailable(f"this server flies the site {self.world.site.name}; scenario and seed choose a "
+                                   "simulated arena: leave them out")
         if req.scenario is not None and self.context_factory is not None:
             from server.world import UnknownScenario, load_scene
 
@@ -202,7 +205,7 @@ class MissionService:
             await asyncio.sleep(0.05)
 
     async def _maybe_switch_world(self, req: MissionCreate, sink: Callable[[str, dict], None]) -> None:
-        if self.context_factory is None:
+        if self.context_factory is None or self.world.site is not None:  # a real site is the one world it has
             return
         wanted = WorldSpec(scenario=self._scenario_ref(req.scenario) if req.scenario is not None
                            else self.world.scenario,

@@ -67,6 +67,8 @@ class Settings(BaseSettings):
     detector_backend: Literal["offline", "grounding_dino"] = Field(default="offline")
     detector_model_dir: Path | None = Field(default=None, description="local Grounding DINO checkpoint directory")
     allow_downloads: bool = Field(default=False, description="let a backend download weights from a model hub")
+    site: Path | None = Field(default=None, description="site file (docs/site.md): a real site's cameras, motion "
+                                                        "capture and drone; None or kind: sim = the simulated arena")
     scenario: str | None = Field(default=None, description="scenario the simulated world starts with")
     seed: int = Field(default=0, ge=0, le=2**31 - 1, description="seed of the simulated world")
     drone_id: str = Field(default=DEFAULT_DRONE_ID, pattern=r"^[A-Za-z0-9_-]{1,32}$",

@@ -20,8 +20,16 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import (AfterValidator, BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator,
-                      model_validator)
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from world import catalogue
 from world.scene import Arena, SceneObject, Shape
@@ -172,12 +180,10 @@ class Mount(_Section):
 
 
 class FpvZenoh(_Section):
-    """Colour + aligned depth published by the onboard computer (the RealSense publisher) on ``key_expr``."""
+    """Colour + aligned depth the onboard computer's RealSense publisher sends over the drone's link (its keys are
+    the link's, under the drone's id, so the link's mutual TLS and access control cover them)."""
 
     kind: Literal["zenoh"]
-    key_expr: str = Field(min_length=1, description="e.g. 'ad/drone0/fpv'")
-    connect: list[str] = Field(default_factory=list, description="zenoh endpoints to reach the publisher; empty = "
-                                                                 "the drone link's endpoint")
     intrinsics: Intrinsics
     mount: Mount = Mount()
     timeout_s: float = Field(1.0, gt=0.0, le=60.0)
@@ -236,11 +242,10 @@ class MocapNatNet(_MocapCommon):
 
 
 class MocapZenoh(_MocapCommon):
-    """Poses published on zenoh (e.g. by a VICON bridge), one rigid body per key under ``key_expr``."""
+    """Poses published over the drone's link (e.g. by a VICON bridge), one key per rigid body under the drone's
+    id (the link's keys, covered by its mutual TLS and access control)."""
 
     kind: Literal["zenoh"]
-    key_expr: str = Field(min_length=1, description="e.g. 'mocap/**'")
-    connect: list[str] = Field(default_factory=list)
 
 
 # ---- the drone ----------------------------------------------------------------------------------------------------

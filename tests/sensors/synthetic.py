@@ -107,7 +107,7 @@ def board_views(center: np.ndarray, n: int, distance_m: float, seed: int = 0):
     for i in range(n):
         R = rot("x", rng.uniform(-35, 35)) @ rot("y", rng.uniform(-35, 35)) @ rot("z", rng.uniform(-20, 20))
         d = distance_m * rng.uniform(0.85, 1.2)
-        aim = center + np.r_[rng.uniform(-0.3, 0.3, 2) * distance_m * 0.2, 0.0]
+        aim = center + np.r_[rng.uniform(-0.5, 0.5, 2) * distance_m * 0.5, 0.0]  # boards reach the corners
         poses.append((R, aim - d * R[:, 2]))
     return poses
 
