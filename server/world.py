@@ -60,7 +60,8 @@ def load_scene(spec: WorldSpec) -> tuple[Any, tuple[float, float, float], float 
 def build_context(spec: WorldSpec, *, detector_backend: str = "offline", detector_model_dir: Path | None = None,
                   allow_downloads: bool = False, fly: bool = True, link_certs: Path | None = None) -> Any:
     """The ``ToolContext`` of ``spec``: a real site's, or the simulated one; ``link_certs`` (a ``keys init`` folder)
-    puts the simulated drone's loopback link behind mutual TLS + access control (a site file names its own)."""
+    puts the simulated drone's loopback link behind mutual TLS + access control, and is a real site's certificates
+    when its file names none."""
     from tools.context import ToolConfig
 
     cfg = ToolConfig(detector=detector_backend, allow_download=allow_downloads,
@@ -72,7 +73,7 @@ def build_context(spec: WorldSpec, *, detector_backend: str = "offline", detecto
         site = load_site(spec.site)
         if not isinstance(site, LabSite):  # world_spec turns a sim site into a scenario spec
             raise ValueError(f"{spec.site}: a kind: sim site is the simulated arena; pass it through world_spec")
-        return site_context(site, config=cfg)  # the site file names its own certificates
+        return site_context(site, config=cfg, link_certs=link_certs)  # the site's own certificates come first
     from tools.simulated import simulated_context
 
     scene, start, yaw = load_scene(spec)

@@ -44,4 +44,4 @@ mocap:
 drone:
   id: drone0
   endpoint: tls/192.168.1.20:7447   # where `agentic-diffusion onboard --listen ... --certs ...` listens
-  certs: ../keys                    # `agentic-diffusion keys init --out keys --drone drone0`: the ground side
+  certs: ../keys                    # `agentic-diffusion keys init --out keys --drone-id drone0`: the ground side

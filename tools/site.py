@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from drone_link.ground import DroneClient
@@ -42,19 +43,22 @@ def site_scene(site: LabSite) -> Scene:
     return Scene(kind="site", arena=site.arena, objects=site.obstacle_objects())
 
 
-def ground_security(site: LabSite) -> LinkSecurity | None:
-    """The ground identity of the site's ``drone.certs`` folder (a `keys init` folder), as `serve --link-certs`."""
-    if site.drone.certs is None:
+def ground_security(site: LabSite, link_certs: Path | None = None) -> LinkSecurity | None:
+    """The ground identity of the site's ``drone.certs`` folder (a `keys init` folder), else of ``link_certs``
+    (what `serve --link-certs` / AD_LINK_CERTS name); None: no certificates, so loopback only."""
+    folder = site.drone.certs or link_certs
+    if folder is None:
         return None
-    security = LinkSecurity.from_dir(site.drone.certs, "ground", [site.drone.id])
+    security = LinkSecurity.from_dir(folder, "ground", [site.drone.id])
     security.check()
     return security
 
 
-def connect_drone(site: LabSite, *, timeout_s: float = DRONE_CONNECT_TIMEOUT_S) -> DroneClient:
+def connect_drone(site: LabSite, *, link_certs: Path | None = None,
+                  timeout_s: float = DRONE_CONNECT_TIMEOUT_S) -> DroneClient:
     """The ground client of the site's drone; fails closed (``drone_link.security.check_endpoints``) and fails
     loudly when the onboard node does not answer."""
-    client = DroneClient(site.drone.id, connect=[site.drone.endpoint], security=ground_security(site))
+    client = DroneClient(site.drone.id, connect=[site.drone.endpoint], security=ground_security(site, link_certs))
     if not client.wait_connected(timeout_s):
         client.close()
         raise SensorError(f"drone {site.drone.id!r} did not answer on {site.drone.endpoint} within {timeout_s:g} s; "
@@ -114,9 +118,10 @@ def open_mocap(site: LabSite, drone: DroneClient) -> PoseSource:
 
 def site_context(site: LabSite, *, config: ToolConfig | None = None, detector: Any = None,
                  planner_loader: Callable[[str], Any] | None = None, sensors: SiteSensors | None = None,
-                 drone: Any = None) -> ToolContext:
+                 drone: Any = None, link_certs: Path | None = None) -> ToolContext:
     """The tools' context on a real site. ``sensors`` / ``drone`` replace what the site file names (tests; a
-    recorded flight); otherwise the drone is connected and the sensors opened here, and closed with the context."""
+    recorded flight); otherwise the drone is connected (with ``drone.certs``, else ``link_certs``) and the sensors
+    opened here, and closed with the context."""
     try:
         calibration = load_top_view(site.top_camera.calibration)
     except CalibrationError as exc:
@@ -127,7 +132,7 @@ def site_context(site: LabSite, *, config: ToolConfig | None = None, detector: A
                           f"{calibration.intrinsics.height} px, the site file says {cam.width}x{cam.height}; "
                           "recalibrate at the camera's resolution or fix width/height")
     own_drone = drone is None
-    drone = connect_drone(site) if own_drone else drone
+    drone = connect_drone(site, link_certs=link_certs) if own_drone else drone
     try:
         own_sensors = sensors is None
         sensors = open_sensors(site, drone) if own_sensors else sensors

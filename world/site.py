@@ -251,8 +251,9 @@ class MocapZenoh(_MocapCommon):
 # ---- the drone ----------------------------------------------------------------------------------------------------
 class DroneEndpoint(_Section):
     """The onboard computer (``agentic-diffusion onboard --listen ENDPOINT --certs DIR`` runs there). ``certs`` is a
-    `keys init` folder with the ground identity — the same folder ``serve --link-certs`` / AD_LINK_CERTS take;
-    beyond loopback it is required and the endpoint must be ``tls/``."""
+    `keys init` folder with the ground identity — the same folder ``serve --link-certs`` / AD_LINK_CERTS take, and
+    those are used when it is left out; beyond loopback certificates are required and the endpoint must be
+    ``tls/``."""
 
     id: str = Field("drone0", pattern=_DRONE_ID)
     endpoint: str = Field(pattern=r"^[a-z-]+/.+", description="zenoh endpoint, e.g. tls/192.168.1.20:7447")

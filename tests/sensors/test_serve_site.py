@@ -115,3 +115,5 @@ def test_the_link_to_a_site_drone_fails_closed(tmp_path: Path):
     with pytest.raises(InsecureLinkError, match=r"with certificates the link runs over TLS only; write it as "
                                                 r"'tls/192.168.1.20:7447'"):
         connect_drone(with_keys, timeout_s=0.5)
+    with pytest.raises(InsecureLinkError, match=r"TLS only"):  # serve --link-certs / AD_LINK_CERTS when it has none
+        connect_drone(site, link_certs=tmp_path / "keys", timeout_s=0.5)
