@@ -40,7 +40,7 @@ class CalibrationError(ValueError):
 
 # ---- the files --------------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
-class Intrinsics:
+class IntrinsicCalibration:
     """K (3, 3), distortion (OpenCV's k1 k2 p1 p2 k3 ...), the image size it holds for, and how well it fit."""
 
     K: np.ndarray
@@ -55,7 +55,7 @@ class TopViewCalibration:
     """The top camera: intrinsics + camera-to-world pose; frames must be undistorted (``undistort_maps``) before
     ``camera()``'s pinhole model holds. ``H_px_to_floor`` maps undistorted (x, y, 1) pixels to floor (x, y, 1)."""
 
-    intrinsics: Intrinsics
+    intrinsics: IntrinsicCalibration
     R_wc: np.ndarray
     t_wc: np.ndarray
     H_px_to_floor: np.ndarray
@@ -97,12 +97,12 @@ def _write_storage(path: Path, values: dict) -> Path:
     return path
 
 
-def _intrinsics_values(i: Intrinsics) -> dict:
+def _intrinsics_values(i: IntrinsicCalibration) -> dict:
     return {"image_width": int(i.width), "image_height": int(i.height), "camera_matrix": i.K,
             "distortion_coefficients": i.dist.reshape(1, -1), "rms_reprojection_error_px": float(i.rms_px)}
 
 
-def write_intrinsics(path: Path, intr: Intrinsics, *, board: str, views: int) -> Path:
+def write_intrinsics(path: Path, intr: IntrinsicCalibration, *, board: str, views: int) -> Path:
     return _write_storage(path, {**_intrinsics_values(intr), "board": board, "views_used": int(views)})
 
 
@@ -134,15 +134,16 @@ def _matrix(fs: cv2.FileStorage, key: str, shape: tuple[int, ...] | None, path: 
     return m.reshape(shape) if shape is not None else m.ravel()
 
 
-def _read_intrinsics(fs: cv2.FileStorage, path: Path | str) -> Intrinsics:
+def _read_intrinsics(fs: cv2.FileStorage, path: Path | str) -> IntrinsicCalibration:
     w, h = int(fs.getNode("image_width").real()), int(fs.getNode("image_height").real())
     if w <= 0 or h <= 0:
         raise CalibrationError(f"{str(path)!r}: image_width/image_height missing; regenerate the file")
-    return Intrinsics(_matrix(fs, "camera_matrix", (3, 3), path), _matrix(fs, "distortion_coefficients", None, path),
-                      w, h, float(fs.getNode("rms_reprojection_error_px").real()))
+    return IntrinsicCalibration(_matrix(fs, "camera_matrix", (3, 3), path),
+                                _matrix(fs, "distortion_coefficients", None, path), w, h,
+                                float(fs.getNode("rms_reprojection_error_px").real()))
 
 
-def load_intrinsics(path: Path | str) -> Intrinsics:
+def load_intrinsics(path: Path | str) -> IntrinsicCalibration:
     fs = _open_storage(path, "intrinsics")
     try:
         return _read_intrinsics(fs, path)
@@ -249,7 +250,7 @@ def find_board(gray: np.ndarray, board: BoardSpec) -> tuple[np.ndarray, np.ndarr
 
 
 def calibrate_intrinsics(images: list[Path], board: BoardSpec, *, min_views: int = MIN_VIEWS,
-                         max_rms_px: float = MAX_RMS_PX, free_k3: bool = False) -> tuple[Intrinsics, int]:
+                         max_rms_px: float = MAX_RMS_PX, free_k3: bool = False) -> tuple[IntrinsicCalibration, int]:
     """K, distortion and RMS reprojection error from board images; (intrinsics, views used). k3 stays 0 unless
     ``free_k3``: with an ordinary lens it only fits noise and bends the image corners the boards did not reach."""
     obj_pts, img_pts, missed, size = [], [], [], None
@@ -279,7 +280,7 @@ def calibrate_intrinsics(images: list[Path], board: BoardSpec, *, min_views: int
     if not math.isfinite(rms) or rms > max_rms_px:
         raise CalibrationError(f"RMS reprojection error {rms:.2f} px is above {max_rms_px:g} px; remove blurred or "
                                "badly lit views, check --square-mm and that the board is flat")
-    return Intrinsics(K, dist.ravel(), int(size[0]), int(size[1]), float(rms)), len(obj_pts)
+    return IntrinsicCalibration(K, dist.ravel(), int(size[0]), int(size[1]), float(rms)), len(obj_pts)
 
 
 # ---- the top camera's pose ------------------------------------------------------------------------------------
@@ -353,7 +354,7 @@ def _detect_markers(gray: np.ndarray, survey: MarkerSurvey) -> dict[int, np.ndar
     return {} if ids is None else {int(i): c.reshape(4, 2) for i, c in zip(ids.ravel(), corners)}
 
 
-def calibrate_top_view(image: Path | str, survey: MarkerSurvey, intr: Intrinsics, *,
+def calibrate_top_view(image: Path | str, survey: MarkerSurvey, intr: IntrinsicCalibration, *,
                        max_rms_px: float = MAX_TOP_RMS_PX) -> TopViewCalibration:
     """The top camera's pose from the surveyed floor markers one image shows (OpenCV solvePnP)."""
     gray = _gray(Path(image))

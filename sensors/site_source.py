@@ -21,11 +21,12 @@ from sensors.base import FrameSource, PoseSource, RigidBodyPose, SensorError
 from sensors.calibration import TopViewCalibration
 from world.camera import PinholeCamera, fpv_mount_rotation
 from world.observation import Observation
-from world.site import Intrinsics, Mount
+from world.site import Mount, PinholeIntrinsics
 from world.tracking import MocapSample, TrackedObject, pose_from_state, unit_quaternion
 
 
-def fpv_camera_on(body_position: np.ndarray, R_wb: np.ndarray, intrinsics: Intrinsics, mount: Mount) -> PinholeCamera:
+def fpv_camera_on(body_position: np.ndarray, R_wb: np.ndarray, intrinsics: PinholeIntrinsics,
+                  mount: Mount) -> PinholeCamera:
     """The FPV camera of a drone whose body is at ``body_position`` with attitude ``R_wb`` (body to world)."""
     R_wb = np.asarray(R_wb, float)
     R_wc = R_wb @ fpv_mount_rotation(mount.pitch_down_deg)
@@ -44,7 +45,7 @@ class SiteObservationSource:
     """
 
     def __init__(self, *, top: FrameSource, top_calibration: TopViewCalibration, fpv: FrameSource,
-                 fpv_intrinsics: Intrinsics, fpv_mount: Mount, poses: PoseSource, drone_body: str,
+                 fpv_intrinsics: PinholeIntrinsics, fpv_mount: Mount, poses: PoseSource, drone_body: str,
                  objects: dict[str, str], stale_timeout_s: float = 0.5,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.top, self.fpv, self.poses = top, fpv, poses

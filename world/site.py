@@ -161,7 +161,7 @@ class TopCamera(_Section):
         return v
 
 
-class Intrinsics(_Section):
+class PinholeIntrinsics(_Section):
     """A pinhole camera's intrinsics at ``width`` x ``height`` (OpenCV pixel convention)."""
 
     width: int = Field(gt=0, le=8192)
@@ -184,7 +184,7 @@ class FpvZenoh(_Section):
     the link's, under the drone's id, so the link's mutual TLS and access control cover them)."""
 
     kind: Literal["zenoh"]
-    intrinsics: Intrinsics
+    intrinsics: PinholeIntrinsics
     mount: Mount = Mount()
     timeout_s: float = Field(1.0, gt=0.0, le=60.0)
 
@@ -198,7 +198,7 @@ class FpvFolder(_Section):
     depth: ExistingDir | None = None
     depth_scale_m: float = Field(0.001, gt=0.0)
     loop: bool = True
-    intrinsics: Intrinsics
+    intrinsics: PinholeIntrinsics
     mount: Mount = Mount()
 
 

@@ -17,7 +17,7 @@ import yaml
 from sensors.calibration import (
     BoardSpec,
     CalibrationError,
-    Intrinsics,
+    IntrinsicCalibration,
     MarkerSurvey,
     SurveyedMarker,
     calibrate_intrinsics,
@@ -199,7 +199,7 @@ def test_unknown_marker_in_view(floor, tmp_path: Path):
     image, _, survey = floor
     fewer = MarkerSurvey.model_validate({**survey, "markers": [m for m in survey["markers"] if m["id"] != 5]})
     with pytest.raises(CalibrationError, match=r"marker id\(s\) \[5\] are in the image but not in the survey"):
-        calibrate_top_view(image, fewer, Intrinsics(K_TRUE, DIST_TRUE, *SIZE, 0.0))
+        calibrate_top_view(image, fewer, IntrinsicCalibration(K_TRUE, DIST_TRUE, *SIZE, 0.0))
 
 
 def test_marker_ids_outside_the_dictionary_and_twice(floor, tmp_path: Path):
@@ -217,7 +217,7 @@ def test_markers_not_found(floor, tmp_path: Path):
     other_dict = MarkerSurvey.model_validate({**survey, "dictionary": "DICT_6X6_50"})
     with pytest.raises(CalibrationError, match=r"found 0 of the 9 surveyed markers \(DICT_6X6_50\), 4 are needed; "
                                                r"check the dictionary"):
-        calibrate_top_view(image, other_dict, Intrinsics(K_TRUE, DIST_TRUE, *SIZE, 0.0))
+        calibrate_top_view(image, other_dict, IntrinsicCalibration(K_TRUE, DIST_TRUE, *SIZE, 0.0))
 
 
 def test_wrongly_surveyed_marker(floor):
@@ -225,13 +225,14 @@ def test_wrongly_surveyed_marker(floor):
     moved = [dict(m, x=m["x"] + 0.3) if m["id"] == 4 else m for m in survey["markers"]]
     bad = MarkerSurvey.model_validate({**survey, "markers": moved})
     with pytest.raises(CalibrationError, match=r"reproject \d+\.\d+ px RMS .* check each marker's surveyed x, y"):
-        calibrate_top_view(image, bad, Intrinsics(K_TRUE, DIST_TRUE, *SIZE, 0.0))
+        calibrate_top_view(image, bad, IntrinsicCalibration(K_TRUE, DIST_TRUE, *SIZE, 0.0))
 
 
 def test_intrinsics_of_another_size(floor):
     image, _, survey = floor
     with pytest.raises(CalibrationError, match=r"the image is 640x640 px, the intrinsics are for 1280x720"):
-        calibrate_top_view(image, MarkerSurvey.model_validate(survey), Intrinsics(K_TRUE, DIST_TRUE, 1280, 720, 0.0))
+        calibrate_top_view(image, MarkerSurvey.model_validate(survey),
+                           IntrinsicCalibration(K_TRUE, DIST_TRUE, 1280, 720, 0.0))
 
 
 def test_collinear_markers(tmp_path: Path):
@@ -242,7 +243,7 @@ def test_collinear_markers(tmp_path: Path):
     survey = MarkerSurvey(dictionary=DICT, marker_size_m=MARKER_M,
                           markers=[SurveyedMarker(id=i, x=x, y=y) for i, x, y, _ in placed])
     with pytest.raises(CalibrationError, match="lie on one line; spread them over the floor"):
-        calibrate_top_view(image, survey, Intrinsics(K_TRUE, DIST_TRUE, *SIZE, 0.0))
+        calibrate_top_view(image, survey, IntrinsicCalibration(K_TRUE, DIST_TRUE, *SIZE, 0.0))
 
 
 def test_calibration_files_must_be_whole(tmp_path: Path):

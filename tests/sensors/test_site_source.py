@@ -14,12 +14,11 @@ import numpy as np
 import pytest
 
 from sensors.base import RigidBodyPose, SensorError
-from sensors.calibration import Intrinsics as CalIntrinsics
-from sensors.calibration import TopViewCalibration, load_top_view
+from sensors.calibration import IntrinsicCalibration, TopViewCalibration, load_top_view
 from sensors.cameras import ImageFolder
 from sensors.site_source import SiteObservationSource
 from tests.sensors.conftest import LAB_SITE, lab_site_at
-from world.site import Intrinsics, load_site
+from world.site import PinholeIntrinsics, load_site
 
 FIXTURE = LAB_SITE
 
@@ -93,7 +92,7 @@ def test_top_frames_are_undistorted_with_the_calibration():
     flat = load_top_view(site.top_camera.calibration)
     dist = np.array([-0.2, 0.05, 0.0, 0.0, 0.0])
     i = flat.intrinsics
-    bent = TopViewCalibration(CalIntrinsics(i.K, dist, i.width, i.height, 0.0), flat.R_wc, flat.t_wc,
+    bent = TopViewCalibration(IntrinsicCalibration(i.K, dist, i.width, i.height, 0.0), flat.R_wc, flat.t_wc,
                               flat.H_px_to_floor, 0.0, ())
     obs = _source(site, FakePoses(), bent).observe(_state(), 0.0)
     raw = cv2.imread(str(site.top_camera.source.path / "0000.png"))[..., ::-1]
@@ -105,7 +104,7 @@ def test_top_frames_are_undistorted_with_the_calibration():
 def test_frames_of_the_wrong_size_are_refused():
     site = load_site(FIXTURE)
     src = _source(site, FakePoses())
-    src.fpv_intrinsics = Intrinsics(width=640, height=480, fx=600, fy=600, cx=320, cy=240)
+    src.fpv_intrinsics = PinholeIntrinsics(width=640, height=480, fx=600, fy=600, cx=320, cy=240)
     with pytest.raises(SensorError, match=r"FPV frame is 128x85 px, the site file's fpv.intrinsics are for 640x480"):
         src.observe(_state(), 0.0)
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from sensors.calibration import Intrinsics, TopViewCalibration, write_top_view
+from sensors.calibration import IntrinsicCalibration, TopViewCalibration, write_top_view
 from server.world import WorldSpec, load_scene
 from sim.world import SimWorld
 
@@ -67,7 +67,7 @@ def main() -> None:
         depth_mm = np.round(obs.fpv_depth * 1000.0).clip(0, 65535).astype(np.uint16)
         cv2.imwrite(str(OUT / "fpv" / "depth" / f"{i:04d}.png"), depth_mm)
     cam = world.top_camera
-    intr = Intrinsics(cam.K, np.zeros(5), cam.width, cam.height, 0.0)
+    intr = IntrinsicCalibration(cam.K, np.zeros(5), cam.width, cam.height, 0.0)
     H_floor_to_px = cam.K @ np.c_[cam.R_wc.T[:, 0], cam.R_wc.T[:, 1], -cam.R_wc.T @ cam.t_wc]
     H = np.linalg.inv(H_floor_to_px)
     write_top_view(OUT / "top_view.yaml", TopViewCalibration(intr, cam.R_wc, cam.t_wc, H / H[2, 2], 0.0, ()))
