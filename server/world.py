@@ -15,13 +15,18 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, field_serializer
 
 
 class WorldSpec(BaseModel):
     scenario: str | None = Field(default=None, description="scenario name or file; None = generated arena")
     seed: int = Field(default=0, description="seed of the scene and the simulated sensors")
-    site: Path | None = Field(default=None, description="a kind: lab site file; None = the simulated arena")
+    site: Path | None = Field(default=None, exclude_if=lambda v: v is None,
+                              description="a kind: lab site file; None = the simulated arena")
+
+    @field_serializer("site")
+    def _site_name(self, site: Path | None) -> str | None:
+        return None if site is None else site.name  # what health and events show: never the server's folders
 
 
 def world_spec(*, site: Path | None = None, scenario: str | None = None, seed: int = 0) -> WorldSpec:

@@ -50,6 +50,7 @@ def test_serve_a_lab_site(tmp_path: Path, onboard_node, monkeypatch):
         assert png.status_code == 200, png.text
         served = cv2.imdecode(np.frombuffer(png.content, np.uint8), cv2.IMREAD_COLOR)
         assert np.array_equal(served, cv2.imread(str(LAB_SITE.parent / "top" / "0000.png")))
+        assert client.get("/healthz").json()["world"] == {"scenario": None, "seed": 0, "site": "site.yaml"}
         state = client.get("/drone/state").json()
         assert abs(state["position"][1] - (-1.096)) < 0.05, state
         refused = client.post("/missions", json={"instruction": "find the blue box", "scenario": "scenario2"})
