@@ -291,10 +291,16 @@ def assign_flights(tracks: list[LegTrack], flights: list[Flight]) -> None:
             tr.xy = np.concatenate([f.x[:, :2] for f in fl])
 
 
-def start_drone(scene, start, yaw: float, seed: int):
-    """The trial's simulated drone (sim clock), at its start heading."""
+VEHICLES = ("sim", "betaflight-sitl")
+
+
+def start_drone(scene, start, yaw: float, seed: int, vehicle: str = "sim"):
+    """The trial's drone at its start heading: ``sim`` = NMPC thrusts into the plant on the simulated clock (the
+    fast path); ``betaflight-sitl`` = the onboard node through Betaflight SITL, its own flight sim, wall clock."""
     from drone_link import sim_drone
 
+    if vehicle == "betaflight-sitl":
+        return sim_drone.start_sitl_drone(scene, tuple(start), seed=seed, start_yaw=float(yaw))
     return sim_drone.start_sim_drone(scene, tuple(start), clock="sim", seed=seed, start_yaw=float(yaw))
 
 
@@ -323,7 +329,7 @@ class SharedParts:
 
 # ---- one trial -------------------------------------------------------------------------------------------------
 async def run_trial(scenario, index: int, *, agent_factory, agent_name: str, shared: SharedParts,
-                    settings) -> dict[str, Any]:
+                    settings, vehicle: str = "sim") -> dict[str, Any]:
     """All requests of trial ``index`` in one conversation; returns the trial record (JSON-able)."""
     from mcp import Client
 
@@ -340,8 +346,10 @@ async def run_trial(scenario, index: int, *, agent_factory, agent_name: str, sha
     trial = scenario.trial(index)
     scene = trial.scene
     start = np.asarray(trial.drone_start, float)
-    handle = start_drone(scene, start, trial.drone_yaw, trial.seed)
+    handle = start_drone(scene, start, trial.drone_yaw, trial.seed, vehicle)
+    sitl = getattr(handle, "flight_sim", None)
     try:
+        sitl_start_ups = sitl.truth()["sitl_start_ups"] if sitl is not None else None
         drone = RecordingDrone(handle.client, handle.true_state)
         world = SimWorld(scene, seed=trial.seed)
         ctx = ToolContext(source=world, drone=drone, arena=scene.arena, obstacle_map=ObstacleMap.from_scene(scene),
@@ -411,7 +419,8 @@ async def run_trial(scenario, index: int, *, agent_factory, agent_name: str, sha
     success = all(r["success"] for r in requests)
     return {"trial": index, "seed": trial.seed, "success": success,
             "success_any_order": all(r["success_any_order"] for r in requests), "requests": requests,
-            "wall_s": round(time.perf_counter() - wall0, 2)}
+            "wall_s": round(time.perf_counter() - wall0, 2),
+            **({"sitl_start_ups": sitl_start_ups} if sitl_start_ups is not None else {})}
 
 
 def _request_record(scene, req, outcome, flights: list[Flight], oracle, tools_seen, t0: float, wall_req: float,
@@ -572,6 +581,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="family of the --random scenarios (default 0)")
     parser.add_argument("--png", type=Path, default=None, help="bar chart (default: beside --json)")
     parser.add_argument("--agent", choices=["offline", "claude"], default="offline", help="agent under test")
+    parser.add_argument("--vehicle", choices=VEHICLES, default="sim",
+                        help="sim: NMPC thrusts into the plant, simulated clock (default, fast); betaflight-sitl: "
+                             "through Betaflight 4.6 SITL, a flight sim per trial, real time (~1 min a trial)")
     parser.add_argument("--resume", action="store_true",
                         help="reuse the trials already in the checkpoint (<json>.partial.jsonl) of an interrupted run")
 
@@ -587,7 +599,11 @@ def run(args: argparse.Namespace) -> int:
     from tools.context import ToolConfig
 
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
-    args.json = args.json or RESULTS_DIR / ("scenarios_random.json" if args.random else "scenarios.json")
+    if args.random and args.vehicle != "sim":
+        print("error: --random runs on the simulated vehicle only; drop --vehicle or --random", file=sys.stderr)
+        return 2
+    args.json = args.json or RESULTS_DIR / ("scenarios_random.json" if args.random else
+                                            f"scenarios{'' if args.vehicle == 'sim' else '_betaflight_sitl'}.json")
     if args.trials < 1:
         print("error: --trials must be >= 1", file=sys.stderr)
         return 2
@@ -627,7 +643,7 @@ def run(args: argparse.Namespace) -> int:
             continue
         try:
             rec = asyncio.run(run_trial(s, i, agent_factory=factory, agent_name=args.agent, shared=shared,
-                                        settings=settings))
+                                        settings=settings, vehicle=args.vehicle))
         except Exception as exc:  # one broken trial is a failed trial, not a lost benchmark
             rec = {"trial": i, "seed": s.trial(i).seed, "success": False, "requests": [], "wall_s": None,
                    "error": f"{type(exc).__name__}: {exc}"}
@@ -687,13 +703,18 @@ def _report(scenarios, per: dict[str, list[dict[str, Any]]], wall: float, args) 
         ts = per[s.name]
         metrics[f"success_rate_{s.name}"] = round(sum(t["success"] for t in ts) / len(ts), 4)
     metrics.update({k: overall.get(k) for k in ("success_rate_any_order", "planning_latency_s_median", "collisions",
-                                                 "trajectory_generation_rate", "view_agreement")})
+                                                 "trajectory_generation_rate", "view_agreement", "legs_flown",
+                                                 "failsafe_events")})
     metrics["wall_s"] = round(wall, 1)
+    vehicle = getattr(args, "vehicle", "sim")
+    if vehicle != "sim":  # SITL processes restarted by the flight sim's start-up check (docs/fc.md)
+        metrics["sitl_restarts"] = sum(t.get("sitl_start_ups", 1) - 1 for t in all_trials)
     paper = {s.name: s.paper_success_rate for s in scenarios}
     known = [p for p in paper.values() if p is not None]
     return {
         "benchmark": "scenarios", "agent": args.agent, "trials_per_scenario": args.trials,
-        "first_trial": args.first_trial, "clock": "sim", "metrics": metrics,
+        "first_trial": args.first_trial, "vehicle": vehicle, "clock": "sim" if vehicle == "sim" else "wall",
+        "metrics": metrics,
         "paper": {"success_rate": round(sum(known) / len(known), 4) if known else None,
                   **{f"success_rate_{k}": v for k, v in paper.items()}},
         "overall": dict(overall, trials_crashed=errors),
@@ -711,11 +732,16 @@ def _fmt(v: Any, pct: bool = False) -> str:
     return f"{100 * v:.0f} %" if pct else (f"{v:.2f}" if isinstance(v, float) else str(v))
 
 
+def _clock_words(report: dict[str, Any]) -> str:
+    return "simulated clock" if report.get("clock", "sim") == "sim" else "real time"
+
+
 def _table(report: dict[str, Any]) -> str:
     head = (f"{'scenario':<11}{'ours':>7}{'paper':>7}{'anyord':>7}{'views':>7}{'lat[s]':>8}{'flight[s]':>10}"
             f"{'path[m]':>9}{'replan':>7}{'coll':>5}{'fsafe':>6}{'diff/legs':>10}{'A*':>4}{'wall/tr':>8}")
-    lines = [f"bench scenarios: agent {report['agent']}, {report['trials_per_scenario']} trials per scenario, "
-             "simulated clock", head, "-" * len(head)]
+    title = (f"bench scenarios: agent {report['agent']}, {report['trials_per_scenario']} trials per scenario, "
+             f"vehicle {report.get('vehicle', 'sim')}, {_clock_words(report)}")
+    lines = [title, head, "-" * len(head)]
     for name, s in report["scenarios"].items():
         m = s["summary"]
         lines.append(f"{name:<11}{_fmt(s['success_rate'], True):>7}{_fmt(s['paper_success_rate'], True):>7}"
@@ -764,7 +790,8 @@ def _plot(report: dict[str, Any], path: Path) -> None:
     ax.set_xticks(x, names)
     ax.set_ylabel("success rate [%]")
     ax.set_ylim(0, 122)
-    ax.set_title(f"Scenarios: {report['trials_per_scenario']} trials each, simulated clock")
+    ax.set_title(f"Scenarios: {report['trials_per_scenario']} trials each, vehicle {report.get('vehicle', 'sim')}, "
+                 f"{_clock_words(report)}")
     ax.legend(loc="upper center", ncol=2, frameon=False)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)

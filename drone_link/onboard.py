@@ -659,12 +659,17 @@ def default_mocap(seed: int, dropouts: list[tuple[float, float]] | None = None):
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sim", action="store_true", help="fly the simulated vehicle (with --vehicle sim)")
-    parser.add_argument("--vehicle", choices=("sim", "betaflight-sitl"), default="sim",
+    parser.add_argument("--vehicle", choices=("sim", "betaflight-sitl", "betaflight-serial"), default="sim",
                         help="sim: NMPC motor thrusts straight into the plant (default, fast); betaflight-sitl: "
-                             "through Betaflight 4.6 SITL in ACRO, the plant as its physics (wall clock)")
+                             "through Betaflight 4.6 SITL in ACRO, the plant as its physics (wall clock); "
+                             "betaflight-serial: a real Betaflight board on --port, motion capture on --mocap-port")
+    parser.add_argument("--port", default=None, help="betaflight-serial: the board's MSP port (/dev/ttyACM0, ...)")
+    parser.add_argument("--baud", type=int, default=115200, help="betaflight-serial: baud rate (default 115200)")
     parser.add_argument("--sitl-offset", type=int, default=None,
                         help="betaflight-sitl: attach to a running flight sim with this port offset")
-    parser.add_argument("--mocap-port", type=int, default=None, help="betaflight-sitl: its motion-capture port")
+    parser.add_argument("--mocap-port", type=int, default=None,
+                        help="UDP motion-capture input: betaflight-sitl: the flight sim's; betaflight-serial: "
+                             "where the motion-capture bridge sends (default 9005)")
     parser.add_argument("--drone-id", default="drone0",
                         help="key chunk of this drone (default drone0, the server's AD_DRONE_ID)")
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
@@ -731,12 +736,15 @@ def run(args: argparse.Namespace) -> int:
     owned_sim = None
     log_tap = ZenohLogTap.install() if security is not None else None
     try:
-        if args.vehicle == "betaflight-sitl":
-            from drone_link.betaflight.node import open_betaflight_sitl_vehicle
+        if args.vehicle.startswith("betaflight"):
+            from drone_link.betaflight import node as fc_node
 
-            vehicle, owned_sim = open_betaflight_sitl_vehicle(
-                scene, _parse_xyz(args.start), seed=args.seed, start_yaw=args.start_yaw,
-                sitl_offset=args.sitl_offset, mocap_port=args.mocap_port)
+            if args.vehicle == "betaflight-sitl":
+                vehicle, owned_sim = fc_node.open_betaflight_sitl_vehicle(
+                    scene, _parse_xyz(args.start), seed=args.seed, start_yaw=args.start_yaw,
+                    sitl_offset=args.sitl_offset, mocap_port=args.mocap_port)
+            else:
+                vehicle = fc_node.open_serial_from_args(args)
             try:  # through Betaflight the node runs on the wall clock: the SITL free-runs in real time
                 cfg = OnboardConfig(drone_id=args.drone_id, clock="wall", geofence=Geofence.from_arena(scene.arena),
                                     obstacles=scene.obstacle_cylinders())

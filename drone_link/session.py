@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import socket
+from contextlib import contextmanager
 
 import zenoh
 
@@ -96,6 +97,25 @@ def enable_realtime(priority: int = 20) -> str:
         return f"SCHED_FIFO priority {priority}"
     except (AttributeError, PermissionError, OSError) as e:
         return f"real-time scheduling not available ({e}); running with normal priority"
+
+
+@contextmanager
+def realtime_thread(priority: int):
+    """SCHED_FIFO ``priority`` for this thread while the block runs, where permitted; threads started inside it
+    (a client's reference stream, zenoh's runtime when it is the process's first session) keep it. Yields
+    :func:`enable_realtime`'s sentence; the thread's own policy is restored after."""
+    import os
+
+    try:
+        before = os.sched_getscheduler(0), os.sched_getparam(0)
+    except (AttributeError, OSError):
+        before = None
+    said = enable_realtime(priority)
+    try:
+        yield said
+    finally:
+        if before is not None and said.startswith("SCHED_FIFO"):
+            os.sched_setscheduler(0, before[0], before[1])
 
 
 def open_session(*, listen: list[str] | None = None, connect: list[str] | None = None,

@@ -32,6 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("out/demo"), help="report directory (out/ is git-ignored)")
     parser.add_argument("--agent", choices=["auto", "claude", "offline"], default="auto",
                         help="'auto' = Claude when ANTHROPIC_API_KEY is set, else the offline agent")
+    parser.add_argument("--vehicle", choices=["sim", "betaflight-sitl"], default="sim",
+                        help="sim: NMPC thrusts into the plant, simulated clock (default, fast); betaflight-sitl: "
+                             "through Betaflight 4.6 SITL, real time (docs/fc.md)")
 
 
 def _scenario_requests(name: str | None) -> list[str]:
@@ -72,7 +75,8 @@ class _ProgressBar:
 
 
 async def run_demo(instructions: list[str], *, scenario: str | None, seed: int, out: Path, agent_name: str,
-                   context: Any = None, tools: Any = None, agent_factory: Any = None) -> list[dict[str, Any]]:
+                   context: Any = None, tools: Any = None, agent_factory: Any = None,
+                   vehicle: str = "sim") -> list[dict[str, Any]]:
     """Run ``instructions`` in one conversation; returns one summary dict per instruction."""
     from mcp import Client
 
@@ -92,7 +96,7 @@ async def run_demo(instructions: list[str], *, scenario: str | None, seed: int, 
         context = await asyncio.to_thread(build_context, WorldSpec(scenario=scenario, seed=seed),
                                           detector_backend=settings.detector_backend,
                                           detector_model_dir=settings.detector_model_dir,
-                                          allow_downloads=settings.allow_downloads)
+                                          allow_downloads=settings.allow_downloads, vehicle=vehicle)
     if tools is None:
         from tools.registry import TOOLS as tools
     runtime = ToolRuntime(tools, context, workers=settings.workers, drone_id=settings.drone_id,
@@ -162,7 +166,7 @@ def run(args: argparse.Namespace) -> int:
     instructions = args.instruction and [" ".join(args.instruction)] or _scenario_requests(scenario)
     try:
         summaries = asyncio.run(run_demo(instructions, scenario=scenario, seed=args.seed, out=args.out,
-                                         agent_name=args.agent))
+                                         agent_name=args.agent, vehicle=args.vehicle))
     except Exception as exc:  # a clear message instead of a traceback for a user's mistake
         from server.world import UnknownScenario
 

@@ -41,9 +41,11 @@ def load_scene(spec: WorldSpec) -> tuple[Any, tuple[float, float, float], float 
 
 
 def build_context(spec: WorldSpec, *, detector_backend: str = "offline", detector_model_dir: Path | None = None,
-                  allow_downloads: bool = False, fly: bool = True, link_certs: Path | None = None) -> Any:
+                  allow_downloads: bool = False, fly: bool = True, link_certs: Path | None = None,
+                  vehicle: str = "sim") -> Any:
     """A simulated ``ToolContext`` for ``spec``; ``link_certs`` (a ``keys init`` folder) puts the simulated
-    drone's loopback link behind mutual TLS + access control."""
+    drone's loopback link behind mutual TLS + access control; ``vehicle='betaflight-sitl'`` flies the drone
+    through Betaflight SITL (real time) instead of straight into the plant."""
     from tools.context import ToolConfig
     from tools.simulated import simulated_context
 
@@ -53,7 +55,7 @@ def build_context(spec: WorldSpec, *, detector_backend: str = "offline", detecto
     extra = {} if yaw is None else {"drone_yaw": yaw}  # a scenario's start heading; generated arenas have none
     if link_certs is not None:
         extra["drone_kwargs"] = {"certs": link_certs}
-    return simulated_context(scene, seed=spec.seed, drone_start=start, config=cfg, fly=fly, **extra)
+    return simulated_context(scene, seed=spec.seed, drone_start=start, config=cfg, fly=fly, vehicle=vehicle, **extra)
 
 
 ContextFactory = Callable[[WorldSpec], Any]

@@ -14,17 +14,24 @@ from tools.context import ObstacleMap, StandingDrone, ToolConfig, ToolContext
 def simulated_context(scene: Any, *, seed: int = 0, drone_start: tuple[float, float, float] = (0.0, 0.0, 0.0),
                       drone_yaw: float = 0.0, config: ToolConfig | None = None, detector: Any = None,
                       fly: bool = True, planner_loader: Callable[[str], Any] | None = None,
-                      world_kwargs: dict | None = None, drone_kwargs: dict | None = None) -> ToolContext:
+                      world_kwargs: dict | None = None, drone_kwargs: dict | None = None,
+                      vehicle: str = "sim") -> ToolContext:
     """``sim.world.SimWorld`` for cameras + motion capture and a simulated drone on a sim-clock node
-    (``drone_link.sim_drone.start_sim_drone``) at ``drone_start``, heading ``drone_yaw``. ``fly=False`` gives a
-    drone that stands still there and refuses to fly: enough for the perception and planning tools."""
-    from drone_link.sim_drone import start_sim_drone
+    (``drone_link.sim_drone.start_sim_drone``) at ``drone_start``, heading ``drone_yaw``; with
+    ``vehicle='betaflight-sitl'`` a node flying through Betaflight SITL on the wall clock (``start_sitl_drone``).
+    ``fly=False`` gives a drone that stands still there and refuses to fly: enough for the perception and planning
+    tools."""
+    from drone_link.sim_drone import start_sim_drone, start_sitl_drone
     from sim.world import SimWorld
 
     world = SimWorld(scene, seed=seed, **(world_kwargs or {}))
     handle = None
     drone: Drone
-    if fly:
+    if fly and vehicle == "betaflight-sitl":
+        handle = start_sitl_drone(scene, tuple(drone_start), seed=seed, start_yaw=float(drone_yaw),
+                                  **(drone_kwargs or {}))
+        drone = handle.client
+    elif fly:
         handle = start_sim_drone(scene, tuple(drone_start), clock="sim", seed=seed, start_yaw=float(drone_yaw),
                                  **(drone_kwargs or {}))
         drone = handle.client

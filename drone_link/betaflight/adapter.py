@@ -131,8 +131,16 @@ class BetaflightVehicleAdapter:
     @classmethod
     def for_serial(cls, params: QuadrotorParams, port: str, poses, *, baudrate: int = 115200,
                    **kw) -> "BetaflightVehicleAdapter":
+        # RC and telemetry share one port: 100 Hz each (>= the control loop's rate) is ~8 kB/s, within a 115200
+        # baud UART, and within what Betaflight's serial task answers (one MSP command per pass)
+        kw.setdefault("rc_hz", 100.0)
+        kw.setdefault("telemetry_hz", 100.0)
         msp = MspClient(port, baudrate=baudrate)
-        return cls(params, msp, MspRcLink(msp), poses, **kw)
+        try:
+            return cls(params, msp, MspRcLink(msp), poses, **kw)
+        except Exception:  # a silent port: MspTimeout from the first telemetry read
+            msp.close()
+            raise
 
     # ---- RC out --------------------------------------------------------------------------------------------------
     def _rc_loop(self) -> None:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import socket
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -35,6 +36,9 @@ class FlightSimConfig:
     mocap_period: float = 0.005
     mocap_noise: bool = True
     ideal_plant: bool = False
+    # how the warm-up feeds idle RC: "udp" (the SITL's UDP RC, which then becomes its receiver for good) or "msp"
+    # (MSP_SET_RAW_RC on UART1: the SITL keeps its default receiver, MSP, as a board flown over the serial path)
+    rc_link: str = "udp"
     # SCHED_FIFO for the bridge and the SITL it spawns (inherited), where permitted: they stand in for physics and
     # for the flight controller's own microcontroller, neither of which shares a CPU with other jobs. The onboard
     # node is not raised (its loaded computer is part of what is tested). AD_SITL_REALTIME=0 turns it off.
@@ -87,6 +91,7 @@ class _Bridge:
         self.t0 = time.monotonic()
         self.t_last = self.t0
         self.steps = self.replies = 0
+        self.sitl_start_ups = 1  # SITL processes started until one came up healthy (_warm_up)
         self.motor_log: list[tuple[float, float]] = []    # (monotonic, mean command) when it changes
         self.history: list[np.ndarray] = []               # [t, x (13), mean command] every 10 ms
         self._next_mocap = self._next_log = 0.0
@@ -145,7 +150,7 @@ class _Bridge:
                 "thrust": self.motors.thrust.copy(), "contacts": len(p.contacts), "collided": p.collided,
                 "min_clearance": float(p.min_clearance), "steps": self.steps, "replies": self.replies,
                 "loop_hz": self.steps / elapsed, "reply_ratio": self.replies / max(self.steps, 1),
-                "realtime": _is_realtime()}
+                "realtime": _is_realtime(), "sitl_start_ups": self.sitl_start_ups}
 
     def reset(self, x0: np.ndarray, cylinders=None, boxes=None) -> None:
         from sim.vehicle import _as_rows
@@ -180,31 +185,44 @@ def _serve(conn, cfg: FlightSimConfig, mocap_port: int) -> None:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(cfg.realtime_priority))
         except (AttributeError, PermissionError, OSError) as e:
             print(f"flight sim: real-time scheduling not available ({e}); normal priority", flush=True)
-    sitl = None
     try:
-        for attempt in range(WARM_UP_ATTEMPTS):
-            sitl = SitlProcess.configured()
-            bridge = _Bridge(cfg, sitl.ports, mocap_port)
-            why = _warm_up(bridge)
-            if why is None:
-                break
-            bridge.sock.close()
-            sitl.close()
-            sitl = None
-            print(f"flight sim: SITL start-up {attempt + 1} unhealthy ({why}); restarting it", flush=True)
-        if sitl is None:
-            conn.send(("error", f"the SITL stayed unhealthy over {WARM_UP_ATTEMPTS} start-ups: {why}"))
-            return
+        sitl, bridge = _start_healthy_sitl(cfg, mocap_port)
     except Exception as e:  # noqa: BLE001 - report to the parent instead of dying silently
         conn.send(("error", f"{type(e).__name__}: {e}"))
-        if sitl is not None:
-            sitl.close()
         return
     try:
         conn.send(("ready", sitl.ports.offset))
         _loop(conn, bridge, sitl)
     finally:
         sitl.close()
+
+
+def _start_healthy_sitl(cfg: FlightSimConfig, mocap_port: int):
+    """(SITL, bridge) once a start-up passes :func:`_warm_up`; a start-up that fails (no MSP reply, a port taken
+    meanwhile) or stays unhealthy is replaced by a fresh one, up to ``WARM_UP_ATTEMPTS`` in all."""
+    from drone_link.betaflight.sitl import SitlError, SitlProcess
+
+    why = ""
+    for attempt in range(WARM_UP_ATTEMPTS):
+        try:
+            sitl = SitlProcess.configured()
+        except SitlError as e:
+            why = str(e)
+            print(f"flight sim: SITL start-up {attempt + 1} failed ({why}); starting another", flush=True)
+            continue
+        try:
+            bridge = _Bridge(cfg, sitl.ports, mocap_port)
+            why = _warm_up(bridge)
+        except BaseException:
+            sitl.close()
+            raise
+        if why is None:
+            bridge.sitl_start_ups = attempt + 1
+            return sitl, bridge
+        bridge.sock.close()
+        sitl.close()
+        print(f"flight sim: SITL start-up {attempt + 1} unhealthy ({why}); restarting it", flush=True)
+    raise FlightSimError(f"no healthy SITL in {WARM_UP_ATTEMPTS} start-ups: {why}")
 
 
 WARM_UP_ATTEMPTS = 3
@@ -216,12 +234,12 @@ def _warm_up(bridge: _Bridge, timeout: float = 9.0) -> str | None:
     calibration, RX). They clear only if the firmware's gyro/PID/RX tasks run: the scheduler defect of the stock
     SITL (tasks parked at 0 Hz after a preempted start, docs/fc.md) shows up here, and then the SITL is
     restarted. Returns None when healthy, else why not."""
-    from drone_link.betaflight.links import UdpRcLink
+    from drone_link.betaflight.links import MspRcLink, UdpRcLink
     from drone_link.betaflight.msp_client import MspClient, MspPortError
     from drone_link.betaflight.rc import Sticks
 
     msp = MspClient(bridge.ports.msp_url, timeout=0.5)
-    rc = UdpRcLink(HOST, bridge.ports.rc)
+    rc = MspRcLink(msp) if bridge.cfg.rc_link == "msp" else UdpRcLink(HOST, bridge.ports.rc)
     idle = Sticks().channels()
     deadline, next_rc, next_poll = time.monotonic() + timeout, 0.0, 0.0
     blocks: list[str] = ["no status yet"]
@@ -230,7 +248,10 @@ def _warm_up(bridge: _Bridge, timeout: float = 9.0) -> str | None:
             now = time.monotonic()
             bridge.tick()
             if now >= next_rc:
-                rc.send(idle)
+                try:
+                    rc.send(idle)
+                except MspPortError:
+                    pass  # the status poll below says what is wrong
                 next_rc = now + 0.01
             if now >= next_poll:
                 next_poll = now + 0.2
@@ -299,6 +320,7 @@ class FlightSim:
 
     def __init__(self, proc, conn, ports: SitlPorts, mocap_port: int) -> None:
         self.proc, self._conn, self.ports, self.mocap_port = proc, conn, ports, mocap_port
+        self._lock = threading.Lock()  # one question at a time on the pipe (a recorder asks from zenoh's thread)
 
     @classmethod
     def start(cls, cfg: FlightSimConfig | None = None, *, mocap_port: int | None = None,
@@ -319,16 +341,17 @@ class FlightSim:
         return cls(proc, parent, SitlPorts(msg[1]), mocap_port)
 
     def _ask(self, *msg, timeout: float = 5.0):
-        if not self.proc.is_alive():
-            raise FlightSimError(f"flight sim process exited ({self.proc.exitcode})")
-        self._conn.send(msg)
-        while self._conn.poll(timeout):
-            reply = self._conn.recv()
-            if reply[0] == "sitl_exited":
-                raise FlightSimError(f"the SITL exited with {reply[1]}")
-            if reply[0] == msg[0] or (msg[0] == "stop" and reply[0] == "stopped"):
-                return reply[1] if len(reply) > 1 else None
-        raise FlightSimError(f"flight sim did not answer {msg[0]!r} within {timeout} s")
+        with self._lock:
+            if not self.proc.is_alive():
+                raise FlightSimError(f"flight sim process exited ({self.proc.exitcode})")
+            self._conn.send(msg)
+            while self._conn.poll(timeout):
+                reply = self._conn.recv()
+                if reply[0] == "sitl_exited":
+                    raise FlightSimError(f"the SITL exited with {reply[1]}")
+                if reply[0] == msg[0] or (msg[0] == "stop" and reply[0] == "stopped"):
+                    return reply[1] if len(reply) > 1 else None
+            raise FlightSimError(f"flight sim did not answer {msg[0]!r} within {timeout} s")
 
     def truth(self) -> dict:
         return self._ask("truth")

@@ -5,7 +5,10 @@
     msp.status_ex().arming_blocks, msp.attitude(), msp.set_raw_rc([1500, 1500, 1000, 1500, 1000])
 
 An absent port raises :class:`MspPortError` at once; a port that opens but never answers raises
-:class:`MspTimeout` after ``timeout`` seconds — never a hang. One lock serialises requests from several threads.
+:class:`MspTimeout` after ``timeout`` seconds — never a hang. One lock serialises requests from several threads;
+frames sent without waiting (``send``: RC) only wait for the write of a whole frame, never for a pending reply, so
+a slow or lost reply to a telemetry request cannot hold back RC (on the serial path Betaflight declares RX loss
+after 150 ms without a frame).
 """
 
 from __future__ import annotations
@@ -57,13 +60,15 @@ class MspClient:
         self._encode = encode_v1 if version == 1 else encode_v2
         self._port = open_port(url, baudrate, timeout)
         self._decoder = MspDecoder()
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()        # one request/reply cycle at a time
+        self._write_lock = threading.Lock()  # one whole frame at a time on the wire
         self.replies = 0
 
     # ---- transport -----------------------------------------------------------------------------------------------
     def _write(self, data: bytes) -> None:
         try:
-            self._port.write(data)
+            with self._write_lock:
+                self._port.write(data)
         except Exception as e:  # noqa: BLE001 - pyserial raises several types for a vanished device
             raise MspPortError(f"writing to the MSP port {self.url!r} failed: {e}") from e
 
@@ -102,8 +107,7 @@ class MspClient:
 
     def send(self, cmd: int, payload: bytes = b"") -> None:
         """Send without waiting for the acknowledgement (it is skipped when it arrives)."""
-        with self._lock:
-            self._write(self._encode(cmd, payload))
+        self._write(self._encode(cmd, payload))
 
     # ---- the messages the adapter uses ----------------------------------------------------------------------------
     def status_ex(self) -> StatusEx:

@@ -148,7 +148,8 @@ class SitlProcess:
             except (MspPortError, OSError):
                 time.sleep(0.1)
         self.stop()
-        raise SitlError(f"SITL UART1 (TCP {self.ports.uart1}) gave no MSP reply within {timeout:.0f} s")
+        raise SitlError(f"SITL UART1 (TCP {self.ports.uart1}) gave no MSP reply within {timeout:.0f} s; "
+                        f"log: {self.tail(600)}")
 
     @property
     def alive(self) -> bool:

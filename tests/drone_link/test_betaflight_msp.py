@@ -142,3 +142,30 @@ def test_requests_and_rc_over_a_pty(pty_pair):
     finally:
         stop.set()
         th.join(1.0)
+
+
+# ---- the onboard CLI on the serial path: bad ports are clear errors, never a hang ----------------------------------
+
+def _onboard_serial(port: str, timeout: float = 60.0) -> tuple[int, str, float]:
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[2]
+    t0 = time.monotonic()
+    proc = subprocess.run([sys.executable, "-m", "server.cli", "onboard", "--vehicle", "betaflight-serial", "--port",
+                           port, "--listen", "tcp/127.0.0.1:0"], cwd=repo, capture_output=True, text=True,
+                          timeout=timeout)
+    return proc.returncode, proc.stderr + proc.stdout, time.monotonic() - t0
+
+
+def test_onboard_serial_absent_port_exits_with_the_reason():
+    rc, out, _ = _onboard_serial("/dev/ttyNOPE0")
+    assert rc == 2 and "cannot open the MSP port '/dev/ttyNOPE0'" in out, out
+
+
+def test_onboard_serial_silent_port_exits_with_the_reason(pty_pair):
+    _master, path = pty_pair  # a port that opens and never answers: no firmware behind it
+    rc, out, wall = _onboard_serial(path)
+    assert rc == 2 and "no MSP reply" in out and "is a Betaflight flight controller on this port" in out, out
+    assert wall < 45.0  # start-up of the CLI + three 1 s telemetry timeouts, never a hang

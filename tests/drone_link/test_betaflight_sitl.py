@@ -8,8 +8,12 @@ from __future__ import annotations
 
 import math
 import os
+import select
 import signal
+import socket
+import threading
 import time
+import tty
 import warnings
 
 import numpy as np
@@ -25,6 +29,7 @@ pytestmark = [pytest.mark.realtime, pytest.mark.skipif(not ok, reason=f"Betaflig
 
 from drone_link.betaflight.flight_sim import FlightSim, FlightSimConfig  # noqa: E402
 from drone_link.ground import DroneClient  # noqa: E402
+from drone_link.messages import Mode  # noqa: E402
 from tests.drone_link.conftest import new_drone_id, start_node  # noqa: E402
 from world.scene import Scene  # noqa: E402
 
@@ -143,17 +148,83 @@ def test_sitl_killed_mid_flight_the_node_reports_and_exits(procs, clients, fligh
     assert time.monotonic() - t0 < 5.0
 
 
-def test_arming_refused_with_betaflights_reason(flight_sim):
+class PtyToTcp:
+    """A pseudo-terminal whose far end is the SITL's UART1 (TCP): pyserial on ``path`` talks to Betaflight itself,
+    as to a board on /dev/ttyACM0. The copying thread runs in this process (at the test thread's priority)."""
+
+    def __init__(self, host: str, port: int) -> None:
+        self.master, self._slave = os.openpty()
+        tty.setraw(self._slave)
+        self.path = os.ttyname(self._slave)
+        self.sock = socket.create_connection((host, port), timeout=5.0)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._pump, name="pty-tcp", daemon=True)
+        self._thread.start()
+
+    def _pump(self) -> None:
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self.master, self.sock], [], [], 0.05)
+            if self.master in ready:
+                self.sock.sendall(os.read(self.master, 4096))
+            if self.sock in ready:
+                data = self.sock.recv(4096)
+                if not data:
+                    return
+                os.write(self.master, data)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(1.0)
+        self.sock.close()
+        os.close(self.master)
+        os.close(self._slave)
+
+
+@pytest.fixture
+def serial_flight_sim():
+    """A flight sim whose SITL keeps its default receiver, MSP (no UDP RC ever): RC reaches the firmware only as
+    MSP_SET_RAW_RC, as on a board flown over the serial path; its UART1 is reached through a pty."""
+    sim = FlightSim.start(FlightSimConfig(start=(0.0, 0.0, 0.0), rc_link="msp"))
+    bridge = PtyToTcp("127.0.0.1", sim.ports.uart1)
+    yield sim, bridge
+    bridge.close()
+    sim.close()
+
+
+def test_serial_path_refuses_to_arm_with_the_reason_then_flies(procs, clients, serial_flight_sim):
     from control.quadrotor import QuadrotorParams
     from drone_link.betaflight.adapter import BetaflightVehicleAdapter
+    from drone_link.betaflight.links import PoseReceiver
 
+    sim, pty = serial_flight_sim
     tilted = hover_state((0.0, 0.0, 0.0))
     tilted[6:10] = [math.cos(math.radians(20)), math.sin(math.radians(20)), 0.0, 0.0]  # 40 deg roll on the floor
-    flight_sim.reset(tilted)
-    adapter = BetaflightVehicleAdapter.for_sitl(QuadrotorParams(), flight_sim.ports, flight_sim.mocap_port)
+    sim.reset(tilted)
+    adapter = BetaflightVehicleAdapter.for_serial(QuadrotorParams(), pty.path, PoseReceiver(sim.mocap_port))
     try:
         armed, reason = adapter.arm(timeout=8.0)
         assert not armed and "Betaflight refuses to arm" in reason and "ANGLE" in reason, reason
         assert not adapter.armed
     finally:
         adapter.close()
+
+    # level again: the onboard CLI on the serial path (MSP telemetry + MSP_SET_RAW_RC over the pty) flies
+    sim.reset(hover_state((0.0, 0.0, 0.0)))
+    did = new_drone_id()
+    proc, ep = start_node(procs, Scene(), (0.0, 0.0, 0.0), clock="wall", drone_id=did,
+                          extra=["--vehicle", "betaflight-serial", "--port", pty.path, "--mocap-port",
+                                 str(sim.mocap_port), "--log-level", "INFO", "--realtime"])
+    client = DroneClient(did, connect=[ep])
+    clients.append(client)
+    assert client.wait_connected(60), f"onboard node did not come up:\n{_log(proc)}"
+    reply = client.command("takeoff", timeout_s=20.0, arg=1.0)
+    assert reply.accepted, f"{reply.reason}\n{_log(proc)}"
+    st = client.wait_for(lambda s: abs(s.p[2] - 1.0) < 0.1, timeout_s=15.0)
+    assert st is not None, f"did not reach 1 m over the serial path:\n{_log(proc)}"
+    assert abs(sim.truth()["x"][2] - 1.0) < 0.2  # the plant, not only the estimate
+    reply = client.command("land", timeout_s=5.0)
+    assert reply.accepted, reply.reason
+    st = client.wait_for(lambda s: s.mode is Mode.LANDED, timeout_s=15.0)
+    truth = sim.truth()
+    assert st is not None and truth["x"][2] < 0.03, f"not landed: z = {truth['x'][2]:.2f}\n{_log(proc)}"
+    assert not truth["collided"]
