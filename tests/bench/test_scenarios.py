@@ -208,6 +208,38 @@ def test_resume_reuses_checkpointed_trials_and_reports_a_crashed_trial(tmp_path)
     assert not out.with_suffix(".partial.jsonl").exists()  # a finished run removes its checkpoint
 
 
+def test_a_betaflight_run_reports_its_vehicle_clock_and_sitl_restarts(tmp_path):
+    import argparse
+    import json
+
+    from bench.scenarios import add_arguments, run
+
+    out = tmp_path / "s.json"
+    rec = {"trial": 0, "seed": 1, "success": False, "requests": [], "wall_s": 61.0, "error": "LinkError: boom",
+           "sitl_start_ups": 2}
+    out.with_suffix(".partial.jsonl").write_text(
+        json.dumps({"scenario": "scenario2", "agent": "offline", "record": rec}) + "\n", encoding="utf-8")
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = ["--file", "scenario2", "--trials", "1", "--json", str(out), "--resume", "--vehicle", "betaflight-sitl"]
+    assert run(parser.parse_args(args)) == 0
+    report = json.loads(out.read_text())
+    assert report["vehicle"] == "betaflight-sitl" and report["clock"] == "wall"
+    assert report["metrics"]["sitl_restarts"] == 1 and report["metrics"]["wall_s"] == 61.0
+
+
+def test_random_scenarios_refuse_the_betaflight_vehicle(tmp_path, capsys):
+    import argparse
+
+    from bench.scenarios import add_arguments, run
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert run(parser.parse_args(["--random", "2", "--vehicle", "betaflight-sitl", "--json",
+                                  str(tmp_path / "r.json")])) == 2
+    assert "--random runs on the simulated vehicle only" in capsys.readouterr().err
+
+
 def test_fallback_causes_are_grouped_by_kind():
     assert fallback_cause("diffusion planner found no valid candidate (decode: the mask does not connect start "
                           "and goal); flying the A* fallback (recorded as a planner failure)") == \
