@@ -206,6 +206,9 @@ RESUME_EVERY_S = 0.3     # wall seconds between two resume commands while a fail
 FRESH_STATE_S = 0.2      # a wall-clock node's state is fresh enough to resume on when younger than this
 LINK_LOST_AFTER_S = 2.0  # onboard liveliness gone this long (wall seconds): the flight is given up
 WALL_GUARD_S = 10.0      # extra wall seconds on top of the leg's node-clock timeout
+# a node on a flight controller answers a take-off once armed, after Betaflight's start-up blocks clear (up to
+# 12 s, BetaflightVehicleAdapter.arm); a simulated one at once
+TAKEOFF_REPLY_S = 15.0
 
 
 def resample_path(waypoints: np.ndarray, max_points: int = MAX_PATH_POINTS) -> np.ndarray:
@@ -696,7 +699,7 @@ class _LegFlight:
     def take_off(self) -> Verdict | None:
         if self.start.mode is not Mode.LANDED:
             return None
-        rep = self.client.command("takeoff")
+        rep = self.client.command("takeoff", timeout_s=TAKEOFF_REPLY_S)
         if not rep.accepted:
             return FlightStatus.FAILED, f"take-off refused: {rep.reason}"
         if self.client.wait_for(lambda s: s.mode in TAKEN_OFF, self.timeout_s + WALL_GUARD_S,

@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from control.quadrotor import yaw_of
-from drone_link.ground import FlightResult, FlightStatus
+from drone_link.ground import TAKEOFF_REPLY_S, FlightResult, FlightStatus
 from drone_link.messages import Mode
 from tools.context import StandingDrone, ToolContext
 from tools.errors import DependencyUnavailable, ToolError
@@ -62,7 +62,7 @@ def take_off_if_landed(ctx: ToolContext) -> str | None:
     st = ctx.drone_state()
     if st.position[2] >= AIRBORNE_Z_M and st.mode != Mode.LANDED.label:
         return None
-    reply = ctx.drone.command("takeoff")
+    reply = ctx.drone.command("takeoff", timeout_s=TAKEOFF_REPLY_S)
     if not reply.accepted:
         return f"take-off refused: {reply.reason}"
     if not wait_mode(ctx, (Mode.HOVER, Mode.TRACK, Mode.HOLD), TAKEOFF_TIMEOUT_S):
