@@ -33,6 +33,9 @@ log = logging.getLogger(__name__)
 ACC_1G = 256.0  # counts per g of the SITL's virtual accelerometer (sitl.c ACC_SCALE)
 # blocks that clear by themselves within a few seconds of boot and are worth waiting for before refusing
 TRANSIENT_BLOCKS = {"BOOTGRACE", "CALIB", "RXLOSS", "ARM_SWITCH", "FAILSAFE"}
+# blocks that only a low -> high toggle of the arm switch clears, and how often arm() toggles for them
+SWITCH_BLOCKS = {"NOT_DISARMED", "ARM_SWITCH"}
+ARM_SWITCH_TOGGLES = 3
 
 
 class FlightControllerLost(RuntimeError):
@@ -198,14 +201,35 @@ class BetaflightVehicleAdapter:
                 return False, f"Betaflight refuses to arm: {', '.join(blocks)}"
             time.sleep(0.02)
         self._want_arm = True
-        self._hold_sticks(Sticks(arm=True))
-        while time.monotonic() < deadline + 1.0:
-            if self.armed:
+        for _toggle in range(ARM_SWITCH_TOGGLES):
+            if self._raise_arm_switch(deadline + 1.0):
                 return True, "armed"
-            time.sleep(0.02)
-            self._hold_sticks(Sticks(arm=True))
+            if not SWITCH_BLOCKS & set(self.arming_blocks()):
+                break
+            # an RC glitch while the switch was high (NOT_DISARMED) or a block at that moment (ARM_SWITCH):
+            # Betaflight wants the switch low again before it arms, as a pilot would toggle it
+            self._hold_sticks(Sticks())
+            low_from = time.monotonic()
+            while time.monotonic() - low_from < 0.3 or (SWITCH_BLOCKS & set(self.arming_blocks())
+                                                         and time.monotonic() - low_from < 1.0):
+                time.sleep(0.02)
+                self._hold_sticks(Sticks())
         self._want_arm = False
         return False, f"Betaflight did not arm: {', '.join(self.arming_blocks()) or 'no block reported'}"
+
+    def _raise_arm_switch(self, until: float) -> bool:
+        """AUX1 high until Betaflight reports armed (True), a switch block appears, or ``until``."""
+        self._hold_sticks(Sticks(arm=True))
+        raised = time.monotonic()
+        while time.monotonic() < until:
+            time.sleep(0.02)
+            if self.armed:
+                return True
+            # the status is polled (20-50 Hz) and Betaflight needs a few RC frames: judge blocks after a moment
+            if time.monotonic() - raised > 0.3 and SWITCH_BLOCKS & set(self.arming_blocks()):
+                return False
+            self._hold_sticks(Sticks(arm=True))
+        return False
 
     def disarm(self) -> None:
         self._want_arm = False
