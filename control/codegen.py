@@ -34,10 +34,18 @@ def compiled(fn, *, compiler: str | None = None):
     compilation is impossible."""
     import casadi as ca
 
+    lib = compiled_library(fn, compiler=compiler)
+    return fn if lib is None else ca.external(fn.name(), str(lib))
+
+
+def compiled_library(fn, *, compiler: str | None = None) -> Path | None:
+    """The shared library of ``fn`` (compiled now, or from the cache), or None when no C compiler works."""
+    import casadi as ca
+
     cc = compiler or os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
     if cc is None:
         log.warning("no C compiler found; using the CasADi VM for %s", fn.name())
-        return fn
+        return None
     with tempfile.TemporaryDirectory() as tmp:
         cwd = os.getcwd()
         try:
@@ -63,7 +71,66 @@ def compiled(fn, *, compiler: str | None = None):
         except (subprocess.SubprocessError, OSError) as exc:
             log.warning("compiling %s failed (%s); using the CasADi VM", fn.name(), exc)
             tmp_so.unlink(missing_ok=True)
-            return fn
+            return None
         finally:
             c_file.unlink(missing_ok=True)
-    return ca.external(fn.name(), str(out))
+    return out
+
+
+class DirectCall:
+    """A compiled CasADi function of dense inputs and outputs called through ctypes on numpy buffers.
+
+    ``casadi.external`` converts every numpy argument to a DM and every result back (tens of µs each); a
+    function called thousands of times per simulated second (the plant's substep) is called here on the
+    caller's float64 arrays instead: ``bind(outputs, inputs)`` once with preallocated buffers, then ``run()``
+    evaluates on their current contents and writes the outputs in place. Built with :func:`direct_call`, which
+    returns None when nothing compiles (the caller keeps the CasADi function).
+    """
+
+    def __init__(self, fn, lib: Path) -> None:
+        import ctypes
+
+        for k in range(fn.n_in()):
+            if not fn.sparsity_in(k).is_dense():
+                raise ValueError(f"{fn.name()}: input {k} is sparse; DirectCall takes dense arguments only")
+        self._lib = ctypes.CDLL(str(lib))
+        self._eval = getattr(self._lib, fn.name())
+        c_real_p = ctypes.POINTER(ctypes.c_double)
+        self._eval.argtypes = [ctypes.POINTER(c_real_p), ctypes.POINTER(c_real_p), ctypes.POINTER(ctypes.c_longlong),
+                               c_real_p, ctypes.c_int]
+        self._eval.restype = ctypes.c_int
+        self._arg = (c_real_p * max(fn.sz_arg(), 1))()
+        self._res = (c_real_p * max(fn.sz_res(), 1))()
+        self._iw = (ctypes.c_longlong * max(fn.sz_iw(), 1))()
+        self._w = (ctypes.c_double * max(fn.sz_w(), 1))()
+        self._c_real_p = c_real_p
+        self._fn = fn
+        self.name = fn.name()
+
+    def bind(self, outputs: list, inputs: list) -> None:
+        """Point the call at these C-contiguous float64 arrays (the function's sizes, in its order); the caller
+        keeps them alive and updates them in place."""
+        import numpy as np
+
+        sizes_in = [self._fn.numel_in(k) for k in range(self._fn.n_in())]
+        sizes_out = [self._fn.numel_out(k) for k in range(self._fn.n_out())]
+        for arrays, sizes, what in ((inputs, sizes_in, "inputs"), (outputs, sizes_out, "outputs")):
+            if [a.size for a in arrays] != sizes or not all(
+                    a.dtype == np.float64 and a.flags.c_contiguous for a in arrays):
+                raise ValueError(f"{self.name}: {what} must be C-contiguous float64 arrays of sizes {sizes}")
+        cast = self._c_real_p
+        for k, a in enumerate(inputs):
+            self._arg[k] = a.ctypes.data_as(cast)
+        for k, a in enumerate(outputs):
+            self._res[k] = a.ctypes.data_as(cast)
+        self._bound = (outputs, inputs)
+
+    def run(self) -> None:
+        if self._eval(self._arg, self._res, self._iw, self._w, 0):
+            raise RuntimeError(f"{self.name} failed")
+
+
+def direct_call(fn):
+    """:class:`DirectCall` of ``fn`` compiled, or None when no compiler works (the caller keeps ``fn``)."""
+    lib = compiled_library(fn)
+    return None if lib is None else DirectCall(fn, lib)

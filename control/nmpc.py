@@ -37,14 +37,15 @@ from control.quadrotor import (
     P,
     Q,
     QuadrotorParams,
+    NUMPY,
     V,
     W,
     casadi_dynamics,
-    dynamics,
+    dynamics_generic,
     quat_multiply_generic,
     yaw_of,
 )
-from control.reference import ArcLengthPath, ProgressTracker, horizon_reference
+from control.reference import ArcLengthPath, ProgressTracker, horizon_reference_into
 
 log = logging.getLogger(__name__)
 
@@ -118,7 +119,9 @@ class ControlCommand:
     stalled: bool
     distance_to_goal: float = math.nan
     escapes: int = 0
-    solve_cpu_ms: float = math.nan  # process CPU time of the step [ms]: robust to a loaded machine
+    solve_cpu_ms: float = math.nan  # CPU time of the step on its thread [ms]: robust to a loaded machine
+    reference_ms: float = math.nan  # wall time of progress, stall check, reference and obstacle slots [ms]
+    qp_ms: float = math.nan  # wall time of warm start, QP data and the QP solve [ms]
 
 
 def hover_command(params: QuadrotorParams, x: np.ndarray | None = None) -> np.ndarray:
@@ -270,6 +273,71 @@ def build_qp_data_function(params: QuadrotorParams, cfg: NMPCConfig, fns: OCPFun
                        ["w", "Pref", "obs", "a", "w_st", "w_tm"], ["H", "g", "A", "b", "cost"])
 
 
+def residual_weights(cfg: NMPCConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The diagonals of W (stage, 16 + n_o) and W_N (terminal, 12 + n_o)."""
+    n_o, ts = cfg.max_obstacles, cfg.terminal_scale
+    w_st = np.concatenate([cfg.q_p, cfg.q_v, cfg.q_q, cfg.q_w, np.full(NU, cfg.r_u), np.full(n_o, cfg.w_obs)])
+    w_tm = np.concatenate([ts * np.asarray(cfg.q_p), ts * np.asarray(cfg.q_v), ts * np.asarray(cfg.q_q),
+                           ts * np.asarray(cfg.q_w), np.full(n_o, cfg.w_obs)])
+    return w_st, w_tm
+
+
+def build_rti_qp_function(cfg: NMPCConfig, fns: OCPFunctions, qp_data, lbw: np.ndarray, ubw: np.ndarray):
+    """The per-step QP of the RTI as one function of one packed vector (see :class:`RTIPacking`):
+
+        rti_qp(z) -> (H, g, A, b, dlb, dub),   z = [w̄, vec(Pref), obs, a_ext]
+
+    so a step converts one numpy vector to CasADi and no bound arithmetic runs in Python. dlb/dub are the node
+    bounds relative to w̄, loosened where w̄ already violates them (a bound the warm start breaks must not make
+    the QP infeasible), and zero on x_0 (Δx_0 = 0 imposes x_0 = x(t); the vehicle is where it is). Weights and
+    bounds are constants of the function: they are fixed per controller."""
+    ca = fns.ca
+    pk = RTIPacking(cfg.horizon, fns.n_o)
+    z = ca.MX.sym("z", pk.size)
+    w = z[pk.w]
+    Pref = ca.reshape(z[pk.pref], NP_STAGE, cfg.horizon + 1)
+    w_st, w_tm = residual_weights(cfg)
+    H, g, A, b, _cost = qp_data(w, Pref, z[pk.obs], z[pk.a_ext], w_st, w_tm)
+    free = np.ones(pk.nw)
+    free[:NX] = 0.0
+    dlb = ca.fmin(lbw - w, 0.0) * free
+    dub = ca.fmax(ubw - w, 0.0) * free
+    return ca.Function("rti_qp", [z], [H, g, A, b, dlb, dub], ["z"], ["H", "g", "A", "b", "dlb", "dub"])
+
+
+@dataclass(frozen=True)
+class RTIPacking:
+    """Where each per-step parameter lives in the packed input of :func:`build_rti_qp_function`: the linearisation
+    point w̄ (nw), the node references column-major (17 · (N+1)), the obstacle slots (4 · n_o), a_ext (3)."""
+
+    horizon: int
+    n_obstacles: int
+
+    @property
+    def nw(self) -> int:
+        return self.horizon * NZ + NX
+
+    @property
+    def w(self) -> slice:
+        return slice(0, self.nw)
+
+    @property
+    def pref(self) -> slice:
+        return slice(self.nw, self.nw + NP_STAGE * (self.horizon + 1))
+
+    @property
+    def obs(self) -> slice:
+        return slice(self.pref.stop, self.pref.stop + 4 * self.n_obstacles)
+
+    @property
+    def a_ext(self) -> slice:
+        return slice(self.obs.stop, self.obs.stop + 3)
+
+    @property
+    def size(self) -> int:
+        return self.a_ext.stop
+
+
 # ---- the controller -------------------------------------------------------------------------------------------
 
 class NMPCController:
@@ -297,18 +365,21 @@ class NMPCController:
         self.nw = N * NZ + NX
         self._fns = OCPFunctions(params, self.cfg)
         self._build_bounds()
+        # the per-step parameters, written in place into one packed vector (see RTIPacking)
+        self._pack = RTIPacking(N, self.cfg.max_obstacles)
+        self._z = np.zeros(self._pack.size)
+        self._z_pref = self._z[self._pack.pref].reshape(N + 1, NP_STAGE)  # row i = node i (column-major Pref)
+        self._z_pref[:, U_REF] = params.hover_thrust
+        self._z_obs = self._z[self._pack.obs].reshape(self.cfg.max_obstacles, 4)
+        self._z_a_ext = self._z[self._pack.a_ext]
+        self._node_index = np.arange(N + 1, dtype=float)
         if solver == "rti":
             self._build_rti()
         else:
             self._build_ipopt()
         self._obstacles = np.zeros((0, 4))
         self.a_ext = np.zeros(3)
-        self._w_st = np.concatenate([self.cfg.q_p, self.cfg.q_v, self.cfg.q_q, self.cfg.q_w,
-                                     np.full(4, self.cfg.r_u), np.full(self.cfg.max_obstacles, self.cfg.w_obs)])
-        ts = self.cfg.terminal_scale
-        self._w_tm = np.concatenate([ts * np.asarray(self.cfg.q_p), ts * np.asarray(self.cfg.q_v),
-                                     ts * np.asarray(self.cfg.q_q), ts * np.asarray(self.cfg.q_w),
-                                     np.full(self.cfg.max_obstacles, self.cfg.w_obs)])
+        self._w_st, self._w_tm = residual_weights(self.cfg)
         self._goal_path: ArcLengthPath | None = None
         self._path: ArcLengthPath | None = None
         self._tracker: ProgressTracker | None = None
@@ -342,10 +413,9 @@ class NMPCController:
 
         from control.codegen import compiled
 
-        fn = build_qp_data_function(self.params, self.cfg, self._fns)
-        self._qp_data = compiled(fn) if self.cfg.codegen else fn
-        H_sp = fn.sparsity_out("H")
-        A_sp = fn.sparsity_out("A")
+        fn = build_rti_qp_function(self.cfg, self._fns, build_qp_data_function(self.params, self.cfg, self._fns),
+                                   self._lbw, self._ubw)
+        self._rti_qp = compiled(fn) if self.cfg.codegen else fn
         N = self.N
         opts = {
             "N": N, "nx": [NX] * (N + 1), "nu": [NU] * N + [0], "ng": [0] * (N + 1),
@@ -353,7 +423,8 @@ class NMPCController:
             "hpipm": {"mode": "speed_abs", "iter_max": 40, "res_g_max": 1e-5, "res_b_max": 1e-7,
                       "res_d_max": 1e-7, "res_m_max": 1e-7, "warm_start": 0},
         }
-        self._qp = ca.conic("nmpc_qp", "hpipm", {"h": H_sp, "a": A_sp}, opts)
+        self._qp = ca.conic("nmpc_qp", "hpipm", {"h": fn.sparsity_out("H"), "a": fn.sparsity_out("A")}, opts)
+        self._qp_unset = [ca.DM()] * (self._qp.n_in() - 7)
 
     def _build_ipopt(self) -> None:
         import casadi as ca
@@ -418,13 +489,15 @@ class NMPCController:
     def step(self, t: float, x: np.ndarray) -> ControlCommand:
         """Compute motor thrusts for measured state x (13,) at time t [s]. Never raises."""
         t0 = time.perf_counter()
-        self._cpu0 = time.process_time()
+        self._cpu0 = time.thread_time()  # a CPU clock read is a system call (~10 µs here): one pair per step
+        self._stage_s = [0.0, 0.0]  # reference, QP data + QP [s, wall clock]
         try:
             cmd = self._step(t, np.asarray(x, float).reshape(-1), t0)
         except Exception as exc:  # the loop must keep flying: report, don't raise
             log.exception("NMPC step failed")
             cmd = self._fallback(x, f"exception: {type(exc).__name__}: {exc}", t0)
-        cmd.solve_cpu_ms = (time.process_time() - self._cpu0) * 1e3
+        cmd.solve_cpu_ms = (time.thread_time() - self._cpu0) * 1e3
+        cmd.reference_ms, cmd.qp_ms = self._stage_s[0] * 1e3, self._stage_s[1] * 1e3
         return cmd
 
     def _fallback(self, x, why: str, t0: float) -> ControlCommand:
@@ -451,15 +524,15 @@ class NMPCController:
         X[self.N] = w[self.N * NZ:]
         return X
 
-    def _select_obstacles(self, p: np.ndarray) -> np.ndarray:
-        n_o = self.cfg.max_obstacles
-        slots = np.tile(np.asarray(PARKED_OBSTACLE, float), (n_o, 1))
+    def _select_obstacles(self, p: np.ndarray) -> None:
+        """Fill the obstacle slots of the packed parameters: the nearest cylinders, parked slots after them."""
+        slots = self._z_obs
+        slots[:] = PARKED_OBSTACLE
         if len(self._obstacles):
             # nearest by horizontal surface distance; height is left to the vertical activation
             clear = np.hypot(p[0] - self._obstacles[:, 0], p[1] - self._obstacles[:, 1]) - self._obstacles[:, 2]
-            order = np.argsort(clear)[:n_o]
+            order = np.argsort(clear)[: len(slots)]
             slots[: len(order)] = self._obstacles[order]
-        return slots.reshape(-1)  # (c_x, c_y, r, h) per slot, matching reshape(obs, 4, n_o) in CasADi
 
     def _step(self, t: float, x: np.ndarray, t0: float) -> ControlCommand:
         if x.shape != (NX,) or not np.all(np.isfinite(x)):
@@ -470,7 +543,7 @@ class NMPCController:
             # no path: hold the current position
             self._goal_path = ArcLengthPath(x[None, P])
             self._activate_path(self._goal_path)
-        q_norm = float(np.linalg.norm(x[Q]))
+        q_norm = math.sqrt(float(x[Q] @ x[Q]))
         if not 0.5 < q_norm < 1.5:
             self._last_t = t
             return self._fallback(x, f"invalid state: quaternion norm {q_norm:.3g}, expected ≈ 1", t0)
@@ -478,20 +551,21 @@ class NMPCController:
         x[Q] /= q_norm
         cfg, N = self.cfg, self.N
         p = x[P]
+        t_ref = time.perf_counter()
 
         # progress and stall handling
         if self._tracker_needs_reset:
             self._tracker.reset(p)
             self._tracker_needs_reset = False
         s_k = self._tracker.update(p)
-        goal = self._goal_path.points[-1]
-        dist_goal = float(np.linalg.norm(p - goal))
+        d_goal = p - self._goal_path.points[-1]
+        dist_goal = math.sqrt(float(d_goal @ d_goal))
         remaining = self._path.length - s_k
         stalled = self._stall.update(t, s_k) and remaining > cfg.goal_tolerance and dist_goal > cfg.goal_tolerance
         if stalled:
             self.stall_events += 1
             if cfg.escape:
-                t_plan = time.perf_counter()
+                t_plan, c_plan = time.perf_counter(), time.thread_time()
                 detour = plan_detour(self._path, s_k, x, self._obstacles, cfg)
                 if detour is not None:
                     self.escapes += 1
@@ -500,21 +574,26 @@ class NMPCController:
                 # re-routing is a rare planning event, not part of the solver's per-step time
                 self.last_replan_ms = (time.perf_counter() - t_plan) * 1e3
                 t0 += time.perf_counter() - t_plan
-                self._cpu0 += self.last_replan_ms * 1e-3  # approximately: planning is single-threaded Python
+                t_ref += time.perf_counter() - t_plan
+                self._cpu0 += time.thread_time() - c_plan
 
         if cfg.disturbance_observer:
             self._update_disturbance(t, x)
 
-        ref = horizon_reference(self._path, s_k, cfg.speed * cfg.dt, N, cfg.dt, self.params.hover_thrust,
-                                yaw_fallback=yaw_of(x[Q]))
-        Pref = np.concatenate([ref.p, ref.v, ref.q, ref.w, np.tile(ref.u, (N + 1, 1))], axis=1).T  # (17, N+1)
-        obs = self._select_obstacles(p)
+        pref = self._z_pref
+        horizon_reference_into(self._path, s_k, cfg.speed * cfg.dt, N, cfg.dt, pref[:, P], pref[:, V], pref[:, Q],
+                               yaw_fallback=yaw_of(x[Q]))
+        self._select_obstacles(p)
+        self._z_a_ext[:] = self.a_ext
+        t_solve = time.perf_counter()
+        self._stage_s[0] = t_solve - t_ref
 
-        w0 = self._warm_start(t, x, ref)
+        self._warm_start(t, x)
         if self.solver_name == "rti":
-            w, ok, status = self._solve_rti(w0, x, Pref, obs)
+            w, ok, status = self._solve_rti(x)
         else:
-            w, ok, status = self._solve_ipopt(w0, x, Pref, obs)
+            w, ok, status = self._solve_ipopt(x)
+        self._stage_s[1] = time.perf_counter() - t_solve
         self._last_t = t
         if not ok:
             return self._fallback(x, status, t0)
@@ -542,63 +621,70 @@ class NMPCController:
             self._prev_meas = None
             return
         a_meas = (x[V] - x_prev[V]) / h
-        a_model = dynamics(x_prev, u_prev, self.params)[V]
+        # the model on Python floats: a fraction of the cost of numpy scalars for one 13-state evaluation
+        a_model = dynamics_generic(x_prev.tolist(), u_prev.tolist(), self.params, NUMPY)[V]
         innovation = a_meas - a_model
         k = min(1.0, h / self.cfg.dob_time_constant)
         self.a_ext = np.clip(self.a_ext + k * (innovation - self.a_ext), -self.cfg.dob_max, self.cfg.dob_max)
 
-    def _warm_start(self, t: float, x: np.ndarray, ref) -> np.ndarray:
-        """Previous solution shifted by the elapsed time (linear interpolation between nodes); on the first
-        step (or after a long gap) a hover trajectory along the reference."""
+    def _warm_start(self, t: float, x: np.ndarray) -> None:
+        """Write the linearisation point into the packed parameters: the previous solution shifted by the
+        elapsed time (linear interpolation between nodes); on the first step (or after a long gap) a hover
+        trajectory at the measured state."""
         N = self.N
+        w = self._z[self._pack.w]
         if self._w is None or self._last_ok_t is None or not (0 <= t - self._last_ok_t <= 0.5):
-            Z = np.zeros((N, NZ))
+            Z = w[: N * NZ].reshape(N, NZ)
             Z[:, :NX] = x
             Z[:, NX:] = self.params.hover_thrust
-            w = np.concatenate([Z.reshape(-1), x])
+            w[N * NZ:] = x
         else:
-            X = self._horizon_x()
-            U = self._w[: N * NZ].reshape(N, NZ)[:, NX:]
+            prev = np.empty((N + 1, NZ))
+            prev[:N] = self._w[: N * NZ].reshape(N, NZ)
+            prev[N, :NX] = self._w[N * NZ:]
+            prev[N, NX:] = prev[N - 1, NX:]  # the last input held
             shift = (t - self._last_ok_t) / self.cfg.dt
-            grid = np.arange(N + 1) + shift
-            idx = np.clip(np.floor(grid).astype(int), 0, N)
+            grid = self._node_index + shift
+            idx = np.minimum(grid.astype(int), N)  # floor: grid >= 0
             frac = (grid - idx)[:, None]
             idx1 = np.minimum(idx + 1, N)
-            Xs = X[idx] * (1 - frac) + X[idx1] * frac
-            Xs[:, Q] /= np.linalg.norm(Xs[:, Q], axis=1, keepdims=True)
-            Ue = np.vstack([U, U[-1:]])
-            Us = Ue[idx] * (1 - frac) + Ue[idx1] * frac
-            Z = np.concatenate([Xs[:N], Us[:N]], axis=1)
-            w = np.concatenate([Z.reshape(-1), Xs[N]])
+            shifted = prev[idx] * (1 - frac) + prev[idx1] * frac
+            q = shifted[:, Q]
+            q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
+            w[: N * NZ] = shifted[:N].reshape(-1)
+            w[N * NZ:] = shifted[N, :NX]
         w[:NX] = x
-        return w
 
-    def _solve_rti(self, w: np.ndarray, x: np.ndarray, Pref: np.ndarray, obs: np.ndarray):
+    def _solve_rti(self, x: np.ndarray):
         # x_0 = x(t) is imposed by Δx_0 = 0 (w[:NX] is the measured state); node-0 state bounds are not
         # imposed — the vehicle is where it is.
-        for _ in range(self.cfg.rti_iterations):
-            H, g, A, b, _cost = self._qp_data(w, Pref, obs, self.a_ext, self._w_st, self._w_tm)
-            # Node bounds relative to the linearisation point, loosened where w̄ already violates them
-            # (a bound the warm start breaks must not make the QP infeasible).
-            dlb = np.minimum(self._lbw - w, 0.0)
-            dub = np.maximum(self._ubw - w, 0.0)
-            dlb[:NX] = dub[:NX] = 0.0
-            sol = self._qp(h=H, g=g, a=A, lba=b, uba=b, lbx=dlb, ubx=dub)
+        import casadi as ca
+
+        w = self._z[self._pack.w]
+        for it in range(self.cfg.rti_iterations):
+            H, g, A, b, dlb, dub = self._rti_qp.call([ca.DM(self._z)])
+            # positional call (h, g, a, lba, uba, lbx, ubx; no initial guess): no keyword dict per step
+            sol = self._qp.call([H, g, A, b, b, dlb, dub, *self._qp_unset])
             stats = self._qp.stats()
-            dw = np.asarray(sol["x"]).reshape(-1)
+            dw = sol[0].full().reshape(-1)
             if not stats.get("success", False) or not np.all(np.isfinite(dw)):
-                return w, False, f"qp failed: {stats.get('return_status', 'unknown')}"
-            w = w + dw
+                return w.copy(), False, f"qp failed: {stats.get('return_status', 'unknown')}"
+            if it + 1 < self.cfg.rti_iterations:
+                w += dw  # the next iteration linearises at the new point (in the packed vector)
+            else:
+                w = w + dw
         if not np.all(np.isfinite(w)):
             return w, False, "solution not finite"
         return w, True, "ok"
 
-    def _solve_ipopt(self, w: np.ndarray, x: np.ndarray, Pref: np.ndarray, obs: np.ndarray):
+    def _solve_ipopt(self, x: np.ndarray):
+        w = self._z[self._pack.w]
         lbx = self._lbw.copy()
         ubx = self._ubw.copy()
         lbx[:NX] = ubx[:NX] = x
         w = np.clip(w, lbx, ubx)
-        p = np.concatenate([Pref.T.reshape(-1), obs, self.a_ext, self._w_st, self._w_tm])
+        pk = self._pack
+        p = np.concatenate([self._z[pk.pref], self._z[pk.obs], self.a_ext, self._w_st, self._w_tm])
         args = dict(x0=w, p=p, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
         if self._lam_x is not None:
             args.update(lam_x0=self._lam_x, lam_g0=self._lam_g)

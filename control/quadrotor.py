@@ -108,7 +108,7 @@ def components(x, part: slice) -> list:
 NUMPY = SimpleNamespace(stack=lambda xs: np.array(xs, dtype=float))
 
 
-def _casadi_ns():
+def casadi_namespace():
     import casadi as ca
 
     return SimpleNamespace(stack=lambda xs: ca.vertcat(*xs))
@@ -190,7 +190,7 @@ def dynamics(x: np.ndarray, u: np.ndarray, params: QuadrotorParams, *, a_ext: np
 
 def casadi_dynamics(x, u, params: QuadrotorParams, *, a_ext=None):
     """ẋ as a CasADi expression (x: 13×1, u: 4×1 SX/MX), same definition as :func:`dynamics`."""
-    return dynamics_generic(x, u, params, _casadi_ns(), a_ext=a_ext)
+    return dynamics_generic(x, u, params, casadi_namespace(), a_ext=a_ext)
 
 
 def casadi_dynamics_function(params: QuadrotorParams):

@@ -15,7 +15,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from control.quadrotor import quat_from_yaw
 
 
 class PathError(ValueError):
@@ -134,15 +133,33 @@ def horizon_reference(path: ArcLengthPath, s_k: float, ds: float, n: int, dt: fl
         (for v_ref); hover_thrust: m g / 4 [N]; yaw_fallback: yaw [rad] where the path has no horizontal
         tangent (vertical segment, single point), usually the vehicle's current yaw.
     """
+    p, v, q = np.empty((n + 1, 3)), np.empty((n + 1, 3)), np.empty((n + 1, 4))
+    s = horizon_reference_into(path, s_k, ds, n, dt, p, v, q, yaw_fallback=yaw_fallback)
+    return HorizonReference(p=p, v=v, q=q, w=np.zeros((n + 1, 3)), u=np.full(4, hover_thrust), s=s)
+
+
+def horizon_reference_into(path: ArcLengthPath, s_k: float, ds: float, n: int, dt: float, p: np.ndarray,
+                           v: np.ndarray, q: np.ndarray, *, yaw_fallback: float = 0.0) -> np.ndarray:
+    """:func:`horizon_reference` written into caller-owned arrays p, v (n+1, 3) and q (n+1, 4) (views into the
+    NMPC's packed parameters: no allocation of the outputs at 100 Hz); returns s (n+1,)."""
     s = np.minimum(s_k + ds * np.arange(n + 1), path.length)
-    # one interpolation for the nodes and the ±window points of the tangent (this runs at 100 Hz)
+    # one interpolation per axis for the nodes and the ±window points of the tangent
     w = path.tangent_window
-    pts = path.position(np.concatenate([s, s + w, s - w]))
-    p, ahead, behind = pts[: n + 1], pts[n + 1: 2 * n + 2], pts[2 * n + 2:]
-    v = np.zeros_like(p)
-    v[:-1] = (p[1:] - p[:-1]) / dt
+    s_all = np.clip(np.concatenate([s, s + w, s - w]), 0.0, path.length)
+    m = n + 1
+    if len(path.points) == 1:
+        pts = np.broadcast_to(path.points[0], (3 * m, 3))
+    else:
+        pts = np.empty((3 * m, 3))
+        for k in range(3):
+            pts[:, k] = np.interp(s_all, path.s_knots, path.points[:, k])
+    p[:] = pts[:m]
+    np.subtract(p[1:], p[:-1], out=v[:-1])
+    v[:-1] /= dt
     v[-1] = v[-2] if s[-1] < path.length else 0.0
-    d = ahead - behind
+    d = pts[m: 2 * m] - pts[2 * m:]
     psi = np.where(np.hypot(d[:, 0], d[:, 1]) > 1e-6, np.arctan2(d[:, 1], d[:, 0]), yaw_fallback)
-    return HorizonReference(p=p, v=v, q=quat_from_yaw(psi), w=np.zeros((n + 1, 3)),
-                            u=np.full(4, hover_thrust), s=s)
+    q[:] = 0.0
+    np.cos(psi / 2, out=q[:, 0])
+    np.sin(psi / 2, out=q[:, 3])
+    return s

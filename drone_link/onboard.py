@@ -98,6 +98,33 @@ class OnboardConfig:
     nmpc: object | None = None
 
 
+class StepTimes:
+    """Wall time of each stage of the last ``capacity`` control steps [ms], in preallocated arrays (nothing
+    allocated per step): read (vehicle reading), publish (state message), watchdog (commands, geofence,
+    watchdog chain), control (the controller, of which ``reference`` and ``solve`` as the NMPC reports them),
+    write (motor command to the vehicle). In the simulator, read and write include the mocap and plant models.
+    """
+
+    STAGES = ("read", "publish", "watchdog", "control", "write", "reference", "solve")
+
+    def __init__(self, capacity: int = 4096) -> None:
+        self.ms = np.full((capacity, len(self.STAGES)), np.nan)
+        self.count = 0
+
+    def record(self, t_read: float, t_publish: float, t_watchdog: float, t_control: float, t_write: float,
+               t_end: float, reference_ms: float, solve_ms: float) -> None:
+        row = self.ms[self.count % len(self.ms)]
+        row[0], row[1], row[2] = (t_publish - t_read) * 1e3, (t_watchdog - t_publish) * 1e3, (t_control - t_watchdog) * 1e3
+        row[3], row[4] = (t_write - t_control) * 1e3, (t_end - t_write) * 1e3
+        row[5], row[6] = reference_ms, solve_ms
+        self.count += 1
+
+    def rows(self) -> np.ndarray:
+        """(n, 7) stage times of the recorded steps, oldest first (at most ``capacity``)."""
+        n = min(self.count, len(self.ms))
+        return np.roll(self.ms, -(self.count % len(self.ms)), axis=0)[-n:] if self.count > len(self.ms) else self.ms[:n]
+
+
 def build_controller(params, cfg: OnboardConfig):
     """The NMPC for this node (imported lazily: CasADi start-up is paid only by the node)."""
     from control.nmpc import NMPCConfig, NMPCController
@@ -176,6 +203,8 @@ class OnboardNode:
         self._t_start = 0.0
         self.steps = 0
         self.overruns = 0
+        self.step_times = StepTimes()
+        self._cmd_this_step = None
         self.vehicle_fault: str | None = None
         self._arming = threading.Lock()
         self._last_reject_report = (0, -math.inf)
@@ -423,11 +452,14 @@ class OnboardNode:
 
     def step(self, t: float) -> None:
         period = self.cfg.period
+        t_read = time.perf_counter()
         reading = self.vehicle.read(t)
+        t_publish = time.perf_counter()
         x = reading.state
         ref_age, state_age, ref = self._ages(t, reading)
         mode = self.watchdog.mode
         self._publish_state(t, x if x is not None else self._last_x, ref, state_age)
+        t_watchdog = time.perf_counter()
         follow = self._follow(ref)
 
         # commands
@@ -468,11 +500,17 @@ class OnboardNode:
         self._report_rejections()
 
         # control
+        t_control = time.perf_counter()
         u = self._control(t, mode, x, reading, ref)
+        t_write = time.perf_counter()
         self.vehicle.write(u, t, period)
+        t_end = time.perf_counter()
         if x is not None:
             self._last_x = x
         self.steps += 1
+        cmd = self._cmd_this_step
+        self.step_times.record(t_read, t_publish, t_watchdog, t_control, t_write, t_end,
+                               getattr(cmd, "reference_ms", math.nan), getattr(cmd, "qp_ms", math.nan))
 
     def _target_z(self) -> float:
         return getattr(self, "_takeoff_alt", self.cfg.takeoff_altitude)
@@ -536,6 +574,7 @@ class OnboardNode:
 
     def _control(self, t: float, mode: Mode, x, reading: VehicleReading, ref) -> np.ndarray:
         p = self.params
+        self._cmd_this_step = None
         if mode is Mode.LANDED:
             self._last_cmd = None
             return np.full(4, p.u_min)
@@ -554,7 +593,7 @@ class OnboardNode:
             self.ctrl.set_path(np.array([[xy[0], xy[1], self._land_z]]))
             self._target = ("land",)
         cmd = self.ctrl.step(t, x)
-        self._last_cmd = cmd
+        self._last_cmd = self._cmd_this_step = cmd
         if mode is Mode.LAND and x[2] < 0.12 and self._land_z <= 0.0:
             return np.full(4, p.u_min)  # last centimetres: cut to idle, the floor takes it
         return cmd.u

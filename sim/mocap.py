@@ -21,6 +21,32 @@ from world.scene import Scene
 from world.tracking import MocapSample, TrackedObject, pose_from_state, unit_quaternion
 
 
+_MASK64 = (1 << 64) - 1
+
+
+def _splitmix64(x: int) -> int:
+    x = (x + 0x9E3779B97F4A7C15) & _MASK64
+    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & _MASK64
+    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & _MASK64
+    return x ^ (x >> 31)
+
+
+def hashed_normals(seed: int, stream: int, tick: int) -> tuple[float, float, float, float]:
+    """Four standard normal numbers that are a pure function of (seed, stream, tick): counter-based noise, so a
+    sample at a given time is the same however the caller polls, without building a generator per call
+    (Box-Muller on SplitMix64 hashes)."""
+    h = _splitmix64((seed & 0xFFFFFFFF) << 32 ^ (stream & 0xFFFF) << 48 ^ (tick & 0x7FFFFFFFFFFF))
+    out = []
+    for _ in range(2):
+        h1 = _splitmix64(h)
+        h = _splitmix64(h1)
+        u1 = ((h1 >> 11) + 1) * 2.0**-53  # (0, 1]: log is finite
+        u2 = (h >> 11) * 2.0**-53
+        r = math.sqrt(-2.0 * math.log(u1))
+        out += (r * math.cos(2 * math.pi * u2), r * math.sin(2 * math.pi * u2))
+    return out[0], out[1], out[2], out[3]
+
+
 def _slerp(q0, q1, a):
     d = float(np.dot(q0, q1))
     if d < 0:
@@ -91,12 +117,14 @@ class MotionCapture:
             return None
         tc = t - self.latency_s
         p, q = self._pose_at(tc)
-        rng = np.random.default_rng([self.seed, 1, int(round(tc * 1e6)) & 0x7FFFFFFFFFFF])
-        p = p + self.pos_noise_m * rng.standard_normal(3)
-        dyaw = self.yaw_noise_rad * float(rng.standard_normal())
+        nx, ny, nz, nyaw = hashed_normals(self.seed, 1, int(round(tc * 1e6)))
+        sigma = self.pos_noise_m
+        position = (float(p[0]) + sigma * nx, float(p[1]) + sigma * ny, float(p[2]) + sigma * nz)
+        dyaw = self.yaw_noise_rad * nyaw
         q = unit_quaternion(quat_multiply(np.array([math.cos(dyaw / 2), 0, 0, math.sin(dyaw / 2)]), q))
-        return MocapSample(t=tc, t_received=float(t), position=tuple(float(v) for v in p),
-                           quaternion=tuple(float(v) for v in q), yaw=yaw_of(q))
+        # built from our own finite floats at 100 Hz: construct without re-validating them
+        return MocapSample.model_construct(t=tc, t_received=float(t), position=position,
+                                           quaternion=tuple(q.tolist()), yaw=yaw_of(q))
 
     def _pose_at(self, tc: float):
         ts = self._ts

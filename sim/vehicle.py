@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from control.quadrotor import NUMPY, NX, P, Q, QuadrotorParams, V, dynamics_generic
+from control.quadrotor import NX, P, Q, QuadrotorParams, V, W, casadi_namespace, dynamics_generic
 
 
 class PlantConfig(BaseModel):
@@ -99,6 +99,33 @@ def sphere_clearances(p: np.ndarray, radius: float, cylinders: np.ndarray, boxes
     return cyl_d, box_d
 
 
+# substep functions by (params, config, mass, inertia): built (and compiled) once per process and vehicle model
+_SUBSTEP_FUNCTIONS: dict[tuple, object] = {}
+
+
+class _SubstepBuffers:
+    """The plant substep's arguments and results as preallocated arrays, evaluated in compiled C through
+    :class:`control.codegen.DirectCall` (the CasADi VM when no compiler works)."""
+
+    def __init__(self, fn) -> None:
+        from control.codegen import direct_call
+
+        self.z, self.u, self.wind = np.zeros(NX + 4), np.zeros(4), np.zeros(3)
+        self.noise, self.h = np.zeros(3), np.zeros(1)
+        self.z_next, self.wind_next = np.zeros(NX + 4), np.zeros(3)
+        self._fn = fn
+        self._direct = direct_call(fn)
+        if self._direct is not None:
+            self._direct.bind([self.z_next, self.wind_next], [self.z, self.u, self.wind, self.noise, self.h])
+
+    def run(self) -> None:
+        if self._direct is not None:
+            self._direct.run()
+            return
+        zn, wn = self._fn(self.z, self.u, self.wind, self.noise, self.h[0])
+        self.z_next[:], self.wind_next[:] = np.asarray(zn).reshape(-1), np.asarray(wn).reshape(-1)
+
+
 class SimulatedQuadrotor:
     """The plant. ``params`` are the controller's nominal parameters; the plant applies ``config`` to them.
 
@@ -119,6 +146,7 @@ class SimulatedQuadrotor:
         self.inertia = tuple(j * s for j, s in zip(params.J, self.config.inertia_scale))
         self.obstacles = _Obstacles()
         self.set_obstacles(cylinders, boxes)
+        self._substep: _SubstepBuffers | None = None  # built on the first step (compiled to C once, cached)
         self.reset()
 
     # ---- setup -------------------------------------------------------------------------------------------------
@@ -166,13 +194,52 @@ class SimulatedQuadrotor:
         return bool(self.contacts)
 
     # ---- simulation --------------------------------------------------------------------------------------------
-    def _deriv(self, z: np.ndarray, u_cmd: np.ndarray, wind: np.ndarray) -> np.ndarray:
-        x, f = z[:NX], z[NX:]
-        a_drag = np.asarray(self.config.drag) * (wind - x[V]) / self.mass
-        xdot = dynamics_generic(x, f, self.params, NUMPY, mass=self.mass, inertia=self.inertia, a_ext=a_drag)
-        tau = self.config.motor_tau
-        fdot = (u_cmd - f) / tau if tau > 0 else np.zeros(4)
-        return np.concatenate([xdot, fdot])
+    def _buffers(self) -> "_SubstepBuffers":
+        if self._substep is None:
+            key = (self.params, self.config, self.mass, self.inertia)
+            fn = _SUBSTEP_FUNCTIONS.get(key)
+            if fn is None:
+                fn = _SUBSTEP_FUNCTIONS[key] = self._build_substep_function()
+            self._substep = _SubstepBuffers(fn)
+        return self._substep
+
+    def _build_substep_function(self):
+        """One RK4 substep of the 17-dim plant state with the OU wind update, as a compiled CasADi function
+        substep(z[17], u[4], wind[3], noise[3], h) -> (z⁺, wind⁺) — the same model as the numpy math in
+        control.quadrotor, evaluated in C instead of ~40 Python derivative calls per control period."""
+        import casadi as ca
+
+        cfg, params = self.config, self.params
+        z, u = ca.SX.sym("z", NX + 4), ca.SX.sym("u", 4)
+        wind, noise, h = ca.SX.sym("wind", 3), ca.SX.sym("noise", 3), ca.SX.sym("h")
+        drag = ca.DM(cfg.drag)
+        ns = casadi_namespace()
+
+        def deriv(zz):
+            x, f = zz[:NX], zz[NX:]
+            a_drag = drag * (wind - x[V]) / self.mass
+            xdot = dynamics_generic(x, f, params, ns, mass=self.mass, inertia=self.inertia, a_ext=a_drag)
+            fdot = (u - f) / cfg.motor_tau if cfg.motor_tau > 0 else ca.DM.zeros(4)
+            return ca.vertcat(xdot, fdot)
+
+        z0 = z if cfg.motor_tau > 0 else ca.vertcat(z[:NX], u)  # instantaneous motors follow the command
+        k1 = deriv(z0)
+        k2 = deriv(z0 + 0.5 * h * k1)
+        k3 = deriv(z0 + 0.5 * h * k2)
+        k4 = deriv(z0 + h * k3)
+        zn = z0 + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        q = zn[Q.start:Q.stop] / ca.norm_2(zn[Q.start:Q.stop])
+        p, v = zn[P.start:P.stop], zn[V.start:V.stop]
+        if cfg.floor:  # on the floor: no sinking, horizontal speed halved each substep
+            below = p[2] < 0.0
+            p = ca.vertcat(p[0], p[1], ca.if_else(below, 0.0, p[2]))
+            v = ca.if_else(below, ca.vertcat(0.5 * v[0], 0.5 * v[1], ca.fmax(v[2], 0.0)), v)
+        zn = ca.vertcat(p, v, q, zn[W.start:W.stop], zn[NX:])
+        # exact discretisation of the OU gust process
+        decay = ca.exp(-h / cfg.wind_tau)
+        mean = ca.DM(cfg.wind_mean)
+        wind_n = mean + decay * (wind - mean) + cfg.wind_std * ca.sqrt(1.0 - decay * decay) * noise
+        return ca.Function("plant_substep", [z, u, wind, noise, h], [zn, wind_n])
 
     def step(self, u: np.ndarray, dt: float) -> np.ndarray:
         """Hold motor commands u (4,) [N] for dt [s]; returns the new state (13,).
@@ -184,27 +251,16 @@ class SimulatedQuadrotor:
         u = np.clip(u, self.params.u_min, self.params.u_max)
         n_sub = max(1, int(math.ceil(dt * self.config.rate_hz - 1e-9)))
         h = dt / n_sub
-        cfg = self.config
-        decay = math.exp(-h / cfg.wind_tau)
-        gust_scale = cfg.wind_std * math.sqrt(1.0 - decay * decay)
-        wind_mean = np.asarray(cfg.wind_mean, float)
-        for _ in range(n_sub):
-            if cfg.motor_tau <= 0:
-                self._motors = u.copy()
-            z = np.concatenate([self._x, self._motors])
-            k1 = self._deriv(z, u, self._wind)
-            k2 = self._deriv(z + 0.5 * h * k1, u, self._wind)
-            k3 = self._deriv(z + 0.5 * h * k2, u, self._wind)
-            k4 = self._deriv(z + h * k3, u, self._wind)
-            z = z + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-            self._x, self._motors = z[:NX], z[NX:]
-            self._x[Q] /= np.linalg.norm(self._x[Q])
-            if cfg.floor and self._x[P][2] < 0.0:
-                self._x[P][2] = 0.0
-                self._x[V] = np.where(np.arange(3) == 2, max(self._x[V][2], 0.0), self._x[V] * 0.5)
-            # exact discretisation of the OU gust process
-            self._wind = wind_mean + decay * (self._wind - wind_mean) + gust_scale * self._rng.standard_normal(3)
-            self.t += h
+        # one draw for all substeps: the same numbers, in the same order, as one draw per substep
+        noise = self._rng.standard_normal((n_sub, 3))
+        b = self._buffers()
+        b.z[:NX], b.z[NX:], b.u[:], b.wind[:], b.h[0] = self._x, self._motors, u, self._wind, h
+        for k in range(n_sub):
+            b.noise[:] = noise[k]
+            b.run()
+            b.z[:], b.wind[:] = b.z_next, b.wind_next
+        self._x, self._motors, self._wind = b.z[:NX].copy(), b.z[NX:].copy(), b.wind.copy()
+        self.t += dt
         self._check_collisions()
         return self.state
 

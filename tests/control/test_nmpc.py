@@ -113,7 +113,7 @@ def test_failing_solve_returns_safe_command():
     # an exception inside the solver path (broken QP function) is caught and reported
     good = ctrl.step(0.02, hover_state((0, 0, 1.0)))
     assert good.ok
-    ctrl._qp_data = None  # simulate a broken solver
+    ctrl._rti_qp = None  # simulate a broken solver
     cmd = ctrl.step(0.03, hover_state((0, 0, 1.0)))
     assert not cmd.ok and cmd.status.startswith("exception")
     assert np.all(np.isfinite(cmd.u)) and np.all(cmd.u >= PARAMS.u_min) and np.all(cmd.u <= PARAMS.u_max)
