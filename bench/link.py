@@ -40,6 +40,7 @@ import json
 import math
 import os
 import signal
+import struct
 import subprocess
 import sys
 import threading
@@ -59,7 +60,7 @@ WARMUP_S = 2.0  # plain/TLS: streamed on both links before measuring
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", type=Path, default=RESULTS, help=f"output JSON (default {RESULTS})")
-    parser.add_argument("--duration", type=float, default=60.0, help="round-trip phase length per setting [s]")
+    parser.add_argument("--duration", type=float, default=15.0, help="round-trip phase length per setting [s]")
     parser.add_argument("--rate", type=float, default=100.0, help="reference rate [Hz]")
     parser.add_argument("--trials", type=int, default=5, help="loss-detection trials per kind")
     parser.add_argument("--no-baseline", action="store_true", help="skip the default-QoS baseline run")
@@ -70,7 +71,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tls-chunk", type=float, default=2.0, help="plain/TLS alternation period [s]")
     parser.add_argument("--tls-trials", type=int, default=2, help="loss-detection trials per kind over TLS")
     # internal: the echo peer and the real-time round-trip child
+    parser.add_argument("--quick", action="store_true",
+                        help="5 s per round-trip row, 1 loss trial per kind, no TLS comparison (a smoke run)")
     parser.add_argument("--echo-peer", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--raw", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--realtime-thread", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--rtt-phase", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--tls-phase", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--realtime", action="store_true", help=argparse.SUPPRESS)
@@ -97,13 +102,21 @@ def _env() -> dict:
 
 # ---- the peer (onboard side) --------------------------------------------------------------------------------------
 
-def run_echo_peer(args) -> int:
-    import zenoh
+RAW_REF_BYTES = 35     # a REF message on the wire (header 22 + body 9 + CRC 4)
+RAW_STATE_BYTES = 166  # a STATE message (header 22 + body 140 + CRC 4)
+_RAW = struct.Struct("<Id")  # the bare echo's payload starts with (seq, stamp); the rest is padding
 
+
+def run_echo_peer(args) -> int:
+    """The onboard side of the round trip. Link rows: decode and validate the reference, answer with a STATE
+    message (the node's wire format and QoS). ``--raw``: bare zenoh-python, the first 12 bytes echoed in a payload
+    of a STATE's size, no codec, no validation. ``--realtime``: the whole process under SCHED_FIFO (before the
+    session: zenoh's threads inherit it); ``--realtime-thread``: the callback hands each reference to one
+    control thread, which alone runs under SCHED_FIFO and answers — the onboard node's structure."""
     from drone_link.keys import Keys
     from drone_link.messages import Encoder, MessageError, Mode, MsgType, StateFlags, StateMsg, decode
     from drone_link.security import LinkSecurity
-    from drone_link.session import enable_realtime, open_session
+    from drone_link.session import direct_callback, enable_realtime, open_session
 
     if args.realtime:
         enable_realtime()  # before the session: zenoh's threads inherit the policy
@@ -116,17 +129,24 @@ def run_echo_peer(args) -> int:
     enc = Encoder()
     x = np.zeros(13)
     x[6] = 1.0
+    pad = bytes(RAW_STATE_BYTES - _RAW.size)
 
-    def on_ref(sample: zenoh.Sample) -> None:
+    def answer(payload: bytes) -> None:
+        if args.raw:
+            pub.put(payload[: _RAW.size] + pad)
+            return
         try:
-            msg = decode(sample.payload.to_bytes(), MsgType.REF)
+            msg = decode(payload, MsgType.REF)
         except MessageError:
             return
         body = StateMsg(t=time.monotonic(), x=x, mode=Mode.TRACK, flags=StateFlags.AIRBORNE, leg_id=msg.body.leg_id,
                         progress=0.0, ref_seq=msg.header.seq, ref_stamp=msg.header.stamp, solve_ms=0.0)
         pub.put(enc.encode(body, body.t))
 
-    sub = session.declare_subscriber(keys.ref, on_ref)
+    handoff = _ControlThread(answer) if args.realtime_thread else None
+    on_ref = (lambda sample: handoff.hand(sample.payload.to_bytes())) if handoff else (
+        lambda sample: answer(sample.payload.to_bytes()))
+    sub = session.declare_subscriber(keys.ref, direct_callback(on_ref))
     token = session.liveliness().declare_token(keys.alive_onboard)
     done = threading.Event()
 
@@ -137,16 +157,56 @@ def run_echo_peer(args) -> int:
     print("ready", flush=True)
     while not done.wait(0.05):
         pass
+    if handoff is not None:
+        handoff.stop()
     token.undeclare()
     sub.undeclare()
     session.close()
     return 0
 
 
+class _ControlThread:
+    """One thread that answers each reference handed to it, under SCHED_FIFO for itself alone (the onboard
+    node's control loop: zenoh's callback wakes it, it does the work)."""
+
+    def __init__(self, answer) -> None:
+        from drone_link.session import enable_realtime
+
+        self._answer = answer
+        self._pending: list[bytes] = []
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self.scheduling = ""
+        self._thread = threading.Thread(target=self._run, args=(enable_realtime,), name="control", daemon=True)
+        self._thread.start()
+
+    def hand(self, payload: bytes) -> None:
+        with self._lock:
+            self._pending.append(payload)
+        self._wake.set()
+
+    def _run(self, enable_realtime) -> None:
+        self.scheduling = enable_realtime(thread_only=True)
+        while not self._stop.is_set():
+            self._wake.wait(0.05)
+            self._wake.clear()
+            with self._lock:
+                batch, self._pending = self._pending, []
+            for payload in batch:
+                self._answer(payload)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        self._thread.join(1.0)
+
+
 def _spawn_peer(endpoint: str, drone_id: str, qos: str, realtime: bool = False, *, listen: bool = False,
-                certs: Path | None = None) -> subprocess.Popen:
+                certs: Path | None = None, raw: bool = False, realtime_thread: bool = False) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "server.cli", "bench", "link", "--echo-peer", "--listen" if listen else "--connect",
            endpoint, "--drone-id", drone_id, "--qos", qos] + (["--realtime"] if realtime else [])
+    cmd += (["--raw"] if raw else []) + (["--realtime-thread"] if realtime_thread else [])
     cmd += ["--certs", str(certs)] if certs is not None else []
     return subprocess.Popen(cmd, cwd=str(REPO), env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             text=True)
@@ -157,14 +217,18 @@ def _spawn_peer(endpoint: str, drone_id: str, qos: str, realtime: bool = False, 
 class Ground:
     """Streams references, collects echoes, watches the peer's liveliness token."""
 
-    def __init__(self, drone_id: str, qos: str, *, connect: str | None = None, certs: Path | None = None) -> None:
+    def __init__(self, drone_id: str, qos: str, *, connect: str | None = None, certs: Path | None = None,
+                 raw: bool = False) -> None:
         import zenoh
 
         from drone_link.keys import Keys
         from drone_link.messages import Encoder
         from drone_link.security import LinkSecurity
-        from drone_link.session import loopback_endpoint, open_session
+        from drone_link.session import direct_callback, loopback_endpoint, open_session
 
+        self.raw = raw  # bare zenoh: (seq, stamp) + padding to a REF's size, echoed without codec or checks
+        self._raw_seq = 0
+        self._raw_pad = bytes(RAW_REF_BYTES - _RAW.size)
         self.zenoh = zenoh
         self.keys = Keys(drone_id)
         security = LinkSecurity.from_dir(certs, "ground", drone_id) if certs is not None else None
@@ -180,7 +244,8 @@ class Ground:
         self.alive = threading.Event()
         self.gone_at: float | None = None
         self._gone = threading.Event()
-        self.sub = self.session.declare_subscriber(self.keys.state, self._on_state)
+        self.sub = self.session.declare_subscriber(self.keys.state, direct_callback(
+            self._on_raw_state if raw else self._on_state))
         self.live = self.session.liveliness().declare_subscriber(self.keys.alive_onboard, self._on_alive, history=True)
 
     def _on_state(self, sample) -> None:
@@ -197,6 +262,12 @@ class Ground:
         self.last_rx = now
         self.rtts.setdefault(msg.body.ref_seq, now - msg.body.ref_stamp)
 
+    def _on_raw_state(self, sample) -> None:
+        now = time.monotonic()
+        seq, stamp = _RAW.unpack_from(sample.payload.to_bytes())
+        self.last_rx = now
+        self.rtts.setdefault(seq, now - stamp)
+
     def _on_alive(self, sample) -> None:
         if sample.kind == self.zenoh.SampleKind.PUT:
             self.gone_at = None
@@ -211,6 +282,10 @@ class Ground:
         """Publish one reference; returns its sequence number."""
         from drone_link.messages import MsgType, RefFlags, RefMsg
 
+        if self.raw:
+            self._raw_seq += 1
+            self.pub.put(_RAW.pack(self._raw_seq, time.monotonic()) + self._raw_pad)
+            return self._raw_seq
         self.pub.put(self.enc.encode(RefMsg(leg_id, 1.0, RefFlags.FOLLOW), time.monotonic()))
         return self.enc.last_seq(MsgType.REF)
 
@@ -218,7 +293,8 @@ class Ground:
         self.session.close()
 
 
-def _start(drone_id: str, qos: str, realtime: bool = False, link: str = "") -> tuple[Ground, subprocess.Popen]:
+def _start(drone_id: str, qos: str, realtime: bool = False, link: str = "", *, raw: bool = False,
+           realtime_thread: bool = False) -> tuple[Ground, subprocess.Popen]:
     """A ground and its echo peer. ``link`` '' : the ground listens (the first rows); 'plain' / TLS certificate
     folder: the peer listens on a loopback port as the onboard node does, plain or with mutual TLS."""
     if link:
@@ -229,8 +305,8 @@ def _start(drone_id: str, qos: str, realtime: bool = False, link: str = "") -> t
         p = _spawn_peer(ep, drone_id, qos, realtime, listen=True, certs=certs)
         g = Ground(drone_id, qos, connect=ep, certs=certs)
     else:
-        g = Ground(drone_id, qos)
-        p = _spawn_peer(g.endpoint, drone_id, qos, realtime)
+        g = Ground(drone_id, qos, raw=raw)
+        p = _spawn_peer(g.endpoint, drone_id, qos, realtime, raw=raw, realtime_thread=realtime_thread)
     if not g.alive.wait(30):
         p.kill()
         raise RuntimeError(f"echo peer did not come up: {p.stderr.read() if p.poll() is not None else ''}")
@@ -282,14 +358,27 @@ def _rtt_stats(sent: int, rtt: np.ndarray) -> dict:
             "rtt_ms_mean": float(rtt.mean())}
 
 
-def round_trip(duration: float, rate: float, qos: str, drone_id: str, realtime: bool = False) -> dict:
-    g, p = _start(drone_id, qos, realtime)
+def round_trip(duration: float, rate: float, qos: str, drone_id: str, realtime: bool = False, *,
+               raw: bool = False, realtime_thread: bool = False) -> dict:
+    """One round-trip row. ``raw``: bare zenoh-python put/echo (same loopback, payload sizes and QoS, no codec);
+    ``realtime_thread``: this process's sending thread and the peer's control thread alone under SCHED_FIFO."""
+    from drone_link.session import enable_realtime
+
+    g, p = _start(drone_id, qos, realtime, raw=raw, realtime_thread=realtime_thread)
+    scheduling = enable_realtime(thread_only=True) if realtime_thread else None
     try:
-        label = f"round trip ({qos} QoS{', SCHED_FIFO' if realtime else ''})"
+        label = f"round trip ({'bare zenoh' if raw else qos + ' QoS'}{', SCHED_FIFO' if realtime else ''}" \
+                f"{', SCHED_FIFO control thread' if realtime_thread else ''})"
         seqs = _send_for(g, duration, rate, label, quiet=realtime)
         time.sleep(0.3)  # the last echoes
-        return {"qos": qos, "realtime": realtime, **_rtt_stats(len(seqs), _rtts(g, seqs))}
+        out = {"qos": qos, "raw": raw, "realtime": realtime, "realtime_thread": realtime_thread,
+               **_rtt_stats(len(seqs), _rtts(g, seqs))}
+        if scheduling is not None:
+            out["scheduling"] = scheduling
+        return out
     finally:
+        if realtime_thread:
+            os.sched_setscheduler(threading.get_native_id(), os.SCHED_OTHER, os.sched_param(0))
         _stop(p)
         g.close()
 
@@ -495,12 +584,18 @@ def run(args: argparse.Namespace) -> int:
         return 0
     from drone_link.session import KEEP_ALIVE, LEASE_MS, TX_QUEUE_BATCHES
 
+    if args.quick:
+        args.duration, args.trials, args.no_tls = min(args.duration, 5.0), min(args.trials, 1), True
     load0 = os.getloadavg()
     t0 = time.time()
     drone_id = f"bench{os.getpid()}"
     base = None if args.no_baseline else round_trip(args.duration, args.rate, "default", drone_id + "b")
+    # the bare transport and the link's own path, one after the other on the same loopback
+    raw = round_trip(args.duration, args.rate, "link", drone_id + "w", raw=True)
     link = round_trip(args.duration, args.rate, "link", drone_id + "a")
     rt = None if args.no_realtime else round_trip_realtime(args.duration, args.rate, drone_id + "r")
+    rt_thread = None if args.no_realtime else round_trip(args.duration, args.rate, "link", drone_id + "c",
+                                                          realtime_thread=True)
     trials: dict[str, list[dict]] = {k: [] for k in ("silent", "kill9", "clean")}
     for i in range(args.trials):
         for kind in trials:
@@ -514,15 +609,23 @@ def run(args: argparse.Namespace) -> int:
     def worst(kind: str, key: str) -> float | None:
         return _worst(trials, kind, key)
 
-    # headline: the onboard deployment setting (link QoS, both sides SCHED_FIFO) when it ran; the same link under
-    # normal scheduling, sharing two cores with everyone's jobs, is reported beside it
+    # headline: normal scheduling, the onboard default chosen from these rows (docs/link.md); the SCHED_FIFO
+    # variants (whole process, control thread only) beside it
     rt_ok = rt is not None and "rtt_ms_p99" in rt
-    head = rt if rt_ok else link
+    head = link
     metrics = {
         "rtt_ms_p50": head["rtt_ms_p50"], "rtt_ms_p99": head["rtt_ms_p99"], "delivery_rate": head["delivery_rate"],
-        "headline_scheduling": "SCHED_FIFO" if rt_ok else "normal",
+        "headline_scheduling": "normal",
         "rtt_ms_p50_normal_sched": link["rtt_ms_p50"], "rtt_ms_p99_normal_sched": link["rtt_ms_p99"],
         "delivery_rate_normal_sched": link["delivery_rate"],
+        "raw_rtt_ms_p50": raw["rtt_ms_p50"], "raw_rtt_ms_p99": raw["rtt_ms_p99"],
+        "raw_delivery_rate": raw["delivery_rate"],
+        "link_p99_over_raw": link["rtt_ms_p99"] / raw["rtt_ms_p99"],
+        "rtt_ms_p50_fifo_process": rt["rtt_ms_p50"] if rt_ok else None,
+        "rtt_ms_p99_fifo_process": rt["rtt_ms_p99"] if rt_ok else None,
+        "rtt_ms_p50_fifo_thread": rt_thread["rtt_ms_p50"] if rt_thread else None,
+        "rtt_ms_p99_fifo_thread": rt_thread["rtt_ms_p99"] if rt_thread else None,
+        "delivery_rate_fifo_thread": rt_thread["delivery_rate"] if rt_thread else None,
         "silent_loss_detect_s": worst("silent", "detect_s"),
         "clean_loss_detect_s": worst("clean", "detect_s"),
         "silent_loss_lease_detect_s": worst("silent", "liveliness_s"),
@@ -533,12 +636,14 @@ def run(args: argparse.Namespace) -> int:
     }
     out = {
         "metrics": metrics,
-        "targets": {"rtt_ms_p99": 1.0, "delivery_rate": 1.0, "silent_loss_detect_s": 1.0,
-                    "clean_loss_detect_s": 0.05, "sim_speedup_3m_leg": 5.0, "tls_p99_over_plain": 1.5,
+        "targets": {"rtt_ms_p99": 1.0, "link_p99_over_raw": 5.0, "delivery_rate": 1.0, "silent_loss_detect_s": 1.0,
+                    "clean_loss_detect_s": 0.05, "sim_speedup_3m_leg": 10.0, "tls_p99_over_plain": 1.5,
                     "tls_delivery_rate": 1.0, "intruder_messages_delivered": 0},
-        "link": link, "link_realtime": rt, "baseline_default_qos": base, "loss_trials": trials,
+        "link": link, "raw_zenoh": raw, "link_realtime": rt, "link_realtime_thread": rt_thread,
+        "baseline_default_qos": base, "loss_trials": trials,
         "plain_vs_tls": tls, "plain_vs_tls_realtime": tls_rt, "sim_clock_leg": speed,
-        "config": {"duration_s": args.duration, "rate_hz": args.rate, "trials": args.trials, "lease_ms": LEASE_MS,
+        "config": {"quick": bool(args.quick), "duration_s": args.duration, "rate_hz": args.rate,
+                   "trials": args.trials, "lease_ms": LEASE_MS,
                    "keep_alive": KEEP_ALIVE, "tx_queue_batches": TX_QUEUE_BATCHES, "watchdog_s": WATCHDOG_S},
         "machine": {"cpus": os.cpu_count(), "loadavg_start": load0, "loadavg_end": os.getloadavg()},
         "started": time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(t0)), "wall_s": time.time() - t0,
@@ -611,24 +716,30 @@ def _print_report(args: argparse.Namespace, out: dict) -> None:
     fmt = _fmt
 
     rtv = rt if rt_ok else {}
-    bv = base or {}
+    rtt = out["link_realtime_thread"] or {}
+    raw, bv = out["raw_zenoh"], base or {}
     rows = [("rtt p50 [ms]", "rtt_ms_p50", "—"), ("rtt p99 [ms]", "rtt_ms_p99", "≤ 1"),
             ("rtt max [ms]", "rtt_ms_max", "—"), ("delivery", "delivery_rate", "1.000")]
-    print(f"\nzenoh link, {args.duration:.0f} s at {args.rate:.0f} Hz, {args.trials} loss trials each "
+    print(f"\nzenoh link, {args.duration:.0f} s at {args.rate:.0f} Hz per row, {args.trials} loss trials each "
           f"(load {load0[0]:.1f} on {os.cpu_count()} CPUs)")
-    print(f"{'metric':<34}{'link+FIFO':>11}{'link QoS':>11}{'default QoS':>13}{'target':>9}")
+    print(f"{'metric':<30}{'bare zenoh':>11}{'link':>9}{'FIFO thread':>12}{'FIFO proc':>11}{'default QoS':>12}"
+          f"{'target':>8}")
     for name, key, tgt in rows:
-        print(f"{name:<34}{fmt(rtv.get(key)):>11}{fmt(link[key]):>11}{fmt(bv.get(key)):>13}{tgt:>9}")
+        print(f"{name:<30}{fmt(raw.get(key)):>11}{fmt(link[key]):>9}{fmt(rtt.get(key)):>12}{fmt(rtv.get(key)):>11}"
+              f"{fmt(bv.get(key)):>12}{tgt:>8}")
+    print(f"link p99 / bare zenoh p99 = {metrics['link_p99_over_raw']:.2f} (target ≤ 5)")
     for name, key, tgt in [("silent loss [s] (first detector)", "silent_loss_detect_s", "≤ 1.0"),
                            ("silent loss, lease only [s]", "silent_loss_lease_detect_s", "—"),
                            ("kill -9 [s]", "kill9_detect_s", "—"), ("clean loss [s]", "clean_loss_detect_s", "≤ 0.05")]:
         print(f"{name:<34}{'':>11}{fmt(metrics[key]):>11}{'':>13}{tgt:>9}")
-    print("(link+FIFO: link QoS, both processes under SCHED_FIFO — the onboard deployment setting; the other two\n"
-          f" columns: normal scheduling on the shared machine; loss times: worst of {args.trials} trials)")
+    print("(bare zenoh: zenoh-python put/echo, same loopback, payload sizes and QoS, no codec; link: our messages,\n"
+          " validation and callbacks, normal scheduling; FIFO thread: only the sending thread and the peer's control\n"
+          " thread under SCHED_FIFO; FIFO proc: both processes, zenoh's threads included; loss times: worst of "
+          f"{args.trials} trials)")
     if speed is not None:
         print(f"\n3 m leg on the sim clock (median of {speed['repeats']}):   sim s / wall s   sim s / CPU s")
         print(f"{'  through the link (in-process node)':<40}{speed['speedup']:>10.2f}{speed['speedup_cpu']:>16.2f}"
-              "   target ≥ 5")
+              "   target ≥ 10")
         print(f"{'  same NMPC + plant stepped directly':<40}{speed['direct_speedup']:>10.2f}"
               f"{speed['direct_speedup_cpu']:>16.2f}")
         print(f"  NMPC median {speed['nmpc_solve_ms_median']:.2f} ms/step; link + node cost "

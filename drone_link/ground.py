@@ -62,7 +62,7 @@ from drone_link.messages import (
     decode,
 )
 from drone_link.security import LinkSecurity, add_certificate_arguments, security_from_args
-from drone_link.session import REF_QOS, open_session
+from drone_link.session import REF_QOS, direct_callback, open_session
 
 log = logging.getLogger(__name__)
 
@@ -282,7 +282,7 @@ class DroneClient:
         self.refs_sent = 0
         self.refs_dropped = 0
         s, k = self.session, self.keys
-        self._sub_state = s.declare_subscriber(k.state, self._on_state)
+        self._sub_state = s.declare_subscriber(k.state, direct_callback(self._on_state))
         self._sub_events = s.declare_subscriber(k.events, self._on_event)
         self._sub_alive = s.liveliness().declare_subscriber(k.alive_onboard, self._on_onboard_alive, history=True)
         self._token = None

@@ -62,7 +62,7 @@ from drone_link.messages import (
     decode,
 )
 from drone_link.security import LinkSecurity, add_certificate_arguments, security_from_args
-from drone_link.session import EVENT_QOS, STATE_QOS, open_session
+from drone_link.session import EVENT_QOS, REALTIME_MODES, STATE_QOS, direct_callback, open_session
 from drone_link.vehicle import BlindDescentController, VehicleAdapter, VehicleReading
 from drone_link.watchdog import AIRBORNE, Transition, Watchdog, WatchdogConfig
 
@@ -83,6 +83,7 @@ class OnboardConfig:
         lockstep_timeout: sim clock only: wall seconds to wait for a reference before stepping without one.
         watchdog: thresholds of the chain.
         nmpc: optional ``control.nmpc.NMPCConfig`` (geofence bounds are filled in from ``geofence``).
+        realtime_thread: run the control loop's thread (only it) under SCHED_FIFO (``--realtime thread``).
     """
 
     drone_id: str = "drone0"
@@ -96,6 +97,7 @@ class OnboardConfig:
     geofence_tolerance: float = 0.15
     watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
     nmpc: object | None = None
+    realtime_thread: bool = False
 
 
 class StepTimes:
@@ -215,7 +217,7 @@ class OnboardNode:
         s, k = self.session, self.keys
         self._pub_state = s.declare_publisher(k.state, **STATE_QOS)
         self._pub_events = s.declare_publisher(k.events, **EVENT_QOS)
-        self._sub_ref = s.declare_subscriber(k.ref, self._on_ref)
+        self._sub_ref = s.declare_subscriber(k.ref, direct_callback(self._on_ref))
         self._q_cmd = s.declare_queryable(k.cmd_any, self._on_query)
         self._q_info = s.declare_queryable(k.info, self._on_info)
         self._token = s.liveliness().declare_token(k.alive_onboard)
@@ -394,6 +396,10 @@ class OnboardNode:
     def run(self) -> None:
         """The control loop; returns when :meth:`stop` is called."""
         period = self.cfg.period
+        if self.cfg.realtime_thread:
+            from drone_link.session import enable_realtime
+
+            log.warning("control thread scheduling: %s", enable_realtime(thread_only=True))
         t_next = self.clock.now()
         self._t_start = t_next  # the reference age counts from here until the first reference arrives
         self._publish_event(EventCode.INFO, self.watchdog.mode, self.watchdog.mode,
@@ -723,8 +729,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lockstep-timeout", type=float, default=0.05,
                         help="sim clock: wall seconds to wait for a reference before stepping without one")
     parser.add_argument("--ideal-plant", action="store_true", help="plant without mismatch, lag, drag, wind")
-    parser.add_argument("--realtime", action="store_true",
-                        help="run the node under SCHED_FIFO (an onboard computer; needs root or CAP_SYS_NICE)")
+    parser.add_argument("--realtime", nargs="?", const="process", default="off", choices=REALTIME_MODES,
+                        help="SCHED_FIFO on an onboard computer (needs root or CAP_SYS_NICE): 'process' (the default "
+                             "of a bare --realtime: the node and zenoh's threads, measured best in bench link) or "
+                             "'thread' (the control loop's thread alone)")
     parser.add_argument("--log-level", default="WARNING")
 
 
@@ -763,7 +771,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     listen = args.listen or ([] if args.connect else [f"{'tls' if security else 'tcp'}/0.0.0.0:7447"])
-    if args.realtime:
+    if args.realtime == "process":
         from drone_link.session import enable_realtime
 
         log.warning("scheduling: %s", enable_realtime())  # before the session: zenoh's threads inherit it
@@ -796,6 +804,7 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as e:  # no certificates beyond loopback, unusable certificate files: fail closed
         print(f"error: {e}", file=sys.stderr)
         return 2
+    node.cfg.realtime_thread = args.realtime == "thread"  # applied by the loop's thread when it starts
     stop = threading.Event()
 
     def _term(signum, frame):  # clean exit: the session closes, the ground sees the token go at once

@@ -83,19 +83,28 @@ def _insert_security(cfg: zenoh.Config, security: LinkSecurity) -> None:
     cfg.insert_json5("access_control", json.dumps(security.acl_config()))
 
 
-def enable_realtime(priority: int = 20) -> str:
-    """Run this thread — and the threads it starts later, zenoh's included — under SCHED_FIFO ``priority``.
+def enable_realtime(priority: int = 20, *, thread_only: bool = False) -> str:
+    """SCHED_FIFO ``priority`` for this process's threads, or (``thread_only``) for the calling thread alone.
 
-    Call it before opening the session. On an onboard computer the control link should run this way (needs
-    root or CAP_SYS_NICE); returns a sentence saying what happened, never raises.
+    Process-wide (call it before opening the session): every thread started later inherits it, zenoh's included
+    — on a 2-core machine busy with other work that starves zenoh's own threads, whose work the control loop
+    waits on (measured in ``bench link``). Thread-only: call it on the control thread after the session is open;
+    zenoh's threads keep normal scheduling. Needs root or CAP_SYS_NICE; returns a sentence saying what
+    happened, never raises.
     """
     import os
+    import threading
 
+    target = threading.get_native_id() if thread_only else 0
+    what = "this thread" if thread_only else "the process"
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        return f"SCHED_FIFO priority {priority}"
+        os.sched_setscheduler(target, os.SCHED_FIFO, os.sched_param(priority))
+        return f"SCHED_FIFO priority {priority} ({what})"
     except (AttributeError, PermissionError, OSError) as e:
-        return f"real-time scheduling not available ({e}); running with normal priority"
+        return f"real-time scheduling not available for {what} ({e}); running with normal priority"
+
+
+REALTIME_MODES = ("off", "thread", "process")
 
 
 def open_session(*, listen: list[str] | None = None, connect: list[str] | None = None,
@@ -106,6 +115,17 @@ def open_session(*, listen: list[str] | None = None, connect: list[str] | None =
     except zenoh.ZError as e:
         raise LinkConfigError(f"could not open a zenoh session (listen={listen}, connect={connect}): {e}; "
                               "check that the port is free and the address is right") from e
+
+
+def direct_callback(fn):
+    """``fn`` as a subscriber handler that runs on the zenoh thread that received the sample.
+
+    zenoh-python's default hands every sample to a Python thread of its own first: one thread wake-up and GIL
+    hand-over per message, which is most of the link's overhead over its transport at 100 Hz (and several
+    hundred states per second on the simulated clock). For the 100 Hz streams (references, states), whose
+    callbacks only decode, check and hand the message over (or publish with DROP congestion control, which
+    never blocks), the direct call is safe; a callback that may block must keep the default."""
+    return zenoh.handlers.Callback(fn, indirect=False)
 
 
 # QoS of each stream (keyword arguments for declare_publisher).
