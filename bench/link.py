@@ -609,13 +609,16 @@ def run(args: argparse.Namespace) -> int:
     def worst(kind: str, key: str) -> float | None:
         return _worst(trials, kind, key)
 
-    # headline: normal scheduling, the onboard default chosen from these rows (docs/link.md); the SCHED_FIFO
-    # variants (whole process, control thread only) beside it
+    # headline: the onboard default of ``--realtime`` (REALTIME_DEFAULT, picked from these rows: docs/link.md) when
+    # it ran; normal scheduling, the other SCHED_FIFO variant and the bare transport beside it
+    from drone_link.session import REALTIME_DEFAULT
+
     rt_ok = rt is not None and "rtt_ms_p99" in rt
-    head = link
+    by_mode = {"process": rt if rt_ok else None, "thread": rt_thread}
+    head = by_mode.get(REALTIME_DEFAULT) or link
     metrics = {
         "rtt_ms_p50": head["rtt_ms_p50"], "rtt_ms_p99": head["rtt_ms_p99"], "delivery_rate": head["delivery_rate"],
-        "headline_scheduling": "normal",
+        "headline_scheduling": f"SCHED_FIFO ({REALTIME_DEFAULT})" if head is not link else "normal",
         "rtt_ms_p50_normal_sched": link["rtt_ms_p50"], "rtt_ms_p99_normal_sched": link["rtt_ms_p99"],
         "delivery_rate_normal_sched": link["delivery_rate"],
         "raw_rtt_ms_p50": raw["rtt_ms_p50"], "raw_rtt_ms_p99": raw["rtt_ms_p99"],

@@ -188,6 +188,33 @@ def turn_in_place(params, turn_deg: float, seed: int, t_end: float = 6.0) -> dic
             "final_error_deg": float(err[-1])}
 
 
+def onboard_step_breakdown(seed: int, legs: int = 2) -> dict:
+    """Per-stage wall time of the onboard node's 100 Hz step while it flies 3 m legs through the whole link on the
+    simulated clock (in-process node and ground, zenoh): median ms per stage over the steps that ran the NMPC."""
+    from drone_link.sim_drone import start_sim_drone
+    from world.scene import Scene
+
+    a, b = np.array([-1.05, -1.05, 1.0]), np.array([1.05, 1.05, 1.0])
+    rows, statuses = [], []
+    for r in range(legs):
+        h = start_sim_drone(Scene(), a, drone_id=f"nmpcbench{os.getpid()}x{r}", clock="sim", seed=seed + r)
+        try:
+            statuses.append(str(h.client.fly_path(np.stack([a, b]), timeout_s=30).status))
+            rows.append(h.node.step_times.rows())
+        finally:
+            h.stop()
+    from drone_link.onboard import StepTimes
+
+    ms = np.concatenate(rows)
+    ms = ms[np.isfinite(ms[:, StepTimes.STAGES.index("solve")])]
+    med = dict(zip(StepTimes.STAGES, np.median(ms, axis=0).tolist()))
+    total = np.sum(ms[:, :5], axis=1)
+    other = total - ms[:, StepTimes.STAGES.index("reference")] - ms[:, StepTimes.STAGES.index("solve")]
+    return {"steps": int(len(ms)), "statuses": statuses, "median_ms": med,
+            "total_ms_median": float(np.median(total)), "other_ms_median": float(np.median(other)),
+            "control_other_ms_median": float(np.median(ms[:, 3] - ms[:, 5] - ms[:, 6]))}
+
+
 def _pct(a, q):
     return float(np.percentile(a, q)) if len(a) else math.nan
 
@@ -222,6 +249,7 @@ def run(args: argparse.Namespace) -> int:
     quick = bool(args.quick)
     n_scenes = args.scenes if args.scenes is not None else (6 if quick else 50)
 
+    load0 = os.getloadavg()
     compile_s = measure_compile_time(params)
 
     # 1 + 2: lemniscate with RTI at two speeds, IPOPT at 0.5 m/s on the same scenario
@@ -231,7 +259,8 @@ def run(args: argparse.Namespace) -> int:
     ipopt = track_lemniscate(params, 0.5, "ipopt", args.seed, t_max=2.0 if quick else 12.0)
 
     # 3: turns in place
-    turns = [turn_in_place(params, d, args.seed) for d in tqdm(TURNS_DEG, desc="turns")]
+    turn_set = (30.0, 180.0) if quick else TURNS_DEG
+    turns = [turn_in_place(params, d, args.seed) for d in tqdm(turn_set, desc="turns")]
     turned = [t for t in turns if t["final_error_deg"] <= 8.0]
 
     # 4: clutter suite, escape on (ours) and off (paper)
@@ -241,6 +270,9 @@ def run(args: argparse.Namespace) -> int:
         ours.append(fly_clutter(params, sc, True, args.seed + sc["seed"]))
     for sc in tqdm(scenes, desc="clutter (escape off)"):
         paper.append(fly_clutter(params, sc, False, args.seed + sc["seed"]))
+
+    # 5: one onboard step, stage by stage, through the whole link
+    breakdown = onboard_step_breakdown(args.seed, legs=1 if quick else 3)
 
     rt_all = np.concatenate([lem[0.5]["solve_ms"], lem[1.0]["solve_ms"], *[r["solve_ms"] for r in ours]])
     ip = ipopt["solve_ms"]
@@ -287,6 +319,12 @@ def run(args: argparse.Namespace) -> int:
         "clutter_goal_rate_no_escape": s_paper["goal_rate"], "clutter_penetrations_no_escape": s_paper["penetrations"],
         "clutter_min_clearance_m_no_escape": s_paper["min_clearance_m"], "clutter_stalls_no_escape": s_paper["stalls"],
         "codegen_compile_s": compile_s,
+        "rt_speedup_vs_ipopt_cpu_median": _pct(ip_cpu, 50) / _pct(rt_cpu, 50),
+        "step_ms_reference": breakdown["median_ms"]["reference"], "step_ms_solve": breakdown["median_ms"]["solve"],
+        "step_ms_other": breakdown["other_ms_median"], "step_ms_total": breakdown["total_ms_median"],
+        "step_ms_read": breakdown["median_ms"]["read"], "step_ms_publish": breakdown["median_ms"]["publish"],
+        "step_ms_watchdog": breakdown["median_ms"]["watchdog"], "step_ms_write": breakdown["median_ms"]["write"],
+        "step_ms_nmpc_other": breakdown["control_other_ms_median"],
     }
     config = {
         "quick": quick, "seed": args.seed, "control_hz": 1.0 / PERIOD, "horizon_N": cfg.horizon, "dt": cfg.dt,
@@ -297,13 +335,23 @@ def run(args: argparse.Namespace) -> int:
         "plant": "sim.vehicle.PlantConfig() defaults (mass x1.06, J x1.1, motor tau 25 ms, drag, OU wind 0.25 m/s)",
         "clutter_speed_mps": 0.5, "machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
         "timing": "solve_ms = wall time of one controller step (reference + warm start + QP data + QP); "
-                  "CPU ms = process CPU time of the same step. The machine is shared (2 cores, several jobs), so "
-                  "wall-time tails include preemption; stall re-route planning is excluded from both",
+                  "CPU ms = CPU time of the same step on its thread (time.thread_time). The machine is shared "
+                  "(2 cores, several jobs), so wall-time tails include preemption; stall re-route planning is "
+                  "excluded from both",
+        "step_breakdown": "step_ms_* = median wall ms per stage of the onboard node's step (OnboardNode.step_times) "
+                          "over the steps that ran the NMPC, flying 3 m legs through the whole link on the sim clock: "
+                          "reference = progress, stall check, horizon reference, obstacle slots; solve = warm start, "
+                          "QP data, QP; other = total - reference - solve, of which read (vehicle reading: the "
+                          "mocap and IMU models in the sim), publish (state message; the in-process ground answers "
+                          "on the same call), watchdog (commands, geofence, watchdog chain), write (motor command: "
+                          "the plant integration in the sim) and nmpc_other (the rest of the controller step)",
+        "onboard_step": {k: v for k, v in breakdown.items() if k != "median_ms"} | {"median_ms": breakdown["median_ms"]},
+        "loadavg_start": load0, "loadavg_end": os.getloadavg(),
         "tracking_error_definition": "distance from the vehicle to the nearest point of the reference path",
         "penetration_definition": "vehicle sphere (arm_radius 0.18 m) intersects a cylinder, checked at 100 Hz",
     }
 
-    _print_table(metrics)
+    _print_table(metrics, [t["turn_deg"] for t in turns])
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({"metrics": metrics, "config": config,
                                      "turns": turns,
@@ -314,14 +362,15 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _print_table(m: dict) -> None:
+def _print_table(m: dict, turns_deg: list[float]) -> None:
     rows = [
         ("solve ms median", f"{m['rt_solve_ms_median']:.2f}", f"{m['ipopt_solve_ms_median']:.2f}", "RT ≤ 2"),
         ("solve ms p95", f"{m['rt_solve_ms_p95']:.2f}", f"{m['ipopt_solve_ms_p95']:.2f}", ""),
         ("solve ms p99", f"{m['rt_solve_ms_p99']:.2f}", f"{m['ipopt_solve_ms_p99']:.2f}", "RT ≤ 5"),
-        ("CPU ms median", f"{m['rt_solve_cpu_ms_median']:.2f}", f"{m['ipopt_solve_cpu_ms_median']:.2f}", ""),
-        ("CPU ms p99", f"{m['rt_solve_cpu_ms_p99']:.2f}", f"{m['ipopt_solve_cpu_ms_p99']:.2f}", ""),
-        ("speed-up (median)", f"{m['rt_speedup_vs_ipopt_median']:.1f}x", "1x", "≥ 10x"),
+        ("CPU ms median", f"{m['rt_solve_cpu_ms_median']:.2f}", f"{m['ipopt_solve_cpu_ms_median']:.2f}", "RT ≤ 1.2"),
+        ("CPU ms p99", f"{m['rt_solve_cpu_ms_p99']:.2f}", f"{m['ipopt_solve_cpu_ms_p99']:.2f}", "RT ≤ 2"),
+        ("speed-up (median wall)", f"{m['rt_speedup_vs_ipopt_median']:.1f}x", "1x", ""),
+        ("speed-up (median CPU)", f"{m['rt_speedup_vs_ipopt_cpu_median']:.1f}x", "1x", "≥ 12x"),
         ("track err mean 0.5 m/s [m]", f"{m['tracking_error_mean_m_0p5']:.4f}", f"{m['tracking_error_mean_m_ipopt_0p5']:.4f}", "≤ 0.05"),
         ("track err max 0.5 m/s [m]", f"{m['tracking_error_max_m_0p5']:.4f}", "", ""),
         ("track err mean 1.0 m/s [m]", f"{m['tracking_error_mean_m_1p0']:.4f}", "", ""),
@@ -330,7 +379,7 @@ def _print_table(m: dict) -> None:
     print(f"\n{'NMPC':<30}{'RTI+HPIPM':>12}{'IPOPT':>12}{'target':>10}")
     for r in rows:
         print(f"{r[0]:<30}{r[1]:>12}{r[2]:>12}{r[3]:>10}")
-    print(f"\nturns in place {', '.join(f'{t:.0f}' for t in TURNS_DEG)} deg: "
+    print(f"\nturns in place {', '.join(str(round(t)) for t in turns_deg)} deg: "
           f"{m['turn_success_rate']:.0%} within 8 deg after 6 s, "
           f"time median {m['turn_time_s_median'] or math.nan:.2f} s, max {m['turn_time_s_max'] or math.nan:.2f} s, "
           f"worst final error {m['turn_final_error_deg_max']:.1f} deg")
@@ -343,6 +392,11 @@ def _print_table(m: dict) -> None:
         ("escapes (re-routes)", m["clutter_escapes"], 0),
     ):
         print(f"{name:<30}{a!s:>12}{b!s:>12}")
+    print("\none onboard step through the link, median wall ms per stage: "
+          f"reference {m['step_ms_reference']:.3f}, solve {m['step_ms_solve']:.3f}, other {m['step_ms_other']:.3f} "
+          f"(read {m['step_ms_read']:.3f}, publish {m['step_ms_publish']:.3f}, watchdog {m['step_ms_watchdog']:.3f}, "
+          f"write {m['step_ms_write']:.3f}, rest of the NMPC step {m['step_ms_nmpc_other']:.3f}); "
+          f"total {m['step_ms_total']:.3f}")
     print(f"\ncodegen compile (fresh cache): {m['codegen_compile_s']:.1f} s")
 
 

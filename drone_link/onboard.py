@@ -62,7 +62,14 @@ from drone_link.messages import (
     decode,
 )
 from drone_link.security import LinkSecurity, add_certificate_arguments, security_from_args
-from drone_link.session import EVENT_QOS, REALTIME_MODES, STATE_QOS, direct_callback, open_session
+from drone_link.session import (
+    EVENT_QOS,
+    REALTIME_DEFAULT,
+    REALTIME_MODES,
+    STATE_QOS,
+    direct_callback,
+    open_session,
+)
 from drone_link.vehicle import BlindDescentController, VehicleAdapter, VehicleReading
 from drone_link.watchdog import AIRBORNE, Transition, Watchdog, WatchdogConfig
 
@@ -729,10 +736,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lockstep-timeout", type=float, default=0.05,
                         help="sim clock: wall seconds to wait for a reference before stepping without one")
     parser.add_argument("--ideal-plant", action="store_true", help="plant without mismatch, lag, drag, wind")
-    parser.add_argument("--realtime", nargs="?", const="process", default="off", choices=REALTIME_MODES,
-                        help="SCHED_FIFO on an onboard computer (needs root or CAP_SYS_NICE): 'process' (the default "
-                             "of a bare --realtime: the node and zenoh's threads, measured best in bench link) or "
-                             "'thread' (the control loop's thread alone)")
+    parser.add_argument("--realtime", nargs="?", const=REALTIME_DEFAULT, default="off", choices=REALTIME_MODES,
+                        help="SCHED_FIFO on an onboard computer (needs root or CAP_SYS_NICE): 'process' (the node "
+                             "and zenoh's threads) or 'thread' (the control loop's thread alone); a bare --realtime "
+                             f"means {REALTIME_DEFAULT!r}, the better of the two in bench link (docs/link.md)")
     parser.add_argument("--log-level", default="WARNING")
 
 

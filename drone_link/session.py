@@ -105,6 +105,8 @@ def enable_realtime(priority: int = 20, *, thread_only: bool = False) -> str:
 
 
 REALTIME_MODES = ("off", "thread", "process")
+# what ``onboard --realtime`` means without a mode: picked from bench link's rows (docs/link.md)
+REALTIME_DEFAULT = "process"
 
 
 def open_session(*, listen: list[str] | None = None, connect: list[str] | None = None,

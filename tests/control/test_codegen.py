@@ -1,5 +1,6 @@
 import casadi as ca
 import numpy as np
+import pytest
 
 from control.codegen import compiled
 
@@ -17,3 +18,23 @@ def test_compiled_function_matches_vm_and_is_cached(tmp_path, monkeypatch):
         compiled(fn)
         assert libs[0].stat().st_mtime_ns == mtime
         assert not list((tmp_path / "casadi").glob(".*"))  # no temporary files left behind
+
+
+def test_direct_call_writes_the_compiled_result_into_bound_buffers(tmp_path, monkeypatch):
+    from control.codegen import direct_call
+
+    monkeypatch.setenv("AD_CACHE_DIR", str(tmp_path))
+    x, h = ca.SX.sym("x", 3), ca.SX.sym("h")
+    fn = ca.Function("tiny_direct_fn", [x, h], [ca.vertcat(ca.sin(x[0]) * x[1], ca.exp(x[2]) * h), ca.sumsqr(x)])
+    call = direct_call(fn)
+    if call is None:  # no C compiler here: the caller keeps the CasADi function
+        return
+    xb, hb, out1, out2 = np.array([0.3, -1.2, 0.5]), np.array([2.0]), np.zeros(2), np.zeros(1)
+    call.bind([out1, out2], [xb, hb])
+    for v in ([0.3, -1.2, 0.5], [-2.0, 0.7, 1.5]):
+        xb[:] = v  # in place: the call reads the bound buffers' current contents
+        call.run()
+        want1, want2 = fn(xb, hb[0])
+        assert np.allclose(out1, np.asarray(want1).ravel()) and np.allclose(out2, float(want2))
+    with pytest.raises(ValueError, match="sizes"):
+        call.bind([out1, out2], [np.zeros(4), hb])

@@ -75,3 +75,13 @@ def test_bad_input_is_a_typed_error():
     m.measure(1.0, np.array([0, 0, 1, 0.0]))
     with pytest.raises(ValueError, match="backwards"):
         m.measure(0.5, np.array([0, 0, 1, 0.0]))
+
+
+def test_hashed_normals_are_a_pure_function_of_seed_stream_and_tick():
+    from sim.mocap import hashed_normals
+
+    assert hashed_normals(3, 1, 12345) == hashed_normals(3, 1, 12345)
+    assert hashed_normals(3, 1, 12345) != hashed_normals(4, 1, 12345) != hashed_normals(3, 2, 12345)
+    draws = np.array([hashed_normals(0, 1, t) for t in range(20000)]).ravel()
+    assert abs(draws.mean()) < 0.03 and abs(draws.std() - 1.0) < 0.03
+    assert np.all(np.isfinite(draws))

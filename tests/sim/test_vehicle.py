@@ -81,3 +81,51 @@ def test_bad_state_and_commands_are_handled():
     assert np.all(np.isfinite(x))
     with pytest.raises(ValueError):
         PlantConfig(rate_hz=100)
+
+
+def _numpy_plant_period(plant: SimulatedQuadrotor, x, f, wind, u, dt, noise):
+    """The plant's model written out in numpy (RK4 substeps, motor lag, drag, OU wind, floor): the oracle for the
+    compiled substep."""
+    from control.quadrotor import NUMPY, dynamics_generic
+
+    cfg, n_sub = plant.config, len(noise)
+    h = dt / n_sub
+    decay = np.exp(-h / cfg.wind_tau)
+    gust = cfg.wind_std * np.sqrt(1 - decay**2)
+    mean = np.asarray(cfg.wind_mean)
+
+    def deriv(z):
+        xx, ff = z[:13], z[13:]
+        a_drag = np.asarray(cfg.drag) * (wind - xx[3:6]) / plant.mass
+        xd = dynamics_generic(xx, ff, plant.params, NUMPY, mass=plant.mass, inertia=plant.inertia, a_ext=a_drag)
+        return np.concatenate([xd, (u - ff) / cfg.motor_tau])
+
+    z = np.concatenate([x, f])
+    for k in range(n_sub):
+        k1 = deriv(z)
+        k2 = deriv(z + 0.5 * h * k1)
+        k3 = deriv(z + 0.5 * h * k2)
+        k4 = deriv(z + h * k3)
+        z = z + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
+        z[6:10] /= np.linalg.norm(z[6:10])
+        if z[2] < 0:
+            z[2] = 0.0
+            z[3:6] = [0.5 * z[3], 0.5 * z[4], max(z[5], 0.0)]
+        wind = mean + decay * (wind - mean) + gust * noise[k]
+    return z[:13], z[13:], wind
+
+
+def test_compiled_plant_matches_the_numpy_model_with_lag_drag_wind_and_floor():
+    plant = SimulatedQuadrotor(PARAMS, PlantConfig(), seed=11)
+    plant.reset(hover_state((0.2, -0.1, 0.02)))
+    rng = np.random.default_rng(11)  # the plant's own wind stream, replayed for the oracle
+    rng.standard_normal(3)  # reset() drew the initial gust
+    x, f, wind = plant.state, plant.motor_forces, plant.wind
+    for k in range(40):
+        u = PARAMS.hover_thrust * (0.6 if k < 10 else 1.3) + 0.2 * np.sin(np.arange(4) + k)
+        u = np.clip(u, PARAMS.u_min, PARAMS.u_max)
+        noise = rng.standard_normal((10, 3))
+        x, f, wind = _numpy_plant_period(plant, x, f, wind, u, 0.01, noise)
+        plant.step(u, 0.01)
+        assert np.allclose(plant.state, x, atol=1e-10) and np.allclose(plant.wind, wind, atol=1e-12)
+    assert np.allclose(plant.motor_forces, f, atol=1e-10)
