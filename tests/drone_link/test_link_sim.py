@@ -34,6 +34,11 @@ def test_fly_a_leg_on_the_sim_clock(drone):
     info = drone.client.onboard_info()
     assert info["counters"]["ref"].get("accepted", 0) > 100 and len(info["counters"]["ref"]) == 1
     assert not any(e.to_mode in ("coast", "hold") for e in res.events if e.kind == "transition")
+    # every step's stages were timed; the NMPC steps report their reference and solve split
+    rows = drone.node.step_times.rows()
+    nmpc = rows[np.isfinite(rows[:, -1])]
+    assert len(rows) >= len(res.t) and len(nmpc) > 100
+    assert np.all(nmpc >= 0) and np.all(nmpc[:, 5] + nmpc[:, 6] <= nmpc[:, 3] + 1e-6)  # inside the control stage
 
 
 def test_path_outside_the_geofence_is_refused_with_the_reason(drone):
