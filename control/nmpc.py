@@ -33,11 +33,11 @@ from control.deadlock import StallMonitor, plan_detour
 from control.obstacles import PARKED_OBSTACLE, ObstacleCostConfig, casadi_obstacle_residuals
 from control.quadrotor import (
     NU,
+    NUMPY,
     NX,
     P,
     Q,
     QuadrotorParams,
-    NUMPY,
     V,
     W,
     casadi_dynamics,

@@ -16,7 +16,6 @@ from dataclasses import dataclass
 import numpy as np
 
 
-
 class PathError(ValueError):
     """A waypoint array that cannot be turned into a path (wrong shape, NaN)."""
 

@@ -20,7 +20,6 @@ from control.quadrotor import quat_multiply, yaw_of
 from world.scene import Scene
 from world.tracking import MocapSample, TrackedObject, pose_from_state, unit_quaternion
 
-
 _MASK64 = (1 << 64) - 1
 
 
