@@ -7,6 +7,8 @@
     ad/v1/<drone_id>/info             queryable (onboard): geofence, clock, link counters (JSON)
     ad/v1/<drone_id>/alive/ground     liveliness token of the ground side
     ad/v1/<drone_id>/alive/onboard    liveliness token of the onboard node
+    ad/v1/<drone_id>/fpv              onboard → ground   the drone's camera frames (sensors/fpv_stream.py)
+    ad/v1/<drone_id>/mocap/<body>     ground → onboard   motion-capture poses for the vehicle (sensors/zenoh_pose.py)
 
 The version segment changes only with an incompatible wire format (see ``messages.WIRE_VERSION``), so two
 generations can share one zenoh network without reading each other's bytes.
@@ -47,6 +49,11 @@ class Keys:
         self.info = f"{base}/info"
         self.alive_ground = f"{base}/alive/ground"
         self.alive_onboard = f"{base}/alive/onboard"
+        self.fpv = f"{base}/fpv"
+        self.mocap_any = f"{base}/mocap/*"
+
+    def mocap(self, body: str) -> str:
+        return f"{self.base}/mocap/{body}"
 
     def cmd(self, name: str) -> str:
         return f"{self.base}/cmd/{name}"

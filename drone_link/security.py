@@ -3,8 +3,8 @@
 - Transport: ``tls/HOST:PORT`` only (zenoh's ``transport/link/protocols = ["tls"]``), both sides present a
   certificate of the link's CA (``enable_mtls``); a peer without one, or with another CA's, fails the handshake.
 - Authorisation: zenoh's ACL, ``default_permission: deny``, subjects matched by certificate common name. The onboard
-  node of drone ``d`` accepts puts on ``ref`` and queries on ``cmd/*``/``info`` from ``ad-ground`` only; the ground
-  accepts puts on ``state``/``events`` and replies from ``ad-onboard-<d>`` only. A session with any other name
+  node of drone ``d`` accepts puts on ``ref`` and ``mocap/*`` and queries on ``cmd/*``/``info`` from ``ad-ground``
+  only; the ground accepts puts on ``state``/``events``/``fpv`` and replies from ``ad-onboard-<d>`` only. A session with any other name
   (signed by the CA, but of the wrong role) matches no subject: zenoh drops everything it sends, in and out.
 - Fail closed (:func:`check_endpoints`): without certificates only loopback endpoints are allowed; with them only
   ``tls/`` endpoints. Certificate files are checked before zenoh sees them (:func:`drone_link.certs.check_identity`).
@@ -82,15 +82,18 @@ class LinkSecurity:
         """zenoh ``access_control``: deny by default; the peer role may only do what its side of the link does."""
         keys = [Keys(d) for d in self.drone_ids]
         commands = [k.cmd_any for k in keys] + [k.info for k in keys]
+        # ground -> onboard: references and motion-capture poses; onboard -> ground: state, events, FPV frames
+        to_onboard = [k.ref for k in keys] + [k.mocap_any for k in keys]
+        to_ground = [k.state for k in keys] + [k.events for k in keys] + [k.fpv for k in keys]
         if self.role == "onboard":
-            inbound = [_rule("peer-puts-in", ["put"], "ingress", [k.ref for k in keys]),
+            inbound = [_rule("peer-puts-in", ["put"], "ingress", to_onboard),
                        _rule("peer-queries-in", ["query"], "ingress", commands)]
-            outbound = [_rule("own-puts-out", ["put"], "egress", [k.state for k in keys] + [k.events for k in keys]),
+            outbound = [_rule("own-puts-out", ["put"], "egress", to_ground),
                         _rule("own-replies-out", ["reply"], "egress", commands)]
         else:
-            inbound = [_rule("peer-puts-in", ["put"], "ingress", [k.state for k in keys] + [k.events for k in keys]),
+            inbound = [_rule("peer-puts-in", ["put"], "ingress", to_ground),
                        _rule("peer-replies-in", ["reply"], "ingress", commands)]
-            outbound = [_rule("own-puts-out", ["put"], "egress", [k.ref for k in keys]),
+            outbound = [_rule("own-puts-out", ["put"], "egress", to_onboard),
                         _rule("own-queries-out", ["query"], "egress", commands)]
         declarations = _rule("declarations", _DECLARATIONS, "both", [f"{k.base}/**" for k in keys])
         rules = inbound + outbound + [declarations]

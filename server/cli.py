@@ -14,6 +14,7 @@ import sys
 # (words, module, one-line help). Words are matched longest first: "bench nmpc" before "bench".
 COMMANDS: list[tuple[tuple[str, ...], str, str]] = [
     (("demo",), "server.demo", "run one whole mission in the simulator and write a report"),
+    (("replay",), "server.replay", "re-run the ground side of a flight record and compare its plan"),
     (("serve",), "server.app", "REST + MCP (streamable HTTP at /mcp) + dashboard"),
     (("mcp",), "server.mcp_stdio", "MCP over stdio, for desktop clients"),
     (("onboard",), "drone_link.onboard", "the onboard node: NMPC loop, watchdog, vehicle adapter"),

@@ -74,13 +74,10 @@ class _ProgressBar:
 async def run_demo(instructions: list[str], *, scenario: str | None, seed: int, out: Path, agent_name: str,
                    context: Any = None, tools: Any = None, agent_factory: Any = None) -> list[dict[str, Any]]:
     """Run ``instructions`` in one conversation; returns one summary dict per instruction."""
-    from mcp import Client
-
-    from server.agents.base import ToolSession
     from server.capabilities import close_context
+    from server.flight_record import RECORD_NAME, recorder_for
     from server.mcp_server import build_mcp_server
     from server.missions import default_agent_factory
-    from server.report import DroneTrack, write_artifacts
     from server.settings import get_settings
     from server.tool_runtime import ToolRuntime
     from server.world import WorldSpec, build_context
@@ -101,39 +98,57 @@ async def run_demo(instructions: list[str], *, scenario: str | None, seed: int, 
     agent = (agent_factory or default_agent_factory(settings))(agent_name)
     out.mkdir(parents=True, exist_ok=True)
     summaries: list[dict[str, Any]] = []
-    history: list[Any] = []
+    recorder = recorder_for(context, out / RECORD_NAME, instructions=instructions, agent=agent_name,
+                            scenario=scenario, seed=seed)
     try:
-        async with Client(server) as client:
-            for i, instruction in enumerate(instructions, 1):
-                print(f"[{i}/{len(instructions)}] {agent_name} agent: {instruction!r}", file=sys.stderr)
-                events: list[dict[str, Any]] = []
-                bar = _ProgressBar()
-
-                def sink(kind: str, data: dict[str, Any], events=events, bar=bar) -> None:
-                    events.append({"t": time.time(), "kind": kind, "data": data})
-                    bar(kind, data)
-
-                t0 = time.perf_counter()
-                track = DroneTrack(context).start()
-                try:
-                    outcome = await agent.run(instruction, ToolSession(client, sink), history=history)
-                finally:
-                    points = await track.stop()
-                wall = time.perf_counter() - t0
-                history = outcome.history
-                names = await asyncio.to_thread(write_artifacts, dict(outcome.model_dump(), track=points), context,
-                                                out / f"request_{i}", events)
-                summaries.append({"instruction": instruction, "success": outcome.success, "reply": outcome.reply,
-                                  "wall_s": round(wall, 2), "dir": f"request_{i}", "artifacts": names,
-                                  "legs": [(leg["target"], leg["view"], leg["status"])
-                                           for leg in (outcome.result or {}).get("legs", [])],
-                                  "usage": outcome.usage.model_dump()})
+        with runtime.recording(recorder):
+            await _run_conversation(instructions, agent, agent_name, server, context, out, summaries, recorder)
     finally:
         runtime.close()
         if own_context:
             await asyncio.to_thread(close_context, context)
     _write_index(out, summaries, scenario, seed, agent_name)
     return summaries
+
+
+async def _run_conversation(instructions: list[str], agent: Any, agent_name: str, server: Any, context: Any,
+                            out: Path, summaries: list[dict[str, Any]], recorder: Any) -> None:
+    """The requests one after the other in one conversation; a summary per request into ``summaries``."""
+    from mcp import Client
+
+    from server.agents.base import ToolSession
+    from server.report import DroneTrack, write_artifacts
+
+    history: list[Any] = []
+    async with Client(server) as client:
+        for i, instruction in enumerate(instructions, 1):
+            print(f"[{i}/{len(instructions)}] {agent_name} agent: {instruction!r}", file=sys.stderr)
+            events: list[dict[str, Any]] = []
+            bar = _ProgressBar()
+
+            def sink(kind: str, data: dict[str, Any], events=events, bar=bar) -> None:
+                events.append({"t": time.time(), "kind": kind, "data": data})
+                bar(kind, data)
+                if kind != "progress":  # the agent's tool calls; the runtime records each result in full
+                    recorder.event(kind, data)
+
+            t0 = time.perf_counter()
+            track = DroneTrack(context).start()
+            try:
+                outcome = await agent.run(instruction, ToolSession(client, sink), history=history)
+            finally:
+                points = await track.stop()
+            wall = time.perf_counter() - t0
+            history = outcome.history
+            recorder.event("request_finished", {"index": i, "instruction": instruction, "success": outcome.success,
+                                                "reply": outcome.reply})
+            names = await asyncio.to_thread(write_artifacts, dict(outcome.model_dump(), track=points), context,
+                                            out / f"request_{i}", events)
+            summaries.append({"instruction": instruction, "success": outcome.success, "reply": outcome.reply,
+                              "wall_s": round(wall, 2), "dir": f"request_{i}", "artifacts": names,
+                              "legs": [(leg["target"], leg["view"], leg["status"])
+                                       for leg in (outcome.result or {}).get("legs", [])],
+                              "usage": outcome.usage.model_dump()})
 
 
 def _write_index(out: Path, summaries: list[dict[str, Any]], scenario: str | None, seed: int, agent: str) -> None:

@@ -18,6 +18,7 @@ from typing import Any
 from mcp import Client
 
 from server.agents.base import Agent, AgentOutcome, ToolSession
+from server.flight_record import RECORD_NAME, FlightRecorder, recorder_for
 from server.models import ChatCreate, ChatPublic, MissionCreate
 from server.report import DroneTrack
 from server.settings import Settings
@@ -68,6 +69,16 @@ def default_agent_factory(settings: Settings, anthropic_client: Any = None) -> A
         raise AgentUnavailable(f"unknown agent {name!r}; use 'claude', 'offline' or 'auto'")
 
     return make
+
+
+def _recorded(sink: Callable[[str, dict], None], recorder: FlightRecorder) -> Callable[[str, dict], None]:
+    """The mission's event sink, also writing each event (progress reports aside) into the flight record."""
+
+    def both(kind: str, data: dict) -> None:
+        sink(kind, data)
+        if kind != "progress":
+            recorder.event(kind, data)
+    return both
 
 
 def _root_cause(exc: BaseException) -> BaseException:
@@ -158,10 +169,15 @@ class MissionService:
                 sink("started", {"agent": agent_name})
                 await self._maybe_switch_world(req, sink)
                 agent = self.agent_factory(agent_name)
+                recorder = recorder_for(self.runtime.context, self.artifact_dir(mission_id) / RECORD_NAME,
+                                        instructions=[req.instruction], agent=agent_name, scenario=req.scenario,
+                                        seed=req.seed)
                 track = DroneTrack(self.runtime.context).start()
                 try:
-                    async with Client(self.mcp_server) as client:
-                        outcome = await agent.run(req.instruction, ToolSession(client, sink), history=history)
+                    with self.runtime.recording(recorder):
+                        async with Client(self.mcp_server) as client:
+                            outcome = await agent.run(req.instruction, ToolSession(client, _recorded(sink, recorder)),
+                                                      history=history)
                 finally:
                     points = await track.stop()
                 names = await asyncio.to_thread(self._write_artifacts, mission_id, outcome, points)

@@ -22,6 +22,7 @@ every context it serves, so a world swap keeps it):
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import threading
 from collections.abc import Awaitable, Callable, Sequence
@@ -96,6 +97,7 @@ class ToolRuntime:
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix=f"tools-{drone_id}")
         self._active: set[CallHandle] = set()
         self._active_lock = threading.Lock()
+        self.recorder: Any = None  # a server.flight_record.FlightRecorder while a mission records
 
     # ---- lifecycle ------------------------------------------------------------------------------------
     @property
@@ -116,6 +118,19 @@ class ToolRuntime:
 
             raise Busy("the drone is executing a mission", hint="abort it or wait before changing the scenario")
         self.context = context
+
+    @contextlib.contextmanager
+    def recording(self, recorder: Any):
+        """Record this mission (``server.flight_record.FlightRecorder``): everything the context's source and
+        drone deliver, and every tool call's result. The recorder is closed at the end."""
+        attached = recorder.attach(self.context)
+        self.recorder = recorder
+        try:
+            yield recorder
+        finally:
+            self.recorder = None
+            attached.detach()
+            recorder.close()
 
     def close(self) -> None:
         self.cancel_all()
@@ -195,6 +210,10 @@ class ToolRuntime:
             try:
                 # shield: a cancelled caller must not orphan the thread's future; we stop the tool instead.
                 out = await asyncio.shield(future)
+            except Exception as exc:
+                if self.recorder is not None:
+                    self.recorder.tool_result(name, inp.model_dump(mode="json"), None, f"{type(exc).__name__}: {exc}")
+                raise
             except asyncio.CancelledError:
                 handle.cancel.set()
                 future.add_done_callback(_collect_orphan)
@@ -211,4 +230,6 @@ class ToolRuntime:
             await asyncio.wait(pending, timeout=PROGRESS_FLUSH_S)
         if not isinstance(out, spec.output_model):
             out = spec.output_model.model_validate(out)
+        if self.recorder is not None:
+            self.recorder.tool_result(name, inp.model_dump(mode="json"), out)
         return out

@@ -368,6 +368,12 @@ class ObstacleMap:
     def arena(self):
         return self._scene.arena
 
+    @property
+    def surveyed_scene(self):
+        """The scene this map stands on, anonymised (arena, walls, obstacle geometry; no names): what a flight
+        record keeps so a replay plans around the same obstacles."""
+        return self._scene
+
     def cylinder_groups(self) -> list[list[tuple[float, float, float, float]]]:
         """Obstacles as the onboard NMPC models them, per obstacle: the vertical cylinders (cx, cy, r, h) [m]
         covering it (one for a compact object, a row of them along a long one). Computed once: goal checks call

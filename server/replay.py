@@ -1,0 +1,361 @@
+"""``agentic-diffusion replay F``: re-run the ground side of a recorded mission and compare its plan.
+
+The record (``server/flight_record.py``) holds what the ground saw: every observation (both views, depth, camera
+intrinsics and poses), the tracked objects, every drone state the tools read, the request, the surveyed
+obstacles. Replay builds a ``ToolContext`` on those — :class:`RecordedObservations` serves the observations in the
+order they were taken, :class:`RecordedDrone` plays the recorded drone states back (a flight ends where the
+monitor of the replayed ground side says it ends, on the recorded states) — runs the same requests through the
+same agent and tools (detector, view choice, diffusion planners), writes a record of its own and compares the
+planned legs with the original's: same number of legs, each within ``tolerance_m`` (the largest distance of a
+replayed waypoint from the original path and back).
+
+A record has no simulator in it: replay reads pixels and poses only, as a site does.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from scipy.spatial.transform import Rotation
+
+from drone_link.ground import CommandReply, FlightResult, FlightStatus, _monitor_verdict
+from drone_link.ground import DroneState as LinkState
+from drone_link.messages import Mode
+from server.flight_record import CAMERA_FRAMES, MISSION_METADATA, OBSTACLES_ATTACHMENT, RECORD_NAME
+from world.camera import PinholeCamera
+from world.observation import Observation
+from world.tracking import MocapSample, TrackedObject
+
+DEFAULT_TOLERANCE_M = 0.05
+REPLAY_REACH_M = 0.15  # without a monitor, a replayed flight ends at the first recorded state this near the goal
+
+
+class RecordError(ValueError):
+    """A file that is not a usable flight record; the message says what is missing."""
+
+
+@dataclass
+class FlightRecord:
+    instructions: list[str]
+    agent: str
+    scenario: str | None
+    seed: int | None
+    observations: list[Observation]
+    states: list[LinkState]
+    tracked: list[tuple[float, list[TrackedObject]]]
+    planned_legs: list[np.ndarray]
+    surveyed_scene_json: str | None
+    tool_config_json: str | None = None
+    topics: set[str] = field(default_factory=set)
+
+
+def _camera(info: Any, transform: Any) -> PinholeCamera:
+    q = transform.rotation
+    t = transform.translation
+    rot = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+    return PinholeCamera(int(info.width), int(info.height), float(info.k[0]), float(info.k[4]), float(info.k[2]),
+                         float(info.k[5]), rot, np.array([t.x, t.y, t.z], float))
+
+
+def _image(msg: Any) -> np.ndarray:
+    bgr = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise RecordError(f"an image ({msg.format}) in the record does not decode")
+    return np.ascontiguousarray(bgr[..., ::-1])
+
+
+class _Assembler:
+    """Puts one observation back together from its messages (they are written in a row, ending with
+    ``/observation``)."""
+
+    def __init__(self) -> None:
+        self.parts: dict[str, Any] = {}
+        self.observations: list[Observation] = []
+
+    def add(self, topic: str, msg: Any) -> None:
+        if topic == "/tf":
+            for tr in msg.transforms:
+                if tr.child_frame_id in CAMERA_FRAMES.values():
+                    self.parts[tr.child_frame_id] = tr.transform
+        elif topic in ("/top/image/compressed", "/fpv/image/compressed", "/fpv/depth", "/top/camera_info",
+                       "/fpv/camera_info"):
+            self.parts[topic] = msg
+        elif topic == "/observation":
+            self._finish(json.loads(msg.data))
+
+    def _finish(self, meta: dict) -> None:
+        p = self.parts
+        try:
+            depth_msg = p["/fpv/depth"]
+            depth = np.frombuffer(bytes(depth_msg.data), "<f4").reshape(depth_msg.height, depth_msg.width).copy()
+            obs = Observation(t=float(meta["t"]), top_rgb=_image(p["/top/image/compressed"]),
+                              fpv_rgb=_image(p["/fpv/image/compressed"]), fpv_depth=depth,
+                              top_camera=_camera(p["/top/camera_info"], p[CAMERA_FRAMES["top"]]),
+                              fpv_camera=_camera(p["/fpv/camera_info"], p[CAMERA_FRAMES["fpv"]]),
+                              drone_position=np.asarray(meta["drone_position"], float),
+                              drone_quaternion=np.asarray(meta["drone_quaternion"], float),
+                              drone_yaw=float(meta["drone_yaw"]),
+                              mocap=None if meta.get("mocap") is None else MocapSample(**meta["mocap"]))
+        except KeyError as e:
+            raise RecordError(f"observation {meta.get('seq')} lacks {e.args[0]}; the record is incomplete") from None
+        self.observations.append(obs)
+        self.parts = {}
+
+
+def _state(d: dict) -> LinkState:
+    return LinkState(t=float(d["t"]), x=np.asarray(d["x"], float), mode=Mode(int(d["mode"])), seq=int(d["seq"]),
+                     flags=int(d["flags"]), leg_id=int(d.get("leg_id", 0)), progress=float(d.get("progress", 0.0)))
+
+
+def read_record(path: Path | str) -> FlightRecord:
+    """Everything replay needs from an MCAP flight record; :class:`RecordError` when it is not one."""
+    path = Path(path)
+    if not path.is_file():
+        raise RecordError(f"no flight record at {path}; `demo` writes out/demo/{RECORD_NAME}, REST missions "
+                          f"<artifacts>/<mission id>/{RECORD_NAME}")
+    obs, states, tracked, legs, topics = _Assembler(), {}, [], [], set()
+    try:
+        with open(path, "rb") as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            summary = reader.get_summary()
+            meta = next((m.metadata for m in reader.iter_metadata() if m.name == MISSION_METADATA), None)
+            scene = next((a.data.decode() for a in reader.iter_attachments() if a.name == OBSTACLES_ATTACHMENT), None)
+            for _, channel, _, msg in reader.iter_decoded_messages(log_time_order=False):
+                topic = channel.topic
+                topics.add(topic)
+                if topic == "/drone/state":
+                    st = _state(json.loads(msg.data))
+                    states[st.seq] = st
+                elif topic == "/tracked_objects":
+                    d = json.loads(msg.data)
+                    tracked.append((float(d["t"]), [TrackedObject(**o) for o in d["objects"]]))
+                elif topic == "/plan/legs":
+                    legs.append(np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z]
+                                          for p in msg.poses], float))
+                else:
+                    obs.add(topic, msg)
+    except (McapError, OSError, ValueError, KeyError) as e:
+        if isinstance(e, RecordError):
+            raise
+        raise RecordError(f"{path} is not a readable MCAP flight record ({type(e).__name__}: {e})") from None
+    if summary is None or meta is None:
+        raise RecordError(f"{path} has no '{MISSION_METADATA}' metadata: not a flight record of this system")
+    return FlightRecord(instructions=json.loads(meta["instructions"]), agent=meta.get("agent", "offline"),
+                        scenario=meta.get("scenario") or None, seed=int(meta["seed"]) if meta.get("seed") else None,
+                        observations=obs.observations, states=sorted(states.values(), key=lambda s: (s.t, s.seq)),
+                        tracked=tracked, planned_legs=legs, surveyed_scene_json=scene,
+                        tool_config_json=meta.get("tool_config") or None, topics=topics)
+
+
+# ---- the recorded world --------------------------------------------------------------------------------------------
+
+class RecordedObservations:
+    """An ``ObservationSource`` serving the recorded observations in the order they were taken (a replay that
+    asks for more than were recorded gets the last one again). Each one moves ``drone`` on to the state the
+    original observation was taken at, so what the tools read next (the plan's start) is what they read then;
+    ``mismatches`` says where the replay ran ahead of the record or asked for more."""
+
+    def __init__(self, record: FlightRecord, drone: RecordedDrone) -> None:
+        if not record.observations:
+            raise RecordError("the record holds no observation: nothing to replay")
+        self.record, self.drone = record, drone
+        self.served = 0
+        self.mismatches: list[str] = []
+
+    @property
+    def top_camera(self) -> PinholeCamera:
+        return self.record.observations[0].top_camera
+
+    def observe(self, drone_state: Any, t: float) -> Observation:
+        obs = self.record.observations[min(self.served, len(self.record.observations) - 1)]
+        if self.served >= len(self.record.observations):
+            self.mismatches.append(f"observation {self.served + 1} asked for; the record has "
+                                   f"{len(self.record.observations)}")
+        elif not self.drone.seek(obs.t):
+            self.mismatches.append(f"observation {self.served + 1}: the replayed drone is at t={t:.3f} s, past the "
+                                   f"recorded observation's {obs.t:.3f} s")
+        self.served += 1
+        return obs
+
+    def tracked_objects(self, t: float) -> list[TrackedObject]:
+        earlier = [objs for tr, objs in self.record.tracked if tr <= t + 1e-9]
+        if earlier:
+            return earlier[-1]
+        return self.record.tracked[0][1] if self.record.tracked else []
+
+
+class RecordedDrone:
+    """A ``drone_link.drone.Drone`` that plays the recorded states back: ``wait_for`` and ``fly_path`` move along
+    the recorded timeline to the first state their predicate / monitor accepts. Commands are accepted."""
+
+    def __init__(self, states: list[LinkState], drone_id: str = "replay") -> None:
+        if not states:
+            raise RecordError("the record holds no drone state: nothing to replay")
+        self.states = states
+        self.cursor = 0
+        self.drone_id = drone_id
+
+    def state(self) -> LinkState:
+        return self.states[self.cursor]
+
+    def seek(self, t: float) -> bool:
+        """On to the last recorded state at or before ``t``; False when the cursor is already past it."""
+        if self.states[self.cursor].t > t + 1e-9:
+            return False
+        while self.cursor + 1 < len(self.states) and self.states[self.cursor + 1].t <= t + 1e-9:
+            self.cursor += 1
+        return True
+
+    def wait_for(self, pred, timeout_s: float, *, sim_timeout_s: float | None = None) -> LinkState | None:
+        for i in range(self.cursor, len(self.states)):
+            if pred(self.states[i]):
+                self.cursor = i
+                return self.states[i]
+        return None
+
+    def fly_path(self, waypoints: np.ndarray, *, timeout_s: float, monitor: Any = None,
+                 on_state: Any = None) -> FlightResult:
+        goal = np.asarray(waypoints, float)[-1]
+        start = self.cursor
+        verdict = (FlightStatus.FAILED, "the record ends before this flight did")
+        for i in range(self.cursor + 1, len(self.states)):
+            st = self.states[i]
+            self.cursor = i
+            if on_state is not None:
+                on_state(st)
+            said = _monitor_verdict(monitor(st)) if monitor is not None else (
+                (FlightStatus.REACHED, "replay: at the goal") if np.linalg.norm(st.p - goal) <= REPLAY_REACH_M
+                else None)
+            if said is not None:
+                verdict = said
+                break
+        flown = self.states[start:self.cursor + 1]
+        return FlightResult(status=verdict[0], reason=verdict[1], t=np.array([s.t for s in flown]),
+                            states=np.array([s.x for s in flown]).reshape(-1, 13), events=[],
+                            collided=any(s.collided for s in flown), replans=0)
+
+    def command(self, name: str, timeout_s: float = 2.0, *, arg: float | None = None) -> CommandReply:
+        return CommandReply(accepted=True, reason="replay", mode=self.state().mode)
+
+    def subscribe_events(self, cb):
+        return lambda: None
+
+    def close(self) -> None:
+        pass
+
+
+def replay_context(record: FlightRecord) -> Any:
+    """A ``ToolContext`` on the record: its observations, its drone states, its surveyed obstacles."""
+    from tools.context import ObstacleMap, ToolConfig, ToolContext
+    from world.scene import Scene
+
+    if record.surveyed_scene_json is None:
+        raise RecordError(f"the record has no {OBSTACLES_ATTACHMENT}: replay needs the arena and its obstacles")
+    scene = Scene.model_validate_json(record.surveyed_scene_json)
+    config = ToolConfig.model_validate_json(record.tool_config_json) if record.tool_config_json else ToolConfig()
+    drone = RecordedDrone(record.states)
+    return ToolContext(source=RecordedObservations(record, drone), drone=drone, arena=scene.arena,
+                       obstacle_map=ObstacleMap(scene), config=config)
+
+
+# ---- comparing plans -----------------------------------------------------------------------------------------------
+
+def _point_to_path(points: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """Distance [m] of each point (N, 3) to the polyline ``path`` (M, 3)."""
+    if len(path) == 1:
+        return np.linalg.norm(points - path[0], axis=1)
+    a, b = path[:-1], path[1:]
+    ab = b - a
+    denom = np.maximum((ab * ab).sum(1), 1e-12)
+    s = np.clip(((points[:, None, :] - a[None]) * ab[None]).sum(2) / denom[None], 0.0, 1.0)
+    nearest = a[None] + s[..., None] * ab[None]
+    return np.linalg.norm(points[:, None, :] - nearest, axis=2).min(1)
+
+
+def path_deviation(a: np.ndarray, b: np.ndarray) -> float:
+    """The larger of: the farthest waypoint of ``a`` from path ``b``, and of ``b`` from ``a`` [m]."""
+    a, b = np.asarray(a, float).reshape(-1, 3), np.asarray(b, float).reshape(-1, 3)
+    if len(a) == 0 or len(b) == 0:
+        return 0.0 if len(a) == len(b) else float("inf")
+    return float(max(_point_to_path(a, b).max(), _point_to_path(b, a).max()))
+
+
+@dataclass
+class ReplayReport:
+    record: str
+    replayed_record: str
+    legs_recorded: int
+    legs_replayed: int
+    deviations_m: list[float]
+    tolerance_m: float
+    differences: list[str]
+
+    @property
+    def reproduced(self) -> bool:
+        return not self.differences
+
+    def lines(self) -> list[str]:
+        out = [f"record:   {self.record} ({self.legs_recorded} planned legs)",
+               f"replayed: {self.replayed_record} ({self.legs_replayed} planned legs)"]
+        for i, d in enumerate(self.deviations_m, 1):
+            out.append(f"  leg {i}: largest deviation {d * 100:.1f} cm "
+                       f"({'within' if d <= self.tolerance_m else 'beyond'} {self.tolerance_m * 100:.0f} cm)")
+        out += [f"  difference: {d}" for d in self.differences]
+        out.append("plan reproduced" if self.reproduced else "plan NOT reproduced")
+        return out
+
+
+def compare_plans(recorded: list[np.ndarray], replayed: list[np.ndarray], tolerance_m: float) -> tuple[
+        list[float], list[str]]:
+    deviations = [path_deviation(a, b) for a, b in zip(recorded, replayed, strict=False)]
+    differences = [f"leg {i}: replayed path deviates {d * 100:.1f} cm from the recorded one"
+                   for i, d in enumerate(deviations, 1) if d > tolerance_m]
+    if len(recorded) != len(replayed):
+        differences.append(f"{len(recorded)} legs were planned in the record, {len(replayed)} in the replay")
+    return deviations, differences
+
+
+async def replay(path: Path | str, out: Path, *, tolerance_m: float = DEFAULT_TOLERANCE_M) -> ReplayReport:
+    """Re-run the record's requests on its observations and drone states; compare the planned legs."""
+    from server.demo import run_demo
+
+    record = read_record(path)
+    ctx = replay_context(record)
+    await run_demo(record.instructions, scenario=record.scenario, seed=record.seed or 0, out=out,
+                   agent_name=record.agent, context=ctx)
+    replayed = read_record(out / RECORD_NAME)
+    deviations, differences = compare_plans(record.planned_legs, replayed.planned_legs, tolerance_m)
+    differences += ctx.source.mismatches
+    return ReplayReport(str(path), str(out / RECORD_NAME), len(record.planned_legs), len(replayed.planned_legs),
+                        deviations, tolerance_m, differences)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("record", type=Path, help=f"a flight record ({RECORD_NAME} of a demo or REST mission)")
+    parser.add_argument("--out", type=Path, default=Path("out/replay"),
+                        help="where the replay writes its report and its own record")
+    parser.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE_M,
+                        help=f"largest deviation of a replayed leg from the recorded one [m] (default "
+                             f"{DEFAULT_TOLERANCE_M})")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        report = asyncio.run(replay(args.record, args.out, tolerance_m=args.tolerance))
+    except RecordError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print("\n".join(report.lines()))
+    (args.out / "replay.json").write_text(json.dumps({**report.__dict__, "reproduced": report.reproduced}, indent=2))
+    return 0 if report.reproduced else 3
