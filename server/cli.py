@@ -18,6 +18,7 @@ COMMANDS: list[tuple[tuple[str, ...], str, str]] = [
     (("serve",), "server.app", "REST + MCP (streamable HTTP at /mcp) + dashboard"),
     (("mcp",), "server.mcp_stdio", "MCP over stdio, for desktop clients"),
     (("onboard",), "drone_link.onboard", "the onboard node: NMPC loop, watchdog, vehicle adapter"),
+    (("mocap", "bridge"), "sensors.mocap_bridge", "forward motion capture (NatNet / zenoh) to the onboard node"),
     (("keys", "init"), "server.keys_cli", "create the drone link's CA and ground/onboard certificates"),
     (("scene", "show"), "sim.show", "render both camera views and the occupancy of a generated scene"),
     (("dataset", "build"), "training.planner_dataset", "build a planner dataset (A* labels on generated scenes)"),

@@ -249,9 +249,11 @@ class FlightRecorder:
     def attach(self, ctx: Any) -> Attachment:
         """Wrap ``ctx``'s source and drone so that everything the tools read is recorded; undo with
         ``detach()`` of the returned handle."""
-        att = Attachment(ctx, ctx.source, ctx.drone)
-        ctx.source = RecordingSource(ctx.source, self)
-        ctx.drone = RecordingDrone(ctx.drone, self)
+        att = Attachment(ctx, getattr(ctx, "source", None), getattr(ctx, "drone", None))
+        if att.source is not None:  # a context without them (a test's fake tools) records tool results only
+            ctx.source = RecordingSource(att.source, self)
+        if att.drone is not None:
+            ctx.drone = RecordingDrone(att.drone, self)
         return att
 
     def close(self) -> None:
@@ -290,7 +292,10 @@ class Attachment:
     drone: Any
 
     def detach(self) -> None:
-        self.ctx.source, self.ctx.drone = self.source, self.drone
+        if self.source is not None:
+            self.ctx.source = self.source
+        if self.drone is not None:
+            self.ctx.drone = self.drone
 
 
 class RecordingSource:

@@ -77,6 +77,12 @@ def unpack_motors(data: bytes) -> np.ndarray:
 MOCAP = struct.Struct("<d3d4d")
 
 
+def mocap_pack(t: float, position, quaternion) -> bytes:
+    """A motion-capture sample for :class:`~drone_link.betaflight.links.PoseReceiver`: capture time on the
+    receiving machine's ``time.monotonic`` [s], position [m], q (w, x, y, z)."""
+    return MOCAP.pack(float(t), *(float(v) for v in position), *(float(v) for v in quaternion))
+
+
 def mocap_unpack(data: bytes) -> tuple[float, np.ndarray, np.ndarray]:
     v = MOCAP.unpack(data[: MOCAP.size])
     return v[0], np.array(v[1:4]), np.array(v[4:8])
