@@ -18,7 +18,7 @@ import numpy as np
 from server.capabilities import HasScene, ReportsDroneState
 from server.images import ImageUnavailable, view_png
 
-ARTIFACT_NAME = re.compile(r"^[a-z0-9_\-]{1,64}\.(png|md|jsonl|json)$")
+ARTIFACT_NAME = re.compile(r"^[a-z0-9_\-]{1,64}\.(png|md|jsonl|json|mcap)$")
 COLORS = [(230, 57, 70), (29, 53, 87), (42, 157, 143), (233, 196, 106), (244, 162, 97), (131, 56, 236)]
 
 

@@ -121,9 +121,10 @@ async def abort_mission(mission_id: str, service: ServiceDep, body: AbortCreate 
     return _public(rec, service)
 
 
-@router.get("/{mission_id}/artifacts/{name}", summary="An artefact of a mission (PNG plots, report, events)",
+@router.get("/{mission_id}/artifacts/{name}",
+            summary="An artefact of a mission (PNG plots, report, events, the MCAP flight record)",
             responses={200: {"content": {"image/png": {}, "text/markdown": {}, "application/x-ndjson": {},
-                                         "application/json": {}}},
+                                         "application/json": {}, "application/octet-stream": {}}},
                        404: {"model": ErrorPublic, "description": "no such mission or artefact"}})
 async def get_artifact(mission_id: str, name: str, service: ServiceDep):
     if not ARTIFACT_NAME.match(name):
@@ -135,5 +136,5 @@ async def get_artifact(mission_id: str, name: str, service: ServiceDep):
         raise HTTPException(status.HTTP_404_NOT_FOUND,
                             f"mission {mission_id} has no artefact {name!r}; it has {service.artifacts(mission_id)}")
     media = {"png": "image/png", "md": "text/markdown", "jsonl": "application/x-ndjson",
-             "json": "application/json"}[name.rsplit(".", 1)[1]]
+             "json": "application/json", "mcap": "application/octet-stream"}[name.rsplit(".", 1)[1]]
     return FileResponse(path, media_type=media)

@@ -110,6 +110,7 @@ def test_plan_comparison():
     assert "2 legs were planned in the record, 1" in compare_plans([a, a], [a], 0.05)[1][0]
 
 
+@pytest.mark.timeout(600)  # a whole mission and its replay: about a minute here unloaded, several under load
 def test_a_mission_record_replays_to_the_same_plan(tmp_path):
     """A real mission in the simulator (offline agent, detector, diffusion planners, zenoh link, NMPC) writes a
     record; replay re-runs the ground side on it alone and plans the same legs."""

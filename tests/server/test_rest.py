@@ -3,6 +3,7 @@ stand-ins of fakes.py; test_real_tools.py runs the real ones)."""
 
 from __future__ import annotations
 
+import io
 import os
 import signal
 import subprocess
@@ -13,6 +14,7 @@ from pathlib import Path
 
 import httpx
 import pytest
+from mcap.reader import make_reader
 
 from server.app import create_app
 from server.settings import Settings, UnsafeBinding
@@ -97,6 +99,12 @@ def test_mission_lifecycle(client):
     assert png.status_code == 200 and png.headers["content-type"] == "image/png" and png.content[:4] == b"\x89PNG"
     assert client.get(f"/missions/{mid}/artifacts/..%2Fsecret.png").status_code == 404
     assert client.get(f"/missions/{mid}/artifacts/nothing.png").status_code == 404
+    # the mission's flight record: these fake tools have no cameras, so it holds the tool results and events
+    record = client.get(f"/missions/{mid}/artifacts/flight.mcap")
+    assert record.status_code == 200 and record.content[:8] == b"\x89MCAP0\r\n"
+    summary = make_reader(io.BytesIO(record.content), validate_crcs=True).get_summary()
+    topics = {ch.topic for ch in summary.channels.values()}
+    assert {"/events", "/plan/legs"} <= topics
     listed = client.get("/missions").json()
     assert listed["total"] == 1 and listed["missions"][0]["id"] == mid
     assert client.get("/missions/m-unknown").status_code == 404
