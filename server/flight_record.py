@@ -18,10 +18,13 @@ Topics (log time: wall clock; header stamps: the drone link's node time, the clo
     /drone/pose              geometry_msgs/PoseStamped     every drone state the tools saw
     /drone/state             std_msgs/String               the same states in full (JSON: t, x[13], mode, flags,
                                                            seq, leg_id, progress), what replay flies
+    /drone/state_reads       std_msgs/String               JSON {seq, t}: each state a tool read (``state()`` on a
+                                                           tool worker thread), in order: what replay hands back
     /tracked/<id>            geometry_msgs/PoseStamped     each tracked object whenever the tools read them
     /tracked_objects         std_msgs/String               JSON list of the tracked objects (id, category, x, y, z)
     /detections              vision_msgs/Detection2DArray  ``ground`` / ``rank_candidates`` boxes (frame_id = view)
-    /plan/legs               nav_msgs/Path                 every planned leg, in planning order (frame world)
+    /plan/legs               nav_msgs/Path                 the mission's legs as execute_mission planned them
+    /plan/preview            nav_msgs/Path                 plan_trajectory previews
     /observation             std_msgs/String               JSON: sequence number, t, the drone pose the frames
                                                            were taken at, its motion-capture sample
     /events                  std_msgs/String               JSON: tool calls and results, the mission's events
@@ -48,6 +51,7 @@ from pydantic import BaseModel
 from scipy.spatial.transform import Rotation
 
 from server.ros2_msgdefs import MSGDEFS
+from server.tool_runtime import TOOL_THREAD_PREFIX
 
 log = logging.getLogger(__name__)
 
@@ -58,13 +62,13 @@ RECORD_NAME = "flight.mcap"  # a mission's record, beside its other artefacts
 OBSTACLES_ATTACHMENT = "surveyed_obstacles.json"
 MISSION_METADATA = "mission"
 TOPICS = ("/top/image/compressed", "/top/camera_info", "/fpv/image/compressed", "/fpv/depth", "/fpv/camera_info",
-          "/tf", "/drone/pose", "/drone/state", "/tracked_objects", "/detections", "/plan/legs", "/observation",
+          "/tf", "/drone/pose", "/drone/state", "/drone/state_reads", "/tracked_objects", "/detections", "/plan/legs", "/plan/preview", "/observation",
           "/events")
 _SCHEMA_OF = {"/top/image/compressed": "sensor_msgs/CompressedImage", "/fpv/image/compressed":
               "sensor_msgs/CompressedImage", "/fpv/depth": "sensor_msgs/Image", "/top/camera_info":
               "sensor_msgs/CameraInfo", "/fpv/camera_info": "sensor_msgs/CameraInfo", "/tf": "tf2_msgs/TFMessage",
               "/drone/pose": "geometry_msgs/PoseStamped", "/detections": "vision_msgs/Detection2DArray",
-              "/plan/legs": "nav_msgs/Path"}
+              "/plan/legs": "nav_msgs/Path", "/plan/preview": "nav_msgs/Path"}
 
 
 def stamp(t: float) -> dict[str, int]:
@@ -170,8 +174,12 @@ class FlightRecorder:
     def event(self, kind: str, data: Any) -> None:
         self._json("/events", {"t_wall": time.time(), "kind": kind, "data": data})
 
-    def drone_state(self, state: Any) -> None:
-        if state is None or state.seq == self._last_state_seq:
+    def drone_state(self, state: Any, *, tool_read: bool = False) -> None:
+        if state is None:
+            return
+        if tool_read:
+            self._json("/drone/state_reads", {"seq": int(state.seq), "t": float(state.t)})
+        if state.seq == self._last_state_seq:
             return
         self._last_state_seq = state.seq
         x = np.asarray(state.x, float)
@@ -223,8 +231,8 @@ class FlightRecorder:
         data = output.model_dump()
         if name in ("ground", "rank_candidates") and data.get("candidates"):
             self._detections(data)
-        for path in _planned_paths(name, data):
-            self._write("/plan/legs", {"header": header(0.0, WORLD_FRAME), "poses": [
+        for topic, path in _planned_paths(name, data):
+            self._write(topic, {"header": header(0.0, WORLD_FRAME), "poses": [
                 {"header": header(0.0, WORLD_FRAME), "pose": pose_msg(p, (1.0, 0.0, 0.0, 0.0))} for p in path]})
 
     def _detections(self, data: dict) -> None:
@@ -276,12 +284,14 @@ def recorder_for(ctx: Any, path: Path | str, *, instructions: list[str], agent: 
                           tool_config_json=config.model_dump_json() if config is not None else "")
 
 
-def _planned_paths(name: str, data: dict) -> list[list]:
-    """The planned legs in a tool's output: every leg ``execute_mission`` flew, or a ``plan_trajectory``."""
+def _planned_paths(name: str, data: dict) -> list[tuple[str, list]]:
+    """(topic, path) of the planned paths in a tool's output: the legs ``execute_mission`` flew (the mission's
+    plan), or a ``plan_trajectory`` preview."""
     if name == "execute_mission":
-        return [leg["planned_path_world"] for leg in data.get("legs", []) if leg.get("planned_path_world")]
+        return [("/plan/legs", leg["planned_path_world"]) for leg in data.get("legs", [])
+                if leg.get("planned_path_world")]
     if name == "plan_trajectory" and data.get("path_world"):
-        return [data["path_world"]]
+        return [("/plan/preview", data["path_world"])]
     return []
 
 
@@ -334,7 +344,7 @@ class RecordingDrone:
 
     def state(self) -> Any:
         st = self.inner.state()
-        self.recorder.drone_state(st)
+        self.recorder.drone_state(st, tool_read=threading.current_thread().name.startswith(TOOL_THREAD_PREFIX))
         return st
 
     def wait_for(self, pred, timeout_s: float, *, sim_timeout_s: float | None = None) -> Any:

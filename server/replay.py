@@ -6,7 +6,7 @@ obstacles. Replay builds a ``ToolContext`` on those — :class:`RecordedObservat
 order they were taken, :class:`RecordedDrone` plays the recorded drone states back (a flight ends where the
 monitor of the replayed ground side says it ends, on the recorded states) — runs the same requests through the
 same agent and tools (detector, view choice, diffusion planners), writes a record of its own and compares the
-planned legs with the original's: same number of legs, each within ``tolerance_m`` (the largest distance of a
+mission's legs (``/plan/legs``, the legs ``execute_mission`` planned and flew) with the original's: same number of legs, each within ``tolerance_m`` (the largest distance of a
 replayed waypoint from the original path and back).
 
 A record has no simulator in it: replay reads pixels and poses only, as a site does.
@@ -57,6 +57,7 @@ class FlightRecord:
     planned_legs: list[np.ndarray]
     surveyed_scene_json: str | None
     tool_config_json: str | None = None
+    state_reads: list[int] = field(default_factory=list)  # seqs of the states the tools read, in order
     topics: set[str] = field(default_factory=set)
 
 
@@ -124,7 +125,7 @@ def read_record(path: Path | str) -> FlightRecord:
     if not path.is_file():
         raise RecordError(f"no flight record at {path}; `demo` writes out/demo/{RECORD_NAME}, REST missions "
                           f"<artifacts>/<mission id>/{RECORD_NAME}")
-    obs, states, tracked, legs, topics = _Assembler(), {}, [], [], set()
+    obs, states, tracked, legs, topics, reads = _Assembler(), {}, [], [], set(), []
     try:
         with open(path, "rb") as f:
             reader = make_reader(f, decoder_factories=[DecoderFactory()])
@@ -137,6 +138,8 @@ def read_record(path: Path | str) -> FlightRecord:
                 if topic == "/drone/state":
                     st = _state(json.loads(msg.data))
                     states[st.seq] = st
+                elif topic == "/drone/state_reads":
+                    reads.append(int(json.loads(msg.data)["seq"]))
                 elif topic == "/tracked_objects":
                     d = json.loads(msg.data)
                     tracked.append((float(d["t"]), [TrackedObject(**o) for o in d["objects"]]))
@@ -155,7 +158,7 @@ def read_record(path: Path | str) -> FlightRecord:
                         scenario=meta.get("scenario") or None, seed=int(meta["seed"]) if meta.get("seed") else None,
                         observations=obs.observations, states=sorted(states.values(), key=lambda s: (s.t, s.seq)),
                         tracked=tracked, planned_legs=legs, surveyed_scene_json=scene,
-                        tool_config_json=meta.get("tool_config") or None, topics=topics)
+                        tool_config_json=meta.get("tool_config") or None, state_reads=reads, topics=topics)
 
 
 # ---- the recorded world --------------------------------------------------------------------------------------------
@@ -197,7 +200,8 @@ class RecordedObservations:
 
 class RecordedDrone:
     """A ``drone_link.drone.Drone`` that plays the recorded states back: ``wait_for`` and ``fly_path`` move along
-    the recorded timeline to the first state their predicate / monitor accepts. Commands are accepted."""
+    the recorded timeline to the first state their predicate / monitor accepts; each observation moves it on to
+    the state that observation was taken at (:meth:`seek`). Commands are accepted."""
 
     def __init__(self, states: list[LinkState], drone_id: str = "replay") -> None:
         if not states:

@@ -35,6 +35,7 @@ from pydantic import BaseModel
 from drone_link.lease import DroneLease
 
 log = logging.getLogger(__name__)
+TOOL_THREAD_PREFIX = "tools-"  # the worker threads' names: a flight record tells the tools' own reads by it
 PROGRESS_FLUSH_S = 5.0  # how long a finished call waits for its progress notifications to go out
 
 ProgressSink = Callable[[float, float | None, str | None], Awaitable[None]]
@@ -94,7 +95,7 @@ class ToolRuntime:
         self.drone_id = drone_id
         self.workers = workers
         self.allow_real_vehicle = allow_real_vehicle
-        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix=f"tools-{drone_id}")
+        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix=f"{TOOL_THREAD_PREFIX}{drone_id}")
         self._active: set[CallHandle] = set()
         self._active_lock = threading.Lock()
         self.recorder: Any = None  # a server.flight_record.FlightRecorder while a mission records

@@ -1,5 +1,5 @@
 """Every drone the tools and the server are handed satisfies ``drone_link.drone.Drone``: the link's client, the
-tools' standing drone and the server tests' in-memory fake. Checked on method signatures (names, kinds,
+tools' standing drone, the flight record's recording and replaying drones and the server tests' in-memory fake. Checked on method signatures (names, kinds,
 defaults), so a fake that drifts from the real client fails here, not in a test that happens to call the
 drifted method."""
 
@@ -11,6 +11,8 @@ import pytest
 
 from drone_link.drone import Drone
 from drone_link.ground import DroneClient
+from server.flight_record import RecordingDrone
+from server.replay import RecordedDrone
 from tests.server.fakes import FakeDrone
 from tools.context import StandingDrone
 
@@ -43,7 +45,8 @@ def signature_mismatches(impl: type, protocol: type = Drone) -> list[str]:
     return problems
 
 
-@pytest.mark.parametrize("impl", [DroneClient, StandingDrone, FakeDrone], ids=lambda c: c.__name__)
+@pytest.mark.parametrize("impl", [DroneClient, StandingDrone, FakeDrone, RecordingDrone, RecordedDrone],
+                         ids=lambda c: c.__name__)
 def test_implementations_match_the_protocol(impl):
     assert signature_mismatches(impl) == []
 

@@ -14,7 +14,7 @@ from drone_link.ground import DroneState as LinkState
 from drone_link.messages import Mode
 from server.flight_record import TOPICS, FlightRecorder
 from server.replay import RecordError, compare_plans, path_deviation, read_record
-from tools.schemas import GroundedCandidate, GroundOutput, PixelBox, TrajectoryOutput
+from tools.schemas import GroundedCandidate, GroundOutput, LegResult, MissionResult, PixelBox, TrajectoryOutput
 from world.camera import PinholeCamera
 from world.observation import Observation
 from world.tracking import TrackedObject
@@ -39,7 +39,7 @@ def _write(path):
     for i in range(5):
         x = np.zeros(13)
         x[0], x[6] = 0.1 * i, 1.0
-        rec.drone_state(LinkState(t=0.5 * i, x=x, mode=Mode.HOVER, seq=i + 1))
+        rec.drone_state(LinkState(t=0.5 * i, x=x, mode=Mode.HOVER, seq=i + 1), tool_read=i == 2)
     for o in obs:
         rec.observation(o)
     rec.tracked_objects(0.5, [TrackedObject(id="drawer_0", category="drawer", x=1.0, y=2.0, z=0.0)])
@@ -52,6 +52,10 @@ def _write(path):
     rec.tool_result("plan_trajectory", {}, TrajectoryOutput(view="top", planner="topview", planner_success=True,
                     path_px=[(0, 0), (1, 1)], path_world=[(0.0, 0.0, 1.0), (1.0, 1.0, 1.0)], length_m=1.41,
                     planning_time_s=0.05))
+    rec.tool_result("execute_mission", {}, MissionResult(plan_id="p", success=True, duration_s=1.0, collided=False,
+                    message="ok", legs=[LegResult(index=0, target="drawer", view="top", planner="topview",
+                                                  status="reached", planner_success=True, replans=0,
+                                                  planned_path_world=[(0.0, 0.0, 1.0), (2.0, 0.0, 1.0)])]))
     rec.event("request_finished", {"index": 1, "success": True})
     rec.close()
     return obs
@@ -73,7 +77,8 @@ def test_every_topic_is_written_valid_and_decodes_as_ros2(tmp_path):
     assert (info.width, info.height) == (64, 48) and info.k[8] == 1.0
     assert decoded["/detections"].detections[0].results[0].hypothesis.class_id == "drawer"
     assert decoded["/detections"].detections[0].bbox.size_x == 20.0
-    assert [p.pose.position.x for p in decoded["/plan/legs"].poses] == [0.0, 1.0]
+    assert [p.pose.position.x for p in decoded["/plan/preview"].poses] == [0.0, 1.0]
+    assert [p.pose.position.x for p in decoded["/plan/legs"].poses] == [0.0, 2.0]
     assert decoded["/fpv/depth"].encoding == "32FC1"
     assert decoded["/tf"].transforms[0].child_frame_id == "base_link"
 
@@ -84,6 +89,7 @@ def test_read_record_gives_back_what_was_seen(tmp_path):
     rec = read_record(path)
     assert rec.instructions == ["find the drawer"] and rec.scenario == "scenario1" and rec.seed == 0
     assert len(rec.observations) == 2 and [s.seq for s in rec.states] == [1, 2, 3, 4, 5]
+    assert rec.state_reads == [3]
     for a, b in zip(written, rec.observations, strict=True):
         np.testing.assert_array_equal(a.top_rgb, b.top_rgb)
         np.testing.assert_array_equal(a.fpv_depth, b.fpv_depth)
@@ -91,7 +97,7 @@ def test_read_record_gives_back_what_was_seen(tmp_path):
             np.testing.assert_allclose(ca.K, cb.K)
             np.testing.assert_allclose(ca.R_wc, cb.R_wc, atol=1e-12)
             np.testing.assert_allclose(ca.t_wc, cb.t_wc)
-    assert rec.tracked[0][1][0].category == "drawer" and len(rec.planned_legs) == 1
+    assert rec.tracked[0][1][0].category == "drawer" and len(rec.planned_legs) == 1  # the flown leg, not the preview
 
 
 def test_bad_records_are_refused_clearly(tmp_path):
