@@ -20,6 +20,8 @@ COMMANDS: list[tuple[tuple[str, ...], str, str]] = [
     (("onboard",), "drone_link.onboard", "the onboard node: NMPC loop, watchdog, vehicle adapter"),
     (("mocap", "bridge"), "sensors.mocap_bridge", "forward motion capture (NatNet / zenoh) to the onboard node"),
     (("keys", "init"), "server.keys_cli", "create the drone link's CA and ground/onboard certificates"),
+    (("calibrate",), "sensors.calibration_cli", "calibrate a camera: intrinsics (board images) or top-view (floor "
+                                                "markers)"),
     (("scene", "show"), "sim.show", "render both camera views and the occupancy of a generated scene"),
     (("dataset", "build"), "training.planner_dataset", "build a planner dataset (A* labels on generated scenes)"),
     (("train",), "training.planner_train", "train a diffusion planner"),
