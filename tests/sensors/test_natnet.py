@@ -41,8 +41,8 @@ def test_named_bodies_in_enu_with_lost_tracking_and_a_stale_stream(version):
         for n in range(5):
             server.send_frame(n)
             time.sleep(0.005)
-        assert _wait(lambda: {"drone", "blue_box"} <= set(src.latest()))
-        poses = src.latest()
+        assert _wait(lambda: {"drone", "blue_box"} <= set(src.latest()) and src.counters.frames >= 5)
+        poses = src.latest()  # after the last of the five frames: stamps no longer move
         np.testing.assert_allclose(poses["drone"].position, [0.5, 2.0, 1.2], atol=1e-6)
         np.testing.assert_allclose(poses["blue_box"].position, [-1.0, -0.5, 0.1], atol=1e-6)
         # a rotation about Motive's up (y) axis is a yaw about our z
