@@ -62,7 +62,14 @@ from drone_link.messages import (
     decode,
 )
 from drone_link.security import LinkSecurity, add_certificate_arguments, security_from_args
-from drone_link.session import EVENT_QOS, STATE_QOS, open_session
+from drone_link.session import (
+    EVENT_QOS,
+    REALTIME_DEFAULT,
+    REALTIME_MODES,
+    STATE_QOS,
+    direct_callback,
+    open_session,
+)
 from drone_link.vehicle import BlindDescentController, VehicleAdapter, VehicleReading
 from drone_link.watchdog import AIRBORNE, Transition, Watchdog, WatchdogConfig
 
@@ -83,6 +90,7 @@ class OnboardConfig:
         lockstep_timeout: sim clock only: wall seconds to wait for a reference before stepping without one.
         watchdog: thresholds of the chain.
         nmpc: optional ``control.nmpc.NMPCConfig`` (geofence bounds are filled in from ``geofence``).
+        realtime_thread: run the control loop's thread (only it) under SCHED_FIFO (``--realtime thread``).
     """
 
     drone_id: str = "drone0"
@@ -96,6 +104,34 @@ class OnboardConfig:
     geofence_tolerance: float = 0.15
     watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
     nmpc: object | None = None
+    realtime_thread: bool = False
+
+
+class StepTimes:
+    """Wall time of each stage of the last ``capacity`` control steps [ms], in preallocated arrays (nothing
+    allocated per step): read (vehicle reading), publish (state message), watchdog (commands, geofence,
+    watchdog chain), control (the controller, of which ``reference`` and ``solve`` as the NMPC reports them),
+    write (motor command to the vehicle). In the simulator, read and write include the mocap and plant models.
+    """
+
+    STAGES = ("read", "publish", "watchdog", "control", "write", "reference", "solve")
+
+    def __init__(self, capacity: int = 4096) -> None:
+        self.ms = np.full((capacity, len(self.STAGES)), np.nan)
+        self.count = 0
+
+    def record(self, t_read: float, t_publish: float, t_watchdog: float, t_control: float, t_write: float,
+               t_end: float, reference_ms: float, solve_ms: float) -> None:
+        row = self.ms[self.count % len(self.ms)]
+        row[0], row[1], row[2] = (t_publish - t_read) * 1e3, (t_watchdog - t_publish) * 1e3, (t_control - t_watchdog) * 1e3
+        row[3], row[4] = (t_write - t_control) * 1e3, (t_end - t_write) * 1e3
+        row[5], row[6] = reference_ms, solve_ms
+        self.count += 1
+
+    def rows(self) -> np.ndarray:
+        """(n, 7) stage times of the recorded steps, oldest first (at most ``capacity``)."""
+        n = min(self.count, len(self.ms))
+        return np.roll(self.ms, -(self.count % len(self.ms)), axis=0)[-n:] if self.count > len(self.ms) else self.ms[:n]
 
 
 def build_controller(params, cfg: OnboardConfig):
@@ -176,6 +212,8 @@ class OnboardNode:
         self._t_start = 0.0
         self.steps = 0
         self.overruns = 0
+        self.step_times = StepTimes()
+        self._cmd_this_step = None
         self.vehicle_fault: str | None = None
         self._arming = threading.Lock()
         self._last_reject_report = (0, -math.inf)
@@ -186,7 +224,7 @@ class OnboardNode:
         s, k = self.session, self.keys
         self._pub_state = s.declare_publisher(k.state, **STATE_QOS)
         self._pub_events = s.declare_publisher(k.events, **EVENT_QOS)
-        self._sub_ref = s.declare_subscriber(k.ref, self._on_ref)
+        self._sub_ref = s.declare_subscriber(k.ref, direct_callback(self._on_ref))
         self._q_cmd = s.declare_queryable(k.cmd_any, self._on_query)
         self._q_info = s.declare_queryable(k.info, self._on_info)
         self._token = s.liveliness().declare_token(k.alive_onboard)
@@ -365,6 +403,10 @@ class OnboardNode:
     def run(self) -> None:
         """The control loop; returns when :meth:`stop` is called."""
         period = self.cfg.period
+        if self.cfg.realtime_thread:
+            from drone_link.session import enable_realtime
+
+            log.warning("control thread scheduling: %s", enable_realtime(thread_only=True))
         t_next = self.clock.now()
         self._t_start = t_next  # the reference age counts from here until the first reference arrives
         self._publish_event(EventCode.INFO, self.watchdog.mode, self.watchdog.mode,
@@ -423,11 +465,14 @@ class OnboardNode:
 
     def step(self, t: float) -> None:
         period = self.cfg.period
+        t_read = time.perf_counter()
         reading = self.vehicle.read(t)
+        t_publish = time.perf_counter()
         x = reading.state
         ref_age, state_age, ref = self._ages(t, reading)
         mode = self.watchdog.mode
         self._publish_state(t, x if x is not None else self._last_x, ref, state_age)
+        t_watchdog = time.perf_counter()
         follow = self._follow(ref)
 
         # commands
@@ -468,11 +513,17 @@ class OnboardNode:
         self._report_rejections()
 
         # control
+        t_control = time.perf_counter()
         u = self._control(t, mode, x, reading, ref)
+        t_write = time.perf_counter()
         self.vehicle.write(u, t, period)
+        t_end = time.perf_counter()
         if x is not None:
             self._last_x = x
         self.steps += 1
+        cmd = self._cmd_this_step
+        self.step_times.record(t_read, t_publish, t_watchdog, t_control, t_write, t_end,
+                               getattr(cmd, "reference_ms", math.nan), getattr(cmd, "qp_ms", math.nan))
 
     def _target_z(self) -> float:
         return getattr(self, "_takeoff_alt", self.cfg.takeoff_altitude)
@@ -536,6 +587,7 @@ class OnboardNode:
 
     def _control(self, t: float, mode: Mode, x, reading: VehicleReading, ref) -> np.ndarray:
         p = self.params
+        self._cmd_this_step = None
         if mode is Mode.LANDED:
             self._last_cmd = None
             return np.full(4, p.u_min)
@@ -554,7 +606,7 @@ class OnboardNode:
             self.ctrl.set_path(np.array([[xy[0], xy[1], self._land_z]]))
             self._target = ("land",)
         cmd = self.ctrl.step(t, x)
-        self._last_cmd = cmd
+        self._last_cmd = self._cmd_this_step = cmd
         if mode is Mode.LAND and x[2] < 0.12 and self._land_z <= 0.0:
             return np.full(4, p.u_min)  # last centimetres: cut to idle, the floor takes it
         return cmd.u
@@ -659,12 +711,17 @@ def default_mocap(seed: int, dropouts: list[tuple[float, float]] | None = None):
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sim", action="store_true", help="fly the simulated vehicle (with --vehicle sim)")
-    parser.add_argument("--vehicle", choices=("sim", "betaflight-sitl"), default="sim",
+    parser.add_argument("--vehicle", choices=("sim", "betaflight-sitl", "betaflight-serial"), default="sim",
                         help="sim: NMPC motor thrusts straight into the plant (default, fast); betaflight-sitl: "
-                             "through Betaflight 4.6 SITL in ACRO, the plant as its physics (wall clock)")
+                             "through Betaflight 4.6 SITL in ACRO, the plant as its physics (wall clock); "
+                             "betaflight-serial: a real Betaflight board on --port, motion capture on --mocap-port")
+    parser.add_argument("--port", default=None, help="betaflight-serial: the board's MSP port (/dev/ttyACM0, ...)")
+    parser.add_argument("--baud", type=int, default=115200, help="betaflight-serial: baud rate (default 115200)")
     parser.add_argument("--sitl-offset", type=int, default=None,
                         help="betaflight-sitl: attach to a running flight sim with this port offset")
-    parser.add_argument("--mocap-port", type=int, default=None, help="betaflight-sitl: its motion-capture port")
+    parser.add_argument("--mocap-port", type=int, default=None,
+                        help="UDP motion-capture input: betaflight-sitl: the flight sim's; betaflight-serial: "
+                             "where the motion-capture bridge sends (default 9005)")
     parser.add_argument("--drone-id", default="drone0",
                         help="key chunk of this drone (default drone0, the server's AD_DRONE_ID)")
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
@@ -684,8 +741,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lockstep-timeout", type=float, default=0.05,
                         help="sim clock: wall seconds to wait for a reference before stepping without one")
     parser.add_argument("--ideal-plant", action="store_true", help="plant without mismatch, lag, drag, wind")
-    parser.add_argument("--realtime", action="store_true",
-                        help="run the node under SCHED_FIFO (an onboard computer; needs root or CAP_SYS_NICE)")
+    parser.add_argument("--realtime", nargs="?", const=REALTIME_DEFAULT, default="off", choices=REALTIME_MODES,
+                        help="SCHED_FIFO on an onboard computer (needs root or CAP_SYS_NICE): 'process' (the node "
+                             "and zenoh's threads) or 'thread' (the control loop's thread alone); a bare --realtime "
+                             f"means {REALTIME_DEFAULT!r}, the better of the two in bench link (docs/link.md)")
     parser.add_argument("--log-level", default="WARNING")
 
 
@@ -724,19 +783,22 @@ def run(args: argparse.Namespace) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     listen = args.listen or ([] if args.connect else [f"{'tls' if security else 'tcp'}/0.0.0.0:7447"])
-    if args.realtime:
+    if args.realtime == "process":
         from drone_link.session import enable_realtime
 
         log.warning("scheduling: %s", enable_realtime())  # before the session: zenoh's threads inherit it
     owned_sim = None
     log_tap = ZenohLogTap.install() if security is not None else None
     try:
-        if args.vehicle == "betaflight-sitl":
-            from drone_link.betaflight.node import open_betaflight_sitl_vehicle
+        if args.vehicle.startswith("betaflight"):
+            from drone_link.betaflight import node as fc_node
 
-            vehicle, owned_sim = open_betaflight_sitl_vehicle(
-                scene, _parse_xyz(args.start), seed=args.seed, start_yaw=args.start_yaw,
-                sitl_offset=args.sitl_offset, mocap_port=args.mocap_port)
+            if args.vehicle == "betaflight-sitl":
+                vehicle, owned_sim = fc_node.open_betaflight_sitl_vehicle(
+                    scene, _parse_xyz(args.start), seed=args.seed, start_yaw=args.start_yaw,
+                    sitl_offset=args.sitl_offset, mocap_port=args.mocap_port)
+            else:
+                vehicle = fc_node.open_serial_from_args(args)
             try:  # through Betaflight the node runs on the wall clock: the SITL free-runs in real time
                 cfg = OnboardConfig(drone_id=args.drone_id, clock="wall", geofence=Geofence.from_arena(scene.arena),
                                     obstacles=scene.obstacle_cylinders())
@@ -757,6 +819,7 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as e:  # no certificates beyond loopback, unusable certificate files: fail closed
         print(f"error: {e}", file=sys.stderr)
         return 2
+    node.cfg.realtime_thread = args.realtime == "thread"  # applied by the loop's thread when it starts
     stop = threading.Event()
 
     def _term(signum, frame):  # clean exit: the session closes, the ground sees the token go at once

@@ -35,6 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("out/demo"), help="report directory (out/ is git-ignored)")
     parser.add_argument("--agent", choices=["auto", "claude", "offline"], default="auto",
                         help="'auto' = Claude when ANTHROPIC_API_KEY is set, else the offline agent")
+    parser.add_argument("--vehicle", choices=["sim", "betaflight-sitl"], default="sim",
+                        help="sim: NMPC thrusts into the plant, simulated clock (default, fast); betaflight-sitl: "
+                             "through Betaflight 4.6 SITL, real time (docs/fc.md)")
 
 
 def _scenario_requests(name: str | None) -> list[str]:
@@ -76,15 +79,12 @@ class _ProgressBar:
 
 async def run_demo(instructions: list[str], *, scenario: str | None, seed: int, out: Path, agent_name: str,
                    context: Any = None, tools: Any = None, agent_factory: Any = None,
-                   site: Path | None = None) -> list[dict[str, Any]]:
+                   site: Path | None = None, vehicle: str = "sim") -> list[dict[str, Any]]:
     """Run ``instructions`` in one conversation; returns one summary dict per instruction."""
-    from mcp import Client
-
-    from server.agents.base import ToolSession
     from server.capabilities import close_context
+    from server.flight_record import RECORD_NAME, recorder_for
     from server.mcp_server import build_mcp_server
     from server.missions import default_agent_factory
-    from server.report import DroneTrack, write_artifacts
     from server.settings import get_settings
     from server.tool_runtime import ToolRuntime
     from server.world import build_context, world_spec
@@ -97,7 +97,7 @@ async def run_demo(instructions: list[str], *, scenario: str | None, seed: int, 
         context = await asyncio.to_thread(build_context, spec,
                                           detector_backend=settings.detector_backend,
                                           detector_model_dir=settings.detector_model_dir,
-                                          allow_downloads=settings.allow_downloads)
+                                          allow_downloads=settings.allow_downloads, vehicle=vehicle)
     if tools is None:
         from tools.registry import TOOLS as tools
     runtime = ToolRuntime(tools, context, workers=settings.workers, drone_id=settings.drone_id,
@@ -106,39 +106,57 @@ async def run_demo(instructions: list[str], *, scenario: str | None, seed: int, 
     agent = (agent_factory or default_agent_factory(settings))(agent_name)
     out.mkdir(parents=True, exist_ok=True)
     summaries: list[dict[str, Any]] = []
-    history: list[Any] = []
+    recorder = recorder_for(context, out / RECORD_NAME, instructions=instructions, agent=agent_name,
+                            scenario=scenario, seed=seed)
     try:
-        async with Client(server) as client:
-            for i, instruction in enumerate(instructions, 1):
-                print(f"[{i}/{len(instructions)}] {agent_name} agent: {instruction!r}", file=sys.stderr)
-                events: list[dict[str, Any]] = []
-                bar = _ProgressBar()
-
-                def sink(kind: str, data: dict[str, Any], events=events, bar=bar) -> None:
-                    events.append({"t": time.time(), "kind": kind, "data": data})
-                    bar(kind, data)
-
-                t0 = time.perf_counter()
-                track = DroneTrack(context).start()
-                try:
-                    outcome = await agent.run(instruction, ToolSession(client, sink), history=history)
-                finally:
-                    points = await track.stop()
-                wall = time.perf_counter() - t0
-                history = outcome.history
-                names = await asyncio.to_thread(write_artifacts, dict(outcome.model_dump(), track=points), context,
-                                                out / f"request_{i}", events)
-                summaries.append({"instruction": instruction, "success": outcome.success, "reply": outcome.reply,
-                                  "wall_s": round(wall, 2), "dir": f"request_{i}", "artifacts": names,
-                                  "legs": [(leg["target"], leg["view"], leg["status"])
-                                           for leg in (outcome.result or {}).get("legs", [])],
-                                  "usage": outcome.usage.model_dump()})
+        with runtime.recording(recorder):
+            await _run_conversation(instructions, agent, agent_name, server, context, out, summaries, recorder)
     finally:
         runtime.close()
         if own_context:
             await asyncio.to_thread(close_context, context)
     _write_index(out, summaries, scenario, seed, agent_name)
     return summaries
+
+
+async def _run_conversation(instructions: list[str], agent: Any, agent_name: str, server: Any, context: Any,
+                            out: Path, summaries: list[dict[str, Any]], recorder: Any) -> None:
+    """The requests one after the other in one conversation; a summary per request into ``summaries``."""
+    from mcp import Client
+
+    from server.agents.base import ToolSession
+    from server.report import DroneTrack, write_artifacts
+
+    history: list[Any] = []
+    async with Client(server) as client:
+        for i, instruction in enumerate(instructions, 1):
+            print(f"[{i}/{len(instructions)}] {agent_name} agent: {instruction!r}", file=sys.stderr)
+            events: list[dict[str, Any]] = []
+            bar = _ProgressBar()
+
+            def sink(kind: str, data: dict[str, Any], events=events, bar=bar) -> None:
+                events.append({"t": time.time(), "kind": kind, "data": data})
+                bar(kind, data)
+                if kind != "progress":  # the agent's tool calls; the runtime records each result in full
+                    recorder.event(kind, data)
+
+            t0 = time.perf_counter()
+            track = DroneTrack(context).start()
+            try:
+                outcome = await agent.run(instruction, ToolSession(client, sink), history=history)
+            finally:
+                points = await track.stop()
+            wall = time.perf_counter() - t0
+            history = outcome.history
+            recorder.event("request_finished", {"index": i, "instruction": instruction, "success": outcome.success,
+                                                "reply": outcome.reply})
+            names = await asyncio.to_thread(write_artifacts, dict(outcome.model_dump(), track=points), context,
+                                            out / f"request_{i}", events)
+            summaries.append({"instruction": instruction, "success": outcome.success, "reply": outcome.reply,
+                              "wall_s": round(wall, 2), "dir": f"request_{i}", "artifacts": names,
+                              "legs": [(leg["target"], leg["view"], leg["status"])
+                                       for leg in (outcome.result or {}).get("legs", [])],
+                              "usage": outcome.usage.model_dump()})
 
 
 def _write_index(out: Path, summaries: list[dict[str, Any]], scenario: str | None, seed: int, agent: str) -> None:
@@ -182,7 +200,7 @@ def run(args: argparse.Namespace) -> int:
     instructions = args.instruction and [" ".join(args.instruction)] or _scenario_requests(scenario)
     try:
         summaries = asyncio.run(run_demo(instructions, scenario=scenario, seed=seed, out=args.out,
-                                         agent_name=args.agent, site=site))
+                                         agent_name=args.agent, site=site, vehicle=args.vehicle))
     except Exception as exc:  # a clear message instead of a traceback for a user's mistake
         from sensors.base import SensorError
         from server.world import UnknownScenario
