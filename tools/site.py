@@ -17,7 +17,10 @@ from drone_link.security import LinkSecurity
 from sensors.base import FrameSource, PoseSource, SensorError
 from sensors.calibration import CalibrationError, load_top_view
 from sensors.cameras import ImageFolder, open_camera
+from sensors.fpv_stream import FpvSubscriber
+from sensors.natnet import NatNetConfig, NatNetPoseSource
 from sensors.site_source import SiteObservationSource
+from sensors.zenoh_pose import ZenohPoseSource
 from tools.context import ObstacleMap, ToolConfig, ToolContext
 from world.scene import Scene
 from world.site import LabSite
@@ -90,28 +93,21 @@ def open_fpv(site: LabSite, drone: DroneClient | None = None) -> FrameSource:
     if f.kind == "folder":
         return ImageFolder(f.rgb, loop=f.loop, depth_dir=f.depth, depth_scale_m=f.depth_scale_m,
                            size=(f.intrinsics.width, f.intrinsics.height))
-    try:
-        from sensors.fpv_stream import FpvSubscriber
-    except ImportError:
-        raise SensorError("fpv.kind zenoh: this build has no FPV stream driver (sensors/fpv_stream.py); use "
-                          "fpv.kind folder") from None
     return FpvSubscriber(drone.session, site.drone.id)
 
 
 def open_mocap(site: LabSite, drone: DroneClient) -> PoseSource:
     m = site.mocap
     if m.kind == "natnet":
-        try:
-            from sensors.natnet import NatNetConfig, NatNetPoseSource
-        except ImportError:
-            raise SensorError("mocap.kind natnet: this build has no NatNet client (sensors/natnet.py)") from None
         return NatNetPoseSource(NatNetConfig(server_address=m.server, command_port=m.command_port,
                                              data_port=m.data_port, multicast_group=m.multicast,
                                              local_address=m.local))
-    try:
-        from sensors.zenoh_pose import ZenohPoseSource
-    except ImportError:
-        raise SensorError("mocap.kind zenoh: this build has no zenoh pose driver (sensors/zenoh_pose.py)") from None
+    if drone.guard.security is not None:
+        # the link's access control admits pose puts only ground -> onboard, so over mutual TLS nothing could
+        # reach a ground-side subscriber: refuse instead of waiting for poses that never come
+        raise SensorError("mocap.kind zenoh: over the secure link poses flow only from the ground to the drone; "
+                          "on the ground read motion capture directly (mocap.kind natnet) and let "
+                          "`agentic-diffusion mocap bridge` forward it to the drone")
     return ZenohPoseSource(drone.session, site.drone.id, bodies=[m.drone_body, *m.tracked_objects],
                            max_age_s=m.stale_timeout_s)
 
