@@ -3,22 +3,32 @@
     type octile / height H / width W / map / H rows of W characters
     passable: . G S      blocked: @ O T W (and anything else)
 
-The grid is first max-pooled down to at most ``size_px`` cells per side (a coarse cell is blocked if any fine
-cell in it is; walls stay closed), then every blocked run of a row becomes one wall box, in a house-sized
-scene (larger side ``side_m``) that the project's top-view renderer draws like the training houses.
+The grid becomes a scene through ``sim.map_styles.grid_to_scene``, the function the training map styles go
+through: max-pooled to at most 64 cells a side (a coarse cell is blocked if any fine cell in it is; walls stay
+closed), padded to whole planner pixels per cell, 1.2 m a cell, blocked cells as wall boxes the top-view
+renderer draws like the training houses. The file name gives the map style (``map_style_of``), so the benchmark
+reports success per style.
 
 It lives in bench/ because its one user is ``bench planner --movingai``: maps nobody here drew, to test the
-top-view planner on; nothing trains on them and nothing at run time reads them.
+top-view planner on; nothing trains on them and nothing at run time reads them. ``bench movingai
+--write-generated DIR`` writes generated maps of the styles no package ships (labelled ``-gen-`` in the name).
 """
 
 from __future__ import annotations
 
-import math
+import argparse
 from pathlib import Path
 
 import numpy as np
 
+from sim.map_styles import CELL_M, MAP_STYLES, MAX_CELLS, grid_to_scene, style_grid
+
 PASSABLE = set(".GS")
+# MovingAI / MAPF-benchmark file-name prefixes -> map style (the benchmark's own families)
+STYLE_PREFIXES = (("maze", "maze"), ("room", "rooms"), ("warehouse", "warehouse"), ("cave", "cave"),
+                  ("den", "cave"), ("orz", "cave"), ("lak", "cave"), ("ost", "cave"), ("brc", "cave"),
+                  ("random", "random"), ("berlin", "street"), ("boston", "street"), ("paris", "street"),
+                  ("empty", "empty"))
 
 
 class MovingAIError(ValueError):
@@ -43,38 +53,49 @@ def read_map(path: str | Path) -> np.ndarray:
     return np.array([[ch not in PASSABLE for ch in r[:w]] for r in rows], bool)
 
 
-def pool_blocked(blocked: np.ndarray, max_cells: int) -> np.ndarray:
-    """Max-pool by the smallest integer factor that brings both sides to <= max_cells."""
-    f = max(1, math.ceil(max(blocked.shape) / max_cells))
-    if f == 1:
-        return blocked
-    h, w = math.ceil(blocked.shape[0] / f) * f, math.ceil(blocked.shape[1] / f) * f
-    pad = np.ones((h, w), bool)  # padding outside the map counts as blocked
-    pad[:blocked.shape[0], :blocked.shape[1]] = blocked
-    return pad.reshape(h // f, f, w // f, f).any(axis=(1, 3))
+def map_style_of(name: str) -> str:
+    """The map style a MovingAI file name says ("maze-32-32-2.map" -> "maze", "room-64-64-8" -> "rooms",
+    "Berlin_1_256" -> "street"); "other" for names outside the benchmark's conventions."""
+    stem = Path(name).stem.lower()
+    for prefix, style in STYLE_PREFIXES:
+        if stem.startswith(prefix):
+            return style
+    return "other"
 
 
-def map_to_scene(blocked: np.ndarray, *, side_m: float = 7.0, seed: int = 0, max_cells: int = 64):
-    """A house-kind Scene whose walls are the blocked cells of ``blocked`` (row 0 = +y edge, as images)."""
-    from world.scene import Arena, Scene, Wall
+def write_map(path: str | Path, blocked: np.ndarray) -> Path:
+    """Write ``blocked`` ((H, W) bool, True = blocked) as a MovingAI .map file ('@' blocked, '.' free)."""
+    blocked = np.asarray(blocked, bool)
+    rows = ["".join("@" if b else "." for b in row) for row in blocked]
+    path = Path(path)
+    path.write_text(f"type octile\nheight {blocked.shape[0]}\nwidth {blocked.shape[1]}\nmap\n" + "\n".join(rows) + "\n")
+    return path
 
-    grid = pool_blocked(np.asarray(blocked, bool), max_cells)
-    h, w = grid.shape
-    cs = side_m / max(h, w)
-    W, D = w * cs, h * cs
-    walls = []
-    for r in range(h):
-        y = D / 2 - (r + 0.5) * cs
-        c = 0
-        while c < w:
-            if not grid[r, c]:
-                c += 1
-                continue
-            c0 = c
-            while c < w and grid[r, c]:
-                c += 1
-            xa, xb = -W / 2 + c0 * cs, -W / 2 + c * cs
-            # Wall.as_box grows the segment by thickness/2 at each end: pull the ends in so the box is [xa, xb]
-            walls.append(Wall(x0=xa + cs / 2, y0=y, x1=xb - cs / 2 + 1e-6, y1=y, thickness=cs, height=2.5))
-    return Scene(kind="house", seed=seed, arena=Arena(xmin=-W / 2, xmax=W / 2, ymin=-D / 2, ymax=D / 2, ceiling=2.5),
-                 walls=tuple(walls), floor_material="wood", floor_color=(170, 130, 90))
+
+def map_to_scene(blocked: np.ndarray, *, cell_m: float = CELL_M, seed: int = 0, max_cells: int = MAX_CELLS):
+    """A house-kind Scene whose walls are the blocked cells (``sim.map_styles.grid_to_scene``: pooled to
+    ``max_cells``, ``cell_m`` metres a cell, whole planner pixels per cell)."""
+    return grid_to_scene(blocked, cell_m=cell_m, seed=seed, max_cells=max_cells)
+
+
+# ---- `agentic-diffusion bench movingai`: write generated maps of the styles no public package ships ----------
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--write-generated", required=True, metavar="DIR",
+                   help="write generated .map files (named <style>-gen-<seed>.map) into DIR")
+    p.add_argument("--styles", default="warehouse,cave", help=f"comma-separated subset of {','.join(MAP_STYLES)}")
+    p.add_argument("--per-style", type=int, default=2)
+    p.add_argument("--seed", type=int, default=900_000, help="first generator seed (training uses seeds below)")
+
+
+def run(args: argparse.Namespace) -> int:
+    styles = [s.strip() for s in args.styles.split(",") if s.strip()]
+    bad = [s for s in styles if s not in MAP_STYLES]
+    if bad or args.per_style < 1:
+        print(f"error: unknown style(s) {bad} or --per-style {args.per_style} < 1; styles: {list(MAP_STYLES)}")
+        return 2
+    out = Path(args.write_generated)
+    out.mkdir(parents=True, exist_ok=True)
+    for style in styles:
+        for seed in range(args.seed, args.seed + args.per_style):
+            print(f"wrote {write_map(out / f'{style}-gen-{seed}.map', style_grid(style, seed))}")
+    return 0

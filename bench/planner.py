@@ -49,9 +49,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--baseline-weights", default=None, metavar="FILE",
                    help="also run these weights' fast sampler on the same queries (the 'baseline' row)")
     p.add_argument("--limit", type=int, default=None, help="first N queries only")
+    p.add_argument("--kinds", default=None, metavar="K1,K2",
+                   help="dataset queries of these scene kinds only (house, arena, maze, rooms, warehouse, cave)")
+    p.add_argument("--per-kind-limit", type=int, default=None, metavar="N",
+                   help="the first N queries of each scene kind (after --kinds, before --limit)")
     p.add_argument("--ddpm-limit", type=int, default=None,
                    help="run DDPM-100 on only the first N queries (it is ~20x slower); default: all")
-    p.add_argument("--movingai", default=None, metavar="DIR", help="queries on every MovingAI .map file in DIR")
+    p.add_argument("--movingai", default=None, nargs="+", metavar="DIR",
+                   help="queries on every MovingAI .map file in each DIR (the file name gives its map style)")
     p.add_argument("--pairs-per-map", type=int, default=20)
     p.add_argument("--candidates", type=int, default=None)
     p.add_argument("--first-batch", type=int, default=None,
@@ -64,14 +69,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 # ---- queries -----------------------------------------------------------------------------------------------
-def dataset_queries(data_root: str, planner: str, split: str, limit: int | None) -> list[dict]:
+def dataset_queries(data_root: str, planner: str, split: str, limit: int | None, *,
+                    kinds: set[str] | None = None, per_kind_limit: int | None = None) -> list[dict]:
     from bench.judging import fpv_query_world
     from training.planner_dataset import load_split
     from training.scenes import scene_kind
 
-    d = load_split(data_root, planner, split, limit=limit)
-    out = []
+    filtered = kinds is not None or per_kind_limit is not None
+    d = load_split(data_root, planner, split, limit=None if filtered else limit)
+    picked, per_kind = [], {}
     for i in range(len(d)):
+        k = scene_kind(d.scene_seed[i])
+        if (kinds is None or k in kinds) and (per_kind_limit is None or per_kind.get(k, 0) < per_kind_limit):
+            picked.append(i)
+            per_kind[k] = per_kind.get(k, 0) + 1
+    if kinds is not None and not picked:
+        raise ValueError(f"no {split} queries of kinds {sorted(kinds)} in {data_root}; the split has "
+                         f"{sorted({scene_kind(s) for s in d.scene_seed})} (map styles need `dataset build "
+                         "--map-styles FRACTION`)")
+    out = []
+    for i in picked[:limit]:
         q = {"id": f"{split}/{i}", "image": d.images[i], "start": d.start[i], "goal": d.goal[i],
              "occupancy": d.occupancy[i], "label_path": d.path(i), "scene_kind": scene_kind(d.scene_seed[i])}
         if d.depth is not None:
@@ -85,17 +102,18 @@ def dataset_queries(data_root: str, planner: str, split: str, limit: int | None)
     return out
 
 
-def movingai_queries(directory: str, size_px: int, pairs_per_map: int, seed: int) -> list[dict]:
-    from bench.movingai import map_to_scene, read_map
+def movingai_queries(directories: list[str], size_px: int, pairs_per_map: int, seed: int) -> list[dict]:
+    from bench.movingai import map_style_of, map_to_scene, read_map
     from planners.topview import Z_FLIGHT_M
     from sim.render import render_top
     from training.topview_samples import sample_start_goal
     from world.camera import top_camera_for
     from world.occupancy import DEFAULT_INFLATE_M, image_occupancy
 
-    files = sorted(Path(directory).glob("*.map"))
+    files = [f for d in directories for f in sorted(Path(d).glob("*.map"))]
     if not files:
-        raise FileNotFoundError(f"no .map files in {directory}; MovingAI maps come from movingai.com/benchmarks")
+        raise FileNotFoundError(f"no .map files in {directories}; MovingAI maps come from movingai.com/benchmarks "
+                                "(a few ship in tests/bench/data/movingai/public)")
     out = []
     for fi, f in enumerate(files):
         scene = map_to_scene(read_map(f), seed=fi, max_cells=size_px)
@@ -108,7 +126,7 @@ def movingai_queries(directory: str, size_px: int, pairs_per_map: int, seed: int
             if sg is None:
                 break
             out.append({"id": f"{f.name}/{j}", "image": image, "start": np.array(sg[0], float),
-                        "goal": np.array(sg[1], float), "occupancy": occ})
+                        "goal": np.array(sg[1], float), "occupancy": occ, "scene_kind": map_style_of(f.name)})
     return out
 
 
@@ -121,7 +139,7 @@ class QueryRow:
     sel: Verdict
     raw: Verdict
     ms: float
-    scene_kind: str | None = None  # 'house' | 'arena' for dataset queries
+    scene_kind: str | None = None  # dataset queries: house, arena or a map style; MovingAI: the file's style
 
 
 def summarize(prefix: str, rows: list[QueryRow]) -> dict:
@@ -141,6 +159,49 @@ def summarize(prefix: str, rows: list[QueryRow]) -> dict:
          f"{prefix}_latency_ms_p95": float(np.percentile(lat, 95)),
          f"{prefix}_n": len(rows)}
     return m
+
+
+def per_kind_metrics(prefix: str, rows: list[QueryRow]) -> dict:
+    """Flat per-kind keys: {prefix}_success_rate_{kind}, {prefix}_raw_success_rate_{kind}, and for the fast
+    sampler the kind's length ratios and query count."""
+    m = {}
+    for kind_name in sorted({x.scene_kind for x in rows} - {None}):
+        sub = [x for x in rows if x.scene_kind == kind_name]
+        m[f"{prefix}_success_rate_{kind_name}"] = float(np.mean([x.sel.ok for x in sub]))
+        m[f"{prefix}_raw_success_rate_{kind_name}"] = float(np.mean([x.raw.ok for x in sub]))
+        if prefix == "fast":
+            ratios = [x.sel.ratio for x in sub if x.sel.ok]
+            m[f"fast_length_ratio_median_{kind_name}"] = float(np.median(ratios)) if ratios else None
+            m[f"fast_length_ratio_p95_{kind_name}"] = float(np.percentile(ratios, 95)) if ratios else None
+            m[f"n_queries_{kind_name}"] = len(sub)
+    return m
+
+
+def plot_per_kind(metrics: dict, path: Path, title: str) -> None:
+    """Bars: fast success per scene kind / map style, these weights beside the baseline weights if run."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    kinds = [k[len("n_queries_"):] for k in metrics if k.startswith("n_queries_") and k != "n_queries_without_astar_path"]
+    x = np.arange(len(kinds))
+    fig, ax = plt.subplots(figsize=(1.3 * len(kinds) + 2, 3.2))
+    has_base = any(f"baseline_success_rate_{k}" in metrics for k in kinds)
+    w = 0.38 if has_base else 0.6
+    new = [100 * metrics[f"fast_success_rate_{k}"] for k in kinds]
+    ax.bar(x - (w / 2 if has_base else 0), new, w, label="these weights", color="tab:blue")
+    if has_base:
+        ax.bar(x + w / 2, [100 * metrics.get(f"baseline_success_rate_{k}", np.nan) for k in kinds], w,
+               label="baseline weights", color="tab:gray")
+    ax.axhline(97, color="tab:red", lw=0.8, ls="--", label="97 %")
+    ax.set_xticks(x, [f"{k}\n(n={metrics[f'n_queries_{k}']})" for k in kinds], fontsize=8)
+    ax.set_ylim(min(50, *new) - 5, 101)
+    ax.set_ylabel("fast success %")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 # ---- the run -----------------------------------------------------------------------------------------------
@@ -250,7 +311,9 @@ def run(args: argparse.Namespace) -> int:
             if args.limit:
                 queries = queries[:args.limit]
         else:
-            queries = dataset_queries(args.data, args.planner, args.split, args.limit)
+            kinds = {k.strip() for k in args.kinds.split(",") if k.strip()} if args.kinds else None
+            queries = dataset_queries(args.data, args.planner, args.split, args.limit, kinds=kinds,
+                                      per_kind_limit=args.per_kind_limit)
     except (FileNotFoundError, ValueError, RuntimeError) as e:
         print(f"error: {e}")
         return 2
@@ -269,17 +332,13 @@ def run(args: argparse.Namespace) -> int:
         base.plan(q0["image"], q0["start"], q0["goal"], depth=q0.get("depth"))
         rb = run_queries(base, queries, kind=args.planner, ddpm_limit=0, steps=args.steps, candidates=args.candidates,
                          seed=args.seed, progress=not args.no_progress, first_batch=args.first_batch, fast_only=True)
-        baseline = summarize("baseline", rb["fast"])
+        baseline = {**summarize("baseline", rb["fast"]), **per_kind_metrics("baseline", rb["fast"])}
     metrics = {**summarize("fast", r["fast"]), **summarize("ddpm", r["ddpm"]), **summarize("blind", r["blind"]),
                **summarize("onepass", r["onepass"]), **baseline,
                "astar_latency_ms_median": float(np.median(r["astar_ms"])),
                "astar_latency_ms_p95": float(np.percentile(r["astar_ms"], 95)),
                "n_queries": len(r["fast"]), "n_queries_without_astar_path": len(queries) - len(r["fast"])}
-    for kind_name in sorted({x.scene_kind for x in r["fast"]} - {None}):  # houses vs flight arenas
-        rows = [x for x in r["fast"] if x.scene_kind == kind_name]
-        metrics[f"fast_success_rate_{kind_name}"] = float(np.mean([x.sel.ok for x in rows]))
-        metrics[f"fast_raw_success_rate_{kind_name}"] = float(np.mean([x.raw.ok for x in rows]))
-        metrics[f"n_queries_{kind_name}"] = len(rows)
+    metrics.update(per_kind_metrics("fast", r["fast"]))  # houses, arenas, map styles
     if r["ddpm"]:
         # same-query comparison: fast on the DDPM subset
         sub = {x.id for x in r["ddpm"]}
@@ -287,7 +346,9 @@ def run(args: argparse.Namespace) -> int:
         metrics["fast_success_rate_on_ddpm_subset"] = float(np.mean([x.sel.ok for x in fs]))
         metrics["speedup_fast_vs_ddpm"] = metrics["ddpm_latency_ms_median"] / metrics["fast_latency_ms_median"]
     sc = planner.cfg.sampling
-    config = {"planner": args.planner, "weights": str(wpath), "source": args.movingai or f"{args.data}:{args.split}",
+    source = " ".join(args.movingai) if args.movingai else f"{args.data}:{args.split}"
+    config = {"planner": args.planner, "weights": str(wpath), "source": source, "kinds": args.kinds,
+              "per_kind_limit": args.per_kind_limit,
               "limit": args.limit, "ddpm_limit": args.ddpm_limit,
               "fast_steps": args.steps or sc.fast_steps, "candidates": args.candidates or sc.candidates,
               "first_batch": sc.first_batch if args.first_batch is None else args.first_batch,
@@ -297,7 +358,8 @@ def run(args: argparse.Namespace) -> int:
               "cpu": platform.processor() or platform.machine(), "torch": torch.__version__,
               "load_average_1_5_15_min_at_end": [round(v, 2) for v in os.getloadavg()], "cores": os.cpu_count(),
               "weights_info": planner.info}
-    stem = f"planner_{args.planner}" + ("_movingai" if args.movingai else "")
+    stem = f"planner_{args.planner}" + ("_movingai" if args.movingai else "_" + "_".join(sorted(kinds)) if kinds
+                                         else "")
     out = Path(args.json) if args.json else RESULTS / f"{stem}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     failures = [{"id": x.id, "why": x.sel.why, "min_clearance": x.sel.clear, "raw_ok": x.raw.ok}
@@ -308,6 +370,10 @@ def run(args: argparse.Namespace) -> int:
     if r["samples"]:
         plot_samples(r["samples"], png, f"{args.planner} planner, fast sampler ({config['fast_steps']} steps, "
                                         f"K={config['candidates']}); cyan A*, magenta diffusion")
+    kinds_run = [k for k in metrics if k.startswith("n_queries_") and k != "n_queries_without_astar_path"]
+    if len(kinds_run) > 1:
+        plot_per_kind(metrics, out.with_name(out.stem + "_per_kind.png"),
+                      f"{args.planner} planner, fast sampler, per scene kind / map style")
     print(format_table(metrics))
     print(f"\nwrote {out} and {png}")
     return 0
@@ -330,9 +396,13 @@ def format_table(m: dict) -> str:
                      f"{f(m[p + '_latency_ms_p95']):>8} {m[p + '_n']:>5}")
     lines.append(f"{'A*':<10} {'100 %':>9} {'':>10} {'1':>14} {'':>6} {'':>9} "
                  f"{f(m['astar_latency_ms_median']):>11} {f(m['astar_latency_ms_p95']):>8} {m['n_queries']:>5}")
-    for kind_name in ("house", "arena"):
-        if f"n_queries_{kind_name}" in m:
-            lines.append(f"fast on {kind_name + 's':<7} {f(m['fast_success_rate_' + kind_name], True):>6} "
-                         f"{f(m['fast_raw_success_rate_' + kind_name], True):>10} {'':>14} {'':>6} {'':>9} {'':>11} "
-                         f"{'':>8} {m['n_queries_' + kind_name]:>5}")
+    for key, n_kind in m.items():
+        if not key.startswith("n_queries_") or key == "n_queries_without_astar_path":
+            continue
+        k = key[len("n_queries_"):]
+        base = m.get(f"baseline_success_rate_{k}")
+        lines.append(f"fast on {k:<10} {f(m['fast_success_rate_' + k], True):>6} "
+                     f"{f(m['fast_raw_success_rate_' + k], True):>10} {f(m['fast_length_ratio_median_' + k]):>14} "
+                     f"{f(m['fast_length_ratio_p95_' + k]):>6} {'':>9} "
+                     f"{'baseline ' + f(base, True) if base is not None else '':>20} {n_kind:>5}")
     return "\n".join(lines)

@@ -22,6 +22,7 @@ COMMANDS: list[tuple[tuple[str, ...], str, str]] = [
     (("dataset", "build"), "training.planner_dataset", "build a planner dataset (A* labels on generated scenes)"),
     (("train",), "training.planner_train", "train a diffusion planner"),
     (("bench", "planner"), "bench.planner", "diffusion planners vs A*: success, length, latency"),
+    (("bench", "movingai"), "bench.movingai", "write generated MovingAI .map files of the map styles"),
     (("bench", "nmpc"), "bench.nmpc", "NMPC: solve time (RTI vs IPOPT), tracking, clutter suite"),
     (("bench", "fc"), "bench.fc", "NMPC through Betaflight SITL vs direct motors: tracking, clutter, RC latency"),
     (("bench", "link"), "bench.link", "zenoh link: round trip, delivery, loss detection"),

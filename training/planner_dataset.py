@@ -32,11 +32,12 @@ from tqdm import tqdm
 
 from planners.config import PlannerConfig
 from planners.masks import endpoint_masks_torch, to_signed
-from training.scenes import ARENA_SEED_DIGITS
+from training.scenes import ARENA_SEED_DIGITS, MAP_STYLE_SEED_BASE
 
 SPLITS = {"train": 10_000, "val": 1_500, "test": 1_647}
 SPLIT_SCENE_SEED = {"train": 0, "val": 1_000_000, "test": 2_000_000}
 SPLIT_ID = {"train": 0, "val": 1, "test": 2}
+MAP_STYLE_SAMPLES_PER_SCENE = 8  # a grid map holds many more distinct routes than a house; and costs more to draw
 
 
 class DatasetError(RuntimeError):
@@ -136,23 +137,53 @@ def save_split(path: Path, samples: list[dict], meta: dict) -> None:
 
 # ---- building --------------------------------------------------------------------------------------------
 def build_split(planner: str, split: str, n: int, *, seed: int = 0, out: str | Path = "data",
-                progress: bool = True, **kw) -> Path:
-    """Build ``n`` samples of one split and save them; returns the file path."""
+                progress: bool = True, map_style_fraction: float = 0.0, **kw) -> Path:
+    """Build ``n`` samples of one split and save them; returns the file path.
+
+    ``map_style_fraction`` of them (top view only) come from grid-map scenes (``training.scenes``), stored after
+    the house/arena samples, which are exactly the first ones a build without map styles would draw.
+    """
     if planner == "topview":
         from training.topview_samples import SAMPLES_PER_SCENE, build_scene_samples
     elif planner == "fpv":
         from training.fpv_samples import SAMPLES_PER_SCENE, build_scene_samples
     else:
         raise DatasetError(f"unknown planner {planner!r}; use topview or fpv")
-    samples: list[dict] = []
-    scene_i, failed_scenes = 0, []
+    if not 0.0 <= map_style_fraction < 1.0 or (map_style_fraction and planner != "topview"):
+        raise DatasetError(f"map_style_fraction must be in [0, 1) and only for the top view, got "
+                           f"{map_style_fraction} for {planner}")
+    n_styles = round(n * map_style_fraction)
     t0 = time.time()
     bar = tqdm(total=n, desc=f"{planner} {split}", disable=not progress, mininterval=2.0, dynamic_ncols=True)
+    samples, scenes, failed = _draw_samples(build_scene_samples, split, n - n_styles, seed, 0, SAMPLES_PER_SCENE,
+                                            bar, kw)
+    style_samples, style_scenes, style_failed = _draw_samples(
+        build_scene_samples, split, n_styles, seed, MAP_STYLE_SEED_BASE, MAP_STYLE_SAMPLES_PER_SCENE, bar, kw)
+    bar.close()
+    failed_scenes = failed + style_failed
+    meta = {"planner": planner, "split": split, "n": n, "seed": seed, "scenes": scenes,
+            "first_scene_seed": SPLIT_SCENE_SEED[split], "samples_per_scene": SAMPLES_PER_SCENE,
+            "map_style_fraction": map_style_fraction, "n_map_style_samples": n_styles,
+            "map_style_scenes": style_scenes, "map_style_samples_per_scene": MAP_STYLE_SAMPLES_PER_SCENE,
+            "first_map_style_scene_seed": SPLIT_SCENE_SEED[split] + MAP_STYLE_SEED_BASE,
+            "seconds": round(time.time() - t0, 1), "arena_seed_digits": list(ARENA_SEED_DIGITS),
+            "failed_scenes": failed_scenes[:50], "n_failed_scenes": len(failed_scenes),
+            **{k: v for k, v in kw.items() if isinstance(v, (int, float, str))}}
+    path = split_path(out, planner, split)
+    save_split(path, samples + style_samples, meta)
+    return path
+
+
+def _draw_samples(build_scene_samples, split: str, n: int, seed: int, seed_offset: int, per_scene: int, bar,
+                  kw: dict) -> tuple[list[dict], int, list]:
+    """``n`` samples from the scene seeds ``SPLIT_SCENE_SEED[split] + seed_offset + i``, i = 0, 1, ..."""
+    samples: list[dict] = []
+    scene_i, failed_scenes = 0, []
     while len(samples) < n:
-        scene_seed = SPLIT_SCENE_SEED[split] + scene_i
-        rng = np.random.default_rng([seed, SPLIT_ID[split], scene_i])
+        scene_seed = SPLIT_SCENE_SEED[split] + seed_offset + scene_i
+        rng = np.random.default_rng([seed, SPLIT_ID[split], seed_offset + scene_i])
         try:
-            new = build_scene_samples(scene_seed, rng, min(SAMPLES_PER_SCENE, n - len(samples)), **kw)
+            new = build_scene_samples(scene_seed, rng, min(per_scene, n - len(samples)), **kw)
         except (ValueError, RuntimeError) as e:  # a scene the generator cannot make: skip it, deterministically
             failed_scenes.append((scene_seed, f"{type(e).__name__}: {e}"))
             new = []
@@ -160,16 +191,9 @@ def build_split(planner: str, split: str, n: int, *, seed: int = 0, out: str | P
         bar.update(len(new))
         scene_i += 1
         if scene_i > 20 * n + 100:
-            raise DatasetError(f"could not draw {n} valid {planner} samples (got {len(samples)}); "
-                               "check the scene generator")
-    bar.close()
-    meta = {"planner": planner, "split": split, "n": n, "seed": seed, "scenes": scene_i,
-            "first_scene_seed": SPLIT_SCENE_SEED[split], "samples_per_scene": SAMPLES_PER_SCENE,
-            "seconds": round(time.time() - t0, 1), "arena_seed_digits": list(ARENA_SEED_DIGITS),
-            "failed_scenes": failed_scenes[:50], "n_failed_scenes": len(failed_scenes), **{k: v for k, v in kw.items() if isinstance(v, (int, float, str))}}
-    path = split_path(out, planner, split)
-    save_split(path, samples[:n], meta)
-    return path
+            raise DatasetError(f"could not draw {n} valid samples (got {len(samples)}) from scene seeds "
+                               f"{SPLIT_SCENE_SEED[split] + seed_offset}...; check the scene generator")
+    return samples, scene_i, failed_scenes
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -178,6 +202,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--splits", default="train,val,test", help="comma-separated subset of train,val,test")
     p.add_argument("--scale", type=float, default=1.0, help="multiply the paper's split sizes (e.g. 0.01 to smoke-test)")
+    p.add_argument("--n", type=int, default=None, help="samples in each split built (overrides --scale)")
+    p.add_argument("--map-styles", type=float, default=0.0, metavar="FRACTION",
+                   help="top view: this fraction of each split from grid-map scenes (maze, rooms, warehouse, "
+                        "cave), stored after the house/arena samples (default 0: houses and arenas only)")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -190,8 +218,16 @@ def run(args: argparse.Namespace) -> int:
     if args.scale <= 0:
         print(f"error: --scale must be > 0, got {args.scale}")
         return 2
+    if args.n is not None and args.n <= 0:
+        print(f"error: --n must be > 0, got {args.n}")
+        return 2
     for s in splits:
-        n = max(1, int(round(SPLITS[s] * args.scale)))
-        path = build_split(args.planner, s, n, seed=args.seed, out=args.out, progress=not args.no_progress)
+        n = args.n if args.n is not None else max(1, round(SPLITS[s] * args.scale))
+        try:
+            path = build_split(args.planner, s, n, seed=args.seed, out=args.out, progress=not args.no_progress,
+                               map_style_fraction=args.map_styles)
+        except DatasetError as e:
+            print(f"error: {e}")
+            return 2
         print(f"wrote {n} {args.planner} {s} samples to {path}")
     return 0

@@ -5,7 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.movingai import MovingAIError, map_to_scene, pool_blocked, read_map
+from bench.movingai import MovingAIError, map_to_scene, read_map
+from sim.map_styles import CELL_M, pad_to_pixel_grid, pool_blocked
 
 MAPS = Path(__file__).parent / "data" / "movingai"
 
@@ -37,15 +38,16 @@ def test_scene_occupancy_matches_the_map():
     from world.camera import top_camera_for
     from world.occupancy import image_occupancy
 
-    grid = read_map(MAPS / "zigzag.map")
+    grid = pad_to_pixel_grid(read_map(MAPS / "zigzag.map"), 64)  # 40 x 40, centred in 64 x 64 blocked cells
     scene = map_to_scene(grid)
     cam = top_camera_for(scene, size_px=64)
     occ = image_occupancy(scene, cam, inflate_m=0.0)
     img = render_top(scene, cam)
     assert img.shape == (64, 64, 3)
+    assert scene.arena.width == pytest.approx(64 * CELL_M)
     # sample the map's cell centres through the camera: blocked cells are occupied, open cells mostly free
     h, w = grid.shape
-    cs = 7.0 / max(h, w)
+    cs = CELL_M
     rr, cc = np.mgrid[0:h, 0:w]
     xy = np.stack([-w * cs / 2 + (cc.ravel() + 0.5) * cs, h * cs / 2 - (rr.ravel() + 0.5) * cs, np.zeros(h * w)], 1)
     px, _ = cam.project(xy)

@@ -50,7 +50,8 @@ def test_bench_smoke_on_movingai_maps(tmp_path):
     p = argparse.ArgumentParser()
     add_arguments(p)
     out = tmp_path / "b.json"
-    args = p.parse_args(["--movingai", str(MAPS), "--pairs-per-map", "1", "--limit", "2", "--ddpm-limit", "1",
+    args = p.parse_args(["--movingai", str(MAPS / "public"), str(MAPS / "generated"), "--pairs-per-map", "1",
+                         "--limit", "2", "--ddpm-limit", "1",
                          "--candidates", "2", "--json", str(out), "--no-progress",
                          "--baseline-weights", str(weights_path("topview"))])
     assert run(args) == 0
@@ -63,3 +64,7 @@ def test_bench_smoke_on_movingai_maps(tmp_path):
     m = d["metrics"]
     assert m["baseline_n"] == 2 and m["baseline_success_rate"] == m["fast_success_rate"]
     assert m["baseline_raw_success_rate"] == m["fast_raw_success_rate"]
+    # per map style, from the file names (the first two files: Berlin_1_256 and maze-128-128-10)
+    assert m["n_queries_street"] == 1 and m["n_queries_maze"] == 1
+    assert m["baseline_success_rate_maze"] == m["fast_success_rate_maze"]
+    assert out.with_name("b_per_kind.png").exists()
