@@ -62,6 +62,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--first-batch", type=int, default=None,
                    help="candidates in the first pass (default: the planner's; 0: all K at once)")
     p.add_argument("--steps", type=int, default=None, help="fast sampler steps (default: the planner's)")
+    p.add_argument("--fast-only", action="store_true",
+                   help="the fast sampler (and --baseline-weights) only: no blind, onepass or DDPM rows")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", default=None)
@@ -323,9 +325,9 @@ def run(args: argparse.Namespace) -> int:
     from world.astar import astar
     astar(~q0["occupancy"], tuple(int(v) for v in np.rint(q0["start"])), tuple(int(v) for v in np.rint(q0["goal"])))
 
-    r = run_queries(planner, queries, kind=args.planner, ddpm_limit=args.ddpm_limit, steps=args.steps,
-                    candidates=args.candidates, seed=args.seed, progress=not args.no_progress,
-                    first_batch=args.first_batch)
+    r = run_queries(planner, queries, kind=args.planner, ddpm_limit=0 if args.fast_only else args.ddpm_limit,
+                    steps=args.steps, candidates=args.candidates, seed=args.seed, progress=not args.no_progress,
+                    first_batch=args.first_batch, fast_only=args.fast_only)
     baseline = {}
     if args.baseline_weights:  # the same queries, seeds and sampling policy; only the weights differ
         base = load_planner(args.planner, Path(args.baseline_weights))
@@ -349,7 +351,7 @@ def run(args: argparse.Namespace) -> int:
     source = " ".join(args.movingai) if args.movingai else f"{args.data}:{args.split}"
     config = {"planner": args.planner, "weights": str(wpath), "source": source, "kinds": args.kinds,
               "per_kind_limit": args.per_kind_limit,
-              "limit": args.limit, "ddpm_limit": args.ddpm_limit,
+              "limit": args.limit, "ddpm_limit": args.ddpm_limit, "fast_only": args.fast_only,
               "fast_steps": args.steps or sc.fast_steps, "candidates": args.candidates or sc.candidates,
               "first_batch": sc.first_batch if args.first_batch is None else args.first_batch,
               "inpaint_occupancy": sc.inpaint_occupancy, "occupancy_channel": planner.cfg.occupancy_channel,
