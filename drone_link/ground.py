@@ -62,7 +62,7 @@ from drone_link.messages import (
     decode,
 )
 from drone_link.security import LinkSecurity, add_certificate_arguments, security_from_args
-from drone_link.session import REF_QOS, open_session
+from drone_link.session import REF_QOS, direct_callback, open_session
 
 log = logging.getLogger(__name__)
 
@@ -206,6 +206,9 @@ RESUME_EVERY_S = 0.3     # wall seconds between two resume commands while a fail
 FRESH_STATE_S = 0.2      # a wall-clock node's state is fresh enough to resume on when younger than this
 LINK_LOST_AFTER_S = 2.0  # onboard liveliness gone this long (wall seconds): the flight is given up
 WALL_GUARD_S = 10.0      # extra wall seconds on top of the leg's node-clock timeout
+# a node on a flight controller answers a take-off once armed, after Betaflight's start-up blocks clear (up to
+# 12 s, BetaflightVehicleAdapter.arm); a simulated one at once
+TAKEOFF_REPLY_S = 15.0
 
 
 def resample_path(waypoints: np.ndarray, max_points: int = MAX_PATH_POINTS) -> np.ndarray:
@@ -282,7 +285,7 @@ class DroneClient:
         self.refs_sent = 0
         self.refs_dropped = 0
         s, k = self.session, self.keys
-        self._sub_state = s.declare_subscriber(k.state, self._on_state)
+        self._sub_state = s.declare_subscriber(k.state, direct_callback(self._on_state))
         self._sub_events = s.declare_subscriber(k.events, self._on_event)
         self._sub_alive = s.liveliness().declare_subscriber(k.alive_onboard, self._on_onboard_alive, history=True)
         self._token = None
@@ -696,7 +699,7 @@ class _LegFlight:
     def take_off(self) -> Verdict | None:
         if self.start.mode is not Mode.LANDED:
             return None
-        rep = self.client.command("takeoff")
+        rep = self.client.command("takeoff", timeout_s=TAKEOFF_REPLY_S)
         if not rep.accepted:
             return FlightStatus.FAILED, f"take-off refused: {rep.reason}"
         if self.client.wait_for(lambda s: s.mode in TAKEN_OFF, self.timeout_s + WALL_GUARD_S,
