@@ -30,7 +30,6 @@ import struct
 import threading
 import time
 import zlib
-from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -39,6 +38,7 @@ from drone_link.keys import Keys
 from drone_link.messages import MessageError, Reject, RejectCounter
 from drone_link.session import STATE_QOS
 from sensors.base import Frame, SensorError
+from world.site import PinholeIntrinsics
 
 log = logging.getLogger(__name__)
 
@@ -52,19 +52,7 @@ _HEAD = struct.Struct("<2sBBIdHH4fII")
 _CRC = struct.Struct("<I")
 
 
-@dataclass(frozen=True)
-class Intrinsics:
-    """Pinhole intrinsics of a streamed frame [px], OpenCV convention."""
-
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-
-
-def encode_frame(rgb: np.ndarray, depth_m: np.ndarray | None, stamp: float, intrinsics: Intrinsics, seq: int, *,
+def encode_frame(rgb: np.ndarray, depth_m: np.ndarray | None, stamp: float, intrinsics: PinholeIntrinsics, seq: int, *,
                  colour_format: str = "jpeg", jpeg_quality: int = 90) -> bytes:
     """One payload (see the module docstring) from an (H, W, 3) uint8 RGB image and (H, W) depth in metres."""
     rgb = np.asarray(rgb)
@@ -92,7 +80,7 @@ def encode_frame(rgb: np.ndarray, depth_m: np.ndarray | None, stamp: float, intr
     return body + _CRC.pack(zlib.crc32(body))
 
 
-def decode_frame(payload: bytes) -> tuple[int, Frame, Intrinsics]:
+def decode_frame(payload: bytes) -> tuple[int, Frame, PinholeIntrinsics]:
     """(seq, frame, intrinsics) of one payload; raises :class:`MessageError` with the reason otherwise."""
     if len(payload) > MAX_FRAME_BYTES:
         raise MessageError(Reject.OVERSIZED, f"{len(payload)} bytes (max {MAX_FRAME_BYTES})")
@@ -122,7 +110,7 @@ def decode_frame(payload: bytes) -> tuple[int, Frame, Intrinsics]:
             raise MessageError(Reject.MALFORMED, "depth does not decode to a 16-bit image of the header's size")
         depth = mm.astype(np.float32) / 1000.0
     frame = Frame(rgb=np.ascontiguousarray(bgr[..., ::-1]), stamp_s=float(stamp), depth=depth)
-    return seq, frame, Intrinsics(w, h, float(fx), float(fy), float(cx), float(cy))
+    return seq, frame, PinholeIntrinsics(width=w, height=h, fx=float(fx), fy=float(fy), cx=float(cx), cy=float(cy))
 
 
 class FpvPublisher:
@@ -137,7 +125,7 @@ class FpvPublisher:
         self._pub = session.declare_publisher(Keys(drone_id).fpv, **STATE_QOS)
         self.seq = 0
 
-    def publish(self, rgb: np.ndarray, depth_m: np.ndarray | None, stamp: float, intrinsics: Intrinsics) -> int:
+    def publish(self, rgb: np.ndarray, depth_m: np.ndarray | None, stamp: float, intrinsics: PinholeIntrinsics) -> int:
         self.seq += 1
         payload = encode_frame(rgb, depth_m, stamp, intrinsics, self.seq, colour_format=self.colour_format,
                                jpeg_quality=self.jpeg_quality)
@@ -156,7 +144,7 @@ class FpvSubscriber:
     def __init__(self, session, drone_id: str, *, stale_after_s: float = 0.5) -> None:
         self.drone_id, self.stale_after_s = drone_id, stale_after_s
         self.counters = RejectCounter()
-        self.intrinsics: Intrinsics | None = None
+        self.intrinsics: PinholeIntrinsics | None = None
         self._latest: Frame | None = None
         self._received = -float("inf")
         self._last_seq = 0
@@ -215,7 +203,7 @@ class RealSensePublisher:
         self.depth_scale = profile.get_device().first_depth_sensor().get_depth_scale()  # metres per unit
         self.align = rs.align(rs.stream.color)
         k = profile.get_stream(rs.stream.color).as_video_stream_profile().get_intrinsics()
-        self.intrinsics = Intrinsics(k.width, k.height, k.fx, k.fy, k.ppx, k.ppy)
+        self.intrinsics = PinholeIntrinsics(width=k.width, height=k.height, fx=k.fx, fy=k.fy, cx=k.ppx, cy=k.ppy)
 
     def publish_next(self, timeout_ms: int = 1000) -> int:
         """Wait for the next frame pair, align depth to colour, publish; returns the payload size."""

@@ -10,11 +10,12 @@ import pytest
 from drone_link.keys import Keys
 from drone_link.messages import MessageError
 from sensors.base import FrameSource, SensorError
-from sensors.fpv_stream import FpvPublisher, FpvSubscriber, Intrinsics, RealSensePublisher, decode_frame, encode_frame
+from sensors.fpv_stream import FpvPublisher, FpvSubscriber, RealSensePublisher, decode_frame, encode_frame
 from tests.sensors.conftest import wait_until
+from world.site import PinholeIntrinsics
 
 H, W = 48, 64
-K = Intrinsics(W, H, 60.0, 60.0, 31.5, 23.5)
+K = PinholeIntrinsics(width=W, height=H, fx=60.0, fy=60.0, cx=31.5, cy=23.5)
 
 
 def _images(seed=0):
