@@ -10,16 +10,8 @@ import pytest
 
 from sensors.base import PoseSource, SensorError
 from sensors.natnet import NatNetConfig, NatNetPoseSource, motive_to_enu
+from tests.sensors.conftest import wait_until
 from tests.sensors.natnet_server import Body, FakeMotive, frame
-
-
-def _wait(pred, timeout=3.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return False
 
 
 def _client(server: FakeMotive, **kw) -> NatNetPoseSource:
@@ -41,7 +33,7 @@ def test_named_bodies_in_enu_with_lost_tracking_and_a_stale_stream(version):
         for n in range(5):
             server.send_frame(n)
             time.sleep(0.005)
-        assert _wait(lambda: {"drone", "blue_box"} <= set(src.latest()) and src.counters.frames >= 5)
+        assert wait_until(lambda: {"drone", "blue_box"} <= set(src.latest()) and src.counters.frames >= 5)
         poses = src.latest()  # after the last of the five frames: stamps no longer move
         np.testing.assert_allclose(poses["drone"].position, [0.5, 2.0, 1.2], atol=1e-6)
         np.testing.assert_allclose(poses["blue_box"].position, [-1.0, -0.5, 0.1], atol=1e-6)
@@ -54,7 +46,7 @@ def test_named_bodies_in_enu_with_lost_tracking_and_a_stale_stream(version):
         stamp_before = poses["blue_box"].stamp_s
         box.tracked, box.position = False, (0.0, 0.0, 0.0)
         server.send_frame(10)
-        assert _wait(lambda: not src.latest()["blue_box"].tracked)
+        assert wait_until(lambda: not src.latest()["blue_box"].tracked)
         lost = src.latest()["blue_box"]
         np.testing.assert_allclose(lost.position, [-1.0, -0.5, 0.1], atol=1e-6)
         assert lost.stamp_s == stamp_before
@@ -81,9 +73,9 @@ def test_malformed_and_truncated_datagrams_are_counted_not_fatal():
         bad_count = bytearray(good)
         bad_count[8:12] = (2_000_000_000).to_bytes(4, "little")  # impossible marker-set count
         server.send(bytes(bad_count))
-        assert _wait(lambda: src.counters.rejected["malformed"] >= 4)
+        assert wait_until(lambda: src.counters.rejected["malformed"] >= 4)
         server.send_frame(2)  # the client is still alive and parses the next good frame
-        assert _wait(lambda: "drone" in src.latest())
+        assert wait_until(lambda: "drone" in src.latest())
         np.testing.assert_allclose(src.latest()["drone"].position, [0.0, 0.0, 1.0], atol=1e-6)
     finally:
         src.close()
@@ -96,14 +88,14 @@ def test_unnamed_bodies_until_the_model_definitions_arrive_and_keepalives():
     src = _client(server, keepalive_s=0.05)
     try:
         server.send_frame(1)
-        assert _wait(lambda: "id:3" in src.latest())
+        assert wait_until(lambda: "id:3" in src.latest())
         server.answer_modeldef = True
         time.sleep(0.6)  # the client asks again (rate-limited) when a frame carries an unnamed id
         server.send_frame(2)
-        assert _wait(lambda: "drone" in src.latest())
+        assert wait_until(lambda: "drone" in src.latest())
         assert "id:3" not in src.latest()
         assert server.modeldef_requests >= 2
-        assert _wait(lambda: server.keepalives >= 2)  # unicast: Motive drops quiet clients
+        assert wait_until(lambda: server.keepalives >= 2)  # unicast: Motive drops quiet clients
     finally:
         src.close()
         server.close()
