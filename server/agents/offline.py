@@ -273,8 +273,7 @@ class OfflineAgent:
         views = await session.call("select_views", {"targets": parsed.targets})
         if parsed.task == "nearest_to":
             view = _evidence(views).get(parsed.targets[0], {}).get("recommended_view") or "top"
-            ranked = await session.call("rank_candidates", {"target": parsed.targets[0], "criterion": "nearest_to",
-                                                            "reference": parsed.reference, "view": view})
+            view, ranked = await self._rank_nearest(session, parsed.targets[0], parsed.reference, view)
             return self._ranked_leg(parsed.targets[0], view, ranked, out)
 
         legs, missing = await self._find(parsed.targets, session, out, notes, out.observation or {}, views)
@@ -377,6 +376,23 @@ class OfflineAgent:
             elif g.is_error and not _is_not_found(g.text):
                 raise ToolFailure(g.text)  # the detector itself failed: no use trying other targets
         return fallback
+
+    @staticmethod
+    async def _rank_nearest(session: ToolSession, target: str, reference: str, view: str
+                            ) -> tuple[str, ToolCallResult]:
+        """rank_candidates(nearest_to) in ``view`` and in the other view; the view whose best candidate is nearer
+        the reference wins. "Nearest" compares instances, and one view may show only the wrong one (the FPV
+        camera sees what is in front; the top view misses what is hidden or outside it). Distances are world
+        metres, so the two rankings compare."""
+        results = []
+        for v in (view, "fpv" if view == "top" else "top"):
+            ranked = await session.call("rank_candidates", {"target": target, "criterion": "nearest_to",
+                                                            "reference": reference, "view": v})
+            best = [] if ranked.is_error else (ranked.structured or {}).get("ranked") or []
+            results.append((best[0]["metric"] if best else math.inf, v, ranked))
+        found = [r for r in results if r[0] < math.inf]
+        _, v, ranked = min(found, key=lambda r: r[0]) if found else results[0]
+        return v, ranked
 
     @staticmethod
     def _ranked_leg(target: str, view: str, ranked: ToolCallResult,

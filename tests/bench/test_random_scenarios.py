@@ -59,3 +59,15 @@ def test_failures_a_wall_clock_limit_ended_are_counted_apart():
     assert ended_by_wall_clock(rec(False, reasons=["agent: could not take off: take-off did not finish within 15 s"]))
     assert not ended_by_wall_clock(rec(False, reasons=["blue_box: no leg went to it"]))
     assert not ended_by_wall_clock(rec(True, "wall-clock guard"))  # a success is a success
+
+
+def test_nearest_to_compares_the_instances_both_views_show(tmp_path):
+    """Generated scenario 80: the FPV camera shows only the water can far from the blue box, the top view both.
+    Ranked in the FPV view alone, the agent flew to the wrong can; ranked in both, it flies to the nearest."""
+    out = tmp_path / "r.json"
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert run(parser.parse_args(["--random", "1", "--first-trial", "80", "--seed", "0", "--json", str(out)])) == 0
+    (trial,) = json.loads(out.read_text())["trials"]
+    assert trial["wording"] == "nearest_to" and trial["instruction"] == "find the water can nearest to the blue box"
+    assert trial["success"], trial["requests"][0]["reasons"]

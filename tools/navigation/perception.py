@@ -18,6 +18,7 @@ from tools.detection.base import Detection, box_iou
 from tools.errors import InvalidRequest, TargetNotFound, UnknownTarget
 from tools.projection import associate, project_fpv, project_top
 from tools.schemas import GroundedCandidate, PixelBox
+from world.catalogue import CATALOGUE
 
 DUPLICATE_M = 0.25      # detections whose world points are closer than this are one object
 LOW_SCORE_PROBE = 0.05  # detections down to this score are looked at only to tell the user what almost matched
@@ -144,10 +145,6 @@ def mocap_tracks_kind(ctx: ToolContext, category: str | None) -> bool:
         return False
     if ctx.config.marked_kinds is not None:
         return category in ctx.config.marked_kinds
-    try:
-        from world.catalogue import CATALOGUE
-    except ImportError:  # pragma: no cover
-        return False
     kind = CATALOGUE.get(category)
     return bool(kind is not None and kind.tracked)
 
@@ -157,10 +154,6 @@ def look_alike(ctx: ToolContext, cand: GroundedCandidate) -> tuple[str, float] |
     its score; None when it reads none there. Asks the detector about every catalogue kind it understands, on the
     image the candidate was grounded in (one cached call per image and view); None as well when that image is no
     longer the current one (its box would be read on another picture)."""
-    try:
-        from world.catalogue import CATALOGUE
-    except ImportError:  # pragma: no cover
-        return None
     rec = ctx.groundings.get(cand.grounding_id)
     obs_id, _ = ctx.observe(refresh=False)
     if rec is None or rec.observation_id != obs_id:
