@@ -1,12 +1,15 @@
 """A real site's observation source and tool context, from the fixture site whose cameras are image folders.
 
-Motion capture is a small in-test ``PoseSource`` (the NatNet and zenoh drivers are tested on their own); the drone
-is a real onboard node (NMPC, simulated vehicle) reached over a real zenoh TCP link, as a site's drone is.
+Motion capture is a small in-test ``PoseSource`` for the unit tests, and for the flight the site's own NatNet client
+reading a real UDP stream (``tests/sensors/natnet_server.py``, packets built from the SDK's layout) of the vehicle's
+and the objects' poses; the drone is a real onboard node (NMPC, simulated vehicle) reached over a real zenoh TCP
+link, as a site's drone is.
 """
 
 from __future__ import annotations
 
 import math
+import threading
 import time
 
 import cv2
@@ -122,16 +125,50 @@ def mocap_of(node, scene):
     return latest
 
 
+class MotiveStream:
+    """A NatNet server on loopback streaming ``live()``'s poses at 100 Hz, in Motive's Y-up axes."""
+
+    def __init__(self, live, names: list[str]) -> None:
+        from tests.sensors.natnet_server import Body, FakeMotive
+
+        self.live = live
+        self.server = FakeMotive([Body(i + 1, name, (0.0, 0.0, 0.0)) for i, name in enumerate(names)])
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._stream, daemon=True)
+        self._thread.start()
+
+    def _stream(self) -> None:
+        number = 0
+        while not self._stop.wait(0.01):
+            poses = self.live()
+            for body in self.server.bodies:
+                p, q = poses[body.name].position, poses[body.name].quaternion  # ENU, (w, x, y, z)
+                body.position = (p[0], p[2], -p[1])  # the inverse of sensors.natnet.motive_to_enu
+                body.quat_xyzw = (q[1], q[3], -q[2], q[0])
+            number += 1
+            self.server.send_frame(number)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(1.0)
+        self.server.close()
+
+
 @pytest.fixture(scope="module")
 def site_flight(detector_weights, onboard_node):
-    from tools.site import SiteSensors, open_fpv, open_top_camera, site_context
+    """The site context on the fixture site: image-folder cameras, the site's NatNet client on a real stream."""
+    from tools.site import SiteSensors, open_fpv, open_mocap, open_top_camera, site_context
 
     node, endpoint, scene = onboard_node
     site = lab_site_at(endpoint)
+    stream = MotiveStream(mocap_of(node, scene), [site.mocap.drone_body, *site.mocap.tracked_objects])
+    site = site.model_copy(update={"mocap": site.mocap.model_copy(update={
+        "server": "127.0.0.1", "command_port": stream.server.port, "multicast": None, "local": "127.0.0.1"})})
     ctx = site_context(site, detector=detector_weights, sensors=SiteSensors(
-        top=open_top_camera(site), fpv=open_fpv(site), poses=FakePoses(live=mocap_of(node, scene))))
+        top=open_top_camera(site), fpv=open_fpv(site), poses=open_mocap(site, None)))
     yield ctx, node
     ctx.close()
+    stream.close()
 
 
 @pytest.fixture(scope="module")
