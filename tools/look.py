@@ -2,7 +2,8 @@
 
 Active perception for targets that neither view shows whole: the fixed top camera covers only the middle
 2 x 2 m of the arena, and the FPV camera sees what the drone happens to face. The turn is the navigation core's
-(``tools.navigation.flight.face_heading``: a short path in the new heading, watched until the drone faces it);
+(``tools.navigation.flight.face_heading``, or ``face_point`` for a point: a short path in the new heading, watched
+until the drone faces it);
 a drone on the floor takes off first. With ``approach_m`` the drone first flies to a vantage point of the target
 (``flight.approach``: a free point about that far from it with a clear line of sight past the known obstacles),
 for a target something hides from where the drone is.
@@ -14,7 +15,7 @@ import math
 
 from tools.context import ProgressFn, ToolContext
 from tools.errors import Busy, InvalidRequest
-from tools.navigation.flight import approach, bearing_slack_deg, face_heading
+from tools.navigation.flight import approach, face_heading, face_point
 from tools.navigation.visibility import heading_to, wrap_angle
 from tools.schemas import LookTowardsInput, LookTowardsOutput
 
@@ -43,14 +44,6 @@ def _wanted_yaw(ctx: ToolContext, inp: LookTowardsInput, before: float) -> float
     return before + math.radians(float(inp.turn_deg))
 
 
-def _bearing_slack(ctx: ToolContext, inp: LookTowardsInput) -> float:
-    """Facing a point (not a heading) tolerates the bearing swing a previous turn's end position causes."""
-    if inp.target_world is None:
-        return 0.0
-    p = ctx.drone_state().position
-    return bearing_slack_deg(math.hypot(inp.target_world[0] - p[0], inp.target_world[1] - p[1]))
-
-
 def look_towards(ctx: ToolContext, inp: LookTowardsInput, progress: ProgressFn | None = None) -> LookTowardsOutput:
     _validate(inp)
     if not ctx.execution_lock.acquire(blocking=False):
@@ -67,7 +60,10 @@ def look_towards(ctx: ToolContext, inp: LookTowardsInput, progress: ProgressFn |
         yaw = wrap_angle(_wanted_yaw(ctx, inp, before))
         if progress:
             progress(0.1, f"turning to {math.degrees(yaw):.0f} deg")
-        turned, msg = face_heading(ctx, yaw, timeout_s=inp.timeout_s, slack_deg=_bearing_slack(ctx, inp))
+        if inp.target_world is not None:  # a point: its bearing swings with where the last turn ended
+            turned, msg = face_point(ctx, inp.target_world, timeout_s=inp.timeout_s)
+        else:
+            turned, msg = face_heading(ctx, yaw, timeout_s=inp.timeout_s)
         ctx.observe(refresh=True)
         st = ctx.drone_state()
         if progress:

@@ -96,7 +96,7 @@ def open_fpv(site: LabSite, drone: DroneClient | None = None) -> FrameSource:
     return FpvSubscriber(drone.session, site.drone.id)
 
 
-def open_mocap(site: LabSite, drone: DroneClient) -> PoseSource:
+def open_mocap(site: LabSite, drone: DroneClient | None = None) -> PoseSource:
     m = site.mocap
     if m.kind == "natnet":
         return NatNetPoseSource(NatNetConfig(server_address=m.server, command_port=m.command_port,
