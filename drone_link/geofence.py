@@ -54,5 +54,16 @@ class Geofence:
     def clamp(self, p: np.ndarray) -> np.ndarray:
         return np.clip(np.asarray(p, float), self.lo, self.hi)
 
+    def admit_path(self, points: np.ndarray, start_tolerance: float) -> tuple[np.ndarray | None, str | None]:
+        """A leg's waypoints as the node will fly them, or None and why. The first waypoint is the drone's own
+        position when the ground planned: a drone pushed up to ``start_tolerance`` outside (which the breach
+        check tolerates) gets it clamped inside, so the leg leads it back in instead of being refused; every
+        other waypoint must be inside."""
+        pts = np.array(points, float).reshape(-1, 3)
+        if len(pts) and self.contains(pts[0], start_tolerance):
+            pts[0] = self.clamp(pts[0])
+        why = self.first_violation(pts)
+        return (None, why) if why is not None else (pts, None)
+
     def as_dict(self) -> dict[str, float]:
         return asdict(self)

@@ -326,11 +326,11 @@ class OnboardNode:
             self._arming.release()
 
     def _accept_path(self, body: PathMsg) -> tuple[bool, str]:
-        why = self.cfg.geofence.first_violation(body.points)
+        points, why = self.cfg.geofence.admit_path(body.points, self.cfg.geofence_tolerance)
         if why is not None:
             return False, why
         try:
-            path = ArcLengthPath(body.points)
+            path = ArcLengthPath(points)
         except PathError as e:
             return False, str(e)
         self._legs[body.leg_id] = path

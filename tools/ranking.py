@@ -3,7 +3,8 @@
 least_cluttered: for each candidate (e.g. each detected landing pad), the fraction of a disc of ``radius_m``
 around its world point that is covered by obstacle footprints of any height (the arena's obstacle map: the
 same list the NMPC avoids), plus a small term for the distance to the nearest obstacle; lower is better.
-nearest_to: the horizontal distance from each candidate to the best detection of the reference phrase.
+nearest_to: the horizontal distance from each candidate to the best detection of the reference phrase, in the
+candidates' view or, where that view does not show the reference, in the other one (world metres either way).
 """
 
 from __future__ import annotations
@@ -56,12 +57,16 @@ def rank_candidates(ctx: ToolContext, inp: RankCandidatesInput, progress: Progre
         reason_fmt = "least cluttered: {detail}"
     else:
         ref = ground_view(ctx, inp.reference, inp.view, inp.threshold)
-        if not ref.candidates:
-            raise not_found_error(ref, other_view(inp.view))
+        where = ""
+        if not ref.candidates:  # hidden in this view: distances are world metres, so the other view's will do
+            alt = ground_view(ctx, inp.reference, other_view(inp.view), inp.threshold)
+            if not alt.candidates:
+                raise not_found_error(ref, other_view(inp.view))
+            ref, where = alt, f", seen in the {other_view(inp.view)} view"
         r = ref.candidates[0]
         for c in cands:
             d = math.hypot(c.world[0] - r.world[0], c.world[1] - r.world[1])
-            ranked.append((d, c, f"{d:.2f} m from the {inp.reference} ({r.grounding_id})"))
+            ranked.append((d, c, f"{d:.2f} m from the {inp.reference} ({r.grounding_id}{where})"))
         reason_fmt = "nearest to the " + inp.reference + ": {detail}"
     ranked.sort(key=lambda t: t[0])
     out = [RankedCandidate(rank=i + 1, candidate=c, metric=round(m, 4), detail=d) for i, (m, c, d) in enumerate(ranked)]

@@ -192,7 +192,8 @@ class RankCandidatesInput(_Input):
     criterion: Literal["least_cluttered", "nearest_to"] = Field(
         description="'least_cluttered': fewest obstacles around the candidate (landing sites); 'nearest_to': "
                     "closest to the `reference` target (e.g. medical bag nearest the person)")
-    reference: Phrase | None = Field(default=None, description="phrase of the reference target for 'nearest_to'")
+    reference: Phrase | None = Field(default=None, description="phrase of the reference target for 'nearest_to' "
+                                     "(grounded in `view`, else in the other view)")
     view: View = Field(default="top", description="view to ground candidates in; 'top' sees the whole arena")
     radius_m: float = Field(default=0.6, gt=0.0, le=3.0, description="clutter radius around each candidate [m]")
     threshold: float | None = Field(default=None, ge=0.0, le=1.0, description="detection score threshold")

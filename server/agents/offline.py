@@ -40,6 +40,7 @@ RETRY_THRESHOLD = 0.2  # a target not found at the paper's 0.3 is looked for onc
 MAX_LOOKS = 3        # turns per target before grounding on what the views show
 SCAN_STEP_DEG = 90.0  # heading step of a scan (the FPV camera sees 87 degrees across)
 APPROACH_M = 1.2      # a target still unseen when faced is looked at again from a vantage point this far
+LOOK_ALIKE_M = 0.5    # a sighting this far from every tracked object of its category is not it (ground's own radius)
 
 
 def needs_look(tv: dict[str, Any]) -> bool:
@@ -61,18 +62,32 @@ def look_arguments(tv: dict[str, Any], tracked_at: dict[str, list[list[float]]] 
     """Face a sighting cut off at an image border (top view first: it knows where the target is even when cut
     off); else the nearest object motion capture tracks under the target's category (``tracked_at``: category
     -> positions; it says where to look, the detector still has to find it there); otherwise turn
-    ``SCAN_STEP_DEG`` and look again (a scan)."""
+    ``SCAN_STEP_DEG`` and look again (a scan). Where motion capture tracks the category, a cut-off sighting
+    farther than ``LOOK_ALIKE_M`` from every tracked object of it is a look-alike (the red box for "the scarlet
+    extinguisher"): the tracked object is faced instead."""
     ev = {e["view"]: e for e in tv.get("evidence", [])}
+    spots = (tracked_at or {}).get(tv.get("matched_category") or "", [])
     for view in ("top", "fpv"):
         e = ev.get(view, {})
         if e.get("detected") and e.get("truncated") and e.get("world"):
-            return {"target_world": [float(e["world"][0]), float(e["world"][1])]}
-    spots = (tracked_at or {}).get(tv.get("matched_category") or "", [])
+            x, y = float(e["world"][0]), float(e["world"][1])
+            if not spots or any(math.hypot(p[0] - x, p[1] - y) <= LOOK_ALIKE_M for p in spots):
+                return {"target_world": [x, y]}
     if spots:
         here = drone_xy if drone_xy is not None else (0.0, 0.0)
         x, y = min(spots, key=lambda p: math.hypot(p[0] - here[0], p[1] - here[1]))[:2]
         return {"target_world": [float(x), float(y)]}
     return {"turn_deg": SCAN_STEP_DEG}
+
+
+def unseen_instances(seen: set[str | None], category: str | None, observation: dict[str, Any]
+                     ) -> list[list[float]]:
+    """Floor points of the objects motion capture tracks under ``category`` whose ids are not in ``seen`` (the
+    candidates a "nearest to" ranking compared): instances it has not compared, which may be the nearest."""
+    if not category:
+        return []
+    return [[float(o["position"][0]), float(o["position"][1])] for o in observation.get("tracked_objects", [])
+            if o["category"] == category and o["id"] not in seen]
 
 
 def plausible(g: dict[str, Any], tv: dict[str, Any] | None, tracked: set[str]) -> bool:
@@ -272,8 +287,20 @@ class OfflineAgent:
 
         views = await session.call("select_views", {"targets": parsed.targets})
         if parsed.task == "nearest_to":
-            view = _evidence(views).get(parsed.targets[0], {}).get("recommended_view") or "top"
-            view, ranked = await self._rank_nearest(session, parsed.targets[0], parsed.reference, view)
+            tv = _evidence(views).get(parsed.targets[0], {})
+            view = tv.get("recommended_view") or "top"
+            category, observation = tv.get("matched_category"), out.observation or {}
+            view, ranked, seen = await self._rank_nearest(session, parsed.targets[0], parsed.reference, view)
+            for spot in unseen_instances(seen, category, observation)[:MAX_LOOKS]:
+                # motion capture tracks an instance neither view ranked: it may be the nearest, so look at it
+                look = await session.call("look_towards", {"target_world": spot})
+                if look.is_error:
+                    break
+                notes.append(f"turned the drone to look at a '{parsed.targets[0]}' that motion capture tracks "
+                             "and no view showed")
+                view, ranked, seen = await self._rank_nearest(session, parsed.targets[0], parsed.reference, view)
+                if not unseen_instances(seen, category, observation):
+                    break
             return self._ranked_leg(parsed.targets[0], view, ranked, out)
 
         legs, missing = await self._find(parsed.targets, session, out, notes, out.observation or {}, views)
@@ -379,11 +406,12 @@ class OfflineAgent:
 
     @staticmethod
     async def _rank_nearest(session: ToolSession, target: str, reference: str, view: str
-                            ) -> tuple[str, ToolCallResult]:
+                            ) -> tuple[str, ToolCallResult, set[str | None]]:
         """rank_candidates(nearest_to) in ``view`` and in the other view; the view whose best candidate is nearer
         the reference wins. "Nearest" compares instances, and one view may show only the wrong one (the FPV
         camera sees what is in front; the top view misses what is hidden or outside it). Distances are world
-        metres, so the two rankings compare."""
+        metres, so the two rankings compare. Also returns the motion-capture ids of the candidates either view
+        ranked (``unseen_instances``)."""
         results = []
         for v in (view, "fpv" if view == "top" else "top"):
             ranked = await session.call("rank_candidates", {"target": target, "criterion": "nearest_to",
@@ -392,7 +420,9 @@ class OfflineAgent:
             results.append((best[0]["metric"] if best else math.inf, v, ranked))
         found = [r for r in results if r[0] < math.inf]
         _, v, ranked = min(found, key=lambda r: r[0]) if found else results[0]
-        return v, ranked
+        seen = {r["candidate"].get("tracked_object_id") for _, _, res in results
+                if not res.is_error and res.structured for r in res.structured.get("ranked") or []}
+        return v, ranked, seen
 
     @staticmethod
     def _ranked_leg(target: str, view: str, ranked: ToolCallResult,

@@ -6,6 +6,7 @@ import argparse
 import json
 
 import numpy as np
+import pytest
 
 from bench.scenarios import LegTrack, RequestVerdict, TargetVerdict, add_arguments, judge_absent, run
 
@@ -70,4 +71,28 @@ def test_nearest_to_compares_the_instances_both_views_show(tmp_path):
     assert run(parser.parse_args(["--random", "1", "--first-trial", "80", "--seed", "0", "--json", str(out)])) == 0
     (trial,) = json.loads(out.read_text())["trials"]
     assert trial["wording"] == "nearest_to" and trial["instruction"] == "find the water can nearest to the blue box"
+    assert trial["success"], trial["requests"][0]["reasons"]
+
+
+# generated trials that failed in a `--random 200` run, each for a reason fixed at its cause
+REGRESSIONS = {
+    # the person nearest the extinguisher stood outside the top view and the chair hid the extinguisher from the
+    # FPV: the reference now comes from the other view, and the tracked person no view ranked is looked at
+    97: "find the person nearest to the fire extinguisher",
+    # the second leg's hover point was 0.22 m from the first's, inside the reach tolerance: it was never flown
+    110: "go to the water bottle, the woman, the cleaner and the attache case",
+    # a red box cut off at the top image's border was faced instead of the tracked extinguisher
+    177: "find the scarlet extinguisher",
+}
+
+
+@pytest.mark.parametrize("index", sorted(REGRESSIONS))
+def test_generated_trials_that_once_failed_succeed(tmp_path, index):
+    out = tmp_path / "r.json"
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert run(parser.parse_args(["--random", "1", "--first-trial", str(index), "--seed", "0",
+                                  "--json", str(out)])) == 0
+    (trial,) = json.loads(out.read_text())["trials"]
+    assert trial["instruction"] == REGRESSIONS[index]
     assert trial["success"], trial["requests"][0]["reasons"]

@@ -32,6 +32,11 @@ def test_geofence_breach_holds_inside_the_fence():
     fence = Geofence.from_arena(Scene().arena)
     assert fence.contains([0, 0, 1]) and not fence.contains([1.5, 0, 1])
     assert "outside the geofence" in fence.first_violation(np.array([[0, 0, 1], [0, 3, 1]]))
+    # a leg planned from where a drone pushed 3 cm outside hovers starts there: clamped, not refused (scenario 137)
+    pts, why = fence.admit_path(np.array([[fence.xmin - 0.03, 0, 1], [0, 0, 1]]), start_tolerance=0.15)
+    assert why is None and pts[0][0] == fence.xmin
+    assert fence.admit_path(np.array([[fence.xmin - 0.2, 0, 1], [0, 0, 1]]), 0.15)[0] is None  # beyond tolerance
+    assert fence.admit_path(np.array([[0, 0, 1], [fence.xmin - 0.03, 0, 1]]), 0.15)[0] is None  # not the start
     h = start_sim_drone(Scene(), (fence.xmax + 0.25, 0.0, 1.0), drone_id="fence", clock="sim")
     try:
         st = h.client.wait_for(lambda s: s.mode is Mode.HOLD, 10)

@@ -313,8 +313,9 @@ async def test_claude_api_error_is_a_clear_failure(mcp_server):
 
 
 def test_look_arguments_face_a_sighting_then_the_tracked_object_then_scan():
-    """Where the offline agent looks for a target neither view shows whole: a cut-off sighting first, else the
-    nearest motion-capture object of its category, else a 90-degree scan."""
+    """Where the offline agent looks for a target neither view shows whole: a cut-off sighting first (unless motion
+    capture tracks the category elsewhere), else the nearest motion-capture object of its category, else a
+    90-degree scan."""
     from server.agents.offline import SCAN_STEP_DEG, look_arguments
 
     cut_off = {"matched_category": "drawer",
@@ -322,9 +323,14 @@ def test_look_arguments_face_a_sighting_then_the_tracked_object_then_scan():
                             {"view": "fpv", "detected": False}]}
     unseen = {"matched_category": "drawer", "evidence": [{"view": "top", "detected": False},
                                                         {"view": "fpv", "detected": False}]}
-    tracked = {"drawer": [[1.2, 1.2, 0.0], [-0.5, 0.4, 0.0]], "bin": [[0.1, 0.1, 0.0]]}
+    tracked = {"drawer": [[1.2, 0.3, 0.0], [-0.5, 0.4, 0.0]], "bin": [[0.1, 0.1, 0.0]]}
     assert look_arguments(cut_off, tracked, (0.0, 0.0)) == {"target_world": [1.1, 0.0]}
+    assert look_arguments(cut_off, {}, (0.0, 0.0)) == {"target_world": [1.1, 0.0]}  # nothing tracked to doubt it
     assert look_arguments(unseen, tracked, (0.0, 0.0)) == {"target_world": [-0.5, 0.4]}  # the nearer drawer
+    # a cut-off sighting 0.5 m or more from every tracked drawer is a look-alike: face a tracked drawer instead
+    # (generated scenario 177: "the scarlet extinguisher" was a red box at the top image's border)
+    far = {"drawer": [[1.2, 1.2, 0.0], [-0.5, 0.4, 0.0]]}
+    assert look_arguments(cut_off, far, (0.0, 0.0)) == {"target_world": [-0.5, 0.4]}
     assert look_arguments(unseen, {"bin": tracked["bin"]}, (0.0, 0.0)) == {"turn_deg": SCAN_STEP_DEG}
     assert look_arguments(unseen) == {"turn_deg": SCAN_STEP_DEG}
 

@@ -1,7 +1,8 @@
 """Leg monitor: decides, from each tracked drone state, whether a leg is reached, stalled or failed.
 
     reached: horizontal distance to the leg goal <= reach_tolerance_m (``tools.context.REACH_TOLERANCE_M``, 0.25 m) and speed
-             <= reach_speed_mps
+             <= reach_speed_mps; a leg that starts inside that tolerance (two targets' hover points close together)
+             must first close half its start distance (at least to ``AT_GOAL_M``), so it is flown, not skipped
     stalled: the distance to the goal has not improved by stall_progress_m within stall_window_s (or the
              onboard node flags a stall) -> the executor replans from the current position (counted)
     failed:  a collision, the abort flag, or a lost state stream; the verdict carries the cause
@@ -22,6 +23,8 @@ import numpy as np
 
 from tools.context import ToolConfig, to_drone_state
 
+AT_GOAL_M = 0.05  # a leg starting this close to its goal has nothing to fly
+
 
 class LegMonitor:
     """Watches one flight towards ``goal_xy``; ``verdict`` keeps its last answer, ``last_distance`` the distance."""
@@ -37,6 +40,7 @@ class LegMonitor:
         self.verdict: str | None = None
         self.last_distance = math.inf
         self.samples = 0
+        self.tolerance = config.reach_tolerance_m  # tightened on the first sample for a leg that starts inside it
 
     def distance(self, position) -> float:
         return float(math.hypot(position[0] - self.goal[0], position[1] - self.goal[1]))
@@ -55,8 +59,10 @@ class LegMonitor:
             if g is not None:
                 self.goal = np.asarray(g, float)[:2]
         d = self.distance(s.position)
+        if self.samples == 1:
+            self.tolerance = min(self.cfg.reach_tolerance_m, max(0.5 * d, AT_GOAL_M))
         self.last_distance = d
-        if d <= self.cfg.reach_tolerance_m and s.speed <= self.cfg.reach_speed_mps:
+        if d <= self.tolerance and s.speed <= self.cfg.reach_speed_mps:
             self.verdict = "reached"
             return self.verdict
         if self.best_t is None or d < self.best - self.cfg.stall_progress_m:

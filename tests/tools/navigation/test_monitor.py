@@ -65,3 +65,14 @@ def test_goal_follows_tracked_target():
     mon = LegMonitor((1.0, 0.0), ToolConfig(), target_fn=lambda: target[0])
     target[0] = (0.0, 0.0)  # the tracked object is reported elsewhere: the goal moves with it
     assert mon(state(0.0, (0.05, 0, 1))) == "reached"
+
+
+def test_a_leg_starting_inside_the_tolerance_is_still_flown():
+    """Two targets' hover points 0.22 m apart (generated scenario 110): the second leg starts inside the 0.25 m
+    tolerance, and must close half that distance before it counts as reached, so the drone moves to it."""
+    mon = LegMonitor((0.22, 0.0), ToolConfig())
+    assert mon(state(0.0, (0.0, 0, 1))) is None                  # 0.22 m to go: not reached yet
+    assert mon(state(0.1, (0.08, 0, 1))) is None                 # 0.14 m to go
+    assert mon(state(0.2, (0.12, 0, 1))) == "reached"            # 0.10 m: half the start distance closed
+    at_goal = LegMonitor((0.03, 0.0), ToolConfig())
+    assert at_goal(state(0.0, (0.0, 0, 1))) == "reached"         # 3 cm away: nothing to fly
