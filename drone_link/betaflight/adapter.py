@@ -36,6 +36,9 @@ TRANSIENT_BLOCKS = {"BOOTGRACE", "CALIB", "RXLOSS", "ARM_SWITCH", "FAILSAFE"}
 # blocks that only a low -> high toggle of the arm switch clears, and how often arm() toggles for them
 SWITCH_BLOCKS = {"NOT_DISARMED", "ARM_SWITCH"}
 ARM_SWITCH_TOGGLES = 3
+# ANGLE (Betaflight's attitude estimate beyond its small_angle, 25 deg) is waited out, like the start-up blocks,
+# while motion capture sees the vehicle this level: the estimate lags after boot and after a hard touchdown
+LEVEL_BY_MOCAP_DEG = 10.0
 
 
 class FlightControllerLost(RuntimeError):
@@ -197,8 +200,9 @@ class BetaflightVehicleAdapter:
                 return False, self.fault
             if not blocks:
                 break
-            if set(blocks) - TRANSIENT_BLOCKS or time.monotonic() > deadline:
-                return False, f"Betaflight refuses to arm: {', '.join(blocks)}"
+            transient = TRANSIENT_BLOCKS | ({"ANGLE"} if self._mocap_tilt_deg() <= LEVEL_BY_MOCAP_DEG else set())
+            if set(blocks) - transient or time.monotonic() > deadline:
+                return False, f"Betaflight refuses to arm: {', '.join(blocks)}{self._angle_detail(blocks)}"
             time.sleep(0.02)
         self._want_arm = True
         for _toggle in range(ARM_SWITCH_TOGGLES):
@@ -216,6 +220,23 @@ class BetaflightVehicleAdapter:
                 self._hold_sticks(Sticks())
         self._want_arm = False
         return False, f"Betaflight did not arm: {', '.join(self.arming_blocks()) or 'no block reported'}"
+
+    def _mocap_tilt_deg(self) -> float:
+        """The vehicle's tilt [deg] by motion capture (inf without a pose: nothing says it is level)."""
+        pose = self.poses.latest()
+        if pose is None:
+            return math.inf
+        w, x, y, z = np.asarray(pose.quaternion, float) / max(float(np.linalg.norm(pose.quaternion)), 1e-9)
+        return math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y)))))
+
+    def _angle_detail(self, blocks: list[str]) -> str:
+        """For an ANGLE refusal: what Betaflight's estimate and motion capture each say, so the two can be told
+        apart (a tilted vehicle, or an estimate that did not converge)."""
+        att = self.telemetry.attitude
+        if "ANGLE" not in blocks or att is None:
+            return ""
+        return (f" (Betaflight's estimate: roll {att.roll_deg:.0f}, pitch {att.pitch_deg:.0f} deg; motion capture: "
+                f"tilt {self._mocap_tilt_deg():.0f} deg) - level the vehicle, or check the board's mount alignment")
 
     def _raise_arm_switch(self, until: float) -> bool:
         """AUX1 high until Betaflight reports armed (True), a switch block appears, or ``until``."""

@@ -210,6 +210,7 @@ def test_serial_path_refuses_to_arm_with_the_reason_then_arms(procs, clients, se
     try:
         armed, reason = adapter.arm(timeout=8.0)
         assert not armed and "Betaflight refuses to arm" in reason and "ANGLE" in reason, reason
+        assert "motion capture: tilt 40 deg" in reason, reason  # a tilted vehicle, not an estimate that lags
         assert not adapter.armed
     finally:
         adapter.close()
