@@ -522,6 +522,7 @@ def _request_record(scene, req, outcome, flights: list[Flight], oracle, tools_se
         "replans": int(sum(int(leg.get("replans", 0)) for leg in result_legs)),
         "nmpc_escapes": int(sum(int(getattr(f.result, "replans", 0)) for f in flights)),
         "collided": collided,
+        "contact": _contact_record(scene, handle) if collided else None,
         "failsafe_events": int(failsafe_flights + sum(int(getattr(f.result, "resumes", 0)) for f in flights)),
         "flight_statuses": [getattr(f.result, "status", "?") for f in flights],
         "plan_legs": [{"target": tr.target, "view": tr.view, "goal_xy": [round(float(v), 3) for v in tr.goal_xy],
@@ -542,6 +543,22 @@ def _request_record(scene, req, outcome, flights: list[Flight], oracle, tools_se
 
 
 # ---- aggregation -----------------------------------------------------------------------------------------------
+def _contact_record(scene, handle) -> dict[str, Any] | None:
+    """Where the plant first touched something this trial (the vehicle's centre, the overlap) and the object whose
+    footprint is nearest there (``object_at_goal``): what a collision verdict is about. None where the handle
+    cannot say."""
+    try:
+        c = handle.first_contact()
+    except Exception:  # noqa: BLE001 - a stopped flight sim: the verdict stands without the detail
+        return None
+    if not c:
+        return None
+    near = object_at_goal(scene, np.asarray(c["position"][:2], float))
+    return {"t": round(float(c["t"]), 3), "kind": c["kind"], "depth_m": round(float(c["depth"]), 4),
+            "position": [round(float(v), 3) for v in c["position"]],
+            "nearest_object": getattr(near, "id", None)}
+
+
 def _median(xs: list[float]) -> float | None:
     xs = [x for x in xs if x is not None]
     return round(statistics.median(xs), 3) if xs else None

@@ -6,6 +6,7 @@ ground client a real site runs never imports the simulator (docs/architecture.md
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -35,6 +36,12 @@ class SimDroneHandle:
             return bool(self.node.vehicle.collided)
         st = self.client.state()
         return bool(st is not None and st.collided)
+
+    def first_contact(self) -> dict | None:
+        """The plant's first contact since reset (t, kind, index, depth, position), in-process only; for
+        benchmark records."""
+        contacts = getattr(getattr(getattr(self.node, "vehicle", None), "plant", None), "contacts", None)
+        return dataclasses.asdict(contacts[0]) if contacts else None
 
     def stop(self) -> None:
         try:
@@ -129,6 +136,9 @@ class SitlDroneHandle(SimDroneHandle):
     @property
     def collided(self) -> bool:
         return bool(self.flight_sim.truth()["collided"])
+
+    def first_contact(self) -> dict | None:
+        return self.flight_sim.truth().get("first_contact")
 
     def stop(self) -> None:
         try:

@@ -60,6 +60,7 @@ class Contact:
     kind: str  # "cylinder" | "box"
     index: int
     depth: float
+    position: tuple[float, float, float] = (math.nan, math.nan, math.nan)  # the vehicle's centre [m]
 
 
 @dataclass
@@ -277,4 +278,5 @@ class SimulatedQuadrotor:
                                  float(np.min(box_d, initial=math.inf)))
         for kind, ds in (("cylinder", cyl_d), ("box", box_d)):
             for i in np.flatnonzero(ds < 0.0):
-                self.contacts.append(Contact(t=self.t, kind=kind, index=int(i), depth=float(-ds[i])))
+                self.contacts.append(Contact(t=self.t, kind=kind, index=int(i), depth=float(-ds[i]),
+                                             position=tuple(float(v) for v in self._x[P])))

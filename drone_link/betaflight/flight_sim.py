@@ -13,11 +13,12 @@ commands. Every ``mocap_period`` it sends a motion-capture sample. Commands from
 
 from __future__ import annotations
 
+
 import multiprocessing as mp
 import socket
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -148,6 +149,7 @@ class _Bridge:
         elapsed = max(time.monotonic() - self.t0, 1e-9)
         return {"t": time.monotonic() - self.t0, "x": p.state, "motor_command": self.command.copy(),
                 "thrust": self.motors.thrust.copy(), "contacts": len(p.contacts), "collided": p.collided,
+                "first_contact": asdict(p.contacts[0]) if p.contacts else None,
                 "min_clearance": float(p.min_clearance), "steps": self.steps, "replies": self.replies,
                 "loop_hz": self.steps / elapsed, "reply_ratio": self.replies / max(self.steps, 1),
                 "realtime": _is_realtime(), "sitl_start_ups": self.sitl_start_ups}

@@ -281,3 +281,22 @@ def test_a_hop_to_a_handover_point_belongs_to_the_leg_it_serves():
     assign_flights(legs, [flight(GOAL_A, (0.0, -1.0)), flight(handover, GOAL_A), flight(GOAL_B, handover)])
     assert len(legs[0].xy) == 3 and len(legs[1].xy) == 6
     assert np.allclose(legs[1].xy[0], GOAL_A) and np.allclose(legs[1].xy[-1], GOAL_B)
+
+
+def test_a_collision_record_says_where_and_with_what():
+    """A trial judged 'collision' records where the plant first touched an obstacle and the object nearest there
+    (the SITL run's two collisions were otherwise undiagnosable)."""
+    from bench.scenarios import _contact_record
+    from drone_link.sim_drone import start_sim_drone
+    from sim.scenario import load_scenario
+
+    scene = load_scenario("scenario1").trial(0).scene
+    box = scene.object("blue_box_0")
+    h = start_sim_drone(scene, (box.x, box.y, 0.15), drone_id="contact", clock="sim")  # inside the box
+    try:
+        assert h.collided
+        rec = _contact_record(scene, h)
+    finally:
+        h.stop()
+    assert rec["nearest_object"] == "blue_box_0" and rec["depth_m"] > 0
+    assert rec["position"][:2] == pytest.approx([box.x, box.y], abs=0.01)

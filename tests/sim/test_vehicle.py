@@ -64,6 +64,7 @@ def test_collision_detection_cylinders_and_boxes():
     p.reset(hover_state((0.75, 0.0, 1.0)))  # 0.25 from the axis, 0.05 from the surface
     assert p.collided and p.contacts[0].kind == "cylinder"
     assert p.contacts[0].depth == pytest.approx(0.18 - 0.05)
+    assert p.contacts[0].position == pytest.approx((0.75, 0.0, 1.0))  # where it happened, for benchmark records
     p.reset(hover_state((1.0, 0.0, 1.8)))   # above the top by 0.3 > radius
     assert not p.collided
     p.reset(hover_state((-0.7, 0.0, 0.5)))  # 0.1 from the box face
