@@ -5,7 +5,8 @@ What differs from the NMPC's prediction model (all set in :class:`PlantConfig`):
 - first-order motor lag: each motor force follows its command with time constant ``motor_tau``;
 - linear aerodynamic drag on the air-relative velocity;
 - seeded wind gusts: an Ornstein-Uhlenbeck wind velocity per axis;
-- motor commands clipped to the thrust limits, and a floor at z = 0.
+- motor commands clipped to the thrust limits, and a floor at z = 0 (friction, and it holds a vehicle standing on
+  it level).
 
 Integration: RK4 at ``rate_hz`` (≥ 500 Hz) on the 17-dim state [x (13), motor forces (4)], quaternion
 re-normalised after every substep; wind is held over a substep. Collisions: the vehicle is a sphere of radius
@@ -231,11 +232,19 @@ class SimulatedQuadrotor:
         zn = z0 + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
         q = zn[Q.start:Q.stop] / ca.norm_2(zn[Q.start:Q.stop])
         p, v = zn[P.start:P.stop], zn[V.start:V.stop]
-        if cfg.floor:  # on the floor: no sinking, horizontal speed halved each substep
+        w = zn[W.start:W.stop]
+        if cfg.floor:
+            # on the floor: no sinking, horizontal speed halved each substep (friction), and the floor's reaction on
+            # the legs holds the vehicle level and still (rates zeroed, heading kept). Without it a flight
+            # controller spinning up on the floor tilted and turned the free body, which then slid on lift-off
             below = p[2] < 0.0
             p = ca.vertcat(p[0], p[1], ca.if_else(below, 0.0, p[2]))
             v = ca.if_else(below, ca.vertcat(0.5 * v[0], 0.5 * v[1], ca.fmax(v[2], 0.0)), v)
-        zn = ca.vertcat(p, v, q, zn[W.start:W.stop], zn[NX:])
+            q0 = z[Q.start:Q.stop]  # the heading before the substep: the floor's friction holds it too
+            yaw = ca.atan2(2 * (q0[0] * q0[3] + q0[1] * q0[2]), 1 - 2 * (q0[2] * q0[2] + q0[3] * q0[3]))
+            q = ca.if_else(below, ca.vertcat(ca.cos(yaw / 2), 0.0, 0.0, ca.sin(yaw / 2)), q)
+            w = ca.if_else(below, ca.DM.zeros(3), w)
+        zn = ca.vertcat(p, v, q, w, zn[NX:])
         # exact discretisation of the OU gust process
         decay = ca.exp(-h / cfg.wind_tau)
         mean = ca.DM(cfg.wind_mean)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from control.quadrotor import QuadrotorParams, dynamics, hover_state, rk4_step
+from control.quadrotor import QuadrotorParams, dynamics, hover_state, rk4_step, yaw_of
 from sim.vehicle import PlantConfig, SimulatedQuadrotor, sphere_clearances
 
 PARAMS = QuadrotorParams()
@@ -55,6 +55,22 @@ def test_free_fall_and_floor():
     assert x[2] == 0.0 and x[5] >= 0.0
 
 
+def test_the_floor_holds_a_standing_vehicle_level_until_it_lifts_off():
+    """Uneven thrust below the weight (a flight controller spinning up on the floor) neither tilts, turns nor
+    slides the vehicle; thrust above the weight lifts it off."""
+    p = SimulatedQuadrotor(PARAMS, PlantConfig.ideal(), seed=0)
+    p.reset(hover_state((0.3, -0.2, 0.0), yaw=0.7))
+    uneven = np.array([0.6, 0.2, 0.6, 0.2]) * PARAMS.hover_thrust  # a rolling torque, 40 % of the weight
+    for _ in range(100):
+        x = p.step(uneven, 0.01)
+    assert x[2] == 0.0 and np.allclose(x[:2], [0.3, -0.2], atol=1e-9)
+    assert abs(yaw_of(x[6:10]) - 0.7) < 1e-9 and np.allclose(x[6:10], hover_state((0, 0, 0), yaw=0.7)[6:10])
+    assert np.allclose(x[10:13], 0.0)
+    for _ in range(50):
+        x = p.step(np.full(4, 1.3 * PARAMS.hover_thrust), 0.01)
+    assert x[2] > 0.05
+
+
 def test_collision_detection_cylinders_and_boxes():
     cyl = [(1.0, 0.0, 0.2, 1.5)]
     box = [(-1.2, -0.2, 0.0, -0.8, 0.2, 1.0)]
@@ -103,6 +119,7 @@ def _numpy_plant_period(plant: SimulatedQuadrotor, x, f, wind, u, dt, noise):
 
     z = np.concatenate([x, f])
     for k in range(n_sub):
+        z_before = z.copy()
         k1 = deriv(z)
         k2 = deriv(z + 0.5 * h * k1)
         k3 = deriv(z + 0.5 * h * k2)
@@ -112,6 +129,10 @@ def _numpy_plant_period(plant: SimulatedQuadrotor, x, f, wind, u, dt, noise):
         if z[2] < 0:
             z[2] = 0.0
             z[3:6] = [0.5 * z[3], 0.5 * z[4], max(z[5], 0.0)]
+            w, qx, qy, qz = z_before[6:10]
+            yaw = np.arctan2(2 * (w * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+            z[6:10] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]  # held level, heading kept
+            z[10:13] = 0.0                                            # and still
         wind = mean + decay * (wind - mean) + gust * noise[k]
     return z[:13], z[13:], wind
 

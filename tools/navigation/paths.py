@@ -68,13 +68,7 @@ def astar_path(ctx: ToolContext, start_xy, goal_xy, altitude: float) -> np.ndarr
 
     grid = ctx.obstacle_map.grid(altitude, ctx.config.obstacle_inflation_m, ctx.config.grid_resolution_m)
     s, g = grid_cell(grid, start_xy), grid_cell(grid, goal_xy)
-    free = grid.free.copy()
-    # let the search leave a start that sits on the inflated margin (e.g. the take-off pad beside a wall)
-    if not free[s]:
-        r = 4
-        free[max(0, s[0] - r):s[0] + r + 1, max(0, s[1] - r):s[1] + r + 1] |= grid.clearance_m[
-            max(0, s[0] - r):s[0] + r + 1, max(0, s[1] - r):s[1] + r + 1] > 0.12
-        free[s] = True
+    free = free_with_start(grid, s)
     clearance_cells = grid.clearance_m / grid.resolution_m
     cells = astar(free, s, g, clearance=clearance_cells, clearance_weight=2.0, clearance_scale=4.0)
     if cells is None:
@@ -85,10 +79,22 @@ def astar_path(ctx: ToolContext, start_xy, goal_xy, altitude: float) -> np.ndarr
     return np.column_stack([xy, np.full(len(xy), altitude)])
 
 
+def free_with_start(grid, s: tuple[int, int], rescue_cells: int = 4) -> np.ndarray:
+    """The grid's free cells, with a start cell that sits on an inflated margin (the take-off pad beside a wall,
+    a drone pushed to the geofence's edge) freed, and the cells within ``rescue_cells`` of it that are more than
+    0.12 m from any obstacle, so a search can leave it. ``astar_path`` and ``astar_length`` both use it: a plan
+    that the reachability check refuses could otherwise have been flown, and the other way round."""
+    free = grid.free.copy()
+    if not free[s]:
+        r = rescue_cells
+        win = (slice(max(0, s[0] - r), s[0] + r + 1), slice(max(0, s[1] - r), s[1] + r + 1))
+        free[win] |= grid.clearance_m[win] > 0.12
+        free[s] = True
+    return free
+
+
 def astar_length(grid, a_xy, b_xy) -> float:
     """A* path length [m] between two world points on the grid (inf if unreachable)."""
     s, g = grid_cell(grid, a_xy), grid_cell(grid, b_xy)
-    free = grid.free.copy()
-    free[s] = True  # the start may sit on an inflated margin (e.g. the drone on its pad)
-    cells = astar(free, s, g)
+    cells = astar(free_with_start(grid, s), s, g)
     return path_length(cells, grid.resolution_m)
