@@ -41,6 +41,9 @@ class DetourConfig(Protocol):
     def detour_margin(self) -> float: ...            # extra radius of a detour around r_safe [m]
 
     @property
+    def detour_fence_inset(self) -> float: ...      # a detour keeps this far inside geofence_min/max [m]
+
+    @property
     def geofence_min(self) -> tuple[float, float, float]: ...
 
     @property
@@ -176,8 +179,8 @@ def plan_detour(path: ArcLengthPath, s_k: float, x: np.ndarray, obstacles: np.nd
     s_join = float(s_ahead[j])
     p_join = path.position(s_join)
 
-    lo = np.asarray(cfg.geofence_min[:2]) + 0.05
-    hi = np.asarray(cfg.geofence_max[:2]) - 0.05
+    lo = np.asarray(cfg.geofence_min[:2]) + cfg.detour_fence_inset
+    hi = np.asarray(cfg.geofence_max[:2]) - cfg.detour_fence_inset
     xs, ys, clear = _clearance_grid(obs, lo, hi, res)
     margin = infl + cfg.detour_margin
     # 1 in free space, rising towards obstacles, expensive inside the inflated disks

@@ -95,6 +95,8 @@ class NMPCConfig(BaseModel):
     stall_min_progress: float = Field(0.08, ge=0.0, description="progress [m] below which a window is a stall")
     goal_tolerance: float = Field(0.15, gt=0.0, description="distance to the path end counted as arrived [m]")
     detour_margin: float = Field(0.20, ge=0.0, description="extra radius of a detour around r_safe [m]")
+    detour_fence_inset: float = Field(0.05, ge=0.0, description="a detour keeps this far inside the state "
+                                      "bounds' x-y box [m] (the onboard node: inside its geofence proper)")
     escape: bool = Field(True, description="re-route around the blocking obstacle when stalled")
 
 

@@ -143,8 +143,12 @@ def build_controller(params, cfg: OnboardConfig):
     tol = cfg.geofence_tolerance + 0.1
     nmpc_cfg = base.model_copy(update={
         "control_period": cfg.period,
+        # the state bounds give the QP room beyond the fence (a vehicle pushed outside stays feasible), but a
+        # detour is planned inside the fence proper: one through that room put the vehicle past the breach
+        # tolerance, the node held, and the leg stalled against the fence (generated scenario 137)
         "geofence_min": (g.xmin - tol, g.ymin - tol, min(base.geofence_min[2], 0.05)),
         "geofence_max": (g.xmax + tol, g.ymax + tol, g.zmax + tol),
+        "detour_fence_inset": tol + base.detour_fence_inset,
     })
     ctrl = NMPCController(params, nmpc_cfg, solver="rti")
     ctrl.set_obstacles(list(cfg.obstacles))

@@ -61,3 +61,22 @@ def test_escape_reaches_goal_where_plain_nmpc_stalls():
     assert res.exit == "goal", (res.x[-1], ctrl.stall_events)
     assert ctrl.escapes >= 1
     assert not plant.collided and plant.min_clearance > 0.0
+
+
+def test_a_detour_beside_the_fence_stays_inside_it():
+    """The onboard node's state bounds reach 0.25 m past its geofence (room for a vehicle pushed outside); a
+    detour planned through that room put the vehicle past the breach tolerance and the node held. With the
+    node's inset the detour stays inside the fence proper, on the open side of the obstacle."""
+    fence = 1.3
+    room = 0.25
+    cfg = NMPCConfig(codegen=False, geofence_min=(-fence - room, -fence - room, 0.05),
+                     geofence_max=(fence + room, fence + room, 2.6))
+    path = ArcLengthPath(np.array([[-1.0, -1.1, 1], [1.0, -1.1, 1]], float))  # 0.2 m inside the fence
+    cyl = np.array([[0.0, -0.8, 0.2, 2.0], [0.0, -0.3, 0.3, 2.0]])           # blocked, the north side too
+    x = hover_state((-0.55, -1.1, 1.0))
+    s_k = path.project(x[:3])[0]
+    loose = plan_detour(path, s_k, x, cyl, cfg)
+    inset = plan_detour(path, s_k, x, cyl, cfg.model_copy(update={"detour_fence_inset": room + 0.05}))
+    assert loose is not None and inset is not None
+    assert np.min(loose[:, 1]) < -fence - 0.15  # through the room past the breach tolerance: the node holds
+    assert np.all(np.abs(inset[:, :2]) <= fence - 0.05 + 1e-9)
