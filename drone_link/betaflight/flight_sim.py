@@ -13,7 +13,6 @@ commands. Every ``mocap_period`` it sends a motion-capture sample. Commands from
 
 from __future__ import annotations
 
-
 import multiprocessing as mp
 import socket
 import threading
