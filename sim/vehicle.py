@@ -5,8 +5,8 @@ What differs from the NMPC's prediction model (all set in :class:`PlantConfig`):
 - first-order motor lag: each motor force follows its command with time constant ``motor_tau``;
 - linear aerodynamic drag on the air-relative velocity;
 - seeded wind gusts: an Ornstein-Uhlenbeck wind velocity per axis;
-- motor commands clipped to the thrust limits, and a floor at z = 0 (friction, and it holds a vehicle standing on
-  it level).
+- motor commands clipped to the thrust limits, and a floor at z = 0 (friction; a vehicle standing on it is held
+  level and still, one lying tilted stays as it lies).
 
 Integration: RK4 at ``rate_hz`` (≥ 500 Hz) on the 17-dim state [x (13), motor forces (4)], quaternion
 re-normalised after every substep; wind is held over a substep. Collisions: the vehicle is a sphere of radius
@@ -51,6 +51,9 @@ class PlantConfig(BaseModel):
         """The controller's model exactly: no mismatch, lag, drag or wind (for tests)."""
         return cls(mass_scale=1.0, inertia_scale=(1.0, 1.0, 1.0), motor_tau=0.0, drag=(0.0, 0.0, 0.0),
                    wind_std=0.0)
+
+
+STANDING_TILT_DEG = 30.0  # on the floor within this of level a vehicle falls back onto its legs (set down level)
 
 
 @dataclass
@@ -234,15 +237,18 @@ class SimulatedQuadrotor:
         p, v = zn[P.start:P.stop], zn[V.start:V.stop]
         w = zn[W.start:W.stop]
         if cfg.floor:
-            # on the floor: no sinking, horizontal speed halved each substep (friction), and the floor's reaction on
-            # the legs holds the vehicle level and still (rates zeroed, heading kept). Without it a flight
-            # controller spinning up on the floor tilted and turned the free body, which then slid on lift-off
+            # on the floor: no sinking, horizontal speed halved each substep (friction), rates zeroed, and the legs
+            # set a vehicle within STANDING_TILT_DEG of level down level (heading kept); one tilted further lies
+            # as it is (on its side: Betaflight must still see the tilt). Without this a flight controller
+            # spinning up on the floor tilted and turned the free body, which then slid 10-28 cm on lift-off
             below = p[2] < 0.0
             p = ca.vertcat(p[0], p[1], ca.if_else(below, 0.0, p[2]))
             v = ca.if_else(below, ca.vertcat(0.5 * v[0], 0.5 * v[1], ca.fmax(v[2], 0.0)), v)
-            q0 = z[Q.start:Q.stop]  # the heading before the substep: the floor's friction holds it too
+            q0 = z[Q.start:Q.stop]  # the attitude before the substep
             yaw = ca.atan2(2 * (q0[0] * q0[3] + q0[1] * q0[2]), 1 - 2 * (q0[2] * q0[2] + q0[3] * q0[3]))
-            q = ca.if_else(below, ca.vertcat(ca.cos(yaw / 2), 0.0, 0.0, ca.sin(yaw / 2)), q)
+            standing = 1 - 2 * (q0[1] * q0[1] + q0[2] * q0[2]) >= math.cos(math.radians(STANDING_TILT_DEG))
+            level = ca.vertcat(ca.cos(yaw / 2), 0.0, 0.0, ca.sin(yaw / 2))
+            q = ca.if_else(below, ca.if_else(standing, level, q0), q)
             w = ca.if_else(below, ca.DM.zeros(3), w)
         zn = ca.vertcat(p, v, q, w, zn[NX:])
         # exact discretisation of the OU gust process

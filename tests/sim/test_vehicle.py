@@ -57,7 +57,8 @@ def test_free_fall_and_floor():
 
 def test_the_floor_holds_a_standing_vehicle_level_until_it_lifts_off():
     """Uneven thrust below the weight (a flight controller spinning up on the floor) neither tilts, turns nor
-    slides the vehicle; thrust above the weight lifts it off."""
+    slides the vehicle; thrust above the weight lifts it off. A vehicle lying tilted stays tilted (Betaflight
+    must still see it so and refuse to arm)."""
     p = SimulatedQuadrotor(PARAMS, PlantConfig.ideal(), seed=0)
     p.reset(hover_state((0.3, -0.2, 0.0), yaw=0.7))
     uneven = np.array([0.6, 0.2, 0.6, 0.2]) * PARAMS.hover_thrust  # a rolling torque, 40 % of the weight
@@ -69,6 +70,11 @@ def test_the_floor_holds_a_standing_vehicle_level_until_it_lifts_off():
     for _ in range(50):
         x = p.step(np.full(4, 1.3 * PARAMS.hover_thrust), 0.01)
     assert x[2] > 0.05
+    tilted = hover_state((0.0, 0.0, 0.0))
+    tilted[6:10] = [np.cos(np.radians(20)), np.sin(np.radians(20)), 0.0, 0.0]  # 40 degrees of roll
+    p.reset(tilted)
+    x = p.step(np.zeros(4), 0.5)
+    assert np.allclose(x[6:10], tilted[6:10]) and x[2] == 0.0
 
 
 def test_collision_detection_cylinders_and_boxes():
@@ -130,9 +136,12 @@ def _numpy_plant_period(plant: SimulatedQuadrotor, x, f, wind, u, dt, noise):
             z[2] = 0.0
             z[3:6] = [0.5 * z[3], 0.5 * z[4], max(z[5], 0.0)]
             w, qx, qy, qz = z_before[6:10]
-            yaw = np.arctan2(2 * (w * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
-            z[6:10] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]  # held level, heading kept
-            z[10:13] = 0.0                                            # and still
+            if 1 - 2 * (qx * qx + qy * qy) >= np.cos(np.radians(30.0)):  # standing: set down level, heading kept
+                yaw = np.arctan2(2 * (w * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+                z[6:10] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
+            else:                                                       # lying tilted: as it lies
+                z[6:10] = z_before[6:10]
+            z[10:13] = 0.0
         wind = mean + decay * (wind - mean) + gust * noise[k]
     return z[:13], z[13:], wind
 
