@@ -22,6 +22,7 @@ Motor layout implied by the mixing matrix (τ = r × F, body x forward, y left, 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from types import SimpleNamespace
 from typing import Any
@@ -243,6 +244,12 @@ def yaw_of(q: np.ndarray) -> float:
     """Yaw ψ [rad] of a (4,) quaternion (ZYX convention)."""
     w, x, y, z = q
     return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+def tilt_of(q: np.ndarray) -> float:
+    """Tilt [rad] of a (4,) quaternion: the angle between the body z axis and the world's (0 = level)."""
+    w, x, y, z = np.asarray(q, float) / max(float(np.linalg.norm(q)), 1e-12)
+    return math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y))))
 
 
 def hover_state(position=(0.0, 0.0, 1.0), yaw: float = 0.0) -> np.ndarray:

@@ -40,7 +40,9 @@ class SimDroneHandle:
     def first_contact(self) -> dict | None:
         """The plant's first contact since reset (t, kind, index, depth, position), in-process only; for
         benchmark records."""
-        contacts = getattr(getattr(getattr(self.node, "vehicle", None), "plant", None), "contacts", None)
+        if self.node is None:
+            return None
+        contacts = self.node.vehicle.plant.contacts
         return dataclasses.asdict(contacts[0]) if contacts else None
 
     def stop(self) -> None:

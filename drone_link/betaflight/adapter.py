@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from control.quadrotor import GRAVITY, QuadrotorParams, quat_to_rotmat
+from control.quadrotor import GRAVITY, QuadrotorParams, quat_to_rotmat, tilt_of
 from drone_link.betaflight.links import MspRcLink, PoseReceiver, UdpRcLink
 from drone_link.betaflight.msp import Attitude, MspError, RawImu, StatusEx
 from drone_link.betaflight.msp_client import MspClient, MspPortError, MspTimeout
@@ -224,10 +224,7 @@ class BetaflightVehicleAdapter:
     def _mocap_tilt_deg(self) -> float:
         """The vehicle's tilt [deg] by motion capture (inf without a pose: nothing says it is level)."""
         pose = self.poses.latest()
-        if pose is None:
-            return math.inf
-        w, x, y, z = np.asarray(pose.quaternion, float) / max(float(np.linalg.norm(pose.quaternion)), 1e-9)
-        return math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y)))))
+        return math.inf if pose is None else math.degrees(tilt_of(pose.quaternion))
 
     def _angle_detail(self, blocks: list[str]) -> str:
         """For an ANGLE refusal: what Betaflight's estimate and motion capture each say, so the two can be told

@@ -19,7 +19,7 @@ import warnings
 import numpy as np
 import pytest
 
-from control.quadrotor import hover_state
+from control.quadrotor import hover_state, tilt_of
 from drone_link.betaflight.sitl import sitl_available
 
 ok, why = sitl_available()
@@ -84,11 +84,6 @@ def _sim_summary(sim) -> str:
             f"{t['loop_hz']:.0f} Hz, reply ratio {t['reply_ratio']:.2f}")
 
 
-def _tilt_deg(q) -> float:
-    w, x, y, z = q
-    return math.degrees(math.acos(max(-1.0, min(1.0, 1 - 2 * (x * x + y * y)))))
-
-
 def test_node_flies_through_sitl_and_betaflight_failsafe_lands_when_the_node_is_killed(procs, clients, flight_sim):
     proc, client = _node_on(procs, clients, flight_sim)
     reply = client.command("takeoff", timeout_s=20.0, arg=1.0)
@@ -133,7 +128,7 @@ def test_node_flies_through_sitl_and_betaflight_failsafe_lands_when_the_node_is_
     assert not truth["collided"], "the failsafe landing hit something"
     # Betaflight holds the last sticks until it declares RX loss (150 ms; the adapter bounds the rates it asks
     # for), then stage 2 (failsafe_delay 0.1 s has passed by then) levels in ANGLE mode and sinks to the floor
-    tilts = [_tilt_deg(r[7:11]) for r in fall]
+    tilts = [math.degrees(tilt_of(r[7:11])) for r in fall]
     vz = max(abs(r[6]) for r in fall)
     print(f"failsafe landing: tilt max {max(tilts):.1f} deg, at rest {tilts[-1]:.1f} deg, |vz| max {vz:.2f} m/s, "
           f"rest at ({truth['x'][0]:.2f}, {truth['x'][1]:.2f}, {truth['x'][2]:.2f})")
