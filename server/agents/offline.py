@@ -40,7 +40,6 @@ RETRY_THRESHOLD = 0.2  # a target not found at the paper's 0.3 is looked for onc
 MAX_LOOKS = 3        # turns per target before grounding on what the views show
 SCAN_STEP_DEG = 90.0  # heading step of a scan (the FPV camera sees 87 degrees across)
 APPROACH_M = 1.2      # a target still unseen when faced is looked at again from a vantage point this far
-LOOK_ALIKE_M = 0.5    # a sighting this far from every tracked object of its category is not it (ground's own radius)
 
 
 def needs_look(tv: dict[str, Any]) -> bool:
@@ -62,17 +61,17 @@ def look_arguments(tv: dict[str, Any], tracked_at: dict[str, list[list[float]]] 
     """Face a sighting cut off at an image border (top view first: it knows where the target is even when cut
     off); else the nearest object motion capture tracks under the target's category (``tracked_at``: category
     -> positions; it says where to look, the detector still has to find it there); otherwise turn
-    ``SCAN_STEP_DEG`` and look again (a scan). Where motion capture tracks the category, a cut-off sighting
-    farther than ``LOOK_ALIKE_M`` from every tracked object of it is a look-alike (the red box for "the scarlet
+    ``SCAN_STEP_DEG`` and look again (a scan). Where motion capture tracks the category, a cut-off sighting that
+    ``ground`` did not associate with one of those objects is a look-alike (the red box for "the scarlet
     extinguisher"): the tracked object is faced instead."""
     ev = {e["view"]: e for e in tv.get("evidence", [])}
-    spots = (tracked_at or {}).get(tv.get("matched_category") or "", [])
+    category = tv.get("matched_category")
+    spots = (tracked_at or {}).get(category or "", [])
     for view in ("top", "fpv"):
         e = ev.get(view, {})
         if e.get("detected") and e.get("truncated") and e.get("world"):
-            x, y = float(e["world"][0]), float(e["world"][1])
-            if not spots or any(math.hypot(p[0] - x, p[1] - y) <= LOOK_ALIKE_M for p in spots):
-                return {"target_world": [x, y]}
+            if not spots or e.get("tracked_category") == category:
+                return {"target_world": [float(e["world"][0]), float(e["world"][1])]}
     if spots:
         here = drone_xy if drone_xy is not None else (0.0, 0.0)
         x, y = min(spots, key=lambda p: math.hypot(p[0] - here[0], p[1] - here[1]))[:2]

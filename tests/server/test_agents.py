@@ -318,19 +318,23 @@ def test_look_arguments_face_a_sighting_then_the_tracked_object_then_scan():
     90-degree scan."""
     from server.agents.offline import SCAN_STEP_DEG, look_arguments
 
+    # ground associates a sighting with a tracked object within its radius (0.5 m), preferring the target's kind
     cut_off = {"matched_category": "drawer",
-               "evidence": [{"view": "top", "detected": True, "truncated": True, "world": [1.1, 0.0, 0.4]},
-                            {"view": "fpv", "detected": False}]}
+               "evidence": [{"view": "top", "detected": True, "truncated": True, "world": [1.1, 0.0, 0.4],
+                             "tracked_category": "drawer"}, {"view": "fpv", "detected": False}]}
+    look_alike = {"matched_category": "drawer",
+                  "evidence": [{"view": "top", "detected": True, "truncated": True, "world": [1.1, 0.0, 0.4],
+                                "tracked_category": None}, {"view": "fpv", "detected": False}]}
     unseen = {"matched_category": "drawer", "evidence": [{"view": "top", "detected": False},
                                                         {"view": "fpv", "detected": False}]}
     tracked = {"drawer": [[1.2, 0.3, 0.0], [-0.5, 0.4, 0.0]], "bin": [[0.1, 0.1, 0.0]]}
     assert look_arguments(cut_off, tracked, (0.0, 0.0)) == {"target_world": [1.1, 0.0]}
-    assert look_arguments(cut_off, {}, (0.0, 0.0)) == {"target_world": [1.1, 0.0]}  # nothing tracked to doubt it
+    assert look_arguments(look_alike, {}, (0.0, 0.0)) == {"target_world": [1.1, 0.0]}  # nothing tracked to doubt it
     assert look_arguments(unseen, tracked, (0.0, 0.0)) == {"target_world": [-0.5, 0.4]}  # the nearer drawer
-    # a cut-off sighting 0.5 m or more from every tracked drawer is a look-alike: face a tracked drawer instead
+    # a cut-off sighting ground associated with no tracked drawer is a look-alike: face a tracked drawer instead
     # (generated scenario 177: "the scarlet extinguisher" was a red box at the top image's border)
     far = {"drawer": [[1.2, 1.2, 0.0], [-0.5, 0.4, 0.0]]}
-    assert look_arguments(cut_off, far, (0.0, 0.0)) == {"target_world": [-0.5, 0.4]}
+    assert look_arguments(look_alike, far, (0.0, 0.0)) == {"target_world": [-0.5, 0.4]}
     assert look_arguments(unseen, {"bin": tracked["bin"]}, (0.0, 0.0)) == {"turn_deg": SCAN_STEP_DEG}
     assert look_arguments(unseen) == {"turn_deg": SCAN_STEP_DEG}
 
