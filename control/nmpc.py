@@ -139,13 +139,16 @@ def hover_command(params: QuadrotorParams, x: np.ndarray | None = None) -> np.nd
     qe = np.array(quat_multiply_generic([q_level[0], -q_level[1], -q_level[2], -q_level[3]], list(q)))
     if qe[0] < 0:
         qe = -qe
-    kp, kd = 8.0, 0.6
+    # ω ≈ 7 rad/s, ζ ≈ 0.7: levels a 30° tilt in ~0.4 s, well inside the motors' bandwidth (the first gains,
+    # 8 and 0.6, took over a second and rang, long enough for a vehicle to slide off while it tilted)
+    kp, kd, kv = 50.0, 10.0, 2.0
     jx, jy, jz = params.J
     tau = -np.array([jx, jy, jz]) * (kp * 2.0 * qe[1:] * np.array([1.0, 1.0, 0.0]) + kd * np.asarray(x[W]))
-    # thrust tilted back to vertical: T = m g / cos(tilt), limited
+    # thrust tilted back to vertical, T = m (g − k_v v_z) / cos(tilt), limited: hold altitude, don't sink
     tilt_cos = max(1.0 - 2.0 * (q[1] ** 2 + q[2] ** 2), 0.5)
+    collective = params.mass * (params.gravity - kv * float(x[5])) / tilt_cos
     mix = np.vstack([np.ones(4), params.mixing])
-    u = np.linalg.solve(mix, np.concatenate([[params.mass * params.gravity / tilt_cos], tau]))
+    u = np.linalg.solve(mix, np.concatenate([[collective], tau]))
     return np.clip(u, params.u_min, params.u_max)
 
 
@@ -233,8 +236,10 @@ class OCPFunctions:
 
 
 def build_qp_data_function(params: QuadrotorParams, cfg: NMPCConfig, fns: OCPFunctions):
-    """MX function qp_data(w̄, Pref, obs, a_ext, w_st, w_tm) -> (H, g, A, b, cost) of the GN-QP in Δw with
-    w = [x0 u0 … x_{N-1} u_{N-1} x_N]: ½ΔwᵀHΔw + gᵀΔw, A Δw = b (dynamics gaps, HPIPM layout)."""
+    """MX function qp_data(w̄, Pref, obs, a_ext, w_st, w_tm) -> (H, g, A, b, cost, dx_free) of the GN-QP in Δw
+    with w = [x0 u0 … x_{N-1} u_{N-1} x_N]: ½ΔwᵀHΔw + gᵀΔw, A Δw = b (dynamics gaps, HPIPM layout).
+    dx_free ((N+1)·NX): the states' steps of the QP's free response, Δx_0 = 0 and every Δu = 0 — the one point
+    that satisfies A Δw = b whatever the bounds, which the RTI uses to keep its QP feasible."""
     ca = fns.ca
     N = cfg.horizon
     nw = N * NZ + NX
@@ -270,9 +275,14 @@ def build_qp_data_function(params: QuadrotorParams, cfg: NMPCConfig, fns: OCPFun
         rows.append(ca.horzcat(*row))
     A = ca.vertcat(*rows)
     X_next = ca.horzcat(X[:, 1:], xN)
-    b = -ca.vec(xn - X_next)            # A Δw = −(f(x̄_k, ū_k) − x̄_{k+1})
-    return ca.Function("qp_data", [wbar, Pref, obs, a, w_st, w_tm], [H, g, A, b, ca.sum2(cost) + costN],
-                       ["w", "Pref", "obs", "a", "w_st", "w_tm"], ["H", "g", "A", "b", "cost"])
+    gaps = X_next - xn
+    b = ca.vec(gaps)                    # A Δw = −(f(x̄_k, ū_k) − x̄_{k+1})
+    free = [ca.MX(NX, 1)]               # Δx_{k+1} = A_k Δx_k − b_k from Δx_0 = 0
+    for k in range(N):
+        free.append(ca.mtimes(A_blocks[k], free[-1]) - gaps[:, k])
+    return ca.Function("qp_data", [wbar, Pref, obs, a, w_st, w_tm],
+                       [H, g, A, b, ca.sum2(cost) + costN, ca.vertcat(*free)],
+                       ["w", "Pref", "obs", "a", "w_st", "w_tm"], ["H", "g", "A", "b", "cost", "dx_free"])
 
 
 def residual_weights(cfg: NMPCConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -290,20 +300,30 @@ def build_rti_qp_function(cfg: NMPCConfig, fns: OCPFunctions, qp_data, lbw: np.n
         rti_qp(z) -> (H, g, A, b, dlb, dub),   z = [w̄, vec(Pref), obs, a_ext]
 
     so a step converts one numpy vector to CasADi and no bound arithmetic runs in Python. dlb/dub are the node
-    bounds relative to w̄, loosened where w̄ already violates them (a bound the warm start breaks must not make
-    the QP infeasible), and zero on x_0 (Δx_0 = 0 imposes x_0 = x(t); the vehicle is where it is). Weights and
-    bounds are constants of the function: they are fixed per controller."""
+    bounds relative to w̄, and zero on x_0 (Δx_0 = 0 imposes x_0 = x(t); the vehicle is where it is).
+
+    The bounds are loosened so that the QP is feasible by construction: to include 0 where w̄ already violates
+    them, and to include the free response (every Δu = 0) where the linearised dynamics from the measured x_0
+    break them. The first nodes' positions are all but fixed by x_0 (an input reaches a position through two
+    integrations), so a vehicle standing on the floor with a noisy downward velocity estimate, below the fence's
+    0.05 m floor, made the QP infeasible at every step: the solver failed for as long as the vehicle stayed there
+    and the fallback thrusts tipped it over. A bound loosened this way still pushes every later node inside.
+    Weights and bounds are constants of the function: they are fixed per controller."""
     ca = fns.ca
     pk = RTIPacking(cfg.horizon, fns.n_o)
     z = ca.MX.sym("z", pk.size)
     w = z[pk.w]
     Pref = ca.reshape(z[pk.pref], NP_STAGE, cfg.horizon + 1)
     w_st, w_tm = residual_weights(cfg)
-    H, g, A, b, _cost = qp_data(w, Pref, z[pk.obs], z[pk.a_ext], w_st, w_tm)
-    free = np.ones(pk.nw)
-    free[:NX] = 0.0
-    dlb = ca.fmin(lbw - w, 0.0) * free
-    dub = ca.fmax(ubw - w, 0.0) * free
+    H, g, A, b, _cost, dx_free = qp_data(w, Pref, z[pk.obs], z[pk.a_ext], w_st, w_tm)
+    N = cfg.horizon
+    # the free response laid out like Δw: node states from dx_free, inputs 0
+    dw_free = ca.vertcat(*[ca.vertcat(dx_free[k * NX:(k + 1) * NX], ca.MX(NU, 1)) for k in range(N)],
+                         dx_free[N * NX:])
+    movable = np.ones(pk.nw)
+    movable[:NX] = 0.0
+    dlb = ca.fmin(ca.fmin(lbw - w, 0.0), dw_free) * movable
+    dub = ca.fmax(ca.fmax(ubw - w, 0.0), dw_free) * movable
     return ca.Function("rti_qp", [z], [H, g, A, b, dlb, dub], ["z"], ["H", "g", "A", "b", "dlb", "dub"])
 
 

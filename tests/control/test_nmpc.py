@@ -129,6 +129,41 @@ def test_hover_command_levels_a_tilted_vehicle():
     assert np.allclose(hover_command(PARAMS, None), PARAMS.hover_thrust)
 
 
+def test_the_fallback_levels_a_30_degree_tilt_in_the_plant_before_it_slides_off():
+    """Closed loop with the plant: hover_command alone brings a 30° roll within 5° inside 0.5 s without ringing
+    (the first gains took over a second and rang, while a vehicle on the floor tipped over and slid)."""
+    from control.quadrotor import tilt_of
+
+    plant = SimulatedQuadrotor(PARAMS, PlantConfig(rate_hz=500), seed=0)
+    x0 = hover_state((0.0, 0.0, 1.0))
+    x0[6:10] = [np.cos(np.radians(15)), np.sin(np.radians(15)), 0.0, 0.0]
+    plant.reset(x0)
+    tilts = []
+    for _ in range(100):
+        plant.step(hover_command(PARAMS, plant.state), 0.01)
+        tilts.append(np.degrees(tilt_of(plant.state[6:10])))
+    assert max(tilts[50:]) < 5.0
+    assert plant.state[2] > 0.8  # held its height within 20 cm
+
+
+def test_a_vehicle_standing_below_the_fence_floor_keeps_a_feasible_qp():
+    """On the floor (z = 0, below the fence's 0.05 m floor) a take-off's first nodes are pinned by the measured
+    state, and mocap noise gives a downward velocity: the RTI QP was infeasible at every step (HPIPM 'min step'),
+    so the vehicle flew on fallback thrusts until it tipped and slid. The bounds now admit the free response."""
+    cfg = NMPCConfig(codegen=False, geofence_min=(-1.5, -1.5, 0.05), geofence_max=(1.5, 1.5, 2.5))
+    ctrl = NMPCController(PARAMS, cfg)
+    ctrl.set_path(np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0]]))
+    rng = np.random.default_rng(3)
+    statuses = []
+    for k in range(30):  # the floor holds the vehicle while the rotors spin up: the state does not rise
+        x = hover_state((0.0, 0.0, 0.0))
+        x[2] = rng.normal(0.0, 0.001)
+        x[3:6] = rng.normal(0.0, 0.08, 3)  # finite-difference velocity noise of a standing vehicle
+        x[5] = -abs(x[5]) - 0.03
+        statuses.append(ctrl.step(0.01 * k, x).status)
+    assert statuses == ["ok"] * 30, statuses
+
+
 def test_bad_arguments_raise_typed_errors():
     with pytest.raises(ValueError, match="solver"):
         NMPCController(PARAMS, CFG, solver="acados")
