@@ -297,23 +297,30 @@ HOP_END_M = 0.3  # a flight whose path ends farther than this from every leg goa
 
 def assign_flights(tracks: list[LegTrack], flights: list[Flight]) -> None:
     """Fill each leg's true track from the flights. Legs fly in order and a stall replan adds a flight to the same
-    leg, so a flight belongs to the leg, at or after the current one, whose goal is nearest the flight's end. A
-    flight whose path ends at no leg goal (a hop to a handover point, ``tools.navigation.legs.handover_point``)
-    belongs to the leg of the next flight that does. Turns in place (looking for a target, facing an FPV leg's
-    goal) belong to no leg."""
-    cur = 0
+    leg, so a flight that ends at the current leg's goal is that leg's. A flight that ends at no leg goal (a hop
+    to a handover or relay point, ``tools.navigation.legs.handover_point``) belongs to the leg of the next flight
+    that does, unless it failed (the leg ended there, short of its goal). One that ends at a later leg's goal
+    moves on to that leg only once the current leg's flying is over (a flight reached its goal, or failed): before
+    that it is a hop of the current leg, whose relay point can lie near a later leg's goal (generated trial 137:
+    0.18 m away, and the leg it served was judged not flown). Turns in place (looking for a target, facing an FPV
+    leg's goal) belong to no leg."""
+    cur, over = 0, False
     per_leg: dict[int, list[Flight]] = {}
     hops: list[Flight] = []
     for f in flights:
         if tracks and len(f.waypoints) and not is_turn(f):
             end = f.waypoints[-1, :2]
             dist = {j: float(np.hypot(*(end - tracks[j].goal_xy))) for j in range(cur, len(tracks))}
-            if min(dist.values()) > HOP_END_M:
+            at = {j: d for j, d in dist.items() if d <= HOP_END_M}
+            if cur not in at and not (at and over):
                 hops.append(f)
+                if getattr(f.result, "status", "reached") != "reached":  # the leg ends here, short of its goal
+                    per_leg.setdefault(cur, []).extend(hops)
+                    hops, over = [], True
                 continue
-            cur = min(dist, key=dist.get)
+            cur = min(at, key=at.get) if over else cur  # the nearest goal, once the current leg may be over
             per_leg.setdefault(cur, []).extend(hops + [f])
-            hops = []
+            hops, over = [], True
     for i, tr in enumerate(tracks):
         fl = [f for f in per_leg.get(i, []) if len(f.x)]
         if fl:

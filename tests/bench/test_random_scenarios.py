@@ -81,6 +81,9 @@ REGRESSIONS = {
     97: "find the person nearest to the fire extinguisher",
     # the second leg's hover point was 0.22 m from the first's, inside the reach tolerance: it was never flown
     110: "go to the water bottle, the woman, the cleaner and the attache case",
+    # the planned route squeezed through a 0.47 m gap the NMPC stalls in (now rejected; A* goes round), and the
+    # judge credited the leg's relay hop, 0.18 m from the next leg's goal, to the next leg
+    137: "navigate to the vacuum cleaner and the heater",
     # a red box cut off at the top image's border was faced instead of the tracked extinguisher
     177: "find the scarlet extinguisher",
 }

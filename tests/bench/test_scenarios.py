@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -281,6 +283,27 @@ def test_a_hop_to_a_handover_point_belongs_to_the_leg_it_serves():
     assign_flights(legs, [flight(GOAL_A, (0.0, -1.0)), flight(handover, GOAL_A), flight(GOAL_B, handover)])
     assert len(legs[0].xy) == 3 and len(legs[1].xy) == 6
     assert np.allclose(legs[1].xy[0], GOAL_A) and np.allclose(legs[1].xy[-1], GOAL_B)
+
+
+def test_a_relay_hop_that_ends_near_a_later_legs_goal_stays_with_its_own_leg():
+    """Trial 137: leg 0's first flight went to a relay point 0.18 m from leg 1's goal; credited to leg 1, it
+    left leg 0 (reached 4 mm from its goal) judged 'not flown'. A later goal counts once the current leg is over."""
+    def flight(end, x0, status="reached"):
+        x = np.zeros((3, 13)); x[:, :2] = np.linspace(x0, end, 3)
+        return Flight(wall_start=0.0, waypoints=np.array([[*x0, 1.0], [*end, 1.0]]), result=SimpleNamespace(status=status),
+                      t=np.arange(3.0), x=x)
+
+    legs = [LegTrack(0, "fire extinguisher", "top", GOAL_A), LegTrack(1, "blue box", "top", GOAL_B)]
+    relay = (GOAL_B[0] + 0.15, GOAL_B[1] + 0.1)
+    assign_flights(legs, [flight(relay, (0.0, -1.0)), flight(GOAL_A, relay), flight(GOAL_B, GOAL_A)])
+    assert len(legs[0].xy) == 6 and np.allclose(legs[0].xy[-1], GOAL_A)
+    assert len(legs[1].xy) == 3 and np.allclose(legs[1].xy[-1], GOAL_B)
+    # a leg whose flight failed short of its goal is over: the next flight to leg 1's goal is leg 1's
+    legs = [LegTrack(0, "fire extinguisher", "top", GOAL_A), LegTrack(1, "blue box", "top", GOAL_B)]
+    short = (GOAL_A[0] - 0.8, GOAL_A[1])
+    assign_flights(legs, [flight(short, (0.0, -1.0), "failed"), flight(GOAL_B, short)])
+    assert len(legs[0].xy) == 3 and np.allclose(legs[0].xy[-1], short)  # judged 'not reached', with its distance
+    assert len(legs[1].xy) == 3 and np.allclose(legs[1].xy[-1], GOAL_B)
 
 
 def test_a_collision_record_says_where_and_with_what():

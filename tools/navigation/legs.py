@@ -29,7 +29,7 @@ import numpy as np
 
 from tools.context import ToolContext
 from tools.errors import ToolError
-from tools.navigation.paths import GOAL_TOLERANCE_M, astar_path, check_path, known_blocked
+from tools.navigation.paths import GOAL_TOLERANCE_M, astar_path, check_path, known_blocked, squeeze_problem
 from tools.navigation.visibility import (
     OUTSIDE_TOP_VIEW,
     RELAY_MAX_M,
@@ -135,7 +135,10 @@ def _plan_top(ctx: ToolContext, obs, start_xy, goal_xy, altitude, seed):
             px[i] = relay
             link = float(np.hypot(*(cam.pixel_to_plane(relay[None], 0.0)[0, :2] - np.asarray(xy, float))))
             notes.append(f"the {name} lies outside the top view: {link:.2f} m straight link to it")
-    res = planner.plan(img, px[0], px[1], seed=seed, occupancy=occ)
+    # candidates through a gap the NMPC would stall in are rejected here, so the shortest other one is flown
+    res = planner.plan(img, px[0], px[1], seed=seed, occupancy=occ,
+                       check=lambda path_px: squeeze_problem(
+                           ctx, planner.to_world(path_px, cam, z_flight=altitude), altitude) or "")
     if not res.success:
         reasons = sorted({c.reason for c in res.candidates if c.reason})
         return res, "diffusion planner found no valid candidate (" + "; ".join(reasons[:3]) + ")", None

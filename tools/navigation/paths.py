@@ -1,7 +1,8 @@
 """Whether a world path is flyable on the arena's obstacle map, and A* routes and lengths on its grid.
 
 ``check_path`` is the last word before a path goes to the drone: clearance along it, end near the goal, inside
-the onboard geofence (the node refuses a whole leg with one waypoint outside).
+the onboard geofence (the node refuses a whole leg with one waypoint outside), and no gap the onboard NMPC
+cannot fly through (``nmpc_squeezed``).
 """
 
 from __future__ import annotations
@@ -15,6 +16,12 @@ from world.geometry import densify, path_length
 GOAL_TOLERANCE_M = 0.3     # the planned path must end this close to the goal
 CLEARANCE_SLACK_M = 0.10   # a path may cut the inflated margin by this much (the NMPC keeps its own margin)
 CHECK_STEP_M = 0.05        # spacing of the points a world path is checked at on the obstacle grid (its cell size)
+# The NMPC's obstacle cost (control.obstacles) acts inside r + inflation of each covering cylinder. Into one
+# obstacle's keep-out it deviates and passes; between two, the sideways pulls cancel and the costs add up along
+# the path, so it stalls in front of the gap. Measured at 0.5 m/s between two cylinders: it passes 4.5 cm into
+# both keep-outs and stalls at 5.5 cm (generated trial 137 stalled so in a 0.47 m gap between two boxes that the
+# footprint clearance allows).
+SQUEEZE_M = 0.035
 
 
 def check_path(ctx: ToolContext, path_world: np.ndarray, goal_xy, altitude: float) -> str | None:
@@ -35,7 +42,38 @@ def check_path(ctx: ToolContext, path_world: np.ndarray, goal_xy, altitude: floa
     if len(bad):
         p = dense[3 + bad[0]]
         return f"path passes {clear[3 + bad[0]]:.2f} m from an obstacle at ({p[0]:.2f}, {p[1]:.2f})"
+    return squeeze_problem(ctx, dense, altitude)
+
+
+def squeeze_problem(ctx: ToolContext, path_world: np.ndarray, altitude: float) -> str | None:
+    """Why the onboard NMPC cannot fly ``path_world`` (a gap it stalls in, see ``SQUEEZE_M``), or None. Its first
+    few centimetres are left out: the drone starts where it is."""
+    dense = densify(np.asarray(path_world, float), CHECK_STEP_M)
+    bad = np.flatnonzero(nmpc_squeezed(ctx, dense[3:, :2], altitude))
+    if len(bad):
+        p = dense[3 + bad[0]]
+        return (f"path squeezes between two obstacles at ({p[0]:.2f}, {p[1]:.2f}), a gap the onboard NMPC "
+                "cannot fly through")
     return None
+
+
+def nmpc_squeezed(ctx: ToolContext, xy: np.ndarray, altitude: float) -> np.ndarray:
+    """Floor points (N, 2) -> (N,) bool: inside the NMPC's keep-out (covering cylinder radius + its inflation) of
+    two different obstacles, by more than ``SQUEEZE_M`` each, at flight ``altitude``."""
+    from control.obstacles import ObstacleCostConfig
+
+    occ = ObstacleCostConfig()
+    xy = np.atleast_2d(np.asarray(xy, float))
+    depth = [np.full(len(xy), -np.inf)]  # per obstacle: the deepest point into one of its cylinders' keep-out
+    for group in ctx.obstacle_map.cylinder_groups():
+        cyl = np.array([c for c in group if c[3] + occ.m_z >= altitude - 0.1]).reshape(-1, 4)
+        if len(cyl):
+            d = np.hypot(xy[:, None, 0] - cyl[None, :, 0], xy[:, None, 1] - cyl[None, :, 1])
+            depth.append(np.max(cyl[None, :, 2] + occ.inflation - d, axis=1))
+    if len(depth) < 3:
+        return np.zeros(len(xy), bool)
+    second = np.sort(np.stack(depth), axis=0)[-2]
+    return second > SQUEEZE_M
 
 
 def _known_limits(ctx: ToolContext, xy: np.ndarray, altitude: float):
@@ -69,6 +107,13 @@ def astar_path(ctx: ToolContext, start_xy, goal_xy, altitude: float) -> np.ndarr
     grid = ctx.obstacle_map.grid(altitude, ctx.config.obstacle_inflation_m, ctx.config.grid_resolution_m)
     s, g = grid_cell(grid, start_xy), grid_cell(grid, goal_xy)
     free = free_with_start(grid, s)
+    # no route through a gap the NMPC stalls in (the start and goal cells stay as they are: the drone is there,
+    # and the goal's own standoff rules apply to it)
+    keep = free[s], free[g]
+    rr, cc = np.nonzero(free)
+    squeezed = nmpc_squeezed(ctx, grid.cell_to_world(np.stack([rr, cc], 1)), altitude)
+    free[rr[squeezed], cc[squeezed]] = False
+    free[s], free[g] = keep
     clearance_cells = grid.clearance_m / grid.resolution_m
     cells = astar(free, s, g, clearance=clearance_cells, clearance_weight=2.0, clearance_scale=4.0)
     if cells is None:

@@ -21,3 +21,35 @@ def test_a_drone_at_the_geofence_edge_can_still_be_routed_from():
     assert free_with_start(grid, s)[s]
     assert math.isfinite(astar_length(grid, start, goal))
     assert abs(astar_length(grid, start, goal) - 1.3) < 0.15  # straight in, not a detour
+
+
+def _two_boxes(gap_m: float):
+    """Two tall 0.3 m boxes side by side across x = 0, ``gap_m`` apart (faces)."""
+    from tests.tools.scenes import arena, context, obj
+
+    half = gap_m / 2 + 0.15
+    scene = arena([obj("blue_box", -half, 0.0, size=(0.3, 0.3, 1.5)),
+                   obj("black_box", half, 0.0, size=(0.3, 0.3, 1.5))])
+    return context(scene)
+
+
+def test_a_path_through_a_gap_the_nmpc_stalls_in_is_rejected_and_a_star_goes_around():
+    """Generated trial 137: a 0.47 m gap clears the footprint check (0.15 m from each face) but not the NMPC's
+    obstacle cost, which acts 0.30 m beyond each covering cylinder; the NMPC stalled in front of it."""
+    import numpy as np
+
+    from tools.navigation.paths import astar_path, check_path
+
+    straight = np.array([[0.0, -1.0, 1.0], [0.0, 1.0, 1.0]])
+    narrow = _two_boxes(0.47)
+    try:
+        assert "squeezes between two obstacles" in check_path(narrow, straight, (0.0, 1.0), 1.0)
+        route = astar_path(narrow, (0.0, -1.0), (0.0, 1.0), 1.0)
+        assert route is not None and np.abs(route[:, 0]).max() > 0.5  # around a box, not between them
+    finally:
+        narrow.close()
+    wide = _two_boxes(1.0)
+    try:
+        assert check_path(wide, straight, (0.0, 1.0), 1.0) is None
+    finally:
+        wide.close()
