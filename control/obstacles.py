@@ -79,6 +79,17 @@ def obstacle_residuals(p: np.ndarray, obstacles: np.ndarray, cfg: ObstacleCostCo
     return obstacle_residual_generic(p, obstacles.T, cfg, _np_ops())
 
 
+def obstacle_residuals_at(xy: np.ndarray, z: float, obstacles: np.ndarray,
+                          cfg: ObstacleCostConfig = ObstacleCostConfig()) -> np.ndarray:
+    """h_obs of each obstacle (M, 4) at each of N points (N, 2) at height z: (N, M)."""
+    xy = np.atleast_2d(np.asarray(xy, float))
+    ob = np.asarray(obstacles, float).reshape(-1, 4)
+    ops = _np_ops()
+    gamma = vertical_activation_generic(float(z), ob[:, 3], cfg, ops)
+    eta = penetration_generic(xy[:, None, 0], xy[:, None, 1], ob[None, :, 0], ob[None, :, 1], ob[None, :, 2], cfg, ops)
+    return gamma[None, :] * eta
+
+
 def casadi_obstacle_residuals(p, obstacles, cfg: ObstacleCostConfig = ObstacleCostConfig()):
     """h_obs as a CasADi column (n_o×1) for p (3×1) and an obstacle parameter matrix ``obstacles`` (4×n_o)."""
     import casadi as ca

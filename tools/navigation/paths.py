@@ -1,8 +1,8 @@
 """Whether a world path is flyable on the arena's obstacle map, and A* routes and lengths on its grid.
 
 ``check_path`` is the last word before a path goes to the drone: clearance along it, end near the goal, inside
-the onboard geofence (the node refuses a whole leg with one waypoint outside), and no gap the onboard NMPC
-cannot fly through (``nmpc_squeezed``).
+the onboard geofence (the node refuses a whole leg with one waypoint outside), and no gap the onboard NMPC may
+stall in when there is a way round (``squeeze_problem``).
 """
 
 from __future__ import annotations
@@ -18,9 +18,10 @@ CLEARANCE_SLACK_M = 0.10   # a path may cut the inflated margin by this much (th
 CHECK_STEP_M = 0.05        # spacing of the points a world path is checked at on the obstacle grid (its cell size)
 # The NMPC's obstacle cost (control.obstacles) acts inside r + inflation of each covering cylinder. Into one
 # obstacle's keep-out it deviates and passes; between two, the sideways pulls cancel and the costs add up along
-# the path, so it stalls in front of the gap. Measured at 0.5 m/s between two cylinders: it passes 4.5 cm into
-# both keep-outs and stalls at 5.5 cm (generated trial 137 stalled so in a 0.47 m gap between two boxes that the
-# footprint clearance allows).
+# the path, so it may stall in front of the gap. Measured at 0.5 m/s between two facing cylinders: it passes
+# 4.5 cm into both keep-outs and stalls at 5.5 cm. Generated trial 137 stalled so in a 0.47 m gap between two
+# boxes that the footprint clearance allows; trial 123 flies a gap as deep whose approach differs, and has no
+# other way. So such a gap is avoided where a way round exists, not refused.
 SQUEEZE_M = 0.035
 
 
@@ -46,34 +47,37 @@ def check_path(ctx: ToolContext, path_world: np.ndarray, goal_xy, altitude: floa
 
 
 def squeeze_problem(ctx: ToolContext, path_world: np.ndarray, altitude: float) -> str | None:
-    """Why the onboard NMPC cannot fly ``path_world`` (a gap it stalls in, see ``SQUEEZE_M``), or None. Its first
-    few centimetres are left out: the drone starts where it is."""
-    dense = densify(np.asarray(path_world, float), CHECK_STEP_M)
+    """Why ``path_world`` should not be flown: it passes a gap the onboard NMPC may stall in (``nmpc_squeezed``)
+    while A* finds a way round. None when it passes none, or when the gap is the only way (then it is flown:
+    the threshold is measured between two facing cylinders, and the NMPC has flown such gaps elsewhere). Its
+    first few centimetres are left out: the drone starts where it is."""
+    path_world = np.asarray(path_world, float)
+    dense = densify(path_world, CHECK_STEP_M)
     bad = np.flatnonzero(nmpc_squeezed(ctx, dense[3:, :2], altitude))
-    if len(bad):
-        p = dense[3 + bad[0]]
-        return (f"path squeezes between two obstacles at ({p[0]:.2f}, {p[1]:.2f}), a gap the onboard NMPC "
-                "cannot fly through")
-    return None
+    if not len(bad) or _astar_cells(ctx, path_world[0, :2], path_world[-1, :2], altitude, True)[0] is None:
+        return None
+    p = dense[3 + bad[0]]
+    return (f"path squeezes between two obstacles at ({p[0]:.2f}, {p[1]:.2f}), a gap the onboard NMPC may stall "
+            "in, and there is a way round")
 
 
 def nmpc_squeezed(ctx: ToolContext, xy: np.ndarray, altitude: float) -> np.ndarray:
-    """Floor points (N, 2) -> (N,) bool: inside the NMPC's keep-out (covering cylinder radius + its inflation) of
-    two different obstacles, by more than ``SQUEEZE_M`` each, at flight ``altitude``."""
-    from control.obstacles import ObstacleCostConfig
+    """Floor points (N, 2) -> (N,) bool: where the NMPC's obstacle residual (``control.obstacles``: softplus
+    penetration of covering cylinder radius + inflation, times the vertical activation at flight ``altitude``)
+    of two different obstacles each exceeds its value at ``SQUEEZE_M`` inside a fully active keep-out. The
+    activation counts: flying 0.26 m over a 0.74 m table, its cylinder's cost is at 44 % strength."""
+    from control.obstacles import ObstacleCostConfig, obstacle_residuals_at
 
     occ = ObstacleCostConfig()
+    limit = float(np.log1p(np.exp(occ.alpha * SQUEEZE_M)) / occ.alpha)
     xy = np.atleast_2d(np.asarray(xy, float))
-    depth = [np.full(len(xy), -np.inf)]  # per obstacle: the deepest point into one of its cylinders' keep-out
-    for group in ctx.obstacle_map.cylinder_groups():
-        cyl = np.array([c for c in group if c[3] + occ.m_z >= altitude - 0.1]).reshape(-1, 4)
-        if len(cyl):
-            d = np.hypot(xy[:, None, 0] - cyl[None, :, 0], xy[:, None, 1] - cyl[None, :, 1])
-            depth.append(np.max(cyl[None, :, 2] + occ.inflation - d, axis=1))
-    if len(depth) < 3:
+    # per obstacle: its largest cylinder residual at each point
+    strongest = [np.zeros(len(xy))] + [obstacle_residuals_at(xy, altitude, group, occ).max(axis=1)
+                                       for group in ctx.obstacle_map.cylinder_groups() if len(group)]
+    if len(strongest) < 3:
         return np.zeros(len(xy), bool)
-    second = np.sort(np.stack(depth), axis=0)[-2]
-    return second > SQUEEZE_M
+    second = np.sort(np.stack(strongest), axis=0)[-2]
+    return second > limit
 
 
 def _known_limits(ctx: ToolContext, xy: np.ndarray, altitude: float):
@@ -101,27 +105,35 @@ def grid_cell(grid, xy) -> tuple[int, int]:
 
 
 def astar_path(ctx: ToolContext, start_xy, goal_xy, altitude: float) -> np.ndarray | None:
-    """A* on the obstacle map -> (K, 3) world waypoints, or None."""
+    """A* on the obstacle map -> (K, 3) world waypoints, or None. It goes round gaps the NMPC may stall in
+    (``nmpc_squeezed``) when it can, and through them when there is no other way."""
     from planners.topview import simplify_polyline
 
-    grid = ctx.obstacle_map.grid(altitude, ctx.config.obstacle_inflation_m, ctx.config.grid_resolution_m)
-    s, g = grid_cell(grid, start_xy), grid_cell(grid, goal_xy)
-    free = free_with_start(grid, s)
-    # no route through a gap the NMPC stalls in (the start and goal cells stay as they are: the drone is there,
-    # and the goal's own standoff rules apply to it)
-    keep = free[s], free[g]
-    rr, cc = np.nonzero(free)
-    squeezed = nmpc_squeezed(ctx, grid.cell_to_world(np.stack([rr, cc], 1)), altitude)
-    free[rr[squeezed], cc[squeezed]] = False
-    free[s], free[g] = keep
-    clearance_cells = grid.clearance_m / grid.resolution_m
-    cells = astar(free, s, g, clearance=clearance_cells, clearance_weight=2.0, clearance_scale=4.0)
+    cells, grid = _astar_cells(ctx, start_xy, goal_xy, altitude, True)
+    if cells is None:
+        cells, grid = _astar_cells(ctx, start_xy, goal_xy, altitude, False)
     if cells is None:
         return None
     cells = simplify_polyline(cells.astype(float), 0.7)
     xy = grid.cell_to_world(cells)
     xy[0], xy[-1] = start_xy, goal_xy
     return np.column_stack([xy, np.full(len(xy), altitude)])
+
+
+def _astar_cells(ctx: ToolContext, start_xy, goal_xy, altitude: float, avoid_squeezes: bool):
+    """(A* cells or None, the grid) on the obstacle map, optionally with the squeezed cells blocked (the start
+    and goal cells stay as they are: the drone is there, and the goal's own standoff rules apply to it)."""
+    grid = ctx.obstacle_map.grid(altitude, ctx.config.obstacle_inflation_m, ctx.config.grid_resolution_m)
+    s, g = grid_cell(grid, start_xy), grid_cell(grid, goal_xy)
+    free = free_with_start(grid, s)
+    if avoid_squeezes:
+        keep = free[s], free[g]
+        rr, cc = np.nonzero(free)
+        squeezed = nmpc_squeezed(ctx, grid.cell_to_world(np.stack([rr, cc], 1)), altitude)
+        free[rr[squeezed], cc[squeezed]] = False
+        free[s], free[g] = keep
+    clearance_cells = grid.clearance_m / grid.resolution_m
+    return astar(free, s, g, clearance=clearance_cells, clearance_weight=2.0, clearance_scale=4.0), grid
 
 
 def free_with_start(grid, s: tuple[int, int], rescue_cells: int = 4) -> np.ndarray:

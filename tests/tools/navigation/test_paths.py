@@ -23,13 +23,13 @@ def test_a_drone_at_the_geofence_edge_can_still_be_routed_from():
     assert abs(astar_length(grid, start, goal) - 1.3) < 0.15  # straight in, not a detour
 
 
-def _two_boxes(gap_m: float):
-    """Two tall 0.3 m boxes side by side across x = 0, ``gap_m`` apart (faces)."""
+def _two_boxes(gap_m: float, width_m: float = 0.3):
+    """Two tall boxes ``width_m`` wide side by side across x = 0, ``gap_m`` apart (faces)."""
     from tests.tools.scenes import arena, context, obj
 
-    half = gap_m / 2 + 0.15
-    scene = arena([obj("blue_box", -half, 0.0, size=(0.3, 0.3, 1.5)),
-                   obj("black_box", half, 0.0, size=(0.3, 0.3, 1.5))])
+    half = gap_m / 2 + width_m / 2
+    scene = arena([obj("blue_box", -half, 0.0, size=(width_m, 0.3, 1.5)),
+                   obj("black_box", half, 0.0, size=(width_m, 0.3, 1.5))])
     return context(scene)
 
 
@@ -53,3 +53,21 @@ def test_a_path_through_a_gap_the_nmpc_stalls_in_is_rejected_and_a_star_goes_aro
         assert check_path(wide, straight, (0.0, 1.0), 1.0) is None
     finally:
         wide.close()
+
+
+def test_a_gap_that_is_the_only_way_is_still_flown():
+    """Boxes 1.2 m wide leave a 0.6 m gap as the only passage across the 3 m arena: the path through it is
+    accepted and A* takes it (trial 123 flies such a gap; refusing it left the target unreachable)."""
+    import numpy as np
+
+    from tools.navigation.paths import astar_path, check_path, nmpc_squeezed
+
+    ctx = _two_boxes(0.6, width_m=1.2)
+    try:
+        straight = np.array([[0.0, -1.0, 1.0], [0.0, 1.0, 1.0]])
+        assert nmpc_squeezed(ctx, np.array([[0.0, 0.0]]), 1.0)[0]
+        assert check_path(ctx, straight, (0.0, 1.0), 1.0) is None
+        route = astar_path(ctx, (0.0, -1.0), (0.0, 1.0), 1.0)
+        assert route is not None and np.abs(route[:, 0]).max() < 0.2
+    finally:
+        ctx.close()
