@@ -39,6 +39,7 @@ RETRY_THRESHOLD = 0.2  # a target not found at the paper's 0.3 is looked for onc
 
 MAX_LOOKS = 3        # turns per target before grounding on what the views show
 SCAN_STEP_DEG = 90.0  # heading step of a scan (the FPV camera sees 87 degrees across)
+FACED_THRESHOLD = 0.2  # a tracked instance faced on purpose is ranked down to this detection score
 APPROACH_M = 1.2      # a target still unseen when faced is looked at again from a vantage point this far
 
 
@@ -290,6 +291,7 @@ class OfflineAgent:
             view = tv.get("recommended_view") or "top"
             category, observation = tv.get("matched_category"), out.observation or {}
             view, ranked, seen = await self._rank_nearest(session, parsed.targets[0], parsed.reference, view)
+            tracked_ids = {o["id"] for o in observation.get("tracked_objects", []) if o["category"] == category}
             for spot in unseen_instances(seen, category, observation)[:MAX_LOOKS]:
                 # motion capture tracks an instance neither view ranked: it may be the nearest, so look at it
                 look = await session.call("look_towards", {"target_world": spot})
@@ -298,6 +300,15 @@ class OfflineAgent:
                 notes.append(f"turned the drone to look at a '{parsed.targets[0]}' that motion capture tracks "
                              "and no view showed")
                 view, ranked, seen = await self._rank_nearest(session, parsed.targets[0], parsed.reference, view)
+                if spot in unseen_instances(seen, category, observation):
+                    # faced, it can still score under the threshold (trial 97 under load: 2.3 m away, partly
+                    # behind the reference, 0.27): rank again lower, and keep that ranking only when its best is
+                    # an instance motion capture tracks (a look-alike under the threshold must not win)
+                    low = await self._rank_nearest(session, parsed.targets[0], parsed.reference, view,
+                                                   threshold=FACED_THRESHOLD)
+                    best = ((low[1].structured or {}).get("ranked") or [{}])[0] if not low[1].is_error else {}
+                    if (best.get("candidate") or {}).get("tracked_object_id") in tracked_ids:
+                        view, ranked, seen = low[0], low[1], seen | low[2]
                 if not unseen_instances(seen, category, observation):
                     break
             return self._ranked_leg(parsed.targets[0], view, ranked, out)
@@ -404,8 +415,8 @@ class OfflineAgent:
         return fallback
 
     @staticmethod
-    async def _rank_nearest(session: ToolSession, target: str, reference: str, view: str
-                            ) -> tuple[str, ToolCallResult, set[str | None]]:
+    async def _rank_nearest(session: ToolSession, target: str, reference: str, view: str,
+                            threshold: float | None = None) -> tuple[str, ToolCallResult, set[str | None]]:
         """rank_candidates(nearest_to) in ``view`` and in the other view; the view whose best candidate is nearer
         the reference wins. "Nearest" compares instances, and one view may show only the wrong one (the FPV
         camera sees what is in front; the top view misses what is hidden or outside it). Distances are world
@@ -413,8 +424,9 @@ class OfflineAgent:
         ranked (``unseen_instances``)."""
         results = []
         for v in (view, "fpv" if view == "top" else "top"):
-            ranked = await session.call("rank_candidates", {"target": target, "criterion": "nearest_to",
-                                                            "reference": reference, "view": v})
+            args = {"target": target, "criterion": "nearest_to", "reference": reference, "view": v}
+            ranked = await session.call("rank_candidates", args if threshold is None else {**args,
+                                                                                           "threshold": threshold})
             best = [] if ranked.is_error else (ranked.structured or {}).get("ranked") or []
             results.append((best[0]["metric"] if best else math.inf, v, ranked))
         found = [r for r in results if r[0] < math.inf]
