@@ -135,7 +135,8 @@ def _plan_top(ctx: ToolContext, obs, start_xy, goal_xy, altitude, seed):
             px[i] = relay
             link = float(np.hypot(*(cam.pixel_to_plane(relay[None], 0.0)[0, :2] - np.asarray(xy, float))))
             notes.append(f"the {name} lies outside the top view: {link:.2f} m straight link to it")
-    # candidates through a gap the NMPC would stall in are rejected here, so the shortest other one is flown
+    # candidates through a gap the NMPC may stall in, where A* finds a way round, are rejected here: the
+    # shortest other one is flown
     res = planner.plan(img, px[0], px[1], seed=seed, occupancy=occ,
                        check=lambda path_px: squeeze_problem(
                            ctx, planner.to_world(path_px, cam, z_flight=altitude), altitude) or "")
