@@ -304,11 +304,11 @@ class OfflineAgent:
                     # faced, it can still score under the threshold (trial 97 under load: 2.3 m away, partly
                     # behind the reference, 0.27): rank again lower, and keep that ranking only when its best is
                     # an instance motion capture tracks (a look-alike under the threshold must not win)
-                    low = await self._rank_nearest(session, parsed.targets[0], parsed.reference, view,
-                                                   threshold=FACED_THRESHOLD)
-                    best = ((low[1].structured or {}).get("ranked") or [{}])[0] if not low[1].is_error else {}
+                    low_view, low_ranked, low_seen = await self._rank_nearest(
+                        session, parsed.targets[0], parsed.reference, view, threshold=FACED_THRESHOLD)
+                    best = {} if low_ranked.is_error else ((low_ranked.structured or {}).get("ranked") or [{}])[0]
                     if (best.get("candidate") or {}).get("tracked_object_id") in tracked_ids:
-                        view, ranked, seen = low[0], low[1], seen | low[2]
+                        view, ranked, seen = low_view, low_ranked, seen | low_seen
                 if not unseen_instances(seen, category, observation):
                     break
             return self._ranked_leg(parsed.targets[0], view, ranked, out)

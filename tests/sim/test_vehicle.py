@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from control.quadrotor import QuadrotorParams, dynamics, hover_state, rk4_step, tilt_of, yaw_of
-from sim.vehicle import PlantConfig, SimulatedQuadrotor, sphere_clearances
+from sim.vehicle import STANDING_TILT_DEG, PlantConfig, SimulatedQuadrotor, sphere_clearances
 
 PARAMS = QuadrotorParams()
 
@@ -135,7 +135,7 @@ def _numpy_plant_period(plant: SimulatedQuadrotor, x, f, wind, u, dt, noise):
         if z[2] < 0:
             z[2] = 0.0
             z[3:6] = [0.5 * z[3], 0.5 * z[4], max(z[5], 0.0)]
-            if tilt_of(z_before[6:10]) <= np.radians(30.0):  # standing: set down level, heading kept
+            if tilt_of(z_before[6:10]) <= np.radians(STANDING_TILT_DEG):  # standing: down level, heading kept
                 yaw = yaw_of(z_before[6:10])
                 z[6:10] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
             else:                                            # lying tilted: as it lies

@@ -43,7 +43,7 @@ def check_path(ctx: ToolContext, path_world: np.ndarray, goal_xy, altitude: floa
     if len(bad):
         p = dense[3 + bad[0]]
         return f"path passes {clear[3 + bad[0]]:.2f} m from an obstacle at ({p[0]:.2f}, {p[1]:.2f})"
-    return squeeze_problem(ctx, dense, altitude)
+    return squeeze_problem(ctx, path_world, altitude)
 
 
 def squeeze_problem(ctx: ToolContext, path_world: np.ndarray, altitude: float) -> str | None:
