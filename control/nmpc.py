@@ -9,8 +9,9 @@
 Two solvers for the same OCP (``solver=``):
 - ``"rti"``: real-time iteration. One Gauss-Newton SQP step per control step: a CasADi function (compiled to C
   once and cached, see :mod:`control.codegen`) evaluates the stage-wise linearisation and GN Hessian
-  J̃ᵀJ̃ into a sparse QP, which HPIPM solves with its Riccati-based interior point (the structure
-  [x0 u0 x1 u1 … xN] with dynamics gaps is exactly HPIPM's OCP-QP form). Warm start: the previous solution
+  J̃ᵀJ̃ straight into HPIPM's stage buffers, and HPIPM's Riccati-based interior point solves it, called
+  directly with its structures allocated once (:mod:`control.hpipm`; the structure [x0 u0 x1 u1 … xN] with
+  dynamics gaps is exactly HPIPM's OCP-QP form). Warm start: the previous solution
   shifted by the control period.
 - ``"ipopt"``: the full NLP solved to convergence with IPOPT (exact Hessian), warm-started the same way — the
   baseline the benchmark compares against.
@@ -295,12 +296,14 @@ def residual_weights(cfg: NMPCConfig) -> tuple[np.ndarray, np.ndarray]:
 
 
 def build_rti_qp_function(cfg: NMPCConfig, fns: OCPFunctions, qp_data, lbw: np.ndarray, ubw: np.ndarray):
-    """The per-step QP of the RTI as one function of one packed vector (see :class:`RTIPacking`):
+    """The per-step QP of the RTI as one function of one packed vector (see :class:`RTIPacking`), in HPIPM's
+    stage blocks (:class:`control.hpipm.OcpQp`, every output dense and column-major):
 
-        rti_qp(z) -> (H, g, A, b, dlb, dub),   z = [w̄, vec(Pref), obs, a_ext]
+        rti_qp(z) -> (A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu),   z = [w̄, vec(Pref), obs, a_ext]
 
-    so a step converts one numpy vector to CasADi and no bound arithmetic runs in Python. dlb/dub are the node
-    bounds relative to w̄, and zero on x_0 (Δx_0 = 0 imposes x_0 = x(t); the vehicle is where it is).
+    so a step writes one numpy vector and reads the solver's buffers back; no conversion or bound arithmetic
+    runs in Python. The bounds are relative to w̄, and zero on x_0 (Δx_0 = 0 imposes x_0 = x(t); the vehicle is
+    where it is).
 
     The bounds are loosened so that the QP is feasible by construction: to include 0 where w̄ already violates
     them, and to include the free response (every Δu = 0) where the linearised dynamics from the measured x_0
@@ -310,13 +313,13 @@ def build_rti_qp_function(cfg: NMPCConfig, fns: OCPFunctions, qp_data, lbw: np.n
     and the fallback thrusts tipped it over. A bound loosened this way still pushes every later node inside.
     Weights and bounds are constants of the function: they are fixed per controller."""
     ca = fns.ca
-    pk = RTIPacking(cfg.horizon, fns.n_o)
+    N = cfg.horizon
+    pk = RTIPacking(N, fns.n_o)
     z = ca.MX.sym("z", pk.size)
     w = z[pk.w]
-    Pref = ca.reshape(z[pk.pref], NP_STAGE, cfg.horizon + 1)
+    Pref = ca.reshape(z[pk.pref], NP_STAGE, N + 1)
     w_st, w_tm = residual_weights(cfg)
     H, g, A, b, _cost, dx_free = qp_data(w, Pref, z[pk.obs], z[pk.a_ext], w_st, w_tm)
-    N = cfg.horizon
     # the free response laid out like Δw: node states from dx_free, inputs 0
     dw_free = ca.vertcat(*[ca.vertcat(dx_free[k * NX:(k + 1) * NX], ca.MX(NU, 1)) for k in range(N)],
                          dx_free[N * NX:])
@@ -324,7 +327,32 @@ def build_rti_qp_function(cfg: NMPCConfig, fns: OCPFunctions, qp_data, lbw: np.n
     movable[:NX] = 0.0
     dlb = ca.fmin(ca.fmin(lbw - w, 0.0), dw_free) * movable
     dub = ca.fmax(ca.fmax(ubw - w, 0.0), dw_free) * movable
-    return ca.Function("rti_qp", [z], [H, g, A, b, dlb, dub], ["z"], ["H", "g", "A", "b", "dlb", "dub"])
+
+    # HPIPM's stage blocks out of the sparse H (block diagonal over z_k = [x_k; u_k]) and A = [… A_k B_k −I …]
+    def stage(k):
+        return slice(k * NZ, (k + 1) * NZ)
+
+    Hk = [H[stage(k), stage(k)] for k in range(N)]
+    Ak = [A[k * NX:(k + 1) * NX, k * NZ: k * NZ + NX] for k in range(N)]
+    Bk = [A[k * NX:(k + 1) * NX, k * NZ + NX:(k + 1) * NZ] for k in range(N)]
+    gk = [g[stage(k)] for k in range(N)]
+
+    def blocks(mats):
+        return ca.densify(ca.horzcat(*mats))
+
+    def node_bounds(d):  # (x part of every node, u part of every stage)
+        return (blocks([d[k * NZ: k * NZ + NX] for k in range(N)] + [d[N * NZ:]]),
+                blocks([d[k * NZ + NX:(k + 1) * NZ] for k in range(N)]))
+
+    (lbx, lbu), (ubx, ubu) = node_bounds(dlb), node_bounds(dub)
+    outs = [blocks(Ak), blocks(Bk), ca.densify(ca.reshape(-b, NX, N)),  # Δx_{k+1} = A_k Δx_k + B_k Δu_k − b_k
+            blocks([h[:NX, :NX] for h in Hk] + [H[N * NZ:, N * NZ:]]), blocks([h[NX:, :NX] for h in Hk]),
+            blocks([h[NX:, NX:] for h in Hk]), blocks([v[:NX] for v in gk] + [g[N * NZ:]]),
+            blocks([v[NX:] for v in gk]), lbx, ubx, lbu, ubu]
+    return ca.Function("rti_qp", [z], outs, ["z"], RTI_QP_OUTPUTS)
+
+
+RTI_QP_OUTPUTS = ["A", "B", "b", "Q", "S", "R", "q", "r", "lbx", "ubx", "lbu", "ubu"]  # = OcpQp's buffers
 
 
 @dataclass(frozen=True)
@@ -358,6 +386,20 @@ class RTIPacking:
     @property
     def size(self) -> int:
         return self.a_ext.stop
+
+
+class _CopyingCall:
+    """The RTI's QP function through the CasADi virtual machine (no C compiler): the same ``run()`` as the
+    compiled :class:`control.codegen.DirectCall`, copying each output into its buffer (slower, same numbers)."""
+
+    def __init__(self, fn, outputs: list[np.ndarray], z: np.ndarray) -> None:
+        self._fn, self._outputs, self._z = fn, outputs, z
+
+    def run(self) -> None:
+        import casadi as ca
+
+        for buf, value in zip(self._outputs, self._fn.call([ca.DM(self._z)])):
+            buf.reshape(-1)[:] = value.full().reshape(-1, order="F")
 
 
 # ---- the controller -------------------------------------------------------------------------------------------
@@ -431,22 +473,23 @@ class NMPCController:
         self._lbw, self._ubw = lb, ub
 
     def _build_rti(self) -> None:
-        import casadi as ca
-
-        from control.codegen import compiled
+        from control.codegen import direct_call
+        from control.hpipm import IpmOptions, OcpQp
 
         fn = build_rti_qp_function(self.cfg, self._fns, build_qp_data_function(self.params, self.cfg, self._fns),
                                    self._lbw, self._ubw)
-        self._rti_qp = compiled(fn) if self.cfg.codegen else fn
-        N = self.N
-        opts = {
-            "N": N, "nx": [NX] * (N + 1), "nu": [NU] * N + [0], "ng": [0] * (N + 1),
-            "error_on_fail": False, "print_problem": False,
-            "hpipm": {"mode": "speed_abs", "iter_max": 40, "res_g_max": 1e-5, "res_b_max": 1e-7,
-                      "res_d_max": 1e-7, "res_m_max": 1e-7, "warm_start": 0},
-        }
-        self._qp = ca.conic("nmpc_qp", "hpipm", {"h": fn.sparsity_out("H"), "a": fn.sparsity_out("A")}, opts)
-        self._qp_unset = [ca.DM()] * (self._qp.n_in() - 7)
+        # HPIPM in speed mode, a cold start each step (the RTI's QP changes every step), converged to 1e-7
+        self._qp = OcpQp(self.N, NX, NU, IpmOptions(mode="speed_abs", iter_max=40, tol_stat=1e-5, tol_eq=1e-7,
+                                                    tol_ineq=1e-7, tol_comp=1e-7, warm_start=0))
+        self._qp_buffers = [getattr(self._qp, name) for name in RTI_QP_OUTPUTS]
+        self._rti_qp = direct_call(fn) if self.cfg.codegen else None
+        if self._rti_qp is not None:  # compiled: evaluates straight into HPIPM's stage buffers
+            self._rti_qp.bind(self._qp_buffers, [self._z])
+        else:
+            self._rti_qp = _CopyingCall(fn, self._qp_buffers, self._z)
+        self._dw = np.empty(self.nw)
+        self._dw_x = self._dw[: self.N * NZ].reshape(self.N, NZ)[:, :NX]
+        self._dw_u = self._dw[: self.N * NZ].reshape(self.N, NZ)[:, NX:]
 
     def _build_ipopt(self) -> None:
         import casadi as ca
@@ -680,17 +723,18 @@ class NMPCController:
     def _solve_rti(self, x: np.ndarray):
         # x_0 = x(t) is imposed by Δx_0 = 0 (w[:NX] is the measured state); node-0 state bounds are not
         # imposed — the vehicle is where it is.
-        import casadi as ca
+        from control.hpipm import STATUS_TEXT
 
         w = self._z[self._pack.w]
+        qp, dw = self._qp, self._dw
         for it in range(self.cfg.rti_iterations):
-            H, g, A, b, dlb, dub = self._rti_qp.call([ca.DM(self._z)])
-            # positional call (h, g, a, lba, uba, lbx, ubx; no initial guess): no keyword dict per step
-            sol = self._qp.call([H, g, A, b, b, dlb, dub, *self._qp_unset])
-            stats = self._qp.stats()
-            dw = sol[0].full().reshape(-1)
-            if not stats.get("success", False) or not np.all(np.isfinite(dw)):
-                return w.copy(), False, f"qp failed: {stats.get('return_status', 'unknown')}"
+            self._rti_qp.run()  # the QP at w̄, written into the solver's buffers
+            status = qp.solve()
+            self._dw_x[:] = qp.x[: self.N]
+            self._dw_u[:] = qp.u
+            dw[self.N * NZ:] = qp.x[self.N]
+            if status != 0 or not np.all(np.isfinite(dw)):
+                return w.copy(), False, f"qp failed: {STATUS_TEXT.get(status, status)}"
             if it + 1 < self.cfg.rti_iterations:
                 w += dw  # the next iteration linearises at the new point (in the packed vector)
             else:
