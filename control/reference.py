@@ -11,6 +11,7 @@ tapers to zero where the horizon is clamped at the goal.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,6 +35,7 @@ class ArcLengthPath:
         self.points = w[keep]
         seg = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
         self.s_knots = np.concatenate([[0.0], np.cumsum(seg)])
+        self._seg_len = seg
         self.length = float(self.s_knots[-1])
         self.tangent_window = tangent_window
 
@@ -66,15 +68,17 @@ class ArcLengthPath:
         i0 = max(int(np.searchsorted(self.s_knots, s_lo, side="right")) - 1, 0)
         i1 = min(int(np.searchsorted(self.s_knots, s_hi, side="left")), len(self.points) - 1)
         i1 = max(i1, i0 + 1)
-        a, b = self.points[i0:i1], self.points[i0 + 1:i1 + 1]
-        ab = b - a
-        seg_len2 = np.einsum("ij,ij->i", ab, ab)
-        t = np.clip(np.einsum("ij,ij->i", p - a, ab) / seg_len2, 0.0, 1.0)
-        s_cand = self.s_knots[i0:i1] + t * np.sqrt(seg_len2)
-        s_cand = np.clip(s_cand, s_lo, s_hi)  # candidates outside the window snap to its ends
-        dist = np.linalg.norm(self.position(s_cand) - p, axis=1)
-        j = int(np.argmin(dist))
-        return float(s_cand[j]), float(dist[j])
+        # per segment: the closest point's arc length, clipped to the window, and its distance (the point
+        # written out from the segment, not interpolated again over all knots: this runs twice per 100 Hz step)
+        a = self.points[i0:i1]
+        ab = self.points[i0 + 1:i1 + 1] - a
+        seg_len = self._seg_len[i0:i1]
+        s0 = self.s_knots[i0:i1]
+        s_cand = np.clip(s0 + np.clip(((p - a) * ab).sum(axis=1) / seg_len, 0.0, seg_len), s_lo, s_hi)
+        off = a + ab * ((s_cand - s0) / seg_len)[:, None] - p
+        d2 = (off * off).sum(axis=1)
+        j = int(d2.argmin())
+        return float(s_cand[j]), math.sqrt(d2[j])
 
     def distance_to(self, p: np.ndarray) -> float:
         """Euclidean distance [m] from p (3,) to the whole path (the tracking / contour error)."""

@@ -158,6 +158,7 @@ class SimulatedQuadrotor:
     def set_obstacles(self, cylinders=None, boxes=None) -> None:
         """Replace the obstacle set (cylinders (n,4), boxes (n,6))."""
         self.obstacles = _Obstacles(_as_rows(cylinders, 4, "cylinders"), _as_rows(boxes, 6, "boxes"))
+        self._checked: tuple[np.ndarray, float] | None = None  # (position, clearance) of the last exact check
 
     def reset(self, x0: np.ndarray | None = None) -> np.ndarray:
         """Restart at x0 (13,) (default: on the floor at the origin), motors at hover thrust, fresh wind."""
@@ -174,6 +175,7 @@ class SimulatedQuadrotor:
         self.t = 0.0
         self.contacts: list[Contact] = []
         self.min_clearance = math.inf
+        self._checked = None
         self._check_collisions()
         return self.state
 
@@ -287,10 +289,19 @@ class SimulatedQuadrotor:
         return float(min(np.min(cyl_d, initial=math.inf), np.min(box_d, initial=math.inf)))
 
     def _check_collisions(self) -> None:
-        cyl_d, box_d = sphere_clearances(self._x[P], self.params.arm_radius, self.obstacles.cylinders,
-                                         self.obstacles.boxes)
-        self.min_clearance = min(self.min_clearance, float(np.min(cyl_d, initial=math.inf)),
-                                 float(np.min(box_d, initial=math.inf)))
+        p = self._x[P]
+        if self._checked is not None:
+            # every clearance is a signed distance, so it moves by at most the distance travelled: while that
+            # bound stays above both 0 and the smallest clearance so far, no contact and no new minimum can
+            # have happened and the exact check (most of the plant's step in an open arena) is skipped
+            p0, d0 = self._checked
+            moved = math.sqrt((p[0] - p0[0]) ** 2 + (p[1] - p0[1]) ** 2 + (p[2] - p0[2]) ** 2)
+            if d0 - moved > max(self.min_clearance, 0.0):
+                return
+        cyl_d, box_d = sphere_clearances(p, self.params.arm_radius, self.obstacles.cylinders, self.obstacles.boxes)
+        d = min(float(np.min(cyl_d, initial=math.inf)), float(np.min(box_d, initial=math.inf)))
+        self._checked = (p.copy(), d)
+        self.min_clearance = min(self.min_clearance, d)
         for kind, ds in (("cylinder", cyl_d), ("box", box_d)):
             for i in np.flatnonzero(ds < 0.0):
                 self.contacts.append(Contact(t=self.t, kind=kind, index=int(i), depth=float(-ds[i]),

@@ -77,6 +77,32 @@ def test_the_floor_holds_a_standing_vehicle_level_until_it_lifts_off():
     assert np.allclose(x[6:10], tilted[6:10]) and x[2] == 0.0
 
 
+def test_the_collision_check_it_skips_misses_no_contact_and_no_new_minimum():
+    """The plant skips the exact check while the distance travelled cannot have closed the last clearance; on
+    random flights through clutter its contacts and smallest clearance equal an exact check at every step."""
+    from sim.vehicle import sphere_clearances
+
+    rng = np.random.default_rng(3)
+    cyl = [(rng.uniform(-1, 1), rng.uniform(-1, 1), 0.15, 1.2) for _ in range(6)]
+    box = [(0.3, -1.2, 0.0, 0.6, -0.8, 0.9), (-1.0, 0.6, 0.0, -0.6, 1.0, 0.5)]
+    p = SimulatedQuadrotor(PARAMS, PlantConfig(), seed=1, cylinders=cyl, boxes=box)
+    skipped = 0
+    for trial in range(4):
+        p.reset(hover_state((rng.uniform(-1.2, 1.2), rng.uniform(-1.2, 1.2), 0.6)))
+        exact_min, exact_contacts = p.min_clearance, len(p.contacts)  # the check at reset
+        for k in range(300):
+            u = PARAMS.hover_thrust * (1.0 + 0.15 * np.sin(0.02 * k + np.arange(4) + trial))
+            checked = p._checked
+            p.step(u, 0.01)
+            skipped += p._checked is checked
+            c, b = sphere_clearances(p.state[:3], PARAMS.arm_radius, np.array(cyl), np.array(box))
+            exact_min = min(exact_min, c.min(), b.min())
+            exact_contacts += int((c < 0).sum() + (b < 0).sum())
+        assert p.min_clearance == exact_min
+        assert len(p.contacts) == exact_contacts
+    assert skipped > 100  # the broad phase did skip: this compares two paths, not one
+
+
 def test_collision_detection_cylinders_and_boxes():
     cyl = [(1.0, 0.0, 0.2, 1.5)]
     box = [(-1.2, -0.2, 0.0, -0.8, 0.2, 1.0)]
