@@ -108,26 +108,50 @@ def sphere_clearances(p: np.ndarray, radius: float, cylinders: np.ndarray, boxes
 _SUBSTEP_FUNCTIONS: dict[tuple, object] = {}
 
 
+SUBSTEP_CHUNK = 5  # substeps per compiled call: one call per 10 ms control period at the plant's 500 Hz
+
+
+def chunk_function(substep, k: int):
+    """``k`` substeps of ``substep`` as one function (z, u, wind, noise (3, k), h) -> (z⁺ᵏ, wind⁺ᵏ): one call
+    into C per chunk instead of one per substep, and no copy of the state between them."""
+    import casadi as ca
+
+    z, u = ca.SX.sym("z", NX + 4), ca.SX.sym("u", 4)
+    wind, noise, h = ca.SX.sym("wind", 3), ca.SX.sym("noise", 3, k), ca.SX.sym("h")
+    zk, wk = z, wind
+    for i in range(k):
+        zk, wk = substep(zk, u, wk, noise[:, i], h)
+    return ca.Function(f"plant_substeps_{k}", [z, u, wind, noise, h], [zk, wk])
+
+
 class _SubstepBuffers:
     """The plant substep's arguments and results as preallocated arrays, evaluated in compiled C through
-    :class:`control.codegen.DirectCall` (the CasADi VM when no compiler works)."""
+    :class:`control.codegen.DirectCall` (the CasADi VM when no compiler works): ``run(1)`` one substep,
+    ``run(SUBSTEP_CHUNK)`` that many in one call; ``noise`` holds one row of gusts per substep."""
 
-    def __init__(self, fn) -> None:
+    def __init__(self, fn, chunk_fn) -> None:
         from control.codegen import direct_call
 
         self.z, self.u, self.wind = np.zeros(NX + 4), np.zeros(4), np.zeros(3)
-        self.noise, self.h = np.zeros(3), np.zeros(1)
+        self.noise, self.h = np.zeros((SUBSTEP_CHUNK, 3)), np.zeros(1)
         self.z_next, self.wind_next = np.zeros(NX + 4), np.zeros(3)
-        self._fn = fn
-        self._direct = direct_call(fn)
-        if self._direct is not None:
-            self._direct.bind([self.z_next, self.wind_next], [self.z, self.u, self.wind, self.noise, self.h])
+        self._fns = {1: fn, SUBSTEP_CHUNK: chunk_fn}
+        self._noise_in = {1: self.noise[0], SUBSTEP_CHUNK: self.noise.reshape(-1)}  # CasADi's (3, k) column-major
+        self._direct = {}
+        for k, f in self._fns.items():
+            call = direct_call(f)
+            if call is not None:
+                call.bind([self.z_next, self.wind_next], [self.z, self.u, self.wind, self._noise_in[k], self.h])
+                self._direct[k] = call
 
-    def run(self) -> None:
-        if self._direct is not None:
-            self._direct.run()
+    def run(self, k: int) -> None:
+        """``k`` (1 or SUBSTEP_CHUNK) substeps from z, wind; the result in z_next, wind_next."""
+        call = self._direct.get(k)
+        if call is not None:
+            call.run()
             return
-        zn, wn = self._fn(self.z, self.u, self.wind, self.noise, self.h[0])
+        noise = self._noise_in[k].reshape(k, 3).T
+        zn, wn = self._fns[k](self.z, self.u, self.wind, noise, self.h[0])
         self.z_next[:], self.wind_next[:] = np.asarray(zn).reshape(-1), np.asarray(wn).reshape(-1)
 
 
@@ -204,10 +228,11 @@ class SimulatedQuadrotor:
     def _buffers(self) -> "_SubstepBuffers":
         if self._substep is None:
             key = (self.params, self.config, self.mass, self.inertia)
-            fn = _SUBSTEP_FUNCTIONS.get(key)
-            if fn is None:
-                fn = _SUBSTEP_FUNCTIONS[key] = self._build_substep_function()
-            self._substep = _SubstepBuffers(fn)
+            fns = _SUBSTEP_FUNCTIONS.get(key)
+            if fns is None:
+                fn = self._build_substep_function()
+                fns = _SUBSTEP_FUNCTIONS[key] = (fn, chunk_function(fn, SUBSTEP_CHUNK))
+            self._substep = _SubstepBuffers(*fns)
         return self._substep
 
     def _build_substep_function(self):
@@ -273,10 +298,13 @@ class SimulatedQuadrotor:
         noise = self._rng.standard_normal((n_sub, 3))
         b = self._buffers()
         b.z[:NX], b.z[NX:], b.u[:], b.wind[:], b.h[0] = self._x, self._motors, u, self._wind, h
-        for k in range(n_sub):
-            b.noise[:] = noise[k]
-            b.run()
+        done = 0
+        while done < n_sub:
+            k = SUBSTEP_CHUNK if n_sub - done >= SUBSTEP_CHUNK else 1
+            b.noise[:k] = noise[done:done + k]
+            b.run(k)
             b.z[:], b.wind[:] = b.z_next, b.wind_next
+            done += k
         self._x, self._motors, self._wind = b.z[:NX].copy(), b.z[NX:].copy(), b.wind.copy()
         self.t += dt
         self._check_collisions()

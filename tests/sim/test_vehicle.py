@@ -185,3 +185,24 @@ def test_compiled_plant_matches_the_numpy_model_with_lag_drag_wind_and_floor():
         plant.step(u, 0.01)
         assert np.allclose(plant.state, x, atol=1e-10) and np.allclose(plant.wind, wind, atol=1e-12)
     assert np.allclose(plant.motor_forces, f, atol=1e-10)
+
+
+def test_a_chunk_of_substeps_in_one_call_equals_the_substeps_one_by_one():
+    from sim.vehicle import SUBSTEP_CHUNK
+
+    p = SimulatedQuadrotor(PARAMS, PlantConfig(rate_hz=500.0), seed=2)
+    p.reset(hover_state((0.0, 0.0, 1.0)))
+    b = p._buffers()
+    rng = np.random.default_rng(0)
+    z0, wind0 = np.concatenate([p.state, p.motor_forces]), p.wind
+    gusts = rng.standard_normal((SUBSTEP_CHUNK, 3))
+    b.z[:], b.u[:], b.wind[:], b.h[0] = z0, PARAMS.hover_thrust * np.array([1.2, 0.9, 1.1, 0.8]), wind0, 0.002
+    for k in range(SUBSTEP_CHUNK):
+        b.noise[0] = gusts[k]
+        b.run(1)
+        b.z[:], b.wind[:] = b.z_next, b.wind_next
+    one_by_one = b.z.copy(), b.wind.copy()
+    b.z[:], b.wind[:], b.noise[:] = z0, wind0, gusts
+    b.run(SUBSTEP_CHUNK)
+    assert np.array_equal(b.z_next, one_by_one[0]) and np.array_equal(b.wind_next, one_by_one[1])
+    assert not np.allclose(one_by_one[0][:13], z0[:13])  # the vehicle moved: two equal non-trivial results
