@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import re
 import statistics
 import sys
@@ -622,6 +623,45 @@ def _reason_counts(reqs: list[dict[str, Any]]) -> dict[str, int]:
     return _counts(why.split(" (")[0][:90] for r in reqs for why in r["reasons"])
 
 
+def _tool_config(settings):
+    from tools.context import ToolConfig
+
+    return ToolConfig(detector=settings.detector_backend, allow_download=settings.allow_downloads,
+                      **({"grounding_dino_model": str(settings.detector_model_dir)}
+                         if settings.detector_model_dir else {}))
+
+
+def _trial_record(scenario, index: int, **kw) -> dict[str, Any]:
+    """One trial's record; a trial that raises is a failed trial, not a lost benchmark."""
+    try:
+        return asyncio.run(run_trial(scenario, index, **kw))
+    except Exception as exc:  # noqa: BLE001
+        return {"trial": index, "seed": scenario.trial(index).seed, "success": False, "requests": [], "wall_s": None,
+                "error": f"{type(exc).__name__}: {exc}"}
+
+
+_WORKER: dict[str, Any] = {}  # per worker process of --workers: settings, agent factory, loaded parts
+
+
+def _worker_init() -> None:
+    import logging
+
+    from server.missions import default_agent_factory
+    from server.settings import get_settings
+
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
+    settings = get_settings()
+    _WORKER.update(settings=settings, factory=default_agent_factory(settings), shared=SharedParts(_tool_config(settings)))
+
+
+def _worker_trial(source: str, index: int, agent: str, vehicle: str) -> dict[str, Any]:
+    from sim.scenario import load_scenario
+
+    w = _WORKER
+    return _trial_record(load_scenario(source), index, agent_factory=w["factory"], agent_name=agent,
+                         shared=w["shared"], settings=w["settings"], vehicle=vehicle)
+
+
 # ---- CLI -------------------------------------------------------------------------------------------------------
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--file", nargs="+", default=None, metavar="F",
@@ -642,6 +682,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "through Betaflight 4.6 SITL, a flight sim per trial, real time (~1 min a trial)")
     parser.add_argument("--resume", action="store_true",
                         help="reuse the trials already in the checkpoint (<json>.partial.jsonl) of an interrupted run")
+    parser.add_argument("--workers", type=int, default=0,
+                        help="trials run side by side in this many processes (default 0 = one per core, at most "
+                             "4, for the paper's scenarios on the simulated vehicle; else 1). Each trial keeps its "
+                             "own simulated clock; wall_s is the run's, trial_wall_s_sum the trials' own")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -652,8 +696,6 @@ def run(args: argparse.Namespace) -> int:
     from server.missions import default_agent_factory
     from server.settings import get_settings
     from sim.scenario import ScenarioError, load_scenario
-    from tools.context import ToolConfig
-
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
     if args.random and args.vehicle != "sim":
         print("error: --random runs on the simulated vehicle only; drop --vehicle or --random", file=sys.stderr)
@@ -662,6 +704,13 @@ def run(args: argparse.Namespace) -> int:
                                             f"scenarios{'' if args.vehicle == 'sim' else '_betaflight_sitl'}.json")
     if args.trials < 1:
         print("error: --trials must be >= 1", file=sys.stderr)
+        return 2
+    parallel_ok = args.vehicle == "sim" and not args.random
+    if args.workers == 0:
+        args.workers = min(os.cpu_count() or 1, 4) if parallel_ok else 1
+    if args.workers < 1 or (args.workers > 1 and not parallel_ok):
+        print("error: --workers must be >= 1, and above 1 only for the paper's scenarios on the simulated vehicle "
+              "(SITL trials share its ports; shard a --random run with --first-trial instead)", file=sys.stderr)
         return 2
     try:
         scenarios = [load_scenario(f) for f in (args.file or DEFAULT_FILES)]
@@ -675,10 +724,7 @@ def run(args: argparse.Namespace) -> int:
     except Exception as exc:  # AgentUnavailable: no API key for Claude
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    cfg = ToolConfig(detector=settings.detector_backend, allow_download=settings.allow_downloads,
-                     **({"grounding_dino_model": str(settings.detector_model_dir)}
-                        if settings.detector_model_dir else {}))
-    shared = SharedParts(cfg)
+    shared = SharedParts(_tool_config(settings))
     if args.random:
         from bench.random_scenarios import run_random
 
@@ -690,22 +736,39 @@ def run(args: argparse.Namespace) -> int:
     if not args.resume:
         checkpoint.unlink(missing_ok=True)
     checkpoint.parent.mkdir(parents=True, exist_ok=True)
-    jobs = [(s, i) for s in scenarios for i in range(args.first_trial, args.first_trial + args.trials)]
-    bar = tqdm(jobs, desc="scenario trials", unit="trial", file=sys.stderr)
-    for s, i in bar:
-        bar.set_postfix_str(f"{s.name} #{i}")
-        if (s.name, i) in done:
-            per[s.name].append(done[(s.name, i)])
-            continue
-        try:
-            rec = asyncio.run(run_trial(s, i, agent_factory=factory, agent_name=args.agent, shared=shared,
-                                        settings=settings, vehicle=args.vehicle))
-        except Exception as exc:  # one broken trial is a failed trial, not a lost benchmark
-            rec = {"trial": i, "seed": s.trial(i).seed, "success": False, "requests": [], "wall_s": None,
-                   "error": f"{type(exc).__name__}: {exc}"}
+    jobs = [(k, i) for k, s in enumerate(scenarios) for i in range(args.first_trial, args.first_trial + args.trials)]
+    for k, i in jobs:
+        if (scenarios[k].name, i) in done:
+            per[scenarios[k].name].append(done[(scenarios[k].name, i)])
+    todo = [(k, i) for k, i in jobs if (scenarios[k].name, i) not in done]
+    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="scenario trials", unit="trial", file=sys.stderr)
+
+    def finished(k: int, rec: dict[str, Any]) -> None:
+        s = scenarios[k]
         per[s.name].append(rec)
         with checkpoint.open("a", encoding="utf-8") as f:
             f.write(json.dumps({"scenario": s.name, "agent": args.agent, "record": rec}, default=_json_default) + "\n")
+        bar.set_postfix_str(f"{s.name} #{rec['trial']}")
+        bar.update()
+
+    if args.workers == 1:
+        for k, i in todo:
+            finished(k, _trial_record(scenarios[k], i, agent_factory=factory, agent_name=args.agent, shared=shared,
+                                      settings=settings, vehicle=args.vehicle))
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        sources = [str(f) for f in (args.file or DEFAULT_FILES)]
+        # spawn: a fresh interpreter per worker (no zenoh session or thread forked half-way)
+        with ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn"),
+                                 initializer=_worker_init) as pool:
+            futures = {pool.submit(_worker_trial, sources[k], i, args.agent, args.vehicle): k for k, i in todo}
+            for fut in as_completed(futures):
+                finished(futures[fut], fut.result())
+    bar.close()
+    for ts in per.values():
+        ts.sort(key=lambda r: r["trial"])
     wall = time.perf_counter() - wall0
     if done:  # the wall time of an interrupted run is the sum of its trials
         wall = sum(t["wall_s"] or 0.0 for ts in per.values() for t in ts)
@@ -762,6 +825,7 @@ def _report(scenarios, per: dict[str, list[dict[str, Any]]], wall: float, args) 
                                                  "trajectory_generation_rate", "view_agreement", "legs_flown",
                                                  "failsafe_events")})
     metrics["wall_s"] = round(wall, 1)
+    metrics["trial_wall_s_sum"] = round(sum(t["wall_s"] or 0.0 for t in all_trials), 1)  # = wall_s at --workers 1
     vehicle = getattr(args, "vehicle", "sim")
     if vehicle != "sim":  # SITL processes restarted by the flight sim's start-up check (docs/fc.md)
         metrics["sitl_restarts"] = sum(t.get("sitl_start_ups", 1) - 1 for t in all_trials)
@@ -769,7 +833,8 @@ def _report(scenarios, per: dict[str, list[dict[str, Any]]], wall: float, args) 
     known = [p for p in paper.values() if p is not None]
     return {
         "benchmark": "scenarios", "agent": args.agent, "trials_per_scenario": args.trials,
-        "first_trial": args.first_trial, "vehicle": vehicle, "clock": "sim" if vehicle == "sim" else "wall",
+        "first_trial": args.first_trial, "workers": getattr(args, "workers", 1), "vehicle": vehicle,
+        "clock": "sim" if vehicle == "sim" else "wall",
         "metrics": metrics,
         "paper": {"success_rate": round(sum(known) / len(known), 4) if known else None,
                   **{f"success_rate_{k}": v for k, v in paper.items()}},

@@ -248,6 +248,38 @@ def test_a_betaflight_run_reports_its_vehicle_clock_and_sitl_restarts(tmp_path):
     assert report["metrics"]["sitl_restarts"] == 1 and report["metrics"]["wall_s"] == 61.0
 
 
+def test_trials_run_side_by_side_in_worker_processes(tmp_path):
+    """--workers 2: both trials of scenario 4 run in two spawned processes; the report holds them in trial order
+    with the run's wall time and the trials' own."""
+    import argparse
+    import json
+
+    from bench.scenarios import add_arguments, run
+
+    out = tmp_path / "s.json"
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert run(parser.parse_args(["--file", "scenario4", "--trials", "2", "--workers", "2", "--json", str(out)])) == 0
+    report = json.loads(out.read_text())
+    trials = report["scenarios"]["scenario4"]["trials"]
+    assert [t["trial"] for t in trials] == [0, 1] and all(t["requests"] for t in trials)
+    assert report["workers"] == 2
+    m = report["metrics"]
+    assert m["success_rate_scenario4"] == 1.0 and m["trial_wall_s_sum"] == round(sum(t["wall_s"] for t in trials), 1)
+
+
+def test_workers_are_refused_where_trials_cannot_share_the_machine(tmp_path, capsys):
+    import argparse
+
+    from bench.scenarios import add_arguments, run
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = ["--file", "scenario4", "--workers", "2", "--vehicle", "betaflight-sitl", "--json", str(tmp_path / "s.json")]
+    assert run(parser.parse_args(args)) == 2
+    assert "--workers" in capsys.readouterr().err and not (tmp_path / "s.json").exists()
+
+
 def test_random_scenarios_refuse_the_betaflight_vehicle(tmp_path, capsys):
     import argparse
 

@@ -47,7 +47,7 @@ def _random_ocp(rng):
         Aeq[rows, k * nz + NXS:(k + 1) * nz] = B[k]
         Aeq[rows, (k + 1) * nz:(k + 1) * nz + NXS] = -np.eye(NXS)
         beq[rows] = -b[k]
-    return dict(A=A, B=B, b=b, Q=Q, S=S, R=R, q=q, r=r), (H, g, Aeq, beq)
+    return {"A": A, "B": B, "b": b, "Q": Q, "S": S, "R": R, "q": q, "r": r}, (H, g, Aeq, beq)
 
 
 def _load(qp: OcpQp, blocks) -> None:
