@@ -324,7 +324,7 @@ class SimulatedQuadrotor:
             # have happened and the exact check (most of the plant's step in an open arena) is skipped
             p0, d0 = self._checked
             moved = math.sqrt((p[0] - p0[0]) ** 2 + (p[1] - p0[1]) ** 2 + (p[2] - p0[2]) ** 2)
-            if d0 - moved > max(self.min_clearance, 0.0):
+            if d0 == math.inf or d0 - moved > max(self.min_clearance, 0.0):  # inf: nothing to hit
                 return
         cyl_d, box_d = sphere_clearances(p, self.params.arm_radius, self.obstacles.cylinders, self.obstacles.boxes)
         d = min(float(np.min(cyl_d, initial=math.inf)), float(np.min(box_d, initial=math.inf)))

@@ -54,7 +54,7 @@ def pose_from_state(state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def unit_quaternion(q) -> np.ndarray:
     """q / |q|; a zero quaternion is an error, not a silent NaN."""
     q = np.asarray(q, float)
-    n = np.linalg.norm(q)
+    n = math.sqrt(float(q @ q))  # = np.linalg.norm for a vector, without its dispatch (called at 100 Hz)
     if n < 1e-12:
         raise ValueError("quaternion has zero norm")
     return q / n
