@@ -3,6 +3,7 @@ the in-memory client, REST images, and whole missions with the offline agent whe
 
 from __future__ import annotations
 
+import re
 import sys
 from pathlib import Path
 
@@ -131,7 +132,10 @@ async def test_cancelling_a_real_flight_makes_the_drone_hover():
             airborne = anyio.Event()
 
             async def on_progress(p, total, message):
-                if "to go" in (message or ""):  # the leg monitor reports distance once the drone flies
+                # the leg monitor reports the distance once the drone flies; cancel while plenty is left (the
+                # simulated clock runs ~8x real time, so a fixed wall-clock wait could outlast the leg)
+                m = re.search(r"([0-9.]+) m to go", message or "")
+                if m and float(m.group(1)) > 1.0:
                     airborne.set()
 
             async with anyio.create_task_group() as tg:
@@ -142,7 +146,6 @@ async def test_cancelling_a_real_flight_makes_the_drone_hover():
                 tg.start_soon(fly)
                 with anyio.fail_after(60):
                     await airborne.wait()
-                await anyio.sleep(0.5)
                 tg.cancel_scope.cancel()  # the MCP request is cancelled mid-flight
             with anyio.fail_after(10):
                 while runtime.executing:
