@@ -3,8 +3,8 @@
 The cache key is a hash of the generated C source (plus compiler flags), so any change to the model, the OCP
 or the horizon produces a new library and a stale one is never loaded. Cache directory:
 ``$AD_CACHE_DIR`` or ``~/.cache/agentic-diffusion/casadi``. A fresh clone needs no artefact: the first call
-compiles (a few seconds), and if no C compiler works the CasADi virtual machine function is returned
-unchanged (slower, same numbers).
+compiles (a few seconds), and if no C compiler works :func:`direct_call` returns None and the caller keeps the
+CasADi virtual machine function (slower, same numbers).
 """
 
 from __future__ import annotations
@@ -27,15 +27,6 @@ def cache_dir() -> Path:
     root = os.environ.get("AD_CACHE_DIR")
     base = Path(root) if root else Path.home() / ".cache" / "agentic-diffusion"
     return base / "casadi"
-
-
-def compiled(fn, *, compiler: str | None = None):
-    """Return ``fn`` as a compiled ``casadi.external`` (from cache if present), or ``fn`` itself when
-    compilation is impossible."""
-    import casadi as ca
-
-    lib = compiled_library(fn, compiler=compiler)
-    return fn if lib is None else ca.external(fn.name(), str(lib))
 
 
 def compiled_library(fn, *, compiler: str | None = None) -> Path | None:

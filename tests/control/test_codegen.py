@@ -2,22 +2,24 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from control.codegen import compiled
+from control.codegen import compiled_library
 
 
 def test_compiled_function_matches_vm_and_is_cached(tmp_path, monkeypatch):
     monkeypatch.setenv("AD_CACHE_DIR", str(tmp_path))
     x = ca.SX.sym("x", 3)
     fn = ca.Function("tiny_test_fn", [x], [ca.vertcat(ca.sin(x[0]) * x[1], ca.exp(x[2]))])
-    cfn = compiled(fn)
+    lib = compiled_library(fn)
+    if lib is None:  # no C compiler here: callers keep the CasADi function
+        return
+    cfn = ca.external(fn.name(), str(lib))
     v = np.array([0.3, -1.2, 0.5])
     assert np.allclose(np.asarray(cfn(v)).ravel(), np.asarray(fn(v)).ravel())
     libs = list((tmp_path / "casadi").glob("tiny_test_fn_*.so"))
-    if libs:  # a compiler was available: the library is cached and reused
-        mtime = libs[0].stat().st_mtime_ns
-        compiled(fn)
-        assert libs[0].stat().st_mtime_ns == mtime
-        assert not list((tmp_path / "casadi").glob(".*"))  # no temporary files left behind
+    assert libs == [lib]  # cached under the source's hash, and reused
+    mtime = lib.stat().st_mtime_ns
+    assert compiled_library(fn) == lib and lib.stat().st_mtime_ns == mtime
+    assert not list((tmp_path / "casadi").glob(".*"))  # no temporary files left behind
 
 
 def test_direct_call_writes_the_compiled_result_into_bound_buffers(tmp_path, monkeypatch):
