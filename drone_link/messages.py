@@ -216,7 +216,7 @@ def encode_body(body: Body) -> tuple[MsgType, bytes]:
     if isinstance(body, RefMsg):
         return MsgType.REF, _REF.pack(body.leg_id, body.s_auth, int(body.flags))
     if isinstance(body, StateMsg):
-        return MsgType.STATE, _STATE.pack(body.t, *np.asarray(body.x, float).reshape(13), int(body.mode),
+        return MsgType.STATE, _STATE.pack(body.t, *np.asarray(body.x, float).reshape(13).tolist(), int(body.mode),
                                           int(body.flags), body.leg_id, body.progress, body.ref_seq & 0xFFFFFFFF,
                                           body.ref_stamp, body.solve_ms, min(int(body.escapes), 0xFFFF))
     if isinstance(body, EventMsg):
@@ -259,14 +259,22 @@ class Encoder:
 # ---- decoding ------------------------------------------------------------------------------------------------
 
 def _finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)
+    return all(map(math.isfinite, values))
+
+
+# Wire values to enum members by table: an enum call runs the enum module's Python code, which costs ~100 µs when
+# a message wakes an idle process (its caches cold); a dict lookup does not.
+_MSG_TYPES = {int(m): m for m in MsgType}
+_MODES = {int(m): m for m in Mode}
+_REF_FLAGS = {v: RefFlags(v) for v in range(int(RefFlags.FOLLOW) * 2)}
+_STATE_FLAGS = {v: StateFlags(v) for v in range(0x40)}
 
 
 def _mode(v: int) -> Mode:
-    try:
-        return Mode(v)
-    except ValueError:
-        raise MessageError(Reject.MALFORMED, f"unknown mode {v}") from None
+    m = _MODES.get(v)
+    if m is None:
+        raise MessageError(Reject.MALFORMED, f"unknown mode {v}")
+    return m
 
 
 def _utf8(b: bytes) -> str:
@@ -285,23 +293,26 @@ def _decode_body(mtype: MsgType, b: bytes) -> Body:
         leg, s_auth, flags = _REF.unpack(b)
         if not _finite(s_auth):
             raise MessageError(Reject.NON_FINITE, "REF s_auth is NaN/inf")
-        if flags & ~int(RefFlags.FOLLOW):
+        ref_flags = _REF_FLAGS.get(flags)
+        if ref_flags is None:
             raise MessageError(Reject.MALFORMED, f"REF has unknown flag bits {flags:#x}")
-        return RefMsg(leg, float(s_auth), RefFlags(flags))
+        return RefMsg(leg, float(s_auth), ref_flags)
     if mtype is MsgType.STATE:
         if len(b) != _STATE.size:
             raise MessageError(Reject.MALFORMED, f"STATE body has {len(b)} bytes, expected {_STATE.size}")
+        # checked on the unpacked Python floats: numpy's per-call cost is paid ~10x over when a message wakes an
+        # idle process (measured: 190 µs for this decode after 10 ms asleep, 21 µs back to back)
         v = _STATE.unpack(b)
-        t, x = v[0], np.array(v[1:14])
+        t = v[0]
         mode, flags, leg, prog, ref_seq, ref_stamp, solve_ms, escapes = v[14:]
-        if not (_finite(t, prog, ref_stamp, solve_ms) and np.all(np.isfinite(x))):
+        if not _finite(*v[:14], prog, ref_stamp, solve_ms):
             raise MessageError(Reject.NON_FINITE, "STATE has NaN/inf")
-        with np.errstate(over="ignore"):  # a finite 1e308 squares to inf: rejected below, not a warning per message
-            qn = float(np.linalg.norm(x[6:10]))
+        qw, qx, qy, qz = v[7:11]
+        qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)  # a finite 1e308 squares to inf: rejected below
         if not 0.9 < qn < 1.1:
             raise MessageError(Reject.MALFORMED, f"STATE quaternion norm {qn:.3f} is not ≈ 1")
-        return StateMsg(t, x, _mode(mode), StateFlags(flags & 0x3F), leg, float(prog), ref_seq, ref_stamp,
-                        float(solve_ms), escapes)
+        return StateMsg(t, np.array(v[1:14]), _mode(mode), _STATE_FLAGS[flags & 0x3F], leg, float(prog), ref_seq,
+                        ref_stamp, float(solve_ms), escapes)
     if mtype is MsgType.EVENT:
         if len(b) < _EVENT.size:
             raise MessageError(Reject.MALFORMED, "EVENT body too short")
@@ -367,10 +378,9 @@ def decode(payload: bytes | bytearray | memoryview, expect: MsgType | None = Non
     (crc,) = _CRC.unpack_from(b, len(b) - _CRC.size)
     if crc != zlib.crc32(b[: len(b) - _CRC.size]):
         raise MessageError(Reject.MALFORMED, "CRC mismatch (corrupted payload)")
-    try:
-        mt = MsgType(mtype)
-    except ValueError:
-        raise MessageError(Reject.MALFORMED, f"unknown message type {mtype}") from None
+    mt = _MSG_TYPES.get(mtype)
+    if mt is None:
+        raise MessageError(Reject.MALFORMED, f"unknown message type {mtype}")
     if expect is not None and mt is not expect:
         raise MessageError(Reject.WRONG_TYPE, f"got {mt.name}, this key carries {expect.name}")
     if not math.isfinite(stamp):

@@ -114,6 +114,24 @@ def test_each_check_fires():
     x[6:10] = 0
     with pytest.raises(MessageError, match="quaternion"):
         decode(enc.encode(_state(x), 1.0))
+    # an unknown message type, unknown REF flag bits, an unknown mode, a finite quaternion whose norm overflows
+    t = bytearray(good)
+    t[3] = 42  # the type byte after magic and version
+    with pytest.raises(MessageError, match="unknown message type 42") as e:
+        decode(_reseal(bytes(t)))
+    assert e.value.reason is Reject.MALFORMED
+    f = bytearray(good)
+    f[22 + 8] = 0x6  # REF body: leg (4), s_auth (4), flags (1)
+    with pytest.raises(MessageError, match="unknown flag bits 0x6"):
+        decode(_reseal(bytes(f)))
+    s = bytearray(enc.encode(_state(), 1.0))
+    s[22 + 8 + 13 * 8] = 99  # STATE body: t, x (13 doubles), mode
+    with pytest.raises(MessageError, match="unknown mode 99"):
+        decode(_reseal(bytes(s)))
+    x = hover_state()
+    x[6] = 1e308
+    with pytest.raises(MessageError, match="quaternion norm inf"):
+        decode(enc.encode(_state(x), 1.0))
     # truncated body with a consistent length field and CRC
     trunc = bytearray(good[:-5])
     trunc[20:22] = struct.pack("<H", len(trunc) - 22)
