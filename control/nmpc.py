@@ -34,7 +34,6 @@ from control.deadlock import StallMonitor, plan_detour
 from control.obstacles import PARKED_OBSTACLE, ObstacleCostConfig, casadi_obstacle_residuals
 from control.quadrotor import (
     NU,
-    NUMPY,
     NX,
     P,
     Q,
@@ -42,8 +41,8 @@ from control.quadrotor import (
     V,
     W,
     casadi_dynamics,
-    dynamics_generic,
     quat_multiply_generic,
+    rotate_generic,
     yaw_of,
 )
 from control.reference import ArcLengthPath, ProgressTracker, horizon_reference_into
@@ -686,9 +685,10 @@ class NMPCController:
             self._prev_meas = None
             return
         a_meas = (x[V] - x_prev[V]) / h
-        # the model on Python floats: a fraction of the cost of numpy scalars for one 13-state evaluation
-        a_model = dynamics_generic(x_prev.tolist(), u_prev.tolist(), self.params, NUMPY)[V]
-        innovation = a_meas - a_model
+        # the model's acceleration on Python floats (the v̇ rows of dynamics_generic, the only ones used here)
+        u = u_prev.tolist()
+        acc = rotate_generic(x_prev[Q].tolist(), [0.0, 0.0, (u[0] + u[1] + u[2] + u[3]) / self.params.mass])
+        innovation = a_meas - np.array([acc[0], acc[1], acc[2] - self.params.gravity])
         k = min(1.0, h / self.cfg.dob_time_constant)
         self.a_ext = np.clip(self.a_ext + k * (innovation - self.a_ext), -self.cfg.dob_max, self.cfg.dob_max)
 

@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from control.quadrotor import quat_multiply, yaw_of
+from control.quadrotor import quat_multiply_generic, yaw_of
 from world.scene import Scene
 from world.tracking import MocapSample, TrackedObject, pose_from_state, unit_quaternion
 
@@ -120,10 +120,13 @@ class MotionCapture:
         sigma = self.pos_noise_m
         position = (float(p[0]) + sigma * nx, float(p[1]) + sigma * ny, float(p[2]) + sigma * nz)
         dyaw = self.yaw_noise_rad * nyaw
-        q = unit_quaternion(quat_multiply(np.array([math.cos(dyaw / 2), 0, 0, math.sin(dyaw / 2)]), q))
+        # the heading noise as a rotation about world z, on Python floats (this runs every control step)
+        w, x, y, z = quat_multiply_generic([math.cos(dyaw / 2), 0.0, 0.0, math.sin(dyaw / 2)], q.tolist())
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+        quaternion = (w / n, x / n, y / n, z / n)
         # built from our own finite floats at 100 Hz: construct without re-validating them
-        return MocapSample.model_construct(t=tc, t_received=float(t), position=position,
-                                           quaternion=tuple(q.tolist()), yaw=yaw_of(q))
+        return MocapSample.model_construct(t=tc, t_received=float(t), position=position, quaternion=quaternion,
+                                           yaw=yaw_of(quaternion))
 
     def _pose_at(self, tc: float):
         ts = self._ts
