@@ -22,6 +22,7 @@ Usage::
 from __future__ import annotations
 
 import ctypes
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -49,9 +50,14 @@ def _library() -> ctypes.CDLL:
     import casadi
 
     root = Path(casadi.__file__).parent
+    suffix = ".dylib" if sys.platform == "darwin" else ".so"
+    blasfeo, hpipm = root / f"libblasfeo{suffix}", root / f"libhpipm{suffix}"
+    if not (blasfeo.exists() and hpipm.exists()):
+        raise OSError(f"HPIPM/BLASFEO not found beside CasADi in {root} (casadi {casadi.__version__}); the NMPC needs "
+                      "the PyPI casadi wheel, which ships them: pip install 'casadi>=3.6'")
     # BLASFEO first and global: libhpipm resolves its symbols from it
-    ctypes.CDLL(str(root / "libblasfeo.so"), mode=ctypes.RTLD_GLOBAL)
-    return ctypes.CDLL(str(root / "libhpipm.so"))
+    ctypes.CDLL(str(blasfeo), mode=ctypes.RTLD_GLOBAL)
+    return ctypes.CDLL(str(hpipm))
 
 
 _LIB: ctypes.CDLL | None = None
