@@ -31,6 +31,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from control.deadlock import StallMonitor, plan_detour
+from control.hpipm import STATUS_TEXT, IpmOptions, OcpQp
 from control.obstacles import PARKED_OBSTACLE, ObstacleCostConfig, casadi_obstacle_residuals
 from control.quadrotor import (
     NU,
@@ -473,7 +474,6 @@ class NMPCController:
 
     def _build_rti(self) -> None:
         from control.codegen import direct_call
-        from control.hpipm import IpmOptions, OcpQp
 
         fn = build_rti_qp_function(self.cfg, self._fns, build_qp_data_function(self.params, self.cfg, self._fns),
                                    self._lbw, self._ubw)
@@ -723,8 +723,6 @@ class NMPCController:
     def _solve_rti(self, x: np.ndarray):
         # x_0 = x(t) is imposed by Δx_0 = 0 (w[:NX] is the measured state); node-0 state bounds are not
         # imposed — the vehicle is where it is.
-        from control.hpipm import STATUS_TEXT
-
         w = self._z[self._pack.w]
         qp, dw = self._qp, self._dw
         for it in range(self.cfg.rti_iterations):
