@@ -623,12 +623,17 @@ def _reason_counts(reqs: list[dict[str, Any]]) -> dict[str, int]:
     return _counts(why.split(" (")[0][:90] for r in reqs for why in r["reasons"])
 
 
-def _tool_config(settings):
+def _trial_parts():
+    """(settings, agent factory, loaded parts) a process runs trials with: this one's, or a --workers process's."""
+    from server.missions import default_agent_factory
+    from server.settings import get_settings
     from tools.context import ToolConfig
 
-    return ToolConfig(detector=settings.detector_backend, allow_download=settings.allow_downloads,
-                      **({"grounding_dino_model": str(settings.detector_model_dir)}
-                         if settings.detector_model_dir else {}))
+    settings = get_settings()
+    cfg = ToolConfig(detector=settings.detector_backend, allow_download=settings.allow_downloads,
+                     **({"grounding_dino_model": str(settings.detector_model_dir)}
+                        if settings.detector_model_dir else {}))
+    return settings, default_agent_factory(settings), SharedParts(cfg)
 
 
 def _trial_record(scenario, index: int, **kw) -> dict[str, Any]:
@@ -646,12 +651,9 @@ _WORKER: dict[str, Any] = {}  # per worker process of --workers: settings, agent
 def _worker_init() -> None:
     import logging
 
-    from server.missions import default_agent_factory
-    from server.settings import get_settings
-
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
-    settings = get_settings()
-    _WORKER.update(settings=settings, factory=default_agent_factory(settings), shared=SharedParts(_tool_config(settings)))
+    settings, factory, shared = _trial_parts()
+    _WORKER.update(settings=settings, factory=factory, shared=shared)
 
 
 def _worker_trial(source: str, index: int, agent: str, vehicle: str) -> dict[str, Any]:
@@ -693,9 +695,8 @@ def run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from server.missions import default_agent_factory
-    from server.settings import get_settings
     from sim.scenario import ScenarioError, load_scenario
+
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
     if args.random and args.vehicle != "sim":
         print("error: --random runs on the simulated vehicle only; drop --vehicle or --random", file=sys.stderr)
@@ -717,14 +718,12 @@ def run(args: argparse.Namespace) -> int:
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    settings = get_settings()
-    factory = default_agent_factory(settings)
+    settings, factory, shared = _trial_parts()
     try:
         factory(args.agent)
     except Exception as exc:  # AgentUnavailable: no API key for Claude
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    shared = SharedParts(_tool_config(settings))
     if args.random:
         from bench.random_scenarios import run_random
 
