@@ -359,7 +359,7 @@ class ObstacleMap:
 
     def __init__(self, scene: Any) -> None:
         self._scene = scene
-        self._grid_cache: dict[tuple, Any] = {}
+        self._derived: dict[tuple, Any] = {}  # see cached()
         self._cylinder_groups: list[list[tuple[float, float, float, float]]] | None = None
 
     @classmethod
@@ -386,19 +386,23 @@ class ObstacleMap:
             self._cylinder_groups = self._scene.obstacle_cylinder_groups()
         return self._cylinder_groups
 
+    def cached(self, key: tuple, build: Callable[[], Any]) -> Any:
+        """``build()`` computed once per ``key`` and kept: a value derived from this map alone (grids, masks on
+        them), which never changes because the map does not."""
+        if key not in self._derived:
+            self._derived[key] = build()
+        return self._derived[key]
+
     def grid(self, z_flight: float, inflate_m: float, resolution_m: float = 0.05, *, beyond_m: float = 0.0):
         """``world.occupancy.OccupancyGrid`` at ``z_flight`` (cached). ``beyond_m`` > 0 grows the grid past the
         arena by that much, so the arena's edge stops counting as an obstacle (clearance to obstacles only)."""
         from world.occupancy import occupancy_grid
 
-        key = (round(z_flight, 3), round(inflate_m, 3), round(resolution_m, 3), round(beyond_m, 3))
-        if key not in self._grid_cache:
-            a = self._scene.arena
-            bounds = None if beyond_m <= 0 else (a.xmin - beyond_m, a.xmax + beyond_m, a.ymin - beyond_m,
-                                                 a.ymax + beyond_m)
-            self._grid_cache[key] = occupancy_grid(self._scene, z_flight=z_flight, inflate_m=inflate_m,
-                                                   resolution_m=resolution_m, bounds=bounds)
-        return self._grid_cache[key]
+        a = self._scene.arena
+        bounds = None if beyond_m <= 0 else (a.xmin - beyond_m, a.xmax + beyond_m, a.ymin - beyond_m, a.ymax + beyond_m)
+        key = ("grid", round(z_flight, 3), round(inflate_m, 3), round(resolution_m, 3), round(beyond_m, 3))
+        return self.cached(key, lambda: occupancy_grid(self._scene, z_flight=z_flight, inflate_m=inflate_m,
+                                                       resolution_m=resolution_m, bounds=bounds))
 
     def footprint_distances(self, xy) -> np.ndarray:
         """(N, M) horizontal distance [m] from world points (N, 2) to each obstacle footprint, low ones included

@@ -123,17 +123,26 @@ def astar_path(ctx: ToolContext, start_xy, goal_xy, altitude: float) -> np.ndarr
 def _astar_cells(ctx: ToolContext, start_xy, goal_xy, altitude: float, avoid_squeezes: bool):
     """(A* cells or None, the grid) on the obstacle map, optionally with the squeezed cells blocked (the start
     and goal cells stay as they are: the drone is there, and the goal's own standoff rules apply to it)."""
-    grid = ctx.obstacle_map.grid(altitude, ctx.config.obstacle_inflation_m, ctx.config.grid_resolution_m)
+    inflate, res = ctx.config.obstacle_inflation_m, ctx.config.grid_resolution_m
+    grid = ctx.obstacle_map.grid(altitude, inflate, res)
     s, g = grid_cell(grid, start_xy), grid_cell(grid, goal_xy)
     free = free_with_start(grid, s)
     if avoid_squeezes:
         keep = free[s], free[g]
-        rr, cc = np.nonzero(free)
-        squeezed = nmpc_squeezed(ctx, grid.cell_to_world(np.stack([rr, cc], 1)), altitude)
-        free[rr[squeezed], cc[squeezed]] = False
+        # the squeezed cells depend on the map and the altitude only: computed once, not per path checked (a
+        # relay search checks up to 200 links)
+        squeezed = ctx.obstacle_map.cached(("nmpc_squeezed", round(altitude, 3), round(inflate, 3), round(res, 3)),
+                                           lambda: _squeezed_cells(ctx, grid, altitude))
+        free[squeezed] = False
         free[s], free[g] = keep
     clearance_cells = grid.clearance_m / grid.resolution_m
     return astar(free, s, g, clearance=clearance_cells, clearance_weight=2.0, clearance_scale=4.0), grid
+
+
+def _squeezed_cells(ctx: ToolContext, grid, altitude: float) -> np.ndarray:
+    """(H, W) bool over ``grid``: the cells whose centres ``nmpc_squeezed`` flags."""
+    rr, cc = np.mgrid[0:grid.shape[0], 0:grid.shape[1]]
+    return nmpc_squeezed(ctx, grid.cell_to_world(np.stack([rr.ravel(), cc.ravel()], 1)), altitude).reshape(grid.shape)
 
 
 def free_with_start(grid, s: tuple[int, int], rescue_cells: int = 4) -> np.ndarray:

@@ -71,3 +71,26 @@ def test_a_gap_that_is_the_only_way_is_still_flown():
         assert route is not None and np.abs(route[:, 0]).max() < 0.2
     finally:
         ctx.close()
+
+
+def test_the_squeezed_cells_are_computed_once_per_map_and_altitude(monkeypatch):
+    """check_path and A* share one squeezed-cell mask per altitude (a relay search checks up to 200 links); the
+    same verdicts as computing it each time."""
+    import numpy as np
+
+    from tools.navigation import paths
+
+    calls = []
+    real = paths._squeezed_cells
+    monkeypatch.setattr(paths, "_squeezed_cells", lambda *a: calls.append(a[2]) or real(*a))
+    ctx = _two_boxes(0.47)
+    try:
+        straight = np.array([[0.0, -1.0, 1.0], [0.0, 1.0, 1.0]])
+        for _ in range(3):
+            assert "squeezes between two obstacles" in paths.check_path(ctx, straight, (0.0, 1.0), 1.0)
+            assert paths.astar_path(ctx, (0.0, -1.0), (0.0, 1.0), 1.0) is not None
+        assert calls == [1.0]
+        paths.astar_path(ctx, (0.0, -1.0), (0.0, 1.0), 1.2)
+        assert calls == [1.0, 1.2]  # another altitude, another mask
+    finally:
+        ctx.close()
