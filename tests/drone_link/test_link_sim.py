@@ -68,8 +68,10 @@ def test_commands_answer_accepted_or_refused_with_why(drone):
     assert st is not None and st.p[2] < 0.05
     r = c.command("land")
     assert not r.accepted and "landed" in r.reason
-    # fly_path takes off by itself from the floor
-    res = c.fly_path(np.array([st.p + [0, 0, 1.0], st.p + [0.5, 0, 1.0]]), timeout_s=20)
+    # fly_path takes off by itself from the floor; the leg heads toward the arena's middle, because where the
+    # drone landed depends on the earlier tests (the first ends 0.5 m inside the geofence)
+    step_in = -0.5 * np.sign(st.p[0]) if abs(st.p[0]) > 1e-3 else 0.5
+    res = c.fly_path(np.array([st.p + [0, 0, 1.0], st.p + [step_in, 0, 1.0]]), timeout_s=20)
     assert res.status == "reached", res.reason
     assert any(e.kind == "transition" and e.to_mode == "takeoff" for e in res.events)
 
