@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from tools.context import ToolContext
-from tools.navigation.visibility import fpv_sees_goal, top_view_gap_m
+from tools.navigation.visibility import fpv_sees_goal, top_view_free_xy, top_view_gap_m
 
 NMPC_GOAL_MARGIN_M = 0.05      # a goal keeps this much beyond the NMPC's safe radius of a neighbouring obstacle
 # a hover point must be this much nearer its target's footprint than any other obstacle's: anyone watching (the
@@ -108,7 +108,7 @@ def standoff_point(ctx: ToolContext, grid, target_xy, altitude: float, drone_xy,
     pts, d_t = pts[clear], d_t[clear]
     if not len(pts):
         return None
-    gap = top_view_gap_m(ctx.observation.top_camera, pts)
+    gap = top_view_gap_m(ctx.observation.top_camera, pts, top_view_free_xy(ctx, altitude))  # the relay's link
     near = d_t + 0.05 * np.hypot(pts[:, 0] - drone_xy[0], pts[:, 1] - drone_xy[1])
     order = np.argsort(near + OFF_TOP_VIEW_PENALTY_M * (gap > 0) + OFF_TOP_VIEW_PER_M * np.minimum(gap, 10.0))
     if view is None:

@@ -29,7 +29,8 @@ import numpy as np
 
 from tools.context import ToolContext
 from tools.errors import ToolError
-from tools.navigation.paths import GOAL_TOLERANCE_M, astar_path, check_path, known_blocked, squeeze_problem
+from tools.navigation.paths import (GOAL_TOLERANCE_M, astar_path, check_path, known_blocked, nmpc_squeezed,
+                                    squeeze_problem)
 from tools.navigation.visibility import (
     OUTSIDE_TOP_VIEW,
     RELAY_MAX_M,
@@ -90,7 +91,9 @@ def handover_point(ctx: ToolContext, start_xy, goal_xy, altitude: float) -> np.n
 
 def _relay_px(ctx: ToolContext, cam, occ: np.ndarray, outside_xy, altitude: float, *, is_start: bool):
     """The pixel of the top image (off its border, free in ``occ``) nearest the world point ``outside_xy`` whose
-    straight link to it is flyable (``check_path``), within ``RELAY_MAX_M``; None if there is none."""
+    straight link to it is flyable (``check_path``), within ``RELAY_MAX_M``; None if there is none. One in a gap
+    the NMPC may stall in (``nmpc_squeezed``) only when no other qualifies: every path the planner draws to or
+    from a relay there squeezes through that gap (scenario 3, a hover point past the vacuum cleaner)."""
     h, w = occ.shape
     m = int(math.ceil(TOP_ENTRY_MARGIN_PX * w / 64.0))
     rr, cc = np.mgrid[m:h - m, m:w - m]
@@ -101,9 +104,10 @@ def _relay_px(ctx: ToolContext, cam, occ: np.ndarray, outside_xy, altitude: floa
     xy = cam.pixel_to_plane(px, 0.0)[:, :2]
     far = np.asarray(outside_xy, float)
     d = np.hypot(*(xy - far).T)
-    for i in np.argsort(d)[:200]:
-        if d[i] > RELAY_MAX_M:
-            break
+    near = np.argsort(d)[:200]
+    near = near[d[near] <= RELAY_MAX_M]
+    squeezed = nmpc_squeezed(ctx, xy[near], altitude)
+    for i in np.concatenate([near[~squeezed], near[squeezed]]):
         a, b = (far, xy[i]) if is_start else (xy[i], far)
         if check_path(ctx, np.array([[*a, altitude], [*b, altitude]]), b, altitude) is None:
             return px[i]

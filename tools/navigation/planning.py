@@ -32,7 +32,7 @@ from tools.navigation.ordering import asks_to_land, leg_order
 from tools.navigation.paths import astar_length
 from tools.navigation.perception import ground_view, not_found_error, other_view, phrase_category, plausible_candidates
 from tools.navigation.view_choice import recommend, view_evidence
-from tools.navigation.visibility import fpv_sees_goal, in_top_view, top_view_gap_m
+from tools.navigation.visibility import fpv_sees_goal, in_top_view, top_view_free_xy, top_view_gap_m
 from tools.schemas import (
     PLANNER_OF_VIEW,
     GroundedCandidate,
@@ -189,7 +189,8 @@ def view_for_hover_point(ctx: ToolContext, draft: MissionDraft, req: LegRequest,
         draft.warnings.append(f"'{req.target}': no hover point beside it that is clearly its own lies {own}; "
                               f"hovering at {where}, planned by the {PLANNER_OF_VIEW[other]} planner")
         return other
-    gap = float(top_view_gap_m(ctx.observation.top_camera, np.asarray(goal, float)[None])[0])
+    gap = float(top_view_gap_m(ctx.observation.top_camera, np.asarray(goal, float)[None],
+                               top_view_free_xy(ctx, draft.altitude))[0])
     draft.warnings.append(f"'{req.target}': no hover point beside it that is clearly its own is shown by either "
                           f"camera; hovering at {where}, {gap:.2f} m outside the top view (a relay link if it is "
                           "short and clear, else the A* fallback)")

@@ -12,6 +12,7 @@ import math
 from dataclasses import replace
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from tools.context import ToolContext
 
@@ -64,17 +65,45 @@ def fpv_sees_goal(ctx: ToolContext, xy) -> bool:
     return not ctx.obstacle_map.blocks_sight(eye, (float(xy[0]), float(xy[1]), 0.0), spare_m=GOAL_OWN_OCCLUDER_M)
 
 
-def top_view_gap_m(cam, pts: np.ndarray) -> np.ndarray:
+def top_view_gap_m(cam, pts: np.ndarray, free_xy: np.ndarray | None = None) -> np.ndarray:
     """(N,) distance [m] from floor points (N, 2) to the floor the top-view planner can plan to with camera
     ``cam`` (its image, ``TOP_ENTRY_MARGIN_PX`` off the border): 0 inside, about the straight relay link a point
-    outside needs; inf behind the camera."""
+    outside needs; inf behind the camera.
+
+    free_xy: the floor points of the image's free pixels there (``top_view_free_xy``). A relay point must be one
+    of them, so a point outside is measured to the nearest (inf when there is none); without them, to the
+    image's inner part, free or not (a lower bound that an obstacle at the border makes too short)."""
     pts = np.atleast_2d(np.asarray(pts, float))
     px, depth = cam.project(np.column_stack([pts, np.zeros(len(pts))]))
     m = TOP_ENTRY_MARGIN_PX * cam.width / 64.0
     inner = np.column_stack([np.clip(px[:, 0], m, cam.height - 1 - m), np.clip(px[:, 1], m, cam.width - 1 - m)])
+    inside = (inner == px).all(axis=1)
     gap = np.hypot(*(cam.pixel_to_plane(inner, 0.0)[:, :2] - pts).T)
-    gap[(inner == px).all(axis=1)] = 0.0
+    if free_xy is not None and (~inside).any():
+        out = np.flatnonzero(~inside)
+        gap[out] = cKDTree(free_xy).query(pts[out])[0] if len(free_xy) else np.inf
+    gap[inside] = 0.0
     return np.where(depth > 0, gap, np.inf)
+
+
+def top_view_free_xy(ctx: ToolContext, altitude: float, size: int = 64) -> np.ndarray:
+    """(K, 2) floor points [m] of the ``size``-px top image's pixels that are free at ``altitude`` (the top-view
+    planner's occupancy, ``world.occupancy.image_occupancy``) and ``TOP_ENTRY_MARGIN_PX`` off its border: where a
+    relay point for a start or goal outside the view can lie (``legs._relay_px`` picks among them). Computed once
+    per map, camera and altitude."""
+    from world.occupancy import image_occupancy
+
+    cam = ctx.observation.top_camera.resized(size, size)
+    inflate = float(ctx.config.obstacle_inflation_m)
+    pose = (np.asarray(cam.R_wc, float).tobytes(), np.asarray(cam.t_wc, float).tobytes(), cam.fx, cam.fy, cam.cx, cam.cy)
+    key = ("top_view_free_xy", size, round(altitude, 3), round(inflate, 3), *pose)
+
+    def build():
+        occ = image_occupancy(ctx.obstacle_map.scene_for_planning(), cam, z_flight=altitude, inflate_m=inflate)
+        m = int(math.ceil(TOP_ENTRY_MARGIN_PX * size / 64.0))
+        rr, cc = np.nonzero(~occ[m:size - m, m:size - m])
+        return cam.pixel_to_plane(np.stack([rr + m, cc + m], 1).astype(float), 0.0)[:, :2]
+    return ctx.obstacle_map.cached(key, build)
 
 
 def in_top_view(cam, pts: np.ndarray) -> np.ndarray:
