@@ -11,10 +11,14 @@ tapers to zero where the horizon is clamped at the goal.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
 import numpy as np
+
+
+_PYTHON_SEGMENTS = 10  # ArcLengthPath.project: windows of at most this many segments are searched in plain Python
 
 
 class PathError(ValueError):
@@ -38,6 +42,10 @@ class ArcLengthPath:
         self._seg_len = seg
         self.length = float(self.s_knots[-1])
         self.tangent_window = tangent_window
+        # the same geometry as Python floats, for project() over a few segments: numpy's per-call overhead
+        # (~1 µs an operation) outweighs its arithmetic there, and project runs twice per 100 Hz step
+        self._knots = self.s_knots.tolist()
+        self._segments = [(tuple(a), tuple(b - a), float(n)) for a, b, n in zip(self.points[:-1], self.points[1:], seg)]
 
     def position(self, s: np.ndarray | float) -> np.ndarray:
         """p_ref(s): (3,) for scalar s, (K, 3) for an array; s is clipped to [0, L]."""
@@ -65,11 +73,13 @@ class ArcLengthPath:
         if len(self.points) == 1 or self.length == 0.0:
             return 0.0, float(np.linalg.norm(p - self.points[0]))
         # only the segments that overlap the window (paths from planners have hundreds of points)
-        i0 = max(int(np.searchsorted(self.s_knots, s_lo, side="right")) - 1, 0)
-        i1 = min(int(np.searchsorted(self.s_knots, s_hi, side="left")), len(self.points) - 1)
+        i0 = max(bisect.bisect_right(self._knots, s_lo) - 1, 0)
+        i1 = min(bisect.bisect_left(self._knots, s_hi), len(self.points) - 1)
         i1 = max(i1, i0 + 1)
+        if i1 - i0 <= _PYTHON_SEGMENTS:
+            return self._project_few(p, i0, i1, s_lo, s_hi)
         # per segment: the closest point's arc length, clipped to the window, and its distance (the point
-        # written out from the segment, not interpolated again over all knots: this runs twice per 100 Hz step)
+        # written out from the segment, not interpolated again over all knots)
         a = self.points[i0:i1]
         ab = self.points[i0 + 1:i1 + 1] - a
         seg_len = self._seg_len[i0:i1]
@@ -79,6 +89,22 @@ class ArcLengthPath:
         d2 = (off * off).sum(axis=1)
         j = int(d2.argmin())
         return float(s_cand[j]), math.sqrt(d2[j])
+
+    def _project_few(self, p, i0: int, i1: int, s_lo: float, s_hi: float) -> tuple[float, float]:
+        """``project`` over segments i0 … i1-1 in plain Python (the same arithmetic, first minimum on ties)."""
+        px, py, pz = float(p[0]), float(p[1]), float(p[2])
+        best_s, best_d2 = 0.0, math.inf
+        for j in range(i0, i1):
+            (ax, ay, az), (bx, by, bz), n = self._segments[j]
+            s0 = self._knots[j]
+            t = min(max(((px - ax) * bx + (py - ay) * by + (pz - az) * bz) / n, 0.0), n)
+            s = min(max(s0 + t, s_lo), s_hi)
+            f = (s - s0) / n
+            ox, oy, oz = ax + bx * f - px, ay + by * f - py, az + bz * f - pz
+            d2 = ox * ox + oy * oy + oz * oz
+            if d2 < best_d2:
+                best_s, best_d2 = s, d2
+        return best_s, math.sqrt(best_d2)
 
     def distance_to(self, p: np.ndarray) -> float:
         """Euclidean distance [m] from p (3,) to the whole path (the tracking / contour error)."""

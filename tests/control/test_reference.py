@@ -67,3 +67,25 @@ def test_windowed_projection_matches_dense_search():
         dense = np.linalg.norm(path.position(ss) - p, axis=1)
         assert lo - 1e-9 <= s <= hi + 1e-9
         assert d == pytest.approx(dense.min(), abs=1e-3)
+
+
+def test_projection_over_few_segments_in_python_equals_the_numpy_one(monkeypatch):
+    """A window of a few segments is searched in plain Python (cheaper than numpy's per-call overhead at 100 Hz);
+    both searches do the same arithmetic, so progress and distance are bit for bit the same."""
+    import control.reference as R
+
+    rng = np.random.default_rng(1)
+    for trial in range(200):
+        m = int(rng.integers(2, 40))
+        w = np.cumsum(rng.normal(0, 0.2, (m, 3)), axis=0)
+        if trial % 5 == 0 and m > 5:
+            w[3:5] = w[2]  # repeated points are dropped
+        path = ArcLengthPath(w)
+        for _ in range(10):
+            p = w[int(rng.integers(0, m))] + rng.normal(0, 0.3, 3)
+            lo = float(rng.uniform(-0.5, path.length))
+            hi = lo + float(rng.uniform(0.0, 2.0))
+            monkeypatch.setattr(R, "_PYTHON_SEGMENTS", 10**9)
+            in_python = path.project(p, lo, hi)
+            monkeypatch.setattr(R, "_PYTHON_SEGMENTS", -1)
+            assert path.project(p, lo, hi) == in_python
