@@ -599,7 +599,7 @@ class NMPCController:
             slots[: len(order)] = self._obstacles[order]
 
     def _step(self, t: float, x: np.ndarray, t0: float) -> ControlCommand:
-        if x.shape != (NX,) or not np.all(np.isfinite(x)):
+        if x.shape != (NX,) or not np.isfinite(x).all():
             self._last_t = t
             return self._fallback(x, f"invalid state: need 13 finite values, got shape {x.shape}"
                                      f"{' with NaN/inf' if x.shape == (NX,) else ''}", t0)
@@ -663,7 +663,8 @@ class NMPCController:
             return self._fallback(x, status, t0)
         self._w = w
         self._last_ok_t = t
-        u = np.clip(w[NX:NZ], self.params.u_min, self.params.u_max)
+        # np.minimum/np.maximum rather than np.clip, whose Python wrapper costs ~8 µs a call (three per step)
+        u = np.minimum(np.maximum(w[NX:NZ], self.params.u_min), self.params.u_max)
         self._prev_meas = (t, x, u)
         return ControlCommand(u=u, ok=True, status="ok", solve_ms=(time.perf_counter() - t0) * 1e3,
                               horizon_x=self._horizon_x(), progress_s=s_k, path_length=self._path.length,
@@ -690,7 +691,8 @@ class NMPCController:
         acc = rotate_generic(x_prev[Q].tolist(), [0.0, 0.0, (u[0] + u[1] + u[2] + u[3]) / self.params.mass])
         innovation = a_meas - np.array([acc[0], acc[1], acc[2] - self.params.gravity])
         k = min(1.0, h / self.cfg.dob_time_constant)
-        self.a_ext = np.clip(self.a_ext + k * (innovation - self.a_ext), -self.cfg.dob_max, self.cfg.dob_max)
+        self.a_ext = np.minimum(np.maximum(self.a_ext + k * (innovation - self.a_ext), -self.cfg.dob_max),
+                                self.cfg.dob_max)
 
     def _warm_start(self, t: float, x: np.ndarray) -> None:
         """Write the linearisation point into the packed parameters: the previous solution shifted by the
@@ -731,13 +733,13 @@ class NMPCController:
             self._dw_x[:] = qp.x[: self.N]
             self._dw_u[:] = qp.u
             dw[self.N * NZ:] = qp.x[self.N]
-            if status != 0 or not np.all(np.isfinite(dw)):
+            if status != 0 or not np.isfinite(dw).all():
                 return w.copy(), False, f"qp failed: {STATUS_TEXT.get(status, status)}"
             if it + 1 < self.cfg.rti_iterations:
                 w += dw  # the next iteration linearises at the new point (in the packed vector)
             else:
                 w = w + dw
-        if not np.all(np.isfinite(w)):
+        if not np.isfinite(w).all():
             return w, False, "solution not finite"
         return w, True, "ok"
 

@@ -21,6 +21,9 @@ import numpy as np
 _PYTHON_SEGMENTS = 10  # ArcLengthPath.project: windows of at most this many segments are searched in plain Python
 
 
+_NODE_OFFSETS: dict[tuple[float, int], np.ndarray] = {}  # horizon_reference_into: i Δs for i = 0 … N, per (Δs, N+1)
+
+
 class PathError(ValueError):
     """A waypoint array that cannot be turned into a path (wrong shape, NaN)."""
 
@@ -45,6 +48,7 @@ class ArcLengthPath:
         # the same geometry as Python floats, for project() over a few segments: numpy's per-call overhead
         # (~1 µs an operation) outweighs its arithmetic there, and project runs twice per 100 Hz step
         self._knots = self.s_knots.tolist()
+        self.columns = tuple(np.ascontiguousarray(self.points[:, k]) for k in range(3))  # x, y, z for np.interp
         self._segments = [(tuple(a), tuple(b - a), float(n)) for a, b, n in zip(self.points[:-1], self.points[1:], seg)]
 
     def position(self, s: np.ndarray | float) -> np.ndarray:
@@ -171,24 +175,27 @@ def horizon_reference_into(path: ArcLengthPath, s_k: float, ds: float, n: int, d
                            v: np.ndarray, q: np.ndarray, *, yaw_fallback: float = 0.0) -> np.ndarray:
     """:func:`horizon_reference` written into caller-owned arrays p, v (n+1, 3) and q (n+1, 4) (views into the
     NMPC's packed parameters: no allocation of the outputs at 100 Hz); returns s (n+1,)."""
-    s = np.minimum(s_k + ds * np.arange(n + 1), path.length)
-    # one interpolation per axis for the nodes and the ±window points of the tangent
-    w = path.tangent_window
-    s_all = np.clip(np.concatenate([s, s + w, s - w]), 0.0, path.length)
     m = n + 1
-    if len(path.points) == 1:
-        pts = np.broadcast_to(path.points[0], (3 * m, 3))
-    else:
-        pts = np.empty((3 * m, 3))
-        for k in range(3):
-            pts[:, k] = np.interp(s_all, path.s_knots, path.points[:, k])
-    p[:] = pts[:m]
+    offsets = _NODE_OFFSETS.get((ds, m))
+    if offsets is None:
+        offsets = _NODE_OFFSETS.setdefault((ds, m), ds * np.arange(m))
+    s = offsets + s_k
+    np.minimum(s, path.length, out=s)
+    # the nodes and the ±window points of the tangent in one interpolation per axis (np.interp holds the end
+    # values beyond [0, L], the clamp the tangent needs at the path's ends); height only at the nodes
+    w = path.tangent_window
+    s_all = np.concatenate([s, s + w, s - w])
+    knots, (cx, cy, cz) = path.s_knots, path.columns
+    xs, ys = np.interp(s_all, knots, cx), np.interp(s_all, knots, cy)
+    p[:, 0], p[:, 1], p[:, 2] = xs[:m], ys[:m], np.interp(s, knots, cz)
     np.subtract(p[1:], p[:-1], out=v[:-1])
     v[:-1] /= dt
     v[-1] = v[-2] if s[-1] < path.length else 0.0
-    d = pts[m: 2 * m] - pts[2 * m:]
-    psi = np.where(np.hypot(d[:, 0], d[:, 1]) > 1e-6, np.arctan2(d[:, 1], d[:, 0]), yaw_fallback)
-    q[:] = 0.0
-    np.cos(psi / 2, out=q[:, 0])
-    np.sin(psi / 2, out=q[:, 3])
+    dx, dy = xs[m:2 * m] - xs[2 * m:], ys[m:2 * m] - ys[2 * m:]
+    psi = np.arctan2(dy, dx)
+    psi[np.hypot(dx, dy) <= 1e-6] = yaw_fallback
+    psi *= 0.5
+    q[:, 1:3] = 0.0
+    np.cos(psi, out=q[:, 0])
+    np.sin(psi, out=q[:, 3])
     return s

@@ -75,6 +75,13 @@ class PathRefused(ValueError):
     """The onboard node refused a path; the message says why (e.g. a waypoint outside the geofence)."""
 
 
+# the state flags as plain ints: an IntFlag operator runs the enum module's Python code (~2 µs each), and these
+# are tested on every state message
+_COLLIDED, _STALLED, _AIRBORNE, _LOCKSTEP, _STATE_STALE = (
+    int(f) for f in (StateFlags.COLLIDED, StateFlags.STALLED, StateFlags.AIRBORNE, StateFlags.LOCKSTEP,
+                     StateFlags.STATE_STALE))
+
+
 @dataclass(frozen=True)
 class DroneState:
     """One state message. t: node time [s] (simulated time on a sim-clock node); x: (13,) [p, v, q(w,x,y,z), ω];
@@ -104,23 +111,23 @@ class DroneState:
 
     @property
     def collided(self) -> bool:
-        return bool(self.flags & StateFlags.COLLIDED)
+        return bool(self.flags & _COLLIDED)
 
     @property
     def stalled(self) -> bool:
-        return bool(self.flags & StateFlags.STALLED)
+        return bool(self.flags & _STALLED)
 
     @property
     def airborne(self) -> bool:
-        return bool(self.flags & StateFlags.AIRBORNE)
+        return bool(self.flags & _AIRBORNE)
 
     @property
     def lockstep(self) -> bool:
-        return bool(self.flags & StateFlags.LOCKSTEP)
+        return bool(self.flags & _LOCKSTEP)
 
     @property
     def state_stale(self) -> bool:
-        return bool(self.flags & StateFlags.STATE_STALE)
+        return bool(self.flags & _STATE_STALE)
 
 
 @dataclass(frozen=True)
@@ -324,7 +331,7 @@ class DroneClient:
             msg = decode(sample.payload.to_bytes(), MsgType.STATE)
             body: StateMsg = msg.body
             # a sim-clock node's stamps are simulated seconds: only order is meaningful
-            self._state_guard.max_age = math.inf if body.flags & StateFlags.LOCKSTEP else 0.5
+            self._state_guard.max_age = math.inf if int(body.flags) & _LOCKSTEP else 0.5
             self._state_guard.check(msg.header, now)
         except MessageError as e:
             ctr.reject(e)

@@ -270,6 +270,11 @@ _REF_FLAGS = {v: RefFlags(v) for v in range(int(RefFlags.FOLLOW) * 2)}
 _STATE_FLAGS = {v: StateFlags(v) for v in range(0x40)}
 
 
+def state_flags(bits: int) -> StateFlags:
+    """The :class:`StateFlags` of an int of flag bits, by table (see above); unknown bits are dropped."""
+    return _STATE_FLAGS[bits & 0x3F]
+
+
 def _mode(v: int) -> Mode:
     m = _MODES.get(v)
     if m is None:
@@ -311,7 +316,7 @@ def _decode_body(mtype: MsgType, b: bytes) -> Body:
         qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)  # a finite 1e308 squares to inf: rejected below
         if not 0.9 < qn < 1.1:
             raise MessageError(Reject.MALFORMED, f"STATE quaternion norm {qn:.3f} is not ≈ 1")
-        return StateMsg(t, np.array(v[1:14]), _mode(mode), _STATE_FLAGS[flags & 0x3F], leg, float(prog), ref_seq,
+        return StateMsg(t, np.array(v[1:14]), _mode(mode), state_flags(flags), leg, float(prog), ref_seq,
                         ref_stamp, float(solve_ms), escapes)
     if mtype is MsgType.EVENT:
         if len(b) < _EVENT.size:

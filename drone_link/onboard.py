@@ -60,6 +60,7 @@ from drone_link.messages import (
     StateMsg,
     StreamGuard,
     decode,
+    state_flags,
 )
 from drone_link.security import LinkSecurity, add_certificate_arguments, security_from_args
 from drone_link.session import (
@@ -74,6 +75,12 @@ from drone_link.vehicle import BlindDescentController, VehicleAdapter, VehicleRe
 from drone_link.watchdog import AIRBORNE, Transition, Watchdog, WatchdogConfig
 
 log = logging.getLogger(__name__)
+
+# flag bits as plain ints for the 100 Hz step (see _publish_state)
+_FOLLOW = int(RefFlags.FOLLOW)
+_LOCKSTEP, _AIRBORNE, _COLLIDED, _STALLED, _SOLVER_FAIL, _STATE_STALE = (
+    int(f) for f in (StateFlags.LOCKSTEP, StateFlags.AIRBORNE, StateFlags.COLLIDED, StateFlags.STALLED,
+                     StateFlags.SOLVER_FAIL, StateFlags.STATE_STALE))
 
 
 @dataclass
@@ -465,7 +472,7 @@ class OnboardNode:
         if ref is None:
             return False
         body = ref[0]
-        return bool(body.flags & RefFlags.FOLLOW) and body.leg_id in self._legs and body.leg_id != self._abandoned_leg
+        return bool(int(body.flags) & _FOLLOW) and body.leg_id in self._legs and body.leg_id != self._abandoned_leg
 
     def step(self, t: float) -> None:
         period = self.cfg.period
@@ -623,22 +630,20 @@ class OnboardNode:
         if x is None:
             return
         mode = self.watchdog.mode
-        flags = StateFlags(0)
-        if self.lockstep:
-            flags |= StateFlags.LOCKSTEP
+        flags = _LOCKSTEP if self.lockstep else 0  # int bits: IntFlag operators cost ~2 µs each at 100 Hz
         if mode in AIRBORNE:
-            flags |= StateFlags.AIRBORNE
+            flags |= _AIRBORNE
         if getattr(self.vehicle, "collided", False):
-            flags |= StateFlags.COLLIDED
+            flags |= _COLLIDED
         cmd = self._last_cmd
         if cmd is not None and getattr(cmd, "stalled", False):
-            flags |= StateFlags.STALLED
+            flags |= _STALLED
         if cmd is not None and not getattr(cmd, "ok", True):
-            flags |= StateFlags.SOLVER_FAIL
+            flags |= _SOLVER_FAIL
         if state_age > self.cfg.watchdog.state_stale_after:
-            flags |= StateFlags.STATE_STALE
+            flags |= _STATE_STALE
         progress = self._tracker.s if self._tracker is not None else 0.0
-        body = StateMsg(t=t, x=np.asarray(x, float), mode=mode, flags=flags, leg_id=max(self._leg_id, 0),
+        body = StateMsg(t=t, x=np.asarray(x, float), mode=mode, flags=state_flags(flags), leg_id=max(self._leg_id, 0),
                         progress=float(progress), ref_seq=ref[1].seq if ref is not None else 0,
                         ref_stamp=ref[1].stamp if ref is not None else 0.0,
                         solve_ms=float(cmd.solve_ms) if cmd is not None else 0.0,

@@ -144,9 +144,12 @@ class SimVehicleAdapter:
 
     def _imu(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = self._rng.standard_normal(9)  # one draw per step: attitude, gyro, accelerometer noise
-        dq = np.array([1.0, *(0.5 * self.ATT_STD * n[:3])])
-        q = np.array(quat_multiply_generic(list(x[Q]), list(dq)))
-        q /= math.sqrt(float(q @ q))
+        h = 0.5 * self.ATT_STD
+        a, b, c = n[:3].tolist()
+        # the attitude noise on Python floats: numpy's per-call overhead is most of the cost at this size
+        qw, qx, qy, qz = quat_multiply_generic(x[Q].tolist(), (1.0, h * a, h * b, h * c))
+        norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        q = np.array((qw / norm, qx / norm, qy / norm, qz / norm))
         return q, x[W] + self.GYRO_STD * n[3:6], self._acc + self.ACC_STD * n[6:9]
 
     def read(self, t: float) -> VehicleReading:

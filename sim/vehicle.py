@@ -291,7 +291,7 @@ class SimulatedQuadrotor:
         """
         u = np.asarray(u, float).reshape(4)
         u = np.where(np.isfinite(u), u, 0.0)
-        u = np.clip(u, self.params.u_min, self.params.u_max)
+        u = np.minimum(np.maximum(u, self.params.u_min), self.params.u_max)  # np.clip's wrapper: ~8 µs
         n_sub = max(1, int(math.ceil(dt * self.config.rate_hz - 1e-9)))
         h = dt / n_sub
         # one draw for all substeps: the same numbers, in the same order, as one draw per substep

@@ -95,7 +95,8 @@ def top_view_free_xy(ctx: ToolContext, altitude: float, size: int = 64) -> np.nd
 
     cam = ctx.observation.top_camera.resized(size, size)
     inflate = float(ctx.config.obstacle_inflation_m)
-    pose = (np.asarray(cam.R_wc, float).tobytes(), np.asarray(cam.t_wc, float).tobytes(), cam.fx, cam.fy, cam.cx, cam.cy)
+    pose = (np.asarray(cam.R_wc, float).tobytes(), np.asarray(cam.t_wc, float).tobytes(), cam.fx, cam.fy, cam.cx,
+            cam.cy)
     key = ("top_view_free_xy", size, round(altitude, 3), round(inflate, 3), *pose)
 
     def build():
