@@ -18,7 +18,7 @@ import numpy as np
 
 from control.quadrotor import quat_multiply_generic, yaw_of
 from world.scene import Scene
-from world.tracking import MocapSample, TrackedObject, pose_from_state, unit_quaternion
+from world.tracking import MocapSample, TrackedObject, pose_from_state
 
 _MASK64 = (1 << 64) - 1
 
@@ -47,13 +47,18 @@ def hashed_normals(seed: int, stream: int, tick: int) -> tuple[float, float, flo
 
 
 def _slerp(q0, q1, a):
-    d = float(np.dot(q0, q1))
+    """Spherical interpolation of unit quaternions given as 4-tuples of floats (runs every control step: plain
+    Python is cheaper than numpy at this size)."""
+    d = q0[0] * q1[0] + q0[1] * q1[1] + q0[2] * q1[2] + q0[3] * q1[3]
     if d < 0:
-        q1, d = -q1, -d
+        q1, d = tuple(-c for c in q1), -d
     if d > 0.9995:
-        return unit_quaternion(q0 + a * (q1 - q0))
+        q = [c0 + a * (c1 - c0) for c0, c1 in zip(q0, q1)]
+        n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        return tuple(c / n for c in q)
     th = math.acos(d)
-    return (math.sin((1 - a) * th) * q0 + math.sin(a * th) * q1) / math.sin(th)
+    w0, w1, st = math.sin((1 - a) * th), math.sin(a * th), math.sin(th)
+    return tuple((w0 * c0 + w1 * c1) / st for c0, c1 in zip(q0, q1))
 
 
 class MotionCapture:
@@ -89,7 +94,7 @@ class MotionCapture:
                 windows.append((t, t + dropout_duration_s))
         self.dropouts: list[tuple[float, float]] = sorted(windows)
         self._ts: list[float] = []
-        self._poses: list[tuple[np.ndarray, np.ndarray]] = []
+        self._poses: list[tuple[tuple[float, ...], tuple[float, ...]]] = []  # (p, q) as floats
 
     # ---- drone -------------------------------------------------------------------------------------------
     def in_dropout(self, t: float) -> bool:
@@ -98,6 +103,7 @@ class MotionCapture:
     def record(self, t: float, true_pose_or_state: np.ndarray) -> None:
         """Feed the true pose at time t (called by ``measure``; call it directly to log without sampling)."""
         p, q = pose_from_state(true_pose_or_state)
+        p, q = tuple(p.tolist()), tuple(q.tolist())
         if self._ts and t < self._ts[-1]:
             raise ValueError(f"time went backwards: {t} after {self._ts[-1]}")
         if self._ts and t == self._ts[-1]:
@@ -118,10 +124,10 @@ class MotionCapture:
         p, q = self._pose_at(tc)
         nx, ny, nz, nyaw = hashed_normals(self.seed, 1, int(round(tc * 1e6)))
         sigma = self.pos_noise_m
-        position = (float(p[0]) + sigma * nx, float(p[1]) + sigma * ny, float(p[2]) + sigma * nz)
+        position = (p[0] + sigma * nx, p[1] + sigma * ny, p[2] + sigma * nz)
         dyaw = self.yaw_noise_rad * nyaw
         # the heading noise as a rotation about world z, on Python floats (this runs every control step)
-        w, x, y, z = quat_multiply_generic([math.cos(dyaw / 2), 0.0, 0.0, math.sin(dyaw / 2)], q.tolist())
+        w, x, y, z = quat_multiply_generic([math.cos(dyaw / 2), 0.0, 0.0, math.sin(dyaw / 2)], q)
         n = math.sqrt(w * w + x * x + y * y + z * z)
         quaternion = (w / n, x / n, y / n, z / n)
         # built from our own finite floats at 100 Hz: construct without re-validating them
@@ -138,7 +144,7 @@ class MotionCapture:
         t0, t1 = ts[i - 1], ts[i]
         a = (tc - t0) / (t1 - t0)
         (p0, q0), (p1, q1) = self._poses[i - 1], self._poses[i]
-        return p0 + a * (p1 - p0), _slerp(q0, q1, a)
+        return tuple(c0 + a * (c1 - c0) for c0, c1 in zip(p0, p1)), _slerp(q0, q1, a)
 
     # ---- objects ------------------------------------------------------------------------------------------
     def tracked_objects(self, scene: Scene, t: float) -> list[TrackedObject]:

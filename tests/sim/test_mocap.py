@@ -85,3 +85,35 @@ def test_hashed_normals_are_a_pure_function_of_seed_stream_and_tick():
     draws = np.array([hashed_normals(0, 1, t) for t in range(20000)]).ravel()
     assert abs(draws.mean()) < 0.03 and abs(draws.std() - 1.0) < 0.03
     assert np.all(np.isfinite(draws))
+
+
+def test_slerp_on_floats_is_the_rotation_between_the_two_poses():
+    """The delayed pose is interpolated between recorded ones on Python floats; checked against the closed form
+    q0 ⊗ (q0⁻¹ ⊗ q1)^a, with the short way round (q1 and -q1 are the same rotation) and nearly equal poses."""
+    from sim.mocap import _slerp
+
+    rng = np.random.default_rng(0)
+    for k in range(300):
+        q0 = rng.normal(size=4)
+        q0 /= np.linalg.norm(q0)
+        q1 = q0 + (1e-4 if k % 3 == 0 else 1.0) * rng.normal(size=4)
+        q1 /= np.linalg.norm(q1)
+        a = float(rng.uniform())
+        got = np.array(_slerp(tuple(q0), tuple(q1), a))
+        if q0 @ q1 < 0:
+            q1 = -q1
+        # the relative rotation's angle scaled by a, about its own axis
+        w, x, y, z = q0
+        rel = np.array([w * q1[0] + x * q1[1] + y * q1[2] + z * q1[3],
+                        w * q1[1] - x * q1[0] - y * q1[3] + z * q1[2],
+                        w * q1[2] + x * q1[3] - y * q1[0] - z * q1[1],
+                        w * q1[3] - x * q1[2] + y * q1[1] - z * q1[0]])
+        half = math.atan2(np.linalg.norm(rel[1:]), rel[0])
+        axis = rel[1:] / max(np.linalg.norm(rel[1:]), 1e-300)
+        ra = np.array([math.cos(a * half), *(math.sin(a * half) * axis)])
+        want = np.array([w * ra[0] - x * ra[1] - y * ra[2] - z * ra[3],
+                         w * ra[1] + x * ra[0] + y * ra[3] - z * ra[2],
+                         w * ra[2] - x * ra[3] + y * ra[0] + z * ra[1],
+                         w * ra[3] + x * ra[2] - y * ra[1] + z * ra[0]])
+        assert np.linalg.norm(got) == pytest.approx(1.0, abs=1e-12)
+        assert np.allclose(got, want, atol=1e-7), (k, got, want)
