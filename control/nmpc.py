@@ -437,6 +437,7 @@ class NMPCController:
         self._z_obs = self._z[self._pack.obs].reshape(self.cfg.max_obstacles, 4)
         self._z_a_ext = self._z[self._pack.a_ext]
         self._node_index = np.arange(N + 1, dtype=float)
+        self._prev_nodes, self._next_nodes = np.empty((N + 1, NZ)), np.empty((N + 1, NZ))  # _warm_start's
         if solver == "rti":
             self._build_rti()
         else:
@@ -706,16 +707,24 @@ class NMPCController:
             Z[:, NX:] = self.params.hover_thrust
             w[N * NZ:] = x
         else:
-            prev = np.empty((N + 1, NZ))
+            prev, nxt = self._prev_nodes, self._next_nodes
             prev[:N] = self._w[: N * NZ].reshape(N, NZ)
             prev[N, :NX] = self._w[N * NZ:]
             prev[N, NX:] = prev[N - 1, NX:]  # the last input held
             shift = (t - self._last_ok_t) / self.cfg.dt
             grid = self._node_index + shift
-            idx = np.minimum(grid.astype(int), N)  # floor: grid >= 0
-            frac = (grid - idx)[:, None]
-            idx1 = np.minimum(idx + 1, N)
-            shifted = prev[idx] * (1 - frac) + prev[idx1] * frac
+            if shift <= 0.5:
+                # the usual case, one control period after the last solve: node i blends nodes i and i+1 (the
+                # general gather below gives the same numbers, with more numpy calls)
+                nxt[:N] = prev[1:]
+                nxt[N] = prev[N]
+                frac = (grid - self._node_index)[:, None]
+                shifted = prev * (1 - frac) + nxt * frac
+            else:
+                idx = np.minimum(grid.astype(int), N)  # floor: grid >= 0
+                frac = (grid - idx)[:, None]
+                idx1 = np.minimum(idx + 1, N)
+                shifted = prev[idx] * (1 - frac) + prev[idx1] * frac
             q = shifted[:, Q]
             q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
             w[: N * NZ] = shifted[:N].reshape(-1)

@@ -242,8 +242,8 @@ def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
 
 def yaw_of(q: np.ndarray) -> float:
     """Yaw ψ [rad] of a (4,) quaternion (ZYX convention)."""
-    w, x, y, z = q
-    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    w, x, y, z = q.tolist() if isinstance(q, np.ndarray) else map(float, q)  # floats: math is ~5x numpy here
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
 def tilt_of(q: np.ndarray) -> float:
