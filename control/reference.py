@@ -18,9 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 
-_PYTHON_SEGMENTS = 10  # ArcLengthPath.project: windows of at most this many segments are searched in plain Python
-
-
+_PYTHON_SEGMENTS = 20  # ArcLengthPath.project: windows of at most this many segments are searched in plain Python
 _NODE_OFFSETS: dict[tuple[float, int], np.ndarray] = {}  # horizon_reference_into: i Δs for i = 0 … N, per (Δs, N+1)
 
 
@@ -49,7 +47,8 @@ class ArcLengthPath:
         # (~1 µs an operation) outweighs its arithmetic there, and project runs twice per 100 Hz step
         self._knots = self.s_knots.tolist()
         self.columns = tuple(np.ascontiguousarray(self.points[:, k]) for k in range(3))  # x, y, z for np.interp
-        self._segments = [(tuple(a), tuple(b - a), float(n)) for a, b, n in zip(self.points[:-1], self.points[1:], seg)]
+        starts, steps = self.points[:-1].tolist(), np.diff(self.points, axis=0).tolist()
+        self._segments = list(zip(map(tuple, starts), map(tuple, steps), seg.tolist()))  # (start, to end, length)
 
     def position(self, s: np.ndarray | float) -> np.ndarray:
         """p_ref(s): (3,) for scalar s, (K, 3) for an array; s is clipped to [0, L]."""

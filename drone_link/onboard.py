@@ -643,8 +643,9 @@ class OnboardNode:
         if state_age > self.cfg.watchdog.state_stale_after:
             flags |= _STATE_STALE
         progress = self._tracker.s if self._tracker is not None else 0.0
-        body = StateMsg(t=t, x=np.asarray(x, float), mode=mode, flags=state_flags(flags), leg_id=max(self._leg_id, 0),
-                        progress=float(progress), ref_seq=ref[1].seq if ref is not None else 0,
+        body = StateMsg(t=t, x=np.asarray(x, float), mode=mode, flags=state_flags(flags),
+                        leg_id=max(self._leg_id, 0), progress=float(progress),
+                        ref_seq=ref[1].seq if ref is not None else 0,
                         ref_stamp=ref[1].stamp if ref is not None else 0.0,
                         solve_ms=float(cmd.solve_ms) if cmd is not None else 0.0,
                         escapes=int(getattr(cmd, "escapes", 0)) if cmd is not None else 0)
