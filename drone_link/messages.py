@@ -31,7 +31,9 @@ Bodies (f32 where centimetre precision is plenty, f64 for the state):
 from __future__ import annotations
 
 import enum
+import functools
 import math
+import operator
 import os
 import struct
 import threading
@@ -267,12 +269,13 @@ def _finite(*values: float) -> bool:
 _MSG_TYPES = {int(m): m for m in MsgType}
 _MODES = {int(m): m for m in Mode}
 _REF_FLAGS = {v: RefFlags(v) for v in range(int(RefFlags.FOLLOW) * 2)}
-_STATE_FLAGS = {v: StateFlags(v) for v in range(0x40)}
+_STATE_FLAG_BITS = int(functools.reduce(operator.or_, StateFlags))  # every defined bit
+_STATE_FLAGS = {v: StateFlags(v) for v in range(_STATE_FLAG_BITS + 1)}
 
 
 def state_flags(bits: int) -> StateFlags:
-    """The :class:`StateFlags` of an int of flag bits, by table (see above); unknown bits are dropped."""
-    return _STATE_FLAGS[bits & 0x3F]
+    """The :class:`StateFlags` of an int of flag bits, by table (see above); bits no flag defines are dropped."""
+    return _STATE_FLAGS[bits & _STATE_FLAG_BITS]
 
 
 def _mode(v: int) -> Mode:
