@@ -62,6 +62,24 @@ def test_round_trip_every_type():
     assert decode(enc.encode(RefMsg(2, 1.0, RefFlags(0)), 0.0)).header.seq == 2
 
 
+def test_every_combination_of_state_flags_survives_the_wire():
+    """The node builds its flags as int bits (``state_flags``, cheaper than IntFlag operators at 100 Hz): each
+    combination comes back as the same StateFlags member, bits no flag defines are dropped."""
+    from drone_link.messages import state_flags
+
+    enc = Encoder()
+    every = [StateFlags(0)]
+    for f in StateFlags:
+        every += [g | f for g in every]
+    assert len(every) == 2 ** len(StateFlags)
+    for flags in every:
+        assert state_flags(int(flags)) is flags
+        body = decode(enc.encode(StateMsg(1.0, hover_state(), Mode.TRACK, state_flags(int(flags)), 1, 0.0, 0, 0.0,
+                                          0.0), 1.0)).body
+        assert body.flags == flags and isinstance(body.flags, StateFlags)
+    assert state_flags(int(StateFlags.AIRBORNE) | 1 << 12) is StateFlags.AIRBORNE
+
+
 def test_state_is_compact():
     assert len(Encoder().encode(_state(), 0.0)) == 22 + 140 + 4
     assert len(Encoder().encode(RefMsg(1, 1.0, RefFlags.FOLLOW), 0.0)) == 22 + 9 + 4
