@@ -21,7 +21,6 @@ fails (no valid candidate, goal out of view, path check failed), A* on the obsta
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 
@@ -34,9 +33,10 @@ from tools.navigation.paths import (GOAL_TOLERANCE_M, astar_path, check_path, kn
 from tools.navigation.visibility import (
     OUTSIDE_TOP_VIEW,
     RELAY_MAX_M,
-    TOP_ENTRY_MARGIN_PX,
     fpv_sees_floor_point,
     top_view_entry,
+    top_view_free_px,
+    top_view_occupancy,
     top_view_problem,
     vantage_point,
 )
@@ -89,19 +89,15 @@ def handover_point(ctx: ToolContext, start_xy, goal_xy, altitude: float) -> np.n
                          range_m=HANDOVER_RANGE_M, min_move_m=HANDOVER_MIN_MOVE_M, spare_m=GOAL_OWN_OCCLUDER_M)
 
 
-def _relay_px(ctx: ToolContext, cam, occ: np.ndarray, outside_xy, altitude: float, *, is_start: bool):
-    """The pixel of the top image (off its border, free in ``occ``) nearest the world point ``outside_xy`` whose
-    straight link to it is flyable (``check_path``), within ``RELAY_MAX_M``; None if there is none. One in a gap
-    the NMPC may stall in (``nmpc_squeezed``) only when no other qualifies: every path the planner draws to or
-    from a relay there squeezes through that gap (scenario 3, a hover point past the vacuum cleaner)."""
-    h, w = occ.shape
-    m = int(math.ceil(TOP_ENTRY_MARGIN_PX * w / 64.0))
-    rr, cc = np.mgrid[m:h - m, m:w - m]
-    px = np.stack([rr.ravel(), cc.ravel()], 1)
-    px = px[~occ[px[:, 0], px[:, 1]]].astype(float)
+def _relay_px(ctx: ToolContext, outside_xy, altitude: float, size: int, *, is_start: bool):
+    """The pixel of the ``size``-px top image (off its border, free: ``top_view_free_px``) nearest the world point
+    ``outside_xy`` whose straight link to it is flyable (``check_path``), within ``RELAY_MAX_M``; None if there is
+    none. One in a gap the NMPC may stall in (``nmpc_squeezed``) only when no other qualifies: every path the
+    planner draws to or from a relay there squeezes through that gap (scenario 3, a hover point past the vacuum
+    cleaner)."""
+    px, xy = top_view_free_px(ctx, altitude, size)
     if not len(px):
         return None
-    xy = cam.pixel_to_plane(px, 0.0)[:, :2]
     far = np.asarray(outside_xy, float)
     d = np.hypot(*(xy - far).T)
     near = np.argsort(d)[:200]
@@ -125,14 +121,11 @@ def _plan_top(ctx: ToolContext, obs, start_xy, goal_xy, altitude, seed):
     px, outside, why = top_view_entry(obs, start_xy, goal_xy, size)
     if why:
         return None, why, None
-    from world.occupancy import image_occupancy
-
-    occ = image_occupancy(ctx.obstacle_map.scene_for_planning(), cam, z_flight=altitude,
-                          inflate_m=ctx.config.obstacle_inflation_m)
+    occ = top_view_occupancy(ctx, altitude, size)
     notes = []
     for i, (name, xy) in enumerate((("start", start_xy), ("goal", goal_xy))):
         if outside[i]:
-            relay = _relay_px(ctx, cam, occ, xy, altitude, is_start=i == 0)
+            relay = _relay_px(ctx, xy, altitude, size, is_start=i == 0)
             if relay is None:
                 why = f"{name} {OUTSIDE_TOP_VIEW} and no free point inside it has a clear straight link to it"
                 return None, why, None

@@ -86,25 +86,49 @@ def top_view_gap_m(cam, pts: np.ndarray, free_xy: np.ndarray | None = None) -> n
     return np.where(depth > 0, gap, np.inf)
 
 
-def top_view_free_xy(ctx: ToolContext, altitude: float, size: int = 64) -> np.ndarray:
-    """(K, 2) floor points [m] of the ``size``-px top image's pixels that are free at ``altitude`` (the top-view
-    planner's occupancy, ``world.occupancy.image_occupancy``) and ``TOP_ENTRY_MARGIN_PX`` off its border: where a
-    relay point for a start or goal outside the view can lie (``legs._relay_px`` picks among them). Computed once
+def _top_image(ctx: ToolContext, altitude: float, size: int):
+    """(the top camera at ``size`` px, the cache key of what is derived from it at ``altitude``)."""
+    cam = ctx.observation.top_camera.resized(size, size)
+    pose = (np.asarray(cam.R_wc, float).tobytes(), np.asarray(cam.t_wc, float).tobytes(), cam.fx, cam.fy, cam.cx,
+            cam.cy)
+    return cam, (size, round(altitude, 3), round(float(ctx.config.obstacle_inflation_m), 3), *pose)
+
+
+def top_view_occupancy(ctx: ToolContext, altitude: float, size: int = 64) -> np.ndarray:
+    """(size, size) bool: the top-view planner's occupancy of the ``size``-px top image at ``altitude`` (known
+    obstacles inflated by ``obstacle_inflation_m``, ``world.occupancy.image_occupancy``), read-only. Computed once
     per map, camera and altitude."""
     from world.occupancy import image_occupancy
 
-    cam = ctx.observation.top_camera.resized(size, size)
-    inflate = float(ctx.config.obstacle_inflation_m)
-    pose = (np.asarray(cam.R_wc, float).tobytes(), np.asarray(cam.t_wc, float).tobytes(), cam.fx, cam.fy, cam.cx,
-            cam.cy)
-    key = ("top_view_free_xy", size, round(altitude, 3), round(inflate, 3), *pose)
+    cam, key = _top_image(ctx, altitude, size)
 
     def build():
-        occ = image_occupancy(ctx.obstacle_map.scene_for_planning(), cam, z_flight=altitude, inflate_m=inflate)
+        occ = image_occupancy(ctx.obstacle_map.scene_for_planning(), cam, z_flight=altitude,
+                              inflate_m=ctx.config.obstacle_inflation_m)
+        occ.setflags(write=False)  # shared by every caller
+        return occ
+    return ctx.obstacle_map.cached(("top_view_occupancy", *key), build)
+
+
+def top_view_free_px(ctx: ToolContext, altitude: float, size: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """((K, 2) pixels (row, col), (K, 2) their floor points [m]) of the ``size``-px top image that are free in
+    ``top_view_occupancy`` and ``TOP_ENTRY_MARGIN_PX`` off its border, in row-major order: where a relay point for
+    a start or goal outside the view can lie (``legs._relay_px`` picks among them). Computed once per map, camera
+    and altitude."""
+    cam, key = _top_image(ctx, altitude, size)
+
+    def build():
+        occ = top_view_occupancy(ctx, altitude, size)
         m = int(math.ceil(TOP_ENTRY_MARGIN_PX * size / 64.0))
         rr, cc = np.nonzero(~occ[m:size - m, m:size - m])
-        return cam.pixel_to_plane(np.stack([rr + m, cc + m], 1).astype(float), 0.0)[:, :2]
-    return ctx.obstacle_map.cached(key, build)
+        px = np.stack([rr + m, cc + m], 1).astype(float)
+        return px, cam.pixel_to_plane(px, 0.0)[:, :2]
+    return ctx.obstacle_map.cached(("top_view_free_px", *key), build)
+
+
+def top_view_free_xy(ctx: ToolContext, altitude: float, size: int = 64) -> np.ndarray:
+    """(K, 2) floor points [m] of ``top_view_free_px``: what ``top_view_gap_m`` measures a point outside to."""
+    return top_view_free_px(ctx, altitude, size)[1]
 
 
 def in_top_view(cam, pts: np.ndarray) -> np.ndarray:

@@ -35,7 +35,6 @@ def test_the_gap_to_the_top_view_counts_only_pixels_a_relay_can_use():
     from tests.tools.scenes import arena, obj
     from tools.navigation.legs import _relay_px
     from tools.navigation.visibility import RELAY_MAX_M, top_view_free_xy, top_view_gap_m
-    from world.occupancy import image_occupancy
 
     scene = arena([obj("drawer", 0.95, 0.0, size=(0.3, 0.3, 1.2))])
     c = context(scene)
@@ -50,9 +49,7 @@ def test_the_gap_to_the_top_view_counts_only_pixels_a_relay_can_use():
     # the relay a top-view leg takes (legs._relay_px) is one of those pixels: in the clear its link is the gap;
     # beside the box the plain gap promised one within RELAY_MAX_M and there is none
     cam64 = cam.resized(64, 64)
-    occ = image_occupancy(c.obstacle_map.scene_for_planning(), cam64, z_flight=1.0,
-                          inflate_m=c.config.obstacle_inflation_m)
-    relay = [_relay_px(c, cam64, occ, p, 1.0, is_start=False) for p in outside]
+    relay = [_relay_px(c, p, 1.0, 64, is_start=False) for p in outside]
     assert relay[1] is not None
     assert np.hypot(*(cam64.pixel_to_plane(relay[1][None], 0.0)[0, :2] - outside[1])) == pytest.approx(counted[1])
     assert plain[0] < RELAY_MAX_M and relay[0] is None
@@ -66,7 +63,6 @@ def test_a_relay_point_keeps_out_of_a_gap_the_nmpc_may_stall_in():
     from tools.navigation.legs import _relay_px
     from tools.navigation.paths import nmpc_squeezed
     from tools.navigation.visibility import top_view_free_xy
-    from world.occupancy import image_occupancy
 
     trial = load_scenario("scenario3").trial(3)
     c = context(trial.scene, drone_start=(0.63, 0.88, 1.0))
@@ -75,9 +71,7 @@ def test_a_relay_point_keeps_out_of_a_gap_the_nmpc_may_stall_in():
     nearest = free[np.argmin(np.hypot(*(free - goal).T))]
     assert nmpc_squeezed(c, nearest[None], 1.0)[0]
     cam64 = c.observation.top_camera.resized(64, 64)
-    occ = image_occupancy(c.obstacle_map.scene_for_planning(), cam64, z_flight=1.0,
-                          inflate_m=c.config.obstacle_inflation_m)
-    relay = _relay_px(c, cam64, occ, goal, 1.0, is_start=False)
+    relay = _relay_px(c, goal, 1.0, 64, is_start=False)
     assert relay is not None
     relay_xy = cam64.pixel_to_plane(relay[None], 0.0)[0, :2]
     assert not nmpc_squeezed(c, relay_xy[None], 1.0)[0], relay_xy
