@@ -478,9 +478,9 @@ class NMPCController:
 
         fn = build_rti_qp_function(self.cfg, self._fns, build_qp_data_function(self.params, self.cfg, self._fns),
                                    self._lbw, self._ubw)
-        # HPIPM in speed mode, a cold start each step (the RTI's QP changes every step), converged to 1e-7
-        self._qp = OcpQp(self.N, NX, NU, IpmOptions(mode="speed_abs", iter_max=40, tol_stat=1e-5, tol_eq=1e-7,
-                                                    tol_ineq=1e-7, tol_comp=1e-7, warm_start=0))
+        # IpmOptions' defaults are the NMPC's: speed mode, a cold start each step (the RTI's QP changes every
+        # step), converged to 1e-7
+        self._qp = OcpQp(self.N, NX, NU, IpmOptions())
         self._qp_buffers = [getattr(self._qp, name) for name in RTI_QP_OUTPUTS]
         self._rti_qp = direct_call(fn) if self.cfg.codegen else None
         if self._rti_qp is not None:  # compiled: evaluates straight into HPIPM's stage buffers
@@ -713,18 +713,18 @@ class NMPCController:
             prev[N, NX:] = prev[N - 1, NX:]  # the last input held
             shift = (t - self._last_ok_t) / self.cfg.dt
             grid = self._node_index + shift
+            # node i blends the previous plan's nodes floor(i + shift) and the one after (the last held)
             if shift <= 0.5:
-                # the usual case, one control period after the last solve: node i blends nodes i and i+1 (the
-                # general gather below gives the same numbers, with more numpy calls)
+                # the usual case, one control period after the last solve: those are nodes i and i+1, so slices
+                # instead of the general gather (the same numbers, fewer numpy calls)
+                lo, frac = prev, (grid - self._node_index)[:, None]
                 nxt[:N] = prev[1:]
                 nxt[N] = prev[N]
-                frac = (grid - self._node_index)[:, None]
-                shifted = prev * (1 - frac) + nxt * frac
+                hi = nxt
             else:
                 idx = np.minimum(grid.astype(int), N)  # floor: grid >= 0
-                frac = (grid - idx)[:, None]
-                idx1 = np.minimum(idx + 1, N)
-                shifted = prev[idx] * (1 - frac) + prev[idx1] * frac
+                lo, hi, frac = prev[idx], prev[np.minimum(idx + 1, N)], (grid - idx)[:, None]
+            shifted = lo * (1 - frac) + hi * frac
             q = shifted[:, Q]
             q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
             w[: N * NZ] = shifted[:N].reshape(-1)

@@ -127,6 +127,14 @@ def quat_multiply_generic(a, b):
     ]
 
 
+def normalized_generic(q) -> tuple[float, float, float, float]:
+    """q / |q| for a quaternion given as 4 scalar components (no zero check: callers pass a product or a blend of
+    unit quaternions)."""
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    return w / n, x / n, y / n, z / n
+
+
 def rotate_generic(q, v):
     """R(q) v for a unit quaternion q (4 comps) and vector v (3 comps); returns a list of 3."""
     w, x, y, z = q

@@ -19,7 +19,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from control.quadrotor import P, Q, QuadrotorParams, V, W, quat_multiply_generic, yaw_of
+from control.quadrotor import P, Q, QuadrotorParams, V, W, normalized_generic, quat_multiply_generic, yaw_of
 
 
 @dataclass(frozen=True)
@@ -147,9 +147,7 @@ class SimVehicleAdapter:
         h = 0.5 * self.ATT_STD
         a, b, c = n[:3].tolist()
         # the attitude noise on Python floats: numpy's per-call overhead is most of the cost at this size
-        qw, qx, qy, qz = quat_multiply_generic(x[Q].tolist(), (1.0, h * a, h * b, h * c))
-        norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        q = np.array((qw / norm, qx / norm, qy / norm, qz / norm))
+        q = np.array(normalized_generic(quat_multiply_generic(x[Q].tolist(), (1.0, h * a, h * b, h * c))))
         return q, x[W] + self.GYRO_STD * n[3:6], self._acc + self.ACC_STD * n[6:9]
 
     def read(self, t: float) -> VehicleReading:

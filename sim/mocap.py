@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from control.quadrotor import quat_multiply_generic, yaw_of
+from control.quadrotor import normalized_generic, quat_multiply_generic, yaw_of
 from world.scene import Scene
 from world.tracking import MocapSample, TrackedObject, pose_from_state
 
@@ -53,9 +53,7 @@ def _slerp(q0, q1, a):
     if d < 0:
         q1, d = tuple(-c for c in q1), -d
     if d > 0.9995:
-        q = [c0 + a * (c1 - c0) for c0, c1 in zip(q0, q1)]
-        n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-        return tuple(c / n for c in q)
+        return normalized_generic([c0 + a * (c1 - c0) for c0, c1 in zip(q0, q1)])
     th = math.acos(d)
     w0, w1, st = math.sin((1 - a) * th), math.sin(a * th), math.sin(th)
     return tuple((w0 * c0 + w1 * c1) / st for c0, c1 in zip(q0, q1))
@@ -127,9 +125,7 @@ class MotionCapture:
         position = (p[0] + sigma * nx, p[1] + sigma * ny, p[2] + sigma * nz)
         dyaw = self.yaw_noise_rad * nyaw
         # the heading noise as a rotation about world z, on Python floats (this runs every control step)
-        w, x, y, z = quat_multiply_generic([math.cos(dyaw / 2), 0.0, 0.0, math.sin(dyaw / 2)], q)
-        n = math.sqrt(w * w + x * x + y * y + z * z)
-        quaternion = (w / n, x / n, y / n, z / n)
+        quaternion = normalized_generic(quat_multiply_generic([math.cos(dyaw / 2), 0.0, 0.0, math.sin(dyaw / 2)], q))
         # built from our own finite floats at 100 Hz: construct without re-validating them
         return MocapSample.model_construct(t=tc, t_received=float(t), position=position, quaternion=quaternion,
                                            yaw=yaw_of(quaternion))
