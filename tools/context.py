@@ -398,11 +398,14 @@ class ObstacleMap:
         arena by that much, so the arena's edge stops counting as an obstacle (clearance to obstacles only)."""
         from world.occupancy import occupancy_grid
 
-        a = self._scene.arena
-        bounds = None if beyond_m <= 0 else (a.xmin - beyond_m, a.xmax + beyond_m, a.ymin - beyond_m, a.ymax + beyond_m)
+        def build():
+            a = self._scene.arena
+            bounds = None if beyond_m <= 0 else (a.xmin - beyond_m, a.xmax + beyond_m, a.ymin - beyond_m,
+                                                 a.ymax + beyond_m)
+            return occupancy_grid(self._scene, z_flight=z_flight, inflate_m=inflate_m, resolution_m=resolution_m,
+                                  bounds=bounds)
         key = ("grid", round(z_flight, 3), round(inflate_m, 3), round(resolution_m, 3), round(beyond_m, 3))
-        return self.cached(key, lambda: occupancy_grid(self._scene, z_flight=z_flight, inflate_m=inflate_m,
-                                                       resolution_m=resolution_m, bounds=bounds))
+        return self.cached(key, build)
 
     def footprint_distances(self, xy) -> np.ndarray:
         """(N, M) horizontal distance [m] from world points (N, 2) to each obstacle footprint, low ones included
