@@ -38,6 +38,8 @@ COMMANDS: list[tuple[tuple[str, ...], str, str]] = [
     (("bench", "fuzz"), "bench.fuzz", "hostile input at every boundary: REST, MCP tools, link decoders"),
 ]
 
+LIVE_COMMANDS = (("serve",), ("demo",))  # the subcommands that take --foxglove [PORT] (server/foxglove_live.py)
+
 
 def _usage() -> str:
     lines = ["usage: agentic-diffusion COMMAND [options]   (COMMAND --help for its options)", "", "commands:"]
@@ -53,7 +55,12 @@ def main(argv: list[str] | None = None) -> int:
             module = importlib.import_module(module_name)
             parser = argparse.ArgumentParser(prog="agentic-diffusion " + " ".join(words), description=text)
             module.add_arguments(parser)
+            live = importlib.import_module("server.foxglove_live") if words in LIVE_COMMANDS else None
+            if live is not None:  # serve and demo stream their flights to Foxglove on --foxglove
+                live.add_arguments(parser)
             args = parser.parse_args(argv[len(words):])
+            if live is not None:
+                return int(live.run_with(args, module.run) or 0)
             return int(module.run(args) or 0)
     if argv and argv[0] not in ("-h", "--help"):
         print(f"unknown command: {' '.join(argv[:2])!r}\n", file=sys.stderr)

@@ -1,52 +1,78 @@
-"""Flight records: one MCAP file per mission, in ROS 2 message schemas, so Foxglove or any ROS 2 tool opens it
-and ``agentic-diffusion replay`` can re-run the ground side from it.
+"""Flight records: one MCAP file per mission, in ROS 2 message schemas, so Foxglove, rosbags, ``ros2 bag`` or any
+ROS 2 tool opens it and ``agentic-diffusion replay`` can re-run the ground side from it. The same channels stream
+live over the Foxglove WebSocket protocol when a live server runs (``server/foxglove_live.py``).
 
 Hooked in at one place: :meth:`FlightRecorder.attach` wraps a ``ToolContext``'s observation source and drone, so
 every observation the tools take and every drone state they see is written, and the tool runtime hands it every
 tool call and result (:meth:`ToolRuntime.recording <server.tool_runtime.ToolRuntime.recording>`). REST missions
 and ``demo`` both run through that.
 
-Topics (log time: wall clock; header stamps: the drone link's node time, the clock the tools see)::
+Every schema is a ROS 2 package resource name (``pkg/msg/Type``) with its ``.msg`` text and dependencies
+(``server/ros2_msgdefs.py``); messages are CDR. A drone's channels live under its namespace (``/drone0/...``, from
+the drone id), so several drones share one Foxglove view or one bag; the arena's own channels stay at the root.
+Log time: wall clock; header stamps: the drone link's node time, the clock the tools see. Topics, ``{ns}`` the drone's
+namespace::
 
-    /top/image/compressed    sensor_msgs/CompressedImage   PNG, one per observation
-    /top/camera_info         sensor_msgs/CameraInfo        K, no distortion (frames are rectified)
-    /fpv/image/compressed    sensor_msgs/CompressedImage   PNG
-    /fpv/depth               sensor_msgs/Image             32FC1, metres along the optical axis (0 = no reading)
-    /fpv/camera_info         sensor_msgs/CameraInfo
-    /tf                      tf2_msgs/TFMessage            world -> base_link, world -> top_camera / fpv_camera
-                                                           (optical frames: x right, y down, z forward)
-    /drone/pose              geometry_msgs/PoseStamped     every drone state the tools saw
-    /drone/state             std_msgs/String               the same states in full (JSON: t, x[13], mode, flags,
-                                                           seq, leg_id, progress), what replay flies
-    /drone/state_reads       std_msgs/String               JSON {seq, t}: each state a tool read (``state()`` on a
-                                                           tool worker thread), in order: what replay hands back
-    /tracked/<id>            geometry_msgs/PoseStamped     each tracked object whenever the tools read them
-    /tracked_objects         std_msgs/String               JSON list of the tracked objects (id, category, x, y, z)
-    /detections              vision_msgs/Detection2DArray  ``ground`` / ``rank_candidates`` boxes (frame_id = view)
-    /plan/legs               nav_msgs/Path                 the mission's legs as execute_mission planned them
-    /plan/preview            nav_msgs/Path                 plan_trajectory previews
-    /observation             std_msgs/String               JSON: sequence number, t, the drone pose the frames
-                                                           were taken at, its motion-capture sample
-    /events                  std_msgs/String               JSON: tool calls and results, the mission's events
+    /top/image/compressed      sensor_msgs/msg/CompressedImage  PNG, one per observation
+    /top/camera_info           sensor_msgs/msg/CameraInfo       K, no distortion (frames are rectified)
+    /tf                        tf2_msgs/msg/TFMessage           world -> {ns}/base_link at each state; world ->
+                                                                top_camera, {ns}/fpv_camera at each observation
+                                                                (optical frames: x right, y down, z forward)
+    /arena/markers             visualization_msgs/msg/MarkerArray  the arena box, the surveyed obstacles, the geofence
+    /tracked_objects           vision_msgs/msg/Detection3DArray the tracked objects (class_id = category, id = object id)
+    /tracked_objects/markers   visualization_msgs/msg/MarkerArray  the same, as labelled spheres
+    /tracked/<id>              geometry_msgs/msg/PoseStamped    each tracked object whenever the tools read them
+    {ns}/fpv/image/compressed  sensor_msgs/msg/CompressedImage  PNG
+    {ns}/fpv/depth             sensor_msgs/msg/Image            32FC1, metres along the optical axis (0 = no reading)
+    {ns}/fpv/camera_info       sensor_msgs/msg/CameraInfo
+    {ns}/pose                  geometry_msgs/msg/PoseStamped    every drone state the tools saw
+    {ns}/odom                  nav_msgs/msg/Odometry            the same states: pose, and the twist in the body
+                                                                frame ({ns}/base_link, REP 105)
+    {ns}/diagnostics           diagnostic_msgs/msg/DiagnosticArray  per state: mode, NMPC solve time, flags, seq, leg,
+                                                                progress, escapes (exact values; replay reads them)
+    {ns}/reference             geometry_msgs/msg/PointStamped   the point of the leg the NMPC tracks (the leg's point
+                                                                at the state's progress), while tracking
+    {ns}/reference/path        nav_msgs/msg/Path                the leg being flown, when its flight starts
+    {ns}/path/flown            nav_msgs/msg/Path                the mission's flown path so far (5 cm spacing)
+    {ns}/path/planned          nav_msgs/msg/Path                each leg as execute_mission planned it (one message
+                                                                per leg: what replay compares)
+    {ns}/path/preview          nav_msgs/msg/Path                plan_trajectory previews
+    {ns}/detections            vision_msgs/msg/Detection2DArray ``ground`` / ``rank_candidates`` boxes (frame_id =
+                                                                the view's camera frame)
+    {ns}/observation/pose      geometry_msgs/msg/PoseStamped    the drone pose an observation's frames were taken
+                                                                at; it ends that observation's messages
+    {ns}/mocap/pose            geometry_msgs/msg/PoseStamped    the observation's motion-capture sample (stamp: its
+                                                                capture time), when there is one
+    {ns}/state_reads           std_msgs/msg/UInt64              the seq of each state a tool read (``state()`` on a
+                                                                tool worker thread), in order: what replay hands back
+    {ns}/events                std_msgs/msg/String              JSON: tool calls and results, the mission's events
+                                                                (no ROS type fits them)
 
-Metadata ``mission``: instructions (JSON), agent, scenario, seed, the tools' configuration (JSON); attachment ``surveyed_obstacles.json``: the
-arena and its obstacles without labels (what ``tools.context.ObstacleMap`` holds), so replay plans around the
-same obstacles.
+Metadata ``mission``: instructions (JSON), agent, scenario, seed, drone id, the tools' configuration (JSON), the
+onboard geofence (JSON) when the node told it; attachment ``surveyed_obstacles.json``: the arena and its obstacles
+without labels (what ``tools.context.ObstacleMap`` holds), so replay plans around the same obstacles.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import math
+import re
 import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
-from mcap_ros2.writer import Writer
+from mcap.well_known import MessageEncoding, Profile, SchemaEncoding
+from mcap.writer import CompressionType
+from mcap.writer import Writer as McapWriter
+
+# the CDR encoder mcap_ros2's own Writer uses; taken directly so one encoding serves the file and the live stream
+from mcap_ros2._dynamic import serialize_dynamic
 from pydantic import BaseModel
 from scipy.spatial.transform import Rotation
 
@@ -56,20 +82,98 @@ from server.tool_runtime import TOOL_THREAD_PREFIX
 log = logging.getLogger(__name__)
 
 WORLD_FRAME = "world"
-DRONE_FRAME = "base_link"
-CAMERA_FRAMES = {"top": "top_camera", "fpv": "fpv_camera"}
+TOP_CAMERA_FRAME = "top_camera"
+DEFAULT_DRONE_ID = "drone0"
 RECORD_NAME = "flight.mcap"  # a mission's record, beside its other artefacts
 OBSTACLES_ATTACHMENT = "surveyed_obstacles.json"
 MISSION_METADATA = "mission"
-TOPICS = ("/top/image/compressed", "/top/camera_info", "/fpv/image/compressed", "/fpv/depth", "/fpv/camera_info",
-          "/tf", "/drone/pose", "/drone/state", "/drone/state_reads", "/tracked_objects", "/detections", "/plan/legs", "/plan/preview", "/observation",
-          "/events")
-_SCHEMA_OF = {"/top/image/compressed": "sensor_msgs/CompressedImage", "/fpv/image/compressed":
-              "sensor_msgs/CompressedImage", "/fpv/depth": "sensor_msgs/Image", "/top/camera_info":
-              "sensor_msgs/CameraInfo", "/fpv/camera_info": "sensor_msgs/CameraInfo", "/tf": "tf2_msgs/TFMessage",
-              "/drone/pose": "geometry_msgs/PoseStamped", "/detections": "vision_msgs/Detection2DArray",
-              "/plan/legs": "nav_msgs/Path", "/plan/preview": "nav_msgs/Path"}
+RECORD_LAYOUT = "2"  # metadata 'layout': typed ROS 2 channels under the drone's namespace
+FLOWN_STEP_M = 0.05  # a flown-path point every 5 cm
+FLOWN_PERIOD_S = 0.5  # the flown path is republished at most this often [s of node time]
+FLOWN_MAX_POINTS = 4000  # beyond this, every other point is dropped (a long mission's path stays small)
+GEOFENCE_QUERY_S = 0.5
 
+# the wire's state flag bits (drone_link's StateFlags), for the diagnostics' level
+_COLLIDED, _STALLED, _SOLVER_FAIL, _STATE_STALE = 4, 8, 16, 32
+_TRACKING_MODES = ("track", "coast")
+
+# role -> (topic, schema); {ns} is the drone's namespace
+_LAYOUT: dict[str, tuple[str, str]] = {
+    "top_image": ("/top/image/compressed", "sensor_msgs/msg/CompressedImage"),
+    "top_info": ("/top/camera_info", "sensor_msgs/msg/CameraInfo"),
+    "tf": ("/tf", "tf2_msgs/msg/TFMessage"),
+    "arena": ("/arena/markers", "visualization_msgs/msg/MarkerArray"),
+    "tracked": ("/tracked_objects", "vision_msgs/msg/Detection3DArray"),
+    "tracked_markers": ("/tracked_objects/markers", "visualization_msgs/msg/MarkerArray"),
+    "fpv_image": ("{ns}/fpv/image/compressed", "sensor_msgs/msg/CompressedImage"),
+    "fpv_depth": ("{ns}/fpv/depth", "sensor_msgs/msg/Image"),
+    "fpv_info": ("{ns}/fpv/camera_info", "sensor_msgs/msg/CameraInfo"),
+    "pose": ("{ns}/pose", "geometry_msgs/msg/PoseStamped"),
+    "odom": ("{ns}/odom", "nav_msgs/msg/Odometry"),
+    "diagnostics": ("{ns}/diagnostics", "diagnostic_msgs/msg/DiagnosticArray"),
+    "reference": ("{ns}/reference", "geometry_msgs/msg/PointStamped"),
+    "reference_path": ("{ns}/reference/path", "nav_msgs/msg/Path"),
+    "flown": ("{ns}/path/flown", "nav_msgs/msg/Path"),
+    "planned": ("{ns}/path/planned", "nav_msgs/msg/Path"),
+    "preview": ("{ns}/path/preview", "nav_msgs/msg/Path"),
+    "detections": ("{ns}/detections", "vision_msgs/msg/Detection2DArray"),
+    "observation_pose": ("{ns}/observation/pose", "geometry_msgs/msg/PoseStamped"),
+    "mocap_pose": ("{ns}/mocap/pose", "geometry_msgs/msg/PoseStamped"),
+    "state_reads": ("{ns}/state_reads", "std_msgs/msg/UInt64"),
+    "events": ("{ns}/events", "std_msgs/msg/String"),
+}
+# the last message of these is re-sent to a live client that subscribes late (what ROS calls transient local)
+LATCHED = ("top_info", "arena", "tracked", "tracked_markers", "fpv_info", "reference_path", "flown", "planned",
+           "preview")
+TRACKED_POSE_SCHEMA = "geometry_msgs/msg/PoseStamped"
+
+
+def ros_name(name: str) -> str:
+    """``name`` as a ROS 2 name token (letters, digits, underscores; not starting with a digit)."""
+    token = re.sub(r"[^A-Za-z0-9_]", "_", str(name)) or "_"
+    return token if not token[0].isdigit() else f"_{token}"
+
+
+@dataclass(frozen=True)
+class Layout:
+    """The topics and frames of one drone's record (and live channels)."""
+
+    drone_id: str = DEFAULT_DRONE_ID
+
+    @property
+    def ns(self) -> str:
+        return "/" + ros_name(self.drone_id)
+
+    def topic(self, role: str) -> str:
+        return _LAYOUT[role][0].format(ns=self.ns)
+
+    def schema(self, role: str) -> str:
+        return _LAYOUT[role][1]
+
+    def channels(self) -> dict[str, tuple[str, str]]:
+        """role -> (topic, schema) of every fixed channel."""
+        return {role: (self.topic(role), schema) for role, (_, schema) in _LAYOUT.items()}
+
+    @property
+    def drone_frame(self) -> str:
+        return f"{ros_name(self.drone_id)}/base_link"
+
+    @property
+    def camera_frames(self) -> dict[str, str]:
+        return {"top": TOP_CAMERA_FRAME, "fpv": f"{ros_name(self.drone_id)}/fpv_camera"}
+
+
+# the topics every record of the default drone has (a record's tracked objects add /tracked/<id>)
+TOPICS = tuple(t for t, _ in Layout().channels().values() if t != Layout().topic("mocap_pose"))
+
+
+class LiveSink(Protocol):
+    """Where a recorder sends each encoded message besides the file (``server.foxglove_live.FoxgloveLive``)."""
+
+    def publish(self, topic: str, schema: str, data: bytes, *, log_time: int, latched: bool = False) -> None: ...
+
+
+# ---- message builders ------------------------------------------------------------------------------------------
 
 def stamp(t: float) -> dict[str, int]:
     """builtin_interfaces/Time of ``t`` seconds (node time may be negative before the node started: clamp)."""
@@ -85,6 +189,11 @@ def pose_msg(position, quaternion_wxyz) -> dict:
     w, x, y, z = (float(v) for v in quaternion_wxyz)
     px, py, pz = (float(v) for v in position)
     return {"position": {"x": px, "y": py, "z": pz}, "orientation": {"x": x, "y": y, "z": z, "w": w}}
+
+
+def _vec(v) -> dict:
+    x, y, z = (float(c) for c in v)
+    return {"x": x, "y": y, "z": z}
 
 
 def quaternion_of(rotation: np.ndarray) -> np.ndarray:
@@ -104,9 +213,70 @@ def camera_info_msg(camera: Any, t: float, frame_id: str) -> dict:
 
 def _transform(t: float, parent: str, child: str, translation, quaternion_wxyz) -> dict:
     w, x, y, z = (float(v) for v in quaternion_wxyz)
-    tx, ty, tz = (float(v) for v in translation)
     return {"header": header(t, parent), "child_frame_id": child,
-            "transform": {"translation": {"x": tx, "y": ty, "z": tz}, "rotation": {"x": x, "y": y, "z": z, "w": w}}}
+            "transform": {"translation": _vec(translation), "rotation": {"x": x, "y": y, "z": z, "w": w}}}
+
+
+def path_msg(t: float, points) -> dict:
+    pts = np.asarray(points, float).reshape(-1, 3)
+    return {"header": header(t, WORLD_FRAME), "poses": [
+        {"header": header(t, WORLD_FRAME), "pose": pose_msg(p, (1.0, 0.0, 0.0, 0.0))} for p in pts]}
+
+
+def odometry_msg(t: float, x: np.ndarray, child_frame: str) -> dict:
+    """nav_msgs/Odometry of a 13-state [p, v, q(w,x,y,z), ω]: the twist in the body frame, as REP 105 has it."""
+    q = x[6:10]
+    rot = Rotation.from_quat([q[1], q[2], q[3], q[0]])
+    v_body = rot.inv().apply(x[3:6])
+    return {"header": header(t, WORLD_FRAME), "child_frame_id": child_frame,
+            "pose": {"pose": pose_msg(x[0:3], q), "covariance": [0.0] * 36},
+            "twist": {"twist": {"linear": _vec(v_body), "angular": _vec(x[10:13])}, "covariance": [0.0] * 36}}
+
+
+def _color(rgb, a: float = 1.0) -> dict:
+    r, g, b = (float(c) / 255.0 for c in rgb)
+    return {"r": r, "g": g, "b": b, "a": float(a)}
+
+
+def _marker(frame: str, ns: str, marker_id: int, kind: int, *, pose=None, scale=(1.0, 1.0, 1.0), color=None,
+            points=(), text: str = "") -> dict:
+    return {"header": header(0.0, frame), "ns": ns, "id": int(marker_id), "type": int(kind), "action": 0,
+            "pose": pose or pose_msg((0, 0, 0), (1, 0, 0, 0)), "scale": _vec(scale),
+            "color": color or _color((200, 200, 200)), "lifetime": {"sec": 0, "nanosec": 0}, "frame_locked": False,
+            "points": [_vec(p) for p in points], "colors": [], "texture_resource": "",
+            "texture": {"header": header(0.0, ""), "format": "", "data": b""}, "uv_coordinates": [], "text": text,
+            "mesh_resource": "", "mesh_file": {"filename": "", "data": b""}, "mesh_use_embedded_materials": False}
+
+
+_CUBE, _SPHERE, _CYLINDER, _LINE_LIST, _TEXT = 1, 2, 3, 5, 9
+
+
+def _box_edges(lo, hi) -> list[tuple[float, float, float]]:
+    """LINE_LIST points of the 12 edges of an axis-aligned box."""
+    (x0, y0, z0), (x1, y1, z1) = lo, hi
+    c = [(x, y, z) for z in (z0, z1) for (x, y) in ((x0, y0), (x1, y0), (x1, y1), (x0, y1))]
+    edges = [(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7)]
+    return [c[i] for e in edges for i in e]
+
+
+def arena_markers(scene: Any, geofence: dict | None) -> dict:
+    """visualization_msgs/MarkerArray of the arena box, the surveyed obstacles (walls too) and the geofence."""
+    a = scene.arena
+    markers = [_marker(WORLD_FRAME, "arena", 0, _LINE_LIST, scale=(0.02, 0, 0), color=_color((160, 160, 160)),
+                       points=_box_edges((a.xmin, a.ymin, 0.0), (a.xmax, a.ymax, a.ceiling)))]
+    obstacles = [w.as_box() for w in getattr(scene, "walls", ())] + [o for o in scene.objects if o.obstacle]
+    for i, o in enumerate(obstacles):
+        cylinder = str(getattr(o.shape, "value", o.shape)) == "cylinder"
+        h = o.yaw / 2
+        markers.append(_marker(WORLD_FRAME, "obstacles", i, _CYLINDER if cylinder else _CUBE,
+                               pose=pose_msg((o.x, o.y, o.z0 + o.size[2] / 2), (math.cos(h), 0, 0, math.sin(h))),
+                               scale=o.size, color=_color(o.color, 0.8)))
+    if geofence:
+        g = geofence
+        markers.append(_marker(WORLD_FRAME, "geofence", 0, _LINE_LIST, scale=(0.015, 0, 0),
+                               color=_color((255, 140, 0)),
+                               points=_box_edges((g["xmin"], g["ymin"], g["zmin"]), (g["xmax"], g["ymax"], g["zmax"]))))
+    return {"markers": markers}
 
 
 def png_bytes(rgb: np.ndarray) -> bytes:
@@ -116,11 +286,28 @@ def png_bytes(rgb: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-def state_json(state: Any) -> dict:
-    """The fields of a ``drone_link.ground.DroneState`` that replay needs."""
-    return {"t": float(state.t), "x": [float(v) for v in np.asarray(state.x, float)], "mode": int(state.mode),
-            "flags": int(state.flags), "seq": int(state.seq), "leg_id": int(getattr(state, "leg_id", 0)),
-            "progress": float(getattr(state, "progress", 0.0))}
+def state_values(state: Any) -> list[dict[str, str]]:
+    """The scalar fields of a ``DroneState`` as diagnostic key/values, floats written with ``repr`` so they read
+    back exactly."""
+    mode = state.mode
+    return [{"key": k, "value": v} for k, v in (
+        ("mode", getattr(mode, "label", str(mode))), ("mode_id", str(int(mode))),
+        ("solve_ms", repr(float(getattr(state, "solve_ms", 0.0)))), ("t", repr(float(state.t))),
+        ("seq", str(int(state.seq))), ("flags", str(int(state.flags))),
+        ("leg_id", str(int(getattr(state, "leg_id", 0)))), ("progress", repr(float(getattr(state, "progress", 0.0)))),
+        ("escapes", str(int(getattr(state, "escapes", 0)))), ("ref_seq", str(int(getattr(state, "ref_seq", 0)))),
+        ("ref_stamp", repr(float(getattr(state, "ref_stamp", 0.0)))))]
+
+
+def diagnostics_msg(state: Any, name: str, hardware_id: str) -> dict:
+    flags = int(state.flags)
+    level = 2 if flags & (_SOLVER_FAIL | _STATE_STALE) else 1 if flags & (_STALLED | _COLLIDED) else 0
+    words = [w for bit, w in ((_SOLVER_FAIL, "solver failed"), (_STATE_STALE, "state stale"),
+                              (_STALLED, "stalled"), (_COLLIDED, "collided")) if flags & bit]
+    label = getattr(state.mode, "label", str(state.mode))
+    return {"header": header(state.t, ""), "status": [{
+        "level": level, "name": name, "message": ", ".join([label, *words]), "hardware_id": hardware_id,
+        "values": state_values(state)}]}
 
 
 def _jsonable(value: Any) -> Any:
@@ -129,98 +316,202 @@ def _jsonable(value: Any) -> Any:
     return json.loads(json.dumps(value, default=str))
 
 
+class _Leg:
+    """The leg being flown: its waypoints and their arc lengths, for the reference point at a progress."""
+
+    def __init__(self, waypoints: np.ndarray) -> None:
+        self.points = np.asarray(waypoints, float).reshape(-1, 3)
+        seg = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
+        self.s = np.concatenate([[0.0], np.cumsum(seg)])
+
+    def at(self, progress: float) -> np.ndarray:
+        s = min(max(float(progress), 0.0), float(self.s[-1]))
+        return np.array([np.interp(s, self.s, self.points[:, k]) for k in range(3)])
+
+
 class FlightRecorder:
-    """Writes one mission's MCAP (see the module docstring). Thread-safe: states arrive on zenoh's thread, tool
-    results on the event loop, observations on tool worker threads. A write that fails is logged and counted in
-    ``errors``; it never stops the flight."""
+    """Writes one mission's MCAP (see the module docstring), and hands every encoded message to ``live`` when one
+    is given. Thread-safe: states arrive on zenoh's thread, tool results on the event loop, observations on tool
+    worker threads. A write that fails is logged and counted in ``errors``; it never stops the flight."""
 
     def __init__(self, path: Path | str, *, instructions: list[str], agent: str, scenario: str | None = None,
-                 seed: int | None = None, obstacles_json: str | None = None, tool_config_json: str = "") -> None:
+                 seed: int | None = None, obstacles_json: str | None = None, tool_config_json: str = "",
+                 drone_id: str = DEFAULT_DRONE_ID, geofence: dict | None = None, live: LiveSink | None = None) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.layout = Layout(drone_id)
+        self.live = live
         self._file = open(self.path, "wb")  # noqa: SIM115 - open for the mission, closed by close()
-        self._writer = Writer(self._file)
-        self._schemas = {name: self._writer.register_msgdef(name, text) for name, text in MSGDEFS.items()}
+        self._writer = McapWriter(self._file, compression=CompressionType.ZSTD)
+        self._writer.start(profile=Profile.ROS2, library="agentic-diffusion")
+        self._schema_ids: dict[str, int] = {}
+        self._encoders: dict[str, Any] = {}
+        self._channel_ids: dict[str, int] = {}
+        self._sequence: dict[str, int] = {}
         self._lock = threading.Lock()
+        self._state_lock = threading.Lock()  # states arrive from zenoh's thread and the tools' at once
         self._last_state_seq: int | None = None
+        self._last_t = 0.0
         self._observations = 0
+        self._leg: _Leg | None = None
+        self._flown: list[np.ndarray] = []
+        self._flown_t: float | None = None
+        self._flown_dirty = False
         self.errors = 0
         self.messages = 0
         self._closed = False
-        self._writer.add_metadata(MISSION_METADATA, {"instructions": json.dumps(list(instructions)), "agent": agent,
-                                                     "scenario": scenario or "", "seed": "" if seed is None else
-                                                     str(seed), "tool_config": tool_config_json})
+        self._writer.add_metadata(MISSION_METADATA, {
+            "instructions": json.dumps(list(instructions)), "agent": agent, "scenario": scenario or "",
+            "seed": "" if seed is None else str(seed), "tool_config": tool_config_json, "drone_id": drone_id,
+            "layout": RECORD_LAYOUT, "geofence": json.dumps(geofence) if geofence else ""})
         if obstacles_json is not None:
             now = time.time_ns()
             self._writer.add_attachment(now, now, OBSTACLES_ATTACHMENT, "application/json", obstacles_json.encode())
+            self._arena(obstacles_json, geofence)
 
     # ---- low level ---------------------------------------------------------------------------------------------
-    def _write(self, topic: str, message: dict, schema: str | None = None) -> None:
-        name = schema or _SCHEMA_OF.get(topic, "std_msgs/String")
+    def _channel(self, topic: str, schema: str) -> int:
+        if schema not in self._schema_ids:
+            self._schema_ids[schema] = self._writer.register_schema(schema, SchemaEncoding.ROS2,
+                                                                    MSGDEFS[schema].encode())
+            self._encoders[schema] = serialize_dynamic(schema, MSGDEFS[schema])[schema]
+        if topic not in self._channel_ids:
+            self._channel_ids[topic] = self._writer.register_channel(topic, MessageEncoding.CDR,
+                                                                     self._schema_ids[schema])
+        return self._channel_ids[topic]
+
+    def _write(self, role: str, message: dict, *, topic: str | None = None, schema: str | None = None) -> None:
+        topic = topic or self.layout.topic(role)
+        schema = schema or self.layout.schema(role)
         with self._lock:
             if self._closed:
                 return
             try:
-                self._writer.write_message(topic, self._schemas[name], message, log_time=time.time_ns())
+                channel = self._channel(topic, schema)
+                data = self._encoders[schema](message)
+                now = time.time_ns()
+                seq = self._sequence[topic] = self._sequence.get(topic, 0) + 1
+                self._writer.add_message(channel, log_time=now, data=data, publish_time=now, sequence=seq)
                 self.messages += 1
             except Exception:  # a record is a convenience: never let it stop a flight
                 self.errors += 1
                 log.exception("could not write %s to %s", topic, self.path)
+                return
+            if self.live is not None:
+                try:
+                    self.live.publish(topic, schema, data, log_time=now, latched=role in LATCHED)
+                except Exception:  # the live view is a convenience too
+                    log.exception("could not publish %s live", topic)
 
-    def _json(self, topic: str, data: Any) -> None:
-        self._write(topic, {"data": json.dumps(_jsonable(data))})
+    def _arena(self, obstacles_json: str, geofence: dict | None) -> None:
+        from world.scene import Scene
+
+        try:
+            scene = Scene.model_validate_json(obstacles_json)
+        except ValueError:
+            log.warning("the surveyed obstacles do not parse as a scene; the record has no arena markers")
+            return
+        self._write("arena", arena_markers(scene, geofence))
 
     # ---- what the hooks call -----------------------------------------------------------------------------------
     def event(self, kind: str, data: Any) -> None:
-        self._json("/events", {"t_wall": time.time(), "kind": kind, "data": data})
+        payload = json.dumps(_jsonable({"t_wall": time.time(), "kind": kind, "data": data}))
+        self._write("events", {"data": payload})
 
     def drone_state(self, state: Any, *, tool_read: bool = False) -> None:
         if state is None:
             return
-        if tool_read:
-            self._json("/drone/state_reads", {"seq": int(state.seq), "t": float(state.t)})
-        if state.seq == self._last_state_seq:
-            return
-        self._last_state_seq = state.seq
+        with self._state_lock:
+            if tool_read:
+                self._write("state_reads", {"data": int(state.seq)})
+            if state.seq == self._last_state_seq:
+                return
+            self._last_state_seq = state.seq
+            self._state(state)
+
+    def _state(self, state: Any) -> None:
+        t = self._last_t = float(state.t)
         x = np.asarray(state.x, float)
-        self._write("/drone/pose", {"header": header(state.t, WORLD_FRAME), "pose": pose_msg(x[0:3], x[6:10])})
-        self._json("/drone/state", state_json(state))
-        self._write("/tf", {"transforms": [_transform(state.t, WORLD_FRAME, DRONE_FRAME, x[0:3], x[6:10])]})
+        lay = self.layout
+        self._write("pose", {"header": header(t, WORLD_FRAME), "pose": pose_msg(x[0:3], x[6:10])})
+        # odometry then diagnostics, one after the other: replay puts a state back together from the pair
+        self._write("odom", odometry_msg(t, x, lay.drone_frame))
+        self._write("diagnostics", diagnostics_msg(state, f"{ros_name(lay.drone_id)}/nmpc", lay.drone_id))
+        self._write("tf", {"transforms": [_transform(t, WORLD_FRAME, lay.drone_frame, x[0:3], x[6:10])]})
+        leg = self._leg
+        if leg is not None and getattr(state.mode, "label", "") in _TRACKING_MODES:
+            self._write("reference", {"header": header(t, WORLD_FRAME),
+                                      "point": _vec(leg.at(getattr(state, "progress", 0.0)))})
+        self._fly_on(t, x[0:3])
+
+    def _fly_on(self, t: float, p: np.ndarray) -> None:
+        if not self._flown or np.linalg.norm(p - self._flown[-1]) >= FLOWN_STEP_M:
+            self._flown.append(p.copy())
+            self._flown_dirty = True
+            if len(self._flown) > FLOWN_MAX_POINTS:
+                self._flown = self._flown[::2]
+        if self._flown_dirty and (self._flown_t is None or t - self._flown_t >= FLOWN_PERIOD_S):
+            self._publish_flown(t)
+
+    def _publish_flown(self, t: float) -> None:
+        if self._flown:
+            self._flown_t, self._flown_dirty = t, False
+            self._write("flown", path_msg(t, self._flown))
+
+    def flight_started(self, waypoints: np.ndarray) -> None:
+        """A leg is about to be flown: its path is the reference the NMPC tracks."""
+        with self._state_lock:
+            self._leg = _Leg(waypoints)
+            self._write("reference_path", path_msg(self._last_t, self._leg.points))
+
+    def flight_finished(self) -> None:
+        with self._state_lock:
+            self._leg = None
+            if self._flown_dirty:
+                self._publish_flown(self._last_t)
 
     def observation(self, obs: Any) -> None:
         """Both views, depth, camera infos and the camera poses of one ``world.observation.Observation``."""
         t = float(obs.t)
-        self._write("/top/image/compressed", {"header": header(t, CAMERA_FRAMES["top"]), "format": "png",
-                                              "data": png_bytes(obs.top_rgb)})
-        self._write("/fpv/image/compressed", {"header": header(t, CAMERA_FRAMES["fpv"]), "format": "png",
-                                              "data": png_bytes(obs.fpv_rgb)})
+        frames = self.layout.camera_frames
+        self._write("top_image", {"header": header(t, frames["top"]), "format": "png", "data": png_bytes(obs.top_rgb)})
+        self._write("fpv_image", {"header": header(t, frames["fpv"]), "format": "png", "data": png_bytes(obs.fpv_rgb)})
         depth = np.ascontiguousarray(np.asarray(obs.fpv_depth, "<f4"))
-        self._write("/fpv/depth", {"header": header(t, CAMERA_FRAMES["fpv"]), "height": depth.shape[0],
-                                   "width": depth.shape[1], "encoding": "32FC1", "is_bigendian": 0,
-                                   "step": depth.shape[1] * 4, "data": depth.tobytes()})
+        self._write("fpv_depth", {"header": header(t, frames["fpv"]), "height": depth.shape[0],
+                                  "width": depth.shape[1], "encoding": "32FC1", "is_bigendian": 0,
+                                  "step": depth.shape[1] * 4, "data": depth.tobytes()})
         transforms = []
         for view, cam in (("top", obs.top_camera), ("fpv", obs.fpv_camera)):
-            self._write(f"/{view}/camera_info", camera_info_msg(cam, t, CAMERA_FRAMES[view]))
-            transforms.append(_transform(t, WORLD_FRAME, CAMERA_FRAMES[view], cam.t_wc, quaternion_of(cam.R_wc)))
-        self._write("/tf", {"transforms": transforms})
+            self._write(f"{view}_info", camera_info_msg(cam, t, frames[view]))
+            transforms.append(_transform(t, WORLD_FRAME, frames[view], cam.t_wc, quaternion_of(cam.R_wc)))
+        self._write("tf", {"transforms": transforms})
         mocap = getattr(obs, "mocap", None)
-        self._json("/observation", {"seq": self._observations, "t": t,
-                                    "drone_position": np.asarray(obs.drone_position, float).tolist(),
-                                    "drone_quaternion": np.asarray(obs.drone_quaternion, float).tolist(),
-                                    "drone_yaw": float(obs.drone_yaw),
-                                    "mocap": None if mocap is None else mocap.model_dump(mode="json")})
+        if mocap is not None:
+            self._write("mocap_pose", {"header": header(mocap.t, WORLD_FRAME),
+                                       "pose": pose_msg(mocap.position, mocap.quaternion)})
+        self._write("observation_pose", {"header": header(t, WORLD_FRAME),
+                                         "pose": pose_msg(obs.drone_position, obs.drone_quaternion)})
         self._observations += 1
 
     def tracked_objects(self, t: float, objects: list[Any]) -> None:
-        items = []
-        for o in objects:
-            item = {"id": str(o.id), "category": str(o.category), "x": float(o.x), "y": float(o.y),
-                    "z": float(getattr(o, "z", 0.0)), "yaw": float(getattr(o, "yaw", 0.0))}
-            items.append(item)
-            h = item["yaw"] / 2
-            self._write(f"/tracked/{item['id']}", {"header": header(t, WORLD_FRAME), "pose": pose_msg(
-                (item["x"], item["y"], item["z"]), (np.cos(h), 0.0, 0.0, np.sin(h)))}, "geometry_msgs/PoseStamped")
-        self._json("/tracked_objects", {"t": float(t), "objects": items})
+        detections, markers = [], []
+        for i, o in enumerate(objects):
+            oid, category = str(o.id), str(o.category)
+            h = float(getattr(o, "yaw", 0.0)) / 2
+            pose = pose_msg((o.x, o.y, getattr(o, "z", 0.0)), (math.cos(h), 0.0, 0.0, math.sin(h)))
+            self._write("", {"header": header(t, WORLD_FRAME), "pose": pose}, topic=f"/tracked/{ros_name(oid)}",
+                        schema=TRACKED_POSE_SCHEMA)
+            detections.append({"header": header(t, WORLD_FRAME), "id": oid,
+                               "results": [{"hypothesis": {"class_id": category, "score": 1.0},
+                                            "pose": {"pose": pose, "covariance": [0.0] * 36}}],
+                               "bbox": {"center": pose, "size": _vec((0, 0, 0))}})
+            markers.append(_marker(WORLD_FRAME, "tracked", 2 * i, _SPHERE, pose=pose, scale=(0.12, 0.12, 0.12),
+                                   color=_color((40, 200, 255), 0.9)))
+            above = dict(pose, position=dict(pose["position"], z=pose["position"]["z"] + 0.25))
+            markers.append(_marker(WORLD_FRAME, "tracked", 2 * i + 1, _TEXT, pose=above, scale=(0, 0, 0.12),
+                                   color=_color((255, 255, 255)), text=oid))
+        self._write("tracked", {"header": header(t, WORLD_FRAME), "detections": detections})
+        self._write("tracked_markers", {"markers": markers})
 
     def tool_result(self, name: str, arguments: Any, output: BaseModel | None, error: str | None = None) -> None:
         """A finished tool call: an event, plus its detections and planned paths on their own topics."""
@@ -231,18 +522,17 @@ class FlightRecorder:
         data = output.model_dump()
         if name in ("ground", "rank_candidates") and data.get("candidates"):
             self._detections(data)
-        for topic, path in _planned_paths(name, data):
-            self._write(topic, {"header": header(0.0, WORLD_FRAME), "poses": [
-                {"header": header(0.0, WORLD_FRAME), "pose": pose_msg(p, (1.0, 0.0, 0.0, 0.0))} for p in path]})
+        for role, path in _planned_paths(name, data):
+            self._write(role, path_msg(0.0, path))
 
     def _detections(self, data: dict) -> None:
-        view = data.get("view", "top")
+        frame = self.layout.camera_frames.get(data.get("view", "top"), TOP_CAMERA_FRAME)
         dets = []
         for c in data["candidates"]:
             box = c.get("box") or {}
             if not box:
                 continue
-            dets.append({"header": header(0.0, CAMERA_FRAMES.get(view, view)), "id": str(c.get("grounding_id", "")),
+            dets.append({"header": header(0.0, frame), "id": str(c.get("grounding_id", "")),
                          "results": [{"hypothesis": {"class_id": str(c.get("category") or c.get("phrase", "")),
                                                      "score": float(c.get("score", 0.0))},
                                       "pose": {"pose": pose_msg((0, 0, 0), (1, 0, 0, 0)), "covariance": [0.0] * 36}}],
@@ -251,7 +541,7 @@ class FlightRecorder:
                                              "theta": 0.0},
                                   "size_x": float(box["col_max"] - box["col_min"]),
                                   "size_y": float(box["row_max"] - box["row_min"])}})
-        self._write("/detections", {"header": header(0.0, CAMERA_FRAMES.get(view, view)), "detections": dets})
+        self._write("detections", {"header": header(0.0, frame), "detections": dets})
 
     # ---- the one hook into a tool context ----------------------------------------------------------------------
     def attach(self, ctx: Any) -> Attachment:
@@ -265,6 +555,9 @@ class FlightRecorder:
         return att
 
     def close(self) -> None:
+        with self._state_lock:
+            if self._flown_dirty:
+                self._publish_flown(self._last_t)
         with self._lock:
             if self._closed:
                 return
@@ -273,25 +566,48 @@ class FlightRecorder:
             self._file.close()
 
 
+def onboard_geofence(drone: Any) -> dict | None:
+    """The geofence the onboard node enforces, as it reports it (None for a drone without a link)."""
+    info = getattr(drone, "onboard_info", None)
+    if info is None:
+        return None
+    try:
+        fence = (info(GEOFENCE_QUERY_S) or {}).get("geofence")
+    except Exception:  # noqa: BLE001 - a record without a geofence is still a record
+        return None
+    keys = ("xmin", "xmax", "ymin", "ymax", "zmin", "zmax")
+    if not isinstance(fence, dict) or not all(isinstance(fence.get(k), (int, float)) for k in keys):
+        return None
+    return {k: float(fence[k]) for k in keys}
+
+
 def recorder_for(ctx: Any, path: Path | str, *, instructions: list[str], agent: str, scenario: str | None = None,
-                 seed: int | None = None) -> FlightRecorder:
-    """A recorder for a mission on ``ctx`` (its surveyed obstacles go into the record)."""
+                 seed: int | None = None, live: LiveSink | None = None) -> FlightRecorder:
+    """A recorder for a mission on ``ctx`` (its surveyed obstacles and drone id go into the record). ``live``:
+    where the channels stream as well; by default the process's live Foxglove server, when one runs."""
+    if live is None:
+        from server.foxglove_live import current_live
+
+        live = current_live()
     obstacle_map = getattr(ctx, "obstacle_map", None)
     scene = getattr(obstacle_map, "surveyed_scene", None)
     config = getattr(ctx, "config", None)
+    drone = getattr(ctx, "drone", None)
+    drone_id = str(getattr(drone, "drone_id", "") or DEFAULT_DRONE_ID)
     return FlightRecorder(path, instructions=instructions, agent=agent, scenario=scenario, seed=seed,
                           obstacles_json=None if scene is None else scene.model_dump_json(),
-                          tool_config_json=config.model_dump_json() if config is not None else "")
+                          tool_config_json=config.model_dump_json() if config is not None else "",
+                          drone_id=drone_id, geofence=onboard_geofence(drone), live=live)
 
 
 def _planned_paths(name: str, data: dict) -> list[tuple[str, list]]:
-    """(topic, path) of the planned paths in a tool's output: the legs ``execute_mission`` flew (the mission's
+    """(role, path) of the planned paths in a tool's output: the legs ``execute_mission`` flew (the mission's
     plan), or a ``plan_trajectory`` preview."""
     if name == "execute_mission":
-        return [("/plan/legs", leg["planned_path_world"]) for leg in data.get("legs", [])
+        return [("planned", leg["planned_path_world"]) for leg in data.get("legs", [])
                 if leg.get("planned_path_world")]
     if name == "plan_trajectory" and data.get("path_world"):
-        return [("/plan/preview", data["path_world"])]
+        return [("preview", data["path_world"])]
     return []
 
 
@@ -330,7 +646,7 @@ class RecordingSource:
 
 class RecordingDrone:
     """A ``drone_link.drone.Drone`` that records every state the tools see (``state``, ``wait_for``'s predicate,
-    ``fly_path``'s states) and every command with its reply."""
+    ``fly_path``'s states), each leg it flies and every command with its reply."""
 
     def __init__(self, inner: Any, recorder: FlightRecorder) -> None:
         self.inner, self.recorder = inner, recorder
@@ -360,7 +676,11 @@ class RecordingDrone:
             if on_state is not None:
                 on_state(st)
 
-        result = self.inner.fly_path(waypoints, timeout_s=timeout_s, monitor=monitor, on_state=seen)
+        self.recorder.flight_started(waypoints)
+        try:
+            result = self.inner.fly_path(waypoints, timeout_s=timeout_s, monitor=monitor, on_state=seen)
+        finally:
+            self.recorder.flight_finished()
         self.recorder.event("flight", {"waypoints": np.asarray(waypoints, float).round(4).tolist(),
                                        "status": str(result.status), "reason": result.reason})
         return result

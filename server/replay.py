@@ -29,16 +29,18 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from scipy.spatial.transform import Rotation
 
-from drone_link.ground import CommandReply, FlightResult, FlightStatus, _monitor_verdict
-from drone_link.ground import DroneState as LinkState
-from drone_link.messages import Mode
-from server.flight_record import CAMERA_FRAMES, MISSION_METADATA, OBSTACLES_ATTACHMENT, RECORD_NAME
+from control.quadrotor import yaw_of
+from drone_link.drone import CommandReply, FlightResult, FlightStatus, Telemetry
+from drone_link.ground.leg_flight import monitor_verdict
+from drone_link.wire.messages import Mode
+from server.flight_record import MISSION_METADATA, OBSTACLES_ATTACHMENT, RECORD_LAYOUT, RECORD_NAME, Layout
 from world.camera import PinholeCamera
 from world.observation import Observation
 from world.tracking import MocapSample, TrackedObject
 
 DEFAULT_TOLERANCE_M = 0.05
 REPLAY_REACH_M = 0.15  # without a monitor, a replayed flight ends at the first recorded state this near the goal
+_OBSERVATION_PARTS = ("top_image", "fpv_image", "fpv_depth", "top_info", "fpv_info")
 
 
 class RecordError(ValueError):
@@ -52,21 +54,33 @@ class FlightRecord:
     scenario: str | None
     seed: int | None
     observations: list[Observation]
-    states: list[LinkState]
+    states: list[Telemetry]
     tracked: list[tuple[float, list[TrackedObject]]]
     planned_legs: list[np.ndarray]
     surveyed_scene_json: str | None
     tool_config_json: str | None = None
     state_reads: list[int] = field(default_factory=list)  # seqs of the states the tools read, in order
     topics: set[str] = field(default_factory=set)
+    drone_id: str = "drone0"
+
+
+def _seconds(stamp: Any) -> float:
+    return int(stamp.sec) + int(stamp.nanosec) * 1e-9
+
+
+def _xyz(v: Any) -> np.ndarray:
+    return np.array([v.x, v.y, v.z], float)
+
+
+def _wxyz(q: Any) -> np.ndarray:
+    return np.array([q.w, q.x, q.y, q.z], float)
 
 
 def _camera(info: Any, transform: Any) -> PinholeCamera:
     q = transform.rotation
-    t = transform.translation
     rot = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
     return PinholeCamera(int(info.width), int(info.height), float(info.k[0]), float(info.k[4]), float(info.k[2]),
-                         float(info.k[5]), rot, np.array([t.x, t.y, t.z], float))
+                         float(info.k[5]), rot, _xyz(transform.translation))
 
 
 def _image(msg: Any) -> np.ndarray:
@@ -77,46 +91,66 @@ def _image(msg: Any) -> np.ndarray:
 
 
 class _Assembler:
-    """Puts one observation back together from its messages (they are written in a row, ending with
-    ``/observation``)."""
+    """Puts one observation back together from its messages (they are written in a row, ending with the
+    observation's drone pose)."""
 
-    def __init__(self) -> None:
+    def __init__(self, layout: Layout) -> None:
+        self.frames = layout.camera_frames
         self.parts: dict[str, Any] = {}
         self.observations: list[Observation] = []
 
-    def add(self, topic: str, msg: Any) -> None:
-        if topic == "/tf":
+    def add(self, role: str, msg: Any) -> None:
+        if role == "tf":
             for tr in msg.transforms:
-                if tr.child_frame_id in CAMERA_FRAMES.values():
+                if tr.child_frame_id in self.frames.values():
                     self.parts[tr.child_frame_id] = tr.transform
-        elif topic in ("/top/image/compressed", "/fpv/image/compressed", "/fpv/depth", "/top/camera_info",
-                       "/fpv/camera_info"):
-            self.parts[topic] = msg
-        elif topic == "/observation":
-            self._finish(json.loads(msg.data))
+        elif role in _OBSERVATION_PARTS or role == "mocap_pose":
+            self.parts[role] = msg
+        elif role == "observation_pose":
+            self._finish(msg)
 
-    def _finish(self, meta: dict) -> None:
-        p = self.parts
+    def _finish(self, pose_msg: Any) -> None:
+        p, t = self.parts, _seconds(pose_msg.header.stamp)
+        q = _wxyz(pose_msg.pose.orientation)
         try:
-            depth_msg = p["/fpv/depth"]
+            depth_msg = p["fpv_depth"]
             depth = np.frombuffer(bytes(depth_msg.data), "<f4").reshape(depth_msg.height, depth_msg.width).copy()
-            obs = Observation(t=float(meta["t"]), top_rgb=_image(p["/top/image/compressed"]),
-                              fpv_rgb=_image(p["/fpv/image/compressed"]), fpv_depth=depth,
-                              top_camera=_camera(p["/top/camera_info"], p[CAMERA_FRAMES["top"]]),
-                              fpv_camera=_camera(p["/fpv/camera_info"], p[CAMERA_FRAMES["fpv"]]),
-                              drone_position=np.asarray(meta["drone_position"], float),
-                              drone_quaternion=np.asarray(meta["drone_quaternion"], float),
-                              drone_yaw=float(meta["drone_yaw"]),
-                              mocap=None if meta.get("mocap") is None else MocapSample(**meta["mocap"]))
+            mocap = p.get("mocap_pose")
+            if mocap is not None:  # its stamp is the capture time; it arrived with the observation
+                mq = _wxyz(mocap.pose.orientation)
+                mocap = MocapSample(t=_seconds(mocap.header.stamp), t_received=t,
+                                    position=tuple(_xyz(mocap.pose.position)), quaternion=tuple(mq), yaw=yaw_of(mq))
+            obs = Observation(t=t, top_rgb=_image(p["top_image"]), fpv_rgb=_image(p["fpv_image"]), fpv_depth=depth,
+                              top_camera=_camera(p["top_info"], p[self.frames["top"]]),
+                              fpv_camera=_camera(p["fpv_info"], p[self.frames["fpv"]]),
+                              drone_position=_xyz(pose_msg.pose.position), drone_quaternion=q, drone_yaw=yaw_of(q),
+                              mocap=mocap)
         except KeyError as e:
-            raise RecordError(f"observation {meta.get('seq')} lacks {e.args[0]}; the record is incomplete") from None
+            raise RecordError(f"observation {len(self.observations) + 1} lacks {e.args[0]}; the record is "
+                              "incomplete") from None
         self.observations.append(obs)
         self.parts = {}
 
 
-def _state(d: dict) -> LinkState:
-    return LinkState(t=float(d["t"]), x=np.asarray(d["x"], float), mode=Mode(int(d["mode"])), seq=int(d["seq"]),
-                     flags=int(d["flags"]), leg_id=int(d.get("leg_id", 0)), progress=float(d.get("progress", 0.0)))
+def _state(odom: Any, diagnostics: Any) -> Telemetry:
+    """A drone state from its odometry (pose, body-frame twist) and diagnostics (the exact scalars)."""
+    v = {kv.key: kv.value for kv in diagnostics.status[0].values}
+    q = _wxyz(odom.pose.pose.orientation)
+    rot = Rotation.from_quat([q[1], q[2], q[3], q[0]])
+    x = np.concatenate([_xyz(odom.pose.pose.position), rot.apply(_xyz(odom.twist.twist.linear)), q,
+                        _xyz(odom.twist.twist.angular)])
+    return Telemetry(t=float(v["t"]), x=x, mode=Mode(int(v["mode_id"])), seq=int(v["seq"]), flags=int(v["flags"]),
+                     leg_id=int(v["leg_id"]), progress=float(v["progress"]), solve_ms=float(v["solve_ms"]),
+                     escapes=int(v["escapes"]), ref_seq=int(v["ref_seq"]), ref_stamp=float(v["ref_stamp"]))
+
+
+def _tracked(msg: Any) -> tuple[float, list[TrackedObject]]:
+    objects = []
+    for d in msg.detections:
+        c = d.bbox.center
+        objects.append(TrackedObject(id=d.id, category=d.results[0].hypothesis.class_id, x=c.position.x,
+                                     y=c.position.y, z=c.position.z, yaw=yaw_of(_wxyz(c.orientation))))
+    return _seconds(msg.header.stamp), objects
 
 
 def read_record(path: Path | str) -> FlightRecord:
@@ -125,40 +159,49 @@ def read_record(path: Path | str) -> FlightRecord:
     if not path.is_file():
         raise RecordError(f"no flight record at {path}; `demo` writes out/demo/{RECORD_NAME}, REST missions "
                           f"<artifacts>/<mission id>/{RECORD_NAME}")
-    obs, states, tracked, legs, topics, reads = _Assembler(), {}, [], [], set(), []
+    states, tracked, legs, topics, reads = {}, [], [], set(), []
     try:
         with open(path, "rb") as f:
             reader = make_reader(f, decoder_factories=[DecoderFactory()])
             summary = reader.get_summary()
             meta = next((m.metadata for m in reader.iter_metadata() if m.name == MISSION_METADATA), None)
+            if summary is None or meta is None:
+                raise RecordError(f"{path} has no '{MISSION_METADATA}' metadata: not a flight record of this system")
+            if meta.get("layout") != RECORD_LAYOUT:
+                raise RecordError(f"{path} was written by an earlier version of this system (untyped /drone/... "
+                                  "topics); record the mission again to replay it")
             scene = next((a.data.decode() for a in reader.iter_attachments() if a.name == OBSTACLES_ATTACHMENT), None)
+            layout = Layout(meta.get("drone_id") or "drone0")
+            roles = {topic: role for role, (topic, _) in layout.channels().items()}
+            obs, odom = _Assembler(layout), None
             for _, channel, _, msg in reader.iter_decoded_messages(log_time_order=False):
-                topic = channel.topic
-                topics.add(topic)
-                if topic == "/drone/state":
-                    st = _state(json.loads(msg.data))
+                topics.add(channel.topic)
+                role = roles.get(channel.topic)
+                if role == "odom":
+                    odom = msg
+                elif role == "diagnostics":  # written right after its state's odometry
+                    if odom is None or _seconds(odom.header.stamp) != _seconds(msg.header.stamp):
+                        raise RecordError(f"{path}: a state's diagnostics came without its odometry")
+                    st = _state(odom, msg)
                     states[st.seq] = st
-                elif topic == "/drone/state_reads":
-                    reads.append(int(json.loads(msg.data)["seq"]))
-                elif topic == "/tracked_objects":
-                    d = json.loads(msg.data)
-                    tracked.append((float(d["t"]), [TrackedObject(**o) for o in d["objects"]]))
-                elif topic == "/plan/legs":
-                    legs.append(np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z]
-                                          for p in msg.poses], float))
-                else:
-                    obs.add(topic, msg)
+                elif role == "state_reads":
+                    reads.append(int(msg.data))
+                elif role == "tracked":
+                    tracked.append(_tracked(msg))
+                elif role == "planned":
+                    legs.append(np.array([_xyz(p.pose.position) for p in msg.poses], float).reshape(-1, 3))
+                elif role is not None:
+                    obs.add(role, msg)
     except (McapError, OSError, ValueError, KeyError) as e:
         if isinstance(e, RecordError):
             raise
         raise RecordError(f"{path} is not a readable MCAP flight record ({type(e).__name__}: {e})") from None
-    if summary is None or meta is None:
-        raise RecordError(f"{path} has no '{MISSION_METADATA}' metadata: not a flight record of this system")
     return FlightRecord(instructions=json.loads(meta["instructions"]), agent=meta.get("agent", "offline"),
                         scenario=meta.get("scenario") or None, seed=int(meta["seed"]) if meta.get("seed") else None,
                         observations=obs.observations, states=sorted(states.values(), key=lambda s: (s.t, s.seq)),
                         tracked=tracked, planned_legs=legs, surveyed_scene_json=scene,
-                        tool_config_json=meta.get("tool_config") or None, state_reads=reads, topics=topics)
+                        tool_config_json=meta.get("tool_config") or None, state_reads=reads, topics=topics,
+                        drone_id=layout.drone_id)
 
 
 # ---- the recorded world --------------------------------------------------------------------------------------------
@@ -203,14 +246,14 @@ class RecordedDrone:
     the recorded timeline to the first state their predicate / monitor accepts; each observation moves it on to
     the state that observation was taken at (:meth:`seek`). Commands are accepted."""
 
-    def __init__(self, states: list[LinkState], drone_id: str = "replay") -> None:
+    def __init__(self, states: list[Telemetry], drone_id: str = "replay") -> None:
         if not states:
             raise RecordError("the record holds no drone state: nothing to replay")
         self.states = states
         self.cursor = 0
         self.drone_id = drone_id
 
-    def state(self) -> LinkState:
+    def state(self) -> Telemetry:
         return self.states[self.cursor]
 
     def seek(self, t: float) -> bool:
@@ -221,7 +264,7 @@ class RecordedDrone:
             self.cursor += 1
         return True
 
-    def wait_for(self, pred, timeout_s: float, *, sim_timeout_s: float | None = None) -> LinkState | None:
+    def wait_for(self, pred, timeout_s: float, *, sim_timeout_s: float | None = None) -> Telemetry | None:
         for i in range(self.cursor, len(self.states)):
             if pred(self.states[i]):
                 self.cursor = i
@@ -238,7 +281,7 @@ class RecordedDrone:
             self.cursor = i
             if on_state is not None:
                 on_state(st)
-            said = _monitor_verdict(monitor(st)) if monitor is not None else (
+            said = monitor_verdict(monitor(st)) if monitor is not None else (
                 (FlightStatus.REACHED, "replay: at the goal") if np.linalg.norm(st.p - goal) <= REPLAY_REACH_M
                 else None)
             if said is not None:
@@ -268,7 +311,7 @@ def replay_context(record: FlightRecord) -> Any:
         raise RecordError(f"the record has no {OBSTACLES_ATTACHMENT}: replay needs the arena and its obstacles")
     scene = Scene.model_validate_json(record.surveyed_scene_json)
     config = ToolConfig.model_validate_json(record.tool_config_json) if record.tool_config_json else ToolConfig()
-    drone = RecordedDrone(record.states)
+    drone = RecordedDrone(record.states, drone_id=record.drone_id)
     return ToolContext(source=RecordedObservations(record, drone), drone=drone, arena=scene.arena,
                        obstacle_map=ObstacleMap(scene), config=config)
 
