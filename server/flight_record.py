@@ -59,6 +59,7 @@ import json
 import logging
 import math
 import re
+import struct
 import threading
 import time
 from dataclasses import dataclass
@@ -223,11 +224,20 @@ def path_msg(t: float, points) -> dict:
         {"header": header(t, WORLD_FRAME), "pose": pose_msg(p, (1.0, 0.0, 0.0, 0.0))} for p in pts]}
 
 
+def body_velocity(x: np.ndarray) -> list[float]:
+    """The world velocity of a 13-state in its body frame: q* v q (q unit, (w, x, y, z))."""
+    w, qx, qy, qz = (float(c) for c in x[6:10])
+    vx, vy, vz = (float(c) for c in x[3:6])
+    # v' = v + 2 r x (r x v + w v) with r = -(qx, qy, qz): rotation by the conjugate
+    rx, ry, rz = -qx, -qy, -qz
+    cx, cy, cz = ry * vz - rz * vy + w * vx, rz * vx - rx * vz + w * vy, rx * vy - ry * vx + w * vz
+    return [vx + 2 * (ry * cz - rz * cy), vy + 2 * (rz * cx - rx * cz), vz + 2 * (rx * cy - ry * cx)]
+
+
 def odometry_msg(t: float, x: np.ndarray, child_frame: str) -> dict:
     """nav_msgs/Odometry of a 13-state [p, v, q(w,x,y,z), ω]: the twist in the body frame, as REP 105 has it."""
     q = x[6:10]
-    rot = Rotation.from_quat([q[1], q[2], q[3], q[0]])
-    v_body = rot.inv().apply(x[3:6])
+    v_body = body_velocity(x)
     return {"header": header(t, WORLD_FRAME), "child_frame_id": child_frame,
             "pose": {"pose": pose_msg(x[0:3], q), "covariance": [0.0] * 36},
             "twist": {"twist": {"linear": _vec(v_body), "angular": _vec(x[10:13])}, "covariance": [0.0] * 36}}
@@ -299,14 +309,20 @@ def state_values(state: Any) -> list[dict[str, str]]:
         ("ref_stamp", repr(float(getattr(state, "ref_stamp", 0.0)))))]
 
 
-def diagnostics_msg(state: Any, name: str, hardware_id: str) -> dict:
+def _diagnostic_level(state: Any) -> tuple[int, str]:
+    """(DiagnosticStatus level, message) of a state: ERROR when the solver failed or the state is stale, WARN when
+    stalled or collided; the message is the mode and what is wrong."""
     flags = int(state.flags)
     level = 2 if flags & (_SOLVER_FAIL | _STATE_STALE) else 1 if flags & (_STALLED | _COLLIDED) else 0
     words = [w for bit, w in ((_SOLVER_FAIL, "solver failed"), (_STATE_STALE, "state stale"),
                               (_STALLED, "stalled"), (_COLLIDED, "collided")) if flags & bit]
-    label = getattr(state.mode, "label", str(state.mode))
+    return level, ", ".join([getattr(state.mode, "label", str(state.mode)), *words])
+
+
+def diagnostics_msg(state: Any, name: str, hardware_id: str) -> dict:
+    level, message = _diagnostic_level(state)
     return {"header": header(state.t, ""), "status": [{
-        "level": level, "name": name, "message": ", ".join([label, *words]), "hardware_id": hardware_id,
+        "level": level, "name": name, "message": message, "hardware_id": hardware_id,
         "values": state_values(state)}]}
 
 
@@ -314,6 +330,122 @@ def _jsonable(value: Any) -> Any:
     if isinstance(value, BaseModel):
         return value.model_dump(mode="json")
     return json.loads(json.dumps(value, default=str))
+
+
+# ---- CDR of the per-state messages ------------------------------------------------------------------------------
+# A state arrives on the link's thread up to 100 times a second and becomes five messages; mcap_ros2's generic
+# encoder walks a dict per field (about 0.1 ms a message), these write the same bytes directly (a test compares
+# them with mcap_ros2's, type by type).
+
+class _Cdr:
+    """Little-endian CDR (the ROS 2 / DDS encapsulation): alignment counts from after the 4-byte header."""
+
+    __slots__ = ("buf",)
+
+    def __init__(self) -> None:
+        self.buf = bytearray(b"\x00\x01\x00\x00")
+
+    def _align(self, n: int) -> None:
+        pad = -(len(self.buf) - 4) % n
+        if pad:
+            self.buf += bytes(pad)
+
+    def u8(self, v: int) -> None:
+        self.buf.append(v)
+
+    def u32(self, v: int) -> None:
+        self._align(4)
+        self.buf += struct.pack("<I", v)
+
+    def string(self, s: str) -> None:
+        b = s.encode()
+        self.u32(len(b) + 1)
+        self.buf += b + b"\x00"
+
+    def header(self, t: float, frame: str) -> None:
+        st = stamp(t)
+        self._align(4)
+        self.buf += struct.pack("<iI", st["sec"], st["nanosec"])
+        self.string(frame)
+
+    def f64(self, values) -> None:
+        self._align(8)
+        self.buf += struct.pack(f"<{len(values)}d", *values)
+
+
+_ZEROS36 = (0.0,) * 36
+
+
+def _floats(v) -> list[float]:
+    return [float(c) for c in v]
+
+
+def _xyzw(q_wxyz) -> list[float]:
+    w, x, y, z = (float(c) for c in q_wxyz)
+    return [x, y, z, w]
+
+
+def cdr_pose_stamped(t: float, frame: str, p, q_wxyz) -> bytes:
+    c = _Cdr()
+    c.header(t, frame)
+    c.f64(_floats(p) + _xyzw(q_wxyz))
+    return bytes(c.buf)
+
+
+def cdr_point_stamped(t: float, frame: str, p) -> bytes:
+    c = _Cdr()
+    c.header(t, frame)
+    c.f64(_floats(p))
+    return bytes(c.buf)
+
+
+def cdr_odometry(t: float, x: np.ndarray, child_frame: str) -> bytes:
+    c = _Cdr()
+    c.header(t, WORLD_FRAME)
+    c.string(child_frame)
+    c.f64(_floats(x[0:3]) + _xyzw(x[6:10]) + list(_ZEROS36) + body_velocity(x) + _floats(x[10:13]) +
+          list(_ZEROS36))
+    return bytes(c.buf)
+
+
+def cdr_path(t: float, points) -> bytes:
+    """nav_msgs/Path of (N, 3) points, every pose stamped ``t`` in the world frame, unrotated."""
+    c = _Cdr()
+    c.header(t, WORLD_FRAME)
+    pts = np.asarray(points, float).reshape(-1, 3)
+    c.u32(len(pts))
+    for p in pts.tolist():
+        c.header(t, WORLD_FRAME)
+        c.f64(p + [0.0, 0.0, 0.0, 1.0])
+    return bytes(c.buf)
+
+
+def cdr_tf(transforms: list[tuple[float, str, str, Any, Any]]) -> bytes:
+    """tf2_msgs/TFMessage of (t, parent, child, translation, quaternion (w, x, y, z)) tuples."""
+    c = _Cdr()
+    c.u32(len(transforms))
+    for t, parent, child, translation, q in transforms:
+        c.header(t, parent)
+        c.string(child)
+        c.f64(_floats(translation) + _xyzw(q))
+    return bytes(c.buf)
+
+
+def cdr_diagnostics(state: Any, name: str, hardware_id: str) -> bytes:
+    level, message = _diagnostic_level(state)
+    c = _Cdr()
+    c.header(state.t, "")
+    c.u32(1)
+    c.u8(level)
+    c.string(name)
+    c.string(message)
+    c.string(hardware_id)
+    values = state_values(state)
+    c.u32(len(values))
+    for kv in values:
+        c.string(kv["key"])
+        c.string(kv["value"])
+    return bytes(c.buf)
 
 
 class _Leg:
@@ -380,7 +512,8 @@ class FlightRecorder:
                                                                      self._schema_ids[schema])
         return self._channel_ids[topic]
 
-    def _write(self, role: str, message: dict, *, topic: str | None = None, schema: str | None = None) -> None:
+    def _write(self, role: str, message: dict | bytes, *, topic: str | None = None, schema: str | None = None) -> None:
+        """Write ``message`` (a dict for mcap_ros2's encoder, or CDR bytes already) on ``role``'s channel."""
         topic = topic or self.layout.topic(role)
         schema = schema or self.layout.schema(role)
         with self._lock:
@@ -388,7 +521,7 @@ class FlightRecorder:
                 return
             try:
                 channel = self._channel(topic, schema)
-                data = self._encoders[schema](message)
+                data = message if isinstance(message, bytes) else self._encoders[schema](message)
                 now = time.time_ns()
                 seq = self._sequence[topic] = self._sequence.get(topic, 0) + 1
                 self._writer.add_message(channel, log_time=now, data=data, publish_time=now, sequence=seq)
@@ -433,15 +566,14 @@ class FlightRecorder:
         t = self._last_t = float(state.t)
         x = np.asarray(state.x, float)
         lay = self.layout
-        self._write("pose", {"header": header(t, WORLD_FRAME), "pose": pose_msg(x[0:3], x[6:10])})
+        self._write("pose", cdr_pose_stamped(t, WORLD_FRAME, x[0:3], x[6:10]))
         # odometry then diagnostics, one after the other: replay puts a state back together from the pair
-        self._write("odom", odometry_msg(t, x, lay.drone_frame))
-        self._write("diagnostics", diagnostics_msg(state, f"{ros_name(lay.drone_id)}/nmpc", lay.drone_id))
-        self._write("tf", {"transforms": [_transform(t, WORLD_FRAME, lay.drone_frame, x[0:3], x[6:10])]})
+        self._write("odom", cdr_odometry(t, x, lay.drone_frame))
+        self._write("diagnostics", cdr_diagnostics(state, f"{ros_name(lay.drone_id)}/nmpc", lay.drone_id))
+        self._write("tf", cdr_tf([(t, WORLD_FRAME, lay.drone_frame, x[0:3], x[6:10])]))
         leg = self._leg
         if leg is not None and getattr(state.mode, "label", "") in _TRACKING_MODES:
-            self._write("reference", {"header": header(t, WORLD_FRAME),
-                                      "point": _vec(leg.at(getattr(state, "progress", 0.0)))})
+            self._write("reference", cdr_point_stamped(t, WORLD_FRAME, leg.at(getattr(state, "progress", 0.0))))
         self._fly_on(t, x[0:3])
 
     def _fly_on(self, t: float, p: np.ndarray) -> None:
@@ -456,7 +588,7 @@ class FlightRecorder:
     def _publish_flown(self, t: float) -> None:
         if self._flown:
             self._flown_t, self._flown_dirty = t, False
-            self._write("flown", path_msg(t, self._flown))
+            self._write("flown", cdr_path(t, self._flown))
 
     def flight_started(self, waypoints: np.ndarray) -> None:
         """A leg is about to be flown: its path is the reference the NMPC tracks."""

@@ -183,6 +183,39 @@ def test_schemas_are_ros2_types_with_rosbag2s_dependency_text():
             "builtin_interfaces/msg/Time"} <= checked
 
 
+def test_the_per_state_encoders_write_mcap_ros2s_bytes():
+    """The hand-written CDR of the per-state messages is byte for byte what mcap_ros2 encodes from the dicts."""
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    import server.flight_record as fr
+
+    def enc(schema: str, msg: dict) -> bytes:
+        return serialize_dynamic(schema, MSGDEFS[schema])[schema](msg)
+
+    x = np.array([0.3, -1.2, 1.1, 0.5, -0.2, 0.05, *(np.array([0.9, 0.1, -0.2, 0.37]) / np.linalg.norm(
+        [0.9, 0.1, -0.2, 0.37])), 0.1, -0.3, 0.02])
+    st = Telemetry(t=12.3456789, x=x, mode=Mode.COAST, seq=77, flags=16 | 2, leg_id=3, progress=1.25, solve_ms=0.734,
+                   escapes=1, ref_seq=70, ref_stamp=12.3)
+    q = x[6:10]
+    assert fr.cdr_pose_stamped(st.t, "world", x[:3], q) == enc("geometry_msgs/msg/PoseStamped", {
+        "header": fr.header(st.t, "world"), "pose": fr.pose_msg(x[:3], q)})
+    assert fr.cdr_point_stamped(st.t, "world", x[:3]) == enc("geometry_msgs/msg/PointStamped", {
+        "header": fr.header(st.t, "world"), "point": fr._vec(x[:3])})
+    assert fr.cdr_odometry(st.t, x, "d/base_link") == enc("nav_msgs/msg/Odometry", fr.odometry_msg(st.t, x,
+                                                                                                   "d/base_link"))
+    assert fr.cdr_tf([(st.t, "world", "d/base_link", x[:3], q), (1.0, "world", "cam", x[3:6], q)]) == enc(
+        "tf2_msgs/msg/TFMessage", {"transforms": [fr._transform(st.t, "world", "d/base_link", x[:3], q),
+                                                  fr._transform(1.0, "world", "cam", x[3:6], q)]})
+    assert fr.cdr_diagnostics(st, "d/nmpc", "d") == enc("diagnostic_msgs/msg/DiagnosticArray",
+                                                         fr.diagnostics_msg(st, "d/nmpc", "d"))
+    assert fr.cdr_path(2.5, LEG) == enc("nav_msgs/msg/Path", fr.path_msg(2.5, LEG))
+    # the body-frame velocity is the world one rotated back
+    from scipy.spatial.transform import Rotation
+
+    np.testing.assert_allclose(fr.body_velocity(x), Rotation.from_quat([*q[1:], q[0]]).inv().apply(x[3:6]),
+                               atol=1e-15)
+
+
 def test_rosbags_and_mcap_ros2_read_every_message(tmp_path):
     path = tmp_path / "flight.mcap"
     _write(path)
