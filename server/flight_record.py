@@ -486,6 +486,7 @@ class FlightRecorder:
         self._last_t = 0.0
         self._observations = 0
         self._leg: _Leg | None = None
+        self._tracked_seen: tuple = ()
         self._flown: list[np.ndarray] = []
         self._flown_t: float | None = None
         self._flown_dirty = False
@@ -643,7 +644,10 @@ class FlightRecorder:
             markers.append(_marker(WORLD_FRAME, "tracked", 2 * i + 1, _TEXT, pose=above, scale=(0, 0, 0.12),
                                    color=_color((255, 255, 255)), text=oid))
         self._write("tracked", {"header": header(t, WORLD_FRAME), "detections": detections})
-        self._write("tracked_markers", {"markers": markers})
+        seen = tuple((str(o.id), float(o.x), float(o.y), float(getattr(o, "z", 0.0))) for o in objects)
+        if seen != self._tracked_seen:  # the tools read them at every state of a flight; markers only as they move
+            self._tracked_seen = seen
+            self._write("tracked_markers", {"markers": markers})
 
     def tool_result(self, name: str, arguments: Any, output: BaseModel | None, error: str | None = None) -> None:
         """A finished tool call: an event, plus its detections and planned paths on their own topics."""
