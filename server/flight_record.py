@@ -174,6 +174,19 @@ class LiveSink(Protocol):
     def publish(self, topic: str, schema: str, data: bytes, *, log_time: int, latched: bool = False) -> None: ...
 
 
+_live: LiveSink | None = None  # the process's live server, when one runs: every recorder streams to it
+
+
+def current_live() -> LiveSink | None:
+    return _live
+
+
+def use_live(sink: LiveSink | None) -> None:
+    """Make ``sink`` the process's live server (None: none)."""
+    global _live
+    _live = sink
+
+
 # ---- message builders ------------------------------------------------------------------------------------------
 
 def stamp(t: float) -> dict[str, int]:
@@ -722,8 +735,6 @@ def recorder_for(ctx: Any, path: Path | str, *, instructions: list[str], agent: 
     """A recorder for a mission on ``ctx`` (its surveyed obstacles and drone id go into the record). ``live``:
     where the channels stream as well; by default the process's live Foxglove server, when one runs."""
     if live is None:
-        from server.foxglove_live import current_live
-
         live = current_live()
     obstacle_map = getattr(ctx, "obstacle_map", None)
     scene = getattr(obstacle_map, "surveyed_scene", None)

@@ -2,7 +2,8 @@
 
 A foxglove-sdk WebSocket server streams the channels of the flight records (``server/flight_record.py``, the same
 topics, ROS 2 schemas and CDR bytes) while a mission flies: open Foxglove, connect to ``ws://127.0.0.1:8765`` and
-load ``docs/foxglove/layout.json``. Every recorder in the process publishes to it (:func:`current_live`).
+load ``docs/foxglove/layout.json``. Every recorder in the process publishes to it
+(``server.flight_record.current_live``).
 
 The SDK's server listens on loopback only, on a port of its own; clients reach it through a small front
 (:class:`_Front`) that
@@ -30,6 +31,7 @@ from http import HTTPStatus
 from typing import Any, Self
 from urllib.parse import parse_qs, urlsplit
 
+from server.flight_record import Layout, current_live, use_live
 from server.ros2_msgdefs import MSGDEFS
 from server.settings import DEFAULT_DRONE_ID, UnsafeBinding, is_loopback
 
@@ -38,14 +40,6 @@ log = logging.getLogger(__name__)
 DEFAULT_PORT = 8765  # Foxglove's usual WebSocket port
 SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
 SDK_SUBPROTOCOL = "foxglove.sdk.v1"
-
-_current: FoxgloveLive | None = None
-_current_lock = threading.Lock()
-
-
-def current_live() -> FoxgloveLive | None:
-    """The process's live server, when one runs."""
-    return _current
 
 
 class FoxgloveLive:
@@ -102,8 +96,6 @@ class FoxgloveLive:
 
     def advertise(self, drone_id: str) -> None:
         """Create a drone's channels now, so a client sees them (and can subscribe) before a mission starts."""
-        from server.flight_record import Layout
-
         for topic, schema in Layout(drone_id).channels().values():
             self._channel(topic, schema)
 
@@ -138,19 +130,15 @@ class FoxgloveLive:
                 ch.log(last[0], log_time=last[1])
 
     def stop(self) -> None:
-        global _current
-        with _current_lock:
-            if _current is self:
-                _current = None
+        if current_live() is self:
+            use_live(None)
         self._resend.put(None)
         self._front.stop()
         self._sdk.stop()
 
     def install(self) -> FoxgloveLive:
-        """Make this the process's live server (what :func:`current_live` returns)."""
-        global _current
-        with _current_lock:
-            _current = self
+        """Make this the process's live server: every flight recorder streams to it."""
+        use_live(self)
         return self
 
     def __enter__(self) -> Self:
@@ -277,8 +265,6 @@ def foxglove_layout(drone_id: str = DEFAULT_DRONE_ID) -> str:
     reference and flown paths; both cameras; speed and NMPC diagnostics; the mission's events. Built on the SDK's
     layout types, from the same topics the recorder writes, so the two cannot drift apart (a test compares them)."""
     import foxglove.layouts as fl
-
-    from server.flight_record import Layout
 
     lay = Layout(drone_id)
     t = lay.topic

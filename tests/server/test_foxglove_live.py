@@ -16,8 +16,8 @@ from websockets.exceptions import InvalidStatus
 
 from drone_link.drone import Telemetry
 from drone_link.wire.messages import Mode
-from server.flight_record import FlightRecorder, Layout
-from server.foxglove_live import FoxgloveLive, add_arguments, current_live, foxglove_layout, run_with
+from server.flight_record import FlightRecorder, Layout, current_live
+from server.foxglove_live import FoxgloveLive, add_arguments, foxglove_layout, run_with
 from server.settings import UnsafeBinding, get_settings
 from tests.server.conftest import TOKEN
 from tests.server.foxglove_client import FoxgloveClient

@@ -104,7 +104,7 @@ def test_mission_lifecycle(client):
     assert record.status_code == 200 and record.content[:8] == b"\x89MCAP0\r\n"
     summary = make_reader(io.BytesIO(record.content), validate_crcs=True).get_summary()
     topics = {ch.topic for ch in summary.channels.values()}
-    assert {"/events", "/plan/legs", "/plan/preview"} <= topics
+    assert {"/drone0/events", "/drone0/path/planned", "/drone0/path/preview"} <= topics  # the drone's namespace
     listed = client.get("/missions").json()
     assert listed["total"] == 1 and listed["missions"][0]["id"] == mid
     assert client.get("/missions/m-unknown").status_code == 404
