@@ -93,6 +93,7 @@ FLOWN_STEP_M = 0.05  # a flown-path point every 5 cm
 FLOWN_PERIOD_S = 0.5  # the flown path is republished at most this often [s of node time]
 FLOWN_MAX_POINTS = 4000  # beyond this, every other point is dropped (a long mission's path stays small)
 GEOFENCE_QUERY_S = 0.5
+TRACKED_MOVE_M = 0.02  # tracked-object markers are rewritten when an object moved this far
 
 # the wire's state flag bits (drone_link's StateFlags), for the diagnostics' level
 _COLLIDED, _STALLED, _SOLVER_FAIL, _STATE_STALE = 4, 8, 16, 32
@@ -499,7 +500,7 @@ class FlightRecorder:
         self._last_t = 0.0
         self._observations = 0
         self._leg: _Leg | None = None
-        self._tracked_seen: tuple = ()
+        self._tracked_seen: tuple[list[str], np.ndarray] = ([], np.zeros((0, 3)))
         self._flown: list[np.ndarray] = []
         self._flown_t: float | None = None
         self._flown_dirty = False
@@ -657,9 +658,12 @@ class FlightRecorder:
             markers.append(_marker(WORLD_FRAME, "tracked", 2 * i + 1, _TEXT, pose=above, scale=(0, 0, 0.12),
                                    color=_color((255, 255, 255)), text=oid))
         self._write("tracked", {"header": header(t, WORLD_FRAME), "detections": detections})
-        seen = tuple((str(o.id), float(o.x), float(o.y), float(getattr(o, "z", 0.0))) for o in objects)
-        if seen != self._tracked_seen:  # the tools read them at every state of a flight; markers only as they move
-            self._tracked_seen = seen
+        # the tools read them at every state of a flight: markers only when one moved (beyond tracking noise)
+        ids = [str(o.id) for o in objects]
+        xyz = np.array([[o.x, o.y, getattr(o, "z", 0.0)] for o in objects], float).reshape(-1, 3)
+        last_ids, last_xyz = self._tracked_seen
+        if ids != last_ids or np.abs(xyz - last_xyz).max(initial=0.0) > TRACKED_MOVE_M:
+            self._tracked_seen = (ids, xyz)
             self._write("tracked_markers", {"markers": markers})
 
     def tool_result(self, name: str, arguments: Any, output: BaseModel | None, error: str | None = None) -> None:
