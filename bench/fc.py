@@ -6,7 +6,7 @@ the seeded clutter suite):
 * **direct**: NMPC motor thrusts into the plant on a simulated clock (``bench.nmpc.track_lemniscate`` /
   ``fly_clutter``, exactly what ``bench nmpc`` runs);
 * **sitl**: the same NMPC at 100 Hz on the wall clock, its solution mapped to ACRO sticks by
-  :class:`~drone_link.betaflight.adapter.BetaflightVehicleAdapter` (collective thrust + body rates from the first
+  :class:`~drone_link.vehicles.betaflight.adapter.BetaflightVehicleAdapter` (collective thrust + body rates from the first
   predicted step), Betaflight's rate PIDs and mixer in the SITL, its motor outputs through the motor/ESC model
   into the same plant (``FlightSim``, 1 kHz bridge), the state estimated from motion-capture poses + MSP gyro as
   on the vehicle. One SITL for the whole run: armed once on the floor, then each run starts with the plant
@@ -60,8 +60,8 @@ class SitlFlyer:
 
     def __init__(self, params, seed: int) -> None:  # noqa: D107
         from control.nmpc import NMPCConfig, NMPCController
-        from drone_link.betaflight.adapter import BetaflightVehicleAdapter
-        from drone_link.betaflight.flight_sim import FlightSim, FlightSimConfig
+        from drone_link.simulated.flight_sim import FlightSim, FlightSimConfig
+        from drone_link.vehicles.betaflight.adapter import BetaflightVehicleAdapter
 
         self.params = params
         self.cfg = NMPCConfig(speed=SPEED)
@@ -116,7 +116,7 @@ class SitlFlyer:
     def rc_to_motor_latency(self, steps: int) -> list[float]:
         """Throttle steps on the floor while armed (below lift-off): RC frame sent -> mean motor output half-way
         to its new level. Both clocks are this machine's CLOCK_MONOTONIC (the bridge logs motor changes)."""
-        from drone_link.betaflight.rc import Sticks
+        from drone_link.vehicles.betaflight.rc import Sticks
 
         lat = []
         levels = (1100.0, 1250.0)  # mixer: mean motor 0.105 / 0.254 (thrust well under the weight)
@@ -154,7 +154,7 @@ class SitlFlyer:
 
     def place(self, x0: np.ndarray, cylinders) -> None:
         """Put the plant at x0 (hovering) with the scene's obstacles; fresh state estimate; hover there."""
-        from drone_link.vehicle import MocapStateEstimator
+        from drone_link.vehicles.estimator import MocapStateEstimator
 
         self.ctrl.set_obstacles([tuple(c) for c in cylinders])
         self.ctrl.set_path(np.array([x0[:3]]))
@@ -270,7 +270,7 @@ def _sitl_stats(fl: SitlFlyer) -> dict:
 def run(args: argparse.Namespace) -> int:
     from control.nmpc import NMPCConfig
     from control.quadrotor import QuadrotorParams
-    from drone_link.betaflight.sitl import sitl_available
+    from drone_link.vehicles.betaflight.sitl import sitl_available
 
     ok, why = sitl_available()
     if not ok:
@@ -290,7 +290,7 @@ def run(args: argparse.Namespace) -> int:
     lem_d, runs_d = _direct(params, args.seed, scenes)
     _say(f"direct: lemniscate error mean {lem_d['err'].mean() * 100:.2f} cm; starting the SITL")
     if not args.no_realtime:  # as `onboard --realtime` on the vehicle; the flight sim raises itself above it
-        from drone_link.session import enable_realtime
+        from drone_link.transport.session import enable_realtime
 
         config["sitl_control_scheduling"] = enable_realtime()
         _say(f"control loop scheduling: {config['sitl_control_scheduling']}")

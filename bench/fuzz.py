@@ -12,7 +12,7 @@
    ``DroneToolServer.call_tool``; each tool is a stub that records what reached it. Counts exceptions that
    escaped the validation layer and non-finite / unclean values that reached a tool.
 3. Link: ``--per-decoder`` payloads per message type (valid messages with random bytes overwritten, then
-   resealed so the CRC passes; and random bytes) through ``drone_link.messages.decode``. Counts exceptions
+   resealed so the CRC passes; and random bytes) through ``drone_link.wire.messages.decode``. Counts exceptions
    other than ``MessageError`` and accepted messages that carry a non-finite value.
 
 Every draw is derandomized: the same counts on every run. Writes ``bench/results/fuzz.json``
@@ -392,7 +392,7 @@ def fuzz_tools(per_tool: int, tally: Tally) -> dict[str, int]:
 # ---- 3. link decoders -----------------------------------------------------------------------------------------
 def valid_link_messages() -> dict[str, bytes]:
     from control.quadrotor import hover_state
-    from drone_link.messages import (
+    from drone_link.wire.messages import (
         CommandMsg,
         Encoder,
         EventCode,
@@ -451,7 +451,7 @@ def carries_non_finite(body: Any) -> bool:
 
 
 def fuzz_link(per_decoder: int, tally: Tally) -> dict[str, int]:
-    from drone_link.messages import MessageError, MsgType, decode
+    from drone_link.wire.messages import MessageError, MsgType, decode
 
     counts: Counter[str] = Counter()
 

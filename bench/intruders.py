@@ -23,9 +23,9 @@ import zenoh
 from cryptography import x509
 from cryptography.hazmat.primitives import serialization
 
-from drone_link.certs import GROUND_CN, make_ca, make_leaf, onboard_cn, write_pair
-from drone_link.keys import Keys
-from drone_link.messages import CommandMsg, Encoder, PathMsg, RefFlags, RefMsg
+from drone_link.transport.certs import GROUND_CN, make_ca, make_leaf, onboard_cn, write_pair
+from drone_link.wire.keys import Keys
+from drone_link.wire.messages import CommandMsg, Encoder, PathMsg, RefFlags, RefMsg
 
 INTRUDER_LEG = 666
 KINDS = ("no_certificate", "other_ca", "wrong_role", "plain_tcp")

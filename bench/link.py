@@ -87,7 +87,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _qos(kind: str):
-    from drone_link.session import REF_QOS, STATE_QOS
+    from drone_link.transport.session import REF_QOS, STATE_QOS
 
     if kind == "link":
         return REF_QOS, STATE_QOS
@@ -113,10 +113,10 @@ def run_echo_peer(args) -> int:
     of a STATE's size, no codec, no validation. ``--realtime``: the whole process under SCHED_FIFO (before the
     session: zenoh's threads inherit it); ``--realtime-thread``: the callback hands each reference to one
     control thread, which alone runs under SCHED_FIFO and answers — the onboard node's structure."""
-    from drone_link.keys import Keys
-    from drone_link.messages import Encoder, MessageError, Mode, MsgType, StateFlags, StateMsg, decode
-    from drone_link.security import LinkSecurity
-    from drone_link.session import direct_callback, enable_realtime, open_session
+    from drone_link.transport.security import LinkSecurity
+    from drone_link.transport.session import direct_callback, enable_realtime, open_session
+    from drone_link.wire.keys import Keys
+    from drone_link.wire.messages import Encoder, MessageError, Mode, MsgType, StateFlags, StateMsg, decode
 
     if args.realtime:
         enable_realtime()  # before the session: zenoh's threads inherit the policy
@@ -170,7 +170,7 @@ class _ControlThread:
     node's control loop: zenoh's callback wakes it, it does the work)."""
 
     def __init__(self, answer) -> None:
-        from drone_link.session import enable_realtime
+        from drone_link.transport.session import enable_realtime
 
         self._answer = answer
         self._pending: list[bytes] = []
@@ -221,10 +221,10 @@ class Ground:
                  raw: bool = False) -> None:
         import zenoh
 
-        from drone_link.keys import Keys
-        from drone_link.messages import Encoder
-        from drone_link.security import LinkSecurity
-        from drone_link.session import direct_callback, loopback_endpoint, open_session
+        from drone_link.transport.security import LinkSecurity
+        from drone_link.transport.session import direct_callback, loopback_endpoint, open_session
+        from drone_link.wire.keys import Keys
+        from drone_link.wire.messages import Encoder
 
         self.raw = raw  # bare zenoh: (seq, stamp) + padding to a REF's size, echoed without codec or checks
         self._raw_seq = 0
@@ -249,7 +249,7 @@ class Ground:
         self.live = self.session.liveliness().declare_subscriber(self.keys.alive_onboard, self._on_alive, history=True)
 
     def _on_state(self, sample) -> None:
-        from drone_link.messages import MessageError, MsgType, decode
+        from drone_link.wire.messages import MessageError, MsgType, decode
 
         now = time.monotonic()
         try:
@@ -280,7 +280,7 @@ class Ground:
 
     def send(self, leg_id: int = 1) -> int:
         """Publish one reference; returns its sequence number."""
-        from drone_link.messages import MsgType, RefFlags, RefMsg
+        from drone_link.wire.messages import MsgType, RefFlags, RefMsg
 
         if self.raw:
             self._raw_seq += 1
@@ -298,7 +298,7 @@ def _start(drone_id: str, qos: str, realtime: bool = False, link: str = "", *, r
     """A ground and its echo peer. ``link`` '' : the ground listens (the first rows); 'plain' / TLS certificate
     folder: the peer listens on a loopback port as the onboard node does, plain or with mutual TLS."""
     if link:
-        from drone_link.session import free_tcp_port
+        from drone_link.transport.session import free_tcp_port
 
         certs = None if link == "plain" else Path(link)
         ep = f"{'tcp' if certs is None else 'tls'}/127.0.0.1:{free_tcp_port()}"
@@ -362,7 +362,7 @@ def round_trip(duration: float, rate: float, qos: str, drone_id: str, realtime: 
                raw: bool = False, realtime_thread: bool = False) -> dict:
     """One round-trip row. ``raw``: bare zenoh-python put/echo (same loopback, payload sizes and QoS, no codec);
     ``realtime_thread``: this process's sending thread and the peer's control thread alone under SCHED_FIFO."""
-    from drone_link.session import enable_realtime
+    from drone_link.transport.session import enable_realtime
 
     g, p = _start(drone_id, qos, realtime, raw=raw, realtime_thread=realtime_thread)
     scheduling = enable_realtime(thread_only=True) if realtime_thread else None
@@ -390,7 +390,7 @@ def tls_comparison(duration: float, rate: float, chunk_s: float, trials: int, dr
     import tempfile
 
     from bench.intruders import make_intruder_certs
-    from drone_link.certs import init_keys
+    from drone_link.transport.certs import init_keys
 
     ids = {"plain": drone_id + "p", "tls": drone_id + "s"}
     with tempfile.TemporaryDirectory(prefix="ad_bench_keys_") as tmp:
@@ -521,8 +521,8 @@ def sim_speed(seed: int = 0, repeats: int = 3) -> dict:
     other users put on the machine."""
     from control.closed_loop import run_closed_loop
     from control.quadrotor import QuadrotorParams, hover_state
-    from drone_link.onboard import OnboardConfig, build_controller
-    from drone_link.sim_drone import start_sim_drone
+    from drone_link.onboard.executive import OnboardConfig, build_controller
+    from drone_link.simulated.drones import start_sim_drone
     from sim.vehicle import PlantConfig, SimulatedQuadrotor
     from world.scene import Scene
 
@@ -568,7 +568,7 @@ def run(args: argparse.Namespace) -> int:
     if args.echo_peer:
         return run_echo_peer(args)
     if args.rtt_phase:
-        from drone_link.session import enable_realtime
+        from drone_link.transport.session import enable_realtime
 
         how = enable_realtime()  # before any zenoh session of this process
         res = round_trip(args.duration, args.rate, args.qos, args.drone_id, realtime=True)
@@ -576,13 +576,13 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(res), flush=True)
         return 0
     if args.tls_phase:
-        from drone_link.session import enable_realtime
+        from drone_link.transport.session import enable_realtime
 
         how = enable_realtime()
         res = tls_comparison(args.duration, args.rate, args.tls_chunk, 0, args.drone_id, realtime=True)
         print(json.dumps({**res, "scheduling": how}), flush=True)
         return 0
-    from drone_link.session import KEEP_ALIVE, LEASE_MS, TX_QUEUE_BATCHES
+    from drone_link.transport.session import KEEP_ALIVE, LEASE_MS, TX_QUEUE_BATCHES
 
     if args.quick:
         args.duration, args.trials, args.no_tls = min(args.duration, 5.0), min(args.trials, 1), True
@@ -611,7 +611,7 @@ def run(args: argparse.Namespace) -> int:
 
     # headline: the onboard default of ``--realtime`` (REALTIME_DEFAULT, picked from these rows: docs/link.md) when
     # it ran; normal scheduling, the other SCHED_FIFO variant and the bare transport beside it
-    from drone_link.session import REALTIME_DEFAULT
+    from drone_link.transport.session import REALTIME_DEFAULT
 
     rt_ok = rt is not None and "rtt_ms_p99" in rt
     by_mode = {"process": rt if rt_ok else None, "thread": rt_thread}

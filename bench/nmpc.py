@@ -191,7 +191,7 @@ def turn_in_place(params, turn_deg: float, seed: int, t_end: float = 6.0) -> dic
 def onboard_step_breakdown(seed: int, legs: int = 2) -> dict:
     """Per-stage wall time of the onboard node's 100 Hz step while it flies 3 m legs through the whole link on the
     simulated clock (in-process node and ground, zenoh): median ms per stage over the steps that ran the NMPC."""
-    from drone_link.sim_drone import start_sim_drone
+    from drone_link.simulated.drones import start_sim_drone
     from world.scene import Scene
 
     a, b = np.array([-1.05, -1.05, 1.0]), np.array([1.05, 1.05, 1.0])
@@ -203,7 +203,7 @@ def onboard_step_breakdown(seed: int, legs: int = 2) -> dict:
             rows.append(h.node.step_times.rows())
         finally:
             h.stop()
-    from drone_link.onboard import StepTimes
+    from drone_link.onboard.step_times import StepTimes
 
     ms = np.concatenate(rows)
     ms = ms[np.isfinite(ms[:, StepTimes.STAGES.index("solve")])]

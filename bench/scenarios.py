@@ -235,7 +235,7 @@ class Flight:
     x: np.ndarray = field(default_factory=lambda: np.zeros((0, 13)))
 
 
-class RecordingDrone:
+class JudgingDrone:
     """Wraps the ``DroneClient`` the tools fly with: records every flight with the plant's true states (for
     judging only; the tools and monitor still see the link's tracked states) and the wall time of the first
     path reference sent (``send_path``) for a leg (turns in place do not count: they are looking, not flying
@@ -335,7 +335,7 @@ VEHICLES = ("sim", "betaflight-sitl")
 def start_drone(scene, start, yaw: float, seed: int, vehicle: str = "sim"):
     """The trial's drone at its start heading: ``sim`` = NMPC thrusts into the plant on the simulated clock (the
     fast path); ``betaflight-sitl`` = the onboard node through Betaflight SITL, its own flight sim, wall clock."""
-    from drone_link import sim_drone
+    from drone_link.simulated import drones as sim_drone
 
     if vehicle == "betaflight-sitl":
         return sim_drone.start_sitl_drone(scene, tuple(start), seed=seed, start_yaw=float(yaw))
@@ -388,7 +388,7 @@ async def run_trial(scenario, index: int, *, agent_factory, agent_name: str, sha
     sitl = getattr(handle, "flight_sim", None)
     try:
         sitl_start_ups = sitl.truth()["sitl_start_ups"] if sitl is not None else None
-        drone = RecordingDrone(handle.client, handle.true_state)
+        drone = JudgingDrone(handle.client, handle.true_state)
         world = SimWorld(scene, seed=trial.seed)
         ctx = ToolContext(source=world, drone=drone, arena=scene.arena, obstacle_map=ObstacleMap.from_scene(scene),
                           config=shared.config, detector=shared.detector(), planner_loader=shared.planner,

@@ -520,6 +520,11 @@ class NMPCController:
                 "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-3, "error_on_fail": False}
         self._nlp = ca.nlpsol("nmpc_ipopt", "ipopt", nlp, opts)
 
+    @property
+    def lookahead(self) -> float:
+        """[m] the path length one horizon covers at the reference speed (N · dt · speed)."""
+        return float(self.cfg.speed * self.cfg.dt * self.cfg.horizon)
+
     def set_obstacles(self, cylinders: list[tuple[float, float, float, float]]) -> None:
         """Vertical cylinders (c_x, c_y, r, h) [m] standing on the floor; more than ``max_obstacles`` is fine
         (the nearest fill the parameter slots each step)."""

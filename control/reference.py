@@ -17,7 +17,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-
 _PYTHON_SEGMENTS = 20  # ArcLengthPath.project: windows of at most this many segments are searched in plain Python
 _NODE_OFFSETS: dict[tuple[float, int], np.ndarray] = {}  # horizon_reference_into: i Δs for i = 0 … N, per (Δs, N+1)
 

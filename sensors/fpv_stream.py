@@ -1,7 +1,7 @@
 """The drone's camera over zenoh: an onboard publisher (colour + aligned depth, compressed) and the ground's
 :class:`~sensors.base.FrameSource` that reads it.
 
-Key ``ad/v1/<drone_id>/fpv`` (``drone_link.keys.Keys.fpv``); beyond loopback the session is the drone link's
+Key ``ad/v2/<drone_id>/fpv`` (``drone_link.wire.keys.Keys.fpv``); beyond loopback the session is the drone link's
 (mutual TLS; the access control lets only the drone's onboard identity put there, ``drone_link/security.py``).
 One payload per frame, little-endian::
 
@@ -19,7 +19,7 @@ One payload per frame, little-endian::
     44+c    d     depth: 16-bit single-channel PNG, millimetres along the optical axis (0 = no reading)
     44+c+d  4     CRC-32 of everything before it
 
-The subscriber refuses (and counts, by reason, in a ``drone_link.messages.RejectCounter``) a payload that is too
+The subscriber refuses (and counts, by reason, in a ``drone_link.wire.messages.RejectCounter``) a payload that is too
 long, has a bad magic, version, CRC or size, does not decode, or whose images disagree with the header's size.
 """
 
@@ -34,9 +34,9 @@ import zlib
 import cv2
 import numpy as np
 
-from drone_link.keys import Keys
-from drone_link.messages import MessageError, Reject, RejectCounter
-from drone_link.session import STATE_QOS
+from drone_link.transport.session import STATE_QOS
+from drone_link.wire.keys import Keys
+from drone_link.wire.messages import MessageError, Reject, RejectCounter
 from sensors.base import Frame, SensorError
 from world.site import PinholeIntrinsics
 
@@ -115,7 +115,7 @@ def decode_frame(payload: bytes) -> tuple[int, Frame, PinholeIntrinsics]:
 
 class FpvPublisher:
     """Onboard side: ``publish(rgb, depth_m, stamp, intrinsics)`` puts one frame on the drone's FPV key.
-    ``session``: a zenoh session (``drone_link.session.open_session``, the link's TLS configuration)."""
+    ``session``: a zenoh session (``drone_link.transport.session.open_session``, the link's TLS configuration)."""
 
     def __init__(self, session, drone_id: str, *, colour_format: str = "jpeg", jpeg_quality: int = 90) -> None:
         if colour_format not in FORMATS:

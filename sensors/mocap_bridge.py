@@ -1,7 +1,7 @@
 """``agentic-diffusion mocap bridge``: republish a motion-capture source to where the vehicle needs it.
 
 A real board flies on the Betaflight adapter, whose motion-capture input is the onboard node's
-:class:`drone_link.betaflight.links.PoseReceiver` (UDP on the onboard computer, ``sitl_packets.MOCAP`` samples
+:class:`drone_link.vehicles.betaflight.links.PoseReceiver` (UDP on the onboard computer, ``sitl_packets.MOCAP`` samples
 stamped on that machine's ``time.monotonic``). The bridge runs on the onboard computer and feeds it::
 
     # the lab's Motive multicasts NatNet to the onboard computer's Wi-Fi address
@@ -25,8 +25,8 @@ import socket
 import sys
 import time
 
-from drone_link.betaflight.sitl_packets import mocap_pack
-from drone_link.security import add_certificate_arguments, security_from_args
+from drone_link.transport.security import add_certificate_arguments, security_from_args
+from drone_link.vehicles.betaflight.sitl_packets import mocap_pack
 from sensors.base import PoseSource, RigidBodyPose, SensorError
 
 log = logging.getLogger(__name__)
@@ -103,7 +103,7 @@ def _open(args: argparse.Namespace):
 
     session = None
     if args.zenoh or args.to_zenoh:
-        from drone_link.session import open_session
+        from drone_link.transport.session import open_session
 
         role = "onboard" if args.zenoh else "ground"  # who reads the keys on the vehicle, who writes them
         session = open_session(listen=args.listen, connect=args.connect,

@@ -1,6 +1,6 @@
 """Motion-capture poses over zenoh: a publisher and a :class:`~sensors.base.PoseSource` that subscribes.
 
-Key ``ad/v1/<drone_id>/mocap/<body>`` (``drone_link.keys.Keys.mocap``), one payload per rigid body and frame.
+Key ``ad/v2/<drone_id>/mocap/<body>`` (``drone_link.wire.keys.Keys.mocap``), one payload per rigid body and frame.
 Beyond loopback the session is the drone link's (mutual TLS): its access control lets the ground identity put
 there and the drone's onboard identity receive (``drone_link/security.py``), so poses that steer the vehicle are
 authenticated. Little-endian::
@@ -17,7 +17,7 @@ authenticated. Little-endian::
     76      1     name length n (1..64), then n bytes of the body's name (A-Z a-z 0-9 _ - .), = the key's last chunk
     77+n    4     CRC-32 of everything before it
 
-Checks as on the link (``drone_link.messages``): length, magic, version, CRC, finite numbers, a quaternion of
+Checks as on the link (``drone_link.wire.messages``): length, magic, version, CRC, finite numbers, a quaternion of
 norm 1 ± 0.1 (normalised), the name matching the key, then per body a ``StreamGuard`` (stale: later than
 ``max_age_s`` beyond the fastest delivery seen; out of order / replayed). Every refusal is counted by reason.
 ``stamp_s`` of a received pose is this machine's ``time.monotonic()`` at arrival, like the NatNet client's.
@@ -33,9 +33,9 @@ import zlib
 
 import numpy as np
 
-from drone_link.keys import Keys
-from drone_link.messages import Header, MessageError, MsgType, Reject, RejectCounter, StreamGuard, new_epoch
-from drone_link.session import STATE_QOS
+from drone_link.transport.session import STATE_QOS
+from drone_link.wire.keys import Keys
+from drone_link.wire.messages import Header, MessageError, MsgType, Reject, RejectCounter, StreamGuard, new_epoch
 from sensors.base import RigidBodyPose
 
 MAGIC = b"AP"

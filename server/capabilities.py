@@ -12,7 +12,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 if TYPE_CHECKING:
-    from drone_link.ground import LinkEvent
+    from drone_link.drone import LinkEvent
     from tools.schemas import DroneState
     from world.camera import PinholeCamera
     from world.scene import Scene

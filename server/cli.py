@@ -17,7 +17,7 @@ COMMANDS: list[tuple[tuple[str, ...], str, str]] = [
     (("replay",), "server.replay", "re-run the ground side of a flight record and compare its plan"),
     (("serve",), "server.app", "REST + MCP (streamable HTTP at /mcp) + dashboard"),
     (("mcp",), "server.mcp_stdio", "MCP over stdio, for desktop clients"),
-    (("onboard",), "drone_link.onboard", "the onboard node: NMPC loop, watchdog, vehicle adapter"),
+    (("onboard",), "server.onboard_cli", "the onboard node: NMPC loop, watchdog, vehicle adapter"),
     (("mocap", "bridge"), "sensors.mocap_bridge", "forward motion capture (NatNet / zenoh) to the onboard node"),
     (("keys", "init"), "server.keys_cli", "create the drone link's CA and ground/onboard certificates"),
     (("calibrate",), "sensors.calibration_cli", "calibrate a camera: intrinsics (board images) or top-view (floor "

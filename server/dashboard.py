@@ -54,7 +54,7 @@ from server.deps import AuthDep
 from server.images import ImageTooLarge, ImageUnavailable, view_png
 
 if TYPE_CHECKING:
-    from drone_link.ground import LinkEvent
+    from drone_link.drone import LinkEvent
     from server.missions import MissionService
     from server.store import MissionStore
     from server.tool_runtime import ToolRuntime

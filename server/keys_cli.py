@@ -1,6 +1,6 @@
 """``agentic-diffusion keys init --out DIR [--drone-id ID ...]``: the drone link's CA and certificates.
 
-Writes a CA, the ground certificate and one onboard certificate per drone id (see ``drone_link.certs``) into DIR
+Writes a CA, the ground certificate and one onboard certificate per drone id (see ``drone_link.transport.certs``) into DIR
 (mode 0700; private keys 0600). Copy ``ca.pem`` + ``onboard-<id>.pem/.key`` to the drone's computer, keep
 ``ca.key`` off both machines once done, and point ``onboard``/``serve`` at the folder with ``--certs DIR`` or
 ``AD_LINK_CERTS=DIR``.
@@ -12,7 +12,7 @@ import argparse
 import json
 from pathlib import Path
 
-from drone_link.certs import DEFAULT_DAYS, CertificateError, init_keys
+from drone_link.transport.certs import DEFAULT_DAYS, CertificateError, init_keys
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

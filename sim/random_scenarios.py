@@ -28,8 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim.generators import ARENA_HALF_M
-from sim.scenario import (DroneStart, Randomisation, Scenario, ScenarioError, ScenarioObject, ScenarioRequest,
-                          _layout_ok)
+from sim.scenario import DroneStart, Randomisation, Scenario, ScenarioError, ScenarioObject, ScenarioRequest, _layout_ok
 from world.camera import ARENA_TOP_COVERAGE_M
 from world.catalogue import CATALOGUE, DISTRACTORS, PAPER_TARGETS, make_object, resolve_name
 from world.scene import Arena, SceneObject

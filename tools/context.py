@@ -22,20 +22,19 @@ import threading
 import time
 import uuid
 from dataclasses import dataclass, field
-from typing import Any, Callable, Protocol
+from typing import Any, Callable
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from control.quadrotor import yaw_of
-from drone_link.drone import Drone
-from drone_link.geofence import SIDE_MARGIN_M
-from drone_link.ground import CommandReply, FlightResult, LinkEvent
-from drone_link.ground import DroneState as LinkState
+from drone_link.drone import CommandReply, Drone, FlightResult, LinkEvent, Telemetry
 from drone_link.lease import DroneLease, FlightSlot
-from drone_link.messages import Mode, StateFlags
+from drone_link.onboard.geofence import SIDE_MARGIN_M
+from drone_link.wire.messages import Mode, StateFlags
 from tools.errors import DependencyUnavailable, InvalidRequest, UnknownId
 from tools.schemas import DroneState, GroundedCandidate, PlanMissionOutput, TrackedObjectInfo
+from world.observation import ObservationSource
 
 ProgressFn = Callable[[float, str], None]
 # A leg is reached within this horizontal distance of its goal: the leg monitor's default, and what the scenario
@@ -80,14 +79,6 @@ class ToolConfig(BaseModel):
                                                         "projected onto (0 = floor) [m]")
 
 
-class ObservationSource(Protocol):
-    """Cameras + motion capture. ``sim.world.SimWorld`` implements it; a real deployment wraps its drivers."""
-
-    def observe(self, drone_state: Any, t: float) -> Any: ...
-
-    def tracked_objects(self, t: float) -> list[Any]: ...
-
-
 @dataclass
 class GroundingRecord:
     """A grounded candidate as handed to the agent, plus what it was grounded in."""
@@ -107,7 +98,7 @@ class StoredPlan:
     executed: bool = False
 
 
-class MissionStore:
+class PlanStore:
     """Validated mission plans by id (in memory; the server persists missions in SQLite itself)."""
 
     def __init__(self) -> None:
@@ -155,7 +146,7 @@ class ToolContext:
         self.obstacle_map = obstacle_map
         self.config = config or ToolConfig()
         self.scene = scene  # kept for reports/plots only; tools never read object truth from it
-        self.missions = MissionStore()
+        self.missions = PlanStore()
         self.groundings: dict[str, GroundingRecord] = {}
         self.lease = DroneLease()  # who may move the drone; a server's tool runtime gives it the drone's own
         self._detector = detector
@@ -301,20 +292,20 @@ class StandingDrone:
         self.yaw = float(yaw)
         self.t = 0.0
 
-    def state(self) -> LinkState:
+    def state(self) -> Telemetry:
         h = self.yaw / 2
         x = np.array([*self.position, 0.0, 0.0, 0.0, math.cos(h), 0.0, 0.0, math.sin(h), 0.0, 0.0, 0.0])
         on_floor = self.position[2] < ON_FLOOR_Z_M
-        return LinkState(t=self.t, x=x, mode=Mode.LANDED if on_floor else Mode.HOVER, seq=0,
+        return Telemetry(t=self.t, x=x, mode=Mode.LANDED if on_floor else Mode.HOVER, seq=0,
                          flags=0 if on_floor else int(StateFlags.AIRBORNE))
 
-    def wait_for(self, pred: Callable[[LinkState], bool], timeout_s: float, *,
-                 sim_timeout_s: float | None = None) -> LinkState | None:
+    def wait_for(self, pred: Callable[[Telemetry], bool], timeout_s: float, *,
+                 sim_timeout_s: float | None = None) -> Telemetry | None:
         st = self.state()  # it never changes: waiting longer would not help
         return st if pred(st) else None
 
     def fly_path(self, waypoints: np.ndarray, *, timeout_s: float, monitor: Any = None,
-                 on_state: Callable[[LinkState], None] | None = None) -> FlightResult:
+                 on_state: Callable[[Telemetry], None] | None = None) -> FlightResult:
         raise DependencyUnavailable("this context has no flying drone (StandingDrone)",
                                     "build the context with tools.simulated.simulated_context(..., fly=True)")
 
@@ -331,8 +322,8 @@ class StandingDrone:
         pass
 
 
-def to_drone_state(s: LinkState | None) -> DroneState:
-    """What the tools report of the link's :class:`drone_link.ground.DroneState` (t, x (13,) = [p, v,
+def to_drone_state(s: Telemetry | None) -> DroneState:
+    """What the tools report of the link's :class:`drone_link.drone.Telemetry` (t, x (13,) = [p, v,
     q(w,x,y,z), ω], mode, flags): position, velocity, yaw, speed, the mode's label and whether the state is fresh."""
     if s is None:
         raise DependencyUnavailable("the drone has not reported a state yet", "wait for the link to connect")
@@ -344,7 +335,7 @@ def to_drone_state(s: LinkState | None) -> DroneState:
                       speed=float(np.linalg.norm(v)), mode=s.mode.label, link_ok=not s.state_stale)
 
 
-def state_vector(s: LinkState) -> np.ndarray:
+def state_vector(s: Telemetry) -> np.ndarray:
     """What ``SimWorld.observe`` takes: the (13,) state."""
     return np.asarray(s.x, float)
 

@@ -17,11 +17,11 @@ def simulated_context(scene: Any, *, seed: int = 0, drone_start: tuple[float, fl
                       world_kwargs: dict | None = None, drone_kwargs: dict | None = None,
                       vehicle: str = "sim") -> ToolContext:
     """``sim.world.SimWorld`` for cameras + motion capture and a simulated drone on a sim-clock node
-    (``drone_link.sim_drone.start_sim_drone``) at ``drone_start``, heading ``drone_yaw``; with
+    (``drone_link.simulated.drones.start_sim_drone``) at ``drone_start``, heading ``drone_yaw``; with
     ``vehicle='betaflight-sitl'`` a node flying through Betaflight SITL on the wall clock (``start_sitl_drone``).
     ``fly=False`` gives a drone that stands still there and refuses to fly: enough for the perception and planning
     tools."""
-    from drone_link.sim_drone import start_sim_drone, start_sitl_drone
+    from drone_link.simulated.drones import start_sim_drone, start_sitl_drone
     from sim.world import SimWorld
 
     world = SimWorld(scene, seed=seed, **(world_kwargs or {}))

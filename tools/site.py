@@ -12,8 +12,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from drone_link.ground import DroneClient
-from drone_link.security import LinkSecurity
+from drone_link.ground.client import DroneClient
+from drone_link.transport.security import LinkSecurity
 from sensors.base import FrameSource, PoseSource, SensorError
 from sensors.calibration import CalibrationError, load_top_view
 from sensors.cameras import ImageFolder, open_camera
@@ -59,7 +59,7 @@ def ground_security(site: LabSite, link_certs: Path | None = None) -> LinkSecuri
 
 def connect_drone(site: LabSite, *, link_certs: Path | None = None,
                   timeout_s: float = DRONE_CONNECT_TIMEOUT_S) -> DroneClient:
-    """The ground client of the site's drone; fails closed (``drone_link.security.check_endpoints``) and fails
+    """The ground client of the site's drone; fails closed (``drone_link.transport.security.check_endpoints``) and fails
     loudly when the onboard node does not answer."""
     client = DroneClient(site.drone.id, connect=[site.drone.endpoint], security=ground_security(site, link_certs))
     if not client.wait_connected(timeout_s):

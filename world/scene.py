@@ -174,6 +174,17 @@ class Scene(BaseModel):
         """Non-wall obstacles as vertical cylinders (cx, cy, r, h) covering them, the NMPC's obstacle model."""
         return [c for group in self.obstacle_cylinder_groups(z_low, z_high) for c in group]
 
+    def wall_boxes(self) -> list[tuple[float, float, float, float, float, float]]:
+        """Axis-aligned bounding boxes (x_min, y_min, z_min, x_max, y_max, z_max) of the walls (the plants'
+        contact model)."""
+        out = []
+        for wall in self.walls:
+            box = wall.as_box()
+            poly = box.footprint_polygon()
+            out.append((float(poly[:, 0].min()), float(poly[:, 1].min()), box.z0, float(poly[:, 0].max()),
+                        float(poly[:, 1].max()), box.top))
+        return out
+
     def obstacle_cylinder_groups(self, z_low: float = 0.0, z_high: float = 10.0
                                  ) -> list[list[tuple[float, float, float, float]]]:
         """``obstacle_cylinders`` grouped per object (``SceneObject.covering_cylinders``)."""

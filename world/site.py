@@ -76,9 +76,9 @@ class _Section(BaseModel):
 
 
 # ---- arena ----------------------------------------------------------------------------------------------------
-class Geofence(_Section):
+class GeofenceMargins(_Section):
     """How far inside the arena the drone must stay: the ground validates goals against it and the onboard node
-    enforces the same box (``drone_link.geofence.Geofence.from_arena``)."""
+    enforces the same box (``drone_link.onboard.geofence.Geofence.from_arena``)."""
 
     margin_m: float = Field(0.2, ge=0.0, description="sideways margin inside the arena's walls [m]")
     ceiling_margin_m: float = Field(0.3, ge=0.0, description="margin below the ceiling [m]")
@@ -276,7 +276,7 @@ class LabSite(_Section):
     name: str = Field(min_length=1)
     kind: Literal["lab"]
     arena: Arena
-    geofence: Geofence = Geofence()
+    geofence: GeofenceMargins = GeofenceMargins()
     obstacles: list[SurveyedObstacle] = Field(default_factory=list)
     top_camera: TopCamera
     fpv: Annotated[FpvZenoh | FpvFolder, Field(discriminator="kind")]

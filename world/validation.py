@@ -30,7 +30,7 @@ from pydantic import AfterValidator, ConfigDict, Field, ValidationError
 
 SEED_MAX = 2**31 - 1
 SCENARIO_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$"  # a name, never a path: no '/', no '.'
-DRONE_ID_PATTERN = r"^[A-Za-z0-9_-]{1,32}$"  # drone_link.keys: the id is a zenoh key chunk
+DRONE_ID_PATTERN = r"^[A-Za-z0-9_-]{1,32}$"  # drone_link.wire.keys: the id is a zenoh key chunk
 SQLITE_INT_MAX = 2**63 - 1
 METRES_MAX = 1000.0
 

@@ -4,7 +4,6 @@ synthetic flown tracks. No flight here: the end-to-end run is the benchmark itse
 from __future__ import annotations
 
 import math
-
 from types import SimpleNamespace
 
 import numpy as np
@@ -342,7 +341,7 @@ def test_a_collision_record_says_where_and_with_what():
     """A trial judged 'collision' records where the plant first touched an obstacle and the object nearest there
     (the SITL run's two collisions were otherwise undiagnosable)."""
     from bench.scenarios import _contact_record
-    from drone_link.sim_drone import start_sim_drone
+    from drone_link.simulated.drones import start_sim_drone
     from sim.scenario import load_scenario
 
     scene = load_scenario("scenario1").trial(0).scene

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from drone_link.ground import DroneClient
-from drone_link.session import loopback_endpoint
-from drone_link.sim_drone import spawn_onboard
+from drone_link.ground.client import DroneClient
+from drone_link.simulated.drones import spawn_onboard
+from drone_link.transport.session import loopback_endpoint
 
 REPO = Path(__file__).resolve().parents[2]
 _ids = itertools.count()

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from control.quadrotor import QuadrotorParams, hover_state, quat_from_yaw
-from drone_link.betaflight import rc
-from drone_link.betaflight.sitl import CONFIG_FILE, config_lines
-from drone_link.betaflight.sitl_packets import STATE, pack_state, quat_to_ned_frd, unpack_motors
+from drone_link.vehicles.betaflight import rc
+from drone_link.vehicles.betaflight.sitl import CONFIG_FILE, config_lines
+from drone_link.vehicles.betaflight.sitl_packets import STATE, pack_state, quat_to_ned_frd, unpack_motors
 from sim.motor import MotorEscConfig, MotorEscModel
 
 

@@ -10,7 +10,7 @@ import tty
 
 import pytest
 
-from drone_link.betaflight.msp import (
+from drone_link.vehicles.betaflight.msp import (
     ARMING_DISABLE_NAMES,
     GYRO_DPS_PER_COUNT,
     MspCode,
@@ -23,7 +23,7 @@ from drone_link.betaflight.msp import (
     parse_raw_imu,
     parse_status_ex,
 )
-from drone_link.betaflight.msp_client import MspClient, MspPortError, MspTimeout
+from drone_link.vehicles.betaflight.msp_client import MspClient, MspPortError, MspTimeout
 
 pytest.importorskip("serial")
 

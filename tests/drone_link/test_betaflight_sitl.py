@@ -20,16 +20,16 @@ import numpy as np
 import pytest
 
 from control.quadrotor import hover_state, tilt_of
-from drone_link.betaflight.sitl import sitl_available
+from drone_link.vehicles.betaflight.sitl import sitl_available
 
 ok, why = sitl_available()
 # realtime: the test thread runs SCHED_FIFO and threads started meanwhile keep it, so `make test` runs this file in
 # a pytest process of its own, after the rest
 pytestmark = [pytest.mark.realtime, pytest.mark.skipif(not ok, reason=f"Betaflight SITL cannot be built here: {why}")]
 
-from drone_link.betaflight.flight_sim import FlightSim, FlightSimConfig  # noqa: E402
-from drone_link.ground import DroneClient  # noqa: E402
-from drone_link.messages import Mode  # noqa: E402
+from drone_link.ground.client import DroneClient  # noqa: E402
+from drone_link.simulated.flight_sim import FlightSim, FlightSimConfig  # noqa: E402
+from drone_link.wire.messages import Mode  # noqa: E402
 from tests.drone_link.conftest import new_drone_id, start_node  # noqa: E402
 from world.scene import Scene  # noqa: E402
 
@@ -194,8 +194,8 @@ def serial_flight_sim():
 
 def test_serial_path_refuses_to_arm_with_the_reason_then_arms(procs, clients, serial_flight_sim):
     from control.quadrotor import QuadrotorParams
-    from drone_link.betaflight.adapter import BetaflightVehicleAdapter
-    from drone_link.betaflight.links import PoseReceiver
+    from drone_link.vehicles.betaflight.adapter import BetaflightVehicleAdapter
+    from drone_link.vehicles.betaflight.links import PoseReceiver
 
     sim, pty = serial_flight_sim
     tilted = hover_state((0.0, 0.0, 0.0))

@@ -10,7 +10,7 @@ import inspect
 import pytest
 
 from drone_link.drone import Drone
-from drone_link.ground import DroneClient
+from drone_link.ground.client import DroneClient
 from server.flight_record import RecordingDrone
 from server.replay import RecordedDrone
 from tests.server.fakes import FakeDrone

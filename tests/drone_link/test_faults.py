@@ -12,9 +12,10 @@ import time
 
 import numpy as np
 
-from drone_link.ground import DroneClient, LinkFaults
-from drone_link.keys import COMMANDS, Keys
-from drone_link.messages import (
+from drone_link.ground.client import DroneClient, LinkFaults
+from drone_link.transport.session import loopback_endpoint, open_session
+from drone_link.wire.keys import COMMANDS, Keys
+from drone_link.wire.messages import (
     Encoder,
     EventCode,
     EventMsg,
@@ -28,7 +29,6 @@ from drone_link.messages import (
     _pack,
     encode_body,
 )
-from drone_link.session import loopback_endpoint, open_session
 from tests.drone_link.conftest import EventLog, ground_result, new_drone_id, start_ground, start_node
 from world.scene import Scene
 
@@ -194,7 +194,7 @@ def test_garbage_on_every_key_is_counted_and_ignored(procs, clients):
     assert path.get("outside_geofence", 0) == 3, path
     assert sum(v for k, v in path.items() if k not in ("accepted", "outside_geofence")) == 3 * n_bad, path
     # every garbage query was answered, and refused
-    from drone_link.messages import decode
+    from drone_link.wire.messages import decode
     answers = [decode(r.ok.payload.to_bytes(), MsgType.REPLY).body for r in replies if r.ok is not None]
     assert answers and not any(a.accepted for a in answers)
     ground = client.link_stats()["ground"]

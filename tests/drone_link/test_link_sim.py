@@ -5,9 +5,9 @@ import threading
 import numpy as np
 import pytest
 
-from drone_link.ground import PathRefused
-from drone_link.messages import Mode
-from drone_link.sim_drone import start_sim_drone
+from drone_link.drone import PathRefused
+from drone_link.simulated.drones import start_sim_drone
+from drone_link.wire.messages import Mode
 from world.scene import Scene
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from control.quadrotor import hover_state
-from drone_link.messages import (
+from drone_link.wire.messages import (
     MAX_PATH_POINTS,
     CommandMsg,
     Encoder,
@@ -65,7 +65,7 @@ def test_round_trip_every_type():
 def test_every_combination_of_state_flags_survives_the_wire():
     """The node builds its flags as int bits (``state_flags``, cheaper than IntFlag operators at 100 Hz): each
     combination comes back as the same StateFlags member, bits no flag defines are dropped."""
-    from drone_link.messages import state_flags
+    from drone_link.wire.messages import state_flags
 
     enc = Encoder()
     every = [StateFlags(0)]

@@ -12,7 +12,7 @@ import pytest
 from hypothesis import HealthCheck, given
 
 from bench.fuzz import Tally, carries_non_finite, fuzz_link, mutated_payloads, valid_link_messages
-from drone_link.messages import Encoder, EventCode, EventMsg, MessageError, Mode, MsgType, RejectCounter, decode
+from drone_link.wire.messages import Encoder, EventCode, EventMsg, MessageError, Mode, MsgType, RejectCounter, decode
 
 VALID = valid_link_messages()
 

@@ -3,10 +3,11 @@
 import numpy as np
 
 from control.quadrotor import QuadrotorParams, hover_state
-from drone_link.geofence import Geofence
-from drone_link.messages import Mode
-from drone_link.sim_drone import start_sim_drone
-from drone_link.vehicle import SimVehicleAdapter, VehicleAdapter, VehicleReading
+from drone_link.onboard.geofence import Geofence
+from drone_link.simulated.drones import start_sim_drone
+from drone_link.vehicles.base import VehicleAdapter, VehicleReading
+from drone_link.vehicles.simulated import SimVehicleAdapter
+from drone_link.wire.messages import Mode
 from server.cli import main
 from sim.mocap import MotionCapture
 from sim.vehicle import PlantConfig, SimulatedQuadrotor

@@ -12,12 +12,12 @@ import time
 import pytest
 
 from bench.intruders import INTRUDER_LEG, KINDS, WRONG_ROLE_CN, Intruder, intruder_config, make_intruder_certs
-from drone_link.certs import init_keys, onboard_cn
-from drone_link.ground import DroneClient
-from drone_link.keys import Keys
-from drone_link.security import LinkSecurity
-from drone_link.session import free_tcp_port
-from drone_link.sim_drone import spawn_onboard
+from drone_link.ground.client import DroneClient
+from drone_link.simulated.drones import spawn_onboard
+from drone_link.transport.certs import init_keys, onboard_cn
+from drone_link.transport.security import LinkSecurity
+from drone_link.transport.session import free_tcp_port
+from drone_link.wire.keys import Keys
 from tests.drone_link.conftest import EventLog, ground_result, new_drone_id, start_ground
 from world.scene import Scene
 

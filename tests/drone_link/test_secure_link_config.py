@@ -13,7 +13,9 @@ import pytest
 import zenoh
 
 from bench.intruders import WRONG_ROLE_CN, Intruder, intruder_config, make_intruder_certs
-from drone_link.certs import (
+from drone_link.ground.client import DroneClient
+from drone_link.simulated.drones import start_sim_drone
+from drone_link.transport.certs import (
     GROUND_CN,
     CertificateError,
     Identity,
@@ -23,12 +25,10 @@ from drone_link.certs import (
     onboard_cn,
     write_pair,
 )
-from drone_link.ground import DroneClient
-from drone_link.keys import Keys
-from drone_link.messages import Encoder, Mode, StateFlags, StateMsg
-from drone_link.security import InsecureLinkError, LinkSecurity, check_endpoints, endpoint_is_loopback
-from drone_link.session import free_tcp_port, open_session
-from drone_link.sim_drone import start_sim_drone
+from drone_link.transport.security import InsecureLinkError, LinkSecurity, check_endpoints, endpoint_is_loopback
+from drone_link.transport.session import free_tcp_port, open_session
+from drone_link.wire.keys import Keys
+from drone_link.wire.messages import Encoder, Mode, StateFlags, StateMsg
 from tests.drone_link.conftest import REPO
 from world.scene import Scene
 
@@ -171,7 +171,7 @@ def test_embedded_sim_drone_with_certificates_flies_and_admits_only_the_ground(l
 
 
 def test_the_certificate_folder_setting_is_one_variable(monkeypatch, tmp_path):
-    from drone_link.security import default_certs_dir
+    from drone_link.transport.security import default_certs_dir
     from server.settings import Settings
 
     monkeypatch.setenv("AD_LINK_CERTS", str(tmp_path))

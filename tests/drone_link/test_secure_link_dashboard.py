@@ -14,7 +14,7 @@ from tests.server.test_dashboard import AUTH, dashboard_app, sse_events
 
 
 class CountingDrone:
-    """``security_summary()`` like :meth:`drone_link.ground.DroneClient.security_summary`; one more refused
+    """``security_summary()`` like :meth:`drone_link.ground.client.DroneClient.security_summary`; one more refused
     handshake each time it is asked."""
 
     def __init__(self) -> None:

@@ -4,8 +4,8 @@ import threading
 import numpy as np
 import pytest
 
-from drone_link.onboard import StepTimes
-from drone_link.session import enable_realtime
+from drone_link.onboard.step_times import StepTimes
+from drone_link.transport.session import enable_realtime
 
 
 def test_step_times_keep_the_last_steps_oldest_first_in_preallocated_rows():

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from drone_link.certs import init_keys
-from drone_link.security import LinkSecurity
-from drone_link.session import free_tcp_port, open_session
+from drone_link.transport.certs import init_keys
+from drone_link.transport.security import LinkSecurity
+from drone_link.transport.session import free_tcp_port, open_session
 from tests.drone_link.conftest import new_drone_id
 
 LAB_SITE = Path(__file__).resolve().parent / "data" / "lab_site" / "site.yaml"
@@ -20,7 +20,7 @@ LAB_SITE = Path(__file__).resolve().parent / "data" / "lab_site" / "site.yaml"
 def onboard_node():
     """An onboard node (NMPC, simulated vehicle, sim clock) listening on a free loopback port, in the scene the
     fixture site's frames show, at its start; ``(node, endpoint, scene)``."""
-    from drone_link.onboard import build_sim_node
+    from drone_link.simulated.node import build_sim_node
     from server.world import WorldSpec, load_scene
 
     scene, start, yaw = load_scene(WorldSpec(scenario="scenario1", seed=0))

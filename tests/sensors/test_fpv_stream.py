@@ -7,8 +7,8 @@ import time
 import numpy as np
 import pytest
 
-from drone_link.keys import Keys
-from drone_link.messages import MessageError
+from drone_link.wire.keys import Keys
+from drone_link.wire.messages import MessageError
 from sensors.base import FrameSource, SensorError
 from sensors.fpv_stream import FpvPublisher, FpvSubscriber, RealSensePublisher, decode_frame, encode_frame
 from tests.sensors.conftest import wait_until

@@ -89,7 +89,7 @@ def test_demo_with_a_lab_site_needs_an_instruction(tmp_path: Path, capsys):
 
 def test_silent_drone_is_a_clear_error(tmp_path: Path):
     """No onboard node on the endpoint: the context is not built, and the error says where it looked."""
-    from drone_link.session import free_tcp_port
+    from drone_link.transport.session import free_tcp_port
     from sensors.base import SensorError
     from tools.site import connect_drone
     from world.site import load_site
@@ -101,9 +101,9 @@ def test_silent_drone_is_a_clear_error(tmp_path: Path):
 
 
 def test_the_link_to_a_site_drone_fails_closed(tmp_path: Path):
-    """Beyond loopback the site's drone needs its certificates and a tls/ endpoint (drone_link.security)."""
-    from drone_link.certs import init_keys
-    from drone_link.security import InsecureLinkError
+    """Beyond loopback the site's drone needs its certificates and a tls/ endpoint (drone_link.transport.security)."""
+    from drone_link.transport.certs import init_keys
+    from drone_link.transport.security import InsecureLinkError
     from tools.site import connect_drone
     from world.site import load_site
 

@@ -7,10 +7,10 @@ import time
 import numpy as np
 import pytest
 
-from drone_link.betaflight.links import PoseReceiver
-from drone_link.keys import Keys
-from drone_link.messages import MessageError
-from drone_link.session import free_tcp_port
+from drone_link.transport.session import free_tcp_port
+from drone_link.vehicles.betaflight.links import PoseReceiver
+from drone_link.wire.keys import Keys
+from drone_link.wire.messages import MessageError
 from sensors.base import PoseSource, RigidBodyPose
 from sensors.mocap_bridge import PoseForwarder
 from sensors.natnet import NatNetConfig, NatNetPoseSource

@@ -17,10 +17,9 @@ import cv2
 import numpy as np
 from pydantic import BaseModel
 
-from drone_link.ground import CommandReply, FlightResult, LinkEvent
-from drone_link.ground import DroneState as LinkState
+from drone_link.drone import CommandReply, FlightResult, LinkEvent, Telemetry
 from drone_link.lease import DroneLease
-from drone_link.messages import Mode, StateFlags
+from drone_link.wire.messages import Mode, StateFlags
 from tools import schemas as S
 from tools.errors import TargetNotFound, UnknownId
 
@@ -94,17 +93,17 @@ class FakeDrone:
     def __init__(self) -> None:
         self.callbacks: list[Callable[[LinkEvent], None]] = []
 
-    def state(self) -> LinkState:
+    def state(self) -> Telemetry:
         x = np.array([*START, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-        return LinkState(t=0.0, x=x, mode=Mode.HOVER, seq=0, flags=int(StateFlags.AIRBORNE))
+        return Telemetry(t=0.0, x=x, mode=Mode.HOVER, seq=0, flags=int(StateFlags.AIRBORNE))
 
-    def wait_for(self, pred: Callable[[LinkState], bool], timeout_s: float, *,
-                 sim_timeout_s: float | None = None) -> LinkState | None:
+    def wait_for(self, pred: Callable[[Telemetry], bool], timeout_s: float, *,
+                 sim_timeout_s: float | None = None) -> Telemetry | None:
         st = self.state()
         return st if pred(st) else None
 
     def fly_path(self, waypoints: np.ndarray, *, timeout_s: float, monitor=None,
-                 on_state: Callable[[LinkState], None] | None = None) -> FlightResult:
+                 on_state: Callable[[Telemetry], None] | None = None) -> FlightResult:
         raise NotImplementedError("the fake tools fly without a link")
 
     def command(self, name: str, timeout_s: float = 2.0, *, arg: float | None = None) -> CommandReply:

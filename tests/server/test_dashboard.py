@@ -238,7 +238,7 @@ def test_frame_carries_its_observation_id_and_never_takes_a_new_one(tmp_path):
 def test_onboard_link_events_reach_the_stream_and_are_unsubscribed(tmp_path):
     import threading
 
-    from drone_link.ground import LinkEvent
+    from drone_link.drone import LinkEvent
 
     ctx = FakeContext()
     ctx.drone = FakeDrone()

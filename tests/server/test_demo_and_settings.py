@@ -12,7 +12,6 @@ from server.store import IdempotencyConflict, MissionStore
 from tests.server.fakes import FAKE_TOOLS, FakeContext
 
 
-
 @pytest.mark.anyio
 async def test_demo_writes_report_for_a_conversation(tmp_path):
     out = tmp_path / "demo"

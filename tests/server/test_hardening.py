@@ -165,9 +165,9 @@ def test_data_dir_places_storage(tmp_path, monkeypatch):
 def test_one_drone_id_on_the_link_and_over_rest():
     import inspect
 
-    from drone_link.ground import DroneClient
-    from drone_link.onboard import build_sim_node
-    from drone_link.sim_drone import start_sim_drone
+    from drone_link.ground.client import DroneClient
+    from drone_link.simulated.drones import start_sim_drone
+    from drone_link.simulated.node import build_sim_node
 
     default = Settings().drone_id
     for func in (DroneClient.__init__, start_sim_drone, build_sim_node):

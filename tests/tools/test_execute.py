@@ -325,7 +325,7 @@ def test_paths_leaving_the_onboard_geofence_are_rejected_before_flying(flying):
     """The onboard node refuses a whole leg with one waypoint outside its geofence (a diffusion path may bulge
     towards the wall), so check_path rejects such paths and the planner chain moves on; the tools' margin is the
     onboard geofence's."""
-    from drone_link.geofence import Geofence
+    from drone_link.onboard.geofence import Geofence
     from tools.navigation.paths import check_path
 
     scene, ctx = flying

@@ -166,7 +166,7 @@ def test_goal_is_moved_out_of_the_controllers_obstacle_cylinders(detector):
 def test_an_altitude_above_the_geofence_ceiling_is_refused_before_the_onboard_check(ctx):
     """The onboard geofence ends 0.3 m under the arena's ceiling; a plan at an altitude above that would be
     refused leg by leg by the node, so plan_mission refuses it and says why."""
-    from drone_link.geofence import Geofence
+    from drone_link.onboard.geofence import Geofence
 
     ceiling = Geofence.from_arena(ctx.arena).zmax
     high = round(ceiling + 0.1, 2)  # the input schema allows it (up to 2.5 m)

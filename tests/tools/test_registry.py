@@ -6,8 +6,8 @@ import inspect
 
 from pydantic import BaseModel
 
-from tools.registry import TOOLS, TOOLS_BY_NAME, get_tool
 from tools.errors import InvalidRequest
+from tools.registry import TOOLS, TOOLS_BY_NAME, get_tool
 
 EXPECTED = ["observe", "select_views", "look_towards", "ground", "rank_candidates", "plan_mission", "plan_trajectory",
             "execute_mission", "get_drone_state", "abort_mission"]

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from drone_link.ground import FlightResult, FlightStatus
+from drone_link.drone import FlightResult, FlightStatus
 from tools.context import ProgressFn, ToolContext
 from tools.errors import ToolError
 from tools.navigation.flight import face_point, fly_to_point, land, take_off_if_landed

@@ -12,8 +12,9 @@ import math
 import numpy as np
 
 from control.quadrotor import yaw_of
-from drone_link.ground import TAKEOFF_REPLY_S, FlightResult, FlightStatus
-from drone_link.messages import Mode
+from drone_link.drone import FlightResult, FlightStatus
+from drone_link.ground.leg_flight import TAKEOFF_REPLY_S
+from drone_link.wire.messages import Mode
 from tools.context import StandingDrone, ToolContext
 from tools.errors import DependencyUnavailable, ToolError
 from tools.navigation.legs import plan_leg
@@ -37,10 +38,14 @@ APPROACH_SIGHT_Z_M = 0.3    # ... and sees it at this height (low objects' bodie
 APPROACH_SPARE_M = 0.45     # the point is inside the object: its own body does not block the view
 
 
-def wait_mode(ctx: ToolContext, modes: tuple[Mode, ...], sim_timeout_s: float) -> bool:
-    """Block until the drone reports one of ``modes`` (stepping a sim-clock node), False on timeout."""
-    return ctx.drone.wait_for(lambda st: st.mode in modes, sim_timeout_s + 30.0,
-                              sim_timeout_s=sim_timeout_s) is not None
+def wait_mode(ctx: ToolContext, modes: tuple[Mode, ...], sim_timeout_s: float, *, still: bool = False) -> bool:
+    """Block until the drone reports one of ``modes`` (stepping a sim-clock node), and with ``still`` until it has
+    also come to rest (slower than ``STILL_MPS``: a camera image taken right after a climb is taken mid-motion);
+    False on timeout."""
+    def done(st) -> bool:
+        return st.mode in modes and (not still or float(np.linalg.norm(st.v)) <= STILL_MPS)
+
+    return ctx.drone.wait_for(done, sim_timeout_s + 30.0, sim_timeout_s=sim_timeout_s) is not None
 
 
 def land(ctx: ToolContext) -> tuple[bool, str]:
@@ -65,7 +70,7 @@ def take_off_if_landed(ctx: ToolContext) -> str | None:
     reply = ctx.drone.command("takeoff", timeout_s=TAKEOFF_REPLY_S)
     if not reply.accepted:
         return f"take-off refused: {reply.reason}"
-    if not wait_mode(ctx, (Mode.HOVER, Mode.TRACK, Mode.HOLD), TAKEOFF_TIMEOUT_S):
+    if not wait_mode(ctx, (Mode.HOVER, Mode.TRACK, Mode.HOLD), TAKEOFF_TIMEOUT_S, still=True):
         return f"take-off did not finish within {TAKEOFF_TIMEOUT_S:.0f} s"
     return None
 

@@ -28,8 +28,14 @@ import numpy as np
 
 from tools.context import ToolContext
 from tools.errors import ToolError
-from tools.navigation.paths import (GOAL_TOLERANCE_M, astar_path, check_path, known_blocked, nmpc_squeezed,
-                                    squeeze_problem)
+from tools.navigation.paths import (
+    GOAL_TOLERANCE_M,
+    astar_path,
+    check_path,
+    known_blocked,
+    nmpc_squeezed,
+    squeeze_problem,
+)
 from tools.navigation.visibility import (
     OUTSIDE_TOP_VIEW,
     RELAY_MAX_M,

@@ -8,7 +8,7 @@
     failed:  a collision, the abort flag, or a lost state stream; the verdict carries the cause
 
 It is the ``monitor(state) -> None | 'reached' | 'stalled' | 'failed:<why>'`` callable that
-``drone_link.ground.DroneClient.fly_path`` expects. The states it sees are the link's tracked states (motion
+``drone_link.ground.client.DroneClient.fly_path`` expects. The states it sees are the link's tracked states (motion
 capture), never the simulator's truth. The goal is the leg's goal point; when the leg's target is a tracked
 object and no standoff was applied, ``target_fn`` refreshes the goal from its tracked pose.
 """

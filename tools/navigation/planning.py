@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from drone_link.geofence import Geofence
+from drone_link.onboard.geofence import Geofence
 from tools.context import ToolContext
 from tools.errors import ToolError
 from tools.navigation.hover import (

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import tools.navigation.executor as X
-from drone_link.ground import CommandReply, DroneState, FlightResult, FlightStatus
-from drone_link.messages import Mode, StateFlags
+from drone_link.drone import CommandReply, FlightResult, FlightStatus, Telemetry
+from drone_link.wire.messages import Mode, StateFlags
 from tests.tools.scenes import context
 from tools.execute import execute_mission
 from tools.schemas import ExecuteMissionInput, MissionLeg, PlanMissionOutput, TrajectoryOutput
@@ -22,12 +22,12 @@ class ScriptedDrone:
     def __init__(self, script: list[FlightStatus]) -> None:
         self.script, self.mode, self.commands, self.t = list(script), Mode.HOVER, [], 0.0
 
-    def state(self) -> DroneState:
+    def state(self) -> Telemetry:
         x = np.zeros(13)
         x[:3], x[6] = (0.0, -1.1, 1.0), 1.0  # hovering at the start, facing +x
-        return DroneState(t=self.t, x=x, mode=self.mode, seq=0, flags=int(StateFlags.AIRBORNE))
+        return Telemetry(t=self.t, x=x, mode=self.mode, seq=0, flags=int(StateFlags.AIRBORNE))
 
-    def wait_for(self, pred, timeout_s: float, *, sim_timeout_s=None) -> DroneState | None:
+    def wait_for(self, pred, timeout_s: float, *, sim_timeout_s=None) -> Telemetry | None:
         st = self.state()
         return st if pred(st) else None
 

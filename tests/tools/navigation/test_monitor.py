@@ -1,4 +1,4 @@
-"""Leg monitor verdicts on synthetic tracked-state streams (the link's DroneState)."""
+"""Leg monitor verdicts on synthetic tracked-state streams (the link's Telemetry)."""
 
 from __future__ import annotations
 
@@ -6,15 +6,15 @@ import threading
 
 import numpy as np
 
-from drone_link.ground import DroneState
-from drone_link.messages import Mode, StateFlags
+from drone_link.drone import Telemetry
+from drone_link.wire.messages import Mode, StateFlags
 from tools.context import ToolConfig
 from tools.navigation.monitor import LegMonitor
 
 
-def state(t, p, v=(0, 0, 0), *, collided: bool = False) -> DroneState:
+def state(t, p, v=(0, 0, 0), *, collided: bool = False) -> Telemetry:
     flags = StateFlags.AIRBORNE | (StateFlags.COLLIDED if collided else 0)
-    return DroneState(t=t, x=np.array([*p, *v, 1, 0, 0, 0, 0, 0, 0], float), mode=Mode.TRACK, seq=0,
+    return Telemetry(t=t, x=np.array([*p, *v, 1, 0, 0, 0, 0, 0, 0], float), mode=Mode.TRACK, seq=0,
                       flags=int(flags))
 
 

@@ -1,0 +1,1 @@
+"""What the onboard node flies: the vehicle boundary (:mod:`.base`) and its adapters."""

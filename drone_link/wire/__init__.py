@@ -1,0 +1,1 @@
+"""What crosses the link: key expressions (:mod:`.keys`) and typed binary messages (:mod:`.messages`)."""
