@@ -119,5 +119,29 @@ def test_a_cycle_is_found(tree_copy):
     assert ["world.camera", "world.scene"] in cycles  # world.camera already imports world.scene
 
 
+
+def test_a_real_vehicle_module_reaching_the_simulator_breaks_the_contract(tree_copy):
+    rc = tree_copy / "drone_link" / "vehicles" / "betaflight" / "rc.py"
+    with function_import_added(rc, "from sim import motor"):
+        result = lint_imports(tree_copy)
+    assert result.returncode != 0
+    assert "drone_link.vehicles.betaflight.rc -> sim.motor" in result.stdout
+
+
+def test_the_real_vehicle_path_runs_with_the_simulator_unimportable(tmp_path):
+    """``onboard --vehicle betaflight-serial`` on a port that does not exist, in an interpreter where ``import sim``
+    fails: the node gets as far as opening the port and says what is wrong (exit 2), never an ImportError."""
+    code = (
+        "import sys; sys.modules['sim'] = None\n"  # a None entry makes every `import sim...` raise ImportError
+        "from server.cli import main\n"
+        "rc = main(['onboard', '--vehicle', 'betaflight-serial', '--port', sys.argv[1]])\n"
+        "assert not any(m == 'sim' or m.startswith('sim.') for m in sys.modules if sys.modules[m] is not None)\n"
+        "sys.exit(rc)\n")
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "no-such-board")], cwd=ROOT, capture_output=True,
+                         text=True, timeout=120, env={"PYTHONPATH": str(ROOT), "PATH": ""})
+    assert out.returncode == 2, out.stdout + out.stderr
+    assert "no-such-board" in out.stderr and "ImportError" not in out.stderr
+
+
 if __name__ == "__main__":
     print(json.dumps(_cycles_of_importable_packages()))

@@ -12,9 +12,10 @@ How a leg is flown (the per-leg state machine is :class:`drone_link.ground.leg_f
    the onboard watchdog times; when it stops the node coasts to s_auth, then holds, then lands.
 3. Against a wall-clock node the stream runs at 100 Hz. Against a simulated-clock node (state flag LOCKSTEP)
    simulated time advances only with the ground: whoever waits on the drone (:meth:`wait_for`, a leg's watch
-   loop) judges each state and then answers it with one reference (:meth:`advance`), and the node steps once per
-   answered state. The same seed gives the same flight at any machine load; while nobody waits, time stands
-   still and an idle simulated drone costs nothing.
+   loop) judges each state, which is then answered with one reference, and the node steps once per
+   answered state. The judging runs where the state arrives (:meth:`judging`: on the node's own thread when both
+   sides share a process), so a step costs no thread hand-over. The same seed gives the same flight at any
+   machine load; while nobody waits, time stands still and an idle simulated drone costs nothing.
 """
 
 from __future__ import annotations
@@ -25,15 +26,25 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
 import zenoh
 
 from control.reference import ArcLengthPath
-from drone_link.drone import CommandReply, FlightResult, FlightStatus, LinkError, LinkEvent, PathRefused, Telemetry
-from drone_link.ground.leg_flight import LegFlight, Monitor
+from drone_link.drone import (
+    CommandReply,
+    FlightMonitor,
+    FlightResult,
+    FlightStatus,
+    LinkError,
+    LinkEvent,
+    PathRefused,
+    Telemetry,
+)
+from drone_link.ground.leg_flight import LegFlight
 from drone_link.transport.link_guard import LinkGuard, ZenohLogTap
 from drone_link.transport.presence import Presence
 from drone_link.transport.security import LinkSecurity
@@ -138,6 +149,18 @@ class ReferenceStream:
                 log.debug("reference publish failed", exc_info=True)
 
 
+class Lockstep:
+    """Who steps a sim-clock node: the waiters' judges, each run on every state where it arrives. A state is
+    answered (the node takes its next step) once every judge has let it go: at once when all return True, else
+    when the waiters whose judges held it call :meth:`DroneClient.release`. ``answered``: the t of the last state
+    answered; a repeat of it (the answer was lost) is answered again without judging."""
+
+    def __init__(self) -> None:
+        self.judges: list[Callable[[Telemetry], bool]] = []
+        self.holding: set[int] = set()  # ids of the judges that held the latest state
+        self.answered: float | None = None
+
+
 @dataclass
 class Recording:
     """What one flight heard: every state and event while it lasted; ``on_state`` is called with each state."""
@@ -179,6 +202,7 @@ class DroneClient:
         self._latest: Telemetry | None = None
         self._listeners: dict[str, list[Callable]] = {"state": [], "events": []}
         self._recording: Recording | None = None
+        self._lockstep = Lockstep()
         self.onboard = Presence()
         self._closed = False
         self._leg_ids = itertools.count(1)
@@ -242,6 +266,7 @@ class DroneClient:
                        leg_id=body.leg_id, progress=body.progress, solve_ms=body.solve_ms, escapes=body.escapes,
                        ref_seq=body.ref_seq, ref_stamp=body.ref_stamp, received=now)
         with self._cond:
+            prev = self._latest
             self._latest = st
             rec = self._recording
             if rec is not None and not st.repeat:
@@ -251,7 +276,12 @@ class DroneClient:
                         rec.on_state(st)
                     except Exception:  # noqa: BLE001
                         log.exception("on_state failed")
-            self._cond.notify_all()
+            if st.lockstep:
+                self._judge(st)
+            # waiters poll every 10 ms anyway: waking them on every state of a sim node (hundreds per wall second)
+            # only adds GIL traffic; a lock-step waiter is woken by its judge
+            if prev is None or prev.mode != st.mode or not st.lockstep:
+                self._cond.notify_all()
         for cb in list(self._listeners["state"]):
             try:
                 cb(st)
@@ -283,7 +313,7 @@ class DroneClient:
     # ---- reference stream ------------------------------------------------------------------------------------------
     def _stream(self) -> None:
         """100 Hz references to a wall-clock node (and before the node has said which clock it runs). A sim-clock
-        node is answered by :meth:`advance` alone."""
+        node is answered by its waiters alone (:meth:`judging`)."""
         t_next = time.monotonic()
         while not self._stop.is_set():
             st = self._latest
@@ -297,11 +327,60 @@ class DroneClient:
             if delay > 0:
                 self._stop.wait(delay)
 
-    def advance(self, st: Telemetry) -> None:
-        """Let a simulated-clock node take its next step: answer its state ``st`` with one reference. A node steps
-        once per state answered, so a repeated answer is harmless. Nothing on a wall-clock node or an observer."""
-        if st.lockstep and self._refs is not None and not self._closed:
+    def _answer(self, st: Telemetry) -> None:
+        """Let a simulated-clock node take its next step: answer its state ``st`` with one reference (the node
+        steps once per state answered, so a repeated answer is harmless)."""
+        if self._refs is not None and not self._closed:
+            self._lockstep.answered = st.t
             self._refs.publish(st)
+
+    def _judge(self, st: Telemetry) -> None:
+        """A lock-step state where it arrived (under the condition): every judge's verdict, answered if all go on."""
+        ls = self._lockstep
+        if st.repeat:
+            if ls.answered == st.t:
+                self._answer(st)
+            return
+        if not ls.judges:
+            return  # nobody waits on the drone: time stands still
+        ls.holding = set()
+        for judge in list(ls.judges):
+            try:
+                go_on = judge(st)
+            except Exception:  # noqa: BLE001 - a judge's bug leaves the state to its waiter, never kills the link
+                log.exception("lock-step judge failed")
+                go_on = False
+            if not go_on:
+                ls.holding.add(id(judge))
+        if not ls.holding:
+            self._answer(st)
+
+    def release(self, judge: Callable[[Telemetry], bool], st: Telemetry) -> None:
+        """The waiter of ``judge`` lets ``st`` go: answered once no other judge holds it (sim clock; nothing on a
+        wall-clock node)."""
+        with self._cond:
+            ls = self._lockstep
+            ls.holding.discard(id(judge))
+            # answered when no judge holds it and somebody still waits (a waiter that has finished lets time stand)
+            if st.lockstep and st is self._latest and ls.answered != st.t and not ls.holding and ls.judges:
+                self._answer(st)
+
+    @contextmanager
+    def judging(self, judge: Callable[[Telemetry], bool]) -> Iterator[None]:
+        """While the block runs, ``judge`` is called on every new state of a sim-clock node where it arrives (a zenoh
+        thread, or the node's own in one process: keep it short, never blocking). True lets the state go; False
+        holds it until this waiter calls :meth:`release`. The state the block starts on is the waiter's to judge
+        and release. Several waiters may judge at once (a flight and a bystander's :meth:`wait_for`)."""
+        with self._cond:
+            self._lockstep.judges.append(judge)
+        try:
+            yield
+        finally:
+            with self._cond:
+                self._lockstep.judges.remove(judge)
+            latest = self._latest
+            if latest is not None:
+                self.release(judge, latest)
 
     # ---- public API ------------------------------------------------------------------------------------------------
     def state(self) -> Telemetry | None:
@@ -358,6 +437,8 @@ class DroneClient:
         compute); None after ``timeout_s`` wall seconds or ``sim_timeout_s`` node seconds."""
         deadline = time.monotonic() + timeout_s
         st = self._latest
+        if st is not None and st.lockstep and not self.observer:
+            return self._wait_lockstep(pred, st, deadline, sim_timeout_s)
         t0 = st.t if st is not None else None
         seen = -1
         while True:
@@ -369,9 +450,32 @@ class DroneClient:
                 t0 = st.t if t0 is None else t0
                 if sim_timeout_s is not None and st.t - t0 > sim_timeout_s:
                     return None
-                self.advance(st)
             if time.monotonic() >= deadline:
                 return None
+
+    def _wait_lockstep(self, pred, start: Telemetry, deadline: float, sim_timeout_s: float | None
+                       ) -> Telemetry | None:
+        """``wait_for`` on a sim-clock node: ``pred`` judges each state where it arrives (:meth:`judging`)."""
+        found: list[Telemetry | None] = []
+        done = threading.Event()
+
+        def judge(st: Telemetry) -> bool:
+            if pred(st):
+                found.append(st)
+            elif sim_timeout_s is not None and st.t - start.t > sim_timeout_s:
+                found.append(None)
+            else:
+                return True
+            done.set()
+            return False
+
+        with self.judging(judge):
+            if judge(start):  # the state we start on is ours to judge
+                self.release(judge, start)
+            while not done.wait(min(max(deadline - time.monotonic(), 0.0), 0.05)):
+                if time.monotonic() >= deadline:
+                    return None
+        return found[0]
 
     def send_path(self, waypoints: np.ndarray, *, leg_id: int = 0, timeout_s: float = 2.0) -> None:
         """Give the node leg ``leg_id`` (waypoints (M, 3) world [m]) and stream references to fly it.
@@ -447,7 +551,7 @@ class DroneClient:
         return None
 
     # ---- flying a leg ----------------------------------------------------------------------------------------------
-    def fly_path(self, waypoints: np.ndarray, *, timeout_s: float, monitor: Monitor | None = None,
+    def fly_path(self, waypoints: np.ndarray, *, timeout_s: float, monitor: FlightMonitor | None = None,
                  on_state: Callable[[Telemetry], None] | None = None, leg_id: int | None = None,
                  auto_resume: bool = True, goal_tolerance: float = 0.15, stall_timeout_s: float = 6.0,
                  hold_timeout_s: float = 6.0) -> FlightResult:

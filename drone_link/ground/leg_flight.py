@@ -4,14 +4,25 @@
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Callable
+from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 
-from drone_link.drone import CommandReply, FlightResult, FlightStatus, LinkError, LinkEvent, PathRefused, Telemetry
+from drone_link.drone import (
+    CommandReply,
+    FlightMonitor,
+    FlightResult,
+    FlightStatus,
+    LinkError,
+    LinkEvent,
+    PathRefused,
+    Telemetry,
+)
 from drone_link.wire.messages import Cause, Command, Mode, Outcome
 
 
@@ -24,7 +35,8 @@ class FlightLink(Protocol):
     def state(self) -> Telemetry | None: ...
     def wait_connected(self, timeout_s: float = 10.0) -> bool: ...
     def next_state(self, seen_seq: int, timeout_s: float) -> Telemetry | None: ...
-    def advance(self, st: Telemetry) -> None: ...
+    def judging(self, judge: Callable[[Telemetry], bool]) -> AbstractContextManager: ...
+    def release(self, judge: Callable[[Telemetry], bool], st: Telemetry) -> None: ...
     def wait_for(self, pred: Callable[[Telemetry], bool], timeout_s: float, *,
                  sim_timeout_s: float | None = None) -> Telemetry | None: ...
     def command(self, name: str, timeout_s: float = 2.0, *, arg: float | None = None) -> CommandReply: ...
@@ -34,7 +46,6 @@ class FlightLink(Protocol):
     def stop_recording(self) -> None: ...
 
 
-Monitor = Callable[[Telemetry], "str | None"]  # see DroneClient.fly_path: None | 'reached' | 'stalled' | 'failed:<why>'
 Verdict = tuple[FlightStatus, str]  # how a leg ends, and why
 IN_LEG = (Mode.TRACK, Mode.COAST, Mode.HOVER)  # flying (or done flying) the current leg
 TAKEN_OFF = (Mode.HOVER, Mode.TRACK, Mode.HOLD)  # a take-off has finished
@@ -84,14 +95,14 @@ class LegFlight:
     Phases, each returning None to go on or the :data:`Verdict` that ends the flight: :meth:`connect` ->
     :meth:`take_off` (only when on the floor) -> :meth:`send` the path -> :meth:`watch` each new state
     (monitor, goal, failsafe hold / resume, link, time) -> :meth:`finish` builds the :class:`FlightResult`.
-    On a simulated-clock node every state is judged, then answered (``client.advance``): the node steps only
-    after the leg has seen where it is, so a flight is the same at any machine load.
+    On a simulated-clock node every state is judged before it is answered: the node steps only after the leg has
+    seen where it is, so a flight is the same at any machine load.
     """
 
     client: FlightLink
     leg: int
     timeout_s: float
-    monitor: Monitor | None
+    monitor: FlightMonitor | None
     auto_resume: bool
     goal_tolerance: float
     stall_timeout_s: float
@@ -143,8 +154,10 @@ class LegFlight:
         return None
 
     def watch(self) -> Verdict:
-        """Judge every new state (and, while the link is down, keep judging the last one) until a verdict; on a
-        sim-clock node answer each judged state so the node takes its next step."""
+        """Judge every new state (and, while the link is down, keep judging the last one) until a verdict."""
+        st = self.client.state()
+        if st is not None and st.lockstep:
+            return self._watch_lockstep(st)
         c = self.client
         while True:
             st = c.next_state(self.seen_seq, 0.01)
@@ -154,11 +167,43 @@ class LegFlight:
                 continue
             new = st.seq != self.seen_seq
             self.seen_seq = st.seq
-            verdict = self.judge(st, new and not st.repeat)
+            verdict = self.judge(st, new)
             if verdict is not None:
                 return verdict
-            if new:
-                c.advance(st)
+
+    def _watch_lockstep(self, start: Telemetry) -> Verdict:
+        """On a sim-clock node each state is judged where it arrives and answered at once when the leg goes on
+        (``client.judging``); a hold, which may need a resume command, and every verdict come back to this thread."""
+        c = self.client
+        handed: list[tuple[Telemetry, Verdict | None]] = []
+        back = threading.Event()
+
+        def judge(st: Telemetry) -> bool:
+            if st.mode is not Mode.HOLD and c.onboard_alive:
+                verdict = self.judge(st, True)
+                if verdict is None:
+                    return True
+                handed.append((st, verdict))
+            else:
+                handed.append((st, None))
+            back.set()
+            return False
+
+        with c.judging(judge):
+            handed.append((start, None))  # the state we start on is this thread's to judge
+            while True:
+                if handed:
+                    st, verdict = handed.pop()
+                    verdict = verdict or self.judge(st, True)
+                    if verdict is not None:
+                        return verdict
+                    back.clear()
+                    c.release(judge, st)
+                elif not back.wait(0.01):
+                    verdict = self._link_lost() or (self._wall_guard() if time.monotonic() > self.wall_deadline
+                                                    else None)
+                    if verdict is not None:
+                        return verdict
 
     def finish(self, verdict: Verdict) -> FlightResult:
         status, reason = verdict
