@@ -37,7 +37,8 @@ _COLLIDED, _STALLED, _AIRBORNE, _LOCKSTEP, _STATE_STALE, _REPEAT = (
 
 @dataclass(frozen=True)
 class Telemetry:
-    """One state message of the drone. t: node time [s] (simulated time on a sim-clock node); x: (13,) [p, v, q(w,x,y,z), ω];
+    """One state message of the drone. t: node time [s] (simulated time on a sim-clock node);
+    x: (13,) [p, v, q(w,x,y,z), ω];
     mode: the onboard watchdog's :class:`Mode` (``mode.label`` for people and JSON); seq: message number;
     progress: arc length flown along leg ``leg_id`` [m]; received: ground monotonic time of arrival."""
 

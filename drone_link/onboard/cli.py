@@ -77,21 +77,28 @@ def run(args: argparse.Namespace) -> int:
         print(f"--vehicle {args.vehicle} is simulated: drone_link.simulated.node builds it", file=sys.stderr)
         return 2
     from drone_link.vehicles.betaflight.serial import open_serial_from_args
+
+    scene = load_scene(args)
+    return serve(args, lambda link: (flight_controller_node(open_serial_from_args(args), scene, args, link), None))
+
+
+def load_scene(args: argparse.Namespace):
+    """``--scene`` (a ``world.scene.Scene`` JSON file: the arena's geofence and obstacles), else the empty arena."""
     from world.scene import Scene
 
-    scene = Scene.model_validate_json(args.scene.read_text()) if args.scene else Scene()
+    return Scene.model_validate_json(args.scene.read_text()) if args.scene else Scene()
 
-    def make_node(link: dict) -> tuple[OnboardNode, None]:
-        vehicle = open_serial_from_args(args)
-        cfg = OnboardConfig(drone_id=args.drone_id, clock="wall", geofence=Geofence.from_arena(scene.arena),
-                            obstacles=scene.obstacle_cylinders())
-        try:
-            return OnboardNode(vehicle, cfg, **link), None
-        except Exception:
-            vehicle.close()
-            raise
 
-    return serve(args, make_node)
+def flight_controller_node(vehicle, scene, args: argparse.Namespace, link: dict) -> OnboardNode:
+    """The node on a flight-controller vehicle, on the wall clock (the flight controller runs in real time), fenced
+    and obstacle-aware from ``scene``; the vehicle is closed when the node cannot start."""
+    cfg = OnboardConfig(drone_id=args.drone_id, clock="wall", geofence=Geofence.from_arena(scene.arena),
+                        obstacles=scene.obstacle_cylinders())
+    try:
+        return OnboardNode(vehicle, cfg, **link)
+    except Exception:
+        vehicle.close()
+        raise
 
 
 def serve(args: argparse.Namespace, make_node) -> int:

@@ -21,7 +21,8 @@ class StepTimes:
     def record(self, t_read: float, t_publish: float, t_watchdog: float, t_control: float, t_write: float,
                t_end: float, reference_ms: float, solve_ms: float) -> None:
         row = self.ms[self.count % len(self.ms)]
-        row[0], row[1], row[2] = (t_publish - t_read) * 1e3, (t_watchdog - t_publish) * 1e3, (t_control - t_watchdog) * 1e3
+        row[0], row[1] = (t_publish - t_read) * 1e3, (t_watchdog - t_publish) * 1e3
+        row[2] = (t_control - t_watchdog) * 1e3
         row[3], row[4] = (t_write - t_control) * 1e3, (t_end - t_write) * 1e3
         row[5], row[6] = reference_ms, solve_ms
         self.count += 1

@@ -85,8 +85,9 @@ class Watchdog:
         if state_age > c.state_stale_after:
             if m is Mode.DESCEND:
                 return self._go(t, Mode.LANDED, Cause.TOUCHED_DOWN_BLIND, "touched down blind") if touched_down else []
-            return self._go(t, Mode.DESCEND, Cause.STATE_STALE, f"state estimate {state_age:.2f} s old (> {c.state_stale_after} s): "
-                                             "attitude hold, slow descent")
+            return self._go(t, Mode.DESCEND, Cause.STATE_STALE,
+                            f"state estimate {state_age:.2f} s old (> {c.state_stale_after} s): "
+                            "attitude hold, slow descent")
         if m is Mode.DESCEND:
             if touched_down:
                 return self._go(t, Mode.LANDED, Cause.TOUCHED_DOWN, "touched down")
@@ -95,17 +96,19 @@ class Watchdog:
             return self._go(t, Mode.LANDED, Cause.TOUCHED_DOWN, "touched down") if touched_down else []
         if ref_age > c.land_after:
             self.watchdog_landing = True
-            return self._go(t, Mode.LAND, Cause.NO_REFERENCE_LANDING, f"no reference for {c.land_after:.0f} s: landing in place")
+            return self._go(t, Mode.LAND, Cause.NO_REFERENCE_LANDING,
+                            f"no reference for {c.land_after:.0f} s: landing in place")
         if m is Mode.HOLD:
             return []
         if not ground_alive:
             return self._go(t, Mode.HOLD, Cause.GROUND_LOST, "ground liveliness lost: holding position")
         if ref_age > c.hold_after:
-            return self._go(t, Mode.HOLD, Cause.REFERENCE_LOST, f"reference {ref_age:.2f} s old (> {c.hold_after} s): holding position")
+            return self._go(t, Mode.HOLD, Cause.REFERENCE_LOST,
+                            f"reference {ref_age:.2f} s old (> {c.hold_after} s): holding position")
         if m is Mode.TRACK:
             if ref_age > c.coast_after:
-                return self._go(t, Mode.COAST, Cause.REFERENCE_LATE, f"reference {ref_age * 1e3:.0f} ms old: flying the rest of the "
-                                               "last horizon")
+                return self._go(t, Mode.COAST, Cause.REFERENCE_LATE,
+                                f"reference {ref_age * 1e3:.0f} ms old: flying the rest of the last horizon")
             if not follow:
                 return self._go(t, Mode.HOVER, Cause.LEG_CLEARED, "ground cleared the leg")
         elif m is Mode.COAST:

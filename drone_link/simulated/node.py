@@ -19,7 +19,6 @@ from drone_link.transport.security import LinkSecurity
 from drone_link.vehicles.simulated import SimVehicleAdapter
 from sim.mocap import MotionCapture
 from sim.vehicle import PlantConfig, SimulatedQuadrotor
-from world.scene import Scene
 
 log = logging.getLogger(__name__)
 
@@ -57,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
         print("pass --sim (the simulated vehicle), --vehicle betaflight-sitl, or --vehicle betaflight-serial for a "
               "real board (see docs/link.md and docs/fc.md)", file=sys.stderr)
         return 2
-    scene = Scene.model_validate_json(args.scene.read_text()) if args.scene else Scene()
+    scene = cli.load_scene(args)
     start = cli.parse_xyz(args.start)
     if args.vehicle == "betaflight-sitl":
         from drone_link.simulated.betaflight_sitl import open_betaflight_sitl_vehicle
@@ -65,12 +64,9 @@ def run(args: argparse.Namespace) -> int:
         def make_node(link: dict):  # through Betaflight the node runs on the wall clock: the SITL free-runs
             vehicle, owned = open_betaflight_sitl_vehicle(scene, start, seed=args.seed, start_yaw=args.start_yaw,
                                                           sitl_offset=args.sitl_offset, mocap_port=args.mocap_port)
-            cfg = OnboardConfig(drone_id=args.drone_id, clock="wall", geofence=Geofence.from_arena(scene.arena),
-                                obstacles=scene.obstacle_cylinders())
             try:
-                return OnboardNode(vehicle, cfg, **link), owned
+                return cli.flight_controller_node(vehicle, scene, args, link), owned
             except Exception:
-                vehicle.close()
                 if owned is not None:
                     owned.close()
                 raise
