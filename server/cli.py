@@ -19,7 +19,8 @@ COMMANDS: list[tuple[tuple[str, ...], str, str]] = [
     (("mcp",), "server.mcp_stdio", "MCP over stdio, for desktop clients"),
     (("onboard",), "server.onboard_cli", "the onboard node: NMPC loop, watchdog, vehicle adapter"),
     (("mocap", "bridge"), "sensors.mocap_bridge", "forward motion capture (NatNet / zenoh) to the onboard node"),
-    (("keys", "init"), "server.keys_cli", "create the drone link's CA and ground/onboard certificates"),
+    (("router",), "server.router_cli", "a fleet's zenoh router: ground and drones as clients, TLS, ACL per drone"),
+    (("keys", "init"), "server.keys_cli", "create the drone link's CA and ground/onboard/router certificates"),
     (("calibrate",), "sensors.calibration_cli", "calibrate a camera: intrinsics (board images) or top-view (floor "
                                                 "markers)"),
     (("scene", "show"), "sim.show", "render both camera views and the occupancy of a generated scene"),
@@ -30,11 +31,13 @@ COMMANDS: list[tuple[tuple[str, ...], str, str]] = [
     (("bench", "nmpc"), "bench.nmpc", "NMPC: solve time (RTI vs IPOPT), tracking, clutter suite"),
     (("bench", "fc"), "bench.fc", "NMPC through Betaflight SITL vs direct motors: tracking, clutter, RC latency"),
     (("bench", "link"), "bench.link", "zenoh link: round trip, delivery, loss detection"),
+    (("bench", "router"), "bench.router", "zenoh link through a fleet's router vs peer to peer, 3 drones at 100 Hz"),
     (("bench", "detector"), "bench.detector", "offline detector: grounding accuracy and latency"),
     (("bench", "scenarios"), "bench.scenarios", "the paper's four scenarios end to end"),
     (("bench", "wording"), "bench.wording", "the offline agent's reading of generated requests (no flying)"),
     (("bench", "astar"), "bench.astar", "A* query time on 128 x 128 grids vs scipy Dijkstra"),
     (("bench", "render"), "bench.render", "renderer throughput for training-image generation"),
+    (("bench", "compare"), "bench.compare", "two runs of one benchmark (before / after a change), metric by metric"),
     (("bench", "fuzz"), "bench.fuzz", "hostile input at every boundary: REST, MCP tools, link decoders"),
 ]
 
