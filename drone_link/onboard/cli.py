@@ -40,6 +40,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "certificates, beyond loopback only with them")
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                         help="zenoh endpoint to connect to, e.g. tls/192.168.1.10:7447 (repeatable)")
+    parser.add_argument("--fleet", default="", metavar="ID,ID",
+                        help="the other drones in the arena (comma-separated ids): kept clear of, held from below "
+                             "--min-separation")
+    parser.add_argument("--min-separation", type=float, default=0.75,
+                        help="closest centre-to-centre distance to another drone of --fleet [m] (default 0.75)")
     add_certificate_arguments(parser)
     parser.add_argument("--clock", choices=("sim", "wall"), default="wall",
                         help="sim: simulated clock, lock-step with the references; wall: real time (default)")
@@ -82,6 +87,16 @@ def run(args: argparse.Namespace) -> int:
     return serve(args, lambda link: (flight_controller_node(open_serial_from_args(args), scene, args, link), None))
 
 
+def parse_fleet(args: argparse.Namespace) -> tuple[str, ...]:
+    """``--fleet``'s ids (ValueError, the CLI's bad input, for an invalid one or this drone's own)."""
+    from drone_link.wire.keys import check_drone_id
+
+    ids = tuple(check_drone_id(d.strip()) for d in args.fleet.split(",") if d.strip())
+    if args.drone_id in ids:
+        raise ValueError(f"--fleet lists this drone's own id {args.drone_id!r}: name the other drones only")
+    return ids
+
+
 def load_scene(args: argparse.Namespace):
     """``--scene`` (a ``world.scene.Scene`` JSON file: the arena's geofence and obstacles), else the empty arena."""
     from world.scene import Scene
@@ -92,9 +107,10 @@ def load_scene(args: argparse.Namespace):
 def flight_controller_node(vehicle, scene, args: argparse.Namespace, link: dict) -> OnboardNode:
     """The node on a flight-controller vehicle, on the wall clock (the flight controller runs in real time), fenced
     and obstacle-aware from ``scene``; the vehicle is closed when the node cannot start."""
-    cfg = OnboardConfig(drone_id=args.drone_id, clock="wall", geofence=Geofence.from_arena(scene.arena),
-                        obstacles=scene.obstacle_cylinders())
     try:
+        cfg = OnboardConfig(drone_id=args.drone_id, clock="wall", geofence=Geofence.from_arena(scene.arena),
+                            obstacles=scene.obstacle_cylinders(), fleet=parse_fleet(args),
+                            min_separation_m=args.min_separation)
         return OnboardNode(vehicle, cfg, **link)
     except Exception:
         vehicle.close()

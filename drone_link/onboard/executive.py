@@ -32,8 +32,9 @@ from typing import Protocol
 import numpy as np
 
 from control.nmpc import ControlCommand, NMPCConfig, NMPCController, hover_command
-from control.quadrotor import P
+from control.quadrotor import P, V
 from control.reference import ArcLengthPath, PathError, ProgressTracker
+from drone_link.onboard.fleet import Fleet
 from drone_link.onboard.geofence import Geofence
 from drone_link.onboard.step_times import StepTimes
 from drone_link.onboard.watchdog import AIRBORNE, Transition, Watchdog, WatchdogConfig
@@ -81,6 +82,8 @@ class OnboardConfig:
         watchdog: thresholds of the chain.
         nmpc: the NMPC's settings (geofence bounds are filled in from ``geofence``).
         realtime_thread: run the control loop's thread (only it) under SCHED_FIFO (``--realtime thread``).
+        fleet: the other drones' ids in the same arena (keys ``ad/v2/<id>/state``): kept clear of as moving
+            obstacles, held from below ``min_separation_m`` (centre to centre; two vehicle diameters and a margin).
     """
 
     drone_id: str = "drone0"
@@ -95,6 +98,8 @@ class OnboardConfig:
     watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
     nmpc: NMPCConfig | None = None
     realtime_thread: bool = False
+    fleet: tuple[str, ...] = ()
+    min_separation_m: float = 0.75
 
 
 class Controller(Protocol):
@@ -214,6 +219,10 @@ class FlightExecutive:
         x0 = vehicle.read(0.0).state
         self.watchdog = Watchdog(cfg.watchdog, Mode.HOVER if x0 is not None and x0[2] > 0.1 else Mode.LANDED)
         self.legs = LegBook()
+        if cfg.drone_id in cfg.fleet:
+            raise ValueError(f"the fleet of drone {cfg.drone_id!r} lists its own id: name the other drones only")
+        inflation = (cfg.nmpc or NMPCConfig()).obstacle.inflation
+        self.fleet = Fleet(cfg.fleet, cfg.min_separation_m, inflation)
         self.ground_alive = True                  # set by the node from the ground's liveliness
         self._ref = _Newest()                     # the newest reference: (RefMsg, seq, stamp, arrival)
         self._now = Situation(x=x0)
@@ -223,7 +232,6 @@ class FlightExecutive:
         self._last_cmd: ControlCommand | None = None
         self._last_state: StateMsg | None = None
         self._t_start = 0.0
-        self.steps = 0
         self.step_times = StepTimes()
 
     # ---- inputs ------------------------------------------------------------------------------------------------
@@ -237,6 +245,10 @@ class FlightExecutive:
     @property
     def lockstep(self) -> bool:
         return self.cfg.clock == "sim"
+
+    @property
+    def steps(self) -> int:
+        return self.step_times.count
 
     def accept_path(self, body: PathMsg) -> tuple[Outcome, str]:
         """Store a leg the ground sent (any thread) when it stays inside the geofence and is a usable polyline."""
@@ -254,6 +266,12 @@ class FlightExecutive:
         """Apply a command between steps (the loop's thread), on what the last step measured."""
         now = self._now
         mode = self.watchdog.mode
+        close = self.fleet.too_close(now.x[P]) if self.fleet and now.x is not None else None
+        if command is Command.RESUME and close is not None:
+            why = f"drone {close[0]} is {close[1]:.2f} m away (< {self.fleet.min_separation_m:.2f} m): still holding"
+            self.emit(EventCode.COMMAND, mode, mode, f"resume refused: {why}", command=command,
+                      outcome=Outcome.TOO_CLOSE)
+            return Outcome.TOO_CLOSE, why
         outcome, why, trs = self.watchdog.command(now.t, command, ref_age=now.ref_age, state_age=now.state_age,
                                                   ground_alive=self.ground_alive, follow=now.follow)
         ok = outcome is Outcome.ACCEPTED
@@ -330,6 +348,8 @@ class FlightExecutive:
             if not self.cfg.geofence.contains(x[P], self.cfg.geofence_tolerance):
                 self._enter(self.watchdog.force(t, Mode.HOLD, Cause.GEOFENCE_BREACH,
                                                 "geofence breach: holding inside the fence"), x, reading)
+        if self.fleet and x is not None:
+            self._keep_separation(t, x, reading, fresh=state_age <= self.cfg.watchdog.state_stale_after)
         takeoff_done = x is not None and mode is Mode.TAKEOFF and abs(x[2] - self._takeoff_z) < 0.1
         trs = self.watchdog.step(t, ref_age=ref_age, state_age=state_age, ground_alive=self.ground_alive,
                                  follow=follow, takeoff_done=takeoff_done,
@@ -343,10 +363,18 @@ class FlightExecutive:
         t_write = time.perf_counter()
         self.vehicle.write(u, t, self.cfg.period)
         t_end = time.perf_counter()
-        self.steps += 1
         self.step_times.record(t_read, t_publish, t_watchdog, t_control, t_write, t_end,
                                cmd.reference_ms if cmd is not None else math.nan,
                                cmd.qp_ms if cmd is not None else math.nan)
+
+    def _keep_separation(self, t: float, x: np.ndarray, reading: VehicleReading, *, fresh: bool) -> None:
+        """The other drones as the NMPC's moving obstacles; a hold when one is closer than the separation."""
+        self.ctrl.set_obstacles(list(self.cfg.obstacles) + self.fleet.cylinders(self.vehicle.params.arm_radius))
+        close = self.fleet.too_close(x[P], x[V]) if fresh else None
+        if close is not None and self.watchdog.mode in (Mode.TRACK, Mode.COAST, Mode.HOVER, Mode.TAKEOFF):
+            self._enter(self.watchdog.force(t, Mode.HOLD, Cause.SEPARATION,
+                                            f"drone {close[0]} {close[1]:.2f} m away, closing on "
+                                            f"{self.fleet.min_separation_m:.2f} m: holding"), x, reading)
 
     def _touched_down(self, mode: Mode, x, reading: VehicleReading) -> bool:
         if mode is Mode.DESCEND:

@@ -17,6 +17,7 @@ accepted (see docs/link.md).
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import math
@@ -87,12 +88,16 @@ class _Publishers:
 
 
 class _Inbox:
-    """What the node receives, checked and counted: the reference stream, commands and paths."""
+    """What the node receives, checked and counted: the reference stream, commands and paths, and the other drones'
+    states (a fleet; order only: their stamps are their own clocks)."""
 
-    def __init__(self, coast_after: float) -> None:
+    def __init__(self, coast_after: float, fleet: tuple[str, ...]) -> None:
         self.counters = {"ref": RejectCounter(), "cmd": RejectCounter(), "path": RejectCounter()}
+        if fleet:
+            self.counters["fleet"] = RejectCounter()
         self.guards = {MsgType.REF: StreamGuard(max_age=coast_after), MsgType.CMD: StreamGuard(max_age=1.0),
                        MsgType.PATH: StreamGuard(max_age=1.0)}
+        self.fleet_guards = {d: StreamGuard(max_age=math.inf) for d in fleet}
 
     @property
     def rejected(self) -> int:
@@ -136,7 +141,7 @@ class OnboardNode:
                                                                           security=security)
         # refused handshakes and wrong-role sessions: counted here, reported with the message rejections
         self.guard = LinkGuard(self.session, security, tap=log_tap)
-        self._inbox = _Inbox(self.cfg.watchdog.coast_after)
+        self._inbox = _Inbox(self.cfg.watchdog.coast_after, self.cfg.fleet)
         self._out = _Publishers(self.session, self.keys, self.clock)
         self.executive = FlightExecutive(vehicle, self.cfg, self._out, controller=controller)
         self.ground = Presence()
@@ -155,6 +160,9 @@ class OnboardNode:
                           s.declare_queryable(k.info, self._on_info),
                           s.liveliness().declare_token(k.alive_onboard),
                           s.liveliness().declare_subscriber(k.alive_ground, self._on_ground_alive, history=True)]
+        for other in self.cfg.fleet:  # the other drones: obstacles the NMPC keeps clear of (onboard.fleet)
+            self._entities.append(s.declare_subscriber(Keys(other).state, direct_callback(
+                functools.partial(self._on_neighbour, other))))
 
     @property
     def vehicle(self) -> VehicleAdapter:
@@ -202,6 +210,11 @@ class OnboardNode:
         self.executive.set_reference(msg.body, msg.header.seq, msg.header.stamp, now)
         self._pace.answered = msg.header.stamp
         self._tick.set()
+
+    def _on_neighbour(self, other: str, sample: zenoh.Sample) -> None:
+        msg = receive(sample.payload.to_bytes(), MsgType.STATE, self.counters["fleet"], self._inbox.fleet_guards[other])
+        if msg is not None:
+            self.executive.fleet.update(other, msg.body.x, msg.body.mode, self.clock.now())
 
     def _on_query(self, query: zenoh.Query) -> None:
         # commands are applied by the loop's thread (the mode machine has one owner); paths need no loop state

@@ -27,6 +27,7 @@ def build_sim_node(scene, start_xyz, *, drone_id: str = "drone0", clock: str = "
                    plant_config=None, mocap=None, listen=None, connect=None, session=None,
                    mocap_dropouts: list[tuple[float, float]] | None = None,
                    lockstep_timeout: float | None = None, nmpc=None, start_yaw: float = 0.0,
+                   fleet: tuple[str, ...] = (), min_separation_m: float = 0.75,
                    security: LinkSecurity | None = None, log_tap: ZenohLogTap | None = None) -> OnboardNode:
     """An onboard node flying the simulated plant in ``scene`` from ``start_xyz`` (z < 0.1: on the floor), heading
     ``start_yaw`` [rad]."""
@@ -41,7 +42,8 @@ def build_sim_node(scene, start_xyz, *, drone_id: str = "drone0", clock: str = "
         mocap = default_mocap(seed, mocap_dropouts)
     vehicle = SimVehicleAdapter(plant, mocap, seed=seed)
     cfg = OnboardConfig(drone_id=drone_id, clock=clock, geofence=Geofence.from_arena(scene.arena), obstacles=cyl,
-                        lockstep_timeout=lockstep_timeout, nmpc=nmpc)
+                        lockstep_timeout=lockstep_timeout, nmpc=nmpc, fleet=tuple(fleet),
+                        min_separation_m=min_separation_m)
     return OnboardNode(vehicle, cfg, session=session, listen=listen, connect=connect, security=security,
                        log_tap=log_tap)
 
@@ -85,6 +87,7 @@ def run(args: argparse.Namespace) -> int:
     def make_sim_node(link: dict):
         return build_sim_node(scene, start, drone_id=args.drone_id, clock=args.clock, seed=args.seed,
                               plant_config=plant_config, mocap_dropouts=dropouts,
-                              lockstep_timeout=args.lockstep_timeout, start_yaw=args.start_yaw, **link), None
+                              lockstep_timeout=args.lockstep_timeout, start_yaw=args.start_yaw,
+                              fleet=cli.parse_fleet(args), min_separation_m=args.min_separation, **link), None
 
     return cli.serve(args, make_sim_node)

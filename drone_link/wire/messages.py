@@ -170,6 +170,7 @@ class Outcome(enum.IntEnum):
     ARMING_BUSY = 9         # a take-off while the flight controller is still arming for another
     ARMING_FAILED = 10      # the flight controller would not arm
     NO_REPLY = 11           # (ground only: no node answered; never on the wire)
+    TOO_CLOSE = 12          # resume while another drone of the fleet is closer than the minimum separation
 
     @property
     def label(self) -> str:
@@ -198,6 +199,7 @@ class Cause(enum.IntEnum):
     TOUCHED_DOWN = 16
     TOUCHED_DOWN_BLIND = 17
     GEOFENCE_BREACH = 18
+    SEPARATION = 19           # another drone of the fleet closer than the minimum separation -> HOLD
 
     @property
     def label(self) -> str:
@@ -210,7 +212,7 @@ class Cause(enum.IntEnum):
 
 
 _FAILSAFE_CAUSES = frozenset({Cause.REFERENCE_LOST, Cause.NO_REFERENCE_LANDING, Cause.GROUND_LOST,
-                              Cause.STATE_STALE, Cause.STATE_FRESH, Cause.GEOFENCE_BREACH})
+                              Cause.STATE_STALE, Cause.STATE_FRESH, Cause.GEOFENCE_BREACH, Cause.SEPARATION})
 
 
 @dataclass(frozen=True, slots=True)
