@@ -90,6 +90,11 @@ class FoxgloveLive:
             self.advertise(drone_id)
 
     @property
+    def refused(self) -> int:
+        """Clients refused for want of the API token (each also logged at WARNING)."""
+        return self._front.refused
+
+    @property
     def url(self) -> str:
         host = f"[{self.host}]" if ":" in self.host else self.host
         return f"ws://{host}:{self.port}"
@@ -161,6 +166,7 @@ class _Front:
         self._error: BaseException | None = None
         self._server: Any = None
         self.port = 0
+        self.refused = 0  # handshakes without the token: counted, and each one logged
         self._thread = threading.Thread(target=self._run, args=(host, port), name="foxglove-front", daemon=True)
         self._thread.start()
         self._ready.wait()
@@ -196,6 +202,9 @@ class _Front:
             offered = offered or auth[7:].strip()
         if offered and hmac.compare_digest(offered.encode(), self.token.encode()):
             return None
+        self.refused += 1
+        log.warning("Foxglove live server: refused a client without the API token (%s; %d refused so far)",
+                    connection.remote_address, self.refused)
         return connection.respond(HTTPStatus.UNAUTHORIZED, "this live server needs the API token: connect to "
                                                            "ws://HOST:PORT/?token=<AD_API_TOKEN>\n")
 

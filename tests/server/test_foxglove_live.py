@@ -89,6 +89,7 @@ def test_beyond_loopback_the_live_server_needs_the_token():
             with pytest.raises(InvalidStatus) as err:
                 asyncio.run(handshake(bad))
             assert err.value.response.status_code == 401 and b"token" in err.value.response.body
+        assert live.refused == 2  # every refusal counted
         assert asyncio.run(handshake(f"{url}/?token={TOKEN}")) == "serverInfo"
         assert asyncio.run(handshake(url, additional_headers={"Authorization": f"Bearer {TOKEN}"})) == "serverInfo"
     finally:
