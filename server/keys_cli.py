@@ -1,9 +1,10 @@
 """``agentic-diffusion keys init --out DIR [--drone-id ID ...]``: the drone link's CA and certificates.
 
-Writes a CA, the ground certificate and one onboard certificate per drone id (see ``drone_link.transport.certs``) into DIR
-(mode 0700; private keys 0600). Copy ``ca.pem`` + ``onboard-<id>.pem/.key`` to the drone's computer, keep
-``ca.key`` off both machines once done, and point ``onboard``/``serve`` at the folder with ``--certs DIR`` or
-``AD_LINK_CERTS=DIR``.
+Writes a CA, the ground certificate, one onboard certificate per drone id and the router certificate of a fleet
+(``router.pem/.key``, used by ``agentic-diffusion router``; see ``drone_link.transport.certs``) into DIR (mode 0700;
+private keys 0600). Copy ``ca.pem`` + ``onboard-<id>.pem/.key`` to the drone's computer, ``ca.pem`` +
+``router.pem/.key`` to the router's, keep ``ca.key`` off all of them once done, and point ``onboard``/``serve``/
+``router`` at the folder with ``--certs DIR`` or ``AD_LINK_CERTS=DIR``.
 """
 
 from __future__ import annotations
@@ -33,5 +34,5 @@ def run(args: argparse.Namespace) -> int:
         return 2
     print(json.dumps({k: str(v) for k, v in written.items()}, indent=2))
     print(f"keep {args.out / 'ca.key'} offline once the certificates are issued; copy ca.pem and "
-          "onboard-<id>.pem/.key to each drone")
+          "onboard-<id>.pem/.key to each drone (and router.pem/.key to a fleet's router)")
     return 0

@@ -5,12 +5,14 @@ CA" and "wrong role" certificates. The role is in the common name, which zenoh's
 
     ad-ground                 the ground station (server, dashboard, ground processes)
     ad-onboard-<drone_id>     the onboard node of one drone
+    ad-router                 the zenoh router of a fleet (``agentic-diffusion router``, docs/link.md)
 
 Files (PEM; private keys are ECDSA P-256, PKCS#8, mode 0600; the folder is 0700)::
 
     DIR/ca.pem  DIR/ca.key                         the CA (keep ca.key offline once the certificates exist)
     DIR/ground.pem  DIR/ground.key
     DIR/onboard-<drone_id>.pem  DIR/onboard-<drone_id>.key
+    DIR/router.pem  DIR/router.key
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from drone_link.wire.keys import check_drone_id
 
 GROUND_CN = "ad-ground"
 ONBOARD_CN_PREFIX = "ad-onboard-"
+ROUTER_CN = "ad-router"
 CA_CN = "ad-link-ca"
 KEYS_INIT_HINT = "create them with `agentic-diffusion keys init --out DIR` (see docs/link.md, 'Securing the link')"
 DEFAULT_DAYS = 825
@@ -45,14 +48,16 @@ def onboard_cn(drone_id: str) -> str:
 
 
 def role_cn(role: str, drone_id: str | None = None) -> str:
-    """The common name of ``role`` ('ground' or 'onboard'; onboard needs the drone id)."""
+    """The common name of ``role`` ('ground', 'onboard' or 'router'; onboard needs the drone id)."""
     if role == "ground":
         return GROUND_CN
+    if role == "router":
+        return ROUTER_CN
     if role == "onboard":
         if not drone_id:
             raise CertificateError("an onboard certificate needs the drone id (e.g. --drone-id sim0)")
         return onboard_cn(drone_id)
-    raise CertificateError(f"unknown role {role!r}; use 'ground' or 'onboard'")
+    raise CertificateError(f"unknown role {role!r}; use 'ground', 'onboard' or 'router'")
 
 
 @dataclass(frozen=True)
@@ -67,7 +72,7 @@ class Identity:
     def in_dir(cls, folder: Path, role: str, drone_id: str | None = None) -> "Identity":
         """The files ``keys init`` wrote for ``role`` in ``folder``."""
         folder = Path(folder)
-        stem = "ground" if role == "ground" else f"onboard-{check_drone_id(drone_id or '')}"
+        stem = role if role in ("ground", "router") else f"onboard-{check_drone_id(drone_id or '')}"
         return cls(ca=folder / "ca.pem", cert=folder / f"{stem}.pem", key=folder / f"{stem}.key")
 
 
@@ -154,7 +159,8 @@ def _safe_dir(folder: Path) -> Path:
 
 def init_keys(folder: Path, drone_ids: list[str], *, days: int = DEFAULT_DAYS, sans: list[str] | None = None,
               force: bool = False) -> dict[str, Path]:
-    """A new CA, a ground certificate and one onboard certificate per drone id in ``folder``.
+    """A new CA, a ground certificate, one onboard certificate per drone id and a router certificate (a fleet's
+    zenoh router, ``ad-router``) in ``folder``.
 
     Refuses to overwrite an existing CA unless ``force`` (a new CA invalidates every certificate in the field).
     Returns {label: path} of what was written."""
@@ -168,6 +174,8 @@ def init_keys(folder: Path, drone_ids: list[str], *, days: int = DEFAULT_DAYS, s
     for d in drone_ids:
         o_key, o_cert = make_leaf(ca_key, ca_cert, onboard_cn(d), days=days, sans=sans)
         written.update(zip((f"onboard-{d}", f"onboard-{d}_key"), write_pair(folder, f"onboard-{d}", o_key, o_cert)))
+    r_key, r_cert = make_leaf(ca_key, ca_cert, ROUTER_CN, days=days, sans=sans)
+    written.update(zip(("router", "router_key"), write_pair(folder, "router", r_key, r_cert)))
     return written
 
 

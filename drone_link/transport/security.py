@@ -4,24 +4,30 @@
   certificate of the link's CA (``enable_mtls``); a peer without one, or with another CA's, fails the handshake.
 - Authorisation: zenoh's ACL, ``default_permission: deny``, subjects matched by certificate common name. The onboard
   node of drone ``d`` accepts puts on ``ref`` and ``mocap/*`` and queries on ``cmd/*``/``info`` from ``ad-ground``
-  only; the ground accepts puts on ``state``/``events``/``fpv`` and replies from ``ad-onboard-<d>`` only. A session with any other name
-  (signed by the CA, but of the wrong role) matches no subject: zenoh drops everything it sends, in and out.
+  only; the ground accepts puts on ``state``/``events``/``fpv`` and replies from ``ad-onboard-<d>`` only. A session
+  with any other name (signed by the CA, but of the wrong role) matches no subject: zenoh drops everything it
+  sends, in and out.
 - Fail closed (:func:`check_endpoints`): without certificates only loopback endpoints are allowed; with them only
-  ``tls/`` endpoints. Certificate files are checked before zenoh sees them (:func:`drone_link.transport.certs.check_identity`).
+  ``tls/`` endpoints. Certificate files are checked before zenoh sees them
+  (:func:`drone_link.transport.certs.check_identity`).
 
 The server-name check of TLS (``verify_name_on_connect``) is off: drones are reached by whatever IP the lab gives
 them, and the identity that matters — the peer's role — is enforced on the common name by the ACL instead.
+
+Through a fleet's router (``via_router``, :mod:`drone_link.transport.router`): the session is a zenoh client whose
+only link is the router, so its own ACL names the router's certificate (``ad-router``) as the one peer; the
+router's ACL decides which drone or ground may send what. An onboard side may also read the other drones' state.
 """
 
 from __future__ import annotations
 
 import ipaddress
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
-from drone_link.transport.certs import GROUND_CN, KEYS_INIT_HINT, Identity, check_identity, onboard_cn
-from drone_link.wire.keys import Keys
+from drone_link.transport.certs import GROUND_CN, KEYS_INIT_HINT, ROUTER_CN, Identity, check_identity, onboard_cn
+from drone_link.wire.keys import PREFIX, Keys
 
 ROLES = ("ground", "onboard")
 # the certificate folder when no option names one; the same variable as server.settings.Settings.link_certs
@@ -39,12 +45,15 @@ class InsecureLinkError(ValueError):
 class LinkSecurity:
     """One side's TLS identity and the drones whose keys it speaks on.
 
-    role: 'ground' or 'onboard'; drone_ids: the drone (onboard: exactly one) or drones (ground) of the link.
+    role: 'ground' or 'onboard'; drone_ids: the drone (onboard: exactly one) or drones (ground) of the link;
+    via_router: the session is a client of a fleet's router (:meth:`through_router`), whose certificate is then
+    the only peer.
     """
 
     identity: Identity
     role: str
     drone_ids: tuple[str, ...]
+    via_router: bool = False
 
     def __post_init__(self) -> None:
         if self.role not in ROLES:
@@ -59,6 +68,10 @@ class LinkSecurity:
         ident = Identity.in_dir(Path(folder), role, ids[0] if role == "onboard" else None)
         return cls(ident, role, ids)
 
+    def through_router(self) -> "LinkSecurity":
+        """The same identity as a client of a fleet's router (``open_session(mode="client")`` applies it)."""
+        return self if self.via_router else replace(self, via_router=True)
+
     @property
     def own_cn(self) -> str:
         return GROUND_CN if self.role == "ground" else onboard_cn(self.drone_ids[0])
@@ -66,6 +79,8 @@ class LinkSecurity:
     @property
     def peer_cns(self) -> tuple[str, ...]:
         """Common names allowed to talk to this side."""
+        if self.via_router:
+            return (ROUTER_CN,)
         return (GROUND_CN,) if self.role == "onboard" else tuple(onboard_cn(d) for d in self.drone_ids)
 
     def check(self) -> None:
@@ -97,6 +112,11 @@ class LinkSecurity:
                         _rule("own-queries-out", ["query"], "egress", commands)]
         declarations = _rule("declarations", _DECLARATIONS, "both", [f"{k.base}/**" for k in keys])
         rules = inbound + outbound + [declarations]
+        if self.via_router and self.role == "onboard":
+            # the other drones' state, relayed by the router (which lets only drone k put on k's state)
+            others = f"{PREFIX}/*/state"
+            rules += [_rule("fleet-state-in", ["put"], "ingress", [others]),
+                      _rule("fleet-state-subscribe", ["declare_subscriber"], "egress", [others])]
         return {"enabled": True, "default_permission": "deny", "rules": rules,
                 "subjects": [{"id": "peer-role", "cert_common_names": list(self.peer_cns)}],
                 "policies": [{"id": "peer-role-policy", "rules": [r["id"] for r in rules], "subjects": ["peer-role"]}]}

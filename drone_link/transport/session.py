@@ -2,13 +2,17 @@
 
 - peer mode, explicit endpoints (``--listen`` / ``--connect``), multicast scouting OFF by default so tests,
   benchmarks and other engineers' processes on the same machine never discover each other;
+- or, for a fleet, ``mode="client"``: the session connects to a zenoh router (``agentic-diffusion router``,
+  :mod:`drone_link.transport.router`) and talks through it only; with security its ACL names the router's
+  certificate as the one peer (:meth:`~drone_link.transport.security.LinkSecurity.through_router`). The router
+  itself is ``mode="router"`` (built by :func:`drone_link.transport.router.router_config`);
 - link lease ``LEASE_MS`` (0.9 s ≈ 1 s) with 4 keep-alives per lease: a silent peer (frozen, cable cut) is
   declared gone after one lease, which drops its liveliness token on the other side;
 - QoS per stream: references are REAL_TIME priority, express (no batching) and DROP on congestion; state and
   are INTERACTIVE_HIGH, express, DROP (a newer one follows); events are DATA_HIGH, express, BLOCK (each one
   matters); commands and paths are queries, answered by the node;
-- security (``security=``, :mod:`drone_link.transport.security`): mutual TLS + access control, TLS endpoints only; without
-  it only loopback endpoints are accepted (:func:`drone_link.transport.security.check_endpoints`).
+- security (``security=``, :mod:`drone_link.transport.security`): mutual TLS + access control, TLS endpoints only;
+  without it only loopback endpoints are accepted (:func:`drone_link.transport.security.check_endpoints`).
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import zenoh
 
 from drone_link.transport.security import LinkSecurity, check_endpoints
 
+MODES = ("peer", "client", "router")
 TX_QUEUE_BATCHES = 16
 LEASE_MS = 900  # ≈ 1 s; a little under so that a silent peer is noticed within 1 s
 KEEP_ALIVE = 4
@@ -43,20 +48,28 @@ def loopback_endpoint(port: int | None = None) -> str:
 
 def make_config(*, listen: list[str] | None = None, connect: list[str] | None = None,
                 lease_ms: int = LEASE_MS, multicast_scouting: bool = False,
-                security: LinkSecurity | None = None) -> zenoh.Config:
-    """A peer-mode zenoh config. Endpoints look like ``tcp/127.0.0.1:7447`` or, with ``security``,
-    ``tls/192.168.1.20:7447``. Raises :class:`LinkConfigError` (bad endpoint),
+                security: LinkSecurity | None = None, mode: str = "peer") -> zenoh.Config:
+    """A zenoh config, peer mode unless ``mode`` says otherwise. Endpoints look like ``tcp/127.0.0.1:7447`` or,
+    with ``security``, ``tls/192.168.1.20:7447``.
+
+    ``mode="client"``: connect to a fleet's router (``connect`` = the router's endpoints, no ``listen``); opening
+    the session waits until the router answers. ``mode="router"``: the router's own config (``security`` is then
+    a :class:`drone_link.transport.router.RouterSecurity`; use :func:`drone_link.transport.router.router_config`).
+    Raises :class:`LinkConfigError` (bad endpoint or mode),
     :class:`~drone_link.transport.security.InsecureLinkError` (plain beyond loopback) or
     :class:`~drone_link.transport.certs.CertificateError` (unusable certificate files)."""
     for ep in (listen or []) + (connect or []):
         if not isinstance(ep, str) or "/" not in ep:
             raise LinkConfigError(f"zenoh endpoint {ep!r} is not valid; write it as 'tcp/HOST:PORT'")
+    _check_mode(mode, listen or [], connect or [])
     check_endpoints(listen or [], connect or [], security)
     if security is not None:
+        if mode == "client":
+            security = security.through_router()
         security.check()
     cfg = zenoh.Config()
     try:
-        cfg.insert_json5("mode", json.dumps("peer"))
+        cfg.insert_json5("mode", json.dumps(mode))
         cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast_scouting)))
         cfg.insert_json5("listen/endpoints", json.dumps(list(listen or [])))
         cfg.insert_json5("connect/endpoints", json.dumps(list(connect or [])))
@@ -75,6 +88,16 @@ def make_config(*, listen: list[str] | None = None, connect: list[str] | None = 
     except zenoh.ZError as e:  # pragma: no cover - only with an incompatible zenoh
         raise LinkConfigError(f"zenoh rejected the link configuration: {e}") from e
     return cfg
+
+
+def _check_mode(mode: str, listen: list[str], connect: list[str]) -> None:
+    if mode not in MODES:
+        raise LinkConfigError(f"zenoh mode {mode!r} is not one of {', '.join(MODES)}")
+    if mode == "client" and (listen or not connect):
+        raise LinkConfigError("a client session connects to a router and listens on nothing: give the router's "
+                              "endpoint as connect=['tls/ROUTER_IP:7447'] and no listen endpoint")
+    if mode == "router" and not listen:
+        raise LinkConfigError("a router needs an endpoint to listen on, e.g. tls/0.0.0.0:7447")
 
 
 def _insert_security(cfg: zenoh.Config, security: LinkSecurity) -> None:
@@ -130,12 +153,13 @@ def realtime_thread(priority: int):
 
 
 def open_session(*, listen: list[str] | None = None, connect: list[str] | None = None,
-                 lease_ms: int = LEASE_MS, security: LinkSecurity | None = None) -> zenoh.Session:
-    cfg = make_config(listen=listen, connect=connect, lease_ms=lease_ms, security=security)
+                 lease_ms: int = LEASE_MS, security: LinkSecurity | None = None, mode: str = "peer") -> zenoh.Session:
+    """A session of :func:`make_config`'s configuration (peer to peer unless ``mode="client"``: through a router)."""
+    cfg = make_config(listen=listen, connect=connect, lease_ms=lease_ms, security=security, mode=mode)
     try:
         return zenoh.open(cfg)
     except zenoh.ZError as e:
-        raise LinkConfigError(f"could not open a zenoh session (listen={listen}, connect={connect}): {e}; "
+        raise LinkConfigError(f"could not open a zenoh {mode} session (listen={listen}, connect={connect}): {e}; "
                               "check that the port is free and the address is right") from e
 
 
