@@ -286,3 +286,45 @@ def test_cli_router_serves_the_fleet_and_counts_refused_handshakes(fleet, tmp_pa
         p.wait(15)
     assert p.returncode == 0
     assert "TLS handshake refused (untrusted_certificate)" in p.stderr.read()
+
+
+def test_the_links_own_node_and_client_fly_a_fleet_through_the_router(tmp_path):
+    """Two simulated onboard nodes (``--fleet``: each hears the other's state) and one ground session with a
+    DroneClient per drone, all clients of a TLS router: a take-off reaches its drone only, and each node hears
+    the other through the router (which peer to peer over TLS their own ACLs would not let in)."""
+    from drone_link.ground.client import DroneClient
+    from drone_link.simulated.node import build_sim_node
+    from world.scene import Scene
+
+    ids = ("n1", "n2")
+    init_keys(tmp_path / "keys", list(ids))
+    ep = f"tls/127.0.0.1:{free_tcp_port()}"
+    router = FleetRouter([ep], RouterSecurity.from_dir(tmp_path / "keys", ids))
+    sessions, nodes, clients = [], [], []
+    try:
+        for d, start in zip(ids, ((-1.0, 0.0, 0.0), (1.0, 0.0, 0.0))):
+            sec = LinkSecurity.from_dir(tmp_path / "keys", "onboard", d).through_router()
+            sessions.append(open_session(mode="client", connect=[ep], security=sec))
+            others = tuple(o for o in ids if o != d)
+            nodes.append(build_sim_node(Scene(), start, drone_id=d, clock="sim", session=sessions[-1], security=sec,
+                                        fleet=others).start())
+        ground_sec = LinkSecurity.from_dir(tmp_path / "keys", "ground", list(ids)).through_router()
+        sessions.append(open_session(mode="client", connect=[ep], security=ground_sec))
+        clients = [DroneClient(d, session=sessions[-1], security=ground_sec) for d in ids]
+        assert all(c.wait_connected(20) for c in clients)
+        reply = clients[0].command("takeoff")
+        assert reply.accepted, reply
+        assert clients[0].wait_for(lambda st: st.p[2] > 0.3, 20) is not None
+        assert clients[1].state() is not None and clients[1].state().p[2] < 0.1  # n2 stayed on the floor
+        heard = [n.counters["fleet"].counts["accepted"] for n in nodes]
+        assert all(h > 0 for h in heard), heard
+        assert all(n.counters["fleet"].rejected == 0 for n in nodes)
+        assert router.as_dict()["authorised_sessions"] == 3 and router.as_dict()["unauthorised_sessions"] == 0
+    finally:
+        for c in clients:
+            c.close()
+        for n in nodes:
+            n.stop()
+        for s in sessions:
+            s.close()
+        router.close()
