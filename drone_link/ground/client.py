@@ -362,8 +362,10 @@ class DroneClient:
             ls = self._lockstep
             ls.holding.discard(id(judge))
             # answered when no judge holds it and somebody still waits (a waiter that has finished lets time stand)
-            if st.lockstep and st is self._latest and ls.answered != st.t and not ls.holding and ls.judges:
-                self._answer(st)
+            latest = self._latest  # the state the node waits on (a repeat of it carries the same t)
+            if (st.lockstep and latest is not None and latest.t == st.t and ls.answered != st.t and not ls.holding
+                    and ls.judges):
+                self._answer(latest)
 
     @contextmanager
     def judging(self, judge: Callable[[Telemetry], bool]) -> Iterator[None]:
