@@ -7,7 +7,7 @@ with exit status 2.
 
 Output (stdout, one JSON object a line): ``ready`` once listening, ``security`` whenever a count changes (refused
 TLS handshakes by reason, sessions of certificates outside the fleet, admitted sessions), ``stopped`` at the end.
-Each refusal is also logged on stderr (logger ``drone_link.link_guard``).
+Each refusal is also logged on stderr (logger ``drone_link.transport.link_guard``).
 """
 
 from __future__ import annotations
