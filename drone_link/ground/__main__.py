@@ -29,6 +29,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--drone-id", default="drone0")
     ap.add_argument("--connect", action="append", default=[])
     ap.add_argument("--listen", action="append", default=[])
+    ap.add_argument("--router", default=None, metavar="ENDPOINT",
+                    help="a fleet's zenoh router (agentic-diffusion router) to connect to as a client")
     ap.add_argument("--path", required=True, help="waypoints 'x,y,z;x,y,z;...' [m]")
     ap.add_argument("--timeout", type=float, default=30.0)
     ap.add_argument("--drop-refs", type=float, default=0.0, help="fraction of references to drop (fault injection)")
@@ -38,9 +40,13 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:
         security = security_from_args(args, "ground", args.drone_id)
-        client = DroneClient(args.drone_id, connect=args.connect, listen=args.listen,
-                             faults=LinkFaults(drop_refs=args.drop_refs, seed=args.seed), security=security,
-                             log_tap=ZenohLogTap.install() if security is not None else None)
+        if args.router and (args.listen or args.connect):
+            raise ValueError("--router replaces --listen/--connect: in a fleet the ground talks through the router")
+        link = (dict(connect=[args.router], mode="client",
+                     security=security.through_router() if security is not None else None) if args.router
+                else dict(connect=args.connect, listen=args.listen, security=security))
+        client = DroneClient(args.drone_id, faults=LinkFaults(drop_refs=args.drop_refs, seed=args.seed),
+                             log_tap=ZenohLogTap.install() if security is not None else None, **link)
     except ValueError as e:  # fail closed: no certificates beyond loopback, unusable certificate files
         print(f"error: {e}", file=sys.stderr)
         return 2

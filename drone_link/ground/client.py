@@ -183,17 +183,19 @@ class DroneClient:
         security: the ground :class:`~drone_link.transport.security.LinkSecurity` (mutual TLS + access control;
             required for endpoints beyond loopback); log_tap: count refused TLS handshakes from zenoh's log (CLI
             process only).
+        mode: ``"peer"`` (default) or ``"client"``: ``connect`` is a fleet's router (``agentic-diffusion router``;
+            ``security`` then ``.through_router()``).
     """
 
     def __init__(self, drone_id: str = "drone0", *, connect: list[str] | None = None, listen: list[str] | None = None,
                  session=None, observer: bool = False, ref_window: float = 1.0, ref_rate_hz: float = 100.0,
                  faults: LinkFaults | None = None, security: LinkSecurity | None = None,
-                 log_tap: ZenohLogTap | None = None) -> None:
+                 log_tap: ZenohLogTap | None = None, mode: str = "peer") -> None:
         self.keys = Keys(drone_id)
         self.ref_period = 1.0 / ref_rate_hz
         self._own_session = session is None
         self.session = session if session is not None else open_session(listen=listen, connect=connect,
-                                                                          security=security)
+                                                                          security=security, mode=mode)
         self.guard = LinkGuard(self.session, security, tap=log_tap)
         self.enc = Encoder()  # commands and paths
         self.counters = {"state": RejectCounter(), "events": RejectCounter()}

@@ -38,6 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                         help="zenoh endpoint to listen on (repeatable); default tls/0.0.0.0:7447 with "
                              "certificates, beyond loopback only with them")
+    parser.add_argument("--router", default=None, metavar="ENDPOINT",
+                        help="a fleet's zenoh router (agentic-diffusion router), e.g. tls/192.168.1.10:7447: the node "
+                             "connects to it as a client instead of listening (with --certs: the router's ACL)")
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                         help="zenoh endpoint to connect to, e.g. tls/192.168.1.10:7447 (repeatable)")
     parser.add_argument("--fleet", default="", metavar="ID,ID",
@@ -117,6 +120,17 @@ def flight_controller_node(vehicle, scene, args: argparse.Namespace, link: dict)
         raise
 
 
+def link_options(args: argparse.Namespace, security) -> dict:
+    """The session's keyword arguments: through ``--router`` as a client, else listening (by default on 7447)."""
+    if args.router:
+        if args.listen or args.connect:
+            raise ValueError("--router replaces --listen/--connect: a node in a fleet talks through the router only")
+        return dict(listen=[], connect=[args.router], mode="client",
+                    security=security.through_router() if security is not None else None)
+    listen = args.listen or ([] if args.connect else [f"{'tls' if security else 'tcp'}/0.0.0.0:7447"])
+    return dict(listen=listen, connect=args.connect, mode="peer", security=security)
+
+
 def serve(args: argparse.Namespace, make_node) -> int:
     """Put a node on the link and run it until SIGTERM/SIGINT. ``make_node(link) -> (node, owned)`` builds the
     node with the link's keyword arguments (listen, connect, security, log_tap); ``owned`` (or None) is closed
@@ -125,17 +139,17 @@ def serve(args: argparse.Namespace, make_node) -> int:
                         format="%(asctime)s onboard %(levelname)s %(message)s")
     try:
         security = security_from_args(args, "onboard", args.drone_id)
+        link = link_options(args, security)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    listen = args.listen or ([] if args.connect else [f"{'tls' if security else 'tcp'}/0.0.0.0:7447"])
     if args.realtime == "process":
         from drone_link.transport.session import enable_realtime
 
         log.warning("scheduling: %s", enable_realtime())  # before the session: zenoh's threads inherit it
     log_tap = ZenohLogTap.install() if security is not None else None
     try:
-        node, owned = make_node(dict(listen=listen, connect=args.connect, security=security, log_tap=log_tap))
+        node, owned = make_node(dict(link, log_tap=log_tap))
     except ValueError as e:  # no certificates beyond loopback, unusable certificate files, a bad port: fail closed
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -146,7 +160,8 @@ def serve(args: argparse.Namespace, make_node) -> int:
 
     signal.signal(signal.SIGTERM, _term)
     signal.signal(signal.SIGINT, _term)
-    print(json.dumps({"event": "ready", "drone_id": args.drone_id, "listen": listen, "connect": args.connect,
+    print(json.dumps({"event": "ready", "drone_id": args.drone_id, "listen": link["listen"],
+                      "connect": link["connect"], "mode": link["mode"],
                       "clock": node.cfg.clock, "vehicle": args.vehicle, "tls": security is not None}), flush=True)
     try:
         node.run()

@@ -127,18 +127,20 @@ class OnboardNode:
         security: the onboard :class:`~drone_link.transport.security.LinkSecurity` (mutual TLS + access control)
             of the session the node opens, or of ``session``; log_tap: a
             :class:`~drone_link.transport.link_guard.ZenohLogTap` to count refused TLS handshakes from (CLI only).
+        mode: ``"peer"`` (the default: the ground connects to the node) or ``"client"`` (``connect`` is a fleet's
+            router, ``agentic-diffusion router``; ``security`` then ``.through_router()``).
     """
 
     def __init__(self, vehicle: VehicleAdapter, config: OnboardConfig | None = None, *, session=None,
                  listen: list[str] | None = None, connect: list[str] | None = None,
                  controller: Controller | None = None, security: LinkSecurity | None = None,
-                 log_tap: ZenohLogTap | None = None) -> None:
+                 log_tap: ZenohLogTap | None = None, mode: str = "peer") -> None:
         self.cfg = config or OnboardConfig()
         self.keys = Keys(self.cfg.drone_id)
         self.clock: SimClock | WallClock = make_clock(self.cfg.clock)
         self._own_session = session is None
         self.session = session if session is not None else open_session(listen=listen, connect=connect,
-                                                                          security=security)
+                                                                          security=security, mode=mode)
         # refused handshakes and wrong-role sessions: counted here, reported with the message rejections
         self.guard = LinkGuard(self.session, security, tap=log_tap)
         self._inbox = _Inbox(self.cfg.watchdog.coast_after, self.cfg.fleet)

@@ -182,10 +182,11 @@ def start_sitl_drone(scene, start_xyz, *, drone_id: str = "drone0", seed: int = 
     return handle
 
 
-def spawn_onboard(scene, start_xyz, *, drone_id: str, clock: str, seed: int, listen: str,
+def spawn_onboard(scene, start_xyz, *, drone_id: str, clock: str, seed: int, listen: str | None,
                   mocap_dropouts=None, extra: list[str] | None = None):
     """Start ``agentic-diffusion onboard --sim`` as a subprocess (scene passed as a JSON file; its output goes to
-    ``proc.log_path``)."""
+    ``proc.log_path``); ``listen`` None: the node listens on nothing (``extra`` says how it connects, e.g.
+    ``--router``)."""
     import os
     import subprocess
     import tempfile
@@ -194,8 +195,8 @@ def spawn_onboard(scene, start_xyz, *, drone_id: str, clock: str, seed: int, lis
     with os.fdopen(fd, "w") as f:
         f.write(scene.model_dump_json())
     repo_root = str(Path(__file__).resolve().parents[1])
-    cmd = [sys.executable, "-m", "server.cli", "onboard", "--sim", "--drone-id", drone_id, "--listen", listen,
-           "--clock", clock, "--seed", str(seed), "--scene", scene_file,
+    cmd = [sys.executable, "-m", "server.cli", "onboard", "--sim", "--drone-id", drone_id,
+           *(["--listen", listen] if listen else []), "--clock", clock, "--seed", str(seed), "--scene", scene_file,
            "--start=" + ",".join(f"{v:.4f}" for v in np.asarray(start_xyz, float).reshape(3))]
     for a, b in mocap_dropouts or []:
         cmd += [f"--mocap-dropout={a}:{b}"]

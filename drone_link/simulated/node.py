@@ -28,7 +28,8 @@ def build_sim_node(scene, start_xyz, *, drone_id: str = "drone0", clock: str = "
                    mocap_dropouts: list[tuple[float, float]] | None = None,
                    lockstep_timeout: float | None = None, nmpc=None, start_yaw: float = 0.0,
                    fleet: tuple[str, ...] = (), min_separation_m: float = 0.75,
-                   security: LinkSecurity | None = None, log_tap: ZenohLogTap | None = None) -> OnboardNode:
+                   security: LinkSecurity | None = None, log_tap: ZenohLogTap | None = None,
+                   mode: str = "peer") -> OnboardNode:
     """An onboard node flying the simulated plant in ``scene`` from ``start_xyz`` (z < 0.1: on the floor), heading
     ``start_yaw`` [rad]."""
     params = QuadrotorParams()
@@ -45,7 +46,7 @@ def build_sim_node(scene, start_xyz, *, drone_id: str = "drone0", clock: str = "
                         lockstep_timeout=lockstep_timeout, nmpc=nmpc, fleet=tuple(fleet),
                         min_separation_m=min_separation_m)
     return OnboardNode(vehicle, cfg, session=session, listen=listen, connect=connect, security=security,
-                       log_tap=log_tap)
+                       log_tap=log_tap, mode=mode)
 
 
 def default_mocap(seed: int, dropouts: list[tuple[float, float]] | None = None) -> MotionCapture:

@@ -328,3 +328,30 @@ def test_the_links_own_node_and_client_fly_a_fleet_through_the_router(tmp_path):
         for s in sessions:
             s.close()
         router.close()
+
+
+def test_the_onboard_and_ground_processes_fly_through_a_router_with_router(tmp_path):
+    """``onboard --sim --router EP`` and ``python -m drone_link.ground --router EP``: two processes that never
+    meet, a router between them (plain TCP on loopback)."""
+    import subprocess
+    import sys
+
+    from drone_link.simulated.drones import spawn_onboard
+    from world.scene import Scene
+
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    router = FleetRouter([ep], None)
+    node = spawn_onboard(Scene(), (0.0, 0.0, 0.0), drone_id="rt1", clock="sim", seed=0, listen=None,
+                         extra=["--router", ep])
+    try:
+        out = subprocess.run([sys.executable, "-m", "drone_link.ground", "--drone-id", "rt1", "--router", ep,
+                              "--path=0,0,1;0.6,0,1", "--timeout", "30"], capture_output=True, text=True,
+                             timeout=120, cwd=REPO)
+    finally:
+        node.terminate()
+        node.wait(10)
+        router.close()
+    log = Path(node.log_path).read_text()
+    assert out.returncode == 0, out.stdout + out.stderr + log
+    assert json.loads(out.stdout.splitlines()[-1])["status"] == "reached"
+    assert '"mode": "client"' in log
