@@ -25,7 +25,7 @@ COMMANDS: list[tuple[tuple[str, ...], str, str]] = [
                                                 "markers)"),
     (("scene", "show"), "sim.show", "render both camera views and the occupancy of a generated scene"),
     (("dataset", "build"), "training.planner_dataset", "build a planner dataset (A* labels on generated scenes)"),
-    (("train",), "training.planner_train", "train a diffusion planner"),
+    (("train",), "training.pipeline", "train a model from a config (--config F), or a planner by epochs"),
     (("bench", "planner"), "bench.planner", "diffusion planners vs A*: success, length, latency"),
     (("bench", "movingai"), "bench.movingai", "write generated MovingAI .map files of the map styles"),
     (("bench", "nmpc"), "bench.nmpc", "NMPC: solve time (RTI vs IPOPT), tracking, clutter suite"),

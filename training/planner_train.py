@@ -305,7 +305,7 @@ def train(cfg: PlannerConfig, train_data, val_data, out_dir: str | Path, *, resu
 
 # ---- CLI -------------------------------------------------------------------------------------------------
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--planner", choices=["topview", "fpv"], default="topview")
+    p.add_argument("--planner", choices=["topview", "fpv"], default=None, help="default topview")
     p.add_argument("--data", default="data", help="dataset root (from `dataset build`), default ./data")
     p.add_argument("--out", default=None, help="checkpoint dir, default DATA/runs/PLANNER")
     p.add_argument("--epochs", type=int, default=None, help="override the config's epoch count")
@@ -327,6 +327,7 @@ def run(args: argparse.Namespace) -> int:
     from training.planner_dataset import DatasetError, load_split
 
     torch.set_num_threads(max(1, args.threads))
+    args.planner = args.planner or "topview"
     cfg = get_config(args.planner)
     tc = cfg.train
     overrides = {k: v for k, v in (("epochs", args.epochs), ("batch_size", args.batch_size), ("lr", args.lr))
