@@ -40,7 +40,7 @@ import shutil
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -65,7 +65,7 @@ class Dist:
     rank: int = 0
     world: int = 1
     local_rank: int = 0
-    device: torch.device = torch.device("cpu")
+    device: torch.device = field(default_factory=lambda: torch.device("cpu"))
     backend: str | None = None
 
     @property
@@ -215,8 +215,13 @@ class StepBatches:
 def validation_loss(model, schedule: NoiseSchedule, data, normalizer, pcfg: PlannerConfig, device,
                     batch_size: int = 64, seed: int = 1234) -> dict[str, float]:
     """Mean loss over the split with fixed seeded timesteps and noise (as ``planner_train.validation_loss``)."""
-    from training.planner_train import (condition_input, masked_channel_losses, noisy_input, planner_loss,
-                                        sample_timesteps)
+    from training.planner_train import (
+        condition_input,
+        masked_channel_losses,
+        noisy_input,
+        planner_loss,
+        sample_timesteps,
+    )
 
     was = model.training
     model.eval()
@@ -289,7 +294,7 @@ def hardware(dist: Dist) -> dict:
 
 def _git_commit() -> str | None:
     try:
-        out = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True,
+        out = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], check=False, capture_output=True, text=True,
                              timeout=10)
         return out.stdout.strip() or None
     except (OSError, subprocess.SubprocessError):
@@ -330,7 +335,7 @@ def train_pipeline(cfg: TrainingConfig, *, config_path: str | Path | None = None
     if threads:
         torch.set_num_threads(threads)
     if not dist.main:
-        log = lambda *_a, **_k: None  # noqa: E731
+        log = lambda *_a, **_k: None
     o = cfg.optim
     run_dir = Path(out or cfg.output.dir)
     if o.batch_size < dist.world:
@@ -390,7 +395,7 @@ def train_pipeline(cfg: TrainingConfig, *, config_path: str | Path | None = None
         f"val samples, global batch {o.batch_size} over {dist.world} process(es) on {dist.device}, "
         f"steps {step} -> {end} of {o.steps}")
     runs.append({"from_step": step, "world_size": dist.world, "device": str(dist.device),
-                 "started": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")})
+                 "started": dt.datetime.now(dt.UTC).isoformat(timespec="seconds")})
     t0 = time.time()
     mine = dist.shard(o.batch_size)
     weight = len(mine) * dist.world / o.batch_size  # so DDP's gradient mean is the global batch mean
@@ -462,7 +467,7 @@ def train_pipeline(cfg: TrainingConfig, *, config_path: str | Path | None = None
                     "loss_curve": curve_summary(losses)},
         "steps": o.steps, "global_batch": o.batch_size, "wall_time_s": round(wall, 2), "runs": st["runs"],
         "hardware": hardware(dist), "git_commit": _git_commit(),
-        "created": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+        "created": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
     }
     _atomic_text(json.dumps(manifest, indent=1), run_dir / "manifest.json")
     if export and cfg.output.export:

@@ -307,7 +307,8 @@ def train(cfg: PlannerConfig, train_data, val_data, out_dir: str | Path, *, resu
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--planner", choices=["topview", "fpv"], default=None, help="default topview")
     p.add_argument("--data", default="data", help="dataset root (from `dataset build`), default ./data")
-    p.add_argument("--out", default=None, help="checkpoint dir, default DATA/runs/PLANNER")
+    p.add_argument("--out", default=None, help="run dir; with --config default the config's output.dir, "
+                                              "else DATA/runs/PLANNER")
     p.add_argument("--epochs", type=int, default=None, help="override the config's epoch count")
     p.add_argument("--batch-size", type=int, default=None)
     p.add_argument("--lr", type=float, default=None)

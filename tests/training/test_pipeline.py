@@ -95,7 +95,7 @@ def test_two_processes_under_torchrun_draw_the_single_process_loss_curve(single,
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--standalone",
            "-m", "training.pipeline", "--config", str(TINY), "--out", str(tmp_path / "ddp"),
            "--data-cache", str(cache), "--threads", "1", "--no-progress"]
-    proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=240)
+    proc = subprocess.run(cmd, check=False, cwd=REPO, env=env, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     ddp = json.loads((tmp_path / "ddp" / "loss_curve.json").read_text())["loss"]
     one = res["loss_curve"]
@@ -108,7 +108,7 @@ def test_two_processes_under_torchrun_draw_the_single_process_loss_curve(single,
     # the EMA networks compute the same function (compared by output: the biases of convolutions that a
     # GroupNorm follows get ~0 gradient, which Adam's normalisation turns into steps of either sign, so those
     # parameters differ by rounding while the network does not)
-    (ma, ca, na, _), (mb, _, nb, _) = load_model(tmp_path / "ddp" / "last.pt"), load_model(out / "last.pt")
+    (ma, _, na, _), (mb, _, nb, _) = load_model(tmp_path / "ddp" / "last.pt"), load_model(out / "last.pt")
     g = torch.Generator().manual_seed(0)
     x_t, img = torch.randn(4, 3, 32, 32, generator=g), torch.rand(4, 32, 32, 4, generator=g) * 255
     t = torch.tensor([0, 30, 60, 99])
@@ -122,7 +122,7 @@ def test_a_stopped_run_resumed_is_the_uninterrupted_run(single, cache, tmp_path)
     out, res = single
     cfg = load_config(TINY)
     run = tmp_path / "stopped"
-    kw = dict(config_path=TINY, out=run, cache=cache, progress=False, threads=1, log=_quiet)
+    kw = {"config_path": TINY, "out": run, "cache": cache, "progress": False, "threads": 1, "log": _quiet}
     threads = torch.get_num_threads()
     try:
         half = train_pipeline(cfg, until=12, **kw)
