@@ -6,6 +6,10 @@ every numeric metric the two share with the ratio after/before, marks those outs
 the table as JSON (``--json``; flat keys ``<metric>_before``, ``<metric>_after``, ``<metric>_ratio`` under
 ``"metrics"``). Exit status 0 either way: a row outside the tolerance is a place to look, not a verdict (timings on
 a shared machine move with its load).
+
+Two ``bench scenarios`` results are also compared trial by trial: every field of every request but the wall-clock
+ones (``WALL_CLOCK_FIELDS``), so two runs of one seed on the simulated clock can be shown to fly the same trials
+(``trials_compared``, ``trials_identical``).
 """
 
 from __future__ import annotations
@@ -34,6 +38,21 @@ def numeric_metrics(path: Path) -> dict[str, float]:
             if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)}
 
 
+WALL_CLOCK_FIELDS = frozenset({"planning_latency_s", "first_reference_s", "wall_s", "tool_calls"})
+
+
+def scenario_trials(path: Path) -> dict[tuple[str, int], dict] | None:
+    """``bench scenarios`` trials by (scenario, trial): success and requests without wall-clock fields (None for
+    another benchmark's file)."""
+    scenarios = json.loads(path.read_text()).get("scenarios")
+    if not isinstance(scenarios, dict):
+        return None
+    return {(name, t["trial"]): {"success": t["success"],
+                                 "requests": [{k: v for k, v in r.items() if k not in WALL_CLOCK_FIELDS}
+                                              for r in t["requests"]]}
+            for name, sc in scenarios.items() for t in sc.get("trials", [])}
+
+
 def compare(before: dict[str, float], after: dict[str, float], keys=None) -> list[tuple[str, float, float, float]]:
     """(metric, before, after, after/before) for every metric both runs have (ratio nan when before is 0)."""
     shared = [k for k in before if k in after and (keys is None or k in keys)]
@@ -50,10 +69,18 @@ def run(args: argparse.Namespace) -> int:
     for k, b, a, r in rows:
         mark = "  <-" if math.isfinite(r) and abs(r - 1.0) > args.tolerance else ""
         print(f"{k:48s} {b:12.4g} {a:12.4g} {r:13.3f}{mark}")
+    metrics: dict = {}
+    for k, b, a, r in rows:
+        metrics.update({f"{k}_before": b, f"{k}_after": a, f"{k}_ratio": r if math.isfinite(r) else None})
+    trials_before, trials_after = scenario_trials(args.before), scenario_trials(args.after)
+    if trials_before is not None and trials_after is not None:
+        shared = [k for k in trials_before if k in trials_after]
+        same = [k for k in shared if trials_before[k] == trials_after[k]]
+        metrics.update(trials_compared=len(shared), trials_identical=len(same))
+        print(f"trials: {len(same)} of {len(shared)} identical in every field but the wall-clock ones")
+        for name, trial in sorted(set(shared) - set(same))[:10]:
+            print(f"  differs: {name} trial {trial}")
     if args.json is not None:
-        metrics = {}
-        for k, b, a, r in rows:
-            metrics.update({f"{k}_before": b, f"{k}_after": a, f"{k}_ratio": r if math.isfinite(r) else None})
         args.json.write_text(json.dumps({"benchmark": "compare", "before": str(args.before), "after": str(args.after),
                                          "tolerance": args.tolerance, "metrics": metrics}, indent=1))
     return 0

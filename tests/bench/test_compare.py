@@ -31,3 +31,23 @@ def test_a_file_without_metrics_is_refused_with_why(tmp_path, capsys):
     bad.write_text(json.dumps({"rows": []}))
     assert run(_args(bad, bad)) == 2
     assert "no top-level \"metrics\"" in capsys.readouterr().err
+
+
+def test_scenario_results_are_compared_trial_by_trial(tmp_path, capsys):
+    def result(path, flight_time, wall):
+        req = {"success": True, "flight_time_s": flight_time, "wall_s": wall, "planning_latency_s": wall}
+        path.write_text(json.dumps({"metrics": {"success_rate": 1.0}, "scenarios": {"s1": {"trials": [
+            {"trial": 0, "success": True, "requests": [req]},
+            {"trial": 1, "success": True, "requests": [dict(req, flight_time_s=3.0)]}]}}}))
+
+    a, b, c = tmp_path / "a.json", tmp_path / "b.json", tmp_path / "c.json"
+    result(a, 5.0, 1.0)
+    result(b, 5.0, 9.0)   # only wall-clock fields differ
+    result(c, 5.1, 1.0)   # trial 0 flew differently
+    out = tmp_path / "out.json"
+    assert run(_args(a, b, "--json", out)) == 0
+    assert json.loads(out.read_text())["metrics"]["trials_identical"] == 2
+    assert run(_args(a, c, "--json", out)) == 0
+    m = json.loads(out.read_text())["metrics"]
+    assert (m["trials_compared"], m["trials_identical"]) == (2, 1)
+    assert "differs: s1 trial 0" in capsys.readouterr().out
