@@ -38,14 +38,11 @@ def compiled_library(fn, *, compiler: str | None = None) -> Path | None:
         log.warning("no C compiler found; using the CasADi VM for %s", fn.name())
         return None
     with tempfile.TemporaryDirectory() as tmp:
-        cwd = os.getcwd()
-        try:
-            os.chdir(tmp)
-            cg = ca.CodeGenerator(f"{fn.name()}.c", {"with_header": False})
-            cg.add(fn)
-            cg.generate()
-        finally:
-            os.chdir(cwd)
+        # generate(prefix) writes into the folder: no chdir, which is process-wide and raced by a second thread
+        # compiling at the same time (two simulated drones in one process)
+        cg = ca.CodeGenerator(f"{fn.name()}.c", {"with_header": False})
+        cg.add(fn)
+        cg.generate(tmp + os.sep)
         src = Path(tmp, f"{fn.name()}.c").read_text()
     key = hashlib.sha256((src + " ".join(CFLAGS) + platform.machine() + ca.__version__).encode()).hexdigest()[:16]
     out = cache_dir() / f"{fn.name()}_{key}.so"

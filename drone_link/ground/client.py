@@ -44,6 +44,7 @@ from drone_link.drone import (
     PathRefused,
     Telemetry,
 )
+from drone_link.ground.fleet_clock import FleetClock
 from drone_link.ground.leg_flight import LegFlight
 from drone_link.transport.link_guard import LinkGuard, ZenohLogTap
 from drone_link.transport.presence import Presence
@@ -153,12 +154,15 @@ class Lockstep:
     """Who steps a sim-clock node: the waiters' judges, each run on every state where it arrives. A state is
     answered (the node takes its next step) once every judge has let it go: at once when all return True, else
     when the waiters whose judges held it call :meth:`DroneClient.release`. ``answered``: the t of the last state
-    answered; a repeat of it (the answer was lost) is answered again without judging."""
+    answered; a repeat of it (the answer was lost) is answered again without judging. ``fleet``: the clock shared
+    with other drones' clients, which answers them all together (:mod:`drone_link.ground.fleet_clock`)."""
 
-    def __init__(self) -> None:
+    def __init__(self, fleet: FleetClock | None = None) -> None:
         self.judges: list[Callable[[Telemetry], bool]] = []
         self.holding: set[int] = set()  # ids of the judges that held the latest state
         self.answered: float | None = None
+        self.fleet = fleet
+        self.busy = 0  # flights in progress: between their phases (no judge yet) the drone is not idle
 
 
 @dataclass
@@ -185,12 +189,15 @@ class DroneClient:
             process only).
         mode: ``"peer"`` (default) or ``"client"``: ``connect`` is a fleet's router (``agentic-diffusion router``;
             ``security`` then ``.through_router()``).
+        fleet_clock: a :class:`~drone_link.ground.fleet_clock.FleetClock` shared with the other drones' clients:
+            one simulated clock for them all (sim-clock nodes).
     """
 
     def __init__(self, drone_id: str = "drone0", *, connect: list[str] | None = None, listen: list[str] | None = None,
                  session=None, observer: bool = False, ref_window: float = 1.0, ref_rate_hz: float = 100.0,
                  faults: LinkFaults | None = None, security: LinkSecurity | None = None,
-                 log_tap: ZenohLogTap | None = None, mode: str = "peer") -> None:
+                 log_tap: ZenohLogTap | None = None, mode: str = "peer", fleet_clock: FleetClock | None = None
+                 ) -> None:
         self.keys = Keys(drone_id)
         self.ref_period = 1.0 / ref_rate_hz
         self._own_session = session is None
@@ -204,7 +211,9 @@ class DroneClient:
         self._latest: Telemetry | None = None
         self._listeners: dict[str, list[Callable]] = {"state": [], "events": []}
         self._recording: Recording | None = None
-        self._lockstep = Lockstep()
+        self._lockstep = Lockstep(fleet_clock)
+        if fleet_clock is not None:
+            fleet_clock.attach(self)
         self.onboard = Presence()
         self._closed = False
         self._leg_ids = itertools.count(1)
@@ -329,22 +338,55 @@ class DroneClient:
             if delay > 0:
                 self._stop.wait(delay)
 
-    def _answer(self, st: Telemetry) -> None:
+    def answer(self, st: Telemetry) -> None:
         """Let a simulated-clock node take its next step: answer its state ``st`` with one reference (the node
-        steps once per state answered, so a repeated answer is harmless)."""
+        steps once per state answered, so a repeated answer is harmless). Called when every judge let ``st`` go,
+        or by the fleet's clock."""
         if self._refs is not None and not self._closed:
             self._lockstep.answered = st.t
             self._refs.publish(st)
+
+    @property
+    def waiting(self) -> bool:
+        """Somebody waits on this drone (a judge is in place): its simulated time may advance."""
+        return bool(self._lockstep.judges)
+
+    def _let_go(self, st: Telemetry) -> None:
+        """Every judge let ``st`` go: answer it (somebody waits), or tell the fleet's clock this drone is ready. A
+        flight between two of its phases has no judge and is not idle: the fleet waits for it."""
+        ls = self._lockstep
+        if ls.fleet is not None:
+            if ls.judges or not ls.busy:
+                ls.fleet.ready(self, st)
+        elif ls.judges:
+            self.answer(st)
+
+    @contextmanager
+    def busy(self) -> Iterator[None]:
+        """A flight (or any caller's own sequence of waits) in progress on a drone of a fleet: between its waits the
+        fleet's clock does not treat the drone as idle, so no time passes that the flight did not wait for."""
+        with self._cond:
+            self._lockstep.busy += 1
+        try:
+            yield
+        finally:
+            with self._cond:
+                self._lockstep.busy -= 1
+            latest = self._latest
+            if latest is not None and latest.lockstep and self._lockstep.answered != latest.t:
+                with self._cond:
+                    self._let_go(latest)
 
     def _judge(self, st: Telemetry) -> None:
         """A lock-step state where it arrived (under the condition): every judge's verdict, answered if all go on."""
         ls = self._lockstep
         if st.repeat:
             if ls.answered == st.t:
-                self._answer(st)
+                self.answer(st)
             return
         if not ls.judges:
-            return  # nobody waits on the drone: time stands still
+            self._let_go(st)  # nobody waits on the drone: time stands still (unless its fleet moves on)
+            return
         ls.holding = set()
         for judge in list(ls.judges):
             try:
@@ -355,7 +397,7 @@ class DroneClient:
             if not go_on:
                 ls.holding.add(id(judge))
         if not ls.holding:
-            self._answer(st)
+            self._let_go(st)
 
     def release(self, judge: Callable[[Telemetry], bool], st: Telemetry) -> None:
         """The waiter of ``judge`` lets ``st`` go: answered once no other judge holds it (sim clock; nothing on a
@@ -363,11 +405,10 @@ class DroneClient:
         with self._cond:
             ls = self._lockstep
             ls.holding.discard(id(judge))
-            # answered when no judge holds it and somebody still waits (a waiter that has finished lets time stand)
+            # let go when no judge holds it (a waiter that has finished lets time stand, unless others wait)
             latest = self._latest  # the state the node waits on (a repeat of it carries the same t)
-            if (st.lockstep and latest is not None and latest.t == st.t and ls.answered != st.t and not ls.holding
-                    and ls.judges):
-                self._answer(latest)
+            if st.lockstep and latest is not None and latest.t == st.t and ls.answered != st.t and not ls.holding:
+                self._let_go(latest)
 
     @contextmanager
     def judging(self, judge: Callable[[Telemetry], bool]) -> Iterator[None]:
@@ -584,7 +625,8 @@ class DroneClient:
         except PathRefused as e:
             return flight.finish((FlightStatus.FAILED, str(e)))
         flight.record(self.start_recording(on_state))
-        return flight.finish(flight.connect() or flight.take_off() or flight.send(w) or flight.watch())
+        with self.busy():
+            return flight.finish(flight.connect() or flight.take_off() or flight.send(w) or flight.watch())
 
     def close(self) -> None:
         if self._closed:

@@ -369,6 +369,9 @@ class FlightExecutive:
 
     def _keep_separation(self, t: float, x: np.ndarray, reading: VehicleReading, *, fresh: bool) -> None:
         """The other drones as the NMPC's moving obstacles; a hold when one is closer than the separation."""
+        if self.lockstep:
+            self.fleet.wait_for_step(t, self.cfg.period)
+            self.fleet.before = t  # one fleet clock: the neighbours' states of the steps before this one
         self.ctrl.set_obstacles(list(self.cfg.obstacles) + self.fleet.cylinders(self.vehicle.params.arm_radius))
         close = self.fleet.too_close(x[P], x[V]) if fresh else None
         if close is not None and self.watchdog.mode in (Mode.TRACK, Mode.COAST, Mode.HOVER, Mode.TAKEOFF):

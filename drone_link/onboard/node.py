@@ -216,7 +216,7 @@ class OnboardNode:
     def _on_neighbour(self, other: str, sample: zenoh.Sample) -> None:
         msg = receive(sample.payload.to_bytes(), MsgType.STATE, self.counters["fleet"], self._inbox.fleet_guards[other])
         if msg is not None:
-            self.executive.fleet.update(other, msg.body.x, msg.body.mode, self.clock.now())
+            self.executive.fleet.update(other, msg.body.x, msg.body.mode, msg.body.t)
 
     def _on_query(self, query: zenoh.Query) -> None:
         # commands are applied by the loop's thread (the mode machine has one owner); paths need no loop state

@@ -14,6 +14,7 @@ import numpy as np
 
 from drone_link.drone import LinkError
 from drone_link.ground.client import DroneClient, LinkFaults
+from drone_link.ground.fleet_clock import FleetClock
 from drone_link.transport.security import LinkSecurity
 
 
@@ -117,6 +118,60 @@ def start_sim_drone(scene, start_xyz, *, drone_id: str = "drone0", clock: str = 
         handle.stop()
         raise LinkError(f"simulated drone {drone_id!r} did not come up on {endpoint} within {connect_timeout_s} s")
     return handle
+
+
+class SimFleet:
+    """Several simulated drones in one arena on one simulated clock (:func:`start_sim_fleet`): ``drones`` by id,
+    ``clock`` the :class:`~drone_link.ground.fleet_clock.FleetClock` their clients share. ``stop()`` ends them."""
+
+    def __init__(self, drones: dict[str, SimDroneHandle], clock: FleetClock, session) -> None:
+        self.drones = drones
+        self.clock = clock
+        self.session = session
+
+    def stop(self) -> None:
+        try:
+            for handle in self.drones.values():
+                handle.stop()
+        finally:
+            self.session.close()
+
+    def __enter__(self) -> "SimFleet":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+def start_sim_fleet(scene, starts: dict[str, tuple[float, float, float]], *, seed: int = 0,
+                    min_separation_m: float = 0.75, connect_timeout_s: float = 60.0) -> SimFleet:
+    """One simulated drone per id of ``starts`` (its start position [m]), each onboard node keeping clear of the
+    others (``fleet``), every node and client on one zenoh session (deliveries in the publisher's thread: a node
+    sees the others' states of the very step it answers) and one :class:`FleetClock`: the same seed gives the
+    same fleet trial at any machine load. Drone ``i`` (in the order of ``starts``) is seeded ``seed + i``."""
+    from drone_link.simulated.node import build_sim_node
+    from drone_link.transport.session import free_tcp_port, open_session
+
+    ids = list(starts)
+    session = open_session(listen=[f"tcp/127.0.0.1:{free_tcp_port()}"])
+    clock = FleetClock()
+    drones: dict[str, SimDroneHandle] = {}
+    try:
+        for i, drone_id in enumerate(ids):
+            node = build_sim_node(scene, starts[drone_id], drone_id=drone_id, clock="sim", seed=seed + i,
+                                  session=session, fleet=tuple(d for d in ids if d != drone_id),
+                                  min_separation_m=min_separation_m).start()
+            client = DroneClient(drone_id, session=session, fleet_clock=clock)
+            drones[drone_id] = SimDroneHandle(client, node=node)
+        for drone_id, handle in drones.items():
+            if not handle.client.wait_connected(connect_timeout_s):
+                raise LinkError(f"simulated drone {drone_id!r} did not come up within {connect_timeout_s} s")
+    except BaseException:
+        for handle in drones.values():
+            handle.stop()
+        session.close()
+        raise
+    return SimFleet(drones, clock, session)
 
 
 class SitlDroneHandle(SimDroneHandle):

@@ -75,18 +75,18 @@ def test_a_neighbour_is_a_moving_obstacle_and_too_close_holds():
     assert ex.watchdog.mode is Mode.HOVER and spy.obstacles == []   # no neighbour heard yet
     x = hover_state((1.5, 0.0, 1.0))
     x[3] = -1.0                                                      # flying towards us at 1 m/s
-    ex.fleet.update("other", x, Mode.TRACK, 0.01)
+    ex.fleet.update("other", x, Mode.TRACK, 0.0)  # its state of the step before
     step(ex, 0.01)
     (cyl,) = spy.obstacles
     assert cyl[0] == pytest.approx(1.5 - 0.3) and cyl[2] == pytest.approx(MIN_SEP - 0.30)  # ahead by its velocity
     assert ex.watchdog.mode is Mode.HOVER
-    ex.fleet.update("other", hover_state((0.6, 0.1, 1.0)), Mode.HOVER, 0.02)
+    ex.fleet.update("other", hover_state((0.6, 0.1, 1.0)), Mode.HOVER, 0.01)
     step(ex, 0.02)
     assert ex.watchdog.mode is Mode.HOLD and ex.watchdog.cause is Cause.SEPARATION
     assert any(e.code is EventCode.TRANSITION and e.cause is Cause.SEPARATION for e in out.events)
     outcome, why = ex.command(Command.RESUME, None)
     assert outcome is Outcome.TOO_CLOSE and "other" in why
-    ex.fleet.update("other", hover_state((2.0, 1.5, 1.0)), Mode.HOVER, 0.03)
+    ex.fleet.update("other", hover_state((2.0, 1.5, 1.0)), Mode.HOVER, 0.02)
     step(ex, 0.03)
     assert ex.command(Command.RESUME, None)[0] is Outcome.ACCEPTED and ex.watchdog.mode is Mode.HOVER
 
@@ -97,9 +97,20 @@ def test_a_lost_neighbour_stays_where_it_was_seen_until_it_is_seen_landed():
     for k in range(200):  # two seconds without a word from it
         step(ex, 0.01 * k)
     assert [c[:2] for c in spy.obstacles] == [pytest.approx((1.2, -0.4))]
-    ex.fleet.update("other", hover_state((1.2, -0.4, 0.0)), Mode.LANDED, 2.0)
+    ex.fleet.update("other", hover_state((1.2, -0.4, 0.0)), Mode.LANDED, 1.99)
     step(ex, 2.0)
     assert spy.obstacles == []
+
+
+def test_on_the_sim_clock_a_neighbours_state_of_the_same_step_waits_for_the_next():
+    """One fleet clock: at node time t a node flies on the others' states from before t, never on one that may or
+    may not have arrived while it flies t (the same trial at any thread timing)."""
+    ex, _, spy = hovering_executive()
+    ex.fleet.update("other", hover_state((1.0, 0.0, 1.0)), Mode.HOVER, 0.5)  # the same step's state, early
+    step(ex, 0.5)
+    assert spy.obstacles == []
+    step(ex, 0.51)
+    assert [c[:2] for c in spy.obstacles] == [pytest.approx((1.0, 0.0))]
 
 
 def test_a_fleet_that_names_the_drone_itself_is_refused():
