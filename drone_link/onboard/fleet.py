@@ -109,15 +109,6 @@ class Fleet:
             out.append((float(c[0]), float(c[1]), self.radius, float(n.p[2] + arm_radius)))
         return out
 
-    def nearest(self, p: np.ndarray) -> tuple[str, float] | None:
-        """The closest airborne neighbour to ``p`` and its centre distance [m] (None without one)."""
-        best = None
-        for k, n in self.airborne().items():
-            d = math.dist(p, n.p)
-            if best is None or d < best[1]:
-                best = (k, d)
-        return best
-
     def too_close(self, p: np.ndarray, v: np.ndarray | None = None) -> tuple[str, float] | None:
         """The neighbour closer than the separation, or (with our velocity ``v``) closing so fast that it will be
         within ``BRAKE_S``: (id, centre distance now) or None."""
