@@ -372,7 +372,10 @@ class OnboardNode:
             except Exception:  # noqa: BLE001 - the loop keeps the vehicle safe whatever happens
                 log.exception("onboard step failed; commanding a level hover")
                 self.executive.fail_safe_write(t)
-            self._report_rejections()
+            try:
+                self._report_rejections()
+            except Exception:  # noqa: BLE001 - a report must never stop the control loop
+                log.exception("rejection report failed")
             self._pace.stepped_at = self._pace.sent_at = time.monotonic()
             if self.lockstep:
                 self.clock.advance(self.cfg.period)
@@ -418,7 +421,11 @@ class OnboardNode:
                 command, body, query = self._commands.get_nowait()
             except queue.Empty:
                 return
-            outcome, why = self.executive.command(command, body.arg)
+            try:
+                outcome, why = self.executive.command(command, body.arg)
+            except Exception as e:  # noqa: BLE001 - a failing command is refused; the loop goes on
+                log.exception("command %s failed", command.label)
+                outcome, why = Outcome.REFUSED_IN_MODE, f"{command.label} failed on the node: {e}"
             self._reply(query, outcome, why)
 
     def _vehicle_lost(self, why: str) -> None:

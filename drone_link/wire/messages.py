@@ -524,7 +524,8 @@ class RejectCounter:
 
     @property
     def rejected(self) -> int:
-        return sum(v for k, v in self.counts.items() if k != "accepted")
+        # a copy first (one C call under the GIL): a receiver's thread may add a reason while the loop sums
+        return sum(v for k, v in dict(self.counts).items() if k != "accepted")
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.counts)

@@ -192,3 +192,34 @@ def test_stream_guard_tracks_several_senders_and_catches_old_epoch_replays():
     with pytest.raises(MessageError) as e:
         g.check(a1.header, 0.0)  # replay from the first sender after the switch
     assert e.value.reason is Reject.OUT_OF_ORDER
+
+
+
+def test_a_reject_counter_sums_while_another_thread_adds_reasons():
+    """The node's loop sums its counters while zenoh's threads add new reasons to them (it once died of "dictionary
+    changed size during iteration")."""
+    import sys
+    import threading
+
+    from drone_link.wire.messages import MessageError, Reject, RejectCounter
+
+    ctr = RejectCounter()
+    done = threading.Event()
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # hand the GIL over as often as possible: the race needs a switch mid-iteration
+
+    def add() -> None:
+        for i in range(3000):  # a new key every time: the dict grows while it is summed
+            ctr.counts[f"reason-{i}"] += 1
+        done.set()
+
+    th = threading.Thread(target=add)
+    th.start()
+    try:
+        while not done.is_set():
+            ctr.rejected
+    finally:
+        th.join()
+        sys.setswitchinterval(old)
+    ctr.reject(MessageError(Reject.STALE, "late"))
+    assert ctr.rejected == sum(ctr.counts.values()) == 3001
