@@ -15,6 +15,7 @@ from drone_link.drone import FlightStatus
 from drone_link.ground.client import DroneClient, LinkFaults
 from drone_link.transport.link_guard import ZenohLogTap
 from drone_link.transport.security import add_certificate_arguments, security_from_args
+from drone_link.transport.session import router_client
 
 
 def _parse_path(text: str) -> np.ndarray:
@@ -40,10 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:
         security = security_from_args(args, "ground", args.drone_id)
-        if args.router and (args.listen or args.connect):
-            raise ValueError("--router replaces --listen/--connect: in a fleet the ground talks through the router")
-        link = (dict(connect=[args.router], mode="client",
-                     security=security.through_router() if security is not None else None) if args.router
+        link = (router_client(args.router, security, listen=args.listen, connect=args.connect) if args.router
                 else dict(connect=args.connect, listen=args.listen, security=security))
         client = DroneClient(args.drone_id, faults=LinkFaults(drop_refs=args.drop_refs, seed=args.seed),
                              log_tap=ZenohLogTap.install() if security is not None else None, **link)

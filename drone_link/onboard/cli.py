@@ -15,7 +15,7 @@ from drone_link.onboard.geofence import Geofence
 from drone_link.onboard.node import OnboardNode
 from drone_link.transport.link_guard import ZenohLogTap
 from drone_link.transport.security import add_certificate_arguments, security_from_args
-from drone_link.transport.session import REALTIME_DEFAULT, REALTIME_MODES
+from drone_link.transport.session import REALTIME_DEFAULT, REALTIME_MODES, router_client
 
 log = logging.getLogger(__name__)
 
@@ -123,10 +123,7 @@ def flight_controller_node(vehicle, scene, args: argparse.Namespace, link: dict)
 def link_options(args: argparse.Namespace, security) -> dict:
     """The session's keyword arguments: through ``--router`` as a client, else listening (by default on 7447)."""
     if args.router:
-        if args.listen or args.connect:
-            raise ValueError("--router replaces --listen/--connect: a node in a fleet talks through the router only")
-        return dict(listen=[], connect=[args.router], mode="client",
-                    security=security.through_router() if security is not None else None)
+        return router_client(args.router, security, listen=args.listen, connect=args.connect)
     listen = args.listen or ([] if args.connect else [f"{'tls' if security else 'tcp'}/0.0.0.0:7447"])
     return dict(listen=listen, connect=args.connect, mode="peer", security=security)
 

@@ -163,6 +163,15 @@ def open_session(*, listen: list[str] | None = None, connect: list[str] | None =
                               "check that the port is free and the address is right") from e
 
 
+def router_client(router: str, security: LinkSecurity | None, *, listen: list[str], connect: list[str]) -> dict:
+    """``open_session`` keyword arguments for a client of a fleet's router at ``router`` (the CLIs' ``--router``);
+    ValueError when ``listen``/``connect`` are given too: in a fleet a session talks through the router only."""
+    if listen or connect:
+        raise ValueError("--router replaces --listen/--connect: in a fleet every session talks through the router only")
+    return dict(listen=[], connect=[router], mode="client",
+                security=security.through_router() if security is not None else None)
+
+
 def direct_callback(fn):
     """``fn`` as a subscriber handler that runs on the zenoh thread that received the sample.
 

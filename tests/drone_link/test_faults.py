@@ -167,7 +167,7 @@ def test_garbage_on_every_key_is_counted_and_ignored(procs, clients):
                     list(attacker.get(keys.info, payload=b, timeout=2.0))
             # well-formed but wrong: replayed references, NaN states/events, a path outside the fence
             for old_seq in (1, 2, 3):  # replays of the live ground's early references (same epoch, old seq)
-                attacker.put(keys.ref, _pack(MsgType.REF, client.enc.epoch, old_seq, client.state().t,
+                attacker.put(keys.ref, _pack(MsgType.REF, client.ref_epoch, old_seq, client.state().t,
                                              encode_body(RefMsg(1, 1.0, RefFlags.FOLLOW))[1]))
             x = np.zeros(13)
             x[6] = 1.0
