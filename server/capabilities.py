@@ -80,6 +80,20 @@ class HasDrone(Protocol):
 
 
 @runtime_checkable
+class InFleetSky(Protocol):
+    """A fleet drone's context: the ``tools.navigation.sky.Sky`` it reserves its paths in (None alone)."""
+
+    sky: Any
+
+
+@runtime_checkable
+class HasHome(Protocol):
+    """A fleet drone's start pad (x, y, z) [m], where it lands once its mission is over (None: land in place)."""
+
+    home: tuple[float, float, float] | None
+
+
+@runtime_checkable
 class HasScene(Protocol):
     """A simulated world's scene, for the pictures in a report (never read back by the tools)."""
 

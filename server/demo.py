@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import sys
 import time
@@ -35,6 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("out/demo"), help="report directory (out/ is git-ignored)")
     parser.add_argument("--agent", choices=["auto", "claude", "offline"], default="auto",
                         help="'auto' = Claude when ANTHROPIC_API_KEY is set, else the offline agent")
+    parser.add_argument("--drones", type=int, default=1, help="simulated drones in the arena (default 1): drone0 "
+                                                              "... droneN-1, each onboard node its own process; "
+                                                              "the targets are split among them")
     parser.add_argument("--vehicle", choices=["sim", "betaflight-sitl"], default="sim",
                         help="sim: NMPC thrusts into the plant, simulated clock (default, fast); betaflight-sitl: "
                              "through Betaflight 4.6 SITL, real time (docs/fc.md)")
@@ -79,52 +83,63 @@ class _ProgressBar:
 
 async def run_demo(instructions: list[str], *, scenario: str | None, seed: int, out: Path, agent_name: str,
                    context: Any = None, tools: Any = None, agent_factory: Any = None,
-                   site: Path | None = None, vehicle: str = "sim") -> list[dict[str, Any]]:
-    """Run ``instructions`` in one conversation; returns one summary dict per instruction."""
+                   site: Path | None = None, vehicle: str = "sim", drones: int = 1) -> list[dict[str, Any]]:
+    """Run ``instructions`` in one conversation; returns one summary dict per instruction. ``drones`` > 1 flies
+    a simulated fleet (``server.world.build_contexts``), every request split among its drones."""
     from server.capabilities import close_context
+    from server.fleet import Fleet
     from server.flight_record import RECORD_NAME, recorder_for
     from server.mcp_server import build_mcp_server
     from server.missions import default_agent_factory
     from server.settings import get_settings
     from server.tool_runtime import ToolRuntime
-    from server.world import build_context, world_spec
+    from server.world import build_context, build_contexts, drone_ids, world_spec
 
     settings = get_settings()
     agent_name = settings.resolve_agent(agent_name)
     own_context = context is None
+    kw = dict(detector_backend=settings.detector_backend, detector_model_dir=settings.detector_model_dir,
+              allow_downloads=settings.allow_downloads)
     if own_context:
         spec = world_spec(site=site, scenario=scenario, seed=seed)
-        context = await asyncio.to_thread(build_context, spec,
-                                          detector_backend=settings.detector_backend,
-                                          detector_model_dir=settings.detector_model_dir,
-                                          allow_downloads=settings.allow_downloads, vehicle=vehicle)
+        ids = drone_ids(spec, drones, settings.drone_id)
+        contexts = (await asyncio.to_thread(build_contexts, spec, ids, **kw)) if len(ids) > 1 else \
+            {ids[0]: await asyncio.to_thread(build_context, spec, vehicle=vehicle, **kw)}
+    else:
+        contexts = {settings.drone_id: context}
     if tools is None:
         from tools.registry import TOOLS as tools
-    runtime = ToolRuntime(tools, context, workers=settings.workers, drone_id=settings.drone_id,
-                          allow_real_vehicle=settings.fly_real_vehicle)
-    server = build_mcp_server(runtime, max_image_bytes=settings.max_image_bytes)
+    fleet = Fleet([ToolRuntime(tools, ctx, workers=settings.workers, drone_id=d,
+                               allow_real_vehicle=settings.fly_real_vehicle) for d, ctx in contexts.items()])
+    server = build_mcp_server(fleet, max_image_bytes=settings.max_image_bytes)
     agent = (agent_factory or default_agent_factory(settings))(agent_name)
     out.mkdir(parents=True, exist_ok=True)
     summaries: list[dict[str, Any]] = []
-    recorder = recorder_for(context, out / RECORD_NAME, instructions=instructions, agent=agent_name,
-                            scenario=scenario, seed=seed)
+    every = list(contexts.values())
+    recorder = recorder_for(every if len(every) > 1 else every[0], out / RECORD_NAME, instructions=instructions,
+                            agent=agent_name, scenario=scenario, seed=seed)
     try:
-        with runtime.recording(recorder):
-            await _run_conversation(instructions, agent, agent_name, server, context, out, summaries, recorder)
+        with contextlib.ExitStack() as recording:
+            for runtime in fleet:
+                recording.enter_context(runtime.recording(recorder, close=False))
+            await _run_conversation(instructions, agent, agent_name, server, fleet, out, summaries, recorder)
+        recorder.close()
     finally:
-        runtime.close()
+        fleet.close()
         if own_context:
-            await asyncio.to_thread(close_context, context)
+            for ctx in contexts.values():
+                await asyncio.to_thread(close_context, ctx)
     _write_index(out, summaries, scenario, seed, agent_name)
     return summaries
 
 
-async def _run_conversation(instructions: list[str], agent: Any, agent_name: str, server: Any, context: Any,
+async def _run_conversation(instructions: list[str], agent: Any, agent_name: str, server: Any, fleet: Any,
                             out: Path, summaries: list[dict[str, Any]], recorder: Any) -> None:
     """The requests one after the other in one conversation; a summary per request into ``summaries``."""
     from mcp import Client
 
     from server.agents.base import ToolSession
+    from server.missions import park_landed
     from server.report import DroneTrack, write_artifacts
 
     history: list[Any] = []
@@ -141,20 +156,24 @@ async def _run_conversation(instructions: list[str], agent: Any, agent_name: str
                     recorder.event(kind, data)
 
             t0 = time.perf_counter()
-            track = DroneTrack(context).start()
+            tracks = {r.drone_id: DroneTrack(r.context).start() for r in fleet}
+            session = ToolSession(client, sink, drones=fleet.ids if len(fleet) > 1 else None)
             try:
-                outcome = await agent.run(instruction, ToolSession(client, sink), history=history)
+                outcome = await agent.run(instruction, session, history=history)
+                if len(fleet) > 1:  # as a server's fleet missions end: landed, out of the others' way
+                    await asyncio.gather(*(asyncio.to_thread(park_landed, r.context) for r in fleet))
             finally:
-                points = await track.stop()
+                points = {d: await t.stop() for d, t in tracks.items()}
             wall = time.perf_counter() - t0
             history = outcome.history
             recorder.event("request_finished", {"index": i, "instruction": instruction, "success": outcome.success,
                                                 "reply": outcome.reply})
-            names = await asyncio.to_thread(write_artifacts, dict(outcome.model_dump(), track=points), context,
-                                            out / f"request_{i}", events)
+            lead = fleet.lead.drone_id
+            data = dict(outcome.model_dump(), track=points[lead], tracks=points if len(points) > 1 else None)
+            names = await asyncio.to_thread(write_artifacts, data, fleet.lead.context, out / f"request_{i}", events)
             summaries.append({"instruction": instruction, "success": outcome.success, "reply": outcome.reply,
                               "wall_s": round(wall, 2), "dir": f"request_{i}", "artifacts": names,
-                              "legs": [(leg["target"], leg["view"], leg["status"])
+                              "legs": [(leg["target"], leg["view"], leg["status"], leg.get("drone", lead))
                                        for leg in (outcome.result or {}).get("legs", [])],
                               "usage": outcome.usage.model_dump()})
 
@@ -163,7 +182,7 @@ def _write_index(out: Path, summaries: list[dict[str, Any]], scenario: str | Non
     lines = ["# AgenticDiffusion demo", "", f"- scenario: `{scenario or 'generated arena'}`, seed {seed}",
              f"- agent: `{agent}`", "", "| # | instruction | outcome | legs | wall time [s] |", "|---|---|---|---|---|"]
     for i, s in enumerate(summaries, 1):
-        legs = ", ".join(f"{t} ({v}): {st}" for t, v, st in s["legs"]) or "-"
+        legs = ", ".join(f"{t} ({v}, {d}): {st}" for t, v, st, d in s["legs"]) or "-"
         lines.append(f"| {i} | [{s['instruction']}]({s['dir']}/report.md) | "
                      f"{'success' if s['success'] else 'failed'} | {legs} | {s['wall_s']} |")
     lines.append("")
@@ -200,7 +219,8 @@ def run(args: argparse.Namespace) -> int:
     instructions = args.instruction and [" ".join(args.instruction)] or _scenario_requests(scenario)
     try:
         summaries = asyncio.run(run_demo(instructions, scenario=scenario, seed=seed, out=args.out,
-                                         agent_name=args.agent, site=site, vehicle=args.vehicle))
+                                         agent_name=args.agent, site=site, vehicle=args.vehicle,
+                                         drones=args.drones))
     except Exception as exc:  # a clear message instead of a traceback for a user's mistake
         from sensors.base import SensorError
         from server.world import UnknownScenario
@@ -211,8 +231,8 @@ def run(args: argparse.Namespace) -> int:
         raise
     for i, s in enumerate(summaries, 1):
         print(f"{i}. {s['instruction']!r}: {'SUCCESS' if s['success'] else 'FAILED'} ({s['wall_s']} s)")
-        for target, view, status in s["legs"]:
-            print(f"     {target:<20} {view:<4} {status}")
+        for target, view, status, drone in s["legs"]:
+            print(f"     {target:<20} {view:<4} {drone:<8} {status}")
         print(f"     {s['reply']}")
     print(f"report: {args.out / 'report.md'}")
     return 0 if summaries and all(s["success"] for s in summaries) else EXIT_REQUEST_FAILED

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request, status
+from fastapi import Depends, HTTPException, Query, Request, status
 
 from server.auth import token_matches
+from server.fleet import Fleet
 from server.missions import MissionService
 from server.settings import Settings
 from server.store import MissionStore
@@ -25,8 +26,23 @@ def get_service(request: Request) -> MissionService:
     return request.app.state.service
 
 
-def get_runtime(request: Request) -> ToolRuntime:
-    return request.app.state.runtime
+def get_fleet(request: Request) -> Fleet:
+    return request.app.state.fleet
+
+
+def get_runtime(request: Request, drone: Annotated[str | None, Query(
+        max_length=32, description="which drone (GET /drones lists them); may be left out with one drone")] = None
+                ) -> ToolRuntime:
+    """The runtime of the drone a request names (``?drone=``): 404 for one this server does not fly, 422 when
+    several could be meant."""
+    from server.fleet import UnknownDrone
+
+    fleet: Fleet = request.app.state.fleet
+    try:
+        return fleet.runtime(drone)
+    except UnknownDrone as exc:
+        code = status.HTTP_422_UNPROCESSABLE_CONTENT if drone is None else status.HTTP_404_NOT_FOUND
+        raise HTTPException(code, str(exc)) from None
 
 
 def require_token(request: Request) -> None:
@@ -41,4 +57,5 @@ SettingsDep = Annotated[Settings, Depends(get_settings_dep)]
 StoreDep = Annotated[MissionStore, Depends(get_store)]
 ServiceDep = Annotated[MissionService, Depends(get_service)]
 RuntimeDep = Annotated[ToolRuntime, Depends(get_runtime)]
+FleetDep = Annotated[Fleet, Depends(get_fleet)]
 AuthDep = Depends(require_token)

@@ -25,6 +25,7 @@ from mcp.server.mcpserver.exceptions import ToolError as MCPToolError
 from mcp_types import CallToolResult, ImageContent, TextContent, ToolAnnotations
 from pydantic import BaseModel, Field, ValidationError
 
+from server.fleet import Fleet, UnknownDrone
 from server.images import view_pngs_b64
 from server.tool_runtime import ToolCancelled, ToolRuntime, ToolSpecLike
 from world.validation import error_summary
@@ -32,6 +33,7 @@ from world.validation import error_summary
 log = logging.getLogger(__name__)
 
 SERVER_NAME = "agentic-diffusion"
+DRONE_ARGUMENT = "drone"  # every tool's optional address: which drone of the fleet acts
 
 
 class ServedToolSpec(ToolSpecLike, Protocol):
@@ -61,8 +63,8 @@ class DroneToolServer(MCPServer):
     async def call_tool(self, name: str, arguments: dict[str, Any], context: Context | None = None) -> Any:
         model = self._input_models.get(name)
         if model is not None:
-            try:
-                model.model_validate(arguments)
+            try:  # the drone address is the server's, not the tool's
+                model.model_validate({k: v for k, v in arguments.items() if k != DRONE_ARGUMENT})
             except ValidationError as exc:
                 raise MCPToolError(_format_validation(exc)) from exc
         return await super().call_tool(name, arguments, context)
@@ -101,16 +103,28 @@ def _result_for(spec: ServedToolSpec, out: BaseModel, runtime: ToolRuntime, max_
     return CallToolResult(content=content, structured_content=structured)
 
 
-def _make_tool_function(spec: ServedToolSpec, runtime: ToolRuntime, max_image_bytes: int):
-    """An async function whose signature is the input model's fields (so MCP derives the argument schema)."""
+def _drone_field(fleet: Fleet) -> Any:
+    ids = ", ".join(fleet.ids)
+    text = (f"the drone that acts: one of {ids}; may be left out" if len(fleet) == 1 else
+            f"the drone that acts: one of {ids} (required: this server flies {len(fleet)} drones)")
+    return Field(default=None, description=text, pattern=r"^[A-Za-z0-9_-]{1,32}$")
 
-    async def call(ctx: Context, **arguments: Any) -> CallToolResult:
+
+def _make_tool_function(spec: ServedToolSpec, fleet: Fleet, max_image_bytes: int):
+    """An async function whose signature is the input model's fields plus the optional ``drone`` (so MCP derives
+    the argument schema); the call runs on that drone's runtime."""
+
+    async def call(ctx: Context, drone: str | None = None, **arguments: Any) -> CallToolResult:
         async def progress(done: float, total: float | None, message: str | None) -> None:
             try:
                 await ctx.report_progress(done, total, message)
             except Exception:  # a client that left must not break the flight
                 log.debug("progress notification for %s not delivered", spec.name, exc_info=True)
 
+        try:
+            runtime = fleet.runtime(drone)
+        except UnknownDrone as exc:
+            raise MCPToolError(f"[unknown_drone] {exc}") from exc
         try:
             inp = spec.input_model.model_validate(
                 {k: (v.model_dump() if isinstance(v, BaseModel) else v) for k, v in arguments.items()})
@@ -122,8 +136,11 @@ def _make_tool_function(spec: ServedToolSpec, runtime: ToolRuntime, max_image_by
             raise MCPToolError(text) from exc
         return _result_for(spec, out, runtime, max_image_bytes)
 
-    params = [inspect.Parameter("ctx", inspect.Parameter.KEYWORD_ONLY, annotation=Context)]
-    annotations: dict[str, Any] = {"ctx": Context}
+    drone_annotation = Annotated[str | None, _drone_field(fleet)]
+    params = [inspect.Parameter("ctx", inspect.Parameter.KEYWORD_ONLY, annotation=Context),
+              inspect.Parameter(DRONE_ARGUMENT, inspect.Parameter.KEYWORD_ONLY, annotation=drone_annotation,
+                                default=None)]
+    annotations: dict[str, Any] = {"ctx": Context, DRONE_ARGUMENT: drone_annotation}
     for fname, finfo in spec.input_model.model_fields.items():
         annotation = Annotated[finfo.annotation, finfo]
         default = inspect.Parameter.empty if finfo.is_required() else finfo.get_default(call_default_factory=True)
@@ -139,9 +156,12 @@ def _make_tool_function(spec: ServedToolSpec, runtime: ToolRuntime, max_image_by
     return call
 
 
-def build_mcp_server(runtime: ToolRuntime, *, instructions: str | None = None,
+def build_mcp_server(drones: ToolRuntime | Fleet, *, instructions: str | None = None,
                      max_image_bytes: int = 8_000_000) -> MCPServer:
-    """An ``MCPServer`` exposing every tool of ``runtime`` (in registry order)."""
+    """An ``MCPServer`` exposing every tool of the drones' runtimes (in registry order), each with an optional
+    ``drone`` argument that picks the runtime (one drone: it may be left out)."""
+    fleet = drones if isinstance(drones, Fleet) else Fleet([drones])
+    runtime = fleet.lead
     if instructions is None:
         from prompts import load_prompt
 
@@ -151,7 +171,7 @@ def build_mcp_server(runtime: ToolRuntime, *, instructions: str | None = None,
                              input_models={spec.name: spec.input_model for spec in runtime.tools.values()})
     for spec in runtime.tools.values():
         server.add_tool(
-            _make_tool_function(spec, runtime, max_image_bytes),
+            _make_tool_function(spec, fleet, max_image_bytes),
             name=spec.name,
             description=spec.description,
             annotations=ToolAnnotations(

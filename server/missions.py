@@ -10,6 +10,7 @@ progress report as an event, then the plan, the result, the reply, token use and
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 from collections.abc import Callable
 from pathlib import Path
@@ -17,7 +18,10 @@ from typing import Any
 
 from mcp import Client
 
+from server.agents.addressing import AddressError, parse_address
 from server.agents.base import Agent, AgentOutcome, ToolSession
+from server.capabilities import HasDrone, HasHome
+from server.fleet import Fleet, UnknownDrone
 from server.flight_record import RECORD_NAME, FlightRecorder, recorder_for
 from server.models import ChatCreate, ChatPublic, MissionCreate
 from server.report import DroneTrack
@@ -41,6 +45,10 @@ class MissionNotFound(LookupError):
 
 class MissionNotActive(ValueError):
     pass
+
+
+class DroneOffline(RuntimeError):
+    """The drone a mission names has no live link now: HTTP 409, nothing is queued."""
 
 
 def default_agent_factory(settings: Settings, anthropic_client: Any = None) -> AgentFactory:
@@ -81,6 +89,22 @@ def _recorded(sink: Callable[[str, dict], None], recorder: FlightRecorder) -> Ca
     return both
 
 
+def park_landed(ctx: Any) -> None:
+    """Take a fleet's drone that a mission left in the air out of the others' way: back to its start pad and
+    down (``tools.navigation.flight.return_home``), or down where it is when it has no pad. A landed drone is no
+    obstacle to the others, on the ground or onboard."""
+    from tools.navigation.flight import land, return_home
+
+    if not isinstance(ctx, HasDrone):
+        return
+    state = ctx.drone.state()
+    if state is None or not state.airborne:
+        return
+    landed, why = return_home(ctx, ctx.home) if isinstance(ctx, HasHome) and ctx.home is not None else land(ctx)
+    if not landed:
+        log.warning("drone %s did not land after its mission: %s", ctx.drone.drone_id, why)
+
+
 def _root_cause(exc: BaseException) -> BaseException:
     """The first real error inside (nested) exception groups that anyio task groups wrap errors in."""
     while isinstance(exc, BaseExceptionGroup) and exc.exceptions:
@@ -89,12 +113,12 @@ def _root_cause(exc: BaseException) -> BaseException:
 
 
 class MissionService:
-    def __init__(self, *, settings: Settings, store: MissionStore, runtime: ToolRuntime, mcp_server: Any,
+    def __init__(self, *, settings: Settings, store: MissionStore, fleet: Fleet | ToolRuntime, mcp_server: Any,
                  agent_factory: AgentFactory, context_factory: ContextFactory | None = None,
                  world: WorldSpec | None = None) -> None:
         self.settings = settings
         self.store = store
-        self.runtime = runtime
+        self.fleet = fleet if isinstance(fleet, Fleet) else Fleet([fleet])
         self.mcp_server = mcp_server
         self.agent_factory = agent_factory
         self.context_factory = context_factory
@@ -146,44 +170,80 @@ class MissionService:
                 await asyncio.to_thread(load_scene, spec)
             except UnknownScenario as exc:
                 raise AgentUnavailable(str(exc)) from None
-        drone_id = req.drone_id or self.runtime.drone_id
-        if drone_id != self.runtime.drone_id:
-            raise AgentUnavailable(f"unknown drone {drone_id!r}; this server flies {self.runtime.drone_id!r}")
+        drones, instruction = self._drones_for(req)
         record, created = self.store.create_mission(
-            instruction=req.instruction, agent=agent, drone_id=drone_id, request=req.model_dump(),
+            instruction=req.instruction, agent=agent, drone_id=",".join(drones), request=req.model_dump(),
             scenario=req.scenario, seed=req.seed, session_id=session_id, idempotency_key=idempotency_key)
         if created:
-            self.store.add_event(record.id, "queued", {"agent": agent})
-            self._tasks[record.id] = asyncio.create_task(self._run(record.id, req, agent, history),
-                                                         name=f"mission-{record.id}")
+            self.store.add_event(record.id, "queued", {"agent": agent, "drones": drones})
+            self._tasks[record.id] = asyncio.create_task(self._run(record.id, req, agent, history, drones,
+                                                                   instruction), name=f"mission-{record.id}")
         return record, created
 
-    async def _run(self, mission_id: str, req: MissionCreate, agent_name: str,
-                   history: list[Any] | None) -> AgentOutcome | None:
+    def _drones_for(self, req: MissionCreate) -> tuple[list[str], str]:
+        """The drones a mission flies and the instruction its agent gets (without the address): the drone the
+        request names, else those the instruction names ("drone 1, ...", "both drones"), else the only drone, else
+        every drone without a queued or running mission (the agent splits the targets among them), else the one
+        with the shortest queue. Refused (nothing stored) for an unknown drone or one whose link is down."""
+        fleet = self.fleet
+        try:
+            address = parse_address(req.instruction, fleet.ids) if len(fleet) > 1 else None
+            named = [fleet.runtime(req.drone_id).drone_id] if req.drone_id is not None else None
+        except (AddressError, UnknownDrone) as exc:
+            raise AgentUnavailable(str(exc)) from None
+        if named and address is not None and address.drones and address.drones != named:
+            raise AgentUnavailable(f"the request names {named[0]} but the instruction speaks to "
+                                   f"{', '.join(address.drones)}: name one")
+        instruction = address.instruction if address is not None else req.instruction
+        drones = named or (address.drones if address is not None else None)
+        if drones is None:
+            queued = self.queues()
+            free = [d for d in fleet.ids if not queued[d]]
+            drones = free or [min(fleet.ids, key=lambda d: len(queued[d]))]
+        for d in drones:
+            if not self._link_up(d):
+                raise DroneOffline(f"drone {d} is offline (no state from its onboard node); check its link, or "
+                                   f"send the mission to another drone ({', '.join(x for x in fleet.ids if x != d)})"
+                                   if len(fleet) > 1 else f"drone {d} is offline (no state from its onboard node)")
+        return drones, instruction
+
+    def _link_up(self, drone_id: str) -> bool:
+        ctx = self.fleet.runtime(drone_id).context
+        if not isinstance(ctx, HasDrone) or len(self.fleet) == 1:
+            # the world is still being built, or a lone drone: its mission queues and says itself what is wrong
+            return True
+        state = ctx.drone.state()
+        return state is not None and not state.state_stale
+
+    def queues(self) -> dict[str, list[str]]:
+        """Each drone's active missions (running first, then queued in submission order)."""
+        out: dict[str, list[str]] = {d: [] for d in self.fleet.ids}
+        active = [r for status in ("running", "queued") for r in self.store.list_missions(limit=500, status=status)]
+        for rec in sorted(active, key=lambda r: (r.status != "running", r.created_at)):
+            for d in rec.drone_id.split(","):
+                out.setdefault(d, []).append(rec.id)
+        return out
+
+    async def _run(self, mission_id: str, req: MissionCreate, agent_name: str, history: list[Any] | None,
+                   drones: list[str], instruction: str) -> AgentOutcome | None:
         sink = self._event(mission_id)
         outcome: AgentOutcome | None = None
+        runtimes = [self.fleet.runtime(d) for d in drones]
         try:
-            async with self.runtime.lease.missions():  # one mission per drone, in submission order
+            async with contextlib.AsyncExitStack() as leases:
+                for runtime in sorted(runtimes, key=lambda r: r.drone_id):  # one order: no two missions deadlock
+                    await leases.enter_async_context(runtime.lease.missions())  # FIFO per drone
                 current = self.store.get_mission(mission_id)
                 if current is None or current.status not in ACTIVE:
                     return None  # aborted while queued
-                await self._wait_drone_idle(sink)
+                for runtime in runtimes:
+                    await self._wait_drone_idle(runtime, sink)
                 self.store.update_mission(mission_id, status="running")
-                sink("started", {"agent": agent_name})
-                await self._maybe_switch_world(req, sink)
-                agent = self.agent_factory(agent_name)
-                recorder = recorder_for(self.runtime.context, self.artifact_dir(mission_id) / RECORD_NAME,
-                                        instructions=[req.instruction], agent=agent_name, scenario=req.scenario,
-                                        seed=req.seed)
-                track = DroneTrack(self.runtime.context).start()
-                try:
-                    with self.runtime.recording(recorder):
-                        async with Client(self.mcp_server) as client:
-                            outcome = await agent.run(req.instruction, ToolSession(client, _recorded(sink, recorder)),
-                                                      history=history)
-                finally:
-                    points = await track.stop()
-                names = await asyncio.to_thread(self._write_artifacts, mission_id, outcome, points)
+                sink("started", {"agent": agent_name, "drones": drones})
+                if len(self.fleet) == 1:
+                    await self._maybe_switch_world(req, sink)
+                outcome, tracks = await self._fly(mission_id, req, agent_name, history, runtimes, instruction, sink)
+                names = await asyncio.to_thread(self._write_artifacts, mission_id, outcome, runtimes, tracks)
                 status = "succeeded" if outcome.success else "failed"
                 self.store.update_mission(mission_id, status=status, plan=outcome.plan, result=outcome.result,
                                           reply=outcome.reply, error=outcome.error,
@@ -209,15 +269,56 @@ class MissionService:
         finally:
             self._tasks.pop(mission_id, None)
 
-    async def _wait_drone_idle(self, sink: Callable[[str, dict], None], timeout_s: float = 60.0) -> None:
+    async def _fly(self, mission_id: str, req: MissionCreate, agent_name: str, history: list[Any] | None,
+                   runtimes: list[ToolRuntime], instruction: str, sink: Callable[[str, dict], None]
+                   ) -> tuple[AgentOutcome, dict[str, list]]:
+        """The agent's run on ``runtimes``' drones, recorded (one flight record holding every drone) and tracked;
+        on a fleet every drone of the mission lands afterwards, so that it stops being in the others' way."""
+        agent = self.agent_factory(agent_name)
+        contexts = [r.context for r in runtimes]
+        recorder = recorder_for(contexts if len(contexts) > 1 else contexts[0],
+                                self.artifact_dir(mission_id) / RECORD_NAME, instructions=[req.instruction],
+                                agent=agent_name, scenario=req.scenario, seed=req.seed)
+        tracks = {r.drone_id: DroneTrack(r.context).start() for r in runtimes}
+        points: dict[str, list] = {}
+        try:
+            with contextlib.ExitStack() as recording:
+                for runtime in runtimes:
+                    recording.enter_context(runtime.recording(recorder, close=False))
+                try:
+                    async with Client(self.mcp_server) as client:
+                        # a fleet's missions address every call; one drone's calls stay as they always were
+                        session = ToolSession(client, _recorded(sink, recorder),
+                                              drones=[r.drone_id for r in runtimes] if len(self.fleet) > 1 else None)
+                        outcome = await agent.run(self._addressed(instruction, runtimes, agent_name), session,
+                                                  history=history)
+                finally:
+                    if len(self.fleet) > 1:
+                        await asyncio.gather(*(asyncio.to_thread(park_landed, r.context) for r in runtimes))
+            recorder.close()
+        finally:
+            for drone_id, track in tracks.items():
+                points[drone_id] = await track.stop()
+        return outcome, points
+
+    def _addressed(self, instruction: str, runtimes: list[ToolRuntime], agent_name: str) -> str:
+        """What a fleet's LLM agent is told of the mission's drones (the offline agent reads ``session.drones``)."""
+        if len(self.fleet) == 1 or agent_name == "offline":
+            return instruction
+        ids = ", ".join(r.drone_id for r in runtimes)
+        return f"[drones for this mission: {ids}; pass `drone` on every tool call]\n{instruction}"
+
+    @staticmethod
+    async def _wait_drone_idle(runtime: ToolRuntime, sink: Callable[[str, dict], None],
+                               timeout_s: float = 60.0) -> None:
         """A flight whose caller was cancelled (an abort) may still be braking: wait for its tool to return
         before the next mission takes the drone, rather than failing that mission as busy."""
-        if not self.runtime.executing:
+        if not runtime.executing:
             return
-        sink("waiting_for_drone", {})
+        sink("waiting_for_drone", {"drone": runtime.drone_id})
         loop = asyncio.get_running_loop()
         deadline = loop.time() + timeout_s
-        while self.runtime.executing and loop.time() < deadline:
+        while runtime.executing and loop.time() < deadline:
             await asyncio.sleep(0.05)
 
     async def _maybe_switch_world(self, req: MissionCreate, sink: Callable[[str, dict], None]) -> None:
@@ -229,21 +330,25 @@ class MissionService:
         if wanted == self.world:
             return
         new_ctx = await asyncio.to_thread(self.context_factory, wanted)
-        old = self.runtime.context
-        self.runtime.reset(new_ctx)
+        runtime = self.fleet.lead
+        old = runtime.context
+        runtime.reset(new_ctx)
         self.world = wanted
         sink("world", wanted.model_dump())
         close = getattr(old, "close", None)
         if callable(close):
             await asyncio.to_thread(close)
 
-    def _write_artifacts(self, mission_id: str, outcome: AgentOutcome, track: list) -> list[str]:
+    def _write_artifacts(self, mission_id: str, outcome: AgentOutcome, runtimes: list[ToolRuntime],
+                         tracks: dict[str, list]) -> list[str]:
+        """The mission's plots and report, drawn in the first drone's views with every drone's flown track."""
         from server.report import write_artifacts
 
         try:
             events = [e.model_dump() for e in self.store.events(mission_id)]
-            data = dict(outcome.model_dump(), track=track)
-            return write_artifacts(data, self.runtime.context, self.artifact_dir(mission_id), events)
+            data = dict(outcome.model_dump(), track=tracks[runtimes[0].drone_id],
+                        tracks=tracks if len(tracks) > 1 else None)
+            return write_artifacts(data, runtimes[0].context, self.artifact_dir(mission_id), events)
         except Exception:  # plots are a convenience; a plotting bug must not fail a flown mission
             log.exception("could not write artefacts of %s", mission_id)
             return []
@@ -271,12 +376,14 @@ class MissionService:
         was_running = rec.status == "running"
         self.store.update_mission(mission_id, status="aborted", error=f"aborted: {reason}", only_if_active=True)
         if was_running:
-            self.runtime.cancel_all()  # stops the tool thread at its next progress report and the drone now
-            if "abort_mission" in self.runtime.tools:  # and tells the drone link to hover
-                try:
-                    await self.runtime.call("abort_mission", {"reason": reason})
-                except Exception:
-                    log.exception("abort_mission tool failed during REST abort")
+            for drone_id in rec.drone_id.split(","):
+                runtime = self.fleet.runtime(drone_id)
+                runtime.cancel_all()  # stops the tool thread at its next progress report and the drone now
+                if "abort_mission" in runtime.tools:  # and tells the drone link to hover
+                    try:
+                        await runtime.call("abort_mission", {"reason": reason})
+                    except Exception:
+                        log.exception("abort_mission tool failed during REST abort of %s", drone_id)
         task = self._tasks.get(mission_id)
         if task is not None:
             task.cancel()
@@ -316,7 +423,8 @@ class MissionService:
     async def shutdown(self) -> None:
         self._shutting_down = True
         if self._tasks:
-            self.runtime.cancel_all()
+            for runtime in self.fleet:
+                runtime.cancel_all()
         for task in list(self._tasks.values()):
             task.cancel()
         for task in list(self._tasks.values()):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, Field
+from pydantic import AliasChoices, BaseModel, Field, computed_field
 
 from world.validation import FINITE, DroneId, Identifier, ScenarioName, Seed, Text
 
@@ -27,7 +27,11 @@ class MissionCreate(_Body):
                                   "or a file <name>.yaml in the server's AD_SCENARIO_DIR; None = keep the current "
                                   "world")
     seed: Seed | None = Field(default=None, description="seed of that world (0 … 2^31-1); None = keep")
-    drone_id: DroneId | None = Field(default=None, description="drone to fly; default the server's")
+    drone_id: DroneId | None = Field(default=None, validation_alias=AliasChoices("drone", "drone_id"),
+                                     description="the drone to fly ('drone' or 'drone_id'; GET /drones lists them); "
+                                                 "default: the only drone, or on a fleet the drones the "
+                                                 "instruction names, else every free drone (several targets are "
+                                                 "split among them)")
 
 
 class EventPublic(BaseModel):
@@ -42,9 +46,14 @@ class MissionSummary(BaseModel):
     status: MissionStatus
     instruction: str
     agent: str
-    drone_id: str
+    drone_id: str = Field(description="the mission's drones, comma-separated (one for most missions)")
     created_at: float
     updated_at: float
+
+    @computed_field
+    @property
+    def drones(self) -> list[str]:
+        return self.drone_id.split(",")
 
 
 class MissionPublic(MissionSummary):
@@ -105,11 +114,24 @@ class RefusalPublic(BaseModel):
 REFUSED = {422: {"model": RefusalPublic, "description": "invalid fields, or a request that cannot run as asked"}}
 
 
+class DronePublic(BaseModel):
+    id: str
+    online: bool = Field(description="its onboard node's state is fresh")
+    executing: bool = Field(description="a tool is moving it now")
+    state: dict[str, Any] | None = Field(default=None, description="position, velocity, yaw, mode, link")
+    leg: dict[str, Any] | None = Field(default=None, description="the path it is flying now, if any")
+    sky: dict[str, Any] | None = Field(default=None, description="its reservation in the fleet's sky (none, "
+                                                                 "parked point, or path) and whom it waits for")
+    queue: list[str] = Field(default_factory=list, description="its active missions, running first")
+    mission: str | None = Field(default=None, description="the mission flying it now")
+
+
 class HealthPublic(BaseModel):
     status: Literal["ok"] = "ok"
     version: str
-    drone_id: str
-    executing: bool
+    drone_id: str = Field(description="the first drone (the only one, on most servers)")
+    drones: list[str] = Field(default_factory=list, description="every drone this server flies")
+    executing: bool = Field(description="a tool is moving some drone")
     world: dict[str, Any]
     tools: list[str]
     agents: list[str]

@@ -73,6 +73,8 @@ class Settings(BaseSettings):
     seed: int = Field(default=0, ge=0, le=2**31 - 1, description="seed of the simulated world")
     drone_id: str = Field(default=DEFAULT_DRONE_ID, pattern=r"^[A-Za-z0-9_-]{1,32}$",
                           description="the drone's id over REST and its key on the link")
+    drones: int = Field(default=1, ge=1, le=16, description="simulated drones in the arena (ids drone0 ... "
+                                                            "droneN-1); a lab site's file lists its own")
 
     # ---- drone link ---------------------------------------------------------------------------------------
     link_certs: Path | None = Field(default=None, description="certificate folder of the drone link (made by "

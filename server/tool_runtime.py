@@ -121,9 +121,10 @@ class ToolRuntime:
         self.context = context
 
     @contextlib.contextmanager
-    def recording(self, recorder: Any):
+    def recording(self, recorder: Any, *, close: bool = True):
         """Record this mission (``server.flight_record.FlightRecorder``): everything the context's source and
-        drone deliver, and every tool call's result. The recorder is closed at the end."""
+        drone deliver, and every tool call's result. The recorder is closed at the end unless ``close`` is off
+        (a fleet mission's one record, which every drone of it writes into)."""
         attached = recorder.attach(self.context)
         self.recorder = recorder
         try:
@@ -131,7 +132,8 @@ class ToolRuntime:
         finally:
             self.recorder = None
             attached.detach()
-            recorder.close()
+            if close:
+                recorder.close()
 
     def close(self) -> None:
         self.cancel_all()
@@ -213,7 +215,8 @@ class ToolRuntime:
                 out = await asyncio.shield(future)
             except Exception as exc:
                 if self.recorder is not None:
-                    self.recorder.tool_result(name, inp.model_dump(mode="json"), None, f"{type(exc).__name__}: {exc}")
+                    self.recorder.tool_result(name, inp.model_dump(mode="json"), None, f"{type(exc).__name__}: {exc}",
+                                              drone_id=self.drone_id)
                 raise
             except asyncio.CancelledError:
                 handle.cancel.set()
@@ -232,5 +235,5 @@ class ToolRuntime:
         if not isinstance(out, spec.output_model):
             out = spec.output_model.model_validate(out)
         if self.recorder is not None:
-            self.recorder.tool_result(name, inp.model_dump(mode="json"), out)
+            self.recorder.tool_result(name, inp.model_dump(mode="json"), out, drone_id=self.drone_id)
         return out

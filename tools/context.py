@@ -149,6 +149,8 @@ class ToolContext:
         self.missions = PlanStore()
         self.groundings: dict[str, GroundingRecord] = {}
         self.lease = DroneLease()  # who may move the drone; a server's tool runtime gives it the drone's own
+        self.sky: Any = None  # a fleet's tools.navigation.sky.Sky that this drone reserves its paths in
+        self.home: tuple[float, float, float] | None = None  # a fleet drone's start pad, where it lands when done
         self._detector = detector
         self._planner_loader = planner_loader
         self._planners: dict[str, Any] = {}

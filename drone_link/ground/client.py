@@ -383,6 +383,10 @@ class DroneClient:
         if st.repeat:
             if ls.answered == st.t:
                 self.answer(st)
+            elif ls.fleet is not None and not ls.judges:
+                # a state nobody judged (it came before this client listened): the fleet's clock still has to know
+                # this idle drone is ready at it, or no other drone of the fleet could step
+                self._let_go(st)
             return
         if not ls.judges:
             self._let_go(st)  # nobody waits on the drone: time stands still (unless its fleet moves on)

@@ -144,23 +144,38 @@ class SimFleet:
 
 
 def start_sim_fleet(scene, starts: dict[str, tuple[float, float, float]], *, seed: int = 0,
-                    min_separation_m: float = 0.75, connect_timeout_s: float = 60.0) -> SimFleet:
+                    min_separation_m: float = 0.75, connect_timeout_s: float = 60.0,
+                    processes: bool = False) -> SimFleet:
     """One simulated drone per id of ``starts`` (its start position [m]), each onboard node keeping clear of the
-    others (``fleet``), every node and client on one zenoh session (deliveries in the publisher's thread: a node
-    sees the others' states of the very step it answers) and one :class:`FleetClock`: the same seed gives the
-    same fleet trial at any machine load. Drone ``i`` (in the order of ``starts``) is seeded ``seed + i``."""
-    from drone_link.simulated.node import build_sim_node
+    others (``fleet``), and one :class:`FleetClock` the clients share. Drone ``i`` (in the order of ``starts``)
+    is seeded ``seed + i``.
+
+    ``processes=False``: every node and client on one zenoh session (deliveries in the publisher's thread: a node
+    sees the others' states of the very step it answers), so the same seed gives the same fleet trial at any
+    machine load. ``processes=True``: each node is an ``agentic-diffusion onboard --sim`` process, and the ground's
+    session is a zenoh router on loopback that every node joins as a client (``--router``): what a lab's fleet
+    runs, down to a node that can be killed on its own."""
     from drone_link.transport.session import free_tcp_port, open_session
 
     ids = list(starts)
-    session = open_session(listen=[f"tcp/127.0.0.1:{free_tcp_port()}"])
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    session = open_session(listen=[endpoint], mode="router" if processes else "peer")
     clock = FleetClock()
     drones: dict[str, SimDroneHandle] = {}
     try:
         for i, drone_id in enumerate(ids):
+            others = tuple(d for d in ids if d != drone_id)
+            if processes:
+                proc = spawn_onboard(scene, starts[drone_id], drone_id=drone_id, clock="sim", seed=seed + i,
+                                     listen=None, extra=["--router", endpoint, "--fleet", ",".join(others),
+                                                         f"--min-separation={min_separation_m}"])
+                client = DroneClient(drone_id, session=session, fleet_clock=clock)
+                drones[drone_id] = SimDroneHandle(client, process=proc, endpoint=endpoint)
+                continue
+            from drone_link.simulated.node import build_sim_node
+
             node = build_sim_node(scene, starts[drone_id], drone_id=drone_id, clock="sim", seed=seed + i,
-                                  session=session, fleet=tuple(d for d in ids if d != drone_id),
-                                  min_separation_m=min_separation_m).start()
+                                  session=session, fleet=others, min_separation_m=min_separation_m).start()
             client = DroneClient(drone_id, session=session, fleet_clock=clock)
             drones[drone_id] = SimDroneHandle(client, node=node)
         for drone_id, handle in drones.items():
@@ -172,69 +187,6 @@ def start_sim_fleet(scene, starts: dict[str, tuple[float, float, float]], *, see
         session.close()
         raise
     return SimFleet(drones, clock, session)
-
-
-class SitlDroneHandle(SimDroneHandle):
-    """A drone flown through Betaflight SITL: the onboard node in its own process (``onboard --vehicle
-    betaflight-sitl --realtime``, as on the vehicle) attached to a flight sim (plant bridge + SITL) this handle
-    owns, so the plant's truth (for judging) and contact flag come from the flight sim, never over the link."""
-
-    def __init__(self, client: DroneClient, *, flight_sim, process, endpoint: str) -> None:
-        super().__init__(client, process=process, endpoint=endpoint)
-        self.flight_sim = flight_sim
-
-    def true_state(self) -> np.ndarray | None:
-        from drone_link.simulated.flight_sim import FlightSimError
-
-        try:
-            return np.asarray(self.flight_sim.truth()["x"], float)
-        except (FlightSimError, OSError, EOFError):
-            return None
-
-    @property
-    def collided(self) -> bool:
-        return bool(self.flight_sim.truth()["collided"])
-
-    def first_contact(self) -> dict | None:
-        return self.flight_sim.truth().get("first_contact")
-
-    def stop(self) -> None:
-        try:
-            super().stop()  # SIGTERM: the node disarms and closes its adapter
-        finally:
-            self.flight_sim.close()
-
-
-def start_sitl_drone(scene, start_xyz, *, drone_id: str = "drone0", seed: int = 0, start_yaw: float = 0.0,
-                     connect_timeout_s: float = 90.0) -> SitlDroneHandle:
-    """A drone in ``scene`` flying through Betaflight 4.6 SITL from ``start_xyz`` on the floor, heading
-    ``start_yaw``, and a connected client. Real time: the SITL free-runs on the wall clock, so the node does too.
-    Start-up takes seconds (the SITL's boot grace and gyro calibration, the node's NMPC)."""
-    from drone_link.simulated.betaflight_sitl import flight_sim_config
-    from drone_link.simulated.flight_sim import FlightSim
-    from drone_link.transport.session import free_tcp_port, realtime_thread
-
-    sim = FlightSim.start(flight_sim_config(scene, start_xyz, seed=seed, start_yaw=start_yaw))
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    try:
-        proc = spawn_onboard(scene, start_xyz, drone_id=drone_id, clock="wall", seed=seed, listen=endpoint,
-                             extra=[f"--start-yaw={float(start_yaw):.6f}", "--vehicle", "betaflight-sitl",
-                                    "--sitl-offset", str(sim.ports.offset), "--mocap-port", str(sim.mocap_port),
-                                    "--realtime"])
-        # the reference stream at SCHED_FIFO where permitted, below the node (20) and the flight sim (30): at
-        # normal priority a loaded host starves it for 0.5 s and the node's watchdog holds (docs/fc.md)
-        with realtime_thread(15):
-            client = DroneClient(drone_id, connect=[endpoint])
-    except BaseException:
-        sim.close()
-        raise
-    handle = SitlDroneHandle(client, flight_sim=sim, process=proc, endpoint=endpoint)
-    if not client.wait_connected(connect_timeout_s):
-        log = Path(proc.log_path).read_text()[-2000:] if Path(proc.log_path).exists() else ""
-        handle.stop()
-        raise LinkError(f"the onboard node on Betaflight SITL did not come up on {endpoint} within "
-                        f"{connect_timeout_s:.0f} s:\n{log}")
-    return handle
 
 
 def spawn_onboard(scene, start_xyz, *, drone_id: str, clock: str, seed: int, listen: str | None,

@@ -63,17 +63,17 @@ class AgentOutcome(BaseModel):
         request (a target found only from where the first mission left the drone): ``plan`` then shows the legs
         of every mission, numbered in flight order, and ``plan_ids`` lists the plans."""
         self._pending_plan = plan
-        self.plan = _concatenated([p for p, _ in self._flown] + [plan])
+        self.plan = concatenated([p for p, _ in self._flown] + [plan])
 
     def record_result(self, result: dict[str, Any]) -> None:
         """An execute_mission output; ``result`` then covers every mission flown for this request."""
         self._flown.append((self._pending_plan or {"legs": []}, result))
         self._pending_plan = None
-        self.result = _concatenated([r for _, r in self._flown])
+        self.result = concatenated([r for _, r in self._flown])
         self.success = bool(self.result.get("success"))
 
 
-def _concatenated(records: list[dict[str, Any]]) -> dict[str, Any]:
+def concatenated(records: list[dict[str, Any]]) -> dict[str, Any]:
     """Plans or mission results of consecutive missions as one: legs appended and renumbered in flight order,
     success only when every mission succeeded, durations added, messages joined."""
     if len(records) == 1:
@@ -104,32 +104,57 @@ class ToolCallResult(BaseModel):
 
 
 class ToolSession:
-    """Calls MCP tools and records them: one per agent run."""
+    """Calls MCP tools and records them: one per agent run.
 
-    def __init__(self, client: Client, on_event: EventSink | None = None) -> None:
+    ``drones``: the drones this mission may fly (its leases), in the server's order. A call without a ``drone``
+    argument goes to the mission's drone when it has one; a call naming a drone outside the mission is refused
+    here, without reaching the server (that drone belongs to another mission's queue). ``for_drone(d)`` is the
+    same session addressed to one drone (the offline agent flies each drone's share through one).
+    """
+
+    def __init__(self, client: Client, on_event: EventSink | None = None, *, drones: list[str] | None = None,
+                 calls: list[ToolCallRecord] | None = None, drone: str | None = None) -> None:
         self.client = client
         self.on_event = on_event or _noop
-        self.calls: list[ToolCallRecord] = []
+        self.drones = list(drones or [])
+        self.calls: list[ToolCallRecord] = [] if calls is None else calls
+        self.drone = drone or (self.drones[0] if len(self.drones) == 1 else None)
+
+    def for_drone(self, drone: str) -> "ToolSession":
+        """This session with every call addressed to ``drone`` (one of the mission's), sharing its call record."""
+        if self.drones and drone not in self.drones:
+            raise ValueError(f"drone {drone} is not one of this mission's ({', '.join(self.drones)})")
+        return ToolSession(self.client, self.on_event, drones=self.drones, calls=self.calls, drone=drone)
 
     async def list_tools(self):
         return (await self.client.list_tools()).tools
 
     async def call(self, name: str, arguments: dict[str, Any]) -> ToolCallResult:
+        arguments = dict(arguments)
+        if self.drone is not None:
+            arguments.setdefault("drone", self.drone)
         self.on_event("tool_call", {"name": name, "arguments": arguments})
         t0 = time.perf_counter()
+        target = arguments.get("drone")
+        if self.drones and target is not None and target not in self.drones:
+            out = ToolCallResult(name=name, is_error=True, structured=None,
+                                 text=f"[unknown_drone] this mission flies {', '.join(self.drones)}; {target} is not "
+                                      "one of them (another mission may hold it)")
+        else:
+            async def progress(done: float, total: float | None, message: str | None) -> None:
+                self.on_event("progress", {"tool": name, "progress": done, "total": total, "message": message,
+                                           **({"drone": target} if target else {})})
 
-        async def progress(done: float, total: float | None, message: str | None) -> None:
-            self.on_event("progress", {"tool": name, "progress": done, "total": total, "message": message})
-
-        result: CallToolResult = await self.client.call_tool(name, arguments, progress_callback=progress)
-        out = convert_result(name, result)
+            result: CallToolResult = await self.client.call_tool(name, arguments, progress_callback=progress)
+            out = convert_result(name, result)
         dt = time.perf_counter() - t0
         self.calls.append(ToolCallRecord(name=name, arguments=arguments, is_error=out.is_error, duration_s=dt,
                                          error=out.text if out.is_error else None))
         self.on_event("tool_result", {"name": name, "is_error": out.is_error, "duration_s": round(dt, 4),
                                       "result": out.structured if not out.is_error else None,
                                       "error": out.text if out.is_error else None,
-                                      "images": [m for m, _ in out.images]})
+                                      "images": [m for m, _ in out.images],
+                                      **({"drone": target} if target else {})})
         return out
 
 

@@ -140,7 +140,13 @@ class OfflineAgent:
         self.seed = seed
 
     async def run(self, instruction: str, session: ToolSession, *, history: list[Any] | None = None) -> AgentOutcome:
-        out = await self._run(instruction, session, history)
+        if len(session.drones) > 1:  # a fleet mission: the targets shared among the drones (server.agents.fleet_split)
+            from server.agents.fleet_split import FleetSplit
+
+            out = await FleetSplit(lambda text, share: self._run(text, share, None)).run(instruction, session)
+            out.history = [*(history or []), *out.history]
+        else:
+            out = await self._run(instruction, session, history)
         out.tool_calls = list(session.calls)
         return out
 

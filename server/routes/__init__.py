@@ -17,8 +17,8 @@ async def _validation_error(request: Request, exc: RequestValidationError) -> JS
 
 def install(app: FastAPI) -> None:
     """Mount every resource's router and the 422 renderer."""
-    from server.routes import chat, drone, health, missions, observations
+    from server.routes import chat, drone, drones, health, missions, observations
 
-    for module in (health, missions, chat, observations, drone):
+    for module in (health, missions, chat, observations, drone, drones):
         app.include_router(module.router)
     app.add_exception_handler(RequestValidationError, _validation_error)

@@ -10,7 +10,7 @@ from fastapi import APIRouter, Header, HTTPException, Query, Request, status
 from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 
 from server.deps import AuthDep, ServiceDep, StoreDep
-from server.missions import AgentUnavailable, MissionNotActive, MissionNotFound
+from server.missions import AgentUnavailable, DroneOffline, MissionNotActive, MissionNotFound
 from server.models import (
     REFUSED,
     AbortCreate,
@@ -46,7 +46,8 @@ def _public(rec: MissionRecord, service, *, events: bool = True) -> MissionPubli
 @router.post("", status_code=status.HTTP_202_ACCEPTED, response_model=MissionPublic,
              summary="Submit a mission (runs in the background)",
              responses={200: {"model": MissionPublic, "description": "the mission an Idempotency-Key already made"},
-                        409: {"model": ErrorPublic, "description": "Idempotency-Key used for another request"},
+                        409: {"model": ErrorPublic, "description": "Idempotency-Key used for another request, "
+                                                                   "or the drone is offline"},
                         **REFUSED})
 async def create_mission(body: MissionCreate, service: ServiceDep, idempotency_key: IdempotencyKey = None):
     try:
@@ -55,6 +56,8 @@ async def create_mission(body: MissionCreate, service: ServiceDep, idempotency_k
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
     except AgentUnavailable as exc:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from None
+    except DroneOffline as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
     public = _public(rec, service)
     headers = {"Location": f"/missions/{rec.id}"}
     # A repeated key answers 200 with the original mission instead of starting another flight.

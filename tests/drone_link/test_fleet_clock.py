@@ -8,6 +8,7 @@ import threading
 import time
 
 import numpy as np
+import pytest
 
 from drone_link.simulated.drones import start_sim_fleet
 from tests.drone_link.test_lockstep import cpu_hog
@@ -63,3 +64,17 @@ def test_a_fleet_on_one_clock_flies_the_same_trial_beside_a_cpu_hog():
     assert quiet["clocks"]["fa"] == quiet["clocks"]["fb"]
     assert any(r.status == "reached" for r in quiet["results"].values())
     assert closest_approach(quiet["results"]) >= MIN_SEP - 0.05  # kept clear of each other's same-step state
+
+
+def test_one_drone_flies_while_another_has_stood_idle_from_the_start():
+    """The idle drone's first state came before its client listened, so only its repeats ever reached the clock:
+    they count as ready, or the flying drone's time could never advance (its take-off stood at t = 0)."""
+    with start_sim_fleet(Scene(), STARTS, seed=1, min_separation_m=MIN_SEP) as fleet:
+        flying, idle = (fleet.drones[d].client for d in STARTS)
+        time.sleep(1.0)  # as when a server builds the drones' cameras after their links: both nodes only repeat now
+        assert flying.command("takeoff").accepted
+        climbed = flying.wait_for(lambda st: st.p[2] > 0.8, timeout_s=20, sim_timeout_s=10)
+        assert climbed is not None, "the flying drone's clock stood still behind the idle one"
+        time.sleep(0.2)
+        assert idle.state().t == pytest.approx(climbed.t, abs=0.011)  # one clock: the idle drone's time went too
+        assert idle.state().p[2] < 0.05

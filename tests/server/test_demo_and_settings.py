@@ -19,7 +19,7 @@ async def test_demo_writes_report_for_a_conversation(tmp_path):
                                scenario=None, seed=0, out=out, agent_name="offline", context=FakeContext(),
                                tools=FAKE_TOOLS)
     assert [s["success"] for s in summaries] == [True, True]
-    assert summaries[0]["legs"][0] == ("fire extinguisher", "fpv", "reached")
+    assert summaries[0]["legs"][0] == ("fire extinguisher", "fpv", "reached", "drone0")
     for d in ("request_1", "request_2"):
         for name in ("fpv.png", "top.png", "paths.png", "report.md", "events.jsonl"):
             assert (out / d / name).stat().st_size > 0

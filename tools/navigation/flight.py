@@ -171,3 +171,22 @@ def approach(ctx: ToolContext, target_xy, distance_m: float, *, timeout_s: float
     if res.status not in (FlightStatus.REACHED, FlightStatus.STALLED):
         raise ToolError(f"the approach did not finish: {res.status} ({res.reason})", "check get_drone_state")
     return f"moved {traj.length_m:.2f} m to ({p[0]:.2f}, {p[1]:.2f})"
+
+
+HOME_TIMEOUT_S = 60.0  # sim seconds the flight back to the pad may take
+
+
+def return_home(ctx: ToolContext, home_xy, *, timeout_s: float = HOME_TIMEOUT_S) -> tuple[bool, str]:
+    """Fly an airborne drone back to its start pad ``home_xy`` and land there: a fleet's drone whose mission is
+    over leaves the flight band, and its pad is floor kept free of furniture (landing beside a target may put it
+    on or against one). (landed, why not); a drone already on the floor stays there."""
+    st = ctx.drone_state()
+    if st.mode == Mode.LANDED.label:
+        return True, ""
+    altitude = max(float(st.position[2]), ctx.config.altitude_m if st.position[2] < LOW_ALTITUDE_M else 0.0)
+    if math.dist(st.position[:2], home_xy[:2]) > ctx.config.reach_tolerance_m:
+        traj, res = fly_to_point(ctx, home_xy[:2], altitude, timeout_s=timeout_s, allow_fallback=True,
+                                 purpose="its start pad", say=lambda _m: None)
+        if res is None or res.status != FlightStatus.REACHED:
+            return False, f"the flight back to the pad failed: {traj.message if res is None else res.reason}"
+    return land(ctx)
