@@ -127,7 +127,6 @@ def create_app(settings: Settings | None = None, *, tools: Sequence[Any] | None 
                               "'Authorization: Bearer <AD_API_TOKEN>' when the server has a token.")
     app.state.settings = settings
     app.state.fleet = fleet
-    app.state.runtime = fleet.lead  # the single-drone views (health, dashboard camera) read the first drone
     app.state.mcp_server = mcp_server
 
     from server import routes

@@ -31,6 +31,8 @@ COMMANDS: list[tuple[tuple[str, ...], str, str]] = [
     (("bench", "nmpc"), "bench.nmpc", "NMPC: solve time (RTI vs IPOPT), tracking, clutter suite"),
     (("bench", "fc"), "bench.fc", "NMPC through Betaflight SITL vs direct motors: tracking, clutter, RC latency"),
     (("bench", "link"), "bench.link", "zenoh link: round trip, delivery, loss detection"),
+    (("bench", "fleet"), "bench.fleet", "several drones, one instruction: success, separation, throughput, faults, "
+                                         "load"),
     (("bench", "router"), "bench.router", "zenoh link through a fleet's router vs peer to peer, 3 drones at 100 Hz"),
     (("bench", "detector"), "bench.detector", "offline detector: grounding accuracy and latency"),
     (("bench", "scenarios"), "bench.scenarios", "the paper's four scenarios end to end"),

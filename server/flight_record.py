@@ -10,6 +10,10 @@ and ``demo`` both run through that.
 Every schema is a ROS 2 package resource name (``pkg/msg/Type``) with its ``.msg`` text and dependencies
 (``server/ros2_msgdefs.py``); messages are CDR. A drone's channels live under its namespace (``/drone0/...``, from
 the drone id), so several drones share one Foxglove view or one bag; the arena's own channels stay at the root.
+A fleet mission writes one record (``recorder_for`` of the fleet's contexts, :meth:`FlightRecorder.attach` of
+each): every drone's channels under its own namespace, the arena's (markers, obstacles, top camera, tracked
+objects, ``/tf``) once, the mission's own events (no drone's) on ``/events``; each drone's tool results, flights
+and commands on its ``{ns}/events``, naming it.
 Log time: wall clock; header stamps: the drone link's node time, the clock the tools see. Topics, ``{ns}`` the drone's
 namespace::
 
@@ -46,10 +50,12 @@ namespace::
     {ns}/state_reads           std_msgs/msg/UInt64              the seq of each state a tool read (``state()`` on a
                                                                 tool worker thread), in order: what replay hands back
     {ns}/events                std_msgs/msg/String              JSON: tool calls and results, the mission's events
-                                                                (no ROS type fits them)
+                                                                (no ROS type fits them); ``drone_id``: whose
+    /events                    std_msgs/msg/String              a fleet record's mission-wide events (the same JSON)
 
-Metadata ``mission``: instructions (JSON), agent, scenario, seed, drone id, the tools' configuration (JSON), the
-onboard geofence (JSON) when the node told it; attachment ``surveyed_obstacles.json``: the arena and its obstacles
+Metadata ``mission``: instructions (JSON), agent, scenario, seed, ``drone_ids`` (JSON list: the record's drones,
+the lead first), ``drone_id`` (a one-drone record's only), the tools' configuration (JSON), the onboard geofence
+(JSON) when the node told it (a fleet record writes it when it closes, once every drone it holds is known); attachment ``surveyed_obstacles.json``: the arena and its obstacles
 without labels (what ``tools.context.ObstacleMap`` holds), so replay plans around the same obstacles.
 """
 
@@ -94,6 +100,7 @@ FLOWN_PERIOD_S = 0.5  # the flown path is republished at most this often [s of n
 FLOWN_MAX_POINTS = 4000  # beyond this, every other point is dropped (a long mission's path stays small)
 GEOFENCE_QUERY_S = 0.5
 TRACKED_MOVE_M = 0.02  # tracked-object markers are rewritten when an object moved this far
+MISSION_EVENTS_TOPIC = "/events"  # a fleet record's mission-wide events (a one-drone record: its drone's events)
 
 # the wire's state flag bits (drone_link's StateFlags), for the diagnostics' level
 _COLLIDED, _STALLED, _SOLVER_FAIL, _STATE_STALE = 4, 8, 16, 32
@@ -475,96 +482,35 @@ class _Leg:
         return np.array([np.interp(s, self.s, self.points[:, k]) for k in range(3)])
 
 
-class FlightRecorder:
-    """Writes one mission's MCAP (see the module docstring), and hands every encoded message to ``live`` when one
-    is given. Thread-safe: states arrive on zenoh's thread, tool results on the event loop, observations on tool
-    worker threads. A write that fails is logged and counted in ``errors``; it never stops the flight."""
+class DroneRecord:
+    """One drone's part of a flight record: its channels (its :class:`Layout`) and what the record keeps of its
+    flight (the leg it flies, its flown path, the last state written). :meth:`FlightRecorder.attach` hands it to
+    the drone's :class:`RecordingDrone` and :class:`RecordingSource`, so each drone of a fleet writes under its own
+    namespace. Each drone's states arrive on its own link thread: each part has its own lock."""
 
-    def __init__(self, path: Path | str, *, instructions: list[str], agent: str, scenario: str | None = None,
-                 seed: int | None = None, obstacles_json: str | None = None, tool_config_json: str = "",
-                 drone_id: str = DEFAULT_DRONE_ID, geofence: dict | None = None, live: LiveSink | None = None) -> None:
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+    def __init__(self, recorder: FlightRecorder, drone_id: str) -> None:
+        self.recorder = recorder
         self.layout = Layout(drone_id)
-        self.live = live
-        self._file = open(self.path, "wb")  # noqa: SIM115 - open for the mission, closed by close()
-        self._writer = McapWriter(self._file, compression=CompressionType.ZSTD)
-        self._writer.start(profile=Profile.ROS2, library="agentic-diffusion")
-        self._schema_ids: dict[str, int] = {}
-        self._encoders: dict[str, Any] = {}
-        self._channel_ids: dict[str, int] = {}
-        self._sequence: dict[str, int] = {}
-        self._lock = threading.Lock()
         self._state_lock = threading.Lock()  # states arrive from zenoh's thread and the tools' at once
         self._last_state_seq: int | None = None
         self._last_t = 0.0
-        self._observations = 0
         self._leg: _Leg | None = None
         self._tracked_seen: tuple[list[str], np.ndarray] = ([], np.zeros((0, 3)))
         self._flown: list[np.ndarray] = []
         self._flown_t: float | None = None
         self._flown_dirty = False
-        self.errors = 0
-        self.messages = 0
-        self._closed = False
-        self._writer.add_metadata(MISSION_METADATA, {
-            "instructions": json.dumps(list(instructions)), "agent": agent, "scenario": scenario or "",
-            "seed": "" if seed is None else str(seed), "tool_config": tool_config_json, "drone_id": drone_id,
-            "layout": RECORD_LAYOUT, "geofence": json.dumps(geofence) if geofence else ""})
-        if obstacles_json is not None:
-            now = time.time_ns()
-            self._writer.add_attachment(now, now, OBSTACLES_ATTACHMENT, "application/json", obstacles_json.encode())
-            self._arena(obstacles_json, geofence)
+        self.observations = 0
 
-    # ---- low level ---------------------------------------------------------------------------------------------
-    def _channel(self, topic: str, schema: str) -> int:
-        if schema not in self._schema_ids:
-            self._schema_ids[schema] = self._writer.register_schema(schema, SchemaEncoding.ROS2,
-                                                                    MSGDEFS[schema].encode())
-            self._encoders[schema] = serialize_dynamic(schema, MSGDEFS[schema])[schema]
-        if topic not in self._channel_ids:
-            self._channel_ids[topic] = self._writer.register_channel(topic, MessageEncoding.CDR,
-                                                                     self._schema_ids[schema])
-        return self._channel_ids[topic]
+    @property
+    def drone_id(self) -> str:
+        return self.layout.drone_id
 
     def _write(self, role: str, message: dict | bytes, *, topic: str | None = None, schema: str | None = None) -> None:
-        """Write ``message`` (a dict for mcap_ros2's encoder, or CDR bytes already) on ``role``'s channel."""
-        topic = topic or self.layout.topic(role)
-        schema = schema or self.layout.schema(role)
-        with self._lock:
-            if self._closed:
-                return
-            try:
-                channel = self._channel(topic, schema)
-                data = message if isinstance(message, bytes) else self._encoders[schema](message)
-                now = time.time_ns()
-                seq = self._sequence[topic] = self._sequence.get(topic, 0) + 1
-                self._writer.add_message(channel, log_time=now, data=data, publish_time=now, sequence=seq)
-                self.messages += 1
-            except Exception:  # a record is a convenience: never let it stop a flight
-                self.errors += 1
-                log.exception("could not write %s to %s", topic, self.path)
-                return
-            if self.live is not None:
-                try:
-                    self.live.publish(topic, schema, data, log_time=now, latched=role in LATCHED)
-                except Exception:  # the live view is a convenience too
-                    log.exception("could not publish %s live", topic)
+        self.recorder._write(role, message, layout=self.layout, topic=topic, schema=schema)
 
-    def _arena(self, obstacles_json: str, geofence: dict | None) -> None:
-        from world.scene import Scene
-
-        try:
-            scene = Scene.model_validate_json(obstacles_json)
-        except ValueError:
-            log.warning("the surveyed obstacles do not parse as a scene; the record has no arena markers")
-            return
-        self._write("arena", arena_markers(scene, geofence))
-
-    # ---- what the hooks call -----------------------------------------------------------------------------------
     def event(self, kind: str, data: Any) -> None:
-        payload = json.dumps(_jsonable({"t_wall": time.time(), "kind": kind, "data": data}))
-        self._write("events", {"data": payload})
+        """An event of this drone (a flight, a command, a tool result): on its ``{ns}/events``, naming it."""
+        self._write("events", {"data": _event_json(kind, data, self.drone_id)})
 
     def drone_state(self, state: Any, *, tool_read: bool = False) -> None:
         if state is None:
@@ -618,27 +564,37 @@ class FlightRecorder:
                 self._publish_flown(self._last_t)
 
     def observation(self, obs: Any) -> None:
-        """Both views, depth, camera infos and the camera poses of one ``world.observation.Observation``."""
+        """Both views, depth, camera infos and the camera poses of one ``world.observation.Observation``: written
+        in a row (no other drone's observation in between: replay assembles one from its messages)."""
+        messages = self._observation_messages(obs)
+        with self.recorder._observation_lock:
+            for role, message in messages:
+                self._write(role, message)
+        self.observations += 1
+
+    def _observation_messages(self, obs: Any) -> list[tuple[str, dict]]:
+        """(role, message) of one observation, in the order they are written: its drone pose last."""
         t = float(obs.t)
         frames = self.layout.camera_frames
-        self._write("top_image", {"header": header(t, frames["top"]), "format": "png", "data": png_bytes(obs.top_rgb)})
-        self._write("fpv_image", {"header": header(t, frames["fpv"]), "format": "png", "data": png_bytes(obs.fpv_rgb)})
         depth = np.ascontiguousarray(np.asarray(obs.fpv_depth, "<f4"))
-        self._write("fpv_depth", {"header": header(t, frames["fpv"]), "height": depth.shape[0],
-                                  "width": depth.shape[1], "encoding": "32FC1", "is_bigendian": 0,
-                                  "step": depth.shape[1] * 4, "data": depth.tobytes()})
+        out: list[tuple[str, dict]] = [
+            ("top_image", {"header": header(t, frames["top"]), "format": "png", "data": png_bytes(obs.top_rgb)}),
+            ("fpv_image", {"header": header(t, frames["fpv"]), "format": "png", "data": png_bytes(obs.fpv_rgb)}),
+            ("fpv_depth", {"header": header(t, frames["fpv"]), "height": depth.shape[0], "width": depth.shape[1],
+                           "encoding": "32FC1", "is_bigendian": 0, "step": depth.shape[1] * 4,
+                           "data": depth.tobytes()})]
         transforms = []
         for view, cam in (("top", obs.top_camera), ("fpv", obs.fpv_camera)):
-            self._write(f"{view}_info", camera_info_msg(cam, t, frames[view]))
+            out.append((f"{view}_info", camera_info_msg(cam, t, frames[view])))
             transforms.append(_transform(t, WORLD_FRAME, frames[view], cam.t_wc, quaternion_of(cam.R_wc)))
-        self._write("tf", {"transforms": transforms})
+        out.append(("tf", {"transforms": transforms}))
         mocap = getattr(obs, "mocap", None)
         if mocap is not None:
-            self._write("mocap_pose", {"header": header(mocap.t, WORLD_FRAME),
-                                       "pose": pose_msg(mocap.position, mocap.quaternion)})
-        self._write("observation_pose", {"header": header(t, WORLD_FRAME),
-                                         "pose": pose_msg(obs.drone_position, obs.drone_quaternion)})
-        self._observations += 1
+            out.append(("mocap_pose", {"header": header(mocap.t, WORLD_FRAME),
+                                       "pose": pose_msg(mocap.position, mocap.quaternion)}))
+        out.append(("observation_pose", {"header": header(t, WORLD_FRAME),
+                                         "pose": pose_msg(obs.drone_position, obs.drone_quaternion)}))
+        return out
 
     def tracked_objects(self, t: float, objects: list[Any]) -> None:
         detections, markers = [], []
@@ -667,9 +623,8 @@ class FlightRecorder:
             self._write("tracked_markers", {"markers": markers})
 
     def tool_result(self, name: str, arguments: Any, output: BaseModel | None, error: str | None = None) -> None:
-        """A finished tool call: an event, plus its detections and planned paths on their own topics."""
-        self.event("tool_result", {"name": name, "arguments": arguments, "error": error,
-                                   "output": None if output is None else output.model_dump(mode="json")})
+        """A finished tool call of this drone: an event, plus its detections and planned paths on its topics."""
+        self.event("tool_result", _tool_result_data(name, arguments, output, error))
         if output is None:
             return
         data = output.model_dump()
@@ -696,25 +651,243 @@ class FlightRecorder:
                                   "size_y": float(box["row_max"] - box["row_min"])}})
         self._write("detections", {"header": header(0.0, frame), "detections": dets})
 
-    # ---- the one hook into a tool context ----------------------------------------------------------------------
-    def attach(self, ctx: Any) -> Attachment:
-        """Wrap ``ctx``'s source and drone so that everything the tools read is recorded; undo with
-        ``detach()`` of the returned handle."""
-        att = Attachment(ctx, getattr(ctx, "source", None), getattr(ctx, "drone", None))
-        if att.source is not None:  # a context without them (a test's fake tools) records tool results only
-            ctx.source = RecordingSource(att.source, self)
-        if att.drone is not None:
-            ctx.drone = RecordingDrone(att.drone, self)
-        return att
-
-    def close(self) -> None:
+    def finish(self) -> None:
+        """The flown path's last points, when the record closes before the rate limit let them out."""
         with self._state_lock:
             if self._flown_dirty:
                 self._publish_flown(self._last_t)
+
+
+def _event_json(kind: str, data: Any, drone_id: str | None) -> str:
+    """An event's JSON: wall time, kind, the drone it is of (None: the mission's), its data."""
+    return json.dumps(_jsonable({"t_wall": time.time(), "kind": kind, "drone_id": drone_id, "data": data}))
+
+
+def _tool_result_data(name: str, arguments: Any, output: BaseModel | None, error: str | None) -> dict:
+    return {"name": name, "arguments": arguments, "error": error,
+            "output": None if output is None else output.model_dump(mode="json")}
+
+
+def _unique_drones(drone_ids: list[str]) -> list[str]:
+    """``drone_ids``, refused when two share a namespace (their channels would mix in one record)."""
+    namespaces = [Layout(d).ns for d in drone_ids]
+    if len(set(namespaces)) != len(namespaces):
+        raise ValueError(f"drone ids {drone_ids} share a namespace ({namespaces}): one record cannot hold them")
+    return drone_ids
+
+
+class FlightRecorder:
+    """Writes one mission's MCAP (see the module docstring), and hands every encoded message to ``live`` when one
+    is given. Thread-safe: states arrive on zenoh's thread, tool results on the event loop, observations on tool
+    worker threads. A write that fails is logged and counted in ``errors``; it never stops the flight.
+
+    One drone's record (``drone_id``: every hook writes that drone's channels, whatever id it names: the
+    runtime's id and the link's may differ there) or a fleet's (``drone_ids``, a list: the drones known up front;
+    a drone a hook or an attached context names later joins the record). The hooks (``drone_state``,
+    ``observation``, ``tool_result``, ...) take a ``drone_id``; left out, a fleet record's tool results and events
+    are the mission's own (``/events``), its other hooks the lead's (the first drone). A fleet record writes its
+    metadata when it closes, once it knows every drone it holds."""
+
+    def __init__(self, path: Path | str, *, instructions: list[str], agent: str, scenario: str | None = None,
+                 seed: int | None = None, obstacles_json: str | None = None, tool_config_json: str = "",
+                 drone_id: str = DEFAULT_DRONE_ID, drone_ids: list[str] | None = None, geofence: dict | None = None,
+                 live: LiveSink | None = None) -> None:
+        self.fleet = drone_ids is not None
+        ids = _unique_drones([str(d) for d in drone_ids] if self.fleet else [drone_id])
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._drones = {d: DroneRecord(self, d) for d in ids}
+        self._drones_lock = threading.Lock()  # a fleet's drones join from the link's and the tools' threads
+        self.live = live
+        self._file = open(self.path, "wb")  # noqa: SIM115 - open for the mission, closed by close()
+        self._writer = McapWriter(self._file, compression=CompressionType.ZSTD)
+        self._writer.start(profile=Profile.ROS2, library="agentic-diffusion")
+        self._schema_ids: dict[str, int] = {}
+        self._encoders: dict[str, Any] = {}
+        self._channel_ids: dict[str, int] = {}
+        self._sequence: dict[str, int] = {}
+        self._lock = threading.Lock()
+        self._observation_lock = threading.Lock()  # one observation's messages in a row, whichever drone's
+        self.errors = 0
+        self.messages = 0
+        self._closed = False
+        self._metadata = {"instructions": json.dumps(list(instructions)), "agent": agent,
+                          "scenario": scenario or "", "seed": "" if seed is None else str(seed),
+                          "tool_config": tool_config_json, "layout": RECORD_LAYOUT,
+                          "geofence": json.dumps(geofence) if geofence else ""}
+        if not self.fleet:
+            self._writer.add_metadata(MISSION_METADATA, {**self._metadata, "drone_id": drone_id,
+                                                         "drone_ids": json.dumps([drone_id])})
+        if obstacles_json is not None:
+            now = time.time_ns()
+            self._writer.add_attachment(now, now, OBSTACLES_ATTACHMENT, "application/json", obstacles_json.encode())
+            self._arena(obstacles_json, geofence)
+
+    @property
+    def drone_ids(self) -> list[str]:
+        """The record's drones, the lead first."""
+        with self._drones_lock:
+            return list(self._drones)
+
+    @property
+    def lead(self) -> DroneRecord:
+        """The first drone (a one-drone record's only one); KeyError: a fleet record no drone has joined yet."""
+        with self._drones_lock:
+            if not self._drones:
+                raise KeyError(f"{self.path}: no drone has joined this fleet record yet")
+            return next(iter(self._drones.values()))
+
+    @property
+    def layout(self) -> Layout:
+        """The lead's channels (a fleet record without a drone yet: the default drone's; the shared ones are the
+        same in every layout)."""
+        with self._drones_lock:
+            return next(iter(self._drones.values())).layout if self._drones else Layout()
+
+    def drone(self, drone_id: str | None = None) -> DroneRecord:
+        """The part of ``drone_id`` (None: the lead). A one-drone record's only drone for any id; a fleet record's
+        drone of that id, joining the record when it is new."""
+        if drone_id is None or not self.fleet:
+            return self.lead
+        with self._drones_lock:
+            part = self._drones.get(drone_id)
+            if part is None:
+                part = self._drones[drone_id] = self._joining(drone_id)
+            return part
+
+    def _joining(self, drone_id: str) -> DroneRecord:
+        """The part of a drone new to a fleet record (under the drones' lock): its own, or, when another drone of
+        the record has its namespace already, that drone's (logged: their channels mix)."""
+        ns = Layout(drone_id).ns
+        same = next((p for p in self._drones.values() if p.layout.ns == ns), None)
+        if same is not None:
+            log.warning("%s: drone %r shares the namespace %s with %r; their channels mix", self.path, drone_id,
+                        ns, same.drone_id)
+            return same
+        log.info("%s: drone %r joins the record", self.path, drone_id)
+        return DroneRecord(self, drone_id)
+
+    # ---- low level ---------------------------------------------------------------------------------------------
+    def _channel(self, topic: str, schema: str) -> int:
+        if schema not in self._schema_ids:
+            self._schema_ids[schema] = self._writer.register_schema(schema, SchemaEncoding.ROS2,
+                                                                    MSGDEFS[schema].encode())
+            self._encoders[schema] = serialize_dynamic(schema, MSGDEFS[schema])[schema]
+        if topic not in self._channel_ids:
+            self._channel_ids[topic] = self._writer.register_channel(topic, MessageEncoding.CDR,
+                                                                     self._schema_ids[schema])
+        return self._channel_ids[topic]
+
+    def _write(self, role: str, message: dict | bytes, *, layout: Layout | None = None, topic: str | None = None,
+               schema: str | None = None) -> None:
+        """Write ``message`` (a dict for mcap_ros2's encoder, or CDR bytes already) on ``role``'s channel of
+        ``layout`` (by default the lead's; the shared roles' topics are the same in every layout)."""
+        layout = layout or self.layout
+        topic = topic or layout.topic(role)
+        schema = schema or layout.schema(role)
+        with self._lock:
+            if self._closed:
+                return
+            try:
+                channel = self._channel(topic, schema)
+                data = message if isinstance(message, bytes) else self._encoders[schema](message)
+                now = time.time_ns()
+                seq = self._sequence[topic] = self._sequence.get(topic, 0) + 1
+                self._writer.add_message(channel, log_time=now, data=data, publish_time=now, sequence=seq)
+                self.messages += 1
+            except Exception:  # a record is a convenience: never let it stop a flight
+                self.errors += 1
+                log.exception("could not write %s to %s", topic, self.path)
+                return
+            if self.live is not None:
+                try:
+                    self.live.publish(topic, schema, data, log_time=now, latched=role in LATCHED)
+                except Exception:  # the live view is a convenience too
+                    log.exception("could not publish %s live", topic)
+
+    def _arena(self, obstacles_json: str, geofence: dict | None) -> None:
+        from world.scene import Scene
+
+        try:
+            scene = Scene.model_validate_json(obstacles_json)
+        except ValueError:
+            log.warning("the surveyed obstacles do not parse as a scene; the record has no arena markers")
+            return
+        self._write("arena", arena_markers(scene, geofence))
+
+    def _part(self, drone_id: str | None) -> DroneRecord | None:
+        """Whose channels a tool result or an event of ``drone_id`` goes to: that drone's, or None for the
+        mission's own (a fleet record, no drone named)."""
+        if drone_id is None and self.fleet:
+            return None
+        return self.drone(drone_id)
+
+    # ---- what the hooks call -----------------------------------------------------------------------------------
+    def event(self, kind: str, data: Any, *, drone_id: str | None = None) -> None:
+        """An event of the mission (``drone_id`` None) or of one drone (on its ``{ns}/events``). A one-drone
+        record has its drone's events channel only; a fleet record writes the mission's own on ``/events``."""
+        part = self._part(drone_id)
+        if part is None:
+            self._write("events", {"data": _event_json(kind, data, None)}, topic=MISSION_EVENTS_TOPIC)
+        elif drone_id is None:  # a one-drone record's mission event
+            part._write("events", {"data": _event_json(kind, data, None)})
+        else:
+            part.event(kind, data)
+
+    def drone_state(self, state: Any, *, tool_read: bool = False, drone_id: str | None = None) -> None:
+        self.drone(drone_id).drone_state(state, tool_read=tool_read)
+
+    def flight_started(self, waypoints: np.ndarray, *, drone_id: str | None = None) -> None:
+        self.drone(drone_id).flight_started(waypoints)
+
+    def flight_finished(self, *, drone_id: str | None = None) -> None:
+        self.drone(drone_id).flight_finished()
+
+    def observation(self, obs: Any, *, drone_id: str | None = None) -> None:
+        self.drone(drone_id).observation(obs)
+
+    def tracked_objects(self, t: float, objects: list[Any], *, drone_id: str | None = None) -> None:
+        self.drone(drone_id).tracked_objects(t, objects)
+
+    def tool_result(self, name: str, arguments: Any, output: BaseModel | None, error: str | None = None, *,
+                    drone_id: str | None = None) -> None:
+        """A finished tool call of ``drone_id`` (the runtime's drone): an event, plus its detections and planned
+        paths on that drone's topics. A fleet record told no drone keeps the event only, as the mission's."""
+        part = self._part(drone_id)
+        if part is None:
+            self.event("tool_result", _tool_result_data(name, arguments, output, error))
+        else:
+            part.tool_result(name, arguments, output, error)
+
+    # ---- the one hook into a tool context ----------------------------------------------------------------------
+    def attach(self, ctx: Any) -> Attachment:
+        """Wrap ``ctx``'s source and drone so that everything the tools read is recorded, under that drone's
+        namespace (a fleet record: once per drone's context); undo with ``detach()`` of the returned handle."""
+        att = Attachment(ctx, getattr(ctx, "source", None), getattr(ctx, "drone", None))
+        if att.source is None and att.drone is None:  # a test's fake tools: tool results only
+            return att
+        if self.fleet and att.drone is None:
+            raise ValueError(f"{self.path} records a fleet: a context needs its drone, whose id names its channels")
+        part = self.drone(att.drone.drone_id if self.fleet else None)
+        if att.source is not None:
+            ctx.source = RecordingSource(att.source, part)
+        if att.drone is not None:
+            ctx.drone = RecordingDrone(att.drone, part)
+        return att
+
+    def close(self) -> None:
+        """Once for the whole record (a fleet mission's runtimes record with ``close=False``): the flown paths'
+        last points, a fleet record's metadata (every drone it holds), the file's summary."""
+        with self._drones_lock:
+            ids, parts = list(self._drones), list(dict.fromkeys(self._drones.values()))
+        for part in parts:
+            part.finish()
         with self._lock:
             if self._closed:
                 return
             self._closed = True
+            if self.fleet:
+                self._writer.add_metadata(MISSION_METADATA, {**self._metadata, "drone_ids": json.dumps(ids)})
             self._writer.finish()
             self._file.close()
 
@@ -734,21 +907,41 @@ def onboard_geofence(drone: Any) -> dict | None:
     return {k: float(fence[k]) for k in keys}
 
 
-def recorder_for(ctx: Any, path: Path | str, *, instructions: list[str], agent: str, scenario: str | None = None,
-                 seed: int | None = None, live: LiveSink | None = None) -> FlightRecorder:
-    """A recorder for a mission on ``ctx`` (its surveyed obstacles and drone id go into the record). ``live``:
-    where the channels stream as well; by default the process's live Foxglove server, when one runs."""
+def _fleet_geofence(drones: list[Any]) -> dict | None:
+    """The arena's geofence as the drones' nodes report it: the first one told (a fleet flies one arena; a drone
+    whose node enforces another fence is logged)."""
+    fences = [f for f in (onboard_geofence(d) for d in drones) if f is not None]
+    if any(f != fences[0] for f in fences[1:]):
+        log.warning("the fleet's drones enforce different geofences; the record draws the first: %s", fences)
+    return fences[0] if fences else None
+
+
+def recorder_for(ctx_or_contexts: Any, path: Path | str, *, instructions: list[str], agent: str,
+                 scenario: str | None = None, seed: int | None = None, live: LiveSink | None = None) -> FlightRecorder:
+    """A recorder for a mission on one context (a list of one too), or on a fleet's (a list: one record, every
+    drone's channels under its own namespace; the drones share the arena, so its surveyed obstacles, the tools'
+    configuration and the geofence are the first context's). ``live``: where the channels stream as well; by
+    default the process's live Foxglove server, when one runs. Attach each context, close the record once."""
     if live is None:
         live = current_live()
-    obstacle_map = getattr(ctx, "obstacle_map", None)
+    contexts = list(ctx_or_contexts) if isinstance(ctx_or_contexts, (list, tuple)) else [ctx_or_contexts]
+    if not contexts:
+        raise ValueError("a flight record needs at least one drone's context")
+    lead = contexts[0]
+    obstacle_map = getattr(lead, "obstacle_map", None)
     scene = getattr(obstacle_map, "surveyed_scene", None)
-    config = getattr(ctx, "config", None)
-    drone = getattr(ctx, "drone", None)
-    drone_id = str(getattr(drone, "drone_id", "") or DEFAULT_DRONE_ID)
+    config = getattr(lead, "config", None)
+    drones = [getattr(c, "drone", None) for c in contexts]
+    # a fleet's drones by the ids their links give; a context without a drone joins when a tool result names it
+    fleet = list(dict.fromkeys(_drone_id(d) for d in drones if d is not None)) if len(contexts) > 1 else None
     return FlightRecorder(path, instructions=instructions, agent=agent, scenario=scenario, seed=seed,
                           obstacles_json=None if scene is None else scene.model_dump_json(),
                           tool_config_json=config.model_dump_json() if config is not None else "",
-                          drone_id=drone_id, geofence=onboard_geofence(drone), live=live)
+                          drone_id=_drone_id(drones[0]), drone_ids=fleet, geofence=_fleet_geofence(drones), live=live)
+
+
+def _drone_id(drone: Any) -> str:
+    return str(getattr(drone, "drone_id", "") or DEFAULT_DRONE_ID)
 
 
 def _planned_paths(name: str, data: dict) -> list[tuple[str, list]]:
@@ -776,9 +969,9 @@ class Attachment:
 
 
 class RecordingSource:
-    """An ``ObservationSource`` that records what the wrapped one delivers."""
+    """An ``ObservationSource`` that records what the wrapped one delivers, into its drone's part of the record."""
 
-    def __init__(self, inner: Any, recorder: FlightRecorder) -> None:
+    def __init__(self, inner: Any, recorder: DroneRecord | FlightRecorder) -> None:
         self.inner, self.recorder = inner, recorder
 
     def __getattr__(self, name: str) -> Any:  # top_camera and whatever else the wrapped source offers
@@ -799,7 +992,7 @@ class RecordingDrone:
     """A ``drone_link.drone.Drone`` that records every state the tools see (``state``, ``wait_for``'s predicate,
     ``fly_path``'s states), each leg it flies and every command with its reply."""
 
-    def __init__(self, inner: Any, recorder: FlightRecorder) -> None:
+    def __init__(self, inner: Any, recorder: DroneRecord | FlightRecorder) -> None:
         self.inner, self.recorder = inner, recorder
 
     def __getattr__(self, name: str) -> Any:

@@ -31,7 +31,7 @@ from http import HTTPStatus
 from typing import Any, Self
 from urllib.parse import parse_qs, urlsplit
 
-from server.flight_record import Layout, current_live, use_live
+from server.flight_record import MISSION_EVENTS_TOPIC, Layout, current_live, use_live
 from server.ros2_msgdefs import MSGDEFS
 from server.settings import DEFAULT_DRONE_ID, UnsafeBinding, is_loopback
 
@@ -86,8 +86,11 @@ class FoxgloveLive:
         self.host, self.port = host, self._front.port
         self._resender = threading.Thread(target=self._resend_latched, name="foxglove-latched", daemon=True)
         self._resender.start()
+        drone_ids = list(drone_ids)
         for drone_id in drone_ids:
             self.advertise(drone_id)
+        if len(drone_ids) > 1:  # a fleet's missions: their own events, beside each drone's
+            self._channel(MISSION_EVENTS_TOPIC, Layout().schema("events"))
 
     @property
     def refused(self) -> int:
@@ -100,7 +103,8 @@ class FoxgloveLive:
         return f"ws://{host}:{self.port}"
 
     def advertise(self, drone_id: str) -> None:
-        """Create a drone's channels now, so a client sees them (and can subscribe) before a mission starts."""
+        """Create a drone's channels now, so a client sees them (and can subscribe) before a mission starts (the
+        arena's, shared by a fleet's drones, once)."""
         for topic, schema in Layout(drone_id).channels().values():
             self._channel(topic, schema)
 

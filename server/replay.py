@@ -10,6 +10,9 @@ mission's legs (``/plan/legs``, the legs ``execute_mission`` planned and flew) w
 replayed waypoint from the original path and back).
 
 A record has no simulator in it: replay reads pixels and poses only, as a site does.
+
+A fleet mission's record holds several drones (metadata ``drone_ids``): replay re-runs one of them (``--drone``;
+by default the lead, the first) on its own observations and states, and its report says which.
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ from world.tracking import MocapSample, TrackedObject
 DEFAULT_TOLERANCE_M = 0.05
 REPLAY_REACH_M = 0.15  # without a monitor, a replayed flight ends at the first recorded state this near the goal
 _OBSERVATION_PARTS = ("top_image", "fpv_image", "fpv_depth", "top_info", "fpv_info")
+_OTHER_OBSERVATION = "other_observation_pose"  # the end of another drone's observation, in a fleet's record
 
 
 class RecordError(ValueError):
@@ -61,7 +65,8 @@ class FlightRecord:
     tool_config_json: str | None = None
     state_reads: list[int] = field(default_factory=list)  # seqs of the states the tools read, in order
     topics: set[str] = field(default_factory=set)
-    drone_id: str = "drone0"
+    drone_id: str = "drone0"  # the drone this reads: the only one, or the one of a fleet's record asked for
+    drone_ids: list[str] = field(default_factory=lambda: ["drone0"])  # every drone of the record, the lead first
 
 
 def _seconds(stamp: Any) -> float:
@@ -108,6 +113,8 @@ class _Assembler:
             self.parts[role] = msg
         elif role == "observation_pose":
             self._finish(msg)
+        elif role == _OTHER_OBSERVATION:  # another drone's observation ended: its shared parts were not ours
+            self.parts = {}
 
     def _finish(self, pose_msg: Any) -> None:
         p, t = self.parts, _seconds(pose_msg.header.stamp)
@@ -153,8 +160,22 @@ def _tracked(msg: Any) -> tuple[float, list[TrackedObject]]:
     return _seconds(msg.header.stamp), objects
 
 
-def read_record(path: Path | str) -> FlightRecord:
-    """Everything replay needs from an MCAP flight record; :class:`RecordError` when it is not one."""
+def _drones(meta: dict[str, str], drone_id: str | None) -> tuple[Layout, list[str], dict[str, str]]:
+    """The layout of the drone to read (``drone_id``; None: the lead), every drone of the record, and the role of
+    each topic for that drone (another drone's observation pose ends an observation that is not its)."""
+    ids = json.loads(meta["drone_ids"]) if meta.get("drone_ids") else [meta.get("drone_id") or "drone0"]
+    if drone_id is not None and drone_id not in ids:
+        raise RecordError(f"the record holds drone{'s' if len(ids) > 1 else ''} {', '.join(ids)}, not {drone_id!r}")
+    layout = Layout(drone_id or ids[0])
+    roles = {topic: role for role, (topic, _) in layout.channels().items()}
+    for other in ids:
+        roles.setdefault(Layout(other).topic("observation_pose"), _OTHER_OBSERVATION)
+    return layout, ids, roles
+
+
+def read_record(path: Path | str, drone_id: str | None = None) -> FlightRecord:
+    """Everything replay needs from an MCAP flight record, of ``drone_id`` (None: the lead, a one-drone record's
+    only drone); :class:`RecordError` when it is not one or does not hold that drone."""
     path = Path(path)
     if not path.is_file():
         raise RecordError(f"no flight record at {path}; `demo` writes out/demo/{RECORD_NAME}, REST missions "
@@ -171,8 +192,7 @@ def read_record(path: Path | str) -> FlightRecord:
                 raise RecordError(f"{path} was written by an earlier version of this system (untyped /drone/... "
                                   "topics); record the mission again to replay it")
             scene = next((a.data.decode() for a in reader.iter_attachments() if a.name == OBSTACLES_ATTACHMENT), None)
-            layout = Layout(meta.get("drone_id") or "drone0")
-            roles = {topic: role for role, (topic, _) in layout.channels().items()}
+            layout, drone_ids, roles = _drones(meta, drone_id)
             obs, odom = _Assembler(layout), None
             for _, channel, _, msg in reader.iter_decoded_messages(log_time_order=False):
                 topics.add(channel.topic)
@@ -201,7 +221,7 @@ def read_record(path: Path | str) -> FlightRecord:
                         observations=obs.observations, states=sorted(states.values(), key=lambda s: (s.t, s.seq)),
                         tracked=tracked, planned_legs=legs, surveyed_scene_json=scene,
                         tool_config_json=meta.get("tool_config") or None, state_reads=reads, topics=topics,
-                        drone_id=layout.drone_id)
+                        drone_id=layout.drone_id, drone_ids=drone_ids)
 
 
 # ---- the recorded world --------------------------------------------------------------------------------------------
@@ -347,6 +367,8 @@ class ReplayReport:
     deviations_m: list[float]
     tolerance_m: float
     differences: list[str]
+    drone_id: str = "drone0"  # the drone replayed
+    drone_ids: list[str] = field(default_factory=lambda: ["drone0"])  # the record's drones
 
     @property
     def reproduced(self) -> bool:
@@ -355,6 +377,9 @@ class ReplayReport:
     def lines(self) -> list[str]:
         out = [f"record:   {self.record} ({self.legs_recorded} planned legs)",
                f"replayed: {self.replayed_record} ({self.legs_replayed} planned legs)"]
+        if len(self.drone_ids) > 1:  # a fleet's record: one drone of it at a time
+            out.insert(1, f"drone:    {self.drone_id} (the record holds {', '.join(self.drone_ids)}; --drone picks "
+                          "another)")
         for i, d in enumerate(self.deviations_m, 1):
             out.append(f"  leg {i}: largest deviation {d * 100:.1f} cm "
                        f"({'within' if d <= self.tolerance_m else 'beyond'} {self.tolerance_m * 100:.0f} cm)")
@@ -373,11 +398,13 @@ def compare_plans(recorded: list[np.ndarray], replayed: list[np.ndarray], tolera
     return deviations, differences
 
 
-async def replay(path: Path | str, out: Path, *, tolerance_m: float = DEFAULT_TOLERANCE_M) -> ReplayReport:
-    """Re-run the record's requests on its observations and drone states; compare the planned legs."""
+async def replay(path: Path | str, out: Path, *, tolerance_m: float = DEFAULT_TOLERANCE_M,
+                 drone_id: str | None = None) -> ReplayReport:
+    """Re-run the record's requests on its observations and drone states (``drone_id``'s of a fleet's record;
+    None: the lead); compare the planned legs."""
     from server.demo import run_demo
 
-    record = read_record(path)
+    record = read_record(path, drone_id)
     ctx = replay_context(record)
     await run_demo(record.instructions, scenario=record.scenario, seed=record.seed or 0, out=out,
                    agent_name=record.agent, context=ctx)
@@ -385,7 +412,7 @@ async def replay(path: Path | str, out: Path, *, tolerance_m: float = DEFAULT_TO
     deviations, differences = compare_plans(record.planned_legs, replayed.planned_legs, tolerance_m)
     differences += ctx.source.mismatches
     return ReplayReport(str(path), str(out / RECORD_NAME), len(record.planned_legs), len(replayed.planned_legs),
-                        deviations, tolerance_m, differences)
+                        deviations, tolerance_m, differences, record.drone_id, record.drone_ids)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -395,11 +422,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE_M,
                         help=f"largest deviation of a replayed leg from the recorded one [m] (default "
                              f"{DEFAULT_TOLERANCE_M})")
+    parser.add_argument("--drone", default=None, metavar="ID",
+                        help="the drone to replay of a fleet mission's record (default: its first)")
 
 
 def run(args: argparse.Namespace) -> int:
     try:
-        report = asyncio.run(replay(args.record, args.out, tolerance_m=args.tolerance))
+        report = asyncio.run(replay(args.record, args.out, tolerance_m=args.tolerance, drone_id=args.drone))
     except RecordError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

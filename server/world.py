@@ -53,7 +53,9 @@ def load_scene(spec: WorldSpec, drones: int = 1) -> tuple[Any, tuple[float, floa
         from sim.generators import ARENA_START_XY, generate_arena
 
         pads = [(x, y, PAD_CLEAR_M) for x, y, _ in arena_pads(drones)]
-        return generate_arena(spec.seed, keep_clear=pads), (float(ARENA_START_XY[0]), float(ARENA_START_XY[1]), 0.0), None
+        # a fleet's pads take floor: one distractor fewer keeps every seed placeable (40 of 40 seeds, 23 with 3)
+        scene = generate_arena(spec.seed, keep_clear=pads, n_distractors=3 if drones == 1 else FLEET_DISTRACTORS)
+        return scene, (float(ARENA_START_XY[0]), float(ARENA_START_XY[1]), 0.0), None
     from sim.scenario import ScenarioError, load_scenario
 
     try:
@@ -64,21 +66,24 @@ def load_scene(spec: WorldSpec, drones: int = 1) -> tuple[Any, tuple[float, floa
     return trial.scene, (start[0], start[1], start[2] if len(start) > 2 else 0.0), float(trial.drone_yaw)
 
 
-PAD_SPACING_M = 1.0  # centre to centre between start pads: more than the fleet's separation (0.75 m)
+PAD_SPACING_M = 0.95  # centre to centre between start pads: more than the sky's reserved separation (0.9 m)
+FLEET_DISTRACTORS = 2  # clutter objects of a fleet's generated arena (a single drone's has 3)
+SIDE_PAD_DX_M, SIDE_PAD_DY_M = 0.9, 0.4  # the side pads of a generated arena, from its start: 0.98 m away
 PAD_CLEAR_M = 0.45   # an object's footprint keeps this far from a pad (the generated arena's start keeps as much)
 
 
 def arena_pads(n: int) -> list[tuple[float, float, float]]:
-    """Start pads of a generated arena's fleet: along its start edge, ``PAD_SPACING_M`` apart, the single-drone
-    start first (a one-drone fleet starts where a single drone does)."""
+    """Start pads of a generated arena's fleet: the single-drone start first (a one-drone fleet starts where a
+    single drone does), then one each side of it, inside the top camera's view (the paper's camera covers the 2 x 2
+    m middle of the arena; a path planned from the top view starts in it) and ``PAD_SPACING_M`` or more apart."""
     from sim.generators import ARENA_START_XY
 
     x0, y0 = float(ARENA_START_XY[0]), float(ARENA_START_XY[1])
-    offsets = [0.0, -PAD_SPACING_M, PAD_SPACING_M]
-    if n > len(offsets):
-        raise ValueError(f"the generated arena has room for {len(offsets)} start pads {PAD_SPACING_M} m apart, "
-                         f"not {n}: fly at most {len(offsets)} drones, or give a scenario whose scene is larger")
-    return [(x0 + dx, y0, 0.0) for dx in offsets[:n]]
+    pads = [(x0, y0, 0.0), (x0 - SIDE_PAD_DX_M, y0 + SIDE_PAD_DY_M, 0.0), (x0 + SIDE_PAD_DX_M, y0 + SIDE_PAD_DY_M, 0.0)]
+    if n > len(pads):
+        raise ValueError(f"the generated arena has room for {len(pads)} start pads in its top camera's view, not "
+                         f"{n}: fly at most {len(pads)} drones, or give a scenario whose scene is larger")
+    return pads[:n]
 
 
 def fleet_pads(scene: Any, first: tuple[float, float, float], n: int, *,
@@ -176,8 +181,12 @@ def build_contexts(spec: WorldSpec, ids: list[str], **kwargs: Any) -> dict[str, 
         from tools.site import site_contexts
         from world.site import load_site
 
-        return site_contexts(load_site(spec.site), link_certs=kwargs.get("link_certs"), config=_tool_config(**{
+        from tools.navigation.sky import share_sky
+
+        contexts = site_contexts(load_site(spec.site), link_certs=kwargs.get("link_certs"), config=_tool_config(**{
             k: v for k, v in kwargs.items() if k in ("detector_backend", "detector_model_dir", "allow_downloads")}))
+        share_sky(contexts)  # the ground's layer; each onboard node keeps clear of the others itself (--fleet)
+        return contexts
     if len(ids) == 1:
         return {ids[0]: build_context(spec, **kwargs)}
     kwargs.pop("link_certs", None)  # the fleet's simulated nodes sit on the ground's loopback router

@@ -16,6 +16,7 @@ from pydantic import BaseModel
 from tools import schemas as S
 from tools.execute import abort_mission, execute_mission
 from tools.grounding import ground
+from tools.home import return_home
 from tools.look import look_towards
 from tools.mission import plan_mission
 from tools.observe import get_drone_state, observe
@@ -78,6 +79,10 @@ TOOLS: list[ToolSpec] = [
              "per-leg results. Moves the real vehicle.", read_only=False, destructive=True),
     ToolSpec("get_drone_state", get_drone_state, S.GetDroneStateInput, S.DroneState,
              "The drone's current position, velocity, heading and mode.", read_only=True, destructive=False),
+    ToolSpec("return_home", return_home, S.ReturnHomeInput, S.ReturnHomeOutput,
+             "Fly back to the start pad and land there (in place when the drone has no pad). In a fleet, call it "
+             "for a drone whose share of the mission is done, so it holds no airspace the others need. Moves the "
+             "real vehicle.", read_only=False, destructive=True),
     ToolSpec("abort_mission", abort_mission, S.AbortMissionInput, S.AbortMissionOutput,
              "Stop the running mission and make the drone hover in place. Safe to call at any time.",
              read_only=False, destructive=False),

@@ -370,3 +370,14 @@ class AbortMissionOutput(_Model):
     aborted: bool = Field(description="a running mission was told to stop")
     command_sent: str | None = Field(description="command sent to the drone, e.g. 'hover'")
     message: str
+
+
+class ReturnHomeInput(_Input):
+    pass
+
+
+class ReturnHomeOutput(_Model):
+    landed: bool = Field(description="the drone reports 'landed'")
+    at_home: bool = Field(description="it landed on its start pad (False: in place, it has no pad on record)")
+    message: str
+    drone: DroneState

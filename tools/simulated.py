@@ -39,9 +39,11 @@ def simulated_context(scene: Any, *, seed: int = 0, drone_start: tuple[float, fl
         drone = handle.client
     else:
         drone = StandingDrone(drone_start, yaw=drone_yaw)
-    return ToolContext(source=world, drone=drone, arena=scene.arena, obstacle_map=ObstacleMap.from_scene(scene),
-                       config=config, detector=detector, planner_loader=planner_loader,
-                       on_close=handle.stop if handle is not None else None, scene=scene)
+    ctx = ToolContext(source=world, drone=drone, arena=scene.arena, obstacle_map=ObstacleMap.from_scene(scene),
+                      config=config, detector=detector, planner_loader=planner_loader,
+                      on_close=handle.stop if handle is not None else None, scene=scene)
+    ctx.home = tuple(float(v) for v in drone_start)
+    return ctx
 
 
 
@@ -67,12 +69,11 @@ def simulated_fleet(scene: Any, starts: dict[str, tuple[float, float, float]], *
     from drone_link.simulated.drones import start_sim_fleet
     from sim.world import SimWorld
     from tools.detection import make_detector
-    from tools.navigation.sky import Sky, SkyDrone
+    from tools.navigation.sky import share_sky
 
     config = config or ToolConfig()
     detector = detector if detector is not None else make_detector(config)
     sim = start_sim_fleet(scene, starts, seed=seed, min_separation_m=min_separation_m, processes=processes)
-    sky = Sky(min_separation_m)
     stopped = threading.Event()
 
     def stop() -> None:  # once, whichever context closes first
@@ -86,21 +87,9 @@ def simulated_fleet(scene: Any, starts: dict[str, tuple[float, float, float]], *
         ctx = ToolContext(source=SimWorld(scene, seed=seed + i), drone=handle.client, arena=scene.arena,
                           obstacle_map=ObstacleMap.from_scene(scene), config=config, detector=detector,
                           planner_loader=planners, on_close=stop, scene=scene)
-        ctx.drone = SkyDrone(handle.client, sky, abort=_LeaseAbort(ctx))
-        ctx.sky = sky
         ctx.home = tuple(float(v) for v in starts[drone_id])
         contexts[drone_id] = ctx
-    return SimulatedFleet(contexts, sky, sim)
-
-
-class _LeaseAbort:
-    """The abort signal of whatever lease the context's runtime gives it (it gets one after construction)."""
-
-    def __init__(self, ctx: ToolContext) -> None:
-        self._ctx = ctx
-
-    def is_set(self) -> bool:
-        return self._ctx.abort_event.is_set()
+    return SimulatedFleet(contexts, share_sky(contexts, min_separation_m), sim)
 
 
 class _SharedLoader:

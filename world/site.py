@@ -7,7 +7,10 @@
 - ``kind: lab`` — a real site: the arena box and geofence margins, the surveyed obstacles, the fixed top camera
   (device index, URL, video file or image folder + its ``calibrate top-view`` file), the drone's FPV camera
   (zenoh stream or image folders + intrinsics + mount), motion capture (NatNet or zenoh; the drone's rigid body
-  and the tracked objects by rigid-body name) and the drone's onboard endpoint and certificate folder.
+  and the tracked objects by rigid-body name) and the drone's onboard endpoint and certificate folder; a fleet
+  lists its drones under ``drones:`` instead (one arena, one top camera and one motion capture shared, each drone
+  with its own endpoint, rigid body, FPV camera and certificates), optionally all behind one zenoh ``router:``.
+  ``LabSite.drone_entries()`` gives the drones in either form.
 
 This module only describes the site; ``sensors/`` opens its devices and ``tools/site.py`` assembles the tools'
 context from it.
@@ -30,6 +33,7 @@ from pydantic import (
     field_validator,
     model_validator,
 )
+from pydantic_core import PydanticCustomError
 
 from world import catalogue
 from world.scene import Arena, SceneObject, Shape
@@ -43,6 +47,16 @@ _DRONE_ID = r"^[A-Za-z0-9_-]{1,32}$"  # the same rule as server.settings.Setting
 
 class SiteError(ValueError):
     """A site file that cannot be used; the message names each bad field and what to try."""
+
+
+SITE_FIELDS_ERROR = "site_fields"  # the error type of a check across fields: its context names each field
+
+
+def _field_problems(problems: list[tuple[str, str]]) -> PydanticCustomError:
+    """A check across fields, reported under the fields it is about (``format_errors`` prints each ``(path,
+    message)`` as a line of its own): a model validator's own error would only say '(top level)'."""
+    summary = "; ".join(f"{path}: {message}" for path, message in problems)
+    return PydanticCustomError(SITE_FIELDS_ERROR, "{summary}", {"summary": summary, "problems": problems})
 
 
 def _resolve(value: Path, info: ValidationInfo) -> Path:
@@ -204,7 +218,8 @@ class FpvFolder(_Section):
 
 # ---- motion capture ---------------------------------------------------------------------------------------------
 class _MocapCommon(_Section):
-    drone_body: str = Field(min_length=1, description="rigid-body name of the drone")
+    drone_body: str | None = Field(None, min_length=1, description="rigid-body name of the drone (the `drone:` "
+                                   "form; with `drones:` each drone names its own `mocap_body`)")
     tracked_objects: dict[str, str] = Field(default_factory=dict,
                                             description="rigid-body name -> catalogue category (world.catalogue)")
     stale_timeout_s: float = Field(0.5, gt=0.0, le=10.0, description="a body older than this is not reported")
@@ -224,7 +239,7 @@ class _MocapCommon(_Section):
 
     @model_validator(mode="after")
     def _drone_not_an_object(self):
-        if self.drone_body in self.tracked_objects:
+        if self.drone_body is not None and self.drone_body in self.tracked_objects:
             raise ValueError(f"{self.drone_body!r} is the drone's body; remove it from tracked_objects")
         return self
 
@@ -249,15 +264,41 @@ class MocapZenoh(_MocapCommon):
 
 
 # ---- the drone ----------------------------------------------------------------------------------------------------
+_ENDPOINT = r"^[a-z-]+/.+"
+Fpv = Annotated[FpvZenoh | FpvFolder, Field(discriminator="kind")]
+
+
 class DroneEndpoint(_Section):
     """The onboard computer (``agentic-diffusion onboard --listen ENDPOINT --certs DIR`` runs there). ``certs`` is a
     `keys init` folder with the ground identity — the same folder ``serve --link-certs`` / AD_LINK_CERTS take, and
     those are used when it is left out; beyond loopback certificates are required and the endpoint must be
-    ``tls/``."""
+    ``tls/``. The endpoint is left out when the site names a ``router:`` (the ground then reaches the drone
+    through it)."""
 
     id: str = Field("drone0", pattern=_DRONE_ID)
-    endpoint: str = Field(pattern=r"^[a-z-]+/.+", description="zenoh endpoint, e.g. tls/192.168.1.20:7447")
+    endpoint: str | None = Field(None, pattern=_ENDPOINT, description="zenoh endpoint, e.g. tls/192.168.1.20:7447")
     certs: ExistingDir | None = None
+
+
+class FleetDrone(DroneEndpoint):
+    """One drone of a fleet (``drones:``): the single drone's fields, an id that must be given (a fleet has no
+    default), its motion-capture rigid body and, unless the site-wide ``fpv:`` describes every drone's camera,
+    its own FPV camera."""
+
+    id: str = Field(pattern=_DRONE_ID)
+    mocap_body: str = Field(min_length=1, description="the drone's rigid-body name in the motion capture")
+    fpv: Fpv | None = None
+
+
+class DroneEntry(_Section):
+    """One drone of a site, whichever form the file used: what ``tools/site.py`` connects and opens for it.
+    ``endpoint`` is None when the site's ``router`` reaches the drone."""
+
+    id: str
+    endpoint: str | None
+    certs: Path | None
+    mocap_body: str
+    fpv: Fpv
 
 
 # ---- the site -----------------------------------------------------------------------------------------------------
@@ -270,8 +311,14 @@ class SimSite(_Section):
     seed: int = Field(0, ge=0, le=2**31 - 1)
 
 
+_FLEET_BODY = "with `drones:` each drone names its own rigid body (drones.N.mocap_body); remove it here"
+_OWN_ID = "give each drone its own id"
+_OWN_BODY = "give each drone its own rigid body"
+
+
 class LabSite(_Section):
-    """A real site."""
+    """A real site: one drone (``drone:``, with the site-wide ``fpv:`` and ``mocap.drone_body``) or a fleet
+    (``drones:``) sharing the arena, the top camera and the motion capture."""
 
     name: str = Field(min_length=1)
     kind: Literal["lab"]
@@ -279,9 +326,12 @@ class LabSite(_Section):
     geofence: GeofenceMargins = GeofenceMargins()
     obstacles: list[SurveyedObstacle] = Field(default_factory=list)
     top_camera: TopCamera
-    fpv: Annotated[FpvZenoh | FpvFolder, Field(discriminator="kind")]
+    fpv: Fpv | None = None
     mocap: Annotated[MocapNatNet | MocapZenoh, Field(discriminator="kind")]
-    drone: DroneEndpoint
+    router: str | None = Field(None, pattern=_ENDPOINT, description="the fleet's zenoh router, e.g. "
+                               "tls/192.168.1.2:7447: the ground joins it as a client")
+    drone: DroneEndpoint | None = None
+    drones: list[FleetDrone] | None = Field(None, min_length=1)
 
     @field_validator("arena")
     @classmethod
@@ -294,8 +344,84 @@ class LabSite(_Section):
     def _geofence_fits(self):
         a, g = self.arena, self.geofence
         if 2 * g.margin_m >= min(a.xmax - a.xmin, a.ymax - a.ymin) or g.ceiling_margin_m >= a.ceiling:
-            raise ValueError("geofence: the margins leave no room inside the arena; make them smaller")
+            raise _field_problems([("geofence", "the margins leave no room inside the arena; make them smaller")])
         return self
+
+    @model_validator(mode="after")
+    def _drones_fit(self):
+        if self.drone is not None and self.drones is not None:
+            problems = [("drones", ("give `drone:` (one drone) or `drones:` (a fleet), not both; move the drone "
+                                    "into the list or remove the list"))]
+        elif self.drone is None and self.drones is None:
+            problems = [("drone", "Field required — add it (or `drones:`, one entry per drone, for a fleet)")]
+        else:
+            problems = self._single_problems() if self.drones is None else self._fleet_problems()
+        if problems:
+            raise _field_problems(problems)
+        return self
+
+    def _endpoint_problem(self, path: str, endpoint: str | None) -> list[tuple[str, str]]:
+        if endpoint is None and self.router is None:
+            return [(path, ("Field required — add where `agentic-diffusion onboard` listens (e.g. "
+                            "tls/192.168.1.20:7447), or a fleet `router:`"))]
+        if endpoint is not None and self.router is not None:
+            return [(path, (f"with `router: {self.router}` the ground reaches every drone through the router "
+                            "only; remove the endpoint (or the router)"))]
+        return []
+
+    def _single_problems(self) -> list[tuple[str, str]]:
+        problems = self._endpoint_problem("drone.endpoint", self.drone.endpoint)
+        if self.mocap.drone_body is None:
+            problems.append(("mocap.drone_body", "Field required — add the drone's rigid-body name"))
+        if self.fpv is None:
+            problems.append(("fpv", "Field required — add it"))
+        return problems
+
+    def _fleet_problems(self) -> list[tuple[str, str]]:
+        problems: list[tuple[str, str]] = []
+        if self.mocap.drone_body is not None:
+            problems.append(("mocap.drone_body", _FLEET_BODY))
+        first_id: dict[str, int] = {}
+        first_body: dict[str, int] = {}
+        for i, d in enumerate(self.drones):
+            where = f"drones.{i}"
+            problems += self._endpoint_problem(f"{where}.endpoint", d.endpoint)
+            if d.id in first_id:
+                problems.append((f"{where}.id", f"drone id {d.id!r} is drones.{first_id[d.id]}'s too; " + _OWN_ID))
+            if d.mocap_body in first_body:
+                problems.append((f"{where}.mocap_body",
+                                 f"rigid body {d.mocap_body!r} is drones.{first_body[d.mocap_body]}'s too; " + _OWN_BODY))
+            if d.mocap_body in self.mocap.tracked_objects:
+                problems.append((f"{where}.mocap_body",
+                                 f"{d.mocap_body!r} is a drone's body; remove it from mocap.tracked_objects"))
+            if d.fpv is None and self.fpv is None:
+                problems.append((f"{where}.fpv", "Field required — add it, or a site-wide `fpv:` for every drone"))
+            first_id.setdefault(d.id, i)
+            first_body.setdefault(d.mocap_body, i)
+        return problems
+
+    def drone_entries(self) -> list[DroneEntry]:
+        """Every drone of the site in the file's order, whichever form the file used (``drone:`` is a list of one)."""
+        if self.drones is None:
+            d = self.drone
+            return [DroneEntry(id=d.id, endpoint=d.endpoint, certs=d.certs, mocap_body=self.mocap.drone_body,
+                               fpv=self.fpv)]
+        return [DroneEntry(id=d.id, endpoint=d.endpoint, certs=d.certs, mocap_body=d.mocap_body, fpv=d.fpv or self.fpv)
+                for d in self.drones]
+
+    def drone_entry(self, drone_id: str | None = None) -> DroneEntry:
+        """The drone ``drone_id`` of the site; None: its only drone. SiteError when there is no such drone, or
+        none was named and the site has several."""
+        entries = self.drone_entries()
+        if drone_id is None and len(entries) == 1:
+            return entries[0]
+        ids = ", ".join(e.id for e in entries)
+        if drone_id is None:
+            raise SiteError(f"site {self.name!r} has {len(entries)} drones ({ids}); name one")
+        for e in entries:
+            if e.id == drone_id:
+                return e
+        raise SiteError(f"site {self.name!r} has no drone {drone_id!r}; its drones are {ids}")
 
     def obstacle_objects(self) -> tuple[SceneObject, ...]:
         """The surveyed obstacles as scene objects (anonymous: 'obstacle_i', category 'obstacle')."""
@@ -325,12 +451,15 @@ _HINTS = {
 
 
 def format_errors(exc: ValidationError, source: str) -> str:
-    lines = [f"{source}: {exc.error_count()} problem(s) ({DOCS_HINT}):"]
+    lines = []
     for err in exc.errors(include_url=False, include_input=False):
+        if err["type"] == SITE_FIELDS_ERROR:  # a check across fields: each problem under its own field
+            lines += [f"  {path}: {message}" for path, message in err["ctx"]["problems"]]
+            continue
         msg = err["msg"].removeprefix("Value error, ")
         hint = _HINTS.get(err["type"])
         lines.append(f"  {_where(err['loc'])}: {msg}" + (f" — {hint}" if hint else ""))
-    return "\n".join(lines)
+    return "\n".join([f"{source}: {len(lines)} problem(s) ({DOCS_HINT}):", *lines])
 
 
 def parse_site(data: Any, *, base: Path | None = None, source: str = "site") -> SimSite | LabSite:

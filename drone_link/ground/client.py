@@ -257,11 +257,18 @@ class DroneClient:
         return self._refs.epoch if self._refs is not None else 0
 
     # ---- incoming --------------------------------------------------------------------------------------------------
+    @property
+    def onboard_gone(self) -> bool:
+        """The onboard node was seen and its liveliness token is gone (killed, crashed, its link lost)."""
+        return self.onboard.gone
+
     def _on_onboard_alive(self, sample: zenoh.Sample) -> None:
         text = "onboard liveliness token seen" if self.onboard.update(sample) else "onboard liveliness lost"
         st = self._latest
         mode = st.mode.label if st is not None else ""
         self.note(LinkEvent(st.t if st is not None else 0.0, "link", mode, mode, text))
+        if self.onboard.gone and self._lockstep.fleet is not None:
+            self._lockstep.fleet.member_lost()  # the rest of the fleet must not wait on a node that is gone
 
     def _on_state(self, sample: zenoh.Sample) -> None:
         now = time.monotonic()

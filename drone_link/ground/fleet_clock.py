@@ -28,6 +28,7 @@ class Member(Protocol):
 
     drone_id: str
     waiting: bool
+    onboard_gone: bool  # its node was seen and is gone (killed, crashed, its link lost)
 
     def answer(self, st: Telemetry) -> None: ...
 
@@ -67,10 +68,19 @@ class FleetClock:
                 due = self._due()
             self._answer(due)
 
+    def member_lost(self) -> None:
+        """A member's node is gone: the others step on without it (it never answers again at the fleet's time; if
+        its node comes back it flies on its own clock, out of step, and stays out of the barrier)."""
+        with self._lock:
+            due = self._due()
+        self._answer(due)
+
     def _due(self) -> list[tuple[Member, Telemetry]]:
-        """(under the lock) The states to answer now, or none: every member ready at one t, somebody waiting."""
+        """(under the lock) The states to answer now, or none: every member still linked ready at one t, somebody
+        waiting."""
+        self._members = [m for m in self._members if not m.onboard_gone]
         members = self._members
-        if self._held or len(self._ready) < len(members):
+        if self._held or any(m.drone_id not in self._ready for m in members):
             return []
         states = [self._ready[m.drone_id] for m in members]
         if len({s.t for s in states}) != 1 or not any(m.waiting for m in members):

@@ -189,6 +189,69 @@ def start_sim_fleet(scene, starts: dict[str, tuple[float, float, float]], *, see
     return SimFleet(drones, clock, session)
 
 
+class SitlDroneHandle(SimDroneHandle):
+    """A drone flown through Betaflight SITL: the onboard node in its own process (``onboard --vehicle
+    betaflight-sitl --realtime``, as on the vehicle) attached to a flight sim (plant bridge + SITL) this handle
+    owns, so the plant's truth (for judging) and contact flag come from the flight sim, never over the link."""
+
+    def __init__(self, client: DroneClient, *, flight_sim, process, endpoint: str) -> None:
+        super().__init__(client, process=process, endpoint=endpoint)
+        self.flight_sim = flight_sim
+
+    def true_state(self) -> np.ndarray | None:
+        from drone_link.simulated.flight_sim import FlightSimError
+
+        try:
+            return np.asarray(self.flight_sim.truth()["x"], float)
+        except (FlightSimError, OSError, EOFError):
+            return None
+
+    @property
+    def collided(self) -> bool:
+        return bool(self.flight_sim.truth()["collided"])
+
+    def first_contact(self) -> dict | None:
+        return self.flight_sim.truth().get("first_contact")
+
+    def stop(self) -> None:
+        try:
+            super().stop()  # SIGTERM: the node disarms and closes its adapter
+        finally:
+            self.flight_sim.close()
+
+
+def start_sitl_drone(scene, start_xyz, *, drone_id: str = "drone0", seed: int = 0, start_yaw: float = 0.0,
+                     connect_timeout_s: float = 90.0) -> SitlDroneHandle:
+    """A drone in ``scene`` flying through Betaflight 4.6 SITL from ``start_xyz`` on the floor, heading
+    ``start_yaw``, and a connected client. Real time: the SITL free-runs on the wall clock, so the node does too.
+    Start-up takes seconds (the SITL's boot grace and gyro calibration, the node's NMPC)."""
+    from drone_link.simulated.betaflight_sitl import flight_sim_config
+    from drone_link.simulated.flight_sim import FlightSim
+    from drone_link.transport.session import free_tcp_port, realtime_thread
+
+    sim = FlightSim.start(flight_sim_config(scene, start_xyz, seed=seed, start_yaw=start_yaw))
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    try:
+        proc = spawn_onboard(scene, start_xyz, drone_id=drone_id, clock="wall", seed=seed, listen=endpoint,
+                             extra=[f"--start-yaw={float(start_yaw):.6f}", "--vehicle", "betaflight-sitl",
+                                    "--sitl-offset", str(sim.ports.offset), "--mocap-port", str(sim.mocap_port),
+                                    "--realtime"])
+        # the reference stream at SCHED_FIFO where permitted, below the node (20) and the flight sim (30): at
+        # normal priority a loaded host starves it for 0.5 s and the node's watchdog holds (docs/fc.md)
+        with realtime_thread(15):
+            client = DroneClient(drone_id, connect=[endpoint])
+    except BaseException:
+        sim.close()
+        raise
+    handle = SitlDroneHandle(client, flight_sim=sim, process=proc, endpoint=endpoint)
+    if not client.wait_connected(connect_timeout_s):
+        log = Path(proc.log_path).read_text()[-2000:] if Path(proc.log_path).exists() else ""
+        handle.stop()
+        raise LinkError(f"the onboard node on Betaflight SITL did not come up on {endpoint} within "
+                        f"{connect_timeout_s:.0f} s:\n{log}")
+    return handle
+
+
 def spawn_onboard(scene, start_xyz, *, drone_id: str, clock: str, seed: int, listen: str | None,
                   mocap_dropouts=None, extra: list[str] | None = None):
     """Start ``agentic-diffusion onboard --sim`` as a subprocess (scene passed as a JSON file; its output goes to

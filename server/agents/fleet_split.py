@@ -20,7 +20,8 @@ from server.agents.base import AgentOutcome, ToolSession, concatenated
 from server.agents.parsing import InstructionError, parse_instruction
 
 XY = tuple[float, float]
-MAX_EXHAUSTIVE_ASSIGNMENTS = 50_000  # drones ** targets tried exactly; beyond, the greedy assignment
+MAX_EXHAUSTIVE_ASSIGNMENTS = 50_000
+SKY_STOPPED = "for airspace"  # what the sky's refusals (tools.navigation.sky.SkyBlocked) say  # drones ** targets tried exactly; beyond, the greedy assignment
 
 
 def route_length(start: XY, points: list[XY]) -> float:
@@ -100,9 +101,20 @@ class FleetSplit:
             shares[d].append(target)
         session.on_event("fleet_assignment", {"shares": shares, "located": located})
         flying = {d: ts for d, ts in shares.items() if ts}
-        results = await asyncio.gather(*(self.run_share(share_instruction(ts), session.for_drone(d))
-                                         for d, ts in flying.items()))
-        return merge_outcomes(instruction, dict(zip(flying, results)), shares)
+        results = dict(zip(flying, await asyncio.gather(*(self._fly(d, ts, session) for d, ts in flying.items()))))
+        # a share stopped by the sky (its drone kept waiting for another's airspace, or both waited for each other)
+        # is flown again once every other drone is down: sequencing, where the arena is too tight to fly at once
+        for d in [d for d, o in results.items() if not o.success and SKY_STOPPED in (o.reply or "")]:
+            session.on_event("fleet_retry", {"drone": d, "targets": flying[d]})
+            results[d] = await self._fly(d, flying[d], session)
+        return merge_outcomes(instruction, results, shares)
+
+    async def _fly(self, drone: str, targets: list[str], session: ToolSession) -> AgentOutcome:
+        """One drone's share, then that drone home and down: it holds no airspace the others still need."""
+        share = session.for_drone(drone)
+        out = await self.run_share(share_instruction(targets), share)
+        await share.call("return_home", {})
+        return out
 
     async def _one(self, drone: str, instruction: str, session: ToolSession) -> AgentOutcome:
         out = await self.run_share(instruction, session.for_drone(drone))

@@ -8,20 +8,31 @@
 //
 // A mission's picture (detections, plan, leg states, paths, progress) is derived from its events, keyed by
 // their sequence number, so events arriving twice (REST fetch + live feed) change nothing.
+//
+// A fleet (the hello lists several drones): every drone on the map in its own colour with its id, a table of
+// the drones (state, leg, sky reservation, queue), and one selected drone whose FPV and state the page shows
+// (?drone= on its frame). The top view is the lead drone's observation, once. One drone looks as it always did.
 "use strict";
 
 const $ = (id) => document.getElementById(id);
 const TOKEN_KEY = "agentic-diffusion.token";
 const ACTIVE = new Set(["queued", "running"]);
 const COLORS = ["#ff6b9a", "#4cc2ff", "#3ecf8e", "#ffd166", "#c792ea", "#f78c6c"];
+const DRONE_COLORS = ["#3ecf8e", "#c792ea", "#f78c6c", "#7fdbca", "#ff9cf0", "#e6c07b"];  // the first as ever
 
 const S = {
   missions: new Map(),   // id -> summary {id, status, instruction, created_at, ...}
   full: new Map(),       // id -> MissionPublic (REST)
   events: new Map(),     // id -> Map(seq -> event)
-  tracks: new Map(),     // id -> [[x, y, z], ...] flown track sampled by the server while it ran
+  tracks: new Map(),     // mission id -> Map(drone id -> [[x, y, z], ...]) flown tracks sampled while it ran
   current: null,         // mission shown
-  state: null,           // latest drone state
+  lead: null,            // the first drone: its observation is the top view
+  ids: [],               // every drone, in the server's order
+  fleet: false,          // more than one drone
+  sel: null,             // the drone whose FPV and state are shown
+  states: new Map(),     // drone id -> latest state
+  drones: new Map(),     // drone id -> {online, executing, leg, sky, queue, mission}
+  linkSec: new Map(),    // drone id -> its link's rejection counts
   cameras: {},           // view -> {width, height, P}
   frames: {},            // view -> {img: ImageBitmap, obsId} of the latest observation
   detFrames: new Map(),  // mission id -> {view -> frame} the observation its detections were found in
@@ -138,23 +149,42 @@ function dispatchSse(block) {
 function onLive(kind, d) {
   if (kind === "hello") {
     setConn(true);
-    $("drone-id").textContent = d.drone_id || "–";
+    const drones = (d.drones || []).length ? d.drones
+      : [{ id: d.drone_id, state: d.state, track: d.track, link_security: d.link_security }];
+    S.lead = d.drone_id || drones[0].id;
+    S.ids = drones.map((x) => x.id);
+    S.fleet = S.ids.length > 1;
+    if (!S.ids.includes(S.sel)) S.sel = S.lead;
+    $("drone-label").textContent = S.fleet ? "drones" : "drone";
+    $("drone-id").textContent = S.fleet ? S.ids.join(" · ") : d.drone_id || "–";
     $("world").textContent = d.world ? `${d.world.scenario || "generated arena"} · seed ${d.world.seed}` : "–";
     for (const m of d.missions || []) S.missions.set(m.id, m);
-    if (d.track && d.track.mission_id) S.tracks.set(d.track.mission_id, d.track.points.slice());
-    if (d.state) onState(d.state);
-    onLinkSecurity(d.link_security);
+    for (const x of drones) {
+      const { state, mode, link_security, track, ...facts } = x;
+      if (facts.queue) S.drones.set(x.id, facts);
+      if (track && track.mission_id) setTrack(track.mission_id, x.id, track.points.slice());
+      if (link_security !== undefined) S.linkSec.set(x.id, link_security);
+    }
+    setupFleet();
+    for (const x of drones) if (x.state) onState({ drone_id: x.id, ...x.state });
+    onLinkSecurity(S.linkSec.get(S.sel));
     renderMissionList();
     const newest = [...S.missions.values()].sort((a, b) => b.created_at - a.created_at)[0];
     if (newest && !S.current) selectMission(newest.id);
     refreshViews();
   } else if (kind === "state") {
     onState(d);
+  } else if (kind === "drone") {
+    S.drones.set(d.id, d);
+    renderFleet();
+    drawView("top");
   } else if (kind === "link_security") {
-    onLinkSecurity(d);
+    const id = (d && d.drone_id) || S.lead;
+    S.linkSec.set(id, d);
+    if (id === S.sel) onLinkSecurity(d);
   } else if (kind === "watchdog") {
     const change = d.from && d.from !== d.to ? `${d.from} → ${d.to}` : d.to || "";
-    addLog("wd", `watchdog ${d.kind}`, [change, d.kind === "mode" ? "" : d.text].filter(Boolean).join(": "));
+    addLog("wd", `watchdog ${d.kind}`, [d.drone_id, change, d.kind === "mode" ? "" : d.text].filter(Boolean).join(": "));
   } else if (kind === "mission") {
     const isNew = !S.missions.has(d.id);
     S.missions.set(d.id, d);
@@ -203,12 +233,63 @@ function setConn(on) {
 const fmt = (v, n = 2) => (typeof v === "number" && isFinite(v) ? v.toFixed(n) : "–");
 const fmtVec = (v, n = 2) => (Array.isArray(v) ? v.map((x) => fmt(x, n)).join(", ") : "–");
 
+const selState = () => S.states.get(S.sel) || null;
+const droneColor = (id) => DRONE_COLORS[Math.max(0, S.ids.indexOf(id)) % DRONE_COLORS.length];
+
+function setTrack(missionId, droneId, points) {
+  let m = S.tracks.get(missionId);
+  if (!m) S.tracks.set(missionId, (m = new Map()));
+  m.set(droneId, points);
+  return points;
+}
+
+/** The id of the mission flying drone ``id`` now: one drone, the running one; a fleet, its queue's head. */
+function runningFor(id) {
+  if (!S.fleet) {
+    const running = [...S.missions.values()].find((m) => m.status === "running");
+    return running ? running.id : null;
+  }
+  const f = S.drones.get(id);
+  const head = f && (f.queue || [])[0];
+  const m = head && S.missions.get(head);
+  return (m ? m.status === "running" : f && f.mission === head) ? head : null;
+}
+
 function onState(s) {
-  S.state = s;
+  const id = s.drone_id || S.lead;
+  S.states.set(id, s);
+  if (id === S.sel) renderDroneState(s);
+  const running = runningFor(id);
+  if (running && s.position) {
+    const tr = (S.tracks.get(running) || new Map()).get(id) || setTrack(running, id, []);
+    const last = tr[tr.length - 1];
+    if (!last || Math.hypot(last[0] - s.position[0], last[1] - s.position[1], last[2] - s.position[2]) > 1e-3) {
+      tr.push(s.position.slice());
+    }
+  }
+  if (S.fleet) renderFleet();
+  drawView("top");
+}
+
+/** The Drone card: the selected drone's state (the only drone's, on a one-drone server). */
+function renderDroneState(s) {
+  const tag = $("st-drone");
+  tag.textContent = "";
+  if (S.fleet) {
+    const sw = document.createElement("i");
+    sw.className = "sw dot";
+    sw.style.background = droneColor(S.sel);
+    tag.append(sw, S.sel);
+  }
   const mode = $("st-mode");
+  const link = $("st-link");
+  if (!s) {
+    for (const el of [mode, link]) { el.textContent = "–"; el.className = "badge"; }
+    for (const k of ["st-exec", "st-pos", "st-vel", "st-speed", "st-t"]) $(k).textContent = "–";
+    return;
+  }
   mode.textContent = s.mode;
   mode.className = "badge " + s.mode;
-  const link = $("st-link");
   link.textContent = s.link_ok ? "ok" : "lost";
   link.className = "badge " + (s.link_ok ? "ok" : "bad");
   $("st-exec").textContent = s.executing ? "yes" : "no";
@@ -216,16 +297,141 @@ function onState(s) {
   $("st-vel").textContent = fmtVec(s.velocity);
   $("st-speed").textContent = `${fmt(s.speed)} m/s · ${fmt((s.yaw * 180) / Math.PI, 0)}°`;
   $("st-t").textContent = fmt(s.t, 1);
-  const running = [...S.missions.values()].find((m) => m.status === "running");
-  if (running && s.position) {
-    const tr = S.tracks.get(running.id) || [];
-    const last = tr[tr.length - 1];
-    if (!last || Math.hypot(last[0] - s.position[0], last[1] - s.position[1], last[2] - s.position[2]) > 1e-3) {
-      tr.push(s.position.slice());
-      S.tracks.set(running.id, tr);
+}
+
+// ---- the fleet -------------------------------------------------------------------------------------------
+/** Show the fleet's parts (table, FPV selector, legend) on a fleet; a one-drone page keeps its old look. */
+function setupFleet() {
+  $("fleet-card").hidden = !S.fleet;
+  const seg = $("fpv-drone");
+  $("fpv-drones").hidden = !S.fleet;
+  seg.textContent = "";
+  let legend = $("legend-drones");
+  if (S.fleet && !legend) {  // the one-drone legend's "drone ●" becomes one swatch per drone
+    const one = document.querySelector("#top-legend .sw.drone");
+    legend = document.createElement("span");
+    legend.id = "legend-drones";
+    legend.title = "each drone's flown track and reserved leg are drawn in its colour";
+    one.previousSibling.textContent = one.previousSibling.textContent.replace(/drone\s*$/, "");
+    one.replaceWith(legend);
+  }
+  if (S.fleet) {
+    legend.textContent = "";
+    for (const id of S.ids) {
+      const b = document.createElement("button");
+      b.type = "button";
+      b.dataset.drone = id;
+      b.textContent = id;
+      b.addEventListener("click", () => selectDrone(id));
+      seg.appendChild(b);
+      const sw = document.createElement("i");
+      sw.className = "sw dot";
+      sw.style.background = droneColor(id);
+      legend.append(sw, id);
     }
   }
-  drawView("top");
+  markSelected();
+  renderFleet();
+}
+
+function markSelected() {
+  for (const b of document.querySelectorAll("#fpv-drone button")) b.classList.toggle("on", b.dataset.drone === S.sel);
+  for (const r of document.querySelectorAll("#fleet-body .drone-row")) r.classList.toggle("sel", r.dataset.drone === S.sel);
+}
+
+function selectDrone(id) {
+  if (id === S.sel) return;
+  S.sel = id;
+  markSelected();
+  renderDroneState(selState());
+  onLinkSecurity(S.linkSec.get(id));
+  drawView("fpv");
+  refreshViews();
+}
+
+function badge(text, cls, title) {
+  const b = document.createElement("span");
+  b.className = "badge " + (cls || "");
+  b.textContent = text;
+  if (title) b.title = title;
+  return b;
+}
+
+const el = (tag, cls, ...kids) => {
+  const e = document.createElement(tag);
+  if (cls) e.className = cls;
+  e.append(...kids);
+  return e;
+};
+
+/** One row per drone: watchdog, link, position; the leg it flies and its sky reservation; its queue. Each line
+ *  is rebuilt only when what it shows changed, so a click on a row or a queued mission is never lost to a redraw
+ *  (states arrive at 5 Hz a drone). */
+const fleetRows = new Map();  // drone id -> {row, lines: [element], sigs: [string]}
+function renderFleet() {
+  const body = $("fleet-body");
+  if (!S.fleet) return;
+  if ([...fleetRows.keys()].join() !== S.ids.join() || body.children.length !== S.ids.length) {
+    fleetRows.clear();
+    body.textContent = "";
+    for (const id of S.ids) {
+      const row = el("div", "drone-row");
+      row.dataset.drone = id;
+      row.onclick = () => selectDrone(id);
+      const sw = el("i", "sw dot");
+      sw.style.background = droneColor(id);
+      const lines = [el("div", "line"), el("div", "line"), el("div", "line")];
+      row.append(el("div", "who", sw, id), ...lines);
+      body.appendChild(row);
+      fleetRows.set(id, { row, lines, sigs: [] });
+    }
+  }
+  for (const id of S.ids) {
+    const r = fleetRows.get(id);
+    r.row.classList.toggle("sel", id === S.sel);
+    const s = S.states.get(id);
+    const f = S.drones.get(id) || {};
+    const queue = (f.queue || []).map((mid) => [mid, S.missions.get(mid)]);
+    const parts = [
+      // its state
+      [s && [s.mode, s.link_ok, fmtVec(s.position)], f.online, () => [
+        s ? badge(s.mode, s.mode, "the onboard watchdog's mode") : "–",
+        s ? badge(s.link_ok ? "link ok" : "link lost", s.link_ok ? "ok" : "bad", f.online ? "onboard node online" : "") : "",
+        el("span", "num", s ? fmtVec(s.position) : "–"), el("span", "hint", "m")]],
+      // the leg it flies, and its reservation in the fleet's sky
+      [f.leg, f.sky, f.executing || (s && s.executing), () => {
+        const leg = f.leg && (f.leg.points || []).length ? f.leg.points[f.leg.points.length - 1] : null;
+        const sky = f.sky;
+        const waits = sky && (sky.waiting_for || []).length;
+        return [el("label", "", "leg"),
+          leg ? badge(`→ ${fmt(leg[0])}, ${fmt(leg[1])}`, "running", `flying a ${f.leg.points.length}-point path`)
+            : f.executing || (s && s.executing) ? badge("executing", "running") : el("span", "hint", "idle"),
+          el("label", "", "sky"),
+          waits ? badge(`waiting for ${sky.waiting_for.join(", ")} · ${fmt(sky.waiting_s, 1)} s`, "wait",
+                        "its next path crosses their reservation")
+            : sky ? el("span", "", { path: "path reserved", parked: "parked", none: "free" }[sky.kind] || sky.kind)
+              : el("span", "hint", "–")];
+      }],
+      // its queue: running first
+      [queue.map(([mid, m]) => [mid, m && m.status, m && m.instruction]), () => {
+        const chips = el("span", "chips");
+        for (const [mid, m] of queue) {
+          const b = badge(m ? m.instruction : mid, m ? m.status : "queued", `${mid}${m ? " · " + m.status : ""}`);
+          b.onclick = (ev) => { ev.stopPropagation(); selectMission(mid); };
+          chips.appendChild(b);
+        }
+        if (!queue.length) chips.append(el("span", "hint", "empty"));
+        return [el("label", "", "queue"), chips];
+      }],
+    ];
+    parts.forEach((part, k) => {
+      const build = part[part.length - 1];
+      const sig = JSON.stringify(part.slice(0, -1));
+      if (r.sigs[k] === sig) return;
+      r.sigs[k] = sig;
+      r.lines[k].replaceChildren(...build());
+    });
+  }
 }
 
 // ---- missions --------------------------------------------------------------------------------------------
@@ -433,7 +639,14 @@ function renderMissionList() {
     const when = document.createElement("span");
     when.className = "mono";
     when.textContent = new Date(m.created_at * 1000).toLocaleTimeString();
-    li.append(badge, txt, when);
+    li.append(badge, txt);
+    if (S.fleet && m.drone_id) {
+      const who = document.createElement("span");
+      who.className = "mono drones";
+      who.textContent = String(m.drone_id).split(",").join(" · ");
+      li.append(who);
+    }
+    li.append(when);
     if (m.id === S.current) li.style.color = "var(--accent)";
     li.onclick = () => selectMission(m.id);
     ul.appendChild(li);
@@ -453,11 +666,13 @@ async function refreshViews() {
       const calib = cams.ok ? await cams.json() : {};
       S.cameras = calib.views || {};
       S.arena = calib.arena || null;
-      for (const view of ["top", "fpv"]) {
-        const r = await api(`/dashboard/frame/${view}.png`);
+      // the top view: the lead drone's observation; the FPV: the selected drone's camera
+      const fpv = S.fleet ? `/dashboard/frame/fpv.png?drone=${encodeURIComponent(S.sel)}` : "/dashboard/frame/fpv.png";
+      for (const [key, path] of [["top", "/dashboard/frame/top.png"], [frameKey("fpv"), fpv]]) {
+        const r = await api(path);
         if (!r.ok) continue;
         const obsId = r.headers.get("X-Observation-Id");
-        S.frames[view] = { img: await createImageBitmap(await r.blob()), obsId };
+        S.frames[key] = { img: await createImageBitmap(await r.blob()), obsId };
       }
       keepDetectionFrames();
       drawView("top");
@@ -482,20 +697,24 @@ function keepDetectionFrames() {
   const v = missionView(id);
   const kept = S.detFrames.get(id) || {};
   for (const view of ["top", "fpv"]) {
-    const f = S.frames[view];
-    if (f && f.obsId && (v.boxes[view] || []).some((b) => b.obsId === f.obsId)) kept[view] = f;
+    const f = S.frames[frameKey(view)];
+    if (f && f.obsId && (v.boxes[view] || []).some((b) => b.obsId === f.obsId)) kept[frameKey(view)] = f;
   }
   S.detFrames.set(id, kept);
 }
 
+/** Where a view's pictures are kept: the top view is one for all; a fleet's FPV is each drone's own. */
+const frameKey = (view) => (view === "fpv" && S.fleet ? `fpv@${S.sel}` : view);
+
 /** The picture a view shows now, and whether the mission's boxes belong on it. */
 function shownFrame(view, v) {
-  const latest = S.frames[view];
+  const latest = S.frames[frameKey(view)];
   if (view === "top") return { frame: latest, boxes: true };  // fixed camera, static objects: boxes stay valid
-  const det = S.current ? (S.detFrames.get(S.current) || {})[view] : null;
+  const det = S.current ? (S.detFrames.get(S.current) || {})[frameKey(view)] : null;
   const sum = S.current ? S.missions.get(S.current) : null;
+  const st = selState();
   let show = S.fpvShow;
-  if (show === "auto") show = det && !(sum && sum.status === "running" && S.state && S.state.executing) ? "detections" : "latest";
+  if (show === "auto") show = det && !(sum && sum.status === "running" && st && st.executing) ? "detections" : "latest";
   const frame = show === "detections" && det ? det : latest;
   const boxes = !!frame && (!frame.obsId || (v && (v.boxes[view] || []).some((b) => b.obsId === frame.obsId)));
   $("obs-id").textContent = frame ? `${frame === det ? "detections on" : "latest"} ${frame.obsId || "observation"}` : "";
@@ -640,31 +859,24 @@ function drawTopOverlay(g, v, s) {
         polyline(g, pts, planned, 4, [8, 5]);
       }
     }
-    const track = S.tracks.get(S.current) || [];
-    polyline(g, track.map(proj), flown, 2);  // thinner than the plan, so both show where they overlap
-    if (v.result && !track.length) {  // no sampled track (mission from before this page): leg end points
+  }
+  if (S.fleet) {  // each drone's reserved leg in the fleet's sky, thin and dashed in its colour
+    for (const id of S.ids) {
+      const leg = (S.drones.get(id) || {}).leg;
+      if (leg) polyline(g, (leg.points || []).map(proj), droneColor(id), 2, [3, 4]);
+    }
+  }
+  if (v) {
+    const tracks = [...(S.tracks.get(S.current) || new Map()).entries()];
+    for (const [id, track] of tracks) {  // thinner than the plan, so both show where they overlap
+      polyline(g, track.map(proj), S.fleet ? droneColor(id) : flown, 2);
+    }
+    if (v.result && !tracks.some(([, t]) => t.length)) {  // no sampled track (mission from before this page)
       const ends = (v.result.legs || []).filter((l) => l.flown).map((l) => proj(l.flown.final_position));
       polyline(g, ends, flown, 2, [2, 4]);
     }
   }
-  const st = S.state;
-  if (st && st.position) {  // the drone: a disc with a heading tick
-    const p = proj(st.position);
-    const yaw = st.yaw || 0;
-    const h = proj([st.position[0] + 0.18 * Math.cos(yaw), st.position[1] + 0.18 * Math.sin(yaw), st.position[2]]);
-    if (p) {
-      g.save();
-      if (h) polyline(g, [p, h], "#ffffff", 3);
-      g.fillStyle = st.link_ok ? "#3ecf8e" : "#ff5c6c";
-      g.strokeStyle = "#ffffff";
-      g.lineWidth = 2;
-      g.beginPath();
-      g.arc(p[0], p[1], 8, 0, 2 * Math.PI);
-      g.fill();
-      g.stroke();
-      g.restore();
-    }
-  }
+  for (const id of S.fleet ? S.ids : [S.sel]) drawDrone(g, proj, id);
   if (v) {  // goals last, so the drone sitting on a reached goal does not hide its number
     for (const leg of (v.plan && v.plan.legs) || []) {
       const p = proj(leg.goal_world);
@@ -685,6 +897,36 @@ function drawTopOverlay(g, v, s) {
       g.restore();
     }
   }
+}
+
+/** A drone on the map: a disc with a heading tick; on a fleet in its own colour with its id (a red ring:
+ *  its link is lost), alone green (red: link lost) as it always was. */
+function drawDrone(g, proj, id) {
+  const st = S.states.get(id);
+  if (!st || !st.position) return;
+  const p = proj(st.position);
+  const yaw = st.yaw || 0;
+  const h = proj([st.position[0] + 0.18 * Math.cos(yaw), st.position[1] + 0.18 * Math.sin(yaw), st.position[2]]);
+  if (!p) return;
+  g.save();
+  if (h) polyline(g, [p, h], "#ffffff", 3);
+  g.fillStyle = S.fleet ? droneColor(id) : st.link_ok ? "#3ecf8e" : "#ff5c6c";
+  g.strokeStyle = S.fleet && !st.link_ok ? "#ff5c6c" : "#ffffff";
+  g.lineWidth = S.fleet && !st.link_ok ? 3 : 2;
+  g.beginPath();
+  g.arc(p[0], p[1], 8, 0, 2 * Math.PI);
+  g.fill();
+  g.stroke();
+  if (S.fleet) {
+    g.font = "600 12px sans-serif";
+    const tw = g.measureText(id).width + 8;
+    const lx = Math.max(0, Math.min(p[0] + 11, g.canvas.width - tw)), ly = Math.max(0, p[1] - 24);
+    g.fillStyle = "rgba(11, 15, 19, 0.8)";
+    g.fillRect(lx, ly, tw, 17);
+    g.fillStyle = droneColor(id);
+    g.fillText(id, lx + 4, ly + 13);
+  }
+  g.restore();
 }
 
 // ---- forms -----------------------------------------------------------------------------------------------
@@ -773,7 +1015,8 @@ function init() {
   drawView("fpv");
   setInterval(() => {  // the drone keeps observing while it flies: keep the pictures fresh
     const cur = S.current && S.missions.get(S.current);
-    if (cur && cur.status === "running") refreshViews();
+    const flying = S.fleet && [...S.states.values()].some((s) => s.executing);  // a fleet: any drone flying
+    if ((cur && cur.status === "running") || flying) refreshViews();
   }, 3000);
   liveFeed();
 }

@@ -44,7 +44,7 @@ def test_serve_a_lab_site(tmp_path: Path, onboard_node, monkeypatch):
     monkeypatch.setattr(tools.site, "open_mocap", lambda site, drone: FakePoses(live=mocap_of(node, scene)))
     settings = Settings(site=_site_file(tmp_path, endpoint), data_dir=tmp_path / "data")
     with TestClient(create_app(settings)) as client:
-        runtime = client.app.state.runtime
+        runtime = client.app.state.fleet.lead
         assert runtime.context.real_vehicle is True
         png = client.get("/observations/top.png")
         assert png.status_code == 200, png.text

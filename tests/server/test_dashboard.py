@@ -7,6 +7,8 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
 
 import httpx
 import numpy as np
@@ -129,7 +131,11 @@ def test_poller_stops_when_the_last_page_leaves(tmp_path):
     app = dashboard_app(tmp_path)
     with RunningServer(app, free_port()) as srv, httpx.Client(base_url=srv.url, headers=AUTH, timeout=30) as c:
         with c.stream("GET", "/events/stream") as stream:
-            assert next(sse_events(stream))[0] == "hello"
+            # Keep the parser: a generator over iter_lines() dropped here closes the connection as it is
+            # collected (httpcore closes a stream whose iterator gets GeneratorExit), and the server may see the
+            # page leave before the asserts below look: that was this test's one-in-a-few failure.
+            events = sse_events(stream)
+            assert next(events)[0] == "hello"
             hub = app.state.dashboard_hub
             assert hub._task is not None and len(hub.subscribers) == 1
         deadline = time.monotonic() + 5  # the server notices the closed connection within about a second
@@ -260,3 +266,171 @@ def test_onboard_link_events_reach_the_stream_and_are_unsubscribed(tmp_path):
     while ctx.drone.callbacks:  # nobody watches any more: the hub let go of the link
         assert time.monotonic() < deadline, "the hub stayed subscribed to the link"
         time.sleep(0.05)
+
+
+# ---- a fleet -----------------------------------------------------------------------------------------------------
+class FakeSky:
+    """``tools.navigation.sky.Sky.snapshot()``'s shape: each drone's reservation and whom it waits for."""
+
+    def __init__(self, reservations: dict) -> None:
+        self.reservations = reservations
+        self.snapshots = 0
+
+    def snapshot(self) -> dict:
+        self.snapshots += 1
+        return self.reservations
+
+
+@dataclass
+class FleetContext(FakeContext):
+    """A fleet drone's fake context: the shared sky, a calibrated top camera over a 3 m arena, and pictures that
+    say whose they are (green = 100 + tag)."""
+
+    sky: Any = None
+    tag: int = 0
+    arena: Any = None
+
+    def camera(self, view: str):
+        from world.camera import top_view_camera
+
+        if view != "top":
+            raise LookupError("no fpv calibration")
+        return top_view_camera(coverage_m=3.0, size_px=96)
+
+    def view_png(self, view: str) -> bytes:
+        import cv2
+
+        img = np.zeros((96, 96, 3) if view == "top" else (48, 64, 3), np.uint8)
+        img[..., 0 if view == "top" else 2] = 90  # top = blue-ish, fpv = red-ish (BGR)
+        img[..., 1] = 100 + self.tag
+        return cv2.imencode(".png", img)[1].tobytes()
+
+
+SKY = {"drone0": {"kind": "path", "points": [[-1.0, -1.1, 0.5], [0.8, 0.6, 0.5]], "waiting_for": [],
+                  "waiting_s": 0.0},
+       "drone1": {"kind": "parked", "points": [[1.0, -1.1, 0.0]], "waiting_for": ["drone0"], "waiting_s": 1.5}}
+
+
+def fleet_app(tmp_path, sky=None):
+    from types import SimpleNamespace
+
+    arena = SimpleNamespace(xmin=-1.5, xmax=1.5, ymin=-1.5, ymax=1.5)
+    contexts = {"drone0": FleetContext(position=[-1.0, -1.1, 0.0], leg_time_s=0.6, sky=sky, tag=0, arena=arena),
+                "drone1": FleetContext(position=[1.0, -1.1, 0.0], leg_time_s=0.6, sky=sky, tag=1, arena=arena)}
+    return create_app(make_settings(tmp_path), tools=FAKE_TOOLS, contexts=contexts), contexts
+
+
+def test_the_feed_carries_every_drone_of_a_fleet(tmp_path):
+    sky = FakeSky(SKY)
+    app, contexts = fleet_app(tmp_path, sky)
+    with RunningServer(app, free_port()) as srv, \
+            httpx.Client(base_url=srv.url, headers=AUTH, timeout=30) as client, \
+            client.stream("GET", "/events/stream") as stream:
+        events = sse_events(stream)
+        kind, hello = next(events)
+        assert kind == "hello"
+        # what a one-drone page reads is the lead drone's
+        assert hello["drone_id"] == "drone0" and hello["state"]["position"] == [-1.0, -1.1, 0.0]
+        drones = {d["id"]: d for d in hello["drones"]}
+        assert list(drones) == ["drone0", "drone1"]
+        assert drones["drone1"]["state"]["position"] == [1.0, -1.1, 0.0]
+        assert drones["drone1"]["state"]["drone_id"] == "drone1" and drones["drone1"]["mode"] == "hover"
+        assert all(d["queue"] == [] and d["executing"] is False for d in drones.values())
+        # the sky: drone0's leg, drone1 waiting for it
+        assert drones["drone0"]["leg"] == SKY["drone0"] and drones["drone1"]["leg"] is None
+        assert drones["drone1"]["sky"]["waiting_for"] == ["drone0"]
+
+        # a long flight on drone0, another mission queued behind it, and one on drone1
+        contexts["drone0"].leg_time_s = 30.0
+        post = lambda text, drone: client.post("/missions", json={"instruction": text, "drone": drone,
+                                                                  "agent": "offline"}).json()["id"]
+        a, queued, b = post("find the blue box", "drone0"), post("find the drawer", "drone0"), \
+            post("find the black box", "drone1")
+        states: dict[str, list] = {"drone0": [], "drone1": []}
+        facts: dict[str, dict] = {}
+        deadline = time.monotonic() + 20
+        for kind, data in events:
+            if kind == "state":
+                states[data["drone_id"]].append(data)
+            elif kind == "drone":
+                facts[data["id"]] = data
+            if (facts.get("drone0", {}).get("queue") == [a, queued] and facts["drone0"]["executing"]
+                    and facts["drone0"]["mission"] == a and all(states.values())):
+                break
+            assert time.monotonic() < deadline, f"drone0's queue never showed on the feed: {facts}"
+        assert states["drone1"][-1]["position"][0] != states["drone0"][-1]["position"][0]
+        assert b not in facts["drone0"]["queue"]
+        # one sky snapshot a tick for the whole fleet, not one per drone
+        ticks = len(states["drone0"])
+        assert sky.snapshots <= ticks + 3, (sky.snapshots, ticks)
+
+        # the top view is the lead's; each drone's FPV is its own
+        def whose(path, **params):
+            import cv2
+
+            r = client.get(path, params=params)
+            assert r.status_code == 200, r.text
+            return int(cv2.imdecode(np.frombuffer(r.content, np.uint8), cv2.IMREAD_COLOR)[0, 0, 1]) - 100
+
+        assert (whose("/dashboard/frame/top.png"), whose("/dashboard/frame/fpv.png")) == (0, 0)
+        assert whose("/dashboard/frame/fpv.png", drone="drone1") == 1
+        r = client.get("/dashboard/frame/fpv.png", params={"drone": "drone9"})
+        assert r.status_code == 404 and "drone0, drone1" in r.json()["detail"]
+        for mid in (queued, a):
+            client.post(f"/missions/{mid}/abort", json={"reason": "test over"})
+
+
+COUNT_COLOUR = """(hex) => {  // pixels of the top view's canvas within a small distance of a colour
+  const c = document.getElementById('top-canvas'), d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+  const [r, g, b] = [1, 3, 5].map((i) => parseInt(hex.slice(i, i + 2), 16));
+  let n = 0;
+  for (let i = 0; i < d.length; i += 4) n += Math.abs(d[i] - r) + Math.abs(d[i + 1] - g) + Math.abs(d[i + 2] - b) < 24;
+  return n;
+}"""
+
+
+def test_the_page_shows_every_drone_of_a_fleet(tmp_path):
+    """The page in headless Chromium (where it is installed): a row per drone with its state, sky and queue, the
+    FPV selector, and the selected drone's state in the Drone card."""
+    import os
+    from pathlib import Path
+
+    chromium = Path(os.environ.get("AD_CHROMIUM", "/usr/bin/chromium"))
+    if not chromium.exists():
+        pytest.skip(f"no Chromium at {chromium}: run scripts/install-browser.sh")
+    sync_api = pytest.importorskip("playwright.sync_api", reason="Playwright for Python is not installed")
+    app, contexts = fleet_app(tmp_path, FakeSky(SKY))
+    contexts["drone1"].leg_time_s = 30.0
+    with RunningServer(app, free_port()) as srv, sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=str(chromium), headless=True,
+                                     args=["--no-sandbox", "--disable-gpu", "--no-first-run"])
+        page = browser.new_page(viewport={"width": 1440, "height": 1000})
+        errors: list[str] = []
+        page.on("pageerror", lambda exc: errors.append(str(exc)))
+        mid = httpx.post(f"{srv.url}/missions", headers=AUTH, timeout=10,
+                         json={"instruction": "find the black box", "drone": "drone1", "agent": "offline"}).json()["id"]
+        page.goto(f"{srv.url}/?token={TOKEN}")
+        page.wait_for_function("document.querySelectorAll('#fleet-body .drone-row[data-drone]').length === 2", timeout=10_000)
+        page.wait_for_function("document.querySelector('#fleet-body .drone-row[data-drone=drone1]').textContent"
+                               ".includes('find the black box')", timeout=10_000)
+        assert page.text_content("#drone-id") == "drone0 · drone1"
+        rows = page.eval_on_selector_all("#fleet-body .drone-row[data-drone]", "rs => rs.map(r => r.textContent)")
+        assert rows[0].startswith("drone0hover") and "-1.00, -1.10, 0.00" in rows[0] and "→ 0.80, 0.60" in rows[0]
+        assert rows[1].startswith("drone1hover") and "waiting for drone0" in rows[1]
+        assert page.is_visible("#fpv-drones") and page.text_content("#st-drone") == "drone0"
+        # the map: each drone's disc and label in its own colour
+        page.wait_for_function(f"({COUNT_COLOUR})('#c792ea') > 40 && ({COUNT_COLOUR})('#3ecf8e') > 40",
+                               timeout=10_000)
+        page.click("#fpv-drone button[data-drone=drone1]")
+        page.wait_for_function("document.getElementById('st-pos').textContent.startsWith('1.00')", timeout=5_000)
+        assert page.text_content("#st-drone") == "drone1"
+        page.wait_for_function("document.querySelector('#fleet-body .drone-row.sel').dataset.drone === 'drone1'",
+                               timeout=5_000)
+        shot = os.environ.get("AD_DASHBOARD_SHOT")  # where a person wants to look at it
+        if shot:
+            page.wait_for_timeout(500)
+            page.screenshot(path=shot, full_page=True)
+        httpx.post(f"{srv.url}/missions/{mid}/abort", headers=AUTH, json={"reason": "test over"}, timeout=10)
+        page.close()
+        browser.close()
+    assert errors == [], errors

@@ -5,10 +5,12 @@ reproducing the mission's plan from the record."""
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 import re
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -17,10 +19,10 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from drone_link.drone import Telemetry
+from drone_link.drone import FlightResult, FlightStatus, Telemetry
 from drone_link.wire.messages import Mode
-from server.flight_record import TOPICS, FlightRecorder, Layout
-from server.replay import RecordError, compare_plans, path_deviation, read_record
+from server.flight_record import TOPICS, FlightRecorder, Layout, recorder_for
+from server.replay import RecordError, ReplayReport, compare_plans, path_deviation, read_record
 from server.ros2_msgdefs import MSGDEFS
 from tools.schemas import GroundedCandidate, GroundOutput, LegResult, MissionResult, PixelBox, TrajectoryOutput
 from world.camera import PinholeCamera
@@ -275,6 +277,256 @@ def test_plan_comparison():
     devs, diffs = compare_plans([a, a], [a + [0, 0.01, 0], a + [0, 0.2, 0]], 0.05)
     assert devs == pytest.approx([0.01, 0.2]) and len(diffs) == 1 and "leg 2" in diffs[0]
     assert "2 legs were planned in the record, 1" in compare_plans([a, a], [a], 0.05)[1][0]
+
+
+# ---- a fleet's record: every drone of a mission in one file -----------------------------------------------------
+
+FLEET = ("drone0", "drone1")
+# the channels of one drone of the fleet record below (no preview: that drone's tool results plan none)
+PER_DRONE_ROLES = ("fpv_image", "fpv_depth", "fpv_info", "pose", "odom", "diagnostics", "reference",
+                   "reference_path", "flown", "observation_pose", "events")
+SHARED_TOPICS = {"/top/image/compressed": "sensor_msgs/msg/CompressedImage",
+                 "/top/camera_info": "sensor_msgs/msg/CameraInfo", "/tf": "tf2_msgs/msg/TFMessage",
+                 "/arena/markers": "visualization_msgs/msg/MarkerArray",
+                 "/tracked_objects": "vision_msgs/msg/Detection3DArray",
+                 "/tracked_objects/markers": "visualization_msgs/msg/MarkerArray", "/events": "std_msgs/msg/String"}
+
+
+def _telemetry(i: int, x0: float, mode: Mode = Mode.HOVER, **kw) -> Telemetry:
+    x = np.zeros(13)
+    x[0], x[2], x[6] = x0 + 0.1 * i, 1.0, 1.0
+    return Telemetry(t=0.5 * i, x=x, mode=mode, seq=i + 1, **kw)
+
+
+class _ScriptedDrone:
+    """A drone that hovers at ``x0`` and flies a leg as a few scripted tracking states."""
+
+    def __init__(self, drone_id: str, x0: float) -> None:
+        self.drone_id, self.x0, self.i = drone_id, x0, 0
+
+    def state(self) -> Telemetry:
+        self.i += 1
+        return _telemetry(self.i, self.x0)
+
+    def fly_path(self, waypoints, *, timeout_s, monitor=None, on_state=None) -> FlightResult:
+        for _ in range(4):
+            self.i += 1
+            on_state(_telemetry(self.i, self.x0, Mode.TRACK, leg_id=1, progress=0.1 * self.i))
+        return FlightResult(status=FlightStatus.REACHED, t=np.zeros(0), states=np.zeros((0, 13)), events=[],
+                            collided=False, replans=0, reason="at the goal")
+
+
+class _ScriptedSource:
+    """Observations seeded per drone (so a test tells them apart), at the drone's position; one tracked object."""
+
+    def __init__(self, seed: int, x0: float) -> None:
+        self.seed, self.x0, self.n = seed, x0, 0
+
+    def observe(self, drone_state, t: float) -> Observation:
+        self.n += 1
+        return dataclasses.replace(_observation(t, 10 * self.seed + self.n),
+                                   drone_position=np.array([self.x0, 0.0, 1.0]))
+
+    def tracked_objects(self, t: float) -> list[TrackedObject]:
+        return [TrackedObject(id="drawer_0", category="drawer", x=1.0, y=2.0, z=0.0)]
+
+
+def _fleet_contexts() -> list[SimpleNamespace]:
+    from world.scene import Scene
+
+    scene = Scene.model_validate_json(SCENE_JSON)
+    return [SimpleNamespace(drone=_ScriptedDrone(d, float(i)), source=_ScriptedSource(i, float(i)),
+                            obstacle_map=SimpleNamespace(surveyed_scene=scene), config=None)
+            for i, d in enumerate(FLEET)]
+
+
+def _write_fleet(path: Path) -> dict[str, list[Observation]]:
+    """A two-drone mission through the recorder's hooks as the server uses them: ``recorder_for`` of both
+    contexts, ``attach`` of each, the drones' states, a flight, observations (interleaved), tool results naming
+    their drone, the mission's events, one ``close``."""
+    contexts = _fleet_contexts()
+    rec = recorder_for(contexts, path, instructions=["both drones to the drawer"], agent="offline",
+                       scenario="scenario1", seed=0)
+    attached = [rec.attach(c) for c in contexts]
+    rec.event("request_started", {"index": 1})
+    seen: dict[str, list[Observation]] = {d: [] for d in FLEET}
+    for k in range(2):
+        for c in contexts:  # one drone's observation, then the other's
+            st = c.drone.state()
+            seen[c.drone.drone_id].append(c.source.observe(st, st.t + 0.01 * k))
+            c.source.tracked_objects(st.t)
+    for c in contexts:
+        c.drone.fly_path(LEG, timeout_s=10.0)
+    box = PixelBox(row_min=1, col_min=2, row_max=11, col_max=22)
+    rec.tool_result("ground", {"target": "drawer"}, GroundOutput(
+        observation_id="obs-1", view="fpv", target="drawer", matched_category="drawer", candidates=[
+            GroundedCandidate(grounding_id="g1", phrase="drawer", category="drawer", score=0.9, box=box,
+                              goal_px=box.center, world=(1.0, 2.0, 0.0), tracked_object_id="drawer_0",
+                              association_distance_m=0.1)]), drone_id="drone0")
+    rec.tool_result("execute_mission", {}, MissionResult(
+        plan_id="p", success=True, duration_s=1.0, collided=False, message="ok", legs=[LegResult(
+            index=0, target="drawer", view="top", planner="topview", status="reached", planner_success=True,
+            replans=0, planned_path_world=[(1.0, 0.0, 1.0), (2.0, 0.0, 1.0)])]), drone_id="drone1")
+    rec.tool_result("get_drone_state", {}, None, "Busy: no drone named")  # no drone: the mission's event
+    rec.event("request_finished", {"index": 1, "success": True})
+    for a in attached:
+        a.detach()
+    rec.close()
+    return seen
+
+
+def test_a_fleet_record_holds_every_drone_under_its_namespace(tmp_path):
+    path = tmp_path / "flight.mcap"
+    _write_fleet(path)
+    summary, decoded = _decoded(path)
+    counts, types = _rosbags_counts(path)
+    assert counts == {t: len(m) for t, m in decoded.items()}  # both readers, every message
+    assert sum(counts.values()) == summary.statistics.message_count and all(RESOURCE_NAME.match(t) for t in types)
+    channels = [ch.topic for ch in summary.channels.values()]
+    assert len(channels) == len(set(channels))  # each shared channel once
+    schema_of = {ch.topic: summary.schemas[ch.schema_id].name for ch in summary.channels.values()}
+    for drone in FLEET:
+        lay = Layout(drone)
+        for role in PER_DRONE_ROLES:
+            assert schema_of[lay.topic(role)] == lay.schema(role), role
+        assert len(decoded[lay.topic("fpv_image")]) == len(decoded[lay.topic("observation_pose")]) == 2
+        assert len(decoded[lay.topic("pose")]) == len(decoded[lay.topic("odom")]) == 2 + 4
+        assert decoded[lay.topic("diagnostics")][0].status[0].name == f"{drone}/nmpc"
+        assert len(decoded[lay.topic("reference")]) == 4 and len(decoded[lay.topic("reference_path")]) == 1
+        assert decoded[lay.topic("fpv_depth")][0].header.frame_id == f"{drone}/fpv_camera"
+    for topic, schema in SHARED_TOPICS.items():
+        assert schema_of[topic] == schema, topic
+    own = {d: {t.removeprefix(f"/{d}") for t in schema_of if t.startswith(f"/{d}/")} for d in FLEET}
+    assert own["drone0"] - {"/detections"} == own["drone1"] - {"/path/planned"}  # the same channels, each its own
+    assert len(decoded["/top/image/compressed"]) == 4 and len(decoded["/arena/markers"]) == 1
+    assert {m.transforms[0].child_frame_id for m in decoded["/tf"]} >= {"drone0/base_link", "drone1/base_link"}
+    # each drone's tool results on its own channels, naming it; the mission's events once, on /events
+    assert decoded["/drone0/detections"][0].header.frame_id == "drone0/fpv_camera"
+    assert [p.pose.position.x for p in decoded["/drone1/path/planned"][0].poses] == [1.0, 2.0]
+    assert "/drone0/path/planned" not in decoded and "/drone1/detections" not in decoded
+    events = {t: [json.loads(m.data) for m in decoded[t]] for t in ("/events", "/drone0/events", "/drone1/events")}
+    assert [(e["kind"], e["drone_id"]) for e in events["/events"]] == [
+        ("request_started", None), ("tool_result", None), ("request_finished", None)]
+    assert [(e["kind"], e["drone_id"]) for e in events["/drone1/events"]] == [("flight", "drone1"),
+                                                                              ("tool_result", "drone1")]
+    assert events["/drone0/events"][-1]["data"]["name"] == "ground"
+    with open(path, "rb") as f:
+        meta = next(m.metadata for m in make_reader(f).iter_metadata() if m.name == "mission")
+    assert json.loads(meta["drone_ids"]) == list(FLEET) and "drone_id" not in meta
+
+
+def test_replay_reads_one_drone_of_a_fleet_record(tmp_path):
+    path = tmp_path / "flight.mcap"
+    seen = _write_fleet(path)
+    lead = read_record(path)
+    assert (lead.drone_id, lead.drone_ids) == ("drone0", list(FLEET))
+    for drone in FLEET:
+        rec = read_record(path, drone)
+        assert rec.drone_id == drone and rec.instructions == ["both drones to the drawer"]
+        assert [s.seq for s in rec.states] == list(range(2, 8)) and rec.states[0].p[0] == pytest.approx(
+            FLEET.index(drone) + 0.1)
+        # the observations interleaved with the other drone's: each put back together from its own parts
+        assert len(rec.observations) == 2
+        for a, b in zip(seen[drone], rec.observations, strict=True):
+            np.testing.assert_array_equal(a.top_rgb, b.top_rgb)
+            np.testing.assert_array_equal(a.fpv_rgb, b.fpv_rgb)
+            np.testing.assert_array_equal(a.drone_position, b.drone_position)
+            assert b.mocap is None
+    assert len(read_record(path, "drone1").planned_legs) == 1 and not read_record(path, "drone0").planned_legs
+    with pytest.raises(RecordError, match="holds drones drone0, drone1, not 'drone9'"):
+        read_record(path, "drone9")
+    report = ReplayReport(str(path), "replayed.mcap", 1, 1, [0.0], 0.05, [], "drone1", list(FLEET))
+    assert "drone:    drone1 (the record holds drone0, drone1; --drone picks another)" in report.lines()
+    assert not any(line.startswith("drone:") for line in dataclasses.replace(report, drone_ids=["drone1"]).lines())
+
+
+def test_a_one_drone_record_names_its_drone_both_ways(tmp_path):
+    path = tmp_path / "flight.mcap"
+    _write(path)
+    with open(path, "rb") as f:
+        meta = next(m.metadata for m in make_reader(f).iter_metadata() if m.name == "mission")
+    assert meta["drone_id"] == "drone0" and json.loads(meta["drone_ids"]) == ["drone0"]
+    assert read_record(path).drone_ids == ["drone0"]
+    with pytest.raises(RecordError, match="holds drone drone0, not 'drone1'"):
+        read_record(path, "drone1")
+
+
+def test_a_fleet_record_takes_in_the_drones_it_meets(tmp_path):
+    """Contexts without a drone (the server's fake tools) name none up front: the drones their runtimes' tool
+    results name join the record, and so does an attached context's drone it did not know."""
+    with pytest.raises(ValueError, match="share a namespace"):
+        FlightRecorder(tmp_path / "a.mcap", instructions=[], agent="offline", drone_ids=["drone-1", "drone_1"])
+    path = tmp_path / "flight.mcap"
+    contexts = [SimpleNamespace(), SimpleNamespace()]
+    rec = recorder_for(contexts, path, instructions=["x"], agent="offline")
+    for c in contexts:
+        rec.attach(c).detach()
+    assert rec.fleet and rec.drone_ids == []
+    rec.tool_result("get_drone_state", {}, None, "Busy: x", drone_id="drone1")
+    rec.tool_result("plan_trajectory", {}, TrajectoryOutput(view="top", planner="topview", planner_success=True,
+                    path_px=[(0, 0), (1, 1)], path_world=[(0.0, 0.0, 1.0), (1.0, 1.0, 1.0)], length_m=1.41,
+                    planning_time_s=0.05), drone_id="drone0")
+    stranger = SimpleNamespace(drone=_ScriptedDrone("drone7", 0.0), source=None)
+    att = rec.attach(stranger)
+    stranger.drone.state()
+    att.detach()
+    with pytest.raises(ValueError, match="needs its drone"):
+        rec.attach(SimpleNamespace(source=_ScriptedSource(0, 0.0)))
+    rec.close()
+    rec.close()  # once is enough; twice does no harm
+    assert rec.errors == 0
+    _, decoded = _decoded(path)
+    assert json.loads(decoded["/drone1/events"][0].data)["drone_id"] == "drone1"
+    assert len(decoded["/drone0/path/preview"]) == 1 and len(decoded["/drone7/pose"]) == 1
+    with open(path, "rb") as f:
+        meta = next(m.metadata for m in make_reader(f).iter_metadata() if m.name == "mission")
+    assert json.loads(meta["drone_ids"]) == ["drone1", "drone0", "drone7"]
+    assert read_record(path, "drone7").states[0].seq == 2
+
+
+@pytest.mark.timeout(300)
+def test_a_simulated_fleet_mission_records_into_one_file(tmp_path):
+    """The server's way: a ToolRuntime per drone of ``simulated_fleet``, each ``recording(recorder, close=False)``
+    into one ``recorder_for`` of all contexts, the real tools observing, the record closed once."""
+    import contextlib
+
+    from server.tool_runtime import ToolRuntime
+    from tools.registry import TOOLS
+    from tools.simulated import simulated_fleet
+    from world.scene import Scene
+
+    scene = Scene.model_validate_json(SCENE_JSON)
+    fleet = simulated_fleet(scene, {"drone0": (-1.0, -1.0, 0.0), "drone1": (1.0, -1.0, 0.0)}, processes=False)
+    runtimes = [ToolRuntime(TOOLS, ctx, drone_id=d) for d, ctx in fleet.contexts.items()]
+    path = tmp_path / "flight.mcap"
+    rec = recorder_for([r.context for r in runtimes], path, instructions=["look around"], agent="offline")
+
+    async def mission() -> None:
+        for r in runtimes:
+            await r.call("observe", {"hover_first": False})
+            await r.call("get_drone_state", {})
+
+    try:
+        with contextlib.ExitStack() as recording:
+            for r in runtimes:
+                recording.enter_context(r.recording(rec, close=False))
+            asyncio.run(mission())
+        rec.close()
+    finally:
+        for r in runtimes:
+            r.close()
+        next(iter(fleet.contexts.values())).close()
+    assert rec.errors == 0
+    _, decoded = _decoded(path)
+    counts, _ = _rosbags_counts(path)
+    assert counts == {t: len(m) for t, m in decoded.items()}
+    for drone, x in (("drone0", -1.0), ("drone1", 1.0)):
+        assert len(decoded[f"/{drone}/fpv/image/compressed"]) == 1 and decoded[f"/{drone}/state_reads"]
+        assert decoded[f"/{drone}/observation/pose"][0].pose.position.x == pytest.approx(x, abs=0.05)
+        assert [json.loads(e.data)["data"]["name"] for e in decoded[f"/{drone}/events"]] == ["observe",
+                                                                                            "get_drone_state"]
+        assert read_record(path, drone).observations[0].drone_position[0] == pytest.approx(x, abs=0.05)
+    assert len(decoded["/top/image/compressed"]) == 2 and len(decoded["/arena/markers"]) == 1
 
 
 # ---- one real mission: its record, its live stream, its replay ---------------------------------------------------

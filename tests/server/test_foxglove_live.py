@@ -61,6 +61,30 @@ def test_a_recorder_streams_its_channels_live_under_both_protocol_names(tmp_path
     assert status.name == "drone7/nmpc" and status.message == "hover"
 
 
+def test_a_fleet_streams_every_drone_under_its_namespace(tmp_path):
+    """A live server for two drones advertises each one's channels (the arena's, and the mission's /events, once);
+    one fleet record streams each drone's states on its own namespace."""
+    with FoxgloveLive(port=0, drone_ids=("drone0", "drone1")) as live:
+        client = FoxgloveClient(live.url, ["/drone0/pose", "/drone1/pose", "/events"])
+        assert _wait(lambda: all(live.subscribers(t) for t in ("/drone0/pose", "/drone1/pose", "/events")))
+        rec = FlightRecorder(tmp_path / "f.mcap", instructions=["x"], agent="offline", drone_ids=["drone0", "drone1"],
+                             live=live)
+        for i in range(5):
+            rec.drone_state(_state(i), drone_id="drone0")
+            rec.drone_state(_state(10 + i), drone_id="drone1")
+        rec.event("request_started", {"index": 1})
+        rec.close()
+        assert _wait(lambda: len(client.messages["/drone1/pose"]) == 5 and client.messages["/events"])
+        client.close()
+    for drone in ("drone0", "drone1"):
+        assert {t for t, _ in Layout(drone).channels().values()} <= set(client.channels)
+    assert client.channels["/drone1/odom"]["schemaName"] == "nav_msgs/msg/Odometry"
+    assert [m.pose.position.x for m in client.messages["/drone1/pose"]] == pytest.approx([1.0 + 0.1 * i
+                                                                                          for i in range(5)])
+    assert len(client.messages["/drone0/pose"]) == 5
+    assert json.loads(client.messages["/events"][0].data)["kind"] == "request_started"
+
+
 def test_a_late_client_still_gets_the_arena(tmp_path):
     """Latched channels (arena, planned paths, camera infos) are re-sent to a client that subscribes later."""
     with FoxgloveLive(port=0) as live:

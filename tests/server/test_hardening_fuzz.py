@@ -24,6 +24,6 @@ def test_every_route_answers_without_5xx_and_matches_its_schema():
 def test_every_tool_input_model_refuses_hostile_arguments():
     tally = Tally()
     per_tool = fuzz_tools(20, tally)
-    assert len(per_tool) == 10 and all(n >= 20 for n in per_tool.values()), per_tool
+    assert len(per_tool) == 11 and all(n >= 20 for n in per_tool.values()), per_tool
     assert tally.counts["mcp_calls_reaching_tool"] > 0  # plausible arguments do get through
     assert not tally.failures, tally.failures

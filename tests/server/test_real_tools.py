@@ -52,7 +52,7 @@ async def test_stdio_transport_serves_the_real_tools():
     async with Client(params) as client:
         tools = {t.name: t for t in (await client.list_tools()).tools}
         assert set(tools) == {"observe", "select_views", "look_towards", "ground", "rank_candidates", "plan_mission",
-                              "plan_trajectory", "execute_mission", "get_drone_state", "abort_mission"}
+                              "plan_trajectory", "execute_mission", "get_drone_state", "return_home", "abort_mission"}
         assert tools["execute_mission"].annotations.destructive_hint is True
         assert tools["look_towards"].annotations.destructive_hint is True
         obs = await client.call_tool("observe", {})

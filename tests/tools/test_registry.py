@@ -10,7 +10,7 @@ from tools.errors import InvalidRequest
 from tools.registry import TOOLS, TOOLS_BY_NAME, get_tool
 
 EXPECTED = ["observe", "select_views", "look_towards", "ground", "rank_candidates", "plan_mission", "plan_trajectory",
-            "execute_mission", "get_drone_state", "abort_mission"]
+            "execute_mission", "get_drone_state", "return_home", "abort_mission"]
 
 
 def test_tool_names_and_order():

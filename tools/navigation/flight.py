@@ -188,5 +188,10 @@ def return_home(ctx: ToolContext, home_xy, *, timeout_s: float = HOME_TIMEOUT_S)
         traj, res = fly_to_point(ctx, home_xy[:2], altitude, timeout_s=timeout_s, allow_fallback=True,
                                  purpose="its start pad", say=lambda _m: None)
         if res is None or res.status != FlightStatus.REACHED:
-            return False, f"the flight back to the pad failed: {traj.message if res is None else res.reason}"
+            # no way home now (another drone's airspace, no route): down where it is, out of the flight band all
+            # the same; hovering on would hold airspace the others may be waiting for
+            why = traj.message if res is None else res.reason
+            landed, not_landed = land(ctx)
+            return landed, (f"landed in place: the flight back to the pad failed ({why})" if landed else
+                            f"the flight back to the pad failed ({why}), and {not_landed}")
     return land(ctx)

@@ -1,0 +1,495 @@
+"""One sky: the ground's layer of fleet deconfliction.
+
+Onboard, each node's NMPC keeps clear of the other drones and holds when one comes closer than the minimum
+separation; that is the last line. This is the ground's line before it: a drone reserves the polyline it is
+about to fly, and waits (is sequenced) while that polyline would come within the minimum separation of another
+drone's reservation, so two legs that cross are flown one after the other instead of meeting head-on and
+holding. One :class:`Sky` serves a fleet; :class:`SkyDrone` puts it in front of one drone behind the ordinary
+``Drone`` protocol, so the tools' executor needs no change.
+
+    sky = Sky(min_separation_m=0.75)
+    with sky.claim("drone1", path) as c:   # blocks until the corridor is clear; SkyBlocked when it will not be
+        res = fly()
+        c.done(final_position_or_None)      # the drone now hovers there (or, None, has landed)
+
+A drone's reservation is nothing (landed or unknown: no obstacle in the flight band), a parked point (hovering)
+or an active path (the polyline it flies, from where it was through the waypoints). Distances are 3-D:
+segment to segment, a parked point being a segment of length zero.
+"""
+
+from __future__ import annotations
+
+import enum
+import itertools
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Self
+
+import numpy as np
+
+from drone_link.drone import (
+    CommandReply,
+    Drone,
+    FlightMonitor,
+    FlightResult,
+    FlightStatus,
+    LinkEvent,
+    PathRefused,
+    Telemetry,
+)
+from drone_link.wire.messages import Mode, Outcome
+from tools.context import ToolContext
+from tools.errors import ToolError
+
+DEFAULT_TAKEOFF_ALTITUDE_M = 1.0  # the onboard node's take-off altitude when a take-off names none
+ABORT_POLL_S = 0.02               # how often a waiting claim looks at its abort event (an Event cannot wake it)
+_EPS = 1e-12                      # [m²] a squared segment length below this is a point
+
+
+SEPARATION_SLACK_M = 0.02  # how much nearer than it starts a path from too close a neighbour may come [m]
+
+
+class SkyBlocked(ToolError):
+    """A claim that will not be granted: it waited longer than the sky's timeout, its abort was set, or waiting
+    would deadlock. ``blockers``: the drones whose reservations stood in the way; ``cause``: 'timeout' |
+    'aborted' | 'deadlock'."""
+
+    code = "sky_blocked"
+
+    def __init__(self, message: str, blockers: Sequence[str], hint: str | None = None, *,
+                 cause: str = "timeout") -> None:
+        super().__init__(message, hint)
+        self.blockers = tuple(blockers)
+        self.cause = cause
+
+    def to_dict(self) -> dict:
+        return {**super().to_dict(), "blockers": list(self.blockers), "cause": self.cause}
+
+
+# ---- geometry ---------------------------------------------------------------------------------------------------
+def as_path(points) -> np.ndarray:
+    """``points`` as a finite (K, 3) float array (a single (3,) point becomes (1, 3)), or :class:`PathRefused`."""
+    try:
+        p = np.array(points, dtype=float)  # a copy: a reservation must not change with the caller's array
+    except (TypeError, ValueError):
+        raise PathRefused("a path must be a numeric (K, 3) array of world x, y, z [m]") from None
+    if p.ndim == 1 and p.shape == (3,):
+        p = p[None]
+    if p.ndim != 2 or p.shape[1] != 3 or len(p) < 1:
+        raise PathRefused(f"a path must have shape (K, 3) with K >= 1, got {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise PathRefused("a path contains NaN/inf")
+    return p
+
+
+def segment_distances(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray) -> np.ndarray:
+    """Distance between segments p1-q1 and p2-q2 (arrays (..., 3), broadcast); a segment of length zero is its
+    point. The closest points of the two lines, clamped to the segments (Ericson, Real-Time Collision Detection
+    5.1.9); the pair found is always a pair of points on the segments, so the distance is never under-estimated."""
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a = np.einsum("...i,...i", d1, d1)
+    e = np.einsum("...i,...i", d2, d2)
+    b = np.einsum("...i,...i", d1, d2)
+    c = np.einsum("...i,...i", d1, r)
+    f = np.einsum("...i,...i", d2, r)
+    a, b, c, e, f = np.broadcast_arrays(a, b, c, e, f)
+    denom = a * e - b * b
+    line = a > _EPS
+    # s of the infinite lines' closest points (0 when parallel or a point), then t for it, clamped, then s again
+    s = np.where((denom > _EPS) & line, np.clip((b * f - c * e) / np.where(denom > _EPS, denom, 1.0), 0.0, 1.0), 0.0)
+    t = np.where(e > _EPS, np.clip((b * s + f) / np.where(e > _EPS, e, 1.0), 0.0, 1.0), 0.0)
+    s = np.where(line, np.clip((b * t - c) / np.where(line, a, 1.0), 0.0, 1.0), 0.0)
+    gap = (p1 + s[..., None] * d1) - (p2 + t[..., None] * d2)
+    return np.sqrt(np.einsum("...i,...i", gap, gap))
+
+
+def clearance(a: np.ndarray, b: np.ndarray) -> float:
+    """Smallest 3-D distance [m] between polylines a (K, 3) and b (M, 3); one point is a polyline too."""
+    sa = np.stack([a[:-1], a[1:]], axis=1) if len(a) > 1 else np.stack([a, a], axis=1)
+    sb = np.stack([b[:-1], b[1:]], axis=1) if len(b) > 1 else np.stack([b, b], axis=1)
+    d = segment_distances(sa[:, None, 0], sa[:, None, 1], sb[None, :, 0], sb[None, :, 1])
+    return float(d.min())
+
+
+# ---- reservations -----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Reservation:
+    """What one drone holds of the sky. kind: 'none' | 'parked' | 'path'; points: (0, 3), (1, 3) or (K, 3)."""
+
+    kind: str
+    points: np.ndarray
+
+    def describe(self, drone_id: str) -> str:
+        if self.kind == "parked":
+            x, y, z = self.points[0]
+            return f"{drone_id} hovering at ({x:.2f}, {y:.2f}, {z:.2f})"
+        return f"{drone_id}'s path"
+
+
+NOTHING = Reservation("none", np.zeros((0, 3)))
+
+
+@dataclass
+class _Pending:
+    """A claim that is waiting: its path, its age in the order of claims, who blocks it, who it has been told of."""
+
+    path: np.ndarray
+    order: int
+    started: float
+    blockers: tuple[str, ...] = ()
+    told: set[str] = field(default_factory=set)
+
+
+class _End(enum.Enum):
+    LAST_POINT = 0  # Claim.done's default: the drone hovers at the end of the path it claimed
+
+
+LAST_POINT = _End.LAST_POINT
+
+
+class Claim:
+    """A granted path. Leaving it (or :meth:`done`) parks the drone: at ``position``, at the path's last point by
+    default, or nowhere (None: landed). Only the first ``done`` counts."""
+
+    def __init__(self, sky: Sky, drone_id: str, path: np.ndarray, waited_s: float) -> None:
+        self.sky = sky
+        self.drone_id = drone_id
+        self.path = path
+        self.waited_s = waited_s
+        self._done = False
+
+    def done(self, position: np.ndarray | Sequence[float] | None | _End = LAST_POINT) -> None:
+        if self._done:
+            return
+        self._done = True
+        self.sky.park(self.drone_id, self.path[-1] if position is LAST_POINT else position)
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.done()
+
+
+class Sky:
+    """The fleet's reservations, shared by every drone's tools (each on its own threads); thread-safe.
+
+    min_separation_m: the 3-D clearance a claimed path keeps from every other reservation; wait_timeout_s: the
+    longest a claim waits (wall clock) before :class:`SkyBlocked`.
+    """
+
+    def __init__(self, min_separation_m: float = 0.75, *, wait_timeout_s: float = 120.0) -> None:
+        if not (min_separation_m >= 0 and wait_timeout_s >= 0):
+            raise ValueError("min_separation_m and wait_timeout_s must be >= 0")
+        self.min_separation_m = float(min_separation_m)
+        self.wait_timeout_s = float(wait_timeout_s)
+        self._cond = threading.Condition()
+        self._res: dict[str, Reservation] = {}
+        self._pending: dict[str, _Pending] = {}
+        self._order = itertools.count()
+        self._version = 0  # bumped on every change, so a waiter that was busy outside the lock misses none
+        self._waits = 0
+        self._blocked = 0
+        self._max_wait_s = 0.0
+
+    # ---- counters ---------------------------------------------------------------------------------------------
+    @property
+    def waits(self) -> int:
+        """Claims that had to wait (granted or not)."""
+        return self._waits
+
+    @property
+    def blocked(self) -> int:
+        """SkyBlocked raised."""
+        return self._blocked
+
+    @property
+    def max_wait_s(self) -> float:
+        """The longest any claim waited [s] (granted or not)."""
+        return self._max_wait_s
+
+    # ---- reservations -----------------------------------------------------------------------------------------
+    def park(self, drone_id: str, position_xyz: np.ndarray | Sequence[float] | None) -> None:
+        """The drone hovers at ``position_xyz`` (3,), or (None) has landed / is unknown; wakes the waiters."""
+        r = NOTHING if position_xyz is None else Reservation("parked", as_path(position_xyz)[-1:].copy())
+        with self._cond:
+            self._res[drone_id] = r
+            self._bump()
+
+    def reservation(self, drone_id: str) -> Reservation:
+        with self._cond:
+            return self._res.get(drone_id, NOTHING)
+
+    def snapshot(self) -> dict[str, dict]:
+        """Every known drone: {'kind': 'none'|'parked'|'path', 'points': [[x, y, z], ...], 'waiting_for': [ids],
+        'waiting_s': s}, JSON-ready (for a REST endpoint)."""
+        with self._cond:
+            now = time.monotonic()
+            out = {}
+            for d in sorted(set(self._res) | set(self._pending)):
+                r, p = self._res.get(d, NOTHING), self._pending.get(d)
+                out[d] = {"kind": r.kind, "points": r.points.tolist(),
+                          "waiting_for": list(p.blockers) if p else [],
+                          "waiting_s": round(now - p.started, 3) if p and p.blockers else 0.0}
+            return out
+
+    # ---- claims -----------------------------------------------------------------------------------------------
+    def claim(self, drone_id: str, path_xyz, *, abort: threading.Event | None = None,
+              on_wait: Callable[[str], None] | None = None) -> Claim:
+        """Block until ``path_xyz`` (K, 3) keeps ``min_separation_m`` from every other drone's reservation, then
+        make it this drone's active path. ``on_wait(text)`` is called (outside the lock) once per new blocker.
+        :class:`SkyBlocked` on timeout, on ``abort``, or at once when waiting would close a cycle in which this is
+        the newest claim (the older ones keep waiting: they go once this drone moves or lands).
+        :class:`PathRefused` for a path that is not a finite (K, 3) array."""
+        path = as_path(path_xyz)
+        with self._cond:
+            if drone_id in self._pending:
+                raise PathRefused(f"{drone_id} already has a claim waiting (one flight per drone)")
+            pending = _Pending(path, next(self._order), time.monotonic())
+            self._pending[drone_id] = pending
+            self._bump()
+        try:
+            while True:
+                with self._cond:
+                    notices = self._evaluate(drone_id, pending, abort)
+                    if notices is None:
+                        return Claim(self, drone_id, path, self._waited(pending))
+                    seen = self._version
+                for text in notices if on_wait is not None else ():
+                    on_wait(text)
+                with self._cond:
+                    self._cond.wait_for(lambda v=seen: self._version != v, timeout=self._nap(pending, abort))
+        finally:
+            with self._cond:
+                if self._pending.get(drone_id) is pending:
+                    del self._pending[drone_id]
+                    self._bump()
+
+    def _evaluate(self, drone_id: str, pending: _Pending, abort: threading.Event | None) -> list[str] | None:
+        """Under the lock: grant the claim (None), raise SkyBlocked, or the notices of its new blockers."""
+        if abort is not None and abort.is_set():
+            raise self._refuse(drone_id, pending, "aborted", f"{drone_id}: aborted while waiting for airspace",
+                               pending.blockers, "the operator stopped it; start the flight again when wanted")
+        conflicts = self._conflicts(drone_id, pending.path)
+        if not conflicts:
+            self._res[drone_id] = Reservation("path", pending.path)
+            del self._pending[drone_id]
+            self._bump()
+            return None
+        pending.blockers = tuple(sorted(conflicts))
+        cycle = self._cycle(drone_id)
+        if cycle is not None:
+            others = ", ".join(cycle[1:])
+            raise self._refuse(
+                drone_id, pending, "deadlock",
+                f"{drone_id} cannot wait for airspace held by {others}: {' -> '.join([*cycle, drone_id])} would "
+                f"wait for each other "
+                f"(min separation {self.min_separation_m:.2f} m)", cycle[1:],
+                f"move or land {others} first, or plan a path for {drone_id} that keeps "
+                f"{self.min_separation_m:.2f} m from them; the older claim goes once {drone_id} moves or lands")
+        if time.monotonic() - pending.started >= self.wait_timeout_s:
+            named = ", ".join(r.describe(b) for b, r in ((b, self._res.get(b, NOTHING)) for b in pending.blockers))
+            raise self._refuse(
+                drone_id, pending, "timeout",
+                f"{drone_id} waited {self.wait_timeout_s:.0f} s for airspace held by {named}", pending.blockers,
+                f"try again later, land or move {', '.join(pending.blockers)}, or plan a path that keeps "
+                f"{self.min_separation_m:.2f} m from them")
+        if not pending.told:
+            self._waits += 1
+        fresh = [b for b in pending.blockers if b not in pending.told]
+        pending.told.update(fresh)
+        return [f"waiting for {self._res[b].describe(b)}: ours comes within {conflicts[b]:.2f} m of it "
+                f"(min {self.min_separation_m:.2f} m)" for b in fresh]
+
+    def _conflicts(self, drone_id: str, path: np.ndarray) -> dict[str, float]:
+        """Other drones whose reservations ``path`` comes closer to than the minimum separation: id -> clearance."""
+        out = {}
+        for other, r in self._res.items():
+            if other != drone_id and r.kind != "none":
+                d = clearance(path, r.points)
+                # a drone that already stands closer (it tracked its last path a little off) may still fly a
+                # path that never brings it closer than it is: otherwise two such neighbours could never part
+                allowed = min(self.min_separation_m, clearance(path[:1], r.points) - SEPARATION_SLACK_M)
+                if d < allowed:
+                    out[other] = d
+        return out
+
+    def _cycle(self, drone_id: str) -> list[str] | None:
+        """A wait-for cycle through ``drone_id`` among older pending claims: [drone_id, ..., last] where last waits
+        for ``drone_id``; None when there is none. Only pending claims have out-edges, so a drone that merely
+        hovers (or flies a granted path) closes no cycle. Each cycle is found by its newest claim alone."""
+        me = self._pending[drone_id].order
+        stack, seen = [[drone_id]], {drone_id}
+        while stack:
+            trail = stack.pop()
+            node = self._pending[trail[-1]]
+            for nxt in self._conflicts(trail[-1], node.path):
+                if nxt == drone_id:
+                    return trail
+                p = self._pending.get(nxt)
+                if p is not None and p.order < me and nxt not in seen:
+                    seen.add(nxt)
+                    stack.append([*trail, nxt])
+        return None
+
+    def _refuse(self, drone_id: str, pending: _Pending, cause: str, message: str, blockers: Sequence[str],
+                hint: str) -> SkyBlocked:
+        self._blocked += 1
+        self._waited(pending)
+        return SkyBlocked(message, blockers, hint, cause=cause)
+
+    def _waited(self, pending: _Pending) -> float:
+        """How long the claim waited [s] (0 when it never had a blocker); counted into max_wait_s."""
+        if not pending.told:
+            return 0.0
+        w = time.monotonic() - pending.started
+        self._max_wait_s = max(self._max_wait_s, w)
+        return w
+
+    def _nap(self, pending: _Pending, abort: threading.Event | None) -> float:
+        left = max(0.0, pending.started + self.wait_timeout_s - time.monotonic())
+        return min(left, ABORT_POLL_S) if abort is not None else left
+
+    def _bump(self) -> None:
+        self._version += 1
+        self._cond.notify_all()
+
+
+# ---- the drone decorator ----------------------------------------------------------------------------------------
+def _airborne(st: Telemetry) -> bool:
+    """An obstacle in the flight band unless it says plainly that it stands on the floor (either sign counts)."""
+    return st.airborne or st.mode is not Mode.LANDED
+
+
+class SkyDrone:
+    """A :class:`drone_link.drone.Drone` that reserves its airspace in ``sky`` before it moves: ``fly_path`` and
+    ``takeoff`` claim their polyline (and wait their turn), ``land`` gives the reservation up; everything else
+    passes through to ``inner``. A blocked claim comes back as a refused flight or command, never an exception,
+    just like a path the onboard node refuses. ``abort``: the drone's lease abort, which stops a waiting claim."""
+
+    def __init__(self, inner: Drone, sky: Sky, *, abort: threading.Event | None = None,
+                 on_wait: Callable[[str], None] | None = None,
+                 takeoff_altitude_m: float = DEFAULT_TAKEOFF_ALTITUDE_M) -> None:
+        self.inner = inner
+        self.sky = sky
+        self.drone_id = inner.drone_id
+        self.abort = abort
+        self.on_wait = on_wait
+        self.takeoff_altitude_m = float(takeoff_altitude_m)
+        st = inner.state()
+        sky.park(self.drone_id, st.p if st is not None and _airborne(st) else None)
+
+    def state(self) -> Telemetry | None:
+        return self.inner.state()
+
+    def wait_for(self, pred: Callable[[Telemetry], bool], timeout_s: float, *,
+                 sim_timeout_s: float | None = None) -> Telemetry | None:
+        return self.inner.wait_for(pred, timeout_s, sim_timeout_s=sim_timeout_s)
+
+    def subscribe_events(self, cb: Callable[[LinkEvent], None]) -> Callable[[], None]:
+        return self.inner.subscribe_events(cb)
+
+    def close(self) -> None:
+        self.inner.close()
+
+    def fly_path(self, waypoints: np.ndarray, *, timeout_s: float, monitor: FlightMonitor | None = None,
+                 on_state: Callable[[Telemetry], None] | None = None) -> FlightResult:
+        """Claim [where the drone is (and, on the floor, the climb the link makes first)] + waypoints, fly through
+        ``inner``, then park where the flight ended. A blocked claim is a FAILED flight (ABORTED on abort)."""
+        try:
+            claim = self.sky.claim(self.drone_id, self._route(waypoints), abort=self.abort, on_wait=self.on_wait)
+        except PathRefused as e:
+            return self._not_flown(FlightStatus.FAILED, str(e))
+        except SkyBlocked as e:
+            aborted = e.cause == "aborted" or (self.abort is not None and self.abort.is_set())
+            return self._not_flown(FlightStatus.ABORTED if aborted else FlightStatus.FAILED, e.message)
+        res = None
+        try:
+            res = self.inner.fly_path(waypoints, timeout_s=timeout_s, monitor=monitor, on_state=on_state)
+        finally:
+            claim.done(self._where_now(res))
+        return res
+
+    def command(self, name: str, timeout_s: float = 2.0, *, arg: float | None = None) -> CommandReply:
+        """'takeoff' claims the climb first; an accepted 'land' gives the reservation up; the rest pass through."""
+        if name == "takeoff":
+            return self._take_off(timeout_s, arg)
+        reply = self.inner.command(name, timeout_s, arg=arg)
+        if name == "land" and reply.accepted:
+            self.sky.park(self.drone_id, None)  # a landed drone is no obstacle in the flight band (onboard neither)
+        return reply
+
+    def _take_off(self, timeout_s: float, arg: float | None) -> CommandReply:
+        st = self.inner.state()
+        if st is None:
+            return CommandReply(accepted=False, reason="take-off: no state from the drone yet, so its airspace "
+                                "cannot be reserved", outcome=Outcome.NO_STATE)
+        top = np.array([st.p[0], st.p[1], self.takeoff_altitude_m if arg is None else float(arg)])
+        try:
+            claim = self.sky.claim(self.drone_id, np.stack([st.p, top]), abort=self.abort, on_wait=self.on_wait)
+        except SkyBlocked as e:
+            return CommandReply(accepted=False, reason=f"take-off: {e.message}", mode=st.mode,
+                                outcome=None if e.cause == "aborted" else Outcome.TOO_CLOSE)
+        reply = None
+        try:
+            reply = self.inner.command("takeoff", timeout_s, arg=arg)
+        finally:
+            accepted = reply is not None and reply.accepted
+            claim.done(top if accepted else (st.p if _airborne(st) else None))
+        return reply
+
+    def _route(self, waypoints) -> np.ndarray:
+        """The polyline the flight will sweep: from the drone's position (climbing to the take-off altitude first
+        when it stands on the floor, as the link does), through the waypoints."""
+        w = as_path(waypoints)
+        st = self.inner.state()
+        if st is None:
+            return w
+        start = [st.p]
+        if st.mode is Mode.LANDED:
+            start.append(np.array([st.p[0], st.p[1], self.takeoff_altitude_m]))
+        return np.concatenate([np.stack(start), w])
+
+    def _where_now(self, res: FlightResult | None) -> np.ndarray | None:
+        """Where the drone hovers after a flight: its last state of the flight, else its state now; None when it
+        stands on the floor or is landing (a failsafe landing, a land command meanwhile) or nothing says where."""
+        st = self.inner.state()
+        if st is not None and (st.mode is Mode.LAND or not _airborne(st)):
+            return None
+        if res is not None and len(res.states):
+            return np.asarray(res.states[-1][:3], float)
+        return None if st is None else np.asarray(st.p, float)
+
+    @staticmethod
+    def _not_flown(status: FlightStatus, reason: str) -> FlightResult:
+        return FlightResult(status=status, t=np.zeros(0), states=np.zeros((0, 13)), events=[], collided=False,
+                            replans=0, reason=reason)
+
+
+# The sky reserves paths this much farther apart than the drones' separation: a drone tracks its path to within
+# about this (the NMPC on the simulated plant; a real vehicle in a draught may need more), so reserved paths
+# 0.9 m apart keep drones 0.75 m apart.
+TRACKING_MARGIN_M = 0.15
+
+
+class _LeaseAbort:
+    """The abort signal of whatever lease the context's runtime gives it (it gets one after construction)."""
+
+    def __init__(self, ctx: ToolContext) -> None:
+        self._ctx = ctx
+
+    def is_set(self) -> bool:
+        return self._ctx.abort_event.is_set()
+
+
+def share_sky(contexts: dict[str, ToolContext], min_separation_m: float = 0.75) -> Sky:
+    """Put the drones of ``contexts`` (one fleet in one arena) in one sky: each context's drone flies behind a
+    :class:`SkyDrone` (a path is flown once it keeps ``min_separation_m`` + ``TRACKING_MARGIN_M`` from the others'
+    reservations; the wait ends on the context's abort) and ``ctx.sky`` is the shared :class:`Sky`."""
+    sky = Sky(min_separation_m + TRACKING_MARGIN_M)
+    for ctx in contexts.values():
+        ctx.drone = SkyDrone(ctx.drone, sky, abort=_LeaseAbort(ctx))
+        ctx.sky = sky
+    return sky
