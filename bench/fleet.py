@@ -48,7 +48,7 @@ RESULTS_DIR = Path(__file__).with_name("results")
 OBJECTS = ["blue box", "black box", "fire extinguisher", "drawer"]
 MIN_SEPARATION_M = 0.75
 REACH_M = 0.25          # a leg's goal reached: the link's position within this, horizontally [m]
-GOAL_MATCH_M = 0.6      # a leg's goal stands at its target: footprint distance to that object within this [m]
+IN_VIEW_M = 1.15        # an object whose centre is this far from the arena middle, or nearer, is a target
 
 
 # ---- one trial ------------------------------------------------------------------------------------------------
@@ -57,8 +57,13 @@ def trial_mission(seed: int) -> tuple[Any, list[str], str]:
     from server.world import WorldSpec, load_scene
 
     scene, _, _ = load_scene(WorldSpec(seed=seed), drones=3)  # serve --drones 3's arena, for every fleet size
+    # targets are objects the paper's top camera shows (it covers the 2 x 2 m middle; an object's body reaches
+    # in from 1.15 m): one the generator put in a corner beyond is clutter, as a lab would not ask for what its
+    # cameras cannot show
+    seen = [o.category.replace("_", " ") for o in scene.objects if max(abs(o.x), abs(o.y)) <= IN_VIEW_M]
+    pool = [name for name in OBJECTS if name in seen]
     rng = np.random.default_rng([seed, 7])
-    targets = [OBJECTS[i] for i in rng.choice(len(OBJECTS), 3, replace=False)]
+    targets = [pool[i] for i in rng.choice(len(pool), min(3, len(pool)), replace=False)]
     return scene, targets, "find the " + ", the ".join(targets[:-1]) + " and the " + targets[-1]
 
 
@@ -276,6 +281,76 @@ def run_kill_node(seed: int = 0) -> dict[str, Any]:
             "survivor_clearance_to_last_seen_m": clearance, "reply": outcome.reply[:1500]}
 
 
+def _start_router(port: int):
+    import subprocess
+
+    proc = subprocess.Popen([sys.executable, "-m", "server.cli", "router", "--listen", f"tcp/127.0.0.1:{port}"],
+                            cwd=Path(__file__).resolve().parents[1], stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, text=True)
+    assert proc.stdout is not None and "ready" in proc.stdout.readline()
+    return proc
+
+
+def run_kill_router(hover_s: float = 4.0) -> dict[str, Any]:
+    """Two drones (processes, wall clock) and the ground, all clients of an ``agentic-diffusion router`` process;
+    both hover, the router is SIGKILLed for ``hover_s``, then started again on its port. Each node must fall back
+    on its own watchdog (hold, then land), both links must come back, and both drones fly again."""
+    from drone_link.ground.client import DroneClient
+    from drone_link.simulated.drones import spawn_onboard
+    from drone_link.transport.session import free_tcp_port
+    from world.scene import Scene
+
+    port, ids = free_tcp_port(), ["drone0", "drone1"]
+    starts = {"drone0": (-0.5, -0.5, 0.0), "drone1": (0.5, 0.5, 0.0)}
+    router = _start_router(port)
+    procs, clients = [], {}
+    ep = f"tcp/127.0.0.1:{port}"
+    try:
+        for i, d in enumerate(ids):
+            procs.append(spawn_onboard(Scene(), starts[d], drone_id=d, clock="wall", seed=i, listen=None,
+                                       extra=["--router", ep, "--fleet", ids[1 - i]]))
+            clients[d] = DroneClient(d, connect=[ep], mode="client")
+        up = all(c.wait_connected(60) for c in clients.values())
+        took_off = up and all(c.command("takeoff").accepted for c in clients.values())
+        hovering = took_off and all(c.wait_for(lambda st: st.p[2] > 0.8 and st.mode.label == "hover", 20)
+                                    for c in clients.values())
+        router.send_signal(signal.SIGKILL)
+        router.wait(5)
+        events: dict[str, list] = {d: [] for d in ids}
+        offs = [c.subscribe_events(lambda ev, d=d: events[d].append(ev)) for d, c in clients.items()]
+        time.sleep(hover_s)
+        router = _start_router(port)
+        back = all(c.wait_for(lambda st: time.monotonic() - st.received < 0.5, 30) is not None
+                   for c in clients.values())
+        modes = {d: c.state().mode.label for d, c in clients.items()}
+        for off in offs:
+            off()
+        # the fleet flies on: take off again where a watchdog landed, then one short leg each
+        resumed = {}
+        for d, c in clients.items():
+            if c.state().mode.label == "landed":
+                c.command("takeoff")
+                c.wait_for(lambda st: st.p[2] > 0.8 and st.mode.label == "hover", 20)
+            elif c.state().mode.label == "hold":
+                c.command("resume")
+            p = c.state().p
+            res = c.fly_path(np.array([p, [p[0], p[1] + 0.4, 1.0]]), timeout_s=20)
+            resumed[d] = str(res.status)
+    finally:
+        for c in clients.values():
+            c.close()
+        for p in procs:
+            p.terminate()
+            p.wait(10)
+        router.terminate()
+        router.wait(10)
+    return {"hovering_before": bool(hovering), "links_back": bool(back), "modes_after_outage": modes,
+            "watchdog_events": {d: sorted({f"{e.kind}: {e.text}"[:90] for e in evs}) for d, evs in events.items()},
+            "resumed_legs": resumed,
+            "held_or_landed": all(m in ("hold", "land", "landed", "descend") for m in modes.values()),
+            "fleet_resumed": all(v == "reached" for v in resumed.values())}
+
+
 # ---- load ---------------------------------------------------------------------------------------------------------
 LOAD_INSTRUCTION = "find the unicorn"  # no such object in the arena: the agent observes, grounds, finds nothing
 
@@ -399,7 +474,7 @@ def _plot(rows: list[dict], sizes: list[int], path: Path) -> None:
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
     sims = [[r["sim_s"] for r in rows if r["drones"] == n and r.get("sim_s")] for n in sizes]
-    a.boxplot(sims, labels=[str(n) for n in sizes])
+    a.boxplot(sims, tick_labels=[str(n) for n in sizes])
     a.set_xlabel("drones")
     a.set_ylabel("simulated seconds per mission")
     a.set_title("mission time (same missions)")
@@ -441,7 +516,10 @@ def run(args: argparse.Namespace) -> int:
         out["metrics"].update(summarize(rows, sizes))
         _plot(rows, sizes, args.json.with_suffix(".png"))
     if "faults" in parts:
-        out["faults"] = {"kill_node": run_kill_node()}
+        out["faults"] = {"kill_node": run_kill_node(), "kill_router": run_kill_router()}
+        r = out["faults"]["kill_router"]
+        out["metrics"]["fault_kill_router_held_or_landed"] = r["held_or_landed"]
+        out["metrics"]["fault_kill_router_fleet_resumed"] = r["fleet_resumed"]
         k = out["faults"]["kill_node"]
         out["metrics"]["fault_kill_node_survivor_succeeded"] = k["survivor_succeeded"]
         out["metrics"]["fault_kill_node_clearance_m"] = k["survivor_clearance_to_last_seen_m"]

@@ -96,9 +96,11 @@ class FleetSplit:
         located = await self._locate(parsed.targets, session.for_drone(drones[0]))
         shares = assign_targets({d: p for d, p in positions.items() if p is not None},
                                 {t: xy for t, xy in located.items() if xy is not None})
+        def known_route(d: str) -> float:
+            return route_length(positions[d], [xy for t in shares[d] if (xy := located[t]) is not None])
+
         for target in (t for t, xy in located.items() if xy is None):  # it looks for it itself
-            d = min(shares, key=lambda d: route_length(positions[d], [located[t] for t in shares[d]]))
-            shares[d].append(target)
+            shares[min(shares, key=known_route)].append(target)
         session.on_event("fleet_assignment", {"shares": shares, "located": located})
         flying = {d: ts for d, ts in shares.items() if ts}
         results = dict(zip(flying, await asyncio.gather(*(self._fly(d, ts, session) for d, ts in flying.items()))))

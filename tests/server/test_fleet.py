@@ -172,3 +172,45 @@ def test_several_targets_without_a_drone_are_shared_out(fleet_client):
     # the blue box (0.8, 0.6) is nearer drone1 (1.0, -1.1), the black box (-0.9, 0.7) nearer drone0
     assert by_drone == {"drone0": "black box", "drone1": "blue box"}
     assert "drone0:" in done["reply"] and "drone1:" in done["reply"]
+
+
+@pytest.mark.anyio
+async def test_targets_no_view_locates_go_to_the_shortest_routes():
+    """Two unlocated targets: neither breaks the assignment (a located point is None), each goes to a drone."""
+    from server.agents.base import AgentOutcome
+    from server.agents.fleet_split import FleetSplit
+
+    flown = {}
+
+    async def share(text, session):
+        flown[session.drone] = text
+        return AgentOutcome(agent="offline", instruction=text, success=True, reply="ok")
+
+    class Lead:
+        drones = ["drone0", "drone1"]
+        calls: list = []
+
+        def on_event(self, kind, data):
+            pass
+
+        def for_drone(self, d):
+            lead = self
+
+            class One:
+                drone = d
+
+                async def call(self, name, args):
+                    from server.agents.base import ToolCallResult
+
+                    if name == "get_drone_state":
+                        return ToolCallResult(name=name, is_error=False, text="",
+                                              structured={"position": [-1.0 if d == "drone0" else 1.0, 0, 0]})
+                    if name == "ground":  # nothing is found anywhere
+                        return ToolCallResult(name=name, is_error=True, structured=None, text="[target_not_found]")
+                    return ToolCallResult(name=name, is_error=False, structured={}, text="")
+            lead.calls.append(d)
+            return One()
+
+    out = await FleetSplit(share).run("find the blue box, the drawer and the heater", Lead())
+    assert out.success and set(flown) <= {"drone0", "drone1"}
+    assert sum(t.count("the ") for t in flown.values()) == 3  # every target went to some drone

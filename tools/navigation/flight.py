@@ -174,6 +174,7 @@ def approach(ctx: ToolContext, target_xy, distance_m: float, *, timeout_s: float
 
 
 HOME_TIMEOUT_S = 60.0  # sim seconds the flight back to the pad may take
+HOME_ATTEMPTS = 3      # flights home tried (each planned from where the last stopped) before landing in place
 
 
 def return_home(ctx: ToolContext, home_xy, *, timeout_s: float = HOME_TIMEOUT_S) -> tuple[bool, str]:
@@ -183,11 +184,20 @@ def return_home(ctx: ToolContext, home_xy, *, timeout_s: float = HOME_TIMEOUT_S)
     st = ctx.drone_state()
     if st.mode == Mode.LANDED.label:
         return True, ""
+    if st.mode in (Mode.LAND.label, Mode.DESCEND.label):  # already on its way down (a failsafe, a land command)
+        return (True, "") if wait_mode(ctx, (Mode.LANDED,), LAND_TIMEOUT_S) else \
+            (False, f"the drone did not report 'landed' within {LAND_TIMEOUT_S:.0f} s")
     altitude = max(float(st.position[2]), ctx.config.altitude_m if st.position[2] < LOW_ALTITUDE_M else 0.0)
-    if math.dist(st.position[:2], home_xy[:2]) > ctx.config.reach_tolerance_m:
+    for attempt in range(HOME_ATTEMPTS):
+        here = ctx.drone_state().position
+        if math.dist(here[:2], home_xy[:2]) <= ctx.config.reach_tolerance_m:
+            break
+        # planned again from where it stopped: a neighbour it held for has usually moved on by then
         traj, res = fly_to_point(ctx, home_xy[:2], altitude, timeout_s=timeout_s, allow_fallback=True,
-                                 purpose="its start pad", say=lambda _m: None)
-        if res is None or res.status != FlightStatus.REACHED:
+                                 purpose="its start pad", say=lambda _m: None, seed=attempt)
+        if res is not None and res.status == FlightStatus.REACHED:
+            break
+        if attempt == HOME_ATTEMPTS - 1 or ctx.abort_event.is_set():
             # no way home now (another drone's airspace, no route): down where it is, out of the flight band all
             # the same; hovering on would hold airspace the others may be waiting for
             why = traj.message if res is None else res.reason

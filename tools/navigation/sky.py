@@ -469,9 +469,10 @@ class SkyDrone:
 
 
 # The sky reserves paths this much farther apart than the drones' separation: a drone tracks its path to within
-# about this (the NMPC on the simulated plant; a real vehicle in a draught may need more), so reserved paths
-# 0.9 m apart keep drones 0.75 m apart.
-TRACKING_MARGIN_M = 0.15
+# about this (the NMPC on the simulated plant; a real vehicle in a draught may need more) and the onboard node
+# holds already when a neighbour is closing on the separation within its 0.4 s stop, so reserved paths 1.1 m apart
+# keep drones 0.75 m apart without making them hold.
+TRACKING_MARGIN_M = 0.35
 
 
 class _LeaseAbort:
