@@ -12,11 +12,14 @@ Several drones in one arena, one instruction, on the simulated clock; what a fle
   (not from what the agent says): every target's leg reached by its drone at the right object, no contact with an
   obstacle (the plant's contact flag), every drone landed at the end. Separation: the smallest centre distance of
   two airborne drones at one simulated time, over every state of the trial.
-- **throughput**: missions per simulated hour, N drones against one drone, on the scenarios' mission set.
+- **throughput**: a queue of missions in one arena (each trial's targets, one mission each, twice over), flown
+  as a server flies its queue: each mission to the next free drone. Missions per simulated hour, N drones
+  against one drone on the same queue. (A split mission is not a throughput measure: in the paper's 3 x 3 m
+  arena its legs are short beside the take-offs and landings each share adds; ``fleet_sim_s_mean_nN`` shows it.)
 - **faults** (real processes: each onboard node ``agentic-diffusion onboard --sim`` behind the ground's loopback
   zenoh router): SIGKILL one node mid-mission; the other drone's share must finish, its states keeping the
   separation from where the killed drone was last seen (it stays an obstacle in the sky and onboard).
-- **load**: ``--load-missions`` REST missions (default 300) spread over 3 drones back to back through a real uvicorn
+- **load**: ``--load-missions`` REST missions (default 300), one drone after the other of 3, back to back through a real uvicorn
   and SQLite; the drones are real simulated ones (``serve --drones 3``), the instruction names an object the arena
   does not hold, so each mission runs the agent, the detector and the store but flies nothing: what is measured
   is the server, not flight time. Every mission must end stored with its outcome; resident memory growth after
@@ -206,7 +209,7 @@ def _worker_trial(seed: int, n: int) -> dict[str, Any]:
     logging.basicConfig(level=logging.ERROR, stream=sys.stderr)
     try:
         return run_trial(seed, n)
-    except Exception as exc:  # a crashed trial is a failed trial, reported, never a lost run
+    except Exception as exc:  # noqa: BLE001 - a crashed trial is a failed trial, reported, never a lost run
         return {"seed": seed, "drones": n, "success": False, "error": f"{type(exc).__name__}: {exc}"}
 
 
@@ -232,13 +235,95 @@ def run_scenarios(trials: int, sizes: list[int], workers: int, checkpoint: Path,
     return [done[(s, n)] for n in sizes for s in range(trials)]
 
 
+# ---- throughput -----------------------------------------------------------------------------------------------
+async def _queue(contexts: dict[str, Any], missions: list[str]) -> list[Any]:
+    """``missions`` flown as a server's queue does: each to the next free drone, one mission per drone at a time,
+    every drone home and down after each (the fleet rule; one drone too, so the sets compare)."""
+    from mcp import Client
+
+    from server.agents.base import ToolSession
+    from server.agents.offline import OfflineAgent
+    from server.fleet import Fleet
+    from server.mcp_server import build_mcp_server
+    from server.tool_runtime import ToolRuntime
+    from tools.registry import TOOLS
+
+    fleet = Fleet([ToolRuntime(TOOLS, ctx, drone_id=d) for d, ctx in contexts.items()])
+    todo: asyncio.Queue[str] = asyncio.Queue()
+    for m in missions:
+        todo.put_nowait(m)
+    outcomes: list[Any] = []
+    try:
+        async with Client(build_mcp_server(fleet)) as client:
+            async def drone_worker(d: str) -> None:
+                session = ToolSession(client, drones=[d])
+                while not todo.empty():
+                    instruction = todo.get_nowait()
+                    outcomes.append(await OfflineAgent().run(instruction, session))
+                    await session.call("return_home", {})
+            await asyncio.gather(*(drone_worker(d) for d in fleet.ids))
+    finally:
+        fleet.close()
+    return outcomes
+
+
+def run_throughput(seed: int, n: int) -> dict[str, Any]:
+    """The trial's targets as one mission each ("find the X"), twice over, queued on ``n`` drones in one arena."""
+    from server.world import arena_pads, fleet_ids
+    from tools.simulated import simulated_fleet
+
+    scene, targets, _ = trial_mission(seed)
+    missions = [f"find the {t}" for t in targets] * 2
+    detector, planners = _parts()
+    fleet = simulated_fleet(scene, dict(zip(fleet_ids(n), arena_pads(n))), seed=seed, processes=False,
+                            detector=detector, planner_loader=planners, min_separation_m=MIN_SEPARATION_M)
+    watch = FleetWatch({d: h.client for d, h in fleet.sim.drones.items()})
+    try:
+        outcomes = asyncio.run(_queue(fleet.contexts, missions))
+        time.sleep(0.2)
+        tracks = watch.stop()
+        collided = any(h.collided for h in fleet.sim.drones.values())
+    finally:
+        next(iter(fleet.contexts.values())).close()
+    sim_s = max((float(tr[-1, 0]) for tr in tracks.values() if len(tr)), default=0.0)
+    sep = min_separation(tracks)
+    return {"seed": seed, "drones": n, "missions": len(missions), "succeeded": sum(o.success for o in outcomes),
+            "sim_s": round(sim_s, 2), "collided": collided,
+            "min_separation_m": None if math.isinf(sep) else round(sep, 4)}
+
+
+def _worker_throughput(seed: int, n: int) -> dict[str, Any]:
+    try:
+        return run_throughput(seed, n)
+    except Exception as exc:  # noqa: BLE001 - a crashed run is reported, never a lost benchmark
+        return {"seed": seed, "drones": n, "error": f"{type(exc).__name__}: {exc}", "sim_s": None, "missions": 0}
+
+
+def summarize_throughput(rows: list[dict], most: int) -> dict[str, Any]:
+    """Missions per simulated hour of each fleet size over the same queues, and their ratio to one drone."""
+    m: dict[str, Any] = {}
+    for n in sorted({r["drones"] for r in rows}):
+        mine = [r for r in rows if r["drones"] == n and r.get("sim_s")]
+        hours = sum(r["sim_s"] for r in mine) / 3600
+        m[f"queue_missions_per_sim_hour_n{n}"] = round(sum(r["missions"] for r in mine) / hours, 1) if hours else None
+        m[f"queue_success_rate_n{n}"] = round(sum(r["succeeded"] for r in mine) /
+                                              max(sum(r["missions"] for r in mine), 1), 4)
+    one, many = m.get("queue_missions_per_sim_hour_n1"), m.get(f"queue_missions_per_sim_hour_n{most}")
+    if one and many:
+        m[f"fleet_throughput_ratio_{most}v1"] = round(many / one, 3)
+    seps = [r["min_separation_m"] for r in rows if r.get("min_separation_m") is not None]
+    m["queue_min_separation_m"] = round(min(seps), 4) if seps else None
+    m["queue_collisions"] = sum(1 for r in rows if r.get("collided"))
+    return m
+
+
 # ---- faults -------------------------------------------------------------------------------------------------------
 def run_kill_node(seed: int = 0) -> dict[str, Any]:
     """Two drones as processes behind the ground's router; drone1's node is SIGKILLed while it flies its share."""
     from server.world import arena_pads, fleet_ids
     from tools.simulated import simulated_fleet
 
-    scene, targets, instruction = trial_mission(seed)
+    scene, _, instruction = trial_mission(seed)
     detector, planners = _parts()
     fleet = simulated_fleet(scene, dict(zip(fleet_ids(2), arena_pads(2))), seed=seed, processes=True,
                             detector=detector, planner_loader=planners, min_separation_m=MIN_SEPARATION_M)
@@ -379,9 +464,11 @@ def run_load(missions: int, drones: int = 3, seed: int = 0) -> dict[str, Any]:
     post_ms, get_ms, ids, rss = [], [], [], {}
     try:
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60) as c:
-            for _ in range(missions):
+            ids_ = [d["id"] for d in c.get("/drones").json()]
+            for i in range(missions):
                 t = time.perf_counter()
-                r = c.post("/missions", json={"instruction": LOAD_INSTRUCTION, "agent": "offline"})
+                r = c.post("/missions", json={"instruction": LOAD_INSTRUCTION, "agent": "offline",
+                                              "drone": ids_[i % len(ids_)]})  # spread over the drones
                 post_ms.append(1e3 * (time.perf_counter() - t))
                 r.raise_for_status()
                 ids.append(r.json()["id"])
@@ -447,9 +534,6 @@ def summarize(rows: list[dict], sizes: list[int]) -> dict[str, Any]:
     m["fleet_diffusion_leg_rate"] = round(sum(r.get("diffusion_legs", 0) for r in rows) / legs, 4) if legs else None
     m["fleet_sky_waits"] = sum(r.get("sky_waits", 0) for r in rows)
     m["fleet_sky_blocked"] = sum(r.get("sky_blocked", 0) for r in rows)
-    one, most = m.get("fleet_missions_per_sim_hour_n1"), m.get(f"fleet_missions_per_sim_hour_n{max(sizes)}")
-    if one and most and max(sizes) > 1:
-        m[f"fleet_throughput_ratio_{max(sizes)}v1"] = round(most / one, 3)
     return m
 
 
@@ -493,8 +577,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--trials", type=int, default=30, help="seeded generated missions per fleet size")
     parser.add_argument("--drones", default="1,2,3", help="fleet sizes, comma-separated")
     parser.add_argument("--workers", type=int, default=2, help="trial processes at once (one per core)")
-    parser.add_argument("--parts", default="scenarios,faults,load,router",
-                        help="which parts to run: scenarios, faults, load, router")
+    parser.add_argument("--parts", default="scenarios,throughput,faults,load,router",
+                        help="which parts to run: scenarios, throughput, faults, load, router")
+    parser.add_argument("--throughput-seeds", type=int, default=10, help="arenas whose mission queues are flown")
     parser.add_argument("--load-missions", type=int, default=300)
     parser.add_argument("--resume", action="store_true", help="keep the trials of an interrupted run")
     parser.add_argument("--json", type=Path, default=RESULTS_DIR / "fleet.json")
@@ -508,13 +593,20 @@ def run(args: argparse.Namespace) -> int:
     if args.json.exists():  # parts not run this time keep their last figures
         old = json.loads(args.json.read_text())
         out["metrics"].update(old.get("metrics", {}))
-        out.update({k: v for k, v in old.items() if k in ("faults", "load", "router")})
+        out.update({k: v for k, v in old.items() if k in ("rows", "throughput", "faults", "load", "router")})
     t0 = time.perf_counter()
     if "scenarios" in parts:
         rows = run_scenarios(args.trials, sizes, args.workers, RESULTS_DIR / "fleet_trials.jsonl", args.resume)
         out["rows"] = rows
         out["metrics"].update(summarize(rows, sizes))
         _plot(rows, sizes, args.json.with_suffix(".png"))
+    if "throughput" in parts:
+        from concurrent.futures import ProcessPoolExecutor as Pool
+
+        jobs = [(seed, n) for seed in range(args.throughput_seeds) for n in (1, max(sizes))]
+        with Pool(args.workers) as pool:
+            out["throughput"] = list(pool.map(_worker_throughput, *zip(*jobs)))
+        out["metrics"].update(summarize_throughput(out["throughput"], max(sizes)))
     if "faults" in parts:
         out["faults"] = {"kill_node": run_kill_node(), "kill_router": run_kill_router()}
         r = out["faults"]["kill_router"]

@@ -89,6 +89,19 @@ def _recorded(sink: Callable[[str, dict], None], recorder: FlightRecorder) -> Ca
     return both
 
 
+def shareable_targets(instruction: str) -> int:
+    """How many drones an instruction can use: its targets when the fleet split shares them out (a plain
+    navigation request), else one (``server.agents.fleet_split``)."""
+    from server.agents.fleet_split import splittable
+    from server.agents.parsing import InstructionError, parse_instruction
+
+    try:
+        parsed = parse_instruction(instruction)
+    except InstructionError:
+        return 1
+    return len(parsed.targets) if splittable(parsed) else 1
+
+
 def park_landed(ctx: Any) -> None:
     """Take a fleet's drone that a mission left in the air out of the others' way: back to its start pad and
     down (``tools.navigation.flight.return_home``), or down where it is when it has no pad. A landed drone is no
@@ -183,8 +196,9 @@ class MissionService:
     def _drones_for(self, req: MissionCreate) -> tuple[list[str], str]:
         """The drones a mission flies and the instruction its agent gets (without the address): the drone the
         request names, else those the instruction names ("drone 1, ...", "both drones"), else the only drone, else
-        every drone without a queued or running mission (the agent splits the targets among them), else the one
-        with the shortest queue. Refused (nothing stored) for an unknown drone or one whose link is down."""
+        free drones (no queued or running mission), one per target the agent can share out (one for a request
+        whose meaning needs one drone), else the one with the shortest queue. Refused (nothing stored) for an
+        unknown drone or one whose link is down."""
         fleet = self.fleet
         try:
             address = parse_address(req.instruction, fleet.ids) if len(fleet) > 1 else None
@@ -199,12 +213,12 @@ class MissionService:
         if drones is None:
             queued = self.queues()
             free = [d for d in fleet.ids if not queued[d]]
-            drones = free or [min(fleet.ids, key=lambda d: len(queued[d]))]
+            wanted = 1 if address is None else shareable_targets(instruction)
+            drones = free[:max(wanted, 1)] or [min(fleet.ids, key=lambda d: len(queued[d]))]
         for d in drones:
             if not self._link_up(d):
                 raise DroneOffline(f"drone {d} is offline (no state from its onboard node); check its link, or "
-                                   f"send the mission to another drone ({', '.join(x for x in fleet.ids if x != d)})"
-                                   if len(fleet) > 1 else f"drone {d} is offline (no state from its onboard node)")
+                                   f"send the mission to another drone ({', '.join(x for x in fleet.ids if x != d)})")
         return drones, instruction
 
     def _link_up(self, drone_id: str) -> bool:
@@ -273,7 +287,8 @@ class MissionService:
                    runtimes: list[ToolRuntime], instruction: str, sink: Callable[[str, dict], None]
                    ) -> tuple[AgentOutcome, dict[str, list]]:
         """The agent's run on ``runtimes``' drones, recorded (one flight record holding every drone) and tracked;
-        on a fleet every drone of the mission lands afterwards, so that it stops being in the others' way."""
+        on a fleet every drone of a mission that ended lands afterwards (at its pad), so that it stops being in the
+        others' way; an aborted mission leaves its drones holding where they are."""
         agent = self.agent_factory(agent_name)
         contexts = [r.context for r in runtimes]
         recorder = recorder_for(contexts if len(contexts) > 1 else contexts[0],
@@ -285,16 +300,14 @@ class MissionService:
             with contextlib.ExitStack() as recording:
                 for runtime in runtimes:
                     recording.enter_context(runtime.recording(recorder, close=False))
-                try:
-                    async with Client(self.mcp_server) as client:
-                        # a fleet's missions address every call; one drone's calls stay as they always were
-                        session = ToolSession(client, _recorded(sink, recorder),
-                                              drones=[r.drone_id for r in runtimes] if len(self.fleet) > 1 else None)
-                        outcome = await agent.run(self._addressed(instruction, runtimes, agent_name), session,
-                                                  history=history)
-                finally:
-                    if len(self.fleet) > 1:
-                        await asyncio.gather(*(asyncio.to_thread(park_landed, r.context) for r in runtimes))
+                async with Client(self.mcp_server) as client:
+                    # a fleet's missions address every call; one drone's calls stay as they always were
+                    session = ToolSession(client, _recorded(sink, recorder),
+                                          drones=[r.drone_id for r in runtimes] if len(self.fleet) > 1 else None)
+                    outcome = await agent.run(self._addressed(instruction, runtimes, agent_name), session,
+                                              history=history)
+                if len(self.fleet) > 1:  # not after an abort or a crash: those leave the drones holding
+                    await asyncio.gather(*(asyncio.to_thread(park_landed, r.context) for r in runtimes))
             recorder.close()
         finally:
             for drone_id, track in tracks.items():

@@ -66,9 +66,9 @@ def load_scene(spec: WorldSpec, drones: int = 1) -> tuple[Any, tuple[float, floa
     return trial.scene, (start[0], start[1], start[2] if len(start) > 2 else 0.0), float(trial.drone_yaw)
 
 
-PAD_SPACING_M = 0.95  # centre to centre between start pads: more than the sky's reserved separation (0.9 m)
+PAD_SPACING_M = 1.12  # centre to centre between start pads: more than the sky's reserved separation (1.1 m)
 FLEET_DISTRACTORS = 2  # clutter objects of a fleet's generated arena (a single drone's has 3)
-SIDE_PAD_DX_M, SIDE_PAD_DY_M = 0.9, 0.4  # the side pads of a generated arena, from its start: 0.98 m away
+SIDE_PAD_DX_M, SIDE_PAD_DY_M = 0.95, 0.6  # the side pads of a generated arena, from its start: 1.12 m away
 PAD_CLEAR_M = 0.45   # an object's footprint keeps this far from a pad (the generated arena's start keeps as much)
 
 

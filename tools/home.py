@@ -10,7 +10,8 @@ from __future__ import annotations
 
 from tools.context import ProgressFn, ToolContext
 from tools.errors import ToolError
-from tools.navigation.flight import land, return_home as fly_home
+from tools.navigation.flight import land
+from tools.navigation.flight import return_home as fly_home
 from tools.schemas import ReturnHomeInput, ReturnHomeOutput
 
 

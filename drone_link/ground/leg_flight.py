@@ -266,10 +266,12 @@ class LegFlight:
 
     def _hold(self, st: Telemetry) -> Verdict | None:
         """A failsafe hold: ask to resume while it is safe to, give up when it lasts too long."""
-        self.hold_since = st.t if self.hold_since is None else self.hold_since
+        since = self.hold_since = st.t if self.hold_since is None else self.hold_since
         if self._may_resume(st):
             self._resume(st)
-        if st.t - self.hold_since > self.hold_timeout_s:
+        # ``since``, not the attribute: the resume's reply can take a newer state through ``_failsafe`` on the
+        # thread it arrives on (lock-step judging), which ends the hold (None) before this line runs
+        if st.t - since > self.hold_timeout_s:
             return FlightStatus.FAILSAFE, f"held for {self.hold_timeout_s:.0f} s: {_last_cause(self.events)}"
         return None
 

@@ -17,8 +17,8 @@ from pydantic import BaseModel, Field
 _ID = r"drone[\s_-]?(\d{1,3})"
 _ALL = r"(?:both drones|all (?:the )?drones|all of you|every drone|each drone|the (?:whole )?fleet|the drones)"
 _ONE_OR_MORE = rf"{_ID}(?:\s*(?:,|and|&)\s*{_ID})*"
-_LEADING = re.compile(rf"^\s*(?:hey\s+)?(?P<who>{_ALL}|{_ONE_OR_MORE})\s*[,:;]\s*", re.I)
-_WITH = re.compile(rf"\s*,?\s*\b(?:with|using|by)\s+(?P<who>{_ALL}|{_ONE_OR_MORE})\b", re.I)
+_LEADING = re.compile(rf"^\s*(?:hey\s+)?(?P<who>{_ALL}|{_ONE_OR_MORE})\s*[,:;]\s*", re.IGNORECASE)
+_WITH = re.compile(rf"\s*,?\s*\b(?:with|using|by)\s+(?P<who>{_ALL}|{_ONE_OR_MORE})\b", re.IGNORECASE)
 
 
 class AddressError(ValueError):
@@ -32,7 +32,7 @@ class Address(BaseModel):
 
 
 def _named(who: str, known: list[str]) -> tuple[list[str], bool]:
-    if re.fullmatch(_ALL, who.strip(), re.I):
+    if re.fullmatch(_ALL, who.strip(), re.IGNORECASE):
         return list(known), True
     wanted = [f"drone{int(n)}" for n in re.findall(r"(\d{1,3})", who)]
     unknown = [d for d in wanted if d not in known]

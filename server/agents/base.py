@@ -120,7 +120,7 @@ class ToolSession:
         self.calls: list[ToolCallRecord] = [] if calls is None else calls
         self.drone = drone or (self.drones[0] if len(self.drones) == 1 else None)
 
-    def for_drone(self, drone: str) -> "ToolSession":
+    def for_drone(self, drone: str) -> ToolSession:
         """This session with every call addressed to ``drone`` (one of the mission's), sharing its call record."""
         if self.drones and drone not in self.drones:
             raise ValueError(f"drone {drone} is not one of this mission's ({', '.join(self.drones)})")

@@ -1,7 +1,7 @@
 """A fleet mission: the targets of one instruction shared among several drones, flown at the same time.
 
-The offline agent's way (the Claude agent's prompt asks for the same): locate every target once, through the
-first drone's tools (its top view shows the whole arena; ``ground`` in the top view, then the FPV), assign the
+The offline agent's way (the Claude agent's prompt asks for the same): locate every target once in the top view
+(observed through the first drone's tools where it stands: the top camera shows the whole arena), assign the
 targets to the drones so that the longest flight is as short as possible (``assign_targets``), and let each drone
 fly its share as a mission of its own (the single-drone flow, grounding again in its own views), all at once. A
 target no view located goes to the drone with the shortest route: it looks for it itself. Only plain navigation
@@ -17,7 +17,7 @@ from collections.abc import Awaitable, Callable
 from typing import Any
 
 from server.agents.base import AgentOutcome, ToolSession, concatenated
-from server.agents.parsing import InstructionError, parse_instruction
+from server.agents.parsing import InstructionError, ParsedInstruction, parse_instruction
 
 XY = tuple[float, float]
 MAX_EXHAUSTIVE_ASSIGNMENTS = 50_000
@@ -62,7 +62,7 @@ def _greedy(drones: dict[str, XY], targets: dict[str, XY]) -> dict[str, list[str
     out: dict[str, list[str]] = {d: [] for d in drones}
     order = sorted(targets, key=lambda n: -min(math.dist(targets[n], p) for p in drones.values()))
     for n in order:
-        def cost(d: str) -> float:
+        def cost(d: str, n: str = n) -> float:
             return route_length(drones[d], [targets[m] for m in out[d]] + [targets[n]])
         out[min(drones, key=cost)].append(n)
     return out
@@ -72,6 +72,12 @@ def share_instruction(targets: list[str]) -> str:
     """The instruction a drone gets for its share: "find the A, the B and the C"."""
     named = [f"the {t}" for t in targets]
     return "find " + (named[0] if len(named) == 1 else ", ".join(named[:-1]) + " and " + named[-1])
+
+
+def splittable(parsed: ParsedInstruction) -> bool:
+    """Whether the targets of a request may be shared among drones: a plain navigation request (an order or a
+    landing keeps its meaning on one drone)."""
+    return parsed.task == "navigate" and not parsed.ordered and not parsed.then_land
 
 
 Runner = Callable[[str, ToolSession], Awaitable[AgentOutcome]]
@@ -90,7 +96,7 @@ class FleetSplit:
             parsed = parse_instruction(instruction)
         except InstructionError:
             parsed = None
-        if parsed is None or parsed.task != "navigate" or parsed.ordered or parsed.then_land:
+        if parsed is None or not splittable(parsed):
             return await self._one(drones[0], instruction, session)  # its meaning needs one drone
         positions = await self._positions(session)
         located = await self._locate(parsed.targets, session.for_drone(drones[0]))
@@ -104,6 +110,9 @@ class FleetSplit:
         session.on_event("fleet_assignment", {"shares": shares, "located": located})
         flying = {d: ts for d, ts in shares.items() if ts}
         results = dict(zip(flying, await asyncio.gather(*(self._fly(d, ts, session) for d, ts in flying.items()))))
+        for d in drones:  # a drone with no share that is in the air anyway (a person flew it) must not hold airspace
+            if d not in flying:
+                await session.for_drone(d).call("return_home", {})
         # a share stopped by the sky (its drone kept waiting for another's airspace, or both waited for each other)
         # is flown again once every other drone is down: sequencing, where the arena is too tight to fly at once
         for d in [d for d, o in results.items() if not o.success and SKY_STOPPED in (o.reply or "")]:
@@ -133,18 +142,15 @@ class FleetSplit:
 
     @staticmethod
     async def _locate(targets: list[str], lead: ToolSession) -> dict[str, XY | None]:
-        """Each target's floor point as the lead drone's views ground it (top view first), or None."""
-        await lead.call("observe", {"refresh": True})
+        """Each target's floor point as the top view grounds it (observed through the lead drone where it stands:
+        taking off only to look would hold airspace that it may not fly in), or None."""
+        await lead.call("observe", {"refresh": True, "hover_first": False})
         out: dict[str, XY | None] = {}
         for target in targets:
-            out[target] = None
-            for view in ("top", "fpv"):
-                g = await lead.call("ground", {"target": target, "view": view})
-                cands = (g.structured or {}).get("candidates") or [] if not g.is_error else []
-                good = [c for c in cands if c.get("doubt") is None] or cands
-                if good:
-                    out[target] = (float(good[0]["world"][0]), float(good[0]["world"][1]))
-                    break
+            g = await lead.call("ground", {"target": target, "view": "top"})
+            cands = [] if g.is_error else (g.structured or {}).get("candidates") or []
+            good = [c for c in cands if c.get("doubt") is None] or cands
+            out[target] = (float(good[0]["world"][0]), float(good[0]["world"][1])) if good else None
         return out
 
 

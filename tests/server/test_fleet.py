@@ -187,15 +187,12 @@ async def test_targets_no_view_locates_go_to_the_shortest_routes():
         return AgentOutcome(agent="offline", instruction=text, success=True, reply="ok")
 
     class Lead:
-        drones = ["drone0", "drone1"]
-        calls: list = []
+        drones = ("drone0", "drone1")
 
         def on_event(self, kind, data):
             pass
 
         def for_drone(self, d):
-            lead = self
-
             class One:
                 drone = d
 
@@ -208,7 +205,6 @@ async def test_targets_no_view_locates_go_to_the_shortest_routes():
                     if name == "ground":  # nothing is found anywhere
                         return ToolCallResult(name=name, is_error=True, structured=None, text="[target_not_found]")
                     return ToolCallResult(name=name, is_error=False, structured={}, text="")
-            lead.calls.append(d)
             return One()
 
     out = await FleetSplit(share).run("find the blue box, the drawer and the heater", Lead())

@@ -48,6 +48,7 @@ ABORT_POLL_S = 0.02               # how often a waiting claim looks at its abort
 _EPS = 1e-12                      # [m²] a squared segment length below this is a point
 
 
+GIVE_WAY_LAND_S = 20.0  # sim seconds a drone giving way may take to land (1 m at the node's 0.4 m/s, and margin)
 SEPARATION_SLACK_M = 0.02  # how much nearer than it starts a path from too close a neighbour may come [m]
 
 
@@ -217,6 +218,18 @@ class Sky:
         with self._cond:
             self._res[drone_id] = r
             self._bump()
+
+    def wait_settled(self, drone_ids: Sequence[str], timeout_s: float, abort: threading.Event | None = None) -> bool:
+        """Block until none of ``drone_ids`` has a claim waiting (each was granted or gave up); False on timeout
+        or abort. A drone that gave way to them waits here before it claims again."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while any(d in self._pending for d in drone_ids):
+                left = deadline - time.monotonic()
+                if left <= 0 or (abort is not None and abort.is_set()):
+                    return False
+                self._cond.wait(min(left, 0.05))
+        return True
 
     def reservation(self, drone_id: str) -> Reservation:
         with self._cond:
@@ -404,6 +417,8 @@ class SkyDrone:
             return self._not_flown(FlightStatus.FAILED, str(e))
         except SkyBlocked as e:
             aborted = e.cause == "aborted" or (self.abort is not None and self.abort.is_set())
+            if not aborted and e.cause == "deadlock" and self._give_way(e.blockers):
+                return self.fly_path(waypoints, timeout_s=timeout_s, monitor=monitor, on_state=on_state)
             return self._not_flown(FlightStatus.ABORTED if aborted else FlightStatus.FAILED, e.message)
         res = None
         try:
@@ -439,6 +454,21 @@ class SkyDrone:
             accepted = reply is not None and reply.accepted
             claim.done(top if accepted else (st.p if _airborne(st) else None))
         return reply
+
+    def _give_way(self, blockers: Sequence[str]) -> bool:
+        """The newer side of a deadlock (it and ``blockers`` each wait for the other's airspace): land where it
+        is, so that it holds none, and wait until the blockers' claims are granted; then its own claim (from the
+        floor, climb included) waits its turn as any other. False (nothing more to give: it stands on the floor
+        already, or the landing failed) leaves the flight refused. Each refusal gives way once at most, as the
+        drone is on the floor afterwards."""
+        st = self.inner.state()
+        if st is None or not _airborne(st) or not self.inner.command("land").accepted:
+            return False
+        self.sky.park(self.drone_id, None)
+        if self.inner.wait_for(lambda s: s.mode is Mode.LANDED, GIVE_WAY_LAND_S + 30.0,
+                               sim_timeout_s=GIVE_WAY_LAND_S) is None:
+            return False
+        return self.sky.wait_settled(blockers, self.sky.wait_timeout_s, self.abort)
 
     def _route(self, waypoints) -> np.ndarray:
         """The polyline the flight will sweep: from the drone's position (climbing to the take-off altitude first

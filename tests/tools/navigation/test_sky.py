@@ -384,3 +384,25 @@ def test_take_off_waits_for_the_climb_and_land_frees_the_sky():
     assert d.command("land").accepted
     assert sky.reservation("drone1").kind == "none"
     assert d.command("hold").accepted and inner.commands[-1] == ("hold", None)  # the rest pass through
+
+
+def test_the_newer_side_of_a_deadlock_gives_way_by_landing_and_then_flies():
+    """Each drone's path passes through the other's hovering point: the older claim waits, the newer is refused
+    as a deadlock; its SkyDrone lands where it is (it holds no airspace then), waits for the older claim to be
+    granted, then flies its path from the floor after the older drone has passed."""
+    sky = Sky(0.75, wait_timeout_s=30.0)
+    d1 = SkyDrone(InstantDrone("drone1", (0.0, 0.0, 1.0)), sky)
+    inner2 = InstantDrone("drone2", (2.0, 0.0, 1.0))
+    d2 = SkyDrone(inner2, sky)
+    older = Waiter(sky, "drone1", line([0, 0, 1], [2, 0, 1]))  # through drone2's point
+    assert older.waiting.wait(GRANT_S)
+    done: list[FlightResult] = []
+    flying = threading.Thread(target=lambda: done.append(d2.fly_path(line([2, 0, 1], [0, 0, 1]), timeout_s=5)))
+    flying.start()
+    assert older.granted.wait(GRANT_S), "the older claim was not granted once the newer drone landed"
+    assert ("land", None) in inner2.commands
+    sky.park("drone1", (2.0, 2.0, 1.0))  # the older drone has flown on, out of the way
+    flying.join(GRANT_S)
+    assert done and done[0].status == FlightStatus.REACHED, done and done[0].reason
+    assert np.allclose(inner2.position, (0.0, 0.0, 1.0))
+    assert sky.blocked == 1 and d1.drone_id == "drone1"
