@@ -413,6 +413,8 @@ def run_kill_router(hover_s: float = 4.0) -> dict[str, Any]:
         # the fleet flies on: take off again where a watchdog landed, then one short leg each
         resumed = {}
         for d, c in clients.items():
+            if c.state().mode.label in ("land", "descend"):  # the watchdog's landing: let it finish first
+                c.wait_for(lambda st: st.mode.label == "landed", 30)
             if c.state().mode.label == "landed":
                 c.command("takeoff")
                 c.wait_for(lambda st: st.p[2] > 0.8 and st.mode.label == "hover", 20)

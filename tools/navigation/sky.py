@@ -25,7 +25,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Self
+from typing import Protocol, Self, runtime_checkable
 
 import numpy as np
 
@@ -187,6 +187,7 @@ class Sky:
         self.min_separation_m = float(min_separation_m)
         self.wait_timeout_s = float(wait_timeout_s)
         self._cond = threading.Condition()
+        self._gone: dict[str, Callable[[], bool]] = {}  # drone -> whether its link is lost (watch_presence)
         self._res: dict[str, Reservation] = {}
         self._pending: dict[str, _Pending] = {}
         self._order = itertools.count()
@@ -219,6 +220,17 @@ class Sky:
             self._res[drone_id] = r
             self._bump()
 
+    def watch_presence(self, drone_id: str, gone: Callable[[], bool]) -> None:
+        """``gone()`` tells whether ``drone_id``'s onboard node is gone (its link lost): from then on its
+        reservation is 'lost' and nobody waits for it, as nothing will move it out of the way; the onboard nodes
+        keep clear of where it was last seen (``drone_link.onboard.fleet``)."""
+        with self._cond:
+            self._gone[drone_id] = gone
+
+    def _lost(self, drone_id: str) -> bool:
+        gone = self._gone.get(drone_id)
+        return gone is not None and gone()
+
     def wait_settled(self, drone_ids: Sequence[str], timeout_s: float, abort: threading.Event | None = None) -> bool:
         """Block until none of ``drone_ids`` has a claim waiting (each was granted or gave up); False on timeout
         or abort. A drone that gave way to them waits here before it claims again."""
@@ -236,14 +248,15 @@ class Sky:
             return self._res.get(drone_id, NOTHING)
 
     def snapshot(self) -> dict[str, dict]:
-        """Every known drone: {'kind': 'none'|'parked'|'path', 'points': [[x, y, z], ...], 'waiting_for': [ids],
-        'waiting_s': s}, JSON-ready (for a REST endpoint)."""
+        """Every known drone: {'kind': 'none'|'parked'|'path'|'lost', 'points': [[x, y, z], ...], 'waiting_for':
+        [ids], 'waiting_s': s}, JSON-ready (for a REST endpoint); 'lost': its link is gone where it was last seen."""
         with self._cond:
             now = time.monotonic()
             out = {}
             for d in sorted(set(self._res) | set(self._pending)):
                 r, p = self._res.get(d, NOTHING), self._pending.get(d)
-                out[d] = {"kind": r.kind, "points": r.points.tolist(),
+                kind = "lost" if r.kind != "none" and self._lost(d) else r.kind
+                out[d] = {"kind": kind, "points": r.points.tolist(),
                           "waiting_for": list(p.blockers) if p else [],
                           "waiting_s": round(now - p.started, 3) if p and p.blockers else 0.0}
             return out
@@ -320,7 +333,7 @@ class Sky:
         """Other drones whose reservations ``path`` comes closer to than the minimum separation: id -> clearance."""
         out = {}
         for other, r in self._res.items():
-            if other != drone_id and r.kind != "none":
+            if other != drone_id and r.kind != "none" and not self._lost(other):
                 d = clearance(path, r.points)
                 # a drone that already stands closer (it tracked its last path a little off) may still fly a
                 # path that never brings it closer than it is: otherwise two such neighbours could never part
@@ -376,6 +389,13 @@ def _airborne(st: Telemetry) -> bool:
     return st.airborne or st.mode is not Mode.LANDED
 
 
+@runtime_checkable
+class ReportsPresence(Protocol):
+    """A drone whose link tells when its onboard node is gone (``drone_link.ground.client.DroneClient``)."""
+
+    onboard_gone: bool
+
+
 class SkyDrone:
     """A :class:`drone_link.drone.Drone` that reserves its airspace in ``sky`` before it moves: ``fly_path`` and
     ``takeoff`` claim their polyline (and wait their turn), ``land`` gives the reservation up; everything else
@@ -393,6 +413,8 @@ class SkyDrone:
         self.takeoff_altitude_m = float(takeoff_altitude_m)
         st = inner.state()
         sky.park(self.drone_id, st.p if st is not None and _airborne(st) else None)
+        if isinstance(inner, ReportsPresence):
+            sky.watch_presence(self.drone_id, lambda: inner.onboard_gone)
 
     def state(self) -> Telemetry | None:
         return self.inner.state()

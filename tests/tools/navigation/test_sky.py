@@ -406,3 +406,21 @@ def test_the_newer_side_of_a_deadlock_gives_way_by_landing_and_then_flies():
     assert done and done[0].status == FlightStatus.REACHED, done and done[0].reason
     assert np.allclose(inner2.position, (0.0, 0.0, 1.0))
     assert sky.blocked == 1 and d1.drone_id == "drone1"
+
+
+def test_nobody_waits_for_a_drone_whose_link_is_gone():
+    """A drone lost in the air will never move out of the way: a claim through its last point goes (the onboard
+    nodes keep clear of it), and the snapshot says it is lost."""
+
+    class LostDrone(InstantDrone):
+        onboard_gone = False
+
+    sky = Sky(0.75, wait_timeout_s=0.3)
+    lost = LostDrone("drone1", (1.0, 0.0, 1.0))
+    SkyDrone(lost, sky)
+    with pytest.raises(SkyBlocked):  # alive and hovering there: waited for, here until the short timeout
+        sky.claim("drone2", line([0, 0, 1], [2, 0, 1]))
+    lost.onboard_gone = True
+    with sky.claim("drone2", line([0, 0, 1], [2, 0, 1])) as c:
+        assert c.waited_s < 0.3
+    assert sky.snapshot()["drone1"]["kind"] == "lost"
