@@ -12,6 +12,7 @@ import httpx
 from mcap.reader import make_reader
 
 from server.app import create_app
+from server.flight_record import RECORD_NAME
 from server.world import arena_pads
 from tests.server.conftest import TOKEN, RunningServer, free_port, make_settings
 
@@ -39,7 +40,7 @@ def test_rest_fleet_mission_is_split_flown_and_recorded(tmp_path):
         for pad, (drone_id, d) in zip(arena_pads(2), sorted(after.items())):
             assert d["state"]["mode"] == "landed" and d["queue"] == []
             assert math.dist(d["state"]["position"][:2], pad[:2]) < 0.35, (drone_id, d["state"]["position"])
-        record = c.get(f"/missions/{mid}/artifacts/flight_record.mcap")
+        record = c.get(f"/missions/{mid}/artifacts/{RECORD_NAME}")
         assert record.status_code == 200
     path = tmp_path / "record.mcap"
     path.write_bytes(record.content)

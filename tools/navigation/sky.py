@@ -141,6 +141,7 @@ class _Pending:
     started: float
     blockers: tuple[str, ...] = ()
     told: set[str] = field(default_factory=set)
+    must_yield: bool = False  # a newer claim of its cycle that cannot give way asked this one to
 
 
 class _End(enum.Enum):
@@ -188,6 +189,7 @@ class Sky:
         self.wait_timeout_s = float(wait_timeout_s)
         self._cond = threading.Condition()
         self._gone: dict[str, Callable[[], bool]] = {}  # drone -> whether its link is lost (watch_presence)
+        self._can_give_way: dict[str, Callable[[], bool]] = {}  # drone -> whether it may land now (watch_landing)
         self._res: dict[str, Reservation] = {}
         self._pending: dict[str, _Pending] = {}
         self._order = itertools.count()
@@ -226,6 +228,12 @@ class Sky:
         keep clear of where it was last seen (``drone_link.onboard.fleet``)."""
         with self._cond:
             self._gone[drone_id] = gone
+
+    def watch_landing(self, drone_id: str, can_give_way: Callable[[], bool]) -> None:
+        """``can_give_way()`` tells whether ``drone_id`` could land where it is now to break a deadlock (it is in
+        the air over clear floor). It is called under the sky's lock, so it must not call into the sky."""
+        with self._cond:
+            self._can_give_way[drone_id] = can_give_way
 
     def _lost(self, drone_id: str) -> bool:
         gone = self._gone.get(drone_id)
@@ -266,8 +274,9 @@ class Sky:
               on_wait: Callable[[str], None] | None = None) -> Claim:
         """Block until ``path_xyz`` (K, 3) keeps ``min_separation_m`` from every other drone's reservation, then
         make it this drone's active path. ``on_wait(text)`` is called (outside the lock) once per new blocker.
-        :class:`SkyBlocked` on timeout, on ``abort``, or at once when waiting would close a cycle in which this is
-        the newest claim (the older ones keep waiting: they go once this drone moves or lands).
+        :class:`SkyBlocked` on timeout, on ``abort``, or when waiting would close a cycle: the newest claim of the
+        cycle whose drone can land where it is (``watch_landing``) is refused, at once or on its next look, and
+        gives way; the others keep waiting until it moves or lands.
         :class:`PathRefused` for a path that is not a finite (K, 3) array."""
         path = as_path(path_xyz)
         with self._cond:
@@ -305,7 +314,19 @@ class Sky:
             self._bump()
             return None
         pending.blockers = tuple(sorted(conflicts))
+        if pending.must_yield:
+            raise self._refuse(
+                drone_id, pending, "deadlock",
+                f"{drone_id} gives way to {', '.join(pending.blockers)}: they wait for each other's airspace and "
+                f"the newer cannot land where it is (min separation {self.min_separation_m:.2f} m)",
+                pending.blockers, f"land {drone_id} so that {', '.join(pending.blockers)} can pass, then fly again")
         cycle = self._cycle(drone_id)
+        yielder = None if cycle is None else self._yielder(cycle)
+        if yielder is not None and yielder != drone_id:
+            if not self._pending[yielder].must_yield:
+                self._pending[yielder].must_yield = True  # it raises on its next look; this claim waits on
+                self._bump()
+            cycle = None
         if cycle is not None:
             others = ", ".join(cycle[1:])
             raise self._refuse(
@@ -360,6 +381,12 @@ class Sky:
                     stack.append([*trail, nxt])
         return None
 
+    def _yielder(self, cycle: list[str]) -> str:
+        """Who of a wait-for ``cycle`` is refused, to give way: the newest claim whose drone can land where it is
+        (``watch_landing``), else the newest (``cycle[0]``), whose flight then fails as nobody can clear the way."""
+        able = [d for d in cycle if (f := self._can_give_way.get(d)) is not None and f()]
+        return max(able, key=lambda d: self._pending[d].order) if able else cycle[0]
+
     def _refuse(self, drone_id: str, pending: _Pending, cause: str, message: str, blockers: Sequence[str],
                 hint: str) -> SkyBlocked:
         self._blocked += 1
@@ -404,8 +431,11 @@ class SkyDrone:
 
     def __init__(self, inner: Drone, sky: Sky, *, abort: threading.Event | None = None,
                  on_wait: Callable[[str], None] | None = None,
-                 takeoff_altitude_m: float = DEFAULT_TAKEOFF_ALTITUDE_M) -> None:
+                 takeoff_altitude_m: float = DEFAULT_TAKEOFF_ALTITUDE_M,
+                 may_land_at: Callable[[np.ndarray], bool] | None = None) -> None:
         self.inner = inner
+        # whether the floor under a point (x, y) is clear enough to land on while giving way (None: never give way)
+        self.may_land_at = may_land_at
         self.sky = sky
         self.drone_id = inner.drone_id
         self.abort = abort
@@ -415,6 +445,8 @@ class SkyDrone:
         sky.park(self.drone_id, st.p if st is not None and _airborne(st) else None)
         if isinstance(inner, ReportsPresence):
             sky.watch_presence(self.drone_id, lambda: inner.onboard_gone)
+        if may_land_at is not None:
+            sky.watch_landing(self.drone_id, self._may_give_way)
 
     def state(self) -> Telemetry | None:
         return self.inner.state()
@@ -477,14 +509,21 @@ class SkyDrone:
             claim.done(top if accepted else (st.p if _airborne(st) else None))
         return reply
 
-    def _give_way(self, blockers: Sequence[str]) -> bool:
-        """The newer side of a deadlock (it and ``blockers`` each wait for the other's airspace): land where it
-        is, so that it holds none, and wait until the blockers' claims are granted; then its own claim (from the
-        floor, climb included) waits its turn as any other. False (nothing more to give: it stands on the floor
-        already, or the landing failed) leaves the flight refused. Each refusal gives way once at most, as the
-        drone is on the floor afterwards."""
+    def _may_give_way(self) -> bool:
+        """In the air over floor it may land on (``may_land_at``)."""
         st = self.inner.state()
-        if st is None or not _airborne(st) or not self.inner.command("land").accepted:
+        return st is not None and _airborne(st) and self.may_land_at is not None and bool(self.may_land_at(st.p[:2]))
+
+    def _give_way(self, blockers: Sequence[str]) -> bool:
+        """The side of a deadlock the sky refused (the newest claim of the cycle that can land where it is, see
+        ``Sky._yielder``; it and ``blockers`` each wait for the other's airspace): land there, so that it holds
+        none, and wait until the blockers' claims are granted; then its own claim (from the floor, climb included)
+        waits its turn as any other. False (nothing more to give: it stands on the floor already, the floor under
+        it is not clear, or the landing failed) leaves the flight refused. Each refusal gives way once at most, as
+        the drone is on the floor afterwards."""
+        if not self._may_give_way():
+            return False  # beside furniture a landing in place can hang over it: the flight stays refused
+        if not self.inner.command("land").accepted:
             return False
         self.sky.park(self.drone_id, None)
         if self.inner.wait_for(lambda s: s.mode is Mode.LANDED, GIVE_WAY_LAND_S + 30.0,
@@ -543,6 +582,20 @@ def share_sky(contexts: dict[str, ToolContext], min_separation_m: float = 0.75) 
     reservations; the wait ends on the context's abort) and ``ctx.sky`` is the shared :class:`Sky`."""
     sky = Sky(min_separation_m + TRACKING_MARGIN_M)
     for ctx in contexts.values():
-        ctx.drone = SkyDrone(ctx.drone, sky, abort=_LeaseAbort(ctx))
+        ctx.drone = SkyDrone(ctx.drone, sky, abort=_LeaseAbort(ctx), may_land_at=_clear_floor(ctx))
         ctx.sky = sky
     return sky
+
+
+LAND_CLEARANCE_M = 0.2  # a drone gives way by landing only this far outside every obstacle the NMPC avoids [m]
+
+
+def _clear_floor(ctx: ToolContext) -> Callable[[np.ndarray], bool]:
+    """Whether the floor under (x, y) is clear of the obstacles as the onboard NMPC models them (their cylinders,
+    grown by the drone's inflation and ``LAND_CLEARANCE_M``): a landing there goes straight down."""
+    cylinders = [c for group in ctx.obstacle_map.cylinder_groups() for c in group]
+    grow = ctx.config.obstacle_inflation_m + LAND_CLEARANCE_M
+
+    def clear(xy: np.ndarray) -> bool:
+        return all(float(np.hypot(xy[0] - cx, xy[1] - cy)) >= r + grow for cx, cy, r, _h in cylinders)
+    return clear

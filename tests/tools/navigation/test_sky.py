@@ -393,7 +393,7 @@ def test_the_newer_side_of_a_deadlock_gives_way_by_landing_and_then_flies():
     sky = Sky(0.75, wait_timeout_s=30.0)
     d1 = SkyDrone(InstantDrone("drone1", (0.0, 0.0, 1.0)), sky)
     inner2 = InstantDrone("drone2", (2.0, 0.0, 1.0))
-    d2 = SkyDrone(inner2, sky)
+    d2 = SkyDrone(inner2, sky, may_land_at=lambda xy: True)
     older = Waiter(sky, "drone1", line([0, 0, 1], [2, 0, 1]))  # through drone2's point
     assert older.waiting.wait(GRANT_S)
     done: list[FlightResult] = []
@@ -424,3 +424,53 @@ def test_nobody_waits_for_a_drone_whose_link_is_gone():
     with sky.claim("drone2", line([0, 0, 1], [2, 0, 1])) as c:
         assert c.waited_s < 0.3
     assert sky.snapshot()["drone1"]["kind"] == "lost"
+
+
+def test_no_giving_way_over_furniture():
+    """Where the floor under the drone is not clear (beside a table) it does not land to give way: its flight is
+    refused as before, and it stays in the air."""
+    sky = Sky(0.75, wait_timeout_s=30.0)
+    SkyDrone(InstantDrone("drone1", (0.0, 0.0, 1.0)), sky)
+    inner2 = InstantDrone("drone2", (2.0, 0.0, 1.0))
+    d2 = SkyDrone(inner2, sky, may_land_at=lambda xy: False)
+    older = Waiter(sky, "drone1", line([0, 0, 1], [2, 0, 1]))
+    assert older.waiting.wait(GRANT_S)
+    res = d2.fly_path(line([2, 0, 1], [0, 0, 1]), timeout_s=5)
+    assert res.status == FlightStatus.FAILED and "wait for each other" in res.reason
+    assert ("land", None) not in inner2.commands and inner2.airborne
+    sky.park("drone2", None)
+    older.join()
+
+
+def test_the_older_side_gives_way_when_the_newer_cannot_land():
+    """The newer drone of a deadlock hovers beside furniture, the older over clear floor: the older is refused (on
+    its next look) and lands to give way, the newer's claim is granted, and neither flight fails."""
+    sky = Sky(0.75, wait_timeout_s=30.0)
+    inner1 = InstantDrone("drone1", (0.0, 0.0, 1.0))
+    d1 = SkyDrone(inner1, sky, may_land_at=lambda xy: True)
+    SkyDrone(InstantDrone("drone2", (2.0, 0.0, 1.0)), sky, may_land_at=lambda xy: False)
+    older: list[FlightResult] = []
+    flying = threading.Thread(target=lambda: older.append(d1.fly_path(line([0, 0, 1], [2, 0, 1]), timeout_s=5)))
+    flying.start()
+    deadline = time.monotonic() + GRANT_S
+    while not sky.snapshot().get("drone1", {}).get("waiting_for") and time.monotonic() < deadline:
+        time.sleep(0.01)
+    with sky.claim("drone2", line([2, 0, 1], [0, 0, 1])) as c:  # the newer: granted once drone1 is down
+        assert ("land", None) in inner1.commands and c.path[-1].tolist() == [0, 0, 1]
+    sky.park("drone2", (2.0, 3.0, 1.0))  # the newer has flown on, out of the way
+    flying.join(GRANT_S)
+    assert older and older[0].status == FlightStatus.REACHED, older and older[0].reason
+    assert np.allclose(inner1.position, (2.0, 0.0, 1.0)) and sky.blocked == 1
+
+
+def test_a_deadlock_nobody_can_give_way_in_refuses_the_newer():
+    sky = Sky(0.75, wait_timeout_s=30.0)
+    SkyDrone(InstantDrone("drone1", (0.0, 0.0, 1.0)), sky, may_land_at=lambda xy: False)
+    SkyDrone(InstantDrone("drone2", (2.0, 0.0, 1.0)), sky, may_land_at=lambda xy: False)
+    older = Waiter(sky, "drone1", line([0, 0, 1], [2, 0, 1]))
+    assert older.waiting.wait(GRANT_S)
+    with pytest.raises(SkyBlocked) as e:
+        sky.claim("drone2", line([2, 0, 1], [0, 0, 1]))
+    assert e.value.cause == "deadlock" and not older.granted.is_set()
+    sky.park("drone2", None)
+    older.join()
