@@ -3,13 +3,14 @@
 Several drones in one arena, one instruction, on the simulated clock; what a fleet adds, measured.
 
 - **scenarios**: seeded generated arenas (``sim.generators.generate_arena`` with every fleet size's start pads kept
-  clear, so N = 1, 2, 3 fly the very same scene), each with an instruction naming three of the paper's scenario-1
-  objects. The whole server path below the REST layer: offline agent -> in-memory MCP client -> the fleet's MCP
-  server -> each drone's tools -> the sky (ground reservations) -> zenoh -> each onboard node (NMPC keeping clear
-  of the others) -> the simulated vehicles, on one fleet clock. With several drones the agent shares the targets
-  out (``server.agents.fleet_split``); every drone flies back to its pad and lands when its share is done (the
-  fleet servers' rule), N = 1 included, so the mission sets compare. Judged from the link's states of every drone
-  (not from what the agent says): every target's leg reached by its drone at the right object, no contact with an
+  clear, so N = 1, 2, 3 fly the very same scene), each with an instruction naming up to three of the paper's
+  scenario-1 objects, those the top camera shows and a flight can reach (``reachable_objects``). The whole server
+  path below the REST layer: offline agent -> in-memory MCP client -> the fleet's MCP server -> each drone's tools
+  -> the sky (ground reservations) -> zenoh -> each onboard node (NMPC keeping clear of the others) -> the simulated
+  vehicles, on one fleet clock. With several drones the agent shares the targets out
+  (``server.agents.fleet_split``); every drone flies back to its pad and lands when its share is done (the fleet
+  servers' rule), N = 1 included, so the mission sets compare. Judged from the link's states of every drone (not
+  from what the agent says): every target's leg reached by its drone at the right object, no contact with an
   obstacle (the plant's contact flag), every drone landed at the end. Separation: the smallest centre distance of
   two airborne drones at one simulated time, over every state of the trial.
 - **throughput**: a queue of missions in one arena (each trial's targets, one mission each, twice over), flown
@@ -19,11 +20,11 @@ Several drones in one arena, one instruction, on the simulated clock; what a fle
 - **faults** (real processes: each onboard node ``agentic-diffusion onboard --sim`` behind the ground's loopback
   zenoh router): SIGKILL one node mid-mission; the other drone's share must finish, its states keeping the
   separation from where the killed drone was last seen (it stays an obstacle in the sky and onboard).
-- **load**: ``--load-missions`` REST missions (default 300), one drone after the other of 3, back to back through a real uvicorn
-  and SQLite; the drones are real simulated ones (``serve --drones 3``), the instruction names an object the arena
-  does not hold, so each mission runs the agent, the detector and the store but flies nothing: what is measured
-  is the server, not flight time. Every mission must end stored with its outcome; resident memory growth after
-  the first 50 missions; REST latency of the submissions and reads.
+- **load**: ``--load-missions`` REST missions (default 300), one drone after the other of 3, back to back through a
+  real uvicorn and SQLite; the drones are real simulated ones (``serve --drones 3``), the instruction names an
+  object the arena does not hold, so each mission runs the agent, the detector and the store but flies nothing: what
+  is measured is the server, not flight time. Every mission must end stored with its outcome; resident memory growth
+  after the first 50 missions; REST latency of the submissions and reads.
 - **router**: ``bench.router``'s comparison (3 drones streaming at 100 Hz through a router vs peer to peer).
 
 Writes ``bench/results/fleet.json`` (``{"metrics": {...}}``, the per-trial rows) and ``fleet.png``; prints a
@@ -63,11 +64,38 @@ def trial_mission(seed: int) -> tuple[Any, list[str], str]:
     # targets are objects the paper's top camera shows (it covers the 2 x 2 m middle; an object's body reaches
     # in from 1.15 m): one the generator put in a corner beyond is clutter, as a lab would not ask for what its
     # cameras cannot show
-    seen = [o.category.replace("_", " ") for o in scene.objects if max(abs(o.x), abs(o.y)) <= IN_VIEW_M]
+    # and that a flight can reach: the generator keeps 0.35 m between footprints, less than the inflated drone
+    # needs, so now and then an object stands in a pocket sealed by furniture and the arena's edge; the planner
+    # refuses such a target (rightly), and asking for it would measure the generator, not the fleet
+    reach = reachable_objects(scene)
+    seen = [o.category.replace("_", " ") for o in scene.objects
+            if max(abs(o.x), abs(o.y)) <= IN_VIEW_M and o.id in reach]
     pool = [name for name in OBJECTS if name in seen]
     rng = np.random.default_rng([seed, 7])
     targets = [pool[i] for i in rng.choice(len(pool), min(3, len(pool)), replace=False)]
-    return scene, targets, "find the " + ", the ".join(targets[:-1]) + " and the " + targets[-1]
+    named = targets[0] if len(targets) == 1 else ", the ".join(targets[:-1]) + " and the " + targets[-1]
+    return scene, targets, "find the " + named
+
+
+def reachable_objects(scene) -> set[str]:
+    """Ids of the objects a flight from the fleet's first pad can reach at the tools' altitude: some free cell of
+    the pad's connected free space (obstacles inflated as the planner inflates them, the scene as surveyed) lies
+    within the inflation and standoff of the object's footprint, where the planner puts a goal beside it."""
+    from scipy import ndimage
+
+    from server.world import arena_pads
+    from tools.context import ObstacleMap, ToolConfig
+    from world.occupancy import footprint_distance
+
+    cfg = ToolConfig()
+    grid = ObstacleMap.from_scene(scene).grid(cfg.altitude_m, cfg.obstacle_inflation_m, cfg.grid_resolution_m)
+    labels, _ = ndimage.label(~grid.occupied, structure=np.ones((3, 3)))
+    r, c = grid.world_to_cell(np.asarray(arena_pads(1)[0][:2], float))
+    if not (0 <= r < labels.shape[0] and 0 <= c < labels.shape[1]) or labels[r, c] == 0:
+        return set()
+    cells = grid.cell_to_world(np.argwhere(labels == labels[r, c]))
+    near = cfg.obstacle_inflation_m + cfg.standoff_m + cfg.grid_resolution_m
+    return {o.id for o in scene.objects if footprint_distance(o, cells).min() <= near}
 
 
 class FleetWatch:
@@ -159,7 +187,7 @@ async def _fly(contexts: dict[str, Any], instruction: str) -> Any:
         async with Client(build_mcp_server(fleet)) as client:
             session = ToolSession(client, drones=fleet.ids if len(fleet) > 1 else None)
             outcome = await OfflineAgent().run(instruction, session)
-        await asyncio.gather(*(asyncio.to_thread(park_landed, ctx) for ctx in contexts.values()))
+        await asyncio.gather(*(park_landed(r) for r in fleet))
     finally:
         fleet.close()
     return outcome

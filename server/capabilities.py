@@ -87,13 +87,6 @@ class InFleetSky(Protocol):
 
 
 @runtime_checkable
-class HasHome(Protocol):
-    """A fleet drone's start pad (x, y, z) [m], where it lands once its mission is over (None: land in place)."""
-
-    home: tuple[float, float, float] | None
-
-
-@runtime_checkable
 class HasScene(Protocol):
     """A simulated world's scene, for the pictures in a report (never read back by the tools)."""
 

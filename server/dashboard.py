@@ -274,7 +274,7 @@ class LiveHub:
         executing = bool(runtime.executing)
         summary = {"id": d, "online": online, "executing": executing,
                    "leg": sky if sky and sky.get("kind") == "path" else None, "sky": sky, "queue": queue,
-                   "mission": queue[0] if queue and executing else None}
+                   "mission": self._running(d)}
         if summary != self.drones.get(d):
             self.drones[d] = summary
             self.publish("drone", summary)

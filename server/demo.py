@@ -120,10 +120,10 @@ async def run_demo(instructions: list[str], *, scenario: str | None, seed: int, 
                             agent=agent_name, scenario=scenario, seed=seed)
     try:
         with contextlib.ExitStack() as recording:
+            recording.callback(recorder.close)  # last out: a failed run leaves a readable record too
             for runtime in fleet:
                 recording.enter_context(runtime.recording(recorder, close=False))
             await _run_conversation(instructions, agent, agent_name, server, fleet, out, summaries, recorder)
-        recorder.close()
     finally:
         fleet.close()
         if own_context:
@@ -161,7 +161,7 @@ async def _run_conversation(instructions: list[str], agent: Any, agent_name: str
             try:
                 outcome = await agent.run(instruction, session, history=history)
                 if len(fleet) > 1:  # as a server's fleet missions end: landed, out of the others' way
-                    await asyncio.gather(*(asyncio.to_thread(park_landed, r.context) for r in fleet))
+                    await asyncio.gather(*(park_landed(r) for r in fleet))
             finally:
                 points = {d: await t.stop() for d, t in tracks.items()}
             wall = time.perf_counter() - t0

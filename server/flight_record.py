@@ -12,8 +12,9 @@ Every schema is a ROS 2 package resource name (``pkg/msg/Type``) with its ``.msg
 the drone id), so several drones share one Foxglove view or one bag; the arena's own channels stay at the root.
 A fleet mission writes one record (``recorder_for`` of the fleet's contexts, :meth:`FlightRecorder.attach` of
 each): every drone's channels under its own namespace, the arena's (markers, obstacles, top camera, tracked
-objects, ``/tf``) once, the mission's own events (no drone's) on ``/events``; each drone's tool results, flights
-and commands on its ``{ns}/events``, naming it.
+objects, ``/tf``) at the root, shared (the top camera's image as each drone's observation took it), the
+mission's own events (no drone's) on ``/events``; each drone's tool results, flights and commands on its
+``{ns}/events``, naming it.
 Log time: wall clock; header stamps: the drone link's node time, the clock the tools see. Topics, ``{ns}`` the drone's
 namespace::
 
@@ -55,8 +56,9 @@ namespace::
 
 Metadata ``mission``: instructions (JSON), agent, scenario, seed, ``drone_ids`` (JSON list: the record's drones,
 the lead first), ``drone_id`` (a one-drone record's only), the tools' configuration (JSON), the onboard geofence
-(JSON) when the node told it (a fleet record writes it when it closes, once every drone it holds is known); attachment ``surveyed_obstacles.json``: the arena and its obstacles
-without labels (what ``tools.context.ObstacleMap`` holds), so replay plans around the same obstacles.
+(JSON) when the node told it (a fleet record writes it when it closes, once every drone it holds is known);
+attachment ``surveyed_obstacles.json``: the arena and its obstacles without labels (what
+``tools.context.ObstacleMap`` holds), so replay plans around the same obstacles.
 """
 
 from __future__ import annotations

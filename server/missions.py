@@ -20,7 +20,7 @@ from mcp import Client
 
 from server.agents.addressing import AddressError, parse_address
 from server.agents.base import Agent, AgentOutcome, ToolSession
-from server.capabilities import HasDrone, HasHome
+from server.capabilities import HasDrone
 from server.fleet import Fleet, UnknownDrone
 from server.flight_record import RECORD_NAME, FlightRecorder, recorder_for
 from server.models import ChatCreate, ChatPublic, MissionCreate
@@ -29,6 +29,7 @@ from server.settings import Settings
 from server.store import ACTIVE, MissionRecord, MissionStore
 from server.tool_runtime import ToolRuntime
 from server.world import ContextFactory, WorldSpec
+from tools.errors import ToolError
 
 log = logging.getLogger(__name__)
 
@@ -102,20 +103,21 @@ def shareable_targets(instruction: str) -> int:
     return len(parsed.targets) if splittable(parsed) else 1
 
 
-def park_landed(ctx: Any) -> None:
-    """Take a fleet's drone that a mission left in the air out of the others' way: back to its start pad and
-    down (``tools.navigation.flight.return_home``), or down where it is when it has no pad. A landed drone is no
-    obstacle to the others, on the ground or onboard."""
-    from tools.navigation.flight import land, return_home
-
+async def park_landed(runtime: ToolRuntime) -> None:
+    """Take a fleet's drone that a mission left in the air out of the others' way: the ``return_home`` tool
+    through its runtime (the real-vehicle gate, the flight slot, a REST abort all apply), back to its start pad
+    and down, or down where it is when it has no pad. A landed drone is no obstacle to the others, on the ground
+    or onboard. A failure is logged, not raised: the mission's outcome stands."""
+    ctx = runtime.context
     if not isinstance(ctx, HasDrone):
         return
     state = ctx.drone.state()
     if state is None or not state.airborne:
         return
-    landed, why = return_home(ctx, ctx.home) if isinstance(ctx, HasHome) and ctx.home is not None else land(ctx)
-    if not landed:
-        log.warning("drone %s did not land after its mission: %s", ctx.drone.drone_id, why)
+    try:
+        await runtime.call("return_home", {})
+    except ToolError as exc:
+        log.warning("drone %s did not land after its mission: %s", runtime.drone_id, exc)
 
 
 def _root_cause(exc: BaseException) -> BaseException:
@@ -175,6 +177,10 @@ class MissionService:
         if self.world.site is not None and (req.scenario is not None or req.seed is not None):
             raise AgentUnavailable(f"this server flies the site {self.world.site.name}; scenario and seed choose a "
                                    "simulated arena: leave them out")
+        if len(self.fleet) > 1 and (req.scenario is not None or req.seed is not None):
+            raise AgentUnavailable(f"this server flies a fleet of {len(self.fleet)} drones in one arena, which a "
+                                   "mission cannot swap: leave scenario and seed out (start the server with "
+                                   "--scenario/--seed to choose the arena)")
         if req.scenario is not None and self.context_factory is not None:
             from server.world import UnknownScenario, load_scene
 
@@ -212,9 +218,10 @@ class MissionService:
         drones = named or (address.drones if address is not None else None)
         if drones is None:
             queued = self.queues()
-            free = [d for d in fleet.ids if not queued[d]]
+            online = [d for d in fleet.ids if self._link_up(d)] or fleet.ids  # none online: the refusal below says so
+            free = [d for d in online if not queued[d]]
             wanted = 1 if address is None else shareable_targets(instruction)
-            drones = free[:max(wanted, 1)] or [min(fleet.ids, key=lambda d: len(queued[d]))]
+            drones = free[:max(wanted, 1)] or [min(online, key=lambda d: len(queued[d]))]
         for d in drones:
             if not self._link_up(d):
                 raise DroneOffline(f"drone {d} is offline (no state from its onboard node); check its link, or "
@@ -231,12 +238,22 @@ class MissionService:
 
     def queues(self) -> dict[str, list[str]]:
         """Each drone's active missions (running first, then queued in submission order)."""
-        out: dict[str, list[str]] = {d: [] for d in self.fleet.ids}
+        return self._active()[0]
+
+    def running(self) -> dict[str, str]:
+        """The mission running on each drone that has one (planning or flying)."""
+        return self._active()[1]
+
+    def _active(self) -> tuple[dict[str, list[str]], dict[str, str]]:
+        queues: dict[str, list[str]] = {d: [] for d in self.fleet.ids}
+        running: dict[str, str] = {}
         active = [r for status in ("running", "queued") for r in self.store.list_missions(limit=500, status=status)]
         for rec in sorted(active, key=lambda r: (r.status != "running", r.created_at)):
             for d in rec.drone_id.split(","):
-                out.setdefault(d, []).append(rec.id)
-        return out
+                queues.setdefault(d, []).append(rec.id)
+                if rec.status == "running":
+                    running.setdefault(d, rec.id)
+        return queues, running
 
     async def _run(self, mission_id: str, req: MissionCreate, agent_name: str, history: list[Any] | None,
                    drones: list[str], instruction: str) -> AgentOutcome | None:
@@ -298,6 +315,7 @@ class MissionService:
         points: dict[str, list] = {}
         try:
             with contextlib.ExitStack() as recording:
+                recording.callback(recorder.close)  # last out: an abort or a crash leaves a readable record too
                 for runtime in runtimes:
                     recording.enter_context(runtime.recording(recorder, close=False))
                 async with Client(self.mcp_server) as client:
@@ -307,8 +325,7 @@ class MissionService:
                     outcome = await agent.run(self._addressed(instruction, runtimes, agent_name), session,
                                               history=history)
                 if len(self.fleet) > 1:  # not after an abort or a crash: those leave the drones holding
-                    await asyncio.gather(*(asyncio.to_thread(park_landed, r.context) for r in runtimes))
-            recorder.close()
+                    await asyncio.gather(*(park_landed(r) for r in runtimes))
         finally:
             for drone_id, track in tracks.items():
                 points[drone_id] = await track.stop()

@@ -121,9 +121,10 @@ class DronePublic(BaseModel):
     state: dict[str, Any] | None = Field(default=None, description="position, velocity, yaw, mode, link")
     leg: dict[str, Any] | None = Field(default=None, description="the path it is flying now, if any")
     sky: dict[str, Any] | None = Field(default=None, description="its reservation in the fleet's sky (none, "
-                                                                 "parked point, or path) and whom it waits for")
+                                                                 "parked point, landing, path, or lost) and whom "
+                                                                 "it waits for")
     queue: list[str] = Field(default_factory=list, description="its active missions, running first")
-    mission: str | None = Field(default=None, description="the mission flying it now")
+    mission: str | None = Field(default=None, description="the mission running on it now (planning or flying)")
 
 
 class HealthPublic(BaseModel):

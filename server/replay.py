@@ -36,7 +36,15 @@ from control.quadrotor import yaw_of
 from drone_link.drone import CommandReply, FlightResult, FlightStatus, Telemetry
 from drone_link.ground.leg_flight import monitor_verdict
 from drone_link.wire.messages import Mode
-from server.flight_record import MISSION_METADATA, OBSTACLES_ATTACHMENT, RECORD_LAYOUT, RECORD_NAME, Layout
+from server.agents.fleet_split import share_instruction
+from server.flight_record import (
+    MISSION_EVENTS_TOPIC,
+    MISSION_METADATA,
+    OBSTACLES_ATTACHMENT,
+    RECORD_LAYOUT,
+    RECORD_NAME,
+    Layout,
+)
 from world.camera import PinholeCamera
 from world.observation import Observation
 from world.tracking import MocapSample, TrackedObject
@@ -180,7 +188,7 @@ def read_record(path: Path | str, drone_id: str | None = None) -> FlightRecord:
     if not path.is_file():
         raise RecordError(f"no flight record at {path}; `demo` writes out/demo/{RECORD_NAME}, REST missions "
                           f"<artifacts>/<mission id>/{RECORD_NAME}")
-    states, tracked, legs, topics, reads = {}, [], [], set(), []
+    states, tracked, legs, topics, reads, shares = {}, [], [], set(), [], []
     try:
         with open(path, "rb") as f:
             reader = make_reader(f, decoder_factories=[DecoderFactory()])
@@ -212,16 +220,31 @@ def read_record(path: Path | str, drone_id: str | None = None) -> FlightRecord:
                     legs.append(np.array([_xyz(p.pose.position) for p in msg.poses], float).reshape(-1, 3))
                 elif role is not None:
                     obs.add(role, msg)
+                elif channel.topic == MISSION_EVENTS_TOPIC and len(drone_ids) > 1:
+                    shares.append(_share(msg.data, layout.drone_id))
     except (McapError, OSError, ValueError, KeyError) as e:
         if isinstance(e, RecordError):
             raise
         raise RecordError(f"{path} is not a readable MCAP flight record ({type(e).__name__}: {e})") from None
-    return FlightRecord(instructions=json.loads(meta["instructions"]), agent=meta.get("agent", "offline"),
+    instructions = json.loads(meta["instructions"])
+    if any(s is not None for s in shares):
+        # a fleet's drone flew its share of each request, not the request: that is what it replays
+        instructions = [share_instruction(s) for s in shares if s]
+    return FlightRecord(instructions=instructions, agent=meta.get("agent", "offline"),
                         scenario=meta.get("scenario") or None, seed=int(meta["seed"]) if meta.get("seed") else None,
                         observations=obs.observations, states=sorted(states.values(), key=lambda s: (s.t, s.seq)),
                         tracked=tracked, planned_legs=legs, surveyed_scene_json=scene,
                         tool_config_json=meta.get("tool_config") or None, state_reads=reads, topics=topics,
                         drone_id=layout.drone_id, drone_ids=drone_ids)
+
+
+def _share(event_json: str, drone_id: str) -> list[str] | None:
+    """``drone_id``'s targets in a fleet mission's assignment event (``server.agents.fleet_split``); None for
+    any other event."""
+    event = json.loads(event_json)
+    if event.get("kind") != "fleet_assignment":
+        return None
+    return list((event.get("data") or {}).get("shares", {}).get(drone_id) or [])
 
 
 # ---- the recorded world --------------------------------------------------------------------------------------------

@@ -70,8 +70,11 @@ def _paths(outcome: dict[str, Any]) -> tuple[list[tuple[str, np.ndarray]], list[
             if fl.get(key):
                 flown.append((f"leg {leg['index'] + 1}", np.asarray(fl[key], float)))
                 break
-    if not flown and len(outcome.get("track") or []) > 1:
-        flown.append(("track (sampled)", np.asarray(outcome["track"], float)))
+    if not flown:  # a fleet's: every drone's sampled track; one drone's: its own
+        tracks = outcome.get("tracks") or {"": outcome.get("track") or []}
+        for drone, track in tracks.items():
+            if len(track) > 1:
+                flown.append((f"{drone} track (sampled)".strip(), np.asarray(track, float)))
     if not planned:
         for i, tr in enumerate(outcome.get("trajectories", [])):
             if tr.get("path_world"):

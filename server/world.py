@@ -47,8 +47,9 @@ class UnknownScenario(LookupError):
 
 
 def load_scene(spec: WorldSpec, drones: int = 1) -> tuple[Any, tuple[float, float, float], float | None]:
-    """(scene, drone_start [m], drone_yaw [rad] or None for the default) of ``spec``. A scenario's ``seed`` picks its trial (``Scenario.trial(seed)``).
-    A generated arena for ``drones`` > 1 keeps every start pad of :func:`fleet_pads` free of objects."""
+    """(scene, drone_start [m], drone_yaw [rad] or None for the default) of ``spec``. A scenario's ``seed`` picks
+    its trial (``Scenario.trial(seed)``). A generated arena for ``drones`` > 1 keeps every start pad of
+    :func:`arena_pads` free of objects (a scenario's fleet gets its pads from :func:`fleet_pads`)."""
     if spec.scenario is None:
         from sim.generators import ARENA_START_XY, generate_arena
 

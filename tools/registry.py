@@ -80,9 +80,10 @@ TOOLS: list[ToolSpec] = [
     ToolSpec("get_drone_state", get_drone_state, S.GetDroneStateInput, S.DroneState,
              "The drone's current position, velocity, heading and mode.", read_only=True, destructive=False),
     ToolSpec("return_home", return_home, S.ReturnHomeInput, S.ReturnHomeOutput,
-             "Fly back to the start pad and land there (in place when the drone has no pad). In a fleet, call it "
-             "for a drone whose share of the mission is done, so it holds no airspace the others need. Moves the "
-             "real vehicle.", read_only=False, destructive=True),
+             "Fly back to the start pad and land there (in place, over clear floor only, when the drone has no "
+             "pad or no way home now; a drone on the floor stays there). In a fleet, call it for a drone whose "
+             "share of the mission is done, so it holds no airspace the others need. Moves the real vehicle.",
+             read_only=False, destructive=True),
     ToolSpec("abort_mission", abort_mission, S.AbortMissionInput, S.AbortMissionOutput,
              "Stop the running mission and make the drone hover in place. Safe to call at any time.",
              read_only=False, destructive=False),

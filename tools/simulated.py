@@ -63,8 +63,9 @@ def simulated_fleet(scene: Any, starts: dict[str, tuple[float, float, float]], *
     """One tool context per drone of ``starts`` (id -> start position [m]) in one arena: N simulated drones on
     one simulated clock (``drone_link.simulated.drones.start_sim_fleet``; ``processes``: each onboard node its own
     process, joined through a zenoh router), each drone behind the fleet's one :class:`~tools.navigation.sky.Sky`
-    (a path is flown once it keeps ``min_separation_m`` from the others' reservations), each context with its own
-    cameras (``SimWorld``, seeded ``seed + i``). The detector and the planners are loaded once and shared.
+    (a path is flown once it keeps ``min_separation_m`` plus the sky's tracking margin from the others'
+    reservations), each context with its own cameras (``SimWorld``, seeded ``seed + i``). The detector and the
+    planners are loaded once and shared.
     Closing any context stops the whole fleet (they fly in one sky; one cannot go on alone)."""
     from drone_link.simulated.drones import start_sim_fleet
     from sim.world import SimWorld

@@ -19,6 +19,7 @@ from typing import Any
 from drone_link.ground.client import DroneClient
 from drone_link.transport.security import LinkSecurity
 from drone_link.transport.session import router_client
+from drone_link.wire.messages import Mode
 from sensors.base import FrameSource, PoseSource, SensorError
 from sensors.calibration import CalibrationError, TopViewCalibration, load_top_view
 from sensors.cameras import ImageFolder, open_camera
@@ -314,6 +315,9 @@ def _drone_context(site: LabSite, entry: DroneEntry, drone: Any, sensors: SiteSe
                       config=config, detector=detector, planner_loader=planner_loader, on_close=on_close,
                       scene=scene)
     ctx.real_vehicle = True  # the server's gate: destructive tools need AD_FLY_REAL_VEHICLE=true
+    st = drone.state()
+    if st is not None and st.mode is Mode.LANDED:  # where it stood when the server connected is its pad
+        ctx.home = (float(st.p[0]), float(st.p[1]), 0.0)
     return ctx
 
 

@@ -4,8 +4,8 @@ Read from the user's text only, before any agent runs, so the server can queue t
 leases. A drone is named by its id as ``GET /drones`` lists it: "drone1", "drone 1", "Drone-1" all mean
 ``drone1``; several may be named ("drone0 and drone2, ..."). "both drones", "all drones", "every drone", "the
 fleet", "all of you" mean every drone. The address is taken off the front of the instruction (a leading
-"drone 1, ..." or "drone 1: ..."), or read anywhere as "with drone 1" / "using both drones" / "with the fleet";
-what the agent gets is the instruction without it.
+"drone 1, ..." or "drone 1: ..."), or off its end as "with drone 1" / "using both drones" / "with the fleet"; what
+the agent gets is the instruction without it. A lab's own ids ("alpha, find the drawer") are names too.
 """
 
 from __future__ import annotations
@@ -14,11 +14,20 @@ import re
 
 from pydantic import BaseModel, Field
 
-_ID = r"drone[\s_-]?(\d{1,3})"
+_NUMBERED = r"drone[\s_-]?\d{1,3}"  # "drone 1", "Drone-1": drone1
 _ALL = r"(?:both drones|all (?:the )?drones|all of you|every drone|each drone|the (?:whole )?fleet|the drones)"
-_ONE_OR_MORE = rf"{_ID}(?:\s*(?:,|and|&)\s*{_ID})*"
-_LEADING = re.compile(rf"^\s*(?:hey\s+)?(?P<who>{_ALL}|{_ONE_OR_MORE})\s*[,:;]\s*", re.IGNORECASE)
-_WITH = re.compile(rf"\s*,?\s*\b(?:with|using|by)\s+(?P<who>{_ALL}|{_ONE_OR_MORE})\b", re.IGNORECASE)
+
+
+def _patterns(known: list[str]) -> tuple[re.Pattern, re.Pattern]:
+    """The leading address and the trailing "with ..." of an instruction to a fleet with ``known`` ids (a lab's
+    ids are its own words, "alpha", "cf2"; ids such as drone1 also answer to "drone 1")."""
+    own = [re.escape(d) for d in sorted(known, key=len, reverse=True) if not re.fullmatch(r"drone\d{1,3}", d)]
+    one = "|".join([*own, _NUMBERED])
+    who = rf"{_ALL}|(?:{one})(?:\s*(?:,|and|&)\s*(?:{one}))*"
+    leading = re.compile(rf"^\s*(?:hey\s+)?(?P<who>{who})\s*[,:;]\s*", re.IGNORECASE)
+    # only at the end ("find the blue box with drone 1"): "the box with the drone 1 sticker" names no drone
+    trailing = re.compile(rf"\s*,?\s*\b(?:with|using|by)\s+(?P<who>{who})\s*(?P<end>[.!]?)\s*$", re.IGNORECASE)
+    return leading, trailing
 
 
 class AddressError(ValueError):
@@ -34,7 +43,11 @@ class Address(BaseModel):
 def _named(who: str, known: list[str]) -> tuple[list[str], bool]:
     if re.fullmatch(_ALL, who.strip(), re.IGNORECASE):
         return list(known), True
-    wanted = [f"drone{int(n)}" for n in re.findall(r"(\d{1,3})", who)]
+    by_word = {d.lower(): d for d in known}
+    wanted = []
+    for part in re.split(r"\s*(?:,|\band\b|&)\s*", who.strip(), flags=re.IGNORECASE):
+        numbered = re.fullmatch(r"drone[\s_-]?(\d{1,3})", part, re.IGNORECASE)
+        wanted.append(by_word.get(part.lower()) or (f"drone{int(numbered.group(1))}" if numbered else part))
     unknown = [d for d in wanted if d not in known]
     if unknown:
         raise AddressError(f"no drone {', '.join(unknown)} here; this server flies {', '.join(known)}")
@@ -43,12 +56,14 @@ def _named(who: str, known: list[str]) -> tuple[list[str], bool]:
 
 def parse_address(instruction: str, known: list[str]) -> Address:
     """The drones ``instruction`` addresses among ``known`` ids, and the instruction without the address."""
-    for pattern in (_LEADING, _WITH):
+    leading, trailing = _patterns(known)
+    for pattern in (leading, trailing):
         m = pattern.search(instruction)
         if m is None:
             continue
         drones, everyone = _named(m.group("who"), known)
-        rest = (instruction[:m.start()] + (" " if pattern is _WITH else "") + instruction[m.end():]).strip()
+        tail = m.group("end") if pattern is trailing else instruction[m.end():]
+        rest = (instruction[:m.start()] + tail).strip()
         rest = re.sub(r"\s+([,.;!?])", r"\1", re.sub(r"\s{2,}", " ", rest))
         return Address(drones=drones, everyone=everyone, instruction=rest or instruction)
     return Address(drones=None, instruction=instruction)

@@ -18,10 +18,10 @@ from typing import Any
 
 from server.agents.base import AgentOutcome, ToolSession, concatenated
 from server.agents.parsing import InstructionError, ParsedInstruction, parse_instruction
+from tools.navigation.sky import WAITED_FOR_AIRSPACE
 
 XY = tuple[float, float]
-MAX_EXHAUSTIVE_ASSIGNMENTS = 50_000
-SKY_STOPPED = "for airspace"  # what the sky's refusals (tools.navigation.sky.SkyBlocked) say  # drones ** targets tried exactly; beyond, the greedy assignment
+MAX_EXHAUSTIVE_ASSIGNMENTS = 50_000  # drones ** targets tried exactly; beyond, the greedy assignment
 
 
 def route_length(start: XY, points: list[XY]) -> float:
@@ -42,6 +42,8 @@ def assign_targets(drones: dict[str, XY], targets: dict[str, XY]) -> dict[str, l
     """Targets (name -> floor point) per drone (id -> position) minimising the longest route, then the total
     length; every drone appears, possibly with no target. Exhaustive for small fleets, greedy beyond."""
     ids, names = list(drones), list(targets)
+    if not ids:
+        raise ValueError("no drone to assign targets to: every drone's position is unknown")
     if not names:
         return {d: [] for d in ids}
     if len(ids) ** len(names) > MAX_EXHAUSTIVE_ASSIGNMENTS:
@@ -99,9 +101,12 @@ class FleetSplit:
         if parsed is None or not splittable(parsed):
             return await self._one(drones[0], instruction, session)  # its meaning needs one drone
         positions = await self._positions(session)
+        if all(p is None for p in positions.values()):
+            return await self._one(drones[0], instruction, session)  # nobody says where it is: nothing to share by
         located = await self._locate(parsed.targets, session.for_drone(drones[0]))
         shares = assign_targets({d: p for d, p in positions.items() if p is not None},
                                 {t: xy for t, xy in located.items() if xy is not None})
+
         def known_route(d: str) -> float:
             return route_length(positions[d], [xy for t in shares[d] if (xy := located[t]) is not None])
 
@@ -109,13 +114,15 @@ class FleetSplit:
             shares[min(shares, key=known_route)].append(target)
         session.on_event("fleet_assignment", {"shares": shares, "located": located})
         flying = {d: ts for d, ts in shares.items() if ts}
-        results = dict(zip(flying, await asyncio.gather(*(self._fly(d, ts, session) for d, ts in flying.items()))))
+        async with asyncio.TaskGroup() as shares_flying:  # one share failing stops the others: no orphan flights
+            tasks = {d: shares_flying.create_task(self._fly(d, ts, session)) for d, ts in flying.items()}
+        results = {d: t.result() for d, t in tasks.items()}
         for d in drones:  # a drone with no share that is in the air anyway (a person flew it) must not hold airspace
             if d not in flying:
                 await session.for_drone(d).call("return_home", {})
         # a share stopped by the sky (its drone kept waiting for another's airspace, or both waited for each other)
         # is flown again once every other drone is down: sequencing, where the arena is too tight to fly at once
-        for d in [d for d, o in results.items() if not o.success and SKY_STOPPED in (o.reply or "")]:
+        for d in [d for d, o in results.items() if not o.success and WAITED_FOR_AIRSPACE in (o.reply or "")]:
             session.on_event("fleet_retry", {"drone": d, "targets": flying[d]})
             results[d] = await self._fly(d, flying[d], session)
         return merge_outcomes(instruction, results, shares)

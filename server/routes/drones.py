@@ -14,10 +14,10 @@ from server.models import DronePublic, ErrorPublic
 router = APIRouter(prefix="/drones", tags=["drone"], dependencies=[AuthDep])
 
 
-def drone_summary(runtime: Any, queue: list[str]) -> DronePublic:
+def drone_summary(runtime: Any, queue: list[str], running: str | None) -> DronePublic:
     """One drone as ``GET /drones`` shows it: its state (None while its link has given none), whether a tool is
     moving it, its current leg (the latest flight it was given, while one flies), its reservation in the fleet's
-    sky, and its active missions (running first)."""
+    sky, its active missions (running first) and the one running on it (``running``), planning or flying."""
     ctx = runtime.context
     state, online, sky = None, False, None
     if isinstance(ctx, HasDrone):
@@ -29,13 +29,14 @@ def drone_summary(runtime: Any, queue: list[str]) -> DronePublic:
         sky = ctx.sky.snapshot().get(runtime.drone_id)
     return DronePublic(id=runtime.drone_id, online=online, executing=runtime.executing, state=state,
                        leg=sky if sky and sky.get("kind") == "path" else None, sky=sky, queue=queue,
-                       mission=queue[0] if queue and runtime.executing else None)
+                       mission=running)
 
 
 @router.get("", response_model=list[DronePublic], summary="Every drone: state, current leg, mission queue")
 async def list_drones(fleet: FleetDep, service: ServiceDep):
-    queues = service.queues()
-    return await asyncio.gather(*(asyncio.to_thread(drone_summary, r, queues[r.drone_id]) for r in fleet))
+    queues, running = service.queues(), service.running()
+    return await asyncio.gather(*(asyncio.to_thread(drone_summary, r, queues[r.drone_id], running.get(r.drone_id))
+                                  for r in fleet))
 
 
 @router.get("/{drone_id}", response_model=DronePublic, summary="One drone: state, current leg, mission queue",
@@ -44,4 +45,5 @@ async def get_drone(drone_id: str, fleet: FleetDep, service: ServiceDep):
     if drone_id not in fleet:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no drone {drone_id!r}; this server flies "
                                                        f"{', '.join(fleet.ids)}")
-    return await asyncio.to_thread(drone_summary, fleet.runtime(drone_id), service.queues()[drone_id])
+    return await asyncio.to_thread(drone_summary, fleet.runtime(drone_id), service.queues()[drone_id],
+                                   service.running().get(drone_id))

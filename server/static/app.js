@@ -409,7 +409,8 @@ function renderFleet() {
           el("label", "", "sky"),
           waits ? badge(`waiting for ${sky.waiting_for.join(", ")} · ${fmt(sky.waiting_s, 1)} s`, "wait",
                         "its next path crosses their reservation")
-            : sky ? el("span", "", { path: "path reserved", parked: "parked", none: "free" }[sky.kind] || sky.kind)
+            : sky ? el("span", "", { path: "path reserved", parked: "parked", landing: "landing",
+                                     lost: "link lost", none: "free" }[sky.kind] || sky.kind)
               : el("span", "hint", "–")];
       }],
       // its queue: running first

@@ -40,6 +40,16 @@ def test_address_is_read_and_taken_off(text, drones, rest):
     assert got.instruction == rest
 
 
+def test_a_labs_own_ids_address_and_a_with_inside_the_sentence_does_not():
+    lab = ["alpha", "cf2"]
+    assert parse_address("alpha, find the drawer", lab).drones == ["alpha"]
+    got = parse_address("find the drawer with CF2.", lab)
+    assert got.drones == ["cf2"] and got.instruction == "find the drawer."
+    assert parse_address("alpha and cf2: find the box", lab).drones == ["alpha", "cf2"]
+    sticker = parse_address("find the box with the drone 1 sticker", IDS)
+    assert sticker.drones is None and sticker.instruction == "find the box with the drone 1 sticker"
+
+
 def test_unknown_drone_in_the_instruction_is_refused_with_the_known_ones():
     with pytest.raises(AddressError, match="drone7.*drone0, drone1, drone2"):
         parse_address("drone 7, find the box", IDS)

@@ -440,6 +440,22 @@ def test_replay_reads_one_drone_of_a_fleet_record(tmp_path):
     assert not any(line.startswith("drone:") for line in dataclasses.replace(report, drone_ids=["drone1"]).lines())
 
 
+def test_a_fleet_drone_replays_its_share_of_a_split_request(tmp_path):
+    """A split request's assignment is in the record's events: each drone replays its own share of it."""
+    path = tmp_path / "flight.mcap"
+    contexts = _fleet_contexts()
+    rec = recorder_for(contexts, path, instructions=["find the blue box, the drawer and the black box"],
+                       agent="offline")
+    attached = [rec.attach(c) for c in contexts]
+    rec.event("fleet_assignment", {"shares": {"drone0": ["blue box", "drawer"], "drone1": ["black box"]},
+                                   "located": {}})
+    for a in attached:
+        a.detach()
+    rec.close()
+    assert read_record(path, "drone0").instructions == ["find the blue box and the drawer"]
+    assert read_record(path, "drone1").instructions == ["find the black box"]
+
+
 def test_a_one_drone_record_names_its_drone_both_ways(tmp_path):
     path = tmp_path / "flight.mcap"
     _write(path)

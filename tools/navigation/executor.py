@@ -33,6 +33,7 @@ from tools.errors import ToolError
 from tools.navigation.flight import face_point, fly_to_point, land, take_off_if_landed
 from tools.navigation.legs import DIFFUSION_PATH, handover_point, plan_leg, planner_view
 from tools.navigation.monitor import LegMonitor
+from tools.navigation.sky import waits_told
 from tools.navigation.visibility import fpv_sees_floor_point
 from tools.schemas import MissionLeg, PlanMissionOutput, TrajectoryOutput
 
@@ -213,8 +214,9 @@ class LegExecutor:
         # a note: planned by the other view's planner, or through a relay point
         note = f" ({traj.message})" if traj.planner_success and traj.message != DIFFUSION_PATH else ""
         self.say(run, 0.1, f"flying {traj.length_m:.2f} m" + (" (A* fallback)" if traj.fallback else "") + note)
-        res = ctx.drone.fly_path(np.asarray(traj.path_world, float), timeout_s=self.settings.leg_timeout_s,
-                                 monitor=monitor, on_state=on_state)
+        with waits_told(ctx.drone, lambda m: self.say(run, 0.1, m)):  # "waiting for drone1's path: ..."
+            res = ctx.drone.fly_path(np.asarray(traj.path_world, float), timeout_s=self.settings.leg_timeout_s,
+                                     monitor=monitor, on_state=on_state)
         run.flights.append(res)
         if res.status == FlightStatus.REACHED:
             return LegPhase.LANDING if leg.action == "land" and not self.aborted else run.end(LegPhase.REACHED)

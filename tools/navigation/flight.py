@@ -48,6 +48,28 @@ def wait_mode(ctx: ToolContext, modes: tuple[Mode, ...], sim_timeout_s: float, *
     return ctx.drone.wait_for(done, sim_timeout_s + 30.0, sim_timeout_s=sim_timeout_s) is not None
 
 
+LAND_CLEARANCE_M = 0.2  # a landing in place only this far outside every obstacle the NMPC avoids, or more [m]
+
+
+def floor_clear(ctx: ToolContext, xy) -> bool:
+    """Whether the floor under ``xy`` is clear of the obstacles as the onboard NMPC models them (their cylinders,
+    grown by the drone's inflation and ``LAND_CLEARANCE_M``): a landing there goes straight down. Beside
+    furniture a landing in place can hang over it, or the NMPC pushes the drone sideways all the way down."""
+    grow = ctx.config.obstacle_inflation_m + LAND_CLEARANCE_M
+    return all(math.hypot(float(xy[0]) - cx, float(xy[1]) - cy) >= r + grow
+               for group in ctx.obstacle_map.cylinder_groups() for cx, cy, r, _h in group)
+
+
+def land_in_place(ctx: ToolContext) -> tuple[bool, str]:
+    """:func:`land` where the drone is, if the floor under it is clear (:func:`floor_clear`); otherwise it keeps
+    hovering and (False, why)."""
+    here = ctx.drone_state().position
+    if not floor_clear(ctx, here[:2]):
+        return False, (f"the floor under ({here[0]:.2f}, {here[1]:.2f}) is not clear (an obstacle beside it): the "
+                       "drone holds there; fly it over free floor first")
+    return land(ctx)
+
+
 def land(ctx: ToolContext) -> tuple[bool, str]:
     """Command a landing in place through the drone link and wait for mode 'landed'; (landed, why not)."""
     reply = ctx.drone.command("land")
@@ -197,11 +219,13 @@ def return_home(ctx: ToolContext, home_xy, *, timeout_s: float = HOME_TIMEOUT_S)
                                  purpose="its start pad", say=lambda _m: None, seed=attempt)
         if res is not None and res.status == FlightStatus.REACHED:
             break
-        if attempt == HOME_ATTEMPTS - 1 or ctx.abort_event.is_set():
+        if ctx.abort_event.is_set():
+            return False, "aborted: the drone holds where it is"  # as abort_mission says; no landing of our own
+        if attempt == HOME_ATTEMPTS - 1:
             # no way home now (another drone's airspace, no route): down where it is, out of the flight band all
             # the same; hovering on would hold airspace the others may be waiting for
             why = traj.message if res is None else res.reason
-            landed, not_landed = land(ctx)
+            landed, not_landed = land_in_place(ctx)
             return landed, (f"landed in place: the flight back to the pad failed ({why})" if landed else
                             f"the flight back to the pad failed ({why}), and {not_landed}")
     return land(ctx)

@@ -12,20 +12,23 @@ holding. One :class:`Sky` serves a fleet; :class:`SkyDrone` puts it in front of 
         res = fly()
         c.done(final_position_or_None)      # the drone now hovers there (or, None, has landed)
 
-A drone's reservation is nothing (landed or unknown: no obstacle in the flight band), a parked point (hovering)
-or an active path (the polyline it flies, from where it was through the waypoints). Distances are 3-D:
+A drone's reservation is nothing (landed or unknown: no obstacle in the flight band), a parked point (hovering),
+a landing (the segment straight down from where it was told to land, until it reports 'landed') or an active path
+(the polyline it flies, from where it was through the waypoints). A parked or landing drone whose telemetry says
+it stands on the floor (a failsafe landed it, a person did) holds nothing, whatever it reserved. Distances are 3-D:
 segment to segment, a parked point being a segment of length zero.
 """
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import itertools
 import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Protocol, Self, runtime_checkable
+from typing import Any, Protocol, Self, runtime_checkable
 
 import numpy as np
 
@@ -42,12 +45,18 @@ from drone_link.drone import (
 from drone_link.wire.messages import Mode, Outcome
 from tools.context import ToolContext
 from tools.errors import ToolError
+from tools.navigation.flight import floor_clear
 
 DEFAULT_TAKEOFF_ALTITUDE_M = 1.0  # the onboard node's take-off altitude when a take-off names none
 ABORT_POLL_S = 0.02               # how often a waiting claim looks at its abort event (an Event cannot wake it)
+WATCH_POLL_S = 0.1                # how often any waiting claim looks again at what no call tells the sky: a link
+                                  # lost, a drone that a failsafe landed
 _EPS = 1e-12                      # [m²] a squared segment length below this is a point
 
 
+# every refusal of a claim that another drone's airspace caused (waited too long, deadlock) says this, an aborted
+# wait does not: a fleet mission flies such a share again once the others are down (server.agents.fleet_split)
+WAITED_FOR_AIRSPACE = "for airspace held by"
 GIVE_WAY_LAND_S = 20.0  # sim seconds a drone giving way may take to land (1 m at the node's 0.4 m/s, and margin)
 SEPARATION_SLACK_M = 0.02  # how much nearer than it starts a path from too close a neighbour may come [m]
 
@@ -117,7 +126,8 @@ def clearance(a: np.ndarray, b: np.ndarray) -> float:
 # ---- reservations -----------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Reservation:
-    """What one drone holds of the sky. kind: 'none' | 'parked' | 'path'; points: (0, 3), (1, 3) or (K, 3)."""
+    """What one drone holds of the sky. kind: 'none' | 'parked' | 'landing' | 'path'; points: (0, 3), (1, 3),
+    (2, 3) (from where it was told to land down to the floor) or (K, 3)."""
 
     kind: str
     points: np.ndarray
@@ -126,6 +136,9 @@ class Reservation:
         if self.kind == "parked":
             x, y, z = self.points[0]
             return f"{drone_id} hovering at ({x:.2f}, {y:.2f}, {z:.2f})"
+        if self.kind == "landing":
+            x, y, _ = self.points[0]
+            return f"{drone_id} landing at ({x:.2f}, {y:.2f})"
         return f"{drone_id}'s path"
 
 
@@ -141,7 +154,7 @@ class _Pending:
     started: float
     blockers: tuple[str, ...] = ()
     told: set[str] = field(default_factory=set)
-    must_yield: bool = False  # a newer claim of its cycle that cannot give way asked this one to
+    yield_to: str | None = None  # a newer claim of its cycle whose drone cannot give way asked this one to
 
 
 class _End(enum.Enum):
@@ -162,11 +175,17 @@ class Claim:
         self.waited_s = waited_s
         self._done = False
 
-    def done(self, position: np.ndarray | Sequence[float] | None | _End = LAST_POINT) -> None:
+    def done(self, position: np.ndarray | Sequence[float] | None | _End = LAST_POINT, *,
+             landing: bool = False) -> None:
+        """Park the drone at ``position``; ``landing``: it is on its way down from there (``Sky.landing``)."""
         if self._done:
             return
         self._done = True
-        self.sky.park(self.drone_id, self.path[-1] if position is LAST_POINT else position)
+        at = self.path[-1] if position is LAST_POINT else position
+        if landing and at is not None:
+            self.sky.landing(self.drone_id, at)
+        else:
+            self.sky.park(self.drone_id, at)
 
     def __enter__(self) -> Self:
         return self
@@ -190,6 +209,7 @@ class Sky:
         self._cond = threading.Condition()
         self._gone: dict[str, Callable[[], bool]] = {}  # drone -> whether its link is lost (watch_presence)
         self._can_give_way: dict[str, Callable[[], bool]] = {}  # drone -> whether it may land now (watch_landing)
+        self._on_floor: dict[str, Callable[[], bool]] = {}  # drone -> whether it reports 'landed' (watch_floor)
         self._res: dict[str, Reservation] = {}
         self._pending: dict[str, _Pending] = {}
         self._order = itertools.count()
@@ -229,6 +249,22 @@ class Sky:
         with self._cond:
             self._gone[drone_id] = gone
 
+    def landing(self, drone_id: str, position_xyz: np.ndarray | Sequence[float]) -> None:
+        """The drone was told to land at ``position_xyz``: it holds the segment down to the floor until its
+        telemetry says 'landed' (``watch_floor``) or it is parked again; wakes the waiters."""
+        top = as_path(position_xyz)[-1]
+        r = Reservation("landing", np.stack([top, [top[0], top[1], 0.0]]))
+        with self._cond:
+            self._res[drone_id] = r
+            self._bump()
+
+    def watch_floor(self, drone_id: str, on_floor: Callable[[], bool]) -> None:
+        """``on_floor()`` tells whether ``drone_id`` reports that it stands on the floor: a parked or landing
+        reservation of it then holds nothing (a failsafe landing, or the end of a landing). Called under the
+        sky's lock, so it must not call into the sky."""
+        with self._cond:
+            self._on_floor[drone_id] = on_floor
+
     def watch_landing(self, drone_id: str, can_give_way: Callable[[], bool]) -> None:
         """``can_give_way()`` tells whether ``drone_id`` could land where it is now to break a deadlock (it is in
         the air over clear floor). It is called under the sky's lock, so it must not call into the sky."""
@@ -238,6 +274,14 @@ class Sky:
     def _lost(self, drone_id: str) -> bool:
         gone = self._gone.get(drone_id)
         return gone is not None and gone()
+
+    def _holds(self, drone_id: str, r: Reservation) -> bool:
+        """Whether ``r`` stands in anyone's way: not nothing, not a lost drone's, not a hover or a landing that
+        has ended on the floor (a path from the floor is a take-off: it holds while the drone still stands)."""
+        if r.kind == "none" or self._lost(drone_id):
+            return False
+        on_floor = self._on_floor.get(drone_id)
+        return r.kind == "path" or on_floor is None or not on_floor()
 
     def wait_settled(self, drone_ids: Sequence[str], timeout_s: float, abort: threading.Event | None = None) -> bool:
         """Block until none of ``drone_ids`` has a claim waiting (each was granted or gave up); False on timeout
@@ -263,7 +307,7 @@ class Sky:
             out = {}
             for d in sorted(set(self._res) | set(self._pending)):
                 r, p = self._res.get(d, NOTHING), self._pending.get(d)
-                kind = "lost" if r.kind != "none" and self._lost(d) else r.kind
+                kind = "lost" if r.kind != "none" and self._lost(d) else r.kind if self._holds(d, r) else "none"
                 out[d] = {"kind": kind, "points": r.points.tolist(),
                           "waiting_for": list(p.blockers) if p else [],
                           "waiting_s": round(now - p.started, 3) if p and p.blockers else 0.0}
@@ -314,24 +358,26 @@ class Sky:
             self._bump()
             return None
         pending.blockers = tuple(sorted(conflicts))
-        if pending.must_yield:
+        if pending.yield_to is not None and pending.yield_to not in self._pending:
+            pending.yield_to = None  # the claim that asked was granted or gave up: no cycle to break any more
+        if pending.yield_to is not None:
             raise self._refuse(
                 drone_id, pending, "deadlock",
-                f"{drone_id} gives way to {', '.join(pending.blockers)}: they wait for each other's airspace and "
-                f"the newer cannot land where it is (min separation {self.min_separation_m:.2f} m)",
+                f"{drone_id} gives way: it and {', '.join(pending.blockers)} wait {WAITED_FOR_AIRSPACE} each other, "
+                f"and the newer cannot land where it is (min separation {self.min_separation_m:.2f} m)",
                 pending.blockers, f"land {drone_id} so that {', '.join(pending.blockers)} can pass, then fly again")
         cycle = self._cycle(drone_id)
         yielder = None if cycle is None else self._yielder(cycle)
         if yielder is not None and yielder != drone_id:
-            if not self._pending[yielder].must_yield:
-                self._pending[yielder].must_yield = True  # it raises on its next look; this claim waits on
+            if self._pending[yielder].yield_to is None:
+                self._pending[yielder].yield_to = drone_id  # it raises on its next look; this claim waits on
                 self._bump()
             cycle = None
         if cycle is not None:
             others = ", ".join(cycle[1:])
             raise self._refuse(
                 drone_id, pending, "deadlock",
-                f"{drone_id} cannot wait for airspace held by {others}: {' -> '.join([*cycle, drone_id])} would "
+                f"{drone_id} cannot wait {WAITED_FOR_AIRSPACE} {others}: {' -> '.join([*cycle, drone_id])} would "
                 f"wait for each other "
                 f"(min separation {self.min_separation_m:.2f} m)", cycle[1:],
                 f"move or land {others} first, or plan a path for {drone_id} that keeps "
@@ -340,7 +386,7 @@ class Sky:
             named = ", ".join(r.describe(b) for b, r in ((b, self._res.get(b, NOTHING)) for b in pending.blockers))
             raise self._refuse(
                 drone_id, pending, "timeout",
-                f"{drone_id} waited {self.wait_timeout_s:.0f} s for airspace held by {named}", pending.blockers,
+                f"{drone_id} waited {self.wait_timeout_s:.0f} s {WAITED_FOR_AIRSPACE} {named}", pending.blockers,
                 f"try again later, land or move {', '.join(pending.blockers)}, or plan a path that keeps "
                 f"{self.min_separation_m:.2f} m from them")
         if not pending.told:
@@ -354,7 +400,7 @@ class Sky:
         """Other drones whose reservations ``path`` comes closer to than the minimum separation: id -> clearance."""
         out = {}
         for other, r in self._res.items():
-            if other != drone_id and r.kind != "none" and not self._lost(other):
+            if other != drone_id and self._holds(other, r):
                 d = clearance(path, r.points)
                 # a drone that already stands closer (it tracked its last path a little off) may still fly a
                 # path that never brings it closer than it is: otherwise two such neighbours could never part
@@ -403,7 +449,7 @@ class Sky:
 
     def _nap(self, pending: _Pending, abort: threading.Event | None) -> float:
         left = max(0.0, pending.started + self.wait_timeout_s - time.monotonic())
-        return min(left, ABORT_POLL_S) if abort is not None else left
+        return min(left, ABORT_POLL_S if abort is not None else WATCH_POLL_S)
 
     def _bump(self) -> None:
         self._version += 1
@@ -447,6 +493,7 @@ class SkyDrone:
             sky.watch_presence(self.drone_id, lambda: inner.onboard_gone)
         if may_land_at is not None:
             sky.watch_landing(self.drone_id, self._may_give_way)
+        sky.watch_floor(self.drone_id, self._on_floor)
 
     def state(self) -> Telemetry | None:
         return self.inner.state()
@@ -478,17 +525,31 @@ class SkyDrone:
         try:
             res = self.inner.fly_path(waypoints, timeout_s=timeout_s, monitor=monitor, on_state=on_state)
         finally:
-            claim.done(self._where_now(res))
+            st = self.inner.state()
+            claim.done(self._where_now(res), landing=st is not None and st.mode is Mode.LAND and _airborne(st))
         return res
 
     def command(self, name: str, timeout_s: float = 2.0, *, arg: float | None = None) -> CommandReply:
         """'takeoff' claims the climb first; an accepted 'land' gives the reservation up; the rest pass through."""
         if name == "takeoff":
             return self._take_off(timeout_s, arg)
+        st = self.inner.state() if name == "land" else None
         reply = self.inner.command(name, timeout_s, arg=arg)
         if name == "land" and reply.accepted:
-            self.sky.park(self.drone_id, None)  # a landed drone is no obstacle in the flight band (onboard neither)
+            self._landing(st)
         return reply
+
+    def _landing(self, st: Telemetry | None) -> None:
+        """Told to land: the way down is held until the drone reports 'landed' (then it holds nothing, in the
+        flight band or onboard)."""
+        if st is None or not _airborne(st):
+            self.sky.park(self.drone_id, None)
+        else:
+            self.sky.landing(self.drone_id, st.p)
+
+    def _on_floor(self) -> bool:
+        st = self.inner.state()
+        return st is not None and st.mode is Mode.LANDED
 
     def _take_off(self, timeout_s: float, arg: float | None) -> CommandReply:
         st = self.inner.state()
@@ -498,6 +559,8 @@ class SkyDrone:
         top = np.array([st.p[0], st.p[1], self.takeoff_altitude_m if arg is None else float(arg)])
         try:
             claim = self.sky.claim(self.drone_id, np.stack([st.p, top]), abort=self.abort, on_wait=self.on_wait)
+        except PathRefused as e:
+            return CommandReply(accepted=False, reason=f"take-off: {e}", mode=st.mode)
         except SkyBlocked as e:
             return CommandReply(accepted=False, reason=f"take-off: {e.message}", mode=st.mode,
                                 outcome=None if e.cause == "aborted" else Outcome.TOO_CLOSE)
@@ -521,11 +584,12 @@ class SkyDrone:
         waits its turn as any other. False (nothing more to give: it stands on the floor already, the floor under
         it is not clear, or the landing failed) leaves the flight refused. Each refusal gives way once at most, as
         the drone is on the floor afterwards."""
+        st = self.inner.state()
         if not self._may_give_way():
             return False  # beside furniture a landing in place can hang over it: the flight stays refused
         if not self.inner.command("land").accepted:
             return False
-        self.sky.park(self.drone_id, None)
+        self._landing(st)
         if self.inner.wait_for(lambda s: s.mode is Mode.LANDED, GIVE_WAY_LAND_S + 30.0,
                                sim_timeout_s=GIVE_WAY_LAND_S) is None:
             return False
@@ -544,11 +608,14 @@ class SkyDrone:
         return np.concatenate([np.stack(start), w])
 
     def _where_now(self, res: FlightResult | None) -> np.ndarray | None:
-        """Where the drone hovers after a flight: its last state of the flight, else its state now; None when it
-        stands on the floor or is landing (a failsafe landing, a land command meanwhile) or nothing says where."""
+        """Where the drone is after a flight: its last state of the flight, else its state now; None when it
+        stands on the floor or nothing says where. A drone landing (a failsafe landing, a land command meanwhile)
+        is where it is now: its landing is held from there."""
         st = self.inner.state()
-        if st is not None and (st.mode is Mode.LAND or not _airborne(st)):
+        if st is not None and not _airborne(st):
             return None
+        if st is not None and st.mode is Mode.LAND:
+            return np.asarray(st.p, float)
         if res is not None and len(res.states):
             return np.asarray(res.states[-1][:3], float)
         return None if st is None else np.asarray(st.p, float)
@@ -564,6 +631,20 @@ class SkyDrone:
 # holds already when a neighbour is closing on the separation within its 0.4 s stop, so reserved paths 1.1 m apart
 # keep drones 0.75 m apart without making them hold.
 TRACKING_MARGIN_M = 0.35
+
+
+@contextlib.contextmanager
+def waits_told(drone: Any, say: Callable[[str], None]):
+    """While inside, a :class:`SkyDrone` ``drone`` tells ``say`` of each drone whose airspace its flight waits
+    for (a progress message of the tool that flies); any other drone has nothing to tell."""
+    if not isinstance(drone, SkyDrone):
+        yield
+        return
+    before, drone.on_wait = drone.on_wait, say
+    try:
+        yield
+    finally:
+        drone.on_wait = before
 
 
 class _LeaseAbort:
@@ -582,20 +663,7 @@ def share_sky(contexts: dict[str, ToolContext], min_separation_m: float = 0.75) 
     reservations; the wait ends on the context's abort) and ``ctx.sky`` is the shared :class:`Sky`."""
     sky = Sky(min_separation_m + TRACKING_MARGIN_M)
     for ctx in contexts.values():
-        ctx.drone = SkyDrone(ctx.drone, sky, abort=_LeaseAbort(ctx), may_land_at=_clear_floor(ctx))
+        ctx.drone = SkyDrone(ctx.drone, sky, abort=_LeaseAbort(ctx),
+                             may_land_at=lambda xy, ctx=ctx: floor_clear(ctx, xy))
         ctx.sky = sky
     return sky
-
-
-LAND_CLEARANCE_M = 0.2  # a drone gives way by landing only this far outside every obstacle the NMPC avoids [m]
-
-
-def _clear_floor(ctx: ToolContext) -> Callable[[np.ndarray], bool]:
-    """Whether the floor under (x, y) is clear of the obstacles as the onboard NMPC models them (their cylinders,
-    grown by the drone's inflation and ``LAND_CLEARANCE_M``): a landing there goes straight down."""
-    cylinders = [c for group in ctx.obstacle_map.cylinder_groups() for c in group]
-    grow = ctx.config.obstacle_inflation_m + LAND_CLEARANCE_M
-
-    def clear(xy: np.ndarray) -> bool:
-        return all(float(np.hypot(xy[0] - cx, xy[1] - cy)) >= r + grow for cx, cy, r, _h in cylinders)
-    return clear

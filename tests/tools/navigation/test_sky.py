@@ -14,7 +14,7 @@ import pytest
 from drone_link.drone import CommandReply, Drone, FlightResult, FlightStatus, Telemetry
 from drone_link.wire.messages import Mode, StateFlags
 from tools.errors import ToolError
-from tools.navigation.sky import Sky, SkyBlocked, SkyDrone, clearance, segment_distances
+from tools.navigation.sky import Sky, SkyBlocked, SkyDrone, clearance, segment_distances, waits_told
 
 GRANT_S = 2.0  # the most a test waits for something that must happen (it happens in milliseconds)
 
@@ -382,7 +382,8 @@ def test_take_off_waits_for_the_climb_and_land_frees_the_sky():
     assert inner.commands == [("takeoff", 1.5)]
     assert sky.reservation("drone1").points.tolist() == [[0.0, 0.0, 1.5]]
     assert d.command("land").accepted
-    assert sky.reservation("drone1").kind == "none"
+    assert sky.reservation("drone1").kind == "landing"  # the way down is held until it reports 'landed'...
+    assert sky.snapshot()["drone1"]["kind"] == "none"     # ...as it does at once here: then it holds nothing
     assert d.command("hold").accepted and inner.commands[-1] == ("hold", None)  # the rest pass through
 
 
@@ -474,3 +475,70 @@ def test_a_deadlock_nobody_can_give_way_in_refuses_the_newer():
     assert e.value.cause == "deadlock" and not older.granted.is_set()
     sky.park("drone2", None)
     older.join()
+
+
+def test_a_landing_holds_the_way_down_until_the_drone_reports_landed():
+    sky = Sky(0.75, wait_timeout_s=0.05)
+    sky.landing("drone1", (1.0, 0.0, 1.0))
+    assert sky.reservation("drone1").points.tolist() == [[1.0, 0.0, 1.0], [1.0, 0.0, 0.0]]
+    with pytest.raises(SkyBlocked) as e:  # 0.5 m above the floor beside it: too close to the way down
+        sky.claim("drone2", line([0.5, -2, 0.5], [0.5, 2, 0.5]))
+    assert "landing at (1.00, 0.00)" in e.value.message
+    down = threading.Event()
+    sky.watch_floor("drone1", down.is_set)
+    down.set()  # its telemetry says 'landed'
+    with sky.claim("drone2", line([0.5, -2, 0.5], [0.5, 2, 0.5])):
+        pass
+
+
+def test_a_hovering_drone_that_a_failsafe_landed_holds_nothing():
+    """Nobody told the sky (the onboard watchdog landed it): its telemetry does, and a waiting claim goes."""
+    sky = Sky(0.75, wait_timeout_s=30.0)
+    inner = InstantDrone("drone1", (1.0, 0.0, 1.0))
+    SkyDrone(inner, sky)
+    waiter = Waiter(sky, "drone2", line([0, 0, 1], [2, 0, 1]))
+    assert waiter.waiting.wait(GRANT_S)
+    inner.position, inner.airborne = np.array([1.0, 0.0, 0.0]), False  # down, by itself
+    assert waiter.granted.wait(GRANT_S) and waiter.error is None
+    assert sky.reservation("drone1").kind == "parked" and sky.snapshot()["drone1"]["kind"] == "none"
+
+
+def test_a_yield_request_lapses_with_the_claim_that_made_it():
+    """An older claim asked to give way is not refused later, once the claim that asked has gone."""
+    sky = Sky(0.75, wait_timeout_s=30.0)
+    inner1 = InstantDrone("drone1", (0.0, 0.0, 1.0))
+    SkyDrone(inner1, sky, may_land_at=lambda xy: True)
+    SkyDrone(InstantDrone("drone2", (2.0, 0.0, 1.0)), sky, may_land_at=lambda xy: False)
+    gate = threading.Event()
+    older = Waiter(sky, "drone1", line([0, 0, 1], [2, 0, 1]), hold=gate)  # busy outside the lock after 1st look
+    assert older.waiting.wait(GRANT_S)
+    abort = threading.Event()
+    newer = Waiter(sky, "drone2", line([2, 0, 1], [0, 0, 1]), abort=abort)  # asks drone1 to give way, waits
+    deadline = time.monotonic() + GRANT_S
+    while not sky.snapshot()["drone2"]["waiting_for"] and time.monotonic() < deadline:
+        time.sleep(0.01)
+    abort.set()  # the asking claim gives up before drone1 looks again
+    assert newer.granted.wait(GRANT_S) and newer.error.cause == "aborted"
+    gate.set()  # drone1 looks again: drone2 still hovers in its way, but nobody waits for drone1 now
+    time.sleep(0.3)
+    assert not older.granted.is_set() and ("land", None) not in inner1.commands  # it waits, it does not yield
+    sky.park("drone2", (2.0, 3.0, 1.0))  # out of the way: drone1's claim is granted
+    assert older.granted.wait(GRANT_S) and older.error is None
+
+
+def test_a_flight_that_waits_tells_whom_it_waits_for():
+    """``waits_told`` (the executor wraps each leg's flight in it): each blocker once, as a progress message."""
+    sky = Sky(0.75, wait_timeout_s=30.0)
+    sky.park("drone2", (1.0, 0.0, 1.0))
+    d = SkyDrone(InstantDrone("drone1", (0.0, 0.0, 1.0)), sky)
+    told: list[str] = []
+
+    def say(message: str) -> None:
+        told.append(message)
+        sky.park("drone2", (1.0, 3.0, 1.0))  # it moves on once we are told
+
+    with waits_told(d, say):
+        res = d.fly_path(line([2, 0, 1]), timeout_s=5.0)
+    assert res.status is FlightStatus.REACHED
+    assert told == ["waiting for drone2 hovering at (1.00, 0.00, 1.00): ours comes within 0.00 m of it (min 0.75 m)"]
+    assert d.on_wait is None
