@@ -13,7 +13,8 @@ Several drones in one arena, one instruction, on the simulated clock; what a fle
   from what the agent says): every target's leg reached by its drone at the right object, no contact with an
   obstacle (the plant's contact flag), every drone landed at the end. Separation: the smallest centre distance of
   two airborne drones at one simulated time, over every state of the trial.
-- **throughput**: a queue of missions in one arena (each trial's targets, one mission each, twice over), flown
+- **throughput**: a queue of missions in one arena (each trial's targets, one mission each, ``--queue-repeat`` times
+  over: a lab's queue, long enough that the drones are not mostly waiting for the last one), flown
   as a server flies its queue: each mission to the next free drone. Missions per simulated hour, N drones
   against one drone on the same queue. (A split mission is not a throughput measure: in the paper's 3 x 3 m
   arena its legs are short beside the take-offs and landings each share adds; ``fleet_sim_s_mean_nN`` shows it.)
@@ -295,13 +296,14 @@ async def _queue(contexts: dict[str, Any], missions: list[str]) -> list[Any]:
     return outcomes
 
 
-def run_throughput(seed: int, n: int) -> dict[str, Any]:
-    """The trial's targets as one mission each ("find the X"), twice over, queued on ``n`` drones in one arena."""
+def run_throughput(seed: int, n: int, repeat: int = 4) -> dict[str, Any]:
+    """The trial's targets as one mission each ("find the X"), ``repeat`` times over, queued on ``n`` drones in one
+    arena."""
     from server.world import arena_pads, fleet_ids
     from tools.simulated import simulated_fleet
 
     scene, targets, _ = trial_mission(seed)
-    missions = [f"find the {t}" for t in targets] * 2
+    missions = [f"find the {t}" for t in targets] * repeat
     detector, planners = _parts()
     fleet = simulated_fleet(scene, dict(zip(fleet_ids(n), arena_pads(n))), seed=seed, processes=False,
                             detector=detector, planner_loader=planners, min_separation_m=MIN_SEPARATION_M)
@@ -320,9 +322,9 @@ def run_throughput(seed: int, n: int) -> dict[str, Any]:
             "min_separation_m": None if math.isinf(sep) else round(sep, 4)}
 
 
-def _worker_throughput(seed: int, n: int) -> dict[str, Any]:
+def _worker_throughput(seed: int, n: int, repeat: int) -> dict[str, Any]:
     try:
-        return run_throughput(seed, n)
+        return run_throughput(seed, n, repeat)
     except Exception as exc:  # noqa: BLE001 - a crashed run is reported, never a lost benchmark
         return {"seed": seed, "drones": n, "error": f"{type(exc).__name__}: {exc}", "sim_s": None, "missions": 0}
 
@@ -610,6 +612,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--parts", default="scenarios,throughput,faults,load,router",
                         help="which parts to run: scenarios, throughput, faults, load, router")
     parser.add_argument("--throughput-seeds", type=int, default=10, help="arenas whose mission queues are flown")
+    parser.add_argument("--queue-repeat", type=int, default=4,
+                        help="each arena's queue: every trial target as a mission, this many times over")
     parser.add_argument("--load-missions", type=int, default=300)
     parser.add_argument("--resume", action="store_true", help="keep the trials of an interrupted run")
     parser.add_argument("--json", type=Path, default=RESULTS_DIR / "fleet.json")
@@ -633,9 +637,12 @@ def run(args: argparse.Namespace) -> int:
     if "throughput" in parts:
         from concurrent.futures import ProcessPoolExecutor as Pool
 
-        jobs = [(seed, n) for seed in range(args.throughput_seeds) for n in (1, max(sizes))]
+        jobs = [(seed, n, args.queue_repeat) for seed in range(args.throughput_seeds) for n in (1, max(sizes))]
         with Pool(args.workers) as pool:
-            out["throughput"] = list(pool.map(_worker_throughput, *zip(*jobs)))
+            from tqdm import tqdm
+
+            out["throughput"] = list(tqdm(pool.map(_worker_throughput, *zip(*jobs)), total=len(jobs),
+                                          desc="mission queues", file=sys.stderr))
         out["metrics"].update(summarize_throughput(out["throughput"], max(sizes)))
     if "faults" in parts:
         out["faults"] = {"kill_node": run_kill_node(), "kill_router": run_kill_router()}

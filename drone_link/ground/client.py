@@ -53,6 +53,7 @@ from drone_link.transport.session import REF_QOS, direct_callback, open_session
 from drone_link.wire.keys import COMMAND_BY_NAME, Keys
 from drone_link.wire.messages import (
     MAX_PATH_POINTS,
+    Command,
     CommandMsg,
     Encoder,
     EventMsg,
@@ -557,6 +558,13 @@ class DroneClient:
             return CommandReply(accepted=False, reason=f"unknown command {name!r}; use one of "
                                                          "takeoff, land, hold, abort, resume",
                                 outcome=Outcome.UNKNOWN_COMMAND)
+        if name == "abort":
+            # the node's landing state can arrive before its command event (two streams): a flight watching it
+            # learns from this ground event that the landing is the abort's, not a failsafe
+            st = self._latest
+            mode = st.mode.label if st is not None else ""
+            self.note(LinkEvent(st.t if st is not None else 0.0, "link", mode, mode, "abort sent",
+                                command=Command.ABORT, outcome=Outcome.NO_REPLY))
         reply = self._query(name, CommandMsg(arg), timeout_s)
         if reply is None:
             return CommandReply(accepted=False, reason=f"no reply within {timeout_s} s (link down?)",

@@ -232,6 +232,8 @@ class LegFlight:
         said = self._ask_monitor(st) if new else None
         if any(e.command is Command.ABORT and e.outcome is Outcome.ACCEPTED for e in self.events):
             return FlightStatus.ABORTED, "abort command accepted by the node"
+        if st.mode in LANDING and any(e.kind == "link" and e.command is Command.ABORT for e in self.events):
+            return FlightStatus.ABORTED, "abort command sent; the node is landing"
         return (monitor_verdict(said) or self._at_goal_or_stalled(st) or self._failsafe(st) or self._link_lost()
                 or self._out_of_time(st))
 

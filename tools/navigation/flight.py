@@ -48,7 +48,7 @@ def wait_mode(ctx: ToolContext, modes: tuple[Mode, ...], sim_timeout_s: float, *
     return ctx.drone.wait_for(done, sim_timeout_s + 30.0, sim_timeout_s=sim_timeout_s) is not None
 
 
-LAND_CLEARANCE_M = 0.2  # a landing in place only this far outside every obstacle the NMPC avoids, or more [m]
+LAND_CLEARANCE_M = 0.05  # a landing in place only this far outside every obstacle the NMPC avoids, or more [m]
 
 
 def floor_clear(ctx: ToolContext, xy) -> bool:

@@ -49,6 +49,7 @@ from tools.navigation.flight import floor_clear
 
 DEFAULT_TAKEOFF_ALTITUDE_M = 1.0  # the onboard node's take-off altitude when a take-off names none
 ABORT_POLL_S = 0.02               # how often a waiting claim looks at its abort event (an Event cannot wake it)
+FLOWN_LOOKAHEAD_SEGMENTS = 8     # how far along its path a flying drone is looked for (Claim.flown_to)
 WATCH_POLL_S = 0.1                # how often any waiting claim looks again at what no call tells the sky: a link
                                   # lost, a drone that a failsafe landed
 _EPS = 1e-12                      # [m²] a squared segment length below this is a point
@@ -174,6 +175,24 @@ class Claim:
         self.path = path
         self.waited_s = waited_s
         self._done = False
+        self._segment = 0  # the segment of ``path`` the drone was last seen on
+
+    def flown_to(self, position: np.ndarray | Sequence[float]) -> None:
+        """The drone is at ``position`` (each tracked state of the flight): once it is on a later segment of its
+        path, its reservation shrinks to what is left, from where it is (``Sky.progress``), so the others wait
+        only for the part still to be flown. Looks a few segments ahead only: a path passing near itself later
+        does not skip its middle."""
+        if self._done or len(self.path) < 3:
+            return
+        p = np.asarray(position, float)
+        last = min(len(self.path) - 1, self._segment + FLOWN_LOOKAHEAD_SEGMENTS)
+        a, b = self.path[self._segment:last], self.path[self._segment + 1:last + 1]
+        if not len(a):
+            return
+        j = self._segment + int(np.argmin(segment_distances(p, p, a, b)))
+        if j > self._segment:
+            self._segment = j
+            self.sky.progress(self.drone_id, np.concatenate([p[None], self.path[j + 1:]]))
 
     def done(self, position: np.ndarray | Sequence[float] | None | _End = LAST_POINT, *,
              landing: bool = False) -> None:
@@ -257,6 +276,15 @@ class Sky:
         with self._cond:
             self._res[drone_id] = r
             self._bump()
+
+    def progress(self, drone_id: str, remaining_xyz: np.ndarray) -> None:
+        """A flying drone's path reservation is now ``remaining_xyz`` (K, 3), what is left of it from where it is
+        (``Claim.flown_to``); wakes the waiters. Nothing happens unless it holds a path."""
+        remaining = as_path(remaining_xyz)
+        with self._cond:
+            if self._res.get(drone_id, NOTHING).kind == "path":
+                self._res[drone_id] = Reservation("path", remaining)
+                self._bump()
 
     def watch_floor(self, drone_id: str, on_floor: Callable[[], bool]) -> None:
         """``on_floor()`` tells whether ``drone_id`` reports that it stands on the floor: a parked or landing
@@ -351,7 +379,7 @@ class Sky:
         if abort is not None and abort.is_set():
             raise self._refuse(drone_id, pending, "aborted", f"{drone_id}: aborted while waiting for airspace",
                                pending.blockers, "the operator stopped it; start the flight again when wanted")
-        conflicts = self._conflicts(drone_id, pending.path)
+        conflicts, turns = self._blockers(drone_id, pending.path)
         if not conflicts:
             self._res[drone_id] = Reservation("path", pending.path)
             del self._pending[drone_id]
@@ -393,8 +421,28 @@ class Sky:
             self._waits += 1
         fresh = [b for b in pending.blockers if b not in pending.told]
         pending.told.update(fresh)
-        return [f"waiting for {self._res[b].describe(b)}: ours comes within {conflicts[b]:.2f} m of it "
+        return [f"waiting for {b}'s turn: {b} waits to fly a path that ours comes within {conflicts[b]:.2f} m of "
+                f"(min {self.min_separation_m:.2f} m)" if b in turns else
+                f"waiting for {self._res[b].describe(b)}: ours comes within {conflicts[b]:.2f} m of it "
                 f"(min {self.min_separation_m:.2f} m)" for b in fresh]
+
+    def _blockers(self, drone_id: str, path: np.ndarray) -> tuple[dict[str, float], set[str]]:
+        """Whom a claim of ``path`` waits for: the drones whose reservations it comes too near
+        (:meth:`_conflicts`), and the older waiting claims whose paths it comes too near (their turns: first come,
+        first flown, so a long wait is not starved by newer paths slipping past it), unless such an older claim
+        waits for this drone (then this one goes first, as that is what the older one waits for). Returns
+        (id -> clearance, the ids waited for as turns)."""
+        out = self._conflicts(drone_id, path)
+        me = self._pending.get(drone_id)
+        turns = set()
+        for other, p in self._pending.items() if me is not None else ():
+            if other == drone_id or other in out or p.order > me.order or drone_id in p.blockers or self._lost(other):
+                continue
+            d = clearance(path, p.path)
+            if d < self.min_separation_m:
+                out[other] = d
+                turns.add(other)
+        return out, turns
 
     def _conflicts(self, drone_id: str, path: np.ndarray) -> dict[str, float]:
         """Other drones whose reservations ``path`` comes closer to than the minimum separation: id -> clearance."""
@@ -418,7 +466,7 @@ class Sky:
         while stack:
             trail = stack.pop()
             node = self._pending[trail[-1]]
-            for nxt in self._conflicts(trail[-1], node.path):
+            for nxt in self._blockers(trail[-1], node.path)[0]:
                 if nxt == drone_id:
                     return trail
                 p = self._pending.get(nxt)
@@ -521,9 +569,14 @@ class SkyDrone:
             if not aborted and e.cause == "deadlock" and self._give_way(e.blockers):
                 return self.fly_path(waypoints, timeout_s=timeout_s, monitor=monitor, on_state=on_state)
             return self._not_flown(FlightStatus.ABORTED if aborted else FlightStatus.FAILED, e.message)
+        def tracked(st: Telemetry) -> None:
+            claim.flown_to(st.p)
+            if on_state is not None:
+                on_state(st)
+
         res = None
         try:
-            res = self.inner.fly_path(waypoints, timeout_s=timeout_s, monitor=monitor, on_state=on_state)
+            res = self.inner.fly_path(waypoints, timeout_s=timeout_s, monitor=monitor, on_state=tracked)
         finally:
             st = self.inner.state()
             claim.done(self._where_now(res), landing=st is not None and st.mode is Mode.LAND and _airborne(st))

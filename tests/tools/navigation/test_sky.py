@@ -542,3 +542,49 @@ def test_a_flight_that_waits_tells_whom_it_waits_for():
     assert res.status is FlightStatus.REACHED
     assert told == ["waiting for drone2 hovering at (1.00, 0.00, 1.00): ours comes within 0.00 m of it (min 0.75 m)"]
     assert d.on_wait is None
+
+
+def test_a_flying_drone_holds_only_what_is_left_of_its_path():
+    """As the drone passes its path's points, its reservation shrinks to the rest, from where it is: a claim that
+    crossed the part already flown is granted then, not when the whole flight ends."""
+    sky = Sky(0.75, wait_timeout_s=30.0)
+    path = np.array([[0, 0, 1], [1, 0, 1], [2, 0, 1], [3, 0, 1], [4, 0, 1]], float)
+    flight = sky.claim("drone1", path)
+    crossing = Waiter(sky, "drone2", line([0.5, -2, 1], [0.5, 2, 1]))  # across its first segment
+    assert crossing.waiting.wait(GRANT_S)
+    flight.flown_to((0.6, 0.02, 1.0))  # still on the first segment: nothing changes
+    assert sky.reservation("drone1").points.shape == (5, 3) and not crossing.granted.is_set()
+    flight.flown_to((2.3, 0.05, 1.0))  # on the third: the first two are behind it
+    assert sky.reservation("drone1").points.tolist() == [[2.3, 0.05, 1.0], [3, 0, 1], [4, 0, 1]]
+    assert crossing.granted.wait(GRANT_S) and crossing.error is None
+    flight.done()
+    assert sky.reservation("drone1").points.tolist() == [[4, 0, 1]]
+
+
+def test_a_newer_claim_does_not_cut_in_front_of_an_older_waiting_one():
+    """First come, first flown: drone1 waits for drone3 hovering at its goal; drone2's newer path crosses
+    drone1's, so drone2 waits for drone1's turn instead of slipping past (and holding drone1 up again)."""
+    sky = Sky(0.75, wait_timeout_s=30.0)
+    sky.park("drone3", (3.0, 0.0, 1.0))
+    older = Waiter(sky, "drone1", line([0, 0, 1], [3, 0, 1]))  # to where drone3 hovers
+    assert older.wait_notice("drone3")
+    newer = Waiter(sky, "drone2", line([1.5, -2, 1], [1.5, 2, 1]))  # across drone1's path, clear of drone3
+    assert newer.wait_notice("drone1")
+    assert any("drone1's turn" in n for n in newer.notices) and not newer.granted.is_set()
+    sky.park("drone3", None)  # drone3 lands: drone1 goes first
+    assert older.granted.wait(GRANT_S) and older.error is None and not newer.granted.is_set()
+    older.claim.done((3.0, 0.0, 1.0))  # drone1 has flown to its goal: its path no longer crosses drone2's
+    assert newer.granted.wait(GRANT_S) and newer.error is None
+
+
+def test_an_older_claim_that_waits_for_the_newer_drone_lets_it_go_first():
+    """drone1 (older) waits for drone2's hovering point; drone2's own path crosses drone1's waiting path. drone2
+    flying away is what drone1 waits for: it is not held for drone1's turn."""
+    sky = Sky(0.75, wait_timeout_s=30.0)
+    sky.park("drone2", (2.0, 0.0, 1.0))
+    older = Waiter(sky, "drone1", line([0, 0, 1], [2, 0, 1]))
+    assert older.wait_notice("drone2")
+    with sky.claim("drone2", line([2, 0, 1], [2, 3, 1])) as c:  # granted at once, crossing drone1's path's end
+        assert c.waited_s < 0.3
+        c.done((2.0, 3.0, 1.0))
+    assert older.granted.wait(GRANT_S) and older.error is None
