@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 SIDE_MARGIN_M = 0.2  # the geofence keeps this far inside the arena's walls (the tools validate goals against it)
+CEILING_MARGIN_M = 0.3  # ... and this far below its ceiling
 
 
 @dataclass(frozen=True)
@@ -21,7 +22,7 @@ class Geofence:
     zmax: float = 2.3
 
     @classmethod
-    def from_arena(cls, arena, margin: float = SIDE_MARGIN_M, ceiling_margin: float = 0.3) -> "Geofence":
+    def from_arena(cls, arena, margin: float = SIDE_MARGIN_M, ceiling_margin: float = CEILING_MARGIN_M) -> "Geofence":
         """From ``world.scene.Arena`` (or anything with xmin…ymax, ceiling): shrink by ``margin`` sideways and keep
         ``ceiling_margin`` below the ceiling."""
         return cls(arena.xmin + margin, arena.xmax - margin, arena.ymin + margin, arena.ymax - margin, 0.0,

@@ -54,10 +54,14 @@ LAND_CLEARANCE_M = 0.05  # a landing in place only this far outside every obstac
 def floor_clear(ctx: ToolContext, xy) -> bool:
     """Whether the floor under ``xy`` is clear of the obstacles as the onboard NMPC models them (their cylinders,
     grown by the drone's inflation and ``LAND_CLEARANCE_M``): a landing there goes straight down. Beside
-    furniture a landing in place can hang over it, or the NMPC pushes the drone sideways all the way down."""
+    furniture a landing in place can hang over it, or the NMPC pushes the drone sideways all the way down. In a
+    fleet it is also clear of the other drones' pads and of where they are (``Sky.floor_free``): a drone landing
+    on or beside another's pad would meet it there."""
     grow = ctx.config.obstacle_inflation_m + LAND_CLEARANCE_M
-    return all(math.hypot(float(xy[0]) - cx, float(xy[1]) - cy) >= r + grow
-               for group in ctx.obstacle_map.cylinder_groups() for cx, cy, r, _h in group)
+    if not all(math.hypot(float(xy[0]) - cx, float(xy[1]) - cy) >= r + grow
+               for group in ctx.obstacle_map.cylinder_groups() for cx, cy, r, _h in group):
+        return False
+    return ctx.sky is None or ctx.sky.floor_free(ctx.drone.drone_id, xy)
 
 
 def land_in_place(ctx: ToolContext) -> tuple[bool, str]:
@@ -89,6 +93,21 @@ def take_off_if_landed(ctx: ToolContext) -> str | None:
     st = ctx.drone_state()
     if st.position[2] >= AIRBORNE_Z_M and st.mode != Mode.LANDED.label:
         return None
+    if st.mode == Mode.LAND.label:  # on its way down: take off from the floor once it is there
+        wait_mode(ctx, (Mode.LANDED,), LAND_TIMEOUT_S)
+        st = ctx.drone_state()
+    if st.mode == Mode.TAKEOFF.label:  # climbing already (another tool's take-off): let it end first
+        wait_mode(ctx, (Mode.HOVER, Mode.TRACK, Mode.HOLD), TAKEOFF_TIMEOUT_S, still=True)
+        st = ctx.drone_state()
+        if st.position[2] >= AIRBORNE_Z_M:
+            return None
+    if st.mode != Mode.LANDED.label:
+        # in the air but low: a take-off that an onboard hold stopped mid-climb (a neighbour came close). The
+        # node refuses a second take-off; a leg straight up finishes the climb (the link resumes the hold)
+        p = st.position
+        res = ctx.drone.fly_path(np.array([[p[0], p[1], ctx.config.altitude_m]]), timeout_s=TAKEOFF_TIMEOUT_S)
+        return None if res.status == FlightStatus.REACHED else \
+            f"the climb to {ctx.config.altitude_m:.1f} m did not finish: {res.status} ({res.reason})"
     reply = ctx.drone.command("takeoff", timeout_s=TAKEOFF_REPLY_S)
     if not reply.accepted:
         return f"take-off refused: {reply.reason}"

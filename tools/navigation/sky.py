@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import enum
+import math
 import itertools
 import threading
 import time
@@ -42,6 +43,7 @@ from drone_link.drone import (
     PathRefused,
     Telemetry,
 )
+from drone_link.onboard.geofence import CEILING_MARGIN_M
 from drone_link.wire.messages import Mode, Outcome
 from tools.context import ToolContext
 from tools.errors import ToolError
@@ -58,6 +60,7 @@ _EPS = 1e-12                      # [m²] a squared segment length below this is
 # every refusal of a claim that another drone's airspace caused (waited too long, deadlock) says this, an aborted
 # wait does not: a fleet mission flies such a share again once the others are down (server.agents.fleet_split)
 WAITED_FOR_AIRSPACE = "for airspace held by"
+GIVE_WAY_CLIMB_S = 15.0  # sim seconds a drone giving way may take to climb out of the flight band
 GIVE_WAY_LAND_S = 20.0  # sim seconds a drone giving way may take to land (1 m at the node's 0.4 m/s, and margin)
 SEPARATION_SLACK_M = 0.02  # how much nearer than it starts a path from too close a neighbour may come [m]
 
@@ -156,6 +159,7 @@ class _Pending:
     blockers: tuple[str, ...] = ()
     told: set[str] = field(default_factory=set)
     yield_to: str | None = None  # a newer claim of its cycle whose drone cannot give way asked this one to
+    may_yield: bool = False      # its drone gives way when refused (a SkyDrone's flight; not a take-off)
 
 
 class _End(enum.Enum):
@@ -229,6 +233,7 @@ class Sky:
         self._gone: dict[str, Callable[[], bool]] = {}  # drone -> whether its link is lost (watch_presence)
         self._can_give_way: dict[str, Callable[[], bool]] = {}  # drone -> whether it may land now (watch_landing)
         self._on_floor: dict[str, Callable[[], bool]] = {}  # drone -> whether it reports 'landed' (watch_floor)
+        self._spots: dict[str, Callable[[], list]] = {}  # drone -> its pad and where it is (watch_spots)
         self._res: dict[str, Reservation] = {}
         self._pending: dict[str, _Pending] = {}
         self._order = itertools.count()
@@ -286,12 +291,36 @@ class Sky:
                 self._res[drone_id] = Reservation("path", remaining)
                 self._bump()
 
+    def reserve(self, drone_id: str, path_xyz) -> None:
+        """Make ``path_xyz`` (K, 3) the drone's reservation without waiting: only for a drone giving way, which
+        moves away from the others (its climb out of the flight band)."""
+        path = as_path(path_xyz)
+        with self._cond:
+            self._res[drone_id] = Reservation("path", path)
+            self._bump()
+
     def watch_floor(self, drone_id: str, on_floor: Callable[[], bool]) -> None:
         """``on_floor()`` tells whether ``drone_id`` reports that it stands on the floor: a parked or landing
         reservation of it then holds nothing (a failsafe landing, or the end of a landing). Called under the
         sky's lock, so it must not call into the sky."""
         with self._cond:
             self._on_floor[drone_id] = on_floor
+
+    def watch_spots(self, drone_id: str, spots: Callable[[], list]) -> None:
+        """``spots()`` lists the floor points (x, y, ...) another drone must not land near: ``drone_id``'s pad and
+        where it is now (:meth:`floor_free`). Called under the sky's lock, so it must not call into the sky."""
+        with self._cond:
+            self._spots[drone_id] = spots
+
+    def floor_free(self, drone_id: str, xy, spacing_m: float | None = None) -> bool:
+        """Whether ``drone_id`` may land at ``xy``: ``spacing_m`` (default the drones' separation, the sky's less
+        its tracking margin) or farther from every other drone's pad and position."""
+        spacing = self.min_separation_m - TRACKING_MARGIN_M if spacing_m is None else spacing_m
+        x, y = float(xy[0]), float(xy[1])
+        with self._cond:
+            others = [f for d, f in self._spots.items() if d != drone_id]
+        return all(math.hypot(x - float(p[0]), y - float(p[1])) >= spacing
+                   for f in others for p in f() if p is not None)
 
     def watch_landing(self, drone_id: str, can_give_way: Callable[[], bool]) -> None:
         """``can_give_way()`` tells whether ``drone_id`` could land where it is now to break a deadlock (it is in
@@ -343,7 +372,7 @@ class Sky:
 
     # ---- claims -----------------------------------------------------------------------------------------------
     def claim(self, drone_id: str, path_xyz, *, abort: threading.Event | None = None,
-              on_wait: Callable[[str], None] | None = None) -> Claim:
+              on_wait: Callable[[str], None] | None = None, may_yield: bool = False) -> Claim:
         """Block until ``path_xyz`` (K, 3) keeps ``min_separation_m`` from every other drone's reservation, then
         make it this drone's active path. ``on_wait(text)`` is called (outside the lock) once per new blocker.
         :class:`SkyBlocked` on timeout, on ``abort``, or when waiting would close a cycle: the newest claim of the
@@ -354,7 +383,7 @@ class Sky:
         with self._cond:
             if drone_id in self._pending:
                 raise PathRefused(f"{drone_id} already has a claim waiting (one flight per drone)")
-            pending = _Pending(path, next(self._order), time.monotonic())
+            pending = _Pending(path, next(self._order), time.monotonic(), may_yield=may_yield)
             self._pending[drone_id] = pending
             self._bump()
         try:
@@ -478,7 +507,8 @@ class Sky:
     def _yielder(self, cycle: list[str]) -> str:
         """Who of a wait-for ``cycle`` is refused, to give way: the newest claim whose drone can land where it is
         (``watch_landing``), else the newest (``cycle[0]``), whose flight then fails as nobody can clear the way."""
-        able = [d for d in cycle if (f := self._can_give_way.get(d)) is not None and f()]
+        able = [d for d in cycle if self._pending[d].may_yield and (f := self._can_give_way.get(d)) is not None
+                and f()]
         return max(able, key=lambda d: self._pending[d].order) if able else cycle[0]
 
     def _refuse(self, drone_id: str, pending: _Pending, cause: str, message: str, blockers: Sequence[str],
@@ -526,10 +556,12 @@ class SkyDrone:
     def __init__(self, inner: Drone, sky: Sky, *, abort: threading.Event | None = None,
                  on_wait: Callable[[str], None] | None = None,
                  takeoff_altitude_m: float = DEFAULT_TAKEOFF_ALTITUDE_M,
-                 may_land_at: Callable[[np.ndarray], bool] | None = None) -> None:
+                 may_land_at: Callable[[np.ndarray], bool] | None = None, climb_to_z: float | None = None) -> None:
         self.inner = inner
-        # whether the floor under a point (x, y) is clear enough to land on while giving way (None: never give way)
+        # whether the floor under a point (x, y) is clear enough to land on while giving way (None: never land)
         self.may_land_at = may_land_at
+        # how high it may climb to give way where it may not land (None: never climb), below the geofence's top
+        self.climb_to_z = climb_to_z
         self.sky = sky
         self.drone_id = inner.drone_id
         self.abort = abort
@@ -539,7 +571,7 @@ class SkyDrone:
         sky.park(self.drone_id, st.p if st is not None and _airborne(st) else None)
         if isinstance(inner, ReportsPresence):
             sky.watch_presence(self.drone_id, lambda: inner.onboard_gone)
-        if may_land_at is not None:
+        if may_land_at is not None or climb_to_z is not None:
             sky.watch_landing(self.drone_id, self._may_give_way)
         sky.watch_floor(self.drone_id, self._on_floor)
 
@@ -561,7 +593,8 @@ class SkyDrone:
         """Claim [where the drone is (and, on the floor, the climb the link makes first)] + waypoints, fly through
         ``inner``, then park where the flight ended. A blocked claim is a FAILED flight (ABORTED on abort)."""
         try:
-            claim = self.sky.claim(self.drone_id, self._route(waypoints), abort=self.abort, on_wait=self.on_wait)
+            claim = self.sky.claim(self.drone_id, self._route(waypoints), abort=self.abort, on_wait=self.on_wait,
+                                   may_yield=True)
         except PathRefused as e:
             return self._not_flown(FlightStatus.FAILED, str(e))
         except SkyBlocked as e:
@@ -626,26 +659,46 @@ class SkyDrone:
         return reply
 
     def _may_give_way(self) -> bool:
-        """In the air over floor it may land on (``may_land_at``)."""
+        """In the air, over floor it may land on (``may_land_at``) or low enough to climb out of the others' way."""
+        return self._way_to_give() is not None
+
+    def _way_to_give(self) -> str | None:
+        """'land' | 'climb' | None: how this drone can give way from where it is now."""
         st = self.inner.state()
-        return st is not None and _airborne(st) and self.may_land_at is not None and bool(self.may_land_at(st.p[:2]))
+        if st is None or not _airborne(st):
+            return None
+        if self.may_land_at is not None and self.may_land_at(st.p[:2]):
+            return "land"
+        if self.climb_to_z is not None and self.climb_to_z - float(st.p[2]) >= self.sky.min_separation_m:
+            return "climb"
+        return None
 
     def _give_way(self, blockers: Sequence[str]) -> bool:
-        """The side of a deadlock the sky refused (the newest claim of the cycle that can land where it is, see
-        ``Sky._yielder``; it and ``blockers`` each wait for the other's airspace): land there, so that it holds
-        none, and wait until the blockers' claims are granted; then its own claim (from the floor, climb included)
-        waits its turn as any other. False (nothing more to give: it stands on the floor already, the floor under
-        it is not clear, or the landing failed) leaves the flight refused. Each refusal gives way once at most, as
-        the drone is on the floor afterwards."""
+        """The side of a deadlock the sky refused (the newest claim of the cycle that can give way, see
+        ``Sky._yielder``; it and ``blockers`` each wait for the other's airspace) stops holding the airspace they
+        wait for: it lands where it is, over clear floor, or else climbs straight up out of the flight band (to
+        ``climb_to_z``, the separation or more above it: beside furniture a landing can hang over it). Then it
+        waits until the blockers' claims are granted, and its own claim (from the floor or from up there) waits
+        its turn as any other. False (nothing more to give: it stands on the floor already, it may neither land
+        nor climb there, or the move failed) leaves the flight refused. Each refusal gives way once at most."""
         st = self.inner.state()
-        if not self._may_give_way():
-            return False  # beside furniture a landing in place can hang over it: the flight stays refused
-        if not self.inner.command("land").accepted:
+        how = self._way_to_give()
+        if how is None or st is None:
             return False
-        self._landing(st)
-        if self.inner.wait_for(lambda s: s.mode is Mode.LANDED, GIVE_WAY_LAND_S + 30.0,
-                               sim_timeout_s=GIVE_WAY_LAND_S) is None:
-            return False
+        if how == "land":
+            if not self.inner.command("land").accepted:
+                return False
+            self._landing(st)
+            if self.inner.wait_for(lambda s: s.mode is Mode.LANDED, GIVE_WAY_LAND_S + 30.0,
+                                   sim_timeout_s=GIVE_WAY_LAND_S) is None:
+                return False
+        else:
+            top = np.array([st.p[0], st.p[1], self.climb_to_z])
+            self.sky.reserve(self.drone_id, np.stack([st.p, top]))  # straight up: away from everyone below
+            res = self.inner.fly_path(top[None], timeout_s=GIVE_WAY_CLIMB_S)
+            self.sky.park(self.drone_id, self._where_now(res))
+            if res.status is not FlightStatus.REACHED:
+                return False
         return self.sky.wait_settled(blockers, self.sky.wait_timeout_s, self.abort)
 
     def _route(self, waypoints) -> np.ndarray:
@@ -684,6 +737,7 @@ class SkyDrone:
 # holds already when a neighbour is closing on the separation within its 0.4 s stop, so reserved paths 1.1 m apart
 # keep drones 0.75 m apart without making them hold.
 TRACKING_MARGIN_M = 0.35
+GIVE_WAY_BELOW_TOP_M = 0.05  # a drone climbing to give way stops this far below the onboard geofence's top
 
 
 @contextlib.contextmanager
@@ -717,6 +771,13 @@ def share_sky(contexts: dict[str, ToolContext], min_separation_m: float = 0.75) 
     sky = Sky(min_separation_m + TRACKING_MARGIN_M)
     for ctx in contexts.values():
         ctx.drone = SkyDrone(ctx.drone, sky, abort=_LeaseAbort(ctx),
-                             may_land_at=lambda xy, ctx=ctx: floor_clear(ctx, xy))
+                             may_land_at=lambda xy, ctx=ctx: floor_clear(ctx, xy),
+                             climb_to_z=ctx.arena.ceiling - CEILING_MARGIN_M - GIVE_WAY_BELOW_TOP_M)
         ctx.sky = sky
+        sky.watch_spots(ctx.drone.drone_id, lambda ctx=ctx: [ctx.home, _position(ctx.drone)])
     return sky
+
+
+def _position(drone: Drone) -> np.ndarray | None:
+    st = drone.state()
+    return None if st is None else st.p

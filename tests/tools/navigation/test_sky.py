@@ -73,7 +73,7 @@ class Waiter:
     then busy outside the sky's lock, so it evaluates nothing meanwhile)."""
 
     def __init__(self, sky: Sky, drone_id: str, path, abort: threading.Event | None = None,
-                 hold: threading.Event | None = None) -> None:
+                 hold: threading.Event | None = None, may_yield: bool = False) -> None:
         self.waiting, self.granted, self.hold = threading.Event(), threading.Event(), hold
         self.notices: list[str] = []
         self.noticed = threading.Condition()
@@ -81,7 +81,7 @@ class Waiter:
 
         def run() -> None:
             try:
-                self.claim = sky.claim(drone_id, path, abort=abort, on_wait=self.note)
+                self.claim = sky.claim(drone_id, path, abort=abort, on_wait=self.note, may_yield=may_yield)
                 self.granted.set()
             except SkyBlocked as e:
                 self.error = e
@@ -510,7 +510,8 @@ def test_a_yield_request_lapses_with_the_claim_that_made_it():
     SkyDrone(inner1, sky, may_land_at=lambda xy: True)
     SkyDrone(InstantDrone("drone2", (2.0, 0.0, 1.0)), sky, may_land_at=lambda xy: False)
     gate = threading.Event()
-    older = Waiter(sky, "drone1", line([0, 0, 1], [2, 0, 1]), hold=gate)  # busy outside the lock after 1st look
+    older = Waiter(sky, "drone1", line([0, 0, 1], [2, 0, 1]), hold=gate,  # busy outside the lock after 1st look
+                   may_yield=True)
     assert older.waiting.wait(GRANT_S)
     abort = threading.Event()
     newer = Waiter(sky, "drone2", line([2, 0, 1], [0, 0, 1]), abort=abort)  # asks drone1 to give way, waits
@@ -588,3 +589,49 @@ def test_an_older_claim_that_waits_for_the_newer_drone_lets_it_go_first():
         assert c.waited_s < 0.3
         c.done((2.0, 3.0, 1.0))
     assert older.granted.wait(GRANT_S) and older.error is None
+
+
+def test_beside_furniture_the_newer_side_climbs_out_of_the_way():
+    """Where it may not land, a drone that may climb gives way straight up, out of the flight band: the older
+    claim passes under it, then it flies its path from up there."""
+    sky = Sky(0.75, wait_timeout_s=30.0)
+    SkyDrone(InstantDrone("drone1", (0.0, 0.0, 1.0)), sky)
+    inner2 = InstantDrone("drone2", (2.0, 0.0, 1.0))
+    d2 = SkyDrone(inner2, sky, may_land_at=lambda xy: False, climb_to_z=2.15)
+    older = Waiter(sky, "drone1", line([0, 0, 1], [2, 0, 1]))  # through drone2's point
+    assert older.waiting.wait(GRANT_S)
+    done: list[FlightResult] = []
+    flying = threading.Thread(target=lambda: done.append(d2.fly_path(line([2, 0, 1], [0, 0, 1]), timeout_s=5)))
+    flying.start()
+    assert older.granted.wait(GRANT_S) and older.error is None, "the older claim did not pass under the climb"
+    assert inner2.flown[0].tolist() == [[2.0, 0.0, 2.15]] and ("land", None) not in inner2.commands
+    older.claim.done((2.0, 3.0, 1.0))  # the older drone has flown on, out of the way
+    flying.join(GRANT_S)
+    assert done and done[0].status == FlightStatus.REACHED, done and done[0].reason
+    assert np.allclose(inner2.position, (0.0, 0.0, 1.0))
+
+
+def test_a_take_off_is_never_asked_to_give_way():
+    """A take-off cannot give way (it stands on the floor): in a cycle with it the flight that can is asked."""
+    sky = Sky(0.75, wait_timeout_s=30.0)
+    sky.park("drone1", (0.0, 0.0, 1.0))
+    low = InstantDrone("drone2", (2.0, 0.0, 0.3))  # lifting off, still low: airborne, so it could land
+    d2 = SkyDrone(low, sky, may_land_at=lambda xy: True)
+    older = Waiter(sky, "drone2", line([2, 0, 0.3], [0, 0, 1]))  # a plain claim (a take-off's): may not yield
+    assert older.waiting.wait(GRANT_S)
+    with pytest.raises(SkyBlocked):  # the newer, through drone2's point, with nobody able to give way
+        sky.claim("drone1", line([0, 0, 1], [2, 0, 0.3]))
+    assert not older.granted.is_set() and d2.drone_id == "drone2"
+    sky.park("drone1", None)
+    assert older.granted.wait(GRANT_S) and older.error is None
+
+
+def test_nobody_lands_on_or_beside_another_drones_pad():
+    sky = Sky(1.1)  # the drones' separation 0.75 m, plus the tracking margin
+    sky.watch_spots("drone1", lambda: [(0.0, -1.1, 0.0), None])  # its pad; where it is: unknown
+    sky.watch_spots("drone2", lambda: [(0.95, -0.5, 0.0), np.array([0.5, 0.5, 1.0])])
+    assert sky.floor_free("drone1", (0.0, -1.1))           # its own pad
+    assert not sky.floor_free("drone1", (0.77, -0.42))     # 0.2 m from drone2's pad
+    assert not sky.floor_free("drone1", (0.5, 0.2))        # under drone2
+    assert sky.floor_free("drone1", (-0.9, 0.5))
+    assert not sky.floor_free("drone2", (0.3, -1.0))       # 0.32 m from drone1's pad
