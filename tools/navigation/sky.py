@@ -23,8 +23,8 @@ from __future__ import annotations
 
 import contextlib
 import enum
-import math
 import itertools
+import math
 import threading
 import time
 from collections.abc import Callable, Sequence
