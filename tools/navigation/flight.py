@@ -69,8 +69,8 @@ def land_in_place(ctx: ToolContext) -> tuple[bool, str]:
     hovering and (False, why)."""
     here = ctx.drone_state().position
     if not floor_clear(ctx, here[:2]):
-        return False, (f"the floor under ({here[0]:.2f}, {here[1]:.2f}) is not clear (an obstacle beside it): the "
-                       "drone holds there; fly it over free floor first")
+        return False, (f"the floor under ({here[0]:.2f}, {here[1]:.2f}) is not clear (an obstacle, or another "
+                       "drone's pad, beside it): the drone holds there; fly it over free floor first")
     return land(ctx)
 
 
