@@ -60,6 +60,7 @@ from server.capabilities import (
     ReportsDroneState,
 )
 from server.deps import AuthDep
+from server.fleet import drone_facts
 from server.images import ImageTooLarge, ImageUnavailable, view_png
 
 if TYPE_CHECKING:
@@ -270,11 +271,8 @@ class LiveHub:
         """A drone's facts as ``GET /drones`` gives them (less its state, which has its own event); published
         as ``drone`` when they change."""
         d = runtime.drone_id
-        queue = list(self.queues.get(d, []))
-        executing = bool(runtime.executing)
-        summary = {"id": d, "online": online, "executing": executing,
-                   "leg": sky if sky and sky.get("kind") == "path" else None, "sky": sky, "queue": queue,
-                   "mission": self._running(d)}
+        summary = drone_facts(d, online=online, executing=bool(runtime.executing), sky=sky,
+                              queue=list(self.queues.get(d, [])), running=self._running(d))
         if summary != self.drones.get(d):
             self.drones[d] = summary
             self.publish("drone", summary)
@@ -408,8 +406,7 @@ class LiveHub:
 
 
 def _no_summary(drone_id: str) -> dict[str, Any]:
-    return {"id": drone_id, "online": False, "executing": False, "leg": None, "sky": None, "queue": [],
-            "mission": None}
+    return drone_facts(drone_id, online=False, executing=False, sky=None, queue=[], running=None)
 
 
 def _read_drone(runtime: ToolRuntime) -> tuple[dict[str, Any] | None, bool]:

@@ -16,6 +16,15 @@ from typing import Any
 from server.tool_runtime import ToolRuntime
 
 
+def drone_facts(drone_id: str, *, online: bool, executing: bool, sky: dict[str, Any] | None,
+                queue: list[str], running: str | None) -> dict[str, Any]:
+    """A drone's facts as ``GET /drones`` and the dashboard show them: its current leg is its sky reservation
+    while that is a path (the flight it was given, being flown)."""
+    return {"id": drone_id, "online": online, "executing": executing,
+            "leg": sky if sky and sky.get("kind") == "path" else None, "sky": sky, "queue": queue,
+            "mission": running}
+
+
 class UnknownDrone(LookupError):
     """A drone id this server does not fly, or no id where several drones could be meant."""
 

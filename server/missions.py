@@ -238,13 +238,11 @@ class MissionService:
 
     def queues(self) -> dict[str, list[str]]:
         """Each drone's active missions (running first, then queued in submission order)."""
-        return self._active()[0]
+        return self.active()[0]
 
-    def running(self) -> dict[str, str]:
-        """The mission running on each drone that has one (planning or flying)."""
-        return self._active()[1]
-
-    def _active(self) -> tuple[dict[str, list[str]], dict[str, str]]:
+    def active(self) -> tuple[dict[str, list[str]], dict[str, str]]:
+        """One read of the store: each drone's queue (:meth:`queues`) and the mission running on each drone that
+        has one (planning or flying)."""
         queues: dict[str, list[str]] = {d: [] for d in self.fleet.ids}
         running: dict[str, str] = {}
         active = [r for status in ("running", "queued") for r in self.store.list_missions(limit=500, status=status)]

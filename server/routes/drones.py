@@ -9,6 +9,7 @@ from fastapi import APIRouter, HTTPException, status
 
 from server.capabilities import HasDrone, InFleetSky, ReportsDroneState
 from server.deps import AuthDep, FleetDep, ServiceDep
+from server.fleet import drone_facts
 from server.models import DronePublic, ErrorPublic
 
 router = APIRouter(prefix="/drones", tags=["drone"], dependencies=[AuthDep])
@@ -27,14 +28,13 @@ def drone_summary(runtime: Any, queue: list[str], running: str | None) -> DroneP
             state = ctx.drone_state().model_dump(mode="json")
     if isinstance(ctx, InFleetSky) and ctx.sky is not None:
         sky = ctx.sky.snapshot().get(runtime.drone_id)
-    return DronePublic(id=runtime.drone_id, online=online, executing=runtime.executing, state=state,
-                       leg=sky if sky and sky.get("kind") == "path" else None, sky=sky, queue=queue,
-                       mission=running)
+    return DronePublic(state=state, **drone_facts(runtime.drone_id, online=online, executing=runtime.executing,
+                                                  sky=sky, queue=queue, running=running))
 
 
 @router.get("", response_model=list[DronePublic], summary="Every drone: state, current leg, mission queue")
 async def list_drones(fleet: FleetDep, service: ServiceDep):
-    queues, running = service.queues(), service.running()
+    queues, running = service.active()
     return await asyncio.gather(*(asyncio.to_thread(drone_summary, r, queues[r.drone_id], running.get(r.drone_id))
                                   for r in fleet))
 
@@ -45,5 +45,5 @@ async def get_drone(drone_id: str, fleet: FleetDep, service: ServiceDep):
     if drone_id not in fleet:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no drone {drone_id!r}; this server flies "
                                                        f"{', '.join(fleet.ids)}")
-    return await asyncio.to_thread(drone_summary, fleet.runtime(drone_id), service.queues()[drone_id],
-                                   service.running().get(drone_id))
+    queues, running = service.active()
+    return await asyncio.to_thread(drone_summary, fleet.runtime(drone_id), queues[drone_id], running.get(drone_id))
