@@ -24,50 +24,38 @@ def _fly_away(ctx) -> None:
 
 
 def test_return_home_lands_on_the_pad(detector):
-    ctx = simulated_context(arena([obj("blue_box", -0.5, 0.5, size=(0.4, 0.4, 0.4))]), seed=0, drone_start=PAD,
-                            detector=detector)
-    try:
+    with simulated_context(arena([obj("blue_box", -0.5, 0.5, size=(0.4, 0.4, 0.4))]), seed=0, drone_start=PAD,
+                           detector=detector) as ctx:
         _fly_away(ctx)
         out = return_home(ctx, ReturnHomeInput())
         assert out.landed and out.at_home and out.drone.mode == "landed"
         assert math.dist(out.drone.position[:2], PAD[:2]) < 0.3  # within the leg monitor's reach, plus landing drift
-    finally:
-        ctx.close()
 
 
 def test_without_a_pad_it_lands_in_place(detector):
-    ctx = simulated_context(arena([]), seed=1, drone_start=PAD, detector=detector)
-    try:
+    with simulated_context(arena([]), seed=1, drone_start=PAD, detector=detector) as ctx:
         _fly_away(ctx)
         ctx.home = None  # a lab drone whose site file names no pad
         here = ctx.drone_state().position
         out = return_home(ctx, ReturnHomeInput())
         assert out.landed and not out.at_home and "in place" in out.message
         assert math.dist(out.drone.position[:2], here[:2]) < 0.3
-    finally:
-        ctx.close()
 
 
 def test_a_drone_on_the_floor_stays_there_and_says_where(detector):
     """Landed already: nothing is commanded (a land command on the floor is refused by the node), and at_home
     says whether that floor is its pad."""
-    ctx = simulated_context(arena([]), seed=2, drone_start=PAD, detector=detector)
-    try:
+    with simulated_context(arena([]), seed=2, drone_start=PAD, detector=detector) as ctx:
         out = return_home(ctx, ReturnHomeInput())
         assert out.landed and out.at_home and "already on the floor" in out.message
         ctx.home = (1.0, 1.0, 0.0)  # a pad elsewhere: it stands on the floor, not on its pad
         out = return_home(ctx, ReturnHomeInput())
         assert out.landed and not out.at_home and out.message == "already on the floor"
-    finally:
-        ctx.close()
 
 
 def test_an_earlier_abort_does_not_stop_the_flight_home(detector):
-    ctx = simulated_context(arena([]), seed=3, drone_start=PAD, detector=detector)
-    try:
+    with simulated_context(arena([]), seed=3, drone_start=PAD, detector=detector) as ctx:
         _fly_away(ctx)
         ctx.abort_event.set()  # abort_mission stopped the last flight; return_home is a new command
         out = return_home(ctx, ReturnHomeInput())
         assert out.landed and out.at_home, out.message
-    finally:
-        ctx.close()
