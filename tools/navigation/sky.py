@@ -602,6 +602,7 @@ class SkyDrone:
             if not aborted and e.cause == "deadlock" and self._give_way(e.blockers):
                 return self.fly_path(waypoints, timeout_s=timeout_s, monitor=monitor, on_state=on_state)
             return self._not_flown(FlightStatus.ABORTED if aborted else FlightStatus.FAILED, e.message)
+
         def tracked(st: Telemetry) -> None:
             claim.flown_to(st.p)
             if on_state is not None:
@@ -611,8 +612,8 @@ class SkyDrone:
         try:
             res = self.inner.fly_path(waypoints, timeout_s=timeout_s, monitor=monitor, on_state=tracked)
         finally:
-            st = self.inner.state()
-            claim.done(self._where_now(res), landing=st is not None and st.mode is Mode.LAND and _airborne(st))
+            at, landing = self._after_flight(res)
+            claim.done(at, landing=landing)
         return res
 
     def command(self, name: str, timeout_s: float = 2.0, *, arg: float | None = None) -> CommandReply:
@@ -696,7 +697,7 @@ class SkyDrone:
             top = np.array([st.p[0], st.p[1], self.climb_to_z])
             self.sky.reserve(self.drone_id, np.stack([st.p, top]))  # straight up: away from everyone below
             res = self.inner.fly_path(top[None], timeout_s=GIVE_WAY_CLIMB_S)
-            self.sky.park(self.drone_id, self._where_now(res))
+            self.sky.park(self.drone_id, self._after_flight(res)[0])
             if res.status is not FlightStatus.REACHED:
                 return False
         return self.sky.wait_settled(blockers, self.sky.wait_timeout_s, self.abort)
@@ -713,18 +714,19 @@ class SkyDrone:
             start.append(np.array([st.p[0], st.p[1], self.takeoff_altitude_m]))
         return np.concatenate([np.stack(start), w])
 
-    def _where_now(self, res: FlightResult | None) -> np.ndarray | None:
-        """Where the drone is after a flight: its last state of the flight, else its state now; None when it
-        stands on the floor or nothing says where. A drone landing (a failsafe landing, a land command meanwhile)
-        is where it is now: its landing is held from there."""
+    def _after_flight(self, res: FlightResult | None) -> tuple[np.ndarray | None, bool]:
+        """Where the drone is after a flight, and whether it is landing (one look at its state): its last state
+        of the flight, else its state now; None when it stands on the floor or nothing says where. A drone
+        landing (a failsafe landing, a land command meanwhile) is where it is now: its landing is held from
+        there."""
         st = self.inner.state()
         if st is not None and not _airborne(st):
-            return None
+            return None, False
         if st is not None and st.mode is Mode.LAND:
-            return np.asarray(st.p, float)
+            return np.asarray(st.p, float), True
         if res is not None and len(res.states):
-            return np.asarray(res.states[-1][:3], float)
-        return None if st is None else np.asarray(st.p, float)
+            return np.asarray(res.states[-1][:3], float), False
+        return (None if st is None else np.asarray(st.p, float)), False
 
     @staticmethod
     def _not_flown(status: FlightStatus, reason: str) -> FlightResult:
